@@ -1,0 +1,165 @@
+"""Struct-of-arrays containers over the canonical tables.
+
+Each container holds one numpy array per column, all of length ``N`` (rows), with dtypes matching the
+table spec: ``float64`` positions, ``float32`` motion/extent/covariance, ``int64`` nanosecond times,
+``uint16`` masks and ``object`` arrays of ``str`` for ids and labels. ``to_arrow``/``from_arrow``
+convert losslessly to the persisted form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import pyarrow as pa
+
+from rotr_data.canonical.spec import TableSpec
+from rotr_data.canonical.tables import EGO, TRACKS, TRAFFIC_LIGHTS
+
+T = TypeVar("T", bound="_SoA")
+
+
+def _np_dtype(t: pa.DataType) -> Any:
+    if pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_list(t):
+        return object
+    return t.to_pandas_dtype()
+
+
+class _SoA:
+    SPEC: ClassVar[TableSpec]
+
+    def __len__(self) -> int:
+        return len(getattr(self, fields(self)[0].name))  # type: ignore[arg-type]
+
+    @classmethod
+    def empty(cls: type[T]) -> T:
+        return cls(**{f.name: np.zeros(0, dtype=_np_dtype(f.type)) for f in cls.SPEC.fields})
+
+    @classmethod
+    def from_arrow(cls: type[T], table: pa.Table) -> T:
+        cols: dict[str, np.ndarray] = {}
+        for f in cls.SPEC.fields:
+            col = table.column(f.name)
+            if pa.types.is_list(f.type):
+                cols[f.name] = np.array(col.to_pylist() + [None], dtype=object)[:-1]
+            elif pa.types.is_string(f.type):
+                cols[f.name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
+            else:
+                cols[f.name] = col.to_numpy()
+        return cls(**cols)
+
+    def to_arrow(self) -> pa.Table:
+        arrays = []
+        for f in self.SPEC.fields:
+            values = getattr(self, f.name)
+            if pa.types.is_list(f.type):
+                arrays.append(pa.array(list(values), type=f.type))
+            else:
+                arrays.append(pa.array(values, type=f.type, from_pandas=False))
+        return pa.Table.from_arrays(arrays, schema=self.SPEC.schema)
+
+    def take(self: T, index: np.ndarray) -> T:
+        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})  # type: ignore[arg-type]
+
+    @classmethod
+    def concat(cls: type[T], parts: list[T]) -> T:
+        if not parts:
+            return cls.empty()
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})  # type: ignore[arg-type]
+
+
+@dataclass
+class Tracks(_SoA):
+    """Tracked objects, one row per (timestamp, track); see :data:`rotr_data.canonical.tables.TRACKS`.
+
+    All arrays have shape ``(N,)``. Positions and yaw are float64 in the log's map frame (m, rad);
+    velocity, acceleration, extent and covariance entries are float32 in SI units; unknown values are NaN
+    with the matching :class:`~rotr_data.canonical.enums.FieldFlag` bit clear in both masks.
+    """
+
+    SPEC: ClassVar[TableSpec] = TRACKS
+
+    log_id: np.ndarray
+    timestamp_ns: np.ndarray
+    track_id: np.ndarray
+    object_class: np.ndarray
+    source_label: np.ndarray
+    existence_prob: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    z_m: np.ndarray
+    yaw_rad: np.ndarray
+    vx_mps: np.ndarray
+    vy_mps: np.ndarray
+    ax_mps2: np.ndarray
+    ay_mps2: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+    height_m: np.ndarray
+    pos_cov_xx: np.ndarray
+    pos_cov_xy: np.ndarray
+    pos_cov_yy: np.ndarray
+    vel_cov_xx: np.ndarray
+    vel_cov_xy: np.ndarray
+    vel_cov_yy: np.ndarray
+    acc_cov_xx: np.ndarray
+    acc_cov_xy: np.ndarray
+    acc_cov_yy: np.ndarray
+    measured_mask: np.ndarray
+    derived_mask: np.ndarray
+
+    def cov_frobenius(self, prefix: str) -> np.ndarray:
+        """Frobenius norm ``||Sigma||_F`` of the ``pos``/``vel``/``acc`` covariance, shape (N,), float32."""
+        xx = getattr(self, f"{prefix}_cov_xx")
+        xy = getattr(self, f"{prefix}_cov_xy")
+        yy = getattr(self, f"{prefix}_cov_yy")
+        return np.sqrt(xx * xx + 2.0 * xy * xy + yy * yy).astype(np.float32)
+
+
+@dataclass
+class EgoPoses(_SoA):
+    """Ego poses, shape ``(N,)`` per array; positions float64 (m, map frame), quaternion map<-ego."""
+
+    SPEC: ClassVar[TableSpec] = EGO
+
+    log_id: np.ndarray
+    timestamp_ns: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    z_m: np.ndarray
+    qw: np.ndarray
+    qx: np.ndarray
+    qy: np.ndarray
+    qz: np.ndarray
+    yaw_rad: np.ndarray
+    vx_mps: np.ndarray
+    vy_mps: np.ndarray
+
+
+@dataclass
+class TrafficLightStates(_SoA):
+    """Traffic-light observations, shape ``(N,)``; ``lane_ids`` holds a list of str per row."""
+
+    SPEC: ClassVar[TableSpec] = TRAFFIC_LIGHTS
+
+    log_id: np.ndarray
+    timestamp_ns: np.ndarray
+    signal_id: np.ndarray
+    lane_ids: np.ndarray
+    state: np.ndarray
+    source_state: np.ndarray
+
+
+def wrap_angle(rad: np.ndarray) -> np.ndarray:
+    """Wrap angles to (-pi, pi]."""
+    out = np.mod(np.asarray(rad, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    out[out == -np.pi] = np.pi
+    return out
+
+
+def yaw_from_quaternion(qw: np.ndarray, qx: np.ndarray, qy: np.ndarray, qz: np.ndarray) -> np.ndarray:
+    """Yaw (rotation about z, CCW) of unit quaternions, wrapped to (-pi, pi]."""
+    siny = 2.0 * (qw * qz + qx * qy)
+    cosy = 1.0 - 2.0 * (qy * qy + qz * qz)
+    return wrap_angle(np.arctan2(siny, cosy))

@@ -1,0 +1,142 @@
+"""Reading and writing canonical tables and their JSON sidecars.
+
+Writes are atomic (temporary file in the same folder, then ``os.replace``) and deterministic: Parquet
+files are written with zstd, fixed row-group size, no creation timestamps beyond what pyarrow writes
+constantly, and rows sorted by the spec's ``sort_by`` key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rotr_data.canonical.spec import META_EXTRA, META_TABLE, META_VERSION, TableSpec
+from rotr_data.errors import InputError, SchemaError
+
+PARQUET_ROW_GROUP = 256 * 1024
+ZSTD_LEVEL = 3
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def canonical_json(obj: Any) -> bytes:
+    """Deterministic JSON encoding (sorted keys, fixed separators, trailing newline)."""
+    return (json.dumps(obj, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False) + "\n").encode()
+
+
+def write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(Path(path), canonical_json(obj))
+
+
+def read_json(path: Path) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: unreadable JSON: {exc}") from None
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sort_table(spec: TableSpec, table: pa.Table) -> pa.Table:
+    if not spec.sort_by or table.num_rows == 0:
+        return table
+    return table.sort_by([(k, "ascending") for k in spec.sort_by])
+
+
+def write_table(
+    spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[str, Any] | None = None, sort: bool = True
+) -> int:
+    """Validate ``table`` against ``spec``, sort it, and write it atomically as zstd Parquet.
+
+    Returns the number of rows written.
+    """
+    path = Path(path)
+    table = spec.conform(table, source=str(path))
+    if sort:
+        table = sort_table(spec, table)
+    table = table.replace_schema_metadata(spec.metadata(extra))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        pq.write_table(
+            table,
+            tmp,
+            compression="zstd",
+            compression_level=ZSTD_LEVEL,
+            row_group_size=PARQUET_ROW_GROUP,
+            write_statistics=True,
+            store_schema=True,
+        )
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return table.num_rows
+
+
+def read_table(spec: TableSpec, path: Path, *, columns: list[str] | None = None) -> pa.Table:
+    """Read a canonical table, checking its table name and schema version, migrating old versions."""
+    path = Path(path)
+    try:
+        pf = pq.ParquetFile(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(f"{path}: not a readable Parquet file: {exc}") from None
+    meta = pf.schema_arrow.metadata or {}
+    name = meta.get(META_TABLE, b"").decode()
+    if name != spec.name:
+        raise SchemaError(f"{path}: expected a '{spec.name}' table, found {name or 'no rotr table tag'}")
+    try:
+        version = int(meta.get(META_VERSION, b"0"))
+    except ValueError:
+        raise SchemaError(f"{path}: unparseable schema version {meta.get(META_VERSION)!r}") from None
+    if version != spec.version:
+        table = spec.upgrade(pf.read(), version, source=str(path))
+        table = spec.conform(table, source=str(path))
+        return table.select(columns) if columns else table
+    try:
+        table = pf.read(columns=columns)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(f"{path}: corrupt Parquet data: {exc}") from None
+    expected = spec.schema if columns is None else pa.schema([spec.schema.field(c) for c in columns])
+    if not table.schema.remove_metadata().equals(expected):
+        raise SchemaError(f"{path}: schema differs from '{spec.name}' v{spec.version}:\n{table.schema}")
+    spec.validate_values(table, source=str(path))
+    return table
+
+
+def read_table_extra(path: Path) -> dict[str, Any]:
+    """The JSON object stored under ``rotr.metadata`` in a canonical Parquet file, or ``{}``."""
+    meta = pq.read_schema(path).metadata or {}
+    raw = meta.get(META_EXTRA)
+    return json.loads(raw) if raw else {}

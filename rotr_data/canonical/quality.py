@@ -1,0 +1,146 @@
+"""Row-level quarantine shared by every adapter.
+
+Adapters build a :class:`Tracks` in input order, with ``object_class == ""`` for labels they do not
+recognise, then call :func:`quarantine_tracks`. Each bad row is moved to the ``rejects`` table with its
+reason; the first matching reason wins, in this order: unknown class, non-finite, zero-size box,
+duplicate (timestamp, track), out-of-order timestamp.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from rotr_data.canonical.containers import Tracks
+from rotr_data.canonical.enums import RejectReason
+from rotr_data.canonical.tables import REJECTS
+
+_FINITE_COLUMNS = ("x_m", "y_m", "yaw_rad", "length_m", "width_m")
+_FINITE_OR_NAN_COLUMNS = ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2", "z_m", "height_m")
+"""NaN means unknown in these columns; only +-inf is an error."""
+
+
+@dataclass
+class Rejects:
+    """Accumulates quarantined rows (struct-of-lists) for the ``rejects`` table."""
+
+    log_id: str
+    rows: dict[str, list] = field(
+        default_factory=lambda: {f.name: [] for f in REJECTS.fields}
+    )
+
+    def add(
+        self,
+        *,
+        table: str,
+        reason: RejectReason,
+        detail: str,
+        source: str,
+        record: str,
+        timestamp_ns: int | None = None,
+        track_id: str | None = None,
+    ) -> None:
+        r = self.rows
+        r["log_id"].append(self.log_id)
+        r["table"].append(table)
+        r["reason"].append(reason.value)
+        r["detail"].append(detail)
+        r["source"].append(source)
+        r["record"].append(record)
+        r["timestamp_ns"].append(timestamp_ns)
+        r["track_id"].append(track_id)
+
+    def extend_columns(self, cols: dict[str, list]) -> None:
+        for k, v in cols.items():
+            self.rows[k].extend(v)
+
+    def __len__(self) -> int:
+        return len(self.rows["log_id"])
+
+    def counts(self) -> dict[str, int]:
+        return dict(sorted(Counter(self.rows["reason"]).items()))
+
+    def to_arrow(self) -> pa.Table:
+        return pa.Table.from_pydict(self.rows, schema=REJECTS.schema)
+
+
+def _dense_rank(values: np.ndarray) -> np.ndarray:
+    _, inv = np.unique(values, return_inverse=True)
+    return inv.astype(np.int64)
+
+
+def quarantine_tracks(
+    tracks: Tracks, rejects: Rejects, *, source: str, record: np.ndarray | None = None
+) -> Tracks:
+    """Return the valid rows of ``tracks`` and append the bad ones to ``rejects``.
+
+    ``record`` optionally gives, per row, a locator string into the input (e.g. ``"msg 12 obj 3"``);
+    the default is the input row index.
+    """
+    n = len(tracks)
+    if n == 0:
+        return tracks
+    reason = np.full(n, -1, dtype=np.int8)
+    detail = np.full(n, "", dtype=object)
+    codes = list(RejectReason)
+
+    def mark(mask: np.ndarray, r: RejectReason, text: np.ndarray | str) -> None:
+        sel = mask & (reason < 0)
+        reason[sel] = codes.index(r)
+        detail[sel] = text if isinstance(text, str) else text[sel]
+
+    unknown = tracks.object_class == ""
+    mark(unknown, RejectReason.UNKNOWN_CLASS, np.char.add("label ", tracks.source_label.astype(str)).astype(object))
+    for col in _FINITE_COLUMNS:
+        v = getattr(tracks, col)
+        mark(~np.isfinite(v), RejectReason.NON_FINITE, f"{col} is not finite")
+    for col in _FINITE_OR_NAN_COLUMNS:
+        v = getattr(tracks, col)
+        mark(np.isinf(v), RejectReason.NON_FINITE, f"{col} is infinite")
+    zero = ~(tracks.length_m > 0) | ~(tracks.width_m > 0)
+    mark(zero & np.isfinite(tracks.length_m) & np.isfinite(tracks.width_m), RejectReason.ZERO_SIZE,
+         "length_m or width_m <= 0")
+
+    # Order checks consider only rows that survived so far, per track in input order.
+    alive = np.flatnonzero(reason < 0)
+    if len(alive):
+        tid = _dense_rank(tracks.track_id[alive].astype(str))
+        trank = _dense_rank(tracks.timestamp_ns[alive])
+        order = np.lexsort((np.arange(len(alive)), tid))
+        g = tid[order]
+        key = g * (int(trank.max()) + 2) + trank[order] + 1
+        # Running max of earlier rows within the same track (key offset makes groups independent).
+        start = np.r_[True, g[1:] != g[:-1]]
+        prev = np.r_[0, key[:-1]]
+        prev[start] = g[start] * (int(trank.max()) + 2)
+        running = np.maximum.accumulate(prev)
+        dup = key == running
+        ooo = key < running
+        dup_rows = alive[order[dup]]
+        ooo_rows = alive[order[ooo]]
+        m = np.zeros(n, dtype=bool)
+        m[dup_rows] = True
+        mark(m, RejectReason.DUPLICATE, "repeats an earlier (timestamp_ns, track_id) row")
+        m[:] = False
+        m[ooo_rows] = True
+        mark(m, RejectReason.OUT_OF_ORDER, "timestamp earlier than a previous row of the same track")
+
+    bad = np.flatnonzero(reason >= 0)
+    if len(bad):
+        rec = record[bad] if record is not None else np.char.add("row ", bad.astype(str))
+        rejects.extend_columns(
+            {
+                "log_id": [rejects.log_id] * len(bad),
+                "table": ["tracks"] * len(bad),
+                "reason": [codes[i].value for i in reason[bad]],
+                "detail": list(detail[bad]),
+                "source": [source] * len(bad),
+                "record": [str(r) for r in rec],
+                "timestamp_ns": [int(t) for t in tracks.timestamp_ns[bad]],
+                "track_id": [str(t) for t in tracks.track_id[bad]],
+            }
+        )
+    return tracks.take(np.flatnonzero(reason < 0))

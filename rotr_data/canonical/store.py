@@ -1,0 +1,256 @@
+"""The canonical store on disk.
+
+Layout (under a dataset's ``canonical/`` folder)::
+
+    logs/<log_id>/log.json             LogMeta (schemas/log_meta.v1.json)
+    logs/<log_id>/tracks.parquet       TRACKS
+    logs/<log_id>/ego.parquet          EGO
+    logs/<log_id>/traffic_lights.parquet TRAFFIC_LIGHTS
+    logs/<log_id>/rejects.parquet      REJECTS
+    maps/<map_id>/map.json             MapMeta (schemas/map_meta.v1.json)
+    maps/<map_id>/<table>.parquet      LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS,
+                                       TRAFFIC_LIGHT_LANES
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from rotr_data.canonical import tables as T
+from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates
+from rotr_data.canonical.io import read_json, read_table, write_json, write_table
+from rotr_data.canonical.quality import Rejects
+from rotr_data.errors import InputError, SchemaError
+
+LOG_META_VERSION = 1
+MAP_META_VERSION = 1
+_SAFE_ID = re.compile(r"^[A-Za-z0-9._\-]+$")
+
+
+def safe_id(value: str) -> str:
+    """Make an id usable as a folder name, deterministically (unsafe characters become '_')."""
+    out = re.sub(r"[^A-Za-z0-9._\-]", "_", value).strip(".")
+    return out or "_"
+
+
+@dataclass
+class SourceFile:
+    """An input file with its content hash."""
+
+    path: str
+    sha256: str
+
+
+@dataclass
+class LogMeta:
+    """Metadata of one canonical log (``log.json``).
+
+    ``frame`` names the metric map frame shared by all positions of the log and by its map.
+    ``licence`` and ``provenance`` are carried to every event and shard derived from the log.
+    """
+
+    log_id: str
+    map_id: str
+    frame: str
+    source_type: str
+    licence: str
+    provenance: str
+    sources: list[SourceFile] = field(default_factory=list)
+    t_start_ns: int = 0
+    t_end_ns: int = 0
+    row_counts: dict[str, int] = field(default_factory=dict)
+    reject_counts: dict[str, int] = field(default_factory=dict)
+    partial: dict[str, Any] | None = None
+    """Set when the input was only partly recoverable: byte offset, messages lost."""
+    notes: list[str] = field(default_factory=list)
+    schema_version: int = LOG_META_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any], *, source: str) -> LogMeta:
+        v = obj.get("schema_version")
+        if v != LOG_META_VERSION:
+            raise SchemaError(f"{source}: log.json schema_version {v!r}, expected {LOG_META_VERSION}")
+        obj = dict(obj)
+        obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
+        try:
+            return cls(**obj)
+        except TypeError as exc:
+            raise SchemaError(f"{source}: log.json does not match schema: {exc}") from None
+
+
+@dataclass
+class Projection:
+    """How geodetic coordinates were projected to the metric map frame, to reproduce it.
+
+    ``kind`` is ``utm`` (pyproj UTM zone of the origin, offset so the origin is (0, 0)),
+    ``local_xy`` (the map's own ``local_x``/``local_y`` tags were used) or ``none`` (already metric).
+    """
+
+    kind: str
+    origin_lat_deg: float | None = None
+    origin_lon_deg: float | None = None
+    origin_alt_m: float | None = None
+    crs: str | None = None
+    """pyproj CRS string of the projection, e.g. 'EPSG:32632'."""
+    origin_easting_m: float | None = None
+    origin_northing_m: float | None = None
+
+
+@dataclass
+class MapMeta:
+    """Metadata of one canonical map (``map.json``)."""
+
+    map_id: str
+    frame: str
+    source_type: str
+    licence: str
+    provenance: str
+    projection: Projection = field(default_factory=lambda: Projection(kind="none"))
+    sources: list[SourceFile] = field(default_factory=list)
+    row_counts: dict[str, int] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    """Counted, unambiguous repairs made while reading the source map."""
+    schema_version: int = MAP_META_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any], *, source: str) -> MapMeta:
+        v = obj.get("schema_version")
+        if v != MAP_META_VERSION:
+            raise SchemaError(f"{source}: map.json schema_version {v!r}, expected {MAP_META_VERSION}")
+        obj = dict(obj)
+        obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
+        obj["projection"] = Projection(**obj.get("projection", {"kind": "none"}))
+        try:
+            return cls(**obj)
+        except TypeError as exc:
+            raise SchemaError(f"{source}: map.json does not match schema: {exc}") from None
+
+
+@dataclass
+class LogData:
+    """One canonical log in memory."""
+
+    meta: LogMeta
+    tracks: Tracks
+    ego: EgoPoses
+    traffic_lights: TrafficLightStates
+    rejects: Rejects
+
+
+@dataclass
+class VectorMap:
+    """One canonical map in memory: a pyarrow table per map table (see ``rotr_data.canonical.tables``)."""
+
+    meta: MapMeta
+    lanes: pa.Table
+    crosswalks: pa.Table
+    road_lines: pa.Table
+    drivable_areas: pa.Table
+    intersections: pa.Table
+    traffic_light_lanes: pa.Table
+
+    def table(self, name: str) -> pa.Table:
+        return getattr(self, name)
+
+
+def polylines_to_numpy(column: pa.ChunkedArray | pa.Array, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flatten a ``list<fixed_size_list<float64, dim>>`` column to ``(points (P, dim) float64,
+    offsets (N + 1,) int64)``: row ``i`` owns ``points[offsets[i]:offsets[i + 1]]``."""
+    arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    if len(arr) == 0:
+        return np.zeros((0, dim)), np.zeros(1, dtype=np.int64)
+    offsets = arr.offsets.to_numpy().astype(np.int64)
+    offsets = offsets - offsets[0]
+    pts = arr.flatten().flatten().to_numpy(zero_copy_only=False).reshape(-1, dim)
+    return pts.astype(np.float64), offsets
+
+
+# --------------------------------------------------------------------------------- write / read
+def _check_id(kind: str, value: str) -> None:
+    if not _SAFE_ID.match(value):
+        raise InputError(f"{kind} {value!r} is not a safe folder name; use safe_id()")
+
+
+def write_log(root: Path, log: LogData) -> Path:
+    """Write ``log`` to ``root/logs/<log_id>/``; returns that folder."""
+    _check_id("log_id", log.meta.log_id)
+    out = Path(root) / "logs" / log.meta.log_id
+    counts = {
+        "tracks": write_table(T.TRACKS, log.tracks.to_arrow(), out / "tracks.parquet"),
+        "ego": write_table(T.EGO, log.ego.to_arrow(), out / "ego.parquet"),
+        "traffic_lights": write_table(T.TRAFFIC_LIGHTS, log.traffic_lights.to_arrow(), out / "traffic_lights.parquet"),
+        "rejects": write_table(T.REJECTS, log.rejects.to_arrow(), out / "rejects.parquet", sort=False),
+    }
+    log.meta.row_counts = counts
+    log.meta.reject_counts = log.rejects.counts()
+    write_json(out / "log.json", log.meta.to_json())
+    return out
+
+
+def read_log_meta(log_dir: Path) -> LogMeta:
+    p = Path(log_dir) / "log.json"
+    return LogMeta.from_json(read_json(p), source=str(p))
+
+
+def read_log(log_dir: Path) -> LogData:
+    """Read and validate a canonical log folder."""
+    log_dir = Path(log_dir)
+    meta = read_log_meta(log_dir)
+    rej_table = read_table(T.REJECTS, log_dir / "rejects.parquet")
+    rejects = Rejects(meta.log_id)
+    rejects.extend_columns(rej_table.to_pydict())
+    return LogData(
+        meta=meta,
+        tracks=Tracks.from_arrow(read_table(T.TRACKS, log_dir / "tracks.parquet")),
+        ego=EgoPoses.from_arrow(read_table(T.EGO, log_dir / "ego.parquet")),
+        traffic_lights=TrafficLightStates.from_arrow(read_table(T.TRAFFIC_LIGHTS, log_dir / "traffic_lights.parquet")),
+        rejects=rejects,
+    )
+
+
+def write_map(root: Path, vmap: VectorMap) -> Path:
+    """Write ``vmap`` to ``root/maps/<map_id>/``; returns that folder."""
+    _check_id("map_id", vmap.meta.map_id)
+    out = Path(root) / "maps" / vmap.meta.map_id
+    counts = {}
+    for name, spec in T.MAP_TABLES.items():
+        counts[name] = write_table(spec, vmap.table(name), out / f"{name}.parquet")
+    vmap.meta.row_counts = counts
+    write_json(out / "map.json", vmap.meta.to_json())
+    return out
+
+
+def read_map(map_dir: Path) -> VectorMap:
+    """Read and validate a canonical map folder."""
+    map_dir = Path(map_dir)
+    p = map_dir / "map.json"
+    meta = MapMeta.from_json(read_json(p), source=str(p))
+    tabs = {name: read_table(spec, map_dir / f"{name}.parquet") for name, spec in T.MAP_TABLES.items()}
+    return VectorMap(meta=meta, **tabs)
+
+
+def list_logs(root: Path) -> list[Path]:
+    base = Path(root) / "logs"
+    return sorted(p for p in base.iterdir() if (p / "log.json").exists()) if base.exists() else []
+
+
+def list_maps(root: Path) -> list[Path]:
+    base = Path(root) / "maps"
+    return sorted(p for p in base.iterdir() if (p / "map.json").exists()) if base.exists() else []
+
+
+def empty_map_tables(map_id: str) -> dict[str, pa.Table]:
+    """Empty, schema-correct tables for every map table (adapters fill what their source has)."""
+    return {name: spec.schema.empty_table() for name, spec in T.MAP_TABLES.items()}
