@@ -42,7 +42,7 @@ class _SoA:
         for f in cls.SPEC.fields:
             col = table.column(f.name)
             if pa.types.is_list(f.type):
-                cols[f.name] = np.array(col.to_pylist() + [None], dtype=object)[:-1]
+                cols[f.name] = np.array([*col.to_pylist(), None], dtype=object)[:-1]
             elif pa.types.is_string(f.type):
                 cols[f.name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
             else:

@@ -172,7 +172,9 @@ ROAD_LINES = TableSpec(
         FieldSpec("kind", STR, "", "stop or yield", allowed=("stop", "yield")),
         FieldSpec("polyline", POLYLINE2, "m", "Line vertices (x, y)"),
         FieldSpec("lane_ids", STRING_LIST, "", "Lanes that end at / are governed by this line"),
-        FieldSpec("regulatory_id", STR, "", "Regulatory element (traffic light, stop sign) that owns it", nullable=True),
+        FieldSpec(
+            "regulatory_id", STR, "", "Regulatory element (traffic light, stop sign) that owns it", nullable=True
+        ),
     ),
 )
 

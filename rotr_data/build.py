@@ -1,0 +1,256 @@
+"""``rotr-data build``: run the stages and write the dataset manifest.
+
+Output layout::
+
+    DIR/raw/                 generated sample world (only when no INPUT is given)
+    DIR/canonical/           canonical tables (see rotr_data.canonical.store)
+    DIR/canonical/map_sources/<sha16>/<name>.osm   maps extracted from MCAP attachments
+    DIR/manifest.json        deterministic: config, schema versions, inputs + sha256, stage outputs
+    DIR/run.json             timings, host, package versions (differs run to run)
+
+The manifest is byte-identical for the same inputs and config, whatever the worker count.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+from rotr_data import __version__
+from rotr_data.canonical import io as cio
+from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION, safe_id
+from rotr_data.canonical.tables import ALL_TABLES
+from rotr_data.config import Recipe, load_recipe
+from rotr_data.errors import InputError
+from rotr_data.executor import Executor, LocalProcessExecutor
+from rotr_data.stages.ingest import (
+    LogTask,
+    MapTask,
+    SourceInput,
+    detect_inputs,
+    extract_mcap_map,
+    run_log_task,
+    run_map_task,
+)
+
+MANIFEST_VERSION = 1
+RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor"}
+
+
+@dataclass
+class BuildOptions:
+    """What the user asked for on the command line."""
+
+    inputs: list[Path]
+    out_dir: Path
+    recipe: Recipe
+    source_type: str | None = None
+    map_override: Path | None = None
+    workers: int | None = None
+    quiet: bool = False
+    allow_partial: bool = False
+    licence: str | None = None
+
+
+@dataclass
+class BuildResult:
+    manifest_path: Path
+    manifest: dict[str, Any]
+    run: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+
+
+def _rel(path: Path, base: Path) -> str:
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(base.resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _tag_for(source_type: str, opts: BuildOptions) -> tuple[str, str]:
+    """Licence / provenance tag: the recipe's when it names this source type, else that source's recipe."""
+    if opts.licence:
+        return opts.licence, opts.recipe.provenance
+    if opts.recipe.source_type == source_type:
+        return opts.recipe.licence, opts.recipe.provenance
+    r = load_recipe(RECIPE_FOR_SOURCE[source_type])
+    return r.licence, r.provenance
+
+
+def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
+    """Generate the recipe's sample world into ``DIR/raw`` (reused when already complete and identical)."""
+    from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
+
+    cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
+    raw = opts.out_dir / "raw"
+    generate_sample_world(raw, cfg, workers=executor.workers, progress=not opts.quiet)
+    return [raw]
+
+
+def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) -> dict[str, Any]:
+    canonical = opts.out_dir / "canonical"
+    canonical.mkdir(parents=True, exist_ok=True)
+    map_tasks: dict[str, MapTask] = {}
+    map_sources: dict[str, str] = {}
+    log_tasks: list[LogTask] = []
+    ingest_cfg = opts.recipe.ingest
+    if opts.allow_partial:
+        from dataclasses import replace
+
+        ingest_cfg = replace(ingest_cfg, allow_partial=True)
+
+    def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> None:
+        licence, prov = _tag_for(st, opts)
+        digest = cio.sha256_file(osm)
+        if map_id in map_sources and map_sources[map_id] != digest:
+            raise InputError(
+                f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
+            )
+        if map_id not in map_tasks:
+            map_sources[map_id] = digest
+            map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon)
+
+    override_id = None
+    if opts.map_override is not None:
+        if not opts.map_override.exists():
+            raise InputError(f"{opts.map_override}: --map file not found")
+        override_id = safe_id(opts.map_override.stem)
+        add_map(opts.map_override, override_id, "autoware-mcap")
+    for si in inputs:
+        if si.source_type == "lanelet2":
+            add_map(si.path, safe_id(si.path.stem))
+        elif si.source_type == "autoware-mcap":
+            map_id = override_id
+            if map_id is None:
+                mid, osm, _meta = extract_mcap_map(si.path, canonical / "map_sources")
+                if osm is not None and mid is not None:
+                    add_map(osm, mid, "autoware-mcap")
+                map_id = mid
+            licence, prov = _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
+        else:
+            licence, prov = _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, None, ingest_cfg))
+
+    map_results = executor.map(run_map_task, [map_tasks[k] for k in sorted(map_tasks)], desc="ingest maps")
+    log_results = executor.map(run_log_task, log_tasks, desc="ingest logs")
+    maps = {r["map_id"]: r for r in map_results}
+    for r in log_results:
+        for m in r.pop("maps", []):
+            maps.setdefault(m["map_id"], m)
+    seen: dict[str, str] = {}
+    for r, t in zip(log_results, log_tasks):
+        if r["log_id"] in seen:
+            raise InputError(f"{t.path}: log id {r['log_id']!r} already produced by {seen[r['log_id']]}")
+        seen[r["log_id"]] = str(t.path)
+    return {
+        "maps": [maps[k] for k in sorted(maps)],
+        "logs": sorted(log_results, key=lambda r: r["log_id"]),
+        "map_sources": {k: map_sources[k] for k in sorted(map_sources)},
+    }
+
+
+def _package_versions() -> dict[str, str]:
+    out = {}
+    for name in ("numpy", "pyarrow", "mcap", "mcap-ros2-support", "lanelet2", "shapely", "pyproj", "click", "torch"):
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def build(opts: BuildOptions) -> BuildResult:
+    """Run every stage and write ``manifest.json`` and ``run.json``."""
+    t_start = time.time()
+    timings: dict[str, float] = {}
+    executor = LocalProcessExecutor(opts.workers, quiet=opts.quiet)
+    opts.out_dir.mkdir(parents=True, exist_ok=True)
+    inputs = list(opts.inputs)
+    generated = False
+    if not inputs:
+        if not opts.recipe.sample_world:
+            raise InputError(f"no INPUT given and recipe {opts.recipe.name!r} generates no sample world")
+        t0 = time.perf_counter()
+        inputs = generate_raw(opts, executor)
+        timings["sample_world"] = time.perf_counter() - t0
+        generated = True
+    t0 = time.perf_counter()
+    detected = detect_inputs(inputs, source_type=opts.source_type)
+    # The sample world's OSM is also attached to every MCAP; ingest it once, via the attachment.
+    if generated:
+        detected = [d for d in detected if d.source_type != "lanelet2"]
+    ingest_out = ingest(opts, detected, executor)
+    timings["ingest"] = time.perf_counter() - t0
+
+    warnings: list[str] = []
+    for m in ingest_out["maps"]:
+        warnings += [f"map {m['map_id']}: {w}" for w in m["warnings"]]
+    for lg in ingest_out["logs"]:
+        if lg["reject_counts"]:
+            warnings.append(f"log {lg['log_id']}: quarantined rows {lg['reject_counts']}")
+        if lg["partial"]:
+            warnings.append(f"log {lg['log_id']}: partial input: {lg['partial_error']}")
+
+    base = opts.out_dir
+    manifest = {
+        "manifest_version": MANIFEST_VERSION,
+        "rotr_version": __version__,
+        "recipe": opts.recipe.to_json(),
+        "options": {
+            "source_type": opts.source_type,
+            "map_override": _rel(opts.map_override, base) if opts.map_override else None,
+            "allow_partial": opts.allow_partial,
+            "licence_override": opts.licence,
+        },
+        "schema_versions": {
+            **{name: spec.version for name, spec in sorted(ALL_TABLES.items())},
+            "log_meta": LOG_META_VERSION,
+            "map_meta": MAP_META_VERSION,
+        },
+        "inputs": [
+            {"path": _rel(d.path, base), "source_type": d.source_type,
+             "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
+            for d in detected
+        ],
+        "stages": {
+            "ingest": {
+                "maps": ingest_out["maps"],
+                "logs": ingest_out["logs"],
+            }
+        },
+        "provenance": sorted(
+            {(x.get("licence", ""), x.get("provenance", "")) for x in ingest_out["maps"] + ingest_out["logs"]}
+        ),
+    }
+    manifest["provenance"] = [{"licence": a, "provenance": b} for a, b in manifest["provenance"]]
+    manifest_path = opts.out_dir / "manifest.json"
+    cio.write_json(manifest_path, manifest)
+    run = {
+        "started_unix_s": t_start,
+        "wall_s": time.time() - t_start,
+        "stage_wall_s": timings,
+        "workers": executor.workers,
+        "host": {"platform": platform.platform(), "python": sys.version.split()[0], "machine": platform.machine()},
+        "packages": _package_versions(),
+        "argv": sys.argv,
+        "warnings": warnings,
+    }
+    cio.write_json(opts.out_dir / "run.json", run)
+    return BuildResult(manifest_path, manifest, run, warnings)
+
+
+def _dir_digest(folder: Path) -> str:
+    """sha256 over (relative path, file sha256) of every file in a folder, sorted."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted(q for q in folder.rglob("*") if q.is_file()):
+        h.update(str(p.relative_to(folder)).encode() + b"\0" + cio.sha256_file(p).encode() + b"\n")
+    return h.hexdigest()

@@ -1,0 +1,270 @@
+"""The ``rotr-data`` command line.
+
+User mistakes (bad paths, bad options, unreadable or malformed input) print one ``error:`` line and
+exit with status 2; ``--verbose`` adds the traceback. Anything else is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import traceback
+from pathlib import Path
+
+import click
+
+from rotr_data import __version__
+from rotr_data.errors import PartialInputError, RotrError
+
+EXIT_USER_ERROR = 2
+
+
+def _echo_err(msg: str) -> None:
+    click.echo(msg, err=True)
+
+
+class _Ctx:
+    verbose: bool = False
+
+
+pass_ctx = click.make_pass_decorator(_Ctx, ensure=True)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
+@click.version_option(__version__, prog_name="rotr-data")
+@click.option("--verbose", "-v", is_flag=True, help="Show details and tracebacks of errors.")
+@click.pass_context
+def cli(ctx: click.Context, verbose: bool) -> None:
+    """rotr-data: driving logs and vector maps to leakage-free behaviour-prediction datasets.
+
+    \b
+    Examples:
+      rotr-data build --out data/sample            # sample world, end to end
+      rotr-data build logs/*.mcap --out data/fleet  # your Autoware MCAP logs
+      rotr-data ingest av2-sensor ../shared/data/av2-sensor --out data/av2
+      rotr-data sample-world raw/ --seed 3 --duration 10m
+    """
+    ctx.ensure_object(_Ctx).verbose = verbose
+    if verbose:
+        os.environ["ROTR_VERBOSE"] = "1"
+
+
+def _common_build_options(f):  # type: ignore[no-untyped-def]
+    f = click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
+                     help="Worker processes (default: all cores).")(f)
+    f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
+    f = click.option("--allow-partial", is_flag=True,
+                     help="Keep what truncated/corrupt logs yield instead of failing.")(f)
+    f = click.option("--map", "map_override", type=click.Path(path_type=Path, dir_okay=False),
+                     help="Lanelet2 .osm map for MCAP logs (overrides the attached map).")(f)
+    f = click.option("--licence", default=None, help="Licence/provenance tag for all sources (default: per recipe).")(f)
+    return f
+
+
+def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untyped-def]
+    ing = result.manifest["stages"]["ingest"]
+    rows = sum(lg["row_counts"].get("tracks", 0) for lg in ing["logs"])
+    rejects = sum(sum(lg["reject_counts"].values()) for lg in ing["logs"])
+    click.echo(
+        f"ingested {len(ing['logs'])} log(s), {len(ing['maps'])} map(s), "
+        f"{sum(m['intersections'] for m in ing['maps'])} intersection(s), {rows:,} track rows, "
+        f"{rejects:,} quarantined rows"
+    )
+    for w in result.warnings:
+        _echo_err(f"warning: {w}")
+    click.echo(f"manifest: {result.manifest_path}")
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="Dataset folder to write.")
+@click.option("--recipe", default=None,
+              help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
+                   "INPUT, auto-detect with INPUT.")
+@click.option("--source-type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]), default=None,
+              help="Force the source type of every INPUT (default: detect).")
+@_common_build_options
+def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_type: str | None,
+          workers: int | None, quiet: bool, allow_partial: bool, map_override: Path | None,
+          licence: str | None) -> None:
+    """Run every stage from raw INPUT to the dataset in --out.
+
+    With no INPUT, generates the built-in sample world into OUT/raw first. INPUT may be MCAP files,
+    Lanelet2 .osm maps, Argoverse 2 sensor log folders, or folders holding them; the source type of
+    each is detected.
+
+    \b
+    Examples:
+      rotr-data build --out data/sample
+      rotr-data build --recipe sample_world_tiny --out /tmp/tiny --workers 2
+      rotr-data build drive_*.mcap --map town.osm --out data/fleet
+      rotr-data build ../shared/data/av2-sensor --out data/av2
+    """
+    from rotr_data.build import BuildOptions
+    from rotr_data.build import build as run_build
+    from rotr_data.config import load_recipe
+
+    rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
+    opts = BuildOptions(list(inputs), out_dir, rec, source_type=source_type, map_override=map_override,
+                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence)
+    _print_build_summary(run_build(opts), quiet)
+
+
+@cli.command()
+@click.argument("source_type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]))
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
+              help="Dataset folder; tables go to OUT/canonical.")
+@_common_build_options
+def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: int | None, quiet: bool,
+           allow_partial: bool, map_override: Path | None, licence: str | None) -> None:
+    """Convert raw PATHs of SOURCE_TYPE into validated canonical tables.
+
+    \b
+    Examples:
+      rotr-data ingest autoware-mcap drive.mcap --out data/d1
+      rotr-data ingest autoware-mcap drive.mcap --map town.osm --out data/d1
+      rotr-data ingest lanelet2 ../shared/data/lanelet2/mapping_example.osm --out data/ka
+      rotr-data ingest av2-sensor ../shared/data/av2-sensor --out data/av2
+    """
+    from rotr_data.build import RECIPE_FOR_SOURCE, BuildOptions
+    from rotr_data.build import build as run_build
+    from rotr_data.config import load_recipe
+
+    rec = load_recipe(RECIPE_FOR_SOURCE[source_type])
+    opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type, map_override=map_override,
+                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence)
+    _print_build_summary(run_build(opts), quiet)
+
+
+@cli.command("sample-world")
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (map and traffic).")
+@click.option("--duration", default="1h", show_default=True, help="Hours of driving in total, e.g. 1h, 10m, 90s.")
+@click.option("--log-duration", default="10m", show_default=True, help="Length of each log file.")
+@click.option("--legacy-autoware", is_flag=True, help="Write autoware_auto_perception_msgs (legacy) messages.")
+@click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def sample_world(out_dir: Path, seed: int, duration: str, log_duration: str, legacy_autoware: bool,
+                 workers: int | None, quiet: bool) -> None:
+    """Generate the built-in sample world: a Lanelet2 town and Autoware MCAP logs.
+
+    Writes OUT_DIR/map/sample_town.osm and OUT_DIR/logs/*.mcap. The same seed gives byte-identical
+    files.
+
+    \b
+    Examples:
+      rotr-data sample-world raw/ --seed 0 --duration 1h
+      rotr-data sample-world raw_legacy/ --duration 5m --legacy-autoware
+    """
+    from rotr_data.executor import default_workers
+    from rotr_data.units import parse_duration_s
+
+    duration_s = parse_duration_s(duration, field="--duration")
+    log_duration_s = parse_duration_s(log_duration, field="--log-duration")
+    from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
+
+    cfg = SampleWorldConfig.from_dict({
+        "seed": seed, "duration_s": duration_s, "log_duration_s": log_duration_s, "legacy_autoware": legacy_autoware,
+    })
+    res = generate_sample_world(out_dir, cfg, workers=workers or default_workers(), progress=not quiet)
+    click.echo(f"map: {res.map_path}")
+    click.echo(f"logs: {len(res.log_paths)} in {out_dir / 'logs'}")
+
+
+@cli.command()
+@click.option("--write", "write_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Write one JSON file per table into this folder.")
+@click.option("--check", "check_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Fail if the JSON files in this folder differ from the code's schemas.")
+def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
+    """List the versioned schemas of every persisted table, or write/check their JSON documents.
+
+    \b
+    Examples:
+      rotr-data schemas
+      rotr-data schemas --write schemas/
+      rotr-data schemas --check schemas/
+    """
+    from rotr_data.schema_docs import check_schema_dir, schema_documents, write_schema_dir
+
+    if write_dir is not None:
+        for p in write_schema_dir(write_dir):
+            click.echo(f"wrote {p}")
+        return
+    if check_dir is not None:
+        stale = check_schema_dir(check_dir)
+        if stale:
+            raise RotrError(
+                f"schemas out of date in {check_dir}: {', '.join(stale)}; run `rotr-data schemas --write {check_dir}`"
+            )
+        click.echo(f"{check_dir}: up to date")
+        return
+    for name, doc in schema_documents().items():
+        cols = doc.get("columns") or doc.get("properties") or []
+        click.echo(f"{name:24s} v{doc.get('schema_version')}  {len(cols)} fields")
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+def validate(dataset_dir: Path) -> None:
+    """Read and validate every canonical table of DATASET_DIR, and summarise quarantined rows.
+
+    \b
+    Examples:
+      rotr-data validate data/sample
+    """
+    from rotr_data.canonical.store import list_logs, list_maps, read_log, read_map
+
+    root = dataset_dir / "canonical"
+    logs, maps = list_logs(root), list_maps(root)
+    if not logs and not maps:
+        raise RotrError(f"{dataset_dir}: no canonical logs or maps (expected {root}/logs/*/log.json)")
+    for m in maps:
+        vm = read_map(m)
+        click.echo(f"map {vm.meta.map_id}: {vm.lanes.num_rows} lanes, {vm.intersections.num_rows} intersections, "
+                   f"{vm.crosswalks.num_rows} crosswalks")
+    for lg in logs:
+        ld = read_log(lg)
+        click.echo(f"log {ld.meta.log_id}: {len(ld.tracks):,} track rows, {len(ld.ego):,} ego poses, "
+                   f"{len(ld.traffic_lights):,} light states, rejects {ld.rejects.counts() or 'none'}")
+    click.echo("ok")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point: maps user errors to one line and exit status 2."""
+    args = sys.argv[1:] if argv is None else argv
+    verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"
+    try:
+        cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.exceptions.Abort:
+        _echo_err("aborted")
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(EXIT_USER_ERROR)
+    except PartialInputError as exc:
+        if verbose:
+            traceback.print_exc()
+        _echo_err(f"error: {exc} (use --allow-partial to keep what was recovered)")
+        sys.exit(EXIT_USER_ERROR)
+    except RotrError as exc:
+        if verbose:
+            traceback.print_exc()
+        _echo_err(f"error: {exc}")
+        sys.exit(EXIT_USER_ERROR)
+    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
+        if verbose:
+            traceback.print_exc()
+        _echo_err(f"error: {exc.strerror or exc}: {exc.filename}")
+        sys.exit(EXIT_USER_ERROR)
+    except KeyboardInterrupt:
+        _echo_err("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,15 @@
+"""Progress bars (tqdm) that stay silent when asked, or when stderr is not a terminal in CI."""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any
+
+from tqdm.auto import tqdm
+
+
+def progress_bar(*, total: int | None, desc: str, disable: bool = False, unit: str = "it") -> Any:
+    """A tqdm bar on stderr. Disabled by ``disable``, ``ROTR_QUIET=1`` or a non-interactive CI run."""
+    off = disable or os.environ.get("ROTR_QUIET") == "1" or (os.environ.get("CI") == "true" and not sys.stderr.isatty())
+    return tqdm(total=total, desc=desc, disable=off, unit=unit, leave=False, dynamic_ncols=True, file=sys.stderr)
