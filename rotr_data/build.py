@@ -55,6 +55,12 @@ class BuildOptions:
     quiet: bool = False
     allow_partial: bool = False
     licence: str | None = None
+    stages: tuple[str, ...] = ("ingest", "events", "split", "stats")
+    split_overrides: dict[str, Any] = field(default_factory=dict)
+    """SplitConfig fields given on the command line; they win over the recipe."""
+
+
+ALL_STAGES = ("ingest", "events", "split", "stats")
 
 
 @dataclass
@@ -63,6 +69,7 @@ class BuildResult:
     manifest: dict[str, Any]
     run: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
 
 
 def _rel(path: Path, base: Path) -> str:
@@ -208,30 +215,37 @@ def build(opts: BuildOptions) -> BuildResult:
             "map_override": _rel(opts.map_override, base) if opts.map_override else None,
             "allow_partial": opts.allow_partial,
             "licence_override": opts.licence,
+            "split_overrides": dict(sorted(opts.split_overrides.items())),
         },
-        "schema_versions": {
-            **{name: spec.version for name, spec in sorted(ALL_TABLES.items())},
-            "log_meta": LOG_META_VERSION,
-            "map_meta": MAP_META_VERSION,
-        },
+        "schema_versions": schema_versions(),
         "inputs": [
             {"path": _rel(d.path, base), "source_type": d.source_type,
              "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
             for d in detected
         ],
-        "stages": {
-            "ingest": {
-                "maps": ingest_out["maps"],
-                "logs": ingest_out["logs"],
-            }
-        },
-        "provenance": sorted(
-            {(x.get("licence", ""), x.get("provenance", "")) for x in ingest_out["maps"] + ingest_out["logs"]}
-        ),
+        "stages": {"ingest": {"maps": ingest_out["maps"], "logs": ingest_out["logs"]}},
+        "provenance": [
+            {"licence": a, "provenance": b}
+            for a, b in sorted({(x.get("licence", ""), x.get("provenance", ""))
+                                for x in ingest_out["maps"] + ingest_out["logs"]})
+        ],
     }
-    manifest["provenance"] = [{"licence": a, "provenance": b} for a, b in manifest["provenance"]]
     manifest_path = opts.out_dir / "manifest.json"
     cio.write_json(manifest_path, manifest)
+    errors: list[str] = []
+    has_logs = bool(ingest_out["logs"])
+    for stage in ("events", "split", "stats"):
+        if stage not in opts.stages:
+            continue
+        if not has_logs:
+            warnings.append(f"no logs were ingested (maps only): the {stage} stage was skipped")
+            continue
+        t0 = time.perf_counter()
+        res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides)
+        timings[stage] = time.perf_counter() - t0
+        warnings += res.get("warnings", [])
+        errors += res.get("errors", [])
+    manifest = cio.read_json(manifest_path)
     run = {
         "started_unix_s": t_start,
         "wall_s": time.time() - t_start,
@@ -241,9 +255,106 @@ def build(opts: BuildOptions) -> BuildResult:
         "packages": _package_versions(),
         "argv": sys.argv,
         "warnings": warnings,
+        "errors": errors,
     }
     cio.write_json(opts.out_dir / "run.json", run)
-    return BuildResult(manifest_path, manifest, run, warnings)
+    return BuildResult(manifest_path, manifest, run, warnings, errors)
+
+
+def schema_versions() -> dict[str, int]:
+    from rotr_data.stages.events import EVENTS
+    from rotr_data.stages.split import REGISTRY
+
+    return {
+        **{name: spec.version for name, spec in sorted(ALL_TABLES.items())},
+        EVENTS.name: EVENTS.version,
+        REGISTRY.name: REGISTRY.version,
+        "log_meta": LOG_META_VERSION,
+        "map_meta": MAP_META_VERSION,
+    }
+
+
+def _update_manifest(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
+    """Record ``stage``'s outputs; the entries of later stages are dropped, being stale now."""
+    path = dataset_dir / "manifest.json"
+    if not path.exists():
+        raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
+    manifest = cio.read_json(path)
+    stages = manifest.setdefault("stages", {})
+    for later in ALL_STAGES[ALL_STAGES.index(stage):]:
+        stages.pop(later, None)
+    stages[stage] = entry
+    cio.write_json(path, manifest)
+
+
+def _recipe_of(dataset_dir: Path) -> Recipe:
+    from rotr_data.config import recipe_from_dict
+
+    path = dataset_dir / "manifest.json"
+    if not path.exists():
+        raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
+    rec = dict(cio.read_json(path)["recipe"])
+    ingest = rec.pop("ingest", {})
+    ingest.pop("topics", None)
+    return recipe_from_dict({**rec, "ingest": {k: v for k, v in ingest.items() if v is not None}},
+                            where=str(path))
+
+
+def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overrides: dict[str, Any] | None = None,
+              strict: bool = False) -> dict[str, Any]:
+    """Run one of the stages after ingest on an existing dataset folder and record it in the manifest."""
+    from rotr_data.canonical.store import list_logs
+    from rotr_data.stages.events import EventsConfig, EventsTask, run_events_task
+    from rotr_data.stages.split import SplitConfig, run_split
+
+    dataset_dir = Path(dataset_dir)
+    recipe = _recipe_of(dataset_dir)
+    if stage == "events":
+        cfg = EventsConfig.from_dict(recipe.events)
+        log_ids = [p.name for p in list_logs(dataset_dir / "canonical")]
+        if not log_ids:
+            raise InputError(f"{dataset_dir}: no canonical logs to mine events from")
+        results = executor.map(run_events_task, [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids],
+                               desc="mine events")
+        errors = sorted({r["error"] for r in results if r["error"]})
+        ok = [r for r in results if not r["error"]]
+        total: dict[str, int] = {}
+        for r in ok:
+            for k, v in r["funnel"].items():
+                total[k] = total.get(k, 0) + int(v)
+        funnel = {"total": dict(sorted(total.items())), "per_log": {r["log_id"]: r["funnel"] for r in ok}}
+        cio.write_json(dataset_dir / "events" / "funnel.json", funnel)
+        funnel_sha = cio.sha256_file(dataset_dir / "events" / "funnel.json")
+        entry = {"config": cfg.to_json(), "logs": ok, "errors": errors,
+                 "funnel": {"path": "events/funnel.json", "sha256": funnel_sha}}
+        _update_manifest(dataset_dir, "events", entry)
+        if not ok:
+            raise InputError(f"{dataset_dir}: no log yielded events: {'; '.join(errors)}")
+        return {"errors": errors, "warnings": []}
+    if stage == "split":
+        manifest = cio.read_json(dataset_dir / "manifest.json")
+        ev = manifest.get("stages", {}).get("events")
+        if not ev:
+            raise InputError(f"{dataset_dir}: run the events stage before the split stage")
+        cfg = SplitConfig.from_dict({**recipe.split, **(split_overrides or {})})
+        res = run_split(str(dataset_dir), cfg, [r["path"] for r in ev["logs"]])
+        _update_manifest(dataset_dir, "split", {k: v for k, v in res.items() if k != "warnings"})
+        from rotr_data.stages.check import check_dataset
+
+        ecfg = EventsConfig.from_dict(recipe.events)
+        rep = check_dataset(dataset_dir, strict_logs=strict, window_s=ecfg.history_s + ecfg.future_s)
+        if rep.errors:
+            raise InputError(f"{dataset_dir}: leakage check failed: {'; '.join(rep.errors)}")
+        return {"warnings": res["warnings"] + rep.warnings, "errors": []}
+    if stage == "stats":
+        from rotr_data.stages.stats import write_report
+
+        write_report(dataset_dir)
+        _update_manifest(dataset_dir, "stats", {
+            "outputs": [{"path": "stats/stats.json", "sha256": cio.sha256_file(dataset_dir / "stats" / "stats.json")}]
+        })
+        return {"warnings": [], "errors": []}
+    raise InputError(f"unknown stage {stage!r}; stages: {list(ALL_STAGES)}")
 
 
 def _dir_digest(folder: Path) -> str:

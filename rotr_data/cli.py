@@ -62,7 +62,8 @@ def _common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untyped-def]
-    ing = result.manifest["stages"]["ingest"]
+    stages = result.manifest["stages"]
+    ing = stages["ingest"]
     rows = sum(lg["row_counts"].get("tracks", 0) for lg in ing["logs"])
     rejects = sum(sum(lg["reject_counts"].values()) for lg in ing["logs"])
     click.echo(
@@ -70,9 +71,60 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
         f"{sum(m['intersections'] for m in ing['maps'])} intersection(s), {rows:,} track rows, "
         f"{rejects:,} quarantined rows"
     )
+    if "split" in stages:
+        rep = stages["split"]["report"]
+        ev, it = rep["events"], rep["intersections"]
+        click.echo(f"events: train {ev['train']:,} / val {ev['val']:,} / test {ev['test']:,} "
+                   f"(test fraction {rep['test_fraction_achieved']:.3f}); intersections: train {it['train']} / "
+                   f"val {it['val']} / test {it['test']}; capped {rep['capped']:,}")
+    if "stats" in stages:
+        _print_paper_table(result.manifest_path.parent)
     for w in result.warnings:
         _echo_err(f"warning: {w}")
+    for e in result.errors:
+        _echo_err(f"error: {e}")
     click.echo(f"manifest: {result.manifest_path}")
+
+
+def _print_paper_table(dataset_dir: Path) -> None:
+    from rotr_data.canonical.io import read_json
+    from rotr_data.stages.stats import _paper_row
+
+    stats = read_json(dataset_dir / "stats" / "stats.json")
+    cols, vals = _paper_row(stats["paper_table"])
+    widths = [max(len(c), len(v)) for c, v in zip(cols, vals)]
+    click.echo("  ".join(c.rjust(w) for c, w in zip(cols, widths)))
+    click.echo("  ".join(v.rjust(w) for v, w in zip(vals, widths)))
+    click.echo(f"report: {dataset_dir / 'stats' / 'report.html'}")
+
+
+def _split_options(f):  # type: ignore[no-untyped-def]
+    f = click.option("--seed", "split_seed", type=int, default=None, help="Split/cap seed (default: recipe, 0).")(f)
+    f = click.option("--cap", type=click.IntRange(min=1), default=None,
+                     help="Max events per intersection (default 5000).")(f)
+    f = click.option("--test-fraction", type=float, default=None, help="Target share of test events (0.126).")(f)
+    f = click.option("--val-fraction", type=float, default=None, help="Target share of validation events (0).")(f)
+    f = click.option("--group-by", type=click.Choice(["intersection", "log"]), default=None,
+                     help="Split unit: intersections, or groups of intersections sharing a log.")(f)
+    f = click.option("--test-intersections", default=None,
+                     help="Comma-separated global intersection ids (map_id/intersection_id) pinned to test.")(f)
+    return f
+
+
+def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    mapping = {"split_seed": "seed", "cap": "cap", "test_fraction": "test_fraction", "val_fraction": "val_fraction",
+               "group_by": "group_by"}
+    for k, name in mapping.items():
+        if opts.get(k) is not None:
+            out[name] = opts[k]
+    if opts.get("test_intersections"):
+        out["test_intersections"] = [x.strip() for x in str(opts["test_intersections"]).split(",") if x.strip()]
+    if out:
+        from rotr_data.stages.split import SplitConfig
+
+        SplitConfig.from_dict(out)  # validate early, naming the field
+    return out
 
 
 @cli.command()
@@ -85,9 +137,10 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
 @click.option("--source-type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]), default=None,
               help="Force the source type of every INPUT (default: detect).")
 @_common_build_options
+@_split_options
 def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_type: str | None,
           workers: int | None, quiet: bool, allow_partial: bool, map_override: Path | None,
-          licence: str | None) -> None:
+          licence: str | None, **split_opts: object) -> None:
     """Run every stage from raw INPUT to the dataset in --out.
 
     With no INPUT, generates the built-in sample world into OUT/raw first. INPUT may be MCAP files,
@@ -107,7 +160,8 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
 
     rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
     opts = BuildOptions(list(inputs), out_dir, rec, source_type=source_type, map_override=map_override,
-                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence)
+                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
+                        split_overrides=_split_overrides(split_opts))
     _print_build_summary(run_build(opts), quiet)
 
 
@@ -134,8 +188,98 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
 
     rec = load_recipe(RECIPE_FOR_SOURCE[source_type])
     opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type, map_override=map_override,
-                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence)
+                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
+                        stages=("ingest",))
     _print_build_summary(run_build(opts), quiet)
+
+
+def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bool, **kw: object) -> None:
+    from rotr_data.build import run_stage
+    from rotr_data.executor import LocalProcessExecutor
+
+    res = run_stage(dataset_dir, stage, LocalProcessExecutor(workers, quiet=quiet), **kw)  # type: ignore[arg-type]
+    for w in res.get("warnings", []):
+        _echo_err(f"warning: {w}")
+    for e in res.get("errors", []):
+        _echo_err(f"error: {e}")
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def events(dataset_dir: Path, workers: int | None, quiet: bool) -> None:
+    """Mine events near intersections from the canonical logs of DATASET_DIR (the recipe's events config).
+
+    \b
+    Examples:
+      rotr-data events data/sample
+    """
+    _stage_command("events", dataset_dir, workers, quiet)
+    from rotr_data.canonical.io import read_json
+
+    total = read_json(dataset_dir / "events" / "funnel.json")["total"]
+    click.echo("funnel: " + ", ".join(f"{k} {v:,}" for k, v in total.items()))
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.option("--strict-logs", is_flag=True, help="Fail when train and test events share overlapping log windows.")
+@_split_options
+def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
+    """Cap events per intersection and split DATASET_DIR by intersection (reusing its registry).
+
+    \b
+    Examples:
+      rotr-data split data/sample
+      rotr-data split data/sample --test-fraction 0.2 --val-fraction 0.1 --group-by log
+      rotr-data split data/sample --test-intersections sample_town/1001,sample_town/1002
+    """
+    _stage_command("split", dataset_dir, 1, True, split_overrides=_split_overrides(split_opts), strict=strict_logs)
+    from rotr_data.canonical.io import read_json
+
+    rep = read_json(dataset_dir / "splits" / "report.json")
+    click.echo(f"events {rep['events']}, intersections {rep['intersections']}, "
+               f"test fraction {rep['test_fraction_achieved']:.3f}, capped {rep['capped']:,}")
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+def stats(dataset_dir: Path) -> None:
+    """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, and print the paper's table.
+
+    \b
+    Examples:
+      rotr-data stats data/sample
+    """
+    _stage_command("stats", dataset_dir, 1, True)
+    _print_paper_table(dataset_dir)
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.option("--strict-logs", is_flag=True, help="Make shared, overlapping log windows across splits an error.")
+def check(dataset_dir: Path, strict_logs: bool) -> None:
+    """Check DATASET_DIR for leakage between splits; exits 2 on failure.
+
+    Fails when an intersection appears in two splits or an event_id repeats. Train and held-out events
+    that share a log and overlapping time windows are a warning, or an error with --strict-logs.
+
+    \b
+    Examples:
+      rotr-data check data/sample
+      rotr-data check data/sample --strict-logs
+    """
+    from rotr_data.stages.check import check_dataset
+
+    rep = check_dataset(dataset_dir, strict_logs=strict_logs)
+    for k, v in rep.counts.items():
+        click.echo(f"{k}: {v:,}")
+    for w in rep.warnings:
+        _echo_err(f"warning: {w}")
+    if rep.errors:
+        raise RotrError("leakage check failed: " + "; ".join(rep.errors))
+    click.echo("check passed")
 
 
 @cli.command("sample-world")

@@ -10,6 +10,8 @@ from tqdm.auto import tqdm
 
 
 def progress_bar(*, total: int | None, desc: str, disable: bool = False, unit: str = "it") -> Any:
-    """A tqdm bar on stderr. Disabled by ``disable``, ``ROTR_QUIET=1`` or a non-interactive CI run."""
-    off = disable or os.environ.get("ROTR_QUIET") == "1" or (os.environ.get("CI") == "true" and not sys.stderr.isatty())
+    """A tqdm bar on stderr. Disabled by ``disable``, ``ROTR_QUIET=1`` or when stderr is not a terminal
+    (``ROTR_PROGRESS=1`` forces it on, e.g. under a log collector that renders carriage returns)."""
+    interactive = sys.stderr.isatty() or os.environ.get("ROTR_PROGRESS") == "1"
+    off = disable or os.environ.get("ROTR_QUIET") == "1" or not interactive
     return tqdm(total=total, desc=desc, disable=off, unit=unit, leave=False, dynamic_ncols=True, file=sys.stderr)

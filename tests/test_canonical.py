@@ -76,11 +76,11 @@ def test_write_is_deterministic_and_sorted(tmp_path: Path) -> None:
 def test_write_rejects_bad_values(tmp_path: Path) -> None:
     tr = make_tracks(3)
     tr.x_m[1] = np.nan
-    with pytest.raises(SchemaError, match="x_m.*non-finite.*row 1"):
+    with pytest.raises(SchemaError, match=r"x_m.*non-finite.*row 1"):
         write_table(TRACKS, tr.to_arrow(), tmp_path / "t.parquet")
     tr = make_tracks(3)
     tr.object_class[2] = "spaceship"
-    with pytest.raises(SchemaError, match="object_class.*spaceship"):
+    with pytest.raises(SchemaError, match=r"object_class.*spaceship"):
         write_table(TRACKS, tr.to_arrow(), tmp_path / "t.parquet")
     assert not list(tmp_path.iterdir()), "a failed write leaves no file behind"
 
@@ -102,7 +102,7 @@ def test_read_refuses_other_table_and_newer_version(tmp_path: Path) -> None:
     meta = dict(table.schema.metadata)
     meta[META_VERSION] = b"99"
     pq.write_table(table.replace_schema_metadata(meta), p)
-    with pytest.raises(SchemaError, match="version 99, newer than this rotr supports"):
+    with pytest.raises(SchemaError, match=r"version 99, newer than this rotr supports"):
         read_table(TRACKS, p)
     pq.write_table(pa.table({"a": [1]}), p)
     with pytest.raises(SchemaError, match="no rotr table tag"):
@@ -155,7 +155,7 @@ def test_log_and_map_store_round_trip(tmp_path: Path) -> None:
     ego = EgoPoses.empty()
     tl = TrafficLightStates(
         log_id=np.array(["log0"], dtype=object), timestamp_ns=np.array([5], dtype=np.int64),
-        signal_id=np.array(["100"], dtype=object), lane_ids=np.array([["1", "2"]] + [None], dtype=object)[:1],
+        signal_id=np.array(["100"], dtype=object), lane_ids=np.array([["1", "2"], None], dtype=object)[:1],
         state=np.array(["go"], dtype=object), source_state=np.array(["green/circle/solid_on"], dtype=object),
     )
     rej = Rejects("log0")

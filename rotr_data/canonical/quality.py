@@ -104,28 +104,34 @@ def quarantine_tracks(
     mark(zero & np.isfinite(tracks.length_m) & np.isfinite(tracks.width_m), RejectReason.ZERO_SIZE,
          "length_m or width_m <= 0")
 
-    # Order checks consider only rows that survived so far, per track in input order.
+    # Duplicates: a (track, timestamp) pair already seen earlier in input order, whatever came between.
+    alive = np.flatnonzero(reason < 0)
+    if len(alive):
+        tid = _dense_rank(tracks.track_id[alive].astype(str))
+        trank = _dense_rank(tracks.timestamp_ns[alive])
+        pair = tid * (int(trank.max()) + 1) + trank
+        _, first = np.unique(pair, return_index=True)
+        dup = np.ones(len(alive), dtype=bool)
+        dup[first] = False
+        m = np.zeros(n, dtype=bool)
+        m[alive[dup]] = True
+        mark(m, RejectReason.DUPLICATE, "repeats an earlier (timestamp_ns, track_id) row")
+    # Out of order: earlier than a previous surviving row of the same track, in input order.
     alive = np.flatnonzero(reason < 0)
     if len(alive):
         tid = _dense_rank(tracks.track_id[alive].astype(str))
         trank = _dense_rank(tracks.timestamp_ns[alive])
         order = np.lexsort((np.arange(len(alive)), tid))
         g = tid[order]
-        key = g * (int(trank.max()) + 2) + trank[order] + 1
-        # Running max of earlier rows within the same track (key offset makes groups independent).
+        width = int(trank.max()) + 2
+        key = g * width + trank[order] + 1
+        # Running max of the earlier rows within the same track; the per-track offset keeps groups apart.
         start = np.r_[True, g[1:] != g[:-1]]
         prev = np.r_[0, key[:-1]]
-        prev[start] = g[start] * (int(trank.max()) + 2)
+        prev[start] = g[start] * width
         running = np.maximum.accumulate(prev)
-        dup = key == running
-        ooo = key < running
-        dup_rows = alive[order[dup]]
-        ooo_rows = alive[order[ooo]]
         m = np.zeros(n, dtype=bool)
-        m[dup_rows] = True
-        mark(m, RejectReason.DUPLICATE, "repeats an earlier (timestamp_ns, track_id) row")
-        m[:] = False
-        m[ooo_rows] = True
+        m[alive[order[key < running]]] = True
         mark(m, RejectReason.OUT_OF_ORDER, "timestamp earlier than a previous row of the same track")
 
     bad = np.flatnonzero(reason >= 0)

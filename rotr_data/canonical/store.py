@@ -7,6 +7,7 @@ Layout (under a dataset's ``canonical/`` folder)::
     logs/<log_id>/ego.parquet          EGO
     logs/<log_id>/traffic_lights.parquet TRAFFIC_LIGHTS
     logs/<log_id>/rejects.parquet      REJECTS
+    logs/<log_id>/track_summary.parquet TRACK_SUMMARY (derived at ingest, for statistics)
     maps/<map_id>/map.json             MapMeta (schemas/map_meta.v1.json)
     maps/<map_id>/<table>.parquet      LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS,
                                        TRAFFIC_LIGHT_LANES
@@ -183,16 +184,64 @@ def _check_id(kind: str, value: str) -> None:
         raise InputError(f"{kind} {value!r} is not a safe folder name; use safe_id()")
 
 
+def track_summary(tracks: Tracks) -> pa.Table:
+    """One row per track (see :data:`rotr_data.canonical.tables.TRACK_SUMMARY`), vectorized."""
+    n = len(tracks)
+    if n == 0:
+        return T.TRACK_SUMMARY.schema.empty_table()
+    ids, code = np.unique(tracks.track_id.astype(str), return_inverse=True)
+    order = np.lexsort((tracks.timestamp_ns, code))
+    c, t = code[order], tracks.timestamp_ns[order]
+    x, y = tracks.x_m[order], tracks.y_m[order]
+    same = np.r_[False, c[1:] == c[:-1]]
+    dt = np.r_[0, np.diff(t)]
+    steps = dt[same]
+    step = float(np.median(steps)) if len(steps) else 1e8
+    gap = ~same | (dt > 1.5 * step)
+    run_id = np.cumsum(gap)
+    run_start = np.flatnonzero(gap)
+    run_end = np.r_[run_start[1:], n] - 1
+    run_len_s = (t[run_end] - t[run_start]) / 1e9
+    run_track = c[run_start]
+    longest = np.zeros(len(ids))
+    np.maximum.at(longest, run_track, run_len_s)
+    seg = np.where(same, np.hypot(np.r_[0, np.diff(x)], np.r_[0, np.diff(y)]), 0.0)
+    path = np.bincount(c, weights=seg, minlength=len(ids))
+    del run_id
+    first = np.r_[True, ~same[1:]]
+    last = np.r_[~same[1:], True]
+    classes = np.asarray(tracks.object_class[order], dtype=object)
+    cls_u, cls_code = np.unique(classes.astype(str), return_inverse=True)
+    counts = np.zeros((len(ids), len(cls_u)), dtype=np.int64)
+    np.add.at(counts, (c, cls_code), 1)
+    table = pa.table({
+        "log_id": pa.array(tracks.log_id[order][first].astype(str)),
+        "track_id": pa.array(ids),
+        "object_class": pa.array(cls_u[counts.argmax(axis=1)]),
+        "first_ns": pa.array(t[first]),
+        "last_ns": pa.array(t[last]),
+        "n_rows": pa.array(np.bincount(c, minlength=len(ids)).astype(np.int64)),
+        "longest_run_s": pa.array(longest),
+        "path_length_m": pa.array(path),
+    })
+    return T.TRACK_SUMMARY.conform(table, source="track summary")
+
+
 def write_log(root: Path, log: LogData) -> Path:
     """Write ``log`` to ``root/logs/<log_id>/``; returns that folder."""
     _check_id("log_id", log.meta.log_id)
     out = Path(root) / "logs" / log.meta.log_id
+    if log.meta.t_end_ns == 0 and (len(log.tracks) or len(log.ego)):
+        times = np.concatenate([log.tracks.timestamp_ns, log.ego.timestamp_ns])
+        log.meta.t_start_ns, log.meta.t_end_ns = int(times.min()), int(times.max())
     counts = {
         "tracks": write_table(T.TRACKS, log.tracks.to_arrow(), out / "tracks.parquet"),
         "ego": write_table(T.EGO, log.ego.to_arrow(), out / "ego.parquet"),
         "traffic_lights": write_table(T.TRAFFIC_LIGHTS, log.traffic_lights.to_arrow(), out / "traffic_lights.parquet"),
         "rejects": write_table(T.REJECTS, log.rejects.to_arrow(), out / "rejects.parquet", sort=False),
+        "track_summary": write_table(T.TRACK_SUMMARY, track_summary(log.tracks), out / "track_summary.parquet"),
     }
+    counts["frames"] = len(np.unique(log.tracks.timestamp_ns))
     log.meta.row_counts = counts
     log.meta.reject_counts = log.rejects.counts()
     write_json(out / "log.json", log.meta.to_json())

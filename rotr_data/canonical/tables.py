@@ -121,6 +121,25 @@ REJECTS = TableSpec(
     ),
 )
 
+TRACK_SUMMARY = TableSpec(
+    name="track_summary",
+    version=1,
+    description="Per-track summary written at ingest, so that statistics never re-read the tracks.",
+    sort_by=("track_id",),
+    fields=(
+        FieldSpec("log_id", STR, "", "Log identifier"),
+        FieldSpec("track_id", STR, "", "Track id"),
+        FieldSpec(
+            "object_class", STR, "", "Most frequent canonical class of the track", allowed=tuple(ObjectClass.names())
+        ),
+        FieldSpec("first_ns", I64, "ns", "First timestamp"),
+        FieldSpec("last_ns", I64, "ns", "Last timestamp"),
+        FieldSpec("n_rows", I64, "", "Rows of the track"),
+        FieldSpec("longest_run_s", F64, "s", "Longest continuous run (no gap above 1.5x the log's median step)"),
+        FieldSpec("path_length_m", F64, "m", "Summed planar distance between consecutive rows"),
+    ),
+)
+
 # ---------------------------------------------------------------------------------------------- map
 LANES = TableSpec(
     name="lanes",
@@ -220,7 +239,7 @@ TRAFFIC_LIGHT_LANES = TableSpec(
     ),
 )
 
-LOG_TABLES: dict[str, TableSpec] = {t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS)}
+LOG_TABLES: dict[str, TableSpec] = {t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS, TRACK_SUMMARY)}
 MAP_TABLES: dict[str, TableSpec] = {
     t.name: t for t in (LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS, TRAFFIC_LIGHT_LANES)
 }

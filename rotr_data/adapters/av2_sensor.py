@@ -1,0 +1,525 @@
+"""Argoverse 2 Sensor Dataset logs -> canonical log + map.
+
+Input layout (one log folder)::
+
+    <log_id>/annotations.feather | annotations_with_ego.feather   cuboids, ego frame, 10 Hz
+    <log_id>/city_SE3_egovehicle.feather                           ego poses, city frame, ~170 Hz, irregular
+    <log_id>/map/log_map_archive_<log_id>____<CITY>_city_<n>.json  vector map, city frame
+
+Frames and conventions
+    * Cuboids are in the ego frame of their own lidar sweep (x forward, y left, z up, m). The ego pose
+      ``city_SE3_egovehicle`` maps ego to city: ``p_city = R(q) @ p_ego + t``. Each cuboid is moved with the
+      pose whose ``timestamp_ns`` is *equal* to the sweep time (the pose stream contains every sweep time
+      exactly, so this is an exact join; a sweep without a pose is an :class:`InputError`).
+    * Cuboid orientation is composed the same way, ``q_city = q_ego * q_box``, and the yaw is read from the
+      composed quaternion and wrapped to (-pi, pi].
+    * The canonical frame is the AV2 city frame, named ``av2/<CITY>_city`` (e.g. ``av2/PIT_city``); the map
+      shares it, so there is no projection (``Projection(kind="none")``).
+
+Velocity and acceleration (``derived_mask``)
+    Per track, sorted by time, a quadratic ``p(tau) = a + b tau + c tau^2`` is fitted by least squares to
+    x and y over a window of ``2k + 1`` samples (``k = 3`` for 10 Hz cuboids) around each sample, on the
+    *actual* timestamps (``tau = t - t_i``, s). At track starts/ends the window is shifted to stay inside
+    the track (one-sided fit). Velocity is ``b`` and acceleration ``2c`` at ``tau = 0``. Tracks with
+    fewer samples use a smaller window: 2 samples give a line (velocity only), 1 sample gives nothing
+    (NaN). Covariances come from the fit: the residual (co)variance ``s_uv = sum r_u r_v / (W - 3)``
+    times the relevant diagonal entry of ``(A^T A)^-1``; they are NaN when the fit has no residual degrees
+    of freedom (``W <= 3``). They describe fit noise, not annotation bias. Ego velocity uses the same
+    fit over ``k = 10`` pose samples (~±50 ms at ~170 Hz).
+
+Fields
+    Position (x, y, z), yaw and extent are *measured* (human-annotated). Position covariance is unknown
+    (NaN): AV2 publishes no annotation uncertainty. ``existence_prob`` is 1.0 (ground-truth labels) and
+    flagged as derived (a default, not a measurement).
+
+Classes (``source_label`` keeps the AV2 category)
+    REGULAR_VEHICLE -> vehicle; LARGE_VEHICLE, BUS, BOX_TRUCK, TRUCK, TRUCK_CAB, VEHICULAR_TRAILER,
+    SCHOOL_BUS, ARTICULATED_BUS, RAILED_VEHICLE, MESSAGE_BOARD_TRAILER, TRAFFIC_LIGHT_TRAILER -> bus_truck;
+    MOTORCYCLE, MOTORCYCLIST -> motorcyclist; BICYCLE, BICYCLIST, WHEELED_RIDER -> cyclist;
+    PEDESTRIAN, STROLLER, WHEELCHAIR, OFFICIAL_SIGNALER -> pedestrian; WHEELED_DEVICE (the device; its
+    rider is a separate WHEELED_RIDER cuboid), DOG, ANIMAL and static objects (BOLLARD, CONSTRUCTION_CONE,
+    CONSTRUCTION_BARREL, SIGN, STOP_SIGN, MOBILE_PEDESTRIAN_CROSSING_SIGN) -> unknown. Any other label maps
+    to ``""`` and is quarantined (``unknown_class_label``). EGO_VEHICLE rows are dropped (the ego is in
+    ``ego.parquet``).
+
+Ego
+    All rows of ``city_SE3_egovehicle.feather`` are kept (not only sweep times), so downstream code can
+    interpolate the ego at any time in the log.
+
+Map (see :func:`ingest_av2_map`)
+    Lanes with centrelines computed as the mean of the resampled boundaries, markings, topology (ids
+    pointing outside the cropped map are kept and counted in ``MapMeta.warnings``), pedestrian crossings
+    (``edge1 + reversed(edge2)``), drivable areas (closed implicitly) and intersections from
+    ``is_intersection`` lane clusters (``derivation = lane_flag``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.feather as feather
+import shapely
+from shapely.geometry import Polygon
+
+from rotr_data.canonical.builder import MapBuilder
+from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
+from rotr_data.canonical.enums import FieldFlag, IntersectionControl, IntersectionDerivation, MarkingType
+from rotr_data.canonical.io import sha256_file
+from rotr_data.canonical.quality import Rejects, quarantine_tracks
+from rotr_data.canonical.store import LogData, LogMeta, MapMeta, Projection, SourceFile, VectorMap, safe_id
+from rotr_data.errors import InputError, MapError
+from rotr_data.maps.geometry import centerline_from_boundaries, exterior_ccw, lane_polygon, largest_polygon
+from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
+
+SOURCE_TYPE = "av2_sensor"
+ANNOTATION_FILES = ("annotations.feather", "annotations_with_ego.feather")
+EGO_LABEL = "EGO_VEHICLE"
+
+AV2_CLASS_MAP: dict[str, str] = {
+    "REGULAR_VEHICLE": "vehicle",
+    **{k: "bus_truck" for k in (
+        "LARGE_VEHICLE", "BUS", "BOX_TRUCK", "TRUCK", "TRUCK_CAB", "VEHICULAR_TRAILER", "SCHOOL_BUS",
+        "ARTICULATED_BUS", "RAILED_VEHICLE", "MESSAGE_BOARD_TRAILER", "TRAFFIC_LIGHT_TRAILER")},
+    "MOTORCYCLE": "motorcyclist", "MOTORCYCLIST": "motorcyclist",
+    "BICYCLE": "cyclist", "BICYCLIST": "cyclist", "WHEELED_RIDER": "cyclist",
+    "PEDESTRIAN": "pedestrian", "STROLLER": "pedestrian", "WHEELCHAIR": "pedestrian",
+    "OFFICIAL_SIGNALER": "pedestrian",
+    **{k: "unknown" for k in (
+        "WHEELED_DEVICE", "DOG", "ANIMAL", "BOLLARD", "CONSTRUCTION_CONE", "CONSTRUCTION_BARREL", "SIGN",
+        "STOP_SIGN", "MOBILE_PEDESTRIAN_CROSSING_SIGN")},
+}
+"""AV2 category -> canonical ObjectClass value; labels not listed map to "" (quarantined)."""
+
+AV2_MARKING_MAP: dict[str, str] = {
+    "SOLID_WHITE": MarkingType.SOLID.value, "SOLID_YELLOW": MarkingType.SOLID.value,
+    "SOLID_BLUE": MarkingType.SOLID.value,
+    "DASHED_WHITE": MarkingType.DASHED.value, "DASHED_YELLOW": MarkingType.DASHED.value,
+    "DOUBLE_DASH_WHITE": MarkingType.DASHED.value, "DOUBLE_DASH_YELLOW": MarkingType.DASHED.value,
+    "DOUBLE_SOLID_WHITE": MarkingType.DOUBLE_SOLID.value, "DOUBLE_SOLID_YELLOW": MarkingType.DOUBLE_SOLID.value,
+    "SOLID_DASH_WHITE": MarkingType.SOLID_DASHED.value, "SOLID_DASH_YELLOW": MarkingType.SOLID_DASHED.value,
+    "DASH_SOLID_WHITE": MarkingType.DASHED_SOLID.value, "DASH_SOLID_YELLOW": MarkingType.DASHED_SOLID.value,
+    # AV2 "NONE" means no paint: a logical boundary (mostly inside intersections).
+    "NONE": MarkingType.VIRTUAL.value,
+    "UNKNOWN": MarkingType.UNKNOWN.value,
+}
+"""AV2 lane mark type -> MarkingType value (double dashed lines are reported as dashed)."""
+
+_MAP_NAME = re.compile(r"^log_map_archive_(?P<log>.+)____(?P<city>[A-Z]+)_city_(?P<n>\d+)\.json$")
+
+
+# ------------------------------------------------------------------------------ finite differences
+def smoothed_derivatives(
+    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3
+) -> dict[str, np.ndarray]:
+    """Velocity / acceleration by local quadratic least squares per group (track), on actual timestamps.
+
+    Args:
+        t_ns: ``(N,)`` int64 timestamps, ns.
+        xy: ``(N, 2)`` float64 positions, m.
+        group: ``(N,)`` integer group (track) codes. Rows must be sorted by (group, time), times strictly
+            increasing within a group.
+        k: half window, samples; the window has ``W = min(2k + 1, group size)`` samples.
+
+    Returns:
+        Dict of ``(N,)`` float64 arrays: ``vx, vy`` (m/s), ``ax, ay`` (m/s^2) and covariance entries
+        ``vel_xx, vel_xy, vel_yy`` (m^2/s^2), ``acc_xx, acc_xy, acc_yy`` (m^2/s^4). Values that the window
+        cannot determine are NaN (see the module docstring).
+    """
+    n = len(t_ns)
+    nan = np.full(n, np.nan)
+    out = {key: nan.copy() for key in ("vx", "vy", "ax", "ay", "vel_xx", "vel_xy", "vel_yy",
+                                          "acc_xx", "acc_xy", "acc_yy")}
+    if n == 0:
+        return out
+    idx = np.arange(n)
+    starts = np.r_[0, np.flatnonzero(group[1:] != group[:-1]) + 1]
+    ends = np.r_[starts[1:], n]
+    size = ends - starts
+    gid = np.repeat(np.arange(len(starts)), size)
+    s, e = starts[gid], ends[gid]
+    w = np.minimum(2 * k + 1, e - s)  # samples in each row's window
+    lo = np.clip(idx - k, s, e - w)
+    offs = np.arange(2 * k + 1)
+    win = lo[:, None] + offs[None, :]  # (N, 2k+1)
+    valid = offs[None, :] < w[:, None]
+    win = np.where(valid, win, idx[:, None])
+    tau = (t_ns[win] - t_ns[:, None]).astype(np.float64) * 1e-9
+    # Scale tau to [-1, 1] per window so the normal equations stay well conditioned.
+    h = np.where(valid, np.abs(tau), 0.0).max(axis=1)
+    h = np.where(h > 0, h, 1.0)
+    u = tau / h[:, None]
+    vm = valid.astype(np.float64)
+    X = xy[win]  # (N, W, 2)
+
+    for deg in (1, 2):
+        rows = np.flatnonzero((w >= 2) & (np.minimum(w - 1, 2) == deg))
+        if len(rows) == 0:
+            continue
+        U = np.stack([u[rows] ** j for j in range(deg + 1)], axis=2) * vm[rows][:, :, None]  # (R, W, d+1)
+        ata = np.einsum("rwi,rwj->rij", U, U)
+        atb = np.einsum("rwi,rwc->ric", U, X[rows] * vm[rows][:, :, None])
+        inv = np.linalg.inv(ata)
+        coef = np.einsum("rij,rjc->ric", inv, atb)  # (R, d+1, 2)
+        hr = h[rows]
+        out["vx"][rows], out["vy"][rows] = coef[:, 1, 0] / hr, coef[:, 1, 1] / hr
+        resid = (X[rows] - np.einsum("rwi,ric->rwc", U, coef)) * vm[rows][:, :, None]
+        dof = w[rows] - (deg + 1)
+        ok = dof > 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sxx = np.where(ok, (resid[:, :, 0] ** 2).sum(1) / np.maximum(dof, 1), np.nan)
+            sxy = np.where(ok, (resid[:, :, 0] * resid[:, :, 1]).sum(1) / np.maximum(dof, 1), np.nan)
+            syy = np.where(ok, (resid[:, :, 1] ** 2).sum(1) / np.maximum(dof, 1), np.nan)
+        g1 = inv[:, 1, 1] / hr**2
+        out["vel_xx"][rows], out["vel_xy"][rows], out["vel_yy"][rows] = sxx * g1, sxy * g1, syy * g1
+        if deg == 2:
+            out["ax"][rows], out["ay"][rows] = 2 * coef[:, 2, 0] / hr**2, 2 * coef[:, 2, 1] / hr**2
+            g2 = 4 * inv[:, 2, 2] / hr**4
+            out["acc_xx"][rows], out["acc_xy"][rows], out["acc_yy"][rows] = sxx * g2, sxy * g2, syy * g2
+    return out
+
+
+# ------------------------------------------------------------------------------ rotations
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """``(N, 4)`` unit quaternions (w, x, y, z) -> ``(N, 3, 3)`` rotation matrices."""
+    w, x, y, z = (q[:, i] for i in range(4))
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
+    ], axis=1)
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of ``(N, 4)`` quaternions (w, x, y, z)."""
+    aw, ax, ay, az = (a[:, i] for i in range(4))
+    bw, bx, by, bz = (b[:, i] for i in range(4))
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=1)
+
+
+def _col(t: pa.Table, name: str, source: str) -> np.ndarray:
+    if name not in t.column_names:
+        raise InputError(f"{source}: missing column '{name}'")
+    return t.column(name).to_numpy()
+
+
+def _read_feather(path: Path) -> pa.Table:
+    try:
+        return feather.read_table(path)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(f"{path}: cannot read feather file: {exc}") from None
+
+
+# ------------------------------------------------------------------------------ log
+def _read_ego(path: Path, log_id: str) -> tuple[EgoPoses, np.ndarray, np.ndarray]:
+    """Ego poses (all rows) plus ``(N, 4)`` quaternions and ``(N, 3)`` translations, sorted by time."""
+    t = _read_feather(path)
+    src = str(path)
+    ts = _col(t, "timestamp_ns", src).astype(np.int64)
+    q = np.stack([_col(t, c, src) for c in ("qw", "qx", "qy", "qz")], axis=1).astype(np.float64)
+    p = np.stack([_col(t, c, src) for c in ("tx_m", "ty_m", "tz_m")], axis=1).astype(np.float64)
+    order = np.argsort(ts, kind="stable")
+    ts, q, p = ts[order], q[order], p[order]
+    if len(ts) and np.any(np.diff(ts) <= 0):
+        bad = int(np.flatnonzero(np.diff(ts) <= 0)[0]) + 1
+        raise InputError(f"{src}: duplicate ego timestamp {ts[bad]} (row {order[bad]})")
+    if not np.all(np.isfinite(q)) or not np.all(np.isfinite(p)):
+        raise InputError(f"{src}: non-finite ego pose")
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    d = smoothed_derivatives(ts, p[:, :2], np.zeros(len(ts), dtype=np.int64), k=10)
+    ego = EgoPoses(
+        log_id=np.full(len(ts), log_id, dtype=object), timestamp_ns=ts,
+        x_m=p[:, 0], y_m=p[:, 1], z_m=p[:, 2],
+        qw=q[:, 0], qx=q[:, 1], qy=q[:, 2], qz=q[:, 3],
+        yaw_rad=yaw_from_quaternion(q[:, 0], q[:, 1], q[:, 2], q[:, 3]),
+        vx_mps=d["vx"].astype(np.float32), vy_mps=d["vy"].astype(np.float32),
+    )
+    return ego, q, p
+
+
+def _build_tracks(
+    ann: pa.Table, src: str, log_id: str, ego_ts: np.ndarray, ego_q: np.ndarray, ego_p: np.ndarray
+) -> tuple[Tracks, np.ndarray]:
+    """Cuboids (ego frame) -> Tracks (city frame), in (track, time) order, plus input row locators."""
+    cat = np.asarray(_col(ann, "category", src), dtype=object)
+    keep = np.flatnonzero(cat != EGO_LABEL)
+    ann = ann.take(pa.array(keep))
+    cat = cat[keep]
+    ts = _col(ann, "timestamp_ns", src).astype(np.int64)
+    tid = np.asarray(_col(ann, "track_uuid", src), dtype=object)
+    # Exact join of every sweep time to its ego pose.
+    j = np.searchsorted(ego_ts, ts)
+    jc = np.clip(j, 0, len(ego_ts) - 1)
+    miss = (j >= len(ego_ts)) | (ego_ts[jc] != ts)
+    if np.any(miss):
+        r = int(np.flatnonzero(miss)[0])
+        raise InputError(f"{src}: row {keep[r]}: no ego pose at timestamp_ns {ts[r]} (exact match required)")
+    q_box = np.stack([_col(ann, c, src) for c in ("qw", "qx", "qy", "qz")], axis=1).astype(np.float64)
+    p_box = np.stack([_col(ann, c, src) for c in ("tx_m", "ty_m", "tz_m")], axis=1).astype(np.float64)
+    R = _quat_to_matrix(ego_q[jc])
+    p_city = np.einsum("nij,nj->ni", R, p_box) + ego_p[jc]
+    q_city = _quat_mul(ego_q[jc], q_box)
+    yaw = yaw_from_quaternion(q_city[:, 0], q_city[:, 1], q_city[:, 2], q_city[:, 3])
+
+    # Sort by (track, time) for the per-track fit; input row index is the record locator.
+    codes = np.unique(tid.astype(str), return_inverse=True)[1]
+    order = np.lexsort((ts, codes))
+    ts, tid, cat, codes = ts[order], tid[order], cat[order], codes[order]
+    p_city, yaw = p_city[order], yaw[order]
+    record = np.char.add("row ", keep[order].astype(str))
+    # The fit needs strictly increasing times per track; duplicates are left for quarantine_tracks.
+    d = smoothed_derivatives(ts, p_city[:, :2], codes, k=3)
+    n = len(ts)
+    f32 = np.float32
+    cls = np.array([AV2_CLASS_MAP.get(str(c), "") for c in cat], dtype=object)
+    measured = int(FieldFlag.POSITION | FieldFlag.Z | FieldFlag.YAW | FieldFlag.EXTENT)
+    der = np.full(n, int(FieldFlag.EXISTENCE), dtype=np.int64)
+    der |= np.where(np.isfinite(d["vx"]), int(FieldFlag.VELOCITY), 0)
+    der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
+    der |= np.where(np.isfinite(d["vel_xx"]), int(FieldFlag.VELOCITY_COV), 0)
+    der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
+    size = {c: _col(ann, c, src).astype(f32)[order] for c in ("length_m", "width_m", "height_m")}
+    tracks = Tracks(
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=ts, track_id=tid, object_class=cls,
+        source_label=cat, existence_prob=np.ones(n, dtype=f32),
+        x_m=p_city[:, 0], y_m=p_city[:, 1], z_m=p_city[:, 2], yaw_rad=wrap_angle(yaw),
+        vx_mps=d["vx"].astype(f32), vy_mps=d["vy"].astype(f32),
+        ax_mps2=d["ax"].astype(f32), ay_mps2=d["ay"].astype(f32),
+        length_m=size["length_m"], width_m=size["width_m"], height_m=size["height_m"],
+        pos_cov_xx=np.full(n, np.nan, f32), pos_cov_xy=np.full(n, np.nan, f32), pos_cov_yy=np.full(n, np.nan, f32),
+        vel_cov_xx=d["vel_xx"].astype(f32), vel_cov_xy=d["vel_xy"].astype(f32), vel_cov_yy=d["vel_yy"].astype(f32),
+        acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
+        measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
+    )
+    # Canonical order is (timestamp, track); quarantine checks order per track, which this preserves.
+    final = np.lexsort((tid.astype(str), ts))
+    return tracks.take(final), record[final]
+
+
+def find_map_file(log_dir: Path) -> Path:
+    """The ``map/log_map_archive_*.json`` of a log folder (exactly one)."""
+    files = sorted((Path(log_dir) / "map").glob("log_map_archive_*.json"))
+    if len(files) != 1:
+        raise InputError(f"{log_dir}/map: expected exactly one log_map_archive_*.json, found {len(files)}")
+    return files[0]
+
+
+def ingest_av2_sensor(
+    log_dir: Path,
+    *,
+    licence: str = "CC BY-NC-SA 4.0 (Argoverse 2 terms of use)",
+    provenance: str = "",
+) -> tuple[LogData, VectorMap]:
+    """Read one AV2 sensor log folder into a canonical log and its map (both in the city frame).
+
+    Args:
+        log_dir: the ``<log_id>`` folder (see the module docstring for its layout).
+        licence: carried into ``LogMeta``/``MapMeta``.
+        provenance: free text carried likewise (e.g. dataset split and release).
+
+    Returns:
+        ``(log, map)``; ``log.meta.map_id == map.meta.map_id`` and both share ``frame``.
+
+    Raises:
+        InputError: missing files/columns, or a sweep without an exactly matching ego pose.
+        MapError: a map file that cannot be interpreted.
+    """
+    log_dir = Path(log_dir)
+    if not log_dir.is_dir():
+        raise InputError(f"{log_dir}: not a directory")
+    log_id = safe_id(log_dir.name)
+    ann_paths = [log_dir / n for n in ANNOTATION_FILES if (log_dir / n).exists()]
+    if not ann_paths:
+        raise InputError(f"{log_dir}: none of {list(ANNOTATION_FILES)} found")
+    if len(ann_paths) > 1:
+        raise InputError(f"{log_dir}: both {ANNOTATION_FILES[0]} and {ANNOTATION_FILES[1]} exist; ambiguous")
+    ann_path, ego_path = ann_paths[0], log_dir / "city_SE3_egovehicle.feather"
+    if not ego_path.exists():
+        raise InputError(f"{ego_path}: missing")
+    map_path = find_map_file(log_dir)
+
+    vmap = ingest_av2_map(map_path, licence=licence, provenance=provenance)
+    ego, ego_q, ego_p = _read_ego(ego_path, log_id)
+    ann = _read_feather(ann_path)
+    tracks, record = _build_tracks(ann, str(ann_path), log_id, ego.timestamp_ns, ego_q, ego_p)
+    rejects = Rejects(log_id)
+    tracks = quarantine_tracks(tracks, rejects, source=str(ann_path), record=record)
+
+    all_ts = np.concatenate([tracks.timestamp_ns, ego.timestamp_ns])
+    meta = LogMeta(
+        log_id=log_id, map_id=vmap.meta.map_id, frame=vmap.meta.frame, source_type=SOURCE_TYPE,
+        licence=licence, provenance=provenance,
+        sources=[SourceFile(path=p.name if p.parent == log_dir else str(p.relative_to(log_dir)),
+                            sha256=sha256_file(p)) for p in (ann_path, ego_path, map_path)],
+        t_start_ns=int(all_ts.min()) if len(all_ts) else 0, t_end_ns=int(all_ts.max()) if len(all_ts) else 0,
+        notes=["ego: all city_SE3_egovehicle rows kept (irregular ~170 Hz)",
+               "velocity/acceleration: local quadratic fit, k=3 (tracks), k=10 (ego)"],
+    )
+    return LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=TrafficLightStates.empty(),
+                   rejects=rejects), vmap
+
+
+# ------------------------------------------------------------------------------ map
+def _pts(obj: list[dict[str, float]], where: str) -> np.ndarray:
+    try:
+        a = np.array([[p["x"], p["y"], p.get("z", np.nan)] for p in obj], dtype=np.float64)
+    except (KeyError, TypeError) as exc:
+        raise MapError(f"{where}: malformed point list: {exc}") from None
+    if a.ndim != 2 or len(a) == 0 or not np.all(np.isfinite(a[:, :2])):
+        raise MapError(f"{where}: empty or non-finite point list")
+    return a
+
+
+def map_id_from_filename(name: str) -> tuple[str, str]:
+    """``log_map_archive_<log>____<CITY>_city_<n>.json`` -> (``av2_<CITY>_city_<n>``, ``av2/<CITY>_city``)."""
+    m = _MAP_NAME.match(name)
+    if m is None:
+        raise InputError(f"{name}: map file name does not match log_map_archive_<log>____<CITY>_city_<n>.json")
+    return f"av2_{m['city']}_city_{m['n']}", f"av2/{m['city']}_city"
+
+
+def ingest_av2_map(
+    path: Path, *, licence: str = "CC BY-NC-SA 4.0 (Argoverse 2 terms of use)", provenance: str = ""
+) -> VectorMap:
+    """Read an AV2 ``log_map_archive_*.json`` (sensor or motion-forecasting map) into a canonical map.
+
+    Lanes: centreline from the file if present, else the mean of both boundaries resampled to a common
+    point count. Neighbours are kept only when they run in the same direction (the AV2 neighbour fields
+    may point across a yellow line to an opposite lane); ids absent from the cropped file are kept and
+    counted. Intersections: connected components (touching/overlapping) of the ``left +
+    reversed(right)`` polygons of ``is_intersection`` lanes; polygon = their closed union
+    (:func:`rotr_data.maps.intersections.merge_polygon`); id = the smallest lane id of the cluster.
+    """
+    path = Path(path)
+    map_id, frame = map_id_from_filename(path.name)
+    try:
+        obj: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: cannot read map JSON: {exc}") from None
+    for key in ("lane_segments", "drivable_areas", "pedestrian_crossings"):
+        if not isinstance(obj.get(key), dict):
+            raise MapError(f"{path}: missing top-level '{key}'")
+    segs = obj["lane_segments"]
+    if not segs:
+        raise MapError(f"{path}: map has no lane segments")
+
+    lanes: dict[str, dict[str, Any]] = {}
+    for key in sorted(segs, key=lambda s: int(s) if s.lstrip("-").isdigit() else s):
+        s = segs[key]
+        lid = str(s.get("id", key))
+        where = f"{path.name}: lane_segment {lid}"
+        left = _pts(s.get("left_lane_boundary", []), where + " left_lane_boundary")
+        right = _pts(s.get("right_lane_boundary", []), where + " right_lane_boundary")
+        cl = _pts(s["centerline"], where + " centerline") if s.get("centerline") else None
+        lanes[lid] = dict(src=s, left=left, right=right, cl=cl)
+
+    warnings: list[str] = []
+    dangling = {"successors": 0, "predecessors": 0, "neighbors": 0}
+    opposite = 0
+    bldr = MapBuilder(map_id)
+
+    def heading(lane: dict[str, Any]) -> np.ndarray:
+        # Start -> end of the boundary midpoints: robust enough for the straight-ish neighbour pairs.
+        v = (lane["left"][-1, :2] + lane["right"][-1, :2]) - (lane["left"][0, :2] + lane["right"][0, :2])
+        return v / (np.linalg.norm(v) or 1.0)
+
+    is_int = {lid: bool(L["src"].get("is_intersection", False)) for lid, L in lanes.items()}
+    inter_of: dict[str, str] = {}
+    # Intersections first so that lane rows can carry their intersection id.
+    int_ids = [lid for lid in lanes if is_int[lid]]
+    polys = [lane_polygon(lanes[i]["left"], lanes[i]["right"]) for i in int_ids]
+    clusters = cluster_geometries(polys, gap_m=0.05)  # 5 cm: map points are rounded to 1 cm
+    for members in clusters:
+        ids = [int_ids[i] for i in members]
+        iid = smallest_id(ids)
+        poly = merge_polygon([polys[i] for i in members], close_m=0.25)
+        if poly.is_empty:
+            continue
+        for lid in ids:
+            inter_of[lid] = iid
+        bldr.add_intersection(iid, exterior_ccw(poly), ids, control=IntersectionControl.UNKNOWN.value,
+                              derivation=IntersectionDerivation.LANE_FLAG.value)
+
+    for lid, L in lanes.items():
+        s = L["src"]
+        succ = [str(x) for x in s.get("successors") or []]
+        pred = [str(x) for x in s.get("predecessors") or []]
+        dangling["successors"] += sum(x not in lanes for x in succ)
+        dangling["predecessors"] += sum(x not in lanes for x in pred)
+        nbrs: dict[str, list[str]] = {}
+        for side in ("left", "right"):
+            nid = s.get(f"{side}_neighbor_id")
+            nbrs[side] = []
+            if nid is None:
+                continue
+            nid = str(nid)
+            if nid not in lanes:
+                dangling["neighbors"] += 1
+                nbrs[side].append(nid)
+            elif float(heading(L) @ heading(lanes[nid])) > 0.0:
+                nbrs[side].append(nid)
+            else:
+                opposite += 1
+        cl = L["cl"]
+        if cl is None:
+            cl = centerline_from_boundaries(L["left"], L["right"])
+        lm, rm = str(s.get("left_lane_mark_type", "UNKNOWN")), str(s.get("right_lane_mark_type", "UNKNOWN"))
+        ltype = str(s.get("lane_type", "")).lower()
+        bldr.add_lane(
+            lid, centerline=cl, left_boundary=L["left"], right_boundary=L["right"],
+            lane_type=ltype if ltype in ("vehicle", "bike", "bus") else "other",
+            left_marking=AV2_MARKING_MAP.get(lm, MarkingType.UNKNOWN.value),
+            right_marking=AV2_MARKING_MAP.get(rm, MarkingType.UNKNOWN.value),
+            left_marking_source=lm, right_marking_source=rm, successors=succ, predecessors=pred,
+            left_neighbors=nbrs["left"], right_neighbors=nbrs["right"],
+            is_intersection=lid in inter_of, intersection_id=inter_of.get(lid),
+        )
+    for what, count in dangling.items():
+        if count:
+            warnings.append(f"{count} {what} ids point outside the cropped map (kept)")
+    if opposite:
+        warnings.append(f"{opposite} neighbour ids refer to opposite-direction lanes (dropped)")
+
+    for key in sorted(obj["pedestrian_crossings"], key=str):
+        c = obj["pedestrian_crossings"][key]
+        cid = str(c.get("id", key))
+        e1 = _pts(c.get("edge1", []), f"{path.name}: pedestrian_crossing {cid} edge1")
+        e2 = _pts(c.get("edge2", []), f"{path.name}: pedestrian_crossing {cid} edge2")
+        poly = lane_polygon(e1, e2)
+        if poly.is_empty:
+            raise MapError(f"{path.name}: pedestrian_crossing {cid} is degenerate")
+        bldr.add_crosswalk(cid, exterior_ccw(poly))
+    n_da_fixed = 0
+    for key in sorted(obj["drivable_areas"], key=str):
+        d = obj["drivable_areas"][key]
+        aid = str(d.get("id", key))
+        ring = _pts(d.get("area_boundary", []), f"{path.name}: drivable_area {aid}")
+        poly = Polygon(ring[:, :2])  # shapely closes the ring implicitly (AV2 rings are open)
+        if not poly.is_valid:
+            poly = largest_polygon(shapely.make_valid(poly))
+            n_da_fixed += 1
+        if poly.is_empty:
+            raise MapError(f"{path.name}: drivable_area {aid} is degenerate")
+        bldr.add_drivable_area(aid, exterior_ccw(poly))
+    if n_da_fixed:
+        warnings.append(f"{n_da_fixed} self-intersecting drivable areas repaired with make_valid (largest part)")
+
+    meta = MapMeta(
+        map_id=map_id, frame=frame, source_type="av2_map", licence=licence, provenance=provenance,
+        projection=Projection(kind="none"), sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
+        warnings=warnings,
+    )
+    return bldr.build(meta)
+
+
+__all__ = ["AV2_CLASS_MAP", "AV2_MARKING_MAP", "find_map_file", "ingest_av2_map", "ingest_av2_sensor",
+           "map_id_from_filename", "smoothed_derivatives"]

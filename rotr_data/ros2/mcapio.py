@@ -1,0 +1,232 @@
+"""A tolerant, linear MCAP record scanner.
+
+Unlike the ``mcap`` package's readers, it never needs the summary section and it keeps going up to the
+exact byte where a file stops making sense: complete chunks are read in full, and the decodable prefix
+of a truncated zstd/lz4-less chunk is recovered by streaming decompression. It reports where it stopped.
+Only the records rotr needs are interpreted (schema, channel, message, chunk, message index,
+attachment, metadata, statistics); the others are skipped by length.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+import zstandard
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_ATTACHMENT, OP_STATISTICS, OP_METADATA, OP_DATA_END = 0x07, 0x09, 0x0B, 0x0C, 0x0F
+
+
+@dataclass
+class SchemaRec:
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass
+class ChannelRec:
+    id: int
+    schema_id: int
+    topic: str
+    message_encoding: str
+
+
+@dataclass
+class ChunkLoss:
+    """A chunk (or its tail) that could not be read."""
+
+    offset: int
+    """File byte offset of the chunk record."""
+    start_time: int
+    end_time: int
+    exact_lost: int | None
+    """Messages lost in it if known exactly (from the message indexes after it), else None."""
+    recovered: int
+    reason: str
+
+
+@dataclass
+class Scan:
+    """Everything :func:`scan_mcap` found. ``messages`` is ``[(channel_id, log_time_ns, data)]`` in file order."""
+
+    schemas: dict[int, SchemaRec] = field(default_factory=dict)
+    channels: dict[int, ChannelRec] = field(default_factory=dict)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)
+    attachments: list[tuple[str, int, str, bytes]] = field(default_factory=list)
+    """``(name, log_time_ns, media_type, data)``."""
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    statistics_counts: dict[int, int] | None = None
+    """Per-channel message counts from the summary's Statistics record, if it was read."""
+    library: str = ""
+    truncated_at: int | None = None
+    """Byte offset where reading stopped early (None: the file ended cleanly with its footer)."""
+    error: str = ""
+    losses: list[ChunkLoss] = field(default_factory=list)
+    data_complete: bool = False
+    """True once the DataEnd record was reached (no message can be missing after it)."""
+
+
+def _str(b: bytes | memoryview, o: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", b, o)
+    o += 4
+    if o + n > len(b):
+        raise ValueError("string past end of record")
+    return bytes(b[o : o + n]).decode("utf-8"), o + n
+
+
+def _map(b: bytes | memoryview, o: int) -> tuple[dict[str, str], int]:
+    (n,) = struct.unpack_from("<I", b, o)
+    o += 4
+    end = o + n
+    out: dict[str, str] = {}
+    while o < end:
+        k, o = _str(b, o)
+        v, o = _str(b, o)
+        out[k] = v
+    return out, end
+
+
+class _Parser:
+    def __init__(self, scan: Scan) -> None:
+        self.s = scan
+
+    def record(self, op: int, body: bytes | memoryview) -> None:
+        s = self.s
+        if op == OP_SCHEMA:
+            (sid,) = struct.unpack_from("<H", body, 0)
+            name, o = _str(body, 2)
+            enc, o = _str(body, o)
+            (n,) = struct.unpack_from("<I", body, o)
+            s.schemas.setdefault(sid, SchemaRec(sid, name, enc, bytes(body[o + 4 : o + 4 + n])))
+        elif op == OP_CHANNEL:
+            cid, sid = struct.unpack_from("<HH", body, 0)
+            topic, o = _str(body, 4)
+            enc, o = _str(body, o)
+            s.channels.setdefault(cid, ChannelRec(cid, sid, topic, enc))
+        elif op == OP_MESSAGE:
+            cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", body, 0)
+            s.messages.append((cid, log_time, bytes(body[22:])))
+        elif op == OP_ATTACHMENT:
+            log_time, _create = struct.unpack_from("<QQ", body, 0)
+            name, o = _str(body, 16)
+            media, o = _str(body, o)
+            (n,) = struct.unpack_from("<Q", body, o)
+            s.attachments.append((name, log_time, media, bytes(body[o + 8 : o + 8 + n])))
+        elif op == OP_METADATA:
+            name, o = _str(body, 0)
+            s.metadata[name], _ = _map(body, o)
+        elif op == OP_STATISTICS:
+            # message_count u64, schema u16, channel u32, attachment u32, metadata u32, chunk u32,
+            # start u64, end u64, then map<u16, u64> channel_message_counts.
+            (n,) = struct.unpack_from("<I", body, 46)
+            o, end = 50, 50 + n
+            counts: dict[int, int] = {}
+            while o + 10 <= end:
+                cid, c = struct.unpack_from("<HQ", body, o)
+                counts[cid] = c
+                o += 10
+            s.statistics_counts = counts
+        elif op == OP_HEADER:
+            _, o = _str(body, 0)
+            s.library, _ = _str(body, o)
+
+    def inner(self, data: bytes | memoryview) -> int:
+        """Parse the records of a (possibly partial) decompressed chunk; returns messages parsed."""
+        o, n, count = 0, len(data), 0
+        while o + 9 <= n:
+            op, ln = struct.unpack_from("<BQ", data, o)
+            if o + 9 + ln > n:
+                break
+            self.record(op, memoryview(data)[o + 9 : o + 9 + ln])
+            count += op == OP_MESSAGE
+            o += 9 + ln
+        return count
+
+
+def _decompress(compression: str, payload: bytes | memoryview, size: int) -> tuple[bytes, bool]:
+    """Returns (decompressed bytes, complete). A truncated zstd stream yields its decodable prefix."""
+    if compression == "":
+        return bytes(payload), len(payload) >= size
+    if compression != "zstd":
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    dobj = zstandard.ZstdDecompressor().decompressobj()
+    try:
+        out = dobj.decompress(bytes(payload))
+    except zstandard.ZstdError:
+        return b"", False
+    return out, len(out) >= size
+
+
+def scan_mcap(data: bytes) -> Scan:
+    """Scan the bytes of an MCAP file. Never raises on damaged content: see ``truncated_at``/``losses``."""
+    scan = Scan()
+    p = _Parser(scan)
+    if data[:8] != MAGIC:
+        scan.truncated_at, scan.error = 0, "not an MCAP file (bad magic)"
+        return scan
+    o, n = 8, len(data)
+    pending_loss: ChunkLoss | None = None
+    mv = memoryview(data)
+    while True:
+        if o + 9 > n:
+            scan.truncated_at, scan.error = o, "file ends inside a record header"
+            break
+        op, ln = struct.unpack_from("<BQ", data, o)
+        body_end = o + 9 + ln
+        if op == OP_FOOTER:
+            break
+        if op == OP_CHUNK:
+            try:
+                start, end, usize, _crc = struct.unpack_from("<QQQI", data, o + 9)
+                comp, q = _str(mv, o + 9 + 28)
+                (clen,) = struct.unpack_from("<Q", data, q)
+                q += 8
+            except (struct.error, ValueError):
+                scan.truncated_at, scan.error = o, "file ends inside a chunk header"
+                break
+            payload = mv[q : min(q + clen, n)]
+            try:
+                raw, complete = _decompress(comp, payload, usize)
+            except ValueError as exc:
+                raw, complete = b"", False
+                scan.error = str(exc)
+            got = p.inner(raw)
+            if body_end > n or not complete:
+                loss = ChunkLoss(o, start, end, None, got,
+                                 "file ends inside this chunk" if body_end > n else "chunk does not decompress")
+                scan.losses.append(loss)
+                if body_end > n:
+                    scan.truncated_at = o
+                    scan.error = f"file ends inside the chunk at byte {o} (chunk needs {body_end - n} more bytes)"
+                    break
+                pending_loss = loss
+                loss.exact_lost = 0
+            else:
+                pending_loss = None
+            o = body_end
+            continue
+        if body_end > n:
+            scan.truncated_at, scan.error = o, f"file ends inside a record (opcode 0x{op:02x}) at byte {o}"
+            break
+        if op == OP_MESSAGE_INDEX and pending_loss is not None:
+            (rl,) = struct.unpack_from("<I", data, o + 9 + 2)
+            assert pending_loss.exact_lost is not None
+            pending_loss.exact_lost += rl // 16 - 0
+        else:
+            if op == OP_DATA_END:
+                scan.data_complete = True
+            try:
+                p.record(op, mv[o + 9 : body_end])
+            except (struct.error, ValueError, UnicodeDecodeError) as exc:
+                scan.truncated_at, scan.error = o, f"corrupt record (opcode 0x{op:02x}) at byte {o}: {exc}"
+                break
+        o = body_end
+    # A damaged chunk's own message indexes also count the messages we did recover from it.
+    for loss in scan.losses:
+        if loss.exact_lost is not None:
+            loss.exact_lost = max(loss.exact_lost - loss.recovered, 0)
+    return scan

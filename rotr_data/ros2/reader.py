@@ -1,0 +1,217 @@
+"""Read the Autoware topics of an MCAP file into SoA batches with the embedded schemas.
+
+Damaged files: every message that can be recovered is (complete chunks, plus the decodable prefix of
+a truncated zstd chunk). The ``partial`` info dict says where reading failed and how many messages were
+lost: exact where the file's own message indexes say so, otherwise an estimate from each topic's
+message rate over the lost time span of the truncated chunk (``lost_is_estimate: True``; messages in
+chunks after the cut are unknowable and not counted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rotr_data.errors import InputError, PartialInputError
+from rotr_data.ros2 import autoware as aw
+from rotr_data.ros2.cdr import decode_batch
+from rotr_data.ros2.mcapio import Scan, scan_mcap
+from rotr_data.ros2.writer import AutowareTopics
+
+KINDS = ("objects", "signals", "odometry")
+
+
+@dataclass
+class Undecodable:
+    """A message whose bytes do not fit its schema."""
+
+    topic: str
+    index: int
+    """Index of the message within its topic, in file order."""
+    log_time_ns: int
+
+
+@dataclass
+class AutowareLog:
+    """What :func:`read_autoware_mcap` returns.
+
+    ``objects_index`` (N,) int64 gives, per decoded objects message, its index within the topic in file
+    order (it skips undecodable messages); likewise ``signals_index``, ``odometry_index``.
+    ``raw_labels`` (M,) uint8 are the classification values as stored (before name mapping).
+    """
+
+    path: Path
+    layout: str
+    """``"current"`` or ``"legacy"`` (from the objects schema package)."""
+    objects: aw.ObjectsBatch
+    objects_index: np.ndarray
+    raw_labels: np.ndarray
+    objects_codec: aw.ObjectsCodec
+    signals: aw.SignalsBatch | None
+    signals_index: np.ndarray
+    odometry: aw.OdometryBatch | None
+    odometry_index: np.ndarray
+    attachments: list[tuple[str, int, str, bytes]]
+    metadata: dict[str, dict[str, str]]
+    undecodable: list[Undecodable] = field(default_factory=list)
+    partial: dict[str, Any] | None = None
+    topic_names: dict[str, str] = field(default_factory=dict)
+    """``{"objects" | "signals" | "odometry": topic}`` as looked up."""
+
+
+def _topic_list(scan: Scan) -> str:
+    items = []
+    for ch in sorted(scan.channels.values(), key=lambda c: c.topic):
+        sch = scan.schemas.get(ch.schema_id)
+        items.append(f"{ch.topic} [{sch.name if sch else '?'}]")
+    return ", ".join(items) or "(none)"
+
+
+def _decode_topic(kind: str, path: Path, scan: Scan, cid: int, batch_size: int) -> tuple[Any, np.ndarray, list]:
+    ch = scan.channels[cid]
+    sch = scan.schemas.get(ch.schema_id)
+    if sch is None:
+        raise InputError(f"{path}: channel {ch.topic!r} refers to schema id {ch.schema_id} which is not in the file")
+    if sch.encoding != "ros2msg":
+        raise InputError(
+            f"{path}: topic {ch.topic!r} schema {sch.name!r} has encoding {sch.encoding!r}; only 'ros2msg' is "
+            "supported (re-record with rosbag2 storage preset that embeds .msg definitions)"
+        )
+    if ch.message_encoding != "cdr":
+        raise InputError(f"{path}: topic {ch.topic!r} message encoding {ch.message_encoding!r}, expected 'cdr'")
+    codec = aw.make_codec(kind, sch.name, sch.data.decode("utf-8"), source=f"{path}: topic {ch.topic!r}")
+    msgs = [(t, d) for c, t, d in scan.messages if c == cid]
+    parts, labels, index, bad = [], [], [], []
+    for s in range(0, len(msgs), batch_size):
+        chunk = msgs[s : s + batch_size]
+        lvl, good = decode_batch(codec.plan, [d for _, d in chunk])
+        out = codec.to_batch(lvl)
+        if kind == "objects":
+            out, raw = out
+            labels.append(raw)
+        parts.append(out)
+        index.append(s + np.flatnonzero(good))
+        bad.extend(Undecodable(ch.topic, s + int(i), chunk[int(i)][0]) for i in np.flatnonzero(~good))
+    if not parts:
+        lvl, _ = decode_batch(codec.plan, [])
+        out = codec.to_batch(lvl)
+        if kind == "objects":
+            out, raw = out
+            labels.append(raw)
+        parts.append(out)
+    batch_cls = {"objects": aw.ObjectsBatch, "signals": aw.SignalsBatch, "odometry": aw.OdometryBatch}[kind]
+    batch = batch_cls.concat(parts)
+    idx = np.concatenate(index) if index else np.zeros(0, dtype=np.int64)
+    extra = (codec, np.concatenate(labels)) if kind == "objects" else None
+    return (batch, extra), idx.astype(np.int64), bad
+
+
+def _partial_info(scan: Scan, cids: dict[str, int]) -> dict[str, Any]:
+    """Summarize a damaged scan: byte offset, recovered and lost counts (exact or estimated)."""
+    by_topic: dict[str, dict[str, Any]] = {}
+    exact = True
+    lost_total = 0
+    for cid in cids.values():
+        times = np.array([t for c, t, _ in scan.messages if c == cid], dtype=np.int64)
+        lost = 0
+        for loss in scan.losses:
+            if loss.exact_lost is not None:
+                continue
+            exact = False
+            # Per-topic rate over what was recovered, applied to the chunk's unrecovered time span.
+            if len(times) >= 2 and times[-1] > times[0]:
+                rate = (len(times) - 1) / (times[-1] - times[0])
+                last = max(int(times[-1]), loss.start_time)
+                lost += max(round(rate * (loss.end_time - last)), 0)
+        by_topic[scan.channels[cid].topic] = {"recovered": len(times), "lost": lost}
+        lost_total += lost
+    exact_lost = sum(loss.exact_lost or 0 for loss in scan.losses)
+    lost_total += exact_lost
+    return {
+        "byte_offset": scan.truncated_at if scan.truncated_at is not None else (scan.losses[0].offset
+                                                                                 if scan.losses else None),
+        "reason": scan.error or "; ".join(loss.reason for loss in scan.losses),
+        "messages_recovered": len(scan.messages),
+        "messages_lost": lost_total,
+        "lost_is_estimate": not exact,
+        "lost_method": "message indexes of the damaged chunks" if exact else
+        "per-topic message rate x unrecovered time span of the truncated chunk (later chunks unknown; lower bound)",
+        "per_topic": by_topic,
+    }
+
+
+def read_autoware_mcap(
+    path: str | Path,
+    *,
+    topics: AutowareTopics | None = None,
+    allow_partial: bool = False,
+    require: tuple[str, ...] = KINDS,
+    batch_size: int = 512,
+) -> AutowareLog:
+    """Read and decode the Autoware topics of ``path``.
+
+    ``require`` names the topic kinds that must be present (``objects``, ``signals``, ``odometry``); a
+    missing one raises :class:`InputError` listing the topics and schemas the file has. A damaged file
+    raises :class:`PartialInputError` (``.recovered`` holds the :class:`AutowareLog`) unless
+    ``allow_partial``, in which case the log is returned with ``partial`` set.
+    """
+    path = Path(path)
+    topics = topics or AutowareTopics()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc}") from None
+    scan = scan_mcap(data)
+    if scan.truncated_at == 0:
+        raise InputError(f"{path}: {scan.error}")
+    by_topic = {ch.topic: ch.id for ch in scan.channels.values()}
+    cids: dict[str, int] = {}
+    for kind in KINDS:
+        name = getattr(topics, kind)
+        if name in by_topic:
+            cids[kind] = by_topic[name]
+        elif kind in require:
+            raise InputError(f"{path}: topic {name!r} ({kind}) not found; the file has: {_topic_list(scan)}")
+    res: dict[str, Any] = {}
+    bad: list[Undecodable] = []
+    for kind, cid in cids.items():
+        res[kind] = _decode_topic(kind, path, scan, cid, batch_size)
+        bad.extend(res[kind][2])
+    if "objects" in res:
+        (objects, (codec, raw)), oidx, _ = res["objects"]
+    else:
+        empty_codec = aw.make_codec("objects", *aw.layout_schemas(False)["objects"])
+        lvl, _ = decode_batch(empty_codec.plan, [])
+        objects, raw = empty_codec.to_batch(lvl)
+        codec, oidx = empty_codec, np.zeros(0, dtype=np.int64)
+    layout = "legacy" if codec.plan.main.startswith("autoware_auto_") else "current"
+
+    def get(kind: str) -> tuple[Any, np.ndarray]:
+        if kind not in res:
+            return None, np.zeros(0, dtype=np.int64)
+        return res[kind][0][0], res[kind][1]
+
+    signals, sidx = get("signals")
+    odom, didx = get("odometry")
+    log = AutowareLog(
+        path=path, layout=layout, objects=objects, objects_index=oidx, raw_labels=raw, objects_codec=codec,
+        signals=signals, signals_index=sidx, odometry=odom, odometry_index=didx,
+        attachments=scan.attachments, metadata=scan.metadata, undecodable=bad,
+        topic_names={k: getattr(topics, k) for k in KINDS},
+    )
+    damaged = scan.truncated_at is not None or bool(scan.losses)
+    # A cut inside the summary section (after DataEnd) loses no message.
+    if damaged and not (scan.data_complete and not scan.losses):
+        log.partial = _partial_info(scan, cids)
+        if not allow_partial:
+            p = log.partial
+            raise PartialInputError(
+                f"{path}: damaged MCAP: {p['reason']}; reading failed at byte {p['byte_offset']}; recovered "
+                f"{p['messages_recovered']} messages, lost {'~' if p['lost_is_estimate'] else ''}"
+                f"{p['messages_lost']} ({p['lost_method']}); pass allow_partial=True to use the recovered part",
+                recovered=log,
+            )
+    return log

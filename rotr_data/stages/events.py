@@ -1,0 +1,477 @@
+"""Event mining: cut each log into non-overlapping windows and pick the target vehicles near
+intersections (paper defaults: 7.5 s windows, 2.5 s of history at 2 Hz, 5 s of future at 1 Hz).
+
+Sampling rule: a track's state at a sample time is the *nearest measured row* within
+``tolerance_s`` (default ±50 ms); with ``interpolate: true`` the two rows bracketing the sample time
+(each within ``max_gap_s``) are linearly interpolated instead. A track that restarts under the same id
+after a gap simply has no state at the sample times inside the gap, so a window that needs them rejects
+it as incomplete. Duplicate timestamps were already quarantined at ingest.
+
+Candidates are all (window, track) pairs where the track has at least one row inside the window. Each
+is accepted or rejected with exactly one reason, checked in this order: ``not_vehicle`` (class at the
+row nearest t0), ``incomplete_history``, ``incomplete_future``, ``far_from_intersection`` (farther than
+``radius_m`` from every intersection polygon at t0). ``capped`` is counted later by the split stage.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import shapely
+
+from rotr_data.canonical.containers import Tracks, wrap_angle
+from rotr_data.canonical.enums import VEHICLE_CLASSES
+from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
+from rotr_data.errors import ConfigError
+
+NS = 1_000_000_000
+
+MANEUVERS = ("straight", "left", "right", "uturn", "stationary", "lane_change")
+REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection", "capped")
+
+EVENTS = TableSpec(
+    name="events",
+    version=1,
+    description="One row per (window, target): the prediction time t0 and the target vehicle.",
+    sort_by=("log_id", "t0_ns", "track_id"),
+    fields=(
+        FieldSpec("event_id", pa.string(), "", "sha256(log_id, t0_ns, track_id)[:16] hex: stable, not a row number"),
+        FieldSpec("log_id", pa.string(), "", "Log identifier"),
+        FieldSpec("map_id", pa.string(), "", "Map identifier"),
+        FieldSpec("intersection_id", pa.string(), "", "Nearest intersection (global id map_id/intersection_id)"),
+        FieldSpec("split", pa.string(), "", "train, val or test; empty before the split stage"),
+        FieldSpec("t0_ns", pa.int64(), "ns", "Prediction time (end of history)"),
+        FieldSpec("track_id", pa.string(), "", "Target track id"),
+        FieldSpec("object_class", pa.string(), "", "Target class at t0"),
+        FieldSpec("distance_m", pa.float32(), "m", "Distance from the target centre to the intersection polygon at t0"),
+        FieldSpec("speed_mps", pa.float32(), "m/s", "Target speed at t0"),
+        FieldSpec("accel_mps2", pa.float32(), "m/s^2", "Target acceleration magnitude at t0 (NaN if unknown)"),
+        FieldSpec("maneuver", pa.string(), "", "Maneuver derived from the future", allowed=MANEUVERS),
+        FieldSpec("n_agents", pa.int32(), "", "Other agents within the raster extent at t0"),
+        FieldSpec("tl_state", pa.string(), "", "Traffic-light state of the target's lane at t0; empty if none"),
+        FieldSpec("licence", pa.string(), "", "Licence tag of the source log"),
+    ),
+)
+
+
+@dataclass(frozen=True)
+class EventsConfig:
+    """Event-mining settings (``events:`` in a recipe). Times in seconds, distances in metres."""
+
+    history_s: float = 2.5
+    history_hz: float = 2.0
+    future_s: float = 5.0
+    future_hz: float = 1.0
+    window_s: float = 7.5
+    tolerance_s: float = 0.05
+    interpolate: bool = False
+    max_gap_s: float = 0.25
+    """With ``interpolate``: the largest gap between the bracketing rows that may be bridged."""
+    targets_per_window: str = "all"
+    """``all`` keeps every qualifying vehicle; ``one`` keeps the one nearest an intersection (ties: smallest
+    event_id), reproducing the paper's density of about one event per window."""
+    radius_m: float = 20.0
+    raster_extent_m: float = 50.0
+    stationary_m: float = 2.0
+    turn_deg: float = 30.0
+    uturn_deg: float = 150.0
+    lane_change_m: float = 2.5
+
+    def __post_init__(self) -> None:
+        for name in ("history_s", "future_s", "window_s", "history_hz", "future_hz", "tolerance_s", "radius_m",
+                     "raster_extent_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+                raise ConfigError(f"events.{name}: must be a positive number, got {v!r}")
+        if self.history_s + self.future_s > self.window_s + 1e-9:
+            raise ConfigError(
+                f"events.history_s + events.future_s ({self.history_s} + {self.future_s}) exceeds events.window_s "
+                f"({self.window_s})"
+            )
+        if self.targets_per_window not in ("all", "one"):
+            raise ConfigError(f"events.targets_per_window: must be 'all' or 'one', got {self.targets_per_window!r}")
+        if abs(self.history_s * self.history_hz - round(self.history_s * self.history_hz)) > 1e-9:
+            raise ConfigError("events.history_s * events.history_hz must be a whole number of frames")
+        if abs(self.future_s * self.future_hz - round(self.future_s * self.future_hz)) > 1e-9:
+            raise ConfigError("events.future_s * events.future_hz must be a whole number of steps")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> EventsConfig:
+        data = dict(data or {})
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"events: unknown field(s) {unknown}")
+        return cls(**data)
+
+    @property
+    def history_offsets_ns(self) -> np.ndarray:
+        """Offsets of the history frames from t0, ascending, ending at 0 (ns). Default: 6 frames."""
+        n = round(self.history_s * self.history_hz)
+        return np.round(-np.arange(n, -1, -1) / self.history_hz * NS).astype(np.int64)
+
+    @property
+    def future_offsets_ns(self) -> np.ndarray:
+        """Offsets of the future control points from t0 (ns). Default: 1 … 5 s."""
+        n = round(self.future_s * self.future_hz)
+        return np.round(np.arange(1, n + 1) / self.future_hz * NS).astype(np.int64)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def event_ids(log_id: str, t0_ns: np.ndarray, track_id: np.ndarray) -> np.ndarray:
+    """Stable event ids: the first 16 hex digits of sha256("log_id|t0_ns|track_id")."""
+    return np.array(
+        [hashlib.sha256(f"{log_id}|{int(t)}|{k}".encode()).hexdigest()[:16] for t, k in zip(t0_ns, track_id)],
+        dtype=object,
+    )
+
+
+@dataclass
+class SampledStates:
+    """States of (candidate, sample time) pairs, shape (C, S); ``valid`` False where no state was found."""
+
+    valid: np.ndarray
+    row: np.ndarray
+    """Nearest row index into the log's tracks (-1 if none), int64 (C, S)."""
+    x: np.ndarray
+    y: np.ndarray
+
+
+def sample_states(
+    track_codes: np.ndarray, times_ns: np.ndarray, x: np.ndarray, y: np.ndarray, query_codes: np.ndarray,
+    query_ns: np.ndarray, cfg: EventsConfig,
+) -> SampledStates:
+    """Vectorized nearest-row (or interpolated) lookup.
+
+    ``track_codes``/``times_ns`` (N,) must be sorted by (code, time). ``query_codes`` (C,) and ``query_ns``
+    (C, S) give the sample times per candidate.
+    """
+    c, s = query_ns.shape
+    t_base = int(times_ns.min()) if len(times_ns) else 0
+    span = int(max(times_ns.max() - t_base, query_ns.max() - t_base) if len(times_ns) else 1) + 2 * NS
+    # A composite key (code, time) keeps one searchsorted for all tracks; times are shifted so that one
+    # track's keys never reach the next track's.
+    scale = np.int64(span)
+    key = track_codes.astype(np.int64) * scale + (times_ns - t_base)
+    q = (query_codes.astype(np.int64)[:, None] * scale + np.clip(query_ns - t_base, -NS, span - NS)).ravel()
+    idx = np.searchsorted(key, q)
+    lo = np.clip(idx - 1, 0, len(key) - 1)
+    hi = np.clip(idx, 0, len(key) - 1)
+    qc = np.repeat(query_codes.astype(np.int64), s)
+    qt = query_ns.ravel()
+    ok_lo = (track_codes[lo] == qc) & (idx > 0)
+    ok_hi = (track_codes[hi] == qc) & (idx < len(key))
+    d_lo = np.where(ok_lo, np.abs(qt - times_ns[lo]), np.iinfo(np.int64).max)
+    d_hi = np.where(ok_hi, np.abs(times_ns[hi] - qt), np.iinfo(np.int64).max)
+    tol = round(cfg.tolerance_s * NS)
+    nearest = np.where(d_lo <= d_hi, lo, hi)
+    d_near = np.minimum(d_lo, d_hi)
+    valid = d_near <= tol
+    row = np.where(valid, nearest, -1)
+    xs = np.where(valid, x[np.clip(row, 0, None)], np.nan)
+    ys = np.where(valid, y[np.clip(row, 0, None)], np.nan)
+    if cfg.interpolate:
+        gap = times_ns[hi] - times_ns[lo]
+        bracket = ok_lo & ok_hi & (times_ns[lo] <= qt) & (qt <= times_ns[hi]) & (gap <= round(cfg.max_gap_s * NS))
+        w = np.where(gap > 0, (qt - times_ns[lo]) / np.maximum(gap, 1), 0.0)
+        xi = x[lo] + w * (x[hi] - x[lo])
+        yi = y[lo] + w * (y[hi] - y[lo])
+        use = bracket & ~valid
+        xs = np.where(use, xi, xs)
+        ys = np.where(use, yi, ys)
+        row = np.where(use, nearest, row)
+        valid = valid | bracket
+    return SampledStates(valid.reshape(c, s), row.reshape(c, s), xs.reshape(c, s), ys.reshape(c, s))
+
+
+def classify_maneuver(
+    x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, fx: np.ndarray, fy: np.ndarray, cfg: EventsConfig
+) -> np.ndarray:
+    """Maneuver per event from the future positions ``fx, fy`` (E, F) relative to the t0 pose.
+
+    * ``stationary``: the final displacement is under ``stationary_m`` (2 m).
+    * otherwise the heading change is taken from the path: the direction of the last future segment
+      relative to the t0 heading, wrapped to (-180, 180] deg:
+      ``uturn`` if |change| > ``uturn_deg`` (150), ``left`` if > ``turn_deg`` (30), ``right`` if < -30;
+    * else ``lane_change`` if the lateral offset of the final position in the t0 frame exceeds
+      ``lane_change_m`` (2.5 m), else ``straight``.
+    """
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    dx, dy = fx - x0[:, None], fy - y0[:, None]
+    lon = dx * c[:, None] + dy * s[:, None]
+    lat = -dx * s[:, None] + dy * c[:, None]
+    disp = np.hypot(dx[:, -1], dy[:, -1])
+    seg_x = fx[:, -1] - fx[:, -2] if fx.shape[1] > 1 else dx[:, -1]
+    seg_y = fy[:, -1] - fy[:, -2] if fy.shape[1] > 1 else dy[:, -1]
+    seg_len = np.hypot(seg_x, seg_y)
+    # A slow final segment gives a noisy direction: fall back to the overall displacement direction.
+    hx = np.where(seg_len > 0.5, seg_x, dx[:, -1])
+    hy = np.where(seg_len > 0.5, seg_y, dy[:, -1])
+    dyaw = np.degrees(wrap_angle(np.arctan2(hy, hx) - yaw0))
+    out = np.full(len(x0), "straight", dtype=object)
+    out[np.abs(lat[:, -1]) > cfg.lane_change_m] = "lane_change"
+    out[dyaw > cfg.turn_deg] = "left"
+    out[dyaw < -cfg.turn_deg] = "right"
+    out[np.abs(dyaw) > cfg.uturn_deg] = "uturn"
+    out[disp < cfg.stationary_m] = "stationary"
+    del lon
+    return out
+
+
+@dataclass
+class MinedEvents:
+    """Events of one log and the funnel counts of its candidates."""
+
+    table: pa.Table
+    funnel: dict[str, int]
+    """candidates, accepted and one count per rejection reason."""
+
+
+def _intersection_geoms(vmap: VectorMap) -> tuple[np.ndarray, np.ndarray]:
+    pts, off = polylines_to_numpy(vmap.intersections.column("polygon"), 2)
+    polys = [shapely.Polygon(pts[off[i]:off[i + 1]]) for i in range(len(off) - 1)]
+    polys = [p if p.is_valid else shapely.make_valid(p) for p in polys]
+    ids = np.asarray(vmap.intersections.column("intersection_id").to_pylist(), dtype=object)
+    return np.asarray(polys, dtype=object), ids
+
+
+def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents:
+    """Mine the events of one log against its map. Vectorized over tracks, windows and sample times."""
+    tr: Tracks = log.tracks
+    funnel = {"candidates": 0, "accepted": 0, **{r: 0 for r in REJECT_REASONS}}
+    if len(tr) == 0:
+        return MinedEvents(EVENTS.schema.empty_table(), funnel)
+    polys, inter_ids = _intersection_geoms(vmap)
+    if len(polys) == 0:
+        raise ConfigError(f"map {vmap.meta.map_id}: has no intersections, so log {log.meta.log_id} yields no events")
+    uniq_tracks, codes = np.unique(tr.track_id.astype(str), return_inverse=True)
+    order = np.lexsort((tr.timestamp_ns, codes))
+    codes_s = codes[order]
+    t_s = tr.timestamp_ns[order]
+    x_s, y_s = tr.x_m[order], tr.y_m[order]
+
+    t_start = int(t_s.min())
+    t_end = int(t_s.max())
+    win_ns = round(cfg.window_s * NS)
+    hist = cfg.history_offsets_ns
+    fut = cfg.future_offsets_ns
+    n_win = max(0, (t_end - t_start - round((cfg.history_s + cfg.future_s) * NS)) // win_ns + 1)
+    if n_win == 0:
+        return MinedEvents(EVENTS.schema.empty_table(), funnel)
+    w_start = t_start + np.arange(n_win, dtype=np.int64) * win_ns
+    t0 = w_start + round(cfg.history_s * NS)
+
+    # Candidates: (window, track) pairs with at least one row inside the window.
+    w_of_row = (t_s - t_start) // win_ns
+    in_range = w_of_row < n_win
+    pair = np.unique(w_of_row[in_range] * len(uniq_tracks) + codes_s[in_range])
+    cand_w = pair // len(uniq_tracks)
+    cand_code = pair % len(uniq_tracks)
+    funnel["candidates"] = len(pair)
+
+    q = np.concatenate([hist, fut])[None, :] + t0[cand_w][:, None]
+    st = sample_states(codes_s, t_s, x_s, y_s, cand_code, q, cfg)
+    n_h = len(hist)
+    # Class from the row nearest t0 among the rows of the pair inside the window (t0 itself when present).
+    near_t0 = sample_states(codes_s, t_s, x_s, y_s, cand_code, t0[cand_w][:, None],
+                            EventsConfig(**{**cfg.to_json(), "tolerance_s": cfg.window_s, "interpolate": False}))
+    cls_row = order[near_t0.row[:, 0]]
+    cls = tr.object_class[cls_row]
+    is_vehicle = np.isin(cls.astype(str), list(VEHICLE_CLASSES))
+    hist_ok = st.valid[:, :n_h].all(axis=1)
+    fut_ok = st.valid[:, n_h:].all(axis=1)
+
+    reason = np.full(len(pair), -1)
+    reason[~is_vehicle] = 0
+    reason[(reason < 0) & ~hist_ok] = 1
+    reason[(reason < 0) & ~fut_ok] = 2
+    alive = np.flatnonzero(reason < 0)
+    x0 = st.x[alive, n_h - 1]
+    y0 = st.y[alive, n_h - 1]
+    pts = shapely.points(x0, y0)
+    tree = shapely.STRtree(polys)
+    nearest_idx = tree.query_nearest(pts, all_matches=False, return_distance=True)
+    (pi, gi), dist = nearest_idx
+    d = np.full(len(alive), np.inf)
+    g = np.zeros(len(alive), dtype=np.int64)
+    d[pi] = dist
+    g[pi] = gi
+    far = d > cfg.radius_m
+    reason[alive[far]] = 3
+    for i, name in enumerate(REJECT_REASONS[:4]):
+        funnel[name] = int((reason == i).sum())
+
+    keep = alive[~far]
+    kd, kg = d[~far], g[~far]
+    rows_t0 = order[st.row[keep, n_h - 1]]
+    e_t0 = t0[cand_w[keep]]
+    e_track = uniq_tracks[cand_code[keep]].astype(object)
+    eids = event_ids(log.meta.log_id, e_t0, e_track)
+    if cfg.targets_per_window == "one" and len(keep):
+        # Deterministic: per window the target nearest an intersection; ties broken by event_id.
+        w = cand_w[keep]
+        sel_order = np.lexsort((eids.astype(str), kd, w))
+        first = np.r_[True, w[sel_order][1:] != w[sel_order][:-1]]
+        chosen = np.sort(sel_order[first])
+        funnel["not_selected_one_per_window"] = int(len(keep) - len(chosen))
+        keep, kd, kg, rows_t0, e_t0, e_track, eids = (
+            keep[chosen], kd[chosen], kg[chosen], rows_t0[chosen], e_t0[chosen], e_track[chosen], eids[chosen]
+        )
+    funnel["accepted"] = len(keep)
+
+    vx = tr.vx_mps[rows_t0].astype(np.float64)
+    vy = tr.vy_mps[rows_t0].astype(np.float64)
+    ax = tr.ax_mps2[rows_t0].astype(np.float64)
+    ay = tr.ay_mps2[rows_t0].astype(np.float64)
+    fx, fy = st.x[keep, n_h:], st.y[keep, n_h:]
+    x0k, y0k = st.x[keep, n_h - 1], st.y[keep, n_h - 1]
+    # Heading at t0 from the motion over the last history second when moving, else the box yaw.
+    hx = x0k - st.x[keep, max(0, n_h - 3)]
+    hy = y0k - st.y[keep, max(0, n_h - 3)]
+    yaw0 = np.where(np.hypot(hx, hy) > 0.5, np.arctan2(hy, hx), tr.yaw_rad[rows_t0])
+    maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg)
+    n_agents = _count_agents(tr, order, codes_s, t_s, e_t0, x0k, y0k, e_track, cfg)
+    tl_state = _tl_states(log, vmap, x0k, y0k, yaw0, e_t0, cfg)
+    map_id = log.meta.map_id
+    table = pa.table(
+        {
+            "event_id": pa.array(eids, pa.string()),
+            "log_id": pa.array([log.meta.log_id] * len(keep), pa.string()),
+            "map_id": pa.array([map_id] * len(keep), pa.string()),
+            "intersection_id": pa.array([f"{map_id}/{i}" for i in inter_ids[kg]], pa.string()),
+            "split": pa.array([""] * len(keep), pa.string()),
+            "t0_ns": pa.array(e_t0, pa.int64()),
+            "track_id": pa.array(e_track, pa.string()),
+            "object_class": pa.array(tr.object_class[rows_t0], pa.string()),
+            "distance_m": pa.array(kd.astype(np.float32)),
+            "speed_mps": pa.array(np.hypot(vx, vy).astype(np.float32)),
+            "accel_mps2": pa.array(np.hypot(ax, ay).astype(np.float32)),
+            "maneuver": pa.array(maneuver, pa.string()),
+            "n_agents": pa.array(n_agents.astype(np.int32)),
+            "tl_state": pa.array(tl_state, pa.string()),
+            "licence": pa.array([log.meta.licence] * len(keep), pa.string()),
+        }
+    )
+    return MinedEvents(EVENTS.conform(table, source=f"events of {log.meta.log_id}"), funnel)
+
+
+def _count_agents(
+    tr: Tracks, order: np.ndarray, codes_s: np.ndarray, t_s: np.ndarray, e_t0: np.ndarray, x0: np.ndarray,
+    y0: np.ndarray, e_track: np.ndarray, cfg: EventsConfig,
+) -> np.ndarray:
+    """Other agents whose centre lies within the raster extent (square of ``raster_extent_m``) at t0."""
+    if len(e_t0) == 0:
+        return np.zeros(0, dtype=np.int64)
+    tol = round(cfg.tolerance_s * NS)
+    times = np.unique(e_t0)
+    ts_sorted = np.sort(tr.timestamp_ns)
+    ord_t = np.argsort(tr.timestamp_ns, kind="stable")
+    out = np.zeros(len(e_t0), dtype=np.int64)
+    half = cfg.raster_extent_m / 2
+    for t in times:
+        lo, hi = np.searchsorted(ts_sorted, [t - tol, t + tol + 1])
+        rows = ord_t[lo:hi]
+        # One row per track: the first within tolerance is enough for a count.
+        _, first = np.unique(tr.track_id[rows].astype(str), return_index=True)
+        rows = rows[first]
+        ax_, ay_, ids = tr.x_m[rows], tr.y_m[rows], tr.track_id[rows].astype(str)
+        for j in np.flatnonzero(e_t0 == t):
+            inside = (np.abs(ax_ - x0[j]) <= half) & (np.abs(ay_ - y0[j]) <= half) & (ids != str(e_track[j]))
+            out[j] = int(inside.sum())
+    return out
+
+
+def _tl_states(
+    log: LogData, vmap: VectorMap, x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, e_t0: np.ndarray,
+    cfg: EventsConfig,
+) -> np.ndarray:
+    """State of the light governing the target's lane at t0 ('' when the lane has no light or none seen).
+
+    The lane is the nearest lane centreline (within 3 m) whose direction agrees with the heading within
+    60 degrees; lights govern the lanes in ``traffic_light_lanes`` and, for junction lanes, their predecessors'.
+    """
+    out = np.full(len(e_t0), "", dtype=object)
+    tll = vmap.traffic_light_lanes
+    tl = log.traffic_lights
+    if len(e_t0) == 0 or tll.num_rows == 0 or len(tl) == 0:
+        return out
+    lane_signal: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
+    lanes = vmap.lanes
+    lane_ids = lanes.column("lane_id").to_pylist()
+    preds = lanes.column("predecessors").to_pylist()
+    for lid, pr in zip(lane_ids, preds):
+        if lid not in lane_signal:
+            for p in pr:
+                if p in lane_signal:
+                    lane_signal[lid] = lane_signal[p]
+                    break
+    pts, off = polylines_to_numpy(lanes.column("centerline"), 3)
+    seg_lane = np.repeat(np.arange(len(lane_ids)), np.maximum(np.diff(off) - 1, 0))
+    starts = np.concatenate([np.arange(off[i], off[i + 1] - 1) for i in range(len(lane_ids))]) if len(pts) else []
+    if len(starts) == 0:
+        return out
+    a = pts[starts, :2]
+    b = pts[np.asarray(starts) + 1, :2]
+    seg_dir = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+    ab = b - a
+    denom = np.maximum((ab ** 2).sum(1), 1e-9)
+    tl_t = tl.timestamp_ns
+    tl_sig = tl.signal_id.astype(str)
+    for j in range(len(e_t0)):
+        p = np.array([x0[j], y0[j]])
+        u = np.clip(((p - a) * ab).sum(1) / denom, 0, 1)
+        d = np.hypot(*(a + u[:, None] * ab - p).T)
+        ok = (d < 3.0) & (np.abs(wrap_angle(seg_dir - yaw0[j])) < np.radians(60))
+        if not ok.any():
+            continue
+        k = np.flatnonzero(ok)[np.argmin(d[ok])]
+        sig = lane_signal.get(lane_ids[seg_lane[k]])
+        if sig is None:
+            continue
+        m = np.flatnonzero((tl_sig == sig) & (np.abs(tl_t - e_t0[j]) <= round(cfg.tolerance_s * NS) * 2))
+        if len(m):
+            out[j] = str(tl.state[m[np.argmin(np.abs(tl_t[m] - e_t0[j]))]])
+    return out
+
+
+# ------------------------------------------------------------------------------------- stage task
+@dataclass(frozen=True)
+class EventsTask:
+    """Mine the events of one canonical log into ``DIR/events/<log_id>.parquet``."""
+
+    dataset_dir: str
+    log_id: str
+    config: EventsConfig
+
+
+def run_events_task(task: EventsTask) -> dict[str, Any]:
+    """Pure stage function: canonical log + its map -> per-log events file and funnel counts."""
+    from pathlib import Path
+
+    from rotr_data.canonical.io import sha256_file, write_table
+    from rotr_data.canonical.store import read_log, read_map
+
+    root = Path(task.dataset_dir)
+    log = read_log(root / "canonical" / "logs" / task.log_id)
+    map_dir = root / "canonical" / "maps" / log.meta.map_id
+    out = root / "events" / f"{task.log_id}.parquet"
+    result: dict[str, Any] = {"log_id": task.log_id, "map_id": log.meta.map_id, "error": None}
+    if not (map_dir / "map.json").exists():
+        result.update(error=f"log {task.log_id}: its map {log.meta.map_id!r} was not ingested", funnel=None)
+        return result
+    try:
+        mined = mine_events(log, read_map(map_dir), task.config)
+    except ConfigError as exc:
+        result.update(error=str(exc), funnel=None)
+        return result
+    rows = write_table(EVENTS, mined.table, out)
+    result.update(funnel=mined.funnel, rows=rows, path=f"events/{task.log_id}.parquet", sha256=sha256_file(out),
+                  hours=(log.meta.t_end_ns - log.meta.t_start_ns) / 3.6e12)
+    return result

@@ -1,0 +1,334 @@
+"""Caps and intersection-disjoint splits.
+
+Order: cap first, then split (the paper caps events per intersection to reduce the bias of any one
+place, then holds out whole intersections).
+
+* **Cap.** Per intersection at most ``cap`` events. The kept events are a seeded hash-uniform subsample
+  stratified over strata (log, hour of day): each stratum keeps a share proportional to its size
+  (largest remainder), and within a stratum the events with the smallest ``sha256(seed|event_id)`` win.
+* **Split.** Units are intersections (or, with ``group_by: log``, groups of intersections that share a
+  log, so that no log spans two splits). The test set is the subset of units whose event count is closest
+  to ``test_fraction`` of all events: an exact subset-sum by bitset dynamic programming (ties broken by a
+  seeded unit order), not a random coin per unit. Validation, when asked, follows the same rule on the
+  remaining units. Pinned test intersections go to test first and the rest fill the remaining gap.
+* **Stability.** The intersection → split registry is persisted with the dataset. A rebuild keeps every
+  registered intersection in its split and balances only new intersections against the remaining gap, so
+  a new test set never holds old train data. The fraction guarantee holds for fresh builds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.errors import ConfigError
+
+SPLITS = ("train", "val", "test")
+MAX_DP_BITS = 1 << 27
+"""Largest subset-sum table kept for exact reconstruction (units x events bits, 16 MiB)."""
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Split settings (``split:`` in a recipe)."""
+
+    seed: int = 0
+    cap: int = 5000
+    test_fraction: float = 0.126
+    val_fraction: float = 0.0
+    tolerance: float = 0.02
+    """Warn when the achieved test fraction is further than this from the target."""
+    group_by: str = "intersection"
+    test_intersections: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.test_fraction < 1.0):
+            raise ConfigError(f"split.test_fraction: must lie in (0, 1), got {self.test_fraction!r}")
+        if not (0.0 <= self.val_fraction < 1.0) or self.val_fraction + self.test_fraction >= 1.0:
+            raise ConfigError(f"split.val_fraction: must lie in [0, 1 - test_fraction), got {self.val_fraction!r}")
+        if not (isinstance(self.cap, int) and self.cap > 0):
+            raise ConfigError(f"split.cap: must be a positive integer, got {self.cap!r}")
+        if self.group_by not in ("intersection", "log"):
+            raise ConfigError(f"split.group_by: must be 'intersection' or 'log', got {self.group_by!r}")
+        if not (0.0 <= self.tolerance < 1.0):
+            raise ConfigError(f"split.tolerance: must lie in [0, 1), got {self.tolerance!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> SplitConfig:
+        data = dict(data or {})
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ConfigError(f"split: unknown field(s) {unknown}")
+        if "test_intersections" in data:
+            data["test_intersections"] = tuple(data["test_intersections"] or ())
+        return cls(**data)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["test_intersections"] = list(self.test_intersections)
+        return d
+
+
+def _hash_uniform(seed: int, keys: list[str]) -> np.ndarray:
+    """Deterministic uniform [0, 1) per key from sha256(seed|key)."""
+    out = np.empty(len(keys), dtype=np.float64)
+    for i, k in enumerate(keys):
+        out[i] = int.from_bytes(hashlib.sha256(f"{seed}|{k}".encode()).digest()[:8], "big") / 2.0**64
+    return out
+
+
+def cap_events(events: pa.Table, cfg: SplitConfig) -> tuple[pa.Table, int]:
+    """Keep at most ``cfg.cap`` events per intersection; returns (kept events, number capped)."""
+    n = events.num_rows
+    if n == 0:
+        return events, 0
+    inter = np.asarray(events.column("intersection_id").to_pylist(), dtype=object)
+    log = np.asarray(events.column("log_id").to_pylist(), dtype=object)
+    hour = (events.column("t0_ns").to_numpy() // (3600 * 10**9)) % 24
+    eids = events.column("event_id").to_pylist()
+    h = _hash_uniform(cfg.seed, eids)
+    keep = np.zeros(n, dtype=bool)
+    uniq, inv = np.unique(inter.astype(str), return_inverse=True)
+    for gi in range(len(uniq)):
+        rows = np.flatnonzero(inv == gi)
+        if len(rows) <= cfg.cap:
+            keep[rows] = True
+            continue
+        strata = np.char.add(np.char.add(log[rows].astype(str), "|"), hour[rows].astype(str))
+        su, sinv = np.unique(strata, return_inverse=True)
+        sizes = np.bincount(sinv, minlength=len(su))
+        quota = sizes * cfg.cap / len(rows)
+        alloc = np.floor(quota).astype(np.int64)
+        rest = cfg.cap - int(alloc.sum())
+        # Largest remainder, ties by stratum name (sorted by np.unique), so allocation is deterministic.
+        frac_order = np.lexsort((np.arange(len(su)), -(quota - alloc)))
+        alloc[frac_order[:rest]] += 1
+        for si in range(len(su)):
+            srows = rows[sinv == si]
+            pick = srows[np.argsort(h[srows], kind="stable")[: alloc[si]]]
+            keep[pick] = True
+    return events.filter(pa.array(keep)), int(n - keep.sum())
+
+
+def best_subset(
+    sizes: np.ndarray, target: int, *, order: np.ndarray | None = None, proper: bool = False
+) -> np.ndarray:
+    """Indices of a subset of ``sizes`` whose sum is closest to ``target`` (exact; ties: smaller sum).
+
+    With ``proper`` (and at least two units) the subset is neither empty nor everything, so both sides of
+    the split keep data even when the target is tiny or huge.
+
+    Bitset dynamic programming over reachable sums, with the table of each step kept for the
+    reconstruction. ``order`` permutes the units before the DP, which breaks ties between equally good
+    subsets (seeded by the caller). Falls back to a greedy largest-first fill when the table would exceed
+    :data:`MAX_DP_BITS` (documented in the split report).
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    k = len(sizes)
+    if k == 0 or (target <= 0 and not (proper and k >= 2)):
+        return np.zeros(0, dtype=np.int64)
+    proper = proper and k >= 2
+    perm = np.arange(k) if order is None else np.asarray(order)
+    s = sizes[perm]
+    total = int(s.sum())
+    if k * (total + 1) > MAX_DP_BITS:
+        chosen: list[int] = []
+        acc = 0
+        for i in np.argsort(-s, kind="stable"):
+            if abs(acc + int(s[i]) - target) < abs(acc - target) or (proper and not chosen):
+                chosen.append(int(i))
+                acc += int(s[i])
+        return np.sort(perm[np.asarray(chosen, dtype=np.int64)])
+    mask = (1 << (total + 1)) - 1
+    tables = [1]
+    for v in s:
+        tables.append((tables[-1] | (tables[-1] << int(v))) & mask)
+    reach = tables[-1]
+    best, best_err = 0, None
+    for cand in range(total + 1):
+        if proper and cand in (0, total):
+            continue
+        if (reach >> cand) & 1:
+            err = abs(cand - target)
+            if best_err is None or err < best_err:
+                best, best_err = cand, err
+    chosen = []
+    cur = best
+    for i in range(k - 1, -1, -1):
+        if not (tables[i] >> cur) & 1:
+            chosen.append(i)
+            cur -= int(s[i])
+    assert cur == 0
+    return np.sort(perm[np.asarray(chosen, dtype=np.int64)])
+
+
+@dataclass
+class SplitResult:
+    """Events with ``split`` filled, the registry and a report."""
+
+    events: pa.Table
+    registry: dict[str, str]
+    """Global intersection id -> split."""
+    report: dict[str, Any]
+
+
+def _units(events: pa.Table, group_by: str) -> tuple[list[str], dict[str, int]]:
+    """Map each intersection to a unit index. ``log``: union intersections that share a log."""
+    inter = events.column("intersection_id").to_pylist()
+    uniq = sorted(set(inter))
+    if group_by == "intersection":
+        return uniq, {u: i for i, u in enumerate(uniq)}
+    parent = {u: u for u in uniq}
+
+    def find(a: str) -> str:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    by_log: dict[str, str] = {}
+    for i, lg in zip(inter, events.column("log_id").to_pylist()):
+        if lg in by_log:
+            ra, rb = find(i), find(by_log[lg])
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+        else:
+            by_log[lg] = i
+    roots = sorted({find(u) for u in uniq})
+    ridx = {r: j for j, r in enumerate(roots)}
+    return roots, {u: ridx[find(u)] for u in uniq}
+
+
+def assign_splits(events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None) -> SplitResult:
+    """Assign every event's split by its intersection (see the module docstring)."""
+    registry = dict(registry or {})
+    inter = events.column("intersection_id").to_pylist()
+    counts: dict[str, int] = {}
+    for i in inter:
+        counts[i] = counts.get(i, 0) + 1
+    n = events.num_rows
+    unknown_pins = sorted(set(cfg.test_intersections) - set(counts) - set(registry))
+    if unknown_pins:
+        raise ConfigError(f"split.test_intersections: unknown intersection id(s) {unknown_pins}")
+    for pin in cfg.test_intersections:
+        if registry.get(pin, "test") != "test":
+            raise ConfigError(f"split.test_intersections: {pin} is registered as {registry[pin]}; a registered "
+                              "intersection keeps its split")
+        registry.setdefault(pin, "test")
+    units, unit_of = _units(events, cfg.group_by)
+    unit_size = np.zeros(len(units), dtype=np.int64)
+    unit_fixed: list[str | None] = [None] * len(units)
+    for i, c in counts.items():
+        unit_size[unit_of[i]] += c
+        if i in registry:
+            s = registry[i]
+            u = unit_of[i]
+            if unit_fixed[u] not in (None, s):
+                raise ConfigError(f"intersection {i} is registered as {s} but shares a log group with "
+                                  f"intersections registered as {unit_fixed[u]}")
+            unit_fixed[u] = s
+    fixed_count = {s: int(sum(unit_size[u] for u in range(len(units)) if unit_fixed[u] == s)) for s in SPLITS}
+    free = np.array([u for u in range(len(units)) if unit_fixed[u] is None], dtype=np.int64)
+    order_key = _hash_uniform(cfg.seed, [units[u] for u in free])
+    seeded = np.argsort(order_key, kind="stable")
+    unit_split = [unit_fixed[u] or "train" for u in range(len(units))]
+    test_target = round(cfg.test_fraction * n) - fixed_count["test"]
+    # A fresh build always gets a non-empty test set and keeps some training data.
+    fresh_proper = fixed_count["test"] == 0 and fixed_count["train"] == 0
+    chosen = (free[best_subset(unit_size[free], test_target, order=seeded, proper=fresh_proper)]
+              if len(free) else np.zeros(0, int))
+    for u in chosen:
+        unit_split[u] = "test"
+    if cfg.val_fraction > 0:
+        rest = np.array([u for u in free if unit_split[u] == "train"], dtype=np.int64)
+        val_target = round(cfg.val_fraction * n) - fixed_count["val"]
+        vk = _hash_uniform(cfg.seed + 1, [units[u] for u in rest])
+        vchosen = rest[best_subset(unit_size[rest], val_target, order=np.argsort(vk, kind="stable"))]
+        for u in vchosen:
+            unit_split[u] = "val"
+    new_registry = dict(registry)
+    for i in counts:
+        new_registry.setdefault(i, unit_split[unit_of[i]])
+    split_col = [new_registry[i] for i in inter]
+    out = events.set_column(events.schema.get_field_index("split"), "split", pa.array(split_col, pa.string()))
+    achieved = {s: int(sum(1 for x in split_col if x == s)) for s in SPLITS}
+    frac = achieved["test"] / n if n else 0.0
+    report = {
+        "events": achieved,
+        "intersections": {s: sum(1 for i in counts if new_registry[i] == s) for s in SPLITS},
+        "test_fraction_target": cfg.test_fraction,
+        "test_fraction_achieved": frac,
+        "units": len(units),
+        "group_by": cfg.group_by,
+        "reused_registry_entries": sum(1 for i in counts if i in (registry or {})),
+    }
+    if n and abs(frac - cfg.test_fraction) > cfg.tolerance and not registry:
+        msg = (f"test fraction {frac:.3f} is {abs(frac - cfg.test_fraction):.3f} from the target "
+               f"{cfg.test_fraction:.3f} (tolerance {cfg.tolerance}); whole intersections allow no closer split")
+        warnings.warn(msg, stacklevel=2)
+        report["warning"] = msg
+    return SplitResult(out, new_registry, report)
+
+
+def split_mask(events: pa.Table, split: str) -> pa.ChunkedArray:
+    return pc.equal(events.column("split"), split)
+
+
+# ------------------------------------------------------------------------------------- stage driver
+REGISTRY = TableSpec(
+    name="split_registry",
+    version=1,
+    description="Intersection -> split assignments of a dataset, reused by rebuilds.",
+    sort_by=("intersection_id",),
+    fields=(
+        FieldSpec("intersection_id", pa.string(), "", "Global intersection id map_id/intersection_id"),
+        FieldSpec("split", pa.string(), "", "Assigned split", allowed=SPLITS),
+    ),
+)
+
+
+def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
+              registry_path: str | None = None) -> dict[str, Any]:
+    """Cap, split and write ``DIR/events.parquet``, ``DIR/splits/registry.parquet`` and ``report.json``.
+
+    ``event_files`` are the per-log files of the events stage (relative to DIR), in sorted log order.
+    An existing registry (``registry_path``, default ``DIR/splits/registry.parquet``) is reused.
+    """
+    from pathlib import Path
+
+    from rotr_data.canonical.io import read_table, sha256_file, write_json, write_table
+    from rotr_data.stages.events import EVENTS
+
+    root = Path(dataset_dir)
+    parts = [read_table(EVENTS, root / f) for f in event_files]
+    events = pa.concat_tables(parts) if parts else EVENTS.schema.empty_table()
+    capped_events, n_capped = cap_events(events, cfg)
+    reg_file = Path(registry_path) if registry_path else root / "splits" / "registry.parquet"
+    registry: dict[str, str] = {}
+    if reg_file.exists():
+        reg = read_table(REGISTRY, reg_file)
+        registry = dict(zip(reg.column("intersection_id").to_pylist(), reg.column("split").to_pylist()))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = assign_splits(capped_events, cfg, registry)
+    res.report["capped"] = n_capped
+    res.report["config"] = cfg.to_json()
+    out_events = root / "events.parquet"
+    rows = write_table(EVENTS, res.events, out_events)
+    reg_tab = pa.table({"intersection_id": list(res.registry), "split": list(res.registry.values())})
+    write_table(REGISTRY, reg_tab, root / "splits" / "registry.parquet")
+    write_json(root / "splits" / "report.json", res.report)
+    return {
+        "events": {"path": "events.parquet", "rows": rows, "sha256": sha256_file(out_events)},
+        "registry": {"path": "splits/registry.parquet", "rows": reg_tab.num_rows,
+                     "sha256": sha256_file(root / "splits" / "registry.parquet")},
+        "report": res.report,
+        "warnings": [str(w.message) for w in caught],
+    }
