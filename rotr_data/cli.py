@@ -376,6 +376,10 @@ def validate(dataset_dir: Path) -> None:
     click.echo("ok")
 
 
+# Commands of later stages live in their own modules and register themselves on the group.
+from rotr_data import cli_raster, cli_viz  # noqa: E402, F401
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: maps user errors to one line and exit status 2."""
     args = sys.argv[1:] if argv is None else argv
