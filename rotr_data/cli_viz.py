@@ -1,3 +1,122 @@
 """``rotr-data show`` and ``rotr-data export-mcap`` (registered on import by rotr_data.cli)."""
 
 from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from rotr_data.cli import cli
+from rotr_data.errors import InputError
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("event_id")
+@click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="PNG of the scene (default: <EVENT_ID>.png).")
+@click.option("--grid", "grid_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="PNG of the 20 channels x 6 frames decoded from the shard (default: <OUT stem>_channels.png "
+                   "beside --out, skipped with a warning when the dataset has no shards).")
+@click.option("--no-grid", is_flag=True, help="Do not draw the channel grid.")
+@click.option("--predictions", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Parquet of predicted modes: event_id, mode, prob, step, x_map, y_map, sigma_x_map, "
+                   "sigma_y_map, rho (map frame, m).")
+@click.option("--top-k", type=click.IntRange(min=1), default=3, show_default=True, help="Prediction modes to draw.")
+@click.option("--align", type=click.Choice(["map", "heading"]), default=None,
+              help="Frame of the view (default: the dataset's raster, map-aligned).")
+@click.option("--extent", "extent_m", type=click.FloatRange(min=1.0), default=None,
+              help="Window width in metres (default: the raster's, 50).")
+@click.option("--size", "size_px", type=click.IntRange(min=200, max=4000), default=800, show_default=True,
+              help="Scene image width and height in pixels.")
+def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Path | None, no_grid: bool,
+         predictions: Path | None, top_k: int, align: str | None, extent_m: float | None, size_px: int) -> None:
+    """Draw event EVENT_ID of DATASET_DIR as in the paper's Figure 1, plus its channel grid.
+
+    The scene is drawn from the canonical tables and DATASET_DIR/events.parquet: road map and lane lines,
+    entities at t0 as oriented boxes by class (vehicles blue, pedestrians magenta, cyclists orange, ego
+    green) with 2.5 s history trails and 1 s velocity lines, the target in red with its true 5 s future in
+    pink, in a window centred on the target (the raster's frame). Event ids are the event_id column of
+    DATASET_DIR/events.parquet.
+
+    \b
+    Examples:
+      rotr-data show data/sample 9d208000f7e05bc3 -o event.png
+      rotr-data show data/sample 9d208000f7e05bc3 -o event.png --grid channels.png
+      rotr-data show data/sample 9d208000f7e05bc3 --predictions preds.parquet --top-k 3
+      rotr-data show data/sample 9d208000f7e05bc3 --align heading --no-grid
+    """
+    from rotr_data.viz import load_event, raster_settings
+    from rotr_data.viz.show import (
+        frame_labels,
+        load_event_tensor,
+        manifest_channel_names,
+        render_channel_grid,
+        render_event,
+    )
+
+    ctx = load_event(dataset_dir, event_id, align=align)
+    settings = raster_settings(dataset_dir)
+    out_path = out_path or Path(f"{event_id}.png")
+    info = render_event(ctx, out_path, predictions=predictions, top_k=top_k,
+                        extent_m=extent_m or float(settings["extent_m"]), size_px=size_px)
+    click.echo(f"scene: {info.path} ({info.size_px[0]}x{info.size_px[1]} px, {info.n_agents} agents"
+               + (f", {info.n_modes} predicted modes" if predictions else "") + ")")
+    if no_grid:
+        return
+    explicit = grid_path is not None
+    grid_path = grid_path or out_path.with_name(f"{out_path.stem}_channels.png")
+    try:
+        tensor = load_event_tensor(dataset_dir, event_id)
+    except InputError as exc:
+        if explicit:
+            raise
+        click.echo(f"warning: channel grid skipped: {exc}", err=True)
+        return
+    render_channel_grid(tensor, grid_path, channel_names=manifest_channel_names(dataset_dir),
+                        frame_labels=frame_labels(tensor.shape[0]),
+                        title=f"event {event_id}: input tensor {tuple(tensor.shape)} (rows: frames, columns: channels)")
+    click.echo(f"channels: {grid_path} ({tensor.shape[0]} frames x {tensor.shape[1]} channels)")
+
+
+@cli.command("export-mcap")
+@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("id_value", metavar="EVENT_ID|LOG_ID")
+@click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="MCAP file to write.")
+@click.option("--map-period", "map_period_s", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
+              help="Re-send the static map every this many seconds (robust seeking in Foxglove).")
+def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, map_period_s: float) -> None:
+    """Write an event (t0-2.5 s … t0+5 s) or a whole log of DATASET_DIR as Foxglove-viewable MCAP.
+
+    Topics: /map (static map, foxglove.SceneUpdate), /objects (10 Hz boxes coloured by class, the target
+    red, the ego green), /target/future (an event's true future, pink), /tf (foxglove.FrameTransform
+    map -> target for an event, map -> ego for a log). Open the file in Foxglove and add a 3D panel.
+    Event ids are in DATASET_DIR/events.parquet, log ids in DATASET_DIR/canonical/logs/.
+
+    \b
+    Examples:
+      rotr-data export-mcap data/sample 9d208000f7e05bc3 -o event.mcap
+      rotr-data export-mcap data/sample sampleworld_s0_000 -o log.mcap
+    """
+    from rotr_data.viz.foxglove import export_mcap as run_export
+
+    info = run_export(dataset_dir, id_value, out_path, map_period_s=map_period_s)
+    counts = ", ".join(f"{k} {v}" for k, v in info.messages.items())
+    click.echo(f"{info.kind} {id_value}: {info.path} ({info.frames} frames at 10 Hz; messages: {counts})")
+
+
+def _register_on_main() -> None:
+    """Also register on the group of ``python -m rotr_data.cli``: run that way, rotr_data.cli executes as
+    ``__main__`` and its ``cli`` is a different object from ``rotr_data.cli.cli`` imported above."""
+    import sys
+
+    main_mod = sys.modules.get("__main__")
+    spec = getattr(main_mod, "__spec__", None)
+    group = getattr(main_mod, "cli", None)
+    if getattr(spec, "name", None) == "rotr_data.cli" and isinstance(group, click.Group) and group is not cli:
+        for name in ("show", "export-mcap"):
+            group.add_command(cli.commands[name], name)
+
+
+_register_on_main()

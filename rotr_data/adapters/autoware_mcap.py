@@ -322,6 +322,7 @@ def ingest_autoware_mcap(
         log = read_autoware_mcap(path, topics=topics, allow_partial=allow_partial)
     except PartialInputError as exc:
         rec = exc.recovered
-        assert isinstance(rec, AutowareLog)
+        if not isinstance(rec, AutowareLog):
+            raise
         raise PartialInputError(str(exc), recovered=_convert(rec, path, **kw)) from None
     return _convert(log, path, **kw)

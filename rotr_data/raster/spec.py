@@ -102,6 +102,72 @@ ROAD_COLORS: dict[str, tuple[int, int, int]] = {
 """RGB of road-map elements in R, drawn in this order (later ones on top)."""
 
 
+ROAD_PALETTE: tuple[str, ...] = ("none", *ROAD_COLORS)
+"""Stored road layer: uint8 (H, W), value ``k`` = element ``ROAD_PALETTE[k]`` (0: nothing), painter's order."""
+
+CLASS_CODES: tuple[str, ...] = ("none", "vehicle", "bus_truck", "motorcyclist", "pedestrian", "cyclist", "unknown")
+"""Class code of the other entities' box layer (0: no box)."""
+LIGHT_CODES: tuple[str, ...] = ("none", "go", "yield", "stop")
+"""Code of the traffic-light layer (0: no governed junction lane, or its light is unknown)."""
+
+# The stored dynamic layer is one uint8 per (frame, pixel) holding three separate layers as bit fields, so
+# that D is composed at load time and each group can be switched off independently:
+DYN_LIGHT_SHIFT, DYN_LIGHT_MASK = 0, 0b11
+"""Bits 0-1: traffic-light code (:data:`LIGHT_CODES`)."""
+DYN_OTHER_SHIFT, DYN_OTHER_MASK = 2, 0b111
+"""Bits 2-4: class code of other entities' boxes (:data:`CLASS_CODES`)."""
+DYN_TARGET_SHIFT, DYN_TARGET_MASK = 5, 0b1
+"""Bit 5: the target's own box."""
+
+GROUPS: tuple[str, ...] = ("target", "other", "dynamic", "road")
+"""Load-time channel groups. ``target``: channels 0-6 + the target's box in D; ``other``: 7-13 + other
+entities' boxes in D; ``dynamic``: the traffic-light masks in D; ``road``: R (17-19)."""
+
+
+def dynamic_lut(groups: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
+    """RGB uint8 (64, 3) lookup table from a stored dynamic byte to D, for the enabled ``groups``.
+
+    Composition order (later on top): light masks, other entities' boxes, the target's box.
+    """
+    groups = GROUPS if groups is None else tuple(groups)
+    lut = np.zeros((64, 3), dtype=np.uint8)
+    codes = np.arange(64)
+    light = (codes >> DYN_LIGHT_SHIFT) & DYN_LIGHT_MASK
+    other = (codes >> DYN_OTHER_SHIFT) & DYN_OTHER_MASK
+    target = (codes >> DYN_TARGET_SHIFT) & DYN_TARGET_MASK
+    if "dynamic" in groups:
+        for k, name in enumerate(LIGHT_CODES[1:], 1):
+            lut[light == k] = LIGHT_COLORS[name]
+    if "other" in groups:
+        for k, name in enumerate(CLASS_CODES[1:], 1):
+            lut[other == k] = CLASS_COLORS[name]
+    if "target" in groups:
+        lut[target == 1] = TARGET_BOX_COLOR
+    return lut
+
+
+def road_lut(groups: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
+    """RGB uint8 (len(ROAD_PALETTE), 3) lookup table from the stored road index to R (zeros if disabled)."""
+    groups = GROUPS if groups is None else tuple(groups)
+    lut = np.zeros((len(ROAD_PALETTE), 3), dtype=np.uint8)
+    if "road" in groups:
+        for k, name in enumerate(ROAD_PALETTE[1:], 1):
+            lut[k] = ROAD_COLORS[name]
+    return lut
+
+
+def check_groups(channels: tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
+    """Validate a channel-group selection (None: all groups)."""
+    if channels is None:
+        return GROUPS
+    if isinstance(channels, str):
+        channels = (channels,)
+    bad = sorted(set(channels) - set(GROUPS))
+    if bad:
+        raise ConfigError(f"channels: unknown group(s) {bad}; groups: {list(GROUPS)}")
+    return tuple(g for g in GROUPS if g in channels)
+
+
 @dataclass(frozen=True)
 class RasterConfig:
     """Rasterization settings (``rasterize:`` in a recipe)."""
@@ -116,6 +182,18 @@ class RasterConfig:
     """With ``align: heading``: shift the output grid's centre this far ahead of the target (m)."""
     shard_target_mb: float = 64.0
     """Approximate shard size on disk."""
+    include_ego: bool = True
+    """Draw the ego vehicle (canonical ``ego`` table) as one of the other entities: class ``vehicle``, a
+    box of ``ego_length_m`` x ``ego_width_m``, its velocity, zero acceleration and zero covariances."""
+    ego_length_m: float = 4.8
+    ego_width_m: float = 1.9
+    light_tolerance_s: float = 0.15
+    """A history frame takes, per signal, the nearest traffic-light observation within this many seconds;
+    none (or state ``unknown``) means the signal is not drawn in that frame and is counted as unknown."""
+    tile_m: float = 200.0
+    """Side of the cached map tiles (m) that the road layer is cropped from."""
+    zstd_level: int = 3
+    """zstd level of the per-event layer payload in the shards."""
 
     def __post_init__(self) -> None:
         if self.size_px <= 0 or self.size_px % 2:
@@ -128,6 +206,14 @@ class RasterConfig:
             raise ConfigError(f"rasterize.grid_cells: must be positive, got {self.grid_cells!r}")
         if self.grid_forward_offset_m and self.align != "heading":
             raise ConfigError("rasterize.grid_forward_offset_m: only valid with align: heading")
+        if not (self.ego_length_m > 0 and self.ego_width_m > 0):
+            raise ConfigError("rasterize.ego_length_m / ego_width_m: must be positive")
+        if not self.light_tolerance_s >= 0:
+            raise ConfigError(f"rasterize.light_tolerance_s: must be >= 0, got {self.light_tolerance_s!r}")
+        if not self.tile_m >= self.extent_m:
+            raise ConfigError(f"rasterize.tile_m: must be at least extent_m, got {self.tile_m!r}")
+        if not (isinstance(self.zstd_level, int) and 1 <= self.zstd_level <= 19):
+            raise ConfigError(f"rasterize.zstd_level: must be an integer in [1, 19], got {self.zstd_level!r}")
         if not self.shard_target_mb > 0:
             raise ConfigError(f"rasterize.shard_target_mb: must be positive, got {self.shard_target_mb!r}")
 

@@ -174,6 +174,13 @@ def read_autoware_mcap(
         if name in by_topic:
             cids[kind] = by_topic[name]
         elif kind in require:
+            if not scan.data_complete and scan.error:
+                info = _partial_info(scan, {})
+                raise PartialInputError(
+                    f"{path}: damaged at byte offset {info['byte_offset']} ({scan.error}); topic {name!r} ({kind}) "
+                    f"was not found before the damage, so all of its messages are lost; recovered "
+                    f"{info['messages_recovered']} messages of other topics"
+                )
             raise InputError(f"{path}: topic {name!r} ({kind}) not found; the file has: {_topic_list(scan)}")
     res: dict[str, Any] = {}
     bad: list[Undecodable] = []
@@ -209,9 +216,9 @@ def read_autoware_mcap(
         if not allow_partial:
             p = log.partial
             raise PartialInputError(
-                f"{path}: damaged MCAP: {p['reason']}; reading failed at byte {p['byte_offset']}; recovered "
+                f"{path}: damaged MCAP: {p['reason']}; reading failed at byte offset {p['byte_offset']}; recovered "
                 f"{p['messages_recovered']} messages, lost {'~' if p['lost_is_estimate'] else ''}"
-                f"{p['messages_lost']} ({p['lost_method']}); pass allow_partial=True to use the recovered part",
+                f"{p['messages_lost']} ({p['lost_method']})",
                 recovered=log,
             )
     return log

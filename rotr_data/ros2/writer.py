@@ -79,6 +79,13 @@ class AutowareMcapWriter:
     def attach_map(self, name: str, data: bytes, log_time_ns: int) -> None:
         """Attach a map file (e.g. ``"town.osm"``); media type ``application/xml`` for ``.osm``."""
         media = "application/xml" if name.endswith(".osm") else "application/octet-stream"
+        # Close the open chunk first so the attachment lands *after* the messages written so far; otherwise
+        # the mcap writer emits it before the still-buffered chunk, and a file cut inside a large map
+        # attachment loses every message.
+        self.flush()
+        finalize = getattr(self._w, "_Writer__finalize_chunk", None)
+        if finalize is not None:
+            finalize()
         self._w.add_attachment(create_time=log_time_ns, log_time=log_time_ns, name=name, media_type=media, data=data)
 
     def write_objects(self, frame: ObjectsFrame) -> None:

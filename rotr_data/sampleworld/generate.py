@@ -215,7 +215,6 @@ def simulate_log(config: SampleWorldConfig, index: int, out_path: Path | None, m
             "licence": "CC0-1.0 (rotr synthetic sample world)",
             "provenance": f"rotr sample world seed={config.seed}",
         })
-        writer.attach_map(MAP_NAME, map_bytes or b"", t_start)
     try:
         for k in range(steps):
             stamp = t_start + k * 100_000_000
@@ -232,6 +231,10 @@ def simulate_log(config: SampleWorldConfig, index: int, out_path: Path | None, m
                 writer.write_odometry(odo)
             if progress_cb is not None and k % 100 == 99:
                 progress_cb(100)
+        if writer is not None:
+            # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
+            # messages before the cut.
+            writer.attach_map(MAP_NAME, map_bytes or b"", t_start)
     finally:
         if writer is not None:
             writer.close()

@@ -251,7 +251,11 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     polys, inter_ids = _intersection_geoms(vmap)
     if len(polys) == 0:
         raise ConfigError(f"map {vmap.meta.map_id}: has no intersections, so log {log.meta.log_id} yields no events")
-    uniq_tracks, codes = np.unique(tr.track_id.astype(str), return_inverse=True)
+    # Dictionary-encode track ids (first-appearance order): cheaper than sorting strings, and the
+    # output does not depend on the code order (events are sorted by the table key on write).
+    enc = pa.array(tr.track_id, pa.string()).dictionary_encode()
+    uniq_tracks = np.asarray(enc.dictionary.to_pylist(), dtype=object)
+    codes = enc.indices.to_numpy().astype(np.int64)
     order = np.lexsort((tr.timestamp_ns, codes))
     codes_s = codes[order]
     t_s = tr.timestamp_ns[order]
@@ -337,7 +341,7 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     hy = y0k - st.y[keep, max(0, n_h - 3)]
     yaw0 = np.where(np.hypot(hx, hy) > 0.5, np.arctan2(hy, hx), tr.yaw_rad[rows_t0])
     maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg)
-    n_agents = _count_agents(tr, order, codes_s, t_s, e_t0, x0k, y0k, e_track, cfg)
+    n_agents = _count_agents(tr, codes, e_t0, x0k, y0k, cand_code[keep], cfg)
     tl_state = _tl_states(log, vmap, x0k, y0k, yaw0, e_t0, cfg)
     map_id = log.meta.map_id
     table = pa.table(
@@ -363,28 +367,32 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
 
 
 def _count_agents(
-    tr: Tracks, order: np.ndarray, codes_s: np.ndarray, t_s: np.ndarray, e_t0: np.ndarray, x0: np.ndarray,
-    y0: np.ndarray, e_track: np.ndarray, cfg: EventsConfig,
+    tr: Tracks, codes: np.ndarray, e_t0: np.ndarray, x0: np.ndarray, y0: np.ndarray, e_code: np.ndarray,
+    cfg: EventsConfig,
 ) -> np.ndarray:
-    """Other agents whose centre lies within the raster extent (square of ``raster_extent_m``) at t0."""
+    """Other agents whose centre lies within the raster extent (square of ``raster_extent_m``) at t0.
+
+    ``codes`` (N,) are integer track codes per row and ``e_code`` the target's code per event. One row per
+    track within the sampling tolerance of t0 is counted.
+    """
     if len(e_t0) == 0:
         return np.zeros(0, dtype=np.int64)
     tol = round(cfg.tolerance_s * NS)
-    times = np.unique(e_t0)
-    ts_sorted = np.sort(tr.timestamp_ns)
     ord_t = np.argsort(tr.timestamp_ns, kind="stable")
+    ts_sorted = tr.timestamp_ns[ord_t]
     out = np.zeros(len(e_t0), dtype=np.int64)
     half = cfg.raster_extent_m / 2
-    for t in times:
-        lo, hi = np.searchsorted(ts_sorted, [t - tol, t + tol + 1])
-        rows = ord_t[lo:hi]
-        # One row per track: the first within tolerance is enough for a count.
-        _, first = np.unique(tr.track_id[rows].astype(str), return_index=True)
+    times, inv = np.unique(e_t0, return_inverse=True)
+    lo_all = np.searchsorted(ts_sorted, times - tol)
+    hi_all = np.searchsorted(ts_sorted, times + tol + 1)
+    for k in range(len(times)):
+        rows = ord_t[lo_all[k]:hi_all[k]]
+        _, first = np.unique(codes[rows], return_index=True)
         rows = rows[first]
-        ax_, ay_, ids = tr.x_m[rows], tr.y_m[rows], tr.track_id[rows].astype(str)
-        for j in np.flatnonzero(e_t0 == t):
-            inside = (np.abs(ax_ - x0[j]) <= half) & (np.abs(ay_ - y0[j]) <= half) & (ids != str(e_track[j]))
-            out[j] = int(inside.sum())
+        ev = np.flatnonzero(inv == k)
+        inside = (np.abs(tr.x_m[rows][None, :] - x0[ev, None]) <= half) & (
+            np.abs(tr.y_m[rows][None, :] - y0[ev, None]) <= half) & (codes[rows][None, :] != e_code[ev, None])
+        out[ev] = inside.sum(axis=1)
     return out
 
 
@@ -394,8 +402,10 @@ def _tl_states(
 ) -> np.ndarray:
     """State of the light governing the target's lane at t0 ('' when the lane has no light or none seen).
 
-    The lane is the nearest lane centreline (within 3 m) whose direction agrees with the heading within
-    60 degrees; lights govern the lanes in ``traffic_light_lanes`` and, for junction lanes, their predecessors'.
+    The lane is the one whose centreline passes nearest (within 3 m) with a direction within 60 degrees
+    of the target's heading. A light governs the lanes in ``traffic_light_lanes`` and, for junction lanes,
+    the successors of those lanes. The state is the observation of that signal nearest t0 within twice
+    the sampling tolerance. Vectorized: one STRtree query for all events, one sorted lookup for states.
     """
     out = np.full(len(e_t0), "", dtype=object)
     tll = vmap.traffic_light_lanes
@@ -405,39 +415,57 @@ def _tl_states(
     lane_signal: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
     lanes = vmap.lanes
     lane_ids = lanes.column("lane_id").to_pylist()
-    preds = lanes.column("predecessors").to_pylist()
-    for lid, pr in zip(lane_ids, preds):
+    for lid, pr in zip(lane_ids, lanes.column("predecessors").to_pylist()):
         if lid not in lane_signal:
-            for p in pr:
-                if p in lane_signal:
-                    lane_signal[lid] = lane_signal[p]
+            for q in pr:
+                if q in lane_signal:
+                    lane_signal[lid] = lane_signal[q]
                     break
     pts, off = polylines_to_numpy(lanes.column("centerline"), 3)
-    seg_lane = np.repeat(np.arange(len(lane_ids)), np.maximum(np.diff(off) - 1, 0))
-    starts = np.concatenate([np.arange(off[i], off[i + 1] - 1) for i in range(len(lane_ids))]) if len(pts) else []
+    n_seg = np.maximum(np.diff(off) - 1, 0)
+    seg_lane = np.repeat(np.arange(len(lane_ids)), n_seg)
+    starts = np.repeat(off[:-1], n_seg) + (np.arange(n_seg.sum()) - np.repeat(np.cumsum(n_seg) - n_seg, n_seg))
     if len(starts) == 0:
         return out
-    a = pts[starts, :2]
-    b = pts[np.asarray(starts) + 1, :2]
+    a, b = pts[starts, :2], pts[starts + 1, :2]
     seg_dir = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
-    ab = b - a
-    denom = np.maximum((ab ** 2).sum(1), 1e-9)
-    tl_t = tl.timestamp_ns
-    tl_sig = tl.signal_id.astype(str)
-    for j in range(len(e_t0)):
-        p = np.array([x0[j], y0[j]])
-        u = np.clip(((p - a) * ab).sum(1) / denom, 0, 1)
-        d = np.hypot(*(a + u[:, None] * ab - p).T)
-        ok = (d < 3.0) & (np.abs(wrap_angle(seg_dir - yaw0[j])) < np.radians(60))
-        if not ok.any():
-            continue
-        k = np.flatnonzero(ok)[np.argmin(d[ok])]
-        sig = lane_signal.get(lane_ids[seg_lane[k]])
-        if sig is None:
-            continue
-        m = np.flatnonzero((tl_sig == sig) & (np.abs(tl_t - e_t0[j]) <= round(cfg.tolerance_s * NS) * 2))
-        if len(m):
-            out[j] = str(tl.state[m[np.argmin(np.abs(tl_t[m] - e_t0[j]))]])
+    tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+    ev_idx, seg_idx = tree.query(shapely.points(x0, y0), predicate="dwithin", distance=3.0)
+    if len(ev_idx) == 0:
+        return out
+    p = np.stack([x0[ev_idx], y0[ev_idx]], 1)
+    ab = b[seg_idx] - a[seg_idx]
+    u = np.clip(((p - a[seg_idx]) * ab).sum(1) / np.maximum((ab**2).sum(1), 1e-9), 0, 1)
+    d = np.hypot(*(a[seg_idx] + u[:, None] * ab - p).T)
+    ok = np.abs(wrap_angle(seg_dir[seg_idx] - yaw0[ev_idx])) < np.radians(60)
+    ev_idx, seg_idx, d = ev_idx[ok], seg_idx[ok], d[ok]
+    if len(ev_idx) == 0:
+        return out
+    order = np.lexsort((d, ev_idx))
+    first = np.r_[True, ev_idx[order][1:] != ev_idx[order][:-1]]
+    best_ev, best_seg = ev_idx[order][first], seg_idx[order][first]
+    enc = pa.array(tl.signal_id, pa.string()).dictionary_encode()
+    sig_code = {s: i for i, s in enumerate(enc.dictionary.to_pylist())}
+    ev_sig = np.array([sig_code.get(lane_signal.get(lane_ids[seg_lane[k]], "\x01"), -1) for k in best_seg],
+                      dtype=np.int64)
+    has = ev_sig >= 0
+    best_ev, ev_sig = best_ev[has], ev_sig[has]
+    if len(best_ev) == 0:
+        return out
+    obs_sig = enc.indices.to_numpy().astype(np.int64)
+    obs_t = tl.timestamp_ns
+    order = np.lexsort((obs_t, obs_sig))
+    t_min = min(int(obs_t.min()), int(e_t0.min()))
+    span = max(int(obs_t.max()), int(e_t0.max())) - t_min + 1
+    key_obs = obs_sig[order].astype(np.int64) * span + (obs_t[order] - t_min)
+    key_q = ev_sig.astype(np.int64) * span + (e_t0[best_ev] - t_min)
+    j = np.searchsorted(key_obs, key_q)
+    lo, hi = np.clip(j - 1, 0, len(order) - 1), np.clip(j, 0, len(order) - 1)
+    dlo = np.where(obs_sig[order][lo] == ev_sig, np.abs(obs_t[order][lo] - e_t0[best_ev]), np.iinfo(np.int64).max)
+    dhi = np.where(obs_sig[order][hi] == ev_sig, np.abs(obs_t[order][hi] - e_t0[best_ev]), np.iinfo(np.int64).max)
+    pick = np.where(dlo <= dhi, lo, hi)
+    near = np.minimum(dlo, dhi) <= round(cfg.tolerance_s * NS) * 2
+    out[best_ev[near]] = tl.state[order][pick[near]].astype(object)
     return out
 
 

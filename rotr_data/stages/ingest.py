@@ -190,7 +190,10 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
             if not log.meta.frame.startswith(f"{task.map_id}/"):
                 log.meta.frame = f"{task.map_id}/{log.meta.frame.split('/')[-1]}"
         if log.meta.partial:
-            partial_error = str(log.meta.partial.get("message", "partial input"))
+            pi = log.meta.partial
+            est = " (estimate, lower bound)" if pi.get("lost_is_estimate") else ""
+            partial_error = (f"{task.path}: damaged at byte offset {pi.get('byte_offset')} ({pi.get('reason')}); "
+                             f"{pi.get('messages_recovered')} messages recovered, {pi.get('messages_lost')} lost{est}")
         extra_maps: list[dict[str, Any]] = []
     elif task.source_type == "av2-sensor":
         from rotr_data.adapters.av2_sensor import ingest_av2_sensor

@@ -1,0 +1,496 @@
+"""The raster kernel: canonical log + map + events -> one compact :class:`EventRaster` per event.
+
+Per log, once:
+
+* every track (and the ego, as the pseudo track ``__ego__``) is sampled at each event's history frame
+  times with the events stage's rule (:func:`rotr_data.stages.events.sample_states`: nearest row within
+  ``events.tolerance_s``) -- all events of one window share these samples;
+* every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
+* the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one
+  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact).
+
+Per event: entities are culled to the extent, boxes drawn with one ``cv2.fillPoly`` per (frame, class),
+states scattered with numpy, light masks drawn per distinct light configuration of the window.
+
+Unknown values: NaN velocities, accelerations and covariance entries are written as 0 (``unknown`` and
+``zero`` cannot be told apart in the tensor, as in the paper's input); the stored validity masks only cover
+positions (``history_valid``, ``future_valid``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pyarrow as pa
+
+from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
+from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
+from rotr_data.raster.spec import (
+    CLASS_CODES,
+    DYN_OTHER_SHIFT,
+    DYN_TARGET_SHIFT,
+    LIGHT_CODES,
+    ROAD_PALETTE,
+    RasterConfig,
+)
+from rotr_data.stages.events import EventsConfig, sample_states
+
+EGO_TRACK_ID = "__ego__"
+SHIFT = 4
+"""Fractional bits of the cv2 drawing coordinates (1/16 px), so boxes are placed with sub-pixel accuracy."""
+_SOLID = {"solid", "double_solid", "solid_dashed", "dashed_solid"}
+
+
+@dataclass
+class EventRaster:
+    """The compact tensor of one event, physical (unscaled) values, raster frame.
+
+    ``T`` history frames (oldest first, last = t0), ``F`` future steps, ``H = W = size_px``.
+    """
+
+    layers: np.ndarray
+    """uint8 (1 + T, H, W): layer 0 = road palette index (:data:`~rotr_data.raster.spec.ROAD_PALETTE`),
+    layers 1..T = dynamic bit fields per history frame (light code | other class << 2 | target << 5)."""
+    target_state: np.ndarray
+    """float32 (T, 7): the target's 7 state values per frame (vx, vy, ax, ay m/s, m/s^2; Frobenius norms)."""
+    target_pix: np.ndarray
+    """int32 (T,): flat pixel ``r * W + c`` of the target's centre per frame, -1 if unknown/outside."""
+    others_index: np.ndarray
+    """int32 (N,): flat ``t * H * W + r * W + c`` of the centre pixels of the other entities, unique, sorted."""
+    others_state: np.ndarray
+    """float32 (N, 7): state values summed over the other entities whose centre falls in that pixel."""
+    future_xy: np.ndarray
+    """float32 (F, 2) m, raster frame: target centre at t0 + future offsets."""
+    future_valid: np.ndarray
+    """bool (F,)."""
+    future_cell: np.ndarray
+    """int32 (F,): flat occupancy-grid cell, -1 outside the grid or invalid."""
+    history_xy: np.ndarray
+    """float32 (T, 2) m, raster frame."""
+    history_valid: np.ndarray
+    """bool (T,)."""
+    t0_vel: np.ndarray
+    """float32 (2,) m/s, raster frame (NaN -> 0)."""
+    t0_acc: np.ndarray
+    """float32 (2,) m/s^2, raster frame (NaN -> 0)."""
+    map_from_raster: np.ndarray
+    """float64 (3, 3)."""
+    light_counts: np.ndarray
+    """int64 (4,): (frame, signal) pairs near the event drawn go / yield / stop, and unknown (not drawn)."""
+
+
+def _fix(pts: np.ndarray) -> np.ndarray:
+    return np.round(pts * (1 << SHIFT)).astype(np.int32)
+
+
+def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
+    pts, off = polylines_to_numpy(col, dim)
+    return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
+
+
+class MapTiles:
+    """Palette-index rendering of one map, in square tiles of ``tile_m`` with a margin covering any crop.
+
+    Tile ``(i, j)`` covers map x in ``[i * tile_m - margin, (i + 1) * tile_m + margin)`` (same for y), so
+    the crop of an event centred in that tile's core, at any rotation, lies inside it.
+    """
+
+    def __init__(self, vmap: VectorMap, cfg: RasterConfig) -> None:
+        self.cfg = cfg
+        self.res = cfg.resolution_m
+        self.margin = cfg.extent_m * np.sqrt(2) / 2 + 2 * self.res
+        self.tiles: dict[tuple[int, int], tuple[np.ndarray, float, float]] = {}
+        # (palette code, polygons or polylines, filled?) in painter's order.
+        lanes = vmap.lanes
+        lane_types = lanes.column("lane_type").to_pylist()
+        left, right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
+        lane_polys = [np.concatenate([a, b[::-1]]) for a, b, t in zip(left, right, lane_types)
+                      if t != "crosswalk" and len(a) and len(b)]
+        lm, rm = lanes.column("left_marking").to_pylist(), lanes.column("right_marking").to_pylist()
+        bounds: dict[str, list[np.ndarray]] = {"boundary_solid": [], "boundary_dashed": [], "boundary_curb": []}
+        for pl, mk in [*zip(left, lm), *zip(right, rm)]:
+            kind = ("boundary_solid" if mk in _SOLID else "boundary_dashed" if mk == "dashed"
+                    else "boundary_curb" if mk == "curb" else None)
+            if kind and len(pl) > 1:
+                bounds[kind].append(pl)
+        kinds = vmap.road_lines.column("kind").to_pylist()
+        lines = _polys(vmap.road_lines.column("polyline"), 2)
+        code = {n: k for k, n in enumerate(ROAD_PALETTE)}
+        layers = [
+            ("drivable_area", _polys(vmap.drivable_areas.column("polygon"), 2), True),
+            ("lane_surface", lane_polys, True),
+            ("intersection", _polys(vmap.intersections.column("polygon"), 2), True),
+            ("crosswalk", _polys(vmap.crosswalks.column("polygon"), 2), True),
+            ("boundary_solid", bounds["boundary_solid"], False),
+            ("boundary_dashed", bounds["boundary_dashed"], False),
+            ("boundary_curb", bounds["boundary_curb"], False),
+            ("stop_line", [p for p, k in zip(lines, kinds) if k == "stop"], False),
+            ("yield_line", [p for p, k in zip(lines, kinds) if k == "yield"], False),
+        ]
+        self.layers = []
+        for name, geoms, filled in layers:
+            geoms = [g for g in geoms if len(g) >= (3 if filled else 2)]
+            if not geoms:
+                continue
+            lo = np.array([g.min(0) for g in geoms])
+            hi = np.array([g.max(0) for g in geoms])
+            self.layers.append((code[name], geoms, filled, lo, hi))
+
+    def _tile(self, i: int, j: int) -> tuple[np.ndarray, float, float]:
+        key = (i, j)
+        if key not in self.tiles:
+            if len(self.tiles) >= 64:  # bound memory on city-scale maps: drop the oldest tile
+                self.tiles.pop(next(iter(self.tiles)))
+            tm = self.cfg.tile_m
+            x0, y1 = i * tm - self.margin, (j + 1) * tm + self.margin
+            n = int(np.ceil((tm + 2 * self.margin) / self.res))
+            img = np.zeros((n, n), dtype=np.uint8)
+            x1, y0 = x0 + n * self.res, y1 - n * self.res
+            for code, geoms, filled, lo, hi in self.layers:
+                sel = np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
+                if not len(sel):
+                    continue
+                # cv2 puts pixel centres on integer coordinates, hence the -0.5.
+                pts = [_fix(np.stack([(geoms[k][:, 0] - x0) / self.res - 0.5,
+                                      (y1 - geoms[k][:, 1]) / self.res - 0.5], -1)) for k in sel]
+                if filled:
+                    cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
+                else:
+                    cv2.polylines(img, pts, False, int(code), thickness=1, lineType=cv2.LINE_8, shift=SHIFT)
+            self.tiles[key] = (img, x0, y1)
+        return self.tiles[key]
+
+    def crop(self, x0: float, y0: float, heading: float) -> np.ndarray:
+        """Road palette indices uint8 (H, W) of the raster centred at map point (x0, y0), rotated by heading."""
+        tm = self.cfg.tile_m
+        img, tx0, ty1 = self._tile(int(np.floor(x0 / tm)), int(np.floor(y0 / tm)))
+        n = self.cfg.size_px
+        res = self.res
+        c, s = np.cos(heading), np.sin(heading)
+        a = 0.5 - n / 2
+        # dst pixel (col, row) -> src pixel (u, v); derivation in the module docstring of geometry.
+        m = np.array([[c, s, (x0 - tx0) / res - 0.5 + a * (c + s)],
+                      [-s, c, (ty1 - y0) / res - 0.5 + a * (c - s)]], dtype=np.float64)
+        return cv2.warpAffine(img, m, (n, n), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+class SignalLanes:
+    """Per signal, the polygons of the junction lane connections it governs (map frame).
+
+    ``traffic_light_lanes`` gives signal -> approach lane; the junction lane connections are that lane's
+    successors with ``is_intersection``; an approach lane that is itself inside the junction is drawn
+    itself. Signals seen in the log but absent from the map association use the lane ids of their first
+    observation.
+    """
+
+    def __init__(self, vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray) -> None:
+        lanes = vmap.lanes
+        ids = lanes.column("lane_id").to_pylist()
+        index = {lid: k for k, lid in enumerate(ids)}
+        succ = lanes.column("successors").to_pylist()
+        inter = lanes.column("is_intersection").to_pylist()
+        left, right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
+        approach: dict[str, list[str]] = {}
+        tll = vmap.traffic_light_lanes
+        for sig, lid in zip(tll.column("signal_id").to_pylist(), tll.column("lane_id").to_pylist()):
+            approach.setdefault(str(sig), []).append(lid)
+        for sig, lids in zip(obs_signals, obs_lanes):
+            if str(sig) not in approach:
+                approach[str(sig)] = list(lids or [])
+        self.signal_ids = sorted(approach)
+        self.polys: list[list[np.ndarray]] = []
+        self.lo = np.full((len(self.signal_ids), 2), np.inf)
+        self.hi = np.full((len(self.signal_ids), 2), -np.inf)
+        for si, sig in enumerate(self.signal_ids):
+            junction: list[int] = []
+            for lid in approach[sig]:
+                k = index.get(lid)
+                if k is None:
+                    continue
+                if inter[k]:
+                    junction.append(k)
+                junction += [index[s] for s in succ[k] if s in index and inter[index[s]]]
+            polys = [np.concatenate([left[k], right[k][::-1]]) for k in dict.fromkeys(junction)
+                     if len(left[k]) and len(right[k])]
+            self.polys.append(polys)
+            if polys:
+                allp = np.concatenate(polys)
+                self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
+
+
+def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    f = np.sqrt(xx.astype(np.float64) ** 2 + 2.0 * xy.astype(np.float64) ** 2 + yy.astype(np.float64) ** 2)
+    return np.nan_to_num(f, nan=0.0)
+
+
+class LogRasterizer:
+    """Rasterize the events of one log. ``events`` is the log's slice of ``events.parquet``."""
+
+    def __init__(self, log: LogData, vmap: VectorMap, events: pa.Table, ecfg: EventsConfig,
+                 cfg: RasterConfig, *, tiles: MapTiles | None = None, signals: SignalLanes | None = None) -> None:
+        self.cfg, self.ecfg = cfg, ecfg
+        self.n = cfg.size_px
+        self.res = cfg.resolution_m
+        self.half = cfg.extent_m / 2
+        tr = log.tracks
+        ids = tr.track_id.astype(str)
+        cls = tr.object_class.astype(str)
+        cols = {
+            "t": tr.timestamp_ns, "x": tr.x_m, "y": tr.y_m, "yaw": tr.yaw_rad,
+            "vx": np.nan_to_num(tr.vx_mps.astype(np.float64)), "vy": np.nan_to_num(tr.vy_mps.astype(np.float64)),
+            "ax": np.nan_to_num(tr.ax_mps2.astype(np.float64)), "ay": np.nan_to_num(tr.ay_mps2.astype(np.float64)),
+            "len": tr.length_m.astype(np.float64), "wid": tr.width_m.astype(np.float64),
+            "pos_f": _frobenius(tr.pos_cov_xx, tr.pos_cov_xy, tr.pos_cov_yy),
+            "vel_f": _frobenius(tr.vel_cov_xx, tr.vel_cov_xy, tr.vel_cov_yy),
+            "acc_f": _frobenius(tr.acc_cov_xx, tr.acc_cov_xy, tr.acc_cov_yy),
+        }
+        code_of = {c: k for k, c in enumerate(CLASS_CODES)}
+        cls_code = np.array([code_of.get(c, code_of["unknown"]) for c in cls], dtype=np.uint8) if len(cls) else \
+            np.zeros(0, np.uint8)
+        if cfg.include_ego and len(log.ego):
+            eg = log.ego
+            m = len(eg)
+            ids = np.concatenate([ids, np.full(m, EGO_TRACK_ID)])
+            cls_code = np.concatenate([cls_code, np.full(m, code_of["vehicle"], np.uint8)])
+            extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad,
+                     "vx": np.nan_to_num(eg.vx_mps.astype(np.float64)),
+                     "vy": np.nan_to_num(eg.vy_mps.astype(np.float64)),
+                     "len": np.full(m, cfg.ego_length_m), "wid": np.full(m, cfg.ego_width_m)}
+            for k in cols:
+                cols[k] = np.concatenate([cols[k], extra.get(k, np.zeros(m))])
+        self.track_ids, codes = np.unique(ids, return_inverse=True)
+        order = np.lexsort((cols["t"], codes))
+        self.codes = codes[order]
+        self.cols = {k: v[order] for k, v in cols.items()}
+        self.cls_code = cls_code[order]
+        self.code_of_track = {t: k for k, t in enumerate(self.track_ids)}
+
+        ev = events
+        self.events = ev
+        self.ev_t0 = ev.column("t0_ns").to_numpy()
+        self.ev_track = np.asarray(ev.column("track_id").to_pylist(), dtype=object)
+        self.hist = ecfg.history_offsets_ns
+        self.fut = ecfg.future_offsets_ns
+        # One sampling per window (unique t0) for all entities; the target's own samples use the same rows.
+        self.u_t0, self.ev_u = np.unique(self.ev_t0, return_inverse=True)
+        k = len(self.track_ids)
+        t_hist = (self.u_t0[:, None] + self.hist[None, :])  # (U, T)
+        q = np.repeat(t_hist, k, axis=0)
+        qc = np.tile(np.arange(k), len(self.u_t0))
+        if len(self.codes):
+            st = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], qc, q, ecfg)
+            self.h_row = st.row.reshape(len(self.u_t0), k, -1)  # (U, K, T) row into sorted cols, -1 invalid
+            self.h_x = st.x.reshape(len(self.u_t0), k, -1)
+            self.h_y = st.y.reshape(len(self.u_t0), k, -1)
+        else:
+            self.h_row = np.full((len(self.u_t0), 0, len(self.hist)), -1)
+            self.h_x = self.h_y = np.zeros((len(self.u_t0), 0, len(self.hist)))
+        ev_codes = np.array([self.code_of_track.get(str(t), -1) for t in self.ev_track], dtype=np.int64)
+        if (ev_codes < 0).any():
+            from rotr_data.errors import InputError
+
+            bad = int(np.flatnonzero(ev_codes < 0)[0])
+            raise InputError(f"log {log.meta.log_id}: event {ev.column('event_id')[bad]} names track "
+                             f"{self.ev_track[bad]!r}, which the canonical tracks do not contain")
+        self.ev_code = ev_codes
+        if len(ev_codes):
+            fs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
+                               self.ev_t0[:, None] + self.fut[None, :], ecfg)
+            self.f_valid, self.f_x, self.f_y = fs.valid, fs.x, fs.y
+        self.tiles = tiles if tiles is not None else MapTiles(vmap, cfg)
+        tl = log.traffic_lights
+        self.signals = signals if signals is not None else SignalLanes(vmap, tl.signal_id, tl.lane_ids)
+        self._light_states(tl)
+
+    def _light_states(self, tl: object) -> None:
+        """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
+        sig_ids = self.signals.signal_ids
+        u, t = len(self.u_t0), len(self.hist)
+        self.light = np.zeros((u, len(sig_ids), t), dtype=np.uint8)
+        if not len(tl) or not sig_ids or not u:  # type: ignore[arg-type]
+            return
+        index = {s: k for k, s in enumerate(sig_ids)}
+        code = np.array([index.get(str(s), -1) for s in tl.signal_id], dtype=np.int64)  # type: ignore[attr-defined]
+        keep = code >= 0
+        state_code = {n: k for k, n in enumerate(LIGHT_CODES)}
+        st_codes = np.array([state_code.get(str(s), 0) for s in tl.state], dtype=np.uint8)[keep]  # type: ignore
+        times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
+        code = code[keep]
+        order = np.lexsort((times, code))
+        code, times, st_codes = code[order], times[order], st_codes[order]
+        ns = len(sig_ids)
+        q = np.repeat(self.u_t0[:, None] + self.hist[None, :], ns, axis=0)
+        qc = np.tile(np.arange(ns), u)
+        lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
+        zeros = np.zeros(len(times))
+        st = sample_states(code, times, zeros, zeros, qc, q, lcfg)
+        vals = np.where(st.valid, st_codes[np.clip(st.row, 0, None)], 0)
+        self.light = vals.reshape(u, ns, t).astype(np.uint8)
+
+    def __len__(self) -> int:
+        return len(self.ev_t0)
+
+    def render(self, i: int) -> EventRaster:
+        """The compact raster of event ``i`` (row ``i`` of the log's events)."""
+        cfg, n, res, half = self.cfg, self.n, self.res, self.half
+        u = self.ev_u[i]
+        k_tgt = self.ev_code[i]
+        rows = self.h_row[u]  # (K, T)
+        nt = rows.shape[1]
+        t_rows = rows[k_tgt]
+        hx, hy = self.h_x[u, k_tgt], self.h_y[u, k_tgt]
+        x0, y0 = float(hx[-1]), float(hy[-1])
+        c = self.cols
+        r0 = t_rows[-1]
+        if cfg.align == "heading":
+            j = max(0, nt - 3)
+            mx, my = x0 - hx[j], y0 - hy[j]
+            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][r0])
+        else:
+            heading = 0.0
+        ch, sh = np.cos(heading), np.sin(heading)
+
+        # --- entities at all frames, culled to the extent (plus their half-diagonal)
+        valid = rows >= 0
+        kk, tt = np.nonzero(valid)
+        rr = rows[kk, tt]
+        ex, ey = to_raster(self.h_x[u][kk, tt], self.h_y[u][kk, tt], x0, y0, ch, sh)
+        reach = half + 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
+        keep = (np.abs(ex) <= reach) & (np.abs(ey) <= reach)
+        kk, tt, rr, ex, ey = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep]
+        yaw = c["yaw"][rr] - heading
+        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
+        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
+        state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1).astype(np.float32)
+        col = np.floor((ex + half) / res).astype(np.int64)
+        row = np.floor((half - ey) / res).astype(np.int64)
+        inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
+        flat = tt * (n * n) + row * n + col
+        is_tgt = kk == k_tgt
+
+        # --- boxes (sub-pixel cv2 coordinates; pixel centres are integers in cv2)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        hl, hw = 0.5 * c["len"][rr], 0.5 * c["wid"][rr]
+        corner_l = np.array([1, 1, -1, -1])[None, :]
+        corner_w = np.array([1, -1, -1, 1])[None, :]
+        px = ex[:, None] + corner_l * (hl * cy)[:, None] - corner_w * (hw * sy)[:, None]
+        py = ey[:, None] + corner_l * (hl * sy)[:, None] + corner_w * (hw * cy)[:, None]
+        pts = _fix(np.stack([(px + half) / res - 0.5, (half - py) / res - 0.5], -1))  # (E, 4, 2)
+        other = np.zeros((nt, n, n), dtype=np.uint8)
+        target = np.zeros((nt, n, n), dtype=np.uint8)
+        ccode = self.cls_code[rr]
+        for t in range(nt):
+            sel_t = tt == t
+            tgt = np.flatnonzero(sel_t & is_tgt)
+            if len(tgt):
+                cv2.fillPoly(target[t], pts[tgt], 1, lineType=cv2.LINE_8, shift=SHIFT)
+            oth = sel_t & ~is_tgt
+            for cc in np.unique(ccode[oth]):
+                cv2.fillPoly(other[t], pts[oth & (ccode == cc)], int(cc), lineType=cv2.LINE_8, shift=SHIFT)
+
+        # --- traffic-light masks: per distinct light configuration of the window
+        lights = np.zeros((nt, n, n), dtype=np.uint8)
+        counts = np.zeros(4, dtype=np.int64)
+        sigs = self.signals
+        if len(sigs.signal_ids):
+            lim = half * np.sqrt(2) + 1.0
+            near = np.flatnonzero((sigs.hi[:, 0] >= x0 - lim) & (sigs.lo[:, 0] <= x0 + lim)
+                                  & (sigs.hi[:, 1] >= y0 - lim) & (sigs.lo[:, 1] <= y0 + lim))
+            if len(near):
+                codes = self.light[u][near]  # (S', T)
+                for k in range(1, 4):
+                    counts[k - 1] = int((codes == k).sum())
+                counts[3] = int((codes == 0).sum())
+                cache: dict[bytes, int] = {}
+                polys_px = None
+                for t in range(nt):
+                    key = codes[:, t].tobytes()
+                    if key in cache:
+                        lights[t] = lights[cache[key]]
+                        continue
+                    cache[key] = t
+                    if polys_px is None:
+                        polys_px = []
+                        for s in near:
+                            ps = []
+                            for p in sigs.polys[s]:
+                                rx, ry = to_raster(p[:, 0], p[:, 1], x0, y0, ch, sh)
+                                ps.append(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)))
+                            polys_px.append(ps)
+                    for k in (1, 2, 3):  # go, yield, stop: the most restrictive on top
+                        sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in polys_px[j]]
+                        if sel:
+                            cv2.fillPoly(lights[t], sel, k, lineType=cv2.LINE_8, shift=SHIFT)
+
+        layers = np.empty((1 + nt, n, n), dtype=np.uint8)
+        layers[0] = self.tiles.crop(x0, y0, heading)
+        np.bitwise_or(lights, other << DYN_OTHER_SHIFT, out=layers[1:])
+        layers[1:] |= target << DYN_TARGET_SHIFT
+
+        # --- states: target scalars per frame; others summed per pixel (collisions add)
+        t_state = np.zeros((nt, 7), dtype=np.float32)
+        t_pix = np.full(nt, -1, dtype=np.int32)
+        ti = np.flatnonzero(is_tgt)
+        t_state[tt[ti]] = state[ti]
+        ok = ti[inside[ti]]
+        t_pix[tt[ok]] = (row[ok] * n + col[ok]).astype(np.int32)
+        oi = np.flatnonzero(~is_tgt & inside)
+        if len(oi):
+            order = np.argsort(flat[oi], kind="stable")
+            fo = flat[oi][order]
+            starts = np.flatnonzero(np.r_[True, fo[1:] != fo[:-1]])
+            o_index = fo[starts].astype(np.int32)
+            o_state = np.add.reduceat(state[oi][order].astype(np.float64), starts, axis=0).astype(np.float32)
+        else:
+            o_index = np.zeros(0, np.int32)
+            o_state = np.zeros((0, 7), np.float32)
+
+        # --- targets and metadata
+        hxr, hyr = to_raster(hx, hy, x0, y0, ch, sh)
+        h_valid = t_rows >= 0
+        history_xy = np.where(h_valid[:, None], np.stack([hxr, hyr], -1), 0.0).astype(np.float32)
+        f_valid = self.f_valid[i]
+        fxr, fyr = to_raster(self.f_x[i], self.f_y[i], x0, y0, ch, sh)
+        future_xy = np.where(f_valid[:, None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
+        f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
+                           valid=f_valid).astype(np.int32)
+        v0 = rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh)
+        a0 = rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh)
+        return EventRaster(
+            layers=layers, target_state=t_state, target_pix=t_pix, others_index=o_index, others_state=o_state,
+            future_xy=future_xy, future_valid=f_valid, future_cell=f_cell, history_xy=history_xy,
+            history_valid=h_valid, t0_vel=np.array(v0, np.float32), t0_acc=np.array(a0, np.float32),
+            map_from_raster=map_from_raster_matrix(x0, y0, heading), light_counts=counts,
+        )
+
+    def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """State samples of event ``i`` for the normalize stage, without drawing.
+
+        Returns (target (T', 7), others (N, 7)) float64: the target's per-frame values and every other
+        entity's values at frames where its centre lies inside the extent (raster frame).
+        """
+        cfg, half = self.cfg, self.half
+        u = self.ev_u[i]
+        k_tgt = self.ev_code[i]
+        rows = self.h_row[u]
+        hx, hy = self.h_x[u, k_tgt], self.h_y[u, k_tgt]
+        x0, y0 = float(hx[-1]), float(hy[-1])
+        c = self.cols
+        heading = 0.0
+        if cfg.align == "heading":
+            j = max(0, rows.shape[1] - 3)
+            mx, my = x0 - hx[j], y0 - hy[j]
+            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][rows[k_tgt, -1]])
+        ch, sh = np.cos(heading), np.sin(heading)
+        kk, tt = np.nonzero(rows >= 0)
+        rr = rows[kk, tt]
+        ex, ey = to_raster(self.h_x[u][kk, tt], self.h_y[u][kk, tt], x0, y0, ch, sh)
+        inside = (np.abs(ex) < half) & (np.abs(ey) < half)
+        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
+        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
+        state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1)
+        is_tgt = kk == k_tgt
+        return state[is_tgt], state[~is_tgt & inside]

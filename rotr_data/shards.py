@@ -1,0 +1,352 @@
+"""Compressed, self-describing event shards (``DIR/shards/<split>/<split>-NNNNN.arrow``).
+
+Format (schema ``rotr.shard`` version 1, :data:`SHARD_SPEC`): an **Arrow IPC file** (Feather v2) without
+IPC-level compression, one row per event, so a memory map gives zero-copy random access by row and the
+file can be streamed batch by batch. Numeric tensors are stored as raw little-endian bytes in
+``fixed_size_binary`` columns (fixed shapes) or ``binary`` columns (sparse, variable length); the bulky
+uint8 layers are one **zstd frame per row** (``layers`` column), so any row decodes on its own and shards can
+be re-cut by copying bytes. The schema metadata key ``rotr.shard`` holds a JSON document with, per column,
+``dtype``, ``shape`` (-1: variable) and ``encoding`` (``raw`` / ``zstd``), plus the palettes, the bit layout
+of the dynamic layer, the channel table and the raster config. Values are physical (unscaled); the
+normalization scales live in ``manifest.json`` (``stages.normalize``) and are applied by the loaders.
+
+Load one event with pyarrow and numpy only (:data:`README_SNIPPET`, executed by ``tests/test_shards.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import zstandard
+
+from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.errors import InputError, SchemaError
+
+SHARD_VERSION = 1
+META_KEY = b"rotr.shard"
+
+README_SNIPPET = '''\
+import json, numpy as np, pyarrow as pa
+table = pa.ipc.open_file(pa.memory_map(SHARD_PATH)).read_all()
+meta = json.loads(table.schema.metadata[b"rotr.shard"])
+def get(name, row):
+    col, raw = meta["columns"][name], table[name][row].as_py()
+    if col["encoding"] == "zstd":
+        raw = pa.decompress(raw, int(np.prod(col["shape"])), codec="zstd", asbytes=True)
+    return np.frombuffer(raw, col["dtype"]).reshape(col["shape"])
+layers, future_xy = get("layers", 0), get("future_xy", 0)  # (1+T, H, W) uint8, (F, 2) float32 m
+'''
+"""Load row 0 of a shard with pyarrow + numpy only (``SHARD_PATH`` is the shard's path)."""
+
+STRING_COLUMNS = ("event_id", "split", "intersection_id", "map_id", "log_id", "track_id", "object_class",
+                  "maneuver", "licence")
+
+
+def tensor_columns(t: int, f: int, h: int, w: int) -> dict[str, dict[str, Any]]:
+    """dtype / shape / encoding of every tensor column for T history frames, F future steps, H x W pixels."""
+    return {
+        "layers": {"dtype": "uint8", "shape": [1 + t, h, w], "encoding": "zstd",
+                   "doc": "layer 0: road palette index; 1..T: dynamic bit fields (light | other << 2 | target << 5)"},
+        "target_state": {"dtype": "<f4", "shape": [t, 7], "encoding": "raw", "doc": "target state E_i per frame"},
+        "target_pix": {"dtype": "<i4", "shape": [t], "encoding": "raw", "doc": "flat r*W+c of the target, -1 none"},
+        "others_index": {"dtype": "<i4", "shape": [-1], "encoding": "raw", "doc": "flat t*H*W+r*W+c, sorted"},
+        "others_state": {"dtype": "<f4", "shape": [-1, 7], "encoding": "raw", "doc": "summed E_-i per pixel"},
+        "future_xy": {"dtype": "<f4", "shape": [f, 2], "encoding": "raw", "doc": "m, raster frame"},
+        "future_valid": {"dtype": "|b1", "shape": [f], "encoding": "raw", "doc": "future step known"},
+        "future_cell": {"dtype": "<i4", "shape": [f], "encoding": "raw", "doc": "flat grid cell, -1 outside"},
+        "history_xy": {"dtype": "<f4", "shape": [t, 2], "encoding": "raw", "doc": "m, raster frame"},
+        "history_valid": {"dtype": "|b1", "shape": [t], "encoding": "raw", "doc": "history frame known"},
+        "t0_vel": {"dtype": "<f4", "shape": [2], "encoding": "raw", "doc": "m/s, raster frame"},
+        "t0_acc": {"dtype": "<f4", "shape": [2], "encoding": "raw", "doc": "m/s^2, raster frame"},
+        "map_from_raster": {"dtype": "<f8", "shape": [3, 3], "encoding": "raw", "doc": "homogeneous, m"},
+    }
+
+
+def _nbytes(col: dict[str, Any]) -> int:
+    return int(np.prod(col["shape"])) * np.dtype(col["dtype"]).itemsize
+
+
+def shard_schema(columns: dict[str, dict[str, Any]]) -> pa.Schema:
+    fields = [pa.field(n, pa.string(), nullable=False) for n in STRING_COLUMNS]
+    fields.append(pa.field("t0_ns", pa.int64(), nullable=False))
+    for name, col in columns.items():
+        var = -1 in col["shape"] or col["encoding"] != "raw"
+        fields.append(pa.field(name, pa.binary() if var else pa.binary(_nbytes(col)), nullable=False))
+    return pa.schema(fields)
+
+
+_DOCS = {
+    "event_id": "Event id (events.parquet)", "split": "train, val or test", "intersection_id": "map_id/id",
+    "map_id": "Map id", "log_id": "Log id", "track_id": "Target track id", "object_class": "Target class at t0",
+    "maneuver": "Maneuver label", "licence": "Licence tag of the source log",
+}
+SHARD_SPEC = TableSpec(
+    name="shard",
+    version=SHARD_VERSION,
+    description=("Rasterized events: Arrow IPC file, one row per event; tensor columns are raw little-endian "
+                 "bytes (layers: one zstd frame per row); dtype/shape/encoding per column in metadata rotr.shard"),
+    sort_by=("log_id", "t0_ns", "track_id"),
+    fields=tuple(
+        [FieldSpec(n, pa.string(), "", _DOCS[n]) for n in STRING_COLUMNS]
+        + [FieldSpec("t0_ns", pa.int64(), "ns", "Prediction time")]
+        + [FieldSpec(n, f.type, "", c["doc"] + f" ({c['dtype']} {c['shape']}, {c['encoding']})")
+           for (n, c), f in zip(tensor_columns(6, 5, 128, 128).items(),
+                                list(shard_schema(tensor_columns(6, 5, 128, 128)))[len(STRING_COLUMNS) + 1:])]
+    ),
+)
+"""Versioned doc of the shard table (default geometry: T=6, F=5, 128 px); exported to ``schemas/``."""
+
+
+# ----------------------------------------------------------------------------------------------- writing
+class ShardWriter:
+    """Writes rows of one split into shards of about ``target_bytes``, each atomically (temp + rename).
+
+    Deterministic: shard boundaries depend only on the row sizes, never on timing or worker count.
+    """
+
+    def __init__(self, out_dir: Path, split: str, meta: dict[str, Any], target_bytes: int, *,
+                 batch_rows: int = 256, rel_to: Path | None = None) -> None:
+        self.out_dir, self.split = Path(out_dir), split
+        self.meta = meta
+        self.schema = shard_schema(meta["columns"]).with_metadata(
+            {META_KEY: json.dumps(meta, sort_keys=True).encode()})
+        self.target, self.batch_rows = target_bytes, batch_rows
+        self.rel_to = rel_to or self.out_dir
+        self.shards: list[dict[str, Any]] = []
+        self._pending: list[pa.RecordBatch] = []
+        self._rows: dict[str, list[Any]] = {f.name: [] for f in self.schema}
+        self._n_pending = 0
+        self._bytes = 0
+        self._writer: pa.ipc.RecordBatchFileWriter | None = None
+        self._tmp: str | None = None
+        self._first = self._last = ""
+        self._count = 0
+
+    def _open(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        fd, self._tmp = tempfile.mkstemp(dir=self.out_dir, prefix=".shard.", suffix=".tmp")
+        os.close(fd)
+        self._sink = pa.OSFile(self._tmp, "wb")
+        self._writer = pa.ipc.new_file(self._sink, self.schema)
+        self._count = 0
+        self._bytes = 0
+
+    def _flush_batch(self) -> None:
+        if not self._n_pending:
+            return
+        if self._writer is None:
+            self._open()
+        arrays = [pa.array(self._rows[f.name], type=f.type) for f in self.schema]
+        self._writer.write_batch(pa.RecordBatch.from_arrays(arrays, schema=self.schema))  # type: ignore[union-attr]
+        self._rows = {f.name: [] for f in self.schema}
+        self._n_pending = 0
+
+    def add(self, row: dict[str, Any]) -> None:
+        """Add one row: strings, ``t0_ns`` int, and bytes per tensor column (see :func:`encode_event`)."""
+        if self._writer is None and not self._n_pending:
+            self._first = row["event_id"]
+        for k, v in row.items():
+            self._rows[k].append(v)
+        self._n_pending += 1
+        self._count += 1
+        self._last = row["event_id"]
+        self._bytes += sum(len(row[k]) for k in self.meta["columns"])
+        if self._n_pending >= self.batch_rows:
+            self._flush_batch()
+        if self._bytes >= self.target:
+            self._close_shard()
+
+    def _close_shard(self) -> None:
+        self._flush_batch()
+        if self._writer is None:
+            return
+        self._writer.close()
+        self._sink.close()
+        name = f"{self.split}-{len(self.shards):05d}.arrow"
+        final = self.out_dir / name
+        os.replace(self._tmp, final)  # type: ignore[arg-type]
+        self.shards.append({
+            "path": str(final.relative_to(self.rel_to)), "sha256": sha256_path(final), "rows": self._count,
+            "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
+        })
+        self._writer = None
+
+    def close(self) -> list[dict[str, Any]]:
+        self._close_shard()
+        return self.shards
+
+    def abort(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._sink.close()
+            Path(self._tmp).unlink(missing_ok=True)  # type: ignore[arg-type]
+            self._writer = None
+
+
+def sha256_path(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            h.update(block)
+    return h.hexdigest()
+
+
+def encode_event(r: Any, meta_row: dict[str, Any], cctx: zstandard.ZstdCompressor) -> dict[str, Any]:
+    """One :class:`~rotr_data.raster.render.EventRaster` + its metadata strings -> a shard row."""
+    row = dict(meta_row)
+    row["layers"] = cctx.compress(np.ascontiguousarray(r.layers).tobytes())
+    for name, dt in (("target_state", "<f4"), ("target_pix", "<i4"), ("others_index", "<i4"),
+                     ("others_state", "<f4"), ("future_xy", "<f4"), ("future_valid", "|b1"), ("future_cell", "<i4"),
+                     ("history_xy", "<f4"), ("history_valid", "|b1"), ("t0_vel", "<f4"), ("t0_acc", "<f4"),
+                     ("map_from_raster", "<f8")):
+        row[name] = np.ascontiguousarray(getattr(r, name), dtype=dt).tobytes()
+    return row
+
+
+# ----------------------------------------------------------------------------------------------- reading
+@dataclass
+class ShardRef:
+    """One shard as listed in the manifest."""
+
+    path: Path
+    sha256: str
+    rows: int
+    first_event_id: str = ""
+    last_event_id: str = ""
+
+
+class Shard:
+    """A verified, memory-mapped shard with zero-copy numpy views of its columns, per record batch."""
+
+    def __init__(self, ref: ShardRef, columns: dict[str, dict[str, Any]] | None = None, *, verify: bool = True
+                 ) -> None:
+        self.ref = ref
+        p = ref.path
+        if not p.exists():
+            raise InputError(f"shard {p}: missing (listed in manifest.json with {ref.rows} rows)")
+        if verify:
+            got = sha256_path(p)
+            if got != ref.sha256:
+                raise InputError(f"shard {p}: checksum mismatch (sha256 {got[:16]}…, manifest {ref.sha256[:16]}…): "
+                                 "the file is corrupt or was modified; rebuild with `rotr-data rasterize`")
+        try:
+            self._mm = pa.memory_map(str(p))
+            reader = pa.ipc.open_file(self._mm)
+            batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
+            schema = reader.schema
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise InputError(f"shard {p}: truncated or not an Arrow IPC shard: {exc}") from None
+        raw = (schema.metadata or {}).get(META_KEY)
+        if raw is None:
+            raise SchemaError(f"shard {p}: no {META_KEY.decode()} metadata; not a rotr shard")
+        self.meta = json.loads(raw)
+        if self.meta.get("version") != SHARD_VERSION:
+            raise SchemaError(f"shard {p}: shard schema version {self.meta.get('version')!r}, "
+                              f"this rotr reads version {SHARD_VERSION}")
+        if columns is not None and self.meta["columns"] != columns:
+            raise SchemaError(f"shard {p}: tensor shapes/dtypes {self.meta['columns']} differ from the manifest's")
+        if not schema.equals(shard_schema(self.meta["columns"])):
+            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}")
+        self.columns = self.meta["columns"]
+        self.num_rows = sum(b.num_rows for b in batches)
+        if self.num_rows != ref.rows:
+            raise InputError(f"shard {p}: {self.num_rows} rows, manifest.json lists {ref.rows}")
+        self.starts = np.cumsum([0] + [b.num_rows for b in batches])
+        self.batches = batches
+        self._views: list[dict[str, Any] | None] = [None] * len(batches)
+
+    def views(self, b: int) -> dict[str, Any]:
+        """Column views of record batch ``b``: fixed -> ndarray (n, *shape); binary -> (offsets, data)."""
+        v = self._views[b]
+        if v is None:
+            batch = self.batches[b]
+            v = {}
+            n = batch.num_rows
+            for name in STRING_COLUMNS:
+                v[name] = np.asarray(batch.column(name).to_pylist(), dtype=object)
+            v["t0_ns"] = batch.column("t0_ns").to_numpy()
+            for name, col in self.columns.items():
+                arr = batch.column(name)
+                bufs = arr.buffers()
+                if pa.types.is_fixed_size_binary(arr.type):
+                    width = arr.type.byte_width
+                    data = np.frombuffer(bufs[1], dtype=np.uint8)[arr.offset * width:(arr.offset + n) * width]
+                    v[name] = data.view(np.dtype(col["dtype"])).reshape(n, *col["shape"])
+                else:
+                    off = np.frombuffer(bufs[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
+                    v[name] = (off, np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else
+                               np.zeros(0, np.uint8))
+            self._views[b] = v
+        return v
+
+    def locate(self, row: int) -> tuple[int, int]:
+        b = int(np.searchsorted(self.starts, row, side="right") - 1)
+        return b, row - int(self.starts[b])
+
+
+def iter_rows(shard: Shard) -> Iterator[tuple[int, int]]:
+    for b in range(len(shard.batches)):
+        for i in range(shard.batches[b].num_rows):
+            yield b, i
+
+
+# ------------------------------------------------------------------------------------------ dataset info
+@dataclass
+class DatasetInfo:
+    """What a trainer needs to know about a rasterized dataset (from ``manifest.json``)."""
+
+    dataset_dir: Path
+    history_frames: int
+    channels: int
+    size_px: int
+    extent_m: float
+    future_steps: int
+    future_dt_s: float
+    grid_cells: int
+    grid_forward_offset_m: float
+    align: str
+    scales: np.ndarray
+    """float32 (14,): divisors of state channels 0-13 (99th-percentile magnitudes on train)."""
+    split_sizes: dict[str, int]
+    channel_table: list[dict[str, Any]]
+    columns: dict[str, dict[str, Any]] = field(default_factory=dict)
+    shards: dict[str, list[ShardRef]] = field(default_factory=dict)
+    history_offsets_s: list[float] = field(default_factory=list)
+    future_offsets_s: list[float] = field(default_factory=list)
+
+
+def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
+    """Read the rasterize and normalize entries of ``DIR/manifest.json``."""
+    from rotr_data.canonical.io import read_json
+
+    d = Path(dataset_dir)
+    m = read_json(d / "manifest.json")
+    stages = m.get("stages", {})
+    ras = stages.get("rasterize")
+    if not ras:
+        raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {d}`")
+    norm = stages.get("normalize")
+    if not norm:
+        raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {d}`")
+    t = ras["tensor"]
+    cfg = ras["config"]
+    shards = {s: [ShardRef(d / x["path"], x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
+                  for x in lst] for s, lst in ras["shards"].items()}
+    return DatasetInfo(
+        dataset_dir=d, history_frames=t["history_frames"], channels=t["channels"], size_px=cfg["size_px"],
+        extent_m=cfg["extent_m"], future_steps=t["future_steps"], future_dt_s=t["future_dt_s"],
+        grid_cells=cfg["grid_cells"], grid_forward_offset_m=cfg["grid_forward_offset_m"], align=cfg["align"],
+        scales=np.asarray(norm["scales"], dtype=np.float32),
+        split_sizes={s: sum(r.rows for r in lst) for s, lst in shards.items()},
+        channel_table=ras["channel_table"], columns=ras["columns"], shards=shards,
+        history_offsets_s=t["history_offsets_s"], future_offsets_s=t["future_offsets_s"],
+    )

@@ -1,0 +1,432 @@
+"""Draw one event as in Figure 1 of the paper, and the grid of its raster channels.
+
+``render_event`` draws from the canonical tables and the events table only (never raw sources), in the
+event's raster frame (origin at the target's t0 position; map-aligned by default, like the raster), over a
+window of ``extent_m`` (50 m) centred on the target:
+
+* road map: drivable area, lane surfaces, intersection polygons, crosswalks, lane boundaries (solid,
+  dashed, double, curb; virtual boundaries are not painted), stop lines (dark red) and yield lines (gold);
+* entities at t0 as oriented boxes coloured by class (vehicles blue, pedestrians magenta, cyclists orange,
+  unknown grey, ego green from the canonical ego table) with their history trail (t0 - 2.5 s … t0) and a
+  velocity line from the box centre to where the velocity takes it in 1 s;
+* the target in red with its true future in pink (t0 + 1 … t0 + 5 s, dots at the 1 Hz control points);
+* optionally a model's predictions (see :func:`read_predictions` for the file format).
+
+``render_channel_grid`` draws a (T, 20, H, W) tensor as T rows (frames) x 20 columns (channels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless and deterministic; must precede pyplot
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pyarrow.parquet as pq
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.lines import Line2D
+from matplotlib.patches import Ellipse, Patch
+
+from rotr_data.errors import InputError
+from rotr_data.viz import (
+    EGO_LENGTH_M,
+    EGO_WIDTH_M,
+    NS,
+    EventContext,
+    crop_geometry,
+    ego_at,
+    map_geometry,
+    nearest_rows,
+    to_frame,
+)
+
+PNG_METADATA = {"Software": None}
+"""No matplotlib version in the PNG, so the same inputs give the same bytes across installs."""
+
+CLASS_COLORS: dict[str, str] = {
+    "vehicle": "#1f4fd8",
+    "bus_truck": "#1f4fd8",
+    "motorcyclist": "#1f4fd8",
+    "pedestrian": "#e000e0",
+    "cyclist": "#ff8c00",
+    "unknown": "#7f7f7f",
+}
+"""Box colours by canonical class (as the raster's dynamic channels: vehicles blue, pedestrians magenta,
+cyclists orange)."""
+EGO_COLOR = "#16a34a"
+TARGET_COLOR = "#ff0000"
+FUTURE_COLOR = "#ff8fc8"
+PREDICTION_COLORS = ("#7c3aed", "#0d9488", "#a16207", "#475569", "#be185d", "#15803d")
+
+MAP_STYLE: dict[str, dict[str, Any]] = {
+    "boundary_solid": {"colors": "#505050", "linewidths": 1.2, "linestyles": "solid"},
+    "boundary_dashed": {"colors": "#707070", "linewidths": 1.0, "linestyles": (0, (4, 4))},
+    "boundary_double_solid": {"colors": "#b08800", "linewidths": 2.2, "linestyles": "solid"},
+    "boundary_solid_dashed": {"colors": "#606060", "linewidths": 1.2, "linestyles": (0, (8, 3))},
+    "boundary_dashed_solid": {"colors": "#606060", "linewidths": 1.2, "linestyles": (0, (8, 3))},
+    "boundary_curb": {"colors": "#202020", "linewidths": 2.0, "linestyles": "solid"},
+    "boundary_unknown": {"colors": "#909090", "linewidths": 0.8, "linestyles": "solid"},
+    "stop_line": {"colors": "#8b0000", "linewidths": 3.0, "linestyles": "solid"},
+    "yield_line": {"colors": "#e0b000", "linewidths": 3.0, "linestyles": (0, (2, 2))},
+}
+"""Line styles of map polylines; ``boundary_virtual`` is deliberately absent (no paint on the road)."""
+
+
+@dataclass
+class RenderInfo:
+    """What :func:`render_event` drew (for tests and the CLI summary)."""
+
+    path: Path
+    size_px: tuple[int, int]
+    """(width, height) of the PNG."""
+    n_agents: int
+    """Other tracks drawn at t0 (excluding the target and ego)."""
+    n_modes: int
+    """Prediction modes drawn."""
+
+
+# ----------------------------------------------------------------------------------------- geometry
+def box_corners(cx: np.ndarray, cy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Corners (N, 4, 2) of oriented boxes, counter-clockwise from front-left; same frame as the inputs."""
+    cx, cy, yaw = np.atleast_1d(cx), np.atleast_1d(cy), np.atleast_1d(yaw)
+    hl, hw = np.atleast_1d(length) / 2, np.atleast_1d(width) / 2
+    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1),
+                      np.stack([hl, -hw], -1)], 1)  # (N, 4, 2)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    x = local[..., 0] * c - local[..., 1] * s + cx[:, None]
+    y = local[..., 0] * s + local[..., 1] * c + cy[:, None]
+    return np.stack([x, y], -1)
+
+
+def _frame_yaw(ctx: EventContext, yaw_map: np.ndarray) -> np.ndarray:
+    """Map-frame yaw -> raster-frame yaw."""
+    return np.asarray(yaw_map) - np.arctan2(-ctx.rot[1, 0], ctx.rot[0, 0])
+
+
+# ---------------------------------------------------------------------------------------- predictions
+PREDICTION_COLUMNS = ("event_id", "mode", "prob", "step", "x_map", "y_map", "sigma_x_map", "sigma_y_map", "rho")
+
+
+def read_predictions(path: Path, event_id: str) -> list[dict[str, Any]]:
+    """Read the predicted modes of ``event_id`` from a Parquet file written by the model package.
+
+    Expected columns, one row per (event, mode, future step)::
+
+        event_id     string   the event (DIR/events.parquet)
+        mode         int      mode index within the event
+        prob         float    mode probability (the same on every row of a mode); modes sum to ~1
+        step         int      future step; only its order matters (rows are sorted by it)
+        x_map        float    predicted position x, map frame (m)
+        y_map        float    predicted position y, map frame (m)
+        sigma_x_map  float    1-sigma std of x (m), map frame
+        sigma_y_map  float    1-sigma std of y (m), map frame
+        rho          float    correlation of x and y, in (-1, 1)
+
+    Returns a list of modes sorted by descending probability, each
+    ``{"mode", "prob", "xy" (S, 2) map m, "cov" (S, 2, 2) map m^2}``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: predictions file not found")
+    try:
+        schema = pq.read_schema(p)
+    except Exception as exc:  # pyarrow raises several types for non-Parquet input
+        raise InputError(f"{p}: not a Parquet file ({exc})") from None
+    missing = [c for c in PREDICTION_COLUMNS if c not in schema.names]
+    if missing:
+        raise InputError(f"{p}: predictions lack column(s) {missing}; expected {list(PREDICTION_COLUMNS)}")
+    table = pq.read_table(p, columns=list(PREDICTION_COLUMNS), filters=[("event_id", "=", str(event_id))])
+    if table.num_rows == 0:
+        raise InputError(f"{p}: no predictions for event {event_id!r}")
+    cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in PREDICTION_COLUMNS[1:]}
+    modes = []
+    for m in np.unique(cols["mode"]):
+        rows = np.flatnonzero(cols["mode"] == m)
+        rows = rows[np.argsort(cols["step"][rows], kind="stable")]
+        sx, sy, rho = (cols[k][rows].astype(np.float64) for k in ("sigma_x_map", "sigma_y_map", "rho"))
+        cov = np.stack([np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)], -2)
+        xy = np.stack([cols["x_map"][rows], cols["y_map"][rows]], -1).astype(np.float64)
+        modes.append({"mode": int(m), "prob": float(cols["prob"][rows].max()), "xy": xy, "cov": cov})
+    modes.sort(key=lambda d: (-d["prob"], d["mode"]))
+    return modes
+
+
+def _cov_ellipse(center: np.ndarray, cov: np.ndarray, **kw: Any) -> Ellipse | None:
+    """1-sigma ellipse of a 2x2 covariance (m^2) at ``center`` (m)."""
+    if not np.isfinite(cov).all():
+        return None
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.clip(vals, 0.0, None)
+    angle = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
+    return Ellipse(tuple(center), 2 * np.sqrt(vals[1]), 2 * np.sqrt(vals[0]), angle=angle, **kw)
+
+
+# ------------------------------------------------------------------------------------------ the scene
+def _draw_map(ax: plt.Axes, ctx: EventContext, half: float) -> None:
+    geom = crop_geometry(map_geometry(ctx.vmap), ctx.origin, ctx.rot, half * 1.5)
+    fills = (
+        ("drivable_area", {"facecolors": "#e4e4e4", "edgecolors": "none"}),
+        ("lane_surface", {"facecolors": "#d2d2d2", "edgecolors": "none"}),
+        ("intersection", {"facecolors": "#f2e6bf", "edgecolors": "#c9b27a", "linewidths": 0.8, "alpha": 0.8}),
+        ("crosswalk", {"facecolors": "#fafafa", "edgecolors": "#9a9a9a", "linewidths": 0.8, "hatch": "////"}),
+    )
+    for z, (kind, style) in enumerate(fills):
+        if geom.get(kind):
+            ax.add_collection(PolyCollection(geom[kind], closed=True, zorder=1 + z * 0.1, **style))
+    for kind, style in MAP_STYLE.items():
+        if geom.get(kind):
+            ax.add_collection(LineCollection(geom[kind], zorder=2, capstyle="butt", **style))
+
+
+def _draw_agent(ax: plt.Axes, xy: np.ndarray, yaw: float, length: float, width: float, vel: np.ndarray,
+                trail: np.ndarray, color: str, z: float) -> None:
+    """One box (raster frame, m), its history trail and its 1-second velocity line."""
+    if len(trail) >= 2:
+        ax.plot(trail[:, 0], trail[:, 1], color=color, lw=1.6, alpha=0.55, zorder=z - 0.2, solid_capstyle="round")
+    corners = box_corners(xy[0], xy[1], yaw, length, width)[0]
+    ax.add_patch(plt.Polygon(corners, closed=True, facecolor=color, edgecolor="black", lw=0.6, alpha=0.9, zorder=z))
+    # A heading tick from the centre to the front edge keeps the orientation readable for square-ish boxes.
+    front = (corners[0] + corners[3]) / 2
+    ax.plot([xy[0], front[0]], [xy[1], front[1]], color="white", lw=0.8, zorder=z + 0.05)
+    if np.isfinite(vel).all() and np.hypot(*vel) > 0.05:
+        ax.plot([xy[0], xy[0] + vel[0]], [xy[1], xy[1] + vel[1]], color="black", lw=1.0, zorder=z + 0.1)
+
+
+def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None = None, top_k: int = 3,
+                 extent_m: float = 50.0, size_px: int = 800, history_s: float = 2.5,
+                 future_s: float = 5.0) -> RenderInfo:
+    """Draw the event's scene into ``out_path`` (PNG, ``size_px`` x ``size_px``).
+
+    The view is the raster frame of ``ctx`` (metres, target at (0, 0)), ``extent_m`` wide. The image centre
+    is the target's t0 position: the axes are placed with equal margins on every side.
+    """
+    tr = ctx.log.tracks
+    half = extent_m / 2
+    t0 = ctx.t0_ns
+    dpi = 100
+    fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    margin = 0.07
+    ax = fig.add_axes((margin, margin, 1 - 2 * margin, 1 - 2 * margin))
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_aspect("equal")
+    ax.set_facecolor("white")
+    ax.tick_params(labelsize=7)
+    frame_name = "map-aligned" if ctx.align == "map" else "target heading = +x"
+    ax.set_xlabel(f"x (m, raster frame: {frame_name})", fontsize=7, labelpad=1)
+    ax.set_ylabel("y (m)", fontsize=7, labelpad=1)
+    _draw_map(ax, ctx, half)
+
+    # History trails come from every row in [t0 - history, t0] (10 Hz logs give smooth trails).
+    t_hist = t0 - round(history_s * NS)
+    in_hist = (tr.timestamp_ns >= t_hist) & (tr.timestamp_ns <= t0)
+    ids = tr.track_id.astype(str)
+    rows0 = nearest_rows(tr.timestamp_ns, tr.track_id, t0)
+    yaw_off = _frame_yaw(ctx, 0.0)
+    n_agents = 0
+    for r in rows0:
+        tid = ids[r]
+        is_target = tid == ctx.track_id
+        hr = np.flatnonzero(in_hist & (ids == tid))
+        hr = hr[np.argsort(tr.timestamp_ns[hr], kind="stable")]
+        trail = to_frame(np.stack([tr.x_m[hr], tr.y_m[hr]], -1), ctx.origin, ctx.rot)
+        xy = to_frame(np.array([tr.x_m[r], tr.y_m[r]]), ctx.origin, ctx.rot)
+        if not is_target and (np.abs(xy) > half + 10).any():
+            continue
+        vel = np.array([tr.vx_mps[r], tr.vy_mps[r]], dtype=np.float64) @ ctx.rot.T
+        color = TARGET_COLOR if is_target else CLASS_COLORS.get(str(tr.object_class[r]), CLASS_COLORS["unknown"])
+        _draw_agent(ax, xy, float(tr.yaw_rad[r] + yaw_off), float(tr.length_m[r]), float(tr.width_m[r]), vel, trail,
+                    color, 6.0 if is_target else 4.0)
+        n_agents += 0 if is_target else 1
+
+    eg = ctx.log.ego
+    ie = ego_at(eg, t0)
+    if ie is not None:
+        hr = np.flatnonzero((eg.timestamp_ns >= t_hist) & (eg.timestamp_ns <= t0))
+        trail = to_frame(np.stack([eg.x_m[hr], eg.y_m[hr]], -1), ctx.origin, ctx.rot)
+        xy = to_frame(np.array([eg.x_m[ie], eg.y_m[ie]]), ctx.origin, ctx.rot)
+        vel = np.array([eg.vx_mps[ie], eg.vy_mps[ie]], dtype=np.float64) @ ctx.rot.T
+        _draw_agent(ax, xy, float(eg.yaw_rad[ie] + yaw_off), EGO_LENGTH_M, EGO_WIDTH_M, vel, trail, EGO_COLOR, 5.0)
+
+    # True future: the dense path in pink and the 1 Hz control points t0+1 … t0+future_s as dots.
+    rows = ctx.target_rows()
+    fut = rows[(tr.timestamp_ns[rows] > t0) & (tr.timestamp_ns[rows] <= t0 + round(future_s * NS) + NS // 20)]
+    if len(fut):
+        path = to_frame(np.stack([tr.x_m[np.r_[ctx.target_row, fut]], tr.y_m[np.r_[ctx.target_row, fut]]], -1),
+                        ctx.origin, ctx.rot)
+        ax.plot(path[:, 0], path[:, 1], color=FUTURE_COLOR, lw=2.5, zorder=5.5, solid_capstyle="round")
+        steps = np.arange(1, round(future_s) + 1)
+        pts = []
+        for k in steps:
+            near = rows[np.argmin(np.abs(tr.timestamp_ns[rows].astype(np.int64) - (t0 + k * NS)))]
+            if abs(int(tr.timestamp_ns[near]) - (t0 + k * NS)) <= NS // 20:
+                pts.append([tr.x_m[near], tr.y_m[near]])
+        if pts:
+            q = to_frame(np.asarray(pts), ctx.origin, ctx.rot)
+            ax.scatter(q[:, 0], q[:, 1], s=22, color=FUTURE_COLOR, edgecolors="#c0307a", linewidths=0.8, zorder=5.6)
+
+    n_modes = 0
+    handles = [Patch(color=CLASS_COLORS["vehicle"], label="vehicle"),
+               Patch(color=CLASS_COLORS["pedestrian"], label="pedestrian"),
+               Patch(color=CLASS_COLORS["cyclist"], label="cyclist"),
+               Patch(color=EGO_COLOR, label="ego"), Patch(color=TARGET_COLOR, label="target"),
+               Line2D([], [], color=FUTURE_COLOR, lw=2.5, label=f"true future ({future_s:g} s)"),
+               Line2D([], [], color="black", lw=1.0, label="velocity (1 s)")]
+    if predictions is not None:
+        modes = read_predictions(predictions, ctx.event_id)[:top_k]
+        pmax = max(m["prob"] for m in modes) or 1.0
+        for i, m in enumerate(modes):
+            color = PREDICTION_COLORS[i % len(PREDICTION_COLORS)]
+            alpha = 0.3 + 0.7 * m["prob"] / pmax
+            xy = to_frame(m["xy"], ctx.origin, ctx.rot)
+            line = np.vstack([[0.0, 0.0], xy])
+            ax.plot(line[:, 0], line[:, 1], color=color, lw=1.8, alpha=alpha, zorder=7, marker="o", ms=2.5)
+            cov = ctx.rot @ m["cov"] @ ctx.rot.T
+            for c_xy, c in zip(xy, cov):
+                e = _cov_ellipse(c_xy, c, facecolor="none", edgecolor=color, lw=0.9, alpha=alpha, zorder=7)
+                if e is not None:
+                    ax.add_patch(e)
+            label = f"mode {m['mode']} p={m['prob']:.2f}"
+            handles.append(Line2D([], [], color=color, alpha=alpha, lw=1.8, label=label))
+        n_modes = len(modes)
+    ax.legend(handles=handles, loc="lower left", fontsize=6.5, framealpha=0.85, ncol=2)
+
+    ev = ctx.event
+    title = (f"event {ctx.event_id}  ·  log {ev['log_id']}  ·  t0 {t0 / NS:.1f} s  ·  {ev.get('split') or '-'}\n"
+             f"target {ev['object_class']} {ctx.track_id[:8]}  ·  {ev['maneuver']}  ·  "
+             f"{float(ev['speed_mps']):.1f} m/s  ·  light {ev.get('tl_state') or 'none'}  ·  "
+             f"{ev['intersection_id']}  ·  {extent_m:g} m window")
+    fig.text(0.5, 1 - margin / 2, title, ha="center", va="center", fontsize=7.5)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
+    w, h = fig.canvas.get_width_height()
+    plt.close(fig)
+    return RenderInfo(out_path, (w, h), n_agents, n_modes)
+
+
+# ------------------------------------------------------------------------------------- channel grid
+def manifest_channel_names(dataset_dir: Path | None) -> list[str]:
+    """Channel names from the dataset manifest's channel table, else from ``rotr_data.raster.spec``.
+
+    The manifest is searched for a list of 20 objects with ``index`` and ``name`` (wherever the rasterize
+    stage records it), so this does not depend on where exactly that table sits.
+    """
+    from rotr_data.raster.spec import channel_table
+
+    def find(obj: Any) -> list[str] | None:
+        if isinstance(obj, list) and len(obj) == 20 and all(isinstance(o, dict) and "name" in o for o in obj):
+            return [str(o["name"]) for o in sorted(obj, key=lambda o: o.get("index", 0))]
+        items = obj.values() if isinstance(obj, dict) else obj if isinstance(obj, list) else []
+        for v in items:
+            got = find(v)
+            if got:
+                return got
+        return None
+
+    if dataset_dir is not None and (Path(dataset_dir) / "manifest.json").exists():
+        from rotr_data.canonical.io import read_json
+
+        got = find(read_json(Path(dataset_dir) / "manifest.json").get("stages", {}))
+        if got:
+            return got
+    return [c.name for c in channel_table()]
+
+
+def render_channel_grid(tensor: np.ndarray, out_path: Path, *, channel_names: list[str] | None = None,
+                        frame_labels: list[str] | None = None, title: str = "", tile_px: int = 140) -> list[list[str]]:
+    """Draw a ``(T, 20, H, W)`` tensor as T rows (frames, oldest first) x 20 columns (channels) of tiles.
+
+    Row 0 of each tile is the top of the raster (+y up, as in ``rotr_data.raster.spec``), so tiles overlay the
+    scene drawn by :func:`render_event` with ``align`` unchanged. State channels (0-13) use a diverging map
+    symmetric about 0 with one scale per channel across frames; the RGB channels (14-19) use grey on [0, 1].
+    Each tile's title is ``"<index> <name>"`` and its value range. Returns the tile titles, shape (T, 20).
+    """
+    x = np.asarray(tensor, dtype=np.float32)
+    if x.ndim != 4 or x.shape[1] != 20:
+        raise ValueError(f"expected a (T, 20, H, W) tensor, got shape {x.shape}")
+    t_n = x.shape[0]
+    names = channel_names or manifest_channel_names(None)
+    if len(names) != 20:
+        raise ValueError(f"expected 20 channel names, got {len(names)}")
+    labels = frame_labels or [f"frame {i}" for i in range(t_n)]
+    dpi = 100
+    tile_in = tile_px / dpi
+    fig = plt.figure(figsize=(20 * tile_in + 0.6, t_n * (tile_in + 0.32) + 0.8), dpi=dpi)
+    gs = fig.add_gridspec(t_n, 20, left=0.6 / fig.get_figwidth(), right=0.995, bottom=0.01,
+                          top=1 - 0.75 / fig.get_figheight(), wspace=0.04, hspace=0.32)
+    titles: list[list[str]] = []
+    for t in range(t_n):
+        row_titles = []
+        for c in range(20):
+            ax = fig.add_subplot(gs[t, c])
+            img = x[t, c]
+            finite = np.isfinite(x[:, c])
+            if c < 14:
+                vmax = float(np.abs(x[:, c][finite]).max()) if finite.any() else 0.0
+                vmax = vmax or 1.0
+                ax.imshow(img, cmap="RdBu_r", vmin=-vmax, vmax=vmax, interpolation="nearest")
+                # State values sit on single centre pixels: ring the non-zero ones so they can be found at
+                # a glance (the pixels themselves are drawn unchanged).
+                rr, cc = np.nonzero(np.nan_to_num(img))
+                if 0 < len(rr) <= 200:
+                    ax.scatter(cc, rr, s=40, facecolors="none", edgecolors="#222222", linewidths=0.6)
+                    ax.set_xlim(-0.5, img.shape[1] - 0.5)
+                    ax.set_ylim(img.shape[0] - 0.5, -0.5)
+                rng = f"±{vmax:.3g}  nz {len(rr)}"
+            else:
+                ax.imshow(img, cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+                rng = f"max {float(np.nanmax(img)) if np.isfinite(img).any() else 0:.2f}"
+            name = f"{c} {names[c]}"
+            ax.set_title(f"{name}\n{rng}", fontsize=5.5, pad=1.5)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c == 0:
+                ax.set_ylabel(labels[t], fontsize=6.5)
+            row_titles.append(name)
+        titles.append(row_titles)
+    if title:
+        fig.suptitle(title, fontsize=10, y=1 - 0.2 / fig.get_figheight())
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
+    plt.close(fig)
+    return titles
+
+
+def frame_labels(n_frames: int, history_s: float = 2.5) -> list[str]:
+    """Row labels of the channel grid: frame offsets from t0 (s), oldest first."""
+    if n_frames == 1:
+        return ["t0"]
+    step = history_s / (n_frames - 1)
+    return [f"t0{-(n_frames - 1 - i) * step:+.1f} s" if i < n_frames - 1 else "t0" for i in range(n_frames)]
+
+
+def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
+    """The event's input tensor ``(T, 20, H, W)`` float32, decoded from the dataset's shards.
+
+    Uses the shard API of ``rotr_data.shards`` / ``rotr_data.loaders``; raises :class:`InputError` when the
+    dataset has no shards (the rasterize stage was not run) or the event is in none of them.
+    """
+    d = Path(dataset_dir)
+    try:
+        from rotr_data import loaders  # the rasterize/shards stage; may not be installed in this release
+    except ImportError:
+        loaders = None  # type: ignore[assignment]
+    for name in ("load_event_tensor", "read_event_tensor", "event_tensor"):
+        fn = getattr(loaders, name, None) if loaders is not None else None
+        if fn is not None:
+            try:
+                arr = fn(d, event_id)
+            except KeyError:
+                raise InputError(f"event {event_id!r} is in no shard of {d}/shards/") from None
+            arr = np.asarray(arr)
+            if hasattr(loaders, "densify_numpy") and arr.dtype != np.float32 and arr.ndim != 4:
+                arr = loaders.densify_numpy(arr)
+            return np.asarray(arr, dtype=np.float32)
+    raise InputError(f"{d}: no shards with a per-event reader (run `rotr-data rasterize {d}` first)")

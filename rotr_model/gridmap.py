@@ -1,0 +1,445 @@
+"""Occupancy-grid geometry and trajectory extraction from grid maps (Hong et al. 2019, §3.3.3).
+
+Score of a trajectory ξ = (ξ_1 … ξ_T) of cells, given per-step log-probabilities ``log P_t`` (T, G, G):
+
+    s(ξ) = Σ_t log P_t(ξ_t) − λ · Σ_t φ(ξ_t, ξ_{t−1}),
+    φ(ξ_t, ξ_{t−1}) = ‖ξ_t − v(ξ_{t−1})‖²  if ‖ξ_t − v(ξ_{t−1})‖_∞ ≤ D (default 5 cells), else +∞,
+    v(ξ_{t−1}) = ξ_{t−1} + (ξ_{t−1} − ξ_{t−2})   (the constant-velocity successor),
+
+with ξ_0 the target's observed position at t0 and ξ_0 − ξ_{−1} its observed velocity at t0 (both continuous,
+in cell units, so step 1's successor is ξ_0 + v0 and step 2's is 2ξ_1 − ξ_0). Default λ = 0.1.
+
+Because v depends on the two previous states the chain is second order. The DP state at step t is the pair
+(ξ_{t−1}, ξ_t), written as (position q = ξ_t, velocity u = ξ_t − ξ_{t−1}); the transition to step t+1 is an
+acceleration a = u' − u with ‖a‖_∞ ≤ D, whose penalty λ‖a‖² and box constraint are *separable* in the two
+axes. One DP step is therefore
+
+1. a max-convolution of M_t over the velocity axes with the kernel −λa² on [−D, D] — done axis by axis, 2(2D+1)
+   vectorized in-place passes instead of (2D+1)² (the state tensors are kept, and backtracking re-derives the
+   arg-max of the one chosen state per step over its (2D+1)² predecessors), and
+2. a shift of every velocity slice by its own velocity (q' = p + u'), plus ``log P_{t+1}``.
+
+Only reachable velocities are stored: u_t lies in [v0 − tD, v0 + tD] per axis, so the state tensor at step t is
+(10t+1)² × G × G (at most 51² × 64² ≈ 10.6 M entries at T = 5, D = 5). The solution is exact (tested against
+brute-force enumeration). There is no Python loop over cells: the loops run over the 2D+1 accelerations and the
+≤ 10T+1 velocity values of one axis.
+
+N-best diverse trajectories (iterative masking): after each trajectory is found, the cells within ∞-norm
+distance 3 of its steps 2–3 and within 5 of its steps 4–5 are masked (log P = −∞) at those steps; step 1 is
+unconstrained. Every later trajectory therefore differs from every earlier one by more than 3 cells at step 2
+(and 3) and by more than 5 cells at steps 4–5, which implies the paper's diversity rule
+‖diag([0, 1/3, 1/3, 1/5, 1/5]) (ξ − ξ')‖_∞ > 1 over per-step cell differences (the masking is stricter: it
+requires the separation at *every* masked step, the norm at *one*). Trajectory weights are the softmax of the
+scores of the returned set. Fewer than N trajectories come back when the masks leave no feasible path.
+
+Two backends share one implementation: numpy (``backend="numpy"``) and torch (``backend="torch"``, any
+device).
+
+Cell convention: the same as the raster pixels (``rotr_data.raster.spec``), with ``grid_cells`` cells over
+``extent_m`` and the grid centre shifted ``forward_offset_m`` along raster +x. Cell (r, c) — row r grows
+downwards (−y), column c to the right (+x) — has its centre at continuous cell coordinates exactly (r, c).
+A flat cell index is ``r * G + c`` (as in ``future_cell``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+NEG_INF = float("-inf")
+
+
+# ------------------------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class GridGeometry:
+    """The occupancy grid: ``cells`` × ``cells`` over ``extent_m``, centre at raster (forward_offset_m, 0)."""
+
+    cells: int = 64
+    extent_m: float = 50.0
+    forward_offset_m: float = 0.0
+
+    @property
+    def cell_m(self) -> float:
+        return self.extent_m / self.cells
+
+    def xy_to_rc(self, xy: np.ndarray) -> np.ndarray:
+        """Raster-frame points (..., 2) m -> continuous cell coordinates (..., 2) (row, col); centres at integers."""
+        xy = np.asarray(xy, dtype=np.float64)
+        c = (xy[..., 0] - self.forward_offset_m + self.extent_m / 2) / self.cell_m - 0.5
+        r = (self.extent_m / 2 - xy[..., 1]) / self.cell_m - 0.5
+        return np.stack([r, c], -1)
+
+    def vel_to_rc(self, vxy: np.ndarray, dt_s: float) -> np.ndarray:
+        """Raster-frame velocity (..., 2) m/s -> displacement per step (..., 2) in (row, col) cells."""
+        vxy = np.asarray(vxy, dtype=np.float64)
+        return np.stack([-vxy[..., 1] * dt_s / self.cell_m, vxy[..., 0] * dt_s / self.cell_m], -1)
+
+    def rc_to_xy(self, rc: np.ndarray) -> np.ndarray:
+        """(row, col) cell coordinates (..., 2) -> raster-frame points (..., 2) m (cell centres for integers)."""
+        rc = np.asarray(rc, dtype=np.float64)
+        x = -self.extent_m / 2 + (rc[..., 1] + 0.5) * self.cell_m + self.forward_offset_m
+        y = self.extent_m / 2 - (rc[..., 0] + 0.5) * self.cell_m
+        return np.stack([x, y], -1)
+
+    def xy_to_cell(self, xy: np.ndarray) -> np.ndarray:
+        """Raster-frame points (..., 2) m -> flat cell index int64 (...), −1 outside the grid."""
+        rc = np.floor(self.xy_to_rc(xy) + 0.5).astype(np.int64)
+        inside = ((rc >= 0) & (rc < self.cells)).all(-1)
+        return np.where(inside, rc[..., 0] * self.cells + rc[..., 1], -1)
+
+
+# ------------------------------------------------------------------------------------------- backends
+class _Numpy:
+    name = "numpy"
+
+    def __init__(self, dtype: Any) -> None:
+        self.dtype = dtype
+
+    def full(self, shape: tuple[int, ...], value: float) -> np.ndarray:
+        return np.full(shape, value, dtype=self.dtype)
+
+    def arange(self, lo: int, hi: int) -> np.ndarray:
+        return np.arange(lo, hi, dtype=self.dtype)
+
+    def asarray(self, x: Any) -> np.ndarray:
+        return np.asarray(x, dtype=self.dtype)
+
+    def where(self, cond: Any, a: Any, b: Any) -> np.ndarray:
+        return np.where(cond, a, b)
+
+    def argmax_flat(self, x: np.ndarray) -> tuple[int, float]:
+        k = int(np.argmax(x))
+        return k, float(x.reshape(-1)[k])
+
+    def item(self, x: Any) -> Any:
+        return x.item() if hasattr(x, "item") else x
+
+    def copy(self, x: np.ndarray) -> np.ndarray:
+        return x.copy()
+
+    def abs_max_le(self, a: Any, b: Any, d: float) -> Any:
+        return np.maximum(np.abs(a), np.abs(b)) <= d
+
+    def max_into(self, dst: np.ndarray, src: np.ndarray, pen: float) -> None:
+        """dst = max(dst, src − pen), in place (dst may be a view); one scratch buffer, no temporaries."""
+        if pen:
+            scratch = self._scratch(src.shape)
+            np.subtract(src, self.dtype.type(pen), out=scratch)
+            src = scratch
+        np.maximum(dst, src, out=dst)
+
+    def _scratch(self, shape: tuple[int, ...]) -> np.ndarray:
+        n = int(np.prod(shape))
+        buf = getattr(self, "_buf", None)
+        if buf is None or buf.size < n:
+            buf = self._buf = np.empty(n, dtype=self.dtype)
+        return buf[:n].reshape(shape)
+
+    def to_numpy(self, x: Any) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64)
+
+
+class _Torch:
+    name = "torch"
+
+    def __init__(self, dtype: Any, device: Any) -> None:
+        import torch
+
+        self.torch = torch
+        self.dtype = dtype
+        self.device = device
+
+    def full(self, shape: tuple[int, ...], value: float) -> Any:
+        return self.torch.full(shape, value, dtype=self.dtype, device=self.device)
+
+    def arange(self, lo: int, hi: int) -> Any:
+        return self.torch.arange(lo, hi, dtype=self.dtype, device=self.device)
+
+    def asarray(self, x: Any) -> Any:
+        return self.torch.as_tensor(x, dtype=self.dtype, device=self.device)
+
+    def where(self, cond: Any, a: Any, b: Any) -> Any:
+        t = self.torch
+        return t.where(cond, t.as_tensor(a, dtype=self.dtype, device=self.device),
+                       t.as_tensor(b, dtype=self.dtype, device=self.device))
+
+    def argmax_flat(self, x: Any) -> tuple[int, float]:
+        k = int(self.torch.argmax(x.reshape(-1)).item())
+        return k, float(x.reshape(-1)[k].item())
+
+    def item(self, x: Any) -> Any:
+        return x.item() if hasattr(x, "item") else x
+
+    def copy(self, x: Any) -> Any:
+        return x.clone()
+
+    def abs_max_le(self, a: Any, b: Any, d: float) -> Any:
+        return self.torch.maximum(a.abs(), b.abs()) <= d
+
+    def max_into(self, dst: Any, src: Any, pen: float) -> None:
+        """dst = max(dst, src − pen), in place (dst may be a view)."""
+        self.torch.maximum(dst, src - pen if pen else src, out=dst)
+
+    def to_numpy(self, x: Any) -> np.ndarray:
+        return x.detach().double().cpu().numpy()
+
+
+def _backend(logp: Any, backend: str) -> tuple[Any, Any]:
+    if backend == "numpy":
+        arr = np.asarray(logp)
+        if arr.dtype not in (np.float32, np.float64):
+            arr = arr.astype(np.float64)
+        return _Numpy(np.dtype(arr.dtype)), arr
+    if backend == "torch":
+        import torch
+
+        t = logp if isinstance(logp, torch.Tensor) else torch.as_tensor(np.asarray(logp))
+        if not t.is_floating_point():
+            t = t.double()
+        return _Torch(t.dtype, t.device), t
+    raise ValueError(f"unknown backend {backend!r}: use 'numpy' or 'torch'")
+
+
+# ------------------------------------------------------------------------------------------- the DP
+def _shift_rows(dst: Any, src: Any, shifts: list[int], axis_u: int, g: int, neg: float) -> None:
+    """dst[..., u_i, ..., q, ...] = src[..., u_i, ..., q − shift_i, ...] along the position axis paired with
+    velocity axis ``axis_u`` (0 → rows, 1 → cols); −inf where q − shift_i leaves the grid."""
+    for i, s in enumerate(shifts):
+        if axis_u == 0:
+            d, sv = dst[i], src[i]  # (Uc, G, G): rows are axis 1
+            if s >= g or s <= -g:
+                d[...] = neg
+            elif s >= 0:
+                d[:, s:, :] = sv[:, : g - s, :]
+                d[:, :s, :] = neg
+            else:
+                d[:, : g + s, :] = sv[:, -s:, :]
+                d[:, g + s:, :] = neg
+        else:
+            d, sv = dst[:, i], src[:, i]  # (Ur, G, G): cols are axis 2
+            if s >= g or s <= -g:
+                d[...] = neg
+            elif s >= 0:
+                d[:, :, s:] = sv[:, :, : g - s]
+                d[:, :, :s] = neg
+            else:
+                d[:, :, : g + s] = sv[:, :, -s:]
+                d[:, :, g + s:] = neg
+
+
+def _window(v0: float, t: int, d: int, g: int) -> tuple[int, int]:
+    """Integer velocity range [lo, hi] (inclusive) that can hold u_t = ξ_t − ξ_{t−1}, per axis."""
+    lo = max(math.floor(v0 - t * d) - 1, -(g - 1))
+    hi = min(math.ceil(v0 + t * d) + 1, g - 1)
+    return lo, max(hi, lo)
+
+
+def best_trajectory(
+    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, backend: str = "numpy",
+) -> tuple[np.ndarray, float]:
+    """Exact max-sum DP. ``logp`` (T, G, G) per-step log-probabilities (−inf allowed), ``xi0`` (2,) and ``v0``
+    (2,) the t0 position and per-step displacement in continuous (row, col) cell coordinates.
+
+    Returns ``(trajectory (T, 2) int64 (row, col), score)``; score is −inf (and the trajectory all −1) when no
+    trajectory is feasible.
+    """
+    xp, lp = _backend(logp, backend)
+    t_steps, g, g2 = lp.shape
+    assert g == g2, "grid must be square"
+    xi0 = np.asarray(xi0, dtype=np.float64)
+    v0 = np.asarray(v0, dtype=np.float64)
+    d = int(max_dev)
+    neg = NEG_INF
+    pos = xp.arange(0, g)
+    # Step 1: ξ_1 within D of ξ_0 + v0.
+    dr = pos[:, None] - float(xi0[0] + v0[0])
+    dc = pos[None, :] - float(xi0[1] + v0[1])
+    ok1 = xp.abs_max_le(dr, dc, d)
+    m1 = xp.where(ok1, lp[0] - lam * (dr * dr + dc * dc), neg)
+    if t_steps == 1:
+        k, best = xp.argmax_flat(m1)
+        if best == neg:
+            return np.full((1, 2), -1, np.int64), neg
+        return np.array([[k // g, k % g]], np.int64), best
+    # Step 2: state (u = ξ_2 − ξ_1, q = ξ_2); a_2 = u − (ξ_1 − ξ_0) is continuous because ξ_0 is.
+    lo_r, hi_r = _window(v0[0], 2, d, g)
+    lo_c, hi_c = _window(v0[1], 2, d, g)
+    ur = xp.arange(lo_r, hi_r + 1)
+    uc = xp.arange(lo_c, hi_c + 1)
+    # A(u, p) for p = ξ_1: a = u − (p − ξ_0)
+    ar = ur[:, None, None, None] - (pos[None, None, :, None] - float(xi0[0]))
+    ac = uc[None, :, None, None] - (pos[None, None, None, :] - float(xi0[1]))
+    ok2 = xp.abs_max_le(ar, ac, d)
+    a_up = xp.where(ok2, m1[None, None] - lam * (ar * ar + ac * ac), neg)
+    tmp = xp.full(a_up.shape, neg)
+    _shift_rows(tmp, a_up, list(range(lo_r, hi_r + 1)), 0, g, neg)
+    m = xp.full(a_up.shape, neg)
+    _shift_rows(m, tmp, list(range(lo_c, hi_c + 1)), 1, g, neg)
+    m = m + lp[1][None, None]
+    windows = [(lo_r, lo_c)]  # velocity-window origins of the states of steps 2.., for backtracking
+    states = [m]  # kept for backtracking, which re-derives the arg-max of one state per step (cheap)
+    for t in range(2, t_steps):
+        plo_r, plo_c = lo_r, lo_c
+        lo_r, hi_r = _window(v0[0], t + 1, d, g)
+        lo_c, hi_c = _window(v0[1], t + 1, d, g)
+        nr, nc = hi_r - lo_r + 1, hi_c - lo_c + 1
+        pr, pc = m.shape[0], m.shape[1]
+        # pass 1 (row velocity): n1[u_r, u_c_prev, p] = max_a m[u_r − a, u_c_prev, p] − λa²
+        n1 = xp.full((nr, pc, g, g), neg)
+        for a in range(-d, d + 1):
+            # destination index i (u = lo_r + i) reads source index i + off, off = (lo_r − plo_r) − a
+            off = lo_r - plo_r - a
+            i0, i1 = max(0, -off), min(nr, pr - off)
+            if i1 > i0:
+                xp.max_into(n1[i0:i1], m[i0 + off: i1 + off], lam * a * a)
+        # pass 2 (col velocity): n2[u_r, u_c, p] = max_a n1[u_r, u_c − a, p] − λa²
+        n2 = xp.full((nr, nc, g, g), neg)
+        for a in range(-d, d + 1):
+            off = lo_c - plo_c - a
+            i0, i1 = max(0, -off), min(nc, pc - off)
+            if i1 > i0:
+                xp.max_into(n2[:, i0:i1], n1[:, i0 + off: i1 + off], lam * a * a)
+        del n1
+        tmp = xp.full(n2.shape, neg)
+        _shift_rows(tmp, n2, list(range(lo_r, hi_r + 1)), 0, g, neg)
+        m = n2  # reuse the buffer
+        _shift_rows(m, tmp, list(range(lo_c, hi_c + 1)), 1, g, neg)
+        del tmp
+        m += lp[t][None, None]
+        states.append(m)
+        windows.append((lo_r, lo_c))
+    nc = m.shape[1]
+    k, best = xp.argmax_flat(m)
+    if best == neg:
+        return np.full((t_steps, 2), -1, np.int64), neg
+    iu_r, rem = divmod(k, nc * g * g)
+    iu_c, rem = divmod(rem, g * g)
+    qr, qc = divmod(rem, g)
+    traj = np.zeros((t_steps, 2), np.int64)
+    traj[t_steps - 1] = (qr, qc)
+    acc = np.arange(-d, d + 1)
+    pen2 = lam * (acc[:, None] ** 2 + acc[None, :] ** 2)
+    for t in range(t_steps - 1, 1, -1):  # 0-based step t, state (u_t, q_t) in window windows[t − 1]
+        wr, wc = windows[t - 1]
+        ur_v, uc_v = wr + iu_r, wc + iu_c
+        p_r, p_c = qr - ur_v, qc - uc_v  # ξ_{t−1}
+        pwr, pwc = windows[t - 2]
+        prev = states[t - 2]
+        # candidates u_prev = u − a for the (2D+1)² accelerations; outside the previous window → −inf
+        ir = ur_v - acc - pwr
+        ic = uc_v - acc - pwc
+        okr = (ir >= 0) & (ir < prev.shape[0])
+        okc = (ic >= 0) & (ic < prev.shape[1])
+        vals = np.full((len(acc), len(acc)), NEG_INF)
+        sub = xp.to_numpy(prev[:, :, p_r, p_c])
+        vals[np.ix_(okr, okc)] = sub[np.ix_(ir[okr], ic[okc])] - pen2[np.ix_(okr, okc)]
+        j = int(np.argmax(vals))
+        iu_r, iu_c = int(ir[j // len(acc)]), int(ic[j % len(acc)])
+        qr, qc = p_r, p_c
+        traj[t - 1] = (qr, qc)
+    wr, wc = windows[0]
+    traj[0] = (qr - (wr + iu_r), qc - (wc + iu_c))
+    return traj, best
+
+
+def trajectory_score(
+    logp: np.ndarray, traj: np.ndarray, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5,
+) -> float:
+    """Reference score s(ξ) of one trajectory (T, 2) (row, col) int; −inf if infeasible. Plain numpy."""
+    logp = np.asarray(logp, dtype=np.float64)
+    traj = np.asarray(traj, dtype=np.float64)
+    prev2 = np.asarray(xi0, np.float64) - np.asarray(v0, np.float64)
+    prev = np.asarray(xi0, np.float64)
+    s = 0.0
+    for t in range(len(traj)):
+        off = traj[t] - (2 * prev - prev2)
+        if np.abs(off).max() > max_dev:
+            return NEG_INF
+        s += logp[t, int(traj[t, 0]), int(traj[t, 1])] - lam * float(off @ off)
+        prev2, prev = prev, traj[t]
+    return s
+
+
+def brute_force_best(
+    logp: np.ndarray, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5,
+) -> tuple[np.ndarray, float]:
+    """Exhaustive search over all G^(2T) trajectories (small grids only); same scoring as the DP."""
+    logp = np.asarray(logp, dtype=np.float64)
+    t_steps, g, _ = logp.shape
+    n = g * g
+    idx = np.indices((n,) * t_steps).reshape(t_steps, -1).T  # (n^T, T) flat cells
+    rc = np.stack([idx // g, idx % g], -1).astype(np.float64)  # (N, T, 2)
+    prev2 = np.broadcast_to(np.asarray(xi0, np.float64) - np.asarray(v0, np.float64), (len(rc), 2))
+    prev = np.broadcast_to(np.asarray(xi0, np.float64), (len(rc), 2))
+    score = np.zeros(len(rc))
+    for t in range(t_steps):
+        off = rc[:, t] - (2 * prev - prev2)
+        pen = np.where(np.abs(off).max(-1) > max_dev, np.inf, lam * (off ** 2).sum(-1))
+        score += logp[t].reshape(-1)[idx[:, t]] - pen
+        prev2, prev = prev, rc[:, t]
+    k = int(np.argmax(score))
+    if not np.isfinite(score[k]):
+        return np.full((t_steps, 2), -1, np.int64), NEG_INF
+    return rc[k].astype(np.int64), float(score[k])
+
+
+DEFAULT_MASK_RADII: tuple[int | None, ...] = (None, 3, 3, 5, 5)
+"""Masking radius (∞-norm, cells) per step after each trajectory; None = step unconstrained."""
+
+
+def diversity_norm(a: np.ndarray, b: np.ndarray, radii: tuple[int | None, ...] = DEFAULT_MASK_RADII) -> float:
+    """The paper's ‖diag([0, 1/3, 1/3, 1/5, 1/5]) (a − b)‖_∞ over per-step cell differences (T, 2)."""
+    w = np.array([0.0 if r is None else 1.0 / r for r in _radii(radii, len(a))])
+    return float(np.abs((np.asarray(a, float) - np.asarray(b, float)) * w[:, None]).max())
+
+
+def _radii(radii: tuple[int | None, ...], t_steps: int) -> list[int | None]:
+    """Per-step radii for T steps: the last radius repeats beyond the given ones."""
+    out = list(radii[:t_steps])
+    while len(out) < t_steps:
+        out.append(radii[-1])
+    return out
+
+
+def n_best_trajectories(
+    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, n: int = 5, lam: float = 0.1, max_dev: int = 5,
+    radii: tuple[int | None, ...] = DEFAULT_MASK_RADII, backend: str = "numpy",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """N diverse trajectories by iterative masking (module docstring).
+
+    Returns ``(trajectories (K, T, 2) int64 (row, col), scores (K,) float64, weights (K,) float64)`` with
+    K ≤ n, best first; weights = softmax(scores).
+    """
+    xp, lp = _backend(logp, backend)
+    lp = xp.copy(lp)
+    t_steps, g, _ = lp.shape
+    rad = _radii(radii, t_steps)
+    trajs, scores = [], []
+    for _ in range(n):
+        traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend)
+        if not math.isfinite(s):
+            break
+        trajs.append(traj)
+        scores.append(s)
+        for t, r in enumerate(rad):
+            if r is None:
+                continue
+            r0, c0 = int(traj[t, 0]), int(traj[t, 1])
+            lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = NEG_INF
+    if not trajs:
+        return np.zeros((0, t_steps, 2), np.int64), np.zeros(0), np.zeros(0)
+    sc = np.array(scores, dtype=np.float64)
+    w = np.exp(sc - sc.max())
+    return np.stack(trajs), sc, w / w.sum()
+
+
+def log_softmax_grid(logits: np.ndarray) -> np.ndarray:
+    """Per-step log-softmax over the G×G cells of logits (T, G, G) (numpy, float64)."""
+    x = np.asarray(logits, dtype=np.float64)
+    flat = x.reshape(x.shape[0], -1)
+    mx = flat.max(1, keepdims=True)
+    lse = mx + np.log(np.exp(flat - mx).sum(1, keepdims=True))
+    return (flat - lse).reshape(x.shape)

@@ -1,0 +1,25 @@
+"""Packaging: every Python package ships in the wheel, with the recipes and schema documents."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_every_package_is_listed_in_pyproject() -> None:
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(cfg["packages"])
+    found = {
+        ".".join(p.parent.relative_to(REPO).parts)
+        for root in ("rotr_data", "rotr_model")
+        for p in (REPO / root).rglob("__init__.py")
+    }
+    assert found <= listed, f"add to [tool.setuptools] packages: {sorted(found - listed)}"
+    assert cfg["package-dir"] == {"rotr_data.pipelines": "pipelines", "rotr_data.schemas": "schemas"}
