@@ -76,7 +76,8 @@ def main() -> None:
     shutil.rmtree(a.out, ignore_errors=True)
     t = time.perf_counter()
     synthesize(a.out, a.events, a.logs)
-    print(f"synthesized {a.events:,} events and {a.logs} logs x 5,000 track summaries in {time.perf_counter() - t:.1f} s")
+    dt = time.perf_counter() - t
+    print(f"synthesized {a.events:,} events and {a.logs} logs x 5,000 track summaries in {dt:.1f} s")
     t = time.perf_counter()
     stats = write_report(a.out)
     dt = time.perf_counter() - t

@@ -415,4 +415,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    # Run as ``python -m rotr_data.cli`` this file is ``__main__``, a different module object from
+    # ``rotr_data.cli`` on which the extension modules register their commands: dispatch to that one.
+    from rotr_data.cli import main as _main
+
+    _main()

@@ -106,17 +106,3 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, map_period_s: 
     click.echo(f"{info.kind} {id_value}: {info.path} ({info.frames} frames at 10 Hz; messages: {counts})")
 
 
-def _register_on_main() -> None:
-    """Also register on the group of ``python -m rotr_data.cli``: run that way, rotr_data.cli executes as
-    ``__main__`` and its ``cli`` is a different object from ``rotr_data.cli.cli`` imported above."""
-    import sys
-
-    main_mod = sys.modules.get("__main__")
-    spec = getattr(main_mod, "__spec__", None)
-    group = getattr(main_mod, "cli", None)
-    if getattr(spec, "name", None) == "rotr_data.cli" and isinstance(group, click.Group) and group is not cli:
-        for name in ("show", "export-mcap"):
-            group.add_command(cli.commands[name], name)
-
-
-_register_on_main()

@@ -78,7 +78,8 @@ def _nbytes(col: dict[str, Any]) -> int:
 def shard_schema(columns: dict[str, dict[str, Any]]) -> pa.Schema:
     fields = [pa.field(n, pa.string(), nullable=False) for n in STRING_COLUMNS]
     fields.append(pa.field("t0_ns", pa.int64(), nullable=False))
-    for name, col in columns.items():
+    for name in sorted(columns):  # sorted: the JSON metadata is written with sorted keys
+        col = columns[name]
         var = -1 in col["shape"] or col["encoding"] != "raw"
         fields.append(pa.field(name, pa.binary() if var else pa.binary(_nbytes(col)), nullable=False))
     return pa.schema(fields)
@@ -98,9 +99,9 @@ SHARD_SPEC = TableSpec(
     fields=tuple(
         [FieldSpec(n, pa.string(), "", _DOCS[n]) for n in STRING_COLUMNS]
         + [FieldSpec("t0_ns", pa.int64(), "ns", "Prediction time")]
-        + [FieldSpec(n, f.type, "", c["doc"] + f" ({c['dtype']} {c['shape']}, {c['encoding']})")
-           for (n, c), f in zip(tensor_columns(6, 5, 128, 128).items(),
-                                list(shard_schema(tensor_columns(6, 5, 128, 128)))[len(STRING_COLUMNS) + 1:])]
+        + [FieldSpec(f.name, f.type, "", _c[f.name]["doc"] + f" ({_c[f.name]['dtype']} {_c[f.name]['shape']}, "
+                     f"{_c[f.name]['encoding']})")
+           for _c in [tensor_columns(6, 5, 128, 128)] for f in list(shard_schema(_c))[len(STRING_COLUMNS) + 1:]]
     ),
 )
 """Versioned doc of the shard table (default geometry: T=6, F=5, 128 px); exported to ``schemas/``."""
@@ -114,13 +115,13 @@ class ShardWriter:
     """
 
     def __init__(self, out_dir: Path, split: str, meta: dict[str, Any], target_bytes: int, *,
-                 batch_rows: int = 256, rel_to: Path | None = None) -> None:
+                 batch_rows: int = 256, rel_prefix: str = "") -> None:
         self.out_dir, self.split = Path(out_dir), split
         self.meta = meta
         self.schema = shard_schema(meta["columns"]).with_metadata(
             {META_KEY: json.dumps(meta, sort_keys=True).encode()})
         self.target, self.batch_rows = target_bytes, batch_rows
-        self.rel_to = rel_to or self.out_dir
+        self.rel_prefix = rel_prefix
         self.shards: list[dict[str, Any]] = []
         self._pending: list[pa.RecordBatch] = []
         self._rows: dict[str, list[Any]] = {f.name: [] for f in self.schema}
@@ -137,8 +138,6 @@ class ShardWriter:
         os.close(fd)
         self._sink = pa.OSFile(self._tmp, "wb")
         self._writer = pa.ipc.new_file(self._sink, self.schema)
-        self._count = 0
-        self._bytes = 0
 
     def _flush_batch(self) -> None:
         if not self._n_pending:
@@ -173,9 +172,10 @@ class ShardWriter:
         self._sink.close()
         name = f"{self.split}-{len(self.shards):05d}.arrow"
         final = self.out_dir / name
+        os.chmod(self._tmp, 0o644)  # type: ignore[arg-type]
         os.replace(self._tmp, final)  # type: ignore[arg-type]
         self.shards.append({
-            "path": str(final.relative_to(self.rel_to)), "sha256": sha256_path(final), "rows": self._count,
+            "path": self.rel_prefix + name, "sha256": sha256_path(final), "rows": self._count,
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
         })
         self._writer = None
@@ -190,6 +190,8 @@ class ShardWriter:
             self._sink.close()
             Path(self._tmp).unlink(missing_ok=True)  # type: ignore[arg-type]
             self._writer = None
+        self._count = 0
+        self._bytes = 0
 
 
 def sha256_path(path: Path) -> str:
@@ -254,7 +256,7 @@ class Shard:
                               f"this rotr reads version {SHARD_VERSION}")
         if columns is not None and self.meta["columns"] != columns:
             raise SchemaError(f"shard {p}: tensor shapes/dtypes {self.meta['columns']} differ from the manifest's")
-        if not schema.equals(shard_schema(self.meta["columns"])):
+        if not schema.remove_metadata().equals(shard_schema(self.meta["columns"])):
             raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}")
         self.columns = self.meta["columns"]
         self.num_rows = sum(b.num_rows for b in batches)

@@ -90,7 +90,7 @@ def test_truncated_mid_chunk(tmp_path: Path) -> None:
     data = p.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.55)])
-    with pytest.raises(PartialInputError, match=r"reading failed at byte \d+.*lost ~?\d+") as ei:
+    with pytest.raises(PartialInputError, match=r"reading failed at byte offset \d+.*lost ~?\d+") as ei:
         ingest_autoware_mcap(cut)
     rec = ei.value.recovered
     assert 0 < len(rec.log.tracks) < 200 * 6

@@ -9,6 +9,7 @@ its input.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -51,13 +52,16 @@ class AutowareMcapWriter:
         topics: AutowareTopics | None = None,
         metadata: dict[str, str] | None = None,
         batch_size: int = 512,
-        chunk_size: int = 4 << 20,
+        chunk_size: int = 1 << 20,
     ) -> None:
         self.path = Path(path)
         self.topics = topics or AutowareTopics()
         self.legacy = legacy
         self.batch_size = batch_size
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        # Written to a temporary file and renamed on close(), so a crash never leaves a half-written log
+        # under the final name.
+        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._fh = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
         self._w.start(profile="ros2", library=LIBRARY)
         self._codecs = {}
@@ -149,6 +153,15 @@ class AutowareMcapWriter:
         self.flush()
         self._w.finish()
         self._fh.close()
+        os.replace(self._tmp, self.path)
+        self._closed = True
+
+    def abort(self) -> None:
+        """Discard the file being written (after an error)."""
+        if self._closed:
+            return
+        self._fh.close()
+        self._tmp.unlink(missing_ok=True)
         self._closed = True
 
     def __enter__(self) -> AutowareMcapWriter:
@@ -157,4 +170,7 @@ class AutowareMcapWriter:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

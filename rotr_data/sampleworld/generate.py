@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from rotr_data.canonical.io import atomic_write_bytes
+
 from ..errors import ConfigError
 from ..ros2.frames import OdometryFrame, TrafficSignalsFrame
 from .osm import projector_info_yaml, town_to_osm
@@ -235,9 +237,12 @@ def simulate_log(config: SampleWorldConfig, index: int, out_path: Path | None, m
             # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
             # messages before the cut.
             writer.attach_map(MAP_NAME, map_bytes or b"", t_start)
-    finally:
+    except BaseException:
         if writer is not None:
-            writer.close()
+            writer.abort()
+        raise
+    if writer is not None:
+        writer.close()
     counts["red_violations"] = sim.red_violations
     return counts
 
@@ -262,15 +267,15 @@ def generate_sample_world(out_dir: Path, config: SampleWorldConfig | None = None
     town = make_town(config)
     osm = town_to_osm(town)
     map_path = out_dir / "map" / MAP_NAME
-    map_path.write_bytes(osm)
-    (out_dir / "map" / "map_projector_info.yaml").write_bytes(projector_info_yaml(town))
+    atomic_write_bytes(map_path, osm)
+    atomic_write_bytes(out_dir / "map" / "map_projector_info.yaml", projector_info_yaml(town))
     ids = [log_id_for(config.seed, i) for i in range(config.n_logs)]
     paths = [out_dir / "logs" / f"{lid}.mcap" for lid in ids]
     bar = None
     if progress:
-        from tqdm import tqdm
+        from ..progress import progress_bar
 
-        bar = tqdm(total=round(config.duration_s / DT), unit="step", desc="sample world", leave=False)
+        bar = progress_bar(total=round(config.duration_s / DT), unit="step", desc="sample world")
     results: list[dict[str, int]] = []
     try:
         if workers == 1 or len(paths) == 1:

@@ -407,26 +407,82 @@ def frame_labels(n_frames: int, history_s: float = 2.5) -> list[str]:
     return [f"t0{-(n_frames - 1 - i) * step:+.1f} s" if i < n_frames - 1 else "t0" for i in range(n_frames)]
 
 
-def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
-    """The event's input tensor ``(T, 20, H, W)`` float32, decoded from the dataset's shards.
+def decode_event_tensor(layers: np.ndarray, target_state: np.ndarray, target_pix: np.ndarray,
+                        others_index: np.ndarray, others_state: np.ndarray) -> np.ndarray:
+    """Dense ``(T, 20, H, W)`` float32 tensor from the compact shard columns (``rotr_data.shards`` format).
 
-    Uses the shard API of ``rotr_data.shards`` / ``rotr_data.loaders``; raises :class:`InputError` when the
-    dataset has no shards (the rasterize stage was not run) or the event is in none of them.
+    Values are physical (unscaled: m/s, m/s^2, Frobenius norms), which is what a person checks against the
+    scene; the loaders divide channels 0-13 by the dataset's scales for training. Channels 14-19 are the
+    dynamic (D) and road (R) RGB images in [0, 1], composed with the spec's lookup tables.
     """
-    d = Path(dataset_dir)
+    from rotr_data.raster.spec import dynamic_lut, road_lut
+
+    t_n, h, w = layers.shape[0] - 1, layers.shape[1], layers.shape[2]
+    out = np.zeros((t_n, 20, h, w), dtype=np.float32)
+    tp = np.asarray(target_pix).reshape(t_n)
+    ok = tp >= 0
+    fr = np.flatnonzero(ok)
+    out[fr[:, None], np.arange(7)[None, :], (tp[ok] // w)[:, None], (tp[ok] % w)[:, None]] = \
+        np.asarray(target_state).reshape(t_n, 7)[ok]
+    idx = np.asarray(others_index, dtype=np.int64)
+    st = np.asarray(others_state, dtype=np.float32).reshape(-1, 7)
+    ft, rem = idx // (h * w), idx % (h * w)
+    out[ft[:, None], 7 + np.arange(7)[None, :], (rem // w)[:, None], (rem % w)[:, None]] = st
+    out[:, 14:17] = dynamic_lut()[layers[1:]].transpose(0, 3, 1, 2) / 255.0
+    out[:, 17:20] = (road_lut()[layers[0]].transpose(2, 0, 1) / 255.0)[None]
+    return out
+
+
+def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
+    """The event's input tensor ``(T, 20, H, W)`` float32 (physical values), decoded from its shard.
+
+    The shards listed in ``manifest.json`` (``stages.rasterize.shards``) of the event's split are searched
+    for ``event_id`` with :class:`rotr_data.shards.Shard` and the row is densified with
+    :func:`decode_event_tensor`. Raises :class:`InputError` when the dataset was not rasterized or the
+    event is in no shard.
+    """
+    from rotr_data.canonical.io import read_json
+    from rotr_data.viz import check_dataset, find_event
+
+    d = check_dataset(dataset_dir)
     try:
-        from rotr_data import loaders  # the rasterize/shards stage; may not be installed in this release
+        from rotr_data.shards import Shard, ShardRef
     except ImportError:
-        loaders = None  # type: ignore[assignment]
-    for name in ("load_event_tensor", "read_event_tensor", "event_tensor"):
-        fn = getattr(loaders, name, None) if loaders is not None else None
-        if fn is not None:
-            try:
-                arr = fn(d, event_id)
-            except KeyError:
-                raise InputError(f"event {event_id!r} is in no shard of {d}/shards/") from None
-            arr = np.asarray(arr)
-            if hasattr(loaders, "densify_numpy") and arr.dtype != np.float32 and arr.ndim != 4:
-                arr = loaders.densify_numpy(arr)
-            return np.asarray(arr, dtype=np.float32)
-    raise InputError(f"{d}: no shards with a per-event reader (run `rotr-data rasterize {d}` first)")
+        raise InputError(f"{d}: this rotr has no shard reader (rotr_data.shards)") from None
+    manifest = read_json(d / "manifest.json") if (d / "manifest.json").exists() else {}
+    ras = (manifest.get("stages") or {}).get("rasterize")
+    if not ras or not ras.get("shards"):
+        raise InputError(f"{d}: no shards (the rasterize stage was not run; `rotr-data rasterize {d}`)")
+    row = find_event(d, event_id)
+    splits = [row["split"]] if row and row.get("split") in ras["shards"] else sorted(ras["shards"])
+    for split in splits:
+        for x in ras["shards"][split]:
+            ref = ShardRef(d / x["path"], x["sha256"], int(x["rows"]), x.get("first_event_id", ""),
+                           x.get("last_event_id", ""))
+            shard = Shard(ref, verify=False)  # verifying hashes costs a full read; show is a viewer
+            for b in range(len(shard.batches)):
+                v = shard.views(b)
+                hit = np.flatnonzero(v["event_id"] == event_id)
+                if len(hit):
+                    return _decode_row(shard, v, int(hit[0]))
+    raise InputError(f"event {event_id!r} is in no shard of {d} (shards: {', '.join(sorted(ras['shards']))})")
+
+
+def _decode_row(shard: Any, v: dict[str, Any], i: int) -> np.ndarray:
+    import zstandard
+
+    cols = shard.columns
+
+    def get(name: str) -> np.ndarray:
+        col, val = cols[name], v[name]
+        if isinstance(val, tuple):  # variable-length / zstd binary: (offsets, data)
+            off, data = val
+            raw = data[off[i]:off[i + 1]].tobytes()
+            if col["encoding"] == "zstd":
+                raw = zstandard.ZstdDecompressor().decompress(raw, max_output_size=int(np.prod(col["shape"])))
+            shape = [s if s != -1 else -1 for s in col["shape"]]
+            return np.frombuffer(raw, np.dtype(col["dtype"])).reshape(shape)
+        return np.asarray(val[i])
+
+    return decode_event_tensor(get("layers"), get("target_state"), get("target_pix"), get("others_index"),
+                               get("others_state"))

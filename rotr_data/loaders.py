@@ -1,0 +1,241 @@
+"""Framework-free loading of rasterized shards: samples, batches and the dense tensor, in numpy.
+
+A *sample* (:meth:`ShardSet.sample`) is the compact form of one event; a *batch* (:func:`collate_numpy`)
+stacks samples. Keys (shapes for one sample; a batch adds a leading B, except the sparse ``others_*``):
+
+* ``event_id``, ``split``, ``intersection_id``, ``map_id``, ``log_id``, ``track_id``, ``maneuver``,
+  ``object_class``, ``licence``: str; ``t0_ns``: int64.
+* ``future_xy`` (F, 2) float32 m, raster frame; ``future_valid`` (F,) bool; ``future_cell`` (F,) int64
+  (-1 outside the grid: losses should mask those steps and metrics count them as misses of the grid).
+* ``history_xy`` (T, 2) float32; ``history_valid`` (T,) bool; ``t0_vel``, ``t0_acc`` (2,) float32;
+  ``map_from_raster`` (3, 3) float64.
+* compact layers: ``layers`` (1 + T, H, W) uint8 (0: road palette index, 1..T: dynamic bit fields, see
+  :mod:`rotr_data.raster.spec`); ``target_state`` (T, 7) float32 and ``target_pix`` (T,) int64 (-1: none);
+  ``others_index`` (N,) int64 flat ``t*H*W + r*W + c``, ``others_state`` (N, 7) float32; in a batch also
+  ``others_batch`` (N,) int64, the sample of each entry. State values are divided by the manifest's scales
+  when ``normalize`` (default).
+
+Disabled channel groups (``channels``) are zeroed in the compact form already, so the dense shape never
+changes. :func:`densify_numpy` builds the dense float32 (B, T, 20, H, W).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zstandard
+
+from rotr_data.errors import InputError
+from rotr_data.raster.spec import (
+    DYN_LIGHT_MASK,
+    DYN_LIGHT_SHIFT,
+    DYN_OTHER_MASK,
+    DYN_OTHER_SHIFT,
+    DYN_TARGET_SHIFT,
+    check_groups,
+    dynamic_lut,
+    road_lut,
+)
+from rotr_data.shards import STRING_COLUMNS, DatasetInfo, Shard, read_dataset_info
+
+FIXED_KEYS = ("future_xy", "future_valid", "future_cell", "history_xy", "history_valid", "t0_vel", "t0_acc",
+              "map_from_raster", "layers", "target_state", "target_pix")
+
+
+def _group_mask(groups: tuple[str, ...]) -> int:
+    keep = 0xFF
+    if "dynamic" not in groups:
+        keep &= ~(DYN_LIGHT_MASK << DYN_LIGHT_SHIFT)
+    if "other" not in groups:
+        keep &= ~(DYN_OTHER_MASK << DYN_OTHER_SHIFT)
+    if "target" not in groups:
+        keep &= ~(1 << DYN_TARGET_SHIFT)
+    return keep
+
+
+class ShardSet:
+    """All shards of one split, as one row-indexed sequence (shards opened and verified lazily).
+
+    ``verify``: check each shard's sha256, row count and shapes against the manifest on first use.
+    """
+
+    def __init__(self, dataset_dir: Path | str, split: str = "train", *, normalize: bool = True,
+                 channels: Sequence[str] | None = None, verify: bool = True, info: DatasetInfo | None = None) -> None:
+        self.info = info or read_dataset_info(dataset_dir)
+        if split not in self.info.shards:
+            raise InputError(f"{dataset_dir}: split {split!r} has no shards; splits: {sorted(self.info.shards)}")
+        self.split = split
+        self.refs = self.info.shards[split]
+        self.starts = np.cumsum([0] + [r.rows for r in self.refs])
+        self.normalize = normalize
+        self.groups = check_groups(channels)
+        self.verify = verify
+        self._shards: dict[int, Shard] = {}
+        self._dctx: zstandard.ZstdDecompressor | None = None
+        s = self.info.scales if normalize else np.ones(14, np.float32)
+        self._inv_t = (1.0 / s[:7]).astype(np.float32)
+        self._inv_o = (1.0 / s[7:14]).astype(np.float32)
+        self._dyn_keep = np.uint8(_group_mask(self.groups))
+        lay = self.info.columns["layers"]
+        self._layers_shape = tuple(lay["shape"])
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def __getstate__(self) -> dict[str, Any]:  # picklable for DataLoader workers: reopen shards there
+        d = dict(self.__dict__)
+        d["_shards"] = {}
+        d["_dctx"] = None
+        return d
+
+    def shard(self, k: int) -> Shard:
+        sh = self._shards.get(k)
+        if sh is None:
+            sh = Shard(self.refs[k], self.info.columns, verify=self.verify)
+            self._shards[k] = sh
+        return sh
+
+    def locate(self, index: int) -> tuple[int, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"row {index} outside split {self.split!r} of {len(self)} rows")
+        k = int(np.searchsorted(self.starts, index, side="right") - 1)
+        return k, index - int(self.starts[k])
+
+    def sample(self, index: int) -> dict[str, Any]:
+        """The compact sample of global row ``index`` of the split (numpy arrays)."""
+        k, local = self.locate(index)
+        sh = self.shard(k)
+        b, i = sh.locate(local)
+        v = sh.views(b)
+        if self._dctx is None:
+            self._dctx = zstandard.ZstdDecompressor()
+        out: dict[str, Any] = {n: v[n][i] for n in STRING_COLUMNS}
+        out["t0_ns"] = np.int64(v["t0_ns"][i])
+        off, data = v["layers"]
+        raw = self._dctx.decompress(data[off[i]:off[i + 1]])
+        layers = np.frombuffer(raw, np.uint8).reshape(self._layers_shape)
+        if len(self.groups) < 4:
+            layers = layers.copy()
+            layers[1:] &= self._dyn_keep
+            if "road" not in self.groups:
+                layers[0] = 0
+        out["layers"] = layers
+        out["target_state"] = v["target_state"][i] * (self._inv_t if "target" in self.groups else 0)
+        out["target_pix"] = v["target_pix"][i].astype(np.int64)
+        oi, od = v["others_index"]
+        so, sd = v["others_state"]
+        if "other" in self.groups:
+            out["others_index"] = od[oi[i]:oi[i + 1]].view("<i4").astype(np.int64)
+            out["others_state"] = sd[so[i]:so[i + 1]].view("<f4").reshape(-1, 7) * self._inv_o
+        else:
+            out["others_index"] = np.zeros(0, np.int64)
+            out["others_state"] = np.zeros((0, 7), np.float32)
+        for name in ("future_xy", "future_valid", "history_xy", "history_valid", "t0_vel", "t0_acc",
+                     "map_from_raster"):
+            out[name] = v[name][i].copy()
+        out["future_cell"] = v["future_cell"][i].astype(np.int64)
+        return out
+
+
+def collate_numpy(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Stack compact samples into a batch (strings as lists, sparse others concatenated)."""
+    out: dict[str, Any] = {n: [s[n] for s in samples] for n in STRING_COLUMNS}
+    out["t0_ns"] = np.array([s["t0_ns"] for s in samples], dtype=np.int64)
+    for k in FIXED_KEYS:
+        out[k] = np.stack([s[k] for s in samples])
+    n = [len(s["others_index"]) for s in samples]
+    out["others_batch"] = np.repeat(np.arange(len(samples), dtype=np.int64), n)
+    out["others_index"] = np.concatenate([s["others_index"] for s in samples])
+    out["others_state"] = np.concatenate([s["others_state"] for s in samples]).astype(np.float32, copy=False)
+    return out
+
+
+def densify_numpy(batch: dict[str, Any], channels: Sequence[str] | None = None) -> np.ndarray:
+    """Dense float32 (B, T, 20, H, W) from a compact batch; disabled groups are zeros."""
+    groups = check_groups(channels)
+    layers = batch["layers"]
+    b, t1, h, w = layers.shape
+    t = t1 - 1
+    hw = h * w
+    out = np.zeros((b, t, 20, h, w), dtype=np.float32)
+    st = out[:, :, :14].reshape(b, t, 14, hw)
+    if "target" in groups:
+        bb, tt = np.nonzero(batch["target_pix"] >= 0)
+        st[bb, tt, :7, batch["target_pix"][bb, tt]] = batch["target_state"][bb, tt]
+    if "other" in groups and len(batch["others_index"]):
+        ob = batch["others_batch"]
+        ot, op = np.divmod(batch["others_index"], hw)
+        for c in range(7):  # indices are unique per sample, so plain assignment is exact
+            st[ob, ot, 7 + c, op] = batch["others_state"][:, c]
+    dl = dynamic_lut(groups).astype(np.float32) / 255.0
+    rl = road_lut(groups).astype(np.float32) / 255.0
+    out[:, :, 14:17] = np.moveaxis(dl[layers[:, 1:]], -1, 2)
+    out[:, :, 17:20] = np.moveaxis(rl[layers[:, 0]], -1, 1)[:, None]
+    return out
+
+
+def epoch_order(n: int, *, shuffle: bool, seed: int, epoch: int, block_rows: int = 64) -> np.ndarray:
+    """Row order of one epoch: contiguous blocks of rows, blocks permuted with (seed, epoch) when shuffling."""
+    order = np.arange(n, dtype=np.int64)
+    if not shuffle or n == 0:
+        return order
+    nb = (n + block_rows - 1) // block_rows
+    perm = np.random.default_rng([seed, epoch]).permutation(nb)
+    return np.concatenate([order[p * block_rows:(p + 1) * block_rows] for p in perm])
+
+
+def partition(order: np.ndarray, part: int, parts: int, *, drop_last: bool = False, pad: bool = False
+              ) -> np.ndarray:
+    """Contiguous share ``part`` of ``parts`` of ``order``.
+
+    Exact by default: every row once, shares differ by at most one row. ``drop_last``: every share has
+    ``len // parts`` rows (the remainder is dropped). ``pad``: every share has ``ceil(len / parts)`` rows,
+    the missing ones repeated from the start of ``order``.
+    """
+    n = len(order)
+    if drop_last:
+        base = n // parts
+        return order[part * base:(part + 1) * base]
+    if pad and n % parts:
+        size = -(-n // parts)
+        order = np.concatenate([order, order[: size * parts - n]])
+        return order[part * size:(part + 1) * size]
+    base, extra = divmod(n, parts)
+    start = part * base + min(part, extra)
+    return order[start:start + base + (part < extra)]
+
+
+def shuffle_buffer(it: Iterator[Any], size: int, rng: np.random.Generator) -> Iterator[Any]:
+    """Classic reservoir shuffle buffer: exact (every item once), deterministic for a given rng."""
+    buf: list[Any] = []
+    for x in it:
+        if len(buf) < size:
+            buf.append(x)
+            continue
+        j = int(rng.integers(size))
+        buf[j], x = x, buf[j]
+        yield x
+    rng.shuffle(buf)  # type: ignore[arg-type]
+    yield from buf
+
+
+def iter_batches(dataset_dir: Path | str, split: str, batch_size: int, *, shuffle: bool = False, seed: int = 0,
+                 normalize: bool = True, channels: Sequence[str] | None = None, epoch: int = 0,
+                 dense: bool = True, drop_last: bool = False) -> Iterator[dict[str, Any]]:
+    """Numpy batches for non-torch trainers: the compact keys plus ``dense`` (B, T, 20, H, W) float32."""
+    ss = ShardSet(dataset_dir, split, normalize=normalize, channels=channels)
+    order = epoch_order(len(ss), shuffle=shuffle, seed=seed, epoch=epoch)
+    if shuffle:
+        rng = np.random.default_rng([seed, epoch, 1])
+        order = order[rng.permutation(len(order))]
+    for s in range(0, len(order), batch_size):
+        idx = order[s:s + batch_size]
+        if drop_last and len(idx) < batch_size:
+            break
+        batch = collate_numpy([ss.sample(int(i)) for i in idx])
+        if dense:
+            batch["dense"] = densify_numpy(batch, channels)
+        yield batch

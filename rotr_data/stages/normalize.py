@@ -1,0 +1,148 @@
+"""The normalize stage: scales of the 14 state channels from the *train* split only.
+
+Each state channel is divided at load time by an estimate of the 99th percentile of its magnitude. The
+samples are per (train event, history frame, entity): the target's own 7 values for channels 0-6, and the
+values of every other entity whose centre lies inside the extent for channels 7-13 (per entity, not per
+summed pixel: collisions are rare). Magnitudes are counted into a fixed log-spaced histogram per log
+(:data:`BINS`, 1e-6 .. 1e6, 1 % relative width), merged by summation (so any worker count gives the same
+bytes) and the scale is the upper edge of the bin holding the 99th percentile, i.e. accurate to 1 %.
+A channel whose 99th percentile is 0 (e.g. covariances unknown everywhere) gets scale 1.
+
+Shards hold physical values, so new logs change the scales without touching any shard.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.compute as pc
+
+from rotr_data.raster.spec import STATE_FEATURES, RasterConfig
+from rotr_data.stages.events import EventsConfig
+
+QUANTILE = 0.99
+BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
+"""Histogram edges of |value|; values below 1e-6 count as 0, above 1e6 in the last bin."""
+
+
+@dataclass(frozen=True)
+class NormalizeTask:
+    dataset_dir: str
+    log_id: str
+    config: RasterConfig
+    events_config: EventsConfig
+
+
+def _hist(values: np.ndarray) -> np.ndarray:
+    """(N, 7) -> int64 (7, len(BINS) + 1): bin 0 = below BINS[0]; bin k = [BINS[k-1], BINS[k])."""
+    out = np.zeros((values.shape[1], len(BINS) + 1), dtype=np.int64)
+    idx = np.searchsorted(BINS, np.abs(values), side="right")
+    for c in range(values.shape[1]):
+        out[c] = np.bincount(idx[:, c], minlength=len(BINS) + 1)
+    return out
+
+
+def run_normalize_task(task: NormalizeTask) -> dict[str, Any]:
+    """Pure stage function: the train events of one log -> histograms (as lists of ints)."""
+    from rotr_data.canonical.io import read_table
+    from rotr_data.canonical.store import read_log, read_map
+    from rotr_data.raster.render import LogRasterizer
+    from rotr_data.stages.events import EVENTS
+
+    root = Path(task.dataset_dir)
+    ev = read_table(EVENTS, root / "events.parquet")
+    ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.equal(ev.column("split"), "train")))
+    log = read_log(root / "canonical" / "logs" / task.log_id)
+    vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
+    ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
+    tgt, oth = [], []
+    for i in range(len(ras)):
+        a, b = ras.entity_states(i)
+        tgt.append(a)
+        oth.append(b)
+    t = np.concatenate(tgt) if tgt else np.zeros((0, 7))
+    o = np.concatenate(oth) if oth else np.zeros((0, 7))
+    hist = np.concatenate([_hist(t), _hist(o)])
+    # Sparse encoding keeps the result small: (channel, bin, count) of non-empty bins.
+    c, k = np.nonzero(hist)
+    return {"log_id": task.log_id, "events": len(ras), "nonzero": [c.tolist(), k.tolist(), hist[c, k].tolist()]}
+
+
+def scales_from_hist(hist: np.ndarray, q: float = QUANTILE) -> np.ndarray:
+    """Upper bin edge of the q-quantile per channel; 1.0 where that quantile is 0 or there are no samples."""
+    out = np.ones(hist.shape[0], dtype=np.float64)
+    edges = np.r_[BINS, BINS[-1]]
+    for c in range(hist.shape[0]):
+        total = hist[c].sum()
+        if total == 0:
+            continue
+        k = int(np.searchsorted(np.cumsum(hist[c]), q * total, side="left"))
+        if k > 0:
+            out[c] = float(edges[k])
+    return out
+
+
+def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[str, Any]:
+    """Compute the train-split scales and record them under ``stages.normalize`` of ``manifest.json``."""
+    from rotr_data.canonical.io import read_json, read_table
+    from rotr_data.errors import InputError
+    from rotr_data.stages.events import EVENTS
+
+    dataset_dir = Path(dataset_dir)
+    manifest = read_json(dataset_dir / "manifest.json")
+    ev_stage = manifest.get("stages", {}).get("events")
+    if not ev_stage or "split" not in manifest.get("stages", {}):
+        raise InputError(f"{dataset_dir}: run the events and split stages before normalize")
+    ecfg = EventsConfig.from_dict(ev_stage["config"])
+    ev = read_table(EVENTS, dataset_dir / "events.parquet")
+    train = ev.filter(pc.equal(ev.column("split"), "train"))
+    logs = sorted(set(train.column("log_id").to_pylist()))
+    results = executor.map(run_normalize_task, [NormalizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs],
+                           desc="normalize")
+    hist = np.zeros((14, len(BINS) + 1), dtype=np.int64)
+    for r in results:
+        c, k, n = (np.asarray(x, dtype=np.int64) for x in r["nonzero"])
+        np.add.at(hist, (c, k), n)
+    scales = scales_from_hist(hist)
+    names = [f"target_{n}" for n, _ in STATE_FEATURES] + [f"others_{n}" for n, _ in STATE_FEATURES]
+    entry = {
+        "config": cfg.to_json(),
+        "method": "99th percentile of |value| over train (event, frame, entity) samples; log-histogram, 1% bins",
+        "quantile": QUANTILE,
+        "split": "train",
+        "train_events": int(sum(r["events"] for r in results)),
+        "samples": [int(x) for x in hist.sum(axis=1)],
+        "scales": [float(x) for x in scales],
+        "channels": names,
+        "units": [u for _, u in STATE_FEATURES] * 2,
+    }
+    record_stage(dataset_dir, "normalize", entry)
+    return entry
+
+
+RASTER_STAGES = ("normalize", "rasterize", "stats")
+
+
+def record_stage(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
+    """Write ``entry`` under ``stages.<stage>`` with :func:`rotr_data.build._update_manifest`.
+
+    While ``build.ALL_STAGES`` does not list the raster stages yet, the same rule is applied here: the
+    entries of this and the later stages (normalize < rasterize < stats) are dropped as stale.
+    """
+    from rotr_data import build
+    from rotr_data.canonical import io as cio
+
+    if stage in build.ALL_STAGES:
+        build._update_manifest(dataset_dir, stage, entry)
+        return
+    path = Path(dataset_dir) / "manifest.json"
+    manifest = cio.read_json(path)
+    stages = manifest.setdefault("stages", {})
+    for later in RASTER_STAGES[RASTER_STAGES.index(stage):]:
+        if later != "normalize" or stage == "normalize":
+            stages.pop(later, None)
+    stages[stage] = entry
+    cio.write_json(path, manifest)

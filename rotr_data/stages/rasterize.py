@@ -1,0 +1,249 @@
+"""The rasterize stage: events -> compressed shards per split (``DIR/shards/<split>/<split>-NNNNN.arrow``).
+
+Two passes, both streaming (peak memory is one log's canonical tables plus one record batch of rows):
+
+1. per log (a pure task on the executor): render every event of the log into one part file
+   ``DIR/shards.tmp/parts/<log_id>/part-00000.arrow`` (rows in ``events.parquet`` order);
+2. per split: copy the rows of the parts, logs in sorted order, into shards of about
+   ``rasterize.shard_target_mb`` (rows are independent zstd frames, so this copies bytes only).
+
+The shard bytes therefore depend only on the inputs and the config, not on the worker count. The new
+shards replace ``DIR/shards`` at the end.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.compute as pc
+import zstandard
+
+from rotr_data.raster.spec import (
+    CLASS_CODES,
+    CLASS_COLORS,
+    DYN_LIGHT_MASK,
+    DYN_LIGHT_SHIFT,
+    DYN_OTHER_MASK,
+    DYN_OTHER_SHIFT,
+    DYN_TARGET_MASK,
+    DYN_TARGET_SHIFT,
+    LIGHT_CODES,
+    LIGHT_COLORS,
+    ROAD_COLORS,
+    ROAD_PALETTE,
+    TARGET_BOX_COLOR,
+    RasterConfig,
+    channel_table,
+)
+from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, ShardRef, ShardWriter, encode_event, tensor_columns
+from rotr_data.stages.events import NS, EventsConfig
+
+SPLITS = ("train", "val", "test")
+
+
+def shard_meta(cfg: RasterConfig, ecfg: EventsConfig) -> dict[str, Any]:
+    """The self-describing document stored in every shard (schema metadata ``rotr.shard``)."""
+    t, f = len(ecfg.history_offsets_ns), len(ecfg.future_offsets_ns)
+    return {
+        "version": SHARD_VERSION,
+        "columns": tensor_columns(t, f, cfg.size_px, cfg.size_px),
+        "raster_config": cfg.to_json(),
+        "history_offsets_ns": [int(x) for x in ecfg.history_offsets_ns],
+        "future_offsets_ns": [int(x) for x in ecfg.future_offsets_ns],
+        "palettes": palettes(),
+        "channel_table": [c.__dict__ for c in channel_table()],
+    }
+
+
+def palettes() -> dict[str, Any]:
+    """Colours and codes of the stored palette-index layers (RGB 0-255; divided by 255 at load)."""
+    return {
+        "road": {"codes": list(ROAD_PALETTE), "colors": {k: list(v) for k, v in ROAD_COLORS.items()}},
+        "dynamic_bits": {
+            "light": {"shift": DYN_LIGHT_SHIFT, "mask": DYN_LIGHT_MASK, "codes": list(LIGHT_CODES)},
+            "other": {"shift": DYN_OTHER_SHIFT, "mask": DYN_OTHER_MASK, "codes": list(CLASS_CODES)},
+            "target": {"shift": DYN_TARGET_SHIFT, "mask": DYN_TARGET_MASK},
+            "compose_order": ["light", "other", "target"],
+        },
+        "light_colors": {k: list(v) for k, v in LIGHT_COLORS.items()},
+        "class_colors": {k: list(v) for k, v in CLASS_COLORS.items()},
+        "target_color": list(TARGET_BOX_COLOR),
+    }
+
+
+@dataclass(frozen=True)
+class RasterizeTask:
+    dataset_dir: str
+    log_id: str
+    config: RasterConfig
+    events_config: EventsConfig
+
+
+def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
+    """Pure stage function: one log's events -> one part file; returns counts per split."""
+    from rotr_data.canonical.io import read_table
+    from rotr_data.canonical.store import read_log, read_map
+    from rotr_data.raster.render import LogRasterizer
+    from rotr_data.stages.events import EVENTS
+
+    root = Path(task.dataset_dir)
+    ev = read_table(EVENTS, root / "events.parquet")
+    ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.not_equal(ev.column("split"), "")))
+    log = read_log(root / "canonical" / "logs" / task.log_id)
+    vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
+    ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
+    meta = shard_meta(task.config, task.events_config)
+    part_dir = root / "shards.tmp" / "parts" / task.log_id
+    writer = ShardWriter(part_dir, "part", meta, 1 << 62, rel_prefix=f"shards.tmp/parts/{task.log_id}/")
+    cctx = zstandard.ZstdCompressor(level=task.config.zstd_level, write_content_size=True, write_checksum=False)
+    strings = {n: ev.column(n).to_pylist() for n in STRING_COLUMNS if n != "licence"}
+    strings["licence"] = ev.column("licence").to_pylist()
+    t0 = ev.column("t0_ns").to_pylist()
+    f = len(task.events_config.future_offsets_ns)
+    stats: dict[str, dict[str, Any]] = {}
+    try:
+        for i in range(len(ras)):
+            r = ras.render(i)
+            split = strings["split"][i]
+            row = encode_event(r, {**{n: strings[n][i] for n in STRING_COLUMNS}, "t0_ns": t0[i]}, cctx)
+            writer.add(row)
+            s = stats.setdefault(split, {"rows": 0, "outside": [0] * f, "valid": [0] * f, "lights": [0] * 4,
+                                         "bytes": 0})
+            s["rows"] += 1
+            s["bytes"] += sum(len(row[k]) for k in meta["columns"])
+            for k in range(f):
+                s["valid"][k] += int(r.future_valid[k])
+                s["outside"][k] += int(r.future_valid[k] and r.future_cell[k] < 0)
+            s["lights"] = [a + int(b) for a, b in zip(s["lights"], r.light_counts)]
+        parts = writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return {"log_id": task.log_id, "parts": parts, "stats": stats}
+
+
+def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False) -> dict[str, Any]:
+    """Rasterize every split event into shards; record and return the ``stages.rasterize`` manifest entry."""
+    from rotr_data.canonical.io import read_json, read_table
+    from rotr_data.errors import InputError
+    from rotr_data.progress import progress_bar
+    from rotr_data.stages.events import EVENTS
+    from rotr_data.stages.normalize import record_stage
+
+    dataset_dir = Path(dataset_dir)
+    manifest = read_json(dataset_dir / "manifest.json")
+    stages = manifest.get("stages", {})
+    if not stages.get("events") or "split" not in stages:
+        raise InputError(f"{dataset_dir}: run the events and split stages before rasterize")
+    ecfg = EventsConfig.from_dict(stages["events"]["config"])
+    ev = read_table(EVENTS, dataset_dir / "events.parquet")
+    logs = sorted(set(ev.filter(pc.not_equal(ev.column("split"), "")).column("log_id").to_pylist()))
+    if not logs:
+        raise InputError(f"{dataset_dir}: events.parquet has no events with a split")
+    tmp = dataset_dir / "shards.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    results = executor.map(run_rasterize_task, [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs],
+                           desc="rasterize")
+    meta = shard_meta(cfg, ecfg)
+    target = int(cfg.shard_target_mb * 1e6)
+    shards: dict[str, list[dict[str, Any]]] = {}
+    bar = progress_bar(total=sum(p["rows"] for r in results for p in r["parts"]), desc="write shards",
+                       disable=quiet)
+    parts = [Shard(ShardRef(dataset_dir / p["path"], p["sha256"], p["rows"]), meta["columns"], verify=False)
+             for r in results for p in r["parts"]]
+    for split in SPLITS:
+        writer = ShardWriter(tmp / split, split, meta, target, rel_prefix=f"shards/{split}/")
+        for part in parts:
+            for b in range(len(part.batches)):
+                v = part.views(b)
+                for i in np.flatnonzero(v["split"] == split):
+                    row: dict[str, Any] = {n: v[n][i] for n in STRING_COLUMNS}
+                    row["t0_ns"] = int(v["t0_ns"][i])
+                    for name in meta["columns"]:
+                        x = v[name]
+                        if isinstance(x, tuple):
+                            off, data = x
+                            row[name] = data[off[i]:off[i + 1]].tobytes()
+                        else:
+                            row[name] = x[i].tobytes()
+                    writer.add(row)
+                    bar.update(1)
+        lst = writer.close()
+        if lst:
+            shards[split] = lst
+    bar.close()
+    del parts
+    shutil.rmtree(tmp / "parts", ignore_errors=True)
+    final = dataset_dir / "shards"
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+
+    per_split: dict[str, Any] = {}
+    f_s = [float(x) / NS for x in ecfg.future_offsets_ns]
+    for split in SPLITS:
+        agg = {"rows": 0, "outside": np.zeros(len(f_s), np.int64), "valid": np.zeros(len(f_s), np.int64),
+               "lights": np.zeros(4, np.int64), "bytes": 0}
+        for r in results:
+            s = r["stats"].get(split)
+            if s:
+                agg["rows"] += s["rows"]
+                agg["bytes"] += s["bytes"]
+                agg["outside"] += np.asarray(s["outside"])
+                agg["valid"] += np.asarray(s["valid"])
+                agg["lights"] += np.asarray(s["lights"])
+        if not agg["rows"]:
+            continue
+        per_split[split] = {
+            "rows": int(agg["rows"]),
+            "payload_bytes_per_event": round(agg["bytes"] / agg["rows"], 1),
+            "disk_bytes_per_event": round(sum(x["bytes"] for x in shards[split]) / agg["rows"], 1),
+            "outside_grid": {f"{h:g}": (round(float(o / v), 6) if v else None)
+                             for h, o, v in zip(f_s, agg["outside"], agg["valid"])},
+            "light_frame_signals": dict(zip(("go", "yield", "stop", "unknown"), (int(x) for x in agg["lights"]))),
+        }
+    t = len(ecfg.history_offsets_ns)
+    table = []
+    pal = palettes()
+    for c in channel_table():
+        d = dict(c.__dict__)
+        if c.group in ("target", "other") and c.index < 14:
+            d["scaled"] = True
+        else:
+            d["scaled"] = False
+            d["colors"] = ({"road": pal["road"]["colors"]} if c.index >= 17 else
+                           {"target": pal["target_color"], "classes": pal["class_colors"],
+                            "lights": pal["light_colors"]})
+        table.append(d)
+    entry = {
+        "config": cfg.to_json(),
+        "tensor": {
+            "layout": "(T, C, H, W)", "history_frames": t, "channels": 20, "size_px": cfg.size_px,
+            "dense_shape": [t, 20, cfg.size_px, cfg.size_px], "dense_dtype": "float32",
+            "future_steps": len(f_s), "future_dt_s": (f_s[1] - f_s[0]) if len(f_s) > 1 else f_s[0],
+            "history_offsets_s": [float(x) / NS for x in ecfg.history_offsets_ns], "future_offsets_s": f_s,
+            "grid_shape": [cfg.grid_cells, cfg.grid_cells], "grid_cell_m": cfg.cell_m,
+        },
+        "shard_format": {"container": "Arrow IPC file (Feather v2), uncompressed IPC; layers: zstd frame per row",
+                         "schema": "shard", "schema_version": SHARD_VERSION},
+        "columns": meta["columns"],
+        "palettes": pal,
+        "channel_table": table,
+        "shards": shards,
+        "splits": per_split,
+        "normalization": (stages.get("normalize") or {}).get("scales"),
+    }
+    record_stage(dataset_dir, "rasterize", entry)
+    return entry
+
+
+def outside_grid_share(dataset_dir: Path) -> dict[str, dict[str, float | None]]:
+    """For the stats stage: share of valid future steps outside the output grid, per split and horizon (s)."""
+    from rotr_data.canonical.io import read_json
+
+    m = read_json(Path(dataset_dir) / "manifest.json")
+    ras = m.get("stages", {}).get("rasterize", {})
+    return {s: v["outside_grid"] for s, v in ras.get("splits", {}).items()}

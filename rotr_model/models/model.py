@@ -1,0 +1,171 @@
+"""``RotrModel``: encoder (§3.2) → decoder (one-shot / GRU) → head (Gaussian, GMM-CVAE, grid map).
+
+Inputs: dense rasters (B, T, 20, H, W) float32 from ``rotr_data.torch.densify``. Targets: ``future_xy``
+(B, F, 2) raster-frame metres, ``future_valid`` (B, F), ``future_cell`` (B, F) (−1 outside the grid).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from rotr_model.errors import ModelConfigError
+from rotr_model.models.decoders import make_decoder
+from rotr_model.models.encoder import Encoder, check_temporal
+from rotr_model.models.heads import (
+    GaussianHead,
+    GMMCVAE,
+    GridHead,
+    categorical_kl,
+    gaussian_loss,
+    grid_loss,
+    gumbel_softmax,
+)
+
+HEADS = ("gaussian", "gmm", "grid")
+DECODERS = ("oneshot", "gru")
+ROAD_CHANNELS = (17, 18, 19)
+
+SIZES: dict[str, dict[str, Any]] = {
+    "paper": {"widths": (64, 128, 256, 512, 512), "depths": (2, 2, 3, 3, 3), "latent": 512, "grid_channels": 64},
+    "small": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 32},
+    "tiny": {"widths": (4, 8, 8, 16, 16), "depths": (1, 1, 1, 1, 1), "latent": 32, "grid_channels": 8},
+}
+"""Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests)."""
+
+
+@dataclass
+class ModelConfig:
+    """Everything needed to rebuild a model (stored in ``config.json`` and in every checkpoint)."""
+
+    head: str = "gaussian"
+    decoder: str = "oneshot"
+    history_frames: int = 6
+    in_channels: int = 20
+    size_px: int = 128
+    future_steps: int = 5
+    grid_cells: int = 64
+    widths: tuple[int, ...] = (64, 128, 256, 512, 512)
+    depths: tuple[int, ...] = (2, 2, 3, 3, 3)
+    latent: int = 512
+    temporal_kernels: tuple[int, int] = (3, 4)
+    modes: int = 6
+    gumbel_tau: float = 0.5
+    pos_scale_m: float = 10.0
+    grid_channels: int = 64
+    channels: tuple[str, ...] = field(default=("target", "other", "dynamic", "road"))
+
+    def __post_init__(self) -> None:
+        self.widths = tuple(int(w) for w in self.widths)
+        self.depths = tuple(int(d) for d in self.depths)
+        self.temporal_kernels = tuple(int(k) for k in self.temporal_kernels)  # type: ignore[assignment]
+        self.channels = tuple(self.channels)
+        if self.head not in HEADS:
+            raise ModelConfigError(f"--model must be one of {', '.join(HEADS)}, got {self.head!r}")
+        if self.decoder not in DECODERS:
+            raise ModelConfigError(f"--decoder must be one of {', '.join(DECODERS)}, got {self.decoder!r}")
+        check_temporal(self.history_frames, self.temporal_kernels)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dataset(cls, info: Any, *, size: str = "paper", **kw: Any) -> ModelConfig:
+        """Config for a dataset (``DatasetInfo``): frames, channels, size, steps and grid from its manifest."""
+        if size not in SIZES:
+            raise ModelConfigError(f"--size must be one of {', '.join(SIZES)}, got {size!r}")
+        base = dict(SIZES[size])
+        base.update(kw)
+        return cls(history_frames=int(info.history_frames), in_channels=int(info.channels),
+                   size_px=int(info.size_px), future_steps=int(info.future_steps),
+                   grid_cells=int(info.grid_cells), **base)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> ModelConfig:
+        names = set(cls.__dataclass_fields__)
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
+
+
+class RotrModel(nn.Module):
+    """Encoder + decoder + head. ``forward`` returns the head's training outputs; ``predict`` the test-time ones."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg.in_channels, cfg.history_frames, cfg.size_px, cfg.widths, cfg.depths,
+                               cfg.latent, cfg.temporal_kernels)
+        self.decoder = make_decoder(cfg.decoder, cfg.latent, cfg.future_steps)
+        if cfg.head in ("gaussian", "gmm"):
+            self.gauss = GaussianHead(self.decoder.dim, cfg.pos_scale_m)
+        if cfg.head == "gmm":
+            self.cvae = GMMCVAE(cfg.latent, cfg.future_steps, cfg.modes, cfg.gumbel_tau, scale=cfg.pos_scale_m)
+        if cfg.head == "grid":
+            self.grid = GridHead(self.decoder.dim, cfg.future_steps, cfg.grid_cells, cfg.size_px,
+                                 channels=cfg.grid_channels)
+
+    # ------------------------------------------------------------------ training
+    def forward(self, x: torch.Tensor, future_xy: torch.Tensor | None = None,
+                future_valid: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """x (B, T, C, H, W). Gaussian: μ/log σ/ρ (B, F, ...); GMM (needs the future): the same for z ~ q plus
+        q/p logits (B, k); grid: logits (B, F, G, G)."""
+        lat = self.encoder(x)
+        if self.cfg.head == "gaussian":
+            return self.gauss(self.decoder(lat))
+        if self.cfg.head == "grid":
+            return {"logits": self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)])}
+        p_logits = self.cvae.prior(lat)
+        if future_xy is None or future_valid is None:
+            raise ValueError("the GMM-CVAE needs future_xy/future_valid in training (use predict at test time)")
+        q_logits = self.cvae.recognition_logits(lat, future_xy, future_valid)
+        z = gumbel_softmax(q_logits.float(), self.cfg.gumbel_tau).to(lat.dtype)
+        out = self.gauss(self.decoder(lat + self.cvae.embed(z)))
+        out.update(q_logits=q_logits, p_logits=p_logits)
+        return out
+
+    def loss(self, out: dict[str, torch.Tensor], batch: dict[str, Any], *, mse: bool = False
+             ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Scalar loss (float32) and its parts. ``mse``: MSE pretraining of the Gaussian/GMM means."""
+        valid = batch["future_valid"]
+        if self.cfg.head == "grid":
+            loss = grid_loss(out["logits"], batch["future_cell"], valid)
+            return loss, {"ce": float(loss.detach())}
+        o = {k: v.float() for k, v in out.items()}
+        rec = gaussian_loss(o, batch["future_xy"].float(), valid, mse=mse)
+        if self.cfg.head == "gaussian":
+            return rec, {("mse" if mse else "nll"): float(rec.detach())}
+        kl = categorical_kl(o["q_logits"], o["p_logits"]).mean()
+        loss = rec + kl
+        return loss, {("mse" if mse else "nll"): float(rec.detach()), "kl": float(kl.detach())}
+
+    # ------------------------------------------------------------------ test time
+    @torch.no_grad()
+    def predict(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Gaussian / GMM: ``mu`` (B, K, F, 2) m, ``sigma`` (B, K, F, 2) m, ``rho`` (B, K, F), ``prob`` (B, K)
+        (K = 1 or the k modes weighted by the prior). Grid: ``log_probs`` (B, F, G, G) (per-step log-softmax)."""
+        lat = self.encoder(x)
+        if self.cfg.head == "grid":
+            logits = self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)]).float()
+            b, f, g, _ = logits.shape
+            return {"log_probs": F.log_softmax(logits.view(b, f, -1), -1).view(b, f, g, g)}
+        if self.cfg.head == "gaussian":
+            o = self.gauss(self.decoder(lat))
+            prob = torch.ones(lat.shape[0], 1, device=lat.device)
+            return {"mu": o["mu"][:, None].float(), "sigma": o["log_sigma"][:, None].float().exp(),
+                    "rho": o["rho"][:, None].float(), "prob": prob}
+        k = self.cfg.modes
+        b = lat.shape[0]
+        eye = torch.eye(k, device=lat.device, dtype=lat.dtype)
+        lat_k = (lat[:, None] + self.cvae.embed(eye)[None]).reshape(b * k, -1)
+        o = self.gauss(self.decoder(lat_k))
+        f = self.cfg.future_steps
+        return {"mu": o["mu"].view(b, k, f, 2).float(), "sigma": o["log_sigma"].view(b, k, f, 2).float().exp(),
+                "rho": o["rho"].view(b, k, f).float(), "prob": F.softmax(self.cvae.prior(lat).float(), -1)}
+
+
+def build_model(cfg: ModelConfig) -> RotrModel:
+    return RotrModel(cfg)
