@@ -1,3 +1,88 @@
 """``rotr-data`` commands of the rasterize / normalize stages (registered on import by rotr_data.cli)."""
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from rotr_data.cli import cli
+
+
+def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
+    """The recipe's ``rasterize:`` section (when the recipe has one) with command-line overrides."""
+    from rotr_data.canonical.io import read_json
+    from rotr_data.raster.spec import RasterConfig
+
+    manifest = read_json(dataset_dir / "manifest.json")
+    base = dict((manifest.get("recipe") or {}).get("rasterize") or {})
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    return RasterConfig.from_dict(base)
+
+
+def _options(f):  # type: ignore[no-untyped-def]
+    f = click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
+                     help="Worker processes (default: all cores).")(f)
+    f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
+    f = click.option("--align", type=click.Choice(["map", "heading"]), default=None,
+                     help="Raster axes: map axes (the paper, default) or the target's t0 heading as +x.")(f)
+    f = click.option("--size-px", type=int, default=None, help="Raster size in pixels (128).")(f)
+    f = click.option("--extent-m", type=float, default=None, help="Raster extent in metres (50).")(f)
+    f = click.option("--grid-forward-offset-m", type=float, default=None,
+                     help="With --align heading: occupancy grid centre this far ahead of the target.")(f)
+    return f
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@_options
+def normalize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: Any) -> None:
+    """Compute the state-channel scales (99th percentiles) on the train split of DATASET_DIR.
+
+    Writes them to manifest.json (stages.normalize); shards keep physical values and the loaders divide by
+    these scales, so re-running this never invalidates a shard.
+
+    \b
+    Examples:
+      rotr-data normalize data/sample
+      rotr-data normalize data/sample --align heading -j 4
+    """
+    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.stages.normalize import run_normalize
+
+    entry = run_normalize(dataset_dir, _raster_config(dataset_dir, overrides), LocalProcessExecutor(workers,
+                                                                                                    quiet=quiet))
+    pairs = ", ".join(f"{n}={s:.3g}" for n, s in zip(entry["channels"], entry["scales"]))
+    click.echo(f"normalize: {entry['train_events']} train events; scales {pairs}")
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@_options
+@click.option("--shard-mb", "shard_target_mb", type=float, default=None, help="Target shard size in MB (64).")
+def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: Any) -> None:
+    """Rasterize the split events of DATASET_DIR into compressed shards (DATASET_DIR/shards/<split>/).
+
+    Runs normalize first when manifest.json has no normalize entry. Lists every shard with its sha256,
+    rows and event-id range in manifest.json (stages.rasterize).
+
+    \b
+    Examples:
+      rotr-data rasterize data/sample
+      rotr-data rasterize data/sample --align heading --grid-forward-offset-m 10 --shard-mb 16
+    """
+    from rotr_data.canonical.io import read_json
+    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.stages.normalize import run_normalize
+    from rotr_data.stages.rasterize import run_rasterize
+
+    cfg = _raster_config(dataset_dir, overrides)
+    ex = LocalProcessExecutor(workers, quiet=quiet)
+    if "normalize" not in read_json(dataset_dir / "manifest.json").get("stages", {}):
+        run_normalize(dataset_dir, cfg, ex)
+    entry = run_rasterize(dataset_dir, cfg, ex, quiet=quiet)
+    for split, s in entry["splits"].items():
+        n = len(entry["shards"].get(split, []))
+        click.echo(f"{split}: {s['rows']} events in {n} shard(s), {s['disk_bytes_per_event'] / 1e3:.1f} KB/event")
+    click.echo(f"manifest: {dataset_dir / 'manifest.json'}")

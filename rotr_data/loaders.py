@@ -239,3 +239,17 @@ def iter_batches(dataset_dir: Path | str, split: str, batch_size: int, *, shuffl
         if dense:
             batch["dense"] = densify_numpy(batch, channels)
         yield batch
+
+
+def sample_from_raster(r: Any, scales: np.ndarray | None = None, **meta: Any) -> dict[str, Any]:
+    """A compact sample straight from an in-memory :class:`~rotr_data.raster.render.EventRaster` (no shard);
+    ``scales`` (14,) divide the state values as the loaders do. Used by tests and benches."""
+    s = np.ones(14, np.float32) if scales is None else np.asarray(scales, np.float32)
+    out: dict[str, Any] = {n: meta.get(n, "") for n in STRING_COLUMNS}
+    out["t0_ns"] = np.int64(meta.get("t0_ns", 0))
+    out.update(layers=r.layers, target_state=r.target_state / s[:7], target_pix=r.target_pix.astype(np.int64),
+               others_index=r.others_index.astype(np.int64), others_state=r.others_state / s[7:14],
+               future_xy=r.future_xy, future_valid=r.future_valid, future_cell=r.future_cell.astype(np.int64),
+               history_xy=r.history_xy, history_valid=r.history_valid, t0_vel=r.t0_vel, t0_acc=r.t0_acc,
+               map_from_raster=r.map_from_raster)
+    return out

@@ -55,6 +55,10 @@ def manifest_doc() -> dict[str, Any]:
              "warnings, intersections, licence, provenance}"},
             {"name": "stages.ingest.logs", "type": "list of {log_id, map_id, folder, outputs, row_counts, "
              "reject_counts, partial, partial_error, licence, provenance}"},
+            {"name": "stages.events", "type": "{config, logs[{log_id, map_id, rows, path, sha256, funnel, hours}], "
+             "errors, funnel{path, sha256}}"},
+            {"name": "stages.split", "type": "{events{path, rows, sha256}, registry{path, rows, sha256}, report}"},
+            {"name": "stages.stats", "type": "{outputs[{path, sha256}]}"},
             {"name": "provenance", "type": "list of {licence, provenance}: every distinct source tag"},
         ],
     }
@@ -62,7 +66,10 @@ def manifest_doc() -> dict[str, Any]:
 
 def schema_documents() -> dict[str, dict[str, Any]]:
     docs: dict[str, dict[str, Any]] = {}
-    for name, spec in sorted(ALL_TABLES.items()):
+    from rotr_data.stages.events import EVENTS
+    from rotr_data.stages.split import REGISTRY
+
+    for name, spec in sorted({**ALL_TABLES, EVENTS.name: EVENTS, REGISTRY.name: REGISTRY}.items()):
         docs[f"{name}.v{spec.version}"] = spec.to_json()
     docs[f"log_meta.v{LOG_META_VERSION}"] = _dataclass_doc(
         LogMeta, "log_meta", LOG_META_VERSION, "canonical/logs/<log_id>/log.json: metadata of one canonical log"

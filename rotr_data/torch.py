@@ -154,7 +154,8 @@ def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device
         _LUTS[key] = (torch.from_numpy(dynamic_lut(groups).astype(np.float32) / 255.0).to(dev),
                       torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
     dl, rl = _LUTS[key]
-    out = torch.zeros((b, t, 20, h, w), dtype=dtype, device=dev)
+    out = torch.empty((b, t, 20, h, w), dtype=dtype, device=dev)
+    out[:, :, :14].zero_()
     st = out.view(b, t, 20, hw)
     if "target" in groups:
         pix = batch["target_pix"].to(dev)
@@ -167,7 +168,10 @@ def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device
         ot, op = oi // hw, oi % hw
         vals = batch["others_state"].to(dev, dtype)
         st[ob[:, None], ot[:, None], torch.arange(7, 14, device=dev)[None, :], op[:, None]] = vals
-    lay = layers.long()
-    out[:, :, 14:17] = dl[lay[:, 1:]].permute(0, 1, 4, 2, 3).to(dtype)
-    out[:, :, 17:20] = rl[lay[:, 0]].permute(0, 3, 1, 2)[:, None].to(dtype)
+    # Per-channel flat gathers from 64- and 10-entry tables (cheaper than gathering RGB triples).
+    dyn = layers[:, 1:].long()
+    road = layers[:, 0].long()
+    for c in range(3):
+        out[:, :, 14 + c] = torch.take(dl[:, c].to(dtype).contiguous(), dyn)
+        out[:, :, 17 + c] = torch.take(rl[:, c].to(dtype).contiguous(), road)[:, None]
     return out

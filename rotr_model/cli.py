@@ -1,24 +1,53 @@
-"""The ``rotr-model`` command line (train / eval / ablation arrive with the model package)."""
+"""The ``rotr-model`` command line: train, eval and ablation over rotr datasets.
+
+User mistakes (bad path, bad option, incompatible dataset or checkpoint) print one ``error:`` line and exit
+with status 2; ``rotr-model --verbose …`` adds the traceback.
+"""
 
 from __future__ import annotations
 
+import json
 import sys
+import traceback
+from pathlib import Path
+from typing import Any
 
 import click
 
 from rotr_model import __version__
 
+EXIT_USER_ERROR = 2
+_VERBOSE = {"on": False}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from rotr_model.errors import UserError
+
+    errs: list[type[BaseException]] = [UserError]
+    try:
+        from rotr_data.errors import RotrError
+
+        errs.append(RotrError)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errs)
+
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rotr-model")
-def cli() -> None:
+@click.option("--verbose", is_flag=True, help="Print tracebacks of errors.")
+def cli(verbose: bool) -> None:
     """rotr-model: the models, baselines and metrics of "Rules of the Road" (CVPR 2019), trained from
     rotr shards.
 
     \b
     Examples:
-      rotr-model --help
+      rotr-model train data/sample --model gaussian --size small --epochs 5 --out runs/gauss
+      rotr-model eval data/sample --checkpoint runs/gauss/best.pt --split test
+      rotr-model eval data/sample --baseline linear
+      rotr-model ablation data/sample --size small --epochs 3 --out runs/ablation
     """
+    _VERBOSE["on"] = verbose
 
 
 @cli.command()
@@ -36,6 +65,242 @@ def info() -> None:
         sys.exit(2)
     dev = "cuda" if torch.cuda.is_available() else "cpu"
     click.echo(f"torch {torch.__version__}, device {dev}")
+
+
+def _kernels(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x) for x in text.split(","))
+    except ValueError:
+        from rotr_model.errors import UserError
+
+        raise UserError(f"--temporal-kernels: expected two integers like 3,4, got {text!r}") from None
+    return a, b
+
+
+def _model_options(f: Any) -> Any:
+    opts = [
+        click.option("--decoder", type=click.Choice(["oneshot", "gru"]), default="oneshot", show_default=True,
+                     help="One-shot (all steps at once) or GRU (one 512 cell, output fed back)."),
+        click.option("--channels", default="target,other,dynamic,road", show_default=True,
+                     help="Input channel groups; disabled groups are zeros."),
+        click.option("--size", type=click.Choice(["paper", "small", "tiny"]), default="paper", show_default=True,
+                     help="Network width/depth preset: paper (VGG16 widths, 512 latent), small (CPU), tiny."),
+        click.option("--temporal-kernels", default="3,4", show_default=True,
+                     help="Temporal kernel sizes k1,k2; T - k1 + 1 must equal k2."),
+        click.option("--modes", type=int, default=6, show_default=True, help="GMM-CVAE modes k."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _train_options(f: Any) -> Any:
+    opts = [
+        click.option("--epochs", type=click.IntRange(1), default=10, show_default=True),
+        click.option("--batch-size", type=click.IntRange(2), default=16, show_default=True),
+        click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate."),
+        click.option("--sgd-lr", type=float, default=1e-5, show_default=True,
+                     help="SGD learning rate after the validation plateau."),
+        click.option("--plateau-patience", type=click.IntRange(1), default=2, show_default=True,
+                     help="Epochs without validation improvement before switching Adam -> SGD."),
+        click.option("--mse-pretrain-epochs", type=click.IntRange(0), default=0, show_default=True,
+                     help="Gaussian/GMM: first epochs train the mean with MSE."),
+        click.option("--max-batches", type=click.IntRange(0), default=0, help="Cap training batches per epoch."),
+        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
+        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--no-amp", is_flag=True, help="Disable mixed precision on CUDA."),
+        click.option("--tensorboard", is_flag=True, help="Write TensorBoard logs (if installed)."),
+        click.option("--quiet", is_flag=True, help="No progress bars."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _run(fn: Any) -> Any:
+    try:
+        return fn()
+    except _user_errors() as exc:
+        if _VERBOSE["on"]:
+            traceback.print_exc()
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+
+
+def _configs(source: Any, model: str, decoder: str, channels: str, size: str, temporal_kernels: str, modes: int,
+             **kw: Any) -> tuple[Any, Any]:
+    from rotr_model.data import parse_channels
+    from rotr_model.models import ModelConfig
+    from rotr_model.train import TrainConfig
+
+    mcfg = ModelConfig.from_dataset(source.info, size=size, head=model, decoder=decoder,
+                                    channels=parse_channels(channels), temporal_kernels=_kernels(temporal_kernels),
+                                    modes=modes)
+    tcfg = TrainConfig(epochs=kw["epochs"], batch_size=kw["batch_size"], lr=kw["lr"], sgd_lr=kw["sgd_lr"],
+                       plateau_patience=kw["plateau_patience"], mse_pretrain_epochs=kw["mse_pretrain_epochs"],
+                       max_batches=kw["max_batches"], seed=kw["seed"], amp=not kw["no_amp"],
+                       tensorboard=kw["tensorboard"])
+    return mcfg, tcfg
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.option("--model", "model", type=click.Choice(["gaussian", "gmm", "grid"]), required=True,
+              help="Head: Gaussian regression, GMM-CVAE or occupancy grid map.")
+@_model_options
+@_train_options
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, device: str, **kw: Any) -> None:
+    """Train a model on DATASET_DIR's train split (validation: its val split).
+
+    Writes RUN_DIR/config.json, last.pt and best.pt (load with torch.load(..., weights_only=True)),
+    epochs.csv and epochs.json.
+
+    \b
+    Examples:
+      rotr-model train data/sample --model gaussian --size small --epochs 5 --out runs/gauss
+      rotr-model train data/sample --model grid --decoder gru --channels target,other --out runs/grid
+      rotr-model train data/sample --model gmm --device cuda --epochs 30 --out runs/gmm
+      rotr-model train data/sample --model gaussian --out runs/gauss --epochs 10 --resume
+    """
+
+    def go() -> None:
+        from rotr_model.data import open_dataset
+        from rotr_model.train import train as run_train
+
+        source = open_dataset(dataset_dir)
+        mcfg, tcfg = _configs(source, model, **kw)
+        rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, progress=not quiet,
+                        log=lambda m: click.echo(m, err=True))
+        click.echo(json.dumps(rec, default=float))
+
+    _run(go)
+
+
+@cli.command("eval")
+@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.option("--checkpoint", type=click.Path(path_type=Path), help="A checkpoint written by train.")
+@click.option("--baseline", type=click.Choice(["linear", "cv", "rules"]), help="A baseline without learning.")
+@click.option("--predictions", "predictions", type=click.Path(path_type=Path),
+              help="Score an external predictions Parquet file (format: rotr_model.predictions).")
+@click.option("--split", default="test", show_default=True)
+@click.option("--top-k", type=click.IntRange(1), default=5, show_default=True,
+              help="Modes for the oracle / minADE metrics (grid: N-best trajectories).")
+@click.option("--out", "out", type=click.Path(path_type=Path), help="Output folder (default: next to the "
+              "checkpoint, else ./eval-<method>).")
+@click.option("--boot", type=click.IntRange(10), default=1000, show_default=True, help="Bootstrap replicates.")
+@click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--name", help="Method name in the table.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, predictions: Path | None, split: str,
+             top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, name: str | None,
+             quiet: bool) -> None:
+    """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
+
+    Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
+    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout.
+
+    \b
+    Examples:
+      rotr-model eval data/sample --baseline linear
+      rotr-model eval data/sample --baseline rules --split val --out runs/rules
+      rotr-model eval data/sample --checkpoint runs/grid/best.pt --top-k 5
+      rotr-model eval data/sample --predictions other_team.parquet --out runs/other
+    """
+
+    def go() -> None:
+        from rotr_model.data import open_dataset
+        from rotr_model.evaluate import run_eval, table2_text
+        from rotr_model.train import resolve_device
+
+        source = open_dataset(dataset_dir)
+        dev = str(resolve_device(device))
+        method = baseline or (checkpoint.parent.name if checkpoint else "predictions")
+        out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}"))
+        doc = run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
+                       predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
+                       progress=not quiet, name=name)
+        click.echo(table2_text([doc], top_k))
+        click.echo(f"\nwrote {out_dir / 'metrics.json'}")
+
+    _run(go)
+
+
+ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("target", "target", "oneshot"),
+    ("+ other", "target,other", "oneshot"),
+    ("+ road", "target,other,dynamic,road", "oneshot"),
+    ("+ road, GRU decoder", "target,other,dynamic,road", "gru"),
+)
+
+
+@cli.command()
+@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.option("--heads", default="gaussian,grid", show_default=True, help="Heads to ablate.")
+@click.option("--split", default="test", show_default=True)
+@click.option("--top-k", type=click.IntRange(1), default=5, show_default=True)
+@click.option("--boot", type=click.IntRange(10), default=1000, show_default=True)
+@click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
+@click.option("--size", type=click.Choice(["paper", "small", "tiny"]), default="small", show_default=True)
+@click.option("--temporal-kernels", default="3,4", show_default=True)
+@click.option("--modes", type=int, default=6, show_default=True)
+@_train_options
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
+def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, max_events: int | None, size: str,
+             temporal_kernels: str, modes: int, out: Path, quiet: bool, device: str, **kw: Any) -> None:
+    """The paper's Table 1: for each head, four cumulative rows — target; + other; + road (road + dynamic);
+    + road with the GRU decoder. Trains and evaluates each and writes OUT/ablation.md (+ ablation.json).
+
+    \b
+    Examples:
+      rotr-model ablation data/sample --size small --epochs 3 --out runs/ablation
+      rotr-model ablation data/sample --heads gaussian --epochs 1 --max-batches 20 --out runs/abl-quick
+    """
+
+    def go() -> None:
+        from rotr_model.data import open_dataset
+        from rotr_model.evaluate import run_eval
+        from rotr_model.metrics import format_value
+        from rotr_model.train import resolve_device
+        from rotr_model.train import train as run_train
+
+        source = open_dataset(dataset_dir)
+        dev = str(resolve_device(device))
+        results: list[dict[str, Any]] = []
+        for head in [h.strip() for h in heads.split(",") if h.strip()]:
+            if head not in ("gaussian", "gmm", "grid"):
+                from rotr_model.errors import UserError
+
+                raise UserError(f"--heads: unknown head {head!r}")
+            for label, chans, dec in ABLATION_ROWS:
+                run_dir = out / f"{head}-{label.strip('+ ').replace(', ', '-').replace(' ', '_')}"
+                mcfg, tcfg = _configs(source, head, dec, chans, size, temporal_kernels, modes, **kw)
+                click.echo(f"== {head}: {label}", err=True)
+                run_train(source, mcfg, tcfg, run_dir, device=dev, resume=(run_dir / "last.pt").exists(),
+                          progress=not quiet, log=lambda m: click.echo(m, err=True))
+                doc = run_eval(source, split=split, out_dir=run_dir / f"eval-{split}",
+                               checkpoint=run_dir / "best.pt", top_k=top_k, n_boot=boot, device=dev,
+                               max_events=max_events, progress=not quiet, name=f"{head}: {label}")
+                results.append({"head": head, "row": label, "channels": chans, "decoder": dec, "doc": doc})
+        cols = [("l2_1s", "L2 1s"), ("l2_2s", "L2 2s"), ("l2_5s", "L2 5s"), ("hit_5s", "HR 5s"), ("rmse", "RMSE")]
+        lines = ["| head | input | " + " | ".join(c[1] for c in cols) + " |",
+                 "|---|---|" + "---|" * len(cols)]
+        for r in results:
+            mets = r["doc"]["metrics"]
+            lines.append(f"| {r['head']} | {r['row']} | " + " | ".join(
+                format_value(mets[k]) if k in mets else "–" for k, _ in cols) + " |")
+        text = ("# Ablation (Table 1 layout): top-1 metrics on the " + split + " split, 95 % bootstrap "
+                "intervals over intersections\n\n" + "\n".join(lines) + "\n")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "ablation.md").write_text(text)
+        (out / "ablation.json").write_text(json.dumps(
+            [{k: v for k, v in r.items() if k != "doc"} | {"metrics": r["doc"]["metrics"]} for r in results],
+            indent=1) + "\n")
+        click.echo(text)
+
+    _run(go)
 
 
 def main() -> None:

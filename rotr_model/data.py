@@ -71,7 +71,7 @@ class ShardSource:
                             ) from exc
         try:
             self.info = _shards.read_dataset_info(self.dataset_dir)
-        except Exception as exc:  # noqa: BLE001 - rotr_data reports bad datasets with its own errors
+        except Exception as exc:
             raise UserError(f"{self.dataset_dir}: not a rasterized rotr dataset ({exc})") from exc
         from rotr_data import torch as rtorch
 

@@ -415,7 +415,7 @@ def n_best_trajectories(
     """
     xp, lp = _backend(logp, backend)
     lp = xp.copy(lp)
-    t_steps, g, _ = lp.shape
+    t_steps = lp.shape[0]
     rad = _radii(radii, t_steps)
     trajs, scores = [], []
     for _ in range(n):

@@ -17,8 +17,8 @@ from rotr_model.errors import ModelConfigError
 from rotr_model.models.decoders import make_decoder
 from rotr_model.models.encoder import Encoder, check_temporal
 from rotr_model.models.heads import (
-    GaussianHead,
     GMMCVAE,
+    GaussianHead,
     GridHead,
     categorical_kl,
     gaussian_loss,

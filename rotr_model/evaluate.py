@@ -1,0 +1,245 @@
+"""Evaluation: predictions from a checkpoint, a baseline or a file, scored against a dataset split.
+
+Outputs of ``run_eval`` in ``out_dir``: ``metrics.json`` (overall and per-maneuver metrics, each with its
+bootstrap 95 % interval over test intersections, plus the share of future steps outside the grid) and
+``predictions.parquet`` (``rotr_model.predictions``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rotr_model import metrics as M
+from rotr_model.data import META_KEYS, Source, grid_geometry, steps_s, to_numpy
+from rotr_model.errors import UserError
+
+
+@dataclass
+class Truth:
+    """Ground truth and event metadata of one split, in dataset order (E events)."""
+
+    event_id: list[str] = field(default_factory=list)
+    intersection_id: list[str] = field(default_factory=list)
+    maneuver: list[str] = field(default_factory=list)
+    map_id: list[str] = field(default_factory=list)
+    future_xy: np.ndarray | None = None
+    future_valid: np.ndarray | None = None
+    future_cell: np.ndarray | None = None
+    t0_vel: np.ndarray | None = None
+    t0_acc: np.ndarray | None = None
+    map_from_raster: np.ndarray | None = None
+
+    @classmethod
+    def from_batches(cls, batches: list[dict]) -> Truth:
+        t = cls()
+        for k in ("event_id", "intersection_id", "maneuver", "map_id"):
+            setattr(t, k, [x for b in batches for x in b[k]])
+        for k in ("future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc", "map_from_raster"):
+            setattr(t, k, np.concatenate([to_numpy(b[k]) for b in batches]) if batches else None)
+        return t
+
+
+def collect_truth(source: Source, split: str, batch_size: int = 64, max_events: int | None = None) -> Truth:
+    batches = []
+    n = 0
+    for b in source.batches(split, batch_size, shuffle=False):
+        batches.append({k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel",
+                                           "t0_acc", "map_from_raster")})
+        n += len(b["event_id"])
+        if max_events and n >= max_events:
+            break
+    t = Truth.from_batches(batches)
+    if max_events:
+        _truncate(t, max_events)
+    return t
+
+
+def _truncate(t: Truth, n: int) -> None:
+    for k, v in list(vars(t).items()):
+        if v is not None:
+            setattr(t, k, v[:n])
+
+
+def baseline_predictions(name: str, truth: Truth, source: Source) -> dict[str, Any]:
+    from rotr_model import baselines as B
+
+    ts = steps_s(source.info)
+    vel = truth.t0_vel.astype(np.float64)
+    if name == "linear":
+        xy = B.linear(vel, truth.t0_acc.astype(np.float64), ts)
+    elif name == "cv":
+        xy = B.constant_velocity(vel, ts)
+    elif name == "rules":
+        xy = B.rules(truth, source.dataset_dir, ts)
+    else:
+        raise UserError(f"--baseline must be one of {', '.join(B.BASELINES)}, got {name!r}")
+    return {"pred": xy[:, None], "prob": np.ones((len(xy), 1))}
+
+
+def model_predictions(model: Any, source: Source, split: str, *, device: Any = "cpu", top_k: int = 5,
+                      batch_size: int = 16, max_events: int | None = None, dp_lambda: float = 0.1,
+                      dp_backend: str = "numpy", progress: bool = False) -> tuple[dict[str, Any], Truth, dict]:
+    """Run a ``RotrModel`` over a split -> (prediction arrays, truth, extra metrics such as the grid CE)."""
+    import torch
+
+    from rotr_model.gridmap import n_best_trajectories
+
+    model.eval()
+    cfg = model.cfg
+    geo = grid_geometry(source.info)
+    dt = float(source.info.future_dt_s)
+    preds: list[dict[str, np.ndarray]] = []
+    batches: list[dict] = []
+    ce_sum, ce_n = 0.0, 0
+    n = 0
+    total = source.num_events(split) if not max_events else min(max_events, source.num_events(split))
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=f"predict {split}", unit="ev", disable=not progress)
+    for b in source.batches(split, batch_size, shuffle=False):
+        x = source.densify(b, channels=cfg.channels, device=device)
+        out = model.predict(x)
+        keep = {k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc",
+                                  "map_from_raster")}
+        batches.append(keep)
+        if cfg.head == "grid":
+            lp = out["log_probs"]
+            cell = torch.as_tensor(to_numpy(b["future_cell"])).to(lp.device)
+            ok = torch.as_tensor(to_numpy(b["future_valid"])).to(lp.device) & (cell >= 0)
+            flat = lp.flatten(2)
+            picked = flat.gather(2, cell.clamp_min(0)[..., None])[..., 0]
+            ce_sum += float(-(picked * ok).sum())
+            ce_n += int(ok.sum())
+            xi0 = geo.xy_to_rc(np.zeros(2))
+            vel = to_numpy(b["t0_vel"]).astype(np.float64)
+            bs = lp.shape[0]
+            pr = np.full((bs, top_k, cfg.future_steps, 2), np.nan)
+            pb = np.zeros((bs, top_k))
+            for i in range(bs):
+                src = lp[i] if dp_backend == "torch" else lp[i].cpu().numpy()
+                trajs, _, w = n_best_trajectories(src, xi0, geo.vel_to_rc(vel[i], dt), n=top_k, lam=dp_lambda,
+                                                  backend=dp_backend)
+                if len(trajs):
+                    pr[i, : len(trajs)] = geo.rc_to_xy(trajs)
+                    pb[i, : len(trajs)] = w
+                else:  # no feasible trajectory: constant velocity
+                    pr[i, 0] = vel[i][None] * (np.arange(1, cfg.future_steps + 1) * dt)[:, None]
+                    pb[i, 0] = 1.0
+            preds.append({"pred": pr, "prob": pb})
+        else:
+            k = min(top_k, out["prob"].shape[1]) if cfg.head == "gmm" else 1
+            prob = out["prob"]
+            order = torch.argsort(prob, 1, descending=True)[:, :k]
+            preds.append({"pred": _take_modes(out["mu"], order), "prob": _take_modes(prob, order),
+                          "sigma": _take_modes(out["sigma"], order), "rho": _take_modes(out["rho"], order)})
+        n += len(b["event_id"])
+        bar.update(len(b["event_id"]))
+        if max_events and n >= max_events:
+            break
+    bar.close()
+    truth = Truth.from_batches(batches)
+    res = {k: np.concatenate([p[k] for p in preds]) for k in preds[0]} if preds else {}
+    if max_events:
+        _truncate(truth, max_events)
+        res = {k: v[:max_events] for k, v in res.items()}
+    extra = {"grid_nll": ce_sum / ce_n} if ce_n else {}
+    return res, truth, extra
+
+
+def _take_modes(t: Any, order: Any) -> np.ndarray:
+    """Select modes ``order`` (B, k) along dim 1 of t (B, K, ...) -> float64 numpy (B, k, ...)."""
+    import torch
+
+    idx = order.view(*order.shape, *([1] * (t.dim() - 2)))
+    return to_numpy(torch.take_along_dim(t, idx, 1)).astype(np.float64)
+
+
+def score(pred: dict[str, Any], truth: Truth, info: Any, *, top_k: int = 5, n_boot: int = 1000, seed: int = 0
+          ) -> dict[str, Any]:
+    """Metrics with bootstrap intervals, overall and per maneuver (``rotr_model.metrics``)."""
+    if not truth.event_id:
+        raise UserError("the split has no events to evaluate")
+    comps = M.components(pred["pred"], pred["prob"], truth.future_xy, truth.future_valid, steps_s(info),
+                         sigma=pred.get("sigma"), rho=pred.get("rho"), outside=truth.future_cell < 0, top_k=top_k)
+    return M.summarize(comps, np.asarray(truth.intersection_id), maneuvers=np.asarray(truth.maneuver),
+                       n_boot=n_boot, seed=seed)
+
+
+def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: Path | None = None,
+             baseline: str | None = None, predictions: Path | None = None, top_k: int = 5, n_boot: int = 1000,
+             device: str = "cpu", max_events: int | None = None, batch_size: int = 16, progress: bool = False,
+             name: str | None = None, dp_backend: str = "numpy") -> dict[str, Any]:
+    """Evaluate one method; writes ``metrics.json`` and (except for ``predictions``) ``predictions.parquet``."""
+    from rotr_model import predictions as P
+
+    if sum(x is not None for x in (checkpoint, baseline, predictions)) != 1:
+        raise UserError("give exactly one of --checkpoint, --baseline or --predictions")
+    t0 = time.perf_counter()
+    extra: dict[str, Any] = {}
+    if baseline is not None:
+        truth = collect_truth(source, split, max_events=max_events)
+        pred = baseline_predictions(baseline, truth, source)
+        method = {"kind": "baseline", "name": baseline}
+    elif checkpoint is not None:
+        from rotr_model.train import load_checkpoint
+
+        model, ck = load_checkpoint(checkpoint, map_location=device)
+        model.to(device)
+        pred, truth, extra = model_predictions(model, source, split, device=device, top_k=top_k,
+                                               batch_size=batch_size, max_events=max_events, progress=progress,
+                                               dp_backend=dp_backend)
+        method = {"kind": "model", "checkpoint": str(checkpoint), "model_config": ck["model_config"],
+                  "epoch": ck["epoch"]}
+    else:
+        truth = collect_truth(source, split, max_events=max_events)
+        tab = P.read_predictions(predictions)
+        pred = P.table_to_arrays(tab, truth.event_id, int(source.info.future_steps))
+        present = pred.pop("present")
+        if not present.any():
+            raise UserError(f"{predictions}: no prediction matches an event of split {split!r}")
+        if not present.all():
+            extra["events_without_predictions"] = int((~present).sum())
+            keep = np.flatnonzero(present)
+            for k, v in list(vars(truth).items()):
+                if v is not None:
+                    setattr(truth, k, [v[i] for i in keep] if isinstance(v, list) else v[keep])
+            pred = {k: v[keep] for k, v in pred.items()}
+        method = {"kind": "predictions", "path": str(predictions)}
+    if not truth.event_id:
+        raise UserError(f"split {split!r} has no events")
+    summary = score(pred, truth, source.info, top_k=top_k, n_boot=n_boot)
+    summary["extra"] = extra
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if predictions is None:
+        tab = P.build_table(truth.event_id, pred["pred"], pred["prob"], truth.map_from_raster,
+                            sigma=pred.get("sigma"), rho=pred.get("rho"))
+        P.write_predictions(out_dir / "predictions.parquet", tab, method)
+    label = name or (baseline if baseline else (Path(checkpoint).parent.name if checkpoint else "predictions"))
+    doc = {"method": method, "name": label, "split": split, "top_k": top_k, "n_boot": n_boot,
+           "seconds": round(time.perf_counter() - t0, 3), **summary}
+    (out_dir / "metrics.json").write_text(json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
+    return doc
+
+
+def table2_text(docs: list[dict[str, Any]], top_k: int | None = None) -> str:
+    """Table 2 rows: top-1 for every method, plus an oracle top-k row for multi-modal ones."""
+    rows: list[tuple[str, dict[str, Any]]] = []
+    for d in docs:
+        rows.append((f"{d['name']} (top-1)" if _multimodal(d) else d["name"], d))
+    text = M.table2(rows)
+    mm = [d for d in docs if _multimodal(d)]
+    if mm:
+        k = top_k or mm[0].get("top_k", 5)
+        text += "\n\n" + M.table2([(f"{d['name']} (oracle top-{k})", d) for d in mm], oracle_k=k)
+    return text
+
+
+def _multimodal(d: dict[str, Any]) -> bool:
+    cfg = (d.get("method") or {}).get("model_config") or {}
+    return cfg.get("head") in ("gmm", "grid")

@@ -1,0 +1,269 @@
+"""Training loop: Adam, then SGD after a validation plateau (the paper's schedule), checkpoints, resume.
+
+Run folder (``--out RUN_DIR``):
+
+* ``config.json``: model and training configuration (``ModelConfig`` / ``TrainConfig``) and the dataset;
+* ``last.pt`` (every epoch) and ``best.pt`` (lowest validation loss): ``torch.save`` of a dict of tensors and
+  plain values only (model ``state_dict``, optimizer state, schedule state, configs as JSON strings), so they
+  load with ``torch.load(..., weights_only=True)``;
+* ``epochs.csv`` / ``epochs.json``: per-epoch metrics (train/val loss, val L2 at the horizons for Gaussian and
+  GMM heads, learning rate, optimizer phase, seconds);
+* ``tensorboard/`` with ``--tensorboard`` when the tensorboard package is installed.
+
+Schedule: Adam (lr 1e-4) until the validation loss has not improved for ``plateau_patience`` epochs, then SGD
+(lr 1e-5, momentum 0.9) for the remaining epochs. Optional MSE pretraining of the mean for the first
+``mse_pretrain_epochs`` epochs (Gaussian / GMM). Mixed precision (bf16 where supported, else fp16 with a
+GradScaler) on CUDA.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rotr_model.data import Source, to_numpy
+from rotr_model.errors import UserError
+from rotr_model.models import ModelConfig, RotrModel
+
+CHECKPOINT_FORMAT = "rotr_model.checkpoint/1"
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 10
+    batch_size: int = 16
+    lr: float = 1e-4
+    sgd_lr: float = 1e-5
+    sgd_momentum: float = 0.9
+    plateau_patience: int = 2
+    mse_pretrain_epochs: int = 0
+    weight_decay: float = 0.0
+    seed: int = 0
+    max_batches: int = 0
+    """Cap on training batches per epoch (0: all)."""
+    amp: bool = True
+    """Mixed precision on CUDA (ignored on CPU)."""
+    tensorboard: bool = False
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda: CUDA is not available on this machine")
+    if name not in ("cpu", "cuda"):
+        raise UserError(f"--device must be auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
+
+
+def _batch_to(b: dict, device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(to_numpy(b[k])).to(device) for k in ("future_xy", "future_valid", "future_cell")}
+
+
+def _make_optimizer(model: torch.nn.Module, cfg: TrainConfig, phase: str) -> torch.optim.Optimizer:
+    if phase == "adam":
+        return torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(model.parameters(), lr=cfg.sgd_lr, momentum=cfg.sgd_momentum,
+                           weight_decay=cfg.weight_decay)
+
+
+def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[RotrModel, dict[str, Any]]:
+    """Rebuild the model of a checkpoint (``weights_only=True``). Returns (model, checkpoint dict with the
+    configs parsed)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such checkpoint")
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise UserError(f"{path}: not a rotr_model checkpoint ({exc})") from exc
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        fmt = ck.get("format") if isinstance(ck, dict) else None
+        raise UserError(f"{path}: not a rotr_model checkpoint (format {fmt!r})")
+    ck = dict(ck)
+    ck["model_config"] = json.loads(ck["model_config"])
+    ck["train_config"] = json.loads(ck["train_config"])
+    model = RotrModel(ModelConfig.from_json(ck["model_config"]))
+    model.load_state_dict(ck["state_dict"])
+    return model, ck
+
+
+def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.device, bs: int, amp_ctx: Any,
+                 mse: bool) -> dict[str, float]:
+    model.eval()
+    tot, n = 0.0, 0
+    l2 = np.zeros(model.cfg.future_steps)
+    cnt = np.zeros(model.cfg.future_steps)
+    with torch.no_grad():
+        for b in source.batches(split, bs, shuffle=False):
+            x = source.densify(b, channels=model.cfg.channels, device=device)
+            t = _batch_to(b, device)
+            with amp_ctx():
+                out = model(x, t["future_xy"], t["future_valid"])
+            loss, _ = model.loss(out, t, mse=mse)
+            bsz = x.shape[0]
+            tot += float(loss) * bsz
+            n += bsz
+            if model.cfg.head != "grid":
+                p = model.predict(x)
+                best = p["prob"].argmax(1)
+                mu = p["mu"][torch.arange(bsz), best]
+                err = (mu - t["future_xy"]).norm(dim=-1)
+                v = t["future_valid"]
+                l2 += to_numpy((err * v).sum(0))
+                cnt += to_numpy(v.sum(0)).astype(float)
+    res = {"val_loss": tot / n if n else math.nan}
+    if cnt.any():
+        for j in range(len(l2)):
+            res[f"val_l2_step{j + 1}"] = float(l2[j] / cnt[j]) if cnt[j] else math.nan
+    return res
+
+
+def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str = "auto",
+          resume: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
+    """Train and write the run folder (module docstring). Returns the last epoch's record."""
+    dev = resolve_device(device)
+    out_dir = Path(out_dir)
+    last = out_dir / "last.pt"
+    if last.exists() and not resume:
+        raise UserError(f"{out_dir}: already holds a run (last.pt); pass --resume to continue it or choose "
+                        "another --out")
+    if source.num_events("train") == 0:
+        raise UserError("the dataset's train split has no events")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    model = RotrModel(model_cfg)
+    state = {"epoch": 0, "phase": "adam", "best_val": math.inf, "bad_epochs": 0}
+    history: list[dict[str, Any]] = []
+    opt_state = None
+    if resume and last.exists():
+        m2, ck = load_checkpoint(last)
+        if ck["model_config"] != model_cfg.to_json():
+            log(f"note: resuming with the checkpoint's model config ({out_dir / 'config.json'})")
+        model = m2
+        model_cfg = model.cfg
+        state = {k: ck[k] for k in state}
+        history = json.loads(ck["history"])
+        opt_state = ck["optimizer"]
+    model.to(dev)
+    opt = _make_optimizer(model, cfg, state["phase"])
+    if opt_state is not None:
+        opt.load_state_dict(opt_state)
+    use_amp = cfg.amp and dev.type == "cuda"
+    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
+
+    def amp_ctx() -> Any:
+        return torch.autocast("cuda", dtype=amp_dtype) if use_amp else torch.autocast("cpu", enabled=False)
+
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    (out_dir / "config.json").write_text(json.dumps({
+        "model": model_cfg.to_json(), "train": asdict(cfg), "device": str(dev),
+        "dataset": str(source.dataset_dir) if source.dataset_dir else None,
+        "dataset_info": {k: getattr(source.info, k) for k in ("history_frames", "channels", "size_px", "extent_m",
+                                                              "future_steps", "future_dt_s", "grid_cells")},
+    }, indent=1, default=str) + "\n")
+    writer = None
+    if cfg.tensorboard:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(out_dir / "tensorboard"))
+        except ImportError:
+            log("note: tensorboard is not installed; --tensorboard ignored")
+    from tqdm import tqdm
+
+    n_train = source.num_events("train")
+    val_split = "val" if source.num_events("val") else "train"
+    record: dict[str, Any] = history[-1] if history else {}
+    for epoch in range(state["epoch"], cfg.epochs):
+        t0 = time.perf_counter()
+        mse = epoch < cfg.mse_pretrain_epochs and model_cfg.head != "grid"
+        model.train()
+        total, seen, nb = 0.0, 0, 0
+        n_batches = math.ceil(n_train / cfg.batch_size)
+        if cfg.max_batches:
+            n_batches = min(n_batches, cfg.max_batches)
+        bar = tqdm(total=n_batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        for b in source.batches("train", cfg.batch_size, shuffle=True, seed=cfg.seed * 1000 + epoch):
+            if len(b["event_id"]) < 2:
+                continue  # BatchNorm needs two samples
+            x = source.densify(b, channels=model_cfg.channels, device=dev)
+            t = _batch_to(b, dev)
+            with amp_ctx():
+                out = model(x, t["future_xy"], t["future_valid"])
+            loss, parts = model.loss(out, t, mse=mse)
+            if not torch.isfinite(loss):
+                raise RuntimeError(f"non-finite loss at epoch {epoch + 1}: {parts}")
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.unscale_(opt)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            scaler.step(opt)
+            scaler.update()
+            total += float(loss.detach()) * x.shape[0]
+            seen += x.shape[0]
+            nb += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{total / seen:.3f}")
+            if cfg.max_batches and nb >= cfg.max_batches:
+                break
+        bar.close()
+        val = _val_metrics(model, source, val_split, dev, cfg.batch_size, amp_ctx, mse)
+        record = {"epoch": epoch + 1, "phase": state["phase"], "objective": "mse" if mse else "main",
+                  "lr": opt.param_groups[0]["lr"], "train_loss": total / max(seen, 1), **val,
+                  "val_split": val_split, "seconds": round(time.perf_counter() - t0, 2)}
+        history.append(record)
+        improved = not mse and val["val_loss"] < state["best_val"]
+        if improved:
+            state["best_val"] = val["val_loss"]
+            state["bad_epochs"] = 0
+        elif not mse:
+            state["bad_epochs"] += 1
+        state["epoch"] = epoch + 1
+        if state["phase"] == "adam" and state["bad_epochs"] >= cfg.plateau_patience:
+            state["phase"] = "sgd"
+            state["bad_epochs"] = 0
+            opt = _make_optimizer(model, cfg, "sgd")
+            log(f"epoch {epoch + 1}: validation plateau, switching to SGD lr {cfg.sgd_lr:g}")
+        ck = {"format": CHECKPOINT_FORMAT, "model_config": json.dumps(model_cfg.to_json()),
+              "train_config": json.dumps(asdict(cfg)), "state_dict": model.state_dict(),
+              "optimizer": opt.state_dict(), "history": json.dumps(history), **state}
+        _atomic_save(ck, last)
+        if improved or not (out_dir / "best.pt").exists():
+            _atomic_save(ck, out_dir / "best.pt")
+        _write_history(out_dir, history)
+        if writer is not None:
+            for k, v in record.items():
+                if isinstance(v, float):
+                    writer.add_scalar(k, v, epoch + 1)
+        if progress:
+            log(f"epoch {epoch + 1}: train {record['train_loss']:.4f}  val {val['val_loss']:.4f}  "
+                f"({record['seconds']:.1f} s)")
+    if writer is not None:
+        writer.close()
+    return record
+
+
+def _atomic_save(obj: dict[str, Any], path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def _write_history(out_dir: Path, history: list[dict[str, Any]]) -> None:
+    (out_dir / "epochs.json").write_text(json.dumps(history, indent=1) + "\n")
+    keys: list[str] = []
+    for r in history:
+        keys += [k for k in r if k not in keys]
+    with open(out_dir / "epochs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(history)

@@ -1,0 +1,119 @@
+"""Shards: README snippet, determinism, golden hash, corruption errors naming the shard."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rotr_data.errors import InputError
+from rotr_data.executor import LocalProcessExecutor
+from rotr_data.loaders import ShardSet, collate_numpy, densify_numpy
+from rotr_data.raster.spec import RasterConfig
+from rotr_data.shards import README_SNIPPET, read_dataset_info
+
+_CACHE: dict[str, Path] = {}
+GOLDEN_SHA256 = "9a06e1f893e8aefbccbaf64f8f252f46bf7f94f50b13414dfec683f648f52d6f"
+"""sha256 of the dense float32 (6, 20, 128, 128) physical tensor of train row 0 of the tiny recipe (seed 0)."""
+
+
+def tiny_raster(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny recipe built, normalized and rasterized once per session (shared with test_loaders)."""
+    if "dir" not in _CACHE:
+        from rotr_data.build import BuildOptions, build
+        from rotr_data.config import load_recipe
+        from rotr_data.stages.normalize import run_normalize
+        from rotr_data.stages.rasterize import run_rasterize
+
+        out = tmp_path_factory.mktemp("tiny_raster")
+        build(BuildOptions(inputs=[], out_dir=out, recipe=load_recipe("sample_world_tiny"), workers=2, quiet=True))
+        ex = LocalProcessExecutor(1, quiet=True)
+        run_normalize(out, RasterConfig(), ex)
+        run_rasterize(out, RasterConfig(), ex, quiet=True)
+        _CACHE["dir"] = out
+    return _CACHE["dir"]
+
+
+@pytest.fixture(scope="session")
+def tiny(tmp_path_factory):
+    return tiny_raster(tmp_path_factory)
+
+
+def _copy_shards(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    shutil.copy(src / "manifest.json", dst / "manifest.json")
+    shutil.copytree(src / "shards", dst / "shards")
+    return dst
+
+
+def test_readme_snippet_pyarrow_numpy_only(tiny):
+    shard = tiny / read_dataset_info(tiny).shards["train"][0].path
+    ns = {"SHARD_PATH": str(shard)}
+    exec(compile(README_SNIPPET, "README_SNIPPET", "exec"), ns)  # noqa: S102 - the documented snippet itself
+    assert len(README_SNIPPET.strip().splitlines()) <= 10
+    info = read_dataset_info(tiny)
+    assert ns["layers"].shape == (1 + info.history_frames, 128, 128) and ns["layers"].dtype == np.uint8
+    ss = ShardSet(tiny, "train", normalize=False)
+    np.testing.assert_array_equal(ns["layers"], ss.sample(0)["layers"])
+    np.testing.assert_array_equal(ns["future_xy"], ss.sample(0)["future_xy"])
+
+
+def test_manifest_entry_and_size(tiny):
+    info = read_dataset_info(tiny)
+    assert (info.history_frames, info.channels, info.size_px, info.future_steps) == (6, 20, 128, 128 // 128 * 5)
+    assert info.scales.shape == (14,) and (info.scales > 0).all()
+    assert len(info.channel_table) == 20 and all("unit" in c for c in info.channel_table)
+    from rotr_data.canonical.io import read_json
+
+    ras = read_json(tiny / "manifest.json")["stages"]["rasterize"]
+    for s in ras["splits"].values():
+        assert s["disk_bytes_per_event"] <= 64 * 1024
+    for lst in ras["shards"].values():
+        for sh in lst:
+            assert {"path", "sha256", "rows", "first_event_id", "last_event_id"} <= set(sh)
+
+
+def test_golden_hash(tiny):
+    ss = ShardSet(tiny, "train", normalize=False)
+    dense = densify_numpy(collate_numpy([ss.sample(0)]))[0]
+    assert dense.shape == (6, 20, 128, 128) and dense.dtype == np.float32
+    digest = hashlib.sha256(dense.tobytes()).hexdigest()
+    assert digest == GOLDEN_SHA256, digest
+
+
+def test_deterministic_for_any_worker_count(tiny, tmp_path):
+    from rotr_data.stages.rasterize import run_rasterize
+
+    d = tmp_path / "copy"
+    d.mkdir()
+    for name in ("manifest.json", "events.parquet"):
+        shutil.copy(tiny / name, d / name)
+    shutil.copytree(tiny / "canonical", d / "canonical")
+    entry = run_rasterize(d, RasterConfig(), LocalProcessExecutor(2, quiet=True), quiet=True)
+    ref = read_dataset_info(tiny).shards
+    assert {s: [x["sha256"] for x in v] for s, v in entry["shards"].items()} == \
+        {s: [r.sha256 for r in v] for s, v in ref.items()}
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "missing"])
+def test_corruption_names_the_shard(tiny, tmp_path, damage):
+    d = _copy_shards(tiny, tmp_path / damage)
+    shard = d / read_dataset_info(d).shards["train"][0].path
+    if damage == "flip":
+        data = bytearray(shard.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        shard.write_bytes(bytes(data))
+    elif damage == "truncate":
+        shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    else:
+        shard.unlink()
+    ss = ShardSet(d, "train")
+    with pytest.raises(InputError, match=str(shard.name)) as exc:
+        ss.sample(0)
+    assert {"flip": "checksum", "truncate": "checksum", "missing": "missing"}[damage] in str(exc.value)
+    if damage == "truncate":  # without checksum verification the container check still catches it
+        with pytest.raises(InputError, match="truncated"):
+            ShardSet(d, "train", verify=False).sample(0)
