@@ -55,12 +55,22 @@ class BuildOptions:
     quiet: bool = False
     allow_partial: bool = False
     licence: str | None = None
-    stages: tuple[str, ...] = ("ingest", "events", "split", "stats")
+    stages: tuple[str, ...] = ("ingest", "events", "split", "normalize", "rasterize", "stats")
     split_overrides: dict[str, Any] = field(default_factory=dict)
     """SplitConfig fields given on the command line; they win over the recipe."""
 
 
-ALL_STAGES = ("ingest", "events", "split", "stats")
+ALL_STAGES = ("ingest", "events", "split", "normalize", "rasterize", "stats")
+STALE: dict[str, tuple[str, ...]] = {
+    "ingest": ALL_STAGES,
+    "events": ("events", "split", "normalize", "rasterize", "stats"),
+    "split": ("split", "normalize", "rasterize", "stats"),
+    # Shards hold physical values and the loaders apply the scales, so new scales never invalidate them.
+    "normalize": ("normalize", "stats"),
+    "rasterize": ("rasterize", "stats"),
+    "stats": ("stats",),
+}
+"""Manifest entries that become stale when a stage is re-run."""
 
 
 @dataclass
@@ -234,14 +244,14 @@ def build(opts: BuildOptions) -> BuildResult:
     cio.write_json(manifest_path, manifest)
     errors: list[str] = []
     has_logs = bool(ingest_out["logs"])
-    for stage in ("events", "split", "stats"):
+    for stage in ALL_STAGES[1:]:
         if stage not in opts.stages:
             continue
         if not has_logs:
             warnings.append(f"no logs were ingested (maps only): the {stage} stage was skipped")
             continue
         t0 = time.perf_counter()
-        res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides)
+        res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides, quiet=opts.quiet)
         timings[stage] = time.perf_counter() - t0
         warnings += res.get("warnings", [])
         errors += res.get("errors", [])
@@ -275,13 +285,13 @@ def schema_versions() -> dict[str, int]:
 
 
 def _update_manifest(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
-    """Record ``stage``'s outputs; the entries of later stages are dropped, being stale now."""
+    """Record ``stage``'s outputs; the entries that depend on it are dropped, being stale now (``STALE``)."""
     path = dataset_dir / "manifest.json"
     if not path.exists():
         raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
     manifest = cio.read_json(path)
     stages = manifest.setdefault("stages", {})
-    for later in ALL_STAGES[ALL_STAGES.index(stage):]:
+    for later in STALE[stage]:
         stages.pop(later, None)
     stages[stage] = entry
     cio.write_json(path, manifest)
@@ -301,7 +311,7 @@ def _recipe_of(dataset_dir: Path) -> Recipe:
 
 
 def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overrides: dict[str, Any] | None = None,
-              strict: bool = False) -> dict[str, Any]:
+              strict: bool = False, quiet: bool = True) -> dict[str, Any]:
     """Run one of the stages after ingest on an existing dataset folder and record it in the manifest."""
     from rotr_data.canonical.store import list_logs
     from rotr_data.stages.events import EventsConfig, EventsTask, run_events_task
@@ -311,7 +321,11 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
     recipe = _recipe_of(dataset_dir)
     if stage == "events":
         cfg = EventsConfig.from_dict(recipe.events)
-        log_ids = [p.name for p in list_logs(dataset_dir / "canonical")]
+        # The manifest's ingest stage, not the folder listing: a rebuild into an existing DIR may leave the
+        # canonical folders of logs that are no longer inputs.
+        ingested = cio.read_json(dataset_dir / "manifest.json").get("stages", {}).get("ingest", {}).get("logs")
+        log_ids = ([lg["log_id"] for lg in ingested] if ingested is not None
+                   else [p.name for p in list_logs(dataset_dir / "canonical")])
         if not log_ids:
             raise InputError(f"{dataset_dir}: no canonical logs to mine events from")
         results = executor.map(run_events_task, [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids],
@@ -346,6 +360,19 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         if rep.errors:
             raise InputError(f"{dataset_dir}: leakage check failed: {'; '.join(rep.errors)}")
         return {"warnings": res["warnings"] + rep.warnings, "errors": []}
+    if stage in ("normalize", "rasterize"):
+        from rotr_data.raster.spec import RasterConfig
+
+        cfg_r = RasterConfig.from_dict(recipe.rasterize)
+        if stage == "normalize":
+            from rotr_data.stages.normalize import run_normalize
+
+            run_normalize(dataset_dir, cfg_r, executor)
+        else:
+            from rotr_data.stages.rasterize import run_rasterize
+
+            run_rasterize(dataset_dir, cfg_r, executor, quiet=quiet)
+        return {"warnings": [], "errors": []}
     if stage == "stats":
         from rotr_data.stages.stats import write_report
 

@@ -82,6 +82,8 @@ class Recipe:
     """EventsConfig fields (rotr_data.stages.events); defaults are the paper's."""
     split: dict[str, Any] = field(default_factory=dict)
     """SplitConfig fields (rotr_data.stages.split); defaults are the paper's."""
+    rasterize: dict[str, Any] = field(default_factory=dict)
+    """RasterConfig fields (rotr_data.raster.spec); defaults are the paper's."""
     recipe_version: int = RECIPE_VERSION
 
     def to_json(self) -> dict[str, Any]:
@@ -137,12 +139,14 @@ def recipe_from_dict(data: dict[str, Any], *, where: str = "recipe") -> Recipe:
         if key not in data:
             raise ConfigError(f"{where}: missing field {key!r}")
     data.setdefault("provenance", "")
+    # Validate now so that a bad recipe fails before any work starts; keep the plain dicts.
+    from rotr_data.raster.spec import RasterConfig
     from rotr_data.stages.events import EventsConfig
     from rotr_data.stages.split import SplitConfig
 
-    # Validate now so that a bad recipe fails before any work starts; keep the plain dicts.
     EventsConfig.from_dict(data.get("events"))
     SplitConfig.from_dict(data.get("split"))
-    data["events"] = dict(data.get("events") or {})
-    data["split"] = dict(data.get("split") or {})
+    RasterConfig.from_dict(data.get("rasterize"))
+    for key in ("events", "split", "rasterize"):
+        data[key] = dict(data.get(key) or {})
     return _from_dict(Recipe, {**data, "ingest": ingest}, where)

@@ -181,7 +181,8 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
     from tqdm import tqdm
 
     n_train = source.num_events("train")
-    val_split = "val" if source.num_events("val") else "train"
+    # Without a val split the epoch's training loss drives the plateau (no second pass over train).
+    val_split = "val" if source.num_events("val") else None
     record: dict[str, Any] = history[-1] if history else {}
     for epoch in range(state["epoch"], cfg.epochs):
         t0 = time.perf_counter()
@@ -216,10 +217,13 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
             if cfg.max_batches and nb >= cfg.max_batches:
                 break
         bar.close()
-        val = _val_metrics(model, source, val_split, dev, cfg.batch_size, amp_ctx, mse)
+        if val_split:
+            val = _val_metrics(model, source, val_split, dev, cfg.batch_size, amp_ctx, mse)
+        else:
+            val = {"val_loss": total / max(seen, 1)}
         record = {"epoch": epoch + 1, "phase": state["phase"], "objective": "mse" if mse else "main",
                   "lr": opt.param_groups[0]["lr"], "train_loss": total / max(seen, 1), **val,
-                  "val_split": val_split, "seconds": round(time.perf_counter() - t0, 2)}
+                  "val_split": val_split or "train (no val split)", "seconds": round(time.perf_counter() - t0, 2)}
         history.append(record)
         improved = not mse and val["val_loss"] < state["best_val"]
         if improved:

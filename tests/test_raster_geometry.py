@@ -129,7 +129,7 @@ def test_channel_groups_zero_but_keep_shape():
     full = densify_numpy(b)
     for groups, zero in ((["road"], slice(0, 17)), (["target"], slice(7, 20))):
         d = densify_numpy(b, groups)
-        assert d.shape == full.shape and not d[:, :, zero].any() or groups == ["target"]
+        assert (d.shape == full.shape and not d[:, :, zero].any()) or groups == ["target"]
     d = densify_numpy(b, ["other", "road", "dynamic"])
     assert not d[:, :, :7].any()
     assert not ((d[0, -1, 14:17] * 255).round() == np.array(TARGET_BOX_COLOR)[:, None, None]).all(0).any()
@@ -148,7 +148,7 @@ def test_round_trips(align, offset):
     err = np.abs(np.stack([rx, ry], -1) - pixel_to_world(r, c, 50.0, 128))
     assert err.max() <= 50 / 128 / 2 + 1e-9
     assert np.hypot(*(back - world).T).max() <= 50 / 128 / 2 * np.sqrt(2) + 1e-9
-    pts = rng.uniform(-25, 25, (500, 2)) + [offset, 0]
+    pts = rng.uniform(-25, 25, (500, 2)) + np.array([offset, 0.0])
     cell = grid_cell(pts, 50.0, 64, offset)
     ok = cell >= 0
     assert ok.mean() > 0.95

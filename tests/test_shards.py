@@ -52,7 +52,7 @@ def _copy_shards(src: Path, dst: Path) -> Path:
 def test_readme_snippet_pyarrow_numpy_only(tiny):
     shard = tiny / read_dataset_info(tiny).shards["train"][0].path
     ns = {"SHARD_PATH": str(shard)}
-    exec(compile(README_SNIPPET, "README_SNIPPET", "exec"), ns)  # noqa: S102 - the documented snippet itself
+    exec(compile(README_SNIPPET, "README_SNIPPET", "exec"), ns)
     assert len(README_SNIPPET.strip().splitlines()) <= 10
     info = read_dataset_info(tiny)
     assert ns["layers"].shape == (1 + info.history_frames, 128, 128) and ns["layers"].dtype == np.uint8

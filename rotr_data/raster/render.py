@@ -221,6 +221,14 @@ class SignalLanes:
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
 
 
+def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
+    """Map string values to int codes through their unique values (one dict lookup per distinct value)."""
+    if not len(values):
+        return np.zeros(0, np.int64)
+    uniq, inv = np.unique(np.asarray(values).astype(str), return_inverse=True)
+    return np.array([table.get(u, default) for u in uniq], dtype=np.int64)[inv]
+
+
 def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     f = np.sqrt(xx.astype(np.float64) ** 2 + 2.0 * xy.astype(np.float64) ** 2 + yy.astype(np.float64) ** 2)
     return np.nan_to_num(f, nan=0.0)
@@ -248,8 +256,7 @@ class LogRasterizer:
             "acc_f": _frobenius(tr.acc_cov_xx, tr.acc_cov_xy, tr.acc_cov_yy),
         }
         code_of = {c: k for k, c in enumerate(CLASS_CODES)}
-        cls_code = np.array([code_of.get(c, code_of["unknown"]) for c in cls], dtype=np.uint8) if len(cls) else \
-            np.zeros(0, np.uint8)
+        cls_code = _codes(cls, code_of, code_of["unknown"]).astype(np.uint8)
         if cfg.include_ego and len(log.ego):
             eg = log.ego
             m = len(eg)
@@ -313,10 +320,10 @@ class LogRasterizer:
         if not len(tl) or not sig_ids or not u:  # type: ignore[arg-type]
             return
         index = {s: k for k, s in enumerate(sig_ids)}
-        code = np.array([index.get(str(s), -1) for s in tl.signal_id], dtype=np.int64)  # type: ignore[attr-defined]
+        code = _codes(tl.signal_id, index, -1)  # type: ignore[attr-defined]
         keep = code >= 0
         state_code = {n: k for k, n in enumerate(LIGHT_CODES)}
-        st_codes = np.array([state_code.get(str(s), 0) for s in tl.state], dtype=np.uint8)[keep]  # type: ignore
+        st_codes = _codes(tl.state, state_code, 0).astype(np.uint8)[keep]  # type: ignore[attr-defined]
         times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
         code = code[keep]
         order = np.lexsort((times, code))

@@ -65,7 +65,8 @@ def channel_table() -> list[ChannelInfo]:
         out.append(ChannelInfo(14 + k, f"dynamic_{col}", "dynamic", "[0,1]",
                                f"Dynamic context D, {col}: oriented boxes by class + traffic-light lane masks"))
     for k, col in enumerate("RGB"):
-        out.append(ChannelInfo(17 + k, f"road_{col}", "road", "[0,1]", f"Road map R, {col}: one colour per element type"))
+        out.append(ChannelInfo(17 + k, f"road_{col}", "road", "[0,1]",
+                               f"Road map R, {col}: one colour per element type"))
     return out
 
 

@@ -123,30 +123,8 @@ def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[s
     return entry
 
 
-STALE_AFTER = {"normalize": ("normalize",), "rasterize": ("rasterize", "stats")}
-"""Entries dropped when a stage is re-recorded. Re-running normalize keeps the shards: they hold physical
-values, so new scales never invalidate them."""
-
-
 def record_stage(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
-    """Write ``entry`` under ``stages.<stage>`` of ``manifest.json``.
-
-    Uses :func:`rotr_data.build._update_manifest` once ``build.ALL_STAGES`` lists the stage; until then the
-    same write is done here with :data:`STALE_AFTER` as the staleness rule.
-    """
+    """Write ``entry`` under ``stages.<stage>`` of ``manifest.json`` (dropping what it makes stale)."""
     from rotr_data import build
-    from rotr_data.canonical import io as cio
-    from rotr_data.errors import InputError
 
-    if stage in build.ALL_STAGES:
-        build._update_manifest(dataset_dir, stage, entry)
-        return
-    path = Path(dataset_dir) / "manifest.json"
-    if not path.exists():
-        raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
-    manifest = cio.read_json(path)
-    stages = manifest.setdefault("stages", {})
-    for name in STALE_AFTER[stage]:
-        stages.pop(name, None)
-    stages[stage] = entry
-    cio.write_json(path, manifest)
+    build._update_manifest(Path(dataset_dir), stage, entry)

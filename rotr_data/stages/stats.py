@@ -65,6 +65,8 @@ class _Inputs:
     funnel: dict[str, int]
     cap: int | None
     n_maps: int
+    raster: dict[str, Any]
+    """The rasterize stage's per-split summary (outside-grid shares, light states), or {} before it ran."""
 
 
 def _load(dataset_dir: Path) -> _Inputs:
@@ -76,7 +78,12 @@ def _load(dataset_dir: Path) -> _Inputs:
     events = read_table(EVENTS, ev_path)
     canonical = dataset_dir / "canonical"
     sums, hours, frames = [], {}, {}
-    for d in list_logs(canonical):
+    manifest_path = dataset_dir / "manifest.json"
+    ingested = (read_json(manifest_path).get("stages", {}).get("ingest", {}).get("logs")
+                if manifest_path.exists() else None)
+    log_dirs = ([canonical / "logs" / lg["log_id"] for lg in ingested] if ingested is not None
+                else list_logs(canonical))
+    for d in log_dirs:
         meta = read_log_meta(d)
         hours[meta.log_id] = (meta.t_end_ns - meta.t_start_ns) / 3.6e12
         frames[meta.log_id] = int(meta.row_counts.get("frames", 0))
@@ -92,7 +99,11 @@ def _load(dataset_dir: Path) -> _Inputs:
         rep = read_json(report_path)
         cap = rep.get("config", {}).get("cap")
         funnel = {**funnel, "capped": rep.get("capped", 0)}
-    return _Inputs(events, summaries, hours, frames, funnel, cap, len(list_maps(canonical)))
+    n_maps = (len(read_json(manifest_path)["stages"]["ingest"]["maps"]) if ingested is not None
+              else len(list_maps(canonical)))
+    raster = (read_json(manifest_path).get("stages", {}).get("rasterize", {}).get("splits", {})
+              if manifest_path.exists() else {})
+    return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster)
 
 
 def compute_stats(inp: _Inputs) -> dict[str, Any]:
@@ -167,6 +178,9 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
         "shift_js_divergence": {k: (None if np.isnan(v) else v) for k, v in shift.items()},
         "funnel": funnel,
         "coverage": {"per_log": per_log},
+        "outside_grid_share": {s: v.get("outside_grid", {}) for s, v in sorted(inp.raster.items())},
+        "raster_light_signals": {s: v.get("light_frame_signals", {}) for s, v in sorted(inp.raster.items())},
+        "raster_bytes_per_event": {s: v.get("disk_bytes_per_event") for s, v in sorted(inp.raster.items())},
     }
 
 
@@ -269,6 +283,14 @@ def write_report(dataset_dir: Path) -> dict[str, Any]:
     md += [f"| {k} | {v:,} |" for k, v in stats["funnel"].items()]
     md += ["", "## Train vs test shift (Jensen-Shannon divergence, base 2)", "", "| distribution | JS |", "|---|---|"]
     md += [f"| {k} | {'n/a' if v is None else f'{v:.4f}'} |" for k, v in stats["shift_js_divergence"].items()]
+    if stats["outside_grid_share"]:
+        horizons = sorted({h for v in stats["outside_grid_share"].values() for h in v}, key=float)
+        md += ["", "## Future steps outside the 64 x 64 output grid (share of valid steps)", "",
+               "| split | " + " | ".join(f"t0+{h} s" for h in horizons) + " |", "|---" * (len(horizons) + 1) + "|"]
+        for sp, v in stats["outside_grid_share"].items():
+            md.append(f"| {sp} | " + " | ".join(f"{v.get(h, 0) or 0:.3f}" for h in horizons) + " |")
+        md += ["", "Traffic-light signals drawn per split (history frames x signals; `unknown` is counted, not "
+               "drawn): " + "; ".join(f"{sp}: {v}" for sp, v in stats["raster_light_signals"].items())]
     md += ["", "## Per-log coverage", "", "| log | hours | events |", "|---|---|---|"]
     md += [f"| {p['log_id']} | {p['hours']:.3f} | {p['events']:,} |" for p in stats["coverage"]["per_log"]]
     md += ["", "## Plots", ""] + [f"![{t}]({n})" for n, t in figs]

@@ -1,0 +1,195 @@
+"""Raster / shard / loader benchmarks on one core, each beside the baseline of bench/baseline_raster.py.
+
+    rotr-data build --out /tmp/ds1h --workers 2 --quiet   # the default 1 h sample world
+    python bench/bench_raster.py /tmp/ds1h
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+cv2.setNumThreads(1)
+pa.set_cpu_count(1)
+pa.set_io_thread_count(1)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from baseline_raster import render_dense, write_dense_shard  # noqa: E402
+
+from rotr_data.canonical import read_log, read_map  # noqa: E402
+from rotr_data.canonical.io import read_json  # noqa: E402
+from rotr_data.executor import LocalProcessExecutor  # noqa: E402
+from rotr_data.raster.render import LogRasterizer  # noqa: E402
+from rotr_data.raster.spec import RasterConfig  # noqa: E402
+from rotr_data.stages.events import EventsConfig  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dataset_dir", type=Path)
+    ap.add_argument("--baseline-events", type=int, default=40)
+    a = ap.parse_args()
+    d = a.dataset_dir
+    res: dict[str, object] = {}
+    m = read_json(d / "manifest.json")
+    ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
+    cfg = RasterConfig()
+    ev = pq.read_table(d / "events.parquet")
+    lid = ev.column("log_id")[0].as_py()
+    e = ev.filter(pc.equal(ev.column("log_id"), lid))
+    log = read_log(d / "canonical" / "logs" / lid)
+    vmap = read_map(d / "canonical" / "maps" / log.meta.map_id)
+
+    # 1. raster kernel (compact tensor of every event of one log, incl. per-log setup and tile renders)
+    t = time.perf_counter()
+    ras = LogRasterizer(log, vmap, e, ecfg, cfg)
+    out = [ras.render(i) for i in range(len(ras))]
+    dt = time.perf_counter() - t
+    res["kernel_events_per_s"] = round(len(out) / dt, 1)
+    nb = min(a.baseline_events, len(ras))
+    t = time.perf_counter()
+    dense = [render_dense(ras, i) for i in range(nb)]
+    res["baseline_kernel_events_per_s"] = round(nb / (time.perf_counter() - t), 1)
+
+    # 2. end to end: canonical tables -> shard bytes on disk (the rasterize stage, inline, one process)
+    tmp = Path(tempfile.mkdtemp(prefix="rotr_bench_"))
+    try:
+        for name in ("manifest.json", "events.parquet"):
+            shutil.copy(d / name, tmp / name)
+        shutil.copytree(d / "canonical", tmp / "canonical")
+        from rotr_data.stages.normalize import run_normalize
+        from rotr_data.stages.rasterize import run_rasterize
+
+        ex = LocalProcessExecutor(1, quiet=True)
+        run_normalize(tmp, cfg, ex)
+        t = time.perf_counter()
+        entry = run_rasterize(tmp, cfg, ex, quiet=True)
+        dt = time.perf_counter() - t
+        n_all = sum(s["rows"] for s in entry["splits"].values())
+        res["end_to_end_events_per_s"] = round(n_all / dt, 1)
+        res["events"] = n_all
+        res["disk_bytes_per_event"] = {s: v["disk_bytes_per_event"] for s, v in entry["splits"].items()}
+        t = time.perf_counter()
+        bras = LogRasterizer(log, vmap, e.slice(0, nb), ecfg, cfg)
+        bd = [render_dense(bras, i) for i in range(nb)]
+        size = write_dense_shard(str(tmp / "dense.arrow"), bd, [str(x) for x in range(nb)])
+        res["baseline_end_to_end_events_per_s"] = round(nb / (time.perf_counter() - t), 1)
+        res["baseline_dense_zstd_bytes_per_event"] = round(size / nb, 1)
+
+        # 3. loaders
+        import torch
+        from torch.utils.data import DataLoader
+
+        from rotr_data.loaders import iter_batches
+        from rotr_data.torch import ShardDataset, collate_compact, densify
+
+        torch.set_num_threads(1)
+        ds = ShardDataset(tmp, "train")
+        dl = DataLoader(ds, batch_size=64, collate_fn=collate_compact, num_workers=0)
+        for _ in dl:  # first pass opens and verifies the shards
+            pass
+        t = time.perf_counter()
+        n = sum(len(b["event_id"]) for b in dl)
+        res["loader_torch_compact_events_per_s"] = round(n / (time.perf_counter() - t), 1)
+        t = time.perf_counter()
+        n = 0
+        for k, b in enumerate(dl):
+            densify(b)
+            n += len(b["event_id"])
+            if k == 3:
+                break
+        res["loader_torch_dense_float32_events_per_s"] = round(n / (time.perf_counter() - t), 1)
+        t = time.perf_counter()
+        n = sum(len(b["event_id"]) for b in iter_batches(tmp, "train", 64, dense=False))
+        res["loader_numpy_compact_events_per_s"] = round(n / (time.perf_counter() - t), 1)
+        t = time.perf_counter()
+        ids = [str(i) for i in range(nb)]
+        tb = pa.ipc.open_file(pa.memory_map(str(tmp / "dense.arrow"))).read_all()
+        col = tb.column("tensor")
+        arrs = [torch.from_numpy(np.frombuffer(col[i].as_buffer(), np.float32).reshape(bd[0].shape))
+                for i in range(len(ids))]
+        res["baseline_loader_dense_zstd_events_per_s"] = round(len(arrs) / (time.perf_counter() - t), 1)
+
+        # 4. formats over the same compact rows (first log): bytes/event, write and read events/s
+        res["formats"] = formats(out, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    del dense
+    print(json.dumps(res, indent=1))
+
+
+def formats(out: list, tmp: Path) -> dict[str, dict[str, float]]:
+    import zstandard
+
+    n = len(out)
+    lw = out[0].layers.nbytes
+    table_raw = {
+        "layers": pa.array([r.layers.tobytes() for r in out], pa.binary(lw)),
+        "others_index": pa.array([r.others_index.tobytes() for r in out], pa.binary()),
+        "others_state": pa.array([r.others_state.tobytes() for r in out], pa.binary()),
+        "target_state": pa.array([r.target_state.tobytes() for r in out], pa.binary(out[0].target_state.nbytes)),
+    }
+    result: dict[str, dict[str, float]] = {}
+
+    def rec(name: str, path: Path, wt: float, reader) -> None:  # type: ignore[no-untyped-def]
+        t = time.perf_counter()
+        reader(path)
+        rt = time.perf_counter() - t
+        result[name] = {"bytes_per_event": round(path.stat().st_size / n, 1), "write_events_per_s": round(n / wt, 1),
+                        "read_events_per_s": round(n / rt, 1)}
+
+    # (a) chosen: uncompressed IPC, one zstd frame per row for the layers
+    cctx, dctx = zstandard.ZstdCompressor(level=3), zstandard.ZstdDecompressor()
+    t = time.perf_counter()
+    tab = pa.table({**table_raw, "layers": pa.array([cctx.compress(r.layers.tobytes()) for r in out], pa.binary())})
+    p = tmp / "a.arrow"
+    with pa.OSFile(str(p), "wb") as f, pa.ipc.new_file(f, tab.schema) as w:
+        w.write_table(tab, max_chunksize=256)
+    wt = time.perf_counter() - t
+
+    def read_a(path: Path) -> None:
+        tb = pa.ipc.open_file(pa.memory_map(str(path))).read_all()
+        for x in tb.column("layers").chunks:
+            for v in x:
+                np.frombuffer(dctx.decompress(v.as_buffer()), np.uint8)
+    rec("ipc_rowzstd_compact (chosen)", p, wt, read_a)
+
+    # (b) IPC with IPC-level zstd-3 over fixed-size binary (batches of 64 rows)
+    for name, fmt in (("ipc_zstd3_fixed_binary_compact", "ipc"), ("parquet_zstd3_fixed_binary_compact", "pq")):
+        t = time.perf_counter()
+        tab = pa.table(table_raw)
+        p = tmp / f"b.{fmt}"
+        if fmt == "ipc":
+            with pa.OSFile(str(p), "wb") as f, pa.ipc.new_file(
+                    f, tab.schema, options=pa.ipc.IpcWriteOptions(compression=pa.Codec("zstd", 3))) as w:
+                w.write_table(tab, max_chunksize=64)
+        else:
+            pq.write_table(tab, str(p), compression="zstd", compression_level=3, row_group_size=64)
+        wt = time.perf_counter() - t
+
+        def read_b(path: Path, fmt: str = fmt) -> None:
+            tb = pa.ipc.open_file(pa.memory_map(str(path))).read_all() if fmt == "ipc" else pq.read_table(str(path))
+            for x in tb.column("layers").chunks:
+                np.frombuffer(x.buffers()[1], np.uint8).reshape(len(x), -1)
+        rec(name, p, wt, read_b)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""Learning benchmark on CPU: build a sample world of a few hours, evaluate Linear and the rules baseline, train
+small Gaussian (all channels), Gaussian (no road) and grid (all channels) models and print Table-2-style results
+with 95 % bootstrap intervals over test intersections.
+
+    python bench/learn.py --out /tmp/learn                 # default: 2 h world, ~45 min on 2 cores
+    python bench/learn.py --out /tmp/learn-quick --quick   # smoke run (10 min world, a few batches)
+
+The dataset build is not counted in the training budget. Expected qualitatively: Gaussian (all channels) beats
+Linear at 5 s mean L2; removing the road makes 5 s worse; grid oracle top-5 beats grid top-1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+
+def build(out: Path, hours: float) -> Path:
+    data = out / "data"
+    if (data / "manifest.json").is_file() and (data / "shards").is_dir():
+        return data
+    root = Path(__file__).resolve().parents[1]
+    recipe = yaml.safe_load((root / "pipelines" / "sample_world.yaml").read_text())
+    recipe["name"] = "sample_world_learn"
+    recipe["sample_world"]["duration_s"] = int(hours * 3600)
+    recipe["sample_world"]["log_duration_s"] = min(600, int(hours * 3600))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "recipe.yaml").write_text(yaml.safe_dump(recipe, sort_keys=False))
+    exe = [sys.executable, "-m", "rotr_data"]
+    subprocess.run([*exe, "build", "--recipe", str(out / "recipe.yaml"), "--out", str(data), "-j", "2", "-q",
+                    "--val-fraction", "0.1"], check=True)
+    subprocess.run([*exe, "rasterize", str(data), "-j", "2", "-q"], check=True)
+    return data
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--hours", type=float, default=2.0)
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--size", default="tiny")
+    ap.add_argument("--max-batches", type=int, default=0)
+    ap.add_argument("--grid-eval-events", type=int, default=150, help="Cap on test events for the grid DP.")
+    ap.add_argument("--lr", type=float, default=1e-3, help="Adam lr (the paper's 1e-4 is slow for short runs).")
+    ap.add_argument("--boot", type=int, default=1000)
+    ap.add_argument("--quick", action="store_true", help="Smoke run: 10 min world, 1 epoch of 4 batches.")
+    a = ap.parse_args()
+    if a.quick:
+        a.hours, a.epochs, a.max_batches, a.grid_eval_events, a.boot = 1 / 6, 1, 4, 10, 200
+    from rotr_model.data import open_dataset
+    from rotr_model.evaluate import run_eval
+    from rotr_model.metrics import table2
+    from rotr_model.models import ModelConfig
+    from rotr_model.train import TrainConfig, train
+
+    t_build = time.perf_counter()
+    data = build(a.out, a.hours)
+    src = open_dataset(data)
+    print(f"dataset {data}: {src.info.split_sizes} (build {time.perf_counter() - t_build:.0f} s)", flush=True)
+    t0 = time.perf_counter()
+    rows = []
+    for b in ("linear", "rules"):
+        d = run_eval(src, out_dir=a.out / f"eval-{b}", baseline=b, n_boot=a.boot, name=b)
+        rows.append((b.capitalize() if b == "linear" else "Rules (lane follower)", d))
+    runs = (("Gaussian (all channels)", "gaussian", ("target", "other", "dynamic", "road")),
+            ("Gaussian (no road)", "gaussian", ("target", "other", "dynamic")),
+            ("Grid map (all channels)", "grid", ("target", "other", "dynamic", "road")))
+    timings = {}
+    for label, head, chans in runs:
+        run_dir = a.out / f"run-{head}-{len(chans)}"
+        mcfg = ModelConfig.from_dataset(src.info, size=a.size, head=head, channels=chans)
+        tcfg = TrainConfig(epochs=a.epochs, batch_size=16, lr=a.lr, max_batches=a.max_batches)
+        ts = time.perf_counter()
+        train(src, mcfg, tcfg, run_dir, device="cpu", resume=(run_dir / "last.pt").exists(), progress=False)
+        timings[label] = round(time.perf_counter() - ts, 1)
+        d = run_eval(src, out_dir=run_dir / "eval-test", checkpoint=run_dir / "best.pt", n_boot=a.boot,
+                     top_k=5, name=label, max_events=a.grid_eval_events if head == "grid" else None)
+        rows.append((label + (" top-1" if head == "grid" else ""), d))
+        if head == "grid":
+            rows.append((label + " oracle top-5", {**d, "metrics": {
+                k.replace("oracle5_", ""): v for k, v in d["metrics"].items() if k.startswith("oracle5_")}
+                | {k: v for k, v in d["metrics"].items() if k in ("rmse", "outside_share")}}))
+    total = time.perf_counter() - t0
+    text = table2(rows)
+    print(text)
+    print(f"\ntraining + evaluation: {total:.0f} s (budget 2700 s); per-model training s: {json.dumps(timings)}")
+    (a.out / "learn.md").write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

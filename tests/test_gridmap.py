@@ -1,0 +1,105 @@
+"""Grid-map trajectory extraction: the DP equals brute force; N-best diversity; geometry round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rotr_model.gridmap import (
+    GridGeometry,
+    best_trajectory,
+    brute_force_best,
+    diversity_norm,
+    log_softmax_grid,
+    n_best_trajectories,
+    trajectory_score,
+)
+
+
+def _random_case(rng: np.random.Generator, t: int, g: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    lp = log_softmax_grid(rng.normal(0, 2, (t, g, g)))
+    return lp, rng.uniform(0, g - 1, 2), rng.uniform(-1.5, 1.5, 2)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+@pytest.mark.parametrize(("t", "g"), [(1, 6), (2, 6), (3, 5), (4, 4)])
+def test_dp_equals_brute_force(backend: str, t: int, g: int) -> None:
+    rng = np.random.default_rng(t * 10 + g)
+    for _ in range(6):
+        lp, xi0, v0 = _random_case(rng, t, g)
+        d = int(rng.integers(1, 3))
+        lam = float(rng.uniform(0.05, 1.0))
+        traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, backend=backend)
+        ref_traj, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
+        if not np.isfinite(ref):
+            assert not np.isfinite(s)
+            continue
+        assert s == pytest.approx(ref, rel=1e-9, abs=1e-9)
+        assert trajectory_score(lp, traj, xi0, v0, lam=lam, max_dev=d) == pytest.approx(ref)
+
+
+def test_dp_infeasible_and_masked_cells() -> None:
+    lp = np.full((3, 5, 5), -np.inf)
+    traj, s = best_trajectory(lp, np.array([2.0, 2.0]), np.zeros(2))
+    assert s == -np.inf and (traj == -1).all()
+
+
+def test_dp_follows_constant_velocity_when_uniform() -> None:
+    g = 32
+    lp = np.full((5, g, g), -np.log(g * g))
+    traj, _ = best_trajectory(lp, np.array([10.0, 10.0]), np.array([2.0, 1.0]))
+    assert traj.tolist() == [[12, 11], [14, 12], [16, 13], [18, 14], [20, 15]]
+
+
+def test_dp_full_size_grid_numpy_equals_torch() -> None:
+    rng = np.random.default_rng(0)
+    lp = log_softmax_grid(rng.normal(0, 3, (5, 64, 64))).astype(np.float32)
+    a, sa = best_trajectory(lp, np.array([31.5, 31.5]), np.array([-6.0, 3.0]))
+    b, sb = best_trajectory(lp, np.array([31.5, 31.5]), np.array([-6.0, 3.0]), backend="torch")
+    assert sa == pytest.approx(sb, rel=1e-5)
+    assert trajectory_score(lp, a, np.array([31.5, 31.5]), np.array([-6.0, 3.0])) == pytest.approx(sa, rel=1e-5)
+
+
+def test_n_best_diversity_and_weights() -> None:
+    rng = np.random.default_rng(1)
+    g = 40
+    lp = log_softmax_grid(rng.normal(0, 2, (5, g, g)))
+    trajs, scores, w = n_best_trajectories(lp, np.array([20.0, 20.0]), np.array([1.0, 1.0]), n=5)
+    assert 1 < len(trajs) <= 5
+    assert np.all(np.diff(scores) <= 1e-9)
+    assert w.sum() == pytest.approx(1.0)
+    assert w == pytest.approx(np.exp(scores - scores.max()) / np.exp(scores - scores.max()).sum())
+    for i in range(len(trajs)):
+        for j in range(i):
+            assert diversity_norm(trajs[i], trajs[j]) > 1.0
+    # the first one is the unconstrained optimum
+    best, s = best_trajectory(lp, np.array([20.0, 20.0]), np.array([1.0, 1.0]))
+    assert scores[0] == pytest.approx(s)
+
+
+def test_n_best_second_equals_brute_force_on_masked_grid() -> None:
+    rng = np.random.default_rng(2)
+    lp = log_softmax_grid(rng.normal(0, 2, (3, 9, 9)))
+    xi0, v0 = np.array([4.0, 4.0]), np.array([0.5, -0.5])
+    trajs, scores, _ = n_best_trajectories(lp, xi0, v0, n=2, max_dev=2)
+    masked = lp.copy()
+    for t, r in ((1, 3), (2, 3)):
+        r0, c0 = trajs[0][t]
+        masked[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = -np.inf
+    _, ref = brute_force_best(masked, xi0, v0, max_dev=2)
+    if len(trajs) > 1:
+        assert scores[1] == pytest.approx(ref)
+    else:
+        assert not np.isfinite(ref)
+
+
+def test_geometry_round_trip() -> None:
+    geo = GridGeometry(64, 50.0)
+    rc = np.array([[0, 0], [63, 63], [10, 20]])
+    xy = geo.rc_to_xy(rc)
+    assert geo.xy_to_rc(xy) == pytest.approx(rc.astype(float))
+    assert geo.xy_to_cell(xy).tolist() == [0, 63 * 64 + 63, 10 * 64 + 20]
+    assert geo.xy_to_cell(np.array([[30.0, 0.0]])).tolist() == [-1]
+    # the origin lies on the corner of the four central cells: continuous (31.5, 31.5)
+    assert geo.xy_to_rc(np.zeros(2)) == pytest.approx([31.5, 31.5])
+    assert geo.vel_to_rc(np.array([50 / 64, 0.0]), 1.0) == pytest.approx([0.0, 1.0])
