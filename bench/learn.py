@@ -2,7 +2,7 @@
 small Gaussian (all channels), Gaussian (no road) and grid (all channels) models and print Table-2-style results
 with 95 % bootstrap intervals over test intersections.
 
-    python bench/learn.py --out /tmp/learn                 # default: 2 h world, ~45 min on 2 cores
+    python bench/learn.py --out /tmp/learn                 # default: 1.5 h world, ~45 min on 2 cores
     python bench/learn.py --out /tmp/learn-quick --quick   # smoke run (10 min world, a few batches)
 
 The dataset build is not counted in the training budget. Expected qualitatively: Gaussian (all channels) beats
@@ -42,7 +42,7 @@ def build(out: Path, hours: float) -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--hours", type=float, default=2.0)
+    ap.add_argument("--hours", type=float, default=1.5)
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--size", default="tiny")
     ap.add_argument("--max-batches", type=int, default=0)

@@ -83,7 +83,7 @@ def _model_options(f: Any) -> Any:
                      help="One-shot (all steps at once) or GRU (one 512 cell, output fed back)."),
         click.option("--channels", default="target,other,dynamic,road", show_default=True,
                      help="Input channel groups; disabled groups are zeros."),
-        click.option("--size", type=click.Choice(["paper", "small", "tiny"]), default="paper", show_default=True,
+        click.option("--size", type=click.Choice(["paper", "small", "tiny", "cpu"]), default="paper", show_default=True,
                      help="Network width/depth preset: paper (VGG16 widths, 512 latent), small (CPU), tiny."),
         click.option("--temporal-kernels", default="3,4", show_default=True,
                      help="Temporal kernel sizes k1,k2; T - k1 + 1 must equal k2."),
@@ -243,7 +243,7 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True)
 @click.option("--boot", type=click.IntRange(10), default=1000, show_default=True)
 @click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
-@click.option("--size", type=click.Choice(["paper", "small", "tiny"]), default="small", show_default=True)
+@click.option("--size", type=click.Choice(["paper", "small", "tiny", "cpu"]), default="small", show_default=True)
 @click.option("--temporal-kernels", default="3,4", show_default=True)
 @click.option("--modes", type=int, default=6, show_default=True)
 @_train_options

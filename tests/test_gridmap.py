@@ -30,7 +30,7 @@ def test_dp_equals_brute_force(backend: str, t: int, g: int) -> None:
         d = int(rng.integers(1, 3))
         lam = float(rng.uniform(0.05, 1.0))
         traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, backend=backend)
-        ref_traj, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
+        _ref_traj, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
         if not np.isfinite(ref):
             assert not np.isfinite(s)
             continue
@@ -55,7 +55,7 @@ def test_dp_full_size_grid_numpy_equals_torch() -> None:
     rng = np.random.default_rng(0)
     lp = log_softmax_grid(rng.normal(0, 3, (5, 64, 64))).astype(np.float32)
     a, sa = best_trajectory(lp, np.array([31.5, 31.5]), np.array([-6.0, 3.0]))
-    b, sb = best_trajectory(lp, np.array([31.5, 31.5]), np.array([-6.0, 3.0]), backend="torch")
+    _b, sb = best_trajectory(lp, np.array([31.5, 31.5]), np.array([-6.0, 3.0]), backend="torch")
     assert sa == pytest.approx(sb, rel=1e-5)
     assert trajectory_score(lp, a, np.array([31.5, 31.5]), np.array([-6.0, 3.0])) == pytest.approx(sa, rel=1e-5)
 
@@ -73,7 +73,7 @@ def test_n_best_diversity_and_weights() -> None:
         for j in range(i):
             assert diversity_norm(trajs[i], trajs[j]) > 1.0
     # the first one is the unconstrained optimum
-    best, s = best_trajectory(lp, np.array([20.0, 20.0]), np.array([1.0, 1.0]))
+    _best, s = best_trajectory(lp, np.array([20.0, 20.0]), np.array([1.0, 1.0]))
     assert scores[0] == pytest.approx(s)
 
 

@@ -13,6 +13,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rotr_data.canonical.spec import TableSpec
 from rotr_data.canonical.tables import EGO, TRACKS, TRAFFIC_LIGHTS
@@ -24,6 +25,38 @@ def _np_dtype(t: pa.DataType) -> Any:
     if pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_list(t):
         return object
     return t.to_pandas_dtype()
+
+
+def _string_column(col: pa.ChunkedArray) -> np.ndarray:
+    """Object array of ``str`` sharing one Python object per distinct value (ids and labels repeat a lot;
+    creating one ``str`` per row dominates reading otherwise)."""
+    if len(col) == 0:
+        return np.zeros(0, dtype=object)
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    enc = arr if pa.types.is_dictionary(arr.type) else arr.dictionary_encode()
+    uniq = np.asarray(enc.dictionary.to_pylist(), dtype=object)
+    idx = enc.indices.to_numpy(zero_copy_only=False)
+    if enc.null_count:
+        uniq = np.append(uniq, None)
+        idx = np.where(np.isnan(idx.astype(np.float64)), len(uniq) - 1, idx).astype(np.int64)
+    return uniq[idx]
+
+
+def _list_column(col: pa.ChunkedArray) -> np.ndarray:
+    """Object array of lists; rows with equal lists share one list object (as for strings)."""
+    n = len(col)
+    if n == 0:
+        return np.zeros(0, dtype=object)
+    arr = col.combine_chunks()
+    if arr.null_count:
+        return np.array([*arr.to_pylist(), None], dtype=object)[:-1]
+    # Key each row by its joined values, decode each distinct list once.
+    keys = pc.binary_join(arr, "\x1f").dictionary_encode()
+    uniq_keys = keys.dictionary.to_pylist()
+    uniq = np.empty(len(uniq_keys), dtype=object)
+    for k, key in enumerate(uniq_keys):
+        uniq[k] = key.split("\x1f") if key else []
+    return uniq[keys.indices.to_numpy(zero_copy_only=False)]
 
 
 class _SoA:
@@ -42,9 +75,9 @@ class _SoA:
         for f in cls.SPEC.fields:
             col = table.column(f.name)
             if pa.types.is_list(f.type):
-                cols[f.name] = np.array([*col.to_pylist(), None], dtype=object)[:-1]
+                cols[f.name] = _list_column(col)
             elif pa.types.is_string(f.type):
-                cols[f.name] = np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
+                cols[f.name] = _string_column(col)
             else:
                 cols[f.name] = col.to_numpy()
         return cls(**cols)

@@ -103,8 +103,14 @@ def write_table(
     return table.num_rows
 
 
-def read_table(spec: TableSpec, path: Path, *, columns: list[str] | None = None) -> pa.Table:
-    """Read a canonical table, checking its table name and schema version, migrating old versions."""
+def read_table(
+    spec: TableSpec, path: Path, *, columns: list[str] | None = None, dictionary_strings: bool = False
+) -> pa.Table:
+    """Read a canonical table, checking its table name and schema version, migrating old versions.
+
+    ``dictionary_strings`` returns string columns dictionary-encoded, straight from Parquet's own
+    dictionary pages: much faster for id and label columns, whose values repeat.
+    """
     path = Path(path)
     try:
         pf = pq.ParquetFile(path)
@@ -124,12 +130,22 @@ def read_table(spec: TableSpec, path: Path, *, columns: list[str] | None = None)
         table = spec.upgrade(pf.read(), version, source=str(path))
         table = spec.conform(table, source=str(path))
         return table.select(columns) if columns else table
+    wanted = columns if columns is not None else spec.column_names
+    dict_cols = [f.name for f in spec.fields if f.name in wanted and pa.types.is_string(f.type)] if dictionary_strings \
+        else []
     try:
-        table = pf.read(columns=columns)
+        if dict_cols:
+            table = pq.ParquetFile(path, read_dictionary=dict_cols).read(columns=columns)
+        else:
+            table = pf.read(columns=columns)
     except (OSError, pa.ArrowInvalid) as exc:
         raise InputError(f"{path}: corrupt Parquet data: {exc}") from None
     expected = spec.schema if columns is None else pa.schema([spec.schema.field(c) for c in columns])
-    if not table.schema.remove_metadata().equals(expected):
+    got = table.schema.remove_metadata()
+    if dict_cols:
+        got = pa.schema([pa.field(f.name, f.type.value_type if pa.types.is_dictionary(f.type) else f.type,
+                                  nullable=f.nullable) for f in got])
+    if not got.equals(expected):
         raise SchemaError(f"{path}: schema differs from '{spec.name}' v{spec.version}:\n{table.schema}")
     spec.validate_values(table, source=str(path))
     return table

@@ -133,7 +133,7 @@ class TableSpec:
     def validate_values(self, table: pa.Table, *, source: str) -> None:
         for f in self.fields:
             col = table.column(f.name)
-            if not f.nullable and col.null_count:
+            if not f.nullable and col.null_count and not pa.types.is_dictionary(col.type):
                 row = int(np.flatnonzero(np.asarray(pc.is_null(col)))[0])
                 raise SchemaError(
                     f"{source}: column '{f.name}' of table '{self.name}' has {col.null_count} nulls "
@@ -148,7 +148,14 @@ class TableSpec:
                         f"{source}: column '{f.name}' of table '{self.name}' has {n_bad} non-finite values "
                         f"(first at row {row})"
                     )
-            if f.allowed is not None and len(col):
+            if f.allowed is not None and len(col) and pa.types.is_dictionary(col.type):
+                # Check the distinct values only; the indices reference nothing else.
+                bad_vals = sorted({v for chunk in col.chunks for v in chunk.dictionary.to_pylist()}
+                                  - set(f.allowed) - {None})
+                if bad_vals:
+                    raise SchemaError(f"{source}: column '{f.name}' of table '{self.name}' has value "
+                                      f"{bad_vals[0]!r}; allowed: {list(f.allowed)}")
+            elif f.allowed is not None and len(col):
                 ok = pc.is_in(col, value_set=pa.array(list(f.allowed), pa.string()))
                 ok = pc.or_(ok, pc.is_null(col))
                 if not pc.all(ok).as_py():

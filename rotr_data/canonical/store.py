@@ -262,9 +262,11 @@ def read_log(log_dir: Path) -> LogData:
     rejects.extend_columns(rej_table.to_pydict())
     return LogData(
         meta=meta,
-        tracks=Tracks.from_arrow(read_table(T.TRACKS, log_dir / "tracks.parquet")),
-        ego=EgoPoses.from_arrow(read_table(T.EGO, log_dir / "ego.parquet")),
-        traffic_lights=TrafficLightStates.from_arrow(read_table(T.TRAFFIC_LIGHTS, log_dir / "traffic_lights.parquet")),
+        tracks=Tracks.from_arrow(read_table(T.TRACKS, log_dir / "tracks.parquet", dictionary_strings=True)),
+        ego=EgoPoses.from_arrow(read_table(T.EGO, log_dir / "ego.parquet", dictionary_strings=True)),
+        traffic_lights=TrafficLightStates.from_arrow(
+            read_table(T.TRAFFIC_LIGHTS, log_dir / "traffic_lights.parquet", dictionary_strings=True)
+        ),
         rejects=rejects,
     )
 

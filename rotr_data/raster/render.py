@@ -19,6 +19,7 @@ positions (``history_valid``, ``future_valid``).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import cv2
@@ -222,11 +223,15 @@ class SignalLanes:
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
-    """Map string values to int codes through their unique values (one dict lookup per distinct value)."""
+    """Map string values to int codes through their distinct values (one dict lookup per distinct value).
+
+    Dictionary-encodes with pyarrow: much cheaper than sorting Python strings with np.unique.
+    """
     if not len(values):
         return np.zeros(0, np.int64)
-    uniq, inv = np.unique(np.asarray(values).astype(str), return_inverse=True)
-    return np.array([table.get(u, default) for u in uniq], dtype=np.int64)[inv]
+    enc = pa.array(np.asarray(values, dtype=object), pa.string()).dictionary_encode()
+    lut = np.array([table.get(u, default) for u in enc.dictionary.to_pylist()], dtype=np.int64)
+    return lut[enc.indices.to_numpy(zero_copy_only=False)]
 
 
 def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
@@ -244,8 +249,8 @@ class LogRasterizer:
         self.res = cfg.resolution_m
         self.half = cfg.extent_m / 2
         tr = log.tracks
-        ids = tr.track_id.astype(str)
-        cls = tr.object_class.astype(str)
+        ids = tr.track_id
+        cls = tr.object_class
         cols = {
             "t": tr.timestamp_ns, "x": tr.x_m, "y": tr.y_m, "yaw": tr.yaw_rad,
             "vx": np.nan_to_num(tr.vx_mps.astype(np.float64)), "vy": np.nan_to_num(tr.vy_mps.astype(np.float64)),
@@ -260,7 +265,7 @@ class LogRasterizer:
         if cfg.include_ego and len(log.ego):
             eg = log.ego
             m = len(eg)
-            ids = np.concatenate([ids, np.full(m, EGO_TRACK_ID)])
+            ids = np.concatenate([ids, np.full(m, EGO_TRACK_ID, dtype=object)])
             cls_code = np.concatenate([cls_code, np.full(m, code_of["vehicle"], np.uint8)])
             extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad,
                      "vx": np.nan_to_num(eg.vx_mps.astype(np.float64)),
@@ -268,7 +273,12 @@ class LogRasterizer:
                      "len": np.full(m, cfg.ego_length_m), "wid": np.full(m, cfg.ego_width_m)}
             for k in cols:
                 cols[k] = np.concatenate([cols[k], extra.get(k, np.zeros(m))])
-        self.track_ids, codes = np.unique(ids, return_inverse=True)
+        # Track codes in first-appearance order (pyarrow dictionary encoding; no string sort). Outputs do not
+        # depend on the code order: entities are addressed by code only within this log.
+        enc = pa.array(ids, pa.string()).dictionary_encode() if len(ids) else None
+        self.track_ids = (np.asarray(enc.dictionary.to_pylist(), dtype=object) if enc is not None
+                          else np.zeros(0, dtype=object))
+        codes = enc.indices.to_numpy(zero_copy_only=False).astype(np.int64) if enc is not None else np.zeros(0, int)
         order = np.lexsort((cols["t"], codes))
         self.codes = codes[order]
         self.cols = {k: v[order] for k, v in cols.items()}
@@ -311,6 +321,8 @@ class LogRasterizer:
         tl = log.traffic_lights
         self.signals = signals if signals is not None else SignalLanes(vmap, tl.signal_id, tl.lane_ids)
         self._light_states(tl)
+        self._win_u: int = -1
+        self._win: tuple[np.ndarray, ...] = ()
 
     def _light_states(self, tl: object) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
@@ -340,6 +352,19 @@ class LogRasterizer:
     def __len__(self) -> int:
         return len(self.ev_t0)
 
+    def _window(self, u: int) -> tuple[np.ndarray, ...]:
+        """Valid entity samples of window ``u`` (shared by all its events): code, frame, row, map x/y and the
+        half-diagonal of the box. Cached for the last window, since events come sorted by t0."""
+        if self._win_u != u:
+            rows = self.h_row[u]
+            kk, tt = np.nonzero(rows >= 0)
+            rr = rows[kk, tt]
+            c = self.cols
+            hd = 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
+            self._win = (kk, tt, rr, self.h_x[u][kk, tt], self.h_y[u][kk, tt], hd)
+            self._win_u = u
+        return self._win
+
     def render(self, i: int) -> EventRaster:
         """The compact raster of event ``i`` (row ``i`` of the log's events)."""
         cfg, n, res, half = self.cfg, self.n, self.res, self.half
@@ -361,11 +386,14 @@ class LogRasterizer:
         ch, sh = np.cos(heading), np.sin(heading)
 
         # --- entities at all frames, culled to the extent (plus their half-diagonal)
-        valid = rows >= 0
-        kk, tt = np.nonzero(valid)
-        rr = rows[kk, tt]
-        ex, ey = to_raster(self.h_x[u][kk, tt], self.h_y[u][kk, tt], x0, y0, ch, sh)
-        reach = half + 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
+        kk, tt, rr, wx, wy, half_diag = self._window(u)
+        # Cheap axis-aligned pre-cull in the map frame: a point within `reach` of the centre along both raster
+        # axes is within reach * sqrt(2) along both map axes, whatever the rotation.
+        lim = (half + half_diag) * 1.4143
+        pre = np.flatnonzero((np.abs(wx - x0) <= lim) & (np.abs(wy - y0) <= lim))
+        kk, tt, rr, half_diag = kk[pre], tt[pre], rr[pre], half_diag[pre]
+        ex, ey = to_raster(wx[pre], wy[pre], x0, y0, ch, sh)
+        reach = half + half_diag
         keep = (np.abs(ex) <= reach) & (np.abs(ey) <= reach)
         kk, tt, rr, ex, ey = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep]
         yaw = c["yaw"][rr] - heading
@@ -389,14 +417,21 @@ class LogRasterizer:
         other = np.zeros((nt, n, n), dtype=np.uint8)
         target = np.zeros((nt, n, n), dtype=np.uint8)
         ccode = self.cls_code[rr]
-        for t in range(nt):
-            sel_t = tt == t
-            tgt = np.flatnonzero(sel_t & is_tgt)
-            if len(tgt):
-                cv2.fillPoly(target[t], pts[tgt], 1, lineType=cv2.LINE_8, shift=SHIFT)
-            oth = sel_t & ~is_tgt
-            for cc in np.unique(ccode[oth]):
-                cv2.fillPoly(other[t], pts[oth & (ccode == cc)], int(cc), lineType=cv2.LINE_8, shift=SHIFT)
+        tgt = np.flatnonzero(is_tgt)
+        for j in tgt:
+            cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+        # One fillPoly per (frame, class): group the other entities once instead of per frame.
+        oth = np.flatnonzero(~is_tgt)
+        if len(oth):
+            key = tt[oth] * 256 + ccode[oth]
+            order = np.argsort(key, kind="stable")
+            ks = key[order]
+            cut = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1], True])
+            for a_, b_ in itertools.pairwise(cut):
+                sel = oth[order[a_:b_]]
+                # Drawn with the class code already in its bit field, so composing needs no shift.
+                cv2.fillPoly(other[ks[a_] // 256], pts[sel], int(ks[a_] % 256) << DYN_OTHER_SHIFT,
+                             lineType=cv2.LINE_8, shift=SHIFT)
 
         # --- traffic-light masks: per distinct light configuration of the window
         lights = np.zeros((nt, n, n), dtype=np.uint8)
@@ -434,8 +469,8 @@ class LogRasterizer:
 
         layers = np.empty((1 + nt, n, n), dtype=np.uint8)
         layers[0] = self.tiles.crop(x0, y0, heading)
-        np.bitwise_or(lights, other << DYN_OTHER_SHIFT, out=layers[1:])
-        layers[1:] |= target << DYN_TARGET_SHIFT
+        np.bitwise_or(lights, other, out=layers[1:])
+        layers[1:] |= target
 
         # --- states: target scalars per frame; others summed per pixel (collisions add)
         t_state = np.zeros((nt, 7), dtype=np.float32)

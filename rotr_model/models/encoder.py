@@ -17,11 +17,18 @@ holding the pixel's x and y in [−1, 1] are appended to its input (for a depthw
 depthwise and again before the pointwise conv). The temporal kernels are fixed by the config; the frame count
 comes from the dataset manifest and must satisfy ``T − k1 + 1 == k2`` so that the second kernel collapses the
 sequence to one frame — anything else is refused with a message saying which kernels would fit.
+
+CPU variant (``stem_pool`` = p > 1, the ``cpu`` preset uses p = 2): a p×p average pool of every input frame
+before stage 1 (128 → 64 px), so every later map is p× smaller per side (the last one 128 / (p·32) px). An
+average pool rather than a stride-4 first conv because the state channels are single pixels, which a strided
+3×3 conv would skip. Everything else (CoordConv, depthwise-separable stride-2 stages, BN, the two unpadded
+temporal convs) is unchanged.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from rotr_model.errors import ModelConfigError
@@ -39,23 +46,43 @@ def check_temporal(history_frames: int, kernels: tuple[int, int]) -> None:
         )
 
 
+_COORDS: dict[tuple[int, int, torch.dtype, torch.device], torch.Tensor] = {}
+
+
+def coord_maps(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(1, 2, h, w) x and y coordinate channels in [−1, 1] (x grows with the column, y with the row); cached per
+    shape, dtype and device (they are constants)."""
+    key = (h, w, dtype, device)
+    c = _COORDS.get(key)
+    if c is None:
+        ys = torch.linspace(-1.0, 1.0, h, device=device, dtype=dtype).view(1, 1, h, 1).expand(1, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w, device=device, dtype=dtype).view(1, 1, 1, w).expand(1, 1, h, w)
+        c = _COORDS[key] = torch.cat([xs, ys], 1).contiguous()
+    return c
+
+
 class AddCoords(nn.Module):
     """Append x and y coordinate channels in [−1, 1] (x grows with the column, y with the row)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, _, h, w = x.shape
-        ys = torch.linspace(-1.0, 1.0, h, device=x.device, dtype=x.dtype).view(1, 1, h, 1).expand(b, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w, device=x.device, dtype=x.dtype).view(1, 1, 1, w).expand(b, 1, h, w)
-        return torch.cat([x, xs, ys], 1)
+        return torch.cat([x, coord_maps(h, w, x.dtype, x.device).expand(b, 2, h, w)], 1)
 
 
 class CoordConv2d(nn.Module):
     """Conv2d over the input plus two coordinate channels. For ``groups > 1`` (depthwise) the coordinate
-    channels form their own group members: in = out = channels + 2."""
+    channels form their own group members: in = out = channels + 2.
+
+    The result equals ``conv(cat([x, coords]))`` (``AddCoords``), but the coordinate channels are never
+    concatenated to the (B·T)-frame input: the weight is split into its input part and its coordinate part,
+    and the coordinate part is convolved once over the cached (1, 2, H, W) maps and broadcast-added (full
+    conv) or concatenated to the output (depthwise). The parameter (``conv.weight``, shape as for the
+    concatenated input) and hence checkpoints are unchanged."""
 
     def __init__(self, cin: int, cout: int, k: int, stride: int = 1, depthwise: bool = False) -> None:
         super().__init__()
         self.coords = AddCoords()
+        self.cin, self.depthwise = cin, depthwise
         if depthwise:
             self.conv = nn.Conv2d(cin + 2, cin + 2, k, stride, k // 2, groups=cin + 2, bias=False)
             self.out_channels = cin + 2
@@ -64,7 +91,15 @@ class CoordConv2d(nn.Module):
             self.out_channels = cout
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv(self.coords(x))
+        c = self.conv
+        w = c.weight
+        cm = coord_maps(x.shape[2], x.shape[3], x.dtype, x.device)
+        if self.depthwise:
+            y = F.conv2d(x, w[: self.cin], None, c.stride, c.padding, groups=self.cin)
+            yc = F.conv2d(cm, w[self.cin:], None, c.stride, c.padding, groups=2)
+            return torch.cat([y, yc.expand(x.shape[0], *yc.shape[1:])], 1)
+        y = F.conv2d(x, w[:, : self.cin], None, c.stride, c.padding)
+        return y + F.conv2d(cm, w[:, self.cin:], None, c.stride, c.padding)
 
 
 class ConvBNReLU(nn.Sequential):
@@ -102,15 +137,20 @@ class Encoder(nn.Module):
     def __init__(
         self, in_channels: int = 20, history_frames: int = 6, size_px: int = 128,
         widths: tuple[int, ...] = (64, 128, 256, 512, 512), depths: tuple[int, ...] = (2, 2, 3, 3, 3),
-        latent: int = 512, temporal_kernels: tuple[int, int] = (3, 4),
+        latent: int = 512, temporal_kernels: tuple[int, int] = (3, 4), stem_pool: int = 1,
     ) -> None:
         super().__init__()
         check_temporal(history_frames, temporal_kernels)
         if len(widths) != len(depths) or len(widths) < 2:
             raise ModelConfigError(f"widths {widths} and depths {depths} must have the same length (>= 2)")
-        if size_px % (2 ** len(widths)):
-            raise ModelConfigError(f"size_px={size_px} must be divisible by 2^{len(widths)} (one stride 2 per stage)")
+        if stem_pool < 1:
+            raise ModelConfigError(f"stem_pool={stem_pool} must be >= 1")
+        if size_px % (stem_pool * 2 ** len(widths)):
+            raise ModelConfigError(f"size_px={size_px} must be divisible by stem_pool·2^{len(widths)} = "
+                                   f"{stem_pool * 2 ** len(widths)} (one stride 2 per stage)")
         self.history_frames = history_frames
+        self.stem_pool = stem_pool
+        self.pool = nn.AvgPool2d(stem_pool) if stem_pool > 1 else nn.Identity()
         layers = [ConvBNReLU(in_channels, widths[0], stride=2)]
         layers += [DepthwiseSeparable(widths[0], widths[0]) for _ in range(depths[0] - 1)]
         self.stage1 = nn.Sequential(*layers)
@@ -121,7 +161,7 @@ class Encoder(nn.Module):
             rest += [DepthwiseSeparable(widths[i], widths[i]) for _ in range(depths[i] - 1)]
         self.stages = nn.Sequential(*rest)
         self.temporal2 = Temporal3d(widths[-1], temporal_kernels[1])
-        side = size_px // 2 ** len(widths)
+        side = size_px // (stem_pool * 2 ** len(widths))
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(widths[-1] * side * side, latent), nn.ReLU(inplace=True))
         self.latent = latent
 
@@ -135,8 +175,10 @@ class Encoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 5 or x.shape[1] != self.history_frames:
             raise ModelConfigError(f"encoder expects (B, {self.history_frames}, C, H, W), got {tuple(x.shape)}")
-        x = x.permute(0, 2, 1, 3, 4)  # (B, C, T, H, W)
-        x = self._per_frame(self.stage1, x)
+        b, t, c, h, w = x.shape
+        # Stem pooling (stem_pool > 1) on the (B·T) frames, then stage 1 per frame.
+        x = self.stage1(self.pool(x.reshape(b * t, c, h, w)))
+        x = x.reshape(b, t, *x.shape[1:]).permute(0, 2, 1, 3, 4)  # (B, C, T, H', W')
         x = self.temporal1(x)
         x = self._per_frame(self.stages, x)
         x = self.temporal2(x)  # (B, C, 1, h, w)

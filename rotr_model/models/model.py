@@ -34,8 +34,11 @@ SIZES: dict[str, dict[str, Any]] = {
     "paper": {"widths": (64, 128, 256, 512, 512), "depths": (2, 2, 3, 3, 3), "latent": 512, "grid_channels": 64},
     "small": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 32},
     "tiny": {"widths": (4, 8, 8, 16, 16), "depths": (1, 1, 1, 1, 1), "latent": 32, "grid_channels": 8},
+    "cpu": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 16,
+            "stem_pool": 2},
 }
-"""Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests)."""
+"""Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests), ``cpu`` (the
+``small`` widths after a 2×2 average pool of the 128 px input, ``stem_pool`` = 2: ~4× fewer pixels per conv)."""
 
 
 @dataclass
@@ -57,6 +60,7 @@ class ModelConfig:
     gumbel_tau: float = 0.5
     pos_scale_m: float = 10.0
     grid_channels: int = 64
+    stem_pool: int = 1
     channels: tuple[str, ...] = field(default=("target", "other", "dynamic", "road"))
 
     def __post_init__(self) -> None:
@@ -98,7 +102,7 @@ class RotrModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.encoder = Encoder(cfg.in_channels, cfg.history_frames, cfg.size_px, cfg.widths, cfg.depths,
-                               cfg.latent, cfg.temporal_kernels)
+                               cfg.latent, cfg.temporal_kernels, cfg.stem_pool)
         self.decoder = make_decoder(cfg.decoder, cfg.latent, cfg.future_steps)
         if cfg.head in ("gaussian", "gmm"):
             self.gauss = GaussianHead(self.decoder.dim, cfg.pos_scale_m)
