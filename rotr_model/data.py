@@ -97,8 +97,74 @@ class ShardSource:
                             collate_fn=self._rt.collate_compact, num_workers=0)
         return iter(loader)
 
-    def densify(self, batch: dict, channels: tuple[str, ...] | None = None, device: Any = None) -> Any:
+    def densify(self, batch: dict, channels: tuple[str, ...] | None = None, device: Any = None, pool: int = 1
+                ) -> Any:
+        """Dense rasters; ``pool`` > 1: the p×p average pool of them, built directly at the pooled size
+        (``densify_pooled``) so the full-resolution float tensor is never materialised."""
+        if pool > 1:
+            return densify_pooled(batch, channels, device, pool)
         return self._rt.densify(batch, channels=list(channels) if channels else None, device=device)
+
+
+def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, pool: int) -> Any:
+    """``avg_pool2d(rotr_data.torch.densify(batch, channels), pool)`` without building the (B, T, 20, H, W) tensor:
+    state values are scatter-added into their pooled pixel (÷ p²), the dynamic layers are expanded through the
+    colour tables and pooled per channel, the road layer (the same in every frame) once per event."""
+    import torch
+    from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
+
+    groups = check_groups(list(channels) if channels else None)
+    dev = torch.device(device) if device is not None else batch["layers"].device
+    layers = batch["layers"].to(dev)
+    b, t1, h, w = layers.shape
+    t, p = t1 - 1, int(pool)
+    if h % p or w % p:
+        raise UserError(f"raster size {h}x{w} is not divisible by the pool {p}")
+    hp, wp = h // p, w // p
+    key = (groups, str(dev))
+    if key not in _POOL_LUTS:
+        _POOL_LUTS[key] = (torch.from_numpy(dynamic_lut(groups).astype(np.float32) / 255.0).to(dev),
+                           torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
+    dl, rl = _POOL_LUTS[key]
+    out = torch.zeros((b, t, 20, hp * wp), dtype=torch.float32, device=dev)
+    inv = 1.0 / (p * p)
+
+    def pooled_index(flat: Any) -> Any:
+        return (flat // w // p) * wp + (flat % w) // p
+
+    if "target" in groups:
+        pix = batch["target_pix"].to(dev)
+        bb, tt = torch.nonzero(pix >= 0, as_tuple=True)
+        vals = batch["target_state"].to(dev, torch.float32)[bb, tt] * inv  # (M, 7)
+        q = pooled_index(pix[bb, tt])
+        out.index_put_((bb[:, None], tt[:, None], torch.arange(7, device=dev)[None, :], q[:, None]), vals,
+                       accumulate=True)
+    if "other" in groups and batch["others_index"].numel():
+        ob = batch["others_batch"].to(dev)
+        oi = batch["others_index"].to(dev)
+        ot, op = oi // (h * w), oi % (h * w)
+        vals = batch["others_state"].to(dev, torch.float32) * inv
+        out.index_put_((ob[:, None], ot[:, None], torch.arange(7, 14, device=dev)[None, :],
+                        pooled_index(op)[:, None]), vals, accumulate=True)
+    out = out.view(b, t, 20, hp, wp)
+    dyn = layers[:, 1:].long()
+    road = layers[:, 0].long()
+    for c in range(3):
+        out[:, :, 14 + c] = torch.take(dl[:, c].contiguous(), dyn).view(b, t, hp, p, wp, p).mean((3, 5))
+        out[:, :, 17 + c] = torch.take(rl[:, c].contiguous(), road).view(b, hp, p, wp, p).mean((2, 4))[:, None]
+    return out
+
+
+_POOL_LUTS: dict[Any, Any] = {}
+
+
+def dense_input(source: Any, batch: dict, cfg: Any, device: Any) -> Any:
+    """The model input of a batch for ``cfg`` (``ModelConfig``): pooled at load time when the model pools its
+    input (``stem_pool`` > 1) and the source can (``ShardSource``); otherwise full size (the model pools)."""
+    p = int(getattr(cfg, "stem_pool", 1))
+    if p > 1 and isinstance(source, ShardSource):
+        return source.densify(batch, channels=cfg.channels, device=device, pool=p)
+    return source.densify(batch, channels=cfg.channels, device=device)
 
 
 def open_dataset(dataset_dir: str | Path) -> Source:

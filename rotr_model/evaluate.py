@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rotr_model import metrics as M
-from rotr_model.data import META_KEYS, Source, grid_geometry, steps_s, to_numpy
+from rotr_model.data import META_KEYS, Source, dense_input, grid_geometry, steps_s, to_numpy
 from rotr_model.errors import UserError
 
 
@@ -103,7 +103,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
 
     bar = tqdm(total=total, desc=f"predict {split}", unit="ev", disable=not progress)
     for b in source.batches(split, batch_size, shuffle=False):
-        x = source.densify(b, channels=cfg.channels, device=device)
+        x = dense_input(source, b, cfg, device)
         out = model.predict(x)
         keep = {k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc",
                                   "map_from_raster")}

@@ -237,15 +237,90 @@ def _window(v0: float, t: int, d: int, g: int) -> tuple[int, int]:
     return lo, max(hi, lo)
 
 
+def greedy_trajectory(logp: np.ndarray, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5
+                      ) -> tuple[np.ndarray, float]:
+    """A feasible (not optimal) trajectory: each step takes the best cell of its allowed box given the previous
+    steps. Its score is a lower bound on the optimum (−inf if the greedy path runs out of the grid)."""
+    logp = np.asarray(logp, dtype=np.float64)
+    t_steps, g, _ = logp.shape
+    prev2 = np.asarray(xi0, np.float64) - np.asarray(v0, np.float64)
+    prev = np.asarray(xi0, np.float64)
+    traj = np.full((t_steps, 2), -1, np.int64)
+    s = 0.0
+    for t in range(t_steps):
+        v = 2 * prev - prev2
+        r0, r1 = max(0, math.ceil(v[0] - max_dev)), min(g - 1, math.floor(v[0] + max_dev))
+        c0, c1 = max(0, math.ceil(v[1] - max_dev)), min(g - 1, math.floor(v[1] + max_dev))
+        if r1 < r0 or c1 < c0:
+            return traj, NEG_INF
+        rr = np.arange(r0, r1 + 1)[:, None] - v[0]
+        cc = np.arange(c0, c1 + 1)[None, :] - v[1]
+        val = logp[t, r0: r1 + 1, c0: c1 + 1] - lam * (rr * rr + cc * cc)
+        k = int(np.argmax(val))
+        if not np.isfinite(val.reshape(-1)[k]):
+            return traj, NEG_INF
+        traj[t] = (r0 + k // val.shape[1], c0 + k % val.shape[1])
+        s += float(val.reshape(-1)[k])
+        prev2, prev = prev, traj[t].astype(np.float64)
+    return traj, s
+
+
+def support_box(logp: np.ndarray, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5
+                ) -> tuple[int, int, int, int] | None:
+    """Exact pruning box (r0, r1, c0, c1) (inclusive) holding every cell that can lie on an optimal trajectory,
+    or None when nothing can be pruned.
+
+    With L the score of any feasible trajectory (``greedy_trajectory``) and m_t = max log P_t, an optimal ξ has
+    s(ξ) ≥ L and penalties ≥ 0, so log P_t(ξ_t) ≥ L − Σ_{t'≠t} m_{t'} for every t: cells below that threshold at
+    their step are never used. The box is the bounding box of the remaining cells over all steps."""
+    lpn = np.asarray(logp, dtype=np.float64)
+    t_steps, g, _ = lpn.shape
+    mx = lpn.reshape(t_steps, -1).max(1)
+    if not np.isfinite(mx).all():
+        return None
+    _, low = greedy_trajectory(lpn, xi0, v0, lam=lam, max_dev=max_dev)
+    if not math.isfinite(low):
+        return None
+    thr = low - (mx.sum() - mx)  # (T,)
+    keep = (lpn >= thr[:, None, None] - 1e-6 * (1.0 + abs(low))).any(0)  # tolerance for float32 round-off
+    rows, cols = np.flatnonzero(keep.any(1)), np.flatnonzero(keep.any(0))
+    if not len(rows):
+        return None
+    box = (int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1]))
+    if box == (0, g - 1, 0, g - 1):
+        return None
+    return box
+
+
 def best_trajectory(
     logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, backend: str = "numpy",
+    prune: bool = True,
 ) -> tuple[np.ndarray, float]:
     """Exact max-sum DP. ``logp`` (T, G, G) per-step log-probabilities (−inf allowed), ``xi0`` (2,) and ``v0``
     (2,) the t0 position and per-step displacement in continuous (row, col) cell coordinates.
 
+    ``prune`` (default): run the DP on the ``support_box`` crop of the grid — still exact (cells outside the box
+    cannot be on an optimal trajectory), and much cheaper for peaked grid maps of a trained model.
+
     Returns ``(trajectory (T, 2) int64 (row, col), score)``; score is −inf (and the trajectory all −1) when no
     trajectory is feasible.
     """
+    if prune:
+        xp0, lp0 = _backend(logp, backend)
+        box = support_box(xp0.to_numpy(lp0), xi0, v0, lam=lam, max_dev=max_dev)
+        if box is not None:
+            r0, r1, c0, c1 = box
+            if r1 - r0 != c1 - c0:  # the DP wants a square grid: grow the shorter side (within the grid)
+                g = lp0.shape[1]
+                side = max(r1 - r0, c1 - c0) + 1
+                r0, c0 = min(r0, g - side), min(c0, g - side)
+                r1, c1 = r0 + side - 1, c0 + side - 1
+            off = np.array([r0, c0], np.float64)
+            traj, sc = best_trajectory(lp0[:, r0: r1 + 1, c0: c1 + 1], np.asarray(xi0, np.float64) - off, v0,
+                                       lam=lam, max_dev=max_dev, backend=backend, prune=False)
+            if math.isfinite(sc):
+                return traj + off.astype(np.int64), sc
+            return traj, sc
     xp, lp = _backend(logp, backend)
     t_steps, g, g2 = lp.shape
     assert g == g2, "grid must be square"

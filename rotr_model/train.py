@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rotr_model.data import Source, to_numpy
+from rotr_model.data import Source, dense_input, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
 
@@ -52,6 +52,9 @@ class TrainConfig:
     amp: bool = True
     """Mixed precision on CUDA (ignored on CPU)."""
     tensorboard: bool = False
+    threads: int = 0
+    """torch.set_num_threads for the run (0: torch's default, one per core). On a small shared CPU, 1 can beat 2:
+    OpenMP threads that spin-wait for a busy core slow every op down (bench/bench_model.py --threads)."""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -102,9 +105,9 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
     tot, n = 0.0, 0
     l2 = np.zeros(model.cfg.future_steps)
     cnt = np.zeros(model.cfg.future_steps)
-    with torch.no_grad():
+    with torch.inference_mode():
         for b in source.batches(split, bs, shuffle=False):
-            x = source.densify(b, channels=model.cfg.channels, device=device)
+            x = dense_input(source, b, model.cfg, device)
             t = _batch_to(b, device)
             with amp_ctx():
                 out = model(x, t["future_xy"], t["future_valid"])
@@ -113,9 +116,12 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
             tot += float(loss) * bsz
             n += bsz
             if model.cfg.head != "grid":
-                p = model.predict(x)
-                best = p["prob"].argmax(1)
-                mu = p["mu"][torch.arange(bsz), best]
+                if model.cfg.head == "gaussian":  # the training outputs are the test-time ones: no second pass
+                    mu = out["mu"].float()
+                else:
+                    p = model.predict(x)
+                    best = p["prob"].argmax(1)
+                    mu = p["mu"][torch.arange(bsz), best]
                 err = (mu - t["future_xy"]).norm(dim=-1)
                 v = t["future_valid"]
                 l2 += to_numpy((err * v).sum(0))
@@ -131,6 +137,8 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
           resume: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
     """Train and write the run folder (module docstring). Returns the last epoch's record."""
     dev = resolve_device(device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     out_dir = Path(out_dir)
     last = out_dir / "last.pt"
     if last.exists() and not resume:
@@ -196,7 +204,7 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
         for b in source.batches("train", cfg.batch_size, shuffle=True, seed=cfg.seed * 1000 + epoch):
             if len(b["event_id"]) < 2:
                 continue  # BatchNorm needs two samples
-            x = source.densify(b, channels=model_cfg.channels, device=dev)
+            x = dense_input(source, b, model_cfg, dev)
             t = _batch_to(b, dev)
             with amp_ctx():
                 out = model(x, t["future_xy"], t["future_valid"])

@@ -149,7 +149,7 @@ class Encoder(nn.Module):
             raise ModelConfigError(f"size_px={size_px} must be divisible by stem_pool·2^{len(widths)} = "
                                    f"{stem_pool * 2 ** len(widths)} (one stride 2 per stage)")
         self.history_frames = history_frames
-        self.stem_pool = stem_pool
+        self.stem_pool, self.size_px = stem_pool, size_px
         self.pool = nn.AvgPool2d(stem_pool) if stem_pool > 1 else nn.Identity()
         layers = [ConvBNReLU(in_channels, widths[0], stride=2)]
         layers += [DepthwiseSeparable(widths[0], widths[0]) for _ in range(depths[0] - 1)]
@@ -172,12 +172,23 @@ class Encoder(nn.Module):
         y = module(x.permute(0, 2, 1, 3, 4).reshape(b * t, c, h, w))
         return y.reshape(b, t, *y.shape[1:]).permute(0, 2, 1, 3, 4)
 
+    def prepool(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, C, S, S) → (B, T, C, S/p, S/p) by the stem average pool; input already at S/p (pooled at load
+        time, ``rotr_model.data.densify_pooled``) passes unchanged."""
+        p = self.stem_pool
+        if p == 1 or x.shape[-1] == self.size_px // p:
+            return x
+        if x.shape[-1] != self.size_px:
+            raise ModelConfigError(f"encoder expects {self.size_px} or {self.size_px // p} px, got {tuple(x.shape)}")
+        b, t, c, h, w = x.shape
+        return self.pool(x.reshape(b * t, c, h, w)).view(b, t, c, h // p, w // p)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 5 or x.shape[1] != self.history_frames:
             raise ModelConfigError(f"encoder expects (B, {self.history_frames}, C, H, W), got {tuple(x.shape)}")
+        x = self.prepool(x)
         b, t, c, h, w = x.shape
-        # Stem pooling (stem_pool > 1) on the (B·T) frames, then stage 1 per frame.
-        x = self.stage1(self.pool(x.reshape(b * t, c, h, w)))
+        x = self.stage1(x.reshape(b * t, c, h, w))  # every frame in one call over B·T
         x = x.reshape(b, t, *x.shape[1:]).permute(0, 2, 1, 3, 4)  # (B, C, T, H', W')
         x = self.temporal1(x)
         x = self._per_frame(self.stages, x)

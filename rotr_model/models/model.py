@@ -109,14 +109,15 @@ class RotrModel(nn.Module):
         if cfg.head == "gmm":
             self.cvae = GMMCVAE(cfg.latent, cfg.future_steps, cfg.modes, cfg.gumbel_tau, scale=cfg.pos_scale_m)
         if cfg.head == "grid":
-            self.grid = GridHead(self.decoder.dim, cfg.future_steps, cfg.grid_cells, cfg.size_px,
+            self.grid = GridHead(self.decoder.dim, cfg.future_steps, cfg.grid_cells, cfg.size_px // cfg.stem_pool,
                                  channels=cfg.grid_channels)
 
     # ------------------------------------------------------------------ training
     def forward(self, x: torch.Tensor, future_xy: torch.Tensor | None = None,
                 future_valid: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """x (B, T, C, H, W). Gaussian: μ/log σ/ρ (B, F, ...); GMM (needs the future): the same for z ~ q plus
-        q/p logits (B, k); grid: logits (B, F, G, G)."""
+        q/p logits (B, k); grid: logits (B, F, G, G). x may come pooled by ``stem_pool`` already."""
+        x = self.encoder.prepool(x)
         lat = self.encoder(x)
         if self.cfg.head == "gaussian":
             return self.gauss(self.decoder(lat))
@@ -151,6 +152,7 @@ class RotrModel(nn.Module):
     def predict(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Gaussian / GMM: ``mu`` (B, K, F, 2) m, ``sigma`` (B, K, F, 2) m, ``rho`` (B, K, F), ``prob`` (B, K)
         (K = 1 or the k modes weighted by the prior). Grid: ``log_probs`` (B, F, G, G) (per-step log-softmax)."""
+        x = self.encoder.prepool(x)
         lat = self.encoder(x)
         if self.cfg.head == "grid":
             logits = self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)]).float()
