@@ -111,6 +111,7 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
     state values are scatter-added into their pooled pixel (÷ p²), the dynamic layers are expanded through the
     colour tables and pooled per channel, the road layer (the same in every frame) once per event."""
     import torch
+
     from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
 
     groups = check_groups(list(channels) if channels else None)

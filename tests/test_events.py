@@ -155,3 +155,29 @@ def test_map_without_intersections_is_a_clear_error_for_that_map(tmp_path: Path)
     good = run_events_task(EventsTask(str(tmp_path), "B", EventsConfig()))
     assert "map bare: has no intersections" in bad["error"]
     assert good["error"] is None and good["rows"] == 3
+
+
+def test_light_state_is_not_inherited_past_the_junction() -> None:
+    """A lane leaving a signalized junction toward an unsignalized one carries no light state."""
+    from rotr_data.canonical import MapBuilder, MapMeta, TrafficLightStates
+    from rotr_data.stages.events import _tl_states
+
+    def line(x0: float, x1: float) -> list[list[float]]:
+        return [[x0, 0.0, 0.0], [x1, 0.0, 0.0]]
+
+    mb = MapBuilder("m")
+    mb.add_lane("A", centerline=line(0, 40), left_boundary=line(0, 40), right_boundary=line(0, 40), successors=["J"])
+    mb.add_lane("J", centerline=line(40, 60), left_boundary=line(40, 60), right_boundary=line(40, 60),
+                predecessors=["A"], successors=["E"], is_intersection=True)
+    mb.add_lane("E", centerline=line(60, 200), left_boundary=line(60, 200), right_boundary=line(60, 200),
+                predecessors=["J"])
+    mb.add_traffic_light_lane("S1", "A")
+    vm = mb.build(MapMeta(map_id="m", frame="m/map", source_type="t", licence="x", provenance=""))
+    log = make_log(make_tracks(straight_track("v", 0, 10, 0, 0)))
+    log.traffic_lights = TrafficLightStates(
+        log_id=np.array(["L"], dtype=object), timestamp_ns=np.array([5 * NS]), signal_id=np.array(["S1"], dtype=object),
+        lane_ids=np.array([["A"], None], dtype=object)[:1], state=np.array(["go"], dtype=object),
+        source_state=np.array(["green"], dtype=object))
+    xs = np.array([20.0, 50.0, 150.0])
+    got = _tl_states(log, vm, xs, np.zeros(3), np.zeros(3), np.full(3, 5 * NS), EventsConfig())
+    assert list(got) == ["go", "go", ""]

@@ -412,14 +412,18 @@ def _tl_states(
     tl = log.traffic_lights
     if len(e_t0) == 0 or tll.num_rows == 0 or len(tl) == 0:
         return out
-    lane_signal: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
+    approach: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
+    lane_signal = dict(approach)
     lanes = vmap.lanes
     lane_ids = lanes.column("lane_id").to_pylist()
-    for lid, pr in zip(lane_ids, lanes.column("predecessors").to_pylist()):
-        if lid not in lane_signal:
+    # Junction lanes take the light of their approach lane: one level only, from the map's association
+    # (not from lanes filled in here), so an exit lane never inherits the light of the junction behind it.
+    for lid, pr, inter in zip(lane_ids, lanes.column("predecessors").to_pylist(),
+                              lanes.column("is_intersection").to_pylist()):
+        if lid not in lane_signal and inter:
             for q in pr:
-                if q in lane_signal:
-                    lane_signal[lid] = lane_signal[q]
+                if q in approach:
+                    lane_signal[lid] = approach[q]
                     break
     pts, off = polylines_to_numpy(lanes.column("centerline"), 3)
     n_seg = np.maximum(np.diff(off) - 1, 0)

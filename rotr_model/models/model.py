@@ -37,8 +37,9 @@ SIZES: dict[str, dict[str, Any]] = {
     "cpu": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 16,
             "stem_pool": 2},
 }
-"""Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests), ``cpu`` (the
-``small`` widths after a 2×2 average pool of the 128 px input, ``stem_pool`` = 2: ~4× fewer pixels per conv)."""
+"""Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests),
+``cpu`` (the ``small`` widths after a 2×2 average pool of the 128 px input, ``stem_pool`` = 2: ~4× fewer pixels
+per conv; CPU training)."""
 
 
 @dataclass
