@@ -18,12 +18,20 @@ X0, Y0 = 100.3, 50.2
 T0 = 2.5
 
 
-def _map(state_lane: bool = True):
+def _map(state_lane: bool = True, overlapping_junction_lane: bool = False):
     mb = MapBuilder("m")
+    if overlapping_junction_lane:
+        # A second junction lane from 'a' crossing 'j' (x in [X0+10, X0+14], all y): their overlap must be
+        # filled, not left as an even-odd hole.
+        mb.add_lane("j2", centerline=[[X0 + 12, Y0 + 2, 0], [X0 + 12, Y0 + 18, 0]],
+                    left_boundary=[[X0 + 10, Y0 + 2, 0], [X0 + 10, Y0 + 18, 0]],
+                    right_boundary=[[X0 + 14, Y0 + 2, 0], [X0 + 14, Y0 + 18, 0]], predecessors=["a"],
+                    is_intersection=True, intersection_id="I")
     # Approach lane 'a' (west of the junction) and junction lane 'j': a 4 m wide strip x in [X0+8, X0+16].
     mb.add_lane("a", centerline=[[X0 - 20, Y0 + 10, 0], [X0 + 8, Y0 + 10, 0]],
                 left_boundary=[[X0 - 20, Y0 + 12, 0], [X0 + 8, Y0 + 12, 0]],
-                right_boundary=[[X0 - 20, Y0 + 8, 0], [X0 + 8, Y0 + 8, 0]], successors=["j"])
+                right_boundary=[[X0 - 20, Y0 + 8, 0], [X0 + 8, Y0 + 8, 0]],
+                successors=["j", "j2"] if overlapping_junction_lane else ["j"])
     mb.add_lane("j", centerline=[[X0 + 8, Y0 + 10, 0], [X0 + 16, Y0 + 10, 0]],
                 left_boundary=[[X0 + 8, Y0 + 12, 0], [X0 + 16, Y0 + 12, 0]],
                 right_boundary=[[X0 + 8, Y0 + 8, 0], [X0 + 16, Y0 + 8, 0]], predecessors=["a"],
@@ -62,9 +70,10 @@ def _log(light: str | None):
     return LogData(meta, tr, EgoPoses.empty(), tl, Rejects("L"))
 
 
-def _render(light: str | None = "go", **cfg):
+def _render(light: str | None = "go", *, overlapping_junction_lane: bool = False, **cfg):
     ev = pa.table({"event_id": ["e"], "t0_ns": pa.array([round(T0 * NS)], pa.int64()), "track_id": ["T"]})
-    ras = LogRasterizer(_log(light), _map(), ev, EventsConfig(), RasterConfig(include_ego=False, **cfg))
+    vmap = _map(overlapping_junction_lane=overlapping_junction_lane)
+    ras = LogRasterizer(_log(light), vmap, ev, EventsConfig(), RasterConfig(include_ego=False, **cfg))
     return ras.render(0)
 
 
@@ -161,3 +170,25 @@ def test_heading_alignment_faces_plus_x():
     r = _render(align="heading")
     # stationary target: heading from the box yaw (0) -> identity rotation
     np.testing.assert_allclose(r.map_from_raster[:2, :2], np.eye(2), atol=1e-12)
+
+
+def test_overlapping_boxes_and_light_polygons_fill_without_holes() -> None:
+    """A single fillPoly call fills overlapping polygons even-odd; the renderer must draw their union."""
+    import cv2
+
+    from rotr_data.raster.render import _split_overlapping
+
+    x = np.array([0.0, 1.0, 30.0])
+    y = np.array([0.0, 0.0, 0.0])
+    lone, touching = _split_overlapping(x, y, np.array([2.0, 2.0, 2.0]))
+    assert lone.tolist() == [2] and touching.tolist() == [0, 1]
+    # Vehicles A and B overlap (their centres share a pixel): the shared pixel is vehicle blue, not a hole.
+    d = densify_numpy(collate_numpy([sample_from_raster(_render())]))[0]
+    ra, ca = world_to_pixel(np.array([5.25, 2.92]), 50, 128)
+    assert tuple((d[-1, 14:17, ra, ca] * 255).round().astype(int)) == (0, 0, 255)
+    # Junction lanes j and j2 overlap around raster (12, 10) m: green there, and along both lanes.
+    d = densify_numpy(collate_numpy([sample_from_raster(_render("go", overlapping_junction_lane=True))]))[0]
+    for xy in ([12.0, 10.0], [9.0, 10.0], [12.0, 4.0]):
+        rr, cc = world_to_pixel(np.array(xy), 50, 128)
+        assert tuple((d[-1, 14:17, rr, cc] * 255).round().astype(int)) == (0, 255, 0), xy
+    del cv2

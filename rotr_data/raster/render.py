@@ -222,6 +222,19 @@ class SignalLanes:
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
 
 
+def _split_overlapping(x: np.ndarray, y: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of boxes whose bounding circles touch no other box's (``lone``) and of the others."""
+    n = len(x)
+    if n < 2:
+        return np.arange(n), np.zeros(0, dtype=np.int64)
+    d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
+    r = radius[:, None] + radius[None, :]
+    hit = d2 < r * r
+    np.fill_diagonal(hit, False)
+    touching = hit.any(axis=1)
+    return np.flatnonzero(~touching), np.flatnonzero(touching)
+
+
 def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
     """Map string values to int codes through their distinct values (one dict lookup per distinct value).
 
@@ -395,7 +408,7 @@ class LogRasterizer:
         ex, ey = to_raster(wx[pre], wy[pre], x0, y0, ch, sh)
         reach = half + half_diag
         keep = (np.abs(ex) <= reach) & (np.abs(ey) <= reach)
-        kk, tt, rr, ex, ey = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep]
+        kk, tt, rr, ex, ey, half_diag = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep], half_diag[keep]
         yaw = c["yaw"][rr] - heading
         vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
         ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
@@ -430,8 +443,15 @@ class LogRasterizer:
             for a_, b_ in itertools.pairwise(cut):
                 sel = oth[order[a_:b_]]
                 # Drawn with the class code already in its bit field, so composing needs no shift.
-                cv2.fillPoly(other[ks[a_] // 256], pts[sel], int(ks[a_] % 256) << DYN_OTHER_SHIFT,
-                             lineType=cv2.LINE_8, shift=SHIFT)
+                value = int(ks[a_] % 256) << DYN_OTHER_SHIFT
+                img = other[ks[a_] // 256]
+                # One fillPoly call fills overlapping polygons even-odd (holes where two boxes overlap), so
+                # boxes whose bounding circles touch are drawn one by one; the rest in one call.
+                lone, touching = _split_overlapping(ex[sel], ey[sel], half_diag[sel])
+                if len(lone):
+                    cv2.fillPoly(img, pts[sel[lone]], value, lineType=cv2.LINE_8, shift=SHIFT)
+                for j in sel[touching]:
+                    cv2.fillConvexPoly(img, pts[j], value, lineType=cv2.LINE_8, shift=SHIFT)
 
         # --- traffic-light masks: per distinct light configuration of the window
         lights = np.zeros((nt, n, n), dtype=np.uint8)
@@ -463,9 +483,10 @@ class LogRasterizer:
                                 ps.append(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)))
                             polys_px.append(ps)
                     for k in (1, 2, 3):  # go, yield, stop: the most restrictive on top
-                        sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in polys_px[j]]
-                        if sel:
-                            cv2.fillPoly(lights[t], sel, k, lineType=cv2.LINE_8, shift=SHIFT)
+                        # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
+                        # leave even-odd holes where they do.
+                        for p in (p for j, s in enumerate(codes[:, t]) if s == k for p in polys_px[j]):
+                            cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
 
         layers = np.empty((1 + nt, n, n), dtype=np.uint8)
         layers[0] = self.tiles.crop(x0, y0, heading)
