@@ -122,24 +122,31 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
 
         ingest_cfg = replace(ingest_cfg, allow_partial=True)
 
-    def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> None:
+    def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> str:
+        """Register a map source; returns the map id it is ingested under (an identical file that is already
+        registered keeps its first id, so one map never becomes two)."""
         licence, prov = _tag_for(st, opts)
         digest = cio.sha256_file(osm)
-        if map_id in map_sources and map_sources[map_id] != digest:
+        same = [k for k, d in map_sources.items() if d == digest]
+        if same:
+            return same[0]
+        if map_id in map_sources:
             raise InputError(
                 f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
             )
-        if map_id not in map_tasks:
-            map_sources[map_id] = digest
-            map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon)
+        map_sources[map_id] = digest
+        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon)
+        return map_id
 
     override_id = None
     if opts.map_override is not None:
         if not opts.map_override.exists():
             raise InputError(f"{opts.map_override}: --map file not found")
-        override_id = safe_id(opts.map_override.stem)
-        add_map(opts.map_override, override_id, "autoware-mcap")
-    for si in inputs:
+        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), "autoware-mcap")
+    # Maps attached to logs first, then standalone .osm inputs: a standalone copy of an attached map is
+    # recognised by its content and not ingested twice.
+    ordered = sorted(inputs, key=lambda si: si.source_type == "lanelet2")  # stable: keeps the input order
+    for si in ordered:
         if si.source_type == "lanelet2":
             add_map(si.path, safe_id(si.path.stem))
         elif si.source_type == "autoware-mcap":
@@ -147,7 +154,7 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
             if map_id is None:
                 mid, osm, _meta = extract_mcap_map(si.path, canonical / "map_sources")
                 if osm is not None and mid is not None:
-                    add_map(osm, mid, "autoware-mcap")
+                    mid = add_map(osm, mid, "autoware-mcap")
                 map_id = mid
             licence, prov = _tag_for(si.source_type, opts)
             log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))

@@ -84,6 +84,12 @@ def test_legacy_and_current_layouts_ingest_identically(tiny_raw: Path, tmp_path:
         assert list(ta.state) == list(tb.state)
 
 
+def test_raw_folder_with_attached_and_standalone_map_gives_one_map(tiny_raw: Path, tmp_path: Path) -> None:
+    res = build(BuildOptions([tiny_raw / "current"], tmp_path / "o", load_recipe("auto"), workers=1, quiet=True,
+                             stages=("ingest",)))
+    assert [m["map_id"] for m in res.manifest["stages"]["ingest"]["maps"]] == ["sample_town_s3"]
+
+
 def test_map_override(tiny_raw: Path, tmp_path: Path) -> None:
     osm = tiny_raw / "current" / "map" / "sample_town.osm"
     renamed = tmp_path / "my_town.osm"
