@@ -183,3 +183,34 @@ def test_check_cli_on_built_dataset(tmp_path: Path) -> None:
     ev = assign_splits(synth_events([5, 5, 5, 5]), SplitConfig(test_fraction=0.25, tolerance=0.99)).events
     write_table(EVENTS, ev, tmp_path / "events.parquet")
     assert check_dataset(tmp_path).ok
+
+
+def test_same_place_in_two_maps_is_one_unit(tmp_path: Path) -> None:
+    """Per-log cropped maps (AV2) repeat a physical intersection under several map ids: keep them together."""
+    from eventlib import square_map
+
+    from rotr_data.canonical import write_map
+    from rotr_data.stages.split import same_place_groups
+
+    # Maps a and b share frame "city/map"; a/I0 and b/I0 overlap; c is another frame at the same coordinates.
+    for mid, centres in (("a", ((0.0, 0.0), (500.0, 0.0))), ("b", ((3.0, 0.0),)), ("c", ((0.0, 0.0),))):
+        vm = square_map(mid, centres)
+        vm.meta.frame = "city/map" if mid != "c" else "other/map"
+        write_map(tmp_path / "canonical", vm)
+    groups = same_place_groups(str(tmp_path), ["a", "b", "c"])
+    assert groups == [["a/I0", "b/I0"]]
+    rows = []
+    for k, (iid, n) in enumerate((("a/I0", 10), ("b/I0", 10), ("a/I1", 10), ("c/I0", 10))):
+        rows += [{**synth_events([1]).to_pylist()[0], "event_id": f"{k}-{j}", "intersection_id": iid,
+                  "map_id": iid.split("/")[0]} for j in range(n)]
+    ev = EVENTS.conform(pa.Table.from_pylist(rows), source="test")
+    for seed in range(6):
+        res = assign_splits(ev, SplitConfig(seed=seed, test_fraction=0.25, tolerance=0.99), same_place=groups)
+        s = by_inter(res.events)
+        assert s["a/I0"] == s["b/I0"]
+        assert check_events(res.events, window_ns=round(7.5 * NS), same_place=groups).counts[
+            "same_place_groups_in_several_splits"] == 0
+    split = ["test" if i == "a/I0" else "train" for i in ev.column("intersection_id").to_pylist()]
+    bad = ev.set_column(ev.schema.get_field_index("split"), "split", pa.array(split))
+    rep = check_events(bad, window_ns=round(7.5 * NS), same_place=groups)
+    assert not rep.ok and "one place" in rep.errors[0]

@@ -35,8 +35,11 @@ class CheckReport:
         return not self.errors
 
 
-def check_events(events: pa.Table, *, window_ns: int, strict_logs: bool = False) -> CheckReport:
-    """Run every leakage check on a split events table. ``window_ns`` is history + future."""
+def check_events(
+    events: pa.Table, *, window_ns: int, strict_logs: bool = False, same_place: list[list[str]] | None = None
+) -> CheckReport:
+    """Run every leakage check on a split events table. ``window_ns`` is history + future; ``same_place``
+    lists groups of intersection ids (of different maps) that are one physical place."""
     rep = CheckReport()
     inter = np.asarray(events.column("intersection_id").to_pylist(), dtype=object).astype(str)
     split = np.asarray(events.column("split").to_pylist(), dtype=object).astype(str)
@@ -54,6 +57,11 @@ def check_events(events: pa.Table, *, window_ns: int, strict_logs: bool = False)
     rep.counts["intersections_in_several_splits"] = len(multi)
     for i, s in sorted(multi.items())[:10]:
         rep.errors.append(f"intersection {i} appears in splits {sorted(s)}")
+    split_of = {i: next(iter(ss)) for i, ss in per_inter.items() if len(ss) == 1}
+    crossing = [g for g in (same_place or []) if len({split_of.get(i) for i in g if i in split_of}) > 1]
+    rep.counts["same_place_groups_in_several_splits"] = len(crossing)
+    for g in crossing[:10]:
+        rep.errors.append(f"intersections {sorted(g)} are one place (overlapping, same frame) but in different splits")
     u, c = np.unique(eid, return_counts=True)
     dups = u[c > 1]
     rep.counts["repeated_event_ids"] = len(dups)
@@ -88,4 +96,8 @@ def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: flo
     p = Path(dataset_dir) / "events.parquet"
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
-    return check_events(read_table(EVENTS, p), window_ns=round(window_s * NS), strict_logs=strict_logs)
+    from rotr_data.stages.split import same_place_groups
+
+    events = read_table(EVENTS, p)
+    same = same_place_groups(str(dataset_dir), events.column("map_id").to_pylist())
+    return check_events(events, window_ns=round(window_s * NS), strict_logs=strict_logs, same_place=same)

@@ -179,13 +179,30 @@ class SplitResult:
     report: dict[str, Any]
 
 
-def _units(events: pa.Table, group_by: str) -> tuple[list[str], dict[str, int]]:
-    """Map each intersection to a unit index. ``log``: union intersections that share a log."""
+def _units(
+    events: pa.Table, group_by: str, same_place: list[list[str]] | None = None
+) -> tuple[list[str], dict[str, int]]:
+    """Map each intersection to a unit index.
+
+    ``same_place`` lists groups of global intersection ids that are one physical place (overlapping
+    polygons in one metric frame, from different maps: e.g. the cropped per-log maps of one AV2 city); each
+    group is always one unit. ``group_by == "log"`` also unions intersections that share a log.
+    """
     inter = events.column("intersection_id").to_pylist()
     uniq = sorted(set(inter))
-    if group_by == "intersection":
+    if group_by == "intersection" and not same_place:
         return uniq, {u: i for i, u in enumerate(uniq)}
     parent = {u: u for u in uniq}
+    for group in same_place or []:
+        members = sorted(g for g in group if g in parent)
+        for g in members[1:]:
+            ra, rb = members[0], g
+            while parent[ra] != ra:
+                ra = parent[ra]
+            while parent[rb] != rb:
+                rb = parent[rb]
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
 
     def find(a: str) -> str:
         while parent[a] != a:
@@ -194,7 +211,7 @@ def _units(events: pa.Table, group_by: str) -> tuple[list[str], dict[str, int]]:
         return a
 
     by_log: dict[str, str] = {}
-    for i, lg in zip(inter, events.column("log_id").to_pylist()):
+    for i, lg in zip(inter, events.column("log_id").to_pylist()) if group_by == "log" else ():
         if lg in by_log:
             ra, rb = find(i), find(by_log[lg])
             if ra != rb:
@@ -206,8 +223,11 @@ def _units(events: pa.Table, group_by: str) -> tuple[list[str], dict[str, int]]:
     return roots, {u: ridx[find(u)] for u in uniq}
 
 
-def assign_splits(events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None) -> SplitResult:
-    """Assign every event's split by its intersection (see the module docstring)."""
+def assign_splits(
+    events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None,
+    same_place: list[list[str]] | None = None,
+) -> SplitResult:
+    """Assign every event's split by its intersection (see the module docstring and :func:`_units`)."""
     registry = dict(registry or {})
     inter = events.column("intersection_id").to_pylist()
     counts: dict[str, int] = {}
@@ -222,7 +242,7 @@ def assign_splits(events: pa.Table, cfg: SplitConfig, registry: dict[str, str] |
             raise ConfigError(f"split.test_intersections: {pin} is registered as {registry[pin]}; a registered "
                               "intersection keeps its split")
         registry.setdefault(pin, "test")
-    units, unit_of = _units(events, cfg.group_by)
+    units, unit_of = _units(events, cfg.group_by, same_place)
     unit_size = np.zeros(len(units), dtype=np.int64)
     unit_fixed: list[str | None] = [None] * len(units)
     for i, c in counts.items():
@@ -231,8 +251,9 @@ def assign_splits(events: pa.Table, cfg: SplitConfig, registry: dict[str, str] |
             s = registry[i]
             u = unit_of[i]
             if unit_fixed[u] not in (None, s):
-                raise ConfigError(f"intersection {i} is registered as {s} but shares a log group with "
-                                  f"intersections registered as {unit_fixed[u]}")
+                raise ConfigError(f"intersection {i} is registered as {s} but shares a split unit (the same "
+                                  f"place in another map, or a log group) with intersections registered as "
+                                  f"{unit_fixed[u]}")
             unit_fixed[u] = s
     fixed_count = {s: int(sum(unit_size[u] for u in range(len(units)) if unit_fixed[u] == s)) for s in SPLITS}
     free = np.array([u for u in range(len(units)) if unit_fixed[u] is None], dtype=np.int64)
@@ -294,6 +315,42 @@ REGISTRY = TableSpec(
 )
 
 
+def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
+    """Groups of global intersection ids of *different* maps whose polygons overlap in the same frame.
+
+    Sources such as Argoverse 2 ship one cropped map per log; the same physical intersection then appears
+    under several map ids. Splitting them apart would leak a test place into training.
+    """
+    from pathlib import Path
+
+    import shapely
+
+    from rotr_data.canonical.store import polylines_to_numpy, read_map
+
+    by_frame: dict[str, list[tuple[str, Any]]] = {}
+    for mid in sorted(set(map_ids)):
+        d = Path(dataset_dir) / "canonical" / "maps" / mid
+        if not (d / "map.json").exists():
+            continue
+        vm = read_map(d)
+        pts, off = polylines_to_numpy(vm.intersections.column("polygon"), 2)
+        for k, iid in enumerate(vm.intersections.column("intersection_id").to_pylist()):
+            poly = shapely.make_valid(shapely.Polygon(pts[off[k]:off[k + 1]]))
+            by_frame.setdefault(vm.meta.frame, []).append((f"{mid}/{iid}", poly))
+    groups: list[list[str]] = []
+    for items in by_frame.values():
+        maps = {gid.rsplit("/", 1)[0] for gid, _ in items}
+        if len(items) < 2 or len(maps) < 2:
+            continue
+        tree = shapely.STRtree([p for _, p in items])
+        a_idx, b_idx = tree.query([p for _, p in items], predicate="intersects")
+        for a_, b_ in zip(a_idx.tolist(), b_idx.tolist()):
+            ga, gb = items[a_][0], items[b_][0]
+            if a_ < b_ and ga.rsplit("/", 1)[0] != gb.rsplit("/", 1)[0]:
+                groups.append([ga, gb])
+    return groups
+
+
 def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
               registry_path: str | None = None) -> dict[str, Any]:
     """Cap, split and write ``DIR/events.parquet``, ``DIR/splits/registry.parquet`` and ``report.json``.
@@ -317,7 +374,9 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
         registry = dict(zip(reg.column("intersection_id").to_pylist(), reg.column("split").to_pylist()))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = assign_splits(capped_events, cfg, registry)
+        same = same_place_groups(dataset_dir, capped_events.column("map_id").to_pylist())
+        res = assign_splits(capped_events, cfg, registry, same_place=same)
+    res.report["same_place_pairs"] = len(same)
     res.report["capped"] = n_capped
     res.report["config"] = cfg.to_json()
     out_events = root / "events.parquet"
