@@ -1,5 +1,6 @@
 """Training throughput of every head (and decoder): forward and forward+backward+Adam step per batch on synthetic
-rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when available.
+rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
+``stem_pool`` p > 1 get (128/p)² input, as in training, where ``rotr_model.data.densify_pooled`` builds it.
 
     python bench/bench_model.py [--sizes small,cpu] [--heads gaussian,grid] [--batch 16] [--steps 3]
                                 [--devices cpu,cuda] [--threads 2] [--data DIR]
@@ -43,7 +44,8 @@ def bench(mod: Any, head: str, decoder: str, size: str, batch: int, steps: int, 
     torch.manual_seed(0)
     m = mod.RotrModel(mod.ModelConfig(head=head, decoder=decoder, **mod.SIZES[size])).to(device)
     opt = torch.optim.Adam(m.parameters(), 1e-4)
-    x = torch.randn(batch, 6, 20, 128, 128, device=device)
+    side = 128 // mod.SIZES[size].get("stem_pool", 1)  # pooled presets get their input pooled at load time
+    x = torch.randn(batch, 6, 20, side, side, device=device)
     t = {"future_xy": torch.randn(batch, 5, 2, device=device) * 10,
          "future_valid": torch.ones(batch, 5, dtype=torch.bool, device=device),
          "future_cell": torch.randint(0, 4096, (batch, 5), device=device)}

@@ -49,6 +49,9 @@ class TrainConfig:
     seed: int = 0
     max_batches: int = 0
     """Cap on training batches per epoch (0: all)."""
+    max_seconds: float = 0.0
+    """Wall-time budget of the run (0: none): no new epoch starts once the elapsed time plus the longest epoch
+    so far would exceed it (the last epoch is never cut, so every checkpoint is a whole epoch)."""
     amp: bool = True
     """Mixed precision on CUDA (ignored on CPU)."""
     tensorboard: bool = False
@@ -192,8 +195,14 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
     # Without a val split the epoch's training loss drives the plateau (no second pass over train).
     val_split = "val" if source.num_events("val") else None
     record: dict[str, Any] = history[-1] if history else {}
+    state_epoch0 = state["epoch"]
+    t_start = time.perf_counter()
+    longest = 0.0
     for epoch in range(state["epoch"], cfg.epochs):
         t0 = time.perf_counter()
+        if cfg.max_seconds and epoch > state_epoch0 and t0 - t_start + longest > cfg.max_seconds:
+            log(f"stopping after epoch {epoch}: time budget {cfg.max_seconds:.0f} s")
+            break
         mse = epoch < cfg.mse_pretrain_epochs and model_cfg.head != "grid"
         model.train()
         total, seen, nb = 0.0, 0, 0
@@ -233,6 +242,7 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
                   "lr": opt.param_groups[0]["lr"], "train_loss": total / max(seen, 1), **val,
                   "val_split": val_split or "train (no val split)", "seconds": round(time.perf_counter() - t0, 2)}
         history.append(record)
+        longest = max(longest, time.perf_counter() - t0)
         improved = not mse and val["val_loss"] < state["best_val"]
         if improved:
             state["best_val"] = val["val_loss"]
