@@ -59,7 +59,7 @@ def test_sample_world_ingests_to_valid_canonical_tables(tmp_path: Path) -> None:
     for lg in logs:
         ld = read_log(lg)
         assert len(ld.tracks) > 1000 and len(ld.ego) > 100 and len(ld.traffic_lights) > 100
-        assert ld.meta.map_id == vm.meta.map_id and ld.meta.frame.startswith(vm.meta.map_id)
+        assert ld.meta.map_id == vm.meta.map_id and ld.meta.frame == vm.meta.frame
         assert set(ld.traffic_lights.state) <= {"go", "yield", "stop", "unknown"}
         assert any(len(x) for x in ld.traffic_lights.lane_ids), "signals carry the lanes they control"
     man = read_json(tmp_path / "d" / "manifest.json")

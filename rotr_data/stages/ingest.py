@@ -187,7 +187,11 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
         log = res.log
         if task.map_id:
             log.meta.map_id = task.map_id
-            if not log.meta.frame.startswith(f"{task.map_id}/"):
+            map_json = task.out_root / "maps" / task.map_id / "map.json"
+            if map_json.exists():
+                # The log's positions are in its map's metric frame: name that frame, as the map does.
+                log.meta.frame = cio.read_json(map_json)["frame"]
+            elif not log.meta.frame.startswith(f"{task.map_id}/"):
                 log.meta.frame = f"{task.map_id}/{log.meta.frame.split('/')[-1]}"
         if log.meta.partial:
             pi = log.meta.partial
