@@ -70,12 +70,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--hours", type=float, default=4.0)
     ap.add_argument("--epochs", type=int, default=40)
-    ap.add_argument("--train-seconds", type=float, default=660.0, help="Training time budget per model.")
+    ap.add_argument("--train-seconds", type=float, default=650.0, help="Training time budget per model (s).")
     ap.add_argument("--size", default="cpu")
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2, help="torch threads (2 cores).")
     ap.add_argument("--max-batches", type=int, default=0)
-    ap.add_argument("--grid-eval-events", type=int, default=300, help="Cap on test events for the grid DP.")
+    ap.add_argument("--grid-eval-events", type=int, default=200, help="Cap on test events for the grid DP.")
     ap.add_argument("--lr", type=float, default=1e-3, help="Adam lr (the paper's 1e-4 is slow for short runs).")
     ap.add_argument("--boot", type=int, default=1000)
     ap.add_argument("--only", default="", help="Comma-separated subset of runs: gauss,noroad,grid (default all).")
@@ -114,7 +114,7 @@ def main() -> None:
         run_dir = a.out / f"run-{head}-{len(chans)}"
         mcfg = ModelConfig.from_dataset(src.info, size=a.size, head=head, channels=chans)
         tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, max_batches=a.max_batches,
-                           max_seconds=a.train_seconds, threads=a.threads)
+                           max_seconds=a.train_seconds, threads=a.threads, plateau_patience=3)
         ts = time.perf_counter()
         train(src, mcfg, tcfg, run_dir, device="cpu", resume=(run_dir / "last.pt").exists(), progress=False)
         timings[label] = round(time.perf_counter() - ts, 1)

@@ -148,11 +148,14 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
         out.index_put_((ob[:, None], ot[:, None], torch.arange(7, 14, device=dev)[None, :],
                         pooled_index(op)[:, None]), vals, accumulate=True)
     out = out.view(b, t, 20, hp, wp)
-    dyn = layers[:, 1:].long()
-    road = layers[:, 0].long()
-    for c in range(3):
-        out[:, :, 14 + c] = torch.take(dl[:, c].contiguous(), dyn).view(b, t, hp, p, wp, p).mean((3, 5))
-        out[:, :, 17 + c] = torch.take(rl[:, c].contiguous(), road).view(b, hp, p, wp, p).mean((2, 4))[:, None]
+
+    def pooled_colours(codes: Any, lut: Any) -> Any:  # (N, H, W) uint8 codes -> (N, 3, H/p, W/p) block means
+        n = codes.shape[0]
+        blocks = codes.view(n, hp, p, wp, p).permute(0, 1, 3, 2, 4).reshape(-1, p * p).long()
+        return torch.nn.functional.embedding_bag(blocks, lut, mode="mean").view(n, hp, wp, 3).permute(0, 3, 1, 2)
+
+    out[:, :, 14:17] = pooled_colours(layers[:, 1:].reshape(b * t, h, w), dl).view(b, t, 3, hp, wp)
+    out[:, :, 17:20] = pooled_colours(layers[:, 0], rl)[:, None]
     return out
 
 
