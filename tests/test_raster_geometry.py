@@ -174,14 +174,6 @@ def test_heading_alignment_faces_plus_x():
 
 def test_overlapping_boxes_and_light_polygons_fill_without_holes() -> None:
     """A single fillPoly call fills overlapping polygons even-odd; the renderer must draw their union."""
-    import cv2
-
-    from rotr_data.raster.render import _split_overlapping
-
-    x = np.array([0.0, 1.0, 30.0])
-    y = np.array([0.0, 0.0, 0.0])
-    lone, touching = _split_overlapping(x, y, np.array([2.0, 2.0, 2.0]))
-    assert lone.tolist() == [2] and touching.tolist() == [0, 1]
     # Vehicles A and B overlap (their centres share a pixel): the shared pixel is vehicle blue, not a hole.
     d = densify_numpy(collate_numpy([sample_from_raster(_render())]))[0]
     ra, ca = world_to_pixel(np.array([5.25, 2.92]), 50, 128)
@@ -191,4 +183,3 @@ def test_overlapping_boxes_and_light_polygons_fill_without_holes() -> None:
     for xy in ([12.0, 10.0], [9.0, 10.0], [12.0, 4.0]):
         rr, cc = world_to_pixel(np.array(xy), 50, 128)
         assert tuple((d[-1, 14:17, rr, cc] * 255).round().astype(int)) == (0, 255, 0), xy
-    del cv2

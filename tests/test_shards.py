@@ -16,7 +16,7 @@ from rotr_data.raster.spec import RasterConfig
 from rotr_data.shards import README_SNIPPET, read_dataset_info
 
 _CACHE: dict[str, Path] = {}
-GOLDEN_SHA256 = "9a06e1f893e8aefbccbaf64f8f252f46bf7f94f50b13414dfec683f648f52d6f"
+GOLDEN_SHA256 = "98f85912fe8ea40bc40527235e55fca7d27e100027bb3d04e6f118045e84a9a4"
 """sha256 of the dense float32 (6, 20, 128, 128) physical tensor of train row 0 of the tiny recipe (seed 0)."""
 
 

@@ -19,7 +19,6 @@ positions (``history_valid``, ``future_valid``).
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import cv2
@@ -220,19 +219,6 @@ class SignalLanes:
             if polys:
                 allp = np.concatenate(polys)
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
-
-
-def _split_overlapping(x: np.ndarray, y: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of boxes whose bounding circles touch no other box's (``lone``) and of the others."""
-    n = len(x)
-    if n < 2:
-        return np.arange(n), np.zeros(0, dtype=np.int64)
-    d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
-    r = radius[:, None] + radius[None, :]
-    hit = d2 < r * r
-    np.fill_diagonal(hit, False)
-    touching = hit.any(axis=1)
-    return np.flatnonzero(~touching), np.flatnonzero(touching)
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
@@ -436,22 +422,11 @@ class LogRasterizer:
         # One fillPoly per (frame, class): group the other entities once instead of per frame.
         oth = np.flatnonzero(~is_tgt)
         if len(oth):
-            key = tt[oth] * 256 + ccode[oth]
-            order = np.argsort(key, kind="stable")
-            ks = key[order]
-            cut = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1], True])
-            for a_, b_ in itertools.pairwise(cut):
-                sel = oth[order[a_:b_]]
-                # Drawn with the class code already in its bit field, so composing needs no shift.
-                value = int(ks[a_] % 256) << DYN_OTHER_SHIFT
-                img = other[ks[a_] // 256]
-                # One fillPoly call fills overlapping polygons even-odd (holes where two boxes overlap), so
-                # boxes whose bounding circles touch are drawn one by one; the rest in one call.
-                lone, touching = _split_overlapping(ex[sel], ey[sel], half_diag[sel])
-                if len(lone):
-                    cv2.fillPoly(img, pts[sel[lone]], value, lineType=cv2.LINE_8, shift=SHIFT)
-                for j in sel[touching]:
-                    cv2.fillConvexPoly(img, pts[j], value, lineType=cv2.LINE_8, shift=SHIFT)
+            # One fillConvexPoly per box: a multi-polygon fillPoly fills overlaps even-odd (holes where two
+            # boxes overlap); boxes are convex, and per-box calls are as cheap as detecting the overlaps.
+            vals = (ccode[oth].astype(np.int64) << DYN_OTHER_SHIFT).tolist()
+            for j, v, t_ in zip(oth.tolist(), vals, tt[oth].tolist()):
+                cv2.fillConvexPoly(other[t_], pts[j], v, lineType=cv2.LINE_8, shift=SHIFT)
 
         # --- traffic-light masks: per distinct light configuration of the window
         lights = np.zeros((nt, n, n), dtype=np.uint8)
