@@ -78,6 +78,8 @@ def main() -> None:
     ap.add_argument("--grid-eval-events", type=int, default=200, help="Cap on test events for the grid DP.")
     ap.add_argument("--lr", type=float, default=1e-3, help="Adam lr (the paper's 1e-4 is slow for short runs).")
     ap.add_argument("--boot", type=int, default=1000)
+    ap.add_argument("--mse-pretrain-epochs", type=int, default=3, help="Gaussian: epochs of MSE on the means first.")
+    ap.add_argument("--plateau-patience", type=int, default=6, help="Gaussian: epochs without improvement before SGD.")
     ap.add_argument("--only", default="", help="Comma-separated subset of runs: gauss,noroad,grid (default all).")
     ap.add_argument("--quick", action="store_true", help="Smoke run: 10 min world, 1 epoch of 4 batches.")
     a = ap.parse_args()
@@ -113,8 +115,14 @@ def main() -> None:
             continue
         run_dir = a.out / f"run-{head}-{len(chans)}"
         mcfg = ModelConfig.from_dataset(src.info, size=a.size, head=head, channels=chans)
+        # Gaussian runs: MSE pretraining of the means, then the NLL; best checkpoint by validation L2 at 5 s
+        # and a patient plateau (a short run otherwise freezes itself with SGD at 1e-5 after a few epochs).
+        gauss = head != "grid"
         tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, max_batches=a.max_batches,
-                           max_seconds=a.train_seconds, threads=a.threads, plateau_patience=3)
+                           max_seconds=a.train_seconds, threads=a.threads,
+                           plateau_patience=a.plateau_patience if gauss else 3,
+                           mse_pretrain_epochs=a.mse_pretrain_epochs if gauss else 0,
+                           select_by="l2" if gauss else "loss")
         ts = time.perf_counter()
         train(src, mcfg, tcfg, run_dir, device="cpu", resume=(run_dir / "last.pt").exists(), progress=False)
         timings[label] = round(time.perf_counter() - ts, 1)

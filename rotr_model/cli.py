@@ -105,6 +105,8 @@ def _train_options(f: Any) -> Any:
                      help="Epochs without validation improvement before switching Adam -> SGD."),
         click.option("--mse-pretrain-epochs", type=click.IntRange(0), default=0, show_default=True,
                      help="Gaussian/GMM: first epochs train the mean with MSE."),
+        click.option("--select-by", type=click.Choice(["loss", "l2"]), default="loss", show_default=True,
+                     help="Best checkpoint and plateau by validation loss or by validation L2 at the last step."),
         click.option("--max-batches", type=click.IntRange(0), default=0, help="Cap training batches per epoch."),
         click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
         click.option("--seed", type=int, default=0, show_default=True),
@@ -138,6 +140,7 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str, te
                                     modes=modes)
     tcfg = TrainConfig(epochs=kw["epochs"], batch_size=kw["batch_size"], lr=kw["lr"], sgd_lr=kw["sgd_lr"],
                        plateau_patience=kw["plateau_patience"], mse_pretrain_epochs=kw["mse_pretrain_epochs"],
+                       select_by=kw["select_by"],
                        max_batches=kw["max_batches"], seed=kw["seed"], amp=not kw["no_amp"],
                        tensorboard=kw["tensorboard"])
     return mcfg, tcfg

@@ -45,6 +45,10 @@ class TrainConfig:
     sgd_momentum: float = 0.9
     plateau_patience: int = 2
     mse_pretrain_epochs: int = 0
+    select_by: str = "loss"
+    """What "improved" means, for best.pt and the plateau: ``loss`` (validation loss, the paper's) or ``l2``
+    (validation L2 at the last future step; Gaussian/GMM only). The NLL rewards confident stationary
+    predictions, and on traffic with many stopped vehicles it can prefer an epoch whose means are worse."""
     weight_decay: float = 0.0
     seed: int = 0
     max_batches: int = 0
@@ -243,9 +247,13 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
                   "val_split": val_split or "train (no val split)", "seconds": round(time.perf_counter() - t0, 2)}
         history.append(record)
         longest = max(longest, time.perf_counter() - t0)
-        improved = not mse and val["val_loss"] < state["best_val"]
+        last_l2 = f"val_l2_step{model_cfg.future_steps}"
+        score = val.get(last_l2, math.nan) if cfg.select_by == "l2" else val["val_loss"]
+        if not math.isfinite(score):
+            score = val["val_loss"]
+        improved = not mse and score < state["best_val"]
         if improved:
-            state["best_val"] = val["val_loss"]
+            state["best_val"] = score
             state["bad_epochs"] = 0
         elif not mse:
             state["bad_epochs"] += 1
