@@ -56,12 +56,21 @@ def main() -> None:
     log = read_log(d / "canonical" / "logs" / lid)
     vmap = read_map(d / "canonical" / "maps" / log.meta.map_id)
 
-    # 1. raster kernel (compact tensor of every event of one log, incl. per-log setup and tile renders)
-    t = time.perf_counter()
+    # 1. raster kernel: the compact tensor of every event of every log, including each log's setup and
+    #    tile renders (canonical tables are read beforehand, untimed)
+    logs = {lg: read_log(d / "canonical" / "logs" / lg) for lg in sorted(set(ev.column("log_id").to_pylist()))}
+    maps = {m_id: read_map(d / "canonical" / "maps" / m_id) for m_id in {lg.meta.map_id for lg in logs.values()}}
+    n_k, dt = 0, 0.0
+    for lg_id, lg in logs.items():
+        ev_lg = ev.filter(pc.equal(ev.column("log_id"), lg_id))
+        t = time.perf_counter()
+        ras_k = LogRasterizer(lg, maps[lg.meta.map_id], ev_lg, ecfg, cfg)
+        out_k = [ras_k.render(i) for i in range(len(ras_k))]
+        dt += time.perf_counter() - t
+        n_k += len(out_k)
+    res["kernel_events_per_s"] = round(n_k / dt, 1)
     ras = LogRasterizer(log, vmap, e, ecfg, cfg)
     out = [ras.render(i) for i in range(len(ras))]
-    dt = time.perf_counter() - t
-    res["kernel_events_per_s"] = round(len(out) / dt, 1)
     nb = min(a.baseline_events, len(ras))
     t = time.perf_counter()
     dense = [render_dense(ras, i) for i in range(nb)]
