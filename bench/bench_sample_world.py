@@ -1,6 +1,10 @@
-"""Time the sample world: ``duration_s`` of driving (default one hour) on one worker, MCAP writing included.
+"""Time the sample city: generation cost per hour of logs and SUMO's real-time factor.
 
-Usage: ``python bench/bench_sample_world.py [--duration 3600] [--workers 1] [--out DIR]``
+Generates a recipe's sample world (default: the built-in 1 h ``sample_world``) and prints, per network, SUMO's
+real-time factor (simulated seconds per wall second of the whole simulation: SUMO, perception and MCAP writing
+of all its egos), then the wall time per hour of logs for the worker count used.
+
+Usage: ``python bench/bench_sample_world.py [--recipe sample_world] [--workers 1] [--out DIR]``
 """
 
 from __future__ import annotations
@@ -10,26 +14,30 @@ import tempfile
 import time
 from pathlib import Path
 
-from rotr_data.sampleworld import SampleWorldConfig, generate_sample_world
+from rotr_data.config import load_recipe
+from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--duration", type=float, default=3600.0, help="simulated driving, s")
+    ap.add_argument("--recipe", default="sample_world")
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: a temporary one)")
     args = ap.parse_args()
-    cfg = SampleWorldConfig(seed=args.seed, duration_s=args.duration)
+    cfg = SampleWorldConfig.from_dict(load_recipe(args.recipe).sample_world or {})
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         t0 = time.perf_counter()
         res = generate_sample_world(out, cfg, workers=args.workers, progress=False)
         dt = time.perf_counter() - t0
         size = sum(p.stat().st_size for p in res.log_paths)
-    print(f"sample world: {args.duration:.0f} s of driving in {dt:.1f} s with {args.workers} worker(s) "
-          f"= {args.duration / dt:.0f}x real time; {len(res.log_paths)} logs, {res.n_messages} messages, "
-          f"{res.n_object_observations} object observations, {size / 1e6:.1f} MB")
+    hours = len(res.log_paths) * cfg.log_duration_s / 3600.0
+    for n in res.networks:
+        print(f"{n.name}: {n.n_intersections} intersections, {len(n.log_paths)} logs, simulated "
+              f"{n.stats['sim_seconds']:.0f} s in {n.stats['wall_seconds']:.1f} s = {n.stats['real_time_factor']:.1f}x "
+              f"real time, teleports {n.stats['teleports']}, peak {n.stats['max_vehicles']} vehicles")
+    print(f"sample city ({args.recipe}): {hours:.2f} h of logs in {dt:.1f} s with {args.workers} worker(s) = "
+          f"{dt / hours:.0f} s per hour of logs; {res.n_messages:,} messages, {size / 1e6:.0f} MB")
 
 
 if __name__ == "__main__":

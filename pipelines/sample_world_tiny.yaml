@@ -1,13 +1,19 @@
-# A few minutes of the sample world, for tests and quick looks.
+# Two minutes of the sample city on one small generated network, for tests and quick looks.
 recipe_version: 1
 name: sample_world_tiny
 source_type: autoware-mcap
-licence: "CC0-1.0 (rotr synthetic sample world)"
-provenance: "rotr built-in sample world (tiny)"
+licence: "CC0-1.0 (rotr synthetic sample city)"
+provenance: "rotr built-in sample city (tiny)"
 sample_world:
   seed: 0
   duration_s: 120
-  log_duration_s: 60
-  legacy_autoware: false
+  helsinki: false
+  generated_networks: 1
+  generated_iterations: [30, 30]
+  egos_per_network: 2
+  warmup_s: 120
+  vehicles_per_lane_km_h: 60
 ingest:
   allow_partial: false
+split:
+  val_fraction: 0.1

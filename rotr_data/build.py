@@ -110,7 +110,10 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     return [raw]
 
 
-def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) -> dict[str, Any]:
+def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
+           tags_from_logs: bool = False) -> dict[str, Any]:
+    """Raw -> canonical. ``tags_from_logs`` (the generated sample world, whose networks differ in licence):
+    each MCAP log and its attached map take the licence/provenance of the log's ``rotr.log`` metadata."""
     canonical = opts.out_dir / "canonical"
     canonical.mkdir(parents=True, exist_ok=True)
     map_tasks: dict[str, MapTask] = {}
@@ -122,10 +125,10 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
 
         ingest_cfg = replace(ingest_cfg, allow_partial=True)
 
-    def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> str:
+    def add_map(osm: Path, map_id: str, st: str = "lanelet2", tag: tuple[str, str] | None = None) -> str:
         """Register a map source; returns the map id it is ingested under (an identical file that is already
         registered keeps its first id, so one map never becomes two)."""
-        licence, prov = _tag_for(st, opts)
+        licence, prov = tag or _tag_for(st, opts)
         digest = cio.sha256_file(osm)
         same = [k for k, d in map_sources.items() if d == digest]
         if same:
@@ -152,11 +155,15 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
         elif si.source_type == "autoware-mcap":
             map_id = override_id
             if map_id is None:
-                mid, osm, _meta = extract_mcap_map(si.path, canonical / "map_sources")
+                mid, osm, meta = extract_mcap_map(si.path, canonical / "map_sources")
+                tag = (meta["licence"], meta.get("provenance", "")) if tags_from_logs and meta.get("licence") \
+                    else None
                 if osm is not None and mid is not None:
-                    mid = add_map(osm, mid, "autoware-mcap")
+                    mid = add_map(osm, mid, "autoware-mcap", tag)
                 map_id = mid
-            licence, prov = _tag_for(si.source_type, opts)
+            else:
+                tag = None
+            licence, prov = tag or _tag_for(si.source_type, opts)
             log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
         else:
             licence, prov = _tag_for(si.source_type, opts)
@@ -210,7 +217,7 @@ def build(opts: BuildOptions) -> BuildResult:
     # The sample world's OSM is also attached to every MCAP; ingest it once, via the attachment.
     if generated:
         detected = [d for d in detected if d.source_type != "lanelet2"]
-    ingest_out = ingest(opts, detected, executor)
+    ingest_out = ingest(opts, detected, executor, tags_from_logs=generated)
     timings["ingest"] = time.perf_counter() - t0
 
     warnings: list[str] = []

@@ -29,10 +29,12 @@ def tree_bytes(root: Path, skip: tuple[str, ...] = ("run.json",)) -> dict[str, b
 
 @pytest.fixture(scope="module")
 def tiny_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Three 40 s logs of the sample world (current layout) and the same in the legacy layout."""
+    """Three 40 s logs of the sample city (current layout) and the same in the legacy layout."""
     base = tmp_path_factory.mktemp("raw")
     for legacy in (False, True):
-        cfg = SampleWorldConfig(seed=3, duration_s=120, log_duration_s=40, legacy_autoware=legacy)
+        cfg = SampleWorldConfig(seed=3, duration_s=120, helsinki=False, generated_networks=1,
+                                generated_iterations=(25, 25), egos_per_network=3, warmup_s=90,
+                                legacy_autoware=legacy)
         generate_sample_world(base / ("legacy" if legacy else "current"), cfg, workers=1, progress=False)
     return base
 
@@ -53,8 +55,8 @@ def test_sample_world_ingests_to_valid_canonical_tables(tmp_path: Path) -> None:
     logs, maps = list_logs(root), list_maps(root)
     assert len(logs) == 2 and len(maps) == 1
     vm = read_map(maps[0])
-    assert vm.intersections.num_rows >= 16
-    assert set(vm.intersections.column("control").to_pylist()) >= {"signalized", "all_way_stop", "priority"}
+    assert vm.intersections.num_rows >= 10
+    assert set(vm.intersections.column("control").to_pylist()) >= {"signalized", "priority"}
     assert vm.meta.projection.kind == "local_xy"
     for lg in logs:
         ld = read_log(lg)
@@ -87,11 +89,11 @@ def test_legacy_and_current_layouts_ingest_identically(tiny_raw: Path, tmp_path:
 def test_raw_folder_with_attached_and_standalone_map_gives_one_map(tiny_raw: Path, tmp_path: Path) -> None:
     res = build(BuildOptions([tiny_raw / "current"], tmp_path / "o", load_recipe("auto"), workers=1, quiet=True,
                              stages=("ingest",)))
-    assert [m["map_id"] for m in res.manifest["stages"]["ingest"]["maps"]] == ["sample_town_s3"]
+    assert [m["map_id"] for m in res.manifest["stages"]["ingest"]["maps"]] == ["city_gen_s3_000"]
 
 
 def test_map_override(tiny_raw: Path, tmp_path: Path) -> None:
-    osm = tiny_raw / "current" / "map" / "sample_town.osm"
+    osm = tiny_raw / "current" / "maps" / "gen_s3_000.osm"
     renamed = tmp_path / "my_town.osm"
     shutil.copy(osm, renamed)
     res = build(BuildOptions([tiny_raw / "current" / "logs"], tmp_path / "o", load_recipe("auto"), workers=1,
@@ -131,7 +133,7 @@ def test_truncated_mcap_fails_unless_allow_partial(tiny_raw: Path, tmp_path: Pat
         first_chunk = o if op == 0x06 else None
         o += 9 + length
     cut.write_bytes(data[: first_chunk + 150_000])  # inside the first (zstd) chunk
-    osm = tiny_raw / "current" / "map" / "sample_town.osm"
+    osm = tiny_raw / "current" / "maps" / "gen_s3_000.osm"
     res = run_cli("ingest", "autoware-mcap", str(cut), "--map", str(osm), "--out", str(tmp_path / "a"), "-q")
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "cut.mcap" in res.stderr and "offset" in res.stderr and "lost" in res.stderr

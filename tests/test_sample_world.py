@@ -1,173 +1,286 @@
-"""Tests of the built-in sample world (map validity, determinism, decodability, traffic rules, perception)."""
+"""The SUMO sample city: networks, their Lanelet2 maps, signal groups, logs, determinism and bad input."""
 
 from __future__ import annotations
 
-from collections import Counter
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rotr_data.errors import ConfigError
-from rotr_data.sampleworld import SampleWorldConfig, generate_sample_world
-from rotr_data.sampleworld.osm import town_to_osm
-from rotr_data.sampleworld.perception import Perception, PerceptionParams
-from rotr_data.sampleworld.signals import RED, build_signal_plan
-from rotr_data.sampleworld.town import KIND_SIGNAL, build_town
-from rotr_data.sampleworld.traffic import AgentState, Simulation, build_lane_arrays
+from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
+from rotr_data.sampleworld.net2lanelet import SignalGroups, convert_net
+from rotr_data.sampleworld.networks import NetworkSpec, build_network
+from rotr_data.sampleworld.osm import doc_to_osm
+from rotr_data.sampleworld.perception import CAR, AgentState, Perception, PerceptionParams
+from rotr_data.sampleworld.sumo import SumoError, run_tool
 
-TINY = {"duration_s": 16.0, "log_duration_s": 8.0, "warmup_s": 3.0, "n_vehicles": 40, "n_pedestrians": 10,
-        "n_cyclists": 2}
+TINY = dict(seed=0, duration_s=60.0, helsinki=False, generated_networks=1, generated_iterations=(25, 25),
+            egos_per_network=2, warmup_s=60.0)
+
+
+def _lanelet2_load(osm: Path, origin: tuple[float, float]):  # type: ignore[no-untyped-def]
+    import lanelet2
+    from lanelet2.io import Origin
+    from lanelet2.projection import UtmProjector
+
+    lmap, errors = lanelet2.io.loadRobust(str(osm), UtmProjector(Origin(*origin)))
+    return lmap, errors
+
+
+def _route_share(lmap, pairs: int = 60) -> float:  # type: ignore[no-untyped-def]
+    import lanelet2
+
+    rules = lanelet2.traffic_rules.create(lanelet2.traffic_rules.Locations.Germany,
+                                          lanelet2.traffic_rules.Participants.Vehicle)
+    graph = lanelet2.routing.RoutingGraph(lmap, rules)
+    assert graph.checkValidity() == []
+    roads = sorted((ll for ll in lmap.laneletLayer if ll.attributes["subtype"] == "road"), key=lambda ll: ll.id)
+    rng = np.random.default_rng(0)
+    ok = 0
+    for _ in range(pairs):
+        a, b = rng.choice(len(roads), 2, replace=False)
+        ok += graph.getRoute(roads[int(a)], roads[int(b)]) is not None
+    return ok / pairs
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory: pytest.TempPathFactory):
-    out = tmp_path_factory.mktemp("sw")
-    return generate_sample_world(out, SampleWorldConfig.from_dict(TINY), workers=1, progress=False)
+def gen_net(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_network(NetworkSpec(name="g", seed=5, iterations=40, max_lanes=3), tmp_path_factory.mktemp("net"))
 
 
 @pytest.fixture(scope="module")
-def ll_map(world):
-    lanelet2 = pytest.importorskip("lanelet2")
-    from lanelet2 import io, projection
-
-    proj = projection.UtmProjector(io.Origin(*world.origin_latlon))
-    m, errors = io.loadRobust(str(world.map_path), proj)
-    return lanelet2, m, errors
+def world(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("world")
+    res = generate_sample_world(out, SampleWorldConfig(**TINY), workers=1, progress=False)
+    return out, res
 
 
-def test_map_loads_and_routing_graph_strongly_connected(ll_map) -> None:
-    _lanelet2, m, errors = ll_map
-    from lanelet2 import routing, traffic_rules
+def test_sumo_found_without_sumo_home(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "SUMO_HOME"}
+    code = ("from rotr_data.sampleworld.sumo import sumo_home, binary; import os; "
+            "print(binary('netconvert').exists(), os.environ['SUMO_HOME'] == str(sumo_home()))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "True"]
 
+
+def test_generated_network_converts_to_a_valid_routable_lanelet2_map(gen_net: Path, tmp_path: Path) -> None:
+    idx = convert_net(gen_net)
+    osm = tmp_path / "g.osm"
+    osm.write_bytes(doc_to_osm(idx.doc))
+    lmap, errors = _lanelet2_load(osm, idx.doc.origin)
     assert errors == []
-    rules = traffic_rules.create(traffic_rules.Locations.Germany, traffic_rules.Participants.Vehicle)
-    graph = routing.RoutingGraph(m, rules)
-    assert list(graph.checkValidity()) == []
-    roads = [ll for ll in m.laneletLayer if ll.attributes["subtype"] == "road"]
-    assert len(roads) > 100
-    road_ids = {ll.id for ll in roads}
-    for ll in roads:  # reachable set from every road lanelet covers every road lanelet
-        reach = {r.id for r in graph.reachableSet(ll, 1e9, 0, True)}
-        assert road_ids <= reach, ll.id
-    # Local metric tags agree with the projected lat/lon.
-    worst = max(abs(p.x - float(p.attributes["local_x"])) + abs(p.y - float(p.attributes["local_y"]))
-                for p in m.pointLayer)
-    assert worst < 0.01
+    assert _route_share(lmap) >= 0.9
+    assert len(idx.intersections) >= 10
+    assert {"signalized", "priority"} <= set(idx.intersections.values())
+    # Junction connections carry their turn direction and their intersection area.
+    turns = [ll.attributes["turn_direction"] for ll in lmap.laneletLayer if "turn_direction" in ll.attributes]
+    assert {"left", "right", "straight"} <= set(turns)
+    areas = [ls for ls in lmap.lineStringLayer if ls.attributes["type"] == "intersection_area"] + \
+        [p for p in lmap.polygonLayer if p.attributes["type"] == "intersection_area"]
+    assert len(areas) == len(idx.intersections)
+    # Every published signal group is a traffic_light regulatory element with one stop line.
+    tl = {r.id: r for r in lmap.regulatoryElementLayer if r.attributes["subtype"] == "traffic_light"}
+    assert set(idx.signals.group_id.tolist()) == set(tl)
+    for r in tl.values():
+        assert len(r.parameters["ref_line"]) == 1
+    subtypes = {r.attributes["subtype"] for r in lmap.regulatoryElementLayer}
+    assert {"traffic_light", "right_of_way"} <= subtypes
+    crosswalks = [ll for ll in lmap.laneletLayer if ll.attributes["subtype"] == "crosswalk"]
+    assert crosswalks
 
 
-def test_map_content(ll_map, world) -> None:
-    _, m, _ = ll_map
-    areas = [ls for ls in m.polygonLayer if ls.attributes["type"] == "intersection_area"]
-    assert len(areas) >= 16 and len(areas) == world.n_intersections
-    assert all(v > 0 for v in world.intersection_kinds.values())
-    area_ids = {a.id for a in areas}
-    turns = Counter()
-    for ll in m.laneletLayer:
-        if "turn_direction" in ll.attributes:
-            turns[ll.attributes["turn_direction"]] += 1
-            assert int(ll.attributes["intersection_area"]) in area_ids
-    assert set(turns) == {"straight", "left", "right"}
-    assert sum(ll.attributes["subtype"] == "crosswalk" for ll in m.laneletLayer) >= 3 * len(areas)
-    kinds = Counter(r.attributes["subtype"] for r in m.regulatoryElementLayer)
-    assert kinds["traffic_light"] > 0 and kinds["all_way_stop"] > 0 and kinds["right_of_way"] > 0
-    # Multi-lane approaches exist: dashed lane separators between same-direction lanes.
-    assert any(ls.attributes["type"] == "line_thin" and ls.attributes["subtype"] == "dashed"
-               and "speed_limit" not in ls.attributes for ls in m.lineStringLayer)
-    assert sum(1 for ll in m.laneletLayer if "speed_limit" in ll.attributes and ll.attributes["speed_limit"] == "50")
+def test_every_control_kind_and_roundabouts_over_seeds(tmp_path: Path) -> None:
+    kinds: set[str] = set()
+    ring = 0
+    for seed in range(4):
+        net = build_network(NetworkSpec(name=f"s{seed}", seed=seed, iterations=45), tmp_path)
+        kinds |= set(convert_net(net).intersections.values())
+        ring += ET.parse(net).getroot().findall("roundabout").__len__()
+    assert kinds >= {"signalized", "priority", "all_way_stop", "uncontrolled"}
+    assert ring >= 1
 
 
-def test_same_seed_is_byte_identical(world, tmp_path: Path) -> None:
-    again = generate_sample_world(tmp_path / "a", SampleWorldConfig.from_dict(TINY), workers=2, progress=False)
-    assert again.map_path.read_bytes() == world.map_path.read_bytes()
-    assert len(again.log_paths) == len(world.log_paths) == 2
-    for a, b in zip(again.log_paths, world.log_paths):
-        assert a.read_bytes() == b.read_bytes()
-    other = build_town(1)
-    assert town_to_osm(other) != world.map_path.read_bytes()
+def test_helsinki_network_converts(tmp_path: Path) -> None:
+    net = build_network(NetworkSpec(name="helsinki", kind="osm"), tmp_path)
+    idx = convert_net(net)
+    controls = list(idx.intersections.values())
+    assert controls.count("signalized") >= 30
+    assert {"priority", "uncontrolled"} <= set(controls)
+    osm = tmp_path / "h.osm"
+    osm.write_bytes(doc_to_osm(idx.doc))
+    lmap, errors = _lanelet2_load(osm, idx.doc.origin)
+    assert errors == []
+    # Real streets: one-way systems and dead ends leave some pairs without a route, most have one.
+    assert _route_share(lmap) >= 0.5
+    # The map is geo-referenced: its origin lies in central Helsinki.
+    assert 60.1 < idx.doc.origin[0] < 60.2 and 24.9 < idx.doc.origin[1] < 25.0
 
 
-def test_standard_decoder_reads_every_message(world) -> None:
+def test_signal_states_come_from_sumo_state_strings() -> None:
+    groups = SignalGroups(np.array([7, 8, 9, 10, 11]), ["a", "a", "b", "b", "c"], np.array([0, 2, 1, 3, 0]))
+    color, status = groups.colors({"a": "GrgG", "b": "ryrr", "c": "o"})
+    # G/g green (3), r red (1), y amber (2), o flashing amber.
+    assert color.tolist() == [3, 3, 2, 1, 2]
+    assert status.tolist() == [2, 2, 2, 2, 3]
+    color, _ = groups.colors({})
+    assert color.tolist() == [0] * 5  # a program not reported: unknown
+
+
+def test_world_logs_lights_and_maps_agree(world) -> None:  # type: ignore[no-untyped-def]
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    for path in world.log_paths:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            topics = Counter(ch.topic for _, ch, _, _ in reader.iter_decoded_messages())
-            f.seek(0)
-            names = [a.name for a in make_reader(f).iter_attachments()]
-        assert names == ["sample_town.osm"]
-        assert len(topics) == 3 and len(set(topics.values())) == 1 and sum(topics.values()) == 3 * 80
+    out, res = world
+    assert len(res.log_paths) == 2 and res.n_teleports == 0
+    net = res.networks[0]
+    lmap, errors = _lanelet2_load(net.map_path, convert_net(out / "networks" / net.name / f"{net.name}.net.xml")
+                                  .doc.origin)
+    assert errors == []
+    tl_ids = {r.id for r in lmap.regulatoryElementLayer if r.attributes["subtype"] == "traffic_light"}
+    seen: set[int] = set()
+    colors: set[int] = set()
+    with open(res.log_paths[0], "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        topic = "/perception/traffic_light_recognition/traffic_signals"
+        for *_, msg in reader.iter_decoded_messages(topics=[topic]):
+            for g in msg.traffic_light_groups:
+                seen.add(int(g.traffic_light_group_id))
+                colors |= {int(e.color) for e in g.elements}
+    assert seen == tl_ids
+    assert len(colors) >= 2  # lights change within a minute
+
+
+def test_same_seed_is_byte_identical_for_any_worker_count(world, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _, res = world
+    cfg = SampleWorldConfig(**{**TINY, "generated_networks": 2})
+    a = generate_sample_world(tmp_path / "a", cfg, workers=1, progress=False)
+    b = generate_sample_world(tmp_path / "b", cfg, workers=2, progress=False)
+    for pa_, pb in zip(a.log_paths + a.map_paths, b.log_paths + b.map_paths):
+        assert pa_.read_bytes() == pb.read_bytes(), pa_.name
+    # The first network of the two-network world is the fixture's world (same seed, same network).
+    assert a.map_paths[0].read_bytes() == res.map_paths[0].read_bytes()
+    assert (tmp_path / "a" / "world.json").read_bytes() == (tmp_path / "b" / "world.json").read_bytes()
+
+
+def test_own_network_via_cli(world, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    out, res = world
+    net = out / "networks" / res.networks[0].name / f"{res.networks[0].name}.net.xml"
+    r = subprocess.run([sys.executable, "-m", "rotr_data", "sample-world", str(tmp_path / "own"), "--net", str(net),
+                        "--duration", "30s", "--egos", "1", "-q", "-j", "1"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert len(list((tmp_path / "own" / "logs").glob("*.mcap"))) == 1
 
 
 def test_config_rejects_bad_values() -> None:
-    with pytest.raises(ConfigError, match="bogus"):
-        SampleWorldConfig.from_dict({"bogus": 1})
-    with pytest.raises(ConfigError, match="log_duration_s"):
-        SampleWorldConfig.from_dict({"log_duration_s": -1})
-    with pytest.raises(ConfigError, match="n_vehicles"):
-        SampleWorldConfig.from_dict({"n_vehicles": 2.5})
-    assert SampleWorldConfig.from_dict({"duration_s": 60}).duration_s == 60.0
+    for bad in ({"egos_per_network": 0}, {"duration_s": -1.0}, {"helsinki": "no"}, {"max_lanes": 4},
+                {"generated_iterations": (50, 10)}, {"dropout_rate": 2.0},
+                {"helsinki": False, "generated_networks": 0}):
+        with pytest.raises(ConfigError):
+            SampleWorldConfig(**bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="unknown"):
+        SampleWorldConfig.from_dict({"n_vehicles": 3})
 
 
-def test_conflicting_phases_never_green_together() -> None:
-    town = build_town(0)
-    plan = build_signal_plan(town, 0)
-    for t in np.arange(0.0, 400.0, 0.1):
-        col, _ = plan.colors(float(t))
-        for jn in town.junctions:
-            if jn.kind != KIND_SIGNAL:
-                continue
-            g = plan.group_junction == jn.index
-            live0 = (col[g & (plan.group_axis == 0)] != RED).any()
-            live1 = (col[g & (plan.group_axis == 1)] != RED).any()
-            assert not (live0 and live1), (t, jn.index)
+@pytest.mark.parametrize("content, needle", [
+    (b"<net><edge id='x' from='a'", "not a readable SUMO network"),
+    (b"", "not a readable SUMO network"),
+])
+def test_malformed_net_is_a_named_error(tmp_path: Path, content: bytes, needle: str) -> None:
+    p = tmp_path / "bad.net.xml"
+    p.write_bytes(content)
+    with pytest.raises(SumoError, match=needle) as ei:
+        convert_net(p)
+    assert str(p) in str(ei.value)
 
 
-def test_vehicles_never_cross_stop_line_on_red() -> None:
-    town = build_town(0)
-    plan = build_signal_plan(town, 0)
-    la = build_lane_arrays(town, plan)
-    sim = Simulation(town, plan, la, seed=0, log_index=0, n_vehicles=150, n_pedestrians=20, n_cyclists=4)
-    crossings = 0
-    for _ in range(1500):
-        lane0, front0 = sim.lane.copy(), sim.s + 0.5 * sim.length
-        col, _ = plan.colors(sim.t)
-        sim.step()
-        front1 = sim.s + 0.5 * sim.length
-        stop = la.stop_s[lane0]
-        g = la.group[lane0]
-        before = np.isfinite(stop) & (front0 <= stop + 1e-6)
-        passed = before & ((sim.lane != lane0) | (front1 > stop + 1e-6))
-        crossings += int(passed.sum())
-        assert not (passed & (g >= 0) & (col[np.maximum(g, 0)] == RED)).any()
-    assert crossings > 100  # traffic does flow
-    assert sim.red_violations == 0
-    assert float(np.mean(sim.v)) > 1.0
+def test_malformed_osm_passes_on_sumos_message(tmp_path: Path) -> None:
+    p = tmp_path / "bad.osm"
+    p.write_text("<osm version='0.6'><node id='1' lat='x'")
+    with pytest.raises(SumoError) as ei:
+        build_network(NetworkSpec(name="bad", kind="osm", path=str(p)), tmp_path / "o")
+    assert str(p) in str(ei.value) and "netconvert failed" in str(ei.value)
+    r = subprocess.run([sys.executable, "-m", "rotr_data", "sample-world", str(tmp_path / "w"), "--osm", str(p),
+                        "-q"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.startswith("error:") and str(p) in r.stderr
+    assert "Traceback" not in r.stderr
 
 
-def test_perception_noise_grows_with_distance() -> None:
-    n = 3
-    st = AgentState(
-        xy=np.array([[0.0, 0.0], [10.0, 0.0], [80.0, 0.0]]), yaw=np.zeros(n), speed=np.zeros(n), accel=np.zeros(n),
-        yaw_rate=np.zeros(n), lat_accel=np.zeros(n), label=np.array([1, 1, 1], dtype=np.uint8),
-        dims=np.tile([4.5, 1.8, 1.5], (n, 1)), agent_id=np.arange(n), incarnation=np.zeros(n, dtype=np.int64),
-    )
-    per = Perception(n, PerceptionParams(dropout_rate=0.0), seed=0, log_index=0)
-    err = {10: [], 80: []}
-    cov = {10: [], 80: []}
-    for k in range(3000):
-        f = per.observe(st, 0, k * 0.1, k)
-        for i in range(len(f)):
-            true_x = 10.0 if f.position[i, 0] < 45 else 80.0
-            key = 10 if true_x == 10.0 else 80
-            err[key].append(f.position[i, 0] - true_x)
-            cov[key].append(f.pose_cov[i, 0, 0])
-    for key in err:
-        e = np.asarray(err[key])
-        assert len(e) == 3000
-        assert abs(e.mean()) < 3 * e.std() / np.sqrt(len(e) / 20)  # unbiased (AR(1): ~20 effective steps/sample)
-        assert 0.5 < e.std() / np.sqrt(np.mean(cov[key])) < 1.5  # reported covariance matches actual noise
-    assert np.std(err[80]) > 2 * np.std(err[10])
-    assert np.mean(cov[80]) > np.mean(cov[10])
+def _plain_net(tmp: Path, nodes: str, edges: str, name: str) -> Path:
+    (tmp / f"{name}.nod.xml").write_text(f"<nodes>{nodes}</nodes>")
+    (tmp / f"{name}.edg.xml").write_text(f"<edges>{edges}</edges>")
+    out = tmp / f"{name}.net.xml"
+    run_tool(["netconvert", "--node-files", str(tmp / f"{name}.nod.xml"), "--edge-files",
+              str(tmp / f"{name}.edg.xml"), "-o", str(out)], what=name)
+    return out
+
+
+def test_network_without_junctions_is_an_error(tmp_path: Path) -> None:
+    net = _plain_net(tmp_path, "<node id='a' x='0' y='0'/><node id='b' x='200' y='0'/>",
+                     "<edge id='ab' from='a' to='b' numLanes='1'/><edge id='ba' from='b' to='a' numLanes='1'/>",
+                     "line")
+    with pytest.raises(SumoError, match="no junctions joining three or more roads"):
+        convert_net(net)
+
+
+def test_signal_group_without_road_lanes_is_a_counted_warning(tmp_path: Path) -> None:
+    # A car junction (priority) plus a signalized junction that only bicycles use.
+    nodes = ("<node id='c' x='0' y='0' type='priority'/><node id='n' x='0' y='150'/><node id='e' x='150' y='0'/>"
+             "<node id='w' x='-150' y='0'/><node id='t' x='600' y='600' type='traffic_light'/>"
+             "<node id='t1' x='600' y='750'/><node id='t2' x='750' y='600'/><node id='t3' x='450' y='600'/>")
+    edges = "".join(f"<edge id='{a}{b}' from='{a}' to='{b}' numLanes='1'/><edge id='{b}{a}' from='{b}' to='{a}' "
+                    "numLanes='1'/>" for a, b in (("c", "n"), ("c", "e"), ("c", "w")))
+    edges += "".join(f"<edge id='{a}{b}' from='{a}' to='{b}' numLanes='1' allow='bicycle'/>"
+                     f"<edge id='{b}{a}' from='{b}' to='{a}' numLanes='1' allow='bicycle'/>"
+                     for a, b in (("t", "t1"), ("t", "t2"), ("t", "t3")))
+    net = _plain_net(tmp_path, nodes, edges, "bike")
+    idx = convert_net(net)
+    assert any("no signal group maps to a road lane" in w for w in idx.warnings)
+    assert len(idx.signals.group_id) == 0 and len(idx.intersections) == 1
+
+
+def _state(xy: np.ndarray, speed: float = 5.0) -> AgentState:
+    n = len(xy)
+    return AgentState(slot=np.arange(n), xy=xy, yaw=np.zeros(n), speed=np.full(n, speed), accel=np.zeros(n),
+                      yaw_rate=np.zeros(n), lat_accel=np.zeros(n), label=np.full(n, CAR, np.uint8),
+                      dims=np.tile([4.6, 1.85, 1.5], (n, 1)), agent_id=np.arange(n))
+
+
+def test_perception_noise_grows_with_distance_and_excludes_the_ego() -> None:
+    xy = np.array([[0.0, 0.0], [10.0, 0.0], [80.0, 0.0], [200.0, 0.0]])
+    per = Perception(PerceptionParams(dropout_rate=0.0, id_churn_rate=0.0), seed=0, log_index=0)
+    err = {1: [], 2: []}  # type: dict[int, list[float]]
+    for k in range(400):
+        f = per.observe(_state(xy), xy[0], 0, k * 0.1, k)
+        assert len(f) == 2  # the ego (slot 0) and the agent out of range are not reported
+        for j, slot in enumerate((1, 2)):
+            err[slot].append(float(np.hypot(*(f.position[j, :2] - xy[slot]))))
+            assert f.pose_cov[j, 0, 0] == pytest.approx((0.05 + 0.0015 * xy[slot, 0]) ** 2)
+    assert np.mean(err[2]) > 1.5 * np.mean(err[1])
+
+
+def test_perceived_acceleration_is_smooth_and_zero_at_rest() -> None:
+    per = Perception(PerceptionParams(), seed=1, log_index=0)
+    xy = np.array([[0.0, 0.0], [20.0, 0.0], [30.0, 0.0]])
+    st = _state(xy)
+    st.speed[2] = 0.0
+    acc = []
+    for k in range(200):
+        f = per.observe(st, xy[0], 0, k * 0.1, k)
+        acc.append(f.accel_linear[:, 0].copy())
+    a = np.array(acc)
+    assert np.median(np.abs(a[:, 0])) < 0.1  # cruising: only the small tracker error
+    assert np.all(a[:, 1] == 0.0)  # at rest: none
+
+
+def test_generation_reports_no_teleports_and_real_time_factor(world) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    out, res = world
+    w = json.loads((out / "world.json").read_text())
+    assert w["sumo_version"] and w["networks"][0]["teleports"] == 0
+    assert res.networks[0].stats["real_time_factor"] > 1.0

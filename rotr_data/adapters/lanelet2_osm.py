@@ -506,13 +506,17 @@ def _tagged_areas(path: Path, lmap: Any, scan: _Scan, warnings: list[str]) -> di
     return out
 
 
-def _control(subtypes: set[str]) -> str:
+def _control(subtypes: set[str], *, mapped: bool = False) -> str:
     if "traffic_light" in subtypes:
         return IntersectionControl.SIGNALIZED.value
     if "all_way_stop" in subtypes:
         return IntersectionControl.ALL_WAY_STOP.value
     if "right_of_way" in subtypes:
         return IntersectionControl.PRIORITY.value
+    if mapped:
+        # A mapped junction (intersection_area) without signals or signs: Lanelet2's default rule for an
+        # unsigned junction (right before left), i.e. uncontrolled.
+        return IntersectionControl.UNCONTROLLED.value
     return IntersectionControl.UNKNOWN.value
 
 
@@ -614,7 +618,7 @@ def derive_intersections(
             if lid in members or area.covers(Point(L.centerline[-1, :2])):
                 subtypes |= L.reg_subtypes
         iid = pid if tagged else smallest_id(members)
-        out.append((iid, poly, members, _control(subtypes), derivation))
+        out.append((iid, poly, members, _control(subtypes, mapped=bool(tagged)), derivation))
     return sorted(out, key=lambda r: (int(r[0]) if r[0].lstrip("-").isdigit() else r[0]))
 
 

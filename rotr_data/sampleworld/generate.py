@@ -1,67 +1,79 @@
-"""Generate the built-in sample world: a Lanelet2 map plus Autoware MCAP logs driven through it.
+"""Generate the built-in sample city: SUMO traffic on several networks, recorded as Autoware MCAP logs.
 
-Each log is an independent simulation seeded by ``(seed, log index)`` with its own warm-up and ego route,
-so logs can be produced by a process pool and the output is byte-identical for any worker count.
+Per network (central Helsinki from OpenStreetMap, ``netgenerate`` random networks, or the user's own):
+
+1. build the SUMO network (:mod:`.networks`) and convert it to a Lanelet2 map (:mod:`.net2lanelet`);
+2. draw fringe-weighted trips with a time-of-day profile (:mod:`.demand`);
+3. run SUMO once with N egos and record one log per ego (:mod:`.simulate`), each through its own perception
+   model (:mod:`.perception`).
+
+Networks are independent tasks, so a process pool generates them in parallel and the output is
+byte-identical for any worker count.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from rotr_data.canonical.io import atomic_write_bytes
 
 from ..errors import ConfigError
-from ..ros2.frames import OdometryFrame, TrafficSignalsFrame
-from .osm import projector_info_yaml, town_to_osm
-from .perception import Perception, PerceptionParams
-from .signals import build_signal_plan
-from .town import KIND_PRIORITY, KIND_SIGNAL, KIND_STOP, Town, build_town
-from .traffic import DT, Simulation, build_lane_arrays
+from .networks import GENERATED_LICENCE, OSM_LICENCE, NetworkSpec, build_network
+from .perception import PerceptionParams
+from .simulate import DT_S, SimStats, run_simulation
+from .sumo import sumo_version
 
-MAP_NAME = "sample_town.osm"
-BASE_STAMP_NS = 1_700_000_000_000_000_000
-"""Stamp of the first message of log 0 (fixed: no wall-clock anywhere)."""
-LOG_GAP_NS = 60_000_000_000
-"""Gap between the end of one log and the start of the next, ns."""
+BASE_STAMP_NS = 1_700_006_400_000_000_000
+"""2023-11-15 00:00:00 UTC: midnight of the first simulated day (fixed: no wall-clock anywhere)."""
+DAY_NS = 86_400_000_000_000
 
 
 @dataclass(frozen=True)
 class SampleWorldConfig:
-    """Configuration of the sample world. Durations in seconds, distances in metres, sigmas as in
-    :class:`~.perception.PerceptionParams` (``base + per_m * distance``)."""
+    """Configuration of the sample city. Durations in seconds, distances in metres, sigmas as in
+    :class:`~.perception.PerceptionParams` (``base + per_m * distance``).
+
+    The networks are central Helsinki (``helsinki``), ``generated_networks`` random networks, and any
+    ``net_files`` / ``osm_files`` of the user (when these are given, only they are simulated). Each network
+    is simulated once with ``egos_per_network`` egos; each ego's recording is one log of
+    ``duration_s / (networks x egos)`` seconds.
+    """
 
     seed: int = 0
     duration_s: float = 3600.0
-    """Total driving time over all logs."""
-    log_duration_s: float = 600.0
-    """Length of one log; the last one may be shorter."""
-    warmup_s: float = 60.0
-    """Simulated before each log starts recording (lets queues and signals settle)."""
+    """Total recorded driving time over all logs."""
+    egos_per_network: int = 6
+    helsinki: bool = True
+    generated_networks: int = 3
+    generated_iterations: tuple[int, int] = (35, 60)
+    """Range of netgenerate growth steps per network (about the number of edges)."""
+    max_lanes: int = 3
+    net_files: tuple[str, ...] = ()
+    osm_files: tuple[str, ...] = ()
+    warmup_s: float = 150.0
+    """Simulated before recording starts (fills the network and lets signals settle)."""
+    vehicles_per_lane_km_h: float = 40.0
+    peak_factor: float = 1.6
+    pedestrians_per_vehicle: float = 0.35
+    bicycle_share: float = 0.08
     legacy_autoware: bool = False
     """Write ``autoware_auto_perception_msgs`` instead of ``autoware_perception_msgs``."""
-    n_vehicles: int = 170
-    n_pedestrians: int = 80
-    n_cyclists: int = 12
     sensor_range_m: float = 90.0
-    grid_nx: int = 5
-    grid_ny: int = 5
-    block_min_m: float = 120.0
-    block_max_m: float = 200.0
-    pos_sigma: float = 0.08
-    pos_sigma_per_m: float = 0.004
-    vel_sigma: float = 0.15
-    vel_sigma_per_m: float = 0.006
-    acc_sigma: float = 0.3
-    acc_sigma_per_m: float = 0.008
+    pos_sigma: float = 0.05
+    pos_sigma_per_m: float = 0.0015
+    vel_sigma: float = 0.08
+    vel_sigma_per_m: float = 0.003
+    acc_sigma: float = 0.04
+    acc_sigma_per_m: float = 0.0015
     yaw_sigma: float = 0.02
-    yaw_sigma_per_m: float = 0.0006
+    yaw_sigma_per_m: float = 0.0005
     dropout_rate: float = 0.002
     id_churn_rate: float = 0.0005
     class_confusion: float = 0.03
@@ -72,36 +84,44 @@ class SampleWorldConfig:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"sample world config: {name}={getattr(self, name)!r} {why}")
 
-        for name in ("duration_s", "log_duration_s", "sensor_range_m", "block_min_m"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+        def number(v: object) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        for name in ("duration_s", "sensor_range_m", "vehicles_per_lane_km_h", "peak_factor"):
+            if not number(getattr(self, name)) or getattr(self, name) <= 0:
                 raise bad(name, "must be a positive finite number")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise bad("seed", "must be a non-negative integer")
-        if not isinstance(self.warmup_s, (int, float)) or not math.isfinite(self.warmup_s) or self.warmup_s < 0:
+        if not number(self.warmup_s) or self.warmup_s < 0:
             raise bad("warmup_s", "must be >= 0")
-        if not isinstance(self.legacy_autoware, bool):
-            raise bad("legacy_autoware", "must be a boolean")
-        for name in ("n_vehicles", "n_pedestrians", "n_cyclists"):
+        for name in ("helsinki", "legacy_autoware"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "must be true or false")
+        for name, lo, hi in (("egos_per_network", 1, 64), ("generated_networks", 0, 500), ("max_lanes", 1, 3)):
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise bad(name, "must be a non-negative integer")
-        for name in ("grid_nx", "grid_ny"):
+            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+                raise bad(name, f"must be an integer in [{lo}, {hi}]")
+        gi = self.generated_iterations
+        if not (isinstance(gi, tuple) and len(gi) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                               for x in gi) and 5 <= gi[0] <= gi[1] <= 2000):
+            raise bad("generated_iterations", "must be [min, max] integers with 5 <= min <= max <= 2000")
+        for name in ("net_files", "osm_files"):
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or not 3 <= v <= 12:
-                raise bad(name, "must be an integer in [3, 12]")
-        if not isinstance(self.block_max_m, (int, float)) or self.block_max_m < self.block_min_m:
-            raise bad("block_max_m", "must be >= block_min_m")
-        if self.block_min_m < 60.0:
-            raise bad("block_min_m", "must be >= 60 (room for junction boxes and stop lines)")
+            if not isinstance(v, tuple) or not all(isinstance(x, str) and x for x in v):
+                raise bad(name, "must be a list of file paths")
+        for name in ("pedestrians_per_vehicle", "bicycle_share"):
+            if not number(getattr(self, name)) or getattr(self, name) < 0:
+                raise bad(name, "must be a finite number >= 0")
         for f in dataclasses.fields(self):
             if f.name.endswith(("sigma", "per_m", "_rate", "confusion")):
                 v = getattr(self, f.name)
-                if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+                if not number(v) or v < 0:
                     raise bad(f.name, "must be a finite number >= 0")
         for name in ("dropout_rate", "id_churn_rate", "class_confusion"):
             if getattr(self, name) > 1:
                 raise bad(name, "must be a probability in [0, 1]")
+        if not self.networks():
+            raise bad("generated_networks", "and helsinki=false and no net/osm files: there is no network")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SampleWorldConfig:
@@ -111,14 +131,45 @@ class SampleWorldConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
-            raise ConfigError(f"sample world config: unknown key(s) {', '.join(unknown)}")
+            raise ConfigError(f"sample world config: unknown key(s) {', '.join(unknown)}; allowed: {sorted(names)}")
         kw = dict(d)
-        # Accept integral floats / ints where the other is expected (YAML writes 600 for 600.0).
         for f in dataclasses.fields(cls):
-            if f.name in kw and f.type in ("float", float) and isinstance(kw[f.name], int) \
-                    and not isinstance(kw[f.name], bool):
-                kw[f.name] = float(kw[f.name])
+            v = kw.get(f.name)
+            # YAML writes 600 for 600.0 and lists for tuples.
+            if f.type in ("float", float) and isinstance(v, int) and not isinstance(v, bool):
+                kw[f.name] = float(v)
+            if isinstance(v, list):
+                kw[f.name] = tuple(v)
         return cls(**kw)
+
+    def networks(self) -> list[NetworkSpec]:
+        """The networks to simulate, in a fixed order."""
+        if self.net_files or self.osm_files:
+            specs = [NetworkSpec(name=f"net{k:02d}_{Path(p).name.split('.')[0]}", kind="net", path=p)
+                     for k, p in enumerate(self.net_files)]
+            specs += [NetworkSpec(name=f"osm{k:02d}_{Path(p).name.split('.')[0]}", kind="osm", path=p)
+                      for k, p in enumerate(self.osm_files)]
+            return specs
+        specs = [NetworkSpec(name="helsinki", kind="osm")] if self.helsinki else []
+        lo, hi = self.generated_iterations
+        for k in range(self.generated_networks):
+            s = self.seed * 1000 + k
+            iters = lo + (s * 7919) % (hi - lo + 1)
+            # Generated networks are placed on a fictitious grid of origins so that no two share a place.
+            specs.append(NetworkSpec(name=f"gen_s{self.seed}_{k:03d}", kind="generated", seed=s, iterations=iters,
+                                     max_lanes=self.max_lanes, min_edge_m=80.0 + 10.0 * (k % 3),
+                                     max_edge_m=200.0 + 20.0 * (k % 4),
+                                     origin_lat_lon=(10.0 + 0.1 * (k // 50), 10.0 + 0.1 * (k % 50))))
+        return specs
+
+    @property
+    def n_logs(self) -> int:
+        return len(self.networks()) * self.egos_per_network
+
+    @property
+    def log_duration_s(self) -> float:
+        """Length of each log (s), a whole number of 0.1 s steps."""
+        return max(round(self.duration_s / self.n_logs / DT_S), 1) * DT_S
 
     def perception_params(self) -> PerceptionParams:
         return PerceptionParams(
@@ -128,133 +179,172 @@ class SampleWorldConfig:
             dropout_rate=self.dropout_rate, id_churn_rate=self.id_churn_rate, class_confusion=self.class_confusion,
         )
 
-    @property
-    def n_logs(self) -> int:
-        return max(1, math.ceil(self.duration_s / self.log_duration_s - 1e-9))
 
-    def log_seconds(self, index: int) -> float:
-        return min(self.log_duration_s, self.duration_s - index * self.log_duration_s)
+@dataclass
+class NetworkResult:
+    """What one network's simulation wrote."""
+
+    name: str
+    map_path: Path
+    map_id: str
+    log_paths: list[Path]
+    log_ids: list[str]
+    licence: str
+    n_intersections: int
+    intersection_controls: dict[str, int]
+    n_signal_groups: int
+    stats: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass
 class SampleWorldResult:
-    """What :func:`generate_sample_world` wrote. Counts are totals over all logs."""
+    """What :func:`generate_sample_world` wrote. Counts are totals over all networks."""
 
-    map_path: Path
-    log_paths: list[Path]
-    map_id: str
-    origin_latlon: tuple[float, float]
-    n_intersections: int
-    intersection_kinds: dict[str, int]
-    n_messages: int = 0
-    n_object_observations: int = 0
-    n_red_violations: int = 0
-    log_ids: list[str] = field(default_factory=list)
+    networks: list[NetworkResult]
+    manifest_path: Path
 
+    @property
+    def map_paths(self) -> list[Path]:
+        return [n.map_path for n in self.networks]
 
-def log_id_for(seed: int, index: int) -> str:
-    return f"sampleworld_s{seed}_{index:03d}"
+    @property
+    def log_paths(self) -> list[Path]:
+        return [p for n in self.networks for p in n.log_paths]
 
+    @property
+    def log_ids(self) -> list[str]:
+        return [i for n in self.networks for i in n.log_ids]
 
-def map_id_for(seed: int) -> str:
-    return f"sample_town_s{seed}"
+    @property
+    def n_intersections(self) -> int:
+        return sum(n.n_intersections for n in self.networks)
 
+    @property
+    def n_messages(self) -> int:
+        return sum(int(n.stats["messages"]) for n in self.networks)
 
-def make_town(config: SampleWorldConfig) -> Town:
-    return build_town(config.seed, config.grid_nx, config.grid_ny, config.block_min_m, config.block_max_m)
-
-
-def _signals_frame(plan_ids: np.ndarray, colors: np.ndarray, stamp_ns: int) -> TrafficSignalsFrame:
-    g = len(plan_ids)
-    return TrafficSignalsFrame(
-        stamp_ns=stamp_ns, group_id=plan_ids.copy(), element_offsets=np.arange(g + 1, dtype=np.int64),
-        color=colors.astype(np.uint8), shape=np.ones(g, dtype=np.uint8), status=np.full(g, 2, dtype=np.uint8),
-        confidence=np.ones(g, dtype=np.float32),
-    )
+    @property
+    def n_teleports(self) -> int:
+        return sum(int(n.stats["teleports"]) for n in self.networks)
 
 
-def _odometry(sim: Simulation, rng: np.random.Generator, sigma: float, stamp_ns: int) -> OdometryFrame:
-    xy, yaw, k = sim.vehicle_pose()
-    n = rng.standard_normal(3)
-    pos = np.array([xy[0, 0] + sigma * n[0], xy[0, 1] + sigma * n[1], 0.0])
-    y = yaw[0] + 0.002 * n[2]
-    pc = np.diag([sigma**2, sigma**2, 0.01, 1e-4, 1e-4, 4e-6])
-    tc = np.diag([0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4])
-    return OdometryFrame(
-        stamp_ns=stamp_ns, frame_id="map", child_frame_id="base_link", position=pos,
-        orientation=np.array([0.0, 0.0, math.sin(0.5 * y), math.cos(0.5 * y)]), pose_cov=pc,
-        twist_linear=np.array([sim.v[0], 0.0, 0.0]), twist_angular=np.array([0.0, 0.0, sim.v[0] * k[0]]),
-        twist_cov=tc,
-    )
+def log_id_for(network: str, ego: int) -> str:
+    return f"{network}_ego{ego}"
 
 
-def simulate_log(config: SampleWorldConfig, index: int, out_path: Path | None, map_bytes: bytes | None,
-                 *, town: Town | None = None, progress_cb: Any = None) -> dict[str, int]:
-    """Simulate log ``index`` and write it to ``out_path`` (or only simulate when ``out_path`` is None).
+def map_id_for(network: str) -> str:
+    return f"city_{network}"
 
-    Returns counts: messages, object observations, red-light violations (always 0 by construction).
-    """
-    town = town or make_town(config)
-    plan = build_signal_plan(town, config.seed)
-    lanes = build_lane_arrays(town, plan)
-    sim = Simulation(town, plan, lanes, seed=config.seed, log_index=index, n_vehicles=config.n_vehicles,
-                     n_pedestrians=config.n_pedestrians, n_cyclists=config.n_cyclists,
-                     t0=index * (config.log_duration_s + 600.0))
-    for _ in range(round(config.warmup_s / DT)):
-        sim.step()
-    n_agents = len(sim.s) + len(sim.p_cw)
-    per = Perception(n_agents, config.perception_params(), seed=config.seed, log_index=index)
-    odo_rng = np.random.default_rng([config.seed, index, 0x0D0])
-    steps = round(config.log_seconds(index) / DT)
-    t_start = BASE_STAMP_NS + index * (round(config.log_duration_s * 1e9) + LOG_GAP_NS)
-    counts = {"messages": 0, "objects": 0}
-    writer = None
-    if out_path is not None:
-        from ..ros2.writer import AutowareMcapWriter
 
-        writer = AutowareMcapWriter(out_path, legacy=config.legacy_autoware, metadata={
-            "log_id": log_id_for(config.seed, index), "map_id": map_id_for(config.seed),
-            "licence": "CC0-1.0 (rotr synthetic sample world)",
-            "provenance": f"rotr sample world seed={config.seed}",
+def _lane_km(index: Any) -> float:
+    """Total length of the network's road lanes, km (sizes the demand)."""
+    import numpy as np
+
+    total = 0.0
+    way_len: dict[int, float] = {}
+    for w in index.doc.ways:
+        xy = np.asarray([index.doc.points[n][:2] for n in w.nodes])
+        way_len[w.id] = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+    for ll in index.doc.lanelets:
+        if ll.tags.get("subtype") == "road" and "turn_direction" not in ll.tags:
+            total += 0.5 * (way_len[ll.left] + way_len[ll.right])
+    return total / 1000.0
+
+
+def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_dir: Path,
+                     progress_cb: Any = None) -> NetworkResult:
+    """Build, convert and simulate network ``k``; write its map and its ego logs under ``out_dir``."""
+    from .demand import DemandConfig, write_demand
+    from .net2lanelet import convert_net
+    from .osm import doc_to_osm
+
+    work = out_dir / "networks" / spec.name
+    work.mkdir(parents=True, exist_ok=True)
+    net = build_network(spec, work)
+    index = convert_net(net, origin_lat_lon=spec.origin_lat_lon, generator=f"rotr sample city ({spec.name})")
+    osm = doc_to_osm(index.doc)
+    map_path = out_dir / "maps" / f"{spec.name}.osm"
+    atomic_write_bytes(map_path, osm)
+    licence = spec.licence or config_licence(spec)
+    start_hour = (6.5 + 1.7 * k) % 24.0
+    dcfg = DemandConfig(vehicles_per_lane_km_h=config.vehicles_per_lane_km_h, peak_factor=config.peak_factor,
+                        start_hour=start_hour, bicycle_share=config.bicycle_share,
+                        pedestrians_per_vehicle=config.pedestrians_per_vehicle)
+    record_s = config.log_duration_s
+    routes = write_demand(net, work / "demand", seed=spec.seed * 31 + config.seed, lane_km=_lane_km(index),
+                          duration_s=config.warmup_s + record_s, config=dcfg)
+    # The first recorded message is at start_hour + warm-up on day k.
+    start_ns = BASE_STAMP_NS + k * DAY_NS + round((start_hour * 3600.0 + config.warmup_s) * 1e9)
+    ids: list[str] = []
+    paths: list[Path] = []
+    writers: list[Any] = []
+    from ..ros2.writer import AutowareMcapWriter
+
+    def make_writer(ego: int) -> Any:
+        lid = log_id_for(spec.name, ego)
+        path = out_dir / "logs" / f"{lid}.mcap"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        w = AutowareMcapWriter(path, legacy=config.legacy_autoware, metadata={
+            "log_id": lid, "map_id": map_id_for(spec.name), "licence": licence,
+            "provenance": f"rotr sample city seed={config.seed} network={spec.name} (SUMO {sumo_version()})",
+            "ego": str(ego),
         })
+        ids.append(lid)
+        paths.append(path)
+        writers.append(w)
+        return w
+
     try:
-        for k in range(steps):
-            stamp = t_start + k * 100_000_000
-            sim.step()
-            st = sim.state()
-            frame = per.observe(st, 0, sim.t, stamp)
-            sig = _signals_frame(plan.group_id, sim.colors, stamp)
-            odo = _odometry(sim, odo_rng, config.ego_pos_sigma, stamp)
-            counts["messages"] += 3
-            counts["objects"] += len(frame)
-            if writer is not None:
-                writer.write_objects(frame)
-                writer.write_signals(sig)
-                writer.write_odometry(odo)
-            if progress_cb is not None and k % 100 == 99:
-                progress_cb(100)
-        if writer is not None:
+        stats: SimStats = run_simulation(
+            net=net, routes=routes, index=index, seed=config.seed * 7 + k, n_egos=config.egos_per_network,
+            warmup_s=config.warmup_s, record_s=record_s, start_stamp_ns=start_ns,
+            perception=config.perception_params(), ego_pos_sigma=config.ego_pos_sigma, make_writer=make_writer,
+            progress_cb=progress_cb,
+        )
+        for w in writers:
             # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
             # messages before the cut.
-            writer.attach_map(MAP_NAME, map_bytes or b"", t_start)
+            w.attach_map(map_path.name, osm, start_ns)
+            w.close()
     except BaseException:
-        if writer is not None:
-            writer.abort()
+        for w in writers:
+            w.abort()
         raise
-    if writer is not None:
-        writer.close()
-    counts["red_violations"] = sim.red_violations
-    return counts
+    finally:
+        shutil.rmtree(work / "demand", ignore_errors=True)
+    controls: dict[str, int] = {}
+    for c in index.intersections.values():
+        controls[c] = controls.get(c, 0) + 1
+    warnings = list(index.warnings)
+    if stats.egos_lost:
+        warnings.append(f"{stats.egos_lost} ego(s) could not enter network {spec.name}; fewer logs")
+    return NetworkResult(
+        name=spec.name, map_path=map_path, map_id=map_id_for(spec.name), log_paths=paths, log_ids=ids,
+        licence=licence, n_intersections=len(index.intersections), intersection_controls=dict(sorted(controls.items())),
+        n_signal_groups=len(index.signals.group_id),
+        stats={"sim_seconds": stats.sim_seconds, "wall_seconds": round(stats.wall_seconds, 3),
+               "real_time_factor": round(stats.sim_seconds / max(stats.wall_seconds, 1e-9), 2),
+               "messages": stats.messages, "objects": stats.objects, "teleports": stats.teleports,
+               "collisions": stats.collisions, "max_vehicles": stats.max_vehicles, "logs": stats.logs_written},
+        warnings=warnings,
+    )
 
 
-def _worker(args: tuple[SampleWorldConfig, int, str, bytes]) -> dict[str, int]:
-    config, index, path, map_bytes = args
-    return simulate_log(config, index, Path(path), map_bytes)
+def config_licence(spec: NetworkSpec) -> str:
+    """Licence tag of a user's network: theirs to state; OSM-derived input is ODbL."""
+    return OSM_LICENCE if spec.kind == "osm" else "user-supplied network (licence of its source)"
+
+
+def _worker(args: tuple[SampleWorldConfig, int, NetworkSpec, str]) -> NetworkResult:
+    config, k, spec, out = args
+    return simulate_network(config, k, spec, Path(out))
 
 
 def generate_sample_world(out_dir: Path, config: SampleWorldConfig | None = None, *, workers: int = 1,
                           progress: bool = True) -> SampleWorldResult:
-    """Write ``out_dir/map/sample_town.osm`` (+ ``map_projector_info.yaml``) and ``out_dir/logs/<log_id>.mcap``.
+    """Write ``out_dir/maps/<network>.osm``, ``out_dir/logs/<network>_ego<k>.mcap``,
+    ``out_dir/networks/<network>/<network>.net.xml`` (the SUMO network) and ``out_dir/world.json``.
 
     The output depends only on ``config`` (not on ``workers`` or the run).
     """
@@ -262,42 +352,43 @@ def generate_sample_world(out_dir: Path, config: SampleWorldConfig | None = None
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers={workers!r} must be a positive integer")
     out_dir = Path(out_dir)
-    (out_dir / "map").mkdir(parents=True, exist_ok=True)
-    (out_dir / "logs").mkdir(parents=True, exist_ok=True)
-    town = make_town(config)
-    osm = town_to_osm(town)
-    map_path = out_dir / "map" / MAP_NAME
-    atomic_write_bytes(map_path, osm)
-    atomic_write_bytes(out_dir / "map" / "map_projector_info.yaml", projector_info_yaml(town))
-    ids = [log_id_for(config.seed, i) for i in range(config.n_logs)]
-    paths = [out_dir / "logs" / f"{lid}.mcap" for lid in ids]
+    for sub in ("maps", "logs"):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    specs = config.networks()
     bar = None
     if progress:
         from ..progress import progress_bar
 
-        bar = progress_bar(total=round(config.duration_s / DT), unit="step", desc="sample world")
-    results: list[dict[str, int]] = []
+        bar = progress_bar(total=round(config.duration_s / DT_S), unit="frame", desc="sample city")
+    results: list[NetworkResult] = []
     try:
-        if workers == 1 or len(paths) == 1:
-            for i, p in enumerate(paths):
-                results.append(simulate_log(config, i, p, osm, town=town,
-                                            progress_cb=bar.update if bar is not None else None))
+        if workers == 1 or len(specs) == 1:
+            for k, spec in enumerate(specs):
+                results.append(simulate_network(config, k, spec, out_dir,
+                                                progress_cb=bar.update if bar is not None else None))
         else:
-            with ProcessPoolExecutor(max_workers=min(workers, len(paths))) as ex:
-                futs = [ex.submit(_worker, (config, i, str(p), osm)) for i, p in enumerate(paths)]
-                for i, fu in enumerate(futs):
-                    results.append(fu.result())
+            with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as ex:
+                futs = [ex.submit(_worker, (config, k, spec, str(out_dir))) for k, spec in enumerate(specs)]
+                for fu in futs:
+                    res = fu.result()
+                    results.append(res)
                     if bar is not None:
-                        bar.update(round(config.log_seconds(i) / DT))
+                        bar.update(round(config.log_duration_s / DT_S) * res.stats["logs"])
     finally:
         if bar is not None:
             bar.close()
-    kinds = {"signalized": 0, "all_way_stop": 0, "priority": 0}
-    for jn in town.intersections:
-        kinds[{KIND_SIGNAL: "signalized", KIND_STOP: "all_way_stop", KIND_PRIORITY: "priority"}[jn.kind]] += 1
-    return SampleWorldResult(
-        map_path=map_path, log_paths=paths, map_id=map_id_for(config.seed), origin_latlon=town.origin,
-        n_intersections=len(town.intersections), intersection_kinds=kinds,
-        n_messages=sum(r["messages"] for r in results), n_object_observations=sum(r["objects"] for r in results),
-        n_red_violations=sum(r["red_violations"] for r in results), log_ids=ids,
-    )
+    world = {
+        "sumo_version": sumo_version(), "seed": config.seed, "log_duration_s": config.log_duration_s,
+        "networks": [{
+            "name": r.name, "map": f"maps/{r.map_path.name}", "map_id": r.map_id, "licence": r.licence,
+            "intersections": r.n_intersections, "controls": r.intersection_controls,
+            "signal_groups": r.n_signal_groups, "log_ids": r.log_ids, "warnings": r.warnings,
+            **{k: v for k, v in r.stats.items() if k != "wall_seconds" and k != "real_time_factor"},
+        } for r in results],
+    }
+    manifest = out_dir / "world.json"
+    atomic_write_bytes(manifest, (json.dumps(world, indent=2, sort_keys=True) + "\n").encode())
+    return SampleWorldResult(results, manifest)
+
+
+__all__ = ["GENERATED_LICENCE", "SampleWorldConfig", "SampleWorldResult", "generate_sample_world"]

@@ -1,6 +1,6 @@
-"""Serialise a :class:`~rotr_data.sampleworld.town.Town` as a Lanelet2 OSM (XML 0.6) file.
+"""Lanelet2 OSM documents: the primitives (:class:`LaneletDoc`) and their serialisation as OSM XML 0.6.
 
-Nodes carry WGS84 ``lat``/``lon`` (inverse UTM about the town origin, so that
+Nodes carry WGS84 ``lat``/``lon`` (inverse UTM about the document's origin, so that
 ``lanelet2.projection.UtmProjector(Origin(*origin))`` reproduces the local frame) and the exact local
 metric coordinates as ``local_x``/``local_y``/``ele`` tags (Autoware convention). Output is byte
 deterministic: fixed number formats, elements in id order, tags sorted.
@@ -8,12 +8,56 @@ deterministic: fixed number formats, elements in id order, tags sorted.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import pyproj
 
-from .town import Town
+
+@dataclass
+class Way:
+    """An OSM way: ``nodes`` are point indices (``LaneletDoc.points``), ``tags`` its OSM tags."""
+
+    id: int
+    nodes: list[int]
+    tags: dict[str, str]
+
+
+@dataclass
+class Lanelet:
+    """A Lanelet2 lanelet. ``left``/``right`` are way ids in the driving direction; ``regulatory`` are the
+    regulatory element ids the lanelet references."""
+
+    id: int
+    left: int
+    right: int
+    tags: dict[str, str]
+    regulatory: list[int] = field(default_factory=list)
+
+
+@dataclass
+class RegElem:
+    """A regulatory element relation: ``members`` are (osm type, ref id, role)."""
+
+    id: int
+    tags: dict[str, str]
+    members: list[tuple[str, int, str]]
+
+
+@dataclass
+class LaneletDoc:
+    """All primitives of one Lanelet2 map. ``points`` (x, y, z) m in the local metric frame about ``origin``
+    (WGS84 lat, lon degrees; local = UTM(lat, lon) - UTM(origin)); ``point_ids`` their OSM node ids. One id
+    space for nodes, ways and relations, as Lanelet2 wants."""
+
+    points: list[tuple[float, float, float]]
+    point_ids: list[int]
+    ways: list[Way]
+    lanelets: list[Lanelet]
+    regelems: list[RegElem]
+    origin: tuple[float, float]
+    generator: str = "rotr sample city"
 
 
 def utm_epsg(lat: float, lon: float) -> int:
@@ -35,13 +79,13 @@ def _tags(tags: dict[str, str]) -> str:
     return "".join(f"    <tag k={quoteattr(k)} v={quoteattr(v)}/>\n" for k, v in sorted(tags.items()))
 
 
-def town_to_osm(town: Town) -> bytes:
+def doc_to_osm(town: LaneletDoc) -> bytes:
     """The Lanelet2 OSM document of ``town`` as UTF-8 bytes."""
     xyz = np.asarray(town.points, dtype=np.float64)
     lat, lon = local_to_latlon(xyz[:, :2], town.origin)
     out: list[str] = [
         "<?xml version='1.0' encoding='UTF-8'?>\n",
-        "<osm version=\"0.6\" generator=\"rotr sample world\">\n",
+        f"<osm version=\"0.6\" generator={quoteattr(town.generator)}>\n",
         f"  <!-- local frame origin: lat={town.origin[0]:.7f} lon={town.origin[1]:.7f} (UTM offset) -->\n",
         f"  <bounds minlat=\"{lat.min():.9f}\" minlon=\"{lon.min():.9f}\" maxlat=\"{lat.max():.9f}\" "
         f"maxlon=\"{lon.max():.9f}\"/>\n",
@@ -72,13 +116,13 @@ def town_to_osm(town: Town) -> bytes:
     return "".join(out).encode("utf-8")
 
 
-def projector_info_yaml(town: Town) -> bytes:
-    """Autoware ``map_projector_info.yaml`` for the town origin."""
+def projector_info_yaml(origin: tuple[float, float]) -> bytes:
+    """Autoware ``map_projector_info.yaml`` for a map origin (lat, lon degrees)."""
     return (
         "projector_type: LocalCartesianUTM\n"
         "vertical_datum: WGS84\n"
         "map_origin:\n"
-        f"  latitude: {town.origin[0]:.7f}\n"
-        f"  longitude: {town.origin[1]:.7f}\n"
+        f"  latitude: {origin[0]:.7f}\n"
+        f"  longitude: {origin[1]:.7f}\n"
         "  altitude: 0.0\n"
     ).encode()

@@ -1,9 +1,11 @@
-"""Simulated perception: turns ground truth into Autoware-like tracked objects seen from the ego.
+"""Simulated perception: turns ground truth into Autoware-like tracked objects seen from one ego.
 
 Per object within ``sensor_range_m`` of the ego (the ego itself excluded):
 
 * position/yaw/velocity/acceleration noise: AR(1) (temporally correlated, like a tracker's output) with
-  standard deviations growing linearly with distance; the reported covariances are those variances;
+  standard deviations growing linearly with distance; the reported covariances are those variances. The
+  acceleration is what a tracker reports: the true acceleration low-passed (time constant
+  ``accel_smoothing_s``) plus a small correlated error, not raw differentiated noise;
 * occlusion dropouts: a visible track is lost with a per-step probability that grows with distance, stays
   lost 0.5-3 s and comes back under a *new* UUID (track-id churn); ids also churn at a small random rate;
 * class confusion: each track incarnation draws its classifications once (1-3 labels, probabilities summing
@@ -19,7 +21,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..ros2.frames import ObjectsFrame
-from .traffic import BICYCLE, BUS, CAR, MOTORCYCLE, PEDESTRIAN, TRUCK, AgentState
+
+# Autoware label indices (rotr_data.ros2.frames.AUTOWARE_LABELS).
+CAR, TRUCK, BUS, MOTORCYCLE, BICYCLE, PEDESTRIAN = 1, 2, 3, 5, 6, 7
+
+
+@dataclass
+class AgentState:
+    """Ground truth of the agents present at one step, map frame (N agents).
+
+    ``slot`` (N,) int64: a stable index per agent over the whole simulation (perception state is kept per
+    slot); ``xy`` (N, 2) m; ``yaw`` (N,) rad CCW from +x; ``speed`` (N,) m/s along yaw; ``accel`` (N,)
+    longitudinal m/s²; ``yaw_rate`` (N,) rad/s; ``lat_accel`` (N,) m/s²; ``label`` (N,) Autoware label index;
+    ``dims`` (N, 3) length, width, height m; ``agent_id`` (N,) int64 stable ids.
+    """
+
+    slot: np.ndarray
+    xy: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    yaw_rate: np.ndarray
+    lat_accel: np.ndarray
+    label: np.ndarray
+    dims: np.ndarray
+    agent_id: np.ndarray
 
 # Plausible confusions per true label (Autoware label indices; 0 = UNKNOWN).
 _CONFUSE = {CAR: (TRUCK, 0), TRUCK: (BUS, CAR), BUS: (TRUCK, 0), MOTORCYCLE: (BICYCLE, CAR),
@@ -41,14 +67,16 @@ class PerceptionParams:
     """Noise model. Standard deviations are ``base + per_m * distance`` (m, m/s, m/s², rad)."""
 
     sensor_range_m: float = 90.0
-    pos_sigma: float = 0.08
-    pos_sigma_per_m: float = 0.004
-    vel_sigma: float = 0.15
-    vel_sigma_per_m: float = 0.006
-    acc_sigma: float = 0.3
-    acc_sigma_per_m: float = 0.008
+    pos_sigma: float = 0.05
+    pos_sigma_per_m: float = 0.0015
+    vel_sigma: float = 0.08
+    vel_sigma_per_m: float = 0.003
+    acc_sigma: float = 0.04
+    acc_sigma_per_m: float = 0.0015
     yaw_sigma: float = 0.02
-    yaw_sigma_per_m: float = 0.0006
+    yaw_sigma_per_m: float = 0.0005
+    accel_smoothing_s: float = 1.5
+    """Time constant of the tracker's acceleration low-pass, s."""
     dropout_rate: float = 0.002
     """Per-step probability of losing a track at the sensor range (scales with distance / range)."""
     id_churn_rate: float = 0.0005
@@ -57,22 +85,46 @@ class PerceptionParams:
 
 
 class Perception:
-    """Stateful perception of one log (noise memory, dropouts, track incarnations)."""
+    """Stateful perception of one ego's log (noise memory, dropouts, track incarnations), kept per agent slot.
 
-    def __init__(self, n_agents: int, params: PerceptionParams, *, seed: int, log_index: int) -> None:
+    ``dt_s`` is the step between calls to :meth:`observe`. Arrays grow as new agent slots appear.
+    """
+
+    def __init__(self, params: PerceptionParams, *, seed: int, log_index: int, dt_s: float = 0.1,
+                 capacity: int = 256) -> None:
         self.p = params
+        self.dt_s = dt_s
         self.rng = np.random.default_rng([seed, log_index, 0x9E7])
         self.salt = np.uint64((seed * 1_000_003 + log_index * 7919 + 1) & 0xFFFFFFFFFFFF)
-        self.noise = np.zeros((n_agents, 7))  # x, y, yaw, v, vlat, a, yaw_rate (unit variance AR(1))
-        self.hidden_until = np.zeros(n_agents)
-        self.gen = np.zeros(n_agents, dtype=np.int64)
-        self.seen = np.zeros(n_agents, dtype=bool)
-        self.last_inc = np.zeros(n_agents, dtype=np.int64)
-        self.cls_label = np.zeros((n_agents, 3), dtype=np.uint8)
-        self.cls_prob = np.zeros((n_agents, 3), dtype=np.float32)
-        self.cls_n = np.ones(n_agents, dtype=np.int64)
-        self.dim_scale = np.ones((n_agents, 3))
-        self.rho = 0.9
+        self.cap = 0
+        self.noise = np.zeros((0, 7))  # x, y, yaw, v, vlat, a, yaw_rate (unit variance AR(1))
+        self.hidden_until = np.zeros(0)
+        self.gen = np.zeros(0, dtype=np.int64)
+        self.seen = np.zeros(0, dtype=bool)
+        self.acc_f = np.zeros(0)
+        self.cls_label = np.zeros((0, 3), dtype=np.uint8)
+        self.cls_prob = np.zeros((0, 3), dtype=np.float32)
+        self.cls_n = np.ones(0, dtype=np.int64)
+        self.dim_scale = np.ones((0, 3))
+        # Per-step AR(1) memory of the errors: a tracker's estimate drifts slowly rather than jittering, so a
+        # standing object does not appear to move (0.97 per 0.1 s: ~0.74 correlation over 1 s).
+        self.rho = 0.97
+        self._grow(capacity)
+
+    def _grow(self, n: int) -> None:
+        if n <= self.cap:
+            return
+        new = max(n, 2 * self.cap)
+        extra = new - self.cap
+
+        def pad(a: np.ndarray, fill: float) -> np.ndarray:
+            return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)])
+
+        self.noise, self.hidden_until, self.gen = pad(self.noise, 0), pad(self.hidden_until, 0), pad(self.gen, 0)
+        self.seen, self.acc_f = pad(self.seen, False), pad(self.acc_f, 0)
+        self.cls_label, self.cls_prob = pad(self.cls_label, 0), pad(self.cls_prob, 0)
+        self.cls_n, self.dim_scale = pad(self.cls_n, 1), pad(self.dim_scale, 1)
+        self.cap = new
 
     def _draw_classes(self, idx: np.ndarray, label: np.ndarray) -> None:
         """New classification set for the new incarnations ``idx`` (true labels ``label``)."""
@@ -92,39 +144,42 @@ class Perception:
         self.cls_n[idx] = ncls
         self.dim_scale[idx] = 1.0 + 0.04 * (self.rng.random((n, 3)) - 0.5)
 
-    def observe(self, st: AgentState, ego: int, t: float, stamp_ns: int) -> ObjectsFrame:
-        """The ObjectsFrame perceived by the ego (agent index ``ego``) at time ``t`` s."""
+    def observe(self, st: AgentState, ego_xy: np.ndarray, ego_slot: int, t: float, stamp_ns: int) -> ObjectsFrame:
+        """The ObjectsFrame perceived at time ``t`` s by the ego at ``ego_xy`` (2,) m (agent slot ``ego_slot``)."""
         p = self.p
-        n = len(st.speed)
-        d = np.linalg.norm(st.xy - st.xy[ego], axis=1)
-        in_range = d < p.sensor_range_m
-        in_range[ego] = False
-        # Noise memory advances for everybody (keeps the draw count independent of who is visible).
+        if len(st.slot):
+            self._grow(int(st.slot.max()) + 1)
+        slot = st.slot
+        n = len(slot)
+        d = np.hypot(st.xy[:, 0] - ego_xy[0], st.xy[:, 1] - ego_xy[1])
+        in_range = (d < p.sensor_range_m) & (slot != ego_slot)
+        # Noise memory advances for every present agent (keeps the draw count independent of who is visible).
         eps = self.rng.standard_normal((n, 7))
-        self.noise = self.rho * self.noise + np.sqrt(1 - self.rho**2) * eps
+        self.noise[slot] = self.rho * self.noise[slot] + np.sqrt(1 - self.rho**2) * eps
+        a = min(self.dt_s / max(p.accel_smoothing_s, 1e-9), 1.0)
+        self.acc_f[slot] = (1 - a) * self.acc_f[slot] + a * st.accel
         u = self.rng.random((n, 3))
-        visible = in_range & (t >= self.hidden_until)
-        drop = visible & self.seen & (u[:, 0] < p.dropout_rate * d / p.sensor_range_m)
-        self.hidden_until = np.where(drop, t + 0.5 + 2.5 * u[:, 1], self.hidden_until)
+        visible = in_range & (t >= self.hidden_until[slot])
+        drop = visible & self.seen[slot] & (u[:, 0] < p.dropout_rate * d / p.sensor_range_m)
+        self.hidden_until[slot] = np.where(drop, t + 0.5 + 2.5 * u[:, 1], self.hidden_until[slot])
         visible &= ~drop
-        # A new incarnation when a track (re)appears, when the simulator re-placed the agent, or at random.
-        new = visible & (~self.seen | (st.incarnation != self.last_inc) | (u[:, 2] < p.id_churn_rate))
-        self.gen += new
-        self.last_inc = st.incarnation.copy()
+        # A new incarnation when a track (re)appears, or at random (tracker id churn).
+        new = visible & (~self.seen[slot] | (u[:, 2] < p.id_churn_rate))
+        self.gen[slot] += new
         if new.any():
-            idx = np.flatnonzero(new)
-            self._draw_classes(idx, st.label[idx])
-        self.seen = visible
+            self._draw_classes(slot[new], st.label[new])
+        self.seen[slot] = visible
         idx = np.flatnonzero(visible)
         k = len(idx)
+        sl = slot[idx]
         dk = d[idx]
-        nz = self.noise[idx]
+        nz = self.noise[sl]
         sp = p.pos_sigma + p.pos_sigma_per_m * dk
         sv = p.vel_sigma + p.vel_sigma_per_m * dk
         sa = p.acc_sigma + p.acc_sigma_per_m * dk
         sy = p.yaw_sigma + p.yaw_sigma_per_m * dk
         lab = st.label[idx]
-        dims = st.dims[idx] * self.dim_scale[idx]
+        dims = st.dims[idx] * self.dim_scale[sl]
         pos = np.zeros((k, 3))
         pos[:, :2] = st.xy[idx] + nz[:, :2] * sp[:, None]
         pos[:, 2] = 0.5 * dims[:, 2]
@@ -138,8 +193,8 @@ class Perception:
         pose_cov[:, 3, 3] = pose_cov[:, 4, 4] = 1e-4
         pose_cov[:, 5, 5] = sy**2
         tw = np.zeros((k, 3))
-        tw[:, 0] = st.speed[idx] + nz[:, 3] * sv
-        tw[:, 1] = nz[:, 4] * sv * 0.3
+        tw[:, 0] = np.maximum(st.speed[idx] + nz[:, 3] * sv, 0.0) * (st.speed[idx] > 0.05)
+        tw[:, 1] = nz[:, 4] * sv * 0.3 * (st.speed[idx] > 0.05)
         twa = np.zeros((k, 3))
         twa[:, 2] = st.yaw_rate[idx] + nz[:, 6] * sy
         twist_cov = np.zeros((k, 6, 6))
@@ -149,21 +204,23 @@ class Perception:
         twist_cov[:, 3, 3] = twist_cov[:, 4, 4] = 1e-4
         twist_cov[:, 5, 5] = sy**2
         acc = np.zeros((k, 3))
-        acc[:, 0] = st.accel[idx] + nz[:, 5] * sa
-        acc[:, 1] = st.lat_accel[idx]
+        # A standing object's tracker reports no acceleration (speed and acceleration clamp together).
+        moving = st.speed[idx] > 0.05
+        acc[:, 0] = (self.acc_f[sl] + nz[:, 5] * sa) * moving
+        acc[:, 1] = st.lat_accel[idx] * moving
         acc_cov = np.zeros((k, 6, 6))
         acc_cov[:, 0, 0] = acc_cov[:, 1, 1] = sa**2
         acc_cov[:, 2, 2] = 0.01
         acc_cov[:, 3, 3] = acc_cov[:, 4, 4] = acc_cov[:, 5, 5] = 1e-3
         # UUID: hash of (log salt, agent id, incarnation), RFC 4122 version-4 / variant bits set.
         base = (self.salt << np.uint64(20)) ^ (st.agent_id[idx].astype(np.uint64) << np.uint64(24)) ^ \
-            self.gen[idx].astype(np.uint64)
+            self.gen[sl].astype(np.uint64)
         h1 = _splitmix(base)
         h2 = _splitmix(h1 ^ np.uint64(0x5851F42D4C957F2D))
         uu = np.stack([h1, h2], axis=1).astype("<u8").view(np.uint8).reshape(k, 16).copy()
         uu[:, 6] = (uu[:, 6] & 0x0F) | 0x40
         uu[:, 8] = (uu[:, 8] & 0x3F) | 0x80
-        ncls = self.cls_n[idx]
+        ncls = self.cls_n[sl]
         offs = np.zeros(k + 1, dtype=np.int64)
         np.cumsum(ncls, out=offs[1:])
         sel = np.arange(3)[None, :] < ncls[:, None]
@@ -181,7 +238,7 @@ class Perception:
         exist = np.clip(0.97 - 0.25 * dk / p.sensor_range_m - 0.05 * nz[:, 0] ** 2, 0.3, 1.0).astype(np.float32)
         return ObjectsFrame(
             stamp_ns=stamp_ns, frame_id="map", uuid=uu, existence_prob=exist, class_offsets=offs,
-            class_label=self.cls_label[idx][sel], class_prob=self.cls_prob[idx][sel], position=pos,
+            class_label=self.cls_label[sl][sel], class_prob=self.cls_prob[sl][sel], position=pos,
             orientation=orient, pose_cov=pose_cov,
             orientation_availability=np.where(is_ped, 1, 2).astype(np.uint8),
             twist_linear=tw, twist_angular=twa, twist_cov=twist_cov, accel_linear=acc,
@@ -190,4 +247,4 @@ class Perception:
         )
 
 
-__all__ = ["CAR", "Perception", "PerceptionParams"]
+__all__ = ["CAR", "AgentState", "Perception", "PerceptionParams"]

@@ -47,6 +47,9 @@ class SplitConfig:
     """Warn when the achieved test fraction is further than this from the target."""
     group_by: str = "intersection"
     test_intersections: tuple[str, ...] = field(default_factory=tuple)
+    stratify_by: tuple[str, ...] = field(default_factory=tuple)
+    """Split each stratum separately: ``control`` (the intersection's control type) and/or ``source`` (the
+    events' licence tag, i.e. the source network), so that train, val and test see the same mix."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.test_fraction < 1.0):
@@ -57,6 +60,9 @@ class SplitConfig:
             raise ConfigError(f"split.cap: must be a positive integer, got {self.cap!r}")
         if self.group_by not in ("intersection", "log"):
             raise ConfigError(f"split.group_by: must be 'intersection' or 'log', got {self.group_by!r}")
+        bad = sorted(set(self.stratify_by) - {"control", "source"})
+        if bad:
+            raise ConfigError(f"split.stratify_by: unknown key(s) {bad}; allowed: control, source")
         if not (0.0 <= self.tolerance < 1.0):
             raise ConfigError(f"split.tolerance: must lie in [0, 1), got {self.tolerance!r}")
 
@@ -68,11 +74,17 @@ class SplitConfig:
             raise ConfigError(f"split: unknown field(s) {unknown}")
         if "test_intersections" in data:
             data["test_intersections"] = tuple(data["test_intersections"] or ())
+        if "stratify_by" in data:
+            v = data["stratify_by"]
+            if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
+                raise ConfigError(f"split.stratify_by: expected a list of names, got {v!r}")
+            data["stratify_by"] = tuple(v)
         return cls(**data)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["test_intersections"] = list(self.test_intersections)
+        d["stratify_by"] = list(self.stratify_by)
         return d
 
 
@@ -225,9 +237,13 @@ def _units(
 
 def assign_splits(
     events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None,
-    same_place: list[list[str]] | None = None,
+    same_place: list[list[str]] | None = None, stratum_of: dict[str, str] | None = None,
 ) -> SplitResult:
-    """Assign every event's split by its intersection (see the module docstring and :func:`_units`)."""
+    """Assign every event's split by its intersection (see the module docstring and :func:`_units`).
+
+    ``stratum_of`` (intersection id -> stratum key) splits each stratum on its own, each to the target
+    fractions; a unit takes the stratum of its smallest intersection id.
+    """
     registry = dict(registry or {})
     inter = events.column("intersection_id").to_pylist()
     counts: dict[str, int] = {}
@@ -257,23 +273,36 @@ def assign_splits(
             unit_fixed[u] = s
     fixed_count = {s: int(sum(unit_size[u] for u in range(len(units)) if unit_fixed[u] == s)) for s in SPLITS}
     free = np.array([u for u in range(len(units)) if unit_fixed[u] is None], dtype=np.int64)
-    order_key = _hash_uniform(cfg.seed, [units[u] for u in free])
-    seeded = np.argsort(order_key, kind="stable")
     unit_split = [unit_fixed[u] or "train" for u in range(len(units))]
-    test_target = round(cfg.test_fraction * n) - fixed_count["test"]
-    # A fresh build always gets a non-empty test set and keeps some training data.
+    unit_stratum = [""] * len(units)
+    if stratum_of:
+        for i in sorted(counts, reverse=True):
+            unit_stratum[unit_of[i]] = stratum_of.get(i, "")
+    # A fresh build always gets a non-empty test set and keeps some training data (per stratum).
     fresh_proper = fixed_count["test"] == 0 and fixed_count["train"] == 0
-    chosen = (free[best_subset(unit_size[free], test_target, order=seeded, proper=fresh_proper)]
-              if len(free) else np.zeros(0, int))
-    for u in chosen:
-        unit_split[u] = "test"
-    if cfg.val_fraction > 0:
-        rest = np.array([u for u in free if unit_split[u] == "train"], dtype=np.int64)
-        val_target = round(cfg.val_fraction * n) - fixed_count["val"]
-        vk = _hash_uniform(cfg.seed + 1, [units[u] for u in rest])
-        vchosen = rest[best_subset(unit_size[rest], val_target, order=np.argsort(vk, kind="stable"))]
-        for u in vchosen:
-            unit_split[u] = "val"
+    strata = sorted(set(unit_stratum))
+    for stratum in strata:
+        members = np.array([u for u in range(len(units)) if unit_stratum[u] == stratum], dtype=np.int64)
+        n_s = int(unit_size[members].sum())
+        fixed_s = {sp: int(sum(unit_size[u] for u in members if unit_fixed[u] == sp)) for sp in SPLITS}
+        free = np.array([u for u in members if unit_fixed[u] is None], dtype=np.int64)
+        order_key = _hash_uniform(cfg.seed, [units[u] for u in free])
+        seeded = np.argsort(order_key, kind="stable")
+        test_target = round(cfg.test_fraction * n_s) - fixed_s["test"]
+        proper = fresh_proper and (len(strata) == 1 or len(free) >= 3)
+        chosen = (free[best_subset(unit_size[free], test_target, order=seeded, proper=proper)]
+                  if len(free) else np.zeros(0, int))
+        for u in chosen:
+            unit_split[u] = "test"
+        if cfg.val_fraction > 0:
+            rest = np.array([u for u in free if unit_split[u] == "train"], dtype=np.int64)
+            val_target = round(cfg.val_fraction * n_s) - fixed_s["val"]
+            vk = _hash_uniform(cfg.seed + 1, [units[u] for u in rest])
+            vproper = len(strata) > 1 and fresh_proper and len(rest) >= 3
+            vchosen = rest[best_subset(unit_size[rest], val_target, order=np.argsort(vk, kind="stable"),
+                                       proper=vproper)]
+            for u in vchosen:
+                unit_split[u] = "val"
     new_registry = dict(registry)
     for i in counts:
         new_registry.setdefault(i, unit_split[unit_of[i]])
@@ -288,6 +317,9 @@ def assign_splits(
         "test_fraction_achieved": frac,
         "units": len(units),
         "group_by": cfg.group_by,
+        "strata": {st: {sp: int(sum(unit_size[u] for u in range(len(units))
+                                    if unit_stratum[u] == st and unit_split[u] == sp)) for sp in SPLITS}
+                   for st in strata} if stratum_of else {},
         "reused_registry_entries": sum(1 for i in counts if i in (registry or {})),
     }
     if n and abs(frac - cfg.test_fraction) > cfg.tolerance and not registry:
@@ -351,6 +383,30 @@ def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
     return groups
 
 
+def intersection_strata(root: Any, events: pa.Table, keys: tuple[str, ...]) -> dict[str, str]:
+    """Stratum key per global intersection id: its control type (from the canonical intersections table)
+    and/or its events' licence tag (the source network), joined by ``|``."""
+    import pyarrow.parquet as pq
+
+    control: dict[str, str] = {}
+    if "control" in keys:
+        for mid in sorted(set(events.column("map_id").to_pylist())):
+            p = root / "canonical" / "maps" / mid / "intersections.parquet"
+            if p.exists():
+                t = pq.read_table(p, columns=["intersection_id", "control"])
+                for iid, c in zip(t.column("intersection_id").to_pylist(), t.column("control").to_pylist()):
+                    control[f"{mid}/{iid}"] = str(c)
+    source: dict[str, str] = {}
+    if "source" in keys:
+        for iid, lic in zip(events.column("intersection_id").to_pylist(), events.column("licence").to_pylist()):
+            source.setdefault(iid, str(lic))
+    out = {}
+    for iid in set(events.column("intersection_id").to_pylist()):
+        parts = [control.get(iid, "unknown") if k == "control" else source.get(iid, "") for k in keys]
+        out[iid] = "|".join(parts)
+    return out
+
+
 def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
               registry_path: str | None = None) -> dict[str, Any]:
     """Cap, split and write ``DIR/events.parquet``, ``DIR/splits/registry.parquet`` and ``report.json``.
@@ -375,7 +431,8 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         same = same_place_groups(dataset_dir, capped_events.column("map_id").to_pylist())
-        res = assign_splits(capped_events, cfg, registry, same_place=same)
+        strata = intersection_strata(root, capped_events, cfg.stratify_by) if cfg.stratify_by else None
+        res = assign_splits(capped_events, cfg, registry, same_place=same, stratum_of=strata)
     res.report["same_place_pairs"] = len(same)
     res.report["capped"] = n_capped
     res.report["config"] = cfg.to_json()

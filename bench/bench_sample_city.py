@@ -1,0 +1,90 @@
+"""The sample city's behaviour figures and generation cost, against the targets and the v0.1 world.
+
+Builds the recipe (default: the built-in 1 h ``sample_world``) with ``rotr-data build`` unless ``--data`` names
+an existing build, then prints every figure of ``rotr_data.stages.behaviour`` beside the v0.1 home-made
+traffic model's value (measured on its default build, recorded here because that model is gone) and the
+target, with PASS/FAIL; then SUMO's real-time factor and the generation cost per hour of logs.
+
+    python bench/bench_sample_city.py --out /tmp/city             # build the default world and check it
+    python bench/bench_sample_city.py --data /tmp/city            # check an existing build
+    python bench/bench_sample_city.py --recipe sample_city_learn --out /tmp/learn --min-intersections 88
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
+
+V01 = {
+    "stationary_share": 0.58, "moving_t0_speed_p50_mps": 1.78, "stopped_move_off_share": 0.21,
+    "busiest_intersection_share": 0.42, "turn_share": 0.12, "signal_approach_light_share": None,
+    "js_tl_state": 0.42, "js_maneuver": None, "intersections_with_events": 17, "teleports": None,
+    "accel_abs_p50_mps2": 0.51,
+}
+"""The v0.1 world's default build, as measured when this figure set was defined (None: not measured)."""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, help="Folder to build into")
+    ap.add_argument("--data", type=Path, help="Existing build to check (no build)")
+    ap.add_argument("--recipe", default="sample_world")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--min-intersections", type=int, default=None,
+                    help="Override the intersections target (the learn world needs 88)")
+    ap.add_argument("--json", type=Path, help="Write the figures as JSON here")
+    args = ap.parse_args()
+    if args.data is None and args.out is None:
+        ap.error("give --out (build) or --data (existing build)")
+    root = args.data or args.out
+    build_s = None
+    if args.data is None:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "rotr_data", "build", "--recipe", args.recipe, "--out", str(root),
+                        "-j", str(args.workers), "-q"], check=True)
+        build_s = time.perf_counter() - t0
+    fig = behaviour_figures(root)
+    targets = dict(TARGETS)
+    if args.min_intersections is not None:
+        targets["intersections_with_events"] = (">=", args.min_intersections)
+    rows = check_targets(fig, targets)
+    print(f"events before the cap: {fig['events_before_cap']:,}")
+    print("| figure | v0.1 | now | target | holds |\n|---|---|---|---|---|")
+    def fmt(x: object) -> str:
+        return "—" if x is None else (f"{x:.3f}" if isinstance(x, float) else f"{x:,}")
+
+    for name, v, target, ok in rows:
+        old = V01.get(name)
+        print(f"| {name} | {fmt(old)} | {fmt(v)} | {target} | {'PASS' if ok else 'FAIL'} |")
+    cps = fig.get("controls_per_split", {})
+    controls = sorted({c for d in cps.values() for c in d})
+    every = all(cps.get(s, {}).get(c, 0) > 0 for s in ("train", "test") for c in controls)
+    print(f"every control type in train and in test: {'PASS' if every else 'FAIL'} {json.dumps(cps)}")
+    world = json.loads((root / "raw" / "world.json").read_text()) if (root / "raw" / "world.json").exists() else None
+    run = json.loads((root / "run.json").read_text()) if (root / "run.json").exists() else {}
+    if world:
+        sim_s = sum(n["sim_seconds"] for n in world["networks"])
+        hours = sum(len(n["log_ids"]) for n in world["networks"]) * world["log_duration_s"] / 3600.0
+        gen_s = run.get("stage_wall_s", {}).get("sample_world")
+        print(f"networks: {len(world['networks'])}, intersections in maps: "
+              f"{sum(n['intersections'] for n in world['networks'])}, SUMO {world['sumo_version']}")
+        if gen_s:
+            print(f"generation: {gen_s:.1f} s wall for {hours:.2f} h of logs ({sim_s:,.0f} s simulated) = "
+                  f"{gen_s / hours:.1f} s per hour of logs with {args.workers} workers; "
+                  f"real-time factor {sim_s / gen_s:.1f}x simulated s per wall s (all networks, incl. perception "
+                  "and MCAP writing)")
+    if build_s is not None:
+        print(f"rotr-data build (every stage): {build_s:.1f} s")
+    if args.json:
+        args.json.write_text(json.dumps(fig, indent=2, sort_keys=True))
+    return 0 if all(ok for *_, ok in rows) and every else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,289 @@
+"""One SUMO simulation of one network, recorded as N ego logs (Autoware MCAP).
+
+SUMO (in-process through ``libsumo``) drives every vehicle, bicycle and pedestrian. rotr adds the egos, the
+perception each ego has of the others, the signal messages and the MCAP logs:
+
+* N ego vehicles enter at the start; each drives to a random far destination and is given a new one before
+  it arrives, so it never leaves the network. Each ego's recording is its own log.
+* Ground truth per step (0.1 s): positions (SUMO reports the front bumper; rotr moves it to the box centre),
+  heading (SUMO's compass angle to counter-clockwise from +x), speed and acceleration; the yaw rate is
+  differenced per agent.
+* Signal groups are published from SUMO's signal state strings on every step, with the map's
+  ``traffic_light`` ids as group ids (see :mod:`.net2lanelet`).
+* Teleports are disabled (``--time-to-teleport -1``); the run also counts any that SUMO reports.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..ros2.frames import OdometryFrame, TrafficSignalsFrame
+from .net2lanelet import NetIndex
+from .perception import BICYCLE, BUS, CAR, MOTORCYCLE, PEDESTRIAN, TRUCK, AgentState, Perception, PerceptionParams
+from .sumo import SumoError, tool_env
+
+DT_S = 0.1
+"""Simulation and recording step, s (10 Hz logs)."""
+
+# SUMO vType id -> (Autoware label, length, width, height m).
+_TYPES: dict[str, tuple[int, float, float, float]] = {
+    "car": (CAR, 4.6, 1.85, 1.5), "truck": (TRUCK, 8.5, 2.5, 3.3), "bus": (BUS, 12.0, 2.55, 3.2),
+    "motorcycle": (MOTORCYCLE, 2.2, 0.8, 1.4), "bike": (BICYCLE, 1.8, 0.6, 1.7), "ego": (CAR, 4.8, 1.9, 1.6),
+}
+_PED = (PEDESTRIAN, 0.5, 0.5, 1.75)
+PERSON_SLOT_BASE = 1_000_000
+"""Agent ids of pedestrians start here (vehicles count from 0)."""
+
+
+@dataclass
+class EgoLog:
+    """What one ego's recording needs: its writer, perception and odometry noise."""
+
+    index: int
+    vehicle_id: str
+    writer: Any
+    perception: Perception
+    odo_rng: np.random.Generator
+    objects: int = 0
+    messages: int = 0
+
+
+@dataclass
+class SimStats:
+    """Counts of one simulation (totals over its ego logs)."""
+
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    messages: int = 0
+    objects: int = 0
+    teleports: int = 0
+    collisions: int = 0
+    max_vehicles: int = 0
+    logs_written: int = 0
+    egos_lost: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+class _Agents:
+    """Slot bookkeeping: SUMO id -> stable slot, label, dims (struct of arrays, grown as agents appear)."""
+
+    def __init__(self) -> None:
+        self.slot: dict[str, int] = {}
+        self.label: list[int] = []
+        self.dims: list[tuple[float, float, float]] = []
+        self.agent_id: list[int] = []
+        self.prev_yaw: dict[int, float] = {}
+        self.n_veh = 0
+        self.n_ped = 0
+
+    def add(self, sid: str, type_id: str, person: bool) -> int:
+        k = len(self.label)
+        self.slot[sid] = k
+        if person:
+            lab, ln, wd, ht = _PED
+            self.agent_id.append(PERSON_SLOT_BASE + self.n_ped)
+            self.n_ped += 1
+        else:
+            lab, ln, wd, ht = _TYPES.get(type_id.split("@")[0], _TYPES["car"])
+            self.agent_id.append(self.n_veh)
+            self.n_veh += 1
+        self.label.append(lab)
+        self.dims.append((ln, wd, ht))
+        return k
+
+
+def _yaw_from_angle(angle_deg: np.ndarray) -> np.ndarray:
+    """SUMO's angle (degrees clockwise from north) -> yaw (rad counter-clockwise from +x) in (-pi, pi]."""
+    yaw = np.radians(90.0 - angle_deg)
+    return np.arctan2(np.sin(yaw), np.cos(yaw))
+
+
+def _odometry(xy: np.ndarray, yaw: float, speed: float, yaw_rate: float, rng: np.random.Generator,
+              sigma: float, stamp_ns: int) -> OdometryFrame:
+    n = rng.standard_normal(3)
+    pos = np.array([xy[0] + sigma * n[0], xy[1] + sigma * n[1], 0.0])
+    y = yaw + 0.002 * n[2]
+    pc = np.diag([sigma**2, sigma**2, 0.01, 1e-4, 1e-4, 4e-6])
+    tc = np.diag([0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4])
+    return OdometryFrame(
+        stamp_ns=stamp_ns, frame_id="map", child_frame_id="base_link", position=pos,
+        orientation=np.array([0.0, 0.0, math.sin(0.5 * y), math.cos(0.5 * y)]), pose_cov=pc,
+        twist_linear=np.array([speed, 0.0, 0.0]), twist_angular=np.array([0.0, 0.0, yaw_rate]), twist_cov=tc,
+    )
+
+
+def _signals_frame(index: NetIndex, states: dict[str, str], stamp_ns: int) -> TrafficSignalsFrame:
+    g = len(index.signals.group_id)
+    color, status = index.signals.colors(states)
+    return TrafficSignalsFrame(
+        stamp_ns=stamp_ns, group_id=index.signals.group_id.copy(), element_offsets=np.arange(g + 1, dtype=np.int64),
+        color=color, shape=np.ones(g, dtype=np.uint8), status=status, confidence=np.ones(g, dtype=np.float32),
+    )
+
+
+def run_simulation(
+    *, net: Path, routes: list[Path], index: NetIndex, seed: int, n_egos: int, warmup_s: float,
+    record_s: float, start_stamp_ns: int, perception: PerceptionParams, ego_pos_sigma: float,
+    make_writer: Any, progress_cb: Any = None,
+) -> SimStats:
+    """Simulate ``warmup_s + record_s`` seconds and record ``n_egos`` logs.
+
+    ``make_writer(k)`` returns the MCAP writer of ego ``k`` (or None to simulate without writing).
+    """
+    import os
+
+    os.environ.update({k: v for k, v in tool_env().items() if k in ("SUMO_HOME", "PROJ_DATA", "PROJ_LIB")})
+    import libsumo as ls
+    from libsumo import constants as tc
+
+    stats = SimStats()
+    t_wall = time.perf_counter()
+    cmd = ["sumo", "-n", str(net), "-a", str(routes[0]), "-r", ",".join(str(r) for r in routes[1:]),
+           "--step-length", f"{DT_S}", "--time-to-teleport", "-1", "--time-to-teleport.highways", "-1",
+           "--no-step-log", "--no-warnings", "--seed", str(seed), "--device.rerouting.probability", "0.5",
+           "--device.rerouting.period", "60", "--collision.action", "warn", "--collision.check-junctions",
+           "false", "--ignore-route-errors", "--max-depart-delay", "120", "--pedestrian.model", "nonInteracting",
+           # Deadlock relief without jumps: a vehicle that has blocked a junction for 15 s is ignored by the
+           # others, and drivers waiting long at a minor link accept smaller gaps.
+           "--ignore-junction-blocker", "15", "--time-to-impatience", "30"]
+    try:
+        ls.start(cmd)
+    except Exception as exc:
+        raise SumoError(f"{net}: SUMO failed to start: {exc}") from exc
+    try:
+        return _run(ls, tc, stats, t_wall, index=index, seed=seed, n_egos=n_egos, warmup_s=warmup_s,
+                    record_s=record_s, start_stamp_ns=start_stamp_ns, perception=perception,
+                    ego_pos_sigma=ego_pos_sigma, make_writer=make_writer, progress_cb=progress_cb)
+    finally:
+        with contextlib.suppress(Exception):  # nothing to close after a failed start
+            ls.close()
+
+
+def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, seed: int, n_egos: int,
+         warmup_s: float, record_s: float, start_stamp_ns: int, perception: PerceptionParams,
+         ego_pos_sigma: float, make_writer: Any, progress_cb: Any) -> SimStats:
+    rng = np.random.default_rng([seed, 0xE60])
+    edges = list(index.road_edges)
+    # Ego candidates: start on random edges, head for far ones; two spares in case an insertion fails.
+    egos: list[str] = []
+    for k in range(n_egos + 2):
+        for _ in range(50):
+            a, b = (edges[int(i)] for i in rng.choice(len(edges), 2, replace=False))
+            route = ls.simulation.findRoute(a, b, vType="ego")
+            if len(route.edges) >= 4:
+                rid = f"ego_route_{k}"
+                ls.route.add(rid, list(route.edges))
+                vid = f"ego{k}"
+                ls.vehicle.add(vid, rid, typeID="ego", depart="0", departLane="best", departSpeed="0")
+                egos.append(vid)
+                break
+    if not egos:
+        raise SumoError("no route for an ego vehicle in the network")
+    agents = _Agents()
+    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
+    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    tls_ids = sorted(set(index.signals.tls_id))
+    for t in tls_ids:
+        ls.trafficlight.subscribe(t, [tc.TL_RED_YELLOW_GREEN_STATE])
+    n_warm = round(warmup_s / DT_S)
+    n_rec = round(record_s / DT_S)
+    logs: list[EgoLog] = []
+
+    def retarget() -> None:
+        for vid in egos:
+            try:
+                ri = ls.vehicle.getRouteIndex(vid)
+                route = ls.vehicle.getRoute(vid)
+            except Exception:
+                continue
+            if ri >= 0 and len(route) - ri <= 3:
+                for _ in range(20):
+                    dest = edges[int(rng.integers(len(edges)))]
+                    try:
+                        ls.vehicle.changeTarget(vid, dest)
+                    except Exception:
+                        continue
+                    if len(ls.vehicle.getRoute(vid)) - ls.vehicle.getRouteIndex(vid) > 4:
+                        break
+
+    for step in range(n_warm + n_rec):
+        ls.simulationStep()
+        for v in ls.simulation.getDepartedIDList():
+            ls.vehicle.subscribe(v, veh_vars)
+            agents.add(v, ls.vehicle.getTypeID(v), False)
+        for p in ls.simulation.getDepartedPersonIDList():
+            ls.person.subscribe(p, ped_vars)
+            agents.add(p, "", True)
+        stats.teleports += ls.simulation.getStartingTeleportNumber()
+        stats.collisions += ls.simulation.getCollidingVehiclesNumber()
+        if step % 10 == 0:
+            retarget()
+        if step < n_warm:
+            continue
+        if step == n_warm:
+            alive = set(ls.vehicle.getIDList())
+            chosen = [v for v in egos if v in alive][:n_egos]
+            stats.egos_lost = n_egos - len(chosen)
+            for k, vid in enumerate(chosen):
+                logs.append(EgoLog(k, vid, make_writer(k), Perception(perception, seed=seed, log_index=k, dt_s=DT_S),
+                                   np.random.default_rng([seed, k, 0x0D0])))
+        vres = ls.vehicle.getAllSubscriptionResults()
+        pres = ls.person.getAllSubscriptionResults()
+        stats.max_vehicles = max(stats.max_vehicles, len(vres))
+        ids = list(vres) + list(pres)
+        n = len(ids)
+        slot = np.fromiter((agents.slot[i] for i in ids), dtype=np.int64, count=n)
+        pos = np.array([d[tc.VAR_POSITION] for d in vres.values()] + [d[tc.VAR_POSITION] for d in pres.values()],
+                       dtype=np.float64).reshape(n, 2)
+        ang = np.fromiter((d[tc.VAR_ANGLE] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
+        spd = np.fromiter((d[tc.VAR_SPEED] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
+        acc = np.zeros(n)
+        acc[: len(vres)] = np.fromiter((d[tc.VAR_ACCELERATION] for d in vres.values()), dtype=np.float64,
+                                       count=len(vres))
+        yaw = _yaw_from_angle(ang)
+        lab = np.asarray(agents.label, dtype=np.uint8)[slot]
+        dims = np.asarray(agents.dims, dtype=np.float64)[slot]
+        # SUMO positions a vehicle by its front bumper; perception reports box centres.
+        is_veh = np.arange(n) < len(vres)
+        pos[is_veh] -= 0.5 * dims[is_veh, :1] * np.stack([np.cos(yaw[is_veh]), np.sin(yaw[is_veh])], 1)
+        prev = np.array([agents.prev_yaw.get(int(s), np.nan) for s in slot])
+        dyaw = np.arctan2(np.sin(yaw - prev), np.cos(yaw - prev))
+        yaw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
+        agents.prev_yaw = dict(zip(slot.tolist(), yaw.tolist()))
+        st = AgentState(slot=slot, xy=pos, yaw=yaw, speed=spd, accel=acc, yaw_rate=yaw_rate,
+                        lat_accel=spd * yaw_rate, label=lab, dims=dims,
+                        agent_id=np.asarray(agents.agent_id, dtype=np.int64)[slot])
+        k_rec = step - n_warm
+        stamp = start_stamp_ns + k_rec * round(DT_S * 1e9)
+        tstates = {t: r[tc.TL_RED_YELLOW_GREEN_STATE] for t, r in ls.trafficlight.getAllSubscriptionResults().items()}
+        sig = _signals_frame(index, tstates, stamp)
+        row_of = {int(s): i for i, s in enumerate(slot.tolist())}
+        for lg in logs:
+            es = agents.slot.get(lg.vehicle_id)
+            i = row_of.get(es, -1) if es is not None else -1
+            if i < 0:
+                continue  # the ego has left (counted when the log closes short)
+            frame = lg.perception.observe(st, pos[i], es, (step + 1) * DT_S, stamp)
+            odo = _odometry(pos[i], float(yaw[i]), float(spd[i]), float(yaw_rate[i]), lg.odo_rng, ego_pos_sigma,
+                            stamp)
+            lg.objects += len(frame)
+            lg.messages += 3
+            if lg.writer is not None:
+                lg.writer.write_objects(frame)
+                lg.writer.write_signals(sig)
+                lg.writer.write_odometry(odo)
+        if progress_cb is not None and k_rec % 100 == 99:
+            progress_cb(100 * len(logs))
+    stats.sim_seconds = (n_warm + n_rec) * DT_S
+    stats.wall_seconds = time.perf_counter() - t_wall
+    stats.messages = sum(lg.messages for lg in logs)
+    stats.objects = sum(lg.objects for lg in logs)
+    stats.logs_written = len(logs)
+    return stats
