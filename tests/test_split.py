@@ -214,3 +214,39 @@ def test_same_place_in_two_maps_is_one_unit(tmp_path: Path) -> None:
     bad = ev.set_column(ev.schema.get_field_index("split"), "split", pa.array(split))
     rep = check_events(bad, window_ns=round(7.5 * NS), same_place=groups)
     assert not rep.ok and "one place" in rep.errors[0]
+
+
+def test_stratified_split_puts_every_control_type_in_train_val_and_test() -> None:
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(5, 60, size=80).tolist()
+    ev = synth_events(sizes)
+    inters = sorted(set(ev.column("intersection_id").to_pylist()))
+    size_of = {f"m/I{k}": n for k, n in enumerate(sizes)}
+    kinds = ["signalized", "priority", "all_way_stop", "uncontrolled"]
+    # Skewed on purpose: without strata, a split by event counts can miss a rare kind entirely.
+    stratum = {i: kinds[0] if k % 10 < 6 else kinds[1 + k % 3] for k, i in enumerate(inters)}
+    cfg = SplitConfig(test_fraction=0.15, val_fraction=0.1, stratify_by=("control",))
+    res = assign_splits(ev, cfg, stratum_of=stratum)
+    split_of = by_inter(res.events)
+    n = ev.num_rows
+    for kind in kinds:
+        members = [i for i in inters if stratum[i] == kind]
+        got = {split_of[i] for i in members}
+        assert got == {"train", "val", "test"}, (kind, got)
+        member_sizes = np.array([size_of[i] for i in members])
+        test_kind = sum(size_of[i] for i in members if split_of[i] == "test")
+        # Each stratum gets the closest achievable share of its own events (the best non-trivial subset).
+        best = member_sizes[best_subset(member_sizes, round(0.15 * member_sizes.sum()), proper=True)].sum()
+        assert test_kind == best, kind
+    assert set(res.report["strata"]) == set(kinds)
+    assert abs(res.report["events"]["test"] / n - 0.15) < 0.03
+    # The same call without strata is the plain subset-sum split (behaviour unchanged).
+    plain = assign_splits(ev, SplitConfig(test_fraction=0.15, val_fraction=0.1))
+    assert plain.report["strata"] == {}
+
+
+def test_stratify_by_rejects_unknown_keys() -> None:
+    with pytest.raises(ConfigError, match="stratify_by"):
+        SplitConfig(stratify_by=("weather",))
+    with pytest.raises(ConfigError, match="stratify_by"):
+        SplitConfig.from_dict({"stratify_by": "control"})

@@ -16,24 +16,25 @@ from .sumo import run_tool
 VTYPES_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <additional>
     <vTypeDistribution id="vehicles">
-        <vType id="car" vClass="passenger" length="4.6" width="1.85" height="1.5" carFollowModel="IDM" accel="0.8"
-               decel="1.6" minGap="2.5" tau="1.2" speedFactor="normc(1.0,0.1,0.8,1.2)" probability="0.86"/>
-        <vType id="truck" vClass="truck" length="8.5" width="2.5" height="3.3" carFollowModel="IDM" accel="0.9"
+        <vType id="car" vClass="passenger" length="4.6" width="1.85" height="1.5" carFollowModel="Krauss" sigma="0"
+               accel="1.6" decel="3.0" minGap="2.5" tau="1.2" speedFactor="normc(1.0,0.1,0.8,1.2)" probability="0.86"/>
+        <vType id="truck" vClass="truck" length="8.5" width="2.5" height="3.3" carFollowModel="Krauss" sigma="0" accel="0.9"
                decel="2.0" minGap="2.5" tau="1.5" probability="0.06"/>
-        <vType id="bus" vClass="bus" length="12.0" width="2.55" height="3.2" carFollowModel="IDM" accel="0.8"
+        <vType id="bus" vClass="bus" length="12.0" width="2.55" height="3.2" carFollowModel="Krauss" sigma="0" accel="0.8"
                decel="2.0" minGap="2.5" tau="1.5" probability="0.03"/>
-        <vType id="motorcycle" vClass="motorcycle" length="2.2" width="0.8" height="1.4" carFollowModel="IDM"
+        <vType id="motorcycle" vClass="motorcycle" length="2.2" width="0.8" height="1.4" carFollowModel="Krauss" sigma="0"
                accel="1.6" decel="2.8" minGap="2.0" tau="1.0" probability="0.05"/>
     </vTypeDistribution>
-    <vType id="bike" vClass="bicycle" length="1.8" width="0.6" height="1.7" carFollowModel="IDM" accel="1.0"
+    <vType id="bike" vClass="bicycle" length="1.8" width="0.6" height="1.7" carFollowModel="Krauss" sigma="0" accel="1.0"
            decel="3.0" maxSpeed="6.0"/>
 </additional>
 """
-"""Vehicle types (SUMO's IDM car following: smooth accelerations, as human drivers and real trackers show).
+"""Vehicle types: SUMO's Krauss car following without dawdling (``sigma=0``): vehicles cruise, and brake or
+accelerate only when they must, as a tracker sees smooth traffic.
 The route files that duarouter writes carry the types they use."""
 EGO_VTYPE_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <additional>
-    <vType id="ego" vClass="passenger" length="4.8" width="1.9" height="1.6" carFollowModel="IDM" accel="2.0"
+    <vType id="ego" vClass="passenger" length="4.8" width="1.9" height="1.6" carFollowModel="Krauss" sigma="0" accel="2.0"
            decel="3.5" minGap="2.5" tau="1.2" color="0,1,0"/>
 </additional>
 """
@@ -87,14 +88,15 @@ def write_demand(net: Path, out_dir: Path, *, seed: int, lane_km: float, duratio
     run_tool(["randomTrips.py", *common, "--seed", str(seed), "-o", str(out_dir / "vehicles.trips.xml"),
               "-r", str(veh), "--prefix", "veh",
               "--trip-attributes", 'type="vehicles" departLane="best" departSpeed="max"',
-              "--period", ",".join(f"{p:.3f}" for p in periods)], what=net)
+              "--period", ",".join(f"{p:.3f}" for p in periods)], what=net, cwd=out_dir)
     files.append(veh)
     if config.bicycle_share > 0:
         bike = out_dir / "bicycles.rou.xml"
         run_tool(["randomTrips.py", *common, "--seed", str(seed + 1), "-o", str(out_dir / "bicycles.trips.xml"),
                   "-r", str(bike), "--prefix", "bike",
                   "--trip-attributes", 'type="bike" departLane="best"',
-                  "--period", ",".join(f"{p / config.bicycle_share:.3f}" for p in periods)], what=net)
+                  "--period", ",".join(f"{p / config.bicycle_share:.3f}" for p in periods)], what=net,
+                 cwd=out_dir)
         if bike.exists() and "<vehicle" in bike.read_text(encoding="utf-8"):
             files.append(bike)
     if config.pedestrians_per_vehicle > 0:
@@ -102,7 +104,8 @@ def write_demand(net: Path, out_dir: Path, *, seed: int, lane_km: float, duratio
         run_tool(["randomTrips.py", "-n", str(net), "--begin", "0", "--end", f"{duration_s:.0f}",
                   "--seed", str(seed + 2), "-o", str(ped), "--prefix", "ped", "--pedestrians",
                   "--max-distance", "600", "--random-depart",
-                  "--period", ",".join(f"{p / config.pedestrians_per_vehicle:.3f}" for p in periods)], what=net)
+                  "--period", ",".join(f"{p / config.pedestrians_per_vehicle:.3f}" for p in periods)],
+                 what=net, cwd=out_dir)
         if ped.exists() and "<person" in ped.read_text(encoding="utf-8"):
             files.append(ped)
     (out_dir / "ego.add.xml").write_text(EGO_VTYPE_XML, encoding="utf-8")

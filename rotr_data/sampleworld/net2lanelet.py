@@ -118,6 +118,19 @@ def _offset(xy: np.ndarray, d: float) -> np.ndarray:
     return xy + d * vn
 
 
+def _valid_ring(xy: np.ndarray) -> np.ndarray:
+    """A simple polygon ring (open, counter-clockwise) for a junction shape; SUMO's shapes of oddly angled
+    junctions can self-intersect, and then their convex hull stands in."""
+    import shapely
+
+    poly = shapely.Polygon(xy)
+    if not poly.is_valid or poly.area <= 0:
+        poly = shapely.convex_hull(shapely.MultiPoint(xy))
+    poly = shapely.geometry.polygon.orient(poly, 1.0)
+    ring = np.asarray(poly.exterior.coords)[:-1, :2]
+    return _dedupe(ring) if len(ring) > 3 else ring
+
+
 def _dedupe(xy: np.ndarray) -> np.ndarray:
     keep = np.r_[True, np.linalg.norm(np.diff(xy, axis=0), axis=1) > 0.05]
     out = xy[keep]
@@ -249,6 +262,7 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
         if len(shape) < 3:
             warnings.append(f"junction {nid}: no junction shape; not an intersection")
             continue
+        shape = _valid_ring(shape)
         nodes_ = [b.pt(x, y) for x, y in shape]
         area_of[nid] = b.way([*nodes_, nodes_[0]], {"type": "intersection_area", "area": "yes"})
         intersections[nid] = CONTROL_OF_TYPE.get(nd.getType(), "unknown")

@@ -31,14 +31,14 @@ GENERATED_LICENCE = "CC0-1.0 (rotr synthetic sample city)"
 
 # Junction control of generated networks: probabilities over junctions with >= 3 roads.
 CONTROL_WEIGHTS: dict[str, float] = {
-    "traffic_light": 0.34, "priority": 0.30, "allway_stop": 0.14, "right_before_left": 0.10, "roundabout": 0.12,
+    "traffic_light": 0.34, "priority": 0.34, "allway_stop": 0.14, "right_before_left": 0.06, "roundabout": 0.12,
 }
 ROUNDABOUT_RADIUS_M = 12.0
 
 _NETCONVERT_COMMON = [
     "--sidewalks.guess", "--crossings.guess", "--walkingareas",
     "--tls.default-type", "actuated", "--tls.min-dur", "4", "--tls.max-dur", "15",
-    "--tls.yellow.time", "3", "--tls.allred.time", "1", "--tls.left-green.time", "6",
+    "--tls.yellow.time", "3", "--tls.allred.time", "1", "--tls.left-green.time", "0",
     "--junctions.corner-detail", "5", "--junctions.limit-turn-speed", "5.5",
     "--no-turnarounds.except-deadend", "--no-warnings",
 ]
