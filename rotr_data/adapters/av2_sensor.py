@@ -46,7 +46,7 @@ Ego
     All rows of ``city_SE3_egovehicle.feather`` are kept (not only sweep times), so downstream code can
     interpolate the ego at any time in the log.
 
-Map (see :func:`ingest_av2_map`)
+Map (:func:`rotr_data.adapters.av2_map.ingest_av2_map`, shared with ``av2_motion``)
     Lanes with centrelines computed as the mean of the resampled boundaries, markings, topology (ids
     pointing outside the cropped map are kept and counted in ``MapMeta.warnings``), pedestrian crossings
     (``edge1 + reversed(edge2)``), drivable areas (closed implicitly) and intersections from
@@ -55,26 +55,19 @@ Map (see :func:`ingest_av2_map`)
 
 from __future__ import annotations
 
-import json
-import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.feather as feather
-import shapely
-from shapely.geometry import Polygon
 
-from rotr_data.canonical.builder import MapBuilder
+from rotr_data.adapters.av2_map import AV2_MARKING_MAP, ingest_av2_map, map_id_from_filename
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
-from rotr_data.canonical.enums import FieldFlag, IntersectionControl, IntersectionDerivation, MarkingType
+from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.quality import Rejects, quarantine_tracks
-from rotr_data.canonical.store import LogData, LogMeta, MapMeta, Projection, SourceFile, VectorMap, safe_id
-from rotr_data.errors import InputError, MapError
-from rotr_data.maps.geometry import centerline_from_boundaries, exterior_ccw, lane_polygon, largest_polygon
-from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
+from rotr_data.canonical.store import LogData, LogMeta, SourceFile, VectorMap, safe_id
+from rotr_data.errors import InputError
 
 SOURCE_TYPE = "av2_sensor"
 ANNOTATION_FILES = ("annotations.feather", "annotations_with_ego.feather")
@@ -95,21 +88,7 @@ AV2_CLASS_MAP: dict[str, str] = {
 }
 """AV2 category -> canonical ObjectClass value; labels not listed map to "" (quarantined)."""
 
-AV2_MARKING_MAP: dict[str, str] = {
-    "SOLID_WHITE": MarkingType.SOLID.value, "SOLID_YELLOW": MarkingType.SOLID.value,
-    "SOLID_BLUE": MarkingType.SOLID.value,
-    "DASHED_WHITE": MarkingType.DASHED.value, "DASHED_YELLOW": MarkingType.DASHED.value,
-    "DOUBLE_DASH_WHITE": MarkingType.DASHED.value, "DOUBLE_DASH_YELLOW": MarkingType.DASHED.value,
-    "DOUBLE_SOLID_WHITE": MarkingType.DOUBLE_SOLID.value, "DOUBLE_SOLID_YELLOW": MarkingType.DOUBLE_SOLID.value,
-    "SOLID_DASH_WHITE": MarkingType.SOLID_DASHED.value, "SOLID_DASH_YELLOW": MarkingType.SOLID_DASHED.value,
-    "DASH_SOLID_WHITE": MarkingType.DASHED_SOLID.value, "DASH_SOLID_YELLOW": MarkingType.DASHED_SOLID.value,
-    # AV2 "NONE" means no paint: a logical boundary (mostly inside intersections).
-    "NONE": MarkingType.VIRTUAL.value,
-    "UNKNOWN": MarkingType.UNKNOWN.value,
-}
-"""AV2 lane mark type -> MarkingType value (double dashed lines are reported as dashed)."""
 
-_MAP_NAME = re.compile(r"^log_map_archive_(?P<log>.+)____(?P<city>[A-Z]+)_city_(?P<n>\d+)\.json$")
 
 
 # ------------------------------------------------------------------------------ finite differences
@@ -366,159 +345,6 @@ def ingest_av2_sensor(
     )
     return LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=TrafficLightStates.empty(),
                    rejects=rejects), vmap
-
-
-# ------------------------------------------------------------------------------ map
-def _pts(obj: list[dict[str, float]], where: str) -> np.ndarray:
-    try:
-        a = np.array([[p["x"], p["y"], p.get("z", np.nan)] for p in obj], dtype=np.float64)
-    except (KeyError, TypeError) as exc:
-        raise MapError(f"{where}: malformed point list: {exc}") from None
-    if a.ndim != 2 or len(a) == 0 or not np.all(np.isfinite(a[:, :2])):
-        raise MapError(f"{where}: empty or non-finite point list")
-    return a
-
-
-def map_id_from_filename(name: str) -> tuple[str, str]:
-    """``log_map_archive_<log>____<CITY>_city_<n>.json`` -> (``av2_<CITY>_city_<n>``, ``av2/<CITY>_city``)."""
-    m = _MAP_NAME.match(name)
-    if m is None:
-        raise InputError(f"{name}: map file name does not match log_map_archive_<log>____<CITY>_city_<n>.json")
-    return f"av2_{m['city']}_city_{m['n']}", f"av2/{m['city']}_city"
-
-
-def ingest_av2_map(
-    path: Path, *, licence: str = "CC BY-NC-SA 4.0 (Argoverse 2 terms of use)", provenance: str = ""
-) -> VectorMap:
-    """Read an AV2 ``log_map_archive_*.json`` (sensor or motion-forecasting map) into a canonical map.
-
-    Lanes: centreline from the file if present, else the mean of both boundaries resampled to a common
-    point count. Neighbours are kept only when they run in the same direction (the AV2 neighbour fields
-    may point across a yellow line to an opposite lane); ids absent from the cropped file are kept and
-    counted. Intersections: connected components (touching/overlapping) of the ``left +
-    reversed(right)`` polygons of ``is_intersection`` lanes; polygon = their closed union
-    (:func:`rotr_data.maps.intersections.merge_polygon`); id = the smallest lane id of the cluster.
-    """
-    path = Path(path)
-    map_id, frame = map_id_from_filename(path.name)
-    try:
-        obj: dict[str, Any] = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: cannot read map JSON: {exc}") from None
-    for key in ("lane_segments", "drivable_areas", "pedestrian_crossings"):
-        if not isinstance(obj.get(key), dict):
-            raise MapError(f"{path}: missing top-level '{key}'")
-    segs = obj["lane_segments"]
-    if not segs:
-        raise MapError(f"{path}: map has no lane segments")
-
-    lanes: dict[str, dict[str, Any]] = {}
-    for key in sorted(segs, key=lambda s: int(s) if s.lstrip("-").isdigit() else s):
-        s = segs[key]
-        lid = str(s.get("id", key))
-        where = f"{path.name}: lane_segment {lid}"
-        left = _pts(s.get("left_lane_boundary", []), where + " left_lane_boundary")
-        right = _pts(s.get("right_lane_boundary", []), where + " right_lane_boundary")
-        cl = _pts(s["centerline"], where + " centerline") if s.get("centerline") else None
-        lanes[lid] = dict(src=s, left=left, right=right, cl=cl)
-
-    warnings: list[str] = []
-    dangling = {"successors": 0, "predecessors": 0, "neighbors": 0}
-    opposite = 0
-    bldr = MapBuilder(map_id)
-
-    def heading(lane: dict[str, Any]) -> np.ndarray:
-        # Start -> end of the boundary midpoints: robust enough for the straight-ish neighbour pairs.
-        v = (lane["left"][-1, :2] + lane["right"][-1, :2]) - (lane["left"][0, :2] + lane["right"][0, :2])
-        return v / (np.linalg.norm(v) or 1.0)
-
-    is_int = {lid: bool(L["src"].get("is_intersection", False)) for lid, L in lanes.items()}
-    inter_of: dict[str, str] = {}
-    # Intersections first so that lane rows can carry their intersection id.
-    int_ids = [lid for lid in lanes if is_int[lid]]
-    polys = [lane_polygon(lanes[i]["left"], lanes[i]["right"]) for i in int_ids]
-    clusters = cluster_geometries(polys, gap_m=0.05)  # 5 cm: map points are rounded to 1 cm
-    for members in clusters:
-        ids = [int_ids[i] for i in members]
-        iid = smallest_id(ids)
-        poly = merge_polygon([polys[i] for i in members], close_m=0.25)
-        if poly.is_empty:
-            continue
-        for lid in ids:
-            inter_of[lid] = iid
-        bldr.add_intersection(iid, exterior_ccw(poly), ids, control=IntersectionControl.UNKNOWN.value,
-                              derivation=IntersectionDerivation.LANE_FLAG.value)
-
-    for lid, L in lanes.items():
-        s = L["src"]
-        succ = [str(x) for x in s.get("successors") or []]
-        pred = [str(x) for x in s.get("predecessors") or []]
-        dangling["successors"] += sum(x not in lanes for x in succ)
-        dangling["predecessors"] += sum(x not in lanes for x in pred)
-        nbrs: dict[str, list[str]] = {}
-        for side in ("left", "right"):
-            nid = s.get(f"{side}_neighbor_id")
-            nbrs[side] = []
-            if nid is None:
-                continue
-            nid = str(nid)
-            if nid not in lanes:
-                dangling["neighbors"] += 1
-                nbrs[side].append(nid)
-            elif float(heading(L) @ heading(lanes[nid])) > 0.0:
-                nbrs[side].append(nid)
-            else:
-                opposite += 1
-        cl = L["cl"]
-        if cl is None:
-            cl = centerline_from_boundaries(L["left"], L["right"])
-        lm, rm = str(s.get("left_lane_mark_type", "UNKNOWN")), str(s.get("right_lane_mark_type", "UNKNOWN"))
-        ltype = str(s.get("lane_type", "")).lower()
-        bldr.add_lane(
-            lid, centerline=cl, left_boundary=L["left"], right_boundary=L["right"],
-            lane_type=ltype if ltype in ("vehicle", "bike", "bus") else "other",
-            left_marking=AV2_MARKING_MAP.get(lm, MarkingType.UNKNOWN.value),
-            right_marking=AV2_MARKING_MAP.get(rm, MarkingType.UNKNOWN.value),
-            left_marking_source=lm, right_marking_source=rm, successors=succ, predecessors=pred,
-            left_neighbors=nbrs["left"], right_neighbors=nbrs["right"],
-            is_intersection=lid in inter_of, intersection_id=inter_of.get(lid),
-        )
-    for what, count in dangling.items():
-        if count:
-            warnings.append(f"{count} {what} ids point outside the cropped map (kept)")
-    if opposite:
-        warnings.append(f"{opposite} neighbour ids refer to opposite-direction lanes (dropped)")
-
-    for key in sorted(obj["pedestrian_crossings"], key=str):
-        c = obj["pedestrian_crossings"][key]
-        cid = str(c.get("id", key))
-        e1 = _pts(c.get("edge1", []), f"{path.name}: pedestrian_crossing {cid} edge1")
-        e2 = _pts(c.get("edge2", []), f"{path.name}: pedestrian_crossing {cid} edge2")
-        poly = lane_polygon(e1, e2)
-        if poly.is_empty:
-            raise MapError(f"{path.name}: pedestrian_crossing {cid} is degenerate")
-        bldr.add_crosswalk(cid, exterior_ccw(poly))
-    n_da_fixed = 0
-    for key in sorted(obj["drivable_areas"], key=str):
-        d = obj["drivable_areas"][key]
-        aid = str(d.get("id", key))
-        ring = _pts(d.get("area_boundary", []), f"{path.name}: drivable_area {aid}")
-        poly = Polygon(ring[:, :2])  # shapely closes the ring implicitly (AV2 rings are open)
-        if not poly.is_valid:
-            poly = largest_polygon(shapely.make_valid(poly))
-            n_da_fixed += 1
-        if poly.is_empty:
-            raise MapError(f"{path.name}: drivable_area {aid} is degenerate")
-        bldr.add_drivable_area(aid, exterior_ccw(poly))
-    if n_da_fixed:
-        warnings.append(f"{n_da_fixed} self-intersecting drivable areas repaired with make_valid (largest part)")
-
-    meta = MapMeta(
-        map_id=map_id, frame=frame, source_type="av2_map", licence=licence, provenance=provenance,
-        projection=Projection(kind="none"), sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
-        warnings=warnings,
-    )
-    return bldr.build(meta)
 
 
 __all__ = ["AV2_CLASS_MAP", "AV2_MARKING_MAP", "find_map_file", "ingest_av2_map", "ingest_av2_sensor",

@@ -119,6 +119,26 @@ class IntersectionDerivation(str, enum.Enum):
         return [c.value for c in cls]
 
 
+class TrackCategory(str, enum.Enum):
+    """Role of a track in a forecasting scenario, as the source assigns it (``track_categories`` table).
+
+    AV2 Motion Forecasting ``object_category``: 0 -> fragment, 1 -> unscored, 2 -> scored, 3 -> focal.
+    """
+
+    FOCAL = "focal"
+    """The track the scenario was mined for (one per scenario)."""
+    SCORED = "scored"
+    """Evaluated by the benchmark, besides the focal track."""
+    UNSCORED = "unscored"
+    """Observed long enough to be used as context, not evaluated."""
+    FRAGMENT = "fragment"
+    """A short or partial track, context only."""
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [c.value for c in cls]
+
+
 class RejectReason(str, enum.Enum):
     """Why a row was quarantined into the ``rejects`` table."""
 

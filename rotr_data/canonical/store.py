@@ -8,6 +8,7 @@ Layout (under a dataset's ``canonical/`` folder)::
     logs/<log_id>/traffic_lights.parquet TRAFFIC_LIGHTS
     logs/<log_id>/rejects.parquet      REJECTS
     logs/<log_id>/track_summary.parquet TRACK_SUMMARY (derived at ingest, for statistics)
+    logs/<log_id>/track_categories.parquet TRACK_CATEGORIES (only for sources that name track roles)
     maps/<map_id>/map.json             MapMeta (schemas/map_meta.v1.json)
     maps/<map_id>/<table>.parquet      LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS,
                                        TRAFFIC_LIGHT_LANES
@@ -148,6 +149,8 @@ class LogData:
     ego: EgoPoses
     traffic_lights: TrafficLightStates
     rejects: Rejects
+    track_categories: pa.Table | None = None
+    """``TRACK_CATEGORIES`` rows, or None when the source names no track roles (no file is written)."""
 
 
 @dataclass
@@ -241,6 +244,9 @@ def write_log(root: Path, log: LogData) -> Path:
         "rejects": write_table(T.REJECTS, log.rejects.to_arrow(), out / "rejects.parquet", sort=False),
         "track_summary": write_table(T.TRACK_SUMMARY, track_summary(log.tracks), out / "track_summary.parquet"),
     }
+    if log.track_categories is not None:
+        counts["track_categories"] = write_table(T.TRACK_CATEGORIES, log.track_categories,
+                                                 out / "track_categories.parquet")
     counts["frames"] = len(np.unique(log.tracks.timestamp_ns))
     log.meta.row_counts = counts
     log.meta.reject_counts = log.rejects.counts()
@@ -268,6 +274,8 @@ def read_log(log_dir: Path) -> LogData:
             read_table(T.TRAFFIC_LIGHTS, log_dir / "traffic_lights.parquet", dictionary_strings=True)
         ),
         rejects=rejects,
+        track_categories=(read_table(T.TRACK_CATEGORIES, log_dir / "track_categories.parquet")
+                          if (log_dir / "track_categories.parquet").exists() else None),
     )
 
 

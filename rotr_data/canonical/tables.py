@@ -19,6 +19,7 @@ from rotr_data.canonical.enums import (
     MarkingType,
     ObjectClass,
     RejectReason,
+    TrackCategory,
     TrafficLightState,
     TurnDirection,
 )
@@ -140,6 +141,22 @@ TRACK_SUMMARY = TableSpec(
     ),
 )
 
+TRACK_CATEGORIES = TableSpec(
+    name="track_categories",
+    version=1,
+    description="Per-track role in a forecasting scenario (focal / scored / unscored / fragment), as the source "
+    "assigns it. Written only for sources that name track roles (AV2 Motion Forecasting); one row per track. "
+    "A separate table rather than a tracks column: the role is a property of the track, not of each "
+    "observation, and the tracks table (written by every adapter) keeps its schema version.",
+    sort_by=("track_id",),
+    fields=(
+        FieldSpec("log_id", STR, "", "Log identifier"),
+        FieldSpec("track_id", STR, "", "Track id, as in the tracks table (the ego has no row there)"),
+        FieldSpec("category", STR, "", "Canonical role", allowed=tuple(TrackCategory.names())),
+        FieldSpec("source_value", STR, "", "The role exactly as the source encodes it (AV2: object_category 0-3)"),
+    ),
+)
+
 # ---------------------------------------------------------------------------------------------- map
 LANES = TableSpec(
     name="lanes",
@@ -239,7 +256,9 @@ TRAFFIC_LIGHT_LANES = TableSpec(
     ),
 )
 
-LOG_TABLES: dict[str, TableSpec] = {t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS, TRACK_SUMMARY)}
+LOG_TABLES: dict[str, TableSpec] = {
+    t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS, TRACK_SUMMARY, TRACK_CATEGORIES)
+}
 MAP_TABLES: dict[str, TableSpec] = {
     t.name: t for t in (LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS, TRAFFIC_LIGHT_LANES)
 }
