@@ -1,0 +1,281 @@
+"""INTERACTION dataset track files (CSV) + their Lanelet2 map -> canonical log.
+
+Input layout (the dataset's own)::
+
+    <root>/maps/<scenario>.osm                                        Lanelet2 map (lat/lon about (0, 0))
+    <root>/recorded_trackfiles/<scenario>/vehicle_tracks_<NNN>.csv    vehicles (cars, trucks)
+    <root>/recorded_trackfiles/<scenario>/pedestrian_tracks_<NNN>.csv pedestrians / bicycles (optional)
+
+One log = one recording ``<NNN>`` of one scenario: its vehicle file plus the pedestrian file with the same
+number, if any. Log id ``interaction_<scenario>_<NNN>``; map id ``interaction_<scenario>`` (leading dots of
+hidden sample names are dropped).
+
+Frame
+    The CSV ``x``/``y`` are metres in the dataset's local projection: the map's lat/lon projected with UTM
+    about the origin (0 deg, 0 deg), as the dataset's own tools load it
+    (``lanelet2.projection.UtmProjector(Origin(0, 0))``). The map is therefore read with the Lanelet2 adapter
+    (:func:`rotr_data.adapters.lanelet2_osm.ingest_lanelet2`) with ``origin = (0.0, 0.0)``
+    (:data:`INTERACTION_ORIGIN`), or with the nodes' ``local_x``/``local_y`` when the map carries them; the
+    log takes the map's frame name.
+
+Time
+    ``timestamp_ms`` (ms since the start of the recording) -> ``timestamp_ns = timestamp_ms * 1e6``; the
+    absolute time of day is not published. ``frame_id`` is checked to be an integer and otherwise unused.
+
+Measured vs derived
+    * measured: x, y; ``vx``/``vy`` (the dataset's smoothed velocities); for vehicle files also
+      ``psi_rad`` (yaw) and ``length``/``width``.
+    * derived: acceleration (+ covariance) by the local quadratic fit of
+      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3) on the positions; for pedestrian
+      files the yaw (``atan2(vy, vx)``, 0 when |v| < 0.2 m/s) and the box (0.6 x 0.6 m); existence 1.0.
+    * unknown (NaN): z, height, every covariance but the acceleration fit's.
+
+Classes (``source_label`` keeps ``agent_type``)
+    car -> vehicle; truck, bus -> bus_truck; motorcycle -> motorcyclist; bicycle -> cyclist;
+    pedestrian, pedestrian/bicycle -> pedestrian (the dataset does not separate the two in its pedestrian
+    files; most are walkers). Any other label maps to ``""`` and is quarantined (``unknown_class_label``).
+    No traffic lights (the dataset has none) and no ego (drone / infrastructure recordings).
+
+Bad input
+    A missing column, or a cell that is empty or not a number -> :class:`InputError` naming the file, the
+    data row (and its line in the file) and the column. Non-finite numbers (``nan``, ``inf``), zero-size boxes,
+    duplicate (timestamp, track) rows and unknown labels are quarantined with a counted reason
+    (:func:`rotr_data.canonical.quality.quarantine_tracks`).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pcsv
+
+from rotr_data.adapters.av2_sensor import smoothed_derivatives
+from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
+from rotr_data.canonical.enums import FieldFlag
+from rotr_data.canonical.io import sha256_file
+from rotr_data.canonical.quality import Rejects, quarantine_tracks
+from rotr_data.canonical.store import LogData, LogMeta, SourceFile, safe_id
+from rotr_data.errors import InputError
+
+SOURCE_TYPE = "interaction"
+INTERACTION_ORIGIN = (0.0, 0.0)
+"""(lat, lon) of the dataset's UTM projection origin, deg."""
+
+VEHICLE_COLUMNS: dict[str, pa.DataType] = {
+    "track_id": pa.int64(), "frame_id": pa.int64(), "timestamp_ms": pa.int64(), "agent_type": pa.string(),
+    "x": pa.float64(), "y": pa.float64(), "vx": pa.float64(), "vy": pa.float64(), "psi_rad": pa.float64(),
+    "length": pa.float64(), "width": pa.float64(),
+}
+PEDESTRIAN_COLUMNS: dict[str, pa.DataType] = {k: VEHICLE_COLUMNS[k] for k in list(VEHICLE_COLUMNS)[:8]}
+
+INTERACTION_CLASS_MAP: dict[str, str] = {
+    "car": "vehicle", "truck": "bus_truck", "bus": "bus_truck", "motorcycle": "motorcyclist",
+    "bicycle": "cyclist", "pedestrian": "pedestrian", "pedestrian/bicycle": "pedestrian",
+}
+"""INTERACTION ``agent_type`` -> canonical ObjectClass value; others map to "" (quarantined)."""
+PEDESTRIAN_BOX_M = 0.6
+_TRACK_FILE = re.compile(r"^(?P<kind>vehicle|pedestrian)_tracks_(?P<num>\d+)\.csv$")
+_INT = r"^\s*[-+]?\d+\s*$"
+_FLOAT = r"(?i)^\s*[-+]?((\d+\.?\d*|\.\d+)([e][-+]?\d+)?|nan|inf|infinity)\s*$"
+
+
+def is_track_file(p: Path) -> bool:
+    """``vehicle_tracks_<NNN>.csv`` or ``pedestrian_tracks_<NNN>.csv``."""
+    return p.is_file() and _TRACK_FILE.match(p.name) is not None
+
+
+def scenario_name(track_file: Path) -> str:
+    """The scenario of a track file: its folder's name without leading dots."""
+    return Path(track_file).parent.name.lstrip(".") or "scenario"
+
+
+def map_id_for(track_file: Path) -> str:
+    return safe_id(f"interaction_{scenario_name(track_file)}")
+
+
+def find_map(track_file: Path) -> Path:
+    """``<root>/maps/<scenario>.osm`` for ``<root>/recorded_trackfiles/<scenario>/<file>.csv``.
+
+    Raises InputError naming the path looked for; ``--map`` gives the map explicitly.
+    """
+    folder = Path(track_file).parent
+    root = folder.parent.parent
+    candidates = [root / "maps" / f"{folder.name}.osm", root / "maps" / f"{folder.name.lstrip('.')}.osm"]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise InputError(f"{track_file}: no map found (looked for {candidates[0]}); pass --map")
+
+
+def recording_files(track_file: Path) -> list[Path]:
+    """The vehicle and pedestrian files of the recording of ``track_file`` (those that exist), vehicle first."""
+    m = _TRACK_FILE.match(Path(track_file).name)
+    if m is None:
+        raise InputError(f"{track_file}: not an INTERACTION track file (vehicle_tracks_NNN.csv)")
+    folder = Path(track_file).parent
+    return [p for p in (folder / f"vehicle_tracks_{m['num']}.csv", folder / f"pedestrian_tracks_{m['num']}.csv")
+            if p.is_file()]
+
+
+def _locate_bad_cell(path: Path, columns: dict[str, pa.DataType]) -> str:
+    """Find the first empty or non-numeric cell of ``path`` (read as text) and describe it."""
+    t = pcsv.read_csv(path, convert_options=pcsv.ConvertOptions(
+        column_types={k: pa.string() for k in columns}, strings_can_be_null=False, null_values=[]))
+    first: tuple[int, str, str] | None = None
+    for name, typ in columns.items():
+        if pa.types.is_string(typ) or name not in t.column_names:
+            continue
+        col = t.column(name)
+        ok = pc.match_substring_regex(col, _INT if pa.types.is_integer(typ) else _FLOAT)
+        bad = np.flatnonzero(~np.asarray(ok.combine_chunks().to_numpy(zero_copy_only=False), dtype=bool))
+        if len(bad) and (first is None or bad[0] < first[0]):
+            first = (int(bad[0]), name, str(col[int(bad[0])].as_py()))
+    if first is None:
+        return "unparseable CSV"
+    row, name, value = first
+    what = "empty cell" if not value.strip() else f"non-numeric value {value!r}"
+    kind = "an integer" if pa.types.is_integer(columns[name]) else "a number"
+    return f"data row {row} (line {row + 2}), column '{name}': {what}, expected {kind}"
+
+
+def read_track_csv(path: Path, columns: dict[str, pa.DataType]) -> pa.Table:
+    """Read one INTERACTION CSV with typed columns; bad input -> InputError naming file, row and column."""
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            names = [c.strip().strip('"') for c in fh.readline().rstrip("\r\n").split(",")]
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read CSV: {exc}") from None
+    missing = [c for c in columns if c not in names]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {missing}; found {names}")
+    try:
+        t = pcsv.read_csv(path, convert_options=pcsv.ConvertOptions(
+            column_types=columns, include_columns=list(columns), null_values=[""], strings_can_be_null=False))
+    except pa.ArrowInvalid as exc:
+        if "conversion error" not in str(exc):
+            raise InputError(f"{path}: malformed CSV: {exc}") from None
+        raise InputError(f"{path}: {_locate_bad_cell(path, columns)}") from None
+    for name in columns:
+        col = t.column(name)
+        if col.null_count:
+            row = int(np.flatnonzero(np.asarray(pc.is_null(col).combine_chunks()))[0])
+            raise InputError(f"{path}: data row {row} (line {row + 2}), column '{name}': empty cell")
+    return t
+
+
+def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix: str) -> tuple[Tracks, np.ndarray]:
+    """One typed INTERACTION table -> Tracks (input row order) + row locators. Columnar."""
+    f32 = np.float32
+    n = t.num_rows
+    tid = t.column("track_id").to_numpy()
+    ts = t.column("timestamp_ms").to_numpy().astype(np.int64) * 1_000_000
+    typ = t.column("agent_type").combine_chunks().dictionary_encode()
+    typ_names = typ.dictionary.to_pylist()
+    typ_codes = typ.indices.to_numpy()
+    cls = np.asarray([INTERACTION_CLASS_MAP.get(str(v).strip().lower(), "") for v in typ_names], dtype=object)
+    x, y = t.column("x").to_numpy(), t.column("y").to_numpy()
+    vx, vy = t.column("vx").to_numpy(), t.column("vy").to_numpy()
+    prefix = "p" if pedestrian_file else ""
+    track_id = np.char.add(prefix, tid.astype(str)).astype(object)
+    measured = FieldFlag.POSITION | FieldFlag.VELOCITY
+    derived = FieldFlag.EXISTENCE
+    if pedestrian_file:
+        speed = np.hypot(vx, vy)
+        yaw = np.where(speed >= 0.2, np.arctan2(vy, vx), 0.0)
+        length = width = np.full(n, PEDESTRIAN_BOX_M, f32)
+        derived |= FieldFlag.YAW | FieldFlag.EXTENT
+    else:
+        yaw = t.column("psi_rad").to_numpy()
+        length, width = t.column("length").to_numpy().astype(f32), t.column("width").to_numpy().astype(f32)
+        measured |= FieldFlag.YAW | FieldFlag.EXTENT
+    nan = np.full(n, np.nan, f32)
+    tracks = Tracks(
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=ts, track_id=track_id, object_class=cls[typ_codes],
+        source_label=np.asarray(typ_names, dtype=object)[typ_codes], existence_prob=np.ones(n, dtype=f32),
+        x_m=x.astype(np.float64), y_m=y.astype(np.float64), z_m=np.full(n, np.nan),
+        yaw_rad=np.where(np.isfinite(yaw), wrap_angle(np.nan_to_num(yaw)), np.nan),
+        vx_mps=vx.astype(f32), vy_mps=vy.astype(f32), ax_mps2=nan, ay_mps2=nan.copy(),
+        length_m=length, width_m=width, height_m=nan.copy(),
+        pos_cov_xx=nan.copy(), pos_cov_xy=nan.copy(), pos_cov_yy=nan.copy(),
+        vel_cov_xx=nan.copy(), vel_cov_xy=nan.copy(), vel_cov_yy=nan.copy(),
+        acc_cov_xx=nan.copy(), acc_cov_xy=nan.copy(), acc_cov_yy=nan.copy(),
+        measured_mask=np.full(n, int(measured), dtype=np.uint16),
+        derived_mask=np.full(n, int(derived), dtype=np.uint16),
+    )
+    rows = np.arange(n)
+    record = np.char.add(np.char.add(row_prefix, " row "), rows.astype(str))
+    return tracks, record
+
+
+def _derive_acceleration(tracks: Tracks) -> Tracks:
+    """Fill acceleration (+ covariance) by the quadratic fit, per track, on valid rows already in
+    (track, time) order; rows stay in (timestamp, track) order on return."""
+    codes = np.unique(tracks.track_id.astype(str), return_inverse=True)[1]
+    order = np.lexsort((tracks.timestamp_ns, codes))
+    tr = tracks.take(order)
+    d = smoothed_derivatives(tr.timestamp_ns, np.stack([tr.x_m, tr.y_m], axis=1), codes[order], k=3)
+    tr.ax_mps2, tr.ay_mps2 = d["ax"].astype(np.float32), d["ay"].astype(np.float32)
+    for c in ("xx", "xy", "yy"):
+        setattr(tr, f"acc_cov_{c}", d[f"acc_{c}"].astype(np.float32))
+    der = tr.derived_mask.astype(np.int64)
+    der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
+    der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
+    tr.derived_mask = der.astype(np.uint16)
+    return tr.take(np.lexsort((tr.track_id.astype(str), tr.timestamp_ns)))
+
+
+def ingest_interaction(
+    track_file: Path, *, map_id: str | None = None, frame: str | None = None,
+    licence: str = "see the INTERACTION dataset licence", provenance: str = "",
+) -> LogData:
+    """Read one INTERACTION recording (vehicle + pedestrian file) into a canonical log.
+
+    Args:
+        track_file: ``vehicle_tracks_<NNN>.csv`` (or the pedestrian file) of the recording.
+        map_id, frame: of the map the log refers to (ingested separately with the Lanelet2 adapter, origin
+            :data:`INTERACTION_ORIGIN`); default ``interaction_<scenario>`` and ``<map_id>/local``.
+
+    Raises:
+        InputError: missing columns, empty or non-numeric cells (naming file, row and column).
+    """
+    track_file = Path(track_file)
+    files = recording_files(track_file)
+    m = _TRACK_FILE.match(track_file.name)
+    assert m is not None  # checked by recording_files
+    log_id = safe_id(f"interaction_{scenario_name(track_file)}_{m['num']}")
+    map_id = map_id or map_id_for(track_file)
+    rejects = Rejects(log_id)
+    parts = []
+    for p in files:
+        ped = p.name.startswith("pedestrian")
+        t = read_track_csv(p, PEDESTRIAN_COLUMNS if ped else VEHICLE_COLUMNS)
+        tr, rec = csv_to_tracks(t, log_id, pedestrian_file=ped, row_prefix=p.name)
+        parts.append(quarantine_tracks(tr, rejects, source=str(p), record=rec))
+    tracks = _derive_acceleration(Tracks.concat(parts))
+    notes = ["time: timestamp_ms since the start of the recording (no absolute time)",
+             "acceleration: local quadratic fit, k=3"]
+    speed = np.hypot(tracks.vx_mps, tracks.vy_mps)
+    moving = speed > 1.0
+    if moving.any():
+        off = np.abs(wrap_angle(np.arctan2(tracks.vy_mps, tracks.vx_mps).astype(np.float64) - tracks.yaw_rad))
+        n_bad = int((off[moving] > np.pi / 2).sum())
+        if n_bad:
+            notes.append(f"psi_rad disagrees with the velocity direction by > 90 deg on {n_bad} of "
+                         f"{int(moving.sum())} moving rows (kept as measured)")
+    meta = LogMeta(
+        log_id=log_id, map_id=map_id, frame=frame or f"{map_id}/local", source_type=SOURCE_TYPE, licence=licence,
+        provenance=provenance, sources=[SourceFile(path=str(p), sha256=sha256_file(p)) for p in files],
+        t_start_ns=int(tracks.timestamp_ns.min()) if len(tracks) else 0,
+        t_end_ns=int(tracks.timestamp_ns.max()) if len(tracks) else 0, notes=notes,
+    )
+    return LogData(meta=meta, tracks=tracks, ego=EgoPoses.empty(), traffic_lights=TrafficLightStates.empty(),
+                   rejects=rejects)
+
+
+__all__ = ["INTERACTION_CLASS_MAP", "INTERACTION_ORIGIN", "PEDESTRIAN_COLUMNS", "VEHICLE_COLUMNS", "csv_to_tracks",
+           "find_map", "ingest_interaction", "is_track_file", "map_id_for", "read_track_csv", "recording_files"]

@@ -1,0 +1,378 @@
+"""Lyft Level 5 Prediction (l5kit zarr v2) -> canonical logs, one per scene.
+
+Input layout (l5kit's)::
+
+    <root>/meta.json                   world_to_ecef (4x4), ecef_to_aerial (4x4)
+    <root>/<name>.zarr/                zarr v2 group (``.zgroup``, ``.zattrs``: format_version, labels)
+                       scenes/         frame_index_interval [start, end), host, start_time, end_time
+                       frames/         timestamp (ns, Unix), agent_index_interval, traffic_light_faces_index_interval,
+                                       ego_translation (3,), ego_rotation (3, 3)
+                       agents/         centroid (2,), extent (3,), yaw, velocity (2,), track_id,
+                                       label_probabilities (17,)
+                       traffic_light_faces/  face_id, traffic_light_id, traffic_light_face_status (3,)
+
+(``meta.json`` is looked for beside the ``.zarr`` folder and one level up.) Read with the ``zarr`` package,
+version 2 (``zarr>=2.18,<3``: zarr 3.1 cannot open these stores, whose structured dtypes have sub-array
+fields). Every array is checked for missing chunks first: zarr v2 would silently return the fill value
+for them, so a missing chunk is an :class:`InputError` naming the array, the chunk and its rows. A chunk
+that fails to decompress is an InputError naming the same.
+
+Frame and time
+    Positions are in l5kit's metric *world* frame; ``meta.json``'s ``world_to_ecef`` ties it to the earth.
+    The canonical frame is ``lyft_l5/world_<sha256(world_to_ecef)[:8]>`` (every scene of one world shares
+    it), and the world origin's WGS84 lat/lon/height (pyproj, EPSG:4978 -> EPSG:4979) goes into the log's
+    notes. Timestamps are ``frames.timestamp`` (ns since the Unix epoch): ``scenes.start_time`` /
+    ``end_time`` are known to be wrong (in the sample they do not bracket the frames) and are ignored. Each
+    agent row takes the timestamp of the frame whose ``agent_index_interval`` holds it.
+
+One log per scene: ``lyft_<zarr stem>_<scene index, 5 digits>``; track ids are unique only within a scene.
+
+Measured vs derived
+    * measured: ``centroid`` (x, y), ``yaw``, ``velocity`` (vx, vy), ``extent`` (length, width, height),
+      and the existence / class confidence (the winning label probability).
+    * derived: acceleration (+ covariance) by the local quadratic fit of
+      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3); the ego velocity by the same fit.
+    * unknown (NaN): agent z, position and velocity covariance.
+
+Classes: label = argmax of ``label_probabilities`` over the 17 ``.zattrs`` labels; ``source_label`` keeps
+    that label's name. When its probability is below :data:`LABEL_THRESHOLD` (0.5) the class is ``unknown``
+    (the label is not trusted). Mapping (names without the ``PERCEPTION_LABEL_`` prefix): CAR, VAN,
+    EMERGENCY_VEHICLE, OTHER_VEHICLE -> vehicle; BUS, TRUCK, TRAM -> bus_truck; MOTORCYCLE, MOTORCYCLIST ->
+    motorcyclist; BICYCLE, CYCLIST -> cyclist; PEDESTRIAN -> pedestrian; NOT_SET, UNKNOWN, DONTCARE, ANIMAL,
+    AVRESEARCH_LABEL_DONTCARE -> unknown. A label name outside this list maps to ``""`` (quarantined).
+
+Ego: one row per frame from ``ego_translation`` and ``ego_rotation`` (world <- ego), quaternion from the
+    rotation matrix; the ego is not in ``agents``.
+
+Traffic lights: one row per (frame, ``traffic_light_id``). ``traffic_light_face_status`` is one-hot
+    [ACTIVE, INACTIVE, UNKNOWN]. Which colour a face shows is defined only by the semantic map, so without
+    one the canonical ``state`` is ``unknown``; ``source_state`` lists the faces, e.g.
+    ``active:OD0J;unknown:vuem,9bGo``. ``lane_ids`` is empty (no map association).
+
+Map: the Lyft semantic map (protobuf) is not read; the shared sample has none. A log without a map is
+    ingested with ``map_id = ""``; the events stage then rejects its candidates with the counted funnel
+    reason ``no_map``. ``rotr-data build … --map MAP.osm`` gives a Lanelet2 map instead, which must be
+    expressed in the same world frame (``local_x``/``local_y`` node tags); the log then takes that map's id and
+    frame.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from rotr_data.adapters.av2_sensor import smoothed_derivatives
+from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
+from rotr_data.canonical.enums import FieldFlag
+from rotr_data.canonical.io import sha256_file
+from rotr_data.canonical.quality import Rejects, quarantine_tracks
+from rotr_data.canonical.store import LogData, LogMeta, SourceFile, safe_id
+from rotr_data.errors import InputError
+
+SOURCE_TYPE = "lyft_l5"
+LABEL_THRESHOLD = 0.5
+"""Minimum probability of the argmax label for it to set the class; below it the class is ``unknown``."""
+
+LYFT_CLASS_MAP: dict[str, str] = {
+    **{f"PERCEPTION_LABEL_{k}": "vehicle" for k in ("CAR", "VAN", "EMERGENCY_VEHICLE", "OTHER_VEHICLE")},
+    **{f"PERCEPTION_LABEL_{k}": "bus_truck" for k in ("BUS", "TRUCK", "TRAM")},
+    "PERCEPTION_LABEL_MOTORCYCLE": "motorcyclist", "PERCEPTION_LABEL_MOTORCYCLIST": "motorcyclist",
+    "PERCEPTION_LABEL_BICYCLE": "cyclist", "PERCEPTION_LABEL_CYCLIST": "cyclist",
+    "PERCEPTION_LABEL_PEDESTRIAN": "pedestrian",
+    **{f"PERCEPTION_LABEL_{k}": "unknown" for k in ("NOT_SET", "UNKNOWN", "DONTCARE", "ANIMAL")},
+    "AVRESEARCH_LABEL_DONTCARE": "unknown",
+}
+"""l5kit label name -> canonical ObjectClass value; names not listed map to "" (quarantined)."""
+
+FACE_STATUS = ("active", "inactive", "unknown")
+"""Order of the one-hot ``traffic_light_face_status`` columns."""
+ARRAYS = ("scenes", "frames", "agents", "traffic_light_faces")
+_FIELDS = {
+    "scenes": ("frame_index_interval",),
+    "frames": ("timestamp", "agent_index_interval", "traffic_light_faces_index_interval", "ego_translation",
+               "ego_rotation"),
+    "agents": ("centroid", "extent", "yaw", "velocity", "track_id", "label_probabilities"),
+    "traffic_light_faces": ("face_id", "traffic_light_id", "traffic_light_face_status"),
+}
+
+
+def is_lyft_zarr(p: Path) -> bool:
+    """A zarr v2 group folder with l5kit's four arrays."""
+    return p.is_dir() and (p / ".zgroup").is_file() and all((p / a / ".zarray").is_file() for a in ARRAYS[:3])
+
+
+def find_meta_json(zarr_path: Path) -> Path:
+    zarr_path = Path(zarr_path)
+    for c in (zarr_path.parent / "meta.json", zarr_path.parent.parent / "meta.json"):
+        if c.is_file():
+            return c
+    raise InputError(f"{zarr_path}: no meta.json found (looked in {zarr_path.parent} and its parent); "
+                     "it defines the world frame")
+
+
+def read_world(meta_path: Path) -> tuple[str, np.ndarray, list[str]]:
+    """``(frame name, world_to_ecef (4, 4), notes)`` from l5kit's ``meta.json``."""
+    try:
+        obj = json.loads(Path(meta_path).read_text())
+        w2e = np.asarray(obj["world_to_ecef"], dtype=np.float64)
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{meta_path}: cannot read world_to_ecef: {exc}") from None
+    if w2e.shape != (4, 4) or not np.all(np.isfinite(w2e)):
+        raise InputError(f"{meta_path}: world_to_ecef must be a finite 4x4 matrix, got shape {w2e.shape}")
+    frame = f"lyft_l5/world_{hashlib.sha256(np.ascontiguousarray(w2e).tobytes()).hexdigest()[:8]}"
+    notes = [f"world_to_ecef: {json.dumps(w2e.tolist())}"]
+    try:
+        import pyproj
+
+        tf = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+        lon, lat, h = tf.transform(*w2e[:3, 3])
+        notes.append(f"world origin: lat {lat:.6f} deg, lon {lon:.6f} deg, height {h:.1f} m (WGS84)")
+    except Exception:  # the note is informative only
+        pass
+    return frame, w2e, notes
+
+
+def _open_group(path: Path) -> Any:
+    try:
+        import zarr
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise InputError("reading Lyft L5 needs the 'zarr' package (zarr>=2.18,<3)") from None
+    if int(zarr.__version__.split(".")[0]) >= 3:
+        raise InputError(f"zarr {zarr.__version__} cannot read l5kit's zarr v2 stores; install 'zarr>=2.18,<3'")
+    try:
+        g = zarr.open_group(str(path), mode="r")
+    except Exception as exc:  # zarr raises unrelated types
+        raise InputError(f"{path}: not a readable zarr v2 group: {exc}") from None
+    for name in ARRAYS:
+        if name not in g:
+            raise InputError(f"{path}: zarr group has no '{name}' array")
+        arr = g[name]
+        fields = arr.dtype.names or ()
+        missing = [f for f in _FIELDS[name] if f not in fields]
+        if missing:
+            raise InputError(f"{path}/{name}: missing field(s) {missing}; has {list(fields)}")
+        check_chunks(arr, f"{path}/{name}")
+    return g
+
+
+def check_chunks(arr: Any, where: str) -> None:
+    """Raise InputError when a chunk of a 1-D zarr array is absent from its store."""
+    if arr.ndim != 1:
+        raise InputError(f"{where}: expected a 1-D array, got shape {arr.shape}")
+    if arr.nchunks_initialized == arr.nchunks:
+        return
+    prefix = f"{arr.path}/" if arr.path else ""
+    for i in range(arr.nchunks):
+        if f"{prefix}{i}" not in arr.store:
+            lo, hi = i * arr.chunks[0], min((i + 1) * arr.chunks[0], arr.shape[0])
+            raise InputError(f"{where}: chunk {i} (rows {lo}..{hi - 1}) is missing from the store "
+                             f"({arr.nchunks - arr.nchunks_initialized} of {arr.nchunks} chunks missing)")
+
+
+def _read(arr: Any, lo: int, hi: int, where: str) -> np.ndarray:
+    try:
+        return arr[lo:hi]
+    except Exception as exc:  # codec errors vary
+        c0, c1 = lo // arr.chunks[0], max(lo, hi - 1) // arr.chunks[0]
+        raise InputError(f"{where}: cannot decode rows {lo}..{hi - 1} (chunks {c0}..{c1}): {exc}") from None
+
+
+def _check_intervals(iv: np.ndarray, n: int, where: str, what: str) -> None:
+    bad = np.flatnonzero((iv[:, 0] > iv[:, 1]) | (iv[:, 0] < 0) | (iv[:, 1] > n))
+    if len(bad):
+        raise InputError(f"{where}: row {int(bad[0])}: {what} {iv[bad[0]].tolist()} outside [0, {n}]")
+    gap = np.flatnonzero(iv[1:, 0] != iv[:-1, 1])
+    if len(gap):
+        raise InputError(f"{where}: rows {int(gap[0])}/{int(gap[0]) + 1}: {what} not contiguous")
+
+
+def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` rotation matrices -> ``(N, 4)`` unit quaternions (w, x, y, z), w >= 0."""
+    m = R
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cand = np.stack([
+        np.stack([1 + tr, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1),
+        np.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], m[:, 0, 1] + m[:, 1, 0],
+                  m[:, 0, 2] + m[:, 2, 0]], 1),
+        np.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0], 1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2],
+                  m[:, 1, 2] + m[:, 2, 1]], 1),
+        np.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1],
+                  1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], 1),
+    ], 1)  # (N, 4 candidates, 4); pick the best-conditioned one (largest diagonal term)
+    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], 1)
+    q = cand[np.arange(len(m)), np.argmax(diag, axis=1)]
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+def agents_to_tracks(
+    agents: np.ndarray, agent_ts: np.ndarray, labels: list[str], log_id: str, row0: int
+) -> tuple[Tracks, np.ndarray]:
+    """Structured agent rows of one scene -> Tracks in (timestamp, track) order + row locators. Columnar."""
+    f32 = np.float32
+    n = len(agents)
+    probs = agents["label_probabilities"]
+    if probs.ndim != 2 or probs.shape[1] != len(labels):
+        raise InputError(f"label_probabilities has {probs.shape[1:]} columns but .zattrs names {len(labels)} labels")
+    best = np.argmax(probs, axis=1)
+    p_best = probs[np.arange(n), best].astype(f32)
+    lab = np.asarray(labels, dtype=object)
+    cls_of_label = np.asarray([LYFT_CLASS_MAP.get(x, "") for x in labels], dtype=object)
+    cls = cls_of_label[best]
+    cls = np.where((p_best < LABEL_THRESHOLD) & (cls != ""), "unknown", cls).astype(object)
+    tid = agents["track_id"].astype(np.int64)
+    xy = agents["centroid"].astype(np.float64)
+    order = np.lexsort((agent_ts, tid))
+    d = smoothed_derivatives(agent_ts[order], xy[order], tid[order], k=3)
+    inv = np.empty(n, dtype=np.int64)
+    inv[order] = np.arange(n)
+    d = {k: v[inv] for k, v in d.items()}
+    ext = agents["extent"].astype(f32)
+    vel = agents["velocity"].astype(f32)
+    nan = np.full(n, np.nan, f32)
+    measured = int(FieldFlag.POSITION | FieldFlag.YAW | FieldFlag.VELOCITY | FieldFlag.EXTENT | FieldFlag.EXISTENCE)
+    der = np.zeros(n, dtype=np.int64)
+    der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
+    der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
+    tracks = Tracks(
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=agent_ts, track_id=tid.astype(str).astype(object),
+        object_class=cls, source_label=lab[best], existence_prob=p_best,
+        x_m=xy[:, 0].copy(), y_m=xy[:, 1].copy(), z_m=np.full(n, np.nan),
+        yaw_rad=wrap_angle(agents["yaw"].astype(np.float64)),
+        vx_mps=vel[:, 0].copy(), vy_mps=vel[:, 1].copy(), ax_mps2=d["ax"].astype(f32), ay_mps2=d["ay"].astype(f32),
+        length_m=ext[:, 0].copy(), width_m=ext[:, 1].copy(), height_m=ext[:, 2].copy(),
+        pos_cov_xx=nan, pos_cov_xy=nan.copy(), pos_cov_yy=nan.copy(),
+        vel_cov_xx=nan.copy(), vel_cov_xy=nan.copy(), vel_cov_yy=nan.copy(),
+        acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
+        measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
+    )
+    record = np.char.add("agents row ", (np.arange(n) + row0).astype(str))
+    return tracks, record
+
+
+def _ego(frames: np.ndarray, log_id: str) -> EgoPoses:
+    ts = frames["timestamp"].astype(np.int64)
+    p = frames["ego_translation"].astype(np.float64)
+    q = _quat_from_matrix(frames["ego_rotation"].astype(np.float64))
+    d = smoothed_derivatives(ts, p[:, :2], np.zeros(len(ts), dtype=np.int64), k=3)
+    return EgoPoses(
+        log_id=np.full(len(ts), log_id, dtype=object), timestamp_ns=ts, x_m=p[:, 0], y_m=p[:, 1], z_m=p[:, 2],
+        qw=q[:, 0], qx=q[:, 1], qy=q[:, 2], qz=q[:, 3], yaw_rad=yaw_from_quaternion(q[:, 0], q[:, 1], q[:, 2], q[:, 3]),
+        vx_mps=d["vx"].astype(np.float32), vy_mps=d["vy"].astype(np.float32),
+    )
+
+
+def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLightStates:
+    """One row per (frame, traffic_light_id); state unknown (no map), faces listed in source_state."""
+    if len(faces) == 0:
+        return TrafficLightStates.empty()
+    status = faces["traffic_light_face_status"]
+    code = np.where(status.max(axis=1) > 0.5, np.argmax(status, axis=1), 2)
+    t = pa.table({
+        "t": pa.array(face_ts), "light": pa.array(faces["traffic_light_id"].astype(str)),
+        "face": pa.array(faces["face_id"].astype(str)), "status": pa.array(np.asarray(FACE_STATUS)[code]),
+    })
+    g = t.group_by(["t", "light", "status"], use_threads=False).aggregate([("face", "distinct")])
+    g = g.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending")])
+    part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(
+        pc.list_sort(g.column("face_distinct")) if hasattr(pc, "list_sort") else g.column("face_distinct"), ","),
+        ":")
+    g = g.append_column("part", part)
+    rows = g.group_by(["t", "light"], use_threads=False).aggregate([("part", "list")])
+    rows = rows.sort_by([("t", "ascending"), ("light", "ascending")])
+    parts = rows.column("part_list").to_pylist()
+    n = rows.num_rows
+    return TrafficLightStates(
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=rows.column("t").to_numpy().astype(np.int64),
+        signal_id=np.asarray(rows.column("light").to_pylist(), dtype=object),
+        lane_ids=np.asarray([[] for _ in range(n)] + [None], dtype=object)[:-1],
+        state=np.full(n, "unknown", dtype=object),
+        source_state=np.asarray([";".join(sorted(p)) for p in parts], dtype=object),
+    )
+
+
+def scene_count(zarr_path: Path) -> int:
+    return int(_open_group(Path(zarr_path))["scenes"].shape[0])
+
+
+def iter_lyft_l5(
+    zarr_path: Path, *, scenes: list[int] | None = None, licence: str = "CC BY-NC-SA 4.0 (Lyft Level 5 terms)",
+    provenance: str = "",
+) -> Iterator[LogData]:
+    """Yield one canonical log per scene of an l5kit zarr (all scenes, or the indices in ``scenes``).
+
+    Raises:
+        InputError: missing meta.json, arrays, fields or chunks; undecodable chunks; inconsistent intervals.
+    """
+    zarr_path = Path(zarr_path)
+    meta_path = find_meta_json(zarr_path)
+    frame_name, _w2e, world_notes = read_world(meta_path)
+    g = _open_group(zarr_path)
+    labels = list(g.attrs.get("labels", []))
+    if not labels:
+        raise InputError(f"{zarr_path}/.zattrs: no 'labels' list (needed to name label_probabilities columns)")
+    sc_arr, fr_arr, ag_arr, tl_arr = (g[a] for a in ARRAYS)
+    all_scenes = _read(sc_arr, 0, sc_arr.shape[0], f"{zarr_path}/scenes")
+    _check_intervals(all_scenes["frame_index_interval"].astype(np.int64), fr_arr.shape[0], f"{zarr_path}/scenes",
+                     "frame_index_interval")
+    sources = [SourceFile(path=str(meta_path), sha256=sha256_file(meta_path)),
+               SourceFile(path=str(zarr_path), sha256=_zarr_digest(zarr_path))]
+    for si in (scenes if scenes is not None else range(len(all_scenes))):
+        if not 0 <= si < len(all_scenes):
+            raise InputError(f"{zarr_path}: scene {si} does not exist ({len(all_scenes)} scenes)")
+        f0, f1 = (int(v) for v in all_scenes["frame_index_interval"][si])
+        log_id = safe_id(f"lyft_{zarr_path.stem}_{si:05d}")
+        frames = _read(fr_arr, f0, f1, f"{zarr_path}/frames")
+        where = f"{zarr_path}/frames"
+        ts = frames["timestamp"].astype(np.int64)
+        if len(ts) > 1 and np.any(np.diff(ts) <= 0):
+            k = int(np.flatnonzero(np.diff(ts) <= 0)[0]) + 1
+            raise InputError(f"{where}: row {f0 + k}: timestamp {ts[k]} not after the previous frame")
+        ai = frames["agent_index_interval"].astype(np.int64)
+        ti = frames["traffic_light_faces_index_interval"].astype(np.int64)
+        _check_intervals(ai, ag_arr.shape[0], where, "agent_index_interval")
+        _check_intervals(ti, tl_arr.shape[0], where, "traffic_light_faces_index_interval")
+        a0, a1 = (int(ai[0, 0]), int(ai[-1, 1])) if len(ai) else (0, 0)
+        agents = _read(ag_arr, a0, a1, f"{zarr_path}/agents")
+        agent_ts = np.repeat(ts, ai[:, 1] - ai[:, 0])
+        tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
+        rejects = Rejects(log_id)
+        tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record)
+        tracks = tracks.take(np.lexsort((tracks.track_id.astype(str), tracks.timestamp_ns)))
+        t0, t1 = (int(ti[0, 0]), int(ti[-1, 1])) if len(ti) else (0, 0)
+        faces = _read(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
+        lights = _lights(faces, np.repeat(ts, ti[:, 1] - ti[:, 0]), log_id)
+        ego = _ego(frames, log_id)
+        sc = all_scenes[si]
+        meta = LogMeta(
+            log_id=log_id, map_id="", frame=frame_name, source_type=SOURCE_TYPE, licence=licence,
+            provenance=provenance, sources=list(sources),
+            t_start_ns=int(ts.min()) if len(ts) else 0, t_end_ns=int(ts.max()) if len(ts) else 0,
+            notes=[f"scene {si} of {zarr_path.name}, host {sc['host']}, frames {f0}..{f1 - 1}",
+                   "time: frames.timestamp (scenes.start_time/end_time ignored: known to be wrong; here "
+                   f"{int(sc['start_time'])}..{int(sc['end_time'])} vs frames {int(ts.min()) if len(ts) else 0}.."
+                   f"{int(ts.max()) if len(ts) else 0})",
+                   f"class: argmax of label_probabilities, unknown below p = {LABEL_THRESHOLD}",
+                   "map: none in the source (the Lyft semantic map is not read); see --map",
+                   *world_notes],
+        )
+        yield LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=lights, rejects=rejects)
+
+
+def _zarr_digest(folder: Path) -> str:
+    """sha256 over (relative path, sha256) of every file of a zarr folder, sorted (hidden .z* files included)."""
+    h = hashlib.sha256()
+    for p in sorted(q for q in Path(folder).rglob("*") if q.is_file()):
+        h.update(str(p.relative_to(folder)).encode() + b"\0" + sha256_file(p).encode() + b"\n")
+    return h.hexdigest()
+
+
+__all__ = ["FACE_STATUS", "LABEL_THRESHOLD", "LYFT_CLASS_MAP", "agents_to_tracks", "check_chunks", "find_meta_json",
+           "is_lyft_zarr", "iter_lyft_l5", "read_world", "scene_count"]
