@@ -39,7 +39,8 @@ from rotr_data.stages.ingest import (
 )
 
 MANIFEST_VERSION = 1
-RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor"}
+RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
+                     "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5"}
 
 
 @dataclass
@@ -122,7 +123,7 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
 
         ingest_cfg = replace(ingest_cfg, allow_partial=True)
 
-    def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> str:
+    def add_map(osm: Path, map_id: str, st: str = "lanelet2", origin: tuple[float, float] | None = None) -> str:
         """Register a map source; returns the map id it is ingested under (an identical file that is already
         registered keeps its first id, so one map never becomes two)."""
         licence, prov = _tag_for(st, opts)
@@ -135,14 +136,18 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
                 f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
             )
         map_sources[map_id] = digest
-        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon)
+        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, origin or ingest_cfg.map_origin_lat_lon)
         return map_id
 
     override_id = None
     if opts.map_override is not None:
         if not opts.map_override.exists():
             raise InputError(f"{opts.map_override}: --map file not found")
-        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), "autoware-mcap")
+        # INTERACTION positions are metres about (0, 0): a --map given for them is projected the same way.
+        from rotr_data.adapters.interaction import INTERACTION_ORIGIN
+
+        origin = INTERACTION_ORIGIN if any(si.source_type == "interaction" for si in inputs) else None
+        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), "autoware-mcap", origin)
     # Maps attached to logs first, then standalone .osm inputs: a standalone copy of an attached map is
     # recognised by its content and not ingested twice.
     ordered = sorted(inputs, key=lambda si: si.source_type == "lanelet2")  # stable: keeps the input order
@@ -158,6 +163,14 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
                 map_id = mid
             licence, prov = _tag_for(si.source_type, opts)
             log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
+        elif si.source_type in ("interaction", "lyft-l5"):
+            map_id = override_id
+            if map_id is None and si.source_type == "interaction":
+                from rotr_data.adapters.interaction import INTERACTION_ORIGIN, find_map, map_id_for
+
+                map_id = add_map(find_map(si.path), map_id_for(si.path), "interaction", INTERACTION_ORIGIN)
+            licence, prov = _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
         else:
             licence, prov = _tag_for(si.source_type, opts)
             log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, None, ingest_cfg))
@@ -165,6 +178,11 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
     map_results = executor.map(run_map_task, [map_tasks[k] for k in sorted(map_tasks)], desc="ingest maps")
     log_results = executor.map(run_log_task, log_tasks, desc="ingest logs")
     maps = {r["map_id"]: r for r in map_results}
+    # A multi-scene source (lyft-l5) returns one summary per scene log.
+    log_results, log_tasks = (
+        [x for r in log_results for x in (r["logs"] if r.get("kind") == "logs" else [r])],
+        [t for r, t in zip(log_results, log_tasks) for _ in (r["logs"] if r.get("kind") == "logs" else [r])],
+    )
     for r in log_results:
         for m in r.pop("maps", []):
             maps.setdefault(m["map_id"], m)
@@ -351,7 +369,13 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         _update_manifest(dataset_dir, "events", entry)
         if not ok:
             raise InputError(f"{dataset_dir}: no log yielded events: {'; '.join(errors)}")
-        return {"errors": errors, "warnings": []}
+        no_map = sorted(r["log_id"] for r in ok if r["funnel"].get("no_map"))
+        warns = [f"log {lg}: no map, so its {funnel['per_log'][lg]['no_map']} candidate(s) that reached the "
+                 "intersection test were rejected as no_map (give one with --map)" for lg in no_map]
+        if not any(r["rows"] for r in ok):
+            raise InputError(f"{dataset_dir}: no events found (funnel {funnel['total']})"
+                             + (f"; {len(no_map)} log(s) have no map: pass --map MAP.osm" if no_map else ""))
+        return {"errors": errors, "warnings": warns}
     if stage == "split":
         manifest = cio.read_json(dataset_dir / "manifest.json")
         ev = manifest.get("stages", {}).get("events")

@@ -10,7 +10,10 @@ it as incomplete. Duplicate timestamps were already quarantined at ingest.
 Candidates are all (window, track) pairs where the track has at least one row inside the window. Each
 is accepted or rejected with exactly one reason, checked in this order: ``not_vehicle`` (class at the
 row nearest t0), ``incomplete_history``, ``incomplete_future``, ``far_from_intersection`` (farther than
-``radius_m`` from every intersection polygon at t0). ``capped`` is counted later by the split stage.
+``radius_m`` from every intersection polygon at t0), or ``no_map`` instead of the distance test when the
+log has no map (``map_id == ""``, e.g. a Lyft L5 scene ingested without ``--map``): such a log yields no
+events, and every candidate that reaches the distance test is counted, not silently dropped. ``capped`` is
+counted later by the split stage.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ from rotr_data.errors import ConfigError
 NS = 1_000_000_000
 
 MANEUVERS = ("straight", "left", "right", "uturn", "stationary", "lane_change")
-REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection", "capped")
+REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection", "capped",
+                  "no_map")
 
 EVENTS = TableSpec(
     name="events",
@@ -242,14 +246,18 @@ def _intersection_geoms(vmap: VectorMap) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(polys, dtype=object), ids
 
 
-def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents:
-    """Mine the events of one log against its map. Vectorized over tracks, windows and sample times."""
+def mine_events(log: LogData, vmap: VectorMap | None, cfg: EventsConfig) -> MinedEvents:
+    """Mine the events of one log against its map. Vectorized over tracks, windows and sample times.
+
+    ``vmap=None`` (a log without a map): candidates are counted through the class and completeness checks,
+    and those left are rejected as ``no_map``; no events.
+    """
     tr: Tracks = log.tracks
     funnel = {"candidates": 0, "accepted": 0, **{r: 0 for r in REJECT_REASONS}}
     if len(tr) == 0:
         return MinedEvents(EVENTS.schema.empty_table(), funnel)
-    polys, inter_ids = _intersection_geoms(vmap)
-    if len(polys) == 0:
+    polys, inter_ids = _intersection_geoms(vmap) if vmap is not None else (np.zeros(0, dtype=object), None)
+    if vmap is not None and len(polys) == 0:
         raise ConfigError(f"map {vmap.meta.map_id}: has no intersections, so log {log.meta.log_id} yields no events")
     # Dictionary-encode track ids (first-appearance order): cheaper than sorting strings, and the
     # output does not depend on the code order (events are sorted by the table key on write).
@@ -297,6 +305,11 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     reason[(reason < 0) & ~hist_ok] = 1
     reason[(reason < 0) & ~fut_ok] = 2
     alive = np.flatnonzero(reason < 0)
+    if vmap is None:
+        for i, name in enumerate(REJECT_REASONS[:3]):
+            funnel[name] = int((reason == i).sum())
+        funnel["no_map"] = len(alive)
+        return MinedEvents(EVENTS.schema.empty_table(), funnel)
     x0 = st.x[alive, n_h - 1]
     y0 = st.y[alive, n_h - 1]
     pts = shapely.points(x0, y0)
@@ -495,6 +508,12 @@ def run_events_task(task: EventsTask) -> dict[str, Any]:
     map_dir = root / "canonical" / "maps" / log.meta.map_id
     out = root / "events" / f"{task.log_id}.parquet"
     result: dict[str, Any] = {"log_id": task.log_id, "map_id": log.meta.map_id, "error": None}
+    if not log.meta.map_id:
+        mined = mine_events(log, None, task.config)
+        rows = write_table(EVENTS, mined.table, out)
+        result.update(funnel=mined.funnel, rows=rows, path=f"events/{task.log_id}.parquet", sha256=sha256_file(out),
+                      hours=(log.meta.t_end_ns - log.meta.t_start_ns) / 3.6e12)
+        return result
     if not (map_dir / "map.json").exists():
         result.update(error=f"log {task.log_id}: its map {log.meta.map_id!r} was not ingested", funnel=None)
         return result

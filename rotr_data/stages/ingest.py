@@ -9,6 +9,10 @@ Source types:
 * ``autoware-mcap``: a ROS 2 MCAP file. Its map is the attached ``.osm`` (or ``--map``).
 * ``lanelet2``: a Lanelet2 ``.osm`` map.
 * ``av2-sensor``: an Argoverse 2 sensor log folder (annotations, ego poses, ``map/`` archive).
+* ``av2-motion``: an Argoverse 2 motion-forecasting scenario folder (``scenario_*.parquet`` + map archive).
+* ``interaction``: an INTERACTION ``vehicle_tracks_NNN.csv`` (+ ``pedestrian_tracks_NNN.csv``); its map is
+  ``maps/<scenario>.osm`` of the dataset root (or ``--map``), read as Lanelet2 about (0, 0).
+* ``lyft-l5``: an l5kit ``.zarr`` folder (one log per scene; ``meta.json`` beside it); no map unless ``--map``.
 """
 
 from __future__ import annotations
@@ -39,6 +43,37 @@ def _is_av2_log(p: Path) -> bool:
     return p.is_dir() and has_ann and (p / "city_SE3_egovehicle.feather").exists()
 
 
+def _more_source(p: Path) -> str | None:
+    """Source type of the folders / files of the motion-forecasting adapters (None if not one of theirs)."""
+    from rotr_data.adapters.av2_motion import is_scenario_folder
+    from rotr_data.adapters.interaction import is_track_file
+    from rotr_data.adapters.lyft_l5 import is_lyft_zarr
+
+    if p.is_file():
+        return "interaction" if is_track_file(p) else None
+    if is_scenario_folder(p):
+        return "av2-motion"
+    return "lyft-l5" if is_lyft_zarr(p) else None
+
+
+def _more_inputs(p: Path, st: str) -> list[Path]:
+    """Inputs of source type ``st`` at or below ``p``; an INTERACTION recording is named by one file."""
+    from rotr_data.adapters.interaction import recording_files
+
+    if p.is_dir():
+        found = [q for q in [p, *sorted(p.rglob("*"))] if _more_source(q) == st]
+    else:
+        found = [p] if _more_source(p) == st else []
+    if st == "interaction":
+        found = sorted({recording_files(q)[0] for q in found})
+    return found
+
+
+def _is_interaction_map(q: Path) -> bool:
+    """An ``.osm`` in ``<root>/maps`` beside ``<root>/recorded_trackfiles``: read through its track files."""
+    return q.suffix == ".osm" and q.parent.name == "maps" and (q.parent.parent / "recorded_trackfiles").is_dir()
+
+
 def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[SourceInput]:
     """Resolve INPUT paths to typed inputs, recursing into folders. Sorted, de-duplicated."""
     found: dict[Path, str] = {}
@@ -50,6 +85,15 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
         p = Path(raw)
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
+        if source_type in ("av2-motion", "interaction", "lyft-l5"):
+            subs = _more_inputs(p, source_type)
+            if not subs:
+                raise InputError(f"{p}: no {source_type} input found (av2-motion: a folder with scenario_*.parquet "
+                                 "and log_map_archive_*.json; interaction: vehicle_tracks_NNN.csv; lyft-l5: an "
+                                 "l5kit .zarr folder)")
+            for q in subs:
+                add(q, source_type)
+            continue
         if source_type is not None:
             if source_type == "av2-sensor" and p.is_dir() and not _is_av2_log(p):
                 subs = sorted(q for q in p.iterdir() if _is_av2_log(q))
@@ -68,7 +112,11 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
             else:
                 add(p, source_type)
             continue
-        if p.is_file():
+        more = _more_source(p)
+        if more is not None:
+            for q in _more_inputs(p, more):
+                add(q, more)
+        elif p.is_file():
             if p.suffix == ".mcap":
                 add(p, "autoware-mcap")
             elif p.suffix == ".osm":
@@ -81,12 +129,17 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
         else:
             before = len(found)
             for q in sorted(p.rglob("*")):
-                if q.is_file() and q.suffix in (".mcap", ".osm"):
+                more = _more_source(q)
+                if more is not None:
+                    for r in _more_inputs(q, more):
+                        add(r, more)
+                elif q.is_file() and q.suffix in (".mcap", ".osm") and not _is_interaction_map(q):
                     add(q, "autoware-mcap" if q.suffix == ".mcap" else "lanelet2")
                 elif _is_av2_log(q):
                     add(q, "av2-sensor")
             if len(found) == before:
-                raise InputError(f"{p}: no inputs found (looked for .mcap, .osm and AV2 log folders)")
+                raise InputError(f"{p}: no inputs found (looked for .mcap, .osm, AV2 sensor and motion folders, "
+                                 "INTERACTION track files and l5kit .zarr folders)")
     return [SourceInput(p, st) for p, st in sorted(found.items(), key=lambda kv: str(kv[0]))]
 
 
@@ -211,8 +264,50 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
             "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
             "provenance": vmap.meta.provenance,
         }]
+    elif task.source_type == "av2-motion":
+        from rotr_data.adapters.av2_motion import ingest_av2_motion
+
+        log, vmap = ingest_av2_motion(task.path, licence=task.licence, provenance=task.provenance)
+        _relativize_sources(vmap.meta.sources, task.out_root)
+        folder = write_map(task.out_root, vmap)
+        extra_maps = [{
+            "kind": "map", "map_id": vmap.meta.map_id, "folder": str(folder.relative_to(task.out_root)),
+            "outputs": _output_summary(folder), "warnings": list(vmap.meta.warnings),
+            "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
+            "provenance": vmap.meta.provenance,
+        }]
+    elif task.source_type == "interaction":
+        from rotr_data.adapters.interaction import ingest_interaction
+
+        log = ingest_interaction(task.path, map_id=task.map_id, frame=_map_frame(task.out_root, task.map_id),
+                                 licence=task.licence, provenance=task.provenance)
+        extra_maps = []
+    elif task.source_type == "lyft-l5":
+        from rotr_data.adapters.lyft_l5 import iter_lyft_l5
+
+        frame = _map_frame(task.out_root, task.map_id)
+        logs = []
+        for lg in iter_lyft_l5(task.path, licence=task.licence, provenance=task.provenance):
+            if task.map_id:
+                # --map: the map must be in the scene's world frame; the log takes its id and frame name.
+                lg.meta.map_id, lg.meta.frame = task.map_id, frame or lg.meta.frame
+                lg.meta.notes = [n for n in lg.meta.notes if not n.startswith("map: none")]
+                lg.meta.notes.append(f"map: {task.map_id} (--map)")
+            logs.append(_write_log_summary(task, lg, None, []))
+        return {"kind": "logs", "logs": logs}
     else:  # pragma: no cover - guarded by detect_inputs
         raise InputError(f"{task.path}: source type {task.source_type} has no log adapter")
+    return _write_log_summary(task, log, partial_error, extra_maps)
+
+
+def _map_frame(out_root: Path, map_id: str | None) -> str | None:
+    """The frame named by an ingested map's ``map.json`` (None if no such map)."""
+    p = out_root / "maps" / (map_id or "") / "map.json"
+    return cio.read_json(p)["frame"] if map_id and p.exists() else None
+
+
+def _write_log_summary(task: LogTask, log: Any, partial_error: str | None, extra_maps: list[dict[str, Any]]
+                       ) -> dict[str, Any]:
     log.meta.log_id = safe_id(log.meta.log_id)
     _relativize_sources(log.meta.sources, task.out_root)
     folder = write_log(task.out_root, log)
