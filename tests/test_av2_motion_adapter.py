@@ -165,3 +165,19 @@ def test_missing_map_file_is_a_named_error(tmp_path: Path) -> None:
     next(folder.glob("log_map_archive_*.json")).unlink()
     with pytest.raises(InputError, match="expected exactly one log_map_archive_"):
         ingest_av2_motion(folder)
+
+
+def test_moment_fit_matches_the_reference_normal_equations() -> None:
+    from motionlib import reference_fit
+
+    from rotr_data.adapters.kinematics import smoothed_derivatives
+
+    rng = np.random.default_rng(1)
+    n = 3000
+    g = np.sort(rng.integers(0, 400, n))  # many short tracks: 1-, 2- and 3-sample windows occur
+    t = np.cumsum(rng.integers(90_000_000, 110_000_000, n)).astype(np.int64)
+    xy = np.cumsum(rng.normal(size=(n, 2)), axis=0) + 4000.0  # city-frame magnitudes
+    a, b = reference_fit(t, xy, g, k=3), smoothed_derivatives(t, xy, g, k=3)
+    for key in a:
+        assert np.array_equal(np.isfinite(a[key]), np.isfinite(b[key])), key
+        np.testing.assert_allclose(b[key], a[key], rtol=1e-6, atol=1e-9, err_msg=key)

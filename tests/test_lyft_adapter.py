@@ -115,7 +115,7 @@ def test_generated_store_with_map_builds_end_to_end(tmp_path: Path) -> None:
     osm = crossing_osm(tmp_path / "world.osm", local_xy=True)  # a Lanelet2 map in the scene's world frame
     build(BuildOptions([store], tmp_path / "ds", load_recipe("auto"), workers=1, quiet=True, map_override=osm))
     funnel = json.loads((tmp_path / "ds" / "events" / "funnel.json").read_text())["total"]
-    assert funnel["accepted"] == 1 and funnel["not_vehicle"] == 1 and funnel["no_map"] == 0
+    assert funnel["accepted"] == 1 and funnel["not_vehicle"] == 1 and "no_map" not in funnel
     assert sorted((tmp_path / "ds" / "shards").rglob("*.arrow"))
     log = read_log(tmp_path / "ds" / "canonical" / "logs" / "lyft_gen_00000")
     assert log.meta.map_id == "world" and log.meta.frame == "lanelet2_local/world"

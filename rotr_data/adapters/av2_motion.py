@@ -16,7 +16,7 @@ Frames and time
 Measured vs derived (``measured_mask`` / ``derived_mask``)
     * measured: ``position_x/y`` (x, y), ``heading`` (yaw, wrapped to (-pi, pi]), ``velocity_x/y``.
     * derived: acceleration and its covariance, by the local quadratic least-squares fit of
-      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3) on the positions; the box
+      :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3) on the positions; the box
       extent, from :data:`AV2M_EXTENT_M` by object type (the dataset has no box sizes); existence 1.0.
     * unknown (NaN, neither bit): z, height is the class default (derived) but z is NaN, position and
       velocity covariance.
@@ -53,7 +53,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rotr_data.adapters.av2_map import city_frame, ingest_av2_map
-from rotr_data.adapters.av2_sensor import smoothed_derivatives
+from rotr_data.adapters.kinematics import RowLocator, smoothed_derivatives
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, TrackCategory
 from rotr_data.canonical.io import sha256_file
@@ -142,14 +142,29 @@ def _timestamps(t: pa.Table, path: Path) -> np.ndarray:
     return np.int64(round(start)) + np.round(step * dt).astype(np.int64)
 
 
-def _categories(t: pa.Table, path: Path, log_id: str, is_ego: np.ndarray) -> pa.Table:
-    tid = t.column("track_id").to_numpy(zero_copy_only=False).astype(str)[~is_ego]
+def _track_codes(t: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(codes (N,), names (T,) object, rank (T,))``: dictionary codes of ``track_id`` per row, the distinct
+    ids, and each id's rank in string order (for the canonical (timestamp, track) sort without sorting
+    strings per row)."""
+    enc = t.column("track_id").combine_chunks().dictionary_encode()
+    names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
+    return enc.indices.to_numpy().astype(np.int64), names, rank
+
+
+def _categories(t: pa.Table, path: Path, log_id: str, is_ego: np.ndarray, codes: np.ndarray, names: np.ndarray
+                ) -> pa.Table:
     code = t.column("object_category").to_numpy().astype(np.int64)[~is_ego]
-    ids, inv = np.unique(tid, return_inverse=True)
-    lo = np.full(len(ids), np.iinfo(np.int64).max)
-    hi = np.full(len(ids), np.iinfo(np.int64).min)
-    np.minimum.at(lo, inv, code)
-    np.maximum.at(hi, inv, code)
+    tc = codes[~is_ego]
+    present = np.flatnonzero(np.bincount(tc, minlength=len(names)) > 0)
+    lo = np.full(len(names), np.iinfo(np.int64).max)
+    hi = np.full(len(names), np.iinfo(np.int64).min)
+    np.minimum.at(lo, tc, code)
+    np.maximum.at(hi, tc, code)
+    ids, lo, hi = names[present].astype(str), lo[present], hi[present]
+    srt = np.argsort(ids, kind="stable")
+    ids, lo, hi = ids[srt], lo[srt], hi[srt]
     mixed = np.flatnonzero(lo != hi)
     if len(mixed):
         raise InputError(f"{path}: track {ids[mixed[0]]}: object_category changes over time "
@@ -185,25 +200,32 @@ def _ego(t: pa.Table, ts: np.ndarray, is_ego: np.ndarray, log_id: str) -> EgoPos
     )
 
 
-def scenario_to_tracks(t: pa.Table, ts: np.ndarray, keep: np.ndarray, log_id: str) -> tuple[Tracks, np.ndarray]:
+def scenario_to_tracks(
+    t: pa.Table, ts: np.ndarray, keep: np.ndarray, log_id: str,
+    track_codes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[Tracks, RowLocator]:
     """The non-ego rows ``keep`` of a scenario table -> Tracks in (timestamp, track) order + row locators.
 
     Columnar throughout: one lexsort, one vectorized derivative fit, dictionary lookups per distinct label.
     """
     f32 = np.float32
-    tid_all = t.column("track_id").combine_chunks().dictionary_encode()
-    codes = tid_all.indices.to_numpy()[keep].astype(np.int64)
-    tid_names = np.asarray(tid_all.dictionary.to_pylist(), dtype=object)
+    codes_all, tid_names, rank = track_codes or _track_codes(t)
+    codes = codes_all[keep]
     typ = t.column("object_type").combine_chunks().dictionary_encode()
     typ_codes = typ.indices.to_numpy()[keep]
     typ_names = typ.dictionary.to_pylist()
     tsk = ts[keep]
     order = np.lexsort((tsk, codes))
-    rows = keep[order]
-    codes, tsk, typ_codes = codes[order], tsk[order], typ_codes[order]
-    x = t.column("position_x").to_numpy()[rows]
-    y = t.column("position_y").to_numpy()[rows]
-    d = smoothed_derivatives(tsk, np.stack([x, y], axis=1), codes, k=3)
+    # The fit runs in (track, time) order; the output is in canonical (timestamp, track) order.
+    d = smoothed_derivatives(tsk[order], np.stack([t.column("position_x").to_numpy()[keep[order]],
+                                                    t.column("position_y").to_numpy()[keep[order]]], axis=1),
+                             codes[order], k=3)
+    final = np.lexsort((rank[codes], tsk))
+    inv = np.empty(len(order), dtype=np.int64)
+    inv[order] = np.arange(len(order))
+    d = {k: v[inv[final]] for k, v in d.items()}
+    rows = keep[final]
+    codes, tsk, typ_codes = codes[final], tsk[final], typ_codes[final]
     n = len(rows)
     cls = np.asarray([AV2M_CLASS_MAP.get(str(v), "") for v in typ_names], dtype=object)[typ_codes]
     ext = np.asarray([AV2M_EXTENT_M.get(str(v), (1.0, 1.0, 1.0)) for v in typ_names], dtype=f32).reshape(-1, 3)
@@ -216,7 +238,8 @@ def scenario_to_tracks(t: pa.Table, ts: np.ndarray, keep: np.ndarray, log_id: st
     tracks = Tracks(
         log_id=np.full(n, log_id, dtype=object), timestamp_ns=tsk, track_id=tid_names[codes],
         object_class=cls, source_label=np.asarray(typ_names, dtype=object)[typ_codes],
-        existence_prob=np.ones(n, dtype=f32), x_m=x.astype(np.float64), y_m=y.astype(np.float64),
+        existence_prob=np.ones(n, dtype=f32), x_m=t.column("position_x").to_numpy()[rows].astype(np.float64),
+        y_m=t.column("position_y").to_numpy()[rows].astype(np.float64),
         z_m=np.full(n, np.nan), yaw_rad=wrap_angle(t.column("heading").to_numpy()[rows]),
         vx_mps=t.column("velocity_x").to_numpy()[rows].astype(f32),
         vy_mps=t.column("velocity_y").to_numpy()[rows].astype(f32),
@@ -227,9 +250,7 @@ def scenario_to_tracks(t: pa.Table, ts: np.ndarray, keep: np.ndarray, log_id: st
         acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
         measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
     )
-    record = np.char.add("row ", rows.astype(str))
-    final = np.lexsort((tracks.track_id.astype(str), tsk))
-    return tracks.take(final), record[final]
+    return tracks, RowLocator("row ", rows)
 
 
 def ingest_av2_motion(
@@ -253,8 +274,9 @@ def ingest_av2_motion(
     vmap = ingest_av2_map(map_path, licence=licence, provenance=provenance, map_id=map_id, frame=frame)
     ts = _timestamps(t, pq_path)
     is_ego = np.asarray(pc.equal(t.column("track_id"), EGO_TRACK_ID).combine_chunks().to_numpy(zero_copy_only=False))
-    cats = _categories(t, pq_path, log_id, is_ego)
-    tracks, record = scenario_to_tracks(t, ts, np.flatnonzero(~is_ego), log_id)
+    codes, names, rank = _track_codes(t)
+    cats = _categories(t, pq_path, log_id, is_ego, codes, names)
+    tracks, record = scenario_to_tracks(t, ts, np.flatnonzero(~is_ego), log_id, (codes, names, rank))
     rejects = Rejects(log_id)
     tracks = quarantine_tracks(tracks, rejects, source=str(pq_path), record=record)
     ego = _ego(t, ts, is_ego, log_id)

@@ -62,6 +62,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 
 from rotr_data.adapters.av2_map import AV2_MARKING_MAP, ingest_av2_map, map_id_from_filename
+from rotr_data.adapters.kinematics import smoothed_derivatives
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -89,77 +90,6 @@ AV2_CLASS_MAP: dict[str, str] = {
 """AV2 category -> canonical ObjectClass value; labels not listed map to "" (quarantined)."""
 
 
-
-
-# ------------------------------------------------------------------------------ finite differences
-def smoothed_derivatives(
-    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3
-) -> dict[str, np.ndarray]:
-    """Velocity / acceleration by local quadratic least squares per group (track), on actual timestamps.
-
-    Args:
-        t_ns: ``(N,)`` int64 timestamps, ns.
-        xy: ``(N, 2)`` float64 positions, m.
-        group: ``(N,)`` integer group (track) codes. Rows must be sorted by (group, time), times strictly
-            increasing within a group.
-        k: half window, samples; the window has ``W = min(2k + 1, group size)`` samples.
-
-    Returns:
-        Dict of ``(N,)`` float64 arrays: ``vx, vy`` (m/s), ``ax, ay`` (m/s^2) and covariance entries
-        ``vel_xx, vel_xy, vel_yy`` (m^2/s^2), ``acc_xx, acc_xy, acc_yy`` (m^2/s^4). Values that the window
-        cannot determine are NaN (see the module docstring).
-    """
-    n = len(t_ns)
-    nan = np.full(n, np.nan)
-    out = {key: nan.copy() for key in ("vx", "vy", "ax", "ay", "vel_xx", "vel_xy", "vel_yy",
-                                          "acc_xx", "acc_xy", "acc_yy")}
-    if n == 0:
-        return out
-    idx = np.arange(n)
-    starts = np.r_[0, np.flatnonzero(group[1:] != group[:-1]) + 1]
-    ends = np.r_[starts[1:], n]
-    size = ends - starts
-    gid = np.repeat(np.arange(len(starts)), size)
-    s, e = starts[gid], ends[gid]
-    w = np.minimum(2 * k + 1, e - s)  # samples in each row's window
-    lo = np.clip(idx - k, s, e - w)
-    offs = np.arange(2 * k + 1)
-    win = lo[:, None] + offs[None, :]  # (N, 2k+1)
-    valid = offs[None, :] < w[:, None]
-    win = np.where(valid, win, idx[:, None])
-    tau = (t_ns[win] - t_ns[:, None]).astype(np.float64) * 1e-9
-    # Scale tau to [-1, 1] per window so the normal equations stay well conditioned.
-    h = np.where(valid, np.abs(tau), 0.0).max(axis=1)
-    h = np.where(h > 0, h, 1.0)
-    u = tau / h[:, None]
-    vm = valid.astype(np.float64)
-    X = xy[win]  # (N, W, 2)
-
-    for deg in (1, 2):
-        rows = np.flatnonzero((w >= 2) & (np.minimum(w - 1, 2) == deg))
-        if len(rows) == 0:
-            continue
-        U = np.stack([u[rows] ** j for j in range(deg + 1)], axis=2) * vm[rows][:, :, None]  # (R, W, d+1)
-        ata = np.einsum("rwi,rwj->rij", U, U)
-        atb = np.einsum("rwi,rwc->ric", U, X[rows] * vm[rows][:, :, None])
-        inv = np.linalg.inv(ata)
-        coef = np.einsum("rij,rjc->ric", inv, atb)  # (R, d+1, 2)
-        hr = h[rows]
-        out["vx"][rows], out["vy"][rows] = coef[:, 1, 0] / hr, coef[:, 1, 1] / hr
-        resid = (X[rows] - np.einsum("rwi,ric->rwc", U, coef)) * vm[rows][:, :, None]
-        dof = w[rows] - (deg + 1)
-        ok = dof > 0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sxx = np.where(ok, (resid[:, :, 0] ** 2).sum(1) / np.maximum(dof, 1), np.nan)
-            sxy = np.where(ok, (resid[:, :, 0] * resid[:, :, 1]).sum(1) / np.maximum(dof, 1), np.nan)
-            syy = np.where(ok, (resid[:, :, 1] ** 2).sum(1) / np.maximum(dof, 1), np.nan)
-        g1 = inv[:, 1, 1] / hr**2
-        out["vel_xx"][rows], out["vel_xy"][rows], out["vel_yy"][rows] = sxx * g1, sxy * g1, syy * g1
-        if deg == 2:
-            out["ax"][rows], out["ay"][rows] = 2 * coef[:, 2, 0] / hr**2, 2 * coef[:, 2, 1] / hr**2
-            g2 = 4 * inv[:, 2, 2] / hr**4
-            out["acc_xx"][rows], out["acc_xy"][rows], out["acc_yy"][rows] = sxx * g2, sxy * g2, syy * g2
-    return out
 
 
 # ------------------------------------------------------------------------------ rotations

@@ -26,7 +26,7 @@ Measured vs derived
     * measured: x, y; ``vx``/``vy`` (the dataset's smoothed velocities); for vehicle files also
       ``psi_rad`` (yaw) and ``length``/``width``.
     * derived: acceleration (+ covariance) by the local quadratic fit of
-      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3) on the positions; for pedestrian
+      :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3) on the positions; for pedestrian
       files the yaw (``atan2(vy, vx)``, 0 when |v| < 0.2 m/s) and the box (0.6 x 0.6 m); existence 1.0.
     * unknown (NaN): z, height, every covariance but the acceleration fit's.
 
@@ -53,7 +53,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
-from rotr_data.adapters.av2_sensor import smoothed_derivatives
+from rotr_data.adapters.kinematics import RowLocator, shared_strings, smoothed_derivatives
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -168,7 +168,8 @@ def read_track_csv(path: Path, columns: dict[str, pa.DataType]) -> pa.Table:
     return t
 
 
-def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix: str) -> tuple[Tracks, np.ndarray]:
+def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix: str
+                  ) -> tuple[Tracks, RowLocator]:
     """One typed INTERACTION table -> Tracks (input row order) + row locators. Columnar."""
     f32 = np.float32
     n = t.num_rows
@@ -181,7 +182,10 @@ def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix
     x, y = t.column("x").to_numpy(), t.column("y").to_numpy()
     vx, vy = t.column("vx").to_numpy(), t.column("vy").to_numpy()
     prefix = "p" if pedestrian_file else ""
-    track_id = np.char.add(prefix, tid.astype(str)).astype(object)
+    track_id = shared_strings(tid)
+    if prefix:
+        uniq, inv = np.unique(track_id.astype(str), return_inverse=True)
+        track_id = np.char.add(prefix, uniq).astype(object)[inv]
     measured = FieldFlag.POSITION | FieldFlag.VELOCITY
     derived = FieldFlag.EXISTENCE
     if pedestrian_file:
@@ -207,18 +211,25 @@ def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix
         measured_mask=np.full(n, int(measured), dtype=np.uint16),
         derived_mask=np.full(n, int(derived), dtype=np.uint16),
     )
-    rows = np.arange(n)
-    record = np.char.add(np.char.add(row_prefix, " row "), rows.astype(str))
-    return tracks, record
+    return tracks, RowLocator(f"{row_prefix} row ", np.arange(n))
 
 
 def _derive_acceleration(tracks: Tracks) -> Tracks:
-    """Fill acceleration (+ covariance) by the quadratic fit, per track, on valid rows already in
-    (track, time) order; rows stay in (timestamp, track) order on return."""
-    codes = np.unique(tracks.track_id.astype(str), return_inverse=True)[1]
+    """Fill acceleration (+ covariance) by the quadratic fit per track; return the rows in canonical
+    (timestamp, track) order. Track ids are dictionary-encoded (no per-row string sort)."""
+    enc = pa.array(tracks.track_id, pa.string()).dictionary_encode()
+    codes = enc.indices.to_numpy().astype(np.int64)
+    names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
     order = np.lexsort((tracks.timestamp_ns, codes))
-    tr = tracks.take(order)
-    d = smoothed_derivatives(tr.timestamp_ns, np.stack([tr.x_m, tr.y_m], axis=1), codes[order], k=3)
+    d = smoothed_derivatives(tracks.timestamp_ns[order], np.stack([tracks.x_m[order], tracks.y_m[order]], axis=1),
+                             codes[order], k=3)
+    final = np.lexsort((rank[codes], tracks.timestamp_ns))
+    inv = np.empty(len(order), dtype=np.int64)
+    inv[order] = np.arange(len(order))
+    d = {k: v[inv[final]] for k, v in d.items()}
+    tr = tracks.take(final)
     tr.ax_mps2, tr.ay_mps2 = d["ax"].astype(np.float32), d["ay"].astype(np.float32)
     for c in ("xx", "xy", "yy"):
         setattr(tr, f"acc_cov_{c}", d[f"acc_{c}"].astype(np.float32))
@@ -226,7 +237,7 @@ def _derive_acceleration(tracks: Tracks) -> Tracks:
     der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
     der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
     tr.derived_mask = der.astype(np.uint16)
-    return tr.take(np.lexsort((tr.track_id.astype(str), tr.timestamp_ns)))
+    return tr
 
 
 def ingest_interaction(

@@ -31,7 +31,7 @@ Measured vs derived
     * measured: ``centroid`` (x, y), ``yaw``, ``velocity`` (vx, vy), ``extent`` (length, width, height),
       and the existence / class confidence (the winning label probability).
     * derived: acceleration (+ covariance) by the local quadratic fit of
-      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3); the ego velocity by the same fit.
+      :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3); the ego velocity by the same fit.
     * unknown (NaN): agent z, position and velocity covariance.
 
 Classes: label = argmax of ``label_probabilities`` over the 17 ``.zattrs`` labels; ``source_label`` keeps
@@ -68,7 +68,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rotr_data.adapters.av2_sensor import smoothed_derivatives
+from rotr_data.adapters.kinematics import RowLocator, shared_strings, smoothed_derivatives
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -214,8 +214,8 @@ def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 def agents_to_tracks(
     agents: np.ndarray, agent_ts: np.ndarray, labels: list[str], log_id: str, row0: int
-) -> tuple[Tracks, np.ndarray]:
-    """Structured agent rows of one scene -> Tracks in (timestamp, track) order + row locators. Columnar."""
+) -> tuple[Tracks, RowLocator]:
+    """Structured agent rows of one scene -> Tracks (frame order) + row locators. Columnar."""
     f32 = np.float32
     n = len(agents)
     probs = agents["label_probabilities"]
@@ -242,7 +242,7 @@ def agents_to_tracks(
     der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
     der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
     tracks = Tracks(
-        log_id=np.full(n, log_id, dtype=object), timestamp_ns=agent_ts, track_id=tid.astype(str).astype(object),
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=agent_ts, track_id=shared_strings(tid),
         object_class=cls, source_label=lab[best], existence_prob=p_best,
         x_m=xy[:, 0].copy(), y_m=xy[:, 1].copy(), z_m=np.full(n, np.nan),
         yaw_rad=wrap_angle(agents["yaw"].astype(np.float64)),
@@ -253,8 +253,7 @@ def agents_to_tracks(
         acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
         measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
     )
-    record = np.char.add("agents row ", (np.arange(n) + row0).astype(str))
-    return tracks, record
+    return tracks, RowLocator("agents row ", np.arange(n) + row0)
 
 
 def _ego(frames: np.ndarray, log_id: str) -> EgoPoses:
@@ -345,7 +344,12 @@ def iter_lyft_l5(
         tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
         rejects = Rejects(log_id)
         tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record)
-        tracks = tracks.take(np.lexsort((tracks.track_id.astype(str), tracks.timestamp_ns)))
+        # Canonical (timestamp, track) order; ids are decimal strings of uint64: order them as strings.
+        enc = pa.array(tracks.track_id, pa.string()).dictionary_encode()
+        names = np.asarray(enc.dictionary.to_pylist(), dtype=object).astype(str)
+        rank = np.empty(len(names), dtype=np.int64)
+        rank[np.argsort(names, kind="stable")] = np.arange(len(names))
+        tracks = tracks.take(np.lexsort((rank[enc.indices.to_numpy()], tracks.timestamp_ns)))
         t0, t1 = (int(ti[0, 0]), int(ti[-1, 1])) if len(ti) else (0, 0)
         faces = _read(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
         lights = _lights(faces, np.repeat(ts, ti[:, 1] - ti[:, 0]), log_id)

@@ -68,6 +68,13 @@ class Rejects:
 
 
 def _dense_rank(values: np.ndarray) -> np.ndarray:
+    """Integer code per distinct value; equal values share a code. Ids (object arrays of str) are
+    dictionary-encoded by pyarrow, which is much faster than sorting them as numpy strings."""
+    if values.dtype == object:
+        try:
+            return pa.array(values, pa.string()).dictionary_encode().indices.to_numpy().astype(np.int64)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):  # not all str: fall back to numpy's string sort
+            values = values.astype(str)
     _, inv = np.unique(values, return_inverse=True)
     return inv.astype(np.int64)
 
@@ -93,7 +100,9 @@ def quarantine_tracks(
         detail[sel] = text if isinstance(text, str) else text[sel]
 
     unknown = tracks.object_class == ""
-    mark(unknown, RejectReason.UNKNOWN_CLASS, np.char.add("label ", tracks.source_label.astype(str)).astype(object))
+    label_text = np.full(n, "", dtype=object)
+    label_text[unknown] = np.char.add("label ", tracks.source_label[unknown].astype(str)).astype(object)
+    mark(unknown, RejectReason.UNKNOWN_CLASS, label_text)
     for col in _FINITE_COLUMNS:
         v = getattr(tracks, col)
         mark(~np.isfinite(v), RejectReason.NON_FINITE, f"{col} is not finite")
@@ -107,7 +116,7 @@ def quarantine_tracks(
     # Duplicates: a (track, timestamp) pair already seen earlier in input order, whatever came between.
     alive = np.flatnonzero(reason < 0)
     if len(alive):
-        tid = _dense_rank(tracks.track_id[alive].astype(str))
+        tid = _dense_rank(tracks.track_id[alive])
         trank = _dense_rank(tracks.timestamp_ns[alive])
         pair = tid * (int(trank.max()) + 1) + trank
         _, first = np.unique(pair, return_index=True)
@@ -119,7 +128,7 @@ def quarantine_tracks(
     # Out of order: earlier than a previous surviving row of the same track, in input order.
     alive = np.flatnonzero(reason < 0)
     if len(alive):
-        tid = _dense_rank(tracks.track_id[alive].astype(str))
+        tid = _dense_rank(tracks.track_id[alive])
         trank = _dense_rank(tracks.timestamp_ns[alive])
         order = np.lexsort((np.arange(len(alive)), tid))
         g = tid[order]

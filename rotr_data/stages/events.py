@@ -253,7 +253,9 @@ def mine_events(log: LogData, vmap: VectorMap | None, cfg: EventsConfig) -> Mine
     and those left are rejected as ``no_map``; no events.
     """
     tr: Tracks = log.tracks
-    funnel = {"candidates": 0, "accepted": 0, **{r: 0 for r in REJECT_REASONS}}
+    # ``no_map`` only appears in the funnel of a log without a map.
+    funnel = {"candidates": 0, "accepted": 0,
+              **{r: 0 for r in REJECT_REASONS if r != "no_map" or vmap is None}}
     if len(tr) == 0:
         return MinedEvents(EVENTS.schema.empty_table(), funnel)
     polys, inter_ids = _intersection_geoms(vmap) if vmap is not None else (np.zeros(0, dtype=object), None)

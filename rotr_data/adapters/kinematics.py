@@ -1,0 +1,154 @@
+"""Velocity / acceleration from positions: local quadratic least squares per track, shared by the adapters.
+
+Per track, sorted by time, ``p(tau) = a + b tau + c tau^2`` is fitted by least squares to x and y over a
+window of ``W = min(2k + 1, track length)`` samples around each sample, on the *actual* timestamps
+(``tau = t - t_i``, s). At track starts/ends the window is shifted to stay inside the track (one-sided fit).
+Velocity is ``b`` and acceleration ``2c`` at ``tau = 0``. 2 samples give a line (velocity only), 1 sample
+gives nothing (NaN). Covariances come from the fit: the residual (co)variance ``s_uv = sum r_u r_v / (W - p)``
+(``p`` = 2 or 3 parameters) times the matching diagonal entry of ``(A^T A)^-1``; NaN without residual degrees
+of freedom. They describe fit noise, not measurement bias.
+
+Implementation: the normal equations are assembled from window moments ``sum u^j`` (j <= 4) and
+``sum u^j x`` and solved in closed form (adjugate of the symmetric 3x3 / 2x2 matrix), residual sums from
+the same moments: a handful of ``(N, W)`` array passes, no per-row matrix products.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CHUNK_ROWS = 16384
+"""Rows per pass: keeps the ``(rows, 2k + 1)`` temporaries in cache."""
+
+
+def _bounds(group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: start and end (exclusive) of its group's run."""
+    n = len(group)
+    starts = np.r_[0, np.flatnonzero(group[1:] != group[:-1]) + 1]
+    ends = np.r_[starts[1:], n]
+    gid = np.repeat(np.arange(len(starts)), ends - starts)
+    return starts[gid], ends[gid]
+
+
+def smoothed_derivatives(
+    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3
+) -> dict[str, np.ndarray]:
+    """Velocity / acceleration by local quadratic least squares per group (track), on actual timestamps.
+
+    Args:
+        t_ns: ``(N,)`` int64 timestamps, ns.
+        xy: ``(N, 2)`` float64 positions, m.
+        group: ``(N,)`` integer group (track) codes. Rows must be sorted by (group, time), times strictly
+            increasing within a group.
+        k: half window, samples.
+
+    Returns:
+        Dict of ``(N,)`` float64 arrays: ``vx, vy`` (m/s), ``ax, ay`` (m/s^2) and covariance entries
+        ``vel_xx, vel_xy, vel_yy`` (m^2/s^2), ``acc_xx, acc_xy, acc_yy`` (m^2/s^4); NaN where the window
+        cannot determine them (see the module docstring).
+    """
+    n = len(t_ns)
+    keys = ("vx", "vy", "ax", "ay", "vel_xx", "vel_xy", "vel_yy", "acc_xx", "acc_xy", "acc_yy")
+    out = {key: np.full(n, np.nan) for key in keys}
+    if n == 0:
+        return out
+    s_row, e_row = _bounds(np.asarray(group))
+    offs = np.arange(2 * k + 1)
+    for c0 in range(0, n, CHUNK_ROWS):
+        sl = slice(c0, min(n, c0 + CHUNK_ROWS))
+        idx = np.arange(sl.start, sl.stop)
+        s, e = s_row[sl], e_row[sl]
+        w = np.minimum(2 * k + 1, e - s)
+        lo = np.clip(idx - k, s, e - w)
+        valid = offs[None, :] < w[:, None]
+        win = np.where(valid, lo[:, None] + offs[None, :], idx[:, None])
+        part = _fit(t_ns, xy, idx, win, valid, w)
+        for key in keys:
+            out[key][sl] = part[key]
+    return out
+
+
+def _fit(t_ns: np.ndarray, xy: np.ndarray, idx: np.ndarray, win: np.ndarray, valid: np.ndarray, w: np.ndarray
+         ) -> dict[str, np.ndarray]:
+    """The fit for the rows ``idx`` with windows ``win`` (see :func:`smoothed_derivatives`)."""
+    out: dict[str, np.ndarray] = {}
+    tau = (t_ns[win] - t_ns[idx, None]).astype(np.float64) * 1e-9
+    tau[~valid] = 0.0
+    # Scale tau to [-1, 1] per window so the normal equations stay well conditioned.
+    h = np.abs(tau).max(axis=1)
+    h = np.where(h > 0, h, 1.0)
+    u = tau / h[:, None]
+    vm = valid.astype(np.float64)
+    u1 = u * vm
+    u2 = u1 * u
+    m = [vm.sum(1), u1.sum(1), u2.sum(1), (u2 * u).sum(1), (u2 * u2).sum(1)]  # sum u^j, j = 0..4
+    # Positions relative to the row's own: the moments then stay small and the residual sums exact.
+    X = xy[win] - xy[idx, None, :]
+    X[~valid] = 0.0
+    bx = [X[:, :, 0].sum(1), (u1 * X[:, :, 0]).sum(1), (u2 * X[:, :, 0]).sum(1)]
+    by = [X[:, :, 1].sum(1), (u1 * X[:, :, 1]).sum(1), (u2 * X[:, :, 1]).sum(1)]
+    sxx = (X[:, :, 0] ** 2).sum(1)
+    sxy = (X[:, :, 0] * X[:, :, 1]).sum(1)
+    syy = (X[:, :, 1] ** 2).sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # Quadratic fit (W >= 3): A = [[m0 m1 m2] [m1 m2 m3] [m2 m3 m4]], inverse by the adjugate.
+        q = w >= 3
+        a, b, c, d, e, f = m[0], m[1], m[2], m[2], m[3], m[4]  # A = [[a b c] [b d e] [c e f]]
+        C00, C01, C02 = d * f - e * e, c * e - b * f, b * e - c * d
+        C11, C12, C22 = a * f - c * c, b * c - a * e, a * d - b * b
+        det = a * C00 + b * C01 + c * C02
+        inv = [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
+        cx = [(inv[i][0] * bx[0] + inv[i][1] * bx[1] + inv[i][2] * bx[2]) / det for i in range(3)]
+        cy = [(inv[i][0] * by[0] + inv[i][1] * by[1] + inv[i][2] * by[2]) / det for i in range(3)]
+        dof3 = np.maximum(w - 3, 1)
+        rxx = (sxx - sum(cx[i] * bx[i] for i in range(3))) / dof3
+        ryy = (syy - sum(cy[i] * by[i] for i in range(3))) / dof3
+        rxy = (sxy - sum(cx[i] * by[i] for i in range(3))) / dof3
+        ok3 = q & (w > 3)
+        g1, g2 = C11 / det / h**2, 4 * C22 / det / h**4
+        # Linear fit (W == 2): A = [[m0 m1] [m1 m2]].
+        lin = w == 2
+        det2 = m[0] * m[2] - m[1] ** 2
+        vx2 = (m[0] * bx[1] - m[1] * bx[0]) / det2
+        vy2 = (m[0] * by[1] - m[1] * by[0]) / det2
+    out["vx"] = np.where(q, cx[1] / h, np.where(lin, vx2 / h, np.nan))
+    out["vy"] = np.where(q, cy[1] / h, np.where(lin, vy2 / h, np.nan))
+    out["ax"] = np.where(q, 2 * cx[2] / h**2, np.nan)
+    out["ay"] = np.where(q, 2 * cy[2] / h**2, np.nan)
+    # Residual variances from moments can come out a hair below zero for exact fits: clip at 0.
+    rxx, ryy = np.maximum(rxx, 0.0), np.maximum(ryy, 0.0)
+    for key, r in (("xx", rxx), ("xy", rxy), ("yy", ryy)):
+        out[f"vel_{key}"] = np.where(ok3, r * g1, np.nan)
+        out[f"acc_{key}"] = np.where(ok3, r * g2, np.nan)
+    return out
+
+
+
+class RowLocator:
+    """Record locators ``"<prefix><row>"`` built only for the rows asked for.
+
+    ``quarantine_tracks`` indexes its ``record`` argument with the rejected rows only, so building one string
+    per input row up front (most of which are never rejected) is wasted work on large inputs.
+    """
+
+    def __init__(self, prefix: str, rows: np.ndarray) -> None:
+        self.prefix = prefix
+        self.rows = np.asarray(rows, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index: np.ndarray) -> np.ndarray:
+        return np.char.add(self.prefix, self.rows[index].astype(str)).astype(object)
+
+    def take(self, index: np.ndarray) -> RowLocator:
+        return RowLocator(self.prefix, self.rows[index])
+
+
+def shared_strings(codes: np.ndarray) -> np.ndarray:
+    """Object array of ``str(code)`` with one Python string per distinct code (ids repeat on every row)."""
+    uniq, inv = np.unique(codes, return_inverse=True)
+    return uniq.astype(str).astype(object)[inv]
+
+
+__all__ = ["RowLocator", "shared_strings", "smoothed_derivatives"]
