@@ -34,16 +34,16 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import pyarrow as pa  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
-import shapely  # noqa: E402
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import shapely
 
-from rotr_data.adapters.av2_motion import AV2M_CLASS_MAP, AV2M_EXTENT_M, ingest_av2_motion  # noqa: E402
-from rotr_data.adapters.interaction import INTERACTION_CLASS_MAP, ingest_interaction  # noqa: E402
-from rotr_data.adapters.lyft_l5 import LABEL_THRESHOLD, LYFT_CLASS_MAP, iter_lyft_l5  # noqa: E402
-from rotr_data.canonical.enums import VEHICLE_CLASSES  # noqa: E402
-from rotr_data.canonical.store import polylines_to_numpy, write_log  # noqa: E402
+from rotr_data.adapters.av2_motion import AV2M_CLASS_MAP, AV2M_EXTENT_M, ingest_av2_motion
+from rotr_data.adapters.interaction import INTERACTION_CLASS_MAP, ingest_interaction
+from rotr_data.adapters.lyft_l5 import LABEL_THRESHOLD, LYFT_CLASS_MAP, iter_lyft_l5
+from rotr_data.canonical.enums import VEHICLE_CLASSES
+from rotr_data.canonical.store import polylines_to_numpy, write_log
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -200,10 +200,10 @@ def throughput(shared: Path, rows: int, tmp: Path) -> None:
     ]
     for name, ours, naive in cases:
         logs: list = []
-        t_ours, n = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1])
+        t_ours, n = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1], n=5)  # noqa: B023
         out = tmp / f"out_{name}"
-        t_write, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1])
-        t_naive, n_naive = best_of(naive, n=1)
+        t_write, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1])  # noqa: B023
+        t_naive, n_naive = best_of(naive, n=2)
         r_ours, r_naive = n / t_ours, n_naive / t_naive
         print(f"| {name} | {n:,} | {r_ours:,.0f} | {n / (t_ours + t_write):,.0f} | {r_naive:,.0f} | "
               f"{r_ours / r_naive:.1f}x |")
@@ -253,7 +253,8 @@ def samples(shared: Path, tmp: Path) -> None:
             if log.meta.map_id and (mdir / "map.json").exists():
                 vmap = read_map(mdir)
                 x, y = log.tracks.x_m[veh], log.tracks.y_m[veh]
-                in_da = f"{shapely.contains_xy(shapely.union_all(_polys(vmap.drivable_areas, 'polygon')), x, y).mean():.1%}"
+                da = shapely.union_all(_polys(vmap.drivable_areas, "polygon"))
+                in_da = f"{shapely.contains_xy(da, x, y).mean():.1%}"
                 in_lane = f"{shapely.contains_xy(shapely.union_all(_lane_polys(vmap.lanes)), x, y).mean():.1%}"
         events = funnel.get("accepted", 0)
         keys = ("candidates", "not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection",
@@ -266,7 +267,8 @@ def samples(shared: Path, tmp: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shared", type=Path, default=Path(os.environ.get("ROTR_SHARED_DATA", REPO.parent / "shared" / "data")))
+    ap.add_argument("--shared", type=Path,
+                    default=Path(os.environ.get("ROTR_SHARED_DATA", REPO.parent / "shared" / "data")))
     ap.add_argument("--rows", type=int, default=500_000)
     ap.add_argument("--skip-build", action="store_true", help="only the throughput table")
     args = ap.parse_args()

@@ -81,15 +81,19 @@ def _fit(t_ns: np.ndarray, xy: np.ndarray, idx: np.ndarray, win: np.ndarray, val
     vm = valid.astype(np.float64)
     u1 = u * vm
     u2 = u1 * u
-    m = [vm.sum(1), u1.sum(1), u2.sum(1), (u2 * u).sum(1), (u2 * u2).sum(1)]  # sum u^j, j = 0..4
+
+    def dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:  # row-wise sum of p * q, no temporary
+        return np.einsum("nw,nw->n", p, q)
+
+    m = [vm.sum(1), u1.sum(1), dot(u1, u), dot(u2, u1), dot(u2, u2)]  # sum u^j, j = 0..4
     # Positions relative to the row's own: the moments then stay small and the residual sums exact.
-    X = xy[win] - xy[idx, None, :]
-    X[~valid] = 0.0
-    bx = [X[:, :, 0].sum(1), (u1 * X[:, :, 0]).sum(1), (u2 * X[:, :, 0]).sum(1)]
-    by = [X[:, :, 1].sum(1), (u1 * X[:, :, 1]).sum(1), (u2 * X[:, :, 1]).sum(1)]
-    sxx = (X[:, :, 0] ** 2).sum(1)
-    sxy = (X[:, :, 0] * X[:, :, 1]).sum(1)
-    syy = (X[:, :, 1] ** 2).sum(1)
+    Xx = xy[win, 0] - xy[idx, None, 0]
+    Xy = xy[win, 1] - xy[idx, None, 1]
+    Xx[~valid] = 0.0
+    Xy[~valid] = 0.0
+    bx = [Xx.sum(1), dot(u1, Xx), dot(u2, Xx)]
+    by = [Xy.sum(1), dot(u1, Xy), dot(u2, Xy)]
+    sxx, sxy, syy = dot(Xx, Xx), dot(Xx, Xy), dot(Xy, Xy)
     with np.errstate(invalid="ignore", divide="ignore"):
         # Quadratic fit (W >= 3): A = [[m0 m1 m2] [m1 m2 m3] [m2 m3 m4]], inverse by the adjugate.
         q = w >= 3

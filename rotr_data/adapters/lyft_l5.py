@@ -344,12 +344,7 @@ def iter_lyft_l5(
         tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
         rejects = Rejects(log_id)
         tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record)
-        # Canonical (timestamp, track) order; ids are decimal strings of uint64: order them as strings.
-        enc = pa.array(tracks.track_id, pa.string()).dictionary_encode()
-        names = np.asarray(enc.dictionary.to_pylist(), dtype=object).astype(str)
-        rank = np.empty(len(names), dtype=np.int64)
-        rank[np.argsort(names, kind="stable")] = np.arange(len(names))
-        tracks = tracks.take(np.lexsort((rank[enc.indices.to_numpy()], tracks.timestamp_ns)))
+        # Rows stay in frame (timestamp) order; the writer sorts by (timestamp, track).
         t0, t1 = (int(ti[0, 0]), int(ti[-1, 1])) if len(ti) else (0, 0)
         faces = _read(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
         lights = _lights(faces, np.repeat(ts, ti[:, 1] - ti[:, 0]), log_id)

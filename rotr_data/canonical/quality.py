@@ -158,4 +158,4 @@ def quarantine_tracks(
                 "track_id": [str(t) for t in tracks.track_id[bad]],
             }
         )
-    return tracks.take(np.flatnonzero(reason < 0))
+    return tracks.take(np.flatnonzero(reason < 0)) if len(bad) else tracks
