@@ -2,14 +2,16 @@
 
 Usage: python bench/bench_ingest_sources_b.py [--shared ../shared/data] [--rows 500000] [--skip-build]
 
-1. Throughput, one core (the process is pinned to one CPU; pyarrow uses one thread). The real samples are
-   tiny (2.3k, 170 and 20.8k track rows), so each is tiled to about ``--rows`` track rows in the source's
-   own format (distinct track ids per copy) and written to a temporary folder; the adapter then reads that
-   file and converts it to validated canonical Tracks (read + convert + derivative fit + quarantine), best of
-   3. ``+write`` adds writing the canonical log (Parquet, validated). Baseline, same run, same file: a naive
-   row-wise conversion of the same fields (the format's plain Python reader — pyarrow ``to_pylist`` for
-   Parquet, ``csv.reader`` for CSV, ``ndarray.tolist`` after the zarr read — one dict lookup, wrap and
-   append per row, central-difference acceleration per track in Python). The ratio is printed.
+1. Throughput, one core: the process is pinned to one CPU and pyarrow uses one thread; the figure is rows per
+   CPU second of this process, best of 5 (wall-clock rows/s are printed too; on a shared machine they include
+   time spent waiting for the CPU). The real samples are tiny (2.3k, 170 and 20.8k track rows), so each is
+   tiled to about ``--rows`` track rows in the source's own format (distinct track ids per copy) and written to
+   a temporary folder; the adapter then reads that file and converts it to validated canonical Tracks (read +
+   convert + derivative fit + quarantine). ``+write`` adds writing the canonical log (Parquet, validated).
+   Baseline, same run, same file: a naive row-wise conversion of the same fields (the format's plain Python
+   reader — pyarrow ``to_pylist`` for Parquet, ``csv.reader`` for CSV, ``ndarray.tolist`` after the zarr
+   read — one dict lookup, wrap and append per row, central-difference acceleration per track in Python),
+   best of 2. The ratio is printed.
 2. Map fit per real sample: the share of vehicle centres inside the drivable areas and inside the lane
    polygons (``left + reversed(right)``) of the sample's own map.
 3. Events per real sample: ``rotr-data build`` on the sample (1 worker); the events found, or the reason
@@ -48,13 +50,15 @@ from rotr_data.canonical.store import polylines_to_numpy, write_log
 REPO = Path(__file__).resolve().parents[1]
 
 
-def best_of(fn: Callable[[], int], n: int = 3) -> tuple[float, int]:
-    best, rows = float("inf"), 0
+def best_of(fn: Callable[[], int], n: int = 3) -> tuple[float, int, float]:
+    """``(best CPU seconds, rows, best wall seconds)`` over ``n`` runs. CPU time of this (single-threaded,
+    pinned) process is the figure: the machine is shared, so wall time also counts other people's jobs."""
+    best, best_wall, rows = float("inf"), float("inf"), 0
     for _ in range(n):
-        t0 = time.perf_counter()
+        c0, w0 = time.process_time(), time.perf_counter()
         rows = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, rows
+        best, best_wall = min(best, time.process_time() - c0), min(best_wall, time.perf_counter() - w0)
+    return best, rows, best_wall
 
 
 def _wrap(a: float) -> float:
@@ -187,8 +191,9 @@ def naive_lyft(path: Path) -> int:
 # ------------------------------------------------------------------------------- figures
 def throughput(shared: Path, rows: int, tmp: Path) -> None:
     print(f"\n## Ingest throughput, one core (inputs tiled to ~{rows:,} track rows)\n")
-    print("| source | track rows | adapter rows/s | +write rows/s | naive row-wise rows/s | ratio |")
-    print("|---|---|---|---|---|---|")
+    print("| source | track rows | adapter rows/s (CPU) | +write rows/s (CPU) | naive row-wise rows/s (CPU) | ratio "
+          "| adapter / naive rows/s (wall) |")
+    print("|---|---|---|---|---|---|---|")
     av2m_src = Path(glob.glob(str(shared / "av2-motion" / "*"))[0])
     av2m = tile_av2_motion(av2m_src, tmp / "av2m" / av2m_src.name, rows)
     inter = tile_interaction(next((shared / "interaction").rglob("vehicle_tracks_*.csv")), tmp / "inter", rows)
@@ -200,13 +205,13 @@ def throughput(shared: Path, rows: int, tmp: Path) -> None:
     ]
     for name, ours, naive in cases:
         logs: list = []
-        t_ours, n = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1], n=5)  # noqa: B023
+        t_ours, n, w_ours = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1], n=5)  # noqa: B023
         out = tmp / f"out_{name}"
-        t_write, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1])  # noqa: B023
-        t_naive, n_naive = best_of(naive, n=2)
+        t_write, _, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1])  # noqa: B023
+        t_naive, n_naive, w_naive = best_of(naive, n=2)
         r_ours, r_naive = n / t_ours, n_naive / t_naive
         print(f"| {name} | {n:,} | {r_ours:,.0f} | {n / (t_ours + t_write):,.0f} | {r_naive:,.0f} | "
-              f"{r_ours / r_naive:.1f}x |")
+              f"{r_ours / r_naive:.1f}x | {n / w_ours:,.0f} / {n_naive / w_naive:,.0f} |")
         sys.stdout.flush()
 
 
