@@ -122,6 +122,8 @@ def test_generated_store_with_map_builds_end_to_end(tmp_path: Path) -> None:
     low = log.tracks.track_id == "2"
     assert set(log.tracks.object_class[low]) == {"unknown"} and set(log.tracks.source_label[low]) == {LABELS[3]}
     np.testing.assert_allclose(log.tracks.existence_prob[low], 0.4)
+    assert len(log.traffic_lights) == 100 and set(log.traffic_lights.source_state) == {"active:f1"}
+    assert set(log.traffic_lights.state) == {"unknown"} and set(log.traffic_lights.signal_id) == {"L1"}
 
 
 def test_label_threshold() -> None:

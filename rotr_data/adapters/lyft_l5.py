@@ -278,11 +278,11 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
         "t": pa.array(face_ts), "light": pa.array(faces["traffic_light_id"].astype(str)),
         "face": pa.array(faces["face_id"].astype(str)), "status": pa.array(np.asarray(FACE_STATUS)[code]),
     })
+    # Sorted first: single-threaded aggregation keeps the order of appearance, so face lists come out sorted.
+    t = t.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending"), ("face", "ascending")])
     g = t.group_by(["t", "light", "status"], use_threads=False).aggregate([("face", "distinct")])
     g = g.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending")])
-    part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(
-        pc.list_sort(g.column("face_distinct")) if hasattr(pc, "list_sort") else g.column("face_distinct"), ","),
-        ":")
+    part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(g.column("face_distinct"), ","), ":")
     g = g.append_column("part", part)
     rows = g.group_by(["t", "light"], use_threads=False).aggregate([("part", "list")])
     rows = rows.sort_by([("t", "ascending"), ("light", "ascending")])
