@@ -36,7 +36,7 @@ def test_pip_zarr_reads_v2_stores() -> None:
     assert int(zarr.__version__.split(".")[0]) == 2
 
 
-def make_store(root: Path, *, chunk: int = 40, n_frames: int = 100) -> Path:
+def make_store(root: Path, *, chunk: int = 40, n_frames: int = 100, n_scenes: int = 1) -> Path:
     """A one-scene l5kit store: a confident CAR driving east through (0, 0) and a low-confidence agent."""
     root.mkdir(parents=True, exist_ok=True)
     eye = np.eye(4).tolist()
@@ -64,8 +64,10 @@ def make_store(root: Path, *, chunk: int = 40, n_frames: int = 100) -> Path:
     faces = np.zeros(n_frames, FACE_DTYPE)
     faces["face_id"], faces["traffic_light_id"] = "f1", "L1"
     faces["traffic_light_face_status"] = (1.0, 0.0, 0.0)
-    scenes = np.zeros(1, SCENE_DTYPE)
-    scenes[0] = ((0, n_frames), "host-test", 0, 1)  # start/end time deliberately wrong, as in the real data
+    scenes = np.zeros(n_scenes, SCENE_DTYPE)
+    cut = np.linspace(0, n_frames, n_scenes + 1).astype(int)
+    for i in range(n_scenes):  # start/end time deliberately wrong, as in the real data
+        scenes[i] = ((cut[i], cut[i + 1]), "host-test", 0, 1)
     for name, arr in (("frames", frames), ("agents", agents), ("scenes", scenes), ("traffic_light_faces", faces)):
         g.create_dataset(name, data=arr, chunks=(chunk,))
     return root / "gen.zarr"
@@ -162,3 +164,14 @@ def test_missing_meta_json_and_field_are_named_errors(tmp_path: Path) -> None:
     g.create_dataset("agents", data=bad, chunks=(4,), overwrite=True)
     with pytest.raises(InputError, match=r"gen\.zarr/agents: missing field\(s\) \['extent'"):
         list(iter_lyft_l5(store))
+
+
+def test_multi_scene_store_gives_one_log_per_scene(tmp_path: Path) -> None:
+    store = make_store(tmp_path / "raw", n_scenes=2)
+    res = build(BuildOptions([store], tmp_path / "ds", load_recipe("lyft_l5"), source_type="lyft-l5", workers=1,
+                             quiet=True, stages=("ingest",)))
+    logs = res.manifest["stages"]["ingest"]["logs"]
+    assert [lg["log_id"] for lg in logs] == ["lyft_gen_00000", "lyft_gen_00001"]
+    assert [lg["row_counts"]["tracks"] for lg in logs] == [100, 100]
+    second = read_log(tmp_path / "ds" / "canonical" / "logs" / "lyft_gen_00001")
+    assert second.tracks.timestamp_ns.min() == T0_NS + 50 * 100_000_000  # its own frames' timestamps
