@@ -113,11 +113,13 @@ def test_non_integer_id_is_named(tmp_path: Path) -> None:
 
 def test_non_finite_values_and_unknown_labels_are_quarantined_and_counted(tmp_path: Path) -> None:
     rows = [f"1,{i + 1},{(i + 1) * 100},car,{'nan' if i == 2 else i},0,8,0,0,4.5,1.9" for i in range(5)]
-    rows += ["2,1,100,spaceship,0,5,0,0,0,4,2", "3,1,100,car,0,9,0,0,0,0,2"]
+    rows += ["2,1,100,spaceship,0,5,0,0,0,4,2", "3,1,100,car,0,9,0,0,0,0,2", "1,5,500,car,4,0,8,0,0,4.5,1.9"]
     root = make_dataset(tmp_path, rows=rows, pedestrians=False)
     log = ingest_interaction(root / "recorded_trackfiles" / "DR_TEST_Crossing" / "vehicle_tracks_000.csv")
     assert len(log.tracks) == 4
-    assert log.rejects.counts() == {"non_finite": 1, "unknown_class_label": 1, "zero_size_box": 1}
+    assert log.rejects.counts() == {"duplicate_timestamp_track": 1, "non_finite": 1, "unknown_class_label": 1,
+                                    "zero_size_box": 1}
+    assert np.isfinite(log.tracks.ax_mps2).all()  # the fit ran on the surviving rows only
     assert "vehicle_tracks_000.csv row 2" in log.rejects.rows["record"]
 
 
