@@ -238,8 +238,9 @@ def samples(shared: Path, tmp: Path) -> None:
     from rotr_data.errors import RotrError
 
     print("\n## Real samples: map fit and events (`rotr-data build SAMPLE`, 1 worker)\n")
-    print("| sample | vehicle rows | in drivable areas | in lane polygons | events | funnel / note |")
-    print("|---|---|---|---|---|---|")
+    print("| sample | vehicle rows | in drivable areas | in lane polygons | moving (> 1 m/s) in lane polygons | events "
+          "| funnel / note |")
+    print("|---|---|---|---|---|---|---|")
     for name in ("av2-motion", "interaction", "lyft-l5"):
         out = tmp / f"build_{name}"
         note = ""
@@ -249,7 +250,7 @@ def samples(shared: Path, tmp: Path) -> None:
             note = f"build stops: {exc}".replace(str(out), "DIR")
         funnel_p = out / "events" / "funnel.json"
         funnel = json.loads(funnel_p.read_text())["total"] if funnel_p.exists() else {}
-        veh_rows, in_da, in_lane = 0, "n/a (no map)", "n/a (no map)"
+        veh_rows, in_da, in_lane, in_lane_mov = 0, "n/a (no map)", "n/a (no map)", "n/a (no map)"
         for lp in list_logs(out / "canonical"):
             log = read_log(lp)
             veh = np.isin(log.tracks.object_class.astype(str), list(VEHICLE_CLASSES))
@@ -260,13 +261,16 @@ def samples(shared: Path, tmp: Path) -> None:
                 x, y = log.tracks.x_m[veh], log.tracks.y_m[veh]
                 da = shapely.union_all(_polys(vmap.drivable_areas, "polygon"))
                 in_da = f"{shapely.contains_xy(da, x, y).mean():.1%}"
-                in_lane = f"{shapely.contains_xy(shapely.union_all(_lane_polys(vmap.lanes)), x, y).mean():.1%}"
+                lanes = shapely.union_all(_lane_polys(vmap.lanes))
+                in_lane = f"{shapely.contains_xy(lanes, x, y).mean():.1%}"
+                mov = np.hypot(log.tracks.vx_mps[veh], log.tracks.vy_mps[veh]) > 1.0
+                in_lane_mov = f"{shapely.contains_xy(lanes, x[mov], y[mov]).mean():.1%}" if mov.any() else "-"
         events = funnel.get("accepted", 0)
         keys = ("candidates", "not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection",
                 "no_map")
         fun = ", ".join(f"{k} {funnel[k]}" for k in keys if funnel.get(k))
-        print(f"| {name} | {veh_rows:,} | {in_da} | {in_lane} | {events} | {fun}{'; ' if fun and note else ''}"
-              f"{note} |")
+        sep = "; " if fun and note else ""
+        print(f"| {name} | {veh_rows:,} | {in_da} | {in_lane} | {in_lane_mov} | {events} | {fun}{sep}{note} |")
         sys.stdout.flush()
 
 
