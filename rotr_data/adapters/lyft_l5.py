@@ -341,7 +341,10 @@ def iter_lyft_l5(
         a0, a1 = (int(ai[0, 0]), int(ai[-1, 1])) if len(ai) else (0, 0)
         agents = _read(ag_arr, a0, a1, f"{zarr_path}/agents")
         agent_ts = np.repeat(ts, ai[:, 1] - ai[:, 0])
-        tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
+        try:
+            tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
+        except InputError as exc:
+            raise InputError(f"{zarr_path}/agents: {exc}") from None
         rejects = Rejects(log_id)
         tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record)
         # Rows stay in frame (timestamp) order; the writer sorts by (timestamp, track).
