@@ -175,3 +175,12 @@ def test_multi_scene_store_gives_one_log_per_scene(tmp_path: Path) -> None:
     assert [lg["row_counts"]["tracks"] for lg in logs] == [100, 100]
     second = read_log(tmp_path / "ds" / "canonical" / "logs" / "lyft_gen_00001")
     assert second.tracks.timestamp_ns.min() == T0_NS + 50 * 100_000_000  # its own frames' timestamps
+
+
+def test_label_list_that_disagrees_with_the_probabilities_is_named(tmp_path: Path) -> None:
+    store = make_store(tmp_path)
+    g = zarr.open_group(str(store), mode="a")
+    g.attrs["labels"] = LABELS[:16]
+    with pytest.raises(InputError, match=r"gen\.zarr/agents: label_probabilities has \(17,\) columns but \.zattrs "
+                                         r"names 16 labels"):
+        list(iter_lyft_l5(store))
