@@ -147,7 +147,10 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
         from rotr_data.adapters.interaction import INTERACTION_ORIGIN
 
         origin = INTERACTION_ORIGIN if any(si.source_type == "interaction" for si in inputs) else None
-        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), "autoware-mcap", origin)
+        # The map carries the tag of the logs it serves when they are of one source type.
+        kinds = {si.source_type for si in inputs} - {"lanelet2"}
+        st = kinds.pop() if len(kinds) == 1 else "autoware-mcap"
+        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), st, origin)
     # Maps attached to logs first, then standalone .osm inputs: a standalone copy of an attached map is
     # recognised by its content and not ingested twice.
     ordered = sorted(inputs, key=lambda si: si.source_type == "lanelet2")  # stable: keeps the input order
