@@ -18,8 +18,8 @@ Measured vs derived (``measured_mask`` / ``derived_mask``)
     * derived: acceleration and its covariance, by the local quadratic least-squares fit of
       :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3) on the positions; the box
       extent, from :data:`AV2M_EXTENT_M` by object type (the dataset has no box sizes); existence 1.0.
-    * unknown (NaN, neither bit): z, height is the class default (derived) but z is NaN, position and
-      velocity covariance.
+    * unknown (NaN, neither bit): z, position and velocity covariance (the height is a class default,
+      derived with the extent).
 
 Classes (``source_label`` keeps ``object_type``)
     vehicle -> vehicle; bus -> bus_truck; motorcyclist -> motorcyclist; cyclist, riderless_bicycle ->
