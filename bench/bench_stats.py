@@ -43,6 +43,7 @@ def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0) -> None:
         "distance_m": pa.array(rng.uniform(0, 20, n_events).astype(np.float32)),
         "speed_mps": pa.array(rng.gamma(2, 3, n_events).astype(np.float32)),
         "accel_mps2": pa.array(rng.gamma(1, 0.5, n_events).astype(np.float32)),
+        "accel_lon_mps2": pa.array(rng.normal(0, 0.8, n_events).astype(np.float32)),
         "maneuver": pa.array(np.array(MANEUVERS)[rng.integers(0, len(MANEUVERS), n_events)]),
         "n_agents": pa.array(rng.poisson(12, n_events).astype(np.int32)),
         "tl_state": pa.array(np.array(["go", "stop", "yield", ""])[rng.integers(0, 4, n_events)]),

@@ -34,10 +34,15 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
     """Draw event EVENT_ID of DATASET_DIR as in the paper's Figure 1, plus its channel grid.
 
     The scene is drawn from the canonical tables and DATASET_DIR/events.parquet: road map and lane lines,
-    entities at t0 as oriented boxes by class (vehicles blue, pedestrians magenta, cyclists orange, ego
-    green) with 2.5 s history trails and 1 s velocity lines, the target in red with its true 5 s future in
-    pink, in a window centred on the target (the raster's frame). Event ids are the event_id column of
+    the lanes governed by a traffic light in its colour at t0 (go green, yield amber, stop red), entities at
+    t0 as oriented boxes by class (vehicles blue, pedestrians magenta, cyclists orange, ego green) with
+    2.5 s history trails and 1 s velocity lines, the target in red with its true 5 s future in pink, in a
+    window centred on the target (the raster's frame). Event ids are the event_id column of
     DATASET_DIR/events.parquet.
+
+    Agents: "N other agents" is the events table's n_agents rule (other tracks whose centre at t0 lies in
+    the raster's map-aligned square; the ego is not a track and is named apart). The raster holds
+    n_agents + 1 entities when the ego is inside; entities whose centres share a pixel add up there.
 
     \b
     Examples:
@@ -51,6 +56,7 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
         frame_labels,
         load_event_tensor,
         manifest_channel_names,
+        raster_others,
         render_channel_grid,
         render_event,
     )
@@ -60,8 +66,11 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
     out_path = out_path or Path(f"{event_id}.png")
     info = render_event(ctx, out_path, predictions=predictions, top_k=top_k,
                         extent_m=extent_m or float(settings["extent_m"]), size_px=size_px)
-    click.echo(f"scene: {info.path} ({info.size_px[0]}x{info.size_px[1]} px, {info.n_agents} agents"
-               + (f", {info.n_modes} predicted modes" if predictions else "") + ")")
+    ego = " + the ego" if info.ego_in_window else " (the ego is outside it)"
+    n_ev = ctx.event.get("n_agents")
+    click.echo(f"scene: {info.path} ({info.size_px[0]}x{info.size_px[1]} px; {info.n_agents} other agents in the "
+               f"raster's square{ego}; events n_agents {n_ev}"
+               + (f"; {info.n_modes} predicted modes" if predictions else "") + ")")
     if no_grid:
         return
     explicit = grid_path is not None
@@ -73,10 +82,14 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
             raise
         click.echo(f"warning: channel grid skipped: {exc}", err=True)
         return
+    others = raster_others(tensor)
     render_channel_grid(tensor, grid_path, channel_names=manifest_channel_names(dataset_dir),
                         frame_labels=frame_labels(tensor.shape[0]),
-                        title=f"event {event_id}: input tensor {tuple(tensor.shape)} (rows: frames, columns: channels)")
-    click.echo(f"channels: {grid_path} ({tensor.shape[0]} frames x {tensor.shape[1]} channels)")
+                        title=f"event {event_id}: input tensor {tuple(tensor.shape)} (rows: frames, columns: channels; "
+                              f"then D and R as RGB); other entities at t0: {others} pixel(s) = n_agents "
+                              f"{info.n_agents}{' + ego' if info.ego_in_window else ''} unless centres share a pixel")
+    click.echo(f"channels: {grid_path} ({tensor.shape[0]} frames x {tensor.shape[1]} channels + D and R as RGB; "
+               f"{others} other-entity pixel(s) at t0)")
 
 
 @cli.command("export-mcap")

@@ -28,7 +28,8 @@ def synth_events(sizes: list[int], *, logs_per_inter: int = 1, seed: int = 0) ->
             rows.append({
                 "event_id": f"{seed:02d}{k:05d}{j:09d}", "log_id": log, "map_id": "m", "intersection_id": f"m/I{k}",
                 "split": "", "t0_ns": (j * 10 + 3600 * (j % 24)) * NS, "track_id": f"t{j}", "object_class": "vehicle",
-                "distance_m": 1.0, "speed_mps": 5.0, "accel_mps2": 0.0, "maneuver": "straight", "n_agents": 3,
+                "distance_m": 1.0, "speed_mps": 5.0, "accel_mps2": 0.0, "accel_lon_mps2": 0.0, "maneuver": "straight",
+                "n_agents": 3,
                 "tl_state": "", "licence": "CC0",
             })
     if not rows:

@@ -36,7 +36,7 @@ REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far
 
 EVENTS = TableSpec(
     name="events",
-    version=1,
+    version=2,
     description="One row per (window, target): the prediction time t0 and the target vehicle.",
     sort_by=("log_id", "t0_ns", "track_id"),
     fields=(
@@ -51,11 +51,16 @@ EVENTS = TableSpec(
         FieldSpec("distance_m", pa.float32(), "m", "Distance from the target centre to the intersection polygon at t0"),
         FieldSpec("speed_mps", pa.float32(), "m/s", "Target speed at t0"),
         FieldSpec("accel_mps2", pa.float32(), "m/s^2", "Target acceleration magnitude at t0 (NaN if unknown)"),
+        FieldSpec("accel_lon_mps2", pa.float32(), "m/s^2",
+                  "Signed longitudinal acceleration at t0: the acceleration along the direction of the velocity "
+                  "(the t0 heading below 0.5 m/s); negative = braking; NaN if unknown (and in migrated v1 tables)"),
         FieldSpec("maneuver", pa.string(), "", "Maneuver derived from the future", allowed=MANEUVERS),
         FieldSpec("n_agents", pa.int32(), "", "Other agents within the raster extent at t0"),
         FieldSpec("tl_state", pa.string(), "", "Traffic-light state of the target's lane at t0; empty if none"),
         FieldSpec("licence", pa.string(), "", "Licence tag of the source log"),
     ),
+    # v1 -> v2 added accel_lon_mps2; a v1 table lacks the velocity and acceleration vectors, so it is unknown.
+    migrations={1: lambda t: t.append_column("accel_lon_mps2", pa.array(np.full(t.num_rows, np.nan, np.float32)))},
 )
 
 
@@ -343,6 +348,11 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg)
     n_agents = _count_agents(tr, codes, e_t0, x0k, y0k, cand_code[keep], cfg)
     tl_state = _tl_states(log, vmap, x0k, y0k, yaw0, e_t0, cfg)
+    # Longitudinal direction: the velocity when it is reliable, else the t0 heading (a stopped target's
+    # velocity direction is noise); the sign then tells braking from speeding up.
+    moving = np.hypot(vx, vy) > 0.5
+    lon = np.where(moving, np.arctan2(vy, vx), yaw0)
+    accel_lon = ax * np.cos(lon) + ay * np.sin(lon)
     map_id = log.meta.map_id
     table = pa.table(
         {
@@ -357,6 +367,7 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
             "distance_m": pa.array(kd.astype(np.float32)),
             "speed_mps": pa.array(np.hypot(vx, vy).astype(np.float32)),
             "accel_mps2": pa.array(np.hypot(ax, ay).astype(np.float32)),
+            "accel_lon_mps2": pa.array(accel_lon.astype(np.float32)),
             "maneuver": pa.array(maneuver, pa.string()),
             "n_agents": pa.array(n_agents.astype(np.int32)),
             "tl_state": pa.array(tl_state, pa.string()),

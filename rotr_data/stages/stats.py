@@ -1,21 +1,28 @@
 """Dataset statistics report (``rotr-data stats DIR``).
 
-Reads only persisted tables: ``events.parquet``, ``events/funnel.json``, the per-log
-``track_summary.parquet`` and ``log.json`` files written at ingest. Never re-reads raw logs.
+Reads only persisted tables: ``events.parquet``, ``events/funnel.json``, ``splits/report.json``, the per-log
+``track_summary.parquet`` and ``log.json`` files written at ingest, and the canonical maps (for the map of
+the split and the gallery's drawings). Never re-reads raw logs.
 
-Writes ``DIR/stats/stats.json`` (keys documented in the README), ``report.md`` and ``report.html``
-with PNG plots beside them.
+Writes ``DIR/stats/stats.json`` (keys documented in the README), ``report.md`` with PNG plots beside it, and
+``report.html``: one self-contained file (every image embedded as a ``data:`` URI, no script, no external
+resource) that holds every table of ``report.md``, the warnings, the plots, the map of the split and a
+gallery of test events. Both reports are byte-identical for the same dataset.
 
 ``tracks_over_3s``: the paper compares datasets by the number of tracks observed continuously for more
 than 3 s. We report it twice: ``tracks_over_3s`` counts every vehicle track of the canonical logs whose
 longest continuous run exceeds 3 s; ``tracks_over_3s.<split>`` counts the distinct target tracks of that
 split's events that satisfy the same condition (in the paper's row this equals its train events).
+
+Histograms use bins fitted to the data of all splits together (so the splits stay comparable and the
+train/test divergence is defined): from the 0.1 % to the 99.9 % quantile, widened to whole bins of the
+column's width (doubled until there are at most ``MAX_BINS``); the few values outside are counted into the
+end bins and reported as ``clipped``.
 """
 
 from __future__ import annotations
 
-import html
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,15 +36,22 @@ from rotr_data.canonical.store import list_logs, list_maps, read_log_meta
 from rotr_data.canonical.tables import TRACK_SUMMARY
 from rotr_data.stages.events import EVENTS, MANEUVERS, REJECT_REASONS
 
-STATS_VERSION = 1
+STATS_VERSION = 2
 SPLIT_ORDER = ("train", "val", "test")
 TL_STATES = ("go", "yield", "stop", "unknown", "")
-HIST_BINS = {
-    "speed_mps": np.linspace(0, 30, 31),
-    "accel_mps2": np.linspace(0, 6, 25),
-    "distance_m": np.linspace(0, 20, 21),
-    "n_agents": np.arange(0, 61, 2),
+HIST_COLUMNS: dict[str, tuple[float, float | None]] = {
+    "speed_mps": (0.5, 0.0),
+    "accel_lon_mps2": (0.25, None),
+    "accel_mps2": (0.25, 0.0),
+    "distance_m": (1.0, 0.0),
+    "n_agents": (1.0, 0.0),
 }
+"""Histogrammed event columns: (bin width in the column's unit, lowest possible value or None)."""
+MAX_BINS = 60
+WARN_INTERSECTION_SHARE = 0.10
+"""An intersection holding more than this share of a split's events is flagged."""
+WARN_JS = 0.10
+"""A train/test Jensen-Shannon divergence above this is flagged."""
 
 
 def _js_divergence(p: np.ndarray, q: np.ndarray) -> float:
@@ -56,6 +70,26 @@ def _js_divergence(p: np.ndarray, q: np.ndarray) -> float:
     return 0.5 * kl(p, m) + 0.5 * kl(q, m)
 
 
+def fit_bins(values: np.ndarray, width: float, floor: float | None) -> np.ndarray:
+    """Bin edges covering the 0.1 %–99.9 % quantiles of ``values`` in whole bins of ``width`` (see module doc)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        lo = 0.0 if floor is None else floor
+        return np.array([lo, lo + width])
+    lo_q, hi_q = np.quantile(v, [0.001, 0.999])
+    while True:
+        lo = np.floor(lo_q / width) * width
+        if floor is not None:
+            lo = max(lo, floor)
+        hi = (np.floor(hi_q / width) + 1) * width
+        n = round((hi - lo) / width)
+        if n <= MAX_BINS:
+            break
+        width *= 2
+    return lo + width * np.arange(n + 1)
+
+
 @dataclass
 class _Inputs:
     events: pa.Table
@@ -67,6 +101,8 @@ class _Inputs:
     n_maps: int
     raster: dict[str, Any]
     """The rasterize stage's per-split summary (outside-grid shares, light states), or {} before it ran."""
+    window_s: float = 7.5
+    split_config: dict[str, Any] = field(default_factory=dict)
 
 
 def _load(dataset_dir: Path) -> _Inputs:
@@ -79,8 +115,9 @@ def _load(dataset_dir: Path) -> _Inputs:
     canonical = dataset_dir / "canonical"
     sums, hours, frames = [], {}, {}
     manifest_path = dataset_dir / "manifest.json"
-    ingested = (read_json(manifest_path).get("stages", {}).get("ingest", {}).get("logs")
-                if manifest_path.exists() else None)
+    manifest = read_json(manifest_path) if manifest_path.exists() else {}
+    stages = manifest.get("stages", {})
+    ingested = stages.get("ingest", {}).get("logs") if manifest else None
     log_dirs = ([canonical / "logs" / lg["log_id"] for lg in ingested] if ingested is not None
                 else list_logs(canonical))
     for d in log_dirs:
@@ -94,24 +131,29 @@ def _load(dataset_dir: Path) -> _Inputs:
     funnel_path = dataset_dir / "events" / "funnel.json"
     funnel = read_json(funnel_path)["total"] if funnel_path.exists() else {}
     report_path = dataset_dir / "splits" / "report.json"
-    cap = None
+    cap, split_config = None, {}
     if report_path.exists():
         rep = read_json(report_path)
-        cap = rep.get("config", {}).get("cap")
+        split_config = rep.get("config", {})
+        cap = split_config.get("cap")
         funnel = {**funnel, "capped": rep.get("capped", 0)}
-    n_maps = (len(read_json(manifest_path)["stages"]["ingest"]["maps"]) if ingested is not None
-              else len(list_maps(canonical)))
-    raster = (read_json(manifest_path).get("stages", {}).get("rasterize", {}).get("splits", {})
-              if manifest_path.exists() else {})
-    return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster)
+    n_maps = (len(stages["ingest"]["maps"]) if ingested is not None else len(list_maps(canonical)))
+    raster = stages.get("rasterize", {}).get("splits", {})
+    window_s = float((stages.get("events", {}).get("config") or {}).get("window_s", 7.5))
+    return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster, window_s, split_config)
+
+
+def _str_col(table: pa.Table, name: str) -> np.ndarray:
+    return np.asarray(table.column(name).to_pylist(), dtype=object).astype(str)
 
 
 def compute_stats(inp: _Inputs) -> dict[str, Any]:
     ev = inp.events
-    split = np.asarray(ev.column("split").to_pylist(), dtype=object).astype(str)
-    inter = np.asarray(ev.column("intersection_id").to_pylist(), dtype=object).astype(str)
-    logs = np.asarray(ev.column("log_id").to_pylist(), dtype=object).astype(str)
-    track = np.asarray(ev.column("track_id").to_pylist(), dtype=object).astype(str)
+    split = _str_col(ev, "split")
+    inter = _str_col(ev, "intersection_id")
+    logs = _str_col(ev, "log_id")
+    track = _str_col(ev, "track_id")
+    t0 = ev.column("t0_ns").to_numpy()
     splits = [s for s in SPLIT_ORDER if (split == s).any() or s != "val"]
     table: dict[str, Any] = {}
     for s in splits:
@@ -119,7 +161,7 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
         table[f"events.{s}"] = int(m.sum())
         table[f"intersections.{s}"] = len(np.unique(inter[m]))
     summ = inp.summaries
-    s_cls = np.asarray(summ.column("object_class").to_pylist(), dtype=object).astype(str)
+    s_cls = _str_col(summ, "object_class")
     s_key = np.char.add(np.char.add(np.asarray(summ.column("log_id").to_pylist(), dtype=str), "|"),
                         np.asarray(summ.column("track_id").to_pylist(), dtype=str))
     s_run = summ.column("longest_run_s").to_numpy()
@@ -137,21 +179,25 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
     table["logs"] = len(inp.log_hours)
     table["maps"] = inp.n_maps
 
+    values = {col: ev.column(col).to_numpy(zero_copy_only=False).astype(np.float64) for col in HIST_COLUMNS}
+    bins = {col: fit_bins(values[col], *HIST_COLUMNS[col]) for col in HIST_COLUMNS}
+    man_all = _str_col(ev, "maneuver")
+    tl_all = _str_col(ev, "tl_state")
     dists: dict[str, Any] = {}
     for s in splits:
         m = split == s
         d: dict[str, Any] = {}
         iu, ic = np.unique(inter[m], return_counts=True)
         d["events_per_intersection"] = {k: int(v) for k, v in zip(iu, ic)}
-        man = np.asarray(pc.filter(ev.column("maneuver"), pa.array(m)).to_pylist(), dtype=object).astype(str)
-        d["maneuver"] = {k: int((man == k).sum()) for k in MANEUVERS}
-        tl = np.asarray(pc.filter(ev.column("tl_state"), pa.array(m)).to_pylist(), dtype=object).astype(str)
-        d["tl_state"] = {(k or "none"): int((tl == k).sum()) for k in TL_STATES}
-        for col, bins in HIST_BINS.items():
-            v = pc.filter(ev.column(col), pa.array(m)).to_numpy(zero_copy_only=False).astype(np.float64)
+        d["maneuver"] = {k: int((man_all[m] == k).sum()) for k in MANEUVERS}
+        d["tl_state"] = {(k or "none"): int((tl_all[m] == k).sum()) for k in TL_STATES}
+        for col, edges in bins.items():
+            v = values[col][m]
             v = v[np.isfinite(v)]
-            counts, _ = np.histogram(np.clip(v, bins[0], bins[-1] - 1e-9), bins=bins)
-            d[col] = {"bin_edges": bins.tolist(), "counts": counts.tolist(),
+            counts, _ = np.histogram(np.clip(v, edges[0], edges[-1] - 1e-9), bins=edges)
+            d[col] = {"bin_edges": edges.tolist(), "counts": counts.tolist(),
+                      "clipped": int(((v < edges[0]) | (v >= edges[-1])).sum()),
+                      "unknown": int(m.sum() - len(v)),
                       "mean": float(v.mean()) if len(v) else None,
                       "p50": float(np.median(v)) if len(v) else None}
         dists[s] = d
@@ -160,101 +206,71 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
         a, b = dists["train"], dists["test"]
         for key in ("maneuver", "tl_state"):
             shift[key] = _js_divergence(np.array(list(a[key].values())), np.array(list(b[key].values())))
-        for col in HIST_BINS:
+        for col in HIST_COLUMNS:
             shift[col] = _js_divergence(np.array(a[col]["counts"]), np.array(b[col]["counts"]))
     per_log = []
     for lg in sorted(inp.log_hours):
         m = logs == lg
         per_log.append({"log_id": lg, "hours": inp.log_hours[lg], "frames": inp.log_frames.get(lg, 0),
                         "events": int(m.sum()), **{f"events.{s}": int((m & (split == s)).sum()) for s in splits}})
+    per_split = {}
+    for s in splits:
+        m = split == s
+        slogs = sorted(set(logs[m].tolist()))
+        n_windows = len(np.unique(np.char.add(np.char.add(logs[m], "|"), t0[m].astype(str)))) if m.any() else 0
+        per_split[s] = {"events": int(m.sum()), "intersections": len(np.unique(inter[m])), "logs": len(slogs),
+                        "log_hours": float(sum(inp.log_hours.get(lg, 0.0) for lg in slogs)),
+                        "windows": n_windows, "window_hours": n_windows * inp.window_s / 3600.0}
     funnel = {"candidates": int(inp.funnel.get("candidates", 0)),
               **{r: int(inp.funnel.get(r, 0)) for r in REJECT_REASONS},
               "accepted_before_cap": int(inp.funnel.get("accepted", 0)), "events": int(ev.num_rows)}
-    return {
+    extra = {k: int(v) for k, v in sorted(inp.funnel.items())
+             if k not in funnel and k not in ("accepted", "candidates")}
+    if extra:  # e.g. not_selected_one_per_window: reasons beyond the documented chain are kept, not dropped
+        funnel["other_rejections"] = extra
+    stats = {
         "stats_version": STATS_VERSION,
         "paper_table": table,
         "cap": inp.cap,
         "distributions": dists,
         "shift_js_divergence": {k: (None if np.isnan(v) else v) for k, v in shift.items()},
         "funnel": funnel,
-        "coverage": {"per_log": per_log},
+        "coverage": {"per_log": per_log, "per_split": per_split, "window_s": inp.window_s},
         "outside_grid_share": {s: v.get("outside_grid", {}) for s, v in sorted(inp.raster.items())},
         "raster_light_signals": {s: v.get("light_frame_signals", {}) for s, v in sorted(inp.raster.items())},
         "raster_bytes_per_event": {s: v.get("disk_bytes_per_event") for s, v in sorted(inp.raster.items())},
     }
+    stats["warnings"] = dataset_warnings(stats, inp.split_config)
+    return stats
 
 
-def _plots(stats: dict[str, Any], out: Path) -> list[tuple[str, str]]:
-    import matplotlib
+def dataset_warnings(stats: dict[str, Any], split_config: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """What a user should know before training: ``{"kind", "message", ...}`` per finding.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figs: list[tuple[str, str]] = []
-    dists = stats["distributions"]
-    splits = list(dists)
-    colors = {"train": "#1f77b4", "val": "#2ca02c", "test": "#d62728"}
-
-    def save(fig: Any, name: str, title: str) -> None:
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=90, metadata={"Software": None})
-        plt.close(fig)
-        figs.append((name, title))
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    allc = [c for s in splits for c in dists[s]["events_per_intersection"].values()]
-    bins = np.linspace(0, max([*allc, stats["cap"] or 1]) * 1.05, 30)
-    for s in splits:
-        ax.hist(list(dists[s]["events_per_intersection"].values()), bins=bins, alpha=0.6, label=s, color=colors[s])
-    if stats["cap"]:
-        ax.axvline(stats["cap"], color="k", ls="--", label=f"cap {stats['cap']}")
-    ax.set_xlabel("events per intersection")
-    ax.set_ylabel("intersections")
-    ax.legend()
-    ax.set_title("Events per intersection")
-    save(fig, "events_per_intersection.png", "Events per intersection, with the cap")
-
-    for key, title in (("maneuver", "Maneuvers"), ("tl_state", "Traffic-light state of the target's lane")):
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        labels = list(dists[splits[0]][key])
-        w = 0.8 / max(1, len(splits))
-        for j, s in enumerate(splits):
-            v = np.array([dists[s][key][k] for k in labels], dtype=float)
-            ax.bar(np.arange(len(labels)) + j * w, v / max(v.sum(), 1), width=w, label=s, color=colors[s])
-        ax.set_xticks(np.arange(len(labels)) + w * (len(splits) - 1) / 2, labels)
-        ax.set_ylabel("share of events")
-        ax.set_title(title)
-        ax.legend()
-        save(fig, f"{key}.png", f"{title} per split")
-
-    for col, title in (("speed_mps", "Speed at t0 (m/s)"), ("accel_mps2", "Acceleration at t0 (m/s²)"),
-                       ("distance_m", "Distance to intersection at t0 (m)"), ("n_agents", "Other agents per event")):
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        for s in splits:
-            e = np.array(dists[s][col]["bin_edges"])
-            c = np.array(dists[s][col]["counts"], dtype=float)
-            ax.stairs(c / max(c.sum(), 1), e, label=s, color=colors[s], lw=2)
-        ax.set_xlabel(title)
-        ax.set_ylabel("share of events")
-        ax.set_title(title)
-        ax.legend()
-        save(fig, f"{col}.png", f"{title} per split")
-
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    f = stats["funnel"]
-    keys = ["candidates", *REJECT_REASONS, "events"]
-    ax.barh(keys[::-1], [f.get(k, 0) for k in keys[::-1]], color="#555")
-    ax.set_xscale("symlog")
-    ax.set_title("Event funnel: candidates, rejections by reason, final events")
-    save(fig, "funnel.png", "Event funnel")
-
-    fig, ax = plt.subplots(figsize=(7, max(2.5, 0.25 * len(stats["coverage"]["per_log"]))))
-    pl = stats["coverage"]["per_log"]
-    ax.barh([p["log_id"][:24] for p in pl], [p["events"] for p in pl], color="#1f77b4")
-    ax.set_xlabel("events")
-    ax.set_title("Events per log")
-    save(fig, "coverage.png", "Per-log coverage")
-    return figs
+    Kinds: ``dominant_intersection`` (one intersection holds more than 10 % of a split's events),
+    ``shift`` (train/test Jensen-Shannon divergence above 0.1), ``empty_val`` (no validation split).
+    """
+    out: list[dict[str, Any]] = []
+    for s, d in stats["distributions"].items():
+        per = d["events_per_intersection"]
+        total = sum(per.values())
+        for iid, n in sorted(per.items(), key=lambda kv: (-kv[1], kv[0])):
+            share = n / total if total else 0.0
+            if share > WARN_INTERSECTION_SHARE:
+                out.append({"kind": "dominant_intersection", "split": s, "intersection_id": iid, "events": n,
+                            "share": share,
+                            "message": f"intersection {iid} holds {n:,} of {total:,} {s} events ({share:.1%} > "
+                                       f"{WARN_INTERSECTION_SHARE:.0%})"})
+    for key, v in stats["shift_js_divergence"].items():
+        if v is not None and v > WARN_JS:
+            out.append({"kind": "shift", "distribution": key, "js": v,
+                        "message": f"train/test shift of {key}: Jensen-Shannon divergence {v:.3f} > {WARN_JS}"})
+    if stats["paper_table"].get("events.val", 0) == 0:
+        frac = (split_config or {}).get("val_fraction", 0.0)
+        out.append({"kind": "empty_val", "split": "val",
+                    "message": f"the validation split is empty (val_fraction {frac}); model selection would use "
+                               "the test split: rebuild with --val-fraction 0.1"})
+    return out
 
 
 def _paper_row(t: dict[str, Any]) -> tuple[list[str], list[str]]:
@@ -266,43 +282,88 @@ def _paper_row(t: dict[str, Any]) -> tuple[list[str], list[str]]:
     return cols, vals
 
 
-def write_report(dataset_dir: Path) -> dict[str, Any]:
-    """Compute the statistics and write ``stats.json``, ``report.md``, ``report.html`` and the plots."""
+def report_tables(stats: dict[str, Any]) -> list[tuple[str, str, list[str], list[list[str]]]]:
+    """Every table of the reports as ``(anchor, title, header, rows)``; ``report.md`` and ``report.html`` both
+    render exactly these, so neither can drop one."""
+    tables = []
+    cols, vals = _paper_row(stats["paper_table"])
+    tables.append(("paper", "Dataset table (paper layout)", cols, [vals]))
+    f = stats["funnel"]
+    cand = max(f["candidates"], 1)
+    rows = [[k, f"{v:,}", f"{v / cand:.1%}"] for k, v in f.items() if not isinstance(v, dict)]
+    rows += [[k, f"{v:,}", f"{v / cand:.1%}"] for k, v in f.get("other_rejections", {}).items()]
+    tables.append(("funnel", "Event funnel", ["stage", "count", "share of candidates"], rows))
+    per_split = stats["coverage"]["per_split"]
+    tables.append(("coverage-splits", "Coverage per split",
+                   ["split", "events", "intersections", "logs", "hours of those logs", "event windows",
+                    "hours of event windows"],
+                   [[s, f"{c['events']:,}", str(c["intersections"]), str(c["logs"]), f"{c['log_hours']:.2f}",
+                     f"{c['windows']:,}", f"{c['window_hours']:.2f}"] for s, c in per_split.items()]))
+    splits = list(per_split)
+    tables.append(("coverage-logs", "Per-log coverage",
+                   ["log", "hours", "frames", "events", *[f"events {s}" for s in splits]],
+                   [[p["log_id"], f"{p['hours']:.3f}", f"{p['frames']:,}", f"{p['events']:,}",
+                     *[f"{p.get(f'events.{s}', 0):,}" for s in splits]] for p in stats["coverage"]["per_log"]]))
+    tables.append(("shift", "Train vs test shift (Jensen-Shannon divergence, base 2)",
+                   ["distribution", "JS", f"> {WARN_JS}"],
+                   [[k, "n/a" if v is None else f"{v:.4f}", "yes" if v is not None and v > WARN_JS else ""]
+                    for k, v in stats["shift_js_divergence"].items()]))
+    dists = stats["distributions"]
+    for key, title in (("maneuver", "Maneuvers"), ("tl_state", "Traffic-light state of the target's lane")):
+        labels = list(next(iter(dists.values()))[key]) if dists else []
+        tables.append((key, f"{title} (events per split)", ["split", *labels],
+                       [[s, *[f"{dists[s][key][k]:,}" for k in labels]] for s in dists]))
+    og = stats["outside_grid_share"]
+    if og:
+        horizons = sorted({h for v in og.values() for h in v}, key=float)
+        tables.append(("outside-grid", "Future steps outside the 64 x 64 output grid (share of valid steps)",
+                       ["split", *[f"t0+{h} s" for h in horizons]],
+                       [[s, *[f"{v.get(h, 0) or 0:.3f}" for h in horizons]] for s, v in og.items()]))
+    ls = stats["raster_light_signals"]
+    if ls:
+        states = sorted({k for v in ls.values() for k in v})
+        tables.append(("light-signals", "Traffic-light signals drawn in the rasters (history frames x signals; "
+                       "unknown is counted, not drawn)", ["split", *states],
+                       [[s, *[f"{v.get(k, 0):,}" for k in states]] for s, v in ls.items()]))
+    bpe = {s: v for s, v in stats["raster_bytes_per_event"].items() if v is not None}
+    if bpe:
+        tables.append(("shard-bytes", "Shard bytes per event", ["split", "bytes"],
+                       [[s, f"{v:,.0f}"] for s, v in bpe.items()]))
+    return tables
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    esc = [[c.replace("|", "\\|") for c in r] for r in [header, *rows]]
+    return ["| " + " | ".join(esc[0]) + " |", "|" + "---|" * len(header), *["| " + " | ".join(r) + " |" for r in esc[1:]]]
+
+
+def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, Any]:
+    """Compute the statistics and write ``stats.json``, the plots, ``report.md`` and ``report.html``.
+
+    ``gallery_per_group`` test events are drawn per maneuver and per light state (0: no gallery).
+    """
+    from rotr_data.viz.report import render_html, report_figures
+
     dataset_dir = Path(dataset_dir)
     stats = compute_stats(_load(dataset_dir))
     out = dataset_dir / "stats"
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "stats.json", stats)
-    figs = _plots(stats, out)
-    cols, vals = _paper_row(stats["paper_table"])
-    md = ["# Dataset statistics", "", "## Dataset table (paper layout)", "",
-          "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols), "| " + " | ".join(vals) + " |", "",
-          "`tracks_over_3s` counts every vehicle track observed continuously for more than 3 s; per split it "
-          "counts the split's distinct targets that satisfy it.", "", "## Funnel", "", "| stage | count |",
-          "|---|---|"]
-    md += [f"| {k} | {v:,} |" for k, v in stats["funnel"].items()]
-    md += ["", "## Train vs test shift (Jensen-Shannon divergence, base 2)", "", "| distribution | JS |", "|---|---|"]
-    md += [f"| {k} | {'n/a' if v is None else f'{v:.4f}'} |" for k, v in stats["shift_js_divergence"].items()]
-    if stats["outside_grid_share"]:
-        horizons = sorted({h for v in stats["outside_grid_share"].values() for h in v}, key=float)
-        md += ["", "## Future steps outside the 64 x 64 output grid (share of valid steps)", "",
-               "| split | " + " | ".join(f"t0+{h} s" for h in horizons) + " |", "|---" * (len(horizons) + 1) + "|"]
-        for sp, v in stats["outside_grid_share"].items():
-            md.append(f"| {sp} | " + " | ".join(f"{v.get(h, 0) or 0:.3f}" for h in horizons) + " |")
-        md += ["", "Traffic-light signals drawn per split (history frames x signals; `unknown` is counted, not "
-               "drawn): " + "; ".join(f"{sp}: {v}" for sp, v in stats["raster_light_signals"].items())]
-    md += ["", "## Per-log coverage", "", "| log | hours | events |", "|---|---|---|"]
-    md += [f"| {p['log_id']} | {p['hours']:.3f} | {p['events']:,} |" for p in stats["coverage"]["per_log"]]
-    md += ["", "## Plots", ""] + [f"![{t}]({n})" for n, t in figs]
+    figures, gallery = report_figures(dataset_dir, stats, out, gallery_per_group=gallery_per_group)
+    md = ["# Dataset statistics", ""]
+    md += ["## Warnings", ""] + ([f"- {w['message']}" for w in stats["warnings"]] or ["None."]) + [""]
+    for _anchor, title, header, rows in report_tables(stats):
+        md += [f"## {title}", "", *_md_table(header, rows), ""]
+    md += ["`tracks_over_3s` counts every vehicle track observed continuously for more than 3 s; per split it "
+           "counts the split's distinct targets that satisfy it.", "", "## Plots", ""]
+    md += [f"![{fig.title}]({fig.path.relative_to(out).as_posix()})\n\n{fig.caption}\n" for fig in figures]
+    if gallery:
+        md += ["## Gallery (test split)", ""]
+        for group in gallery:
+            md += [f"### {group.title}", ""]
+            md += [f"[![{t.event_id}]({t.path.relative_to(out).as_posix()})](#{t.event_id}) `{t.event_id}`"
+                   for t in group.items] or ["No test events."]
+            md.append("")
     (out / "report.md").write_text("\n".join(md) + "\n")
-    rows = "".join(f"<td>{html.escape(v)}</td>" for v in vals)
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
-    imgs = "".join(f"<figure><img src='{n}' alt='{html.escape(t)}'><figcaption>{html.escape(t)}</figcaption></figure>"
-                   for n, t in figs)
-    (out / "report.html").write_text(
-        "<!doctype html><meta charset='utf-8'><title>rotr dataset statistics</title>"
-        "<style>body{font-family:sans-serif;max-width:960px;margin:auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #ccc;padding:4px 8px}</style>"
-        f"<h1>Dataset statistics</h1><table><tr>{head}</tr><tr>{rows}</tr></table>{imgs}\n"
-    )
+    (out / "report.html").write_text(render_html(dataset_dir, stats, report_tables(stats), figures, gallery))
     return stats

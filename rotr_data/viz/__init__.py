@@ -31,10 +31,14 @@ EGO_LENGTH_M = 4.8
 EGO_WIDTH_M = 2.0
 """The canonical ego table has no extent; the ego box is drawn with a typical passenger-car size (m)."""
 
+LIGHT_TOLERANCE_NS = 2 * TOLERANCE_NS
+"""A signal's state at a time is its observation nearest that time within ±100 ms (as the events stage)."""
+
 __all__ = [
-    "EGO_LENGTH_M", "EGO_WIDTH_M", "NS", "TOLERANCE_NS", "EventContext", "check_dataset", "crop_geometry", "ego_at",
-    "find_event", "frame_rotation", "load_event", "load_log", "map_geometry", "nearest_rows", "raster_settings",
-    "resolve_id", "to_frame",
+    "EGO_LENGTH_M", "EGO_WIDTH_M", "LIGHT_TOLERANCE_NS", "NS", "TOLERANCE_NS", "EventContext", "agents_in_window",
+    "check_dataset", "crop_geometry", "ego_at", "event_context", "find_event", "frame_rotation", "lane_lights",
+    "lane_signals", "lane_polylines", "load_event", "load_log", "map_geometry", "nearest_rows", "raster_settings",
+    "resolve_id", "signal_states_at", "to_frame",
 ]
 
 
@@ -179,6 +183,15 @@ def load_event(dataset_dir: Path, event_id: str, *, align: str | None = None) ->
     kind, row = resolve_id(d, event_id, logs_too=False)
     assert kind == "event"
     log, vmap = load_log(d, str(row["log_id"]))
+    return event_context(d, row, log, vmap, align=align)
+
+
+def event_context(dataset_dir: Path, row: dict[str, Any], log: LogData, vmap: VectorMap, *,
+                  align: str | None = None) -> EventContext:
+    """The :class:`EventContext` of the events-table ``row`` with its already loaded ``log`` and ``vmap`` (so a
+    caller drawing many events of one log reads it once)."""
+    d = Path(dataset_dir)
+    event_id = str(row["event_id"])
     tr: Tracks = log.tracks
     t0 = int(row["t0_ns"])
     rows = np.flatnonzero(tr.track_id.astype(str) == str(row["track_id"]))
@@ -245,3 +258,65 @@ def crop_geometry(geom: dict[str, list[np.ndarray]], origin: np.ndarray, rot: np
                 kept.append(q)
         out[kind] = kept
     return out
+
+
+# ------------------------------------------------------------------------------------------- lights
+def lane_signals(vmap: VectorMap) -> dict[str, str]:
+    """lane_id -> signal_id of the light that governs it, by the events stage's rule: the lanes of
+    ``traffic_light_lanes`` (the approaches), and the junction lanes (``is_intersection``) leaving an approach
+    lane, one level only, so an exit lane never inherits the light of the junction behind it."""
+    tll = vmap.traffic_light_lanes
+    approach: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
+    out = dict(approach)
+    lanes = vmap.lanes
+    for lid, pred, inter in zip(lanes.column("lane_id").to_pylist(), lanes.column("predecessors").to_pylist(),
+                                lanes.column("is_intersection").to_pylist()):
+        if lid not in out and inter:
+            for q in pred:
+                if q in approach:
+                    out[lid] = approach[q]
+                    break
+    return out
+
+
+def signal_states_at(log: LogData, t_ns: int, tol_ns: int = LIGHT_TOLERANCE_NS) -> dict[str, str]:
+    """signal_id -> state (go, yield, stop, unknown) of the observation nearest ``t_ns`` within ``tol_ns``."""
+    tl = log.traffic_lights
+    if len(tl) == 0:
+        return {}
+    dt = np.abs(tl.timestamp_ns.astype(np.int64) - np.int64(t_ns))
+    cand = np.flatnonzero(dt <= tol_ns)
+    if len(cand) == 0:
+        return {}
+    sig = tl.signal_id[cand].astype(str)
+    order = np.lexsort((dt[cand], sig))
+    first = np.r_[True, sig[order][1:] != sig[order][:-1]]
+    rows = cand[order[first]]
+    return dict(zip(tl.signal_id[rows].astype(str).tolist(), tl.state[rows].astype(str).tolist()))
+
+
+def lane_lights(log: LogData, vmap: VectorMap, t_ns: int) -> dict[str, str]:
+    """lane_id -> light state at ``t_ns`` for every lane governed by a signal observed then."""
+    states = signal_states_at(log, t_ns)
+    return {lane: states[sig] for lane, sig in lane_signals(vmap).items() if sig in states}
+
+
+def lane_polylines(vmap: VectorMap) -> tuple[list[str], list[np.ndarray], list[np.ndarray]]:
+    """(lane ids, centrelines (P, 2), lane surface polygons (Q, 2)) of every lane, map frame (m)."""
+    ids = [str(x) for x in vmap.lanes.column("lane_id").to_pylist()]
+    centre = _split(vmap.lanes.column("centerline"), 3)
+    left = _split(vmap.lanes.column("left_boundary"), 3)
+    right = _split(vmap.lanes.column("right_boundary"), 3)
+    surface = [np.vstack([a, b[::-1]]) for a, b in zip(left, right)]
+    return ids, centre, surface
+
+
+def agents_in_window(tracks: Tracks, rows: np.ndarray, target_id: str, origin: np.ndarray,
+                     half_m: float) -> np.ndarray:
+    """Of the t0 ``rows`` (one per track), those of *other* tracks whose centre lies in the map-axis-aligned
+    square of half-size ``half_m`` around ``origin``: the events stage's ``n_agents`` rule. The ego is not a
+    track and never counted; the raster adds it as one more entity when ``include_ego`` is set."""
+    rows = np.asarray(rows, dtype=np.int64)
+    other = tracks.track_id[rows].astype(str) != str(target_id)
+    inside = (np.abs(tracks.x_m[rows] - origin[0]) <= half_m) & (np.abs(tracks.y_m[rows] - origin[1]) <= half_m)
+    return rows[other & inside]

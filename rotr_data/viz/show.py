@@ -4,20 +4,34 @@
 event's raster frame (origin at the target's t0 position; map-aligned by default, like the raster), over a
 window of ``extent_m`` (50 m) centred on the target:
 
-* road map: drivable area, lane surfaces, intersection polygons, crosswalks, lane boundaries (solid,
-  dashed, double, curb; virtual boundaries are not painted), stop lines (dark red) and yield lines (gold);
+* road map on a pale off-road background: drivable area, lane surfaces, intersection polygons, crosswalks,
+  lane boundaries (solid, dashed, double, curb; virtual boundaries are not painted), stop lines (dark red)
+  and yield lines (gold);
+* traffic lights at t0: every lane a signal governs (``rotr_data.viz.lane_signals``: its approach lanes and
+  the junction lane connections leaving them) has its centreline drawn in the light's colour (go green,
+  yield amber, stop red, unknown grey), and the junction connections are filled in that colour, as the
+  raster's light masks;
 * entities at t0 as oriented boxes coloured by class (vehicles blue, pedestrians magenta, cyclists orange,
   unknown grey, ego green from the canonical ego table) with their history trail (t0 - 2.5 s … t0) and a
   velocity line from the box centre to where the velocity takes it in 1 s;
 * the target in red with its true future in pink (t0 + 1 … t0 + 5 s, dots at the 1 Hz control points);
 * optionally a model's predictions (see :func:`read_predictions` for the file format).
 
-``render_channel_grid`` draws a (T, 20, H, W) tensor as T rows (frames) x 20 columns (channels).
+Agent counts (title, :class:`RenderInfo` and the CLI agree): ``n_agents`` is the events stage's rule, the
+other *tracks* whose centre at t0 (nearest row within ±50 ms) lies in the map-axis-aligned square of the
+raster extent around the target; the ego is not a track and is reported apart (``ego_in_window``). The raster
+holds ``n_agents`` + 1 other entities when it includes the ego (``include_ego``, the default) and the ego is
+inside its square. Boxes up to 10 m outside the window are drawn too (they are cut at the edge) but not
+counted; under ``align="heading"`` the drawn window is rotated, so a box near a corner may be drawn and not
+counted or the reverse.
+
+``render_channel_grid`` draws a (T, 20, H, W) tensor as T rows (frames) x 20 columns (channels), followed by
+two composed colour tiles per frame: D (channels 14-16 as one RGB image) and R (17-19).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +52,11 @@ from rotr_data.viz import (
     EGO_WIDTH_M,
     NS,
     EventContext,
+    agents_in_window,
     crop_geometry,
     ego_at,
+    lane_lights,
+    lane_polylines,
     map_geometry,
     nearest_rows,
     to_frame,
@@ -63,9 +80,14 @@ TARGET_COLOR = "#ff0000"
 FUTURE_COLOR = "#ff8fc8"
 PREDICTION_COLORS = ("#7c3aed", "#0d9488", "#a16207", "#475569", "#be185d", "#15803d")
 
+LIGHT_COLORS: dict[str, str] = {"go": "#1fa83a", "yield": "#f2b200", "stop": "#e0161b", "unknown": "#8a8a8a"}
+"""Light-state colours of governed lanes (the raster's go green, yield yellow, stop red; unknown grey)."""
+OFFROAD_COLOR = "#eef0e6"
+"""Background outside the drivable area: a pale green-grey, so the road greys stand out against it."""
+
 MAP_STYLE: dict[str, dict[str, Any]] = {
-    "boundary_solid": {"colors": "#505050", "linewidths": 1.2, "linestyles": "solid"},
-    "boundary_dashed": {"colors": "#707070", "linewidths": 1.0, "linestyles": (0, (4, 4))},
+    "boundary_solid": {"colors": "#3a3a3a", "linewidths": 1.2, "linestyles": "solid"},
+    "boundary_dashed": {"colors": "#ffffff", "linewidths": 1.2, "linestyles": (0, (4, 4))},
     "boundary_double_solid": {"colors": "#b08800", "linewidths": 2.2, "linestyles": "solid"},
     "boundary_solid_dashed": {"colors": "#606060", "linewidths": 1.2, "linestyles": (0, (8, 3))},
     "boundary_dashed_solid": {"colors": "#606060", "linewidths": 1.2, "linestyles": (0, (8, 3))},
@@ -85,9 +107,15 @@ class RenderInfo:
     size_px: tuple[int, int]
     """(width, height) of the PNG."""
     n_agents: int
-    """Other tracks drawn at t0 (excluding the target and ego)."""
+    """Other tracks in the raster's map-aligned square at t0 (the events stage's ``n_agents`` rule; no ego)."""
     n_modes: int
     """Prediction modes drawn."""
+    n_drawn: int = 0
+    """Other tracks drawn (also those up to 10 m outside the window, cut at its edge)."""
+    ego_in_window: bool = False
+    """Whether the ego's centre lies in the same square (the raster then holds ``n_agents`` + 1 others)."""
+    lights: dict[str, int] = field(default_factory=dict)
+    """Governed lanes drawn per light state."""
 
 
 # ----------------------------------------------------------------------------------------- geometry
@@ -170,10 +198,10 @@ def _cov_ellipse(center: np.ndarray, cov: np.ndarray, **kw: Any) -> Ellipse | No
 def _draw_map(ax: plt.Axes, ctx: EventContext, half: float) -> None:
     geom = crop_geometry(map_geometry(ctx.vmap), ctx.origin, ctx.rot, half * 1.5)
     fills = (
-        ("drivable_area", {"facecolors": "#e4e4e4", "edgecolors": "none"}),
-        ("lane_surface", {"facecolors": "#d2d2d2", "edgecolors": "none"}),
-        ("intersection", {"facecolors": "#f2e6bf", "edgecolors": "#c9b27a", "linewidths": 0.8, "alpha": 0.8}),
-        ("crosswalk", {"facecolors": "#fafafa", "edgecolors": "#9a9a9a", "linewidths": 0.8, "hatch": "////"}),
+        ("drivable_area", {"facecolors": "#c4c4c4", "edgecolors": "none"}),
+        ("lane_surface", {"facecolors": "#a9a9a9", "edgecolors": "none"}),
+        ("intersection", {"facecolors": "#e9d9a6", "edgecolors": "#a8894a", "linewidths": 0.9, "alpha": 0.55}),
+        ("crosswalk", {"facecolors": "#f4f4f4", "edgecolors": "#6a6a6a", "linewidths": 0.8, "hatch": "////"}),
     )
     for z, (kind, style) in enumerate(fills):
         if geom.get(kind):
@@ -183,13 +211,42 @@ def _draw_map(ax: plt.Axes, ctx: EventContext, half: float) -> None:
             ax.add_collection(LineCollection(geom[kind], zorder=2, capstyle="butt", **style))
 
 
+def _draw_lights(ax: plt.Axes, ctx: EventContext, half: float) -> dict[str, int]:
+    """Colour every lane governed by a light at t0 (see the module docstring); returns lanes per state."""
+    lights = lane_lights(ctx.log, ctx.vmap, ctx.t0_ns)
+    if not lights:
+        return {}
+    ids, centre, surface = lane_polylines(ctx.vmap)
+    junction = ctx.vmap.lanes.column("is_intersection").to_pylist()
+    drawn: dict[str, int] = {}
+    for state, color in LIGHT_COLORS.items():
+        pick = [i for i, lid in enumerate(ids) if lights.get(lid) == state]
+        lines = [to_frame(centre[i], ctx.origin, ctx.rot) for i in pick if len(centre[i]) >= 2]
+        lines = [q for q in lines if (np.abs(q) <= half * 1.5).any()]
+        polys = [to_frame(surface[i], ctx.origin, ctx.rot) for i in pick if junction[i] and len(surface[i]) >= 3]
+        polys = [q for q in polys if (np.abs(q) <= half * 1.5).any()]
+        if polys:
+            ax.add_collection(PolyCollection(polys, closed=True, facecolors=color, edgecolors="none", alpha=0.22,
+                                             zorder=2.5))
+        if lines:
+            ax.add_collection(LineCollection(lines, colors=color, linewidths=1.6, alpha=0.85, zorder=2.6,
+                                             capstyle="round"))
+            drawn[state] = len(lines)
+    return drawn
+
+
 def _draw_agent(ax: plt.Axes, xy: np.ndarray, yaw: float, length: float, width: float, vel: np.ndarray,
                 trail: np.ndarray, color: str, z: float) -> None:
     """One box (raster frame, m), its history trail and its 1-second velocity line."""
     if len(trail) >= 2:
         ax.plot(trail[:, 0], trail[:, 1], color=color, lw=1.6, alpha=0.55, zorder=z - 0.2, solid_capstyle="round")
     corners = box_corners(xy[0], xy[1], yaw, length, width)[0]
-    ax.add_patch(plt.Polygon(corners, closed=True, facecolor=color, edgecolor="black", lw=0.6, alpha=0.9, zorder=z))
+    # The target gets a white halo under a black edge so it stands out from red light lanes and stop lines.
+    if color == TARGET_COLOR:
+        ax.add_patch(plt.Polygon(corners, closed=True, facecolor="none", edgecolor="white", lw=3.0, zorder=z - 0.01))
+    ax.add_patch(plt.Polygon(corners, closed=True, facecolor=color, edgecolor="black",
+                             lw=1.1 if color == TARGET_COLOR else 0.6, alpha=0.9 if color != TARGET_COLOR else 1.0,
+                             zorder=z))
     # A heading tick from the centre to the front edge keeps the orientation readable for square-ish boxes.
     front = (corners[0] + corners[3]) / 2
     ax.plot([xy[0], front[0]], [xy[1], front[1]], color="white", lw=0.8, zorder=z + 0.05)
@@ -199,54 +256,63 @@ def _draw_agent(ax: plt.Axes, xy: np.ndarray, yaw: float, length: float, width: 
 
 def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None = None, top_k: int = 3,
                  extent_m: float = 50.0, size_px: int = 800, history_s: float = 2.5,
-                 future_s: float = 5.0) -> RenderInfo:
+                 future_s: float = 5.0, thumbnail: bool = False) -> RenderInfo:
     """Draw the event's scene into ``out_path`` (PNG, ``size_px`` x ``size_px``).
 
     The view is the raster frame of ``ctx`` (metres, target at (0, 0)), ``extent_m`` wide. The image centre
-    is the target's t0 position: the axes are placed with equal margins on every side.
+    is the target's t0 position: the axes are placed with equal margins on every side. ``thumbnail`` draws
+    the scene alone (no title, legend or axis labels) for galleries.
     """
     tr = ctx.log.tracks
     half = extent_m / 2
     t0 = ctx.t0_ns
     dpi = 100
     fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
-    margin = 0.07
+    margin = 0.01 if thumbnail else 0.07
     ax = fig.add_axes((margin, margin, 1 - 2 * margin, 1 - 2 * margin))
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal")
-    ax.set_facecolor("white")
-    ax.tick_params(labelsize=7)
-    frame_name = "map-aligned" if ctx.align == "map" else "target heading = +x"
-    ax.set_xlabel(f"x (m, raster frame: {frame_name})", fontsize=7, labelpad=1)
-    ax.set_ylabel("y (m)", fontsize=7, labelpad=1)
+    ax.set_facecolor(OFFROAD_COLOR)
+    if thumbnail:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    else:
+        ax.tick_params(labelsize=7)
+        frame_name = "map-aligned" if ctx.align == "map" else "target heading = +x"
+        ax.set_xlabel(f"x (m, raster frame: {frame_name})", fontsize=7, labelpad=1)
+        ax.set_ylabel("y (m)", fontsize=7, labelpad=1)
     _draw_map(ax, ctx, half)
+    lights = _draw_lights(ax, ctx, half)
 
     # History trails come from every row in [t0 - history, t0] (10 Hz logs give smooth trails).
     t_hist = t0 - round(history_s * NS)
     in_hist = (tr.timestamp_ns >= t_hist) & (tr.timestamp_ns <= t0)
     ids = tr.track_id.astype(str)
     rows0 = nearest_rows(tr.timestamp_ns, tr.track_id, t0)
+    n_agents = len(agents_in_window(tr, rows0, ctx.track_id, ctx.origin, half))
     yaw_off = _frame_yaw(ctx, 0.0)
-    n_agents = 0
+    n_drawn = 0
     for r in rows0:
         tid = ids[r]
         is_target = tid == ctx.track_id
-        hr = np.flatnonzero(in_hist & (ids == tid))
-        hr = hr[np.argsort(tr.timestamp_ns[hr], kind="stable")]
-        trail = to_frame(np.stack([tr.x_m[hr], tr.y_m[hr]], -1), ctx.origin, ctx.rot)
         xy = to_frame(np.array([tr.x_m[r], tr.y_m[r]]), ctx.origin, ctx.rot)
         if not is_target and (np.abs(xy) > half + 10).any():
             continue
+        hr = np.flatnonzero(in_hist & (ids == tid))
+        hr = hr[np.argsort(tr.timestamp_ns[hr], kind="stable")]
+        trail = to_frame(np.stack([tr.x_m[hr], tr.y_m[hr]], -1), ctx.origin, ctx.rot)
         vel = np.array([tr.vx_mps[r], tr.vy_mps[r]], dtype=np.float64) @ ctx.rot.T
         color = TARGET_COLOR if is_target else CLASS_COLORS.get(str(tr.object_class[r]), CLASS_COLORS["unknown"])
         _draw_agent(ax, xy, float(tr.yaw_rad[r] + yaw_off), float(tr.length_m[r]), float(tr.width_m[r]), vel, trail,
                     color, 6.0 if is_target else 4.0)
-        n_agents += 0 if is_target else 1
+        n_drawn += 0 if is_target else 1
 
     eg = ctx.log.ego
     ie = ego_at(eg, t0)
+    ego_in = False
     if ie is not None:
+        ego_in = bool(abs(eg.x_m[ie] - ctx.origin[0]) <= half and abs(eg.y_m[ie] - ctx.origin[1]) <= half)
         hr = np.flatnonzero((eg.timestamp_ns >= t_hist) & (eg.timestamp_ns <= t0))
         trail = to_frame(np.stack([eg.x_m[hr], eg.y_m[hr]], -1), ctx.origin, ctx.rot)
         xy = to_frame(np.array([eg.x_m[ie], eg.y_m[ie]]), ctx.origin, ctx.rot)
@@ -277,6 +343,7 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
                Patch(color=EGO_COLOR, label="ego"), Patch(color=TARGET_COLOR, label="target"),
                Line2D([], [], color=FUTURE_COLOR, lw=2.5, label=f"true future ({future_s:g} s)"),
                Line2D([], [], color="black", lw=1.0, label="velocity (1 s)")]
+    handles += [Line2D([], [], color=LIGHT_COLORS[k], lw=2.2, label=f"lane light: {k}") for k in lights]
     if predictions is not None:
         modes = read_predictions(predictions, ctx.event_id)[:top_k]
         pmax = max(m["prob"] for m in modes) or 1.0
@@ -294,20 +361,22 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
             label = f"mode {m['mode']} p={m['prob']:.2f}"
             handles.append(Line2D([], [], color=color, alpha=alpha, lw=1.8, label=label))
         n_modes = len(modes)
-    ax.legend(handles=handles, loc="lower left", fontsize=6.5, framealpha=0.85, ncol=2)
-
-    ev = ctx.event
-    title = (f"event {ctx.event_id}  ·  log {ev['log_id']}  ·  t0 {t0 / NS:.1f} s  ·  {ev.get('split') or '-'}\n"
-             f"target {ev['object_class']} {ctx.track_id[:8]}  ·  {ev['maneuver']}  ·  "
-             f"{float(ev['speed_mps']):.1f} m/s  ·  light {ev.get('tl_state') or 'none'}  ·  "
-             f"{ev['intersection_id']}  ·  {extent_m:g} m window")
-    fig.text(0.5, 1 - margin / 2, title, ha="center", va="center", fontsize=7.5)
+    if not thumbnail:
+        ax.legend(handles=handles, loc="lower left", fontsize=6.5, framealpha=0.85, ncol=2)
+        ev = ctx.event
+        ego_txt = " + ego" if ego_in else " (ego outside)"
+        title = (f"event {ctx.event_id}  ·  log {ev['log_id']}  ·  t0 {t0 / NS:.1f} s  ·  {ev.get('split') or '-'}  ·  "
+                 f"{ev['intersection_id']}\n"
+                 f"target {ev['object_class']} {ctx.track_id[:8]}  ·  {ev['maneuver']}  ·  "
+                 f"{float(ev['speed_mps']):.1f} m/s  ·  light {ev.get('tl_state') or 'none'}  ·  "
+                 f"{n_agents} other agents in the {extent_m:g} m square{ego_txt}")
+        fig.text(0.5, 1 - margin / 2, title, ha="center", va="center", fontsize=7.5)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
     w, h = fig.canvas.get_width_height()
     plt.close(fig)
-    return RenderInfo(out_path, (w, h), n_agents, n_modes)
+    return RenderInfo(out_path, (w, h), n_agents, n_modes, n_drawn, ego_in, lights)
 
 
 # ------------------------------------------------------------------------------------- channel grid
@@ -345,7 +414,8 @@ def render_channel_grid(tensor: np.ndarray, out_path: Path, *, channel_names: li
     Row 0 of each tile is the top of the raster (+y up, as in ``rotr_data.raster.spec``), so tiles overlay the
     scene drawn by :func:`render_event` with ``align`` unchanged. State channels (0-13) use a diverging map
     symmetric about 0 with one scale per channel across frames; the RGB channels (14-19) use grey on [0, 1].
-    Each tile's title is ``"<index> <name>"`` and its value range. Returns the tile titles, shape (T, 20).
+    Each tile's title is ``"<index> <name>"`` and its value range. Two more tiles per row compose channels
+    14-16 (D) and 17-19 (R) as RGB images, as the paper shows them. Returns the channel tile titles, shape (T, 20).
     """
     x = np.asarray(tensor, dtype=np.float32)
     if x.ndim != 4 or x.shape[1] != 20:
@@ -357,9 +427,11 @@ def render_channel_grid(tensor: np.ndarray, out_path: Path, *, channel_names: li
     labels = frame_labels or [f"frame {i}" for i in range(t_n)]
     dpi = 100
     tile_in = tile_px / dpi
-    fig = plt.figure(figsize=(20 * tile_in + 0.6, t_n * (tile_in + 0.32) + 0.8), dpi=dpi)
-    gs = fig.add_gridspec(t_n, 20, left=0.6 / fig.get_figwidth(), right=0.995, bottom=0.01,
-                          top=1 - 0.75 / fig.get_figheight(), wspace=0.04, hspace=0.32)
+    n_cols = 20 + 2  # the 20 channels, then D and R composed as RGB
+    fig = plt.figure(figsize=(n_cols * tile_in + 0.9, t_n * (tile_in + 0.32) + 0.8), dpi=dpi)
+    gs = fig.add_gridspec(t_n, n_cols, left=0.6 / fig.get_figwidth(), right=0.995, bottom=0.01,
+                          top=1 - 0.75 / fig.get_figheight(), wspace=0.04, hspace=0.32,
+                          width_ratios=[1.0] * 20 + [1.0, 1.0])
     titles: list[list[str]] = []
     for t in range(t_n):
         row_titles = []
@@ -389,6 +461,16 @@ def render_channel_grid(tensor: np.ndarray, out_path: Path, *, channel_names: li
             if c == 0:
                 ax.set_ylabel(labels[t], fontsize=6.5)
             row_titles.append(name)
+        for k, (lo, label) in enumerate(((14, "D = 14-16 as RGB"), (17, "R = 17-19 as RGB"))):
+            ax = fig.add_subplot(gs[t, 20 + k])
+            rgb = np.clip(np.nan_to_num(x[t, lo:lo + 3]).transpose(1, 2, 0), 0.0, 1.0)
+            ax.imshow(rgb, interpolation="nearest")
+            ax.set_title(label, fontsize=5.5, pad=1.5, fontweight="bold")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            for sp in ax.spines.values():
+                sp.set_edgecolor("#444444")
+                sp.set_linewidth(1.2)
         titles.append(row_titles)
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.2 / fig.get_figheight())
@@ -486,3 +568,12 @@ def _decode_row(shard: Any, v: dict[str, Any], i: int) -> np.ndarray:
 
     return decode_event_tensor(get("layers"), get("target_state"), get("target_pix"), get("others_index"),
                                get("others_state"))
+
+
+def raster_others(tensor: np.ndarray) -> int:
+    """Pixels holding another entity at the last frame (t0): non-zero in any of channels 7-13.
+
+    Equals ``n_agents`` + the ego when every entity has a distinct centre pixel; entities whose centres share
+    a pixel add up there, and an entity with all-zero state (stopped, no covariance) leaves no mark."""
+    x = np.nan_to_num(np.asarray(tensor)[-1, 7:14])
+    return int((np.abs(x) > 0).any(axis=0).sum())
