@@ -384,6 +384,9 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         from rotr_data.stages.stats import write_report
 
         write_report(dataset_dir)
+        from rotr_data.stages.card import write_card
+
+        write_card(dataset_dir)  # DIR/README.md; not a manifest output (it reads the manifest)
         _update_manifest(dataset_dir, "stats", {
             "outputs": [{"path": "stats/stats.json", "sha256": cio.sha256_file(dataset_dir / "stats" / "stats.json")}]
         })

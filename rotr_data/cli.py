@@ -78,15 +78,44 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
                    f"(test fraction {rep['test_fraction_achieved']:.3f}); intersections: train {it['train']} / "
                    f"val {it['val']} / test {it['test']}; capped {rep['capped']:,}")
     if "stats" in stages:
-        _print_paper_table(result.manifest_path.parent)
+        _print_paper_table(result.manifest_path.parent, report_line=False)
     for w in result.warnings:
         _echo_err(f"warning: {w}")
     for e in result.errors:
         _echo_err(f"error: {e}")
     click.echo(f"manifest: {result.manifest_path}")
+    _print_next_steps(result.manifest_path.parent, stages)
 
 
-def _print_paper_table(dataset_dir: Path) -> None:
+def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
+    """Where the outputs are and what to run next (the last lines of `build`)."""
+    import pyarrow.parquet as pq
+
+    if (d / "README.md").exists():
+        click.echo(f"dataset card: {d / 'README.md'}")
+    if (d / "stats" / "report.html").exists():
+        click.echo(f"report: {d / 'stats' / 'report.html'} (open in a browser; one self-contained file)")
+    shards = (stages.get("rasterize") or {}).get("shards") or {}
+    if shards:
+        click.echo("shards: " + ", ".join(f"{d / 'shards' / s} ({len(v)} file(s), {sum(x['rows'] for x in v):,} events)"
+                                          for s, v in sorted(shards.items())))
+    if not (d / "events.parquet").exists():
+        return
+    ev = pq.read_table(d / "events.parquet", columns=["event_id", "split"])
+    ids = [e for e, s in zip(ev.column("event_id").to_pylist(), ev.column("split").to_pylist()) if s == "test"]
+    eid = min(ids) if ids else (min(ev.column("event_id").to_pylist()) if ev.num_rows else "EVENT_ID")
+    cmds = [(f"rotr-data show {d} {eid} -o event.png", "draw an event (+ its channel grid)"),
+            (f"rotr-data export-mcap {d} {eid} -o event.mcap", "open it in Foxglove")]
+    if shards:
+        cmds += [(f"rotr-model train {d} --model gaussian --out runs/gaussian", "train the paper's model"),
+                 (f"rotr-model eval {d} --baseline linear", "a baseline's metrics")]
+    width = max(len(c) for c, _ in cmds)
+    click.echo("next:")
+    for c, why in cmds:
+        click.echo(f"  {c.ljust(width)}  # {why}")
+
+
+def _print_paper_table(dataset_dir: Path, *, report_line: bool = True) -> None:
     from rotr_data.canonical.io import read_json
     from rotr_data.stages.stats import _paper_row
 
@@ -95,7 +124,8 @@ def _print_paper_table(dataset_dir: Path) -> None:
     widths = [max(len(c), len(v)) for c, v in zip(cols, vals)]
     click.echo("  ".join(c.rjust(w) for c, w in zip(cols, widths)))
     click.echo("  ".join(v.rjust(w) for v, w in zip(vals, widths)))
-    click.echo(f"report: {dataset_dir / 'stats' / 'report.html'}")
+    if report_line:
+        click.echo(f"report: {dataset_dir / 'stats' / 'report.html'}")
 
 
 def _split_options(f):  # type: ignore[no-untyped-def]

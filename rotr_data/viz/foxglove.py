@@ -16,9 +16,17 @@ topic               schema                  content
                                             older entities, so boxes of vanished tracks disappear
 ``/target/future``  foxglove.SceneUpdate    event export only, at 10 Hz: the target's true future t0+1 … t0+5 s
                                             as a pink line strip (frame ``map``)
+``/lights``         foxglove.SceneUpdate    traffic-light states: the junction lane connections each signal
+                                            governs (``rotr_data.viz.lane_signals``) as centreline LINE_LISTs, one
+                                            entity ``lights/<state>`` per state (go green, yield amber, stop red,
+                                            unknown grey; metadata: lane ids), frame ``map``; sent when any state
+                                            changes and every ``map_period_s``; each message deletes the older
+                                            entities, so a state without lanes disappears
 ``/tf``             foxglove.FrameTransform at 10 Hz: ``map`` -> ``target`` (event export) or ``map`` -> ``ego``
                                             (log export)
 =================== ======================= ===================================================================
+
+The ``/map`` layer also carries the lane centrelines (entity ``map/centerline``, thin blue-grey lines).
 
 Times: message ``log_time`` and ``publish_time`` are the canonical ``timestamp_ns`` of the frame. An event
 export covers t0 - 2.5 s … t0 + 5 s, a log export its whole time span, on a 10 Hz grid; a track's state
@@ -36,7 +44,17 @@ import numpy as np
 
 from rotr_data import __version__
 from rotr_data.errors import InputError
-from rotr_data.viz import EGO_LENGTH_M, EGO_WIDTH_M, NS, crop_geometry, frame_rotation, map_geometry
+from rotr_data.viz import (
+    EGO_LENGTH_M,
+    EGO_WIDTH_M,
+    LIGHT_TOLERANCE_NS,
+    NS,
+    crop_geometry,
+    frame_rotation,
+    lane_polylines,
+    lane_signals,
+    map_geometry,
+)
 
 try:  # optional dependency: only the export needs it
     from foxglove_schemas_protobuf.Color_pb2 import Color
@@ -59,7 +77,7 @@ except ImportError:  # pragma: no cover - exercised only without the extra insta
 
 FRAME_HZ = 10.0
 MAP_FRAME = "map"
-TOPICS = ("/map", "/objects", "/target/future", "/tf")
+TOPICS = ("/map", "/objects", "/target/future", "/lights", "/tf")
 
 RGBA: dict[str, tuple[float, float, float, float]] = {
     "vehicle": (0.12, 0.31, 0.85, 0.85),
@@ -73,6 +91,14 @@ RGBA: dict[str, tuple[float, float, float, float]] = {
     "future": (1.0, 0.56, 0.78, 1.0),
 }
 """Entity colours, the same classes and hues as ``rotr-data show`` and the raster."""
+LIGHT_RGBA: dict[str, tuple[float, float, float, float]] = {
+    "go": (0.12, 0.66, 0.23, 1.0),
+    "yield": (0.95, 0.70, 0.0, 1.0),
+    "stop": (0.88, 0.09, 0.11, 1.0),
+    "unknown": (0.54, 0.54, 0.54, 1.0),
+}
+"""Light-state colours of ``/lights``, as ``rotr-data show`` and the raster's light masks."""
+LIGHT_THICKNESS_M = 0.5
 MAP_RGBA: dict[str, tuple[tuple[float, float, float, float], float]] = {
     "drivable_area": ((0.55, 0.55, 0.55, 0.6), 0.10),
     "intersection": ((0.85, 0.72, 0.35, 0.9), 0.12),
@@ -86,6 +112,7 @@ MAP_RGBA: dict[str, tuple[tuple[float, float, float, float], float]] = {
     "boundary_unknown": ((0.6, 0.6, 0.6, 1.0), 0.06),
     "stop_line": ((0.9, 0.1, 0.1, 1.0), 0.3),
     "yield_line": ((1.0, 0.85, 0.15, 1.0), 0.3),
+    "centerline": ((0.45, 0.6, 0.8, 0.8), 0.05),
 }
 """(RGBA, line thickness m) per map element kind; virtual boundaries are not exported."""
 _CLOSED = ("drivable_area", "intersection", "crosswalk")
@@ -103,6 +130,13 @@ class ExportInfo:
     map_entities: int = 0
     object_entities: int = 0
     """Cube entities summed over all ``/objects`` messages."""
+
+
+def _with_centerlines(vmap: Any) -> dict[str, list[np.ndarray]]:
+    """The map's element lists (``map_geometry``) plus ``centerline``: every lane's centreline (m)."""
+    geom = map_geometry(vmap)
+    geom["centerline"] = [c for c in lane_polylines(vmap)[1] if len(c) >= 2]
+    return geom
 
 
 def _require() -> None:
@@ -199,6 +233,45 @@ def map_update(geom: dict[str, list[np.ndarray]], t_ns: int) -> SceneUpdate:
     return SceneUpdate(entities=entities)
 
 
+def light_update(lanes: dict[str, np.ndarray], states: dict[str, str], t_ns: int) -> SceneUpdate:
+    """One ``/lights`` SceneUpdate: deletes older entities, then an entity ``lights/<state>`` per state holding
+    the centrelines of the lane connections in that state (``lanes``: lane id -> (P, 2) map-frame m,
+    ``states``: lane id -> state)."""
+    entities = []
+    for state, rgba in LIGHT_RGBA.items():
+        ids = sorted(lid for lid, st in states.items() if st == state and lid in lanes)
+        segs = [np.stack([lanes[i][:-1], lanes[i][1:]], 1).reshape(-1, 2) for i in ids if len(lanes[i]) >= 2]
+        if not segs:
+            continue
+        entities.append(SceneEntity(
+            timestamp=_ts(t_ns), frame_id=MAP_FRAME, id=f"lights/{state}", lifetime=Duration(), frame_locked=True,
+            metadata=[KeyValuePair(key="state", value=state), KeyValuePair(key="lanes", value=",".join(ids))],
+            lines=[_line(np.vstack(segs), LinePrimitive.LINE_LIST, rgba, LIGHT_THICKNESS_M, 0.04)]))
+    return SceneUpdate(deletions=[SceneEntityDeletion(timestamp=_ts(t_ns), type=SceneEntityDeletion.ALL)],
+                       entities=entities)
+
+
+def _light_frames(log: Any, vmap: Any, grid: np.ndarray, keep: Any) -> tuple[dict[str, np.ndarray],
+                                                                          list[dict[str, str]]]:
+    """The junction lane connections governed by a signal (those ``keep`` accepts), and per grid time the
+    state of each (a signal's observation nearest the grid time within ±100 ms)."""
+    signal_of = lane_signals(vmap)
+    ids, centre, _ = lane_polylines(vmap)
+    junction = vmap.lanes.column("is_intersection").to_pylist()
+    lanes = {lid: c for lid, c, j in zip(ids, centre, junction) if j and lid in signal_of and keep(c)}
+    tl = log.traffic_lights
+    if not lanes or len(tl) == 0:
+        return lanes, [{} for _ in grid]
+    sig = tl.signal_id.astype(str)
+    frames = _states_on_grid(tl.timestamp_ns, sig, grid, LIGHT_TOLERANCE_NS)
+    out = []
+    for g in range(len(grid)):
+        rows = frames.get(g, np.zeros(0, dtype=np.int64))
+        st = dict(zip(sig[rows].tolist(), tl.state[rows].astype(str).tolist()))
+        out.append({lid: st[signal_of[lid]] for lid in lanes if signal_of[lid] in st})
+    return lanes, out
+
+
 def _grid(t_start: int, t_end: int) -> np.ndarray:
     step = round(NS / FRAME_HZ)
     return t_start + np.arange(0, max(0, t_end - t_start) // step + 1, dtype=np.int64) * step
@@ -242,15 +315,23 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, *, map_period_
         log, vmap = ctx.log, ctx.vmap
         t_start, t_end = ctx.t0_ns - round(2.5 * NS), ctx.t0_ns + 5 * NS
         target = ctx.track_id
-        geom = crop_geometry(map_geometry(vmap), ctx.origin, frame_rotation(0.0), map_radius_m)
+        geom = crop_geometry(_with_centerlines(vmap), ctx.origin, frame_rotation(0.0), map_radius_m)
         geom = {k: [p + ctx.origin for p in v] for k, v in geom.items()}  # back to the map frame
+        origin = ctx.origin
+
+        def keep(c: np.ndarray) -> bool:
+            return bool(len(c)) and bool((np.abs(c - origin) <= map_radius_m).all(axis=1).any())
     else:
         log, vmap = load_log(dataset_dir, row)
         t_start, t_end = int(log.meta.t_start_ns), int(log.meta.t_end_ns)
         target = None
-        geom = map_geometry(vmap)
+        geom = _with_centerlines(vmap)
+
+        def keep(c: np.ndarray) -> bool:
+            return True
     tr, eg = log.tracks, log.ego
     grid = _grid(t_start, t_end)
+    light_lanes, light_states = _light_frames(log, vmap, grid, keep)
     ids = tr.track_id.astype(str)
     per_frame = _states_on_grid(tr.timestamp_ns, ids, grid, NS // 20)
     ego_frames = _states_on_grid(eg.timestamp_ns, np.zeros(len(eg), dtype="<U1"), grid, NS // 20)
@@ -305,6 +386,8 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, *, map_period_
             w.write("/objects", SceneUpdate(
                 deletions=[SceneEntityDeletion(timestamp=_ts(t), type=SceneEntityDeletion.ALL)],
                 entities=entities), t)
+            if light_lanes and (g % map_every == 0 or light_states[g] != light_states[g - 1]):
+                w.write("/lights", light_update(light_lanes, light_states[g], t), t)
             if target is not None and len(future_pts) >= 2:
                 w.write("/target/future", SceneUpdate(entities=[SceneEntity(
                     timestamp=_ts(t), frame_id=MAP_FRAME, id="target/future", lifetime=Duration(), frame_locked=True,
