@@ -41,8 +41,9 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
     DATASET_DIR/events.parquet.
 
     Agents: "N other agents" is the events table's n_agents rule (other tracks whose centre at t0 lies in
-    the raster's map-aligned square; the ego is not a track and is named apart). The raster holds
-    n_agents + 1 entities when the ego is inside; entities whose centres share a pixel add up there.
+    the raster's map-aligned square; the ego is not a track and is named apart). The raster marks
+    n_agents entities, plus the ego when it is inside and moving (a stopped ego has an all-zero state);
+    entities whose centres share a pixel add up there.
 
     \b
     Examples:
@@ -86,8 +87,9 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
     render_channel_grid(tensor, grid_path, channel_names=manifest_channel_names(dataset_dir),
                         frame_labels=frame_labels(tensor.shape[0]),
                         title=f"event {event_id}: input tensor {tuple(tensor.shape)} (rows: frames, columns: channels; "
-                              f"then D and R as RGB); other entities at t0: {others} pixel(s) = n_agents "
-                              f"{info.n_agents}{' + ego' if info.ego_in_window else ''} unless centres share a pixel")
+                              f"then D and R as RGB); other entities at t0: {others} pixel(s); rule: n_agents "
+                              f"{info.n_agents}{' + moving ego' if info.raster_others > info.n_agents else ''} = "
+                              f"{info.raster_others}, less any centres sharing a pixel")
     click.echo(f"channels: {grid_path} ({tensor.shape[0]} frames x {tensor.shape[1]} channels + D and R as RGB; "
                f"{others} other-entity pixel(s) at t0)")
 

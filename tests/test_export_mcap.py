@@ -59,13 +59,17 @@ def _schemas(path: Path) -> dict[str, str]:
 
 
 def test_event_export_round_trips(tiny: Path, tmp_path: Path) -> None:
-    ev = pq.read_table(tiny / "events.parquet").to_pydict()
+    table = pq.read_table(tiny / "events.parquet")
+    signalled = [i for i, s in enumerate(table.column("tl_state").to_pylist()) if s]
+    table = table.take([signalled[0] if signalled else 0])  # an event at a signalized junction
+    ev = table.to_pydict()
     eid = ev["event_id"][0]
     out = tmp_path / "event.mcap"
     res = run_cli("export-mcap", str(tiny), eid, "-o", str(out))
     assert res.returncode == 0, res.stderr
     assert _schemas(out) == {"/map": "foxglove.SceneUpdate", "/objects": "foxglove.SceneUpdate",
-                             "/target/future": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform"}
+                             "/target/future": "foxglove.SceneUpdate", "/lights": "foxglove.SceneUpdate",
+                             "/tf": "foxglove.FrameTransform"}
     msgs = _decoded(out)
     frames = 76  # t0 - 2.5 s … t0 + 5 s at 10 Hz, both ends included
     assert len(msgs["/objects"]) == frames and len(msgs["/target/future"]) == frames
@@ -77,6 +81,27 @@ def test_event_export_round_trips(tiny: Path, tmp_path: Path) -> None:
     assert all(e.frame_id == "map" and e.frame_locked and e.lifetime.seconds == 0 == e.lifetime.nanos
                for e in first_map.entities)
     assert all(len(e.lines) == 1 and len(e.lines[0].points) >= 2 for e in first_map.entities)
+    assert "map/centerline" in ids  # lane centrelines in the map layer
+    # Lights: the first message (frame 0) and every 2 s, plus one per change; the target's light at t0 is there.
+    lights = msgs["/lights"]
+    assert len(lights) >= 4 and all(m.deletions[0].type == m.deletions[0].ALL for m in lights)
+    from rotr_data.viz.foxglove import LIGHT_RGBA
+
+    from rotr_data.viz import lane_lights, load_event
+
+    ctx = load_event(tiny, eid)
+    t_of = [m.entities[0].timestamp.seconds * 10**9 + m.entities[0].timestamp.nanos if m.entities else -1
+            for m in lights]
+    at_t0 = lights[max(i for i, t in enumerate(t_of) if t <= ev["t0_ns"][0])]
+    states = {e.id.split("/", 1)[1]: e for e in at_t0.entities}
+    truth = lane_lights(ctx.log, ctx.vmap, t_of[lights.index(at_t0)])
+    assert states
+    for st, e in states.items():
+        lanes = dict((kv.key, kv.value) for kv in e.metadata)["lanes"].split(",")
+        assert all(truth[lid] == st for lid in lanes)
+        c = e.lines[0].color
+        assert (c.r, c.g, c.b) == pytest.approx(LIGHT_RGBA[st][:3]) and e.lines[0].type == e.lines[0].LINE_LIST
+        assert len(e.lines[0].points) % 2 == 0 and dict((kv.key, kv.value) for kv in e.metadata)["lanes"]
     # Objects: one cube per entity; the target red on every frame; the ego present; older entities deleted.
     target_id = f"track/{ev['track_id'][0]}"
     for m in msgs["/objects"]:
@@ -110,7 +135,7 @@ def test_log_export(tiny: Path, tmp_path: Path) -> None:
     frames = (log.meta.t_end_ns - log.meta.t_start_ns) // 100_000_000 + 1
     assert info.kind == "log" and info.frames == frames
     msgs = _decoded(tmp_path / "log.mcap")
-    assert set(msgs) == {"/map", "/objects", "/tf"}
+    assert set(msgs) == {"/map", "/objects", "/tf", "/lights"}
     assert len(msgs["/objects"]) == frames and len(msgs["/map"]) == -(-frames // 20)
     assert all(m.child_frame_id == "ego" for m in msgs["/tf"]) and len(msgs["/tf"]) == len(log.ego)
     # Every track row lands on exactly one frame (10 Hz logs), plus one ego cube per frame with a pose.
@@ -125,3 +150,16 @@ def test_log_export(tiny: Path, tmp_path: Path) -> None:
                for m in vmap.lanes.column(side).to_pylist() if m != "virtual"}
     kinds = {e.id for e in msgs["/map"][0].entities}
     assert painted <= kinds and "map/boundary_virtual" not in kinds and "map/intersection" in kinds
+    centre = next(e for e in msgs["/map"][0].entities if e.id == "map/centerline")
+    assert len(centre.lines[0].points) == 2 * sum(len(c) - 1 for c in vmap.lanes.column("centerline").to_pylist())
+    # /lights: every message's lanes are junction connections governed by a signal, in the observed state.
+    from rotr_data.viz import lane_lights
+
+    junction = {lid for lid, j in zip(vmap.lanes.column("lane_id").to_pylist(),
+                                      vmap.lanes.column("is_intersection").to_pylist()) if j}
+    for m in msgs["/lights"][:5]:
+        t = m.entities[0].timestamp.seconds * 10**9 + m.entities[0].timestamp.nanos
+        truth = lane_lights(log, vmap, t)
+        for e in m.entities:
+            lanes = dict((kv.key, kv.value) for kv in e.metadata)["lanes"].split(",")
+            assert set(lanes) <= junction and all(truth[lid] == e.id.split("/", 1)[1] for lid in lanes)

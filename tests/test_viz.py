@@ -123,7 +123,7 @@ def test_channel_grid_tiles(tmp_path: Path) -> None:
     assert len(titles) == 6 and all(len(row) == 20 for row in titles)
     assert titles[0][17] == "17 road_R" and titles[5][0] == "0 target_vx"
     img = mpimg.imread(out)
-    assert img.shape[1] > 20 * 128 and img.shape[0] > 6 * 128  # every tile at least raster resolution
+    assert img.shape[1] > 22 * 128 and img.shape[0] > 6 * 128  # every tile (20 + D, R) at least raster size
     assert frame_labels(6) == ["t0-2.5 s", "t0-2.0 s", "t0-1.5 s", "t0-1.0 s", "t0-0.5 s", "t0"]
     with pytest.raises(ValueError, match=r"\(T, 20, H, W\)"):
         render_channel_grid(np.zeros((6, 19, 8, 8)), out)
@@ -173,3 +173,63 @@ def test_help_has_examples() -> None:
     for cmd in ("show", "export-mcap"):
         res = run_cli(cmd, "--help")
         assert res.returncode == 0 and "Examples:" in res.stdout
+
+
+def test_agent_counts_agree_with_events_and_raster(tiny: Path, tmp_path: Path) -> None:
+    """The drawing's count is the events table's n_agents, and the raster marks what the documented rule says."""
+    from rotr_data.errors import InputError
+    from rotr_data.viz import event_context, load_log
+    from rotr_data.viz.show import load_event_tensor, raster_others, render_event
+
+    rows = pq.read_table(tiny / "events.parquet").to_pylist()[:12]
+    log, vmap = load_log(tiny, rows[0]["log_id"])
+    checked = 0
+    for r in rows:
+        if r["log_id"] != rows[0]["log_id"]:
+            continue
+        info = render_event(event_context(tiny, r, log, vmap), tmp_path / "count.png", size_px=200,
+                            thumbnail=True)
+        assert info.n_agents == r["n_agents"]
+        assert info.n_drawn >= info.n_agents  # boxes just outside the window are drawn, not counted
+        try:
+            tensor = load_event_tensor(tiny, r["event_id"])
+        except InputError:
+            pytest.skip("this dataset has no shards")
+        assert raster_others(tensor) <= info.raster_others  # shared centre pixels can only merge marks
+        checked += raster_others(tensor) == info.raster_others
+    assert checked >= 5
+
+
+def test_show_colours_lanes_by_light_state(tiny: Path, tmp_path: Path) -> None:
+    from rotr_data.viz import lane_lights, load_event
+    from rotr_data.viz.show import LIGHT_COLORS, render_event
+
+    ev = pq.read_table(tiny / "events.parquet").to_pydict()
+    eid = next(e for e, s in zip(ev["event_id"], ev["tl_state"]) if s)
+    ctx = load_event(tiny, eid)
+    out = tmp_path / "lights.png"
+    info = render_event(ctx, out)
+    truth = lane_lights(ctx.log, ctx.vmap, ctx.t0_ns)
+    assert info.lights and set(info.lights) <= set(truth.values())
+    img = _rgb(out)
+    for state in info.lights:
+        rgb = np.array([int(LIGHT_COLORS[state][i:i + 2], 16) for i in (1, 3, 5)])
+        near = (np.abs(img - rgb).max(axis=-1) < 40).sum()
+        assert near > 100, f"no {state} lane pixels"
+
+
+def test_channel_grid_composes_d_and_r(tmp_path: Path) -> None:
+    from rotr_data.viz.show import render_channel_grid
+
+    tensor = np.zeros((2, 20, 64, 64), dtype=np.float32)
+    tensor[:, 14, :32] = 1.0  # D red on the top half
+    tensor[:, 19, :, 32:] = 1.0  # R blue on the right half
+    out = tmp_path / "g.png"
+    render_channel_grid(tensor, out, tile_px=100)
+    img = _rgb(out)
+    red = (img[..., 0] > 200) & (img[..., 1] < 40) & (img[..., 2] < 40)
+    blue = (img[..., 2] > 200) & (img[..., 0] < 40) & (img[..., 1] < 40)
+    # Only the composed tiles are coloured (the channel tiles are grey), in the last two columns.
+    w = img.shape[1]
+    assert red.sum() > 1000 and blue.sum() > 1000
+    assert np.flatnonzero(red.any(axis=0)).min() > w * 0.8 and np.flatnonzero(blue.any(axis=0)).min() > w * 0.85

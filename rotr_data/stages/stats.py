@@ -358,7 +358,7 @@ def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, 
            "counts the split's distinct targets that satisfy it.", "", "## Plots", ""]
     md += [f"![{fig.title}]({fig.path.relative_to(out).as_posix()})\n\n{fig.caption}\n" for fig in figures]
     if gallery:
-        md += ["## Gallery (test split)", ""]
+        md += ["## Gallery: test events", ""]
         for group in gallery:
             md += [f"### {group.title}", ""]
             md += [f"[![{t.event_id}]({t.path.relative_to(out).as_posix()})](#{t.event_id}) `{t.event_id}`"

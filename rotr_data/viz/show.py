@@ -19,9 +19,11 @@ window of ``extent_m`` (50 m) centred on the target:
 
 Agent counts (title, :class:`RenderInfo` and the CLI agree): ``n_agents`` is the events stage's rule, the
 other *tracks* whose centre at t0 (nearest row within ±50 ms) lies in the map-axis-aligned square of the
-raster extent around the target; the ego is not a track and is reported apart (``ego_in_window``). The raster
-holds ``n_agents`` + 1 other entities when it includes the ego (``include_ego``, the default) and the ego is
-inside its square. Boxes up to 10 m outside the window are drawn too (they are cut at the edge) but not
+raster extent around the target; the ego is not a track and is reported apart (``ego_in_window``). The
+raster's state channels 7-13 mark ``n_agents`` other entities, plus the ego when it is inside the square and
+moving (``include_ego``, the default; the ego table has no acceleration or covariance, so a stopped ego has an
+all-zero state and leaves no mark): :attr:`RenderInfo.raster_others`. Entities whose centres share a pixel
+add up there and count once. Boxes up to 10 m outside the window are drawn too (they are cut at the edge) but not
 counted; under ``align="heading"`` the drawn window is rotated, so a box near a corner may be drawn and not
 counted or the reverse.
 
@@ -116,6 +118,13 @@ class RenderInfo:
     """Whether the ego's centre lies in the same square (the raster then holds ``n_agents`` + 1 others)."""
     lights: dict[str, int] = field(default_factory=dict)
     """Governed lanes drawn per light state."""
+    ego_moving: bool = False
+    """Whether the ego's speed at t0 is non-zero (only then does it leave a mark in the state channels)."""
+
+    @property
+    def raster_others(self) -> int:
+        """Other entities the raster's state channels 7-13 mark at t0 by the documented rule (module docstring)."""
+        return self.n_agents + int(self.ego_in_window and self.ego_moving)
 
 
 # ----------------------------------------------------------------------------------------- geometry
@@ -310,9 +319,10 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
 
     eg = ctx.log.ego
     ie = ego_at(eg, t0)
-    ego_in = False
+    ego_in = ego_moving = False
     if ie is not None:
         ego_in = bool(abs(eg.x_m[ie] - ctx.origin[0]) <= half and abs(eg.y_m[ie] - ctx.origin[1]) <= half)
+        ego_moving = bool(np.hypot(eg.vx_mps[ie], eg.vy_mps[ie]) > 0)
         hr = np.flatnonzero((eg.timestamp_ns >= t_hist) & (eg.timestamp_ns <= t0))
         trail = to_frame(np.stack([eg.x_m[hr], eg.y_m[hr]], -1), ctx.origin, ctx.rot)
         xy = to_frame(np.array([eg.x_m[ie], eg.y_m[ie]]), ctx.origin, ctx.rot)
@@ -376,7 +386,7 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
     fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
     w, h = fig.canvas.get_width_height()
     plt.close(fig)
-    return RenderInfo(out_path, (w, h), n_agents, n_modes, n_drawn, ego_in, lights)
+    return RenderInfo(out_path, (w, h), n_agents, n_modes, n_drawn, ego_in, lights, ego_moving)
 
 
 # ------------------------------------------------------------------------------------- channel grid
@@ -573,7 +583,7 @@ def _decode_row(shard: Any, v: dict[str, Any], i: int) -> np.ndarray:
 def raster_others(tensor: np.ndarray) -> int:
     """Pixels holding another entity at the last frame (t0): non-zero in any of channels 7-13.
 
-    Equals ``n_agents`` + the ego when every entity has a distinct centre pixel; entities whose centres share
-    a pixel add up there, and an entity with all-zero state (stopped, no covariance) leaves no mark."""
+    Equals :attr:`RenderInfo.raster_others` (``n_agents``, plus the ego when inside and moving) when every
+    entity has a distinct centre pixel; entities whose centres share a pixel add up there and count once."""
     x = np.nan_to_num(np.asarray(tensor)[-1, 7:14])
     return int((np.abs(x) > 0).any(axis=0).sum())
