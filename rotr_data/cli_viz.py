@@ -107,7 +107,8 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, map_period_s: 
     Topics: /map (static map with lane centrelines, foxglove.SceneUpdate), /objects (10 Hz boxes coloured
     by class, the target red, the ego green), /target/future (an event's true future, pink), /lights
     (the junction lane connections each traffic light governs, coloured by its state: go green, yield
-    amber, stop red), /tf (foxglove.FrameTransform map -> target for an event, map -> ego for a log). Open the file in Foxglove and add a 3D panel.
+    amber, stop red), /tf (foxglove.FrameTransform map -> target for an event, map -> ego for a log).
+    Open the file in Foxglove and add a 3D panel.
     Event ids are in DATASET_DIR/events.parquet, log ids in DATASET_DIR/canonical/logs/.
 
     \b

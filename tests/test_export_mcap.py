@@ -85,9 +85,8 @@ def test_event_export_round_trips(tiny: Path, tmp_path: Path) -> None:
     # Lights: the first message (frame 0) and every 2 s, plus one per change; the target's light at t0 is there.
     lights = msgs["/lights"]
     assert len(lights) >= 4 and all(m.deletions[0].type == m.deletions[0].ALL for m in lights)
-    from rotr_data.viz.foxglove import LIGHT_RGBA
-
     from rotr_data.viz import lane_lights, load_event
+    from rotr_data.viz.foxglove import LIGHT_RGBA
 
     ctx = load_event(tiny, eid)
     t_of = [m.entities[0].timestamp.seconds * 10**9 + m.entities[0].timestamp.nanos if m.entities else -1

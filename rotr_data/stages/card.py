@@ -84,8 +84,8 @@ def render_card(dataset_dir: Path) -> str:
         lines += [f"Inputs are the paper's rasters: {t.get('history_frames', '?')} frames x {t.get('channels', 20)} "
                   f"channels x {t.get('size_px', '?')} x {t.get('size_px', '?')} px over {cfg.get('extent_m', '?')} m "
                   f"(`{t.get('layout', '(T, C, H, W)')}`), centred on the target, frame `{cfg.get('align', 'map')}`; "
-                  f"targets are the future positions at t0 + {', '.join(f'{x:g}' for x in t.get('future_offsets_s', []))}"
-                  " s and their cells in a "
+                  "targets are the future positions at t0 + "
+                  f"{', '.join(f'{x:g}' for x in t.get('future_offsets_s', []))} s and their cells in a "
                   f"{' x '.join(str(x) for x in t.get('grid_shape', []))} grid.", ""]
     # ---------------------------------------------------------------- licences
     lic = _licences(manifest)
@@ -114,12 +114,14 @@ def render_card(dataset_dir: Path) -> str:
                                                                                                else "")])
     lines += _table(["split", "events", "intersections", "logs", "hours of event windows", "shards"], rows)
     if pt:
-        lines += ["", f"In all: {pt.get('hours', 0):.2f} h of logs, {pt.get('logs', 0)} logs, {pt.get('maps', 0)} map(s), "
+        lines += ["", f"In all: {pt.get('hours', 0):.2f} h of logs, {pt.get('logs', 0)} logs, "
+                  f"{pt.get('maps', 0)} map(s), "
                   f"{pt.get('unique_vehicles', 0):,} vehicle tracks ({pt.get('tracks_over_3s', 0):,} observed for more "
                   "than 3 s)."]
     if split_rep:
         lines += ["", f"Test fraction {split_rep.get('test_fraction_achieved', 0):.3f} (target "
-                  f"{split_rep.get('test_fraction_target', 0)}), split by `{split_rep.get('group_by', 'intersection')}`, "
+                  f"{split_rep.get('test_fraction_target', 0)}), split by "
+                  f"`{split_rep.get('group_by', 'intersection')}`, "
                   f"{split_rep.get('capped', 0):,} events removed by the cap."]
     warns = stats.get("warnings", [])
     if warns:

@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from rotr_data.canonical.enums import VEHICLE_CLASSES
 from rotr_data.canonical.io import read_json, read_table, write_json
@@ -334,7 +333,8 @@ def report_tables(stats: dict[str, Any]) -> list[tuple[str, str, list[str], list
 
 def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     esc = [[c.replace("|", "\\|") for c in r] for r in [header, *rows]]
-    return ["| " + " | ".join(esc[0]) + " |", "|" + "---|" * len(header), *["| " + " | ".join(r) + " |" for r in esc[1:]]]
+    return ["| " + " | ".join(esc[0]) + " |", "|" + "---|" * len(header),
+            *["| " + " | ".join(r) + " |" for r in esc[1:]]]
 
 
 def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, Any]:

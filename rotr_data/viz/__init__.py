@@ -35,10 +35,30 @@ LIGHT_TOLERANCE_NS = 2 * TOLERANCE_NS
 """A signal's state at a time is its observation nearest that time within ±100 ms (as the events stage)."""
 
 __all__ = [
-    "EGO_LENGTH_M", "EGO_WIDTH_M", "LIGHT_TOLERANCE_NS", "NS", "TOLERANCE_NS", "EventContext", "agents_in_window",
-    "check_dataset", "crop_geometry", "ego_at", "event_context", "find_event", "frame_rotation", "lane_lights",
-    "lane_signals", "lane_polylines", "load_event", "load_log", "map_geometry", "nearest_rows", "raster_settings",
-    "resolve_id", "signal_states_at", "to_frame",
+    "EGO_LENGTH_M",
+    "EGO_WIDTH_M",
+    "LIGHT_TOLERANCE_NS",
+    "NS",
+    "TOLERANCE_NS",
+    "EventContext",
+    "agents_in_window",
+    "check_dataset",
+    "crop_geometry",
+    "ego_at",
+    "event_context",
+    "find_event",
+    "frame_rotation",
+    "lane_lights",
+    "lane_polylines",
+    "lane_signals",
+    "load_event",
+    "load_log",
+    "map_geometry",
+    "nearest_rows",
+    "raster_settings",
+    "resolve_id",
+    "signal_states_at",
+    "to_frame",
 ]
 
 

@@ -103,13 +103,16 @@ def _events_per_intersection(stats: dict[str, Any], out: Path, figs: list[Figure
         ax.set_xticks([])
         ax.set_xlabel(f"{n_bars} intersections, largest first")
     ax.set_ylabel("events")
-    handles = [Patch(color=SPLIT_COLORS[s], label=f"{s}: {totals[s]:,} events, {len(dists[s]['events_per_intersection'])}"
-                     " intersections") for s in dists if totals[s]]
+    handles = [Patch(color=SPLIT_COLORS[s],
+                     label=f"{s}: {totals[s]:,} events, {len(dists[s]['events_per_intersection'])} intersections")
+               for s in dists if totals[s]]
     ax.legend(handles=handles, fontsize=8, loc="center right")
     ax.set_title("Events per intersection (label: events and share of its split; red above 10 %)")
+    cap_txt = ("the dashed line is the cap" if cap and cap <= top * 1.6 else
+               f"the cap ({cap:,}) lies far above every bar, so it is noted in the box instead of drawn" if cap else
+               "no cap was applied")
     _save(fig, out / "events_per_intersection.png", figs, "Events per intersection",
-          "One bar per intersection, sorted, coloured by the split it belongs to; the dashed line is the cap.",
-          "splits")
+          f"One bar per intersection, sorted, coloured by the split it belongs to; {cap_txt}.", "splits")
 
 
 def _funnel(stats: dict[str, Any], out: Path, figs: list[Figure]) -> None:
@@ -342,7 +345,8 @@ def _gallery(dataset_dir: Path, out: Path, per_group: int) -> list[GalleryGroup]
         return []
     rows = ev.to_pylist()
     groups = [GalleryGroup(f"Maneuver: {m}", f"maneuver={m}") for m in MANEUVERS]
-    groups += [GalleryGroup(f"Light state: {s or 'none'}", f"tl_state={s}") for s in ("go", "yield", "stop", "unknown", "")]
+    groups += [GalleryGroup(f"Light state: {s or 'none'}", f"tl_state={s}")
+               for s in ("go", "yield", "stop", "unknown", "")]
     picks: list[tuple[GalleryGroup, dict[str, Any]]] = []
     for g in groups:
         col, val = g.key.split("=", 1)
@@ -372,7 +376,7 @@ def _gallery(dataset_dir: Path, out: Path, per_group: int) -> list[GalleryGroup]
 def report_figures(dataset_dir: Path, stats: dict[str, Any], out: Path, *,
                    gallery_per_group: int = 4) -> tuple[list[Figure], list[GalleryGroup]]:
     """Draw every plot of the report into ``out`` and the gallery into ``out/gallery``."""
-    for old in list(out.glob("split_map*.png")) + [out / "accel_mps2.png"]:
+    for old in [*out.glob("split_map*.png"), out / "accel_mps2.png"]:
         old.unlink(missing_ok=True)  # stale files of an earlier report (another frame count, old plot names)
     figs: list[Figure] = []
     _funnel(stats, out, figs)
@@ -388,8 +392,8 @@ def report_figures(dataset_dir: Path, stats: dict[str, Any], out: Path, *,
 
 # ---------------------------------------------------------------------------------------------- HTML
 CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;max-width:1180px;margin:0 auto;padding:0 16px 40px;
-color:#1d1d1f;line-height:1.4}
+body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;max-width:1180px;margin:0 auto;
+padding:0 16px 40px;color:#1d1d1f;line-height:1.4}
 h1{margin:18px 0 4px}h2{margin-top:34px;border-bottom:2px solid #e3e3e3;padding-bottom:4px}
 nav{position:sticky;top:0;background:#fff;padding:6px 0;border-bottom:1px solid #eee;font-size:14px;z-index:2}
 nav a{margin-right:12px;color:#0a58ca;text-decoration:none}
@@ -416,8 +420,8 @@ def _html_table(header: list[str], rows: list[list[str]], highlight: set[int] | 
     esc = html.escape
     head = "".join(f"<th>{esc(c)}</th>" for c in header)
     body = "".join(
-        f"<tr{' class=hl' if highlight and i in highlight else ''}>" + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>"
-        for i, r in enumerate(rows))
+        f"<tr{' class=hl' if highlight and i in highlight else ''}>"
+        + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>" for i, r in enumerate(rows))
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
