@@ -80,7 +80,8 @@ def main() -> None:
     dt = time.perf_counter() - t
     print(f"synthesized {a.events:,} events and {a.logs} logs x 5,000 track summaries in {dt:.1f} s")
     t = time.perf_counter()
-    stats = write_report(a.out)
+    # The synthetic logs have no tracks to draw: no gallery (its cost is bounded, 4 thumbnails per group).
+    stats = write_report(a.out, gallery_per_group=0)
     dt = time.perf_counter() - t
     print(f"stats report over {a.events:,} events: {dt:.1f} s (target < 60 s); "
           f"events.train={stats['paper_table']['events.train']:,} events.test={stats['paper_table']['events.test']:,}")

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rotr_data.canonical.enums import VEHICLE_CLASSES
 from rotr_data.canonical.io import read_json, read_table, write_json
@@ -142,8 +143,17 @@ def _load(dataset_dir: Path) -> _Inputs:
     return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster, window_s, split_config)
 
 
+def _codes(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(distinct values as str (K,), code per row (N,) int64) of a string column, via Arrow's dictionary
+    encoding (no per-row Python objects)."""
+    enc = pc.dictionary_encode(table.column(name).combine_chunks())
+    values = np.asarray(enc.dictionary.to_pylist(), dtype=object).astype(str)
+    return values, np.asarray(enc.indices.fill_null(-1)).astype(np.int64)
+
+
 def _str_col(table: pa.Table, name: str) -> np.ndarray:
-    return np.asarray(table.column(name).to_pylist(), dtype=object).astype(str)
+    values, codes = _codes(table, name)
+    return values[codes] if len(values) else np.zeros(len(codes), dtype=str)
 
 
 def compute_stats(inp: _Inputs) -> dict[str, Any]:
@@ -207,16 +217,25 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
             shift[key] = _js_divergence(np.array(list(a[key].values())), np.array(list(b[key].values())))
         for col in HIST_COLUMNS:
             shift[col] = _js_divergence(np.array(a[col]["counts"]), np.array(b[col]["counts"]))
+    # Per log and split counts by integer codes: one bincount, not a string comparison per log.
+    log_values, log_code = _codes(ev, "log_id")
+    split_code = np.searchsorted(np.array(SPLIT_ORDER), split)
+    split_code[~np.isin(split, SPLIT_ORDER)] = len(SPLIT_ORDER)
+    grid = np.bincount(log_code * (len(SPLIT_ORDER) + 1) + split_code,
+                       minlength=len(log_values) * (len(SPLIT_ORDER) + 1)).reshape(len(log_values), -1)
+    row_of = {lg: i for i, lg in enumerate(log_values.tolist())}
     per_log = []
     for lg in sorted(inp.log_hours):
-        m = logs == lg
+        c = grid[row_of[lg]] if lg in row_of else np.zeros(len(SPLIT_ORDER) + 1, dtype=np.int64)
         per_log.append({"log_id": lg, "hours": inp.log_hours[lg], "frames": inp.log_frames.get(lg, 0),
-                        "events": int(m.sum()), **{f"events.{s}": int((m & (split == s)).sum()) for s in splits}})
+                        "events": int(c.sum()),
+                        **{f"events.{s}": int(c[SPLIT_ORDER.index(s)]) for s in splits}})
     per_split = {}
     for s in splits:
         m = split == s
-        slogs = sorted(set(logs[m].tolist()))
-        n_windows = len(np.unique(np.char.add(np.char.add(logs[m], "|"), t0[m].astype(str)))) if m.any() else 0
+        slogs = [lg for lg in log_values.tolist() if grid[row_of[lg], SPLIT_ORDER.index(s)]]
+        # Distinct (log, t0) windows, on integers.
+        n_windows = len(np.unique(np.stack([log_code[m], t0[m]], axis=1), axis=0)) if m.any() else 0
         per_split[s] = {"events": int(m.sum()), "intersections": len(np.unique(inter[m])), "logs": len(slogs),
                         "log_hours": float(sum(inp.log_hours.get(lg, 0.0) for lg in slogs)),
                         "windows": n_windows, "window_hours": n_windows * inp.window_s / 3600.0}

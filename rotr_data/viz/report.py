@@ -30,6 +30,8 @@ from rotr_data.stages.events import REJECT_REASONS
 SPLIT_COLORS = {"train": "#1f77b4", "val": "#2ca02c", "test": "#d62728"}
 NO_EVENTS_COLOR = "#ffffff"
 PNG_METADATA = {"Software": None}
+MAX_LOG_BARS = 40
+"""Logs drawn in the per-log coverage plot (the most eventful; the table lists every log)."""
 GALLERY_PX = 300
 """Width and height of a gallery thumbnail (px)."""
 
@@ -147,9 +149,12 @@ def _funnel(stats: dict[str, Any], out: Path, figs: list[Figure]) -> None:
 
 
 def _coverage(stats: dict[str, Any], out: Path, figs: list[Figure]) -> None:
-    pl = stats["coverage"]["per_log"]
-    if not pl:
+    pl_all = stats["coverage"]["per_log"]
+    if not pl_all:
         return
+    # A bar per log stays readable up to a few dozen logs; beyond, the logs with most events (the table has all).
+    pl = sorted(pl_all, key=lambda p: (-p["events"], p["log_id"]))[:MAX_LOG_BARS] if len(pl_all) > MAX_LOG_BARS \
+        else pl_all
     splits = list(stats["coverage"]["per_split"])
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, max(2.4, 0.3 * len(pl) + 1.3)), sharey=True,
                                  gridspec_kw={"width_ratios": [1, 1.6]})
@@ -176,8 +181,9 @@ def _coverage(stats: dict[str, Any], out: Path, figs: list[Figure]) -> None:
     a2.set_xlabel("events, by split")
     a2.set_title("Events per log")
     a2.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    shown = f" The {len(pl)} logs with most events of {len(pl_all)}." if len(pl) < len(pl_all) else ""
     _save(fig, out / "coverage.png", figs, "Per-log coverage",
-          "Left: the hours each log covers; right: its events, stacked by split.", "splits")
+          "Left: the hours each log covers; right: its events, stacked by split." + shown, "splits")
 
 
 def _categorical(stats: dict[str, Any], key: str, title: str, out: Path, figs: list[Figure]) -> None:
