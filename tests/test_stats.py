@@ -164,7 +164,7 @@ def test_report_is_deterministic(tiny: Path, tmp_path: Path) -> None:
 
     from rotr_data.stages.stats import write_report
 
-    copy = tmp_path / tiny.name  # the folder name is the report's title
+    copy = tmp_path / "elsewhere"  # another folder: the reports do not depend on where the dataset is
     shutil.copytree(tiny, copy)
     write_report(copy)
     for name in ("report.html", "report.md", "stats.json"):

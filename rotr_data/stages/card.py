@@ -66,8 +66,8 @@ def render_card(dataset_dir: Path) -> str:
     stats = read_json(d / "stats" / "stats.json") if (d / "stats" / "stats.json").exists() else {}
     split_rep = read_json(d / "splits" / "report.json") if (d / "splits" / "report.json").exists() else {}
     recipe = manifest.get("recipe", {})
-    name = d.name
-    lines = [f"# {name}: a Rules-of-the-Road behaviour-prediction dataset", ""]
+    # Named by its recipe, not its folder: the card is the same wherever the dataset is built or moved.
+    lines = [f"# `{recipe.get('name', 'rotr')}`: a Rules-of-the-Road behaviour-prediction dataset", ""]
     lines += [
         f"Built by rotr {manifest.get('rotr_version', '')} with the recipe "
         f"`{recipe.get('name', '?')}`. Each **event** is a 7.5 s window of a driving log around one target vehicle "

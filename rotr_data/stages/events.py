@@ -37,7 +37,8 @@ REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far
 EVENTS = TableSpec(
     name="events",
     version=2,
-    description="One row per (window, target): the prediction time t0 and the target vehicle.",
+    description="One row per (window, target): the prediction time t0 and the target vehicle. "
+    "v2 added accel_lon_mps2 (v1 tables are migrated on read with it NaN).",
     sort_by=("log_id", "t0_ns", "track_id"),
     fields=(
         FieldSpec("event_id", pa.string(), "", "sha256(log_id, t0_ns, track_id)[:16] hex: stable, not a row number"),

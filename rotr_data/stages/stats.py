@@ -103,6 +103,7 @@ class _Inputs:
     """The rasterize stage's per-split summary (outside-grid shares, light states), or {} before it ran."""
     window_s: float = 7.5
     split_config: dict[str, Any] = field(default_factory=dict)
+    recipe: str = ""
 
 
 def _load(dataset_dir: Path) -> _Inputs:
@@ -140,7 +141,8 @@ def _load(dataset_dir: Path) -> _Inputs:
     n_maps = (len(stages["ingest"]["maps"]) if ingested is not None else len(list_maps(canonical)))
     raster = stages.get("rasterize", {}).get("splits", {})
     window_s = float((stages.get("events", {}).get("config") or {}).get("window_s", 7.5))
-    return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster, window_s, split_config)
+    return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster, window_s, split_config,
+                   str((manifest.get("recipe") or {}).get("name", "")))
 
 
 def _codes(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -248,6 +250,7 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
         funnel["other_rejections"] = extra
     stats = {
         "stats_version": STATS_VERSION,
+        "recipe": inp.recipe,
         "paper_table": table,
         "cap": inp.cap,
         "distributions": dists,

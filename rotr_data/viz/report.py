@@ -451,6 +451,8 @@ def render_html(dataset_dir: Path, stats: dict[str, Any], tables: list[tuple[str
             f"<figure><img src='{_data_uri(f.path)}' alt='{esc(f.title)}'><figcaption><b>{esc(f.title)}.</b> "
             f"{esc(f.caption)}</figcaption></figure>" for f in figures if f.section == section)
 
+    # Named by the recipe, not the folder, so the page is the same wherever the dataset is built.
+    name = f"recipe {stats.get('recipe') or '?'}"
     warnings = stats.get("warnings", [])
     if warnings:
         warn_html = ("<div class='warn'><b>" + f"{len(warnings)} warning(s)</b><ul>"
@@ -462,8 +464,8 @@ def render_html(dataset_dir: Path, stats: dict[str, Any], tables: list[tuple[str
     parts = [
         "<!doctype html><html lang='en'><head><meta charset='utf-8'>",
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",
-        f"<title>rotr dataset statistics: {esc(Path(dataset_dir).name)}</title><style>{CSS}</style></head><body>",
-        f"<h1>Dataset statistics: {esc(Path(dataset_dir).name)}</h1>",
+        f"<title>rotr dataset statistics: {esc(name)}</title><style>{CSS}</style></head><body>",
+        f"<h1>Dataset statistics: {esc(name)}</h1>",
         "<p class='muted'>Written by <code>rotr-data stats</code> from the persisted tables of this dataset; "
         "one self-contained file (images embedded). The dataset card is <code>README.md</code> in the dataset "
         "folder.</p>",
