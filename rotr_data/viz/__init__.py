@@ -59,6 +59,7 @@ __all__ = [
     "resolve_id",
     "signal_states_at",
     "to_frame",
+    "track_ids",
 ]
 
 
@@ -118,6 +119,16 @@ def raster_settings(dataset_dir: Path) -> dict[str, Any]:
         rec = (read_json(p).get("recipe") or {}).get("rasterize") or {}
         out.update({k: rec[k] for k in out if k in rec})
     return out
+
+
+def track_ids(tracks: Tracks) -> np.ndarray:
+    """``tracks.track_id`` as a ``str`` array, converted once per table and cached on it (drawing many events
+    of one log would otherwise convert the whole column for each)."""
+    cached = tracks.__dict__.get("_rotr_ids_str")
+    if cached is None or len(cached) != len(tracks.track_id):
+        cached = tracks.track_id.astype(str)
+        tracks.__dict__["_rotr_ids_str"] = cached
+    return cached
 
 
 def nearest_rows(timestamp_ns: np.ndarray, track_id: np.ndarray, t_ns: int, tol_ns: int = TOLERANCE_NS) -> np.ndarray:
@@ -183,7 +194,7 @@ class EventContext:
     def target_rows(self) -> np.ndarray:
         """All rows of the target track, sorted by time."""
         tr = self.log.tracks
-        rows = np.flatnonzero(tr.track_id.astype(str) == self.track_id)
+        rows = np.flatnonzero(track_ids(tr) == self.track_id)
         return rows[np.argsort(tr.timestamp_ns[rows], kind="stable")]
 
 
@@ -214,7 +225,7 @@ def event_context(dataset_dir: Path, row: dict[str, Any], log: LogData, vmap: Ve
     event_id = str(row["event_id"])
     tr: Tracks = log.tracks
     t0 = int(row["t0_ns"])
-    rows = np.flatnonzero(tr.track_id.astype(str) == str(row["track_id"]))
+    rows = np.flatnonzero(track_ids(tr) == str(row["track_id"]))
     if len(rows) == 0:
         raise InputError(f"event {event_id}: track {row['track_id']!r} is not in log {row['log_id']}")
     dt = np.abs(tr.timestamp_ns[rows].astype(np.int64) - t0)
@@ -337,6 +348,6 @@ def agents_in_window(tracks: Tracks, rows: np.ndarray, target_id: str, origin: n
     square of half-size ``half_m`` around ``origin``: the events stage's ``n_agents`` rule. The ego is not a
     track and never counted; the raster adds it as one more entity when ``include_ego`` is set."""
     rows = np.asarray(rows, dtype=np.int64)
-    other = tracks.track_id[rows].astype(str) != str(target_id)
+    other = track_ids(tracks)[rows] != str(target_id)
     inside = (np.abs(tracks.x_m[rows] - origin[0]) <= half_m) & (np.abs(tracks.y_m[rows] - origin[1]) <= half_m)
     return rows[other & inside]

@@ -62,6 +62,7 @@ from rotr_data.viz import (
     map_geometry,
     nearest_rows,
     to_frame,
+    track_ids,
 )
 
 PNG_METADATA = {"Software": None}
@@ -296,8 +297,10 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
 
     # History trails come from every row in [t0 - history, t0] (10 Hz logs give smooth trails).
     t_hist = t0 - round(history_s * NS)
-    in_hist = (tr.timestamp_ns >= t_hist) & (tr.timestamp_ns <= t0)
-    ids = tr.track_id.astype(str)
+    hist_rows = np.flatnonzero((tr.timestamp_ns >= t_hist) & (tr.timestamp_ns <= t0))
+    hist_rows = hist_rows[np.argsort(tr.timestamp_ns[hist_rows], kind="stable")]
+    ids = track_ids(tr)
+    hist_ids = ids[hist_rows]
     rows0 = nearest_rows(tr.timestamp_ns, tr.track_id, t0)
     n_agents = len(agents_in_window(tr, rows0, ctx.track_id, ctx.origin, half))
     yaw_off = _frame_yaw(ctx, 0.0)
@@ -308,8 +311,7 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
         xy = to_frame(np.array([tr.x_m[r], tr.y_m[r]]), ctx.origin, ctx.rot)
         if not is_target and (np.abs(xy) > half + 10).any():
             continue
-        hr = np.flatnonzero(in_hist & (ids == tid))
-        hr = hr[np.argsort(tr.timestamp_ns[hr], kind="stable")]
+        hr = hist_rows[hist_ids == tid]
         trail = to_frame(np.stack([tr.x_m[hr], tr.y_m[hr]], -1), ctx.origin, ctx.rot)
         vel = np.array([tr.vx_mps[r], tr.vy_mps[r]], dtype=np.float64) @ ctx.rot.T
         color = TARGET_COLOR if is_target else CLASS_COLORS.get(str(tr.object_class[r]), CLASS_COLORS["unknown"])
