@@ -276,7 +276,8 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
 @cli.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 def stats(dataset_dir: Path) -> None:
-    """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, and print the paper's table.
+    """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, the dataset card
+    DATASET_DIR/README.md, and print the paper's table. report.html is one self-contained page.
 
     \b
     Examples:
