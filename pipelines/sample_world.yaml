@@ -10,8 +10,8 @@ sample_world:
   duration_s: 3600
   helsinki: true
   generated_networks: 7
-  egos_per_network: 6
-  vehicles_per_lane_km_h: 40
+  egos_per_network: 8
+  vehicles_per_lane_km_h: 55
   peak_factor: 1.3
   warmup_s: 240
 ingest:

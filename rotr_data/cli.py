@@ -289,6 +289,16 @@ def stats(dataset_dir: Path) -> None:
     """
     _stage_command("stats", dataset_dir, 1, True)
     _print_paper_table(dataset_dir)
+    from rotr_data.canonical.io import read_json
+
+    stats = read_json(dataset_dir / "stats" / "stats.json")
+    checks = stats.get("behaviour", {}).get("checks", [])
+    if checks:
+        click.echo("behaviour near intersections (events before the cap; sample-city target):")
+        for c in checks:
+            v = c["value"]
+            val = "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else f"{v:,}")
+            click.echo(f"  {c['figure']:<30} {val:>10}  {c['target']:<8} {'ok' if c['holds'] else 'not met'}")
 
 
 @cli.command()

@@ -16,17 +16,18 @@ from .sumo import run_tool
 VTYPES_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <additional>
     <vTypeDistribution id="vehicles">
-        <vType id="car" vClass="passenger" length="4.6" width="1.85" height="1.5" carFollowModel="Krauss" sigma="0"
-               accel="1.6" decel="3.0" minGap="2.5" tau="1.2" speedFactor="normc(1.0,0.1,0.8,1.2)" probability="0.86"/>
-        <vType id="truck" vClass="truck" length="8.5" width="2.5" height="3.3" carFollowModel="Krauss" sigma="0" accel="0.9"
-               decel="2.0" minGap="2.5" tau="1.5" probability="0.06"/>
-        <vType id="bus" vClass="bus" length="12.0" width="2.55" height="3.2" carFollowModel="Krauss" sigma="0" accel="0.8"
-               decel="2.0" minGap="2.5" tau="1.5" probability="0.03"/>
-        <vType id="motorcycle" vClass="motorcycle" length="2.2" width="0.8" height="1.4" carFollowModel="Krauss" sigma="0"
-               accel="1.6" decel="2.8" minGap="2.0" tau="1.0" probability="0.05"/>
+        <vType id="car" vClass="passenger" length="4.6" width="1.85" height="1.5" probability="0.86"
+               carFollowModel="Krauss" sigma="0" accel="0.8" decel="1.5" minGap="2.5" tau="1.2"
+               speedFactor="normc(1.0,0.1,0.8,1.2)"/>
+        <vType id="truck" vClass="truck" length="8.5" width="2.5" height="3.3" probability="0.06"
+               carFollowModel="Krauss" sigma="0" accel="0.8" decel="2.0" minGap="2.5" tau="1.5"/>
+        <vType id="bus" vClass="bus" length="12.0" width="2.55" height="3.2" probability="0.03"
+               carFollowModel="Krauss" sigma="0" accel="0.8" decel="2.0" minGap="2.5" tau="1.5"/>
+        <vType id="motorcycle" vClass="motorcycle" length="2.2" width="0.8" height="1.4" probability="0.05"
+               carFollowModel="Krauss" sigma="0" accel="1.6" decel="3.0" minGap="2.0" tau="1.0"/>
     </vTypeDistribution>
-    <vType id="bike" vClass="bicycle" length="1.8" width="0.6" height="1.7" carFollowModel="Krauss" sigma="0" accel="1.0"
-           decel="3.0" maxSpeed="6.0"/>
+    <vType id="bike" vClass="bicycle" length="1.8" width="0.6" height="1.7" maxSpeed="6.0"
+           carFollowModel="Krauss" sigma="0" accel="0.8" decel="2.5"/>
 </additional>
 """
 """Vehicle types: SUMO's Krauss car following without dawdling (``sigma=0``): vehicles cruise, and brake or
@@ -34,8 +35,8 @@ accelerate only when they must, as a tracker sees smooth traffic.
 The route files that duarouter writes carry the types they use."""
 EGO_VTYPE_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <additional>
-    <vType id="ego" vClass="passenger" length="4.8" width="1.9" height="1.6" carFollowModel="Krauss" sigma="0" accel="2.0"
-           decel="3.5" minGap="2.5" tau="1.2" color="0,1,0"/>
+    <vType id="ego" vClass="passenger" length="4.8" width="1.9" height="1.6" color="0,1,0"
+           carFollowModel="Krauss" sigma="0" accel="0.8" decel="1.5" minGap="2.5" tau="1.2"/>
 </additional>
 """
 
@@ -55,7 +56,7 @@ class DemandConfig:
     bicycle_share: float = 0.08
     pedestrians_per_vehicle: float = 0.6
     fringe_factor: float = 1.0
-    random_routing_factor: float = 4.0
+    random_routing_factor: float = 8.0
     """Edge weights are disturbed by a factor from [1, this) when routing: fewer identical shortest paths,
     more turning traffic."""
 

@@ -157,8 +157,8 @@ class SampleWorldConfig:
             iters = lo + (s * 7919) % (hi - lo + 1)
             # Generated networks are placed on a fictitious grid of origins so that no two share a place.
             specs.append(NetworkSpec(name=f"gen_s{self.seed}_{k:03d}", kind="generated", seed=s, iterations=iters,
-                                     max_lanes=self.max_lanes, min_edge_m=80.0 + 10.0 * (k % 3),
-                                     max_edge_m=200.0 + 20.0 * (k % 4),
+                                     max_lanes=self.max_lanes, min_edge_m=60.0 + 10.0 * (k % 3),
+                                     max_edge_m=160.0 + 20.0 * (k % 4),
                                      origin_lat_lon=(10.0 + 0.1 * (k // 50), 10.0 + 0.1 * (k % 50))))
         return specs
 

@@ -75,7 +75,7 @@ class PerceptionParams:
     acc_sigma_per_m: float = 0.0015
     yaw_sigma: float = 0.02
     yaw_sigma_per_m: float = 0.0005
-    accel_smoothing_s: float = 1.5
+    accel_smoothing_s: float = 2.0
     """Time constant of the tracker's acceleration low-pass, s."""
     dropout_rate: float = 0.002
     """Per-step probability of losing a track at the sensor range (scales with distance / range)."""
@@ -101,7 +101,7 @@ class Perception:
         self.hidden_until = np.zeros(0)
         self.gen = np.zeros(0, dtype=np.int64)
         self.seen = np.zeros(0, dtype=bool)
-        self.acc_f = np.zeros(0)
+        self.acc_f = np.zeros((0, 2))
         self.cls_label = np.zeros((0, 3), dtype=np.uint8)
         self.cls_prob = np.zeros((0, 3), dtype=np.float32)
         self.cls_n = np.ones(0, dtype=np.int64)
@@ -157,7 +157,7 @@ class Perception:
         eps = self.rng.standard_normal((n, 7))
         self.noise[slot] = self.rho * self.noise[slot] + np.sqrt(1 - self.rho**2) * eps
         a = min(self.dt_s / max(p.accel_smoothing_s, 1e-9), 1.0)
-        self.acc_f[slot] = (1 - a) * self.acc_f[slot] + a * st.accel
+        self.acc_f[slot] = (1 - a) * self.acc_f[slot] + a * np.stack([st.accel, st.lat_accel], axis=1)
         u = self.rng.random((n, 3))
         visible = in_range & (t >= self.hidden_until[slot])
         drop = visible & self.seen[slot] & (u[:, 0] < p.dropout_rate * d / p.sensor_range_m)
@@ -206,8 +206,8 @@ class Perception:
         acc = np.zeros((k, 3))
         # A standing object's tracker reports no acceleration (speed and acceleration clamp together).
         moving = st.speed[idx] > 0.05
-        acc[:, 0] = (self.acc_f[sl] + nz[:, 5] * sa) * moving
-        acc[:, 1] = st.lat_accel[idx] * moving
+        acc[:, 0] = (self.acc_f[sl, 0] + nz[:, 5] * sa) * moving
+        acc[:, 1] = self.acc_f[sl, 1] * moving
         acc_cov = np.zeros((k, 6, 6))
         acc_cov[:, 0, 0] = acc_cov[:, 1, 1] = sa**2
         acc_cov[:, 2, 2] = 0.01

@@ -80,6 +80,7 @@ class _Agents:
         self.dims: list[tuple[float, float, float]] = []
         self.agent_id: list[int] = []
         self.prev_yaw: dict[int, float] = {}
+        self.prev_rate: dict[int, float] = {}
         self.n_veh = 0
         self.n_ped = 0
 
@@ -152,7 +153,9 @@ def run_simulation(
            "false", "--ignore-route-errors", "--max-depart-delay", "120", "--pedestrian.model", "nonInteracting",
            # Deadlock relief without jumps: a vehicle that has blocked a junction for 15 s is ignored by the
            # others, and drivers waiting long at a minor link accept smaller gaps.
-           "--ignore-junction-blocker", "15", "--time-to-impatience", "30"]
+           "--ignore-junction-blocker", "15", "--time-to-impatience", "30",
+           # Lane changes take 3 s of lateral motion instead of one step: no sideways jump of 3 m.
+           "--lanechange.duration", "3"]
     try:
         ls.start(cmd)
     except Exception as exc:
@@ -255,8 +258,13 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         pos[is_veh] -= 0.5 * dims[is_veh, :1] * np.stack([np.cos(yaw[is_veh]), np.sin(yaw[is_veh])], 1)
         prev = np.array([agents.prev_yaw.get(int(s), np.nan) for s in slot])
         dyaw = np.arctan2(np.sin(yaw - prev), np.cos(yaw - prev))
-        yaw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
+        raw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
+        # SUMO's heading turns in steps at the vertices of lane shapes; the yaw rate is low-passed (0.5 s) so
+        # that a vertex is not a spike of lateral acceleration.
+        prev_rate = np.array([agents.prev_rate.get(int(s), 0.0) for s in slot])
+        yaw_rate = prev_rate + (DT_S / 0.5) * (raw_rate - prev_rate)
         agents.prev_yaw = dict(zip(slot.tolist(), yaw.tolist()))
+        agents.prev_rate = dict(zip(slot.tolist(), yaw_rate.tolist()))
         st = AgentState(slot=slot, xy=pos, yaw=yaw, speed=spd, accel=acc, yaw_rate=yaw_rate,
                         lat_accel=spd * yaw_rate, label=lab, dims=dims,
                         agent_id=np.asarray(agents.agent_id, dtype=np.int64)[slot])

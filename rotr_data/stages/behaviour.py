@@ -90,8 +90,12 @@ def _intersections(out_dir: Path) -> pa.Table:
     return pa.concat_tables(parts)
 
 
-def behaviour_figures(out_dir: Path) -> dict[str, Any]:
-    """The figures above for the dataset in ``out_dir`` (values are None where undefined)."""
+def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The figures above for the dataset in ``out_dir`` (values are None where undefined).
+
+    ``js`` is the train/test divergence table (``stats.json``'s ``shift_js_divergence``); read from
+    ``stats/stats.json`` when not given.
+    """
     out_dir = Path(out_dir)
     ev = _read_events(out_dir)
     fig: dict[str, Any] = {"events_before_cap": ev.num_rows}
@@ -144,8 +148,9 @@ def behaviour_figures(out_dir: Path) -> dict[str, Any]:
         fig["controls_per_split"] = {s: {str(k): int(v) for k, v in zip(*np.unique(fc[fs == s], return_counts=True))}
                                      for s in sorted(set(fs.tolist()))}
     stats = out_dir / "stats" / "stats.json"
-    if stats.exists():
+    if js is None and stats.exists():
         js = json.loads(stats.read_text()).get("shift_js_divergence", {})
+    if js is not None:
         fig["js_tl_state"] = js.get("tl_state")
         fig["js_maneuver"] = js.get("maneuver")
     world = out_dir / "raw" / "world.json"

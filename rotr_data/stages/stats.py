@@ -350,6 +350,15 @@ def report_tables(stats: dict[str, Any]) -> list[tuple[str, str, list[str], list
     if bpe:
         tables.append(("shard-bytes", "Shard bytes per event", ["split", "bytes"],
                        [[s, f"{v:,.0f}"] for s, v in bpe.items()]))
+    beh = stats.get("behaviour")
+    if beh and beh.get("checks"):
+        def fmt(v: Any) -> str:
+            return "—" if v is None else (f"{v:.3f}" if isinstance(v, float) else f"{v:,}")
+
+        tables.append(("behaviour", "Behaviour near intersections (events before the cap; targets of the sample "
+                       "city)", ["figure", "value", "sample-city target", "holds"],
+                       [[c["figure"], fmt(c["value"]), c["target"], "yes" if c["holds"] else "no"]
+                        for c in beh["checks"]]))
     return tables
 
 
@@ -368,6 +377,11 @@ def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, 
 
     dataset_dir = Path(dataset_dir)
     stats = compute_stats(_load(dataset_dir))
+    from rotr_data.stages.behaviour import behaviour_figures, check_targets
+
+    beh = behaviour_figures(dataset_dir, js=stats["shift_js_divergence"])
+    beh["checks"] = [{"figure": k, "value": v, "target": t, "holds": ok} for k, v, t, ok in check_targets(beh)]
+    stats["behaviour"] = beh
     out = dataset_dir / "stats"
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "stats.json", stats)
