@@ -113,6 +113,10 @@ class IntersectionDerivation(str, enum.Enum):
     CLUSTERED = "clustered"
     """Clustered from lanes with turn_direction, traffic-light / right-of-way / all-way-stop elements,
     or lanes overlapping other lanes' footprints."""
+    JUNCTION_LANES = "junction_lanes"
+    """Clustered from lanes inferred to be junction lanes in a map without intersection flags or lane
+    footprints (WOMD): signal-controlled lanes, lanes starting at a stop point, lanes whose centreline
+    crosses another lane's centreline away from both ends. Added in intersections schema v2."""
 
     @classmethod
     def names(cls) -> list[str]:

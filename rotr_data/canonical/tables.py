@@ -1,4 +1,4 @@
-"""The canonical tables (schema version 1).
+"""The canonical tables (schema version 1 unless a table says otherwise: intersections and road_lines are v2).
 
 Conventions shared by all tables:
 
@@ -182,13 +182,15 @@ CROSSWALKS = TableSpec(
 
 ROAD_LINES = TableSpec(
     name="road_lines",
-    version=1,
-    description="Stop lines and yield lines.",
+    version=2,
+    description="Stop lines, yield lines and speed bumps (v2 added kind speed_bump).",
+    migrations={1: lambda t: t},  # v1 -> v2 only widened the allowed kinds
     sort_by=("line_id",),
     fields=(
         FieldSpec("map_id", STR, "", "Map identifier"),
         FieldSpec("line_id", STR, "", "Line id"),
-        FieldSpec("kind", STR, "", "stop or yield", allowed=("stop", "yield")),
+        FieldSpec("kind", STR, "", "stop, yield or speed_bump (closed outline)",
+                  allowed=("stop", "yield", "speed_bump")),
         FieldSpec("polyline", POLYLINE2, "m", "Line vertices (x, y)"),
         FieldSpec("lane_ids", STRING_LIST, "", "Lanes that end at / are governed by this line"),
         FieldSpec(
@@ -211,7 +213,8 @@ DRIVABLE_AREAS = TableSpec(
 
 INTERSECTIONS = TableSpec(
     name="intersections",
-    version=1,
+    version=2,
+    migrations={1: lambda t: t},  # v1 -> v2 only widened the allowed derivations (junction_lanes)
     description="Intersections: one polygon and a stable id each, with the lanes inside.",
     sort_by=("intersection_id",),
     fields=(
