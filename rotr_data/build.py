@@ -39,7 +39,8 @@ from rotr_data.stages.ingest import (
 )
 
 MANIFEST_VERSION = 1
-RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor"}
+RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
+                     "waymo-motion": "waymo_motion", "scenarionet": "scenarionet"}
 
 
 @dataclass
@@ -164,6 +165,9 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
 
     map_results = executor.map(run_map_task, [map_tasks[k] for k in sorted(map_tasks)], desc="ingest maps")
     log_results = executor.map(run_log_task, log_tasks, desc="ingest logs")
+    # A task may yield several logs (a WOMD TFRecord holds many scenarios): flatten, keeping the task.
+    log_tasks = [t for r, t in zip(log_results, log_tasks) for _ in range(1 + len(r.get("more_logs", [])))]
+    log_results = [x for r in log_results for x in (r, *r.pop("more_logs", []))]
     maps = {r["map_id"]: r for r in map_results}
     for r in log_results:
         for m in r.pop("maps", []):

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from rotr_data import __version__
+from rotr_data.config import SOURCE_TYPES
 from rotr_data.errors import PartialInputError, RotrError
 
 EXIT_USER_ERROR = 2
@@ -134,7 +135,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 @click.option("--recipe", default=None,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
-@click.option("--source-type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]), default=None,
+@click.option("--source-type", type=click.Choice(list(SOURCE_TYPES)), default=None,
               help="Force the source type of every INPUT (default: detect).")
 @_common_build_options
 @_split_options
@@ -166,7 +167,7 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
 
 
 @cli.command()
-@click.argument("source_type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]))
+@click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="Dataset folder; tables go to OUT/canonical.")
@@ -181,6 +182,8 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
       rotr-data ingest autoware-mcap drive.mcap --map town.osm --out data/d1
       rotr-data ingest lanelet2 ../shared/data/lanelet2/mapping_example.osm --out data/ka
       rotr-data ingest av2-sensor ../shared/data/av2-sensor --out data/av2
+      rotr-data ingest waymo-motion ../shared/data/waymo-motion --out data/womd
+      rotr-data ingest scenarionet ../shared/data/nuscenes-mini-scenarionet --out data/nusc
     """
     from rotr_data.build import RECIPE_FOR_SOURCE, BuildOptions
     from rotr_data.build import build as run_build

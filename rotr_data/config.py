@@ -17,7 +17,7 @@ import yaml
 from rotr_data.errors import ConfigError
 
 RECIPE_VERSION = 1
-SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor")
+SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor", "waymo-motion", "scenarionet")
 
 
 def _from_dict(cls: type, data: dict[str, Any] | None, where: str) -> Any:

@@ -48,7 +48,9 @@ def unit_normals(cl: np.ndarray) -> np.ndarray:
     return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
-def offset_boundaries(cl: np.ndarray, half_left_m: np.ndarray, half_right_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def offset_boundaries(
+    cl: np.ndarray, half_left_m: np.ndarray, half_right_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Left and right boundaries ``(N, 3)``: the centreline moved by the half widths along its normals.
 
     ``cl`` is ``(N, 3)`` (z is copied); the half widths are ``(N,)`` metres, positive.
@@ -149,5 +151,5 @@ def cluster_intersections(
     return sorted(out, key=lambda r: r[0])
 
 
-__all__ = ["DEFAULT_HALF_WIDTH_M", "cluster_intersections", "cross_line", "crossing_lanes", "linestrings", "nearest_index",
-           "offset_boundaries", "turn_direction", "unit_normals"]
+__all__ = ["DEFAULT_HALF_WIDTH_M", "cluster_intersections", "cross_line", "crossing_lanes", "linestrings",
+           "nearest_index", "offset_boundaries", "turn_direction", "unit_normals"]

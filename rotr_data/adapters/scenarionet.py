@@ -270,9 +270,9 @@ def _tracks_and_ego(
     der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
     der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
     nan = np.full(n, np.nan, f32)
-    lab = np.array(labels + [""], dtype=object)[:-1]
-    cls = np.array(classes + [""], dtype=object)[:-1]
-    tid = np.array(ids + [""], dtype=object)[:-1]
+    lab = np.array(labels, dtype=object)
+    cls = np.array(classes, dtype=object)
+    tid = np.array(ids, dtype=object)
     tracks = Tracks(
         log_id=np.full(n, log_id, dtype=object), timestamp_ns=ts, track_id=tid[tr_i], object_class=cls[tr_i],
         source_label=lab[tr_i], existence_prob=np.ones(n, dtype=f32), x_m=x, y_m=y, z_m=z,

@@ -9,6 +9,10 @@ Source types:
 * ``autoware-mcap``: a ROS 2 MCAP file. Its map is the attached ``.osm`` (or ``--map``).
 * ``lanelet2``: a Lanelet2 ``.osm`` map.
 * ``av2-sensor``: an Argoverse 2 sensor log folder (annotations, ego poses, ``map/`` archive).
+* ``waymo-motion``: a WOMD scenario TFRecord (``*.tfrecord``, ``*.tfrecord-NNNNN-of-NNNNN``); one log and
+  one map per scenario record.
+* ``scenarionet``: a ScenarioNet scenario pickle (``sd_*.pkl``), or a dataset folder with
+  ``dataset_summary.pkl`` / ``dataset_mapping.pkl`` (expanded to its scenario files).
 """
 
 from __future__ import annotations
@@ -39,6 +43,30 @@ def _is_av2_log(p: Path) -> bool:
     return p.is_dir() and has_ann and (p / "city_SE3_egovehicle.feather").exists()
 
 
+def _womd_files(p: Path) -> list[Path]:
+    from rotr_data.adapters.waymo_motion import is_womd_tfrecord
+
+    return sorted(q for q in p.rglob("*") if q.is_file() and is_womd_tfrecord(q))
+
+
+def _scenarionet_files(p: Path, *, any_pkl: bool) -> list[Path]:
+    """Scenario pickles of a folder: a dataset folder's listed files, else ``sd_*.pkl`` (any ``*.pkl`` but
+    ``dataset_*.pkl`` when ``any_pkl``), recursively."""
+    from rotr_data.adapters import scenarionet as sn
+
+    if sn.is_dataset_folder(p):
+        return sn.scenario_files(p)
+    out: list[Path] = []
+    for q in sorted(p.rglob("*.pkl")):
+        if sn.is_dataset_folder(q.parent) and q.parent != p:
+            continue  # listed by its own summary below
+        if q.name.startswith("sd_") or (any_pkl and not q.name.startswith("dataset_")):
+            out.append(q)
+    for d in sorted({q.parent for q in p.rglob(sn.SUMMARY_FILE)} - {p}):
+        out += sn.scenario_files(d)
+    return sorted(set(out))
+
+
 def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[SourceInput]:
     """Resolve INPUT paths to typed inputs, recursing into folders. Sorted, de-duplicated."""
     found: dict[Path, str] = {}
@@ -58,6 +86,13 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
                                      "and city_SE3_egovehicle.feather)")
                 for q in subs:
                     add(q, source_type)
+            elif source_type in ("waymo-motion", "scenarionet") and p.is_dir():
+                files = _womd_files(p) if source_type == "waymo-motion" else _scenarionet_files(p, any_pkl=True)
+                if not files:
+                    raise InputError(f"{p}: no {'*.tfrecord' if source_type == 'waymo-motion' else '*.pkl'} "
+                                     f"files found for source type {source_type}")
+                for q in files:
+                    add(q, source_type)
             elif source_type in ("autoware-mcap", "lanelet2") and p.is_dir():
                 suffix = ".mcap" if source_type == "autoware-mcap" else ".osm"
                 files = sorted(p.rglob(f"*{suffix}"))
@@ -73,6 +108,10 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
                 add(p, "autoware-mcap")
             elif p.suffix == ".osm":
                 add(p, "lanelet2")
+            elif ".tfrecord" in p.name:
+                add(p, "waymo-motion")
+            elif p.suffix == ".pkl" and p.name.startswith("sd_"):
+                add(p, "scenarionet")
             else:
                 raise InputError(f"{p}: cannot detect the source type (expected .mcap, .osm or an AV2 log folder); "
                                  f"pass SOURCE_TYPE explicitly ({', '.join(SOURCE_TYPES)})")
@@ -80,13 +119,18 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
             add(p, "av2-sensor")
         else:
             before = len(found)
+            for q in _womd_files(p):
+                add(q, "waymo-motion")
+            for q in _scenarionet_files(p, any_pkl=False):
+                add(q, "scenarionet")
             for q in sorted(p.rglob("*")):
                 if q.is_file() and q.suffix in (".mcap", ".osm"):
                     add(q, "autoware-mcap" if q.suffix == ".mcap" else "lanelet2")
                 elif _is_av2_log(q):
                     add(q, "av2-sensor")
             if len(found) == before:
-                raise InputError(f"{p}: no inputs found (looked for .mcap, .osm and AV2 log folders)")
+                raise InputError(f"{p}: no inputs found (looked for .mcap, .osm, AV2 log folders, WOMD .tfrecord "
+                                 "and ScenarioNet sd_*.pkl files)")
     return [SourceInput(p, st) for p, st in sorted(found.items(), key=lambda kv: str(kv[0]))]
 
 
@@ -211,6 +255,12 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
             "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
             "provenance": vmap.meta.provenance,
         }]
+    elif task.source_type in ("waymo-motion", "scenarionet"):
+        pairs = _read_scenarios(task)
+        (log, vmap), rest = pairs[0], pairs[1:]
+        extra_maps = [_write_map_summary(task, vmap)]
+        more = [_finish_log(task, lg, [_write_map_summary(task, vm)], None) for lg, vm in rest]
+        return {**_finish_log(task, log, extra_maps, None), "more_logs": more}
     else:  # pragma: no cover - guarded by detect_inputs
         raise InputError(f"{task.path}: source type {task.source_type} has no log adapter")
     log.meta.log_id = safe_id(log.meta.log_id)
@@ -229,6 +279,44 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
         "licence": log.meta.licence,
         "provenance": log.meta.provenance,
         "maps": extra_maps,
+    }
+
+
+def _read_scenarios(task: LogTask) -> list[tuple[Any, Any]]:
+    """(log, map) pairs of a scenario-based source: one per WOMD record, one per ScenarioNet file."""
+    if task.source_type == "waymo-motion":
+        from rotr_data.adapters.waymo_motion import ingest_waymo_motion
+
+        pairs = ingest_waymo_motion(task.path, licence=task.licence, provenance=task.provenance)
+        if not pairs:
+            raise InputError(f"{task.path}: TFRecord file holds no records")
+        return pairs
+    from rotr_data.adapters.scenarionet import ingest_scenarionet
+
+    return [ingest_scenarionet(task.path, provenance=task.provenance)]
+
+
+def _write_map_summary(task: LogTask, vmap: Any) -> dict[str, Any]:
+    _relativize_sources(vmap.meta.sources, task.out_root)
+    folder = write_map(task.out_root, vmap)
+    return {
+        "kind": "map", "map_id": vmap.meta.map_id, "folder": str(folder.relative_to(task.out_root)),
+        "outputs": _output_summary(folder), "warnings": list(vmap.meta.warnings),
+        "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
+        "provenance": vmap.meta.provenance,
+    }
+
+
+def _finish_log(task: LogTask, log: Any, maps: list[dict[str, Any]], partial_error: str | None) -> dict[str, Any]:
+    log.meta.log_id = safe_id(log.meta.log_id)
+    _relativize_sources(log.meta.sources, task.out_root)
+    folder = write_log(task.out_root, log)
+    return {
+        "kind": "log", "log_id": log.meta.log_id, "map_id": log.meta.map_id,
+        "folder": str(folder.relative_to(task.out_root)), "outputs": _output_summary(folder),
+        "row_counts": dict(log.meta.row_counts), "reject_counts": dict(log.meta.reject_counts),
+        "partial": log.meta.partial, "partial_error": partial_error, "licence": log.meta.licence,
+        "provenance": log.meta.provenance, "maps": maps,
     }
 
 
