@@ -34,7 +34,9 @@ Traffic lights (``dynamic_map_states``, one per timestamp; one signal per lane)
     LANE_STATE_CAUTION, LANE_STATE_ARROW_CAUTION, LANE_STATE_FLASHING_CAUTION, LANE_STATE_FLASHING_STOP ->
     yield (flashing lights are yield in the canonical model, as for Autoware); LANE_STATE_STOP,
     LANE_STATE_ARROW_STOP -> stop; LANE_STATE_UNKNOWN and other values -> unknown. ``source_state`` keeps
-    the enum name. Every controlled lane gets a ``traffic_light_lanes`` row and a derived stop line.
+    the enum name. Every controlled lane gets a ``traffic_light_lanes`` row and a derived stop line, and so
+    does each of its predecessors (the approach lanes ending at the stop point; an approach lane feeding
+    several signals has one row per signal).
 
 Map (see :func:`womd_map`)
     * Lanes: centreline measured (``polyline``); ``entry_lanes`` -> predecessors, ``exit_lanes`` ->
@@ -437,6 +439,10 @@ def womd_map(
         bldr.add_road_line(line_id, "stop", cross_line(cl, k, half[lid]["left"][k], half[lid]["right"][k]), [lid],
                            regulatory_id=line_id)
         bldr.add_traffic_light_lane(line_id, lid, line_id)
+        # WOMD controls the junction lane itself; the canonical association also names the approach lanes
+        # that end at the stop line (their predecessors), as Lanelet2 maps do.
+        for pred in sorted({str(x) for x in lanes[lid].entry_lanes} & set(index), key=int):
+            bldr.add_traffic_light_lane(line_id, pred, line_id)
 
     for cid, poly in crosswalks:
         if len(poly) < 3:
