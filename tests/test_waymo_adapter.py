@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import REPO, shared_data_dir
 
 from rotr_data.adapters.waymo_motion import ingest_waymo_motion, read_scenarios
 from rotr_data.canonical.store import read_log, read_map, write_log, write_map
@@ -23,15 +24,13 @@ from rotr_data.formats import tfrecord
 from rotr_data.formats.tfrecord import TFRecordError, crc32c, crc32c_reference, iter_records, masked_crc32c
 from rotr_data.formats.womd import parse_scenario, scenario_pb2
 
-from conftest import REPO, shared_data_dir
-
 SAMPLE = shared_data_dir() / "waymo-motion" / "motion_data_one_scenario.tfrecord"
 needs_sample = pytest.mark.skipif(not SAMPLE.is_file(), reason=f"WOMD sample not found at {SAMPLE}")
 
 
 # ------------------------------------------------------------------------------ synthetic scenario
 def _line(scn_pts, x0, y0, x1, y1, step=1.0):
-    n = int(round(np.hypot(x1 - x0, y1 - y0) / step)) + 1
+    n = round(np.hypot(x1 - x0, y1 - y0) / step) + 1
     for x, y in zip(np.linspace(x0, x1, n), np.linspace(y0, y1, n)):
         p = scn_pts.add()
         p.x, p.y, p.z = float(x), float(y), -5.0
@@ -72,7 +71,7 @@ def synthetic_scenario(scenario_id: str = "synth") -> scenario_pb2.Scenario:
     for x, y in ((-40, -2), (-39, -2), (-39, 2), (-40, 2)):
         p = f.speed_bump.polygon.add()
         p.x, p.y = x, y
-    for k in range(91):
+    for _ in range(91):
         dm = s.dynamic_map_states.add()
         for lane, state in ((2, 6), (4, 4)):
             ls = dm.lane_states.add()
@@ -197,7 +196,8 @@ def test_committed_pb2_matches_proto(tmp_path: Path) -> None:
 
     strip_json_names(fresh.message_type)
     committed = descriptor_pb2.FileDescriptorProto.FromString(scenario_pb2.DESCRIPTOR.serialized_pb)
-    assert committed == fresh, "run: python -m grpc_tools.protoc -I. --python_out=. rotr_data/formats/womd/scenario.proto"
+    regen = "python -m grpc_tools.protoc -I. --python_out=. rotr_data/formats/womd/scenario.proto"
+    assert committed == fresh, f"scenario_pb2.py is stale; run: {regen}"
 
 
 def test_field_numbers_match_the_documented_wire_layout() -> None:
@@ -366,7 +366,7 @@ def test_build_multi_record_file_end_to_end(tmp_path: Path) -> None:
 
     p = tmp_path / "raw" / "two.tfrecord-00000-of-00001"
     p.parent.mkdir()
-    tfrecord.write_records(p, [synthetic_scenario("a").SerializeToString(), synthetic_scenario("b").SerializeToString()])
+    tfrecord.write_records(p, [synthetic_scenario(i).SerializeToString() for i in ("a", "b")])
     out = tmp_path / "d"
     res = build(BuildOptions([p.parent], out, load_recipe("auto"), workers=1, quiet=True))
     ing = res.manifest["stages"]["ingest"]

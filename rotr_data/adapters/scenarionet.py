@@ -44,8 +44,9 @@ Map features (by ``type``)
       (``derivation = lane_flag``, control unknown; polygon = closed union, id = smallest lane id after
       sorting). A map without connectors falls back to crossing centrelines (``junction_lanes``, as for
       WOMD). The 100 km/h placeholder is not used as a speed limit; ``speed_limit_mph``/``_kmh`` elsewhere are.
-    * Lane boundaries are **derived**: centreline offset by a per-point half width = distance to the
-      lane's ``polygon`` outline (clipped to [0.75, 3.0] m); connectors take the map's median half width.
+    * Lane boundaries are **derived**: centreline offset by a per-point, per-side half width = the length
+      of the 3 m normal ray from the point that lies inside the lane's ``polygon`` (clipped to
+      [0.75, 3.0] m); connectors (no polygon) take the map's median half width.
       Topology (``entry_lanes``/``exit_lanes``/``left_neighbor``/``right_neighbor``) is used when present
       (nuScenes has none).
     * Markings: the nearest road line / road edge within 1 m of most of a boundary's points.
@@ -88,6 +89,7 @@ from rotr_data.adapters.derived_map import (
     nearest_index,
     offset_boundaries,
     turn_direction,
+    unit_normals,
 )
 from rotr_data.adapters.waymo_motion import WOMD_LIGHT_MAP
 from rotr_data.canonical.builder import MapBuilder
@@ -393,19 +395,33 @@ def scenarionet_map(
     if n_heading_col:
         warnings.append(f"{n_heading_col} lane polylines carry heading (rad) as their third column: dropped, z unknown")
 
-    # Derived half widths: distance from the centreline to the lane polygon outline.
-    halves: list[np.ndarray | None] = []
+    # Derived half widths: per centreline point and side, the length of the normal ray (3 m) inside the
+    # lane polygon. (The distance to the outline would be ~0 at both ends, which lie on the end edges.)
+    reach = HALF_WIDTH_CLIP_M[1]
+    sides: list[tuple[np.ndarray, np.ndarray] | None] = []
     for cl, pg in zip(cls, polys):
         if pg is None:
-            halves.append(None)
+            sides.append(None)
             continue
-        ring = shapely.linearrings(pg) if not np.allclose(pg[0], pg[-1]) else shapely.linearrings(pg[:-1])
-        halves.append(np.clip(shapely.distance(shapely.points(cl[:, :2]), ring), *HALF_WIDTH_CLIP_M))
-    known = [h for h in halves if h is not None]
-    default = float(np.median(np.concatenate(known))) if known else DEFAULT_HALF_WIDTH_M
-    n_default = sum(h is None for h in halves)
-    halves = [h if h is not None else np.full(len(c), default) for h, c in zip(halves, cls)]
-    bounds = [offset_boundaries(c, h, h) for c, h in zip(cls, halves)]
+        poly = Polygon(pg)
+        poly = poly if poly.is_valid else largest_polygon(shapely.make_valid(poly))
+        nrm = unit_normals(cl)
+        hw = []
+        for sign in (1.0, -1.0):
+            seg = shapely.linestrings(np.stack([cl[:, :2], cl[:, :2] + sign * reach * nrm], axis=1))
+            hw.append(shapely.length(shapely.intersection(seg, poly)))
+        sides.append((hw[0], hw[1]))
+    known = np.concatenate([np.concatenate(s) for s in sides if s is not None] or [np.zeros(0)])
+    known = known[known > 0]
+    default = float(np.median(np.clip(known, *HALF_WIDTH_CLIP_M))) if len(known) else DEFAULT_HALF_WIDTH_M
+    n_default = sum(s is None for s in sides)
+    half_l, half_r = [], []
+    for s, c in zip(sides, cls):
+        for out, k in ((half_l, 0), (half_r, 1)):
+            h = np.full(len(c), default) if s is None else np.where(s[k] > 0, s[k], default)
+            out.append(np.clip(h, *HALF_WIDTH_CLIP_M))
+    halves = [0.5 * (a + b) for a, b in zip(half_l, half_r)]
+    bounds = [offset_boundaries(c, a, b) for c, a, b in zip(cls, half_l, half_r)]
     warnings.append(f"lane boundaries derived from centrelines and lane polygons ({n_default} of {len(cls)} lanes "
                     f"without a polygon use the median half width {default:.2f} m)")
 
