@@ -377,3 +377,24 @@ def test_build_multi_record_file_end_to_end(tmp_path: Path) -> None:
     assert {(e["log_id"], e["track_id"], e["intersection_id"]) for e in ev} == {
         ("womd_a", "7", "womd_a/2"), ("womd_b", "7", "womd_b/2")}
     assert all(e["tl_state"] == "go" for e in ev)  # lane 1 -> junction lane 2 (signal GO)
+
+
+@pytest.mark.parametrize("which", ["synthetic", "sample"])
+def test_columnar_state_decoding_matches_protobuf(which: str) -> None:
+    """The numpy fast path of state_columns against plain protobuf accessors (an independent decoder)."""
+    from rotr_data.adapters.waymo_motion import state_columns, state_columns_protobuf
+
+    if which == "sample":
+        if not SAMPLE.is_file():
+            pytest.skip(f"WOMD sample not found at {SAMPLE}")
+        scn = next(read_scenarios(SAMPLE)).scenario
+    else:
+        scn = synthetic_scenario()
+        scn.tracks[1].states[3].ClearField("height")  # a valid state of another layout: the protobuf path
+    fast, ti, step = state_columns(scn, "x")
+    ref = state_columns_protobuf(scn)
+    valid = ref["valid"]
+    assert np.array_equal(fast["valid"], valid)
+    for f, v in ref.items():
+        np.testing.assert_array_equal(fast[f][valid], v[valid], err_msg=f)
+    assert len(ti) == len(step) == len(valid)

@@ -96,6 +96,26 @@ def crossing_lanes(centerlines: Sequence[np.ndarray], *, end_margin_m: float = 1
     return out
 
 
+def ray_exit_distance(points: np.ndarray, dirs: np.ndarray, ring: np.ndarray, *, reach_m: float) -> np.ndarray:
+    """Distance along each ray ``points[i] + t * dirs[i]`` (unit ``dirs``) to its first crossing of the
+    closed ``ring`` (``(M, 2)``, last point may repeat the first), capped at ``reach_m``; 0 when the ray
+    meets no edge within reach. Vectorized over (points x edges); rays parallel to an edge ignore it."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :2]
+    d = np.asarray(dirs, dtype=np.float64)[:, None, :2]
+    r = np.asarray(ring, dtype=np.float64)[:, :2]
+    if not np.array_equal(r[0], r[-1]):
+        r = np.vstack([r, r[:1]])
+    a, e = r[None, :-1], np.diff(r, axis=0)[None]
+    den = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+    ap = a - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ap[..., 0] * e[..., 1] - ap[..., 1] * e[..., 0]) / den
+        u = (ap[..., 0] * d[..., 1] - ap[..., 1] * d[..., 0]) / den
+    hit = (np.abs(den) > 1e-12) & (t > 1e-6) & (u >= -1e-9) & (u <= 1 + 1e-9) & (t <= reach_m)
+    best = np.where(hit, t, np.inf).min(axis=1)
+    return np.where(np.isfinite(best), best, 0.0)
+
+
 def turn_direction(cl: np.ndarray) -> str:
     """``straight`` / ``left`` / ``right`` / ``uturn`` from the heading change between the first and the
     last segment of a centreline (|change| <= 30 deg straight, > 150 deg uturn)."""
@@ -151,5 +171,15 @@ def cluster_intersections(
     return sorted(out, key=lambda r: r[0])
 
 
-__all__ = ["DEFAULT_HALF_WIDTH_M", "cluster_intersections", "cross_line", "crossing_lanes", "linestrings",
-           "nearest_index", "offset_boundaries", "turn_direction", "unit_normals"]
+__all__ = [
+    "DEFAULT_HALF_WIDTH_M",
+    "cluster_intersections",
+    "cross_line",
+    "crossing_lanes",
+    "linestrings",
+    "nearest_index",
+    "offset_boundaries",
+    "ray_exit_distance",
+    "turn_direction",
+    "unit_normals",
+]

@@ -88,6 +88,7 @@ from rotr_data.adapters.derived_map import (
     linestrings,
     nearest_index,
     offset_boundaries,
+    ray_exit_distance,
     turn_direction,
     unit_normals,
 )
@@ -395,22 +396,17 @@ def scenarionet_map(
     if n_heading_col:
         warnings.append(f"{n_heading_col} lane polylines carry heading (rad) as their third column: dropped, z unknown")
 
-    # Derived half widths: per centreline point and side, the length of the normal ray (3 m) inside the
-    # lane polygon. (The distance to the outline would be ~0 at both ends, which lie on the end edges.)
+    # Derived half widths: per centreline point and side, the distance along the normal to the lane polygon
+    # outline (at most 3 m). (The plain distance to the outline would be ~0 at both ends, which lie on the
+    # polygon's end edges.)
     reach = HALF_WIDTH_CLIP_M[1]
     sides: list[tuple[np.ndarray, np.ndarray] | None] = []
     for cl, pg in zip(cls, polys):
         if pg is None:
             sides.append(None)
             continue
-        poly = Polygon(pg)
-        poly = poly if poly.is_valid else largest_polygon(shapely.make_valid(poly))
         nrm = unit_normals(cl)
-        hw = []
-        for sign in (1.0, -1.0):
-            seg = shapely.linestrings(np.stack([cl[:, :2], cl[:, :2] + sign * reach * nrm], axis=1))
-            hw.append(shapely.length(shapely.intersection(seg, poly)))
-        sides.append((hw[0], hw[1]))
+        sides.append((ray_exit_distance(cl, nrm, pg, reach_m=reach), ray_exit_distance(cl, -nrm, pg, reach_m=reach)))
     known = np.concatenate([np.concatenate(s) for s in sides if s is not None] or [np.zeros(0)])
     known = known[known > 0]
     default = float(np.median(np.clip(known, *HALF_WIDTH_CLIP_M))) if len(known) else DEFAULT_HALF_WIDTH_M

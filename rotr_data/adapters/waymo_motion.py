@@ -177,11 +177,28 @@ _STATE_FIELDS = ("center_x", "center_y", "center_z", "length", "width", "height"
                  "velocity_x", "velocity_y", "valid")
 
 
-def state_columns(scn: Any, where: str) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """All ``ObjectState`` fields as flat columns, plus the track index and step index of each state.
+_STATE_DTYPES = {"center_x": np.float64, "center_y": np.float64, "center_z": np.float64, "length": np.float32,
+                 "width": np.float32, "height": np.float32, "heading": np.float32, "velocity_x": np.float32,
+                 "velocity_y": np.float32, "valid": np.bool_}
+# A fully populated ObjectState serializes to 59 bytes: (tag, value) for fields 2..11 in number order.
+_PACKED_STATE = np.dtype([
+    (name, [("tag", "u1"), ("v", "<f8" if number <= 4 else "<f4" if number <= 10 else "u1")])
+    for name, number in zip(_STATE_FIELDS, range(2, 12))
+])
+_PACKED_TAGS = np.array([(n << 3) | (1 if n <= 4 else 5 if n <= 10 else 0) for n in range(2, 12)], dtype=np.uint8)
+_STATES_TAG = (3 << 3) | 2  # Track.states, length-delimited
 
-    One list comprehension per field over the (C-implemented) repeated containers: no per-state Python
-    object is built. Raises :class:`InputError` when a track's state count differs from the timestamps.
+
+def state_columns(scn: Any, where: str) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """All ``ObjectState`` fields as flat ``(T * S,)`` columns (track-major), plus each state's track and
+    step index.
+
+    Fast path (columnar): each Track is re-serialized (C, ~5 us) and its fully populated 59-byte states are
+    read at once through a numpy structured dtype, after checking their framing and every field tag.
+    States of any other layout (invalid states carry only some fields; unknown fields) are read through
+    protobuf; of an invalid state only ``valid`` is read (the rest is zeros and never becomes a row). The
+    two paths are cross-checked in the tests (:func:`state_columns_protobuf`). Raises :class:`InputError`
+    when a track's state count differs from the number of timestamps.
     """
     n_t = len(scn.timestamps_seconds)
     tracks = scn.tracks
@@ -191,11 +208,43 @@ def state_columns(scn: Any, where: str) -> tuple[dict[str, np.ndarray], np.ndarr
         i = int(bad[0])
         raise InputError(f"{where}: track {i} (id {tracks[i].id}) has {lengths[i]} states but the scenario has "
                          f"{n_t} timestamps")
-    states = [st for tr in tracks for st in tr.states]
-    cols = {f: np.array([getattr(s, f) for s in states]) for f in _STATE_FIELDS}
+    n = len(tracks) * n_t
+    cols = {f: np.zeros(n, dtype=dt) for f, dt in _STATE_DTYPES.items()}
+    raws = [tr.SerializeToString() for tr in tracks]
+    buf = np.frombuffer(b"".join(raws), dtype=np.uint8)
+    # Entry k of a track is (tag 0x1a, 1-byte length, payload); upb writes fields in number order, so the
+    # states close each Track and their offsets follow from their sizes alone (checked below).
+    size = np.fromiter((st.ByteSize() for tr in tracks for st in tr.states), dtype=np.int64, count=n)
+    end = np.cumsum([len(r) for r in raws])
+    ent = (size + 2).reshape(len(tracks), n_t) if n else np.zeros((0, n_t), np.int64)
+    start = (end[:, None] - ent[:, ::-1].cumsum(axis=1)[:, ::-1]).ravel() if n else np.zeros(0, np.int64)
+    framed = (size < 128) & (buf[np.clip(start, 0, max(len(buf) - 1, 0))] == _STATES_TAG)
+    framed &= buf[np.clip(start + 1, 0, max(len(buf) - 1, 0))] == np.minimum(size, 127)
+    fast = np.flatnonzero(framed & (size == _PACKED_STATE.itemsize))
+    slow = np.ones(n, dtype=bool)
+    if len(fast):
+        block = buf[(start[fast] + 2)[:, None] + np.arange(_PACKED_STATE.itemsize)]
+        rec = np.ascontiguousarray(block).view(_PACKED_STATE).ravel()
+        ok = np.all(np.stack([rec[f]["tag"] for f in _STATE_FIELDS], axis=1) == _PACKED_TAGS, axis=1)
+        for f in _STATE_FIELDS:
+            cols[f][fast[ok]] = rec[f]["v"][ok]
+        slow[fast[ok]] = False
+    # Everything else through protobuf; a state that is not valid is never a row, so its other fields
+    # (zeros) are not read.
+    for r in np.flatnonzero(slow).tolist():
+        st = tracks[r // n_t].states[r % n_t]
+        if st.valid:
+            for f in _STATE_FIELDS:
+                cols[f][r] = getattr(st, f)
     track_index = np.repeat(np.arange(len(tracks)), n_t)
     step = np.tile(np.arange(n_t), len(tracks))
     return cols, track_index, step
+
+
+def state_columns_protobuf(scn: Any) -> dict[str, np.ndarray]:
+    """Reference for :func:`state_columns`: every field of every state through protobuf accessors."""
+    states = [st for tr in scn.tracks for st in tr.states]
+    return {f: np.array([getattr(s, f) for s in states], dtype=_STATE_DTYPES[f]) for f in _STATE_FIELDS}
 
 
 def _tracks_and_ego(
@@ -540,4 +589,4 @@ def is_womd_tfrecord(path: Path) -> bool:
 
 __all__ = ["FRAME", "LICENCE", "WOMD_CLASS_MAP", "WOMD_LANE_TYPE", "WOMD_LIGHT_MAP", "WOMD_LINE_MARKING",
            "ScenarioRecord", "ingest_waymo_motion", "is_womd_tfrecord", "read_scenarios", "scenario_to_canonical",
-           "state_columns", "womd_map"]
+           "state_columns", "state_columns_protobuf", "womd_map"]
