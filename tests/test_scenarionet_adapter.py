@@ -266,6 +266,11 @@ def test_build_dataset_folder_end_to_end(tmp_path: Path) -> None:
     ev = pq.read_table(out / "events.parquet").to_pylist()
     assert {(e["track_id"], e["intersection_id"]) for e in ev} == {("inst-car", "nuscenes_scene-9999/conn-sn")}
     assert {e["licence"] for e in ev} == {"nuScenes Terms of Use (CC BY-NC-SA 4.0, non-commercial)"}
+    # --licence overrides the per-dataset licence.
+    out2 = tmp_path / "d2"
+    build(BuildOptions([root], out2, load_recipe("auto"), workers=1, quiet=True, licence="internal only",
+                       stages=("ingest",)))
+    assert read_log(out2 / "canonical" / "logs" / "nuscenes_scene-9999").meta.licence == "internal only"
 
 
 # ----------------------------------------------------------------------------------- real sample

@@ -292,8 +292,13 @@ def _read_scenarios(task: LogTask) -> list[tuple[Any, Any]]:
             raise InputError(f"{task.path}: TFRecord file holds no records")
         return pairs
     from rotr_data.adapters.scenarionet import ingest_scenarionet
+    from rotr_data.config import load_recipe
 
-    return [ingest_scenarionet(task.path, provenance=task.provenance)]
+    # The built-in recipe's tag is a fallback: each log then takes its source dataset's licence. A --licence or
+    # another recipe's tag wins.
+    builtin = load_recipe("scenarionet").licence
+    return [ingest_scenarionet(task.path, licence=None if task.licence == builtin else task.licence,
+                               provenance=task.provenance)]
 
 
 def _write_map_summary(task: LogTask, vmap: Any) -> dict[str, Any]:
