@@ -36,7 +36,7 @@ def _line(scn_pts, x0, y0, x1, y1, step=1.0):
         p.x, p.y, p.z = float(x), float(y), -5.0
 
 
-def synthetic_scenario(scenario_id: str = "synth") -> scenario_pb2.Scenario:
+def synthetic_scenario(scenario_id: str = "synth", *, signals: bool = True) -> scenario_pb2.Scenario:
     """A four-way junction: approach 1 -> junction lane 2 (signal, GO) -> exit 3 west to east; approach 5 ->
     junction lane 4 (signal, STOP) -> exit 6 south to north; lanes 2 and 4 cross at the origin. A vehicle drives
     1 -> 2 at 5 m/s with an unwrapped heading of 2 pi and two invalid steps; a pedestrian; a stationary SDC."""
@@ -71,7 +71,7 @@ def synthetic_scenario(scenario_id: str = "synth") -> scenario_pb2.Scenario:
     for x, y in ((-40, -2), (-39, -2), (-39, 2), (-40, 2)):
         p = f.speed_bump.polygon.add()
         p.x, p.y = x, y
-    for _ in range(91):
+    for _ in range(91 if signals else 0):
         dm = s.dynamic_map_states.add()
         for lane, state in ((2, 6), (4, 4)):
             ls = dm.lane_states.add()
@@ -398,3 +398,29 @@ def test_columnar_state_decoding_matches_protobuf(which: str) -> None:
     for f, v in ref.items():
         np.testing.assert_array_equal(fast[f][valid], v[valid], err_msg=f)
     assert len(ti) == len(step) == len(valid)
+
+
+@pytest.mark.parametrize(("stop_lanes", "control"), [((2, 4), "all_way_stop"), ((2,), "priority")])
+def test_stop_signs_give_stop_lines_and_control(tmp_path: Path, stop_lanes: tuple[int, ...], control: str) -> None:
+    s = synthetic_scenario(signals=False)
+    for k, lane in enumerate(stop_lanes):
+        f = s.map_features.add()
+        f.id = 40 + k
+        f.stop_sign.lane.append(lane)
+        x0, y0 = (-10.0, -2.0) if lane == 2 else (2.0, -10.0)  # beside the lane's first point
+        f.stop_sign.position.x, f.stop_sign.position.y = x0, y0
+    f = s.map_features.add()
+    f.id = 49
+    f.stop_sign.lane.append(12345)  # a lane outside the map: counted
+    p = tmp_path / "s.tfrecord"
+    tfrecord.write_records(p, [s.SerializeToString()])
+    [(log, vmap)] = ingest_waymo_motion(p)
+    inter = vmap.intersections.to_pylist()
+    assert len(inter) == 1 and inter[0]["control"] == control and inter[0]["lane_ids"] == ["2", "4"]
+    stops = {r["line_id"]: r for r in vmap.road_lines.to_pylist() if r["kind"] == "stop"}
+    assert set(stops) == {f"stopsign_{40 + k}_{lane}" for k, lane in enumerate(stop_lanes)}
+    line = np.asarray(stops["stopsign_40_2"]["polyline"])
+    np.testing.assert_allclose(line[:, 0], -10.0, atol=1e-9)  # across lane 2 at its first point
+    assert line[:, 1].min() < 0 < line[:, 1].max()
+    assert any("stop-sign lane ids point outside the map" in w for w in vmap.meta.warnings)
+    assert len(log.traffic_lights) == 0 and vmap.traffic_light_lanes.num_rows == 0
