@@ -424,3 +424,11 @@ def test_stop_signs_give_stop_lines_and_control(tmp_path: Path, stop_lanes: tupl
     assert line[:, 1].min() < 0 < line[:, 1].max()
     assert any("stop-sign lane ids point outside the map" in w for w in vmap.meta.warnings)
     assert len(log.traffic_lights) == 0 and vmap.traffic_light_lanes.num_rows == 0
+
+
+def test_empty_tfrecord_is_a_named_error(tmp_path: Path) -> None:
+    p = tmp_path / "empty.tfrecord"
+    p.write_bytes(b"")
+    r = subprocess.run([sys.executable, "-m", "rotr_data", "ingest", "waymo-motion", str(p), "--out",
+                        str(tmp_path / "o"), "-q"], capture_output=True, text=True)
+    assert r.returncode == 2 and "empty.tfrecord: TFRecord file holds no records" in r.stderr

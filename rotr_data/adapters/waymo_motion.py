@@ -564,10 +564,11 @@ def scenario_to_canonical(
     return LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=tl, rejects=rejects), vmap
 
 
-def ingest_waymo_motion(
+def iter_waymo_motion(
     path: Path | str, *, licence: str = LICENCE, provenance: str = ""
-) -> list[tuple[LogData, VectorMap]]:
-    """Read every scenario of a WOMD TFRecord file into (log, map) pairs, in record order.
+) -> Iterator[tuple[LogData, VectorMap]]:
+    """Yield (log, map) per scenario of a WOMD TFRecord file, in record order, one scenario in memory at a
+    time (a release shard holds hundreds).
 
     Raises:
         TFRecordError: bad checksum or cut record (file, record index, byte offset).
@@ -577,8 +578,15 @@ def ingest_waymo_motion(
     if not path.is_file():
         raise InputError(f"{path}: no such TFRecord file")
     digest = sha256_file(path)
-    return [scenario_to_canonical(rec, source=path, sha256=digest, licence=licence, provenance=provenance)
-            for rec in read_scenarios(path)]
+    for rec in read_scenarios(path):
+        yield scenario_to_canonical(rec, source=path, sha256=digest, licence=licence, provenance=provenance)
+
+
+def ingest_waymo_motion(
+    path: Path | str, *, licence: str = LICENCE, provenance: str = ""
+) -> list[tuple[LogData, VectorMap]]:
+    """Every scenario of a WOMD TFRecord file as (log, map) pairs (see :func:`iter_waymo_motion`)."""
+    return list(iter_waymo_motion(path, licence=licence, provenance=provenance))
 
 
 def is_womd_tfrecord(path: Path) -> bool:
@@ -587,6 +595,8 @@ def is_womd_tfrecord(path: Path) -> bool:
     return name.endswith(".tfrecord") or ".tfrecord-" in name
 
 
-__all__ = ["FRAME", "LICENCE", "WOMD_CLASS_MAP", "WOMD_LANE_TYPE", "WOMD_LIGHT_MAP", "WOMD_LINE_MARKING",
-           "ScenarioRecord", "ingest_waymo_motion", "is_womd_tfrecord", "read_scenarios", "scenario_to_canonical",
-           "state_columns", "state_columns_protobuf", "womd_map"]
+__all__ = [
+    "FRAME", "LICENCE", "WOMD_CLASS_MAP", "WOMD_LANE_TYPE", "WOMD_LIGHT_MAP", "WOMD_LINE_MARKING", "ScenarioRecord",
+    "ingest_waymo_motion", "is_womd_tfrecord", "iter_waymo_motion", "read_scenarios", "scenario_to_canonical",
+    "state_columns", "state_columns_protobuf", "womd_map",
+]

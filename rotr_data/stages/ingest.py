@@ -18,6 +18,7 @@ Source types:
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -256,11 +257,11 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
             "provenance": vmap.meta.provenance,
         }]
     elif task.source_type in ("waymo-motion", "scenarionet"):
-        pairs = _read_scenarios(task)
-        (log, vmap), rest = pairs[0], pairs[1:]
-        extra_maps = [_write_map_summary(task, vmap)]
-        more = [_finish_log(task, lg, [_write_map_summary(task, vm)], None) for lg, vm in rest]
-        return {**_finish_log(task, log, extra_maps, None), "more_logs": more}
+        # Written one scenario at a time: a WOMD shard holds hundreds.
+        done = [_finish_log(task, lg, [_write_map_summary(task, vm)], None) for lg, vm in _read_scenarios(task)]
+        if not done:
+            raise InputError(f"{task.path}: TFRecord file holds no records")
+        return {**done[0], "more_logs": done[1:]}
     else:  # pragma: no cover - guarded by detect_inputs
         raise InputError(f"{task.path}: source type {task.source_type} has no log adapter")
     log.meta.log_id = safe_id(log.meta.log_id)
@@ -282,23 +283,20 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
     }
 
 
-def _read_scenarios(task: LogTask) -> list[tuple[Any, Any]]:
+def _read_scenarios(task: LogTask) -> Iterator[tuple[Any, Any]]:
     """(log, map) pairs of a scenario-based source: one per WOMD record, one per ScenarioNet file."""
     if task.source_type == "waymo-motion":
-        from rotr_data.adapters.waymo_motion import ingest_waymo_motion
+        from rotr_data.adapters.waymo_motion import iter_waymo_motion
 
-        pairs = ingest_waymo_motion(task.path, licence=task.licence, provenance=task.provenance)
-        if not pairs:
-            raise InputError(f"{task.path}: TFRecord file holds no records")
-        return pairs
+        return iter_waymo_motion(task.path, licence=task.licence, provenance=task.provenance)
     from rotr_data.adapters.scenarionet import ingest_scenarionet
     from rotr_data.config import load_recipe
 
     # The built-in recipe's tag is a fallback: each log then takes its source dataset's licence. A --licence or
     # another recipe's tag wins.
     builtin = load_recipe("scenarionet").licence
-    return [ingest_scenarionet(task.path, licence=None if task.licence == builtin else task.licence,
-                               provenance=task.provenance)]
+    return iter([ingest_scenarionet(task.path, licence=None if task.licence == builtin else task.licence,
+                                    provenance=task.provenance)])
 
 
 def _write_map_summary(task: LogTask, vmap: Any) -> dict[str, Any]:
