@@ -101,6 +101,7 @@ from rotr_data.canonical.store import LogData, LogMeta, MapMeta, Projection, Sou
 from rotr_data.errors import InputError
 from rotr_data.formats.tfrecord import iter_records
 from rotr_data.formats.womd import parse_scenario, scenario_pb2
+from rotr_data.maps.geometry import exterior_ccw, largest_polygon
 
 SOURCE_TYPE = "waymo_motion"
 FRAME = "womd/global"
@@ -499,14 +500,10 @@ def womd_map(
             continue
         p = Polygon(poly[:, :2])
         if not p.is_valid:
-            from rotr_data.maps.geometry import largest_polygon
-
             p = largest_polygon(shapely.make_valid(p))
         if p.is_empty:
             warnings.append(f"crosswalk {cid}: degenerate polygon (skipped)")
             continue
-        from rotr_data.maps.geometry import exterior_ccw
-
         bldr.add_crosswalk(cid, exterior_ccw(p))
     if bumps:
         cl_lines = linestrings([c for c in cls if len(c) >= 2])
