@@ -40,7 +40,8 @@ from rotr_data.stages.ingest import (
 
 MANIFEST_VERSION = 1
 RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
-                     "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5"}
+                     "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5",
+                     "waymo-motion": "waymo_motion", "scenarionet": "scenarionet"}
 
 
 @dataclass

@@ -165,7 +165,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 @click.option("--recipe", default=None,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
-@click.option("--source-type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]), default=None,
+@click.option("--source-type", type=click.Choice(list(SOURCE_TYPES)), default=None,
               help="Force the source type of every INPUT (default: detect).")
 @_common_build_options
 @_split_options
@@ -215,6 +215,8 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
       rotr-data ingest av2-motion ../shared/data/av2-motion --out data/av2m
       rotr-data ingest interaction ../shared/data/interaction --out data/inter
       rotr-data ingest lyft-l5 ../shared/data/lyft-l5/single_scene.zarr --out data/lyft
+      rotr-data ingest waymo-motion ../shared/data/waymo-motion --out data/womd
+      rotr-data ingest scenarionet ../shared/data/nuscenes-mini-scenarionet --out data/nusc
     """
     from rotr_data.build import RECIPE_FOR_SOURCE, BuildOptions
     from rotr_data.build import build as run_build

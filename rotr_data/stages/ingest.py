@@ -13,11 +13,16 @@ Source types:
 * ``interaction``: an INTERACTION ``vehicle_tracks_NNN.csv`` (+ ``pedestrian_tracks_NNN.csv``); its map is
   ``maps/<scenario>.osm`` of the dataset root (or ``--map``), read as Lanelet2 about (0, 0).
 * ``lyft-l5``: an l5kit ``.zarr`` folder (one log per scene; ``meta.json`` beside it); no map unless ``--map``.
+* ``waymo-motion``: a WOMD scenario TFRecord (``*.tfrecord``, ``*.tfrecord-NNNNN-of-NNNNN``); one log and
+  one map per scenario record.
+* ``scenarionet``: a ScenarioNet scenario pickle (``sd_*.pkl``), or a dataset folder with
+  ``dataset_summary.pkl`` / ``dataset_mapping.pkl`` (expanded to its scenario files).
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -74,6 +79,30 @@ def _is_interaction_map(q: Path) -> bool:
     return q.suffix == ".osm" and q.parent.name == "maps" and (q.parent.parent / "recorded_trackfiles").is_dir()
 
 
+def _womd_files(p: Path) -> list[Path]:
+    from rotr_data.adapters.waymo_motion import is_womd_tfrecord
+
+    return sorted(q for q in p.rglob("*") if q.is_file() and is_womd_tfrecord(q))
+
+
+def _scenarionet_files(p: Path, *, any_pkl: bool) -> list[Path]:
+    """Scenario pickles of a folder: a dataset folder's listed files, else ``sd_*.pkl`` (any ``*.pkl`` but
+    ``dataset_*.pkl`` when ``any_pkl``), recursively."""
+    from rotr_data.adapters import scenarionet as sn
+
+    if sn.is_dataset_folder(p):
+        return sn.scenario_files(p)
+    out: list[Path] = []
+    for q in sorted(p.rglob("*.pkl")):
+        if sn.is_dataset_folder(q.parent) and q.parent != p:
+            continue  # listed by its own summary below
+        if q.name.startswith("sd_") or (any_pkl and not q.name.startswith("dataset_")):
+            out.append(q)
+    for d in sorted({q.parent for q in p.rglob(sn.SUMMARY_FILE)} - {p}):
+        out += sn.scenario_files(d)
+    return sorted(set(out))
+
+
 def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[SourceInput]:
     """Resolve INPUT paths to typed inputs, recursing into folders. Sorted, de-duplicated."""
     found: dict[Path, str] = {}
@@ -102,6 +131,13 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
                                      "and city_SE3_egovehicle.feather)")
                 for q in subs:
                     add(q, source_type)
+            elif source_type in ("waymo-motion", "scenarionet") and p.is_dir():
+                files = _womd_files(p) if source_type == "waymo-motion" else _scenarionet_files(p, any_pkl=True)
+                if not files:
+                    raise InputError(f"{p}: no {'*.tfrecord' if source_type == 'waymo-motion' else '*.pkl'} "
+                                     f"files found for source type {source_type}")
+                for q in files:
+                    add(q, source_type)
             elif source_type in ("autoware-mcap", "lanelet2") and p.is_dir():
                 suffix = ".mcap" if source_type == "autoware-mcap" else ".osm"
                 files = sorted(p.rglob(f"*{suffix}"))
@@ -121,6 +157,10 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
                 add(p, "autoware-mcap")
             elif p.suffix == ".osm":
                 add(p, "lanelet2")
+            elif ".tfrecord" in p.name:
+                add(p, "waymo-motion")
+            elif p.suffix == ".pkl" and p.name.startswith("sd_"):
+                add(p, "scenarionet")
             else:
                 raise InputError(f"{p}: cannot detect the source type (expected .mcap, .osm or an AV2 log folder); "
                                  f"pass SOURCE_TYPE explicitly ({', '.join(SOURCE_TYPES)})")
@@ -128,6 +168,10 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
             add(p, "av2-sensor")
         else:
             before = len(found)
+            for q in _womd_files(p):
+                add(q, "waymo-motion")
+            for q in _scenarionet_files(p, any_pkl=False):
+                add(q, "scenarionet")
             for q in sorted(p.rglob("*")):
                 more = _more_source(q)
                 if more is not None:
@@ -139,7 +183,8 @@ def detect_inputs(paths: list[Path], *, source_type: str | None = None) -> list[
                     add(q, "av2-sensor")
             if len(found) == before:
                 raise InputError(f"{p}: no inputs found (looked for .mcap, .osm, AV2 sensor and motion folders, "
-                                 "INTERACTION track files and l5kit .zarr folders)")
+                                 "INTERACTION track files, l5kit .zarr folders, WOMD .tfrecord and ScenarioNet "
+                                 "sd_*.pkl files)")
     return [SourceInput(p, st) for p, st in sorted(found.items(), key=lambda kv: str(kv[0]))]
 
 
@@ -295,6 +340,12 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
                 lg.meta.notes.append(f"map: {task.map_id} (--map)")
             logs.append(_write_log_summary(task, lg, None, []))
         return {"kind": "logs", "logs": logs}
+    elif task.source_type in ("waymo-motion", "scenarionet"):
+        # Written one scenario at a time: a WOMD shard holds hundreds.
+        done = [_write_log_summary(task, lg, None, [_write_map_summary(task, vm)]) for lg, vm in _read_scenarios(task)]
+        if not done:
+            raise InputError(f"{task.path}: TFRecord file holds no records")
+        return {"kind": "logs", "logs": done}
     else:  # pragma: no cover - guarded by detect_inputs
         raise InputError(f"{task.path}: source type {task.source_type} has no log adapter")
     return _write_log_summary(task, log, partial_error, extra_maps)
@@ -324,6 +375,33 @@ def _write_log_summary(task: LogTask, log: Any, partial_error: str | None, extra
         "licence": log.meta.licence,
         "provenance": log.meta.provenance,
         "maps": extra_maps,
+    }
+
+
+def _read_scenarios(task: LogTask) -> Iterator[tuple[Any, Any]]:
+    """(log, map) pairs of a scenario-based source: one per WOMD record, one per ScenarioNet file."""
+    if task.source_type == "waymo-motion":
+        from rotr_data.adapters.waymo_motion import iter_waymo_motion
+
+        return iter_waymo_motion(task.path, licence=task.licence, provenance=task.provenance)
+    from rotr_data.adapters.scenarionet import ingest_scenarionet
+    from rotr_data.config import load_recipe
+
+    # The built-in recipe's tag is a fallback: each log then takes its source dataset's licence. A --licence or
+    # another recipe's tag wins.
+    builtin = load_recipe("scenarionet").licence
+    return iter([ingest_scenarionet(task.path, licence=None if task.licence == builtin else task.licence,
+                                    provenance=task.provenance)])
+
+
+def _write_map_summary(task: LogTask, vmap: Any) -> dict[str, Any]:
+    _relativize_sources(vmap.meta.sources, task.out_root)
+    folder = write_map(task.out_root, vmap)
+    return {
+        "kind": "map", "map_id": vmap.meta.map_id, "folder": str(folder.relative_to(task.out_root)),
+        "outputs": _output_summary(folder), "warnings": list(vmap.meta.warnings),
+        "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
+        "provenance": vmap.meta.provenance,
     }
 
 
