@@ -9,10 +9,10 @@ sample_world:
   duration_s: 120
   helsinki: false
   generated_networks: 1
-  generated_iterations: [30, 30]
+  generated_iterations: [40, 40]
   egos_per_network: 2
-  warmup_s: 120
-  vehicles_per_lane_km_h: 60
+  warmup_s: 180
+  vehicles_per_lane_km_h: 110
 ingest:
   allow_partial: false
 split:

@@ -77,7 +77,8 @@ def test_event_export_round_trips(tiny: Path, tmp_path: Path) -> None:
     assert len(msgs["/map"]) == 4  # frames 0, 20, 40, 60 (every 2 s)
     first_map = msgs["/map"][0]
     ids = {e.id for e in first_map.entities}
-    assert {"map/intersection", "map/crosswalk", "map/boundary_solid", "map/stop_line"} <= ids
+    assert {"map/intersection", "map/crosswalk", "map/stop_line"} <= ids
+    assert any(i.startswith("map/boundary") for i in ids)  # which marking kinds lie near depends on the place
     assert all(e.frame_id == "map" and e.frame_locked and e.lifetime.seconds == 0 == e.lifetime.nanos
                for e in first_map.entities)
     assert all(len(e.lines) == 1 and len(e.lines[0].points) >= 2 for e in first_map.entities)

@@ -75,7 +75,7 @@ class PerceptionParams:
     acc_sigma_per_m: float = 0.0015
     yaw_sigma: float = 0.02
     yaw_sigma_per_m: float = 0.0005
-    accel_smoothing_s: float = 2.0
+    accel_smoothing_s: float = 3.0
     """Time constant of the tracker's acceleration low-pass, s."""
     dropout_rate: float = 0.002
     """Per-step probability of losing a track at the sensor range (scales with distance / range)."""
