@@ -37,7 +37,7 @@ ROUNDABOUT_RADIUS_M = 12.0
 
 _NETCONVERT_COMMON = [
     "--sidewalks.guess", "--crossings.guess", "--walkingareas",
-    "--tls.default-type", "actuated", "--tls.min-dur", "3", "--tls.max-dur", "10",
+    "--tls.default-type", "actuated", "--tls.min-dur", "4", "--tls.max-dur", "12",
     "--tls.yellow.time", "3", "--tls.allred.time", "1", "--tls.left-green.time", "0",
     "--junctions.corner-detail", "5", "--junctions.limit-turn-speed", "7",
     "--no-turnarounds.except-deadend", "--no-warnings",
