@@ -16,6 +16,7 @@ perception each ego has of the others, the signal messages and the MCAP logs:
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import time
 from dataclasses import dataclass, field
@@ -141,7 +142,10 @@ def run_simulation(
     import os
 
     os.environ.update({k: v for k, v in tool_env().items() if k in ("SUMO_HOME", "PROJ_DATA", "PROJ_LIB")})
-    import libsumo as ls
+    with contextlib.redirect_stdout(io.StringIO()):
+        # libsumo prints a warning when the installed pyarrow differs from the Arrow it was built with; that
+        # Arrow serves only SUMO's own Parquet outputs, which rotr does not use.
+        import libsumo as ls
     from libsumo import constants as tc
 
     stats = SimStats()
