@@ -41,6 +41,8 @@ EGO_TRACK_ID = "__ego__"
 SHIFT = 4
 """Fractional bits of the cv2 drawing coordinates (1/16 px), so boxes are placed with sub-pixel accuracy."""
 _SOLID = {"solid", "double_solid", "solid_dashed", "dashed_solid"}
+_LIGHT_ORDER = {"restrictive_on_top": (1, 2, 3), "permissive_on_top": (3, 2, 1), "entry_on_top": (1, 2, 3)}
+"""Painter's order of the light codes (go = 1, yield = 2, stop = 3) by ``RasterConfig.light_order``."""
 
 
 @dataclass
@@ -178,12 +180,12 @@ class MapTiles:
 
 
 class SignalLanes:
-    """Per signal, the polygons of the junction lane connections it governs (map frame).
+    """Per signal, the junction lane connections it governs (map frame): their polygons and centrelines.
 
     ``traffic_light_lanes`` gives signal -> approach lane; the junction lane connections are that lane's
     successors with ``is_intersection``; an approach lane that is itself inside the junction is drawn
     itself. Signals seen in the log but absent from the map association use the lane ids of their first
-    observation.
+    observation. ``lo``/``hi`` bound the polygons (which contain the centrelines).
     """
 
     def __init__(self, vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray) -> None:
@@ -193,6 +195,7 @@ class SignalLanes:
         succ = lanes.column("successors").to_pylist()
         inter = lanes.column("is_intersection").to_pylist()
         left, right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
+        centre = _polys(lanes.column("centerline"), 3)
         approach: dict[str, list[str]] = {}
         tll = vmap.traffic_light_lanes
         for sig, lid in zip(tll.column("signal_id").to_pylist(), tll.column("lane_id").to_pylist()):
@@ -202,6 +205,7 @@ class SignalLanes:
                 approach[str(sig)] = list(lids or [])
         self.signal_ids = sorted(approach)
         self.polys: list[list[np.ndarray]] = []
+        self.centres: list[list[np.ndarray]] = []
         self.lo = np.full((len(self.signal_ids), 2), np.inf)
         self.hi = np.full((len(self.signal_ids), 2), -np.inf)
         for si, sig in enumerate(self.signal_ids):
@@ -213,12 +217,53 @@ class SignalLanes:
                 if inter[k]:
                     junction.append(k)
                 junction += [index[s] for s in succ[k] if s in index and inter[index[s]]]
-            polys = [np.concatenate([left[k], right[k][::-1]]) for k in dict.fromkeys(junction)
-                     if len(left[k]) and len(right[k])]
+            ks = [k for k in dict.fromkeys(junction) if len(left[k]) and len(right[k])]
+            polys = [np.concatenate([left[k], right[k][::-1]]) for k in ks]
             self.polys.append(polys)
+            self.centres.append([centre[k] if len(centre[k]) > 1 else _mid_line(left[k], right[k]) for k in ks])
             if polys:
                 allp = np.concatenate(polys)
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
+
+
+def _pieces(p: np.ndarray, step: float) -> list[tuple[float, np.ndarray]]:
+    """Polyline p (N, 2) int32 (fixed-point pixels) cut into pieces of about ``step``: (arc length at the
+    piece's start, piece (M, 2) int32)."""
+    if len(p) < 2:
+        return [(0.0, p)]
+    pf = p.astype(np.float64)
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pf, axis=0).T))]
+    marks = np.arange(0.0, cum[-1], step)
+    ends = np.r_[marks[1:], cum[-1]]
+    out = []
+    for a, b in zip(marks, ends):
+        inner = np.flatnonzero((cum > a) & (cum < b))
+        pa = np.array([np.interp(a, cum, pf[:, 0]), np.interp(a, cum, pf[:, 1])])
+        pb = np.array([np.interp(b, cum, pf[:, 0]), np.interp(b, cum, pf[:, 1])])
+        out.append((float(a), np.round(np.vstack([pa, pf[inner], pb])).astype(np.int32)))
+    return out
+
+
+def _clip_fixed(p: np.ndarray, length_px: float) -> np.ndarray:
+    """:func:`_clip_polyline` of a fixed-point pixel polyline (int32, ``SHIFT`` fractional bits)."""
+    return np.round(_clip_polyline(p.astype(np.float64), length_px * (1 << SHIFT))).astype(np.int32)
+
+
+def _clip_polyline(p: np.ndarray, length_m: float) -> np.ndarray:
+    """The first ``length_m`` of polyline p (N, 2) (all of it when ``length_m`` <= 0 or longer than p)."""
+    if length_m <= 0 or len(p) < 2:
+        return p
+    cum = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
+    if cum[-1] <= length_m:
+        return p
+    k = int(np.searchsorted(cum, length_m))  # cum[k-1] < length_m <= cum[k]
+    f = (length_m - cum[k - 1]) / max(cum[k] - cum[k - 1], 1e-12)
+    return np.concatenate([p[:k], (p[k - 1] + f * (p[k] - p[k - 1]))[None]])
+
+
+def _mid_line(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """A centreline for a lane stored without one: the mean of the boundaries' first and last points."""
+    return 0.5 * (np.stack([left[0], left[-1]]) + np.stack([right[0], right[-1]]))
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
@@ -442,26 +487,57 @@ class LogRasterizer:
                     counts[k - 1] = int((codes == k).sum())
                 counts[3] = int((codes == 0).sum())
                 cache: dict[bytes, int] = {}
-                polys_px = None
+                geoms_px = None
+                strip = cfg.light_mask == "strip"
+                thick = max(1, round(cfg.light_strip_m / res))
+                piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
                 for t in range(nt):
                     key = codes[:, t].tobytes()
                     if key in cache:
                         lights[t] = lights[cache[key]]
                         continue
                     cache[key] = t
-                    if polys_px is None:
-                        polys_px = []
+                    if geoms_px is None:
+                        geoms_px = []
                         for s in near:
                             ps = []
-                            for p in sigs.polys[s]:
+                            for p in (sigs.centres[s] if strip else sigs.polys[s]):
                                 rx, ry = to_raster(p[:, 0], p[:, 1], x0, y0, ch, sh)
                                 ps.append(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)))
-                            polys_px.append(ps)
-                    for k in (1, 2, 3):  # go, yield, stop: the most restrictive on top
-                        # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
-                        # leave even-odd holes where they do.
-                        for p in (p for j, s in enumerate(codes[:, t]) if s == k for p in polys_px[j]):
-                            cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
+                            geoms_px.append(ps)
+                    if strip and cfg.light_order == "entry_on_top":
+                        # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
+                        # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
+                        pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
+                                         for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
+                                        key=lambda x: (-x[0], x[1]))
+                        for _, j, q in pieces:
+                            cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
+                                          lineType=cv2.LINE_8, shift=SHIFT)
+                        continue
+                    for k in _LIGHT_ORDER[cfg.light_order]:
+                        sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
+                        if not sel:
+                            continue
+                        if strip:
+                            # Centre strips: a connection's own state covers its own path; conflicting
+                            # connections meet only where their centrelines cross (spec.py, "Light masks").
+                            cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+                                          shift=SHIFT)
+                        else:
+                            # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
+                            # leave even-odd holes where they do.
+                            for p in sel:
+                                cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
+                    if strip and cfg.light_entry_m > 0:
+                        # Entry stubs on top: the first metres after each stop line show that connection's
+                        # own state, whatever crosses it later (spec.py, "Light masks").
+                        for k in _LIGHT_ORDER[cfg.light_order]:
+                            sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
+                                   if s == k for p in geoms_px[j]]
+                            if sel:
+                                cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+                                              shift=SHIFT)
 
         layers = np.empty((1 + nt, n, n), dtype=np.uint8)
         layers[0] = self.tiles.crop(x0, y0, heading)

@@ -18,6 +18,27 @@ Pixel convention (written once here, tested in ``tests/test_raster_geometry.py``
 
 The same convention, with ``grid_cells`` cells over the same extent (plus an optional forward offset under
 ``align: heading``), defines the occupancy-grid targets.
+
+Light masks (the traffic-light part of D). A signal governs the junction lane *connections* that leave its
+approach lanes. Connections of different signals overlap across a junction (a left turn crosses the opposing
+straight lanes, and every straight crosses the perpendicular ones), so one pixel can lie on connections of
+different states. The rule (``rasterize.light_mask: strip``, ``light_order: permissive_on_top``, defaults):
+
+* each connection is drawn as its *centre strip*, ``light_strip_m`` (2 m) wide, not as its full lane polygon,
+  so connections overlap only where their centrelines cross, not along their whole length;
+* where strips of different states overlap, the more permissive state is on top (go over yield over stop).
+  A stop connection is therefore visible everywhere except where a green path crosses it, and the state met
+  first along a target's own path, from its stop line on, is its own connection's state;
+* the target's own and the other entities' boxes are drawn over the masks in D (they are separate bit fields
+  of the stored layer, so the ``dynamic`` group alone shows the masks unoccluded).
+
+Reading it back (``light_probe_path`` + ``light_along_path``, used by ``tests/test_light_encoding.py`` and
+``bench/bench_light.py``): follow the target's true path from t0 (extended to 25 m along its direction for
+a target that stops or waits) and take the first colour that holds for 0.6 m. Measured on the default 1 h build
+(every split, events with a tl_state at their own signalized intersection ahead): 97.1 % read tl_state; the lane
+polygons painted most-restrictive-on-top (the previous encoding) read 92.7 % (go only 85.7 %), and lane polygons
+most-permissive-on-top 97.6 %. ``light_mask: lane``, ``light_order`` (``restrictive_on_top``, ``entry_on_top``)
+and ``light_entry_m`` (entry stubs redrawn on top) keep the alternatives selectable for such comparisons.
 """
 
 from __future__ import annotations
@@ -87,7 +108,8 @@ LIGHT_COLORS: dict[str, tuple[int, int, int]] = {
     "yield": (255, 255, 0),
     "stop": (255, 0, 0),
 }
-"""RGB of traffic-light permissibility masks over the junction lanes a light governs. UNKNOWN is not drawn."""
+"""RGB of traffic-light permissibility masks over the junction lane connections a light governs (module
+docstring, "Light masks"). UNKNOWN is not drawn."""
 
 ROAD_COLORS: dict[str, tuple[int, int, int]] = {
     "drivable_area": (40, 40, 40),
@@ -191,6 +213,21 @@ class RasterConfig:
     light_tolerance_s: float = 0.15
     """A history frame takes, per signal, the nearest traffic-light observation within this many seconds;
     none (or state ``unknown``) means the signal is not drawn in that frame and is counted as unknown."""
+    light_mask: str = "strip"
+    """How a light's permissibility is drawn over the junction lane connections it governs: ``strip`` (default)
+    draws each connection's centreline ``light_strip_m`` wide, so a connection's own state is what lies along
+    its own path; ``lane`` fills the connections' full lane polygons (they overlap across the junction, and
+    the painter's order then decides most of it). See "Light masks" in the module docstring."""
+    light_strip_m: float = 2.0
+    """Width of the centre strips of ``light_mask: strip`` (m)."""
+    light_entry_m: float = 0.0
+    """With ``light_mask: strip``: the first ``light_entry_m`` of every connection (from its entry, the stop
+    line) are drawn again on top of all strips, so each connection's own state is what lies just past its stop
+    line even where a conflicting connection crosses there (0: no entry stubs)."""
+    light_order: str = "permissive_on_top"
+    """Painter's order where connections of different states overlap: ``permissive_on_top`` (default: go over
+    yield over stop), ``restrictive_on_top`` (stop over yield over go, the encoding before rasterize v2) or
+    ``entry_on_top`` (each connection in 1 m pieces, the piece nearer its connection's entry on top)."""
     tile_m: float = 200.0
     """Side of the cached map tiles (m) that the road layer is cropped from."""
     zstd_level: int = 3
@@ -211,6 +248,15 @@ class RasterConfig:
             raise ConfigError("rasterize.ego_length_m / ego_width_m: must be positive")
         if not self.light_tolerance_s >= 0:
             raise ConfigError(f"rasterize.light_tolerance_s: must be >= 0, got {self.light_tolerance_s!r}")
+        if self.light_mask not in ("strip", "lane"):
+            raise ConfigError(f"rasterize.light_mask: must be 'strip' or 'lane', got {self.light_mask!r}")
+        if not self.light_strip_m > 0:
+            raise ConfigError(f"rasterize.light_strip_m: must be positive, got {self.light_strip_m!r}")
+        if not self.light_entry_m >= 0:
+            raise ConfigError(f"rasterize.light_entry_m: must be >= 0, got {self.light_entry_m!r}")
+        if self.light_order not in ("entry_on_top", "restrictive_on_top", "permissive_on_top"):
+            raise ConfigError("rasterize.light_order: must be 'entry_on_top', 'restrictive_on_top' or "
+                              f"'permissive_on_top', got {self.light_order!r}")
         if not self.tile_m >= self.extent_m:
             raise ConfigError(f"rasterize.tile_m: must be at least extent_m, got {self.tile_m!r}")
         if not (isinstance(self.zstd_level, int) and 1 <= self.zstd_level <= 19):
@@ -250,3 +296,88 @@ def pixel_to_world(row: np.ndarray, col: np.ndarray, extent_m: float, size_px: i
     """Pixel centres -> raster-frame points (N, 2) m."""
     res = extent_m / size_px
     return np.stack([-extent_m / 2 + (np.asarray(col) + 0.5) * res, extent_m / 2 - (np.asarray(row) + 0.5) * res], -1)
+
+
+def light_probe_path(future_xy: np.ndarray, future_valid: np.ndarray, t0_vel: np.ndarray,
+                     fallback_dir: np.ndarray | None = None, *, reach_m: float = 25.0, still_m: float = 2.0
+                     ) -> np.ndarray:
+    """The target's true path through the junction as a raster-frame polyline (N, 2) m, for reading D.
+
+    From the target's t0 position (the origin) through its valid future positions; when that path is shorter
+    than ``reach_m`` (a target that stops, or waits, before the junction) it is extended by the missing length
+    along its last direction. A target whose last valid position is within ``still_m`` of the origin is
+    stationary (what remains is track noise): its path is the origin only, extended along its t0 velocity (if
+    >= 1 m/s), else along ``fallback_dir`` (e.g. the box's long axis), else not at all.
+    """
+    pts = [np.zeros(2)] + [np.asarray(p, np.float64) for p, v in zip(future_xy, future_valid) if v]
+    path = np.stack(pts)
+    d = None
+    if np.hypot(*path[-1]) < still_m:
+        path = path[:1]
+        if np.hypot(*t0_vel) >= 1.0:
+            d = np.asarray(t0_vel, np.float64)
+        elif fallback_dir is not None:
+            d = np.asarray(fallback_dir, np.float64)
+    length = float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
+    if length >= reach_m:
+        return path
+    if len(path) > 1:
+        # the last segment of at least 1 m (shorter ones are noise of a target that has stopped)
+        seg = path[-1] - path[:-1]
+        far = np.flatnonzero(np.hypot(*seg.T) >= 1.0)
+        d = seg[far[-1]] if len(far) else path[-1]
+    if d is None or not np.hypot(*d) > 0:
+        return path
+    d = d / np.hypot(*d)
+    return np.concatenate([path, path[-1:] + (reach_m - length) * d[None]])
+
+
+def light_along_path(light_codes: np.ndarray, path_xy: np.ndarray, extent_m: float, *, step_m: float = 0.2,
+                     rule: str = "first", run_m: float = 0.6) -> int:
+    """The light code (:data:`LIGHT_CODES` index; 0 = none) read along a raster-frame polyline.
+
+    ``light_codes`` (H, W) uint8: the light bits of one frame's dynamic layer. The polyline is sampled every
+    ``step_m`` (samples outside the raster are skipped). ``rule``: ``first`` (default) = the first non-zero code
+    that holds for at least ``run_m`` along the path (the state met on entering the junction), else the first
+    non-zero code; ``majority`` = the most frequent non-zero code (ties to the one met first). 0 when the path
+    crosses no light mask.
+    """
+    h, w = light_codes.shape
+    path = np.asarray(path_xy, np.float64)
+    if len(path) < 2:
+        samples = path
+    else:
+        seg = np.diff(path, axis=0)
+        ln = np.hypot(*seg.T)
+        parts = [path[i] + np.outer(np.arange(0, max(ln[i], 1e-9), step_m) / max(ln[i], 1e-9), seg[i])
+                 for i in range(len(seg)) if ln[i] > 0]
+        samples = np.concatenate([*parts, path[-1:]]) if parts else path
+    r, c = world_to_pixel(samples, extent_m, w)
+    ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    codes = light_codes[r[ok], c[ok]].astype(np.int64)
+    if rule == "first":
+        need = max(1, round(run_m / step_m))
+        nz = np.flatnonzero(codes > 0)
+        if not len(nz):
+            return 0
+        # run lengths of equal codes
+        change = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
+        lens = np.diff(np.r_[change, len(codes)])
+        good = np.flatnonzero((codes[change] > 0) & (lens >= need))
+        return int(codes[change[good[0]]]) if len(good) else int(codes[nz[0]])
+    codes = codes[codes > 0]
+    if not len(codes):
+        return 0
+    counts = np.bincount(codes, minlength=len(LIGHT_CODES))
+    best = np.flatnonzero(counts == counts.max())
+    return int(min(best, key=lambda k: int(np.argmax(codes == k))))
+
+
+def box_axis(target_bits: np.ndarray) -> np.ndarray | None:
+    """Unit long axis (2,) of the target's box in raster x/y, from its pixels (H, W) bool; None if empty."""
+    rows, cols = np.nonzero(target_bits)
+    if len(rows) < 3:
+        return None
+    xy = np.stack([cols - cols.mean(), -(rows - rows.mean())], -1).astype(np.float64)
+    _, vec = np.linalg.eigh(xy.T @ xy)
+    return vec[:, -1]
