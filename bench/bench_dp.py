@@ -1,46 +1,107 @@
-"""Time the exact grid-map DP (rotr_model.gridmap) on the paper's 64 × 64 × 5 grid, numpy and torch.
+"""Grid-map trajectory decoding (rotr_model.gridmap), one core: the pruned solver (default) against the exact DP
+in the same run, on the grid maps of a trained model (or synthetic ones).
 
-    python bench/bench_dp.py [--repeat 3] [--n-best 5] [--device cpu|cuda]
+    python bench/bench_dp.py --data DIR --checkpoint RUN/best.pt [--events 100] [--n-best 5]
+    python bench/bench_dp.py                       # synthetic peaked 64 x 64 x 5 maps, no model needed
+    python bench/bench_dp.py --device cuda ...     # model and log-softmax on the GPU, decoder input from there
+
+Prints events/s of 1-best and N-best for both solvers and their ratio, and the share of events whose top-1
+trajectory (and whole N-best list) equals the exact one.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
-from rotr_model.gridmap import best_trajectory, log_softmax_grid, n_best_trajectories
+
+def synthetic(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Peaked maps like a trained model's: a blob per step around a noisy constant-velocity path, widening with
+    the horizon, plus noise."""
+    from rotr_model.gridmap import log_softmax_grid
+
+    rng = np.random.default_rng(seed)
+    g, r = 64, np.arange(64)
+    out = []
+    for _ in range(n):
+        xi0, v = np.array([31.5, 31.5]), rng.uniform(-3, 3, 2)
+        logits = np.zeros((5, g, g))
+        for k in range(5):
+            c = xi0 + (k + 1) * v + rng.normal(0, 0.7, 2) * (k + 1)
+            logits[k] = -((r[:, None] - c[0]) ** 2 + (r[None, :] - c[1]) ** 2) / (2 * (0.8 + 0.6 * k) ** 2)
+            logits[k] += rng.normal(0, 0.5, (g, g))
+        out.append((log_softmax_grid(logits).astype(np.float32), xi0, v))
+    return out
+
+
+def from_model(data: Path, checkpoint: Path, split: str, n: int, device: str) -> list[tuple]:
+    import torch
+
+    from rotr_model.data import dense_input, grid_geometry, kinematics, open_dataset, to_numpy
+    from rotr_model.evaluate import for_checkpoint
+    from rotr_model.train import load_checkpoint
+
+    model, ck = load_checkpoint(checkpoint, map_location=device)
+    model.to(device).eval()
+    if model.cfg.head != "grid":
+        raise SystemExit(f"{checkpoint}: not a grid model")
+    src = for_checkpoint(open_dataset(data), ck, checkpoint)
+    geo = grid_geometry(src.info)
+    dt = float(src.info.future_dt_s)
+    out = []
+    with torch.inference_mode():
+        for b in src.batches(split, 16):
+            lp = model.predict(dense_input(src, b, model.cfg, device), kin=kinematics(b, device))["log_probs"]
+            vel = to_numpy(b["t0_vel"]).astype(np.float64)
+            for i in range(lp.shape[0]):
+                out.append((lp[i].float().cpu().numpy(), geo.xy_to_rc(np.zeros(2)), geo.vel_to_rc(vel[i], dt)))
+            if len(out) >= n:
+                break
+    return out[:n]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--data", type=Path)
+    ap.add_argument("--checkpoint", type=Path)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--events", type=int, default=60)
     ap.add_argument("--n-best", type=int, default=5)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--beam", type=int, default=1024, help="Prefixes kept per step by the pruned solver.")
     a = ap.parse_args()
-    rng = np.random.default_rng(0)
-    lp = log_softmax_grid(rng.normal(0, 3, (5, 64, 64))).astype(np.float32)
-    xi0, v0 = np.array([31.5, 31.5]), np.array([-8.0, 3.0])  # ~10 m/s at 0.78 m cells
     import torch
 
-    lpt = torch.as_tensor(lp, device=a.device)
-    for name, src, be in (("numpy", lp, "numpy"), (f"torch[{a.device}]", lpt, "torch")):
-        best_trajectory(src, xi0, v0, backend=be)  # warm-up
-        ts = []
-        for _ in range(a.repeat):
-            if a.device == "cuda":
-                torch.cuda.synchronize()
-            t = time.perf_counter()
-            _, s = best_trajectory(src, xi0, v0, backend=be)
-            if a.device == "cuda":
-                torch.cuda.synchronize()
-            ts.append(time.perf_counter() - t)
+    torch.set_num_threads(1)
+    from rotr_model import gridmap as G
+
+    cases = (from_model(a.data, a.checkpoint, a.split, a.events, a.device) if a.checkpoint
+             else synthetic(a.events))
+    src = "model " + str(a.checkpoint) if a.checkpoint else "synthetic peaked maps"
+    print(f"{len(cases)} events ({src}), {a.n_best}-best, one core", flush=True)
+    res = {}
+    for method in ("pruned", "exact"):
         t = time.perf_counter()
-        trajs, _, _ = n_best_trajectories(src, xi0, v0, n=a.n_best, backend=be)
+        one = [G.pruned_best_trajectory(lp, x, v, beam=a.beam) if method == "pruned" else G.best_trajectory(lp, x, v)
+               for lp, x, v in cases]
+        t1 = time.perf_counter() - t
+        t = time.perf_counter()
+        nb = [G.n_best_trajectories(lp, x, v, n=a.n_best, method=method, beam=a.beam) for lp, x, v in cases]
         tn = time.perf_counter() - t
-        print(f"{name:12s} best: median {1000 * np.median(ts):8.1f} ms (score {s:.3f}); "
-              f"{len(trajs)}-best: {1000 * tn:8.1f} ms")
+        res[method] = (one, nb, t1, tn)
+        print(f"{method:7s} 1-best {len(cases) / t1:8.1f} events/s   {a.n_best}-best {len(cases) / tn:8.1f} events/s",
+              flush=True)
+    p1, pn, pt1, ptn = res["pruned"]
+    e1, en, et1, etn = res["exact"]
+    top1 = np.mean([np.array_equal(a_[0], b_[0]) for a_, b_ in zip(p1, e1)])
+    score = np.mean([np.isclose(a_[1], b_[1], rtol=1e-6, atol=1e-6) or a_[1] == b_[1] for a_, b_ in zip(p1, e1)])
+    full = np.mean([len(a_[0]) == len(b_[0]) and np.array_equal(a_[0], b_[0]) for a_, b_ in zip(pn, en)])
+    print(f"speed-up over exact: 1-best {et1 / pt1:.1f}x, {a.n_best}-best {etn / ptn:.1f}x")
+    print(f"top-1 trajectory equal to exact: {top1:.1%} (score equal: {score:.1%}); whole {a.n_best}-best list "
+          f"equal: {full:.1%}")
 
 
 if __name__ == "__main__":

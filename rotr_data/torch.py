@@ -52,8 +52,10 @@ class ShardDataset(Dataset):
     """Map-style dataset over one split; ``ds[i]`` is the compact sample of row ``i`` (torch tensors)."""
 
     def __init__(self, dataset_dir: Path | str, split: str = "train", *, normalize: bool = True,
-                 channels: Sequence[str] | None = None, dense: bool = False, verify: bool = True) -> None:
-        self.rows = ShardSet(dataset_dir, split, normalize=normalize, channels=channels, verify=verify)
+                 channels: Sequence[str] | None = None, dense: bool = False, verify: bool = True,
+                 info: Any = None) -> None:
+        # ``info``: a DatasetInfo to use instead of the manifest's (e.g. with another dataset's scales)
+        self.rows = ShardSet(dataset_dir, split, normalize=normalize, channels=channels, verify=verify, info=info)
         self.info = self.rows.info
         self.dense = dense
         self.channels = channels

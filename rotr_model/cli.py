@@ -77,17 +77,38 @@ def _kernels(text: str) -> tuple[int, int]:
     return a, b
 
 
+SIZE_HELP: dict[str, str] = {
+    "paper": "VGG16 widths 64-512, depths 2-2-3-3-3, 512-d latent (the paper's)",
+    "small": "widths 16-64, one conv per stage, 128-d latent",
+    "tiny": "widths 4-16, 32-d latent (tests)",
+    "cpu": "the small widths after a 2x2 average pool of the input (~4x fewer pixels per conv; CPU training)",
+}
+"""One line per ``rotr_model.models.model.SIZES`` preset (kept here so --help needs no torch; a test checks both
+name the same presets)."""
+
+
+def _size_help() -> str:
+    return "Network width/depth preset (default: the --preset's): " + "; ".join(
+        f"{k}: {v}" for k, v in SIZE_HELP.items()) + "."
+
+
 def _model_options(f: Any) -> Any:
     opts = [
+        click.option("--preset", default="paper", show_default=True,
+                     help="Training recipe: paper (the paper's configuration) or cpu (learns on a 2-core CPU in "
+                          "budget; each departure is a flag below). Explicit options override it."),
         click.option("--decoder", type=click.Choice(["oneshot", "gru"]), default="oneshot", show_default=True,
                      help="One-shot (all steps at once) or GRU (one 512 cell, output fed back)."),
         click.option("--channels", default="target,other,dynamic,road", show_default=True,
                      help="Input channel groups; disabled groups are zeros."),
-        click.option("--size", type=click.Choice(["paper", "small", "tiny", "cpu"]), default="paper", show_default=True,
-                     help="Network width/depth preset: paper (VGG16 widths, 512 latent), small (CPU), tiny."),
+        click.option("--size", default=None, help=_size_help()),
         click.option("--temporal-kernels", default="3,4", show_default=True,
                      help="Temporal kernel sizes k1,k2; T - k1 + 1 must equal k2."),
         click.option("--modes", type=int, default=6, show_default=True, help="GMM-CVAE modes k."),
+        click.option("--kinematics/--no-kinematics", default=None,
+                     help="Feed the t0 velocity/acceleration to the head (departure; cpu preset: on)."),
+        click.option("--residual", type=click.Choice(["none", "cv"]), default=None,
+                     help="Gaussian/GMM means as offsets from constant velocity (departure; cpu preset: cv)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -97,17 +118,26 @@ def _model_options(f: Any) -> Any:
 def _train_options(f: Any) -> Any:
     opts = [
         click.option("--epochs", type=click.IntRange(1), default=10, show_default=True),
-        click.option("--batch-size", type=click.IntRange(2), default=16, show_default=True),
-        click.option("--lr", type=float, default=1e-4, show_default=True, help="Adam learning rate."),
+        click.option("--batch-size", type=click.IntRange(2), default=None, help="Default: the preset's (16 / 32)."),
+        click.option("--lr", type=float, default=None, help="Adam learning rate (paper 1e-4, cpu preset 1e-3); > 0."),
         click.option("--sgd-lr", type=float, default=1e-5, show_default=True,
-                     help="SGD learning rate after the validation plateau."),
-        click.option("--plateau-patience", type=click.IntRange(1), default=2, show_default=True,
+                     help="SGD learning rate after the validation plateau (schedule plateau)."),
+        click.option("--schedule", type=click.Choice(["plateau", "cosine"]), default=None,
+                     help="plateau: Adam then SGD on the validation plateau (paper); cosine: Adam annealed over "
+                          "the run or --max-seconds (cpu preset)."),
+        click.option("--augment", type=click.Choice(["none", "rot90"]), default=None,
+                     help="rot90: random quarter-turn rotations of each batch (departure; cpu preset)."),
+        click.option("--plateau-patience", type=click.IntRange(1), default=None,
                      help="Epochs without validation improvement before switching Adam -> SGD."),
-        click.option("--mse-pretrain-epochs", type=click.IntRange(0), default=0, show_default=True,
+        click.option("--mse-pretrain-epochs", type=click.IntRange(0), default=None,
                      help="Gaussian/GMM: first epochs train the mean with MSE."),
-        click.option("--select-by", type=click.Choice(["loss", "l2"]), default="loss", show_default=True,
-                     help="Best checkpoint and plateau by validation loss or by validation L2 at the last step."),
+        click.option("--select-by", type=click.Choice(["loss", "l2"]), default=None,
+                     help="Best checkpoint and plateau by validation loss (paper) or validation L2 at the last "
+                          "step (cpu preset)."),
         click.option("--max-batches", type=click.IntRange(0), default=0, help="Cap training batches per epoch."),
+        click.option("--max-seconds", type=float, default=0.0,
+                     help="Wall-time budget of the run in seconds (0: none); no epoch starts that would overrun."),
+        click.option("--threads", type=click.IntRange(0), default=0, help="torch threads (0: one per core)."),
         click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
         click.option("--seed", type=int, default=0, show_default=True),
         click.option("--no-amp", is_flag=True, help="Disable mixed precision on CUDA."),
@@ -129,20 +159,38 @@ def _run(fn: Any) -> Any:
         sys.exit(EXIT_USER_ERROR)
 
 
-def _configs(source: Any, model: str, decoder: str, channels: str, size: str, temporal_kernels: str, modes: int,
-             **kw: Any) -> tuple[Any, Any]:
+def _configs(source: Any, model: str, decoder: str, channels: str, size: str | None, temporal_kernels: str,
+             modes: int, preset: str = "paper", kinematics: bool | None = None, residual: str | None = None,
+             log: Any = None, **kw: Any) -> tuple[Any, Any]:
+    """Model and training configs from the preset, overridden by every option given explicitly."""
     from rotr_model.data import parse_channels
     from rotr_model.models import ModelConfig
-    from rotr_model.train import TrainConfig
+    from rotr_model.train import TrainConfig, check_train_config, resolve_preset
 
-    mcfg = ModelConfig.from_dataset(source.info, size=size, head=model, decoder=decoder,
+    p = resolve_preset(preset)
+
+    def pick(name: str, value: Any) -> Any:
+        return p[name] if value is None else value
+
+    res = pick("residual", residual)
+    if model == "grid" and res != "none":
+        if residual is not None:
+            from rotr_model.errors import UserError
+
+            raise UserError("--residual cv applies to the gaussian and gmm heads, not grid")
+        res = "none"
+    mcfg = ModelConfig.from_dataset(source.info, size=pick("size", size), head=model, decoder=decoder,
                                     channels=parse_channels(channels), temporal_kernels=_kernels(temporal_kernels),
-                                    modes=modes)
-    tcfg = TrainConfig(epochs=kw["epochs"], batch_size=kw["batch_size"], lr=kw["lr"], sgd_lr=kw["sgd_lr"],
-                       plateau_patience=kw["plateau_patience"], mse_pretrain_epochs=kw["mse_pretrain_epochs"],
-                       select_by=kw["select_by"],
-                       max_batches=kw["max_batches"], seed=kw["seed"], amp=not kw["no_amp"],
+                                    modes=modes, kinematics=bool(pick("kinematics", kinematics)), residual=res)
+    tcfg = TrainConfig(epochs=kw["epochs"], batch_size=pick("batch_size", kw["batch_size"]),
+                       lr=pick("lr", kw["lr"]), sgd_lr=kw["sgd_lr"],
+                       plateau_patience=pick("plateau_patience", kw["plateau_patience"]),
+                       mse_pretrain_epochs=pick("mse_pretrain_epochs", kw["mse_pretrain_epochs"]),
+                       select_by=pick("select_by", kw["select_by"]), schedule=pick("schedule", kw["schedule"]),
+                       augment=pick("augment", kw["augment"]), max_batches=kw["max_batches"],
+                       max_seconds=kw["max_seconds"], threads=kw["threads"], seed=kw["seed"], amp=not kw["no_amp"],
                        tensorboard=kw["tensorboard"])
+    check_train_config(tcfg)
     return mcfg, tcfg
 
 
@@ -163,6 +211,8 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
     \b
     Examples:
       rotr-model train data/sample --model gaussian --size small --epochs 5 --out runs/gauss
+      rotr-model train data/sample --model gaussian --preset cpu --max-seconds 600 --out runs/gauss-cpu
+      rotr-model train data/sample --model gaussian --preset cpu --no-kinematics --out runs/abl-kin
       rotr-model train data/sample --model grid --decoder gru --channels target,other --out runs/grid
       rotr-model train data/sample --model gmm --device cuda --epochs 30 --out runs/gmm
       rotr-model train data/sample --model gaussian --out runs/gauss --epochs 10 --resume
@@ -195,11 +245,13 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 @click.option("--boot", type=click.IntRange(10), default=1000, show_default=True, help="Bootstrap replicates.")
 @click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--dp", "dp_method", type=click.Choice(["pruned", "exact"]), default="pruned", show_default=True,
+              help="Grid trajectory decoder: pruned (candidate prefixes, certified exact) or the exact DP.")
 @click.option("--name", help="Method name in the table.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, predictions: Path | None, split: str,
-             top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, name: str | None,
-             quiet: bool) -> None:
+             top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, dp_method: str,
+             name: str | None, quiet: bool) -> None:
     """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
 
     Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
@@ -224,8 +276,14 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
         out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}"))
         doc = run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
                        predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
-                       progress=not quiet, name=name)
+                       progress=not quiet, name=name, dp_method=dp_method,
+                       dp_backend="torch" if dev == "cuda" else "numpy", log=lambda m: click.echo(m, err=True))
         click.echo(table2_text([doc], top_k))
+        mu = (doc.get("extra") or {}).get("mode_usage")
+        if mu:
+            click.echo("\nmode usage (mean prior probability per mode on " + split + "): "
+                       + " ".join(f"{p:.1%}" for p in mu["mean_prob"]) + f"; {mu['modes_carrying']} modes carry "
+                       f">= {mu['carry_threshold']:.0%}" + ("  COLLAPSED (fewer than 3)" if mu["collapsed"] else ""))
         click.echo(f"\nwrote {out_dir / 'metrics.json'}")
 
     _run(go)
@@ -246,13 +304,14 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True)
 @click.option("--boot", type=click.IntRange(10), default=1000, show_default=True)
 @click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
-@click.option("--size", type=click.Choice(["paper", "small", "tiny", "cpu"]), default="small", show_default=True)
+@click.option("--size", default="small", show_default=True, help="Width/depth preset (see train --help).")
+@click.option("--preset", default="paper", show_default=True, help="Training recipe: paper or cpu (train --help).")
 @click.option("--temporal-kernels", default="3,4", show_default=True)
 @click.option("--modes", type=int, default=6, show_default=True)
 @_train_options
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
 def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, max_events: int | None, size: str,
-             temporal_kernels: str, modes: int, out: Path, quiet: bool, device: str, **kw: Any) -> None:
+             preset: str, temporal_kernels: str, modes: int, out: Path, quiet: bool, device: str, **kw: Any) -> None:
     """The paper's Table 1: for each head, four cumulative rows — target; + other; + road (road + dynamic);
     + road with the GRU decoder. Trains and evaluates each and writes OUT/ablation.md (+ ablation.json).
 
@@ -279,7 +338,7 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
                 raise UserError(f"--heads: unknown head {head!r}")
             for label, chans, dec in ABLATION_ROWS:
                 run_dir = out / f"{head}-{label.strip('+ ').replace(', ', '-').replace(' ', '_')}"
-                mcfg, tcfg = _configs(source, head, dec, chans, size, temporal_kernels, modes, **kw)
+                mcfg, tcfg = _configs(source, head, dec, chans, size, temporal_kernels, modes, preset=preset, **kw)
                 click.echo(f"== {head}: {label}", err=True)
                 run_train(source, mcfg, tcfg, run_dir, device=dev, resume=(run_dir / "last.pt").exists(),
                           progress=not quiet, log=lambda m: click.echo(m, err=True))

@@ -80,8 +80,19 @@ class ShardSource:
 
     def _dataset(self, split: str) -> Any:
         if split not in self._ds:
-            self._ds[split] = self._rt.ShardDataset(self.dataset_dir, split, normalize=True)
+            self._ds[split] = self._rt.ShardDataset(self.dataset_dir, split, normalize=True, info=self.info)
         return self._ds[split]
+
+    def with_scales(self, scales: Any) -> ShardSource:
+        """The same dataset with its state channels divided by ``scales`` (14,) instead of its own manifest's:
+        a model is evaluated on another dataset with the normalization it was trained with."""
+        import copy
+        import dataclasses
+
+        other = copy.copy(self)
+        other.info = dataclasses.replace(self.info, scales=np.asarray(scales, np.float32))
+        other._ds = {}
+        return other
 
     def num_events(self, split: str) -> int:
         return int(self.info.split_sizes.get(split, 0))
@@ -185,3 +196,53 @@ def grid_geometry(info: Any) -> Any:
     from rotr_model.gridmap import GridGeometry
 
     return GridGeometry(int(info.grid_cells), float(info.extent_m), float(getattr(info, "grid_forward_offset_m", 0.0)))
+
+
+def kinematics(batch: dict, device: Any) -> Any:
+    """(B, 4) float32 tensor of the target's t0 velocity and acceleration, raster frame (m/s, m/s²)."""
+    import torch
+
+    v = torch.as_tensor(to_numpy(batch["t0_vel"]), dtype=torch.float32)
+    a = torch.as_tensor(to_numpy(batch["t0_acc"]), dtype=torch.float32)
+    return torch.cat([v, a], 1).to(device)
+
+
+VECTOR_CHANNEL_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (2, 3), (7, 8), (9, 10))
+"""(x, y) channel pairs of the state channels that are vectors in the raster frame (velocity, acceleration of
+the target and of the others); the covariance norms (4–6, 11–13) are rotation invariant."""
+
+
+def rotate90(x: Any, targets: dict[str, Any], kin: Any, k: int, grid_cells: int) -> tuple[Any, dict[str, Any], Any]:
+    """Rotate a batch by k·90° counter-clockwise about the raster centre (the target), exactly: the pixel grid
+    maps onto itself, vector channels and targets are rotated, (x, y) -> (−y, x) per quarter turn.
+
+    x (B, T, C, H, W) dense input (any pooling), targets with ``future_xy`` (B, F, 2), ``future_cell`` (B, F)
+    (flat row·G + col, −1 kept), kin (B, 4) or None. Valid for map-aligned rasters with the grid centred on the
+    target (no forward offset)."""
+    import torch
+
+    k = int(k) % 4
+    if k == 0:
+        return x, targets, kin
+    x = torch.rot90(x, k, dims=(-2, -1))  # rows towards columns: counter-clockwise as displayed (row 0 on top)
+    x = x.clone()
+
+    def rot(xy: Any) -> Any:
+        for _ in range(k):
+            xy = torch.stack([-xy[..., 1], xy[..., 0]], -1)
+        return xy
+
+    for cx, cy in VECTOR_CHANNEL_PAIRS:
+        v = rot(torch.stack([x[:, :, cx], x[:, :, cy]], -1))
+        x[:, :, cx], x[:, :, cy] = v[..., 0], v[..., 1]
+    t = dict(targets)
+    t["future_xy"] = rot(targets["future_xy"])
+    cell = targets["future_cell"]
+    r, c = cell // grid_cells, cell % grid_cells
+    g = grid_cells
+    for _ in range(k):  # cell (r, c) -> (G − 1 − c, r) per counter-clockwise quarter turn
+        r, c = g - 1 - c, r
+    t["future_cell"] = torch.where(cell >= 0, r * g + c, cell)
+    if kin is not None:
+        kin = torch.cat([rot(kin[:, :2]), rot(kin[:, 2:4])], 1)
+    return x, t, kin

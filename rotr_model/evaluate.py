@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rotr_model import metrics as M
-from rotr_model.data import META_KEYS, Source, dense_input, grid_geometry, steps_s, to_numpy
+from rotr_model.data import META_KEYS, Source, dense_input, grid_geometry, kinematics, steps_s, to_numpy
 from rotr_model.errors import UserError
 
 
@@ -84,8 +84,12 @@ def baseline_predictions(name: str, truth: Truth, source: Source) -> dict[str, A
 
 def model_predictions(model: Any, source: Source, split: str, *, device: Any = "cpu", top_k: int = 5,
                       batch_size: int = 16, max_events: int | None = None, dp_lambda: float = 0.1,
-                      dp_backend: str = "numpy", progress: bool = False) -> tuple[dict[str, Any], Truth, dict]:
-    """Run a ``RotrModel`` over a split -> (prediction arrays, truth, extra metrics such as the grid CE)."""
+                      dp_backend: str = "numpy", dp_method: str = "pruned", progress: bool = False,
+                      log: Any = None) -> tuple[dict[str, Any], Truth, dict]:
+    """Run a ``RotrModel`` over a split -> (prediction arrays, truth, extra metrics such as the grid CE, the GMM
+    mode usage). Grid heads: the trajectory decoder (``dp_method``: ``pruned`` default, ``exact``) runs per
+    event; on more than ``GRID_ETA_EVENTS`` events the expected decoding time, measured on the first batch, is
+    printed through ``log`` first (stderr in the CLI)."""
     import torch
 
     from rotr_model.gridmap import n_best_trajectories
@@ -102,9 +106,11 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     from tqdm import tqdm
 
     bar = tqdm(total=total, desc=f"predict {split}", unit="ev", disable=not progress)
+    t_first = time.perf_counter()
+    prior_sum, prior_n = None, 0
     for b in source.batches(split, batch_size, shuffle=False):
         x = dense_input(source, b, cfg, device)
-        out = model.predict(x)
+        out = model.predict(x, kin=kinematics(b, device))
         keep = {k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc",
                                   "map_from_raster")}
         batches.append(keep)
@@ -124,7 +130,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
             for i in range(bs):
                 src = lp[i] if dp_backend == "torch" else lp[i].cpu().numpy()
                 trajs, _, w = n_best_trajectories(src, xi0, geo.vel_to_rc(vel[i], dt), n=top_k, lam=dp_lambda,
-                                                  backend=dp_backend)
+                                                  backend=dp_backend, method=dp_method)
                 if len(trajs):
                     pr[i, : len(trajs)] = geo.rc_to_xy(trajs)
                     pb[i, : len(trajs)] = w
@@ -132,7 +138,15 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
                     pr[i, 0] = vel[i][None] * (np.arange(1, cfg.future_steps + 1) * dt)[:, None]
                     pb[i, 0] = 1.0
             preds.append({"pred": pr, "prob": pb})
+            if n == 0 and log is not None and total > GRID_ETA_EVENTS:
+                per = (time.perf_counter() - t_first) / max(bs, 1)
+                log(f"grid decoding: {total} events at ~{1 / per:.1f} events/s ({top_k}-best, {dp_method} DP, "
+                    f"measured on the first batch): expected {per * total / 60:.1f} min; --max-events N caps it")
         else:
+            if cfg.head == "gmm":
+                pp = to_numpy(out["prob"]).astype(np.float64)
+                prior_sum = pp.sum(0) if prior_sum is None else prior_sum + pp.sum(0)
+                prior_n += len(pp)
             k = min(top_k, out["prob"].shape[1]) if cfg.head == "gmm" else 1
             prob = out["prob"]
             order = torch.argsort(prob, 1, descending=True)[:, :k]
@@ -148,8 +162,16 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     if max_events:
         _truncate(truth, max_events)
         res = {k: v[:max_events] for k, v in res.items()}
-    extra = {"grid_nll": ce_sum / ce_n} if ce_n else {}
+    extra: dict[str, Any] = {"grid_nll": ce_sum / ce_n} if ce_n else {}
+    if prior_sum is not None and prior_n:
+        from rotr_model.metrics import mode_usage
+
+        extra["mode_usage"] = mode_usage(prior_sum / prior_n)
     return res, truth, extra
+
+
+GRID_ETA_EVENTS = 200
+"""Grid evaluation on more events than this prints its expected decoding time first."""
 
 
 def _take_modes(t: Any, order: Any) -> np.ndarray:
@@ -174,12 +196,14 @@ def score(pred: dict[str, Any], truth: Truth, info: Any, *, top_k: int = 5, n_bo
 def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: Path | None = None,
              baseline: str | None = None, predictions: Path | None = None, top_k: int = 5, n_boot: int = 1000,
              device: str = "cpu", max_events: int | None = None, batch_size: int = 16, progress: bool = False,
-             name: str | None = None, dp_backend: str = "numpy") -> dict[str, Any]:
+             name: str | None = None, dp_backend: str = "numpy", dp_method: str = "pruned",
+             log: Any = None) -> dict[str, Any]:
     """Evaluate one method; writes ``metrics.json`` and (except for ``predictions``) ``predictions.parquet``."""
     from rotr_model import predictions as P
 
     if sum(x is not None for x in (checkpoint, baseline, predictions)) != 1:
         raise UserError("give exactly one of --checkpoint, --baseline or --predictions")
+    check_split(source, split)
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if baseline is not None:
@@ -191,9 +215,10 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
 
         model, ck = load_checkpoint(checkpoint, map_location=device)
         model.to(device)
+        source = for_checkpoint(source, ck, checkpoint)
         pred, truth, extra = model_predictions(model, source, split, device=device, top_k=top_k,
                                                batch_size=batch_size, max_events=max_events, progress=progress,
-                                               dp_backend=dp_backend)
+                                               dp_backend=dp_backend, dp_method=dp_method, log=log)
         method = {"kind": "model", "checkpoint": str(checkpoint), "model_config": ck["model_config"],
                   "epoch": ck["epoch"]}
     else:
@@ -225,6 +250,31 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
            "seconds": round(time.perf_counter() - t0, 3), **summary}
     (out_dir / "metrics.json").write_text(json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
     return doc
+
+
+def check_split(source: Source, split: str) -> None:
+    """A split that the dataset does not have is a named error (for every method, baselines included)."""
+    if source.num_events(split) > 0:
+        return
+    sizes = getattr(source.info, "split_sizes", {}) or {}
+    have = ", ".join(f"{k} ({v})" for k, v in sorted(sizes.items()) if v) or "none"
+    where = getattr(source, "dataset_dir", None) or "the dataset"
+    raise UserError(f"{where}: split {split!r} has no events (splits with events: {have})"
+                    + ("; rebuild with `rotr-data split DIR --val-fraction 0.1`" if split == "val" else ""))
+
+
+def for_checkpoint(source: Source, ck: dict[str, Any], path: Any) -> Source:
+    """The source as the checkpoint's model must see it: raster settings checked (``RasterConfigMismatchError``)
+    and the state channels divided by the *training* dataset's normalization scales."""
+    from rotr_model.train import check_compatible
+
+    rec = ck.get("dataset") or {}
+    if not rec:
+        return source  # a checkpoint written before the record existed: nothing to check or apply
+    check_compatible(rec, source.info, f"{getattr(source, 'dataset_dir', 'dataset')} with {path}")
+    if rec.get("scales") is not None and hasattr(source, "with_scales"):
+        return source.with_scales(np.asarray(rec["scales"], np.float32))
+    return source
 
 
 def table2_text(docs: list[dict[str, Any]], top_k: int | None = None) -> str:

@@ -420,6 +420,98 @@ def best_trajectory(
     return traj, best
 
 
+# ------------------------------------------------------------------------------ pruned (default) solver
+def pruned_best_trajectory(
+    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 1024,
+    backend: str = "numpy",
+) -> tuple[np.ndarray, float]:
+    """Best trajectory by prefix pruning with lookup tables (the default decoder; ``best_trajectory`` is exact).
+
+    As in the paper: the DP runs forward over partial trajectories (prefixes), and after each step only the
+    ``beam`` best prefixes, by their score so far, are kept, one per DP state (ξ_{t−1}, ξ_t) (the best prefix
+    into a state dominates every other one into it, so merging is exact; only the pruning can lose the
+    optimum). Expanding a prefix tries the (2D+1)² accelerations a; from step 3 on every position is an
+    integer cell, so the penalties λ‖a‖² come from one lookup table and each step is a gather of
+    ``beam × (2D+1)²`` log-probabilities. Steps 1–2 use the continuous ξ_0 and v_0 directly. Cost O(T · beam ·
+    (2D+1)²) instead of the exact DP's O(T · G² · (10T+1)²); ``bench/bench_dp.py`` measures speed and agreement
+    with the exact solver on a trained model's maps.
+
+    Returns ``(trajectory (T, 2) int64 (row, col), score)``; −inf (all −1) if no prefix survives.
+    """
+    if backend == "torch":
+        import torch
+
+        if isinstance(logp, torch.Tensor):
+            logp = logp.detach().float().cpu().numpy()
+    lp = np.asarray(logp)
+    if lp.dtype not in (np.float32, np.float64):
+        lp = lp.astype(np.float64)
+    t_steps, g, _ = lp.shape
+    xi0 = np.asarray(xi0, np.float64)
+    v0 = np.asarray(v0, np.float64)
+    d = int(max_dev)
+    flat = lp.reshape(t_steps, -1)
+    fail = (np.full((t_steps, 2), -1, np.int64), NEG_INF)
+    # step 1: every cell within D of ξ0 + v0
+    c1 = xi0 + v0
+    rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
+    cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
+    if not len(rr) or not len(cc):
+        return fail
+    cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
+    off = cur - c1
+    score = flat[0][cur[:, 0] * g + cur[:, 1]].astype(np.float64) - lam * (off * off).sum(1)
+    ok = np.isfinite(score)
+    cur, score = cur[ok], score[ok]
+    if not len(cur):
+        return fail
+    prev = np.broadcast_to(xi0, cur.shape)  # continuous ξ0 at step 1
+    parents: list[np.ndarray] = []
+    cells = [cur]
+    acc = np.stack(np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"), -1).reshape(-1, 2)
+    lut = lam * (acc * acc).sum(1).astype(np.float64)  # penalty per integer acceleration
+    for t in range(1, t_steps):
+        pred = 2.0 * cur - prev  # (B, 2) constant-velocity successor; continuous at t = 1
+        if t == 1:
+            base = np.floor(pred).astype(np.int64)
+            # integer cells within D of a continuous point: offsets base + [-D, D+1]
+            ext = np.stack(np.meshgrid(np.arange(-d, d + 2), np.arange(-d, d + 2), indexing="ij"), -1).reshape(-1, 2)
+            nxt = base[:, None] + ext[None]  # (B, A', 2)
+            o = nxt - pred[:, None]
+            pen = np.where(np.abs(o).max(-1) <= d, lam * (o * o).sum(-1), np.inf)
+        else:
+            nxt = pred.astype(np.int64)[:, None] + acc[None]
+            pen = np.broadcast_to(lut, nxt.shape[:2])
+        inside = ((nxt >= 0) & (nxt < g)).all(-1)
+        idx = np.where(inside, nxt[..., 0] * g + nxt[..., 1], 0)
+        cand = score[:, None] - pen + np.where(inside, flat[t][idx], NEG_INF)  # (B, A)
+        cand = cand.reshape(-1)
+        n_keep = min(beam, int(np.isfinite(cand).sum()))
+        if n_keep == 0:
+            return fail
+        # top 2·beam by score, then one prefix per state (ξ_{t−1}, ξ_t) = (cur[parent], next): the best one
+        m = min(len(cand), 2 * beam)
+        top = np.argpartition(-cand, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
+        top = top[np.argsort(-cand[top], kind="stable")]
+        top = top[np.isfinite(cand[top])]
+        par, ai = np.divmod(top, nxt.shape[1])
+        key = (cur[par, 0] * g + cur[par, 1]) * (g * g) + idx[par, ai]
+        _, first = np.unique(key, return_index=True)
+        sel = top[np.sort(first)][:beam]
+        par, ai = np.divmod(sel, nxt.shape[1])
+        prev, cur, score = cur[par], nxt[par, ai], cand[sel]
+        parents.append(par)
+        cells.append(cur)
+    k = int(np.argmax(score))
+    best = float(score[k])
+    traj = np.zeros((t_steps, 2), np.int64)
+    for t in range(t_steps - 1, -1, -1):
+        traj[t] = cells[t][k]
+        if t > 0:
+            k = int(parents[t - 1][k])
+    return traj, best
+
+
 def trajectory_score(
     logp: np.ndarray, traj: np.ndarray, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5,
 ) -> float:
@@ -481,9 +573,11 @@ def _radii(radii: tuple[int | None, ...], t_steps: int) -> list[int | None]:
 
 def n_best_trajectories(
     logp: Any, xi0: np.ndarray, v0: np.ndarray, *, n: int = 5, lam: float = 0.1, max_dev: int = 5,
-    radii: tuple[int | None, ...] = DEFAULT_MASK_RADII, backend: str = "numpy",
+    radii: tuple[int | None, ...] = DEFAULT_MASK_RADII, backend: str = "numpy", method: str = "pruned",
+    beam: int = 1024,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """N diverse trajectories by iterative masking (module docstring).
+    """N diverse trajectories by iterative masking (module docstring). ``method``: ``pruned`` (default,
+    :func:`pruned_best_trajectory` with ``beam`` prefixes) or ``exact`` (:func:`best_trajectory`).
 
     Returns ``(trajectories (K, T, 2) int64 (row, col), scores (K,) float64, weights (K,) float64)`` with
     K ≤ n, best first; weights = softmax(scores).
@@ -493,8 +587,13 @@ def n_best_trajectories(
     t_steps = lp.shape[0]
     rad = _radii(radii, t_steps)
     trajs, scores = [], []
+    if method not in ("pruned", "exact"):
+        raise ValueError(f"unknown method {method!r}: use 'pruned' or 'exact'")
     for _ in range(n):
-        traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend)
+        if method == "pruned":
+            traj, s = pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend, beam=beam)
+        else:
+            traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend)
         if not math.isfinite(s):
             break
         trajs.append(traj)

@@ -204,3 +204,14 @@ def table2(rows: list[tuple[str, dict[str, Any]]], *, oracle_k: int | None = Non
             cells.append(format_value(mets[k2], dg) if k2 in mets else "–")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {summ.get('n_events', 0)} |")
     return "\n".join(lines)
+
+
+def mode_usage(mean_prob: Any, *, carry: float = 0.05, need: int = 3) -> dict[str, Any]:
+    """Mode usage of a multi-modal model: ``mean_prob`` (K,) = mean over events of each mode's probability
+    (the GMM-CVAE's prior p(z|X)). Returns the shares, how many modes carry at least ``carry`` (5 %), and
+    ``collapsed`` when fewer than ``need`` (3) do."""
+    p = np.asarray(mean_prob, np.float64)
+    p = p / p.sum() if p.sum() > 0 else p
+    n = int((p >= carry).sum())
+    return {"mean_prob": [float(x) for x in p], "modes_carrying": n, "carry_threshold": carry,
+            "collapsed": bool(n < need)}

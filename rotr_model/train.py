@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from rotr_model.data import Source, dense_input, to_numpy
+from rotr_model.data import Source, dense_input, kinematics, rotate90, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
 
@@ -62,6 +62,97 @@ class TrainConfig:
     threads: int = 0
     """torch.set_num_threads for the run (0: torch's default, one per core). On a small shared CPU, 1 can beat 2:
     OpenMP threads that spin-wait for a busy core slow every op down (bench/bench_model.py --threads)."""
+    schedule: str = "plateau"
+    """``plateau`` (the paper's: Adam at ``lr`` until the validation plateau, then SGD at ``sgd_lr``) or
+    ``cosine`` (departure: Adam with the learning rate annealed from ``lr`` to 0 by a cosine over the run, the
+    run being ``epochs`` epochs or ``max_seconds``, whichever ends first; no SGD phase). A short budget never
+    reaches the paper's plateau, and a fixed 1e-4 learns too slowly in it."""
+    augment: str = "none"
+    """``rot90`` (departure): each training batch is rotated by a random multiple of 90° about the target
+    (exact on the pixel grid; inputs, vector channels, targets and kinematics), so the few training
+    intersections are seen in four orientations. Map-aligned rasters only. ``none``: the paper's."""
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"size": "paper", "lr": 1e-4, "batch_size": 16, "schedule": "plateau", "kinematics": False,
+              "residual": "none", "augment": "none", "mse_pretrain_epochs": 0, "select_by": "loss",
+              "plateau_patience": 2},
+    "cpu": {"size": "cpu", "lr": 1e-3, "batch_size": 32, "schedule": "cosine", "kinematics": True,
+            "residual": "cv", "augment": "rot90", "mse_pretrain_epochs": 0, "select_by": "l2",
+            "plateau_patience": 6},
+}
+"""Training recipes (``rotr-model train --preset``). ``paper``: the paper's configuration (VGG16 widths, Adam 1e-4
+then SGD 1e-5 on the validation plateau, NLL from the start, the raw rasters only). ``cpu``: what learns on a
+2-core CPU in minutes; every departure is its own flag (``--size``, ``--lr``, ``--schedule``,
+``--kinematics``, ``--residual``, ``--augment``, ``--select-by``) so an ablation row can switch it back:
+the ``cpu`` size (small widths after a 2×2 pool), lr 1e-3 with a cosine schedule over the budget, the t0
+kinematics fed to the head, Gaussian/GMM means as residuals over constant velocity, 90° rotation
+augmentation, and checkpoints selected by validation L2 at the last step. Explicit flags override the preset;
+``residual`` does not apply to the grid head and ``augment`` not to heading-aligned rasters (both fall back to
+``none`` with a note)."""
+
+
+def resolve_preset(name: str) -> dict[str, Any]:
+    if name not in PRESETS:
+        raise UserError(f"--preset: unknown preset {name!r}; presets: {', '.join(PRESETS)}")
+    return dict(PRESETS[name])
+
+
+def check_train_config(cfg: TrainConfig) -> None:
+    """Refuse impossible values with a message naming the option (``UserError``)."""
+    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
+        raise UserError(f"--lr: the learning rate must be positive, got {cfg.lr!r}")
+    if not (cfg.sgd_lr > 0 and math.isfinite(cfg.sgd_lr)):
+        raise UserError(f"--sgd-lr: the learning rate must be positive, got {cfg.sgd_lr!r}")
+    if cfg.schedule not in ("plateau", "cosine"):
+        raise UserError(f"--schedule must be plateau or cosine, got {cfg.schedule!r}")
+    if cfg.augment not in ("none", "rot90"):
+        raise UserError(f"--augment must be none or rot90, got {cfg.augment!r}")
+    if cfg.select_by not in ("loss", "l2"):
+        raise UserError(f"--select-by must be loss or l2, got {cfg.select_by!r}")
+    if cfg.max_seconds < 0:
+        raise UserError(f"--max-seconds must be >= 0, got {cfg.max_seconds!r}")
+
+
+def dataset_record(info: Any) -> dict[str, Any]:
+    """What a checkpoint must know about the data it was trained on: the raster geometry (checked when it is
+    evaluated elsewhere) and the normalization scales (applied there instead of the other dataset's)."""
+    return {
+        "raster": {k: (float(getattr(info, k)) if isinstance(getattr(info, k), float) else getattr(info, k))
+                   for k in RASTER_KEYS if hasattr(info, k)},
+        "scales": _scales_list(getattr(info, "scales", None)),
+    }
+
+
+def _scales_list(scales: Any) -> list[float] | None:
+    if scales is None or isinstance(scales, dict) or not np.size(scales):
+        return None
+    return [float(x) for x in np.asarray(scales, np.float64).reshape(-1)]
+
+
+RASTER_KEYS = ("history_frames", "channels", "size_px", "extent_m", "future_steps", "future_dt_s", "grid_cells",
+               "grid_forward_offset_m", "align")
+"""Raster settings that a model depends on; a dataset evaluated with a checkpoint must match all of them."""
+
+
+class RasterConfigMismatchError(UserError):
+    """The evaluated dataset's rasters differ from those the checkpoint was trained on."""
+
+
+def check_compatible(trained: dict[str, Any], info: Any, where: str) -> None:
+    """Raise ``RasterConfigMismatchError`` naming every raster setting that differs."""
+    diffs = []
+    for k, v in (trained.get("raster") or {}).items():
+        got = getattr(info, k, None)
+        if got is None:
+            continue
+        same = abs(float(got) - float(v)) <= 1e-9 if isinstance(v, (int, float)) and not isinstance(v, bool) \
+            else got == v
+        if not same:
+            diffs.append(f"{k}: checkpoint {v!r}, dataset {got!r}")
+    if diffs:
+        raise RasterConfigMismatchError(f"{where}: raster config incompatible with the checkpoint ({'; '.join(diffs)});"
+                                   " rasterize the dataset with the checkpoint's settings")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -101,6 +192,7 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[RotrMo
     ck = dict(ck)
     ck["model_config"] = json.loads(ck["model_config"])
     ck["train_config"] = json.loads(ck["train_config"])
+    ck["dataset"] = json.loads(ck["dataset"]) if isinstance(ck.get("dataset"), str) else {}
     model = RotrModel(ModelConfig.from_json(ck["model_config"]))
     model.load_state_dict(ck["state_dict"])
     return model, ck
@@ -116,8 +208,9 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
         for b in source.batches(split, bs, shuffle=False):
             x = dense_input(source, b, model.cfg, device)
             t = _batch_to(b, device)
+            kin = kinematics(b, device)
             with amp_ctx():
-                out = model(x, t["future_xy"], t["future_valid"])
+                out = model(x, t["future_xy"], t["future_valid"], kin=kin)
             loss, _ = model.loss(out, t, mse=mse)
             bsz = x.shape[0]
             tot += float(loss) * bsz
@@ -126,7 +219,7 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
                 if model.cfg.head == "gaussian":  # the training outputs are the test-time ones: no second pass
                     mu = out["mu"].float()
                 else:
-                    p = model.predict(x)
+                    p = model.predict(x, kin=kin)
                     best = p["prob"].argmax(1)
                     mu = p["mu"][torch.arange(bsz), best]
                 err = (mu - t["future_xy"]).norm(dim=-1)
@@ -144,6 +237,11 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
           resume: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
     """Train and write the run folder (module docstring). Returns the last epoch's record."""
     dev = resolve_device(device)
+    check_train_config(cfg)
+    if cfg.augment == "rot90" and (getattr(source.info, "align", "map") != "map"
+                                   or float(getattr(source.info, "grid_forward_offset_m", 0.0))):
+        log("note: --augment rot90 needs map-aligned rasters with a centred grid; training without it")
+        cfg = TrainConfig(**{**asdict(cfg), "augment": "none"})
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out_dir = Path(out_dir)
@@ -196,11 +294,23 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
     from tqdm import tqdm
 
     n_train = source.num_events("train")
-    # Without a val split the epoch's training loss drives the plateau (no second pass over train).
     val_split = "val" if source.num_events("val") else None
+    if val_split is None:
+        # Never select on train: without a val split, best.pt is simply the last epoch, and only the plateau
+        # switch (paper schedule) follows the training loss.
+        log("WARNING: the dataset has no val split: checkpoints are NOT selected (best.pt = the last epoch) and "
+            "the Adam -> SGD plateau follows the training loss. Rebuild with `rotr-data split DIR --val-fraction "
+            "0.1` (intersection-disjoint) to select on validation.")
+    n_per_epoch = math.ceil(n_train / cfg.batch_size)
+    if cfg.max_batches:
+        n_per_epoch = min(n_per_epoch, cfg.max_batches)
+    total_steps = max(1, n_per_epoch * cfg.epochs)
+    step = sum(int(h.get("batches", n_per_epoch)) for h in history)
+    rng_aug = np.random.default_rng(cfg.seed + 7919 * (state["epoch"] + 1))
     record: dict[str, Any] = history[-1] if history else {}
     state_epoch0 = state["epoch"]
     t_start = time.perf_counter()
+    step0 = step
     longest = 0.0
     for epoch in range(state["epoch"], cfg.epochs):
         t0 = time.perf_counter()
@@ -219,8 +329,17 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
                 continue  # BatchNorm needs two samples
             x = dense_input(source, b, model_cfg, dev)
             t = _batch_to(b, dev)
+            kin = kinematics(b, dev)
+            if cfg.augment == "rot90":
+                x, t, kin = rotate90(x, t, kin, int(rng_aug.integers(4)), model_cfg.grid_cells)
+            if cfg.schedule == "cosine":
+                frac = step / total_steps
+                if cfg.max_seconds:
+                    frac = max(frac, (time.perf_counter() - t_start) / cfg.max_seconds)
+                for g in opt.param_groups:
+                    g["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
             with amp_ctx():
-                out = model(x, t["future_xy"], t["future_valid"])
+                out = model(x, t["future_xy"], t["future_valid"], kin=kin)
             loss, parts = model.loss(out, t, mse=mse)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"non-finite loss at epoch {epoch + 1}: {parts}")
@@ -233,8 +352,10 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
             total += float(loss.detach()) * x.shape[0]
             seen += x.shape[0]
             nb += 1
+            step += 1
             bar.update(1)
-            bar.set_postfix(loss=f"{total / seen:.3f}")
+            bar.set_postfix(loss=f"{total / seen:.3f}", run_eta=_eta(t_start, step - step0, total_steps - step,
+                                                                     cfg.max_seconds))
             if cfg.max_batches and nb >= cfg.max_batches:
                 break
         bar.close()
@@ -244,7 +365,8 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
             val = {"val_loss": total / max(seen, 1)}
         record = {"epoch": epoch + 1, "phase": state["phase"], "objective": "mse" if mse else "main",
                   "lr": opt.param_groups[0]["lr"], "train_loss": total / max(seen, 1), **val,
-                  "val_split": val_split or "train (no val split)", "seconds": round(time.perf_counter() - t0, 2)}
+                  "val_split": val_split or "none (train loss; no selection)", "batches": nb,
+                  "seconds": round(time.perf_counter() - t0, 2)}
         history.append(record)
         longest = max(longest, time.perf_counter() - t0)
         last_l2 = f"val_l2_step{model_cfg.future_steps}"
@@ -252,22 +374,24 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
         if not math.isfinite(score):
             score = val["val_loss"]
         improved = not mse and score < state["best_val"]
+        select = val_split is not None
         if improved:
             state["best_val"] = score
             state["bad_epochs"] = 0
         elif not mse:
             state["bad_epochs"] += 1
         state["epoch"] = epoch + 1
-        if state["phase"] == "adam" and state["bad_epochs"] >= cfg.plateau_patience:
+        if cfg.schedule == "plateau" and state["phase"] == "adam" and state["bad_epochs"] >= cfg.plateau_patience:
             state["phase"] = "sgd"
             state["bad_epochs"] = 0
             opt = _make_optimizer(model, cfg, "sgd")
             log(f"epoch {epoch + 1}: validation plateau, switching to SGD lr {cfg.sgd_lr:g}")
         ck = {"format": CHECKPOINT_FORMAT, "model_config": json.dumps(model_cfg.to_json()),
               "train_config": json.dumps(asdict(cfg)), "state_dict": model.state_dict(),
-              "optimizer": opt.state_dict(), "history": json.dumps(history), **state}
+              "optimizer": opt.state_dict(), "history": json.dumps(history),
+              "dataset": json.dumps(dataset_record(source.info)), **state}
         _atomic_save(ck, last)
-        if improved or not (out_dir / "best.pt").exists():
+        if (improved and select) or not select or not (out_dir / "best.pt").exists():
             _atomic_save(ck, out_dir / "best.pt")
         _write_history(out_dir, history)
         if writer is not None:
@@ -280,6 +404,18 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
     if writer is not None:
         writer.close()
     return record
+
+
+def _eta(t_start: float, done: int, left: int, max_seconds: float) -> str:
+    """Remaining run time from the mean step time so far (capped by the time budget), as ``12m34s``."""
+    el = time.perf_counter() - t_start
+    if done <= 0:
+        return "?"
+    rem = el / done * max(left, 0)
+    if max_seconds:
+        rem = min(rem, max(0.0, max_seconds - el))
+    m, sec = divmod(int(rem), 60)
+    return f"{m}m{sec:02d}s"
 
 
 def _atomic_save(obj: dict[str, Any], path: Path) -> None:

@@ -12,6 +12,7 @@ from rotr_model.gridmap import (
     diversity_norm,
     log_softmax_grid,
     n_best_trajectories,
+    pruned_best_trajectory,
     trajectory_score,
 )
 
@@ -103,3 +104,68 @@ def test_geometry_round_trip() -> None:
     # the origin lies on the corner of the four central cells: continuous (31.5, 31.5)
     assert geo.xy_to_rc(np.zeros(2)) == pytest.approx([31.5, 31.5])
     assert geo.vel_to_rc(np.array([50 / 64, 0.0]), 1.0) == pytest.approx([0.0, 1.0])
+
+
+@pytest.mark.parametrize(("t", "g"), [(1, 6), (2, 6), (3, 5), (4, 4)])
+def test_pruned_with_unbounded_beam_equals_brute_force(t: int, g: int) -> None:
+    """Merging prefixes per DP state is exact; only the beam width prunes."""
+    rng = np.random.default_rng(100 + t * 10 + g)
+    for _ in range(6):
+        lp, xi0, v0 = _random_case(rng, t, g)
+        d = int(rng.integers(1, 3))
+        lam = float(rng.uniform(0.05, 1.0))
+        traj, s = pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, beam=10**6)
+        _, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
+        if not np.isfinite(ref):
+            assert not np.isfinite(s)
+            continue
+        assert s == pytest.approx(ref, rel=1e-9, abs=1e-9)
+        assert trajectory_score(lp, traj, xi0, v0, lam=lam, max_dev=d) == pytest.approx(ref)
+
+
+def _peaked(rng: np.random.Generator, g: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_dp import synthetic
+
+    return synthetic(1, int(rng.integers(1 << 30)))[0]
+
+
+def test_pruned_top1_and_n_best_equal_exact_on_peaked_maps() -> None:
+    """The default (pruned) decoder against the exact DP on maps shaped like a trained model's: the top-1
+    trajectory and the whole 5-best list are equal (bench/bench_dp.py measures the same on a real model)."""
+    rng = np.random.default_rng(5)
+    same_top1 = same_list = 0
+    n = 4
+    for _ in range(n):
+        lp, xi0, v0 = _peaked(rng)
+        a, sa = pruned_best_trajectory(lp, xi0, v0)
+        b, sb = best_trajectory(lp, xi0, v0)
+        assert sa <= sb + 1e-6 * (1 + abs(sb))  # never better than the optimum
+        same_top1 += int(np.array_equal(a, b))
+        tp, scp, _ = n_best_trajectories(lp, xi0, v0, n=5)
+        te, sce, _ = n_best_trajectories(lp, xi0, v0, n=5, method="exact")
+        same_list += int(len(tp) == len(te) and np.array_equal(tp, te))
+        assert scp[0] == pytest.approx(sce[0], rel=1e-6)
+    assert same_top1 == n
+    assert same_list >= n - 1
+
+
+def test_n_best_exact_method_equals_brute_force_sequence() -> None:
+    """N-best with the exact DP: each trajectory is the brute-force optimum of the grid masked by the earlier
+    ones (pruned with an unbounded beam gives the same list)."""
+    rng = np.random.default_rng(3)
+    lp = log_softmax_grid(rng.normal(0, 2, (3, 9, 9)))
+    xi0, v0 = np.array([4.0, 4.0]), np.array([0.5, -0.5])
+    trajs, scores, _ = n_best_trajectories(lp, xi0, v0, n=3, max_dev=2, method="exact")
+    masked = lp.copy()
+    for k in range(len(trajs)):
+        _, ref = brute_force_best(masked, xi0, v0, max_dev=2)
+        assert scores[k] == pytest.approx(ref)
+        for t, r in ((1, 3), (2, 3)):
+            r0, c0 = trajs[k][t]
+            masked[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = -np.inf
+    tp, sp, _ = n_best_trajectories(lp, xi0, v0, n=3, max_dev=2, beam=10**6)
+    assert np.array_equal(tp, trajs) and sp == pytest.approx(scores)

@@ -63,6 +63,16 @@ class ModelConfig:
     grid_channels: int = 64
     stem_pool: int = 1
     channels: tuple[str, ...] = field(default=("target", "other", "dynamic", "road"))
+    kinematics: bool = False
+    """Departure from the paper: the target's t0 velocity and acceleration (raster frame; ÷ 10 m/s and
+    ÷ 3 m/s², plus the speed) go through a small MLP that is added to the latent before the decoder. The
+    paper's model sees them only as single pixels of channels 0–6, which a strided CNN reads poorly."""
+    residual: str = "none"
+    """Departure from the paper (Gaussian / GMM heads): ``cv`` = the means are offsets from the
+    constant-velocity extrapolation ``t0_vel · t`` (``none``: absolute, the paper's). Needs ``kinematics``
+    inputs at run time (the t0 velocity), not the ``kinematics`` MLP."""
+    future_dt_s: float = 1.0
+    """Time between future steps (s), for the constant-velocity residual."""
 
     def __post_init__(self) -> None:
         self.widths = tuple(int(w) for w in self.widths)
@@ -74,6 +84,10 @@ class ModelConfig:
         if self.decoder not in DECODERS:
             raise ModelConfigError(f"--decoder must be one of {', '.join(DECODERS)}, got {self.decoder!r}")
         check_temporal(self.history_frames, self.temporal_kernels)  # type: ignore[arg-type]
+        if self.residual not in ("none", "cv"):
+            raise ModelConfigError(f"--residual must be none or cv, got {self.residual!r}")
+        if self.residual == "cv" and self.head == "grid":
+            raise ModelConfigError("--residual cv applies to the gaussian and gmm heads, not grid")
 
     @classmethod
     def from_dataset(cls, info: Any, *, size: str = "paper", **kw: Any) -> ModelConfig:
@@ -84,7 +98,7 @@ class ModelConfig:
         base.update(kw)
         return cls(history_frames=int(info.history_frames), in_channels=int(info.channels),
                    size_px=int(info.size_px), future_steps=int(info.future_steps),
-                   grid_cells=int(info.grid_cells), **base)
+                   grid_cells=int(info.grid_cells), future_dt_s=float(getattr(info, "future_dt_s", 1.0)), **base)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -109,19 +123,49 @@ class RotrModel(nn.Module):
             self.gauss = GaussianHead(self.decoder.dim, cfg.pos_scale_m)
         if cfg.head == "gmm":
             self.cvae = GMMCVAE(cfg.latent, cfg.future_steps, cfg.modes, cfg.gumbel_tau, scale=cfg.pos_scale_m)
+        if cfg.kinematics:
+            self.kin = nn.Sequential(nn.Linear(KIN_FEATURES, 64), nn.ReLU(inplace=True), nn.Linear(64, cfg.latent))
         if cfg.head == "grid":
             self.grid = GridHead(self.decoder.dim, cfg.future_steps, cfg.grid_cells, cfg.size_px // cfg.stem_pool,
                                  channels=cfg.grid_channels)
 
+    # ------------------------------------------------------------------ inputs
+    def _latent(self, x: torch.Tensor, kin: torch.Tensor | None) -> torch.Tensor:
+        lat = self.encoder(x)
+        if self.cfg.kinematics:
+            if kin is None:
+                raise ValueError("this model takes the t0 kinematics (kin) as an input")
+            lat = lat + self.kin(kin_features(kin).to(lat.dtype))
+        return lat
+
+    def _cv(self, kin: torch.Tensor | None, dtype: torch.dtype) -> torch.Tensor | None:
+        """Constant-velocity means (B, F, 2) m for ``residual: cv`` (None otherwise)."""
+        if self.cfg.residual != "cv":
+            return None
+        if kin is None:
+            raise ValueError("a residual model needs the t0 kinematics (kin) as an input")
+        ts = torch.arange(1, self.cfg.future_steps + 1, device=kin.device, dtype=dtype) * self.cfg.future_dt_s
+        return kin[:, None, :2].to(dtype) * ts[None, :, None]  # (B, F, 2)
+
+    def _gauss(self, h: torch.Tensor, cv: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        o = self.gauss(h)
+        if cv is not None:
+            o["mu"] = o["mu"] + cv.to(o["mu"].dtype)
+        return o
+
     # ------------------------------------------------------------------ training
     def forward(self, x: torch.Tensor, future_xy: torch.Tensor | None = None,
-                future_valid: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                future_valid: torch.Tensor | None = None, kin: torch.Tensor | None = None
+                ) -> dict[str, torch.Tensor]:
         """x (B, T, C, H, W). Gaussian: μ/log σ/ρ (B, F, ...); GMM (needs the future): the same for z ~ q plus
-        q/p logits (B, k); grid: logits (B, F, G, G). x may come pooled by ``stem_pool`` already."""
+        q/p logits (B, k); grid: logits (B, F, G, G). x may come pooled by ``stem_pool`` already. ``kin``
+        (B, 4): t0 velocity and acceleration in the raster frame (m/s, m/s²), for ``kinematics`` /
+        ``residual`` models (``rotr_model.data.kinematics``)."""
         x = self.encoder.prepool(x)
-        lat = self.encoder(x)
+        lat = self._latent(x, kin)
+        cv = self._cv(kin, lat.dtype)
         if self.cfg.head == "gaussian":
-            return self.gauss(self.decoder(lat))
+            return self._gauss(self.decoder(lat), cv)
         if self.cfg.head == "grid":
             return {"logits": self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)])}
         p_logits = self.cvae.prior(lat)
@@ -129,7 +173,7 @@ class RotrModel(nn.Module):
             raise ValueError("the GMM-CVAE needs future_xy/future_valid in training (use predict at test time)")
         q_logits = self.cvae.recognition_logits(lat, future_xy, future_valid)
         z = gumbel_softmax(q_logits.float(), self.cfg.gumbel_tau).to(lat.dtype)
-        out = self.gauss(self.decoder(lat + self.cvae.embed(z)))
+        out = self._gauss(self.decoder(lat + self.cvae.embed(z)), cv)
         out.update(q_logits=q_logits, p_logits=p_logits)
         return out
 
@@ -150,17 +194,18 @@ class RotrModel(nn.Module):
 
     # ------------------------------------------------------------------ test time
     @torch.no_grad()
-    def predict(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def predict(self, x: torch.Tensor, kin: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Gaussian / GMM: ``mu`` (B, K, F, 2) m, ``sigma`` (B, K, F, 2) m, ``rho`` (B, K, F), ``prob`` (B, K)
         (K = 1 or the k modes weighted by the prior). Grid: ``log_probs`` (B, F, G, G) (per-step log-softmax)."""
         x = self.encoder.prepool(x)
-        lat = self.encoder(x)
+        lat = self._latent(x, kin)
+        cv = self._cv(kin, lat.dtype)
         if self.cfg.head == "grid":
             logits = self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)]).float()
             b, f, g, _ = logits.shape
             return {"log_probs": F.log_softmax(logits.view(b, f, -1), -1).view(b, f, g, g)}
         if self.cfg.head == "gaussian":
-            o = self.gauss(self.decoder(lat))
+            o = self._gauss(self.decoder(lat), cv)
             prob = torch.ones(lat.shape[0], 1, device=lat.device)
             return {"mu": o["mu"][:, None].float(), "sigma": o["log_sigma"][:, None].float().exp(),
                     "rho": o["rho"][:, None].float(), "prob": prob}
@@ -168,10 +213,19 @@ class RotrModel(nn.Module):
         b = lat.shape[0]
         eye = torch.eye(k, device=lat.device, dtype=lat.dtype)
         lat_k = (lat[:, None] + self.cvae.embed(eye)[None]).reshape(b * k, -1)
-        o = self.gauss(self.decoder(lat_k))
+        o = self._gauss(self.decoder(lat_k), None if cv is None else cv.repeat_interleave(k, 0))
         f = self.cfg.future_steps
         return {"mu": o["mu"].view(b, k, f, 2).float(), "sigma": o["log_sigma"].view(b, k, f, 2).float().exp(),
                 "rho": o["rho"].view(b, k, f).float(), "prob": F.softmax(self.cvae.prior(lat).float(), -1)}
+
+
+KIN_FEATURES = 5
+
+
+def kin_features(kin: torch.Tensor) -> torch.Tensor:
+    """(B, 4) t0 velocity (m/s) and acceleration (m/s²) -> (B, 5) O(1) features: v / 10, a / 3, |v| / 10."""
+    k = kin.float()
+    return torch.cat([k[:, :2] / 10.0, k[:, 2:4] / 3.0, k[:, :2].norm(dim=1, keepdim=True) / 10.0], 1)
 
 
 def build_model(cfg: ModelConfig) -> RotrModel:
