@@ -107,3 +107,13 @@ def test_bootstrap_over_intersections() -> None:
     # deterministic for a seed
     assert summarize(c, inter, n_boot=200, seed=1)["metrics"]["rmse"] == s["metrics"]["rmse"]
     assert "| m |" in table2([("m", s)])
+
+
+def test_mode_usage_flags_collapse() -> None:
+    from rotr_model.metrics import mode_usage
+
+    ok = mode_usage(np.array([0.3, 0.3, 0.2, 0.1, 0.06, 0.04]))
+    assert ok["modes_carrying"] == 5 and not ok["collapsed"]
+    assert sum(ok["mean_prob"]) == pytest.approx(1.0)
+    bad = mode_usage(np.array([0.9, 0.06, 0.01, 0.01, 0.01, 0.01]))
+    assert bad["modes_carrying"] == 2 and bad["collapsed"]
