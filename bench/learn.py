@@ -1,150 +1,451 @@
-"""Learning benchmark on CPU: build a sample world of a few hours, evaluate Linear and the rules baseline, train
-small Gaussian (all channels), Gaussian (no road) and grid (all channels) models and print Table-2-style results
-with 95 % bootstrap intervals over test intersections.
+"""Learning benchmark: the paper's comparisons (Tables 1-2) on the learn world, within a time budget.
 
-    python bench/learn.py --out /tmp/learn                 # default: 4 h world (~3 min build), ~40 min on 2 cores
-    python bench/learn.py --out /tmp/learn-quick --quick   # smoke run (10 min world, a few batches)
+    python bench/learn.py --out /tmp/learn                           # the learn world, cpu profile, <= 90 min
+    python bench/learn.py --out /tmp/learn --data DIR                # an existing built dataset (with val)
+    python bench/learn.py --out /tmp/learn-q --data DIR --quick      # smoke run: every row, a few batches each
+    python bench/learn.py --out /tmp/learn-gpu --device cuda         # paper-sized networks on a GPU
 
-The dataset build is not counted in the training budget. Every model is the ``cpu`` preset (``small`` widths
-after a 2×2 average pool of the input, ``rotr_model.models.model.SIZES``) trained with Adam for up to
-``--epochs`` epochs within ``--train-seconds`` each; the checkpoint of the best validation loss is evaluated.
+Recipe: ``--recipe`` (default ``pipelines/sample_city_learn.yaml``, falling back to ``sample_world.yaml`` with a
+note while that recipe does not exist). The dataset build is not counted in the budget.
 
-Channel groups (``rotr_data.raster.spec``): all = target (0–6), other (7–13), dynamic (14–16: entity boxes and
-traffic-light lane masks) and road (17–19). "No road" keeps only target and other (0–13): road R *and* dynamic D
-are zeroed, because D's traffic-light masks paint the junction lanes and so carry road geometry too.
+Rows (every figure with a 95 % bootstrap interval over test intersections; the whole test split is decoded):
 
-Expected qualitatively: Gaussian (all channels) beats Linear at 5 s mean L2; removing the road makes 5 s worse;
-grid oracle top-5 beats grid top-1. The grid rows are scored on the first ``--grid-eval-events`` test events
-(the trajectory DP is the cost), the others on the whole test split.
+* baselines: Linear, constant velocity (CV), Rules (lane follower);
+* Table 1, Gaussian head: target only; + other; + road (road + dynamic: all channels);
+* Table 1, grid head: the same three rows; grid top-1 and oracle top-5 (N-best, pruned decoder) of the last;
+* GMM-CVAE (all channels): top-1 and oracle top-5, with its mode usage on test;
+* departures ablation (Gaussian, all channels): the ``paper`` training recipe at the same network size, and the
+  ``cpu`` recipe with one departure switched back at a time (``--no-kinematics``, ``--residual none``,
+  ``--augment none``; ``rotr_model.train.PRESETS``);
+* cross-source: the learn-world Gaussian and grid models evaluated on a build of the AV2 sensor logs
+  (``--av2``, default ``$ROTR_SHARED_DATA/av2-sensor``; every split pooled), beside Linear and CV on the same
+  events, with the checkpoint's normalization scales.
+
+Comparisons use a *paired* bootstrap over test intersections (the same resamples for both methods,
+``rotr_model.metrics.paired_difference``). The issue's must-hold checks are printed as PASS/FAIL lines.
+Outputs in ``--out``: ``learn_results.json`` (everything) and ``learn.md`` (the tables; the README table is
+pasted from it).
+
+Profiles: ``cpu`` (default; ``cpu`` size and recipe, 2 threads, training seconds per model from
+``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.5), ``cuda``
+(``paper`` size, batch 64, the ``cpu`` recipe's departures, 30 epochs per model, no time budget unless given)
+and ``--quick`` (a few batches per model, 200 bootstrap replicates, for checking the pipeline end to end; its
+numbers mean nothing).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import yaml
 
+ROOT = Path(__file__).resolve().parents[1]
+LEARN_RECIPE = ROOT / "pipelines" / "sample_city_learn.yaml"
+FALLBACK_RECIPE = ROOT / "pipelines" / "sample_world.yaml"
+ALL = ("target", "other", "dynamic", "road")
 
-def build(out: Path, hours: float) -> Path:
+
+@dataclass
+class Run:
+    key: str
+    label: str
+    head: str
+    channels: tuple[str, ...]
+    weight: float = 1.0
+    preset: str = "cpu"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    group: str = "main"
+
+
+RUNS: tuple[Run, ...] = (
+    Run("gauss_target", "Gaussian: target only", "gaussian", ("target",)),
+    Run("gauss_other", "Gaussian: + other", "gaussian", ("target", "other")),
+    Run("gauss_all", "Gaussian: + road (+ dynamic)", "gaussian", ALL),
+    Run("grid_target", "Grid: target only", "grid", ("target",)),
+    Run("grid_other", "Grid: + other", "grid", ("target", "other")),
+    Run("grid_all", "Grid: + road (+ dynamic)", "grid", ALL),
+    Run("gmm_all", "GMM-CVAE (all channels)", "gmm", ALL),
+    Run("abl_paper", "Gaussian, paper recipe (departures off)", "gaussian", ALL, 0.5, "paper", group="ablation"),
+    Run("abl_nokin", "Gaussian, cpu recipe without t0 kinematics", "gaussian", ALL, 0.5,
+        overrides={"kinematics": False}, group="ablation"),
+    Run("abl_noresid", "Gaussian, cpu recipe without the CV residual", "gaussian", ALL, 0.5,
+        overrides={"residual": "none"}, group="ablation"),
+    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.5,
+        overrides={"augment": "none"}, group="ablation"),
+)
+
+
+# ------------------------------------------------------------------------------------------- data
+def default_recipe() -> Path:
+    if LEARN_RECIPE.is_file():
+        return LEARN_RECIPE
+    print(f"note: {LEARN_RECIPE.relative_to(ROOT)} does not exist yet; using {FALLBACK_RECIPE.relative_to(ROOT)} "
+          "(today's sample world: not the learn world the issue's checks are defined on)", flush=True)
+    return FALLBACK_RECIPE
+
+
+def build(out: Path, recipe: Path, hours: float | None) -> Path:
     data = out / "data"
     if (data / "manifest.json").is_file() and (data / "shards").is_dir():
         return data
-    root = Path(__file__).resolve().parents[1]
-    recipe = yaml.safe_load((root / "pipelines" / "sample_world.yaml").read_text())
-    recipe["name"] = "sample_world_learn"
-    recipe["sample_world"]["duration_s"] = int(hours * 3600)
-    recipe["sample_world"]["log_duration_s"] = min(600, int(hours * 3600))
+    r = yaml.safe_load(recipe.read_text())
+    if hours:
+        r["sample_world"]["duration_s"] = int(hours * 3600)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "recipe.yaml").write_text(yaml.safe_dump(recipe, sort_keys=False))
-    exe = [sys.executable, "-m", "rotr_data"]
-    subprocess.run([*exe, "build", "--recipe", str(out / "recipe.yaml"), "--out", str(data), "-j", "2", "-q",
-                    "--val-fraction", "0.1"], check=True)
-    if not (data / "shards").is_dir():  # older rotr_data: build stops before the rasters
-        subprocess.run([*exe, "rasterize", str(data), "-j", "2", "-q"], check=True)
+    (out / "recipe.yaml").write_text(yaml.safe_dump(r, sort_keys=False))
+    cmd = [sys.executable, "-m", "rotr_data", "build", "--recipe", str(out / "recipe.yaml"), "--out", str(data),
+           "-j", "2", "-q"]
+    if not (r.get("split") or {}).get("val_fraction"):
+        cmd += ["--val-fraction", "0.1"]  # selection needs an intersection-disjoint val split
+    subprocess.run(cmd, check=True)
     return data
 
 
-def data_summary(src: object, split: str = "test") -> str:
-    """Share of stationary targets and of future steps outside the grid (context for the table)."""
-    import numpy as np
-
-    from rotr_model.evaluate import collect_truth
-
-    t = collect_truth(src, split)
-    speed = np.linalg.norm(t.t0_vel, axis=-1)
-    last = t.future_xy[:, -1]
-    disp = np.linalg.norm(last, axis=-1)
-    ok = t.future_valid[:, -1]
-    return (f"{split}: {len(speed)} events; t0 speed < 0.5 m/s: {np.mean(speed < 0.5):.1%}; 5 s displacement < 1 m: "
-            f"{np.mean(disp[ok] < 1.0):.1%}; median 5 s displacement {np.median(disp[ok]):.1f} m; future steps outside "
-            f"the grid: {np.mean((t.future_cell < 0)[t.future_valid]):.1%}")
+def build_av2(out: Path, raw: Path) -> Path | None:
+    data = out / "av2"
+    if (data / "manifest.json").is_file() and (data / "shards").is_dir():
+        return data
+    if not raw.is_dir():
+        print(f"note: {raw} not found; no cross-source rows", flush=True)
+        return None
+    subprocess.run([sys.executable, "-m", "rotr_data", "build", str(raw), "--out", str(data), "-j", "2", "-q"],
+                   check=True)
+    return data
 
 
+# ------------------------------------------------------------------------------------------- evaluation
+@dataclass
+class Scored:
+    """One method on one dataset: its summary (``rotr_model.metrics.summarize``) and per-event terms."""
+
+    name: str
+    summary: dict[str, Any]
+    comps: dict[str, tuple[np.ndarray, np.ndarray]]
+    intersections: np.ndarray
+    event_ids: list[str]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _concat(truths: list[Any]) -> Any:
+    from rotr_model.evaluate import Truth
+
+    t = Truth()
+    for k, v in vars(truths[0]).items():
+        if isinstance(v, list):
+            setattr(t, k, [x for tr in truths for x in getattr(tr, k)])
+        elif v is not None:
+            setattr(t, k, np.concatenate([getattr(tr, k) for tr in truths]))
+    return t
+
+
+def score_method(name: str, src: Any, splits: tuple[str, ...], *, baseline: str | None = None,
+                 checkpoint: Path | None = None, device: str = "cpu", n_boot: int = 1000, top_k: int = 5,
+                 log: Any = print) -> Scored:
+    from rotr_model import evaluate as E
+    from rotr_model import metrics as M
+    from rotr_model.data import steps_s
+
+    preds, truths, extra = [], [], {}
+    model = None
+    if checkpoint is not None:
+        from rotr_model.train import load_checkpoint
+
+        model, ck = load_checkpoint(checkpoint, map_location=device)
+        model.to(device)
+        src = E.for_checkpoint(src, ck, checkpoint)
+    for split in splits:
+        if not src.num_events(split):
+            continue
+        if model is None:
+            truth = E.collect_truth(src, split)
+            pred = E.baseline_predictions(baseline, truth, src)
+        else:
+            pred, truth, ex = E.model_predictions(model, src, split, device=device, top_k=top_k, log=log,
+                                                  dp_backend="torch" if device == "cuda" else "numpy")
+            for k, v in ex.items():
+                extra.setdefault(k, v)
+        preds.append(pred)
+        truths.append(truth)
+    truth = _concat(truths)
+    pred = {k: np.concatenate([p[k] for p in preds]) for k in preds[0]}
+    comps = M.components(pred["pred"], pred["prob"], truth.future_xy, truth.future_valid, steps_s(src.info),
+                         sigma=pred.get("sigma"), rho=pred.get("rho"), outside=truth.future_cell < 0, top_k=top_k)
+    summary = M.summarize(comps, np.asarray(truth.intersection_id), maneuvers=np.asarray(truth.maneuver),
+                          n_boot=n_boot)
+    return Scored(name, summary, comps, np.asarray(truth.intersection_id), list(truth.event_id), extra)
+
+
+def oracle_view(s: Scored, k: int = 5) -> Scored:
+    """The oracle top-k figures of a multi-modal method under the plain metric names (for tables/checks)."""
+    def rename(mets: dict[str, Any]) -> dict[str, Any]:
+        out = {key.replace(f"oracle{k}_", ""): v for key, v in mets.items() if key.startswith(f"oracle{k}_")}
+        return out | {key: v for key, v in mets.items() if key in ("rmse", "outside_share")}
+
+    summ = {**s.summary, "metrics": rename(s.summary["metrics"]),
+            "by_maneuver": {m: {**v, "metrics": rename(v.get("metrics", {}))}
+                            for m, v in (s.summary.get("by_maneuver") or {}).items()}}
+    comps = {key.replace(f"oracle{k}_", ""): v for key, v in s.comps.items() if key.startswith(f"oracle{k}_")}
+    return Scored(s.name + f" oracle top-{k}", summ, comps, s.intersections, s.event_ids, s.extra)
+
+
+def value(s: Scored, metric: str, maneuver: str | None = None) -> float:
+    summ = s.summary if maneuver is None else (s.summary.get("by_maneuver") or {}).get(maneuver, {})
+    return float((summ.get("metrics") or {}).get(metric, {}).get("value", np.nan))
+
+
+def paired(a: Scored, b: Scored, metric: str, n_boot: int) -> dict[str, Any]:
+    from rotr_model.metrics import paired_difference
+
+    if a.event_ids != b.event_ids:
+        raise RuntimeError(f"paired comparison of {a.name} and {b.name}: not the same events")
+    return {"a": a.name, "b": b.name, "metric": metric,
+            **paired_difference(a.comps[metric], b.comps[metric], a.intersections, n_boot=n_boot)}
+
+
+# ------------------------------------------------------------------------------------------- checks
+def must_hold(rows: dict[str, Scored], n_boot: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The issue's "must hold" table, evaluated: (checks, paired comparisons)."""
+    checks: list[dict[str, Any]] = []
+    comps: list[dict[str, Any]] = []
+
+    def check(name: str, ok: bool, detail: str) -> None:
+        checks.append({"check": name, "pass": bool(ok), "detail": detail})
+
+    lin, rules = rows.get("linear"), rows.get("rules")
+    g = rows.get("gauss_all")
+    if g and lin:
+        c5 = paired(g, lin, "l2_5s", n_boot)
+        c1 = paired(g, lin, "l2_1s", n_boot)
+        comps += [c5, c1]
+        r5 = value(rules, "l2_5s") if rules else np.nan
+        check("Gaussian (all) vs Linear, L2 5 s: ratio <= 0.75 and below Rules",
+              c5["ratio"] <= 0.75 and value(g, "l2_5s") < r5,
+              f"ratio {c5['ratio']:.2f} [{c5['ratio_lo']:.2f}, {c5['ratio_hi']:.2f}] (paired); Gaussian "
+              f"{value(g, 'l2_5s'):.2f} m, Rules {r5:.2f} m")
+        check("Gaussian vs Linear, L2 1 s: <= 1.25 x Linear", c1["ratio"] <= 1.25,
+              f"ratio {c1['ratio']:.2f} [{c1['ratio_lo']:.2f}, {c1['ratio_hi']:.2f}] (paired)")
+    for head in ("gauss", "grid"):
+        keys = [f"{head}_target", f"{head}_other", f"{head}_all"]
+        if all(k in rows for k in keys):
+            steps = [paired(rows[b], rows[a], "l2_5s", n_boot) for a, b in itertools.pairwise(keys)]
+            comps += steps
+            ok = all(s["diff"] < 0 for s in steps)
+            detail = "; ".join(f"{s['a']} − {s['b']}: {s['diff']:+.2f} m [{s['diff_lo']:+.2f}, {s['diff_hi']:+.2f}]"
+                               for s in steps)
+            if head == "gauss":
+                last = steps[-1]
+                ok = ok and last["diff_hi"] < 0
+                check("Table 1 order, Gaussian: each step lowers the 5 s L2; last step's paired interval excludes 0",
+                      ok, detail)
+            else:
+                check("Table 1 order, grid: each step lowers the 5 s L2", ok, detail)
+    for key, name in (("grid_all", "grid"), ("gmm_all", "GMM")):
+        if key in rows:
+            s = rows[key]
+            o = oracle_view(s)
+            c = paired(o, s, "l2_5s", n_boot)
+            comps.append(c)
+            check(f"{name}: oracle top-5 below top-1 (5 s L2)", c["diff"] < 0,
+                  f"top-5 {c['value_a']:.2f} m, top-1 {c['value_b']:.2f} m: {c['diff']:+.2f} m "
+                  f"[{c['diff_lo']:+.2f}, {c['diff_hi']:+.2f}] (paired)")
+    if g and lin:
+        gains = {m: value(lin, "l2_5s", m) - value(g, "l2_5s", m) for m in ("left", "right", "straight")}
+        check("per maneuver: gain over Linear at 5 s larger on left and right turns than on straight",
+              gains["left"] > gains["straight"] and gains["right"] > gains["straight"],
+              "; ".join(f"{m} {v:+.2f} m" for m, v in gains.items()))
+    if "gmm_all" in rows and rows["gmm_all"].extra.get("mode_usage"):
+        mu = rows["gmm_all"].extra["mode_usage"]
+        check("GMM mode usage: >= 3 of 6 modes carry >= 5 % mean probability on test", not mu["collapsed"],
+              " ".join(f"{p:.1%}" for p in mu["mean_prob"]))
+    return checks, comps
+
+
+# ------------------------------------------------------------------------------------------- tables
+def table(rows: list[Scored]) -> str:
+    from rotr_model.metrics import format_value
+
+    cols = (("l2_1s", "L2 1 s"), ("l2_2s", "L2 2 s"), ("l2_5s", "L2 5 s"), ("hit_5s", "HR 5 s"))
+    lines = ["| method | " + " | ".join(c for _, c in cols) + " | events |", "|---|" + "---|" * (len(cols) + 1)]
+    for s in rows:
+        m = s.summary["metrics"]
+        lines.append(f"| {s.name} | " + " | ".join(format_value(m[k]) if k in m else "–" for k, _ in cols)
+                     + f" | {s.summary['n_events']} |")
+    return "\n".join(lines)
+
+
+def maneuver_table(rows: list[Scored]) -> str:
+    mans = sorted({m for s in rows for m in (s.summary.get("by_maneuver") or {})})
+    lines = ["| method | " + " | ".join(mans) + " |", "|---|" + "---|" * len(mans)]
+    for s in rows:
+        lines.append(f"| {s.name} | " + " | ".join(
+            (f"{value(s, 'l2_5s', m):.2f}" if np.isfinite(value(s, "l2_5s", m)) else "–") for m in mans) + " |")
+    return "\n".join(lines)
+
+
+def comparisons_table(comps: list[dict[str, Any]]) -> str:
+    lines = ["| A | B | metric | A − B (m) [95 % paired] | A / B [95 % paired] |", "|---|---|---|---|---|"]
+    for c in comps:
+        lines.append(f"| {c['a']} | {c['b']} | {c['metric']} | {c['diff']:+.2f} [{c['diff_lo']:+.2f}, "
+                     f"{c['diff_hi']:+.2f}] | {c['ratio']:.2f} [{c['ratio_lo']:.2f}, {c['ratio_hi']:.2f}] |")
+    return "\n".join(lines)
+
+
+def summary_json(s: Scored) -> dict[str, Any]:
+    return {"name": s.name, "n_events": s.summary["n_events"], "n_intersections": s.summary["n_intersections"],
+            "metrics": s.summary["metrics"],
+            "l2_5s_by_maneuver": {m: v.get("metrics", {}).get("l2_5s") for m, v in
+                                  (s.summary.get("by_maneuver") or {}).items()},
+            "extra": s.extra}
+
+
+# ------------------------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--hours", type=float, default=4.0)
-    ap.add_argument("--epochs", type=int, default=40)
-    ap.add_argument("--train-seconds", type=float, default=650.0, help="Training time budget per model (s).")
-    ap.add_argument("--size", default="cpu")
-    ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--threads", type=int, default=2, help="torch threads (2 cores).")
-    ap.add_argument("--max-batches", type=int, default=0)
-    ap.add_argument("--grid-eval-events", type=int, default=200, help="Cap on test events for the grid DP.")
-    ap.add_argument("--lr", type=float, default=1e-3, help="Adam lr (the paper's 1e-4 is slow for short runs).")
+    ap.add_argument("--recipe", type=Path, default=None, help="Build recipe (default: the learn world's).")
+    ap.add_argument("--data", type=Path, default=None, help="An existing built dataset instead of building.")
+    ap.add_argument("--hours", type=float, default=None, help="Override the recipe's sample-world duration.")
+    ap.add_argument("--av2", type=Path, default=None, help="Raw AV2 sensor logs for the cross-source rows.")
+    ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    ap.add_argument("--budget-minutes", type=float, default=None, help="All training + evaluation (cpu: 90).")
+    ap.add_argument("--eval-reserve-s", type=float, default=None, help="Evaluation share of the budget (s).")
+    ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boot", type=int, default=1000)
-    ap.add_argument("--mse-pretrain-epochs", type=int, default=3, help="Gaussian: epochs of MSE on the means first.")
-    ap.add_argument("--plateau-patience", type=int, default=6, help="Gaussian: epochs without improvement before SGD.")
-    ap.add_argument("--only", default="", help="Comma-separated subset of runs: gauss,noroad,grid (default all).")
-    ap.add_argument("--quick", action="store_true", help="Smoke run: 10 min world, 1 epoch of 4 batches.")
+    ap.add_argument("--only", default="", help="Comma-separated run keys (default: all).")
+    ap.add_argument("--quick", action="store_true", help="Smoke profile: a few batches per model.")
     a = ap.parse_args()
-    if a.quick:
-        a.hours, a.epochs, a.max_batches, a.grid_eval_events, a.boot = 1 / 6, 1, 4, 10, 200
     import torch
 
+    from rotr_model.cli import _configs
     from rotr_model.data import open_dataset
-    from rotr_model.evaluate import run_eval
-    from rotr_model.metrics import table2
-    from rotr_model.models import ModelConfig
-    from rotr_model.train import TrainConfig, train
+    from rotr_model.train import train
 
+    if a.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("error: --device cuda: CUDA is not available on this machine")
     if a.threads:
         torch.set_num_threads(a.threads)
+    profile = "quick" if a.quick else a.device
+    budget_s = 60 * (a.budget_minutes if a.budget_minutes is not None else
+                     {"quick": 6, "cpu": 90, "cuda": 0}[profile])
+    epochs = a.epochs or {"quick": 1, "cpu": 60, "cuda": 30}[profile]
+    boot = 200 if a.quick else a.boot
+    size = "paper" if a.device == "cuda" else "cpu"
     t_build = time.perf_counter()
-    data = build(a.out, a.hours)
+    data = a.data or build(a.out, a.recipe or default_recipe(), a.hours)
     src = open_dataset(data)
-    print(f"dataset {data}: {src.info.split_sizes} (build {time.perf_counter() - t_build:.0f} s)", flush=True)
-    t0 = time.perf_counter()
-    print(data_summary(src), flush=True)
-    rows = []
-    for b in ("linear", "rules"):
-        d = run_eval(src, out_dir=a.out / f"eval-{b}", baseline=b, n_boot=a.boot, name=b)
-        rows.append((b.capitalize() if b == "linear" else "Rules (lane follower)", d))
-    runs = (("gauss", "Gaussian (all channels)", "gaussian", ("target", "other", "dynamic", "road")),
-            ("noroad", "Gaussian (no road: target+other)", "gaussian", ("target", "other")),
-            ("grid", "Grid map (all channels)", "grid", ("target", "other", "dynamic", "road")))
+    print(f"dataset {data}: {src.info.split_sizes} (build/open {time.perf_counter() - t_build:.0f} s)", flush=True)
+    if not src.num_events("val"):
+        print("WARNING: the dataset has no val split; checkpoints cannot be selected on validation", flush=True)
+    av2_raw = a.av2 or Path(os.environ.get("ROTR_SHARED_DATA", ROOT.parent / "shared" / "data")) / "av2-sensor"
+    av2 = build_av2(a.out, av2_raw)
     only = set(a.only.split(",")) - {""}
-    timings = {}
-    for key, label, head, chans in runs:
-        if only and key not in only:
-            continue
-        run_dir = a.out / f"run-{head}-{len(chans)}"
-        mcfg = ModelConfig.from_dataset(src.info, size=a.size, head=head, channels=chans)
-        # Gaussian runs: MSE pretraining of the means, then the NLL; best checkpoint by validation L2 at 5 s
-        # and a patient plateau (a short run otherwise freezes itself with SGD at 1e-5 after a few epochs).
-        gauss = head != "grid"
-        tcfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, max_batches=a.max_batches,
-                           max_seconds=a.train_seconds, threads=a.threads,
-                           plateau_patience=a.plateau_patience if gauss else 3,
-                           mse_pretrain_epochs=a.mse_pretrain_epochs if gauss else 0,
-                           select_by="l2" if gauss else "loss")
+    runs = [r for r in RUNS if not only or r.key in only]
+    n_test = src.num_events("test")
+    reserve = a.eval_reserve_s if a.eval_reserve_s is not None else (
+        0 if not budget_s else min(0.25 * budget_s, 60 + n_test * 0.02 * sum(r.head != "grid" for r in runs)
+                                   + n_test * 0.12 * sum(r.head == "grid" for r in runs)))
+    per_weight = (budget_s - reserve) / sum(r.weight for r in runs) if budget_s else 0.0
+    print(f"profile {profile}: {len(runs)} models, size {size}, budget {budget_s:.0f} s "
+          f"({reserve:.0f} s reserved for evaluation, {per_weight:.0f} s of training per main model)", flush=True)
+    t0 = time.perf_counter()
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    rows: dict[str, Scored] = {}
+    for b, label in (("linear", "Linear"), ("cv", "Constant velocity"), ("rules", "Rules (lane follower)")):
+        rows[b] = score_method(label, src, ("test",), baseline=b, n_boot=boot)
+    timings: dict[str, Any] = {}
+    for r in runs:
+        run_dir = a.out / f"run-{r.key}"
+        kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
+              "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
+              "augment": None, "max_batches": 3 if a.quick else 0, "max_seconds": r.weight * per_weight,
+              "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
+        kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")
+        for k, v in r.overrides.items():
+            if k in kw:
+                kw[k] = v
+        mcfg, tcfg = _configs(src, r.head, "oneshot", ",".join(r.channels), size, "3,4", 6, preset=r.preset,
+                              kinematics=kin, residual=res, **kw)
         ts = time.perf_counter()
-        train(src, mcfg, tcfg, run_dir, device="cpu", resume=(run_dir / "last.pt").exists(), progress=False)
-        timings[label] = round(time.perf_counter() - ts, 1)
+        train(src, mcfg, tcfg, run_dir, device=a.device, resume=(run_dir / "last.pt").exists(), progress=False,
+              log=log)
         hist = json.loads((run_dir / "epochs.json").read_text())
-        print(f"{label}: {len(hist)} epochs in {timings[label]:.0f} s; train/val loss per epoch: "
-              + " ".join(f"{h['train_loss']:.3f}/{h['val_loss']:.3f}" for h in hist)
-              + ("" if head == "grid" else "; val L2 5 s: " + " ".join(f"{h.get('val_l2_step5', float('nan')):.2f}"
-                                                                        for h in hist)), flush=True)
+        tt = time.perf_counter() - ts
         te = time.perf_counter()
-        d = run_eval(src, out_dir=run_dir / "eval-test", checkpoint=run_dir / "best.pt", n_boot=a.boot,
-                     top_k=5, name=label, max_events=a.grid_eval_events if head == "grid" else None)
-        print(f"{label}: evaluation {time.perf_counter() - te:.0f} s", flush=True)
-        rows.append((label + (" top-1" if head == "grid" else ""), d))
-        if head == "grid":
-            rows.append((label + " oracle top-5", {**d, "metrics": {
-                k.replace("oracle5_", ""): v for k, v in d["metrics"].items() if k.startswith("oracle5_")}
-                | {k: v for k, v in d["metrics"].items() if k in ("rmse", "outside_share")}}))
+        rows[r.key] = score_method(r.label, src, ("test",), checkpoint=run_dir / "best.pt", device=a.device,
+                                   n_boot=boot, log=log)
+        timings[r.key] = {"train_s": round(tt, 1), "eval_s": round(time.perf_counter() - te, 1),
+                          "epochs": len(hist), "curve": [{k: h.get(k) for k in ("epoch", "train_loss", "val_loss",
+                                                                               "val_l2_step5", "lr")} for h in hist]}
+        print(f"{r.label}: {len(hist)} epochs, train {tt:.0f} s, eval {timings[r.key]['eval_s']:.0f} s; "
+              f"L2 5 s {value(rows[r.key], 'l2_5s'):.2f} m", flush=True)
     total = time.perf_counter() - t0
-    text = table2(rows)
-    print(text)
-    print(f"\ntraining + evaluation: {total:.0f} s (budget 2700 s); per-model training s: {json.dumps(timings)}")
-    (a.out / "learn.md").write_text(text + "\n")
+    # --- cross-source
+    cross: list[Scored] = []
+    if av2 is not None:
+        asrc = open_dataset(av2)
+        splits = tuple(s for s in ("train", "val", "test") if asrc.num_events(s))
+        for b, label in (("linear", "AV2: Linear"), ("cv", "AV2: Constant velocity")):
+            cross.append(score_method(label, asrc, splits, baseline=b, n_boot=boot))
+        for key in ("gauss_all", "gauss_other", "grid_all"):
+            if key in rows:
+                try:
+                    cross.append(score_method(f"AV2: {rows[key].name} (learn-world model)", asrc, splits,
+                                              checkpoint=a.out / f"run-{key}" / "best.pt", device=a.device,
+                                              n_boot=boot, log=log))
+                except Exception as exc:  # a refused raster config is a result to report, not a crash
+                    print(f"AV2: {rows[key].name}: {exc}", flush=True)
+    # --- tables, checks
+    ordered: list[Scored] = [rows[k] for k in ("linear", "cv", "rules") if k in rows]
+    for r in runs:
+        s = rows[r.key]
+        if r.head in ("grid", "gmm"):
+            ordered += [Scored(s.name + " top-1", s.summary, s.comps, s.intersections, s.event_ids, s.extra),
+                        oracle_view(s)]
+        else:
+            ordered.append(s)
+    checks, comps = must_hold(rows, boot)
+    for r in runs:
+        if r.group == "ablation" and "gauss_all" in rows:
+            comps.append(paired(rows[r.key], rows["gauss_all"], "l2_5s", boot))
+    if len(cross) > 2:
+        comps += [paired(c, cross[0], "l2_5s", boot) for c in cross[2:]]
+    text = (f"### Learn benchmark ({profile} profile; {data.name}: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(src.info.split_sizes.items()))
+            + f" events; {rows['linear'].summary['n_intersections']} test intersections)\n\n"
+            "Mean L2 (m) and hit rate (< 1 m) with 95 % bootstrap intervals over test intersections:\n\n"
+            + table(ordered) + "\n\nL2 at 5 s per maneuver:\n\n" + maneuver_table(ordered[:3] + [rows[k] for k in (
+                "gauss_target", "gauss_other", "gauss_all", "grid_all", "gmm_all") if k in rows])
+            + "\n\nPaired comparisons (same bootstrap resamples of test intersections for both methods):\n\n"
+            + comparisons_table(comps)
+            + ("\n\nCross-source (AV2 sensor logs, every split; learn-world checkpoints with their own "
+               "normalization):\n\n" + table(cross) if cross else "")
+            + "\n\nMust hold:\n\n" + "\n".join(f"- {'PASS' if c['pass'] else 'FAIL'}: {c['check']} ({c['detail']})"
+                                                for c in checks)
+            + f"\n\nTraining + evaluation: {total:.0f} s (budget {budget_s:.0f} s).\n")
+    print("\n" + text, flush=True)
+    for c in checks:
+        print(f"{'PASS' if c['pass'] else 'FAIL'}: {c['check']} -- {c['detail']}")
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "learn.md").write_text(text)
+    doc = {"profile": profile, "data": str(data), "split_sizes": src.info.split_sizes, "size": size,
+           "budget_s": budget_s, "total_s": round(total, 1), "timings": timings,
+           "rows": [summary_json(s) for s in ordered], "cross_source": [summary_json(s) for s in cross],
+           "comparisons": comps, "checks": checks}
+    tmp = a.out / "learn_results.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    tmp.replace(a.out / "learn_results.json")
+    print(f"wrote {a.out / 'learn_results.json'} and {a.out / 'learn.md'}")
 
 
 if __name__ == "__main__":

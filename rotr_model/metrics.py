@@ -215,3 +215,35 @@ def mode_usage(mean_prob: Any, *, carry: float = 0.05, need: int = 3) -> dict[st
     n = int((p >= carry).sum())
     return {"mean_prob": [float(x) for x in p], "modes_carrying": n, "carry_threshold": carry,
             "collapsed": bool(n < need)}
+
+
+def paired_difference(
+    a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], intersections: np.ndarray, *,
+    n_boot: int = 1000, seed: int = 0, level: float = 0.95,
+) -> dict[str, float]:
+    """Paired bootstrap over intersections of one metric of two methods on the *same* events.
+
+    ``a`` and ``b`` are the ``(num, den)`` per-event terms of the metric (``components``) for methods A and B,
+    in the same event order. Every replicate draws intersections with replacement once and evaluates both
+    methods on that draw, so the interval of the difference ``A − B`` (and of the ratio ``A / B``) accounts for
+    their correlation. Returns value, lo, hi of the difference and of the ratio, and the share of replicates
+    with A < B."""
+    inter = np.asarray(intersections).astype(str)
+    codes, inv = np.unique(inter, return_inverse=True)
+    n_i = len(codes)
+    rng = np.random.default_rng(seed)
+    w = rng.multinomial(n_i, np.full(n_i, 1.0 / n_i), size=n_boot).astype(np.float64)
+    na, da = (np.bincount(inv, weights=np.asarray(x, np.float64), minlength=n_i) for x in a)
+    nb, db = (np.bincount(inv, weights=np.asarray(x, np.float64), minlength=n_i) for x in b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        va, vb = na.sum() / da.sum(), nb.sum() / db.sum()
+        ba, bb = (w @ na) / (w @ da), (w @ nb) / (w @ db)
+    ok = np.isfinite(ba) & np.isfinite(bb) & (bb != 0)
+    diff, ratio = (ba - bb)[ok], (ba / np.where(bb == 0, np.nan, bb))[ok]
+    q = [(1 - level) / 2, 1 - (1 - level) / 2]
+    dlo, dhi = np.quantile(diff, q) if len(diff) else (np.nan, np.nan)
+    rlo, rhi = np.quantile(ratio, q) if len(ratio) else (np.nan, np.nan)
+    return {"value_a": float(va), "value_b": float(vb), "diff": float(va - vb), "diff_lo": float(dlo),
+            "diff_hi": float(dhi),
+            "ratio": float(va / vb) if vb else float("nan"), "ratio_lo": float(rlo), "ratio_hi": float(rhi),
+            "p_a_lower": float(np.mean(diff < 0)) if len(diff) else float("nan"), "n_boot": int(n_boot)}

@@ -117,3 +117,22 @@ def test_mode_usage_flags_collapse() -> None:
     assert sum(ok["mean_prob"]) == pytest.approx(1.0)
     bad = mode_usage(np.array([0.9, 0.06, 0.01, 0.01, 0.01, 0.01]))
     assert bad["modes_carrying"] == 2 and bad["collapsed"]
+
+
+def test_paired_bootstrap_uses_the_same_resamples() -> None:
+    from rotr_model.metrics import paired_difference
+
+    rng = np.random.default_rng(0)
+    inter = np.repeat(np.arange(8), 10).astype(str)
+    level = rng.normal(5, 2, 8)[np.repeat(np.arange(8), 10)]  # large between-intersection spread
+    a = level + rng.normal(0, 0.05, 80)
+    b = a + 0.3  # B is worse by exactly 0.3 m on every event
+    den = np.ones(80)
+    res = paired_difference((a, den), (b, den), inter, n_boot=400)
+    assert res["diff"] == pytest.approx(-0.3)
+    # paired: the interval is tight around -0.3 despite the spread; unpaired intervals would overlap
+    assert res["diff_lo"] == pytest.approx(-0.3, abs=1e-9) and res["diff_hi"] == pytest.approx(-0.3, abs=1e-9)
+    assert res["p_a_lower"] == 1.0
+    ua = summarize({"m": (a, den)}, inter, n_boot=400)["metrics"]["m"]
+    ub = summarize({"m": (b, den)}, inter, n_boot=400)["metrics"]["m"]
+    assert ua["hi"] > ub["lo"]  # the separate intervals overlap
