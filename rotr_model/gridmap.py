@@ -465,43 +465,48 @@ def pruned_best_trajectory(
     cur, score = cur[ok], score[ok]
     if not len(cur):
         return fail
-    prev = np.broadcast_to(xi0, cur.shape)  # continuous ξ0 at step 1
     parents: list[np.ndarray] = []
     cells = [cur]
-    acc = np.stack(np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"), -1).reshape(-1, 2)
-    lut = lam * (acc * acc).sum(1).astype(np.float64)  # penalty per integer acceleration
+    ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
+    lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
+    prev_r = np.full(len(cur), xi0[0])
+    prev_c = np.full(len(cur), xi0[1])
+    cur_r, cur_c = cur[:, 0].astype(np.int64), cur[:, 1].astype(np.int64)
     for t in range(1, t_steps):
-        pred = 2.0 * cur - prev  # (B, 2) constant-velocity successor; continuous at t = 1
+        pr, pc = 2.0 * cur_r - prev_r, 2.0 * cur_c - prev_c  # constant-velocity successor (continuous at t=1)
         if t == 1:
-            base = np.floor(pred).astype(np.int64)
-            # integer cells within D of a continuous point: offsets base + [-D, D+1]
-            ext = np.stack(np.meshgrid(np.arange(-d, d + 2), np.arange(-d, d + 2), indexing="ij"), -1).reshape(-1, 2)
-            nxt = base[:, None] + ext[None]  # (B, A', 2)
-            o = nxt - pred[:, None]
-            pen = np.where(np.abs(o).max(-1) <= d, lam * (o * o).sum(-1), np.inf)
+            # integer cells within D of a continuous point: floor + [-D, D+1], penalties computed directly
+            e = np.arange(-d, d + 2)
+            er, ec = (x.reshape(-1) for x in np.meshgrid(e, e, indexing="ij"))
+            nr = np.floor(pr).astype(np.int64)[:, None] + er[None]
+            nc = np.floor(pc).astype(np.int64)[:, None] + ec[None]
+            orr, occ = nr - pr[:, None], nc - pc[:, None]
+            pen = np.where(np.maximum(np.abs(orr), np.abs(occ)) <= d, lam * (orr * orr + occ * occ), np.inf)
         else:
-            nxt = pred.astype(np.int64)[:, None] + acc[None]
-            pen = np.broadcast_to(lut, nxt.shape[:2])
-        inside = ((nxt >= 0) & (nxt < g)).all(-1)
-        idx = np.where(inside, nxt[..., 0] * g + nxt[..., 1], 0)
-        cand = score[:, None] - pen + np.where(inside, flat[t][idx], NEG_INF)  # (B, A)
-        cand = cand.reshape(-1)
-        n_keep = min(beam, int(np.isfinite(cand).sum()))
-        if n_keep == 0:
-            return fail
-        # top 2·beam by score, then one prefix per state (ξ_{t−1}, ξ_t) = (cur[parent], next): the best one
+            nr = pr.astype(np.int64)[:, None] + ar[None]
+            nc = pc.astype(np.int64)[:, None] + ac[None]
+            pen = lut[None]
+        inside = (nr >= 0) & (nr < g) & (nc >= 0) & (nc < g)
+        idx = np.where(inside, nr * g + nc, 0)
+        cand = np.where(inside, score[:, None] - pen + flat[t][idx], NEG_INF).reshape(-1)
+        # the 2·beam best expansions, then one prefix per state (ξ_{t−1}, ξ_t): the best one
         m = min(len(cand), 2 * beam)
-        top = np.argpartition(-cand, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
+        top = np.argpartition(cand, len(cand) - m)[len(cand) - m:] if m < len(cand) else np.arange(len(cand))
         top = top[np.argsort(-cand[top], kind="stable")]
         top = top[np.isfinite(cand[top])]
-        par, ai = np.divmod(top, nxt.shape[1])
-        key = (cur[par, 0] * g + cur[par, 1]) * (g * g) + idx[par, ai]
+        if not len(top):
+            return fail
+        par = top // nr.shape[1]
+        nxt = idx.reshape(-1)[top]
+        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
         _, first = np.unique(key, return_index=True)
-        sel = top[np.sort(first)][:beam]
-        par, ai = np.divmod(sel, nxt.shape[1])
-        prev, cur, score = cur[par], nxt[par, ai], cand[sel]
+        sel = np.sort(first)[:beam]
+        top, par = top[sel], par[sel]
+        prev_r, prev_c = cur_r[par].astype(np.float64), cur_c[par].astype(np.float64)
+        cur_r, cur_c = nxt[sel] // g, nxt[sel] % g
+        score = cand[top]
         parents.append(par)
-        cells.append(cur)
+        cells.append(np.stack([cur_r, cur_c], -1))
     k = int(np.argmax(score))
     best = float(score[k])
     traj = np.zeros((t_steps, 2), np.int64)

@@ -10,8 +10,11 @@ Run folder (``--out RUN_DIR``):
   GMM heads, learning rate, optimizer phase, seconds);
 * ``tensorboard/`` with ``--tensorboard`` when the tensorboard package is installed.
 
-Schedule: Adam (lr 1e-4) until the validation loss has not improved for ``plateau_patience`` epochs, then SGD
-(lr 1e-5, momentum 0.9) for the remaining epochs. Optional MSE pretraining of the mean for the first
+Recipes: ``PRESETS`` (``--preset paper|cpu``; every departure of ``cpu`` from the paper is its own option).
+Schedule ``plateau`` (the paper's): Adam (lr 1e-4) until the validation loss has not improved for
+``plateau_patience`` epochs, then SGD (lr 1e-5, momentum 0.9) for the remaining epochs; ``cosine``: Adam annealed
+over the run or its time budget. Selection uses the val split only; without one, best.pt is the last epoch and a
+WARNING says so. Optional MSE pretraining of the mean for the first
 ``mse_pretrain_epochs`` epochs (Gaussian / GMM). Mixed precision (bf16 where supported, else fp16 with a
 GradScaler) on CUDA.
 """
