@@ -71,7 +71,9 @@ def main() -> None:
     ap.add_argument("--events", type=int, default=60)
     ap.add_argument("--n-best", type=int, default=5)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--beam", type=int, default=1024, help="Prefixes kept per step by the pruned solver.")
+    ap.add_argument("--beam", type=int, default=512, help="Prefixes kept per step by the pruned solver.")
+    ap.add_argument("--top1-only", action="store_true",
+                    help="Compare 1-best only (the exact N-best is the slow part), e.g. on many events.")
     a = ap.parse_args()
     import torch
 
@@ -89,8 +91,9 @@ def main() -> None:
                for lp, x, v in cases]
         t1 = time.perf_counter() - t
         t = time.perf_counter()
-        nb = [G.n_best_trajectories(lp, x, v, n=a.n_best, method=method, beam=a.beam) for lp, x, v in cases]
-        tn = time.perf_counter() - t
+        nb = ([] if a.top1_only and method == "exact" else
+              [G.n_best_trajectories(lp, x, v, n=a.n_best, method=method, beam=a.beam) for lp, x, v in cases])
+        tn = time.perf_counter() - t if nb else float("nan")
         res[method] = (one, nb, t1, tn)
         print(f"{method:7s} 1-best {len(cases) / t1:8.1f} events/s   {a.n_best}-best {len(cases) / tn:8.1f} events/s",
               flush=True)
@@ -98,7 +101,8 @@ def main() -> None:
     e1, en, et1, etn = res["exact"]
     top1 = np.mean([np.array_equal(a_[0], b_[0]) for a_, b_ in zip(p1, e1)])
     score = np.mean([np.isclose(a_[1], b_[1], rtol=1e-6, atol=1e-6) or a_[1] == b_[1] for a_, b_ in zip(p1, e1)])
-    full = np.mean([len(a_[0]) == len(b_[0]) and np.array_equal(a_[0], b_[0]) for a_, b_ in zip(pn, en)])
+    full = (np.mean([len(a_[0]) == len(b_[0]) and np.array_equal(a_[0], b_[0]) for a_, b_ in zip(pn, en)])
+            if en else float("nan"))
     print(f"speed-up over exact: 1-best {et1 / pt1:.1f}x, {a.n_best}-best {etn / ptn:.1f}x")
     print(f"top-1 trajectory equal to exact: {top1:.1%} (score equal: {score:.1%}); whole {a.n_best}-best list "
           f"equal: {full:.1%}")

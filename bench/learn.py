@@ -308,6 +308,17 @@ def summary_json(s: Scored) -> dict[str, Any]:
             "extra": s.extra}
 
 
+def epoch_batches(a: argparse.Namespace, seconds: float) -> int:
+    """Batches per "epoch" for a time-budgeted run: a learn-world epoch can exceed a model's whole budget, and an
+    epoch is never cut (every checkpoint is a whole epoch, selected on val), so a budgeted run uses epochs of
+    about a quarter of its budget (``--epoch-batches`` overrides; 0 = whole epochs)."""
+    if a.epoch_batches is not None:
+        return a.epoch_batches
+    if not seconds:
+        return 0
+    return max(10, round(seconds * a.batches_per_s / 4))
+
+
 # ------------------------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -320,6 +331,11 @@ def main() -> None:
     ap.add_argument("--budget-minutes", type=float, default=None, help="All training + evaluation (cpu: 90).")
     ap.add_argument("--eval-reserve-s", type=float, default=None, help="Evaluation share of the budget (s).")
     ap.add_argument("--epochs", type=int, default=None)
+    ap.add_argument("--epoch-batches", type=int, default=None,
+                    help="Training batches per epoch (default: a quarter of each model's budget; 0: whole epochs).")
+    ap.add_argument("--batches-per-s", type=float, default=4.0,
+                    help="Expected training throughput (batches of 32 on 2 cores, bench/bench_model.py) used to "
+                         "size the epochs of a budgeted run.")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boot", type=int, default=1000)
     ap.add_argument("--only", default="", help="Comma-separated run keys (default: all).")
@@ -368,7 +384,8 @@ def main() -> None:
         run_dir = a.out / f"run-{r.key}"
         kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
-              "augment": None, "max_batches": 3 if a.quick else 0, "max_seconds": r.weight * per_weight,
+              "augment": None, "max_batches": 3 if a.quick else epoch_batches(a, r.weight * per_weight),
+              "max_seconds": r.weight * per_weight,
               "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
         kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")
         for k, v in r.overrides.items():

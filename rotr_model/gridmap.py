@@ -422,7 +422,7 @@ def best_trajectory(
 
 # ------------------------------------------------------------------------------ pruned (default) solver
 def pruned_best_trajectory(
-    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 1024,
+    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 512,
     backend: str = "numpy",
 ) -> tuple[np.ndarray, float]:
     """Best trajectory by prefix pruning with lookup tables (the default decoder; ``best_trajectory`` is exact).
@@ -579,7 +579,7 @@ def _radii(radii: tuple[int | None, ...], t_steps: int) -> list[int | None]:
 def n_best_trajectories(
     logp: Any, xi0: np.ndarray, v0: np.ndarray, *, n: int = 5, lam: float = 0.1, max_dev: int = 5,
     radii: tuple[int | None, ...] = DEFAULT_MASK_RADII, backend: str = "numpy", method: str = "pruned",
-    beam: int = 1024,
+    beam: int = 512,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """N diverse trajectories by iterative masking (module docstring). ``method``: ``pruned`` (default,
     :func:`pruned_best_trajectory` with ``beam`` prefixes) or ``exact`` (:func:`best_trajectory`).
