@@ -100,6 +100,8 @@ def build(out: Path, recipe: Path, hours: float | None) -> Path:
         return data
     r = yaml.safe_load(recipe.read_text())
     if hours:
+        if "sample_world" not in r:
+            raise SystemExit(f"error: --hours: recipe {recipe} has no sample_world section")
         r["sample_world"]["duration_s"] = int(hours * 3600)
     out.mkdir(parents=True, exist_ok=True)
     (out / "recipe.yaml").write_text(yaml.safe_dump(r, sort_keys=False))
