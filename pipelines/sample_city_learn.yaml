@@ -11,7 +11,8 @@ sample_world:
   helsinki: true
   generated_networks: 15
   egos_per_network: 8
-  vehicles_per_lane_km_h: 60
+  vehicles_per_lane_km_h: 55
+  peak_factor: 1.3
   warmup_s: 240
 ingest:
   allow_partial: false
