@@ -27,7 +27,8 @@ from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION, safe_i
 from rotr_data.canonical.tables import ALL_TABLES
 from rotr_data.config import Recipe, load_recipe
 from rotr_data.errors import InputError
-from rotr_data.executor import Executor, LocalProcessExecutor
+from rotr_data.executor import Executor, default_workers, make_executor
+from rotr_data.lock import output_lock
 from rotr_data.stages.ingest import (
     LogTask,
     MapTask,
@@ -52,6 +53,9 @@ class BuildOptions:
     source_type: str | None = None
     map_override: Path | None = None
     workers: int | None = None
+    executor: str = "local"
+    """``local`` (a process pool) or ``ray`` (see rotr_data.executor)."""
+    ray_address: str | None = None
     quiet: bool = False
     allow_partial: bool = False
     licence: str | None = None
@@ -106,7 +110,8 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
 
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
-    generate_sample_world(raw, cfg, workers=executor.workers, progress=not opts.quiet)
+    # Generated on this machine (its own pool): a Ray cluster's CPU count says nothing about local cores.
+    generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
     return [raw]
 
 
@@ -198,10 +203,16 @@ def _package_versions() -> dict[str, str]:
 
 
 def build(opts: BuildOptions) -> BuildResult:
-    """Run every stage and write ``manifest.json`` and ``run.json``."""
+    """Run every stage and write ``manifest.json`` and ``run.json``, holding the output folder's lock
+    (a second run into the same folder fails at once, naming this one; see rotr_data.lock)."""
+    with output_lock(opts.out_dir):
+        return _build(opts)
+
+
+def _build(opts: BuildOptions) -> BuildResult:
     t_start = time.time()
     timings: dict[str, float] = {}
-    executor = LocalProcessExecutor(opts.workers, quiet=opts.quiet)
+    executor = make_executor(opts.executor, opts.workers, opts.ray_address, opts.quiet)
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     inputs = list(opts.inputs)
     generated = False
@@ -275,6 +286,7 @@ def build(opts: BuildOptions) -> BuildResult:
         "wall_s": time.time() - t_start,
         "stage_wall_s": timings,
         "workers": executor.workers,
+        "executor": opts.executor,
         "host": {"platform": platform.platform(), "python": sys.version.split()[0], "machine": platform.machine()},
         "packages": _package_versions(),
         "argv": sys.argv,

@@ -49,7 +49,18 @@ def cli(ctx: click.Context, verbose: bool) -> None:
         os.environ["ROTR_VERBOSE"] = "1"
 
 
+def _executor_options(f):  # type: ignore[no-untyped-def]
+    f = click.option("--executor", "executor_kind", type=click.Choice(["local", "ray"]), default="local",
+                     show_default=True, help="Run the stage tasks in a local process pool or as Ray tasks "
+                                             "(pip install 'rotr[ray]').")(f)
+    f = click.option("--ray-address", default=None, metavar="ADDR",
+                     help="With --executor ray: the running cluster to use (HOST:PORT of its head, 'auto', or "
+                          "ray://HOST:10001); default: start a local Ray instance with --workers CPUs.")(f)
+    return f
+
+
 def _common_build_options(f):  # type: ignore[no-untyped-def]
+    f = _executor_options(f)
     f = click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
                      help="Worker processes (default: all cores).")(f)
     f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
@@ -140,7 +151,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 @_split_options
 def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_type: str | None,
           workers: int | None, quiet: bool, allow_partial: bool, map_override: Path | None,
-          licence: str | None, **split_opts: object) -> None:
+          licence: str | None, executor_kind: str, ray_address: str | None, **split_opts: object) -> None:
     """Run every stage from raw INPUT to the dataset in --out.
 
     With no INPUT, generates the built-in sample world into OUT/raw first. INPUT may be MCAP files,
@@ -153,6 +164,7 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
       rotr-data build --recipe sample_world_tiny --out /tmp/tiny --workers 2
       rotr-data build drive_*.mcap --map town.osm --out data/fleet
       rotr-data build ../shared/data/av2-sensor --out data/av2
+      rotr-data build raw/ --out data/fleet --executor ray --ray-address 10.0.0.5:6379
     """
     from rotr_data.build import BuildOptions
     from rotr_data.build import build as run_build
@@ -161,7 +173,8 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
     rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
     opts = BuildOptions(list(inputs), out_dir, rec, source_type=source_type, map_override=map_override,
                         workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
-                        split_overrides=_split_overrides(split_opts))
+                        split_overrides=_split_overrides(split_opts), executor=executor_kind,
+                        ray_address=ray_address)
     _print_build_summary(run_build(opts), quiet)
 
 
@@ -172,7 +185,8 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
               help="Dataset folder; tables go to OUT/canonical.")
 @_common_build_options
 def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: int | None, quiet: bool,
-           allow_partial: bool, map_override: Path | None, licence: str | None) -> None:
+           allow_partial: bool, map_override: Path | None, licence: str | None, executor_kind: str,
+           ray_address: str | None) -> None:
     """Convert raw PATHs of SOURCE_TYPE into validated canonical tables.
 
     \b
@@ -189,15 +203,19 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
     rec = load_recipe(RECIPE_FOR_SOURCE[source_type])
     opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type, map_override=map_override,
                         workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
-                        stages=("ingest",))
+                        stages=("ingest",), executor=executor_kind, ray_address=ray_address)
     _print_build_summary(run_build(opts), quiet)
 
 
-def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bool, **kw: object) -> None:
+def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bool, *, executor_kind: str = "local",
+                   ray_address: str | None = None, **kw: object) -> None:
     from rotr_data.build import run_stage
-    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.executor import make_executor
+    from rotr_data.lock import output_lock
 
-    res = run_stage(dataset_dir, stage, LocalProcessExecutor(workers, quiet=quiet), **kw)  # type: ignore[arg-type]
+    with output_lock(dataset_dir):
+        ex = make_executor(executor_kind, workers, ray_address, quiet)
+        res = run_stage(dataset_dir, stage, ex, **kw)  # type: ignore[arg-type]
     for w in res.get("warnings", []):
         _echo_err(f"warning: {w}")
     for e in res.get("errors", []):
@@ -208,14 +226,15 @@ def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bo
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def events(dataset_dir: Path, workers: int | None, quiet: bool) -> None:
+@_executor_options
+def events(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None) -> None:
     """Mine events near intersections from the canonical logs of DATASET_DIR (the recipe's events config).
 
     \b
     Examples:
       rotr-data events data/sample
     """
-    _stage_command("events", dataset_dir, workers, quiet)
+    _stage_command("events", dataset_dir, workers, quiet, executor_kind=executor_kind, ray_address=ray_address)
     from rotr_data.canonical.io import read_json
 
     total = read_json(dataset_dir / "events" / "funnel.json")["total"]

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from rotr_data.cli import cli
+from rotr_data.cli import _executor_options, cli
 
 
 def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
@@ -22,6 +22,7 @@ def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
 
 
 def _options(f):  # type: ignore[no-untyped-def]
+    f = _executor_options(f)
     f = click.option("--workers", "-j", type=click.IntRange(min=1), default=None,
                      help="Worker processes (default: all cores).")(f)
     f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
@@ -37,7 +38,8 @@ def _options(f):  # type: ignore[no-untyped-def]
 @cli.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @_options
-def normalize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: Any) -> None:
+def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None,
+              **overrides: Any) -> None:
     """Compute the state-channel scales (99th percentiles) on the train split of DATASET_DIR.
 
     Writes them to manifest.json (stages.normalize); shards keep physical values and the loaders divide by
@@ -47,12 +49,15 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: 
     Examples:
       rotr-data normalize data/sample
       rotr-data normalize data/sample --align heading -j 4
+      rotr-data normalize data/sample --executor ray --ray-address auto
     """
-    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.executor import make_executor
+    from rotr_data.lock import output_lock
     from rotr_data.stages.normalize import run_normalize
 
-    entry = run_normalize(dataset_dir, _raster_config(dataset_dir, overrides), LocalProcessExecutor(workers,
-                                                                                                    quiet=quiet))
+    with output_lock(dataset_dir):
+        entry = run_normalize(dataset_dir, _raster_config(dataset_dir, overrides),
+                              make_executor(executor_kind, workers, ray_address, quiet))
     pairs = ", ".join(f"{n}={s:.3g}" for n, s in zip(entry["channels"], entry["scales"]))
     click.echo(f"normalize: {entry['train_events']} train events; scales {pairs}")
 
@@ -61,7 +66,8 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: 
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @_options
 @click.option("--shard-mb", "shard_target_mb", type=float, default=None, help="Target shard size in MB (64).")
-def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: Any) -> None:
+def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None,
+              **overrides: Any) -> None:
     """Rasterize the split events of DATASET_DIR into compressed shards (DATASET_DIR/shards/<split>/).
 
     Runs normalize first when manifest.json has no normalize entry. Lists every shard with its sha256,
@@ -73,15 +79,17 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: 
       rotr-data rasterize data/sample --align heading --grid-forward-offset-m 10 --shard-mb 16
     """
     from rotr_data.canonical.io import read_json
-    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.executor import make_executor
+    from rotr_data.lock import output_lock
     from rotr_data.stages.normalize import run_normalize
     from rotr_data.stages.rasterize import run_rasterize
 
     cfg = _raster_config(dataset_dir, overrides)
-    ex = LocalProcessExecutor(workers, quiet=quiet)
-    if "normalize" not in read_json(dataset_dir / "manifest.json").get("stages", {}):
-        run_normalize(dataset_dir, cfg, ex)
-    entry = run_rasterize(dataset_dir, cfg, ex, quiet=quiet)
+    with output_lock(dataset_dir):
+        ex = make_executor(executor_kind, workers, ray_address, quiet)
+        if "normalize" not in read_json(dataset_dir / "manifest.json").get("stages", {}):
+            run_normalize(dataset_dir, cfg, ex)
+        entry = run_rasterize(dataset_dir, cfg, ex, quiet=quiet)
     for split, s in entry["splits"].items():
         n = len(entry["shards"].get(split, []))
         click.echo(f"{split}: {s['rows']} events in {n} shard(s), {s['disk_bytes_per_event'] / 1e3:.1f} KB/event")

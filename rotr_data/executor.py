@@ -3,6 +3,13 @@
 A stage function takes one picklable task and returns a small JSON-able summary; it reads its inputs
 and writes its outputs itself and shares no in-process state, so any executor (and any worker count)
 produces the same bytes. Results always come back in task order.
+
+Two executors, picked by :func:`make_executor` (``--executor local|ray`` on the command line):
+
+* :class:`LocalProcessExecutor`: a process pool on this machine (``--workers N``).
+* :class:`RayExecutor`: Ray core tasks, one per partition, on a local Ray instance or an existing cluster
+  (``--ray-address``). Needs ``pip install 'rotr[ray]'``. Every node must have rotr installed and see the
+  input and output paths at the same place as the driver (a shared filesystem).
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
 
+from rotr_data.errors import ConfigError, RotrError
 from rotr_data.progress import progress_bar
 
 TaskT = TypeVar("TaskT")
@@ -24,6 +32,8 @@ class Executor(Protocol):
     workers: int
 
     def map(self, fn: Callable[[TaskT], Any], tasks: Sequence[TaskT], *, desc: str) -> list[Any]: ...
+
+    def close(self) -> None: ...
 
 
 def default_workers() -> int:
@@ -68,3 +78,135 @@ class LocalProcessExecutor:
             return results
         finally:
             bar.close()
+
+    def close(self) -> None:
+        """Nothing to release: each :meth:`map` call owns its pool."""
+
+    def __enter__(self) -> LocalProcessExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+EXECUTORS = ("local", "ray")
+"""The executor kinds of ``--executor``."""
+
+
+def _run_in_driver_dir(fn: Callable[[Any], Any], cwd: str, task: Any) -> Any:
+    """Run ``fn(task)`` in the driver's working directory when this worker sees it, so that relative paths in
+    tasks mean what they mean on the driver (the workers of an existing cluster start in its own folder)."""
+    before = os.getcwd()
+    moved = before != cwd and os.path.isdir(cwd)
+    if moved:
+        os.chdir(cwd)
+    try:
+        return fn(task)
+    finally:
+        if moved:
+            os.chdir(before)
+
+
+class RayExecutor:
+    """Ray core tasks: one task per partition (1 CPU each), results gathered in task order.
+
+    ``address`` None starts a local Ray instance with ``workers`` CPUs (default: all cores); otherwise it is
+    passed to ``ray.init`` (``auto``, ``HOST:PORT`` of a running head node, or ``ray://HOST:10001``) and
+    ``workers``, when given, caps the tasks in flight. A Ray session that is already initialised in this
+    process (a test fixture, a notebook) is reused as it is. ``workers`` reports the CPUs the tasks may use.
+
+    A task that raises a :class:`~rotr_data.errors.RotrError` re-raises it unchanged on the driver (one
+    ``error:`` line in the CLI); other failures keep Ray's remote traceback. Tasks are pure and write
+    atomically, so Ray's retries after a lost worker are safe.
+    """
+
+    def __init__(self, workers: int | None = None, *, address: str | None = None, quiet: bool = False) -> None:
+        try:
+            import ray
+        except ImportError as exc:
+            raise ConfigError("--executor ray needs the ray package: pip install 'rotr[ray]'") from exc
+        self._ray = ray
+        self.quiet = quiet
+        self.address = address
+        self._owns = False
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True,
+                                  "logging_level": "warning", "configure_logging": True}
+            if address is None:
+                kw["num_cpus"] = workers if workers and workers > 0 else default_workers()
+            try:
+                ray.init(address=address, **kw)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"--ray-address {address}" if address else "a local Ray instance"
+                raise ConfigError(f"{where}: cannot start or reach Ray: {str(exc).splitlines()[0]}") from exc
+            self._owns = True
+        cpus = int(ray.cluster_resources().get("CPU", 0)) or 1
+        self.max_in_flight = workers if (workers and workers > 0 and address is not None) else None
+        self.workers = min(cpus, self.max_in_flight) if self.max_in_flight else cpus
+        self._remote: dict[Any, Any] = {}
+
+    def _remote_fn(self, fn: Callable[[Any], Any]) -> Any:
+        if fn not in self._remote:
+            self._remote[fn] = self._ray.remote(num_cpus=1)(_run_in_driver_dir).options(
+                name=getattr(fn, "__qualname__", "task"))
+        return self._remote[fn]
+
+    def map(self, fn: Callable[[TaskT], Any], tasks: Sequence[TaskT], *, desc: str) -> list[Any]:
+        ray = self._ray
+        tasks = list(tasks)
+        if not tasks:
+            return []
+        remote = self._remote_fn(fn)
+        cwd = os.getcwd()
+        results: list[Any] = [None] * len(tasks)
+        index: dict[Any, int] = {}
+        pending: list[Any] = []
+        nxt = 0
+        limit = self.max_in_flight or len(tasks)
+        bar = progress_bar(total=len(tasks), desc=desc, disable=self.quiet)
+        try:
+            while nxt < len(tasks) or pending:
+                while nxt < len(tasks) and len(pending) < limit:
+                    ref = remote.remote(fn, cwd, tasks[nxt])
+                    index[ref] = nxt
+                    pending.append(ref)
+                    nxt += 1
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    try:
+                        results[index.pop(ref)] = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        for other in pending:
+                            ray.cancel(other)
+                        cause = getattr(exc, "cause", None)
+                        if isinstance(cause, RotrError):
+                            raise cause from None
+                        raise
+                    bar.update(1)
+            return results
+        finally:
+            bar.close()
+
+    def close(self) -> None:
+        """Shut down the Ray session when this executor started it."""
+        if self._owns and self._ray.is_initialized():
+            self._ray.shutdown()
+        self._owns = False
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def make_executor(kind: str = "local", workers: int | None = None, ray_address: str | None = None,
+                  quiet: bool = False) -> LocalProcessExecutor | RayExecutor:
+    """The executor of ``--executor KIND`` (``local`` or ``ray``); ``ray_address`` only with ``ray``."""
+    if kind == "local":
+        if ray_address:
+            raise ConfigError("--ray-address needs --executor ray")
+        return LocalProcessExecutor(workers, quiet=quiet)
+    if kind == "ray":
+        return RayExecutor(workers, address=ray_address or None, quiet=quiet)
+    raise ConfigError(f"--executor: unknown executor {kind!r}; choose one of {list(EXECUTORS)}")
