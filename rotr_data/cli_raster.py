@@ -84,8 +84,8 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
     from rotr_data.stages.normalize import run_normalize
     from rotr_data.stages.rasterize import run_rasterize
 
-    cfg = _raster_config(dataset_dir, overrides)
     with output_lock(dataset_dir):
+        cfg = _raster_config(dataset_dir, overrides)
         ex = make_executor(executor_kind, workers, ray_address, quiet)
         if "normalize" not in read_json(dataset_dir / "manifest.json").get("stages", {}):
             run_normalize(dataset_dir, cfg, ex)
