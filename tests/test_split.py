@@ -214,3 +214,100 @@ def test_same_place_in_two_maps_is_one_unit(tmp_path: Path) -> None:
     bad = ev.set_column(ev.schema.get_field_index("split"), "split", pa.array(split))
     rep = check_events(bad, window_ns=round(7.5 * NS), same_place=groups)
     assert not rep.ok and "one place" in rep.errors[0]
+
+
+# ------------------------------------------------------------------ subset-sum at scale (best_subset methods)
+def _brute_best(sizes: list[int], target: int, proper: bool) -> tuple[int, int]:
+    """(smallest error, smallest sum with that error) over every subset (proper: neither empty nor all)."""
+    k = len(sizes)
+    best: tuple[int, int] | None = None
+    for r in range(k + 1):
+        if proper and k >= 2 and r in (0, k):
+            continue
+        for c in itertools.combinations(sizes, r):
+            cand = (abs(sum(c) - target), sum(c))
+            best = cand if best is None or cand < best else best
+    assert best is not None
+    return best
+
+
+@settings(max_examples=150, deadline=None)
+@given(sizes=st.lists(st.integers(min_value=1, max_value=80), min_size=1, max_size=11),
+       target=st.integers(min_value=-10, max_value=500), proper=st.booleans(), seed=st.integers(0, 10**6))
+def test_best_subset_is_the_exact_optimum_on_small_cases(sizes: list[int], target: int, proper: bool,
+                                                         seed: int) -> None:
+    order = np.random.default_rng(seed).permutation(len(sizes))
+    info: dict = {}
+    chosen = best_subset(np.array(sizes), target, order=order, proper=proper, info=info)
+    got = int(np.array(sizes)[chosen].sum()) if len(chosen) else 0
+    assert len(set(chosen.tolist())) == len(chosen)
+    if target <= 0 and not (proper and len(sizes) >= 2):
+        assert len(chosen) == 0
+        return
+    err, smallest = _brute_best(sizes, target, proper)
+    assert (abs(got - target), got) == (err, smallest)  # exact, ties to the smaller sum
+    if proper and len(sizes) >= 2:
+        assert 0 < len(chosen) < len(sizes)
+    assert info["method"] == "exact_dp" and info["sum"] == got and info["gap"] == err
+
+
+@settings(max_examples=60, deadline=None)
+@given(sizes=st.lists(st.integers(min_value=1, max_value=80), min_size=2, max_size=10),
+       frac=st.floats(min_value=0.0, max_value=1.2), proper=st.booleans())
+def test_fallback_records_its_name_gap_and_a_valid_lower_bound(sizes: list[int], frac: float, proper: bool) -> None:
+    import rotr_data.stages.split as split_mod
+
+    target = max(1, round(frac * sum(sizes)))
+    old = split_mod.DP_MAX_WORK
+    split_mod.DP_MAX_WORK = 0  # every DP gives up after its first step
+    try:
+        info: dict = {}
+        chosen = best_subset(np.array(sizes), target, proper=proper, info=info)
+    finally:
+        split_mod.DP_MAX_WORK = old
+    got = int(np.array(sizes)[chosen].sum()) if len(chosen) else 0
+    assert info["method"] == "greedy_neighbourhood_dp"
+    assert info["sum"] == got and info["gap"] == abs(got - target) <= info["greedy_gap"]
+    err, _ = _brute_best(sizes, target, proper)
+    assert info["gap_lower_bound"] <= err <= info["gap"]  # the bound is a proven one
+    assert info["proven_optimal"] == (info["gap"] <= info["gap_lower_bound"])
+    if proper:
+        assert 0 < len(chosen) < len(sizes)
+
+
+def _skewed(units: int, events: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    w = rng.lognormal(0.0, 1.5, units)
+    sizes = np.minimum(np.maximum(1, np.floor(w / w.sum() * events)), 5000).astype(np.int64)
+    return sizes
+
+
+def test_best_subset_is_exact_at_ten_thousand_intersections_and_a_million_events() -> None:
+    sizes = _skewed(10_000, 1_000_000, 0)
+    assert len(sizes) == 10_000 and 0.95e6 < sizes.sum() <= 1e6
+    target = round(0.126 * int(sizes.sum()))
+    info: dict = {}
+    chosen = best_subset(sizes, target, order=np.random.default_rng(1).permutation(len(sizes)), proper=True,
+                         info=info)
+    assert info["method"] == "exact_dp" and info["gap"] == 0 and int(sizes[chosen].sum()) == target
+
+
+def test_fallback_past_the_dp_budget_refines_the_greedy_subset() -> None:
+    # 20,000 units of 3000-5000 events: 80 M events, over the DP's memory budget. Greedy alone misses.
+    sizes = np.random.default_rng(0).integers(3000, 5001, 20_000)
+    target = round(0.126 * int(sizes.sum()))
+    info: dict = {}
+    chosen = best_subset(sizes, target, proper=True, info=info)
+    assert info["method"] == "greedy_neighbourhood_dp"
+    assert info["gap"] == abs(int(sizes[chosen].sum()) - target) <= info["greedy_gap"]
+    assert info["gap"] <= 10 and len(set(chosen.tolist())) == len(chosen)
+
+
+def test_split_report_records_the_subset_sum_method() -> None:
+    res = assign_splits(synth_events([5, 8, 13, 21, 34, 3]), SplitConfig(test_fraction=0.2, val_fraction=0.1,
+                                                                         tolerance=0.99))
+    ss = res.report["subset_sum"]
+    assert ss["method"] == "exact_dp"
+    assert [r["split"] for r in ss["runs"]] == ["test", "val"]
+    assert ss["runs"][0]["sum"] == res.report["events"]["test"] and ss["runs"][0]["units"] == 6
+    assert ss["runs"][1]["sum"] == res.report["events"]["val"]
