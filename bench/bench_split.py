@@ -7,7 +7,8 @@
    (log-normal, capped at 5000 as the cap stage does), split to the paper's 12.6 % test fraction; prints the
    time, the method (``exact_dp`` or the fallback) and the gap to the target. The former implementation
    cannot do this size exactly (it would keep one big-int table of ``events`` bits per unit: 10,000 x 1 M bits
-   = 1.25 GB), so it switches to its greedy fill; its time and gap are printed beside.
+   = 1.25 GB), so it switches to its greedy fill; its time and gap are printed beside. Then harder inputs
+   without small units (up to 20,000 units and 80 M events), where the table never closes early.
 2. A size the former DP does exactly (``--baseline-units`` x ``--baseline-events``): both are timed on the same
    input, must pick the same subset, and the ratio is printed.
 """
@@ -118,13 +119,17 @@ def main() -> None:
     print(f"  former (greedy past 2^27 cells): {t_old:8.3f} s  sum {int(sizes[old].sum()):,}, "
           f"gap {abs(int(sizes[old].sum()) - target)}")
 
-    # A hard case for the DP bound: sizes that share a factor never fill the range (no early stop).
-    hard = np.maximum(1, sizes // 7) * 7
-    htarget = round(a.test_fraction * int(hard.sum()))
-    hinfo: dict = {}
-    _, t_hard = timed(best_subset, hard, htarget, order=order, proper=True, info=hinfo)
-    print(f"  same units, all sizes multiples of 7 ({int(hard.sum()):,} events): {t_hard:.3f} s, method "
-          f"{hinfo['method']}, gap {hinfo['gap']}")
+    # Harder inputs: no tiny units, so the table never closes early. Exact while within the DP's budget,
+    # else the greedy + neighbourhood-DP fallback (with its proven lower bound on the gap).
+    for units, lo, hi in ((6_000, 2000, 5000), (10_000, 2000, 5000), (20_000, 3000, 5000)):
+        hard = np.random.default_rng(a.seed + units).integers(lo, hi + 1, units)
+        htarget = round(a.test_fraction * int(hard.sum()))
+        hinfo: dict = {}
+        _, t_hard = timed(best_subset, hard, htarget, order=rng.permutation(units), proper=True, info=hinfo)
+        extra = (f", greedy gap {hinfo['greedy_gap']}, proven lower bound {hinfo['gap_lower_bound']}"
+                 if "greedy_gap" in hinfo else "")
+        print(f"  hard: {units:,} units of {lo}-{hi} events ({int(hard.sum()):,} events): {t_hard:7.3f} s, method "
+              f"{hinfo['method']}, gap {hinfo['gap']}{extra}")
 
     bsizes = skewed_sizes(a.baseline_units, a.baseline_events, a.seed + 2)
     btarget = round(a.test_fraction * int(bsizes.sum()))
@@ -138,7 +143,18 @@ def main() -> None:
     same = np.array_equal(old_b, new_b)
     print(f"  former exact DP: {t_old_b:8.3f} s   best_subset: {t_new_b:8.3f} s   same subset: {same}")
     print(f"  ratio former / new: {t_old_b / max(t_new_b, 1e-9):.1f}x")
-    if not same:
+    # The same comparison where the table never closes early (no unit under 100 events).
+    wsizes = np.random.default_rng(a.seed + 3).integers(100, 2001, a.baseline_units // 4)
+    wtarget = round(a.test_fraction * int(wsizes.sum()))
+    worder = rng.permutation(len(wsizes))
+    assert len(wsizes) * (int(wsizes.sum()) + 1) <= FORMER_MAX_DP_BITS
+    old_w, t_old_w = timed(former_best_subset, wsizes, wtarget, order=worder, proper=True)
+    new_w, t_new_w = timed(best_subset, wsizes, wtarget, order=worder, proper=True)
+    same_w = np.array_equal(old_w, new_w)
+    print(f"baseline without small units: {len(wsizes):,} units of 100-2000, {int(wsizes.sum()):,} events: former "
+          f"{t_old_w:.3f} s, best_subset {t_new_w:.3f} s, same subset: {same_w}, ratio "
+          f"{t_old_w / max(t_new_w, 1e-9):.1f}x")
+    if not (same and same_w):
         raise SystemExit("error: the two exact methods chose different subsets")
 
 
