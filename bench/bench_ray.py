@@ -90,27 +90,32 @@ def stop_node(proc: subprocess.Popen[bytes]) -> None:
         pass
 
 
-def wait_for_cpus(address: str, cpus: int, timeout_s: float = 180) -> None:
+def wait_for_cpus(address: str, cpus: int, nodes: list[subprocess.Popen[bytes]], logs: list[Path],
+                  timeout_s: float = 180) -> None:
+    """Wait until the cluster has ``cpus`` CPUs (fails early when a node process died)."""
     import ray
 
+    host, port = address.rsplit(":", 1)
     deadline = time.monotonic() + timeout_s
     while True:
-        try:
+        for p, log in zip(nodes, logs):
+            if p.poll() is not None:
+                raise SystemExit(f"error: a Ray node exited ({p.returncode}); last lines of {log}:\n"
+                                 + "\n".join(log.read_text(errors="replace").splitlines()[-15:]))
+        with socket.socket() as s:
+            listening = s.connect_ex((host, int(port))) == 0
+        if listening:
             ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="error")
             try:
                 have = int(ray.cluster_resources().get("CPU", 0))
-                nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
+                alive = sum(1 for n in ray.nodes() if n.get("Alive"))
             finally:
                 ray.shutdown()
             if have >= cpus:
-                print(f"  cluster at {address}: {nodes} node(s), {have} CPU(s)")
+                print(f"  cluster at {address}: {alive} node(s), {have} CPU(s)")
                 return
-        except Exception as exc:  # not up yet
-            err = exc
-        else:
-            err = None
         if time.monotonic() > deadline:
-            raise SystemExit(f"error: Ray cluster at {address} did not reach {cpus} CPUs in {timeout_s} s ({err})")
+            raise SystemExit(f"error: the Ray cluster at {address} did not reach {cpus} CPUs in {timeout_s} s")
         time.sleep(2)
 
 
@@ -165,6 +170,9 @@ def main() -> None:
     ap.add_argument("--noop-tasks", type=int, default=400)
     ap.add_argument("--no-local", action="store_true", help="Skip the local-pool reference build.")
     a = ap.parse_args()
+    # Keep the cluster on the loopback interface: without this Ray swaps 127.0.0.1 for the machine's address
+    # and listens on every interface. Inherited by the nodes and the build drivers started below.
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     work = a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     raw = work / "raw"
@@ -186,16 +194,16 @@ def main() -> None:
     nodes: list[subprocess.Popen[bytes]] = []
     results: dict[str, dict[str, float]] = {}
     try:
-        client_port = free_ports(1)[0]
         nodes.append(start_node(["--head", "--port", str(a.port), "--include-dashboard", "false",
-                                 "--ray-client-server-port", str(client_port), "--temp-dir", str(tmp)],
+                                 "--temp-dir", str(tmp)],
                                 work / "ray_head.log", work, (a.worker_ports, a.worker_ports + 499)))
-        wait_for_cpus(address, 1)
+        logs = [work / "ray_head.log", work / "ray_worker.log"]
+        wait_for_cpus(address, 1, nodes, logs)
         for n_nodes in (1, 2):
             if n_nodes == 2:
                 nodes.append(start_node(["--address", address], work / "ray_worker.log", work,
                                         (a.worker_ports + 500, a.worker_ports + 999)))
-                wait_for_cpus(address, 2)
+                wait_for_cpus(address, 2, nodes, logs)
             tps = tasks_per_second(address, a.noop_tasks)
             out = work / f"out_ray{n_nodes}"
             wall = build(raw, out, work, ["--executor", "ray", "--ray-address", address])

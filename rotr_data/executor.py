@@ -135,7 +135,9 @@ class RayExecutor:
             if address is None:
                 kw["num_cpus"] = workers if workers and workers > 0 else default_workers()
             try:
-                ray.init(address=address, **kw)
+                # "local" always starts a new instance: ray.init(address=None) would join any cluster that
+                # `ray start` runs on this machine.
+                ray.init(address=address or "local", **kw)
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 where = f"--ray-address {address}" if address else "a local Ray instance"
                 raise ConfigError(f"{where}: cannot start or reach Ray: {str(exc).splitlines()[0]}") from exc

@@ -24,7 +24,7 @@ ray = pytest.importorskip("ray", reason="ray is in the test extra: pip install -
 def ray_session():  # type: ignore[no-untyped-def]
     # The helpers below live in this test module, which Ray workers cannot import: ship them by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ray
     finally:
