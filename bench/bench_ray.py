@@ -6,10 +6,12 @@
 2. Starts a Ray head node (``ray start --head --block --num-cpus 1``) on 127.0.0.1, and later a second node
    (``ray start --address 127.0.0.1:PORT --block --num-cpus 1``). Both are this script's child processes and
    are stopped by it (SIGTERM to each ``ray start --block``, which takes its Ray processes down with it); no
-   other Ray process on the machine is touched.
+   other Ray process on the machine is touched. Every Ray listener is on 127.0.0.1 (``ray start`` is run with
+   its 127.0.0.1 kept as given, see RAY_START_ON_LOOPBACK).
 3. With 1 node, then with 2 nodes: times 400 trivial tasks through ``RayExecutor.map`` (tasks per second of
-   the executor itself) and ``rotr-data build WORK/raw --executor ray --ray-address 127.0.0.1:PORT`` (stage
-   tasks per second: maps + 4 per log, i.e. ingest, events, normalize, rasterize), and prints the ratio.
+   the executor itself) and ``rotr-data build WORK/raw/logs/*.mcap --executor ray --ray-address
+   127.0.0.1:PORT`` (stage tasks per second: maps + 4 per log, i.e. ingest, events, normalize, rasterize), and
+   prints the ratio. Logs whose network's map the map adapter rejects are left out (printed).
 4. Unless ``--no-local``: the same build with the local process pool (``--workers 2``) as a reference, and a
    check that all builds wrote byte-identical folders (run.json and PNGs aside).
 
@@ -56,22 +58,31 @@ def port_is_free(port: int) -> bool:
     return True
 
 
-def ray_exe() -> str:
-    exe = Path(sys.executable).with_name("ray")
-    return str(exe) if exe.exists() else "ray"
+# `ray start` as the CLI runs it, except that a node address of 127.0.0.1 is kept as given: Ray otherwise swaps
+# it for the machine's outward address (and then listens on every interface). Loopback-only for this bench.
+RAY_START_ON_LOOPBACK = """
+import sys
+import ray._private.services as services
+services.resolve_ip_for_localhost = lambda host: host
+from ray.scripts.scripts import main
+sys.argv[0] = "ray"
+main()
+"""
 
 
 def start_node(args: list[str], log: Path, cwd: Path, worker_ports: tuple[int, int]) -> subprocess.Popen[bytes]:
     """``ray start --block ...`` as a child in its own session (so it can be stopped by its process group).
     Every port is on 127.0.0.1 and chosen free; each node gets its own worker port range."""
     ports = free_ports(6)
-    cmd = [ray_exe(), "start", "--block", "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
+    cmd = [sys.executable, "-c", RAY_START_ON_LOOPBACK, "start", "--block", "--node-ip-address", "127.0.0.1",
+           "--num-cpus", "1",
            "--object-store-memory", str(200 * 1024 * 1024), "--disable-usage-stats",
            "--node-manager-port", str(ports[0]), "--object-manager-port", str(ports[1]),
            "--metrics-export-port", str(ports[2]), "--runtime-env-agent-port", str(ports[3]),
            "--dashboard-agent-listen-port", str(ports[4]), "--dashboard-agent-grpc-port", str(ports[5]),
            "--min-worker-port", str(worker_ports[0]), "--max-worker-port", str(worker_ports[1]), *args]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", None)  # a second node needs Ray's multi-node mode
     fh = log.open("wb")
     return subprocess.Popen(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
@@ -119,8 +130,9 @@ def wait_for_cpus(address: str, cpus: int, nodes: list[subprocess.Popen[bytes]],
         time.sleep(2)
 
 
-def tasks_per_second(address: str, n: int) -> float:
-    """Trivial tasks through RayExecutor.map on the running cluster (after a warm-up)."""
+def tasks_per_second(address: str, n: int) -> tuple[float, float]:
+    """Trivial tasks per second through RayExecutor.map on the running cluster (after a warm-up), and the
+    wall time of 8 CPU-bound tasks (``sum(range(2e7))`` each, about 0.3 s of one idle core)."""
     import ray
 
     from rotr_data.executor import RayExecutor
@@ -132,15 +144,37 @@ def tasks_per_second(address: str, n: int) -> float:
         out = ex.map(abs, list(range(-n, 0)), desc="noop")
         dt = time.perf_counter() - t0
         assert out == list(range(n, 0, -1))
+        t0 = time.perf_counter()
+        ex.map(sum, [range(20_000_000)] * 8, desc="cpu")
+        cpu_s = time.perf_counter() - t0
     finally:
         ray.shutdown()  # disconnects this driver; the cluster keeps running
-    return n / dt
+    return n / dt, cpu_s
 
 
-def build(raw: Path, out: Path, cwd: Path, extra: list[str]) -> float:
+def usable_logs(raw: Path) -> list[Path]:
+    """The logs of RAW whose network's map ingests. Some generated networks of the sample city currently give
+    Lanelet2 maps that the map adapter rejects (a self-intersecting intersection area): their logs are left
+    out, and said so, rather than failing the whole bench."""
+    from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
+    from rotr_data.errors import RotrError
+
+    logs = sorted((raw / "logs").glob("*.mcap"))
+    bad: dict[str, str] = {}
+    for osm in sorted((raw / "maps").glob("*.osm")):
+        try:
+            ingest_lanelet2(osm, map_id=osm.stem)
+        except RotrError as exc:
+            bad[osm.stem] = str(exc).split(": ", 1)[-1]
+    for name, why in bad.items():
+        print(f"  left out network {name} ({sum(1 for p in logs if p.stem.startswith(name + '_'))} logs): {why}")
+    return [p for p in logs if not any(p.stem.startswith(name + "_") for name in bad)]
+
+
+def build(inputs: list[Path], out: Path, cwd: Path, extra: list[str]) -> float:
     if out.exists():
         shutil.rmtree(out)
-    cmd = [sys.executable, "-m", "rotr_data", "build", str(raw), "--out", str(out), "--quiet", *extra]
+    cmd = [sys.executable, "-m", "rotr_data", "build", *map(str, inputs), "--out", str(out), "--quiet", *extra]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
     dt = time.perf_counter() - t0
@@ -170,8 +204,8 @@ def main() -> None:
     ap.add_argument("--noop-tasks", type=int, default=400)
     ap.add_argument("--no-local", action="store_true", help="Skip the local-pool reference build.")
     a = ap.parse_args()
-    # Keep the cluster on the loopback interface: without this Ray swaps 127.0.0.1 for the machine's address
-    # and listens on every interface. Inherited by the nodes and the build drivers started below.
+    # Drivers (this process and the builds it starts) connect to 127.0.0.1 as given: in Ray's single-machine
+    # mode it is not swapped for the machine's outward address.
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     work = a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
@@ -184,8 +218,8 @@ def main() -> None:
         cfg = SampleWorldConfig.from_dict(load_recipe(a.recipe).sample_world or {})
         generate_sample_world(raw, cfg, workers=2, progress=False)
         print(f"generated the {a.recipe} sample world into {raw} in {time.perf_counter() - t0:.1f} s")
-    n_logs = len(list((raw / "logs").glob("*.mcap")))
-    print(f"input: {raw} ({n_logs} logs); machine: {os.cpu_count()} cores, load average "
+    inputs = usable_logs(raw)
+    print(f"input: {len(inputs)} logs of {raw}; machine: {os.cpu_count()} cores, load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     if not port_is_free(a.port):
         raise SystemExit(f"error: port {a.port} on 127.0.0.1 is in use; pass --port")
@@ -204,22 +238,25 @@ def main() -> None:
                 nodes.append(start_node(["--address", address], work / "ray_worker.log", work,
                                         (a.worker_ports + 500, a.worker_ports + 999)))
                 wait_for_cpus(address, 2, nodes, logs)
-            tps = tasks_per_second(address, a.noop_tasks)
+            tps, cpu_s = tasks_per_second(address, a.noop_tasks)
             out = work / f"out_ray{n_nodes}"
-            wall = build(raw, out, work, ["--executor", "ray", "--ray-address", address])
+            wall = build(inputs, out, work, ["--executor", "ray", "--ray-address", address])
             n_tasks = stage_tasks(out)
-            results[f"ray{n_nodes}"] = {"noop_tps": tps, "build_s": wall, "tasks": n_tasks}
-            print(f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; build {wall:6.1f} s, {n_tasks} stage tasks, "
-                  f"{n_tasks / wall:.2f} stage tasks/s")
+            results[f"ray{n_nodes}"] = {"noop_tps": tps, "cpu_s": cpu_s, "build_s": wall, "tasks": n_tasks}
+            stages = json.loads((out / "run.json").read_text())["stage_wall_s"]
+            print(f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; 8 CPU-bound tasks {cpu_s:5.2f} s; build {wall:6.1f} s, "
+                  f"{n_tasks} stage tasks, {n_tasks / wall:.2f} stage tasks/s; stages "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
     finally:
         for p in reversed(nodes):
             stop_node(p)
         shutil.rmtree(tmp, ignore_errors=True)
     r1, r2 = results["ray1"], results["ray2"]
     print(f"scaling, 2 nodes vs 1 node: build {r1['build_s'] / r2['build_s']:.2f}x faster "
-          f"({r1['build_s']:.1f} s -> {r2['build_s']:.1f} s); trivial tasks/s {r2['noop_tps'] / r1['noop_tps']:.2f}x")
+          f"({r1['build_s']:.1f} s -> {r2['build_s']:.1f} s); trivial tasks/s {r2['noop_tps'] / r1['noop_tps']:.2f}x; "
+          f"CPU-bound tasks {r1['cpu_s'] / r2['cpu_s']:.2f}x")
     if not a.no_local:
-        wall = build(raw, work / "out_local", work, ["--workers", "2"])
+        wall = build(inputs, work / "out_local", work, ["--workers", "2"])
         print(f"reference: local process pool, 2 workers: build {wall:.1f} s "
               f"(Ray 2 nodes / local: {r2['build_s'] / wall:.2f}x the time)")
         ref = tree(work / "out_local")
