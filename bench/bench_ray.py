@@ -244,8 +244,8 @@ def main() -> None:
             n_tasks = stage_tasks(out)
             results[f"ray{n_nodes}"] = {"noop_tps": tps, "cpu_s": cpu_s, "build_s": wall, "tasks": n_tasks}
             stages = json.loads((out / "run.json").read_text())["stage_wall_s"]
-            print(f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; 8 CPU-bound tasks {cpu_s:5.2f} s; build {wall:6.1f} s, "
-                  f"{n_tasks} stage tasks, {n_tasks / wall:.2f} stage tasks/s; stages "
+            print(f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; 8 CPU-bound tasks {cpu_s:5.2f} s; "
+                  f"build {wall:6.1f} s, {n_tasks} stage tasks, {n_tasks / wall:.2f} stage tasks/s; stages "
                   + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
     finally:
         for p in reversed(nodes):
