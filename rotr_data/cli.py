@@ -54,8 +54,8 @@ def _executor_options(f):  # type: ignore[no-untyped-def]
                      show_default=True, help="Run the stage tasks in a local process pool or as Ray tasks "
                                              "(pip install 'rotr[ray]').")(f)
     f = click.option("--ray-address", default=None, metavar="ADDR",
-                     help="With --executor ray: the running cluster to use (HOST:PORT of its head, 'auto', or "
-                          "ray://HOST:10001); default: start a local Ray instance with --workers CPUs.")(f)
+                     help="With --executor ray: the running cluster to use (HOST:PORT of its head node, or "
+                          "'auto'); default: start a local Ray instance with --workers CPUs.")(f)
     return f
 
 

@@ -107,11 +107,26 @@ def _run_in_driver_dir(fn: Callable[[Any], Any], cwd: str, task: Any) -> Any:
             os.chdir(before)
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail at once, with one line, on a HOST:PORT where nothing listens (Ray itself would retry for minutes)."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray-address {address}: expected HOST:PORT of a Ray head node, or 'auto'")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--ray-address {address}: no Ray head node answers there ({exc.strerror or exc})") from exc
+
+
 class RayExecutor:
     """Ray core tasks: one task per partition (1 CPU each), results gathered in task order.
 
     ``address`` None starts a local Ray instance with ``workers`` CPUs (default: all cores); otherwise it is
-    passed to ``ray.init`` (``auto``, ``HOST:PORT`` of a running head node, or ``ray://HOST:10001``) and
+    passed to ``ray.init`` (``auto``, ``HOST:PORT`` of a running head node, or ``ray://HOST:10001`` with
+    ``ray[client]`` installed) and
     ``workers``, when given, caps the tasks in flight. A Ray session that is already initialised in this
     process (a test fixture, a notebook) is reused as it is. ``workers`` reports the CPUs the tasks may use.
 
@@ -130,6 +145,8 @@ class RayExecutor:
         self.address = address
         self._owns = False
         if not ray.is_initialized():
+            if address and address != "auto" and "://" not in address:
+                _check_reachable(address)
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True,
                                   "logging_level": "warning", "configure_logging": True}
             if address is None:

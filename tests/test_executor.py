@@ -57,6 +57,15 @@ def test_make_executor_picks_the_kind_and_rejects_bad_options() -> None:
         make_executor("dask", 1, None, True)
 
 
+def test_unreachable_ray_address_fails_at_once_with_one_line() -> None:
+    from rotr_data.executor import _check_reachable
+
+    with pytest.raises(ConfigError, match=r"--ray-address 127.0.0.1:1: no Ray head node answers there"):
+        _check_reachable("127.0.0.1:1")
+    with pytest.raises(ConfigError, match="expected HOST:PORT"):
+        _check_reachable("head-node")
+
+
 def test_ray_map_returns_results_in_task_order_with_progress(ray_session, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     updates: list[int] = []
 
