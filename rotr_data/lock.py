@@ -10,7 +10,7 @@ left behind by a dead process never blocks: the next run takes the lock and over
 The file itself is never deleted (unlinking a lock file races with a process that has just opened it); on a
 clean release it is emptied, so two builds of the same inputs still leave byte-identical folders.
 
-The lock is re-entrant within one process (a build that runs its stages takes it once per stage call), and
+The lock is re-entrant within one process (library code that locks can be called from a locked command), and
 its file descriptor is not inherited across ``exec`` (``os.open`` makes it close-on-exec), so tools started
 as subprocesses, such as SUMO or a local Ray instance, do not keep a folder locked. ``flock`` is reliable on
 local filesystems; on NFS it depends on the server (Linux maps it to POSIX locks there).
