@@ -126,9 +126,9 @@ class RayExecutor:
 
     ``address`` None starts a local Ray instance with ``workers`` CPUs (default: all cores); otherwise it is
     passed to ``ray.init`` (``auto``, ``HOST:PORT`` of a running head node, or ``ray://HOST:10001`` with
-    ``ray[client]`` installed) and
-    ``workers``, when given, caps the tasks in flight. A Ray session that is already initialised in this
-    process (a test fixture, a notebook) is reused as it is. ``workers`` reports the CPUs the tasks may use.
+    ``ray[client]`` installed) and ``workers``, when given, caps the tasks in flight. A Ray session that is
+    already initialised in this process (a test fixture, a notebook) is reused as it is. ``workers`` reports
+    the CPUs the tasks may use.
 
     A task that raises a :class:`~rotr_data.errors.RotrError` re-raises it unchanged on the driver (one
     ``error:`` line in the CLI); other failures keep Ray's remote traceback. Tasks are pure and write
@@ -191,6 +191,9 @@ class RayExecutor:
                     pending.append(ref)
                     nxt += 1
                 done, pending = ray.wait(pending, num_returns=1)
+                if pending:  # and whatever else has finished meanwhile (one wait call per batch, not per task)
+                    more, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
+                    done += more
                 for ref in done:
                     try:
                         results[index.pop(ref)] = ray.get(ref)
