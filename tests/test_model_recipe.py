@@ -26,8 +26,9 @@ from rotr_model.train import PRESETS, TrainConfig, train
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("tiny-recipe") / "ds"
+    # Without a validation split: what train and eval do then is what these tests check.
     subprocess.run([sys.executable, "-m", "rotr_data", "build", "--recipe", "sample_world_tiny", "--out", str(d),
-                    "-j", "2", "-q"], check=True, capture_output=True)
+                    "--val-fraction", "0", "-j", "2", "-q"], check=True, capture_output=True)
     return d
 
 

@@ -147,7 +147,9 @@ def test_report_html_is_self_contained_and_complete(tiny: Path) -> None:
             assert escape(title) in html, title
     for w in stats["warnings"]:
         assert escape(w["message"]) in html
-    assert any(w["kind"] == "empty_val" for w in stats["warnings"])  # the tiny recipe has no validation split
+    # The empty-val warning appears exactly when the split has no validation events.
+    empty_val = stats["paper_table"].get("events.val", 0) == 0
+    assert any(w["kind"] == "empty_val" for w in stats["warnings"]) == empty_val
     for section in ("id='warnings'", "id='map'", "id='gallery'", "id='funnel'", "id='shift'", "id='outside-grid'",
                     "id='light-signals'", "id='coverage-logs'"):
         assert section in html
