@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import zstandard
 
+from rotr_data.canonical.io import publish_file, schema_difference
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
 
@@ -172,8 +173,7 @@ class ShardWriter:
         self._sink.close()
         name = f"{self.split}-{len(self.shards):05d}.arrow"
         final = self.out_dir / name
-        os.chmod(self._tmp, 0o644)  # type: ignore[arg-type]
-        os.replace(self._tmp, final)  # type: ignore[arg-type]
+        publish_file(self._tmp, final)  # type: ignore[arg-type]
         self.shards.append({
             "path": self.rel_prefix + name, "sha256": sha256_path(final), "rows": self._count,
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
@@ -250,14 +250,24 @@ class Shard:
         raw = (schema.metadata or {}).get(META_KEY)
         if raw is None:
             raise SchemaError(f"shard {p}: no {META_KEY.decode()} metadata; not a rotr shard")
-        self.meta = json.loads(raw)
+        try:
+            self.meta = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SchemaError(f"shard {p}: unreadable {META_KEY.decode()} metadata: {exc}") from None
+        if not isinstance(self.meta, dict) or not isinstance(self.meta.get("columns"), dict):
+            raise SchemaError(f"shard {p}: {META_KEY.decode()} metadata is not a shard description")
         if self.meta.get("version") != SHARD_VERSION:
             raise SchemaError(f"shard {p}: shard schema version {self.meta.get('version')!r}, "
                               f"this rotr reads version {SHARD_VERSION}")
         if columns is not None and self.meta["columns"] != columns:
             raise SchemaError(f"shard {p}: tensor shapes/dtypes {self.meta['columns']} differ from the manifest's")
-        if not schema.remove_metadata().equals(shard_schema(self.meta["columns"])):
-            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}")
+        try:
+            expected = shard_schema(self.meta["columns"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SchemaError(f"shard {p}: malformed column description in {META_KEY.decode()}: {exc!r}") from None
+        if not schema.remove_metadata().equals(expected):
+            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}: "
+                              f"{schema_difference(expected, schema.remove_metadata())}")
         self.columns = self.meta["columns"]
         self.num_rows = sum(b.num_rows for b in batches)
         if self.num_rows != ref.rows:

@@ -358,8 +358,9 @@ def ingest_av2_sensor(
     meta = LogMeta(
         log_id=log_id, map_id=vmap.meta.map_id, frame=vmap.meta.frame, source_type=SOURCE_TYPE,
         licence=licence, provenance=provenance,
-        sources=[SourceFile(path=p.name if p.parent == log_dir else str(p.relative_to(log_dir)),
-                            sha256=sha256_file(p)) for p in (ann_path, ego_path, map_path)],
+        # The paths as given (not relative to the log folder): the ingest stage stores them relative to the
+        # dataset, which must not depend on the working directory.
+        sources=[SourceFile(path=str(p), sha256=sha256_file(p)) for p in (ann_path, ego_path, map_path)],
         t_start_ns=int(all_ts.min()) if len(all_ts) else 0, t_end_ns=int(all_ts.max()) if len(all_ts) else 0,
         notes=["ego: all city_SE3_egovehicle rows kept (irregular ~170 Hz)",
                "velocity/acceleration: local quadratic fit, k=3 (tracks), k=10 (ego)"],
@@ -515,7 +516,7 @@ def ingest_av2_map(
 
     meta = MapMeta(
         map_id=map_id, frame=frame, source_type="av2_map", licence=licence, provenance=provenance,
-        projection=Projection(kind="none"), sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
+        projection=Projection(kind="none"), sources=[SourceFile(path=str(path), sha256=sha256_file(path))],
         warnings=warnings,
     )
     return bldr.build(meta)

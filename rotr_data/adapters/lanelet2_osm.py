@@ -467,7 +467,7 @@ def ingest_lanelet2(
         bldr.add_drivable_area(f"da_{k}", exterior_ccw(Polygon(poly.exterior)))
 
     meta = MapMeta(map_id=map_id, frame=frame, source_type=SOURCE_TYPE, licence=licence, provenance=provenance,
-                   projection=projection, sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
+                   projection=projection, sources=[SourceFile(path=str(path), sha256=sha256_file(path))],
                    warnings=warnings)
     return bldr.build(meta)
 

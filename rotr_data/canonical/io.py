@@ -24,15 +24,29 @@ PARQUET_ROW_GROUP = 256 * 1024
 ZSTD_LEVEL = 3
 
 
+def current_umask() -> int:
+    """The process umask (read by setting and restoring it: the only portable way)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def publish_file(tmp: str | Path, path: str | Path) -> None:
+    """Give a finished temporary file the mode a plain ``open(path, "w")`` would (0666 minus the umask;
+    ``mkstemp`` creates 0600) and move it onto ``path`` atomically. Every atomic writer ends here."""
+    os.chmod(tmp, 0o666 & ~current_umask())
+    os.replace(tmp, path)
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-        os.replace(tmp, path)
+        publish_file(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -96,7 +110,7 @@ def write_table(
             write_statistics=True,
             store_schema=True,
         )
-        os.replace(tmp, path)
+        publish_file(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -146,9 +160,36 @@ def read_table(
         got = pa.schema([pa.field(f.name, f.type.value_type if pa.types.is_dictionary(f.type) else f.type,
                                   nullable=f.nullable) for f in got])
     if not got.equals(expected):
-        raise SchemaError(f"{path}: schema differs from '{spec.name}' v{spec.version}:\n{table.schema}")
+        raise SchemaError(f"{path}: schema differs from '{spec.name}' v{spec.version}: "
+                          f"{schema_difference(expected, got)}")
     spec.validate_values(table, source=str(path))
     return table
+
+
+def schema_difference(expected: pa.Schema, got: pa.Schema) -> str:
+    """One line naming what differs between two schemas: missing and unexpected columns, then type or
+    nullability changes, then order (instead of dumping both schemas)."""
+    exp = {f.name: f for f in expected}
+    have = {f.name: f for f in got}
+    parts = []
+    missing = [n for n in exp if n not in have]
+    extra = [n for n in have if n not in exp]
+    if missing:
+        parts.append(f"missing column(s) {', '.join(missing)}")
+    if extra:
+        parts.append(f"unexpected column(s) {', '.join(extra)}")
+    for n, f in exp.items():
+        g = have.get(n)
+        if g is None:
+            continue
+        if not g.type.equals(f.type):
+            parts.append(f"column {n} has type {g.type}, expected {f.type}")
+        elif g.nullable != f.nullable:
+            parts.append(f"column {n} is {'nullable' if g.nullable else 'not nullable'}, expected "
+                         f"{'nullable' if f.nullable else 'not nullable'}")
+    if not parts and [f.name for f in got] != [f.name for f in expected]:
+        parts.append("columns are in a different order than " + ", ".join(exp))
+    return "; ".join(parts) or "field metadata differs"
 
 
 def read_table_extra(path: Path) -> dict[str, Any]:
