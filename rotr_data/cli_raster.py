@@ -64,7 +64,8 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: 
 def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: Any) -> None:
     """Rasterize the split events of DATASET_DIR into compressed shards (DATASET_DIR/shards/<split>/).
 
-    Runs normalize first when manifest.json has no normalize entry. Lists every shard with its sha256,
+    Runs normalize first when manifest.json has no normalize entry or its scales were computed in another
+    raster frame (align, extent, size, ego). Lists every shard with its sha256,
     rows and event-id range in manifest.json (stages.rasterize).
 
     \b
@@ -74,12 +75,14 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, **overrides: 
     """
     from rotr_data.canonical.io import read_json
     from rotr_data.executor import LocalProcessExecutor
-    from rotr_data.stages.normalize import run_normalize
+    from rotr_data.stages.normalize import frame_mismatch, run_normalize
     from rotr_data.stages.rasterize import run_rasterize
 
     cfg = _raster_config(dataset_dir, overrides)
     ex = LocalProcessExecutor(workers, quiet=quiet)
-    if "normalize" not in read_json(dataset_dir / "manifest.json").get("stages", {}):
+    norm = read_json(dataset_dir / "manifest.json").get("stages", {}).get("normalize")
+    # Scales computed in another raster frame (e.g. map-aligned, now --align heading) do not apply.
+    if not norm or frame_mismatch(norm.get("config", {}), cfg.to_json()):
         run_normalize(dataset_dir, cfg, ex)
     entry = run_rasterize(dataset_dir, cfg, ex, quiet=quiet)
     for split, s in entry["splits"].items():

@@ -351,6 +351,12 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
         raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {d}`")
     t = ras["tensor"]
     cfg = ras["config"]
+    from rotr_data.stages.normalize import frame_mismatch
+
+    diff = frame_mismatch(norm.get("config", {}), cfg)
+    if diff:
+        raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "
+                         f"({'; '.join(diff)}); run `rotr-data normalize {d}` with the shards' settings")
     shards = {s: [ShardRef(d / x["path"], x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
                   for x in lst] for s, lst in ras["shards"].items()}
     return DatasetInfo(

@@ -137,20 +137,41 @@ def test_channel_names_fall_back_to_spec(tiny: Path) -> None:
 
 
 def test_show_grid_from_shards(tiny: Path, moving_event: str, tmp_path: Path) -> None:
-    """With shards, the default run writes <stem>_channels.png; without them it warns and still succeeds."""
-    from rotr_data.errors import InputError
+    """With shards, the default run writes <stem>_channels.png; without them it warns and still succeeds.
+
+    The shards are built here when the dataset lacks them, so this test never skips."""
+    from rotr_data.canonical.io import read_json
     from rotr_data.viz.show import load_event_tensor
 
+    if "rasterize" not in read_json(tiny / "manifest.json").get("stages", {}):
+        from rotr_data.executor import LocalProcessExecutor
+        from rotr_data.raster.spec import RasterConfig
+        from rotr_data.stages.normalize import run_normalize
+        from rotr_data.stages.rasterize import run_rasterize
+
+        ex = LocalProcessExecutor(1, quiet=True)
+        run_normalize(tiny, RasterConfig(), ex)
+        run_rasterize(tiny, RasterConfig(), ex, quiet=True)
     out = tmp_path / "e.png"
     res = run_cli("show", str(tiny), moving_event, "-o", str(out))
     assert res.returncode == 0, res.stderr
-    try:
-        tensor = load_event_tensor(tiny, moving_event)
-    except InputError:
-        assert "channel grid skipped" in res.stderr
-        pytest.skip("this dataset has no shards (rasterize stage not available)")
+    assert "channel grid skipped" not in res.stderr
+    tensor = load_event_tensor(tiny, moving_event)
     assert tensor.ndim == 4 and tensor.shape[1] == 20 and tensor.dtype == np.float32
     assert (tmp_path / "e_channels.png").exists()
+    # Without shards the scene is still drawn, with a warning instead of the grid.
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    import shutil
+
+    for name in ("events.parquet", "canonical"):
+        (shutil.copytree if (tiny / name).is_dir() else shutil.copy)(tiny / name, bare / name)
+    manifest = read_json(tiny / "manifest.json")
+    manifest["stages"].pop("rasterize")
+    (bare / "manifest.json").write_text(__import__("json").dumps(manifest))
+    res = run_cli("show", str(bare), moving_event, "-o", str(tmp_path / "b.png"))
+    assert res.returncode == 0, res.stderr
+    assert "channel grid skipped" in res.stderr and not (tmp_path / "b_channels.png").exists()
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -28,6 +28,23 @@ BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
 """Histogram edges of |value|; values below 1e-6 count as 0, above 1e6 in the last bin."""
 
 
+SCALE_FRAME_FIELDS = ("align", "extent_m", "size_px", "include_ego")
+"""Raster settings the scales depend on: the frame the velocities and accelerations are expressed in
+(``align``), which entities fall inside the extent, and whether the ego is one of them."""
+
+
+def frame_mismatch(scales_config: dict[str, Any], raster_config: dict[str, Any]) -> list[str]:
+    """The :data:`SCALE_FRAME_FIELDS` on which the normalize entry's config and a rasterize config differ,
+    as ``"align: map != heading"`` strings (empty: the scales apply to those shards)."""
+    defaults = RasterConfig().to_json()
+    out = []
+    for k in SCALE_FRAME_FIELDS:
+        a, b = scales_config.get(k, defaults[k]), raster_config.get(k, defaults[k])
+        if a != b:
+            out.append(f"{k}: {a!r} != {b!r}")
+    return out
+
+
 @dataclass(frozen=True)
 class NormalizeTask:
     dataset_dir: str

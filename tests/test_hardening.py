@@ -1,0 +1,142 @@
+"""Regression tests of issue 12 (silent wrong results, leakage, permissions, CLI errors).
+
+Each test names the numbered case it covers; each failed on the code before the fix.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from test_shards import tiny_raster
+
+from rotr_data.canonical.io import read_json
+from rotr_data.errors import InputError, SchemaError
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "rotr_data.cli", *args], capture_output=True, text=True,
+                          timeout=300, cwd=cwd)
+
+
+def _copy_dataset(src: Path, dst: Path, *, shards: bool = True) -> Path:
+    dst.mkdir(parents=True)
+    for name in ("manifest.json", "events.parquet"):
+        shutil.copy(src / name, dst / name)
+    for name in ("canonical", "splits", "events") + (("shards",) if shards else ()):
+        shutil.copytree(src / name, dst / name)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_raster(tmp_path_factory)
+
+
+# ------------------------------------------------------------------ case 1: scales after --align heading
+def test_rasterize_align_heading_recomputes_map_aligned_scales(tiny: Path, tmp_path: Path) -> None:
+    d = _copy_dataset(tiny, tmp_path / "d", shards=False)
+    before = read_json(d / "manifest.json")["stages"]["normalize"]
+    assert before["config"]["align"] == "map"
+    res = run_cli("rasterize", str(d), "--align", "heading", "-q", "-j", "1")
+    assert res.returncode == 0, res.stderr
+    after = read_json(d / "manifest.json")["stages"]["normalize"]
+    assert after["config"]["align"] == "heading"
+    # Heading-aligned vy (lateral) is much smaller than map-aligned vy: the scales must have changed.
+    i_vy = after["channels"].index("target_vy")
+    assert after["scales"][i_vy] < 0.8 * before["scales"][i_vy]
+    from rotr_data.shards import read_dataset_info
+
+    info = read_dataset_info(d)
+    assert info.align == "heading" and np.allclose(info.scales, after["scales"])
+
+
+def test_dataset_info_refuses_scales_of_another_frame(tiny: Path, tmp_path: Path) -> None:
+    from rotr_data.shards import read_dataset_info
+
+    d = tmp_path / "m"
+    d.mkdir()
+    m = read_json(tiny / "manifest.json")
+    m["stages"]["normalize"]["config"]["align"] = "heading"
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(InputError, match=r"another raster frame.*align: 'heading' != 'map'"):
+        read_dataset_info(d)
+
+
+# ------------------------------------------------------------------ case 3: manifest vs working directory
+def test_map_source_path_does_not_depend_on_the_working_directory(tiny: Path, tmp_path: Path) -> None:
+    osm = tmp_path / "in" / "town.osm"
+    osm.parent.mkdir()
+    shutil.copy(tiny / "raw" / "map" / "sample_town.osm", osm)
+    outs = []
+    for name in ("a", "b"):
+        cwd = tmp_path / f"cwd_{name}"
+        cwd.mkdir()
+        out = tmp_path / "in" / f"out_{name}"
+        res = run_cli("ingest", "lanelet2", str(osm), "--out", str(out), "-q", "-j", "1", cwd=cwd)
+        assert res.returncode == 0, res.stderr
+        outs.append(out)
+    metas = [read_json(next((o / "canonical" / "maps").iterdir()) / "map.json") for o in outs]
+    paths = [m["sources"][0]["path"] for m in metas]
+    assert paths[0] == paths[1] == str(osm.resolve())  # outside the dataset: the absolute path, which exists
+    assert Path(paths[0]).exists()
+    ingest = [read_json(o / "manifest.json")["stages"]["ingest"] for o in outs]
+    assert ingest[0] == ingest[1]
+
+
+# ------------------------------------------------------------------ case 4: permissions under umask 022
+def test_outputs_are_readable_by_others_under_umask_022(tiny: Path, tmp_path: Path) -> None:
+    osm = tiny / "raw" / "map" / "sample_town.osm"
+    out = tmp_path / "perm"
+    script = ("import os, sys; os.umask(0o022); from rotr_data.cli import main; "
+              f"sys.argv = ['rotr-data', 'ingest', 'lanelet2', {str(osm)!r}, '--out', {str(out)!r}, '-q', '-j', '1']; "
+              "main()")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert len(files) > 5
+    modes = {str(p.relative_to(out)): stat.S_IMODE(p.stat().st_mode) for p in files}
+    assert all(m == 0o644 for m in modes.values()), modes
+
+
+def test_atomic_writer_follows_a_strict_umask(tmp_path: Path) -> None:
+    from rotr_data.canonical.io import atomic_write_bytes
+
+    old = os.umask(0o077)
+    try:
+        atomic_write_bytes(tmp_path / "x.json", b"{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "x.json").stat().st_mode) == 0o600
+    old = os.umask(0o002)
+    try:
+        atomic_write_bytes(tmp_path / "y.json", b"{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "y.json").stat().st_mode) == 0o664
+
+
+# ------------------------------------------------------------------ case 8: schema mismatch names the column
+def test_schema_mismatch_names_the_missing_column(tmp_path: Path) -> None:
+    from rotr_data.canonical.io import read_table, write_table
+    from rotr_data.stages.split import REGISTRY
+
+    p = tmp_path / "registry.parquet"
+    write_table(REGISTRY, pa.table({"intersection_id": ["m/1"], "split": ["train"]}), p)
+    t = pq.read_table(p)
+    pq.write_table(t.drop_columns(["split"]).append_column("splitt", t.column("split")).replace_schema_metadata(
+        t.schema.metadata), p)
+    with pytest.raises(SchemaError) as exc:
+        read_table(REGISTRY, p)
+    msg = str(exc.value)
+    assert "missing column(s) split" in msg and "unexpected column(s) splitt" in msg
+    assert "\n" not in msg
