@@ -1,93 +1,75 @@
 """Declarative build recipes (``pipelines/*.yaml``) and their validation.
 
 A recipe names the source type it expects, the licence/provenance tag carried to every output, the
-sample-world generator settings (for the built-in recipe) and per-stage settings. Unknown keys and
-impossible values are rejected with a :class:`ConfigError` that names the field.
+sample-world generator settings (for the built-in recipe) and per-stage settings. Every section is a
+strict pydantic model (:mod:`rotr_data.configmodel`): wrong types, unknown keys and impossible values are
+rejected with a :class:`ConfigError` that names the field and the value.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
+from pydantic import BeforeValidator, Field
 
+from rotr_data.configmodel import StrictConfig, seq_to_tuple
 from rotr_data.errors import ConfigError
 
 RECIPE_VERSION = 1
 SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor")
+NonEmptyStr = Annotated[str, Field(min_length=1)]
 
 
-def _from_dict(cls: type, data: dict[str, Any] | None, where: str) -> Any:
-    data = dict(data or {})
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(names)}")
-    return cls(**data)
-
-
-@dataclass(frozen=True)
-class AutowareTopicsConfig:
+class AutowareTopicsConfig(StrictConfig):
     """Topic names read from Autoware MCAP logs."""
 
-    objects: str = "/perception/object_recognition/tracking/objects"
-    signals: str = "/perception/traffic_light_recognition/traffic_signals"
-    odometry: str = "/localization/kinematic_state"
+    section: ClassVar[str] = "ingest.topics"
+
+    objects: NonEmptyStr = "/perception/object_recognition/tracking/objects"
+    signals: NonEmptyStr = "/perception/traffic_light_recognition/traffic_signals"
+    odometry: NonEmptyStr = "/localization/kinematic_state"
 
 
-@dataclass(frozen=True)
-class IngestConfig:
+LatLon = Annotated[tuple[Annotated[float, Field(ge=-90, le=90)], Annotated[float, Field(ge=-180, le=180)]],
+                   BeforeValidator(seq_to_tuple)]
+
+
+class IngestConfig(StrictConfig):
     """Settings of the ingest stage."""
 
-    topics: AutowareTopicsConfig = field(default_factory=AutowareTopicsConfig)
+    section: ClassVar[str] = "ingest"
+
+    topics: AutowareTopicsConfig = AutowareTopicsConfig()
     allow_partial: bool = False
     """Keep what a truncated MCAP yields instead of failing the build."""
-    map_origin_lat_lon: tuple[float, float] | None = None
+    map_origin_lat_lon: LatLon | None = None
     """Geodetic origin for Lanelet2 maps without local_x/local_y tags (deg); default: from the map."""
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> IngestConfig:
-        data = dict(data or {})
-        topics = _from_dict(AutowareTopicsConfig, data.pop("topics", None), "ingest.topics")
-        origin = data.pop("map_origin_lat_lon", None)
-        if origin is not None:
-            if not (isinstance(origin, list | tuple) and len(origin) == 2):
-                raise ConfigError("ingest.map_origin_lat_lon: expected [lat, lon]")
-            lat, lon = float(origin[0]), float(origin[1])
-            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-                raise ConfigError(f"ingest.map_origin_lat_lon: {origin} is not a valid lat/lon")
-            origin = (lat, lon)
-        cfg = _from_dict(cls, {**data, "topics": topics, "map_origin_lat_lon": origin}, "ingest")
-        if not isinstance(cfg.allow_partial, bool):
-            raise ConfigError("ingest.allow_partial: expected true or false")
-        return cfg
 
+class Recipe(StrictConfig):
+    """A build recipe. The stage sections are kept as plain mappings (they are recorded in the manifest as
+    written) after validation by their own strict models."""
 
-@dataclass(frozen=True)
-class Recipe:
-    """A build recipe."""
+    section: ClassVar[str] = ""
 
-    name: str
-    source_type: str | None
+    name: NonEmptyStr
+    source_type: Literal["autoware-mcap", "lanelet2", "av2-sensor"] | None = None
     """Expected source type, or None to auto-detect per input."""
-    licence: str
-    provenance: str
+    licence: NonEmptyStr
+    provenance: str = ""
     sample_world: dict[str, Any] | None = None
     """SampleWorldConfig fields, for recipes that generate the sample world."""
-    ingest: IngestConfig = field(default_factory=IngestConfig)
-    events: dict[str, Any] = field(default_factory=dict)
+    ingest: IngestConfig = IngestConfig()
+    events: dict[str, Any] = Field(default_factory=dict)
     """EventsConfig fields (rotr_data.stages.events); defaults are the paper's."""
-    split: dict[str, Any] = field(default_factory=dict)
+    split: dict[str, Any] = Field(default_factory=dict)
     """SplitConfig fields (rotr_data.stages.split); defaults are the paper's."""
-    rasterize: dict[str, Any] = field(default_factory=dict)
+    rasterize: dict[str, Any] = Field(default_factory=dict)
     """RasterConfig fields (rotr_data.raster.spec); defaults are the paper's."""
-    recipe_version: int = RECIPE_VERSION
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+    recipe_version: Literal[1] = RECIPE_VERSION
 
 
 def data_dir(name: str) -> Path:
@@ -127,26 +109,20 @@ def load_recipe(name_or_path: str | Path) -> Recipe:
 
 
 def recipe_from_dict(data: dict[str, Any], *, where: str = "recipe") -> Recipe:
-    data = dict(data)
+    """Validate a recipe mapping: the recipe's own fields, then each stage section by its strict model, so
+    that a bad recipe fails before any work starts. Errors name the file, the field and the value."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: a recipe must be a mapping, got {type(data).__name__}")
     version = data.get("recipe_version", RECIPE_VERSION)
-    if version != RECIPE_VERSION:
+    if version != RECIPE_VERSION or isinstance(version, bool):
         raise ConfigError(f"{where}: recipe_version {version!r} unsupported (expected {RECIPE_VERSION})")
-    st = data.get("source_type")
-    if st is not None and st not in SOURCE_TYPES:
-        raise ConfigError(f"{where}: source_type {st!r} is not one of {list(SOURCE_TYPES)}")
-    ingest = IngestConfig.from_dict(data.pop("ingest", None))
-    for key in ("name", "licence"):
-        if key not in data:
-            raise ConfigError(f"{where}: missing field {key!r}")
-    data.setdefault("provenance", "")
-    # Validate now so that a bad recipe fails before any work starts; keep the plain dicts.
+    data = {k: v for k, v in data.items() if not (k in ("events", "split", "rasterize") and v is None)}
+    recipe = Recipe.from_dict(data, where=where)
     from rotr_data.raster.spec import RasterConfig
     from rotr_data.stages.events import EventsConfig
     from rotr_data.stages.split import SplitConfig
 
-    EventsConfig.from_dict(data.get("events"))
-    SplitConfig.from_dict(data.get("split"))
-    RasterConfig.from_dict(data.get("rasterize"))
-    for key in ("events", "split", "rasterize"):
-        data[key] = dict(data.get(key) or {})
-    return _from_dict(Recipe, {**data, "ingest": ingest}, where)
+    EventsConfig.from_dict(recipe.events, where=where)
+    SplitConfig.from_dict(recipe.split, where=where)
+    RasterConfig.from_dict(recipe.rasterize, where=where)
+    return recipe

@@ -140,3 +140,51 @@ def test_schema_mismatch_names_the_missing_column(tmp_path: Path) -> None:
     msg = str(exc.value)
     assert "missing column(s) split" in msg and "unexpected column(s) splitt" in msg
     assert "\n" not in msg
+
+
+# ------------------------------------------------------------------ case 7: strict configs
+@pytest.mark.parametrize(("section", "text", "needle"), [
+    ("events", "interpolate: 'no'", "events.interpolate: input should be a valid boolean, got 'no'"),
+    ("events", "radius_m: true", "events.radius_m: input should be a valid number, got True"),
+    ("events", "max_gap_s: -1", "events.max_gap_s: input should be greater than 0, got -1"),
+    ("split", "seed: 'abc'", "split.seed: input should be a valid integer, got 'abc'"),
+    ("split", 'test_intersections: "m/1"', "split.test_intersections: input should be a valid tuple, got 'm/1'"),
+    ("split", "cap: 10.5", "split.cap: input should be a valid integer, got 10.5"),
+    ("rasterize", "align: Heading", "rasterize.align: input should be 'map' or 'heading', got 'Heading'"),
+    ("rasterize", "zstd_level: 30", "rasterize.zstd_level: input should be less than or equal to 19, got 30"),
+    ("ingest", "allow_partial: 'yes'", "ingest.allow_partial: input should be a valid boolean, got 'yes'"),
+    ("ingest", "map_origin_lat_lon: [99, 8]", "ingest.map_origin_lat_lon.0: input should be less than or equal"),
+    ("ingest", "topics: {objects: 5}", "ingest.topics.objects: input should be a valid string, got 5"),
+    ("events", "histroy_s: 1", "events.histroy_s: unknown field (value 1)"),
+])
+def test_recipe_values_of_the_wrong_type_are_refused(tmp_path: Path, section: str, text: str, needle: str) -> None:
+    from rotr_data.config import load_recipe
+    from rotr_data.errors import ConfigError
+
+    p = tmp_path / "r.yaml"
+    p.write_text(f"recipe_version: 1\nname: r\nlicence: x\n{section}:\n  {text}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_recipe(p)
+    assert str(p) in str(exc.value) and needle in str(exc.value), str(exc.value)
+
+
+def test_recipe_errors_are_one_line_cli_errors(tmp_path: Path) -> None:
+    p = tmp_path / "r.yaml"
+    p.write_text("recipe_version: 1\nname: r\nlicence: x\nevents:\n  interpolate: 'no'\n")
+    res = run_cli("build", "--recipe", str(p), "--out", str(tmp_path / "o"), str(tmp_path))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "events.interpolate" in lines[0], res.stderr
+
+
+def test_config_models_are_strict_in_python_too() -> None:
+    from rotr_data.errors import ConfigError
+    from rotr_data.stages.events import EventsConfig
+    from rotr_data.stages.split import SplitConfig
+
+    assert SplitConfig.from_dict({"test_intersections": ["m/1", "m/2"]}).test_intersections == ("m/1", "m/2")
+    assert EventsConfig.from_dict({"radius_m": 30}).radius_m == 30.0  # an int is a valid float
+    with pytest.raises(ConfigError, match="interpolate"):
+        EventsConfig(interpolate="no")
+    with pytest.raises(ConfigError, match=r"repeats \['m/1'\]"):
+        SplitConfig(test_intersections=("m/1", "m/1"))

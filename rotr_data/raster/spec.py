@@ -22,11 +22,13 @@ The same convention, with ``grid_cells`` cells over the same extent (plus an opt
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
+from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, PositiveInt, StrictConfig
 from rotr_data.errors import ConfigError
 
 STATE_FEATURES: tuple[tuple[str, str], ...] = (
@@ -169,54 +171,44 @@ def check_groups(channels: tuple[str, ...] | list[str] | None) -> tuple[str, ...
     return tuple(g for g in GROUPS if g in channels)
 
 
-@dataclass(frozen=True)
-class RasterConfig:
-    """Rasterization settings (``rasterize:`` in a recipe)."""
+class RasterConfig(StrictConfig):
+    """Rasterization settings (``rasterize:`` in a recipe); a strict model (:mod:`rotr_data.configmodel`)."""
 
-    size_px: int = 128
-    extent_m: float = 50.0
-    align: str = "map"
+    section: ClassVar[str] = "rasterize"
+
+    size_px: PositiveInt = 128
+    extent_m: PositiveFloat = 50.0
+    align: Literal["map", "heading"] = "map"
     """``map``: axes parallel to the map frame (the paper); ``heading``: the target's t0 heading is +x."""
-    grid_cells: int = 64
+    grid_cells: PositiveInt = 64
     """Occupancy-grid output cells per side, over the same extent (0.78 m per cell by default)."""
     grid_forward_offset_m: float = 0.0
     """With ``align: heading``: shift the output grid's centre this far ahead of the target (m)."""
-    shard_target_mb: float = 64.0
+    shard_target_mb: PositiveFloat = 64.0
     """Approximate shard size on disk."""
     include_ego: bool = True
     """Draw the ego vehicle (canonical ``ego`` table) as one of the other entities: class ``vehicle``, a
     box of ``ego_length_m`` x ``ego_width_m``, its velocity, zero acceleration and zero covariances."""
-    ego_length_m: float = 4.8
-    ego_width_m: float = 1.9
-    light_tolerance_s: float = 0.15
+    ego_length_m: PositiveFloat = 4.8
+    ego_width_m: PositiveFloat = 1.9
+    light_tolerance_s: NonNegativeFloat = 0.15
     """A history frame takes, per signal, the nearest traffic-light observation within this many seconds;
     none (or state ``unknown``) means the signal is not drawn in that frame and is counted as unknown."""
-    tile_m: float = 200.0
+    tile_m: PositiveFloat = 200.0
     """Side of the cached map tiles (m) that the road layer is cropped from."""
-    zstd_level: int = 3
+    zstd_level: Annotated[int, Field(ge=1, le=19)] = 3
     """zstd level of the per-event layer payload in the shards."""
 
-    def __post_init__(self) -> None:
-        if self.size_px <= 0 or self.size_px % 2:
+    @model_validator(mode="after")
+    def _consistent(self) -> RasterConfig:
+        if self.size_px % 2:
             raise ConfigError(f"rasterize.size_px: must be a positive even number, got {self.size_px!r}")
-        if not self.extent_m > 0:
-            raise ConfigError(f"rasterize.extent_m: must be positive, got {self.extent_m!r}")
-        if self.align not in ("map", "heading"):
-            raise ConfigError(f"rasterize.align: must be 'map' or 'heading', got {self.align!r}")
-        if self.grid_cells <= 0:
-            raise ConfigError(f"rasterize.grid_cells: must be positive, got {self.grid_cells!r}")
         if self.grid_forward_offset_m and self.align != "heading":
-            raise ConfigError("rasterize.grid_forward_offset_m: only valid with align: heading")
-        if not (self.ego_length_m > 0 and self.ego_width_m > 0):
-            raise ConfigError("rasterize.ego_length_m / ego_width_m: must be positive")
-        if not self.light_tolerance_s >= 0:
-            raise ConfigError(f"rasterize.light_tolerance_s: must be >= 0, got {self.light_tolerance_s!r}")
+            raise ConfigError(f"rasterize.grid_forward_offset_m: only valid with align: heading, got "
+                              f"{self.grid_forward_offset_m!r} with align {self.align!r}")
         if not self.tile_m >= self.extent_m:
-            raise ConfigError(f"rasterize.tile_m: must be at least extent_m, got {self.tile_m!r}")
-        if not (isinstance(self.zstd_level, int) and 1 <= self.zstd_level <= 19):
-            raise ConfigError(f"rasterize.zstd_level: must be an integer in [1, 19], got {self.zstd_level!r}")
-        if not self.shard_target_mb > 0:
-            raise ConfigError(f"rasterize.shard_target_mb: must be positive, got {self.shard_target_mb!r}")
+            raise ConfigError(f"rasterize.tile_m: must be at least extent_m ({self.extent_m}), got {self.tile_m!r}")
+        return self
 
     @property
     def resolution_m(self) -> float:
@@ -225,17 +217,6 @@ class RasterConfig:
     @property
     def cell_m(self) -> float:
         return self.extent_m / self.grid_cells
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> RasterConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"rasterize: unknown field(s) {unknown}")
-        return cls(**data)
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def world_to_pixel(xy: np.ndarray, extent_m: float, size_px: int) -> tuple[np.ndarray, np.ndarray]:

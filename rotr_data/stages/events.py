@@ -16,17 +16,19 @@ row nearest t0), ``incomplete_history``, ``incomplete_future``, ``far_from_inter
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 import pyarrow as pa
 import shapely
+from pydantic import Field, model_validator
 
 from rotr_data.canonical.containers import Tracks, wrap_angle
 from rotr_data.canonical.enums import VEHICLE_CLASSES
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
+from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, StrictConfig
 from rotr_data.errors import ConfigError
 
 NS = 1_000_000_000
@@ -59,55 +61,49 @@ EVENTS = TableSpec(
 )
 
 
-@dataclass(frozen=True)
-class EventsConfig:
-    """Event-mining settings (``events:`` in a recipe). Times in seconds, distances in metres."""
+class EventsConfig(StrictConfig):
+    """Event-mining settings (``events:`` in a recipe). Times in seconds, distances in metres.
 
-    history_s: float = 2.5
-    history_hz: float = 2.0
-    future_s: float = 5.0
-    future_hz: float = 1.0
-    window_s: float = 7.5
-    tolerance_s: float = 0.05
+    A strict model (:mod:`rotr_data.configmodel`): wrong types, unknown keys and impossible values are a
+    :class:`ConfigError` naming the field and the value."""
+
+    section: ClassVar[str] = "events"
+
+    history_s: PositiveFloat = 2.5
+    history_hz: PositiveFloat = 2.0
+    future_s: PositiveFloat = 5.0
+    future_hz: PositiveFloat = 1.0
+    window_s: PositiveFloat = 7.5
+    tolerance_s: PositiveFloat = 0.05
     interpolate: bool = False
-    max_gap_s: float = 0.25
+    max_gap_s: PositiveFloat = 0.25
     """With ``interpolate``: the largest gap between the bracketing rows that may be bridged."""
-    targets_per_window: str = "all"
+    targets_per_window: Literal["all", "one"] = "all"
     """``all`` keeps every qualifying vehicle; ``one`` keeps the one nearest an intersection (ties: smallest
     event_id), reproducing the paper's density of about one event per window."""
-    radius_m: float = 20.0
-    raster_extent_m: float = 50.0
-    stationary_m: float = 2.0
-    turn_deg: float = 30.0
-    uturn_deg: float = 150.0
-    lane_change_m: float = 2.5
+    radius_m: PositiveFloat = 20.0
+    raster_extent_m: PositiveFloat = 50.0
+    stationary_m: NonNegativeFloat = 2.0
+    turn_deg: Annotated[float, Field(gt=0, lt=180)] = 30.0
+    uturn_deg: Annotated[float, Field(gt=0, le=180)] = 150.0
+    lane_change_m: PositiveFloat = 2.5
 
-    def __post_init__(self) -> None:
-        for name in ("history_s", "future_s", "window_s", "history_hz", "future_hz", "tolerance_s", "radius_m",
-                     "raster_extent_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
-                raise ConfigError(f"events.{name}: must be a positive number, got {v!r}")
+    @model_validator(mode="after")
+    def _consistent(self) -> EventsConfig:
         if self.history_s + self.future_s > self.window_s + 1e-9:
             raise ConfigError(
                 f"events.history_s + events.future_s ({self.history_s} + {self.future_s}) exceeds events.window_s "
                 f"({self.window_s})"
             )
-        if self.targets_per_window not in ("all", "one"):
-            raise ConfigError(f"events.targets_per_window: must be 'all' or 'one', got {self.targets_per_window!r}")
         if abs(self.history_s * self.history_hz - round(self.history_s * self.history_hz)) > 1e-9:
-            raise ConfigError("events.history_s * events.history_hz must be a whole number of frames")
+            raise ConfigError("events.history_s * events.history_hz must be a whole number of frames, got "
+                              f"{self.history_s} * {self.history_hz}")
         if abs(self.future_s * self.future_hz - round(self.future_s * self.future_hz)) > 1e-9:
-            raise ConfigError("events.future_s * events.future_hz must be a whole number of steps")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> EventsConfig:
-        data = dict(data or {})
-        names = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"events: unknown field(s) {unknown}")
-        return cls(**data)
+            raise ConfigError("events.future_s * events.future_hz must be a whole number of steps, got "
+                              f"{self.future_s} * {self.future_hz}")
+        if self.uturn_deg <= self.turn_deg:
+            raise ConfigError(f"events.uturn_deg ({self.uturn_deg}) must exceed events.turn_deg ({self.turn_deg})")
+        return self
 
     @property
     def history_offsets_ns(self) -> np.ndarray:
@@ -121,8 +117,6 @@ class EventsConfig:
         n = round(self.future_s * self.future_hz)
         return np.round(np.arange(1, n + 1) / self.future_hz * NS).astype(np.int64)
 
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def event_ids(log_id: str, t0_ns: np.ndarray, track_id: np.ndarray) -> np.ndarray:

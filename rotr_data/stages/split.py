@@ -20,14 +20,16 @@ from __future__ import annotations
 
 import hashlib
 import warnings
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from pydantic import Field, model_validator
 
 from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.configmodel import PositiveInt, StrictConfig, StrTuple
 from rotr_data.errors import ConfigError
 
 SPLITS = ("train", "val", "test")
@@ -35,45 +37,31 @@ MAX_DP_BITS = 1 << 27
 """Largest subset-sum table kept for exact reconstruction (units x events bits, 16 MiB)."""
 
 
-@dataclass(frozen=True)
-class SplitConfig:
-    """Split settings (``split:`` in a recipe)."""
+class SplitConfig(StrictConfig):
+    """Split settings (``split:`` in a recipe); a strict model (:mod:`rotr_data.configmodel`)."""
 
-    seed: int = 0
-    cap: int = 5000
-    test_fraction: float = 0.126
-    val_fraction: float = 0.0
-    tolerance: float = 0.02
+    section: ClassVar[str] = "split"
+
+    seed: Annotated[int, Field(ge=0)] = 0
+    cap: PositiveInt = 5000
+    test_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.126
+    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    tolerance: Annotated[float, Field(ge=0, lt=1)] = 0.02
     """Warn when the achieved test fraction is further than this from the target."""
-    group_by: str = "intersection"
-    test_intersections: tuple[str, ...] = field(default_factory=tuple)
+    group_by: Literal["intersection", "log"] = "intersection"
+    test_intersections: StrTuple = ()
+    """Global intersection ids (``map_id/intersection_id``) pinned to test; a list in YAML."""
 
-    def __post_init__(self) -> None:
-        if not (0.0 < self.test_fraction < 1.0):
-            raise ConfigError(f"split.test_fraction: must lie in (0, 1), got {self.test_fraction!r}")
-        if not (0.0 <= self.val_fraction < 1.0) or self.val_fraction + self.test_fraction >= 1.0:
-            raise ConfigError(f"split.val_fraction: must lie in [0, 1 - test_fraction), got {self.val_fraction!r}")
-        if not (isinstance(self.cap, int) and self.cap > 0):
-            raise ConfigError(f"split.cap: must be a positive integer, got {self.cap!r}")
-        if self.group_by not in ("intersection", "log"):
-            raise ConfigError(f"split.group_by: must be 'intersection' or 'log', got {self.group_by!r}")
-        if not (0.0 <= self.tolerance < 1.0):
-            raise ConfigError(f"split.tolerance: must lie in [0, 1), got {self.tolerance!r}")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> SplitConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"split: unknown field(s) {unknown}")
-        if "test_intersections" in data:
-            data["test_intersections"] = tuple(data["test_intersections"] or ())
-        return cls(**data)
-
-    def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["test_intersections"] = list(self.test_intersections)
-        return d
+    @model_validator(mode="after")
+    def _consistent(self) -> SplitConfig:
+        if self.val_fraction + self.test_fraction >= 1.0:
+            raise ConfigError(f"split.val_fraction: must lie in [0, 1 - test_fraction), got {self.val_fraction!r} "
+                              f"with test_fraction {self.test_fraction!r}")
+        bad = [i for i in self.test_intersections if "/" not in i.strip("/")]
+        if bad:
+            raise ConfigError(f"split.test_intersections: {bad[0]!r} is not a global intersection id "
+                              "(map_id/intersection_id)")
+        return self
 
 
 def _hash_uniform(seed: int, keys: list[str]) -> np.ndarray:
