@@ -118,9 +118,8 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
     log_tasks: list[LogTask] = []
     ingest_cfg = opts.recipe.ingest
     if opts.allow_partial:
-        from dataclasses import replace
 
-        ingest_cfg = replace(ingest_cfg, allow_partial=True)
+        ingest_cfg = ingest_cfg.model_copy(update={"allow_partial": True})
 
     def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> str:
         """Register a map source; returns the map id it is ingested under (an identical file that is already
