@@ -118,7 +118,6 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
     log_tasks: list[LogTask] = []
     ingest_cfg = opts.recipe.ingest
     if opts.allow_partial:
-
         ingest_cfg = ingest_cfg.model_copy(update={"allow_partial": True})
 
     def add_map(osm: Path, map_id: str, st: str = "lanelet2") -> str:
