@@ -90,14 +90,16 @@ def test_truncated_mid_chunk(tmp_path: Path) -> None:
     data = p.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.55)])
-    with pytest.raises(PartialInputError, match=r"reading failed at byte offset \d+.*lost ~?\d+") as ei:
+    with pytest.raises(PartialInputError, match=r"damaged at byte offset \d+.*at least \d+ lost.*after the cut are "
+                                                 r"unknown") as ei:
         ingest_autoware_mcap(cut)
     rec = ei.value.recovered
     assert 0 < len(rec.log.tracks) < 200 * 6
     r = ingest_autoware_mcap(cut, allow_partial=True)
     part = r.log.meta.partial
     assert part is not None and part["byte_offset"] < len(data) * 0.55
-    assert part["messages_lost"] > 0 and part["lost_is_estimate"] is True
+    assert part["messages_lost"] > 0 and part["lost_is_estimate"] is True and part["lost_is_lower_bound"] is True
+    assert part["lost_after_cut"] == "unknown"
     full = ingest_autoware_mcap(p).log
     # Everything recovered is a prefix of the full log (same rows, same values).
     n = len(r.log.tracks)

@@ -188,3 +188,161 @@ def test_config_models_are_strict_in_python_too() -> None:
         EventsConfig(interpolate="no")
     with pytest.raises(ConfigError, match=r"repeats \['m/1'\]"):
         SplitConfig(test_intersections=("m/1", "m/1"))
+
+
+# ------------------------------------------------------------------ case 5: the MCAP scanner
+def _mcap_file(tmp_path: Path, name: str = "x.mcap", *, n: int = 30, compression=None) -> Path:
+    """An Autoware MCAP of ``n`` frames; with ``compression`` (mcap CompressionType) its messages are
+    re-written by the mcap package's writer with that chunk compression (small chunks, CRCs, summary)."""
+    from test_autoware_ingest import _frames
+
+    from rotr_data.ros2.mcapio import scan_mcap
+    from rotr_data.ros2.writer import AutowareMcapWriter
+
+    p = tmp_path / name
+    with AutowareMcapWriter(p, metadata={"log_id": "L", "map_id": "town"}, chunk_size=16 << 10) as w:
+        objs, sigs, odo = _frames(n=n)
+        for a, b, c in zip(objs, sigs, odo):
+            w.write_objects(a)
+            w.write_signals(b)
+            w.write_odometry(c)
+    if compression is None:
+        return p
+    from mcap.writer import Writer
+
+    scan = scan_mcap(p.read_bytes())
+    with open(p, "wb") as fh:
+        wr = Writer(fh, chunk_size=16 << 10, compression=compression)
+        wr.start("ros2", "test")
+        ids = {x.id: wr.register_schema(x.name, x.encoding, x.data) for x in scan.schemas.values()}
+        cids = {c.id: wr.register_channel(c.topic, c.message_encoding, ids[c.schema_id])
+                for c in scan.channels.values()}
+        for c, t, d in scan.messages:
+            wr.add_message(cids[c], t, d, t)
+        wr.finish()
+    return p
+
+
+def _records(data: bytes):
+    import struct
+
+    o = 8
+    while o + 9 <= len(data):
+        op, ln = struct.unpack_from("<BQ", data, o)
+        yield o, op, ln
+        if op == 0x02:
+            return
+        o += 9 + ln
+
+
+def test_healthy_file_scans_cleanly_with_statistics(tmp_path: Path) -> None:
+    from rotr_data.ros2.mcapio import scan_mcap
+
+    scan = scan_mcap(_mcap_file(tmp_path).read_bytes())
+    assert scan.truncated_at is None and scan.error == "" and not scan.losses
+    per = {}
+    for c, _, _ in scan.messages:
+        per[c] = per.get(c, 0) + 1
+    assert scan.statistics_counts == per and sum(per.values()) == 90
+
+
+def test_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path: Path) -> None:
+    from mcap.writer import CompressionType
+
+    from rotr_data.errors import PartialInputError
+    from rotr_data.ros2.mcapio import scan_mcap
+    from rotr_data.ros2.reader import read_autoware_mcap
+
+    p = _mcap_file(tmp_path, compression=CompressionType.NONE)
+    data = bytearray(p.read_bytes())
+    o, _op, ln = next(r for r in _records(bytes(data)) if r[1] == 0x06)
+    data[o + 9 + ln - 10] ^= 0x40  # inside the last message of the first chunk
+    scan = scan_mcap(bytes(data))
+    assert scan.losses and "CRC mismatch" in scan.losses[0].reason and scan.losses[0].exact_lost > 0
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(PartialInputError, match="CRC mismatch") as exc:
+        read_autoware_mcap(bad)
+    part = exc.value.recovered.partial
+    # The summary's Statistics record makes the loss exact.
+    assert part["lost_is_estimate"] is False and part["lost_is_lower_bound"] is False
+    total = sum(1 for _ in scan_mcap(p.read_bytes()).messages)
+    assert part["messages_recovered"] + part["messages_lost"] == total
+
+
+def test_damaged_zstd_chunk_is_a_named_error(tmp_path: Path) -> None:
+    import mcapbuild as mb
+
+    from rotr_data.errors import PartialInputError
+    from rotr_data.ros2.mcapio import scan_mcap
+    from rotr_data.ros2.reader import read_autoware_mcap
+
+    # A chunk that decompresses, without a CRC, into a schema record whose name is not UTF-8.
+    junk = mb.rec(0x03, b"\x01\x00" + b"\x04\x00\x00\x00\xff\xfe\xfd\xfc" + mb.s("ros2msg") + b"\x00\x00\x00\x00")
+    data = mb.MAGIC + mb.header() + mb.chunk(junk, crc=0) + mb.data_end() + mb.footer() + mb.MAGIC
+    scan = scan_mcap(data)
+    assert scan.losses and "corrupt record" in scan.losses[0].reason
+    p = tmp_path / "junk.mcap"
+    p.write_bytes(data)
+    with pytest.raises(PartialInputError, match=r"junk\.mcap.*corrupt record"):
+        read_autoware_mcap(p)
+    res = run_cli("ingest", "autoware-mcap", str(p), "--out", str(tmp_path / "o"), "-q")
+    assert res.returncode == 2 and "Traceback" not in res.stderr and "UnicodeDecodeError" not in res.stderr
+    assert res.stderr.startswith("error: ") and "junk.mcap" in res.stderr
+
+
+def test_lz4_chunked_file_is_read_in_full(tmp_path: Path) -> None:
+    from mcap.writer import CompressionType
+
+    from rotr_data.ros2.reader import read_autoware_mcap
+
+    p = _mcap_file(tmp_path, compression=CompressionType.LZ4)
+    data = p.read_bytes()
+    assert b"lz4" in data
+    log = read_autoware_mcap(p)
+    assert log.partial is None and len(log.objects_index) == 30 and len(log.odometry_index) == 30
+
+
+@pytest.mark.parametrize("blob", [b"\x89MC", b"", b"hello world, not mcap"])
+def test_tiny_or_foreign_file_is_a_named_error(tmp_path: Path, blob: bytes) -> None:
+    p = tmp_path / "tiny.mcap"
+    p.write_bytes(blob)
+    for args in (("ingest", "autoware-mcap", str(p)), ("build", str(p))):
+        res = run_cli(*args, "--out", str(tmp_path / "o"), "-q")
+        assert res.returncode == 2, res.stderr
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "tiny.mcap" in lines[0], res.stderr
+        assert "not an MCAP file" in lines[0]
+
+
+def test_cut_file_reports_an_honest_lower_bound(tmp_path: Path) -> None:
+    from rotr_data.errors import PartialInputError
+    from rotr_data.ros2.reader import read_autoware_mcap
+
+    p = _mcap_file(tmp_path, n=200)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(PartialInputError) as exc:
+        read_autoware_mcap(cut)
+    part = exc.value.recovered.partial
+    true_lost = 600 - part["messages_recovered"]
+    assert part["messages_lost"] <= true_lost  # never claims more than was lost ...
+    assert part["lost_is_lower_bound"] and part["lost_after_cut"] == "unknown"
+    assert f"at least {part['messages_lost']:,} lost" in str(exc.value)  # ... and says it is a lower bound
+
+
+# ------------------------------------------------------------------ case 9: a cut-off attached map
+def test_allow_partial_warns_when_the_attached_map_was_cut_off(tiny: Path, tmp_path: Path) -> None:
+    src = sorted((tiny / "raw" / "logs").glob("*.mcap"))[0]
+    data = src.read_bytes()
+    att = next(o for o, op, _ in _records(data) if op == 0x09)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: att + 2000])  # inside the attached sample_town.osm
+    res = run_cli("ingest", "autoware-mcap", str(cut), "--allow-partial", "--out", str(tmp_path / "o"), "-q")
+    warn = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:") and "cut off" in ln]
+    assert warn, res.stderr
+    assert "sample_town.osm" in warn[0] and "--map" in warn[0] and "cut.mcap" in warn[0]
+    meta = read_json(next((tmp_path / "o" / "canonical" / "logs").iterdir()) / "log.json")
+    assert meta["partial"]["cut_attachment"] == "sample_town.osm"
+    assert meta["partial"]["messages_lost"] == 0  # the messages all precede the map

@@ -2,16 +2,25 @@
 
 Unlike the ``mcap`` package's readers, it never needs the summary section and it keeps going up to the
 exact byte where a file stops making sense: complete chunks are read in full, and the decodable prefix
-of a truncated zstd/lz4-less chunk is recovered by streaming decompression. It reports where it stopped.
+of a truncated zstd or lz4 chunk is recovered by streaming decompression. It reports where it stopped.
 Only the records rotr needs are interpreted (schema, channel, message, chunk, message index,
 attachment, metadata, statistics); the others are skipped by length.
+
+Integrity: a complete chunk whose ``uncompressed_crc`` (CRC-32 of the decompressed records, 0 = not
+written) does not match is *not* parsed (a flipped bit would otherwise change a value silently); it is a
+:class:`ChunkLoss` like a chunk that does not decompress, with the exact number of messages lost from the
+message indexes that follow it. An attachment with a wrong CRC is dropped and named in
+``Scan.bad_attachments``; one that the end of the file cuts off is named in ``Scan.cut_attachment``.
+``scan_mcap`` never raises on file content.
 """
 
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, field
 
+import lz4.frame
 import zstandard
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -68,6 +77,10 @@ class Scan:
     losses: list[ChunkLoss] = field(default_factory=list)
     data_complete: bool = False
     """True once the DataEnd record was reached (no message can be missing after it)."""
+    bad_attachments: list[str] = field(default_factory=list)
+    """Names of attachments dropped because their CRC did not match (or their lengths were inconsistent)."""
+    cut_attachment: str | None = None
+    """Name of the attachment the end of the file cut off (``"?"`` when even its name is cut), if any."""
 
 
 def _str(b: bytes | memoryview, o: int) -> tuple[str, int]:
@@ -115,15 +128,25 @@ class _Parser:
             name, o = _str(body, 16)
             media, o = _str(body, o)
             (n,) = struct.unpack_from("<Q", body, o)
-            s.attachments.append((name, log_time, media, bytes(body[o + 8 : o + 8 + n])))
+            end = o + 8 + n
+            if end + 4 != len(body):
+                s.bad_attachments.append(name)
+                return
+            (crc,) = struct.unpack_from("<I", body, end)
+            if crc and zlib.crc32(body[:end]) != crc:
+                s.bad_attachments.append(name)
+                return
+            s.attachments.append((name, log_time, media, bytes(body[o + 8 : end])))
         elif op == OP_METADATA:
             name, o = _str(body, 0)
             s.metadata[name], _ = _map(body, o)
         elif op == OP_STATISTICS:
             # message_count u64, schema u16, channel u32, attachment u32, metadata u32, chunk u32,
             # start u64, end u64, then map<u16, u64> channel_message_counts.
-            (n,) = struct.unpack_from("<I", body, 46)
-            o, end = 50, 50 + n
+            (n,) = struct.unpack_from("<I", body, 42)
+            o, end = 46, 46 + n
+            if end > len(body):
+                raise ValueError("channel message counts past end of record")
             counts: dict[int, int] = {}
             while o + 10 <= end:
                 cid, c = struct.unpack_from("<HQ", body, o)
@@ -134,37 +157,61 @@ class _Parser:
             _, o = _str(body, 0)
             s.library, _ = _str(body, o)
 
-    def inner(self, data: bytes | memoryview) -> int:
-        """Parse the records of a (possibly partial) decompressed chunk; returns messages parsed."""
+    def inner(self, data: bytes | memoryview, *, complete: bool = True) -> tuple[int, str]:
+        """Parse the records of a (possibly partial) decompressed chunk.
+
+        Returns (messages parsed, error); the error is empty unless a record is corrupt, or (for a
+        ``complete`` chunk) the records do not fill the chunk exactly. Parsing stops at the first bad record.
+        """
         o, n, count = 0, len(data), 0
         while o + 9 <= n:
             op, ln = struct.unpack_from("<BQ", data, o)
             if o + 9 + ln > n:
                 break
-            self.record(op, memoryview(data)[o + 9 : o + 9 + ln])
+            try:
+                self.record(op, memoryview(data)[o + 9 : o + 9 + ln])
+            except (struct.error, ValueError, UnicodeDecodeError) as exc:
+                return count, f"corrupt record (opcode 0x{op:02x}) at offset {o} of the decompressed chunk: {exc}"
             count += op == OP_MESSAGE
             o += 9 + ln
-        return count
+        if complete and o != n:
+            return count, f"chunk records end {n - o} bytes before the chunk's end"
+        return count, ""
 
 
 def _decompress(compression: str, payload: bytes | memoryview, size: int) -> tuple[bytes, bool]:
-    """Returns (decompressed bytes, complete). A truncated zstd stream yields its decodable prefix."""
+    """Returns (decompressed bytes, complete). A truncated zstd or lz4 stream yields its decodable prefix;
+    a corrupt one yields what decoded before the damage. Raises ``ValueError`` for an unknown compression."""
     if compression == "":
-        return bytes(payload), len(payload) >= size
-    if compression != "zstd":
-        raise ValueError(f"unsupported chunk compression {compression!r}")
-    dobj = zstandard.ZstdDecompressor().decompressobj()
-    try:
-        out = dobj.decompress(bytes(payload))
-    except zstandard.ZstdError:
-        return b"", False
-    return out, len(out) >= size
+        return bytes(payload), len(payload) == size
+    if compression == "zstd":
+        dobj = zstandard.ZstdDecompressor().decompressobj()
+        try:
+            out = dobj.decompress(bytes(payload))
+        except zstandard.ZstdError:
+            return b"", False
+        return out, len(out) == size
+    if compression == "lz4":
+        dec = lz4.frame.LZ4FrameDecompressor()
+        try:
+            out = dec.decompress(bytes(payload))
+        except RuntimeError:
+            return b"", False
+        return out, len(out) == size and dec.eof
+    raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
-def scan_mcap(data: bytes) -> Scan:
-    """Scan the bytes of an MCAP file. Never raises on damaged content: see ``truncated_at``/``losses``."""
+def scan_mcap(data: bytes, *, decode_chunks: bool = True) -> Scan:
+    """Scan the bytes of an MCAP file. Never raises on damaged content: see ``truncated_at``/``losses``.
+
+    ``decode_chunks=False`` skips chunks by length (fast: for the attachments and metadata, which MCAP
+    keeps outside chunks); ``messages`` then stays empty."""
     scan = Scan()
     p = _Parser(scan)
+    if len(data) < len(MAGIC):
+        scan.truncated_at = 0
+        scan.error = f"not an MCAP file ({len(data)} bytes; even the 8-byte magic is incomplete)"
+        return scan
     if data[:8] != MAGIC:
         scan.truncated_at, scan.error = 0, "not an MCAP file (bad magic)"
         return scan
@@ -179,27 +226,44 @@ def scan_mcap(data: bytes) -> Scan:
         body_end = o + 9 + ln
         if op == OP_FOOTER:
             break
+        if op == OP_CHUNK and not decode_chunks and body_end <= n:
+            o = body_end
+            continue
         if op == OP_CHUNK:
             try:
-                start, end, usize, _crc = struct.unpack_from("<QQQI", data, o + 9)
+                start, end, usize, crc = struct.unpack_from("<QQQI", data, o + 9)
                 comp, q = _str(mv, o + 9 + 28)
                 (clen,) = struct.unpack_from("<Q", data, q)
                 q += 8
-            except (struct.error, ValueError):
-                scan.truncated_at, scan.error = o, "file ends inside a chunk header"
+            except (struct.error, ValueError, UnicodeDecodeError) as exc:
+                if body_end > n:
+                    scan.truncated_at, scan.error = o, "file ends inside a chunk header"
+                else:
+                    scan.truncated_at, scan.error = o, f"corrupt chunk header at byte {o}: {exc}"
                 break
+            if body_end <= n and q + clen != body_end:
+                scan.truncated_at = o
+                scan.error = f"corrupt chunk header at byte {o}: records length {clen} does not fit the chunk"
+                break
+            cut = body_end > n
             payload = mv[q : min(q + clen, n)]
+            reason = ""
             try:
                 raw, complete = _decompress(comp, payload, usize)
             except ValueError as exc:
-                raw, complete = b"", False
-                scan.error = str(exc)
-            got = p.inner(raw)
-            if body_end > n or not complete:
-                loss = ChunkLoss(o, start, end, None, got,
-                                 "file ends inside this chunk" if body_end > n else "chunk does not decompress")
+                raw, complete, reason = b"", False, str(exc)
+            if complete and crc and zlib.crc32(raw) != crc:
+                raw, complete, reason = b"", False, f"chunk CRC mismatch (stored {crc:08x}, computed " \
+                                                      f"{zlib.crc32(raw):08x})"
+            got, bad = p.inner(raw, complete=complete)
+            if bad:
+                complete, reason = False, bad
+            if cut or not complete:
+                if not reason:
+                    reason = "file ends inside this chunk" if cut else "chunk does not decompress"
+                loss = ChunkLoss(o, start, end, None, got, reason)
                 scan.losses.append(loss)
-                if body_end > n:
+                if cut:
                     scan.truncated_at = o
                     scan.error = f"file ends inside the chunk at byte {o} (chunk needs {body_end - n} more bytes)"
                     break
@@ -211,11 +275,20 @@ def scan_mcap(data: bytes) -> Scan:
             continue
         if body_end > n:
             scan.truncated_at, scan.error = o, f"file ends inside a record (opcode 0x{op:02x}) at byte {o}"
+            if op == OP_ATTACHMENT:
+                try:
+                    scan.cut_attachment, _ = _str(mv[: n], o + 9 + 16)
+                except (struct.error, ValueError, UnicodeDecodeError):
+                    scan.cut_attachment = "?"
             break
         if op == OP_MESSAGE_INDEX and pending_loss is not None:
-            (rl,) = struct.unpack_from("<I", data, o + 9 + 2)
+            try:
+                (rl,) = struct.unpack_from("<I", data, o + 9 + 2)
+            except struct.error:
+                rl = 0
             assert pending_loss.exact_lost is not None
-            pending_loss.exact_lost += rl // 16 - 0
+            # records: (log_time u64, offset u64) per message of this channel in the chunk.
+            pending_loss.exact_lost += min(rl, max(ln - 6, 0)) // 16
         else:
             if op == OP_DATA_END:
                 scan.data_complete = True

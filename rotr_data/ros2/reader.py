@@ -1,10 +1,12 @@
 """Read the Autoware topics of an MCAP file into SoA batches with the embedded schemas.
 
-Damaged files: every message that can be recovered is (complete chunks, plus the decodable prefix of
-a truncated zstd chunk). The ``partial`` info dict says where reading failed and how many messages were
-lost: exact where the file's own message indexes say so, otherwise an estimate from each topic's
-message rate over the lost time span of the truncated chunk (``lost_is_estimate: True``; messages in
-chunks after the cut are unknowable and not counted).
+Damaged files: every message that can be recovered is (complete chunks with a matching CRC, plus the
+decodable prefix of a truncated zstd or lz4 chunk). The ``partial`` info dict says where reading failed
+and how many messages were lost: exact where the summary's Statistics record or the file's own message
+indexes say so, otherwise an estimate from each topic's message rate over the lost time span of the
+truncated chunk (``lost_is_estimate: True``). Messages recorded after the point where a file is cut are
+unknowable: the count is then a lower bound (``lost_is_lower_bound: True``, ``lost_after_cut:
+"unknown"``) and the message says "at least". See :func:`_partial_info`.
 """
 
 from __future__ import annotations
@@ -110,36 +112,73 @@ def _decode_topic(kind: str, path: Path, scan: Scan, cid: int, batch_size: int) 
 
 
 def _partial_info(scan: Scan, cids: dict[str, int]) -> dict[str, Any]:
-    """Summarize a damaged scan: byte offset, recovered and lost counts (exact or estimated)."""
+    """Summarize a damaged scan: byte offset, recovered and lost counts, and how well the loss is known.
+
+    * The summary's Statistics record (when it could be read) gives the exact per-channel counts.
+    * Otherwise the message indexes after each damaged chunk give its exact loss.
+    * A chunk that the end of the file cuts off has no index after it: its loss is estimated from each
+      topic's message rate over the chunk's unrecovered time span. What was recorded *after* the cut is
+      unknowable from the file: then ``messages_lost`` is only a lower bound (``lost_is_lower_bound``) and
+      ``lost_after_cut`` says ``"unknown"``.
+    """
     by_topic: dict[str, dict[str, Any]] = {}
+    stats = scan.statistics_counts
+    cut = scan.truncated_at is not None and not scan.data_complete
     exact = True
     lost_total = 0
     for cid in cids.values():
         times = np.array([t for c, t, _ in scan.messages if c == cid], dtype=np.int64)
         lost = 0
-        for loss in scan.losses:
-            if loss.exact_lost is not None:
-                continue
-            exact = False
-            # Per-topic rate over what was recovered, applied to the chunk's unrecovered time span.
-            if len(times) >= 2 and times[-1] > times[0]:
-                rate = (len(times) - 1) / (times[-1] - times[0])
-                last = max(int(times[-1]), loss.start_time)
-                lost += max(round(rate * (loss.end_time - last)), 0)
+        if stats is not None and cid in stats:
+            lost = max(int(stats[cid]) - len(times), 0)
+        else:
+            for loss in scan.losses:
+                if loss.exact_lost is not None:
+                    continue
+                exact = False
+                # Per-topic rate over what was recovered, applied to the chunk's unrecovered time span.
+                if len(times) >= 2 and times[-1] > times[0]:
+                    rate = (len(times) - 1) / (times[-1] - times[0])
+                    last = max(int(times[-1]), loss.start_time)
+                    lost += max(round(rate * (loss.end_time - last)), 0)
         by_topic[scan.channels[cid].topic] = {"recovered": len(times), "lost": lost}
         lost_total += lost
-    exact_lost = sum(loss.exact_lost or 0 for loss in scan.losses)
-    lost_total += exact_lost
+    if stats is None or not cids:
+        lost_total += sum(loss.exact_lost or 0 for loss in scan.losses)
+    lower_bound = cut and stats is None
+    if stats is not None:
+        method = "the summary's Statistics record (exact)"
+    elif exact and not lower_bound:
+        method = "message indexes of the damaged chunks (exact)"
+    elif exact and not scan.losses:
+        method = "no chunk before the cut was damaged; messages recorded after the cut are unknown"
+    elif exact:
+        method = "message indexes of the damaged chunks; messages recorded after the cut are unknown"
+    else:
+        method = ("per-topic message rate x unrecovered time span of the cut chunk; messages recorded after "
+                  "the cut are unknown")
+    offset = scan.truncated_at if scan.truncated_at is not None else (scan.losses[0].offset if scan.losses else None)
+    reason = scan.error or "; ".join(loss.reason for loss in scan.losses) or "corrupt attachment"
+    count = f"at least {lost_total:,}" if lower_bound else (f"~{lost_total:,}" if not exact else f"{lost_total:,}")
+    summary = (f"damaged at byte offset {offset} ({reason}); {len(scan.messages):,} messages recovered, {count} "
+               f"lost ({method})")
+    if scan.cut_attachment is not None:
+        summary += (f"; the attached map {scan.cut_attachment!r} was cut off and could not be ingested from "
+                    "this file (give the map with --map)")
+    if scan.bad_attachments:
+        summary += f"; attachment(s) {scan.bad_attachments} are corrupt (CRC mismatch) and were dropped"
     return {
-        "byte_offset": scan.truncated_at if scan.truncated_at is not None else (scan.losses[0].offset
-                                                                                 if scan.losses else None),
-        "reason": scan.error or "; ".join(loss.reason for loss in scan.losses),
+        "byte_offset": offset,
+        "reason": reason,
         "messages_recovered": len(scan.messages),
         "messages_lost": lost_total,
         "lost_is_estimate": not exact,
-        "lost_method": "message indexes of the damaged chunks" if exact else
-        "per-topic message rate x unrecovered time span of the truncated chunk (later chunks unknown; lower bound)",
+        "lost_is_lower_bound": lower_bound,
+        "lost_after_cut": "unknown" if lower_bound else 0,
+        "lost_method": method,
         "per_topic": by_topic,
+        "cut_attachment": scan.cut_attachment,
+        "summary": summary,
     }
 
 
@@ -174,11 +213,11 @@ def read_autoware_mcap(
         if name in by_topic:
             cids[kind] = by_topic[name]
         elif kind in require:
-            if not scan.data_complete and scan.error:
+            if (not scan.data_complete and scan.error) or scan.losses:
                 info = _partial_info(scan, {})
                 raise PartialInputError(
-                    f"{path}: damaged at byte offset {info['byte_offset']} ({scan.error}); topic {name!r} ({kind}) "
-                    f"was not found before the damage, so all of its messages are lost; recovered "
+                    f"{path}: damaged at byte offset {info['byte_offset']} ({info['reason']}); topic {name!r} "
+                    f"({kind}) was not found outside the damage, so all of its messages are lost; recovered "
                     f"{info['messages_recovered']} messages of other topics"
                 )
             raise InputError(f"{path}: topic {name!r} ({kind}) not found; the file has: {_topic_list(scan)}")
@@ -210,15 +249,9 @@ def read_autoware_mcap(
         topic_names={k: getattr(topics, k) for k in KINDS},
     )
     damaged = scan.truncated_at is not None or bool(scan.losses)
-    # A cut inside the summary section (after DataEnd) loses no message.
-    if damaged and not (scan.data_complete and not scan.losses):
+    # A cut inside the summary section (after DataEnd) loses no message; a corrupt attachment loses a map.
+    if (damaged and not (scan.data_complete and not scan.losses)) or scan.bad_attachments:
         log.partial = _partial_info(scan, cids)
         if not allow_partial:
-            p = log.partial
-            raise PartialInputError(
-                f"{path}: damaged MCAP: {p['reason']}; reading failed at byte offset {p['byte_offset']}; recovered "
-                f"{p['messages_recovered']} messages, lost {'~' if p['lost_is_estimate'] else ''}"
-                f"{p['messages_lost']} ({p['lost_method']})",
-                recovered=log,
-            )
+            raise PartialInputError(f"{path}: damaged MCAP: {log.partial['summary']}", recovered=log)
     return log

@@ -195,9 +195,7 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
                 log.meta.frame = f"{task.map_id}/{log.meta.frame.split('/')[-1]}"
         if log.meta.partial:
             pi = log.meta.partial
-            est = " (estimate, lower bound)" if pi.get("lost_is_estimate") else ""
-            partial_error = (f"{task.path}: damaged at byte offset {pi.get('byte_offset')} ({pi.get('reason')}); "
-                             f"{pi.get('messages_recovered')} messages recovered, {pi.get('messages_lost')} lost{est}")
+            partial_error = f"{task.path}: {pi.get('summary')}"
         extra_maps: list[dict[str, Any]] = []
     elif task.source_type == "av2-sensor":
         from rotr_data.adapters.av2_sensor import ingest_av2_sensor
@@ -239,31 +237,29 @@ def extract_mcap_map(mcap_path: Path, dest_dir: Path) -> tuple[str | None, Path 
     The attachment is written to ``dest_dir/<sha256[:16]>/<name>`` (content-addressed, so logs that
     carry the same map share one file). Returns (map_id, path, metadata).
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    from rotr_data.ros2.mcapio import scan_mcap
+    from rotr_data.ros2.writer import METADATA_NAME
 
-    meta: dict[str, str] = {}
     try:
-        with open(mcap_path, "rb") as fh:
-            reader = make_reader(fh)
-            for m in reader.iter_metadata():
-                if m.name == "rotr.log":
-                    meta = dict(m.metadata)
-            found = None
-            for att in reader.iter_attachments():
-                if att.name.endswith(".osm"):
-                    found = att
-                    break
-    except (McapError, OSError, ValueError, EOFError, AssertionError) as exc:
-        # A damaged file may have no readable summary; the log task reports the damage in detail.
-        return meta.get("map_id"), None, meta | {"_scan_error": f"{type(exc).__name__}: {exc}"}
+        data = Path(mcap_path).read_bytes()
+    except OSError as exc:
+        raise InputError(f"{mcap_path}: cannot read: {exc}") from None
+    # The tolerant scanner, not the mcap package: a damaged file (no summary, a cut or corrupt record)
+    # still yields the attachments before the damage, and attachment CRCs are checked.
+    scan = scan_mcap(data, decode_chunks=False)
+    meta: dict[str, str] = dict(scan.metadata.get(METADATA_NAME, {}))
+    found = next((a for a in scan.attachments if a[0].endswith(".osm")), None)
+    if scan.error:
+        # The log task reports the damage in detail (and names a cut-off map attachment).
+        meta["_scan_error"] = scan.error
     if found is None:
         return meta.get("map_id"), None, meta
-    digest = hashlib.sha256(found.data).hexdigest()
-    dest = dest_dir / digest[:16] / Path(found.name).name
+    name, _t, _media, blob = found
+    digest = hashlib.sha256(blob).hexdigest()
+    dest = dest_dir / digest[:16] / Path(name).name
     if not dest.exists():
-        cio.atomic_write_bytes(dest, bytes(found.data))
-    map_id = meta.get("map_id") or safe_id(Path(found.name).stem)
+        cio.atomic_write_bytes(dest, blob)
+    map_id = meta.get("map_id") or safe_id(Path(name).stem)
     return map_id, dest, meta
 
 
