@@ -197,9 +197,11 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--name", help="Method name in the table.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
+@click.option("--allow-missing", is_flag=True,
+              help="With --predictions: score the events that have predictions (the others are counted).")
 def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, predictions: Path | None, split: str,
              top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, name: str | None,
-             quiet: bool) -> None:
+             quiet: bool, allow_missing: bool = False) -> None:
     """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
 
     Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
@@ -224,7 +226,7 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
         out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}"))
         doc = run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
                        predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
-                       progress=not quiet, name=name)
+                       progress=not quiet, name=name, allow_missing=allow_missing)
         click.echo(table2_text([doc], top_k))
         click.echo(f"\nwrote {out_dir / 'metrics.json'}")
 

@@ -174,8 +174,12 @@ def score(pred: dict[str, Any], truth: Truth, info: Any, *, top_k: int = 5, n_bo
 def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: Path | None = None,
              baseline: str | None = None, predictions: Path | None = None, top_k: int = 5, n_boot: int = 1000,
              device: str = "cpu", max_events: int | None = None, batch_size: int = 16, progress: bool = False,
-             name: str | None = None, dp_backend: str = "numpy") -> dict[str, Any]:
-    """Evaluate one method; writes ``metrics.json`` and (except for ``predictions``) ``predictions.parquet``."""
+             name: str | None = None, dp_backend: str = "numpy", allow_missing: bool = False) -> dict[str, Any]:
+    """Evaluate one method; writes ``metrics.json`` and (except for ``predictions``) ``predictions.parquet``.
+
+    A ``predictions`` file is validated first (:func:`rotr_model.predictions.validate_predictions`); events
+    of the split without a prediction are an error unless ``allow_missing``. ``metrics.json`` is strict
+    JSON: undefined values (NaN, e.g. an NLL without covariances) are ``null``."""
     from rotr_model import predictions as P
 
     if sum(x is not None for x in (checkpoint, baseline, predictions)) != 1:
@@ -199,8 +203,12 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
     else:
         truth = collect_truth(source, split, max_events=max_events)
         tab = P.read_predictions(predictions)
-        pred = P.table_to_arrays(tab, truth.event_id, int(source.info.future_steps))
+        pred = P.validate_predictions(tab, truth.event_id, int(source.info.future_steps), source=str(predictions),
+                                      allow_missing=allow_missing)
         present = pred.pop("present")
+        counts = pred.pop("counts")
+        if counts["duplicate_rows"]:
+            extra["identical_duplicate_rows"] = counts["duplicate_rows"]
         if not present.any():
             raise UserError(f"{predictions}: no prediction matches an event of split {split!r}")
         if not present.all():
@@ -223,8 +231,30 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
     label = name or (baseline if baseline else (Path(checkpoint).parent.name if checkpoint else "predictions"))
     doc = {"method": method, "name": label, "split": split, "top_k": top_k, "n_boot": n_boot,
            "seconds": round(time.perf_counter() - t0, 3), **summary}
-    (out_dir / "metrics.json").write_text(json.dumps(doc, indent=1, sort_keys=True, default=float) + "\n")
+    from rotr_data.canonical.io import atomic_write_bytes
+
+    atomic_write_bytes(out_dir / "metrics.json",
+                       (json.dumps(strict_json(doc), indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
     return doc
+
+
+def strict_json(obj: Any) -> Any:
+    """A JSON-able copy of ``obj``: NaN and ±inf become ``None`` (JSON ``null``), numpy scalars and arrays
+    become Python numbers and lists, tuples become lists."""
+    if isinstance(obj, dict):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [strict_json(v) for v in obj.tolist()]
+    if isinstance(obj, bool | np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    return obj
 
 
 def table2_text(docs: list[dict[str, Any]], top_k: int | None = None) -> str:

@@ -16,6 +16,30 @@ One row per (event, mode, step):
 The key-value metadata holds ``rotr.table = predictions``, ``rotr.schema_version = 1`` and ``rotr.source``
 (JSON: model or baseline description). ``rotr-model eval DATASET --predictions FILE`` scores any file in
 this format; only ``event_id, mode, prob, step, x, y`` are required (missing sigma/map columns are NaN).
+
+**Validation** (:func:`validate_predictions`, before anything is scored). Each defect class has its own
+error (all subclasses of :class:`PredictionsError`, itself a ``UserError``: one ``error:`` line naming the
+file, the first offending row and the reason):
+
+| error | refused |
+|---|---|
+| :class:`NullValueError` | a null in a required column |
+| :class:`NegativeProbabilityError` | ``prob < 0`` (the reference, av2-api, raises on these too) |
+| :class:`InvalidProbabilityError` | ``prob`` NaN, infinite or > 1 |
+| :class:`ModeProbabilityMismatchError` | the steps of one (event, mode) carry different ``prob`` values |
+| :class:`ProbabilitySumError` | the modes of an event do not sum to 1 (± 1e-3) |
+| :class:`ConflictingDuplicateError` | two rows with one (event, mode, step) and different values |
+| :class:`NonFiniteCoordinateError` | ``x`` or ``y`` NaN or infinite |
+| :class:`InvalidCovarianceError` | ``sigma`` ≤ 0 or infinite, ``|rho|`` ≥ 1, or only part of (σx, σy, ρ) given |
+| :class:`IndexRangeError` | ``step`` outside 1..F, ``mode`` outside 0..MAX_MODES-1 |
+| :class:`IncompleteModeError` | an (event, mode) without all F steps |
+| :class:`UnknownEventError` | an event that is not in the evaluated split |
+| :class:`MissingEventsError` | events of the split without predictions (unless ``--allow-missing``) |
+
+With ``--allow-missing`` the events without predictions are left out of the scores and counted in
+``metrics.json`` (``extra.events_without_predictions``).
+
+Identical duplicate rows are tolerated and counted (``duplicate_rows``).
 """
 
 from __future__ import annotations
@@ -39,6 +63,61 @@ SCHEMA = pa.schema([
     ("sigma_y_map", pa.float32()), ("rho_map", pa.float32()),
 ])
 REQUIRED = ("event_id", "mode", "prob", "step", "x", "y")
+MAX_MODES = 64
+"""Largest mode count accepted (the arrays are events x modes x steps)."""
+PROB_SUM_TOL = 1e-3
+
+
+class PredictionsError(UserError):
+    """A predictions file that must not be scored. The message names the file, the row and the reason."""
+
+
+class NullValueError(PredictionsError):
+    """A required column holds a null."""
+
+
+class NegativeProbabilityError(PredictionsError):
+    """A mode probability is negative."""
+
+
+class InvalidProbabilityError(PredictionsError):
+    """A mode probability is NaN, infinite or above 1."""
+
+
+class ModeProbabilityMismatchError(PredictionsError):
+    """The rows of one (event, mode) disagree on the mode's probability."""
+
+
+class ProbabilitySumError(PredictionsError):
+    """The mode probabilities of an event do not sum to 1."""
+
+
+class ConflictingDuplicateError(PredictionsError):
+    """Two rows for one (event, mode, step) with different values."""
+
+
+class NonFiniteCoordinateError(PredictionsError):
+    """A predicted position is NaN or infinite."""
+
+
+class InvalidCovarianceError(PredictionsError):
+    """A sigma that is not positive and finite, a correlation outside (-1, 1), or a partial covariance."""
+
+
+class IndexRangeError(PredictionsError):
+    """A step or mode index outside its range."""
+
+
+class IncompleteModeError(PredictionsError):
+    """An (event, mode) lacks some future steps."""
+
+
+class UnknownEventError(PredictionsError):
+    """A prediction names an event that is not in the evaluated split."""
+
+
+class MissingEventsError(PredictionsError):
+    """Events of the split have no prediction (allowed with ``--allow-missing``)."""
 
 
 def to_map(xy: np.ndarray, map_from_raster: np.ndarray) -> np.ndarray:
@@ -119,11 +198,16 @@ def read_predictions(path: str | Path) -> pa.Table:
     try:
         tab = pq.read_table(path)
     except Exception as exc:
-        raise UserError(f"{path}: not a Parquet file ({exc})") from exc
+        raise UserError(f"{path}: not a Parquet file ({exc})") from None
     meta = tab.schema.metadata or {}
     ver = meta.get(b"rotr.schema_version")
-    if ver is not None and int(ver) > VERSION:
-        raise UserError(f"{path}: predictions schema version {int(ver)} is newer than this rotr_model ({VERSION})")
+    if ver is not None:
+        try:
+            v = int(ver)
+        except ValueError:
+            raise UserError(f"{path}: unreadable predictions schema version {ver!r}") from None
+        if v > VERSION:
+            raise UserError(f"{path}: predictions schema version {v} is newer than this rotr_model ({VERSION})")
     missing = [c for c in REQUIRED if c not in tab.column_names]
     if missing:
         raise UserError(f"{path}: missing column(s) {missing}; see rotr_model.predictions for the format")
@@ -132,40 +216,153 @@ def read_predictions(path: str | Path) -> pa.Table:
         if fld.name in tab.column_names:
             try:
                 cols[fld.name] = tab.column(fld.name).cast(fld.type)
-            except pa.ArrowInvalid as exc:
-                raise UserError(f"{path}: column {fld.name}: {exc}") from exc
+            except (pa.ArrowException, ValueError, TypeError) as exc:
+                raise UserError(f"{path}: column {fld.name} of type {tab.column(fld.name).type} cannot be read as "
+                                f"{fld.type}: {exc}") from None
         else:
             cols[fld.name] = pa.array(np.full(tab.num_rows, np.nan), fld.type)
     return pa.table(cols, schema=SCHEMA)
 
 
-def table_to_arrays(tab: pa.Table, event_ids: list[str], future_steps: int) -> dict[str, Any]:
-    """Predictions table -> arrays aligned with ``event_ids`` (dataset order): pred (E, K, F, 2), prob (E, K),
-    sigma (E, K, F, 2), rho (E, K, F) (NaN where absent) and ``present`` (E,) bool. K = the largest mode count."""
+def _row_text(ev: np.ndarray, mode: np.ndarray, step: np.ndarray, i: int) -> str:
+    return f"row {i} (event {ev[i]!r}, mode {int(mode[i])}, step {int(step[i])})"
+
+
+def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int, *, source: str = "predictions",
+                         allow_missing: bool = False) -> dict[str, Any]:
+    """Check a predictions table (see the module docstring) and return arrays aligned with ``event_ids``
+    (dataset order): pred (E, K, F, 2), prob (E, K), sigma (E, K, F, 2), rho (E, K, F) (NaN where absent),
+    ``present`` (E,) bool and ``counts`` (duplicate rows, events without predictions). K = the largest mode
+    count. Raises the :class:`PredictionsError` subclass of the first defect found."""
+    n = tab.num_rows
+    for c in REQUIRED:
+        nulls = tab.column(c).null_count
+        if nulls:
+            i = int(np.flatnonzero(np.asarray(tab.column(c).is_null()))[0])
+            raise NullValueError(f"{source}: column {c} has {nulls} null(s), first at row {i}")
     ev = np.asarray(tab.column("event_id").to_pylist(), dtype=object)
-    index = {e: i for i, e in enumerate(event_ids)}
-    unknown = sorted({e for e in ev.tolist() if e not in index})
-    if unknown:
-        raise UserError(f"predictions name {len(unknown)} event(s) not in this split, e.g. {unknown[0]!r}")
-    ei = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
     mode = tab.column("mode").to_numpy().astype(np.int64)
     step = tab.column("step").to_numpy().astype(np.int64)
-    if len(step) and (step.min() < 1 or step.max() > future_steps):
-        raise UserError(f"predictions: step must be in 1..{future_steps}, found {step.min()}..{step.max()}")
-    if len(mode) and mode.min() < 0:
-        raise UserError("predictions: mode must be >= 0")
-    k = int(mode.max()) + 1 if len(mode) else 1
+    g = lambda c: tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)  # noqa: E731
+    prob, x, y = g("prob"), g("x"), g("y")
+    sx, sy, rh = g("sigma_x"), g("sigma_y"), g("rho")
+
+    def first(bad: np.ndarray) -> int:
+        return int(np.flatnonzero(bad)[0])
+
+    index = {e: i for i, e in enumerate(event_ids)}
+    known = np.array([e in index for e in ev.tolist()], dtype=bool)
+    if not known.all():
+        unknown = sorted({e for e in ev[~known].tolist()})
+        raise UnknownEventError(f"{source}: predictions name {len(unknown)} event(s) not in this split, e.g. "
+                                f"{unknown[0]!r} ({_row_text(ev, mode, step, first(~known))})")
+    bad = (step < 1) | (step > future_steps)
+    if bad.any():
+        i = first(bad)
+        raise IndexRangeError(f"{source}: {_row_text(ev, mode, step, i)}: step must be in 1..{future_steps}")
+    bad = (mode < 0) | (mode >= MAX_MODES)
+    if bad.any():
+        i = first(bad)
+        raise IndexRangeError(f"{source}: {_row_text(ev, mode, step, i)}: mode must be in 0..{MAX_MODES - 1}")
+    bad = prob < 0
+    if bad.any():
+        i = first(bad)
+        raise NegativeProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: negative probability {prob[i]!r}")
+    bad = ~np.isfinite(prob) | (prob > 1 + 1e-6)
+    if bad.any():
+        i = first(bad)
+        raise InvalidProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: probability {prob[i]!r} is not "
+                                      "in [0, 1]")
+    bad = ~(np.isfinite(x) & np.isfinite(y))
+    if bad.any():
+        i = first(bad)
+        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: position ({x[i]!r}, {y[i]!r}) "
+                                       "is not finite")
+    given = ~np.isnan(np.stack([sx, sy, rh], 1))
+    bad = given.any(1) & ~given.all(1)
+    bad |= given.all(1) & ~((sx > 0) & (sy > 0) & np.isfinite(sx) & np.isfinite(sy) & (np.abs(rh) < 1))
+    if bad.any():
+        i = first(bad)
+        raise InvalidCovarianceError(f"{source}: {_row_text(ev, mode, step, i)}: (sigma_x, sigma_y, rho) = "
+                                     f"({sx[i]!r}, {sy[i]!r}, {rh[i]!r}); need sigmas > 0 and finite, |rho| < 1, or "
+                                     "all three NaN")
+    ei = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
+    # Duplicates: sort by (event, mode, step) and compare neighbours; NaN equals NaN here.
+    order = np.lexsort((step, mode, ei))
+    key = np.stack([ei, mode, step], 1)[order]
+    same = np.zeros(n, dtype=bool)
+    if n > 1:
+        same[1:] = (key[1:] == key[:-1]).all(1)
+    n_dup = int(same.sum())
+    if n_dup:
+        vals = np.stack([prob, x, y, sx, sy, rh], 1)[order]
+        eq = (vals[1:] == vals[:-1]) | (np.isnan(vals[1:]) & np.isnan(vals[:-1]))
+        conflict = same[1:] & ~eq.all(1)
+        if conflict.any():
+            j = int(np.flatnonzero(conflict)[0]) + 1
+            a, b = int(order[j - 1]), int(order[j])
+            raise ConflictingDuplicateError(f"{source}: rows {a} and {b} both give event {ev[a]!r}, mode "
+                                            f"{int(mode[a])}, step {int(step[a])} with different values")
+    keep = order[~same]  # one row per (event, mode, step), in key order
+    ke, km, ks = ei[keep], mode[keep], step[keep]
+    # Per (event, mode): all F steps, one probability.
+    grp_start = np.ones(len(keep), dtype=bool)
+    if len(keep) > 1:
+        grp_start[1:] = (ke[1:] != ke[:-1]) | (km[1:] != km[:-1])
+    starts = np.flatnonzero(grp_start)
+    sizes = np.diff(np.r_[starts, len(keep)])
+    bad = sizes != future_steps
+    if bad.any():
+        i = int(keep[starts[first(bad)]])
+        raise IncompleteModeError(f"{source}: event {ev[i]!r} mode {int(mode[i])} has {int(sizes[first(bad)])} of "
+                                  f"{future_steps} steps")
+    gp = prob[keep]
+    gid = np.cumsum(grp_start) - 1
+    pmax = np.full(len(starts), -np.inf)
+    pmin = np.full(len(starts), np.inf)
+    np.maximum.at(pmax, gid, gp)
+    np.minimum.at(pmin, gid, gp)
+    bad = pmax - pmin > 1e-6
+    if bad.any():
+        j = first(bad)
+        rows = keep[gid == j]
+        i = int(rows[0])
+        raise ModeProbabilityMismatchError(
+            f"{source}: event {ev[i]!r} mode {int(mode[i])}: its steps give different probabilities "
+            f"({float(pmin[j])!r} .. {float(pmax[j])!r}, rows {sorted(int(r) for r in rows[:3])}…)")
+    mode_prob = gp[starts]
+    mode_event = ke[starts]
+    psum = np.bincount(mode_event, weights=mode_prob, minlength=len(event_ids))
+    present = np.zeros(len(event_ids), dtype=bool)
+    present[mode_event] = True
+    bad = present & (np.abs(psum - 1.0) > PROB_SUM_TOL)
+    if bad.any():
+        j = first(bad)
+        raise ProbabilitySumError(f"{source}: the modes of event {event_ids[j]!r} sum to probability "
+                                  f"{float(psum[j]):.6g}, not 1")
+    n_missing = int((~present).sum())
+    if n_missing and not allow_missing:
+        j = first(~present)
+        raise MissingEventsError(f"{source}: {n_missing} of {len(event_ids)} events of the split have no "
+                                 f"prediction, e.g. {event_ids[j]!r}; pass --allow-missing to score the others")
+    k = int(mode.max()) + 1 if n else 1
     e = len(event_ids)
     pred = np.full((e, k, future_steps, 2), np.nan)
     sigma = np.full((e, k, future_steps, 2), np.nan)
     rho = np.full((e, k, future_steps), np.nan)
-    prob = np.zeros((e, k))
-    g = lambda c: tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)  # noqa: E731
-    s = step - 1
-    pred[ei, mode, s, 0], pred[ei, mode, s, 1] = g("x"), g("y")
-    sigma[ei, mode, s, 0], sigma[ei, mode, s, 1] = g("sigma_x"), g("sigma_y")
-    rho[ei, mode, s] = g("rho")
-    prob[ei, mode] = g("prob")
-    present = np.zeros(e, bool)
-    present[ei] = True
-    return {"pred": pred, "prob": prob, "sigma": sigma, "rho": rho, "present": present}
+    prob_ek = np.zeros((e, k))
+    s_ = ks - 1
+    pred[ke, km, s_, 0], pred[ke, km, s_, 1] = x[keep], y[keep]
+    sigma[ke, km, s_, 0], sigma[ke, km, s_, 1] = sx[keep], sy[keep]
+    rho[ke, km, s_] = rh[keep]
+    prob_ek[ke, km] = gp
+    return {"pred": pred, "prob": prob_ek, "sigma": sigma, "rho": rho, "present": present,
+            "counts": {"duplicate_rows": n_dup, "events_without_predictions": n_missing}}
+
+
+def table_to_arrays(tab: pa.Table, event_ids: list[str], future_steps: int, *, source: str = "predictions",
+                    allow_missing: bool = True) -> dict[str, Any]:
+    """:func:`validate_predictions` without the counts (kept for callers of the old name)."""
+    out = validate_predictions(tab, event_ids, future_steps, source=source, allow_missing=allow_missing)
+    out.pop("counts")
+    return out
