@@ -133,7 +133,8 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor) ->
                 f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
             )
         map_sources[map_id] = digest
-        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon)
+        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, ingest_cfg.map_origin_lat_lon,
+                                    ingest_cfg.map_frame_id)
         return map_id
 
     override_id = None

@@ -47,6 +47,10 @@ class IngestConfig(StrictConfig):
     """Keep what a truncated MCAP yields instead of failing the build."""
     map_origin_lat_lon: LatLon | None = None
     """Geodetic origin for Lanelet2 maps without local_x/local_y tags (deg); default: from the map."""
+    map_frame_id: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.:-]+$")] | None = None
+    """Declared identity of the local frame of Lanelet2 ``local_x``/``local_y`` maps that have no geodetic
+    anchor (no ``map_projector_info.yaml``, placeholder lat/lon): maps with one frame id are one metric
+    frame, so the same junction in two map versions is one place for the split."""
 
 
 class Recipe(StrictConfig):

@@ -346,3 +346,93 @@ def test_allow_partial_warns_when_the_attached_map_was_cut_off(tiny: Path, tmp_p
     meta = read_json(next((tmp_path / "o" / "canonical" / "logs").iterdir()) / "log.json")
     assert meta["partial"]["cut_attachment"] == "sample_town.osm"
     assert meta["partial"]["messages_lost"] == 0  # the messages all precede the map
+
+
+# ------------------------------------------------------------------ case 2: one place in two map versions
+def _events(rows: list[tuple[str, str, str, int]]) -> pa.Table:
+    """Events (map_id, local intersection id, split, t0_s) with every other column filled."""
+    from rotr_data.stages.events import EVENTS
+
+    n = len(rows)
+    cols = {f.name: [None] * n for f in EVENTS.fields}
+    for i, (mid, iid, split, t0) in enumerate(rows):
+        for k, v in (("event_id", f"ev{i:04d}"), ("log_id", f"log_{mid}"), ("map_id", mid),
+                     ("intersection_id", f"{mid}/{iid}"), ("split", split), ("t0_ns", t0 * 10**9),
+                     ("track_id", "t"), ("object_class", "vehicle"), ("distance_m", 1.0), ("speed_mps", 1.0),
+                     ("accel_mps2", 0.0), ("maneuver", "straight"), ("n_agents", 0), ("tl_state", ""),
+                     ("licence", "x")):
+            cols[k][i] = v
+    return pa.table({f.name: pa.array(cols[f.name], f.type) for f in EVENTS.fields})
+
+
+def _two_version_dataset(tmp_path: Path, osm_text: str, names: tuple[str, str], **kw: object) -> tuple[Path, str]:
+    from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
+    from rotr_data.canonical.io import write_table
+    from rotr_data.canonical.store import write_map
+    from rotr_data.stages.events import EVENTS
+
+    d = tmp_path / "ds"
+    src = tmp_path / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    mids = []
+    for k, name in enumerate(names):
+        p = src / name
+        # The second version differs (one more tag), so it is a different file with another map id.
+        p.write_text(osm_text if k == 0 else osm_text.replace("</osm>", "<!-- v2 -->\n</osm>"))
+        opts = kw.get(f"opts{k}", {})
+        vm = ingest_lanelet2(p, map_id=Path(name).stem, **opts)  # type: ignore[arg-type]
+        write_map(d / "canonical", vm)
+        mids.append(vm.meta.map_id)
+    from rotr_data.canonical.store import read_map
+
+    iid = read_map(d / "canonical" / "maps" / mids[0]).intersections.column("intersection_id")[0].as_py()
+    write_table(EVENTS, _events([(mids[0], iid, "train", 10), (mids[1], iid, "test", 100)]), d / "events.parquet")
+    return d, iid
+
+
+@pytest.mark.parametrize("variant", ["local_xy_latlon", "local_xy_projector_file", "utm_two_origins",
+                                     "local_placeholder_latlon_with_frame_id"])
+def test_check_fails_on_one_junction_under_two_map_versions(tiny: Path, tmp_path: Path, variant: str) -> None:
+    import re
+
+    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    kw: dict[str, object] = {}
+    if variant == "local_xy_projector_file":
+        # Placeholder lat/lon: only the Autoware projector file beside the maps anchors them.
+        text = re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="49.0" lon="8.4"', text)
+        (tmp_path / "src").mkdir()
+        shutil.copy(tiny / "raw" / "map" / "map_projector_info.yaml", tmp_path / "src" / "map_projector_info.yaml")
+    elif variant == "utm_two_origins":
+        text = re.sub(r'\s*<tag k="local_[xy]" v="[^"]*"/>', "", text)
+        kw = {"opts0": {"origin": (49.0, 8.4)}, "opts1": {"origin": (49.01, 8.41)}}
+    elif variant == "local_placeholder_latlon_with_frame_id":
+        text = re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="0.0" lon="0.0"', text)
+        kw = {"opts0": {"frame_id": "karlsruhe_depot"}, "opts1": {"frame_id": "karlsruhe_depot"}}
+    d, iid = _two_version_dataset(tmp_path, text, ("town_2023.osm", "town_2024_rev2.osm"), **kw)
+    res = run_cli("check", str(d))
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert f"town_2023/{iid}" in res.stderr and f"town_2024_rev2/{iid}" in res.stderr and "one place" in res.stderr
+
+
+def test_maps_of_different_places_do_not_unify(tiny: Path, tmp_path: Path) -> None:
+    """Placeholder lat/lon and no declared frame: the local frames stay apart (no false leakage)."""
+    import re
+
+    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    text = re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="0.0" lon="0.0"', text)
+    d, _ = _two_version_dataset(tmp_path, text, ("a.osm", "b.osm"))
+    res = run_cli("check", str(d))
+    assert res.returncode == 0, res.stderr
+
+
+def test_adjacent_windows_of_one_log_count_as_overlapping() -> None:
+    from rotr_data.stages.check import check_events
+
+    ev = _events([("m", "1", "train", 10), ("m", "2", "test", 17)])
+    t0 = pa.array([10 * 10**9, 17_500_000_000], pa.int64())
+    ev = ev.set_column(ev.schema.get_field_index("t0_ns"), "t0_ns", t0)
+    ev = ev.set_column(ev.schema.get_field_index("log_id"), "log_id", pa.array(["L", "L"]))
+    rep = check_events(ev, window_ns=7_500_000_000)  # t0s exactly one window apart: they share a sample
+    assert rep.counts["train_heldout_overlapping_pairs"] == 1 and rep.warnings
+    rep = check_events(ev, window_ns=7_499_999_999)
+    assert rep.counts["train_heldout_overlapping_pairs"] == 0

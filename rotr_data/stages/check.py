@@ -3,12 +3,15 @@
 Errors:
 
 * an intersection appears in two splits;
+* one place (intersections of different maps whose polygons overlap in a common CRS or declared frame,
+  e.g. one junction in two versions of a map) is in two splits;
 * an event_id repeats.
 
 Warning (error with ``strict_logs``):
 
 * a train event and a test (or val) event come from the same log and their windows
-  [t0 - history, t0 + future] overlap in time: the scene was seen in training. ``group_by: log``
+  [t0 - history, t0 + future] overlap in time, bounds included (adjacent windows share their end
+  sample): the scene was seen in training. ``group_by: log``
   in the split config avoids it.
 """
 
@@ -61,7 +64,8 @@ def check_events(
     crossing = [g for g in (same_place or []) if len({split_of.get(i) for i in g if i in split_of}) > 1]
     rep.counts["same_place_groups_in_several_splits"] = len(crossing)
     for g in crossing[:10]:
-        rep.errors.append(f"intersections {sorted(g)} are one place (overlapping, same frame) but in different splits")
+        rep.errors.append(f"intersections {sorted(g)} are one place (their polygons overlap in a common frame) but "
+                          "are in different splits")
     u, c = np.unique(eid, return_counts=True)
     dups = u[c > 1]
     rep.counts["repeated_event_ids"] = len(dups)
@@ -75,8 +79,10 @@ def check_events(
         held = t0[m & (split != "train") & (split != "")]
         if len(tr) == 0 or len(held) == 0:
             continue
-        lo = np.searchsorted(tr, held - window_ns, side="right")
-        hi = np.searchsorted(tr, held + window_ns, side="left")
+        # Inclusive: windows [t0 - history, t0 + future] whose t0 differ by exactly the window length share
+        # their end sample (adjacent windows of one log), which is an overlap too.
+        lo = np.searchsorted(tr, held - window_ns, side="left")
+        hi = np.searchsorted(tr, held + window_ns, side="right")
         k = int((hi - lo).sum())
         if k:
             overlaps += k

@@ -101,6 +101,7 @@ class MapTask:
     licence: str
     provenance: str
     origin: tuple[float, float] | None = None
+    frame_id: str | None = None
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,7 @@ def run_map_task(task: MapTask) -> dict[str, Any]:
     from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
 
     vmap = ingest_lanelet2(task.osm_path, map_id=task.map_id, origin=task.origin, licence=task.licence,
-                           provenance=task.provenance)
+                           provenance=task.provenance, frame_id=task.frame_id)
     _relativize_sources(vmap.meta.sources, task.out_root)
     folder = write_map(task.out_root, vmap)
     return {

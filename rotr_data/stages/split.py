@@ -303,28 +303,59 @@ REGISTRY = TableSpec(
 )
 
 
-def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
-    """Groups of global intersection ids of *different* maps whose polygons overlap in the same frame.
+def place_frame(meta: Any) -> tuple[str, tuple[str, float, float] | None]:
+    """Where a map's coordinates live, for comparing places across maps.
 
-    Sources such as Argoverse 2 ship one cropped map per log; the same physical intersection then appears
-    under several map ids. Splitting them apart would leak a test place into training.
+    Returns ``(key, anchor)``. A map whose ``map.json`` projection records a CRS and the origin's easting
+    and northing (geodetic sources, and local frames anchored by a projector file or by their nodes'
+    lat/lon) is in the shared key ``"geodetic"`` with ``anchor = (crs, easting_m, northing_m)``: its
+    absolute position is ``(x + easting, y + northing)`` in ``crs``. Any other map is compared only with
+    maps of the same declared frame identity (``frame``, e.g. ``av2/PIT_city`` or ``local/<frame_id>``).
+    """
+    pr = meta.projection
+    if pr.crs and pr.origin_easting_m is not None and pr.origin_northing_m is not None:
+        return "geodetic", (str(pr.crs), float(pr.origin_easting_m), float(pr.origin_northing_m))
+    return f"frame:{meta.frame}", None
+
+
+def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
+    """Pairs of global intersection ids of *different* maps whose polygons overlap in a common frame.
+
+    The same physical intersection can appear under several map ids: the cropped per-log maps of an AV2
+    city, or two versions of one Lanelet2 map. Splitting them apart would leak a test place into
+    training. Maps are compared in a common CRS when their ``map.json`` records a geodetic anchor
+    (:func:`place_frame`; geodetic maps in different UTM zones are reprojected with pyproj into the zone of
+    the first), else by their declared frame identity, never by file name.
     """
     from pathlib import Path
 
+    import pyproj
     import shapely
 
     from rotr_data.canonical.store import polylines_to_numpy, read_map
 
     by_frame: dict[str, list[tuple[str, Any]]] = {}
+    common_crs: str | None = None
     for mid in sorted(set(map_ids)):
         d = Path(dataset_dir) / "canonical" / "maps" / mid
         if not (d / "map.json").exists():
             continue
         vm = read_map(d)
+        key, anchor = place_frame(vm.meta)
         pts, off = polylines_to_numpy(vm.intersections.column("polygon"), 2)
+        pts = np.asarray(pts, dtype=np.float64)
+        if anchor is not None and len(pts):
+            crs, e0, n0 = anchor
+            pts = pts + np.array([e0, n0])
+            if common_crs is None:
+                common_crs = crs
+            if crs != common_crs:
+                tf = pyproj.Transformer.from_crs(crs, common_crs, always_xy=True)
+                x, y = tf.transform(pts[:, 0], pts[:, 1])
+                pts = np.stack([np.asarray(x), np.asarray(y)], 1)
         for k, iid in enumerate(vm.intersections.column("intersection_id").to_pylist()):
             poly = shapely.make_valid(shapely.Polygon(pts[off[k]:off[k + 1]]))
-            by_frame.setdefault(vm.meta.frame, []).append((f"{mid}/{iid}", poly))
+            by_frame.setdefault(key, []).append((f"{mid}/{iid}", poly))
     groups: list[list[str]] = []
     for items in by_frame.values():
         maps = {gid.rsplit("/", 1)[0] for gid, _ in items}
