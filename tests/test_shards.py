@@ -1,4 +1,4 @@
-"""Shards: README snippet, determinism, golden hash, corruption errors naming the shard."""
+"""Shards: README snippet, determinism, a change-detector hash, corruption errors naming the shard."""
 
 from __future__ import annotations
 
@@ -76,7 +76,10 @@ def test_manifest_entry_and_size(tiny):
             assert {"path", "sha256", "rows", "first_event_id", "last_event_id"} <= set(sh)
 
 
-def test_golden_hash(tiny):
+def test_change_detector_hash(tiny):
+    """A change detector only: it fails on *any* change of the rendered tensor. Whether the tensor is right is
+    decided by tests/test_shard_semantics.py (boxes, states, road pixels, light colours against the
+    canonical tables); when those pass after an intended rendering change, re-record GOLDEN_SHA256."""
     ss = ShardSet(tiny, "train", normalize=False)
     dense = densify_numpy(collate_numpy([ss.sample(0)]))[0]
     assert dense.shape == (6, 20, 128, 128) and dense.dtype == np.float32
