@@ -80,7 +80,8 @@ class ShardSet:
         self._inv_o = (1.0 / s[7:14]).astype(np.float32)
         self._dyn_keep = np.uint8(_group_mask(self.groups))
         lay = self.info.columns["layers"]
-        self._layers_shape = tuple(lay["shape"])
+        self._layers_shape = tuple(int(x) for x in lay["shape"])
+        self._layers_bytes = int(np.prod(self._layers_shape))
 
     def __len__(self) -> int:
         return int(self.starts[-1])
@@ -115,7 +116,13 @@ class ShardSet:
         out: dict[str, Any] = {n: v[n][i] for n in STRING_COLUMNS}
         out["t0_ns"] = np.int64(v["t0_ns"][i])
         off, data = v["layers"]
-        raw = self._dctx.decompress(data[off[i]:off[i + 1]])
+        where = f"shard {sh.ref.path} row {local}"
+        try:
+            raw = self._dctx.decompress(data[off[i]:off[i + 1]], max_output_size=self._layers_bytes)
+        except zstandard.ZstdError as exc:
+            raise InputError(f"{where}: corrupt layers payload: {exc}") from None
+        if len(raw) != self._layers_bytes:
+            raise InputError(f"{where}: layers payload decodes to {len(raw)} bytes, expected {self._layers_bytes}")
         layers = np.frombuffer(raw, np.uint8).reshape(self._layers_shape)
         if len(self.groups) < 4:
             layers = layers.copy()
@@ -137,6 +144,12 @@ class ShardSet:
                      "map_from_raster"):
             out[name] = v[name][i].copy()
         out["future_cell"] = v["future_cell"][i].astype(np.int64)
+        # Indices that would scatter outside the tensor mean a damaged row (only reachable unverified).
+        n_pix = int(np.prod(self._layers_shape))
+        if (len(out["others_index"]) and (out["others_index"].min() < 0 or out["others_index"].max() >= n_pix)) or \
+                (out["target_pix"] >= n_pix // self._layers_shape[0]).any() or (out["target_pix"] < -1).any() or \
+                len(out["others_index"]) != len(out["others_state"]):
+            raise InputError(f"{where}: state indices outside the {self._layers_shape} tensor")
         return out
 
 

@@ -245,6 +245,10 @@ class Shard:
             reader = pa.ipc.open_file(self._mm)
             batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
             schema = reader.schema
+            # Offsets and UTF-8 are checked once here, so a damaged file (unverified, or damaged after the
+            # checksum) is an error naming the shard, never an out-of-bounds read later.
+            for bt in batches:
+                bt.validate(full=True)
         except (pa.ArrowInvalid, OSError) as exc:
             raise InputError(f"shard {p}: truncated or not an Arrow IPC shard: {exc}") from None
         raw = (schema.metadata or {}).get(META_KEY)
@@ -280,24 +284,32 @@ class Shard:
         """Column views of record batch ``b``: fixed -> ndarray (n, *shape); binary -> (offsets, data)."""
         v = self._views[b]
         if v is None:
-            batch = self.batches[b]
-            v = {}
-            n = batch.num_rows
-            for name in STRING_COLUMNS:
-                v[name] = np.asarray(batch.column(name).to_pylist(), dtype=object)
-            v["t0_ns"] = batch.column("t0_ns").to_numpy()
-            for name, col in self.columns.items():
-                arr = batch.column(name)
-                bufs = arr.buffers()
-                if pa.types.is_fixed_size_binary(arr.type):
-                    width = arr.type.byte_width
-                    data = np.frombuffer(bufs[1], dtype=np.uint8)[arr.offset * width:(arr.offset + n) * width]
-                    v[name] = data.view(np.dtype(col["dtype"])).reshape(n, *col["shape"])
-                else:
-                    off = np.frombuffer(bufs[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
-                    v[name] = (off, np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else
-                               np.zeros(0, np.uint8))
+            try:
+                v = self._make_views(b)
+            except (ValueError, TypeError, KeyError) as exc:
+                raise SchemaError(f"shard {self.ref.path}: record batch {b} does not fit its column description: "
+                                  f"{exc}") from None
             self._views[b] = v
+        return v
+
+    def _make_views(self, b: int) -> dict[str, Any]:
+        batch = self.batches[b]
+        v = {}
+        n = batch.num_rows
+        for name in STRING_COLUMNS:
+            v[name] = np.asarray(batch.column(name).to_pylist(), dtype=object)
+        v["t0_ns"] = batch.column("t0_ns").to_numpy()
+        for name, col in self.columns.items():
+            arr = batch.column(name)
+            bufs = arr.buffers()
+            if pa.types.is_fixed_size_binary(arr.type):
+                width = arr.type.byte_width
+                data = np.frombuffer(bufs[1], dtype=np.uint8)[arr.offset * width:(arr.offset + n) * width]
+                v[name] = data.view(np.dtype(col["dtype"])).reshape(n, *col["shape"])
+            else:
+                off = np.frombuffer(bufs[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
+                v[name] = (off, np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else
+                           np.zeros(0, np.uint8))
         return v
 
     def locate(self, row: int) -> tuple[int, int]:
@@ -337,7 +349,30 @@ class DatasetInfo:
 
 
 def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
-    """Read the rasterize and normalize entries of ``DIR/manifest.json``."""
+    """Read the rasterize and normalize entries of ``DIR/manifest.json`` (a malformed entry is an
+    :class:`InputError` naming the manifest)."""
+    try:
+        info = _read_dataset_info(dataset_dir)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"{Path(dataset_dir) / 'manifest.json'}: malformed rasterize/normalize entry "
+                         f"({type(exc).__name__}: {exc})") from None
+    where = Path(dataset_dir) / "manifest.json"
+    if info.scales.shape != (14,) or not (np.isfinite(info.scales).all() and (info.scales > 0).all()):
+        raise InputError(f"{where}: normalize scales must be 14 positive numbers")
+    cols = info.columns
+    if not (isinstance(cols, dict) and "layers" in cols and all(
+            isinstance(c, dict) and isinstance(c.get("shape"), list) and c["shape"]
+            and all(isinstance(x, int) and not isinstance(x, bool) and (x > 0 or x == -1) for x in c["shape"])
+            and isinstance(c.get("dtype"), str) for c in cols.values())):
+        raise InputError(f"{where}: rasterize.columns must describe every tensor column (shape, dtype)")
+    for name in ("history_frames", "channels", "size_px", "future_steps", "grid_cells"):
+        v = getattr(info, name)
+        if not (isinstance(v, int) and not isinstance(v, bool) and v > 0):
+            raise InputError(f"{where}: rasterize {name} must be a positive integer, got {v!r}")
+    return info
+
+
+def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     from rotr_data.canonical.io import read_json
 
     d = Path(dataset_dir)

@@ -113,6 +113,25 @@ def _tags(el: ET.Element) -> dict[str, str]:
     return {t.get("k", ""): t.get("v", "") for t in el.findall("tag")}
 
 
+def _int(el: ET.Element, key: str, path: Path) -> int:
+    """An integer attribute (id, ref), or MapError naming the element."""
+    v = el.get(key)
+    try:
+        return int(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise MapError(f"{path}: {el.tag} {el.get('id', '?')!s}: attribute {key}={v!r} is not an integer") from None
+
+
+def _finite(el: ET.Element, key: str, value: str | None, path: Path) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        x = float("nan")
+    if not np.isfinite(x):
+        raise MapError(f"{path}: {el.tag} {el.get('id', '?')}: {key}={value!r} is not a finite number")
+    return x
+
+
 def _prescan(path: Path) -> _Scan:
     """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc)."""
     try:
@@ -120,14 +139,22 @@ def _prescan(path: Path) -> _Scan:
     except (OSError, ET.ParseError) as exc:
         raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
     root = tree.getroot()
-    nodes = {int(n.get("id")): n for n in root.iter("node")}
-    ways = {int(w.get("id")): w for w in root.iter("way")}
-    rels = {int(r.get("id")): r for r in root.iter("relation")}
+    nodes = {_int(n, "id", path): n for n in root.iter("node")}
+    ways = {_int(w, "id", path): w for w in root.iter("way")}
+    rels = {_int(r, "id", path): r for r in root.iter("relation")}
     warnings: list[str] = []
     modified = False
 
-    lats = [float(n.get("lat")) for n in nodes.values() if n.get("lat") is not None]
-    lons = [float(n.get("lon")) for n in nodes.values() if n.get("lon") is not None]
+    # Numbers are checked here, naming the node, rather than failing later inside lanelet2 or numpy.
+    lats = [_finite(n, "lat", n.get("lat"), path) for n in nodes.values() if n.get("lat") is not None]
+    lons = [_finite(n, "lon", n.get("lon"), path) for n in nodes.values() if n.get("lon") is not None]
+    for n in nodes.values():
+        tags = _tags(n)
+        for key in ("local_x", "local_y", "local_z", "ele"):
+            if key in tags:
+                _finite(n, key, tags[key], path)
+    if (lats and max(abs(x) for x in lats) > 90) or (lons and max(abs(x) for x in lons) > 180):
+        raise MapError(f"{path}: node latitudes/longitudes outside [-90, 90] x [-180, 180]")
     mean = (float(np.mean(lats)), float(np.mean(lons))) if lats else None
     n_local = sum(1 for n in nodes.values() if {"local_x", "local_y"} <= _tags(n).keys())
     if 0 < n_local < len(nodes):
@@ -139,7 +166,7 @@ def _prescan(path: Path) -> _Scan:
 
     for wid in sorted(ways):
         for nd in ways[wid].findall("nd"):
-            ref = int(nd.get("ref"))
+            ref = _int(nd, "ref", path)
             if ref not in nodes:
                 raise MapError(f"{path}: way {wid} references missing node {ref}")
 
@@ -152,13 +179,13 @@ def _prescan(path: Path) -> _Scan:
                 mem = [m for m in rel.findall("member") if m.get("role") == role]
                 if len(mem) != 1:
                     raise MapError(f"{path}: lanelet {rid} has {len(mem)} '{role}' members, expected 1")
-                ref = int(mem[0].get("ref"))
+                ref = _int(mem[0], "ref", path)
                 if mem[0].get("type") != "way" or ref not in ways:
                     raise MapError(f"{path}: lanelet {rid}: {role} way {ref} is missing")
                 if len(ways[ref].findall("nd")) < 2:
                     raise MapError(f"{path}: lanelet {rid}: {role} way {ref} has fewer than 2 nodes")
         for m in list(rel.findall("member")):
-            ref, mtype = int(m.get("ref")), m.get("type")
+            ref, mtype = _int(m, "ref", path), m.get("type")
             if rtype == "lanelet" and m.get("role") in ("left", "right"):
                 continue
             pool = {"node": nodes, "way": ways, "relation": rels}.get(mtype or "", {})
@@ -176,7 +203,7 @@ def _prescan(path: Path) -> _Scan:
         w = ways[wid]
         if _tags(w).get("type") != "intersection_area":
             continue
-        refs = [int(nd.get("ref")) for nd in w.findall("nd")]
+        refs = [_int(nd, "ref", path) for nd in w.findall("nd")]
         if len(set(refs)) < 3:
             raise MapError(f"{path}: intersection_area way {wid} has fewer than 3 distinct nodes")
         if refs[0] != refs[-1]:

@@ -84,7 +84,11 @@ def _decode_topic(kind: str, path: Path, scan: Scan, cid: int, batch_size: int) 
         )
     if ch.message_encoding != "cdr":
         raise InputError(f"{path}: topic {ch.topic!r} message encoding {ch.message_encoding!r}, expected 'cdr'")
-    codec = aw.make_codec(kind, sch.name, sch.data.decode("utf-8"), source=f"{path}: topic {ch.topic!r}")
+    try:
+        text = sch.data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: topic {ch.topic!r}: schema {sch.name!r} is not UTF-8 text ({exc})") from None
+    codec = aw.make_codec(kind, sch.name, text, source=f"{path}: topic {ch.topic!r}")
     msgs = [(t, d) for c, t, d in scan.messages if c == cid]
     parts, labels, index, bad = [], [], [], []
     for s in range(0, len(msgs), batch_size):
