@@ -203,6 +203,15 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
     else:
         truth = collect_truth(source, split, max_events=max_events)
         tab = P.read_predictions(predictions)
+        if max_events:
+            # Only the first max_events events are evaluated: rows of the later ones are not "unknown events".
+            import pyarrow as pa
+            import pyarrow.compute as pc
+
+            inside = pc.fill_null(pc.is_in(tab.column("event_id"), value_set=pa.array(truth.event_id, pa.string())),
+                                  True)
+            extra["rows_beyond_max_events"] = int(tab.num_rows - pc.sum(inside).as_py())
+            tab = tab.filter(inside)
         pred = P.validate_predictions(tab, truth.event_id, int(source.info.future_steps), source=str(predictions),
                                       allow_missing=allow_missing)
         present = pred.pop("present")

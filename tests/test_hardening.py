@@ -436,3 +436,124 @@ def test_adjacent_windows_of_one_log_count_as_overlapping() -> None:
     assert rep.counts["train_heldout_overlapping_pairs"] == 1 and rep.warnings
     rep = check_events(ev, window_ns=7_499_999_999)
     assert rep.counts["train_heldout_overlapping_pairs"] == 0
+
+
+# ------------------------------------------------------------------ further defects found in review
+def test_unknown_state_values_do_not_inflate_the_scales() -> None:
+    from rotr_data.stages.normalize import _hist, scales_from_hist
+
+    v = np.ones((100, 7))
+    v[:5, 2] = np.nan  # 5 % unknown accelerations
+    scales = scales_from_hist(_hist(v))
+    assert scales[2] == pytest.approx(1.0, rel=0.02)  # was 1e6: NaN counted in the top bin
+
+
+def test_check_uses_the_datasets_own_window(tmp_path: Path) -> None:
+    from rotr_data.canonical.io import write_json, write_table
+    from rotr_data.stages.check import check_dataset
+    from rotr_data.stages.events import EVENTS
+
+    ev = _events([("m", "1", "train", 10), ("m", "2", "test", 18)])
+    ev = ev.set_column(ev.schema.get_field_index("log_id"), "log_id", pa.array(["L", "L"]))
+    write_table(EVENTS, ev, tmp_path / "events.parquet")
+    assert check_dataset(tmp_path).counts["train_heldout_overlapping_pairs"] == 0  # 8 s apart > 7.5 s
+    write_json(tmp_path / "manifest.json", {"stages": {"events": {"config": {"history_s": 3.0, "future_s": 6.0,
+                                                                             "window_s": 9.0}}}})
+    assert check_dataset(tmp_path).counts["train_heldout_overlapping_pairs"] == 1  # 8 s < 9 s windows
+
+
+@pytest.mark.parametrize("doc", [[], {"schema_version": 1, "projection": {"kind": "utm", "zone": 5}},
+                                 {"schema_version": 1, "sources": [{"path": "a"}]}])
+def test_malformed_map_json_is_a_schema_error(tmp_path: Path, doc: object) -> None:
+    from rotr_data.canonical.store import MapMeta
+
+    with pytest.raises(SchemaError, match=r"map\.json"):
+        MapMeta.from_json(doc, source="x/map.json")  # type: ignore[arg-type]
+
+
+def test_unreadable_table_metadata_is_a_schema_error(tmp_path: Path) -> None:
+    from rotr_data.canonical.io import read_table_extra
+    from rotr_data.canonical.spec import META_EXTRA
+
+    p = tmp_path / "t.parquet"
+    pq.write_table(pa.table({"a": [1]}).replace_schema_metadata({META_EXTRA: b"{not json"}), p)
+    with pytest.raises(SchemaError, match="unreadable"):
+        read_table_extra(p)
+
+
+# ------------------------------------------------------------------ crashes the fuzzers found (tests/test_fuzz.py)
+def test_mcap_schema_that_is_not_utf8_is_an_input_error(tmp_path: Path) -> None:
+    import mcapbuild as mb
+
+    from rotr_data.ros2.reader import read_autoware_mcap
+
+    data = (mb.MAGIC + mb.header() + mb.schema(1, "autoware_perception_msgs/msg/TrackedObjects", "ros2msg", b"\xf3x")
+            + mb.channel(1, 1, "/perception/object_recognition/tracking/objects") + mb.data_end() + mb.footer()
+            + mb.MAGIC)
+    p = tmp_path / "s.mcap"
+    p.write_bytes(data)
+    with pytest.raises(InputError, match="not UTF-8"):
+        read_autoware_mcap(p, require=("objects",))
+
+
+def test_schema_lacking_a_codec_field_is_an_input_error() -> None:
+    from rotr_data.ros2 import autoware as aw
+
+    name, text = aw.layout_schemas(False)["objects"]
+    with pytest.raises(InputError, match="lacks the field"):
+        aw.make_codec("objects", name, text.replace("Vector3 linear", "Vector3 minear"), source="x.mcap")
+
+
+@pytest.mark.parametrize(("edit", "needle"), [
+    (lambda t: t.replace(' lat="', ' lat="x', 1), "is not a finite number"),
+    (lambda t: t.replace("encoding='UTF-8'", "encoding='TTF-8'", 1), "cannot parse OSM XML"),
+    (lambda t: t.replace('<nd ref="', '<nd ref="q', 1), "is not an integer"),
+    (lambda t: t.replace('v="0.0000"', 'v="inf"', 1), "is not a finite number"),
+])
+def test_osm_with_malformed_numbers_or_encoding_is_a_named_error(tiny: Path, tmp_path: Path, edit, needle) -> None:
+    from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
+    from rotr_data.errors import RotrError
+
+    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    p = tmp_path / "bad.osm"
+    p.write_text(edit(text))
+    with pytest.raises(RotrError, match=needle):
+        ingest_lanelet2(p)
+
+
+def test_damaged_unverified_shard_rows_are_input_errors(tiny: Path, tmp_path: Path) -> None:
+    from rotr_data.loaders import ShardSet, collate_numpy, densify_numpy
+    from rotr_data.shards import read_dataset_info
+
+    d = _copy_dataset(tiny, tmp_path / "d")
+    shard = read_dataset_info(d).shards["train"][0].path
+    data = bytearray(shard.read_bytes())
+    n_bad = 0
+    for k in range(40):  # flip bytes all over the file; each read either works or names the shard
+        blob = bytearray(data)
+        blob[(k * 7919 + 101) % len(blob)] ^= 0xFF
+        shard.write_bytes(bytes(blob))
+        try:
+            ss = ShardSet(d, "train", verify=False)
+            for i in range(len(ss)):
+                densify_numpy(collate_numpy([ss.sample(i)]))
+        except (InputError, SchemaError) as exc:
+            assert shard.name in str(exc)
+            n_bad += 1
+    assert n_bad > 0
+
+
+@pytest.mark.parametrize("key", ["columns", "shards", "tensor", "scales"])
+def test_malformed_manifest_entries_are_input_errors(tiny: Path, tmp_path: Path, key: str) -> None:
+    from rotr_data.shards import read_dataset_info
+
+    d = tmp_path / "m"
+    d.mkdir()
+    m = read_json(tiny / "manifest.json")
+    if key == "scales":
+        m["stages"]["normalize"]["scales"] = None
+    else:
+        m["stages"]["rasterize"][key] = None
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(InputError, match=r"manifest\.json"):
+        read_dataset_info(d)

@@ -201,3 +201,14 @@ def test_undefined_metrics_are_written_as_null(dataset: Path, tmp_path: Path, mo
     text = (tmp_path / "o" / "metrics.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     assert _strict_load(tmp_path / "o" / "metrics.json")["metrics"]["nll"] == {"value": None, "lo": None}
+
+
+def test_predictions_with_max_events(dataset: Path, tmp_path: Path) -> None:
+    """--max-events N scores the first N events; the file's rows for later events are not an error."""
+    base = tmp_path / "base"
+    assert _eval(str(dataset), "--baseline", "linear", "--out", str(base)).exit_code == 0
+    r = _eval(str(dataset), "--predictions", str(base / "predictions.parquet"), "--out", str(tmp_path / "o"),
+              "--max-events", "2")
+    assert r.exit_code == 0, r.output
+    doc = _strict_load(tmp_path / "o" / "metrics.json")
+    assert doc["extra"]["rows_beyond_max_events"] > 0

@@ -136,7 +136,7 @@ def _prescan(path: Path) -> _Scan:
     """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc)."""
     try:
         tree = ET.parse(path)
-    except (OSError, ET.ParseError) as exc:
+    except (OSError, ET.ParseError, LookupError, ValueError) as exc:  # LookupError: unknown XML encoding
         raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
     root = tree.getroot()
     nodes = {_int(n, "id", path): n for n in root.iter("node")}

@@ -194,6 +194,12 @@ def schema_difference(expected: pa.Schema, got: pa.Schema) -> str:
 
 def read_table_extra(path: Path) -> dict[str, Any]:
     """The JSON object stored under ``rotr.metadata`` in a canonical Parquet file, or ``{}``."""
-    meta = pq.read_schema(path).metadata or {}
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputError(f"{path}: not a readable Parquet file: {exc}") from None
     raw = meta.get(META_EXTRA)
-    return json.loads(raw) if raw else {}
+    try:
+        return json.loads(raw) if raw else {}
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SchemaError(f"{path}: unreadable {META_EXTRA.decode()} metadata: {exc}") from None

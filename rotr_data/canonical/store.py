@@ -77,14 +77,16 @@ class LogMeta:
 
     @classmethod
     def from_json(cls, obj: dict[str, Any], *, source: str) -> LogMeta:
+        if not isinstance(obj, dict):
+            raise SchemaError(f"{source}: log.json must be a JSON object, got {type(obj).__name__}")
         v = obj.get("schema_version")
         if v != LOG_META_VERSION:
             raise SchemaError(f"{source}: log.json schema_version {v!r}, expected {LOG_META_VERSION}")
-        obj = dict(obj)
-        obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
         try:
+            obj = dict(obj)
+            obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
             return cls(**obj)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             raise SchemaError(f"{source}: log.json does not match schema: {exc}") from None
 
 
@@ -127,15 +129,17 @@ class MapMeta:
 
     @classmethod
     def from_json(cls, obj: dict[str, Any], *, source: str) -> MapMeta:
+        if not isinstance(obj, dict):
+            raise SchemaError(f"{source}: map.json must be a JSON object, got {type(obj).__name__}")
         v = obj.get("schema_version")
         if v != MAP_META_VERSION:
             raise SchemaError(f"{source}: map.json schema_version {v!r}, expected {MAP_META_VERSION}")
-        obj = dict(obj)
-        obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
-        obj["projection"] = Projection(**obj.get("projection", {"kind": "none"}))
         try:
+            obj = dict(obj)
+            obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
+            obj["projection"] = Projection(**obj.get("projection", {"kind": "none"}))
             return cls(**obj)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             raise SchemaError(f"{source}: map.json does not match schema: {exc}") from None
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from rotr_data.errors import InputError
 from rotr_data.ros2 import msgdefs
-from rotr_data.ros2.cdr import Level, Plan, compile_plan
+from rotr_data.ros2.cdr import Level, Plan, compile_plan, decode_batch
 from rotr_data.ros2.frames import (
     AUTOWARE_LABELS,
     TL_COLORS,
@@ -437,5 +437,14 @@ CODECS = {"objects": ObjectsCodec, "signals": SignalsCodec, "odometry": Odometry
 def make_codec(
     kind: str, schema_name: str, text: str, *, source: str = ""
 ) -> ObjectsCodec | SignalsCodec | OdometryCodec:
-    """Compile ``text`` and bind it for topic ``kind``."""
-    return CODECS[kind](compile_plan(schema_name, text, source=source), source=source)
+    """Compile ``text`` and bind it for topic ``kind``.
+
+    The codec is tried once on an empty batch, so a schema that parses but lacks a field the codec reads
+    (a renamed or missing member) is an :class:`InputError` naming the field, not a ``KeyError`` later."""
+    codec = CODECS[kind](compile_plan(schema_name, text, source=source), source=source)
+    try:
+        codec.to_batch(decode_batch(codec.plan, [])[0])
+    except KeyError as exc:
+        raise InputError(f"{source}: schema {schema_name!r} lacks the field {exc.args[0]!r} that a {kind} "
+                         "message needs") from None
+    return codec

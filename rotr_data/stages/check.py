@@ -96,12 +96,22 @@ def check_events(
     return rep
 
 
-def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: float = 7.5) -> CheckReport:
+def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: float | None = None) -> CheckReport:
+    """Check ``DIR/events.parquet``. ``window_s`` (history + future) defaults to the dataset's own events
+    config from ``manifest.json`` (7.5 s, the paper's, when there is none)."""
     from rotr_data.errors import InputError
 
     p = Path(dataset_dir) / "events.parquet"
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
+    if window_s is None:
+        from rotr_data.canonical.io import read_json
+        from rotr_data.stages.events import EventsConfig
+
+        m = Path(dataset_dir) / "manifest.json"
+        cfg = (read_json(m).get("stages", {}).get("events") or {}).get("config") if m.exists() else None
+        ecfg = EventsConfig.from_dict(cfg, where=str(m)) if cfg else EventsConfig()
+        window_s = ecfg.history_s + ecfg.future_s
     from rotr_data.stages.split import same_place_groups
 
     events = read_table(EVENTS, p)

@@ -54,11 +54,16 @@ class NormalizeTask:
 
 
 def _hist(values: np.ndarray) -> np.ndarray:
-    """(N, 7) -> int64 (7, len(BINS) + 1): bin 0 = below BINS[0]; bin k = [BINS[k-1], BINS[k])."""
+    """(N, 7) -> int64 (7, len(BINS) + 1): bin 0 = below BINS[0]; bin k = [BINS[k-1], BINS[k]).
+
+    Unknown (NaN) values are not samples: ``searchsorted`` would put them in the top bin, as if they were
+    huge, and a few percent of unknown accelerations would make that channel's scale 1e6."""
     out = np.zeros((values.shape[1], len(BINS) + 1), dtype=np.int64)
-    idx = np.searchsorted(BINS, np.abs(values), side="right")
+    mag = np.abs(values)
+    idx = np.searchsorted(BINS, mag, side="right")
+    finite = np.isfinite(mag)
     for c in range(values.shape[1]):
-        out[c] = np.bincount(idx[:, c], minlength=len(BINS) + 1)
+        out[c] = np.bincount(idx[finite[:, c], c], minlength=len(BINS) + 1)
     return out
 
 
