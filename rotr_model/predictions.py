@@ -267,25 +267,26 @@ def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int,
     bad = prob < 0
     if bad.any():
         i = first(bad)
-        raise NegativeProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: negative probability {prob[i]!r}")
+        raise NegativeProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: negative probability "
+                                       f"{float(prob[i])!r}")
     bad = ~np.isfinite(prob) | (prob > 1 + 1e-6)
     if bad.any():
         i = first(bad)
-        raise InvalidProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: probability {prob[i]!r} is not "
-                                      "in [0, 1]")
+        raise InvalidProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: probability "
+                                      f"{float(prob[i])!r} is not in [0, 1]")
     bad = ~(np.isfinite(x) & np.isfinite(y))
     if bad.any():
         i = first(bad)
-        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: position ({x[i]!r}, {y[i]!r}) "
-                                       "is not finite")
+        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: position "
+                                       f"({float(x[i])!r}, {float(y[i])!r}) is not finite")
     given = ~np.isnan(np.stack([sx, sy, rh], 1))
     bad = given.any(1) & ~given.all(1)
     bad |= given.all(1) & ~((sx > 0) & (sy > 0) & np.isfinite(sx) & np.isfinite(sy) & (np.abs(rh) < 1))
     if bad.any():
         i = first(bad)
         raise InvalidCovarianceError(f"{source}: {_row_text(ev, mode, step, i)}: (sigma_x, sigma_y, rho) = "
-                                     f"({sx[i]!r}, {sy[i]!r}, {rh[i]!r}); need sigmas > 0 and finite, |rho| < 1, or "
-                                     "all three NaN")
+                                     f"({float(sx[i])!r}, {float(sy[i])!r}, {float(rh[i])!r}); need sigmas > 0 and "
+                                     "finite, |rho| < 1, or all three NaN")
     ei = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
     # Duplicates: sort by (event, mode, step) and compare neighbours; NaN equals NaN here.
     order = np.lexsort((step, mode, ei))
