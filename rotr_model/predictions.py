@@ -197,8 +197,9 @@ def read_predictions(path: str | Path) -> pa.Table:
         raise UserError(f"{path}: no such predictions file")
     try:
         tab = pq.read_table(path)
+        tab.validate(full=True)  # e.g. strings that are not UTF-8 (Parquet does not check them on read)
     except Exception as exc:
-        raise UserError(f"{path}: not a Parquet file ({exc})") from None
+        raise UserError(f"{path}: not a readable Parquet file ({exc})") from None
     meta = tab.schema.metadata or {}
     ver = meta.get(b"rotr.schema_version")
     if ver is not None:

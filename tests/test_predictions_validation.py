@@ -212,3 +212,13 @@ def test_predictions_with_max_events(dataset: Path, tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     doc = _strict_load(tmp_path / "o" / "metrics.json")
     assert doc["extra"]["rows_beyond_max_events"] > 0
+
+
+def test_strings_that_are_not_utf8_are_refused(tmp_path: Path) -> None:
+    """Found by bench/fuzz.py: Parquet does not check UTF-8 on read; the validator then crashed."""
+    arr = pa.Array.from_buffers(pa.string(), 1, [None, pa.py_buffer(b"\x00\x00\x00\x00\x02\x00\x00\x00"),
+                                                 pa.py_buffer(b"\xe5\x00")])
+    t = table().slice(0, 1).set_column(0, "event_id", arr)
+    pq.write_table(t, tmp_path / "u.parquet")
+    with pytest.raises(P.UserError, match="Invalid UTF8"):
+        P.read_predictions(tmp_path / "u.parquet")

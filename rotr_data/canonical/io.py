@@ -152,6 +152,7 @@ def read_table(
             table = pq.ParquetFile(path, read_dictionary=dict_cols).read(columns=columns)
         else:
             table = pf.read(columns=columns)
+        table.validate(full=True)  # strings that are not UTF-8 are not caught by the Parquet reader
     except (OSError, pa.ArrowInvalid) as exc:
         raise InputError(f"{path}: corrupt Parquet data: {exc}") from None
     expected = spec.schema if columns is None else pa.schema([spec.schema.field(c) for c in columns])
