@@ -58,7 +58,7 @@ def main() -> int:
         except Exception as exc:  # a crash: report hypothesis' minimal example and go on with the others
             crashed += 1
             crash = f"{type(exc).__name__}: {exc}"[:300]
-            traceback.print_exc(limit=3)
+            traceback.print_exc(limit=-8)
         dt = time.perf_counter() - t0
         refused = sum(r.refused.values())
         kinds = ", ".join(f"{k} {v}" for k, v in sorted(r.refused.items(), key=lambda kv: -kv[1]))

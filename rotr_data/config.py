@@ -104,9 +104,10 @@ def load_recipe(name_or_path: str | Path) -> Recipe:
     if not (p.suffix in (".yaml", ".yml") and p.exists()):
         p = builtin_recipe_path(str(name_or_path))
     try:
-        data = yaml.safe_load(p.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{p}: unreadable recipe: {exc}") from None
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError, yaml.YAMLError) as exc:
+        # ValueError: e.g. a "\U7fffffff" escape (PyYAML calls chr() on it); RecursionError: absurd nesting.
+        raise ConfigError(f"{p}: unreadable recipe: {type(exc).__name__}: {exc}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: a recipe must be a mapping")
     return recipe_from_dict(data, where=str(p))

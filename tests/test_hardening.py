@@ -557,3 +557,14 @@ def test_malformed_manifest_entries_are_input_errors(tiny: Path, tmp_path: Path,
     (d / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(InputError, match=r"manifest\.json"):
         read_dataset_info(d)
+
+
+def test_recipe_with_an_impossible_unicode_escape_is_a_config_error(tmp_path: Path) -> None:
+    """Found by bench/fuzz.py: PyYAML raises ValueError (not YAMLError) for "\\U7fffffff"."""
+    from rotr_data.config import load_recipe
+    from rotr_data.errors import ConfigError
+
+    p = tmp_path / "r.yaml"
+    p.write_text('recipe_version: 1\nname: "\\U7fffffff"\nlicence: x\n')
+    with pytest.raises(ConfigError, match="unreadable recipe"):
+        load_recipe(p)
