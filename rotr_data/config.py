@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
-from pydantic import BeforeValidator, Field
+from pydantic import BeforeValidator, Field, field_validator
 
 from rotr_data.configmodel import StrictConfig, seq_to_tuple
 from rotr_data.errors import ConfigError
@@ -60,8 +60,8 @@ class Recipe(StrictConfig):
     section: ClassVar[str] = ""
 
     name: NonEmptyStr
-    source_type: Literal["autoware-mcap", "lanelet2", "av2-sensor"] | None = None
-    """Expected source type, or None to auto-detect per input."""
+    source_type: str | None = None
+    """Expected source type (one of :data:`SOURCE_TYPES`), or None to auto-detect per input."""
     licence: NonEmptyStr
     provenance: str = ""
     sample_world: dict[str, Any] | None = None
@@ -74,6 +74,13 @@ class Recipe(StrictConfig):
     rasterize: dict[str, Any] = Field(default_factory=dict)
     """RasterConfig fields (rotr_data.raster.spec); defaults are the paper's."""
     recipe_version: Literal[1] = RECIPE_VERSION
+
+    @field_validator("source_type")
+    @classmethod
+    def _known_source(cls, v: str | None) -> str | None:
+        if v is not None and v not in SOURCE_TYPES:
+            raise ValueError(f"must be one of {list(SOURCE_TYPES)}")
+        return v
 
 
 def data_dir(name: str) -> Path:
