@@ -14,7 +14,8 @@ from pathlib import Path
 import click
 
 from rotr_data import __version__
-from rotr_data.errors import PartialInputError, RotrError
+from rotr_data.config import SOURCE_TYPES
+from rotr_data.errors import InputError, PartialInputError, RotrError
 
 EXIT_USER_ERROR = 2
 
@@ -78,15 +79,44 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
                    f"(test fraction {rep['test_fraction_achieved']:.3f}); intersections: train {it['train']} / "
                    f"val {it['val']} / test {it['test']}; capped {rep['capped']:,}")
     if "stats" in stages:
-        _print_paper_table(result.manifest_path.parent)
+        _print_paper_table(result.manifest_path.parent, report_line=False)
     for w in result.warnings:
         _echo_err(f"warning: {w}")
     for e in result.errors:
         _echo_err(f"error: {e}")
     click.echo(f"manifest: {result.manifest_path}")
+    _print_next_steps(result.manifest_path.parent, stages)
 
 
-def _print_paper_table(dataset_dir: Path) -> None:
+def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
+    """Where the outputs are and what to run next (the last lines of `build`)."""
+    import pyarrow.parquet as pq
+
+    if (d / "README.md").exists():
+        click.echo(f"dataset card: {d / 'README.md'}")
+    if (d / "stats" / "report.html").exists():
+        click.echo(f"report: {d / 'stats' / 'report.html'} (open in a browser; one self-contained file)")
+    shards = (stages.get("rasterize") or {}).get("shards") or {}
+    if shards:
+        click.echo("shards: " + ", ".join(f"{d / 'shards' / s} ({len(v)} file(s), {sum(x['rows'] for x in v):,} events)"
+                                          for s, v in sorted(shards.items())))
+    if not (d / "events.parquet").exists():
+        return
+    ev = pq.read_table(d / "events.parquet", columns=["event_id", "split"])
+    ids = [e for e, s in zip(ev.column("event_id").to_pylist(), ev.column("split").to_pylist()) if s == "test"]
+    eid = min(ids) if ids else (min(ev.column("event_id").to_pylist()) if ev.num_rows else "EVENT_ID")
+    cmds = [(f"rotr-data show {d} {eid} -o event.png", "draw an event (+ its channel grid)"),
+            (f"rotr-data export-mcap {d} {eid} -o event.mcap", "open it in Foxglove")]
+    if shards:
+        cmds += [(f"rotr-model train {d} --model gaussian --out runs/gaussian", "train the paper's model"),
+                 (f"rotr-model eval {d} --baseline linear", "a baseline's metrics")]
+    width = max(len(c) for c, _ in cmds)
+    click.echo("next:")
+    for c, why in cmds:
+        click.echo(f"  {c.ljust(width)}  # {why}")
+
+
+def _print_paper_table(dataset_dir: Path, *, report_line: bool = True) -> None:
     from rotr_data.canonical.io import read_json
     from rotr_data.stages.stats import _paper_row
 
@@ -95,7 +125,8 @@ def _print_paper_table(dataset_dir: Path) -> None:
     widths = [max(len(c), len(v)) for c, v in zip(cols, vals)]
     click.echo("  ".join(c.rjust(w) for c, w in zip(cols, widths)))
     click.echo("  ".join(v.rjust(w) for v, w in zip(vals, widths)))
-    click.echo(f"report: {dataset_dir / 'stats' / 'report.html'}")
+    if report_line:
+        click.echo(f"report: {dataset_dir / 'stats' / 'report.html'}")
 
 
 def _split_options(f):  # type: ignore[no-untyped-def]
@@ -134,7 +165,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 @click.option("--recipe", default=None,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
-@click.option("--source-type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]), default=None,
+@click.option("--source-type", type=click.Choice(list(SOURCE_TYPES)), default=None,
               help="Force the source type of every INPUT (default: detect).")
 @_common_build_options
 @_split_options
@@ -166,7 +197,7 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
 
 
 @cli.command()
-@click.argument("source_type", type=click.Choice(["autoware-mcap", "lanelet2", "av2-sensor"]))
+@click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
               help="Dataset folder; tables go to OUT/canonical.")
@@ -181,6 +212,11 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
       rotr-data ingest autoware-mcap drive.mcap --map town.osm --out data/d1
       rotr-data ingest lanelet2 ../shared/data/lanelet2/mapping_example.osm --out data/ka
       rotr-data ingest av2-sensor ../shared/data/av2-sensor --out data/av2
+      rotr-data ingest av2-motion ../shared/data/av2-motion --out data/av2m
+      rotr-data ingest interaction ../shared/data/interaction --out data/inter
+      rotr-data ingest lyft-l5 ../shared/data/lyft-l5/single_scene.zarr --out data/lyft
+      rotr-data ingest waymo-motion ../shared/data/waymo-motion --out data/womd
+      rotr-data ingest scenarionet ../shared/data/nuscenes-mini-scenarionet --out data/nusc
     """
     from rotr_data.build import RECIPE_FOR_SOURCE, BuildOptions
     from rotr_data.build import build as run_build
@@ -246,7 +282,8 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
 @cli.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 def stats(dataset_dir: Path) -> None:
-    """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, and print the paper's table.
+    """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, the dataset card
+    DATASET_DIR/README.md, and print the paper's table. report.html is one self-contained page.
 
     \b
     Examples:
@@ -254,6 +291,16 @@ def stats(dataset_dir: Path) -> None:
     """
     _stage_command("stats", dataset_dir, 1, True)
     _print_paper_table(dataset_dir)
+    from rotr_data.canonical.io import read_json
+
+    stats = read_json(dataset_dir / "stats" / "stats.json")
+    checks = stats.get("behaviour", {}).get("checks", [])
+    if checks:
+        click.echo("behaviour near intersections (events before the cap; sample-city target):")
+        for c in checks:
+            v = c["value"]
+            val = "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else f"{v:,}")
+            click.echo(f"  {c['figure']:<30} {val:>10}  {c['target']:<8} {'ok' if c['holds'] else 'not met'}")
 
 
 @cli.command()
@@ -284,36 +331,60 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
 
 @cli.command("sample-world")
 @click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (map and traffic).")
-@click.option("--duration", default="1h", show_default=True, help="Hours of driving in total, e.g. 1h, 10m, 90s.")
-@click.option("--log-duration", default="10m", show_default=True, help="Length of each log file.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (networks, demand, perception).")
+@click.option("--duration", default="1h", show_default=True,
+              help="Hours of recorded driving over all logs, e.g. 1h, 10m, 90s.")
+@click.option("--networks", "generated", type=click.IntRange(min=0), default=5, show_default=True,
+              help="Generated (netgenerate) networks, beside central Helsinki.")
+@click.option("--egos", type=click.IntRange(min=1, max=64), default=6, show_default=True,
+              help="Ego vehicles (one log each) per network.")
+@click.option("--no-helsinki", is_flag=True, help="Leave out the built-in Helsinki network.")
+@click.option("--net", "net_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              help="Simulate your own SUMO network (.net.xml); repeatable. Replaces the built-in networks.")
+@click.option("--osm", "osm_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              help="Simulate your own OpenStreetMap extract (.osm or .osm.pbf); repeatable.")
 @click.option("--legacy-autoware", is_flag=True, help="Write autoware_auto_perception_msgs (legacy) messages.")
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sample_world(out_dir: Path, seed: int, duration: str, log_duration: str, legacy_autoware: bool,
+def sample_world(out_dir: Path, seed: int, duration: str, generated: int, egos: int, no_helsinki: bool,
+                 net_files: tuple[Path, ...], osm_files: tuple[Path, ...], legacy_autoware: bool,
                  workers: int | None, quiet: bool) -> None:
-    """Generate the built-in sample world: a Lanelet2 town and Autoware MCAP logs.
+    """Generate the built-in sample city: SUMO traffic on real and generated networks, as Autoware MCAP logs.
 
-    Writes OUT_DIR/map/sample_town.osm and OUT_DIR/logs/*.mcap. The same seed gives byte-identical
-    files.
+    Each network (central Helsinki from OpenStreetMap, generated random networks, or your own) is simulated
+    once by Eclipse SUMO with several ego vehicles; each ego's perception is one log. Writes
+    OUT_DIR/maps/<network>.osm (Lanelet2), OUT_DIR/logs/<network>_ego<k>.mcap, the SUMO networks under
+    OUT_DIR/networks/ and OUT_DIR/world.json. The same seed gives byte-identical files.
 
     \b
     Examples:
       rotr-data sample-world raw/ --seed 0 --duration 1h
-      rotr-data sample-world raw_legacy/ --duration 5m --legacy-autoware
+      rotr-data sample-world raw/ --duration 20m --networks 2 --egos 4
+      rotr-data sample-world raw/ --net my_city.net.xml --duration 30m
+      rotr-data sample-world raw/ --osm district.osm.pbf --duration 30m
     """
     from rotr_data.executor import default_workers
     from rotr_data.units import parse_duration_s
 
     duration_s = parse_duration_s(duration, field="--duration")
-    log_duration_s = parse_duration_s(log_duration, field="--log-duration")
+    for f in (*net_files, *osm_files):
+        if not f.exists():
+            raise InputError(f"{f}: no such file")
     from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 
     cfg = SampleWorldConfig.from_dict({
-        "seed": seed, "duration_s": duration_s, "log_duration_s": log_duration_s, "legacy_autoware": legacy_autoware,
+        "seed": seed, "duration_s": duration_s, "legacy_autoware": legacy_autoware, "generated_networks": generated,
+        "egos_per_network": egos, "helsinki": not no_helsinki, "net_files": [str(f) for f in net_files],
+        "osm_files": [str(f) for f in osm_files],
     })
     res = generate_sample_world(out_dir, cfg, workers=workers or default_workers(), progress=not quiet)
-    click.echo(f"map: {res.map_path}")
+    for n in res.networks:
+        rtf = n.stats["real_time_factor"]
+        click.echo(f"{n.name}: {n.n_intersections} intersections {n.intersection_controls}, "
+                   f"{len(n.log_paths)} logs, SUMO {rtf}x real time, teleports {n.stats['teleports']}")
+        for w in n.warnings:
+            click.echo(f"warning: {n.name}: {w}", err=True)
+    click.echo(f"maps: {out_dir / 'maps'}")
     click.echo(f"logs: {len(res.log_paths)} in {out_dir / 'logs'}")
 
 

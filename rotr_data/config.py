@@ -19,7 +19,8 @@ from rotr_data.configmodel import StrictConfig, seq_to_tuple
 from rotr_data.errors import ConfigError
 
 RECIPE_VERSION = 1
-SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor")
+SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor", "av2-motion", "interaction", "lyft-l5",
+                "waymo-motion", "scenarionet")
 NonEmptyStr = Annotated[str, Field(min_length=1)]
 
 

@@ -113,6 +113,30 @@ class IntersectionDerivation(str, enum.Enum):
     CLUSTERED = "clustered"
     """Clustered from lanes with turn_direction, traffic-light / right-of-way / all-way-stop elements,
     or lanes overlapping other lanes' footprints."""
+    JUNCTION_LANES = "junction_lanes"
+    """Clustered from lanes inferred to be junction lanes in a map without intersection flags or lane
+    footprints (WOMD): signal-controlled lanes, lanes starting at a stop point, lanes whose centreline
+    crosses another lane's centreline away from both ends. Added in intersections schema v2."""
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [c.value for c in cls]
+
+
+class TrackCategory(str, enum.Enum):
+    """Role of a track in a forecasting scenario, as the source assigns it (``track_categories`` table).
+
+    AV2 Motion Forecasting ``object_category``: 0 -> fragment, 1 -> unscored, 2 -> scored, 3 -> focal.
+    """
+
+    FOCAL = "focal"
+    """The track the scenario was mined for (one per scenario)."""
+    SCORED = "scored"
+    """Evaluated by the benchmark, besides the focal track."""
+    UNSCORED = "unscored"
+    """Observed long enough to be used as context, not evaluated."""
+    FRAGMENT = "fragment"
+    """A short or partial track, context only."""
 
     @classmethod
     def names(cls) -> list[str]:

@@ -1,4 +1,4 @@
-"""The canonical tables (schema version 1).
+"""The canonical tables (schema version 1 unless a table says otherwise: intersections and road_lines are v2).
 
 Conventions shared by all tables:
 
@@ -19,6 +19,7 @@ from rotr_data.canonical.enums import (
     MarkingType,
     ObjectClass,
     RejectReason,
+    TrackCategory,
     TrafficLightState,
     TurnDirection,
 )
@@ -140,6 +141,22 @@ TRACK_SUMMARY = TableSpec(
     ),
 )
 
+TRACK_CATEGORIES = TableSpec(
+    name="track_categories",
+    version=1,
+    description="Per-track role in a forecasting scenario (focal / scored / unscored / fragment), as the source "
+    "assigns it. Written only for sources that name track roles (AV2 Motion Forecasting); one row per track. "
+    "A separate table rather than a tracks column: the role is a property of the track, not of each "
+    "observation, and the tracks table (written by every adapter) keeps its schema version.",
+    sort_by=("track_id",),
+    fields=(
+        FieldSpec("log_id", STR, "", "Log identifier"),
+        FieldSpec("track_id", STR, "", "Track id, as in the tracks table (the ego has no row there)"),
+        FieldSpec("category", STR, "", "Canonical role", allowed=tuple(TrackCategory.names())),
+        FieldSpec("source_value", STR, "", "The role exactly as the source encodes it (AV2: object_category 0-3)"),
+    ),
+)
+
 # ---------------------------------------------------------------------------------------------- map
 LANES = TableSpec(
     name="lanes",
@@ -182,13 +199,15 @@ CROSSWALKS = TableSpec(
 
 ROAD_LINES = TableSpec(
     name="road_lines",
-    version=1,
-    description="Stop lines and yield lines.",
+    version=2,
+    description="Stop lines, yield lines and speed bumps (v2 added kind speed_bump).",
+    migrations={1: lambda t: t},  # v1 -> v2 only widened the allowed kinds
     sort_by=("line_id",),
     fields=(
         FieldSpec("map_id", STR, "", "Map identifier"),
         FieldSpec("line_id", STR, "", "Line id"),
-        FieldSpec("kind", STR, "", "stop or yield", allowed=("stop", "yield")),
+        FieldSpec("kind", STR, "", "stop, yield or speed_bump (closed outline)",
+                  allowed=("stop", "yield", "speed_bump")),
         FieldSpec("polyline", POLYLINE2, "m", "Line vertices (x, y)"),
         FieldSpec("lane_ids", STRING_LIST, "", "Lanes that end at / are governed by this line"),
         FieldSpec(
@@ -211,7 +230,8 @@ DRIVABLE_AREAS = TableSpec(
 
 INTERSECTIONS = TableSpec(
     name="intersections",
-    version=1,
+    version=2,
+    migrations={1: lambda t: t},  # v1 -> v2 only widened the allowed derivations (junction_lanes)
     description="Intersections: one polygon and a stable id each, with the lanes inside.",
     sort_by=("intersection_id",),
     fields=(
@@ -239,7 +259,9 @@ TRAFFIC_LIGHT_LANES = TableSpec(
     ),
 )
 
-LOG_TABLES: dict[str, TableSpec] = {t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS, TRACK_SUMMARY)}
+LOG_TABLES: dict[str, TableSpec] = {
+    t.name: t for t in (TRACKS, EGO, TRAFFIC_LIGHTS, REJECTS, TRACK_SUMMARY, TRACK_CATEGORIES)
+}
 MAP_TABLES: dict[str, TableSpec] = {
     t.name: t for t in (LANES, CROSSWALKS, ROAD_LINES, DRIVABLE_AREAS, INTERSECTIONS, TRAFFIC_LIGHT_LANES)
 }

@@ -10,7 +10,10 @@ it as incomplete. Duplicate timestamps were already quarantined at ingest.
 Candidates are all (window, track) pairs where the track has at least one row inside the window. Each
 is accepted or rejected with exactly one reason, checked in this order: ``not_vehicle`` (class at the
 row nearest t0), ``incomplete_history``, ``incomplete_future``, ``far_from_intersection`` (farther than
-``radius_m`` from every intersection polygon at t0). ``capped`` is counted later by the split stage.
+``radius_m`` from every intersection polygon at t0), or ``no_map`` instead of the distance test when the
+log has no map (``map_id == ""``, e.g. a Lyft L5 scene ingested without ``--map``): such a log yields no
+events, and every candidate that reaches the distance test is counted, not silently dropped. ``capped`` is
+counted later by the split stage.
 """
 
 from __future__ import annotations
@@ -34,12 +37,14 @@ from rotr_data.errors import ConfigError
 NS = 1_000_000_000
 
 MANEUVERS = ("straight", "left", "right", "uturn", "stationary", "lane_change")
-REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection", "capped")
+REJECT_REASONS = ("not_vehicle", "incomplete_history", "incomplete_future", "far_from_intersection", "capped",
+                  "no_map")
 
 EVENTS = TableSpec(
     name="events",
-    version=1,
-    description="One row per (window, target): the prediction time t0 and the target vehicle.",
+    version=2,
+    description="One row per (window, target): the prediction time t0 and the target vehicle. "
+    "v2 added accel_lon_mps2 (v1 tables are migrated on read with it NaN).",
     sort_by=("log_id", "t0_ns", "track_id"),
     fields=(
         FieldSpec("event_id", pa.string(), "", "sha256(log_id, t0_ns, track_id)[:16] hex: stable, not a row number"),
@@ -53,11 +58,16 @@ EVENTS = TableSpec(
         FieldSpec("distance_m", pa.float32(), "m", "Distance from the target centre to the intersection polygon at t0"),
         FieldSpec("speed_mps", pa.float32(), "m/s", "Target speed at t0"),
         FieldSpec("accel_mps2", pa.float32(), "m/s^2", "Target acceleration magnitude at t0 (NaN if unknown)"),
+        FieldSpec("accel_lon_mps2", pa.float32(), "m/s^2",
+                  "Signed longitudinal acceleration at t0: the acceleration along the direction of the velocity "
+                  "(the t0 heading below 0.5 m/s); negative = braking; NaN if unknown (and in migrated v1 tables)"),
         FieldSpec("maneuver", pa.string(), "", "Maneuver derived from the future", allowed=MANEUVERS),
         FieldSpec("n_agents", pa.int32(), "", "Other agents within the raster extent at t0"),
         FieldSpec("tl_state", pa.string(), "", "Traffic-light state of the target's lane at t0; empty if none"),
         FieldSpec("licence", pa.string(), "", "Licence tag of the source log"),
     ),
+    # v1 -> v2 added accel_lon_mps2; a v1 table lacks the velocity and acceleration vectors, so it is unknown.
+    migrations={1: lambda t: t.append_column("accel_lon_mps2", pa.array(np.full(t.num_rows, np.nan, np.float32)))},
 )
 
 
@@ -236,14 +246,20 @@ def _intersection_geoms(vmap: VectorMap) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(polys, dtype=object), ids
 
 
-def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents:
-    """Mine the events of one log against its map. Vectorized over tracks, windows and sample times."""
+def mine_events(log: LogData, vmap: VectorMap | None, cfg: EventsConfig) -> MinedEvents:
+    """Mine the events of one log against its map. Vectorized over tracks, windows and sample times.
+
+    ``vmap=None`` (a log without a map): candidates are counted through the class and completeness checks,
+    and those left are rejected as ``no_map``; no events.
+    """
     tr: Tracks = log.tracks
-    funnel = {"candidates": 0, "accepted": 0, **{r: 0 for r in REJECT_REASONS}}
+    # ``no_map`` only appears in the funnel of a log without a map.
+    funnel = {"candidates": 0, "accepted": 0,
+              **{r: 0 for r in REJECT_REASONS if r != "no_map" or vmap is None}}
     if len(tr) == 0:
         return MinedEvents(EVENTS.schema.empty_table(), funnel)
-    polys, inter_ids = _intersection_geoms(vmap)
-    if len(polys) == 0:
+    polys, inter_ids = _intersection_geoms(vmap) if vmap is not None else (np.zeros(0, dtype=object), None)
+    if vmap is not None and len(polys) == 0:
         raise ConfigError(f"map {vmap.meta.map_id}: has no intersections, so log {log.meta.log_id} yields no events")
     # Dictionary-encode track ids (first-appearance order): cheaper than sorting strings, and the
     # output does not depend on the code order (events are sorted by the table key on write).
@@ -291,6 +307,11 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     reason[(reason < 0) & ~hist_ok] = 1
     reason[(reason < 0) & ~fut_ok] = 2
     alive = np.flatnonzero(reason < 0)
+    if vmap is None:
+        for i, name in enumerate(REJECT_REASONS[:3]):
+            funnel[name] = int((reason == i).sum())
+        funnel["no_map"] = len(alive)
+        return MinedEvents(EVENTS.schema.empty_table(), funnel)
     x0 = st.x[alive, n_h - 1]
     y0 = st.y[alive, n_h - 1]
     pts = shapely.points(x0, y0)
@@ -337,6 +358,11 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
     maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg)
     n_agents = _count_agents(tr, codes, e_t0, x0k, y0k, cand_code[keep], cfg)
     tl_state = _tl_states(log, vmap, x0k, y0k, yaw0, e_t0, cfg)
+    # Longitudinal direction: the velocity when it is reliable, else the t0 heading (a stopped target's
+    # velocity direction is noise); the sign then tells braking from speeding up.
+    moving = np.hypot(vx, vy) > 0.5
+    lon = np.where(moving, np.arctan2(vy, vx), yaw0)
+    accel_lon = ax * np.cos(lon) + ay * np.sin(lon)
     map_id = log.meta.map_id
     table = pa.table(
         {
@@ -351,6 +377,7 @@ def mine_events(log: LogData, vmap: VectorMap, cfg: EventsConfig) -> MinedEvents
             "distance_m": pa.array(kd.astype(np.float32)),
             "speed_mps": pa.array(np.hypot(vx, vy).astype(np.float32)),
             "accel_mps2": pa.array(np.hypot(ax, ay).astype(np.float32)),
+            "accel_lon_mps2": pa.array(accel_lon.astype(np.float32)),
             "maneuver": pa.array(maneuver, pa.string()),
             "n_agents": pa.array(n_agents.astype(np.int32)),
             "tl_state": pa.array(tl_state, pa.string()),
@@ -489,6 +516,12 @@ def run_events_task(task: EventsTask) -> dict[str, Any]:
     map_dir = root / "canonical" / "maps" / log.meta.map_id
     out = root / "events" / f"{task.log_id}.parquet"
     result: dict[str, Any] = {"log_id": task.log_id, "map_id": log.meta.map_id, "error": None}
+    if not log.meta.map_id:
+        mined = mine_events(log, None, task.config)
+        rows = write_table(EVENTS, mined.table, out)
+        result.update(funnel=mined.funnel, rows=rows, path=f"events/{task.log_id}.parquet", sha256=sha256_file(out),
+                      hours=(log.meta.t_end_ns - log.meta.t_start_ns) / 3.6e12)
+        return result
     if not (map_dir / "map.json").exists():
         result.update(error=f"log {task.log_id}: its map {log.meta.map_id!r} was not ingested", funnel=None)
         return result
