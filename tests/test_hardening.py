@@ -23,6 +23,11 @@ from rotr_data.canonical.io import read_json
 from rotr_data.errors import InputError, SchemaError
 
 
+def town_osm(tiny: Path) -> Path:
+    """The sample world's Lanelet2 map (the raw layout names it after the generated network)."""
+    return sorted((tiny / "raw").rglob("*.osm"))[0]
+
+
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "rotr_data.cli", *args], capture_output=True, text=True,
                           timeout=300, cwd=cwd)
@@ -76,7 +81,7 @@ def test_dataset_info_refuses_scales_of_another_frame(tiny: Path, tmp_path: Path
 def test_map_source_path_does_not_depend_on_the_working_directory(tiny: Path, tmp_path: Path) -> None:
     osm = tmp_path / "in" / "town.osm"
     osm.parent.mkdir()
-    shutil.copy(tiny / "raw" / "map" / "sample_town.osm", osm)
+    shutil.copy(town_osm(tiny), osm)
     outs = []
     for name in ("a", "b"):
         cwd = tmp_path / f"cwd_{name}"
@@ -95,7 +100,7 @@ def test_map_source_path_does_not_depend_on_the_working_directory(tiny: Path, tm
 
 # ------------------------------------------------------------------ case 4: permissions under umask 022
 def test_outputs_are_readable_by_others_under_umask_022(tiny: Path, tmp_path: Path) -> None:
-    osm = tiny / "raw" / "map" / "sample_town.osm"
+    osm = town_osm(tiny)
     out = tmp_path / "perm"
     script = ("import os, sys; os.umask(0o022); from rotr_data.cli import main; "
               f"sys.argv = ['rotr-data', 'ingest', 'lanelet2', {str(osm)!r}, '--out', {str(out)!r}, '-q', '-j', '1']; "
@@ -338,13 +343,16 @@ def test_allow_partial_warns_when_the_attached_map_was_cut_off(tiny: Path, tmp_p
     data = src.read_bytes()
     att = next(o for o, op, _ in _records(data) if op == 0x09)
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: att + 2000])  # inside the attached sample_town.osm
+    cut.write_bytes(data[: att + 2000])  # inside the attached map
     res = run_cli("ingest", "autoware-mcap", str(cut), "--allow-partial", "--out", str(tmp_path / "o"), "-q")
     warn = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:") and "cut off" in ln]
     assert warn, res.stderr
-    assert "sample_town.osm" in warn[0] and "--map" in warn[0] and "cut.mcap" in warn[0]
+    from rotr_data.ros2.mcapio import scan_mcap
+
+    name = next(a[0] for a in scan_mcap(data, decode_chunks=False).attachments if a[0].endswith(".osm"))
+    assert name in warn[0] and "--map" in warn[0] and "cut.mcap" in warn[0]
     meta = read_json(next((tmp_path / "o" / "canonical" / "logs").iterdir()) / "log.json")
-    assert meta["partial"]["cut_attachment"] == "sample_town.osm"
+    assert meta["partial"]["cut_attachment"] == name
     assert meta["partial"]["messages_lost"] == 0  # the messages all precede the map
 
 
@@ -354,7 +362,8 @@ def _events(rows: list[tuple[str, str, str, int]]) -> pa.Table:
     from rotr_data.stages.events import EVENTS
 
     n = len(rows)
-    cols = {f.name: [None] * n for f in EVENTS.fields}
+    zero = {pa.string(): "", pa.float32(): 0.0, pa.int32(): 0, pa.int64(): 0}
+    cols = {f.name: [zero.get(f.type)] * n for f in EVENTS.fields}
     for i, (mid, iid, split, t0) in enumerate(rows):
         for k, v in (("event_id", f"ev{i:04d}"), ("log_id", f"log_{mid}"), ("map_id", mid),
                      ("intersection_id", f"{mid}/{iid}"), ("split", split), ("t0_ns", t0 * 10**9),
@@ -395,13 +404,15 @@ def _two_version_dataset(tmp_path: Path, osm_text: str, names: tuple[str, str], 
 def test_check_fails_on_one_junction_under_two_map_versions(tiny: Path, tmp_path: Path, variant: str) -> None:
     import re
 
-    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    text = (town_osm(tiny)).read_text()
     kw: dict[str, object] = {}
     if variant == "local_xy_projector_file":
         # Placeholder lat/lon: only the Autoware projector file beside the maps anchors them.
         text = re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="49.0" lon="8.4"', text)
         (tmp_path / "src").mkdir()
-        shutil.copy(tiny / "raw" / "map" / "map_projector_info.yaml", tmp_path / "src" / "map_projector_info.yaml")
+        (tmp_path / "src" / "map_projector_info.yaml").write_text(
+            "projector_type: LocalCartesianUTM\nvertical_datum: WGS84\nmap_origin:\n  latitude: 49.0069\n"
+            "  longitude: 8.4037\n  altitude: 0.0\n")
     elif variant == "utm_two_origins":
         text = re.sub(r'\s*<tag k="local_[xy]" v="[^"]*"/>', "", text)
         kw = {"opts0": {"origin": (49.0, 8.4)}, "opts1": {"origin": (49.01, 8.41)}}
@@ -418,7 +429,7 @@ def test_maps_of_different_places_do_not_unify(tiny: Path, tmp_path: Path) -> No
     """Placeholder lat/lon and no declared frame: the local frames stay apart (no false leakage)."""
     import re
 
-    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    text = (town_osm(tiny)).read_text()
     text = re.sub(r'lat="[^"]*" lon="[^"]*"', 'lat="0.0" lon="0.0"', text)
     d, _ = _two_version_dataset(tmp_path, text, ("a.osm", "b.osm"))
     res = run_cli("check", str(d))
@@ -514,7 +525,7 @@ def test_osm_with_malformed_numbers_or_encoding_is_a_named_error(tiny: Path, tmp
     from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
     from rotr_data.errors import RotrError
 
-    text = (tiny / "raw" / "map" / "sample_town.osm").read_text()
+    text = (town_osm(tiny)).read_text()
     p = tmp_path / "bad.osm"
     p.write_text(edit(text))
     with pytest.raises(RotrError, match=needle):

@@ -81,8 +81,8 @@ def test_target_box_and_state(tiny: Path, samples: list[dict], logs: dict) -> No
         # The target's box: red in D, around its history positions, with its canonical footprint.
         expected_px = tr.length_m[row] * tr.width_m[row] / res**2
         for t in range(t_frames):
-            if not s["history_valid"][t]:
-                continue
+            if not s["history_valid"][t] or (np.abs(s["history_xy"][t]) > info.extent_m / 2 - 3.0).any():
+                continue  # a fast target's early history can lie outside the raster
             box = (s["layers"][1 + t] >> 5) & 1
             rr, cc = np.nonzero(box)
             assert len(rr), f"{s['event_id']}: no target box in frame {t}"
