@@ -23,7 +23,24 @@ def tiny_dataset_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.getbasetemp() / "viz_tiny_dataset"
     if not (out / "events.parquet").exists():
         build(BuildOptions([], out, load_recipe("sample_world_tiny"), workers=1, quiet=True))
+    _ensure_shards(out)
     return out
+
+
+def _ensure_shards(out: Path) -> None:
+    """Rasterize ``out`` when its manifest has no shards, so that no test here skips for want of them."""
+    from rotr_data.canonical.io import read_json
+
+    if "rasterize" in read_json(out / "manifest.json").get("stages", {}):
+        return
+    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.raster.spec import RasterConfig
+    from rotr_data.stages.normalize import run_normalize
+    from rotr_data.stages.rasterize import run_rasterize
+
+    ex = LocalProcessExecutor(1, quiet=True)
+    run_normalize(out, RasterConfig(), ex)
+    run_rasterize(out, RasterConfig(), ex, quiet=True)
 
 
 @pytest.fixture(scope="session")
@@ -143,15 +160,7 @@ def test_show_grid_from_shards(tiny: Path, moving_event: str, tmp_path: Path) ->
     from rotr_data.canonical.io import read_json
     from rotr_data.viz.show import load_event_tensor
 
-    if "rasterize" not in read_json(tiny / "manifest.json").get("stages", {}):
-        from rotr_data.executor import LocalProcessExecutor
-        from rotr_data.raster.spec import RasterConfig
-        from rotr_data.stages.normalize import run_normalize
-        from rotr_data.stages.rasterize import run_rasterize
-
-        ex = LocalProcessExecutor(1, quiet=True)
-        run_normalize(tiny, RasterConfig(), ex)
-        run_rasterize(tiny, RasterConfig(), ex, quiet=True)
+    _ensure_shards(tiny)
     out = tmp_path / "e.png"
     res = run_cli("show", str(tiny), moving_event, "-o", str(out))
     assert res.returncode == 0, res.stderr
@@ -198,7 +207,6 @@ def test_help_has_examples() -> None:
 
 def test_agent_counts_agree_with_events_and_raster(tiny: Path, tmp_path: Path) -> None:
     """The drawing's count is the events table's n_agents, and the raster marks what the documented rule says."""
-    from rotr_data.errors import InputError
     from rotr_data.viz import event_context, load_log
     from rotr_data.viz.show import load_event_tensor, raster_others, render_event
 
@@ -212,10 +220,7 @@ def test_agent_counts_agree_with_events_and_raster(tiny: Path, tmp_path: Path) -
                             thumbnail=True)
         assert info.n_agents == r["n_agents"]
         assert info.n_drawn >= info.n_agents  # boxes just outside the window are drawn, not counted
-        try:
-            tensor = load_event_tensor(tiny, r["event_id"])
-        except InputError:
-            pytest.skip("this dataset has no shards")
+        tensor = load_event_tensor(tiny, r["event_id"])  # the fixture built the shards
         assert raster_others(tensor) <= info.raster_others  # shared centre pixels can only merge marks
         checked += raster_others(tensor) == info.raster_others
     assert checked >= 5
