@@ -35,6 +35,7 @@ from rotr_data.raster.spec import (
     DYN_OTHER_MASK,
     DYN_OTHER_SHIFT,
     DYN_TARGET_SHIFT,
+    ROAD_PALETTE,
     check_groups,
     dynamic_lut,
     road_lut,
@@ -124,6 +125,10 @@ class ShardSet:
         if len(raw) != self._layers_bytes:
             raise InputError(f"{where}: layers payload decodes to {len(raw)} bytes, expected {self._layers_bytes}")
         layers = np.frombuffer(raw, np.uint8).reshape(self._layers_shape)
+        # Codes beyond the palettes would index past the colour tables at densify time.
+        if len(layers) and (int(layers[0].max()) >= len(ROAD_PALETTE) or
+                            (len(layers) > 1 and int(layers[1:].max()) >= 64)):
+            raise InputError(f"{where}: layer codes outside the road palette / dynamic bit fields")
         if len(self.groups) < 4:
             layers = layers.copy()
             layers[1:] &= self._dyn_keep

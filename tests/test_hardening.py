@@ -579,3 +579,31 @@ def test_recipe_with_an_impossible_unicode_escape_is_a_config_error(tmp_path: Pa
     p.write_text('recipe_version: 1\nname: "\\U7fffffff"\nlicence: x\n')
     with pytest.raises(ConfigError, match="unreadable recipe"):
         load_recipe(p)
+
+
+def test_layer_codes_beyond_the_palettes_are_input_errors(tiny: Path, tmp_path: Path) -> None:
+    """Found by bench/fuzz.py: a road code past the palette raised IndexError in densify_numpy."""
+    import pyarrow as pa
+
+    from rotr_data.loaders import ShardSet
+    from rotr_data.shards import read_dataset_info
+
+    d = _copy_dataset(tiny, tmp_path / "d")
+    info = read_dataset_info(d)
+    path = info.shards["train"][0].path
+    tab = pa.ipc.open_file(pa.BufferReader(path.read_bytes())).read_all()  # in memory: the file is rewritten
+    shape = info.columns["layers"]["shape"]
+    raw = pa.decompress(tab["layers"][0].as_py(), int(np.prod(shape)), codec="zstd", asbytes=True)
+    layers = np.frombuffer(raw, np.uint8).reshape(shape).copy()
+    layers[0, 0, 0] = 200
+    bad = pa.compress(layers.tobytes(), codec="zstd", asbytes=True)
+    col = tab["layers"].to_pylist()
+    col[0] = bad
+    tab = tab.set_column(tab.schema.get_field_index("layers"), tab.schema.field("layers"),
+                         pa.array(col, tab.schema.field("layers").type))
+    tmp = path.with_name("rewritten.arrow")
+    with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, tab.schema) as w:
+        w.write_table(tab)
+    tmp.replace(path)
+    with pytest.raises(InputError, match="outside the road palette"):
+        ShardSet(d, "train", verify=False).sample(0)
