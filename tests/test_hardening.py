@@ -607,3 +607,14 @@ def test_layer_codes_beyond_the_palettes_are_input_errors(tiny: Path, tmp_path: 
     tmp.replace(path)
     with pytest.raises(InputError, match="outside the road palette"):
         ShardSet(d, "train", verify=False).sample(0)
+
+
+def test_schema_difference_of_a_damaged_schema() -> None:
+    """Found by bench/fuzz.py: a column name that is not UTF-8 raised UnicodeDecodeError while reporting."""
+    import pyarrow as pa
+
+    from rotr_data.canonical.io import schema_difference
+
+    good = pa.schema([("a", pa.int32())])
+    bad = pa.ipc.read_schema(pa.py_buffer(good.serialize().to_pybytes().replace(b"a\x00", b"\xfe\x00", 1)))
+    assert "not valid UTF-8" in schema_difference(good, bad)

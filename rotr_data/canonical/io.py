@@ -171,7 +171,10 @@ def schema_difference(expected: pa.Schema, got: pa.Schema) -> str:
     """One line naming what differs between two schemas: missing and unexpected columns, then type or
     nullability changes, then order (instead of dumping both schemas)."""
     exp = {f.name: f for f in expected}
-    have = {f.name: f for f in got}
+    try:
+        have = {f.name: f for f in got}
+    except UnicodeDecodeError:  # a damaged file's column names
+        return "column names are not valid UTF-8 (damaged file)"
     parts = []
     missing = [n for n in exp if n not in have]
     extra = [n for n in have if n not in exp]
