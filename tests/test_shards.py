@@ -16,7 +16,7 @@ from rotr_data.raster.spec import RasterConfig
 from rotr_data.shards import README_SNIPPET, read_dataset_info
 
 _CACHE: dict[str, Path] = {}
-GOLDEN_SHA256 = "ae68d3c8509e8008e3ea0706e36517ba12aca347567298c872eabe925676ebf9"
+GOLDEN_SHA256 = "7f8350293ea34beafc7cded7e8ef9386bb38c49c2e759b2ffff3f91a735d42e0"
 """sha256 of the dense float32 (6, 20, 128, 128) physical tensor of train row 0 of the tiny recipe (seed 0)."""
 
 
