@@ -131,7 +131,6 @@ def from_shards(dataset: Path, split: str, at_signal: bool = True) -> list[tuple
 
 def from_render(dataset: Path, split: str, cfg_kw: dict, at_signal: bool = True) -> list[tuple[str, str]]:
     """The same, re-rendering the split's events in memory with a modified raster config."""
-    import dataclasses
 
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -144,7 +143,7 @@ def from_render(dataset: Path, split: str, cfg_kw: dict, at_signal: bool = True)
 
     man = read_json(dataset / "manifest.json")["stages"]
     ecfg = EventsConfig.from_dict(man["events"]["config"])
-    cfg = dataclasses.replace(RasterConfig.from_dict(man["rasterize"]["config"]), **cfg_kw)
+    cfg = RasterConfig.from_dict({**man["rasterize"]["config"], **cfg_kw})  # strict model: re-validated
     keep = tl_events(dataset, at_signal)
     ev = read_table(EVENTS, dataset / "events.parquet")
     ev = ev.filter(pc.and_(pc.equal(ev.column("split"), split),
