@@ -128,9 +128,7 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
     log_tasks: list[LogTask] = []
     ingest_cfg = opts.recipe.ingest
     if opts.allow_partial:
-        from dataclasses import replace
-
-        ingest_cfg = replace(ingest_cfg, allow_partial=True)
+        ingest_cfg = ingest_cfg.model_copy(update={"allow_partial": True})
 
     def add_map(osm: Path, map_id: str, st: str = "lanelet2", origin: tuple[float, float] | None = None,
                 tag: tuple[str, str] | None = None) -> str:
@@ -146,7 +144,8 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
                 f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
             )
         map_sources[map_id] = digest
-        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, origin or ingest_cfg.map_origin_lat_lon)
+        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, origin or ingest_cfg.map_origin_lat_lon,
+                                    ingest_cfg.map_frame_id)
         return map_id
 
     override_id = None

@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import zstandard
 
+from rotr_data.canonical.io import publish_file, schema_difference
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
 
@@ -172,8 +173,7 @@ class ShardWriter:
         self._sink.close()
         name = f"{self.split}-{len(self.shards):05d}.arrow"
         final = self.out_dir / name
-        os.chmod(self._tmp, 0o644)  # type: ignore[arg-type]
-        os.replace(self._tmp, final)  # type: ignore[arg-type]
+        publish_file(self._tmp, final)  # type: ignore[arg-type]
         self.shards.append({
             "path": self.rel_prefix + name, "sha256": sha256_path(final), "rows": self._count,
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
@@ -245,19 +245,33 @@ class Shard:
             reader = pa.ipc.open_file(self._mm)
             batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
             schema = reader.schema
+            # Offsets and UTF-8 are checked once here, so a damaged file (unverified, or damaged after the
+            # checksum) is an error naming the shard, never an out-of-bounds read later.
+            for bt in batches:
+                bt.validate(full=True)
         except (pa.ArrowInvalid, OSError) as exc:
             raise InputError(f"shard {p}: truncated or not an Arrow IPC shard: {exc}") from None
         raw = (schema.metadata or {}).get(META_KEY)
         if raw is None:
             raise SchemaError(f"shard {p}: no {META_KEY.decode()} metadata; not a rotr shard")
-        self.meta = json.loads(raw)
+        try:
+            self.meta = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SchemaError(f"shard {p}: unreadable {META_KEY.decode()} metadata: {exc}") from None
+        if not isinstance(self.meta, dict) or not isinstance(self.meta.get("columns"), dict):
+            raise SchemaError(f"shard {p}: {META_KEY.decode()} metadata is not a shard description")
         if self.meta.get("version") != SHARD_VERSION:
             raise SchemaError(f"shard {p}: shard schema version {self.meta.get('version')!r}, "
                               f"this rotr reads version {SHARD_VERSION}")
         if columns is not None and self.meta["columns"] != columns:
             raise SchemaError(f"shard {p}: tensor shapes/dtypes {self.meta['columns']} differ from the manifest's")
-        if not schema.remove_metadata().equals(shard_schema(self.meta["columns"])):
-            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}")
+        try:
+            expected = shard_schema(self.meta["columns"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SchemaError(f"shard {p}: malformed column description in {META_KEY.decode()}: {exc!r}") from None
+        if not schema.remove_metadata().equals(expected):
+            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}: "
+                              f"{schema_difference(expected, schema.remove_metadata())}")
         self.columns = self.meta["columns"]
         self.num_rows = sum(b.num_rows for b in batches)
         if self.num_rows != ref.rows:
@@ -270,24 +284,32 @@ class Shard:
         """Column views of record batch ``b``: fixed -> ndarray (n, *shape); binary -> (offsets, data)."""
         v = self._views[b]
         if v is None:
-            batch = self.batches[b]
-            v = {}
-            n = batch.num_rows
-            for name in STRING_COLUMNS:
-                v[name] = np.asarray(batch.column(name).to_pylist(), dtype=object)
-            v["t0_ns"] = batch.column("t0_ns").to_numpy()
-            for name, col in self.columns.items():
-                arr = batch.column(name)
-                bufs = arr.buffers()
-                if pa.types.is_fixed_size_binary(arr.type):
-                    width = arr.type.byte_width
-                    data = np.frombuffer(bufs[1], dtype=np.uint8)[arr.offset * width:(arr.offset + n) * width]
-                    v[name] = data.view(np.dtype(col["dtype"])).reshape(n, *col["shape"])
-                else:
-                    off = np.frombuffer(bufs[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
-                    v[name] = (off, np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else
-                               np.zeros(0, np.uint8))
+            try:
+                v = self._make_views(b)
+            except (ValueError, TypeError, KeyError) as exc:
+                raise SchemaError(f"shard {self.ref.path}: record batch {b} does not fit its column description: "
+                                  f"{exc}") from None
             self._views[b] = v
+        return v
+
+    def _make_views(self, b: int) -> dict[str, Any]:
+        batch = self.batches[b]
+        v = {}
+        n = batch.num_rows
+        for name in STRING_COLUMNS:
+            v[name] = np.asarray(batch.column(name).to_pylist(), dtype=object)
+        v["t0_ns"] = batch.column("t0_ns").to_numpy()
+        for name, col in self.columns.items():
+            arr = batch.column(name)
+            bufs = arr.buffers()
+            if pa.types.is_fixed_size_binary(arr.type):
+                width = arr.type.byte_width
+                data = np.frombuffer(bufs[1], dtype=np.uint8)[arr.offset * width:(arr.offset + n) * width]
+                v[name] = data.view(np.dtype(col["dtype"])).reshape(n, *col["shape"])
+            else:
+                off = np.frombuffer(bufs[1], dtype=np.int32)[arr.offset:arr.offset + n + 1]
+                v[name] = (off, np.frombuffer(bufs[2], dtype=np.uint8) if bufs[2] is not None else
+                           np.zeros(0, np.uint8))
         return v
 
     def locate(self, row: int) -> tuple[int, int]:
@@ -327,7 +349,30 @@ class DatasetInfo:
 
 
 def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
-    """Read the rasterize and normalize entries of ``DIR/manifest.json``."""
+    """Read the rasterize and normalize entries of ``DIR/manifest.json`` (a malformed entry is an
+    :class:`InputError` naming the manifest)."""
+    try:
+        info = _read_dataset_info(dataset_dir)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"{Path(dataset_dir) / 'manifest.json'}: malformed rasterize/normalize entry "
+                         f"({type(exc).__name__}: {exc})") from None
+    where = Path(dataset_dir) / "manifest.json"
+    if info.scales.shape != (14,) or not (np.isfinite(info.scales).all() and (info.scales > 0).all()):
+        raise InputError(f"{where}: normalize scales must be 14 positive numbers")
+    cols = info.columns
+    if not (isinstance(cols, dict) and "layers" in cols and all(
+            isinstance(c, dict) and isinstance(c.get("shape"), list) and c["shape"]
+            and all(isinstance(x, int) and not isinstance(x, bool) and (x > 0 or x == -1) for x in c["shape"])
+            and isinstance(c.get("dtype"), str) for c in cols.values())):
+        raise InputError(f"{where}: rasterize.columns must describe every tensor column (shape, dtype)")
+    for name in ("history_frames", "channels", "size_px", "future_steps", "grid_cells"):
+        v = getattr(info, name)
+        if not (isinstance(v, int) and not isinstance(v, bool) and v > 0):
+            raise InputError(f"{where}: rasterize {name} must be a positive integer, got {v!r}")
+    return info
+
+
+def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     from rotr_data.canonical.io import read_json
 
     d = Path(dataset_dir)
@@ -341,6 +386,12 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
         raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {d}`")
     t = ras["tensor"]
     cfg = ras["config"]
+    from rotr_data.stages.normalize import frame_mismatch
+
+    diff = frame_mismatch(norm.get("config", {}), cfg)
+    if diff:
+        raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "
+                         f"({'; '.join(diff)}); run `rotr-data normalize {d}` with the shards' settings")
     shards = {s: [ShardRef(d / x["path"], x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
                   for x in lst] for s, lst in ras["shards"].items()}
     return DatasetInfo(

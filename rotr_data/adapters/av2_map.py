@@ -229,7 +229,7 @@ def ingest_av2_map(
 
     meta = MapMeta(
         map_id=map_id, frame=frame, source_type="av2_map", licence=licence, provenance=provenance,
-        projection=Projection(kind="none"), sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
+        projection=Projection(kind="none"), sources=[SourceFile(path=str(path), sha256=sha256_file(path))],
         warnings=warnings,
     )
     return bldr.build(meta)

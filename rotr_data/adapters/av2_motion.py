@@ -284,7 +284,7 @@ def ingest_av2_motion(
     meta = LogMeta(
         log_id=log_id, map_id=map_id, frame=frame, source_type=SOURCE_TYPE, licence=licence,
         provenance=provenance,
-        sources=[SourceFile(path=p.name, sha256=sha256_file(p)) for p in (pq_path, map_path)],
+        sources=[SourceFile(path=str(p), sha256=sha256_file(p)) for p in (pq_path, map_path)],
         t_start_ns=int(all_ts.min()) if len(all_ts) else 0, t_end_ns=int(all_ts.max()) if len(all_ts) else 0,
         notes=[f"scenario {scenario_id}, focal track {t.column('focal_track_id')[0].as_py()}, "
                f"city {t.column('city')[0].as_py()}",

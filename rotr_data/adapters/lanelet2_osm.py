@@ -113,21 +113,48 @@ def _tags(el: ET.Element) -> dict[str, str]:
     return {t.get("k", ""): t.get("v", "") for t in el.findall("tag")}
 
 
+def _int(el: ET.Element, key: str, path: Path) -> int:
+    """An integer attribute (id, ref), or MapError naming the element."""
+    v = el.get(key)
+    try:
+        return int(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise MapError(f"{path}: {el.tag} {el.get('id', '?')!s}: attribute {key}={v!r} is not an integer") from None
+
+
+def _finite(el: ET.Element, key: str, value: str | None, path: Path) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        x = float("nan")
+    if not np.isfinite(x):
+        raise MapError(f"{path}: {el.tag} {el.get('id', '?')}: {key}={value!r} is not a finite number")
+    return x
+
+
 def _prescan(path: Path) -> _Scan:
     """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc)."""
     try:
         tree = ET.parse(path)
-    except (OSError, ET.ParseError) as exc:
+    except (OSError, ET.ParseError, LookupError, ValueError) as exc:  # LookupError: unknown XML encoding
         raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
     root = tree.getroot()
-    nodes = {int(n.get("id")): n for n in root.iter("node")}
-    ways = {int(w.get("id")): w for w in root.iter("way")}
-    rels = {int(r.get("id")): r for r in root.iter("relation")}
+    nodes = {_int(n, "id", path): n for n in root.iter("node")}
+    ways = {_int(w, "id", path): w for w in root.iter("way")}
+    rels = {_int(r, "id", path): r for r in root.iter("relation")}
     warnings: list[str] = []
     modified = False
 
-    lats = [float(n.get("lat")) for n in nodes.values() if n.get("lat") is not None]
-    lons = [float(n.get("lon")) for n in nodes.values() if n.get("lon") is not None]
+    # Numbers are checked here, naming the node, rather than failing later inside lanelet2 or numpy.
+    lats = [_finite(n, "lat", n.get("lat"), path) for n in nodes.values() if n.get("lat") is not None]
+    lons = [_finite(n, "lon", n.get("lon"), path) for n in nodes.values() if n.get("lon") is not None]
+    for n in nodes.values():
+        tags = _tags(n)
+        for key in ("local_x", "local_y", "local_z", "ele"):
+            if key in tags:
+                _finite(n, key, tags[key], path)
+    if (lats and max(abs(x) for x in lats) > 90) or (lons and max(abs(x) for x in lons) > 180):
+        raise MapError(f"{path}: node latitudes/longitudes outside [-90, 90] x [-180, 180]")
     mean = (float(np.mean(lats)), float(np.mean(lons))) if lats else None
     n_local = sum(1 for n in nodes.values() if {"local_x", "local_y"} <= _tags(n).keys())
     if 0 < n_local < len(nodes):
@@ -139,7 +166,7 @@ def _prescan(path: Path) -> _Scan:
 
     for wid in sorted(ways):
         for nd in ways[wid].findall("nd"):
-            ref = int(nd.get("ref"))
+            ref = _int(nd, "ref", path)
             if ref not in nodes:
                 raise MapError(f"{path}: way {wid} references missing node {ref}")
 
@@ -152,13 +179,13 @@ def _prescan(path: Path) -> _Scan:
                 mem = [m for m in rel.findall("member") if m.get("role") == role]
                 if len(mem) != 1:
                     raise MapError(f"{path}: lanelet {rid} has {len(mem)} '{role}' members, expected 1")
-                ref = int(mem[0].get("ref"))
+                ref = _int(mem[0], "ref", path)
                 if mem[0].get("type") != "way" or ref not in ways:
                     raise MapError(f"{path}: lanelet {rid}: {role} way {ref} is missing")
                 if len(ways[ref].findall("nd")) < 2:
                     raise MapError(f"{path}: lanelet {rid}: {role} way {ref} has fewer than 2 nodes")
         for m in list(rel.findall("member")):
-            ref, mtype = int(m.get("ref")), m.get("type")
+            ref, mtype = _int(m, "ref", path), m.get("type")
             if rtype == "lanelet" and m.get("role") in ("left", "right"):
                 continue
             pool = {"node": nodes, "way": ways, "relation": rels}.get(mtype or "", {})
@@ -176,7 +203,7 @@ def _prescan(path: Path) -> _Scan:
         w = ways[wid]
         if _tags(w).get("type") != "intersection_area":
             continue
-        refs = [int(nd.get("ref")) for nd in w.findall("nd")]
+        refs = [_int(nd, "ref", path) for nd in w.findall("nd")]
         if len(set(refs)) < 3:
             raise MapError(f"{path}: intersection_area way {wid} has fewer than 3 distinct nodes")
         if refs[0] != refs[-1]:
@@ -267,6 +294,79 @@ def _nearest_line(end: np.ndarray, lines: dict[str, np.ndarray]) -> str | None:
                if len(lines[k]) > 1 else float(np.linalg.norm(lines[k][0, :2] - end[:2])))
 
 
+PROJECTOR_INFO = "map_projector_info.yaml"
+ANCHOR_TOLERANCE_M = 0.5
+"""Largest deviation of a node's (projected lat/lon - local_x/local_y) from the map's median shift for
+the nodes' lat/lon to anchor the local frame."""
+
+
+def _declared_origin(path: Path) -> tuple[float, float] | None:
+    """The ``map_origin`` of an Autoware ``map_projector_info.yaml`` beside the map (LocalCartesianUTM)."""
+    import yaml
+
+    p = path.with_name(PROJECTOR_INFO)
+    if not p.is_file():
+        return None
+    try:
+        doc = yaml.safe_load(p.read_text())
+        if doc.get("projector_type") not in ("LocalCartesianUTM", "LocalCartesian"):
+            return None
+        o = doc["map_origin"]
+        lat, lon = float(o["latitude"]), float(o["longitude"])
+    except (OSError, yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{p}: unreadable map projector info: {exc}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise InputError(f"{p}: map_origin ({lat}, {lon}) is not a valid latitude/longitude")
+    return lat, lon
+
+
+def _local_frame(path: Path, origin: tuple[float, float], shift: np.ndarray, frame_id: str | None
+                 ) -> tuple[Projection, str, str]:
+    """Projection, frame name and an optional warning for a map in its own ``local_x``/``local_y`` frame.
+
+    The frame is anchored to UTM (``Projection.crs`` + ``origin_easting_m``/``origin_northing_m``: local =
+    UTM - origin), so that maps of one place unify whatever their file names, from, in this order:
+
+    1. an Autoware ``map_projector_info.yaml`` beside the map (``LocalCartesianUTM`` with ``map_origin``:
+       the declared origin);
+    2. the nodes' own lat/lon, when (projected lat/lon - local x/y) is one constant shift within
+       :data:`ANCHOR_TOLERANCE_M` (a map whose lat/lon are placeholders is not anchored).
+
+    ``frame_id`` (``ingest.map_frame_id``) declares the identity of an unanchored local frame; without
+    one, the frame is named after the file and only compares equal to itself.
+    """
+    crs = utm_crs(*origin)
+    tf = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    e0, n0 = tf.transform(origin[1], origin[0])
+    declared = _declared_origin(path)
+    note = ""
+    anchor: tuple[float, float, float, float] | None = None  # lat, lon, easting, northing
+    fit = None
+    if len(shift):
+        med = np.median(shift, axis=0)
+        if np.abs(shift - med).max() <= ANCHOR_TOLERANCE_M:
+            fit = (float(e0 + med[0]), float(n0 + med[1]))
+    if declared is not None:
+        crs = utm_crs(*declared)
+        tf = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+        de, dn = tf.transform(declared[1], declared[0])
+        anchor = (declared[0], declared[1], float(de), float(dn))
+        if fit is not None and utm_crs(*origin) == crs and max(abs(fit[0] - de), abs(fit[1] - dn)) > 1.0:
+            note = (f"{PROJECTOR_INFO}: its map_origin disagrees with the nodes' lat/lon by "
+                    f"{max(abs(fit[0] - de), abs(fit[1] - dn)):.1f} m; using the declared origin")
+    elif fit is not None:
+        lon, lat = tf.transform(fit[0], fit[1], direction="INVERSE")
+        anchor = (float(lat), float(lon), fit[0], fit[1])
+    if anchor is not None:
+        proj = Projection(kind="local_xy", origin_lat_deg=round(anchor[0], 9), origin_lon_deg=round(anchor[1], 9),
+                          origin_alt_m=0.0, crs=crs, origin_easting_m=round(anchor[2], 3),
+                          origin_northing_m=round(anchor[3], 3))
+    else:
+        proj = Projection(kind="local_xy")
+    frame = f"local/{frame_id}" if frame_id else f"lanelet2_local/{path.stem}"
+    return proj, frame, note
+
+
 # ---------------------------------------------------------------------------------------- main
 def ingest_lanelet2(
     path: Path,
@@ -275,6 +375,7 @@ def ingest_lanelet2(
     origin: tuple[float, float] | None = None,
     licence: str = "unknown",
     provenance: str = "",
+    frame_id: str | None = None,
 ) -> VectorMap:
     """Read a Lanelet2 OSM map into a canonical :class:`VectorMap` (metric frame, m).
 
@@ -284,6 +385,8 @@ def ingest_lanelet2(
         origin: (lat, lon) of the projection origin, degrees; default the mean node lat/lon rounded to
             3 decimals. Ignored when the nodes carry ``local_x``/``local_y``.
         licence, provenance: carried into ``MapMeta``.
+        frame_id: declared identity of the map's local frame (``local_x``/``local_y`` maps): maps with the
+            same ``frame_id`` are one metric frame (see :func:`_local_frame`).
 
     Raises:
         InputError: unreadable file. MapError: dangling references that cannot be repaired, lanelet2
@@ -302,15 +405,21 @@ def ingest_lanelet2(
 
     if scan.local_xy:
         # Overwrite the projected coordinates before any centreline is computed (lanelet2 caches them).
+        # Before that, pt.x/pt.y are the nodes' lat/lon projected about ``origin``: their offset from
+        # local_x/local_y anchors the local frame geodetically when it is one constant shift.
+        shift = []
         for pt in lmap.pointLayer:
             a = pt.attributes
-            pt.x, pt.y = float(a["local_x"]), float(a["local_y"])
+            lx, ly = float(a["local_x"]), float(a["local_y"])
+            shift.append((pt.x - lx, pt.y - ly))
+            pt.x, pt.y = lx, ly
             if "local_z" in a:
                 pt.z = float(a["local_z"])
             elif "ele" in a:
                 pt.z = float(a["ele"])
-        projection = Projection(kind="local_xy")
-        frame = f"lanelet2_local/{path.stem}"
+        projection, frame, note = _local_frame(path, origin, np.asarray(shift, dtype=np.float64), frame_id)
+        if note:
+            warnings.append(note)
     else:
         crs = utm_crs(*origin)
         e0, n0 = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(origin[1], origin[0])
@@ -467,7 +576,7 @@ def ingest_lanelet2(
         bldr.add_drivable_area(f"da_{k}", exterior_ccw(Polygon(poly.exterior)))
 
     meta = MapMeta(map_id=map_id, frame=frame, source_type=SOURCE_TYPE, licence=licence, provenance=provenance,
-                   projection=projection, sources=[SourceFile(path=path.name, sha256=sha256_file(path))],
+                   projection=projection, sources=[SourceFile(path=str(path), sha256=sha256_file(path))],
                    warnings=warnings)
     return bldr.build(meta)
 

@@ -43,11 +43,13 @@ and ``light_entry_m`` (entry stubs redrawn on top) keep the alternatives selecta
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
+from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, PositiveInt, StrictConfig
 from rotr_data.errors import ConfigError
 
 STATE_FEATURES: tuple[tuple[str, str], ...] = (
@@ -191,78 +193,59 @@ def check_groups(channels: tuple[str, ...] | list[str] | None) -> tuple[str, ...
     return tuple(g for g in GROUPS if g in channels)
 
 
-@dataclass(frozen=True)
-class RasterConfig:
-    """Rasterization settings (``rasterize:`` in a recipe)."""
+class RasterConfig(StrictConfig):
+    """Rasterization settings (``rasterize:`` in a recipe); a strict model (:mod:`rotr_data.configmodel`)."""
 
-    size_px: int = 128
-    extent_m: float = 50.0
-    align: str = "map"
+    section: ClassVar[str] = "rasterize"
+
+    size_px: PositiveInt = 128
+    extent_m: PositiveFloat = 50.0
+    align: Literal["map", "heading"] = "map"
     """``map``: axes parallel to the map frame (the paper); ``heading``: the target's t0 heading is +x."""
-    grid_cells: int = 64
+    grid_cells: PositiveInt = 64
     """Occupancy-grid output cells per side, over the same extent (0.78 m per cell by default)."""
     grid_forward_offset_m: float = 0.0
     """With ``align: heading``: shift the output grid's centre this far ahead of the target (m)."""
-    shard_target_mb: float = 64.0
+    shard_target_mb: PositiveFloat = 64.0
     """Approximate shard size on disk."""
     include_ego: bool = True
     """Draw the ego vehicle (canonical ``ego`` table) as one of the other entities: class ``vehicle``, a
     box of ``ego_length_m`` x ``ego_width_m``, its velocity, zero acceleration and zero covariances."""
-    ego_length_m: float = 4.8
-    ego_width_m: float = 1.9
-    light_tolerance_s: float = 0.15
+    ego_length_m: PositiveFloat = 4.8
+    ego_width_m: PositiveFloat = 1.9
+    light_tolerance_s: NonNegativeFloat = 0.15
     """A history frame takes, per signal, the nearest traffic-light observation within this many seconds;
     none (or state ``unknown``) means the signal is not drawn in that frame and is counted as unknown."""
-    light_mask: str = "strip"
+    light_mask: Literal["strip", "lane"] = "strip"
     """How a light's permissibility is drawn over the junction lane connections it governs: ``strip`` (default)
     draws each connection's centreline ``light_strip_m`` wide, so a connection's own state is what lies along
     its own path; ``lane`` fills the connections' full lane polygons (they overlap across the junction, and
     the painter's order then decides most of it). See "Light masks" in the module docstring."""
-    light_strip_m: float = 2.0
+    light_strip_m: PositiveFloat = 2.0
     """Width of the centre strips of ``light_mask: strip`` (m)."""
-    light_entry_m: float = 0.0
+    light_entry_m: NonNegativeFloat = 0.0
     """With ``light_mask: strip``: the first ``light_entry_m`` of every connection (from its entry, the stop
     line) are drawn again on top of all strips, so each connection's own state is what lies just past its stop
     line even where a conflicting connection crosses there (0: no entry stubs)."""
-    light_order: str = "permissive_on_top"
+    light_order: Literal["permissive_on_top", "restrictive_on_top", "entry_on_top"] = "permissive_on_top"
     """Painter's order where connections of different states overlap: ``permissive_on_top`` (default: go over
     yield over stop), ``restrictive_on_top`` (stop over yield over go, the encoding before rasterize v2) or
     ``entry_on_top`` (each connection in 1 m pieces, the piece nearer its connection's entry on top)."""
-    tile_m: float = 200.0
+    tile_m: PositiveFloat = 200.0
     """Side of the cached map tiles (m) that the road layer is cropped from."""
-    zstd_level: int = 3
+    zstd_level: Annotated[int, Field(ge=1, le=19)] = 3
     """zstd level of the per-event layer payload in the shards."""
 
-    def __post_init__(self) -> None:
-        if self.size_px <= 0 or self.size_px % 2:
+    @model_validator(mode="after")
+    def _consistent(self) -> RasterConfig:
+        if self.size_px % 2:
             raise ConfigError(f"rasterize.size_px: must be a positive even number, got {self.size_px!r}")
-        if not self.extent_m > 0:
-            raise ConfigError(f"rasterize.extent_m: must be positive, got {self.extent_m!r}")
-        if self.align not in ("map", "heading"):
-            raise ConfigError(f"rasterize.align: must be 'map' or 'heading', got {self.align!r}")
-        if self.grid_cells <= 0:
-            raise ConfigError(f"rasterize.grid_cells: must be positive, got {self.grid_cells!r}")
         if self.grid_forward_offset_m and self.align != "heading":
-            raise ConfigError("rasterize.grid_forward_offset_m: only valid with align: heading")
-        if not (self.ego_length_m > 0 and self.ego_width_m > 0):
-            raise ConfigError("rasterize.ego_length_m / ego_width_m: must be positive")
-        if not self.light_tolerance_s >= 0:
-            raise ConfigError(f"rasterize.light_tolerance_s: must be >= 0, got {self.light_tolerance_s!r}")
-        if self.light_mask not in ("strip", "lane"):
-            raise ConfigError(f"rasterize.light_mask: must be 'strip' or 'lane', got {self.light_mask!r}")
-        if not self.light_strip_m > 0:
-            raise ConfigError(f"rasterize.light_strip_m: must be positive, got {self.light_strip_m!r}")
-        if not self.light_entry_m >= 0:
-            raise ConfigError(f"rasterize.light_entry_m: must be >= 0, got {self.light_entry_m!r}")
-        if self.light_order not in ("entry_on_top", "restrictive_on_top", "permissive_on_top"):
-            raise ConfigError("rasterize.light_order: must be 'entry_on_top', 'restrictive_on_top' or "
-                              f"'permissive_on_top', got {self.light_order!r}")
+            raise ConfigError(f"rasterize.grid_forward_offset_m: only valid with align: heading, got "
+                              f"{self.grid_forward_offset_m!r} with align {self.align!r}")
         if not self.tile_m >= self.extent_m:
-            raise ConfigError(f"rasterize.tile_m: must be at least extent_m, got {self.tile_m!r}")
-        if not (isinstance(self.zstd_level, int) and 1 <= self.zstd_level <= 19):
-            raise ConfigError(f"rasterize.zstd_level: must be an integer in [1, 19], got {self.zstd_level!r}")
-        if not self.shard_target_mb > 0:
-            raise ConfigError(f"rasterize.shard_target_mb: must be positive, got {self.shard_target_mb!r}")
+            raise ConfigError(f"rasterize.tile_m: must be at least extent_m ({self.extent_m}), got {self.tile_m!r}")
+        return self
 
     @property
     def resolution_m(self) -> float:
@@ -271,17 +254,6 @@ class RasterConfig:
     @property
     def cell_m(self) -> float:
         return self.extent_m / self.grid_cells
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> RasterConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"rasterize: unknown field(s) {unknown}")
-        return cls(**data)
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def world_to_pixel(xy: np.ndarray, extent_m: float, size_px: int) -> tuple[np.ndarray, np.ndarray]:

@@ -3,12 +3,15 @@
 Errors:
 
 * an intersection appears in two splits;
+* one place (intersections of different maps whose polygons overlap in a common CRS or declared frame,
+  e.g. one junction in two versions of a map) is in two splits;
 * an event_id repeats.
 
 Warning (error with ``strict_logs``):
 
 * a train event and a test (or val) event come from the same log and their windows
-  [t0 - history, t0 + future] overlap in time: the scene was seen in training. ``group_by: log``
+  [t0 - history, t0 + future] overlap in time, bounds included (adjacent windows share their end
+  sample): the scene was seen in training. ``group_by: log``
   in the split config avoids it.
 """
 
@@ -61,7 +64,8 @@ def check_events(
     crossing = [g for g in (same_place or []) if len({split_of.get(i) for i in g if i in split_of}) > 1]
     rep.counts["same_place_groups_in_several_splits"] = len(crossing)
     for g in crossing[:10]:
-        rep.errors.append(f"intersections {sorted(g)} are one place (overlapping, same frame) but in different splits")
+        rep.errors.append(f"intersections {sorted(g)} are one place (their polygons overlap in a common frame) but "
+                          "are in different splits")
     u, c = np.unique(eid, return_counts=True)
     dups = u[c > 1]
     rep.counts["repeated_event_ids"] = len(dups)
@@ -75,8 +79,10 @@ def check_events(
         held = t0[m & (split != "train") & (split != "")]
         if len(tr) == 0 or len(held) == 0:
             continue
-        lo = np.searchsorted(tr, held - window_ns, side="right")
-        hi = np.searchsorted(tr, held + window_ns, side="left")
+        # Inclusive: windows [t0 - history, t0 + future] whose t0 differ by exactly the window length share
+        # their end sample (adjacent windows of one log), which is an overlap too.
+        lo = np.searchsorted(tr, held - window_ns, side="left")
+        hi = np.searchsorted(tr, held + window_ns, side="right")
         k = int((hi - lo).sum())
         if k:
             overlaps += k
@@ -90,12 +96,22 @@ def check_events(
     return rep
 
 
-def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: float = 7.5) -> CheckReport:
+def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: float | None = None) -> CheckReport:
+    """Check ``DIR/events.parquet``. ``window_s`` (history + future) defaults to the dataset's own events
+    config from ``manifest.json`` (7.5 s, the paper's, when there is none)."""
     from rotr_data.errors import InputError
 
     p = Path(dataset_dir) / "events.parquet"
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
+    if window_s is None:
+        from rotr_data.canonical.io import read_json
+        from rotr_data.stages.events import EventsConfig
+
+        m = Path(dataset_dir) / "manifest.json"
+        cfg = (read_json(m).get("stages", {}).get("events") or {}).get("config") if m.exists() else None
+        ecfg = EventsConfig.from_dict(cfg, where=str(m)) if cfg else EventsConfig()
+        window_s = ecfg.history_s + ecfg.future_s
     from rotr_data.stages.split import same_place_groups
 
     events = read_table(EVENTS, p)

@@ -28,6 +28,23 @@ BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
 """Histogram edges of |value|; values below 1e-6 count as 0, above 1e6 in the last bin."""
 
 
+SCALE_FRAME_FIELDS = ("align", "extent_m", "size_px", "include_ego")
+"""Raster settings the scales depend on: the frame the velocities and accelerations are expressed in
+(``align``), which entities fall inside the extent, and whether the ego is one of them."""
+
+
+def frame_mismatch(scales_config: dict[str, Any], raster_config: dict[str, Any]) -> list[str]:
+    """The :data:`SCALE_FRAME_FIELDS` on which the normalize entry's config and a rasterize config differ,
+    as ``"align: map != heading"`` strings (empty: the scales apply to those shards)."""
+    defaults = RasterConfig().to_json()
+    out = []
+    for k in SCALE_FRAME_FIELDS:
+        a, b = scales_config.get(k, defaults[k]), raster_config.get(k, defaults[k])
+        if a != b:
+            out.append(f"{k}: {a!r} != {b!r}")
+    return out
+
+
 @dataclass(frozen=True)
 class NormalizeTask:
     dataset_dir: str
@@ -37,11 +54,16 @@ class NormalizeTask:
 
 
 def _hist(values: np.ndarray) -> np.ndarray:
-    """(N, 7) -> int64 (7, len(BINS) + 1): bin 0 = below BINS[0]; bin k = [BINS[k-1], BINS[k])."""
+    """(N, 7) -> int64 (7, len(BINS) + 1): bin 0 = below BINS[0]; bin k = [BINS[k-1], BINS[k]).
+
+    Unknown (NaN) values are not samples: ``searchsorted`` would put them in the top bin, as if they were
+    huge, and a few percent of unknown accelerations would make that channel's scale 1e6."""
     out = np.zeros((values.shape[1], len(BINS) + 1), dtype=np.int64)
-    idx = np.searchsorted(BINS, np.abs(values), side="right")
+    mag = np.abs(values)
+    idx = np.searchsorted(BINS, mag, side="right")
+    finite = np.isfinite(mag)
     for c in range(values.shape[1]):
-        out[c] = np.bincount(idx[:, c], minlength=len(BINS) + 1)
+        out[c] = np.bincount(idx[finite[:, c], c], minlength=len(BINS) + 1)
     return out
 
 

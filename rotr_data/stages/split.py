@@ -20,14 +20,16 @@ from __future__ import annotations
 
 import hashlib
 import warnings
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from pydantic import BeforeValidator, Field, model_validator
 
 from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.configmodel import PositiveInt, StrictConfig, StrTuple, seq_to_tuple
 from rotr_data.errors import ConfigError
 
 SPLITS = ("train", "val", "test")
@@ -39,57 +41,36 @@ DP_MAX_BYTES = 1 << 28
 """Most memory (bytes) for the DP's checkpointed tables."""
 
 
-@dataclass(frozen=True)
-class SplitConfig:
-    """Split settings (``split:`` in a recipe)."""
+class SplitConfig(StrictConfig):
+    """Split settings (``split:`` in a recipe); a strict model (:mod:`rotr_data.configmodel`)."""
 
-    seed: int = 0
-    cap: int = 5000
-    test_fraction: float = 0.126
-    val_fraction: float = 0.0
-    tolerance: float = 0.02
+    section: ClassVar[str] = "split"
+
+    seed: Annotated[int, Field(ge=0)] = 0
+    cap: PositiveInt = 5000
+    test_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.126
+    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    tolerance: Annotated[float, Field(ge=0, lt=1)] = 0.02
     """Warn when the achieved test fraction is further than this from the target."""
-    group_by: str = "intersection"
-    test_intersections: tuple[str, ...] = field(default_factory=tuple)
-    stratify_by: tuple[str, ...] = field(default_factory=tuple)
+    group_by: Literal["intersection", "log"] = "intersection"
+    test_intersections: StrTuple = ()
+    """Global intersection ids (``map_id/intersection_id``) pinned to test; a list in YAML."""
+    stratify_by: Annotated[tuple[Literal["control", "source"], ...], BeforeValidator(seq_to_tuple)] = ()
     """Split each stratum separately: ``control`` (the intersection's control type) and/or ``source`` (the
     events' licence tag, i.e. the source network), so that train, val and test see the same mix."""
 
-    def __post_init__(self) -> None:
-        if not (0.0 < self.test_fraction < 1.0):
-            raise ConfigError(f"split.test_fraction: must lie in (0, 1), got {self.test_fraction!r}")
-        if not (0.0 <= self.val_fraction < 1.0) or self.val_fraction + self.test_fraction >= 1.0:
-            raise ConfigError(f"split.val_fraction: must lie in [0, 1 - test_fraction), got {self.val_fraction!r}")
-        if not (isinstance(self.cap, int) and self.cap > 0):
-            raise ConfigError(f"split.cap: must be a positive integer, got {self.cap!r}")
-        if self.group_by not in ("intersection", "log"):
-            raise ConfigError(f"split.group_by: must be 'intersection' or 'log', got {self.group_by!r}")
-        bad = sorted(set(self.stratify_by) - {"control", "source"})
+    @model_validator(mode="after")
+    def _consistent(self) -> SplitConfig:
+        if self.val_fraction + self.test_fraction >= 1.0:
+            raise ConfigError(f"split.val_fraction: must lie in [0, 1 - test_fraction), got {self.val_fraction!r} "
+                              f"with test_fraction {self.test_fraction!r}")
+        bad = [i for i in self.test_intersections if "/" not in i.strip("/")]
         if bad:
-            raise ConfigError(f"split.stratify_by: unknown key(s) {bad}; allowed: control, source")
-        if not (0.0 <= self.tolerance < 1.0):
-            raise ConfigError(f"split.tolerance: must lie in [0, 1), got {self.tolerance!r}")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> SplitConfig:
-        data = dict(data or {})
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"split: unknown field(s) {unknown}")
-        if "test_intersections" in data:
-            data["test_intersections"] = tuple(data["test_intersections"] or ())
-        if "stratify_by" in data:
-            v = data["stratify_by"]
-            if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
-                raise ConfigError(f"split.stratify_by: expected a list of names, got {v!r}")
-            data["stratify_by"] = tuple(v)
-        return cls(**data)
-
-    def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["test_intersections"] = list(self.test_intersections)
-        d["stratify_by"] = list(self.stratify_by)
-        return d
+            raise ConfigError(f"split.test_intersections: {bad[0]!r} is not a global intersection id "
+                              "(map_id/intersection_id)")
+        if len(set(self.stratify_by)) != len(self.stratify_by):
+            raise ConfigError(f"split.stratify_by: repeats a key, got {list(self.stratify_by)!r}")
+        return self
 
 
 def _hash_uniform(seed: int, keys: list[str]) -> np.ndarray:
@@ -564,28 +545,59 @@ REGISTRY = TableSpec(
 )
 
 
-def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
-    """Groups of global intersection ids of *different* maps whose polygons overlap in the same frame.
+def place_frame(meta: Any) -> tuple[str, tuple[str, float, float] | None]:
+    """Where a map's coordinates live, for comparing places across maps.
 
-    Sources such as Argoverse 2 ship one cropped map per log; the same physical intersection then appears
-    under several map ids. Splitting them apart would leak a test place into training.
+    Returns ``(key, anchor)``. A map whose ``map.json`` projection records a CRS and the origin's easting
+    and northing (geodetic sources, and local frames anchored by a projector file or by their nodes'
+    lat/lon) is in the shared key ``"geodetic"`` with ``anchor = (crs, easting_m, northing_m)``: its
+    absolute position is ``(x + easting, y + northing)`` in ``crs``. Any other map is compared only with
+    maps of the same declared frame identity (``frame``, e.g. ``av2/PIT_city`` or ``local/<frame_id>``).
+    """
+    pr = meta.projection
+    if pr.crs and pr.origin_easting_m is not None and pr.origin_northing_m is not None:
+        return "geodetic", (str(pr.crs), float(pr.origin_easting_m), float(pr.origin_northing_m))
+    return f"frame:{meta.frame}", None
+
+
+def same_place_groups(dataset_dir: str, map_ids: list[str]) -> list[list[str]]:
+    """Pairs of global intersection ids of *different* maps whose polygons overlap in a common frame.
+
+    The same physical intersection can appear under several map ids: the cropped per-log maps of an AV2
+    city, or two versions of one Lanelet2 map. Splitting them apart would leak a test place into
+    training. Maps are compared in a common CRS when their ``map.json`` records a geodetic anchor
+    (:func:`place_frame`; geodetic maps in different UTM zones are reprojected with pyproj into the zone of
+    the first), else by their declared frame identity, never by file name.
     """
     from pathlib import Path
 
+    import pyproj
     import shapely
 
     from rotr_data.canonical.store import polylines_to_numpy, read_map
 
     by_frame: dict[str, list[tuple[str, Any]]] = {}
+    common_crs: str | None = None
     for mid in sorted(set(map_ids)):
         d = Path(dataset_dir) / "canonical" / "maps" / mid
         if not (d / "map.json").exists():
             continue
         vm = read_map(d)
+        key, anchor = place_frame(vm.meta)
         pts, off = polylines_to_numpy(vm.intersections.column("polygon"), 2)
+        pts = np.asarray(pts, dtype=np.float64)
+        if anchor is not None and len(pts):
+            crs, e0, n0 = anchor
+            pts = pts + np.array([e0, n0])
+            if common_crs is None:
+                common_crs = crs
+            if crs != common_crs:
+                tf = pyproj.Transformer.from_crs(crs, common_crs, always_xy=True)
+                x, y = tf.transform(pts[:, 0], pts[:, 1])
+                pts = np.stack([np.asarray(x), np.asarray(y)], 1)
         for k, iid in enumerate(vm.intersections.column("intersection_id").to_pylist()):
             poly = shapely.make_valid(shapely.Polygon(pts[off[k]:off[k + 1]]))
-            by_frame.setdefault(vm.meta.frame, []).append((f"{mid}/{iid}", poly))
+            by_frame.setdefault(key, []).append((f"{mid}/{iid}", poly))
     groups: list[list[str]] = []
     for items in by_frame.values():
         maps = {gid.rsplit("/", 1)[0] for gid, _ in items}
