@@ -131,7 +131,10 @@ def test_checkpoint_carries_scales_and_raster_config(dataset: Path, tmp_path: Pa
     assert mb["l2_5s"]["value"] == pytest.approx(ma["l2_5s"]["value"], rel=1e-6)
 
     def wider(st: dict) -> None:
+        # A consistent dataset rasterized wider: shards and scales in one frame, not the checkpoint's.
         st["rasterize"]["config"]["extent_m"] = 60.0
+        if "extent_m" in st["normalize"].get("config", {}):
+            st["normalize"]["config"]["extent_m"] = 60.0
 
     bad = _copy(dataset, tmp_path / "bad", wider)
     _one_error_line(_invoke(["eval", str(bad), *base, "--out", str(tmp_path / "c")]),

@@ -13,16 +13,17 @@ byte-identical for any worker count.
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, ClassVar
+
+from pydantic import BeforeValidator, Field, model_validator
 
 from rotr_data.canonical.io import atomic_write_bytes
+from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, StrictConfig, StrTuple, seq_to_tuple
 
 from ..errors import ConfigError
 from .networks import GENERATED_LICENCE, OSM_LICENCE, NetworkSpec, build_network
@@ -30,117 +31,74 @@ from .perception import PerceptionParams
 from .simulate import DT_S, SimStats, run_simulation
 from .sumo import sumo_version
 
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+
 BASE_STAMP_NS = 1_700_006_400_000_000_000
 """2023-11-15 00:00:00 UTC: midnight of the first simulated day (fixed: no wall-clock anywhere)."""
 DAY_NS = 86_400_000_000_000
 
 
-@dataclass(frozen=True)
-class SampleWorldConfig:
-    """Configuration of the sample city. Durations in seconds, distances in metres, sigmas as in
-    :class:`~.perception.PerceptionParams` (``base + per_m * distance``).
+def _iterations(value: Any) -> Any:
+    value = seq_to_tuple(value)
+    if isinstance(value, tuple) and len(value) == 2 and all(isinstance(x, int) for x in value) \
+            and not (5 <= value[0] <= value[1] <= 2000):
+        raise ValueError("must be [min, max] with 5 <= min <= max <= 2000")
+    return value
+
+
+class SampleWorldConfig(StrictConfig):
+    """Configuration of the sample city (``sample_world:`` in a recipe). Durations in seconds, distances in
+    metres, sigmas as in :class:`~.perception.PerceptionParams` (``base + per_m * distance``).
 
     The networks are central Helsinki (``helsinki``), ``generated_networks`` random networks, and any
     ``net_files`` / ``osm_files`` of the user (when these are given, only they are simulated). Each network
     is simulated once with ``egos_per_network`` egos; each ego's recording is one log of
-    ``duration_s / (networks x egos)`` seconds.
+    ``duration_s / (networks x egos)`` seconds. A strict model (:mod:`rotr_data.configmodel`): wrong types,
+    unknown keys and impossible values are a :class:`ConfigError` naming the field and the value.
     """
 
-    seed: int = 0
-    duration_s: float = 3600.0
+    section: ClassVar[str] = "sample_world"
+
+    seed: Annotated[int, Field(ge=0)] = 0
+    duration_s: PositiveFloat = 3600.0
     """Total recorded driving time over all logs."""
-    egos_per_network: int = 6
+    egos_per_network: Annotated[int, Field(ge=1, le=64)] = 6
     helsinki: bool = True
-    generated_networks: int = 3
-    generated_iterations: tuple[int, int] = (35, 60)
+    generated_networks: Annotated[int, Field(ge=0, le=500)] = 3
+    generated_iterations: Annotated[tuple[int, int], BeforeValidator(_iterations)] = (35, 60)
     """Range of netgenerate growth steps per network (about the number of edges)."""
-    max_lanes: int = 3
-    net_files: tuple[str, ...] = ()
-    osm_files: tuple[str, ...] = ()
-    warmup_s: float = 150.0
+    max_lanes: Annotated[int, Field(ge=1, le=3)] = 3
+    net_files: StrTuple = ()
+    osm_files: StrTuple = ()
+    warmup_s: NonNegativeFloat = 150.0
     """Simulated before recording starts (fills the network and lets signals settle)."""
-    vehicles_per_lane_km_h: float = 40.0
-    peak_factor: float = 1.6
-    pedestrians_per_vehicle: float = 0.35
-    bicycle_share: float = 0.08
+    vehicles_per_lane_km_h: PositiveFloat = 40.0
+    peak_factor: PositiveFloat = 1.6
+    pedestrians_per_vehicle: NonNegativeFloat = 0.35
+    bicycle_share: NonNegativeFloat = 0.08
     legacy_autoware: bool = False
     """Write ``autoware_auto_perception_msgs`` instead of ``autoware_perception_msgs``."""
-    sensor_range_m: float = 90.0
-    pos_sigma: float = 0.05
-    pos_sigma_per_m: float = 0.0015
-    vel_sigma: float = 0.08
-    vel_sigma_per_m: float = 0.003
-    acc_sigma: float = 0.04
-    acc_sigma_per_m: float = 0.0015
-    yaw_sigma: float = 0.02
-    yaw_sigma_per_m: float = 0.0005
-    dropout_rate: float = 0.002
-    id_churn_rate: float = 0.0005
-    class_confusion: float = 0.03
-    ego_pos_sigma: float = 0.02
+    sensor_range_m: PositiveFloat = 90.0
+    pos_sigma: NonNegativeFloat = 0.05
+    pos_sigma_per_m: NonNegativeFloat = 0.0015
+    vel_sigma: NonNegativeFloat = 0.08
+    vel_sigma_per_m: NonNegativeFloat = 0.003
+    acc_sigma: NonNegativeFloat = 0.04
+    acc_sigma_per_m: NonNegativeFloat = 0.0015
+    yaw_sigma: NonNegativeFloat = 0.02
+    yaw_sigma_per_m: NonNegativeFloat = 0.0005
+    dropout_rate: Probability = 0.002
+    id_churn_rate: Probability = 0.0005
+    class_confusion: Probability = 0.03
+    ego_pos_sigma: NonNegativeFloat = 0.02
     """Localization noise of the ego odometry, m."""
 
-    def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> ConfigError:
-            return ConfigError(f"sample world config: {name}={getattr(self, name)!r} {why}")
-
-        def number(v: object) -> bool:
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-        for name in ("duration_s", "sensor_range_m", "vehicles_per_lane_km_h", "peak_factor"):
-            if not number(getattr(self, name)) or getattr(self, name) <= 0:
-                raise bad(name, "must be a positive finite number")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise bad("seed", "must be a non-negative integer")
-        if not number(self.warmup_s) or self.warmup_s < 0:
-            raise bad("warmup_s", "must be >= 0")
-        for name in ("helsinki", "legacy_autoware"):
-            if not isinstance(getattr(self, name), bool):
-                raise bad(name, "must be true or false")
-        for name, lo, hi in (("egos_per_network", 1, 64), ("generated_networks", 0, 500), ("max_lanes", 1, 3)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-                raise bad(name, f"must be an integer in [{lo}, {hi}]")
-        gi = self.generated_iterations
-        if not (isinstance(gi, tuple) and len(gi) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
-                                                               for x in gi) and 5 <= gi[0] <= gi[1] <= 2000):
-            raise bad("generated_iterations", "must be [min, max] integers with 5 <= min <= max <= 2000")
-        for name in ("net_files", "osm_files"):
-            v = getattr(self, name)
-            if not isinstance(v, tuple) or not all(isinstance(x, str) and x for x in v):
-                raise bad(name, "must be a list of file paths")
-        for name in ("pedestrians_per_vehicle", "bicycle_share"):
-            if not number(getattr(self, name)) or getattr(self, name) < 0:
-                raise bad(name, "must be a finite number >= 0")
-        for f in dataclasses.fields(self):
-            if f.name.endswith(("sigma", "per_m", "_rate", "confusion")):
-                v = getattr(self, f.name)
-                if not number(v) or v < 0:
-                    raise bad(f.name, "must be a finite number >= 0")
-        for name in ("dropout_rate", "id_churn_rate", "class_confusion"):
-            if getattr(self, name) > 1:
-                raise bad(name, "must be a probability in [0, 1]")
+    @model_validator(mode="after")
+    def _has_networks(self) -> SampleWorldConfig:
         if not self.networks():
-            raise bad("generated_networks", "and helsinki=false and no net/osm files: there is no network")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> SampleWorldConfig:
-        """Build from a mapping (e.g. a YAML section); unknown keys raise :class:`ConfigError`."""
-        if not isinstance(d, dict):
-            raise ConfigError(f"sample world config must be a mapping, got {type(d).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"sample world config: unknown key(s) {', '.join(unknown)}; allowed: {sorted(names)}")
-        kw = dict(d)
-        for f in dataclasses.fields(cls):
-            v = kw.get(f.name)
-            # YAML writes 600 for 600.0 and lists for tuples.
-            if f.type in ("float", float) and isinstance(v, int) and not isinstance(v, bool):
-                kw[f.name] = float(v)
-            if isinstance(v, list):
-                kw[f.name] = tuple(v)
-        return cls(**kw)
+            raise ConfigError("sample_world.generated_networks: 0 with helsinki: false and no net or osm files "
+                              "leaves no network to simulate")
+        return self
 
     def networks(self) -> list[NetworkSpec]:
         """The networks to simulate, in a fixed order."""
