@@ -501,6 +501,62 @@ def _target_recipe(text: str) -> None:
     load_recipe(p)
 
 
+# ------------------------------------------------------------------------ TFRecord + WOMD Scenario protos
+@st.composite
+def _strategy_tfrecord(draw: st.DrawFn) -> bytes:
+    """1-3 framed records of small Scenario protos (tracks with states), then byte edits (framing, CRCs and
+    the protobuf wire format all get hit)."""
+    from rotr_data.formats.tfrecord import encode_record
+    from rotr_data.formats.womd import scenario_pb2
+
+    rng = random.Random(draw(st.integers(0, 2**31)))
+    out = b""
+    for k in range(draw(st.integers(1, 3))):
+        sc = scenario_pb2.Scenario(scenario_id=f"s{k}", timestamps_seconds=[0.1 * i for i in range(4)],
+                                   current_time_index=1, sdc_track_index=0)
+        for t in range(rng.randint(1, 3)):
+            tr = sc.tracks.add(id=t, object_type=rng.randint(0, 4))
+            for _ in range(4):
+                tr.states.add(center_x=rng.uniform(-50, 50), center_y=rng.uniform(-50, 50), length=4.5,
+                              width=1.9, height=1.5, heading=rng.uniform(-7, 7), velocity_x=rng.uniform(0, 9),
+                              valid=rng.random() < 0.9)
+        out += encode_record(sc.SerializeToString())
+    return _mutate(out, draw(mutations(3)))
+
+
+def _target_tfrecord(data: bytes) -> None:
+    from rotr_data.formats.tfrecord import iter_records
+    from rotr_data.formats.womd import parse_scenario
+
+    p = workdir() / "case.tfrecord"
+    p.write_bytes(data)
+    for rec in iter_records(p):
+        parse_scenario(bytes(rec.data), where=f"{p} record {rec.index}")
+
+
+# ------------------------------------------------------------------------------- ScenarioNet pickles
+@st.composite
+def _strategy_pickle(draw: st.DrawFn) -> bytes:
+    """A ScenarioNet-like dict of numpy arrays pickled with protocol 2-5, sometimes carrying a forbidden
+    global, then byte edits."""
+    import pickle
+
+    rng = np.random.default_rng(draw(st.integers(0, 2**31)))
+    doc: dict[str, Any] = {"id": "s", "length": 3, "metadata": {"dataset": "nuscenes", "ts": rng.random(3)},
+                           "tracks": {"a": {"type": "VEHICLE", "state": {"position": rng.random((3, 3)),
+                                                                         "valid": rng.random(3) > 0.2}}}}
+    if draw(st.integers(0, 4)) == 0:
+        doc["evil"] = draw(st.sampled_from([print, len, range(2), complex(1, 2), frozenset({1})]))
+    data = pickle.dumps(doc, protocol=draw(st.integers(2, 5)))
+    return _mutate(data, draw(mutations(3)))
+
+
+def _target_pickle(data: bytes) -> None:
+    from rotr_data.formats.safe_pickle import loads
+
+    loads(data, source="fuzz.pkl")
+
+
 READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("mcap", _strategy_mcap, _target_mcap, "MCAP records and chunks (scanner, map extraction, reader)"),
     Reader("cdr", _strategy_cdr, _target_cdr, "CDR codec (batch decoder and .msg schema parser)"),
@@ -508,6 +564,8 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("shard", _strategy_shard, _target_shard, "shard rows and the manifest's rasterize entry (loaders)"),
     Reader("predictions", _strategy_predictions, _target_predictions, "predictions Parquet (reader, validator)"),
     Reader("recipe", _strategy_recipe, _target_recipe, "recipe YAML (strict config models)"),
+    Reader("tfrecord", _strategy_tfrecord, _target_tfrecord, "TFRecord framing and WOMD Scenario protos"),
+    Reader("pickle", _strategy_pickle, _target_pickle, "ScenarioNet pickles (restricted unpickler)"),
 )}
 
 

@@ -82,7 +82,8 @@ def loads(data: bytes, *, source: str) -> Any:
     except UnsafePickleError:
         raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
-            MemoryError) as exc:
+            MemoryError, OverflowError, UnicodeDecodeError, SystemError) as exc:
+        # SystemError: numpy's dtype/array __setstate__ reports some malformed state tuples that way.
         raise InputError(f"{source}: malformed pickle: {type(exc).__name__}: {exc}") from None
 
 
