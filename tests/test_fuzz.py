@@ -557,6 +557,43 @@ def _target_pickle(data: bytes) -> None:
     loads(data, source="fuzz.pkl")
 
 
+# ------------------------------------------------------------------------------------- l5kit zarr
+@cache
+def _zarr_base() -> dict[str, bytes]:
+    """Every file of a small generated l5kit store (tests/test_lyft_adapter.py's builder), by relative path."""
+    from test_lyft_adapter import make_store
+
+    root = workdir() / "zarr_base"
+    store = make_store(root, chunk=30, n_frames=60)
+    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+
+
+@st.composite
+def _strategy_zarr(draw: st.DrawFn) -> dict[str, bytes | None]:
+    """The base store with 1-3 of its files (chunks, .zarray/.zattrs JSON, meta.json) edited or removed."""
+    files = dict(_zarr_base())
+    for name in draw(st.lists(st.sampled_from(sorted(files)), min_size=1, max_size=3, unique=True)):
+        if draw(st.integers(0, 4)) == 0:
+            files[name] = None
+        else:
+            files[name] = _mutate(files[name] or b"", draw(mutations(3)))
+    return files
+
+
+def _target_zarr(files: dict[str, bytes | None]) -> None:
+    import shutil
+
+    from rotr_data.adapters.lyft_l5 import iter_lyft_l5
+
+    root = workdir() / "zarr_case"
+    shutil.rmtree(root, ignore_errors=True)
+    for name, data in files.items():
+        if data is not None:
+            (root / name).parent.mkdir(parents=True, exist_ok=True)
+            (root / name).write_bytes(data)
+    list(iter_lyft_l5(root / "gen.zarr"))
+
+
 READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("mcap", _strategy_mcap, _target_mcap, "MCAP records and chunks (scanner, map extraction, reader)"),
     Reader("cdr", _strategy_cdr, _target_cdr, "CDR codec (batch decoder and .msg schema parser)"),
@@ -566,6 +603,7 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("recipe", _strategy_recipe, _target_recipe, "recipe YAML (strict config models)"),
     Reader("tfrecord", _strategy_tfrecord, _target_tfrecord, "TFRecord framing and WOMD Scenario protos"),
     Reader("pickle", _strategy_pickle, _target_pickle, "ScenarioNet pickles (restricted unpickler)"),
+    Reader("zarr", _strategy_zarr, _target_zarr, "l5kit zarr stores: chunks, array metadata, meta.json"),
 )}
 
 

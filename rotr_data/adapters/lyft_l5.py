@@ -122,7 +122,7 @@ def read_world(meta_path: Path) -> tuple[str, np.ndarray, list[str]]:
     try:
         obj = json.loads(Path(meta_path).read_text())
         w2e = np.asarray(obj["world_to_ecef"], dtype=np.float64)
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{meta_path}: cannot read world_to_ecef: {exc}") from None
     if w2e.shape != (4, 4) or not np.all(np.isfinite(w2e)):
         raise InputError(f"{meta_path}: world_to_ecef must be a finite 4x4 matrix, got shape {w2e.shape}")
@@ -151,9 +151,13 @@ def _open_group(path: Path) -> Any:
     except Exception as exc:  # zarr raises unrelated types
         raise InputError(f"{path}: not a readable zarr v2 group: {exc}") from None
     for name in ARRAYS:
-        if name not in g:
+        try:
+            present = name in g
+            arr = g[name] if present else None
+        except Exception as exc:  # malformed .zarray/.zattrs: zarr raises JSON, Unicode and value errors
+            raise InputError(f"{path}/{name}: unreadable zarr array metadata: {type(exc).__name__}: {exc}") from None
+        if arr is None:
             raise InputError(f"{path}: zarr group has no '{name}' array")
-        arr = g[name]
         fields = arr.dtype.names or ()
         missing = [f for f in _FIELDS[name] if f not in fields]
         if missing:
@@ -314,7 +318,10 @@ def iter_lyft_l5(
     meta_path = find_meta_json(zarr_path)
     frame_name, _w2e, world_notes = read_world(meta_path)
     g = _open_group(zarr_path)
-    labels = list(g.attrs.get("labels", []))
+    try:
+        labels = list(g.attrs.get("labels", []))
+    except Exception as exc:  # a malformed .zattrs
+        raise InputError(f"{zarr_path}/.zattrs: unreadable group attributes: {type(exc).__name__}: {exc}") from None
     if not labels:
         raise InputError(f"{zarr_path}/.zattrs: no 'labels' list (needed to name label_probabilities columns)")
     sc_arr, fr_arr, ag_arr, tl_arr = (g[a] for a in ARRAYS)
