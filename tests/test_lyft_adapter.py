@@ -149,7 +149,7 @@ def test_missing_chunk_is_a_named_error(tmp_path: Path) -> None:
 def test_corrupt_chunk_is_a_named_error(tmp_path: Path) -> None:
     store = make_store(tmp_path)
     (store / "frames" / "1").write_bytes(b"\x00not blosc at all" * 4)
-    with pytest.raises(InputError, match=r"gen\.zarr/frames: cannot decode rows 0\.\.99 \(chunks 0\.\.2\)"):
+    with pytest.raises(InputError, match=r"gen\.zarr/frames: chunk 1: corrupt blosc chunk"):
         list(iter_lyft_l5(store))
 
 

@@ -170,14 +170,40 @@ def check_chunks(arr: Any, where: str) -> None:
     """Raise InputError when a chunk of a 1-D zarr array is absent from its store."""
     if arr.ndim != 1:
         raise InputError(f"{where}: expected a 1-D array, got shape {arr.shape}")
-    if arr.nchunks_initialized == arr.nchunks:
-        return
     prefix = f"{arr.path}/" if arr.path else ""
-    for i in range(arr.nchunks):
-        if f"{prefix}{i}" not in arr.store:
-            lo, hi = i * arr.chunks[0], min((i + 1) * arr.chunks[0], arr.shape[0])
-            raise InputError(f"{where}: chunk {i} (rows {lo}..{hi - 1}) is missing from the store "
-                             f"({arr.nchunks - arr.nchunks_initialized} of {arr.nchunks} chunks missing)")
+    if arr.nchunks_initialized != arr.nchunks:
+        for i in range(arr.nchunks):
+            if f"{prefix}{i}" not in arr.store:
+                lo, hi = i * arr.chunks[0], min((i + 1) * arr.chunks[0], arr.shape[0])
+                raise InputError(f"{where}: chunk {i} (rows {lo}..{hi - 1}) is missing from the store "
+                                 f"({arr.nchunks - arr.nchunks_initialized} of {arr.nchunks} chunks missing)")
+    codec = arr.compressor.get_config() if arr.compressor is not None else {}
+    if codec.get("id") == "blosc":
+        # c-blosc trusts the sizes in a chunk's 16-byte header: a damaged header can crash the process when
+        # the chunk is decompressed, so each header is checked against the array first.
+        full = arr.chunks[0] * arr.dtype.itemsize
+        for i in range(arr.nchunks):
+            data = arr.store[f"{prefix}{i}"]
+            _check_blosc_header(bytes(data[:16]), len(data), full, f"{where}: chunk {i}")
+
+
+def _check_blosc_header(head: bytes, size: int, nbytes_expected: int, where: str) -> None:
+    """The blosc header of a chunk: version, versionlz, flags, typesize, then nbytes, blocksize, cbytes (u32)."""
+    if len(head) < 16:
+        raise InputError(f"{where}: corrupt blosc chunk ({size} bytes, shorter than its header)")
+    version, _vlz, _flags, typesize = head[0], head[1], head[2], head[3]
+    nbytes, blocksize, cbytes = np.frombuffer(head, "<u4", 3, 4).tolist()
+    bad = []
+    if version == 0 or version > 4:
+        bad.append(f"version {version}")
+    if nbytes != nbytes_expected:
+        bad.append(f"{nbytes} uncompressed bytes, expected {nbytes_expected}")
+    if cbytes != size:
+        bad.append(f"{cbytes} compressed bytes in the header, {size} in the store")
+    if not 0 < blocksize <= max(nbytes, 1) or typesize == 0:
+        bad.append(f"block size {blocksize}, type size {typesize}")
+    if bad:
+        raise InputError(f"{where}: corrupt blosc chunk header ({'; '.join(bad)})")
 
 
 def _read(arr: Any, lo: int, hi: int, where: str) -> np.ndarray:
