@@ -162,7 +162,13 @@ def _open_group(path: Path) -> Any:
         missing = [f for f in _FIELDS[name] if f not in fields]
         if missing:
             raise InputError(f"{path}/{name}: missing field(s) {missing}; has {list(fields)}")
-        check_chunks(arr, f"{path}/{name}")
+        try:
+            check_chunks(arr, f"{path}/{name}")
+        except InputError:
+            raise
+        except Exception as exc:  # inconsistent .zarray (zero or mismatched chunk sizes): zarr's own errors
+            raise InputError(f"{path}/{name}: inconsistent zarr array metadata: {type(exc).__name__}: {exc}") \
+                from None
     return g
 
 
@@ -304,10 +310,13 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
         return TrafficLightStates.empty()
     status = faces["traffic_light_face_status"]
     code = np.where(status.max(axis=1) > 0.5, np.argmax(status, axis=1), 2)
-    t = pa.table({
-        "t": pa.array(face_ts), "light": pa.array(faces["traffic_light_id"].astype(str)),
-        "face": pa.array(faces["face_id"].astype(str)), "status": pa.array(np.asarray(FACE_STATUS)[code]),
-    })
+    try:
+        t = pa.table({
+            "t": pa.array(face_ts), "light": pa.array(faces["traffic_light_id"].astype(str)),
+            "face": pa.array(faces["face_id"].astype(str)), "status": pa.array(np.asarray(FACE_STATUS)[code]),
+        })
+    except (UnicodeDecodeError, pa.ArrowInvalid) as exc:  # a damaged chunk of a <U16 id column
+        raise InputError(f"log {log_id}: traffic_light_faces: face or light ids are not text: {exc}") from None
     # Sorted first: single-threaded aggregation keeps the order of appearance, so face lists come out sorted.
     t = t.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending"), ("face", "ascending")])
     g = t.group_by(["t", "light", "status"], use_threads=False).aggregate([("face", "distinct")])
@@ -329,6 +338,15 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
 
 def scene_count(zarr_path: Path) -> int:
     return int(_open_group(Path(zarr_path))["scenes"].shape[0])
+
+
+def _text_field(row: np.void, name: str) -> str:
+    """An informative field of a record (the scene's host, its recorded times) as text: '?' when the store
+    lacks it or it is not readable."""
+    try:
+        return str(row[name])
+    except (ValueError, KeyError, IndexError, UnicodeDecodeError):
+        return "?"
 
 
 def iter_lyft_l5(
@@ -390,9 +408,10 @@ def iter_lyft_l5(
             log_id=log_id, map_id="", frame=frame_name, source_type=SOURCE_TYPE, licence=licence,
             provenance=provenance, sources=list(sources),
             t_start_ns=int(ts.min()) if len(ts) else 0, t_end_ns=int(ts.max()) if len(ts) else 0,
-            notes=[f"scene {si} of {zarr_path.name}, host {sc['host']}, frames {f0}..{f1 - 1}",
+            notes=[f"scene {si} of {zarr_path.name}, host {_text_field(sc, 'host')}, frames {f0}..{f1 - 1}",
                    "time: frames.timestamp (scenes.start_time/end_time ignored: known to be wrong; here "
-                   f"{int(sc['start_time'])}..{int(sc['end_time'])} vs frames {int(ts.min()) if len(ts) else 0}.."
+                   f"{_text_field(sc, 'start_time')}..{_text_field(sc, 'end_time')} vs frames "
+                   f"{int(ts.min()) if len(ts) else 0}.."
                    f"{int(ts.max()) if len(ts) else 0})",
                    f"class: argmax of label_probabilities, unknown below p = {LABEL_THRESHOLD}",
                    "map: none in the source (the Lyft semantic map is not read); see --map",
