@@ -54,9 +54,10 @@ def _read_events(out_dir: Path) -> pa.Table:
     return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
 
 
-def _t0_headings(out_dir: Path, ev: pa.Table) -> np.ndarray:
-    """Target yaw (rad) at t0 per event row, from the canonical tracks (NaN when not found)."""
-    yaw = np.full(ev.num_rows, np.nan)
+def _t0_states(out_dir: Path, ev: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Target (x, y, yaw) at t0 per event row, map frame (m, rad), joined from the canonical tracks (NaN when
+    not found)."""
+    out = np.full((3, ev.num_rows), np.nan)
     logs = ev.column("log_id").to_numpy(zero_copy_only=False)
     rows = np.arange(ev.num_rows)
     for lid in np.unique(logs):
@@ -64,13 +65,15 @@ def _t0_headings(out_dir: Path, ev: pa.Table) -> np.ndarray:
         path = out_dir / "canonical" / "logs" / str(lid) / "tracks.parquet"
         if not path.exists():
             continue
-        tr = pq.read_table(path, columns=["timestamp_ns", "track_id", "yaw_rad"])
+        tr = pq.read_table(path, columns=["timestamp_ns", "track_id", "x_m", "y_m", "yaw_rad"])
         key = pa.table({"timestamp_ns": ev.column("t0_ns").take(pa.array(sel)),
                         "track_id": ev.column("track_id").take(pa.array(sel)).cast(tr.schema.field("track_id").type),
                         "_row": pa.array(sel)})
         j = key.join(tr, ["timestamp_ns", "track_id"], join_type="left outer")
-        yaw[j.column("_row").to_numpy()] = j.column("yaw_rad").to_numpy(zero_copy_only=False).astype(float)
-    return yaw
+        r = j.column("_row").to_numpy()
+        for k, name in enumerate(("x_m", "y_m", "yaw_rad")):
+            out[k, r] = j.column(name).to_numpy(zero_copy_only=False).astype(float)
+    return out[0], out[1], out[2]
 
 
 def _intersections(out_dir: Path) -> pa.Table:
@@ -125,10 +128,7 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[s
     control = np.array([ctrl.get(i, "unknown") for i in inter])
     sig = (control == "signalized") & (ev.column("distance_m").to_numpy(zero_copy_only=False) > 0)
     if sig.any():
-        yaw = _t0_headings(out_dir, ev)
-        x0 = np.full(ev.num_rows, np.nan)
-        y0 = np.full(ev.num_rows, np.nan)
-        _t0_positions(out_dir, ev, x0, y0)
+        x0, y0, yaw = _t0_states(out_dir, ev)
         c = np.array([cxy.get(i, (np.nan, np.nan)) for i in inter], dtype=float)
         bearing = np.arctan2(c[:, 1] - y0, c[:, 0] - x0)
         dpsi = np.abs(np.arctan2(np.sin(bearing - yaw), np.cos(bearing - yaw)))
@@ -159,24 +159,6 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[s
         fig["teleports"] = int(sum(n.get("teleports", 0) for n in w.get("networks", [])))
         fig["collisions"] = int(sum(n.get("collisions", 0) for n in w.get("networks", [])))
     return fig
-
-
-def _t0_positions(out_dir: Path, ev: pa.Table, x0: np.ndarray, y0: np.ndarray) -> None:
-    logs = ev.column("log_id").to_numpy(zero_copy_only=False)
-    rows = np.arange(ev.num_rows)
-    for lid in np.unique(logs):
-        sel = rows[logs == lid]
-        path = out_dir / "canonical" / "logs" / str(lid) / "tracks.parquet"
-        if not path.exists():
-            continue
-        tr = pq.read_table(path, columns=["timestamp_ns", "track_id", "x_m", "y_m"])
-        key = pa.table({"timestamp_ns": ev.column("t0_ns").take(pa.array(sel)),
-                        "track_id": ev.column("track_id").take(pa.array(sel)).cast(tr.schema.field("track_id").type),
-                        "_row": pa.array(sel)})
-        j = key.join(tr, ["timestamp_ns", "track_id"], join_type="left outer")
-        r = j.column("_row").to_numpy()
-        x0[r] = j.column("x_m").to_numpy(zero_copy_only=False).astype(float)
-        y0[r] = j.column("y_m").to_numpy(zero_copy_only=False).astype(float)
 
 
 def check_targets(fig: dict[str, Any], targets: dict[str, tuple[str, float]] | None = None,

@@ -1,0 +1,53 @@
+"""Behaviour figures (rotr_data.stages.behaviour) on hand-made events with known answers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
+from rotr_data.stages.events import EVENTS
+
+
+def _events(rows: list[tuple[str, str, float, float, str]]) -> pa.Table:
+    """(intersection, maneuver, speed m/s, |accel| m/s², tl_state) per event."""
+    out = []
+    for k, (inter, man, speed, acc, tl) in enumerate(rows):
+        out.append({"event_id": f"{k:016x}", "log_id": "L", "map_id": "m", "intersection_id": f"m/{inter}",
+                    "split": "", "t0_ns": k * 10**10, "track_id": f"t{k}", "object_class": "vehicle",
+                    "distance_m": 1.0, "speed_mps": speed, "accel_mps2": acc, "accel_lon_mps2": 0.0,
+                    "maneuver": man, "n_agents": 1, "tl_state": tl, "licence": "CC0"})
+    return EVENTS.conform(pa.Table.from_pylist(out), source="test")
+
+
+def test_figures_on_known_events(tmp_path: Path) -> None:
+    rows = [
+        ("1", "stationary", 0.0, 0.0, "stop"),   # stopped, stays
+        ("1", "stationary", 0.2, 0.0, "stop"),   # stopped, stays
+        ("1", "straight", 0.3, 0.4, "go"),       # stopped at t0, moves off
+        ("2", "left", 6.0, 0.8, ""),
+        ("2", "right", 5.0, 0.2, ""),
+        ("3", "straight", 9.0, 0.1, ""),
+        ("3", "lane_change", 4.0, 0.3, ""),
+        ("4", "straight", 7.0, 0.6, ""),
+    ]
+    (tmp_path / "events").mkdir()
+    pq.write_table(_events(rows), tmp_path / "events" / "L.parquet")
+    fig = behaviour_figures(tmp_path, js={"tl_state": 0.01, "maneuver": 0.2})
+    assert fig["events_before_cap"] == 8
+    assert fig["stationary_share"] == pytest.approx(2 / 8)
+    assert fig["moving_t0_speed_p50_mps"] == pytest.approx(5.5)  # median of 0.3, 6, 5, 9, 4, 7
+    assert fig["stopped_move_off_share"] == pytest.approx(1 / 3)
+    assert fig["busiest_intersection_share"] == pytest.approx(3 / 8)
+    assert fig["intersections_with_events"] == 4
+    assert fig["turn_share"] == pytest.approx(2 / 8)
+    assert fig["accel_abs_p50_mps2"] == pytest.approx(0.25)  # median of 0, 0, .4, .8, .2, .1, .3, .6
+    assert fig["js_maneuver"] == 0.2
+    checks = {name: ok for name, _v, _t, ok in check_targets(fig)}
+    assert checks["stationary_share"] and checks["stopped_move_off_share"] and checks["turn_share"]
+    assert not checks["busiest_intersection_share"] and not checks["js_maneuver"]
+    assert not checks["signal_approach_light_share"]  # undefined without canonical maps: never "met"
+    assert set(checks) == set(TARGETS)
