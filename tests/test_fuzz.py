@@ -564,7 +564,7 @@ def _zarr_base() -> dict[str, bytes]:
     from test_lyft_adapter import make_store
 
     root = workdir() / "zarr_base"
-    store = make_store(root, chunk=30, n_frames=60)
+    make_store(root, chunk=30, n_frames=60)
     return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
 
 
