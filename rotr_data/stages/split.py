@@ -114,54 +114,6 @@ def cap_events(events: pa.Table, cfg: SplitConfig) -> tuple[pa.Table, int]:
     return events.filter(pa.array(keep)), int(n - keep.sum())
 
 
-def _greedy_swap(s: np.ndarray, target: int, proper: bool) -> np.ndarray:
-    """Greedy largest-first fill, then single add/remove and pairwise-swap moves while they strictly reduce
-    ``|sum - target|`` (each move is found with a sorted search, O(k log k)). Returns a boolean mask; with
-    ``proper`` the subset is neither empty nor everything."""
-    k = len(s)
-    take = np.zeros(k, dtype=bool)
-    acc = 0
-    for i in np.argsort(-s, kind="stable"):
-        v = int(s[i])
-        if abs(acc + v - target) < abs(acc - target) or (proper and acc == 0 and not take.any()):
-            take[i] = True
-            acc += v
-    if proper and take.all():
-        take[int(np.argsort(s, kind="stable")[0])] = False
-        acc = int(s[take].sum())
-    for _ in range(64):
-        err = acc - target
-        best_err, move = abs(err), None
-        inn, out = np.flatnonzero(take), np.flatnonzero(~take)
-        if len(inn) > (1 if proper else 0):  # remove one
-            j = inn[int(np.argmin(np.abs(err - s[inn])))]
-            if abs(err - int(s[j])) < best_err:
-                best_err, move = abs(err - int(s[j])), (j, None)
-        if len(out) > (1 if proper else 0):  # add one
-            j = out[int(np.argmin(np.abs(err + s[out])))]
-            if abs(err + int(s[j])) < best_err:
-                best_err, move = abs(err + int(s[j])), (None, j)
-        if len(inn) and len(out):  # swap: for each outside unit, the inside unit nearest to err + its size
-            o_in = inn[np.argsort(s[inn], kind="stable")]
-            want = err + s[out]
-            pos = np.searchsorted(s[o_in], want)
-            for cand in (np.clip(pos - 1, 0, len(o_in) - 1), np.clip(pos, 0, len(o_in) - 1)):
-                e2 = np.abs(want - s[o_in[cand]])
-                m = int(np.argmin(e2))
-                if int(e2[m]) < best_err:
-                    best_err, move = int(e2[m]), (int(o_in[cand[m]]), int(out[m]))
-        if move is None:
-            break
-        rem, add = move
-        if rem is not None:
-            take[rem] = False
-            acc -= int(s[rem])
-        if add is not None:
-            take[add] = True
-            acc += int(s[add])
-    return take
-
-
 def _exact_dp(s: np.ndarray, target: int, proper: bool, hi: int) -> tuple[np.ndarray, dict[str, Any]] | None:
     """The subset of positive sizes ``s`` (positions, in order) with sum closest to ``target`` among sums
     ``<= hi`` (ties: smaller sum; ``proper``: neither 0 nor the total), or None past the DP's budgets.
