@@ -244,18 +244,7 @@ def run_map_task(task: MapTask) -> dict[str, Any]:
 
     vmap = ingest_lanelet2(task.osm_path, map_id=task.map_id, origin=task.origin, licence=task.licence,
                            provenance=task.provenance, frame_id=task.frame_id)
-    _relativize_sources(vmap.meta.sources, task.out_root)
-    folder = write_map(task.out_root, vmap)
-    return {
-        "kind": "map",
-        "map_id": vmap.meta.map_id,
-        "folder": str(folder.relative_to(task.out_root)),
-        "outputs": _output_summary(folder),
-        "warnings": list(vmap.meta.warnings),
-        "intersections": vmap.intersections.num_rows,
-        "licence": vmap.meta.licence,
-        "provenance": vmap.meta.provenance,
-    }
+    return _write_map_summary(task, vmap)
 
 
 def _signal_lanes(out_root: Path, map_id: str | None) -> dict[str, list[str]] | None:
@@ -300,26 +289,12 @@ def run_log_task(task: LogTask) -> dict[str, Any]:
         from rotr_data.adapters.av2_sensor import ingest_av2_sensor
 
         log, vmap = ingest_av2_sensor(task.path, licence=task.licence, provenance=task.provenance)
-        _relativize_sources(vmap.meta.sources, task.out_root)
-        folder = write_map(task.out_root, vmap)
-        extra_maps = [{
-            "kind": "map", "map_id": vmap.meta.map_id, "folder": str(folder.relative_to(task.out_root)),
-            "outputs": _output_summary(folder), "warnings": list(vmap.meta.warnings),
-            "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
-            "provenance": vmap.meta.provenance,
-        }]
+        extra_maps = [_write_map_summary(task, vmap)]
     elif task.source_type == "av2-motion":
         from rotr_data.adapters.av2_motion import ingest_av2_motion
 
         log, vmap = ingest_av2_motion(task.path, licence=task.licence, provenance=task.provenance)
-        _relativize_sources(vmap.meta.sources, task.out_root)
-        folder = write_map(task.out_root, vmap)
-        extra_maps = [{
-            "kind": "map", "map_id": vmap.meta.map_id, "folder": str(folder.relative_to(task.out_root)),
-            "outputs": _output_summary(folder), "warnings": list(vmap.meta.warnings),
-            "intersections": vmap.intersections.num_rows, "licence": vmap.meta.licence,
-            "provenance": vmap.meta.provenance,
-        }]
+        extra_maps = [_write_map_summary(task, vmap)]
     elif task.source_type == "interaction":
         from rotr_data.adapters.interaction import ingest_interaction
 
@@ -393,7 +368,8 @@ def _read_scenarios(task: LogTask) -> Iterator[tuple[Any, Any]]:
                                     provenance=task.provenance)])
 
 
-def _write_map_summary(task: LogTask, vmap: Any) -> dict[str, Any]:
+def _write_map_summary(task: LogTask | MapTask, vmap: Any) -> dict[str, Any]:
+    """Write a canonical map (sources relative to the dataset) and return its manifest entry."""
     _relativize_sources(vmap.meta.sources, task.out_root)
     folder = write_map(task.out_root, vmap)
     return {
