@@ -8,6 +8,10 @@ target, with PASS/FAIL; then SUMO's real-time factor and the generation cost per
     python bench/bench_sample_city.py --out /tmp/city             # build the default world and check it
     python bench/bench_sample_city.py --data /tmp/city            # check an existing build
     python bench/bench_sample_city.py --recipe sample_city_learn --out /tmp/learn --min-intersections 88
+    python bench/bench_sample_city.py --out /tmp/seeds --seeds 0,1,2,3   # the same recipe over four seeds
+
+With ``--seeds`` the recipe is built once per seed (``OUT/seed_K``) and the table gives each seed's value, the
+mean and the worst seed; a figure holds when it holds for every seed.
 """
 
 from __future__ import annotations
@@ -39,7 +43,10 @@ def main() -> int:
     ap.add_argument("--min-intersections", type=int, default=None,
                     help="Override the intersections target (the learn world needs 88)")
     ap.add_argument("--json", type=Path, help="Write the figures as JSON here")
+    ap.add_argument("--seeds", default=None, help="Comma-separated seeds: build and check each (needs --out)")
     args = ap.parse_args()
+    if args.seeds:
+        return _seeds(args)
     if args.data is None and args.out is None:
         ap.error("give --out (build) or --data (existing build)")
     root = args.data or args.out
@@ -84,6 +91,54 @@ def main() -> int:
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2, sort_keys=True))
     return 0 if all(ok for *_, ok in rows) and every else 1
+
+
+def _recipe_path(name: str) -> Path:
+    p = Path(name)
+    if p.exists():
+        return p
+    return Path(__file__).resolve().parents[1] / "pipelines" / f"{name}.yaml"
+
+
+def _seeds(args: argparse.Namespace) -> int:
+    import yaml
+
+    if args.out is None:
+        raise SystemExit("error: --seeds needs --out")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    base = yaml.safe_load(_recipe_path(args.recipe).read_text())
+    targets = dict(TARGETS)
+    if args.min_intersections is not None:
+        targets["intersections_with_events"] = (">=", args.min_intersections)
+    figs = []
+    for seed in seeds:
+        root = args.out / f"seed_{seed}"
+        root.mkdir(parents=True, exist_ok=True)
+        recipe = dict(base, sample_world=dict(base.get("sample_world") or {}, seed=seed))
+        rp = args.out / f"recipe_seed_{seed}.yaml"
+        rp.write_text(yaml.safe_dump(recipe, sort_keys=False))
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "rotr_data", "build", "--recipe", str(rp), "--out", str(root),
+                        "-j", str(args.workers), "-q"], check=True, stdout=subprocess.DEVNULL)
+        print(f"seed {seed}: built in {time.perf_counter() - t0:.0f} s", flush=True)
+        figs.append(behaviour_figures(root))
+    print("| figure | " + " | ".join(f"seed {s}" for s in seeds) + " | mean | target | holds on every seed |")
+    print("|---|" + "---|" * (len(seeds) + 3))
+    ok_all = True
+    for name, (op, bound) in targets.items():
+        vals = [f.get(name) for f in figs]
+        oks = [check_targets({name: v}, {name: (op, bound)})[0][3] for v in vals]
+        ok_all &= all(oks)
+        num = [float(v) for v in vals if v is not None]
+        mean = sum(num) / len(num) if num else None
+        cells = " | ".join("—" if v is None else (f"{v:.3f}" if isinstance(v, float) else f"{v:,}") for v in vals)
+        print(f"| {name} | {cells} | {'—' if mean is None else f'{mean:.3f}'} | {op} {bound} | "
+              f"{'PASS' if all(oks) else 'FAIL'} ({sum(oks)}/{len(oks)}) |")
+    for extra in ("events_before_cap", "accel_abs_moving_p50_mps2"):
+        vals = [f.get(extra) for f in figs]
+        print(f"| {extra} | " + " | ".join("—" if v is None else (f"{v:.3f}" if isinstance(v, float) else f"{v:,}")
+                                           for v in vals) + " | | | |")
+    return 0 if ok_all else 1
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-# The learning-size sample city: 20 h of logs on central Helsinki and 15 generated networks (8 egos each),
+# The learning-size sample city: 20 h of logs on central Helsinki and 15 generated networks (16 egos each),
 # for bench/learn.py. `rotr-data build --recipe sample_city_learn --out DIR`.
 recipe_version: 1
 name: sample_city_learn
@@ -10,10 +10,12 @@ sample_world:
   duration_s: 72000
   helsinki: true
   generated_networks: 15
-  egos_per_network: 8
+  egos_per_network: 16
   vehicles_per_lane_km_h: 55
   peak_factor: 1.3
   warmup_s: 240
+  ego_spread_m: 200
+  meter_halted_share: 0.35
 ingest:
   allow_partial: false
 split:

@@ -1,5 +1,5 @@
 # Built-in sample city: SUMO traffic on central Helsinki (OpenStreetMap) and generated networks, 1 h of
-# 10 Hz Autoware perception logs (6 egos per network). `rotr-data build --out DIR` with no INPUT uses this.
+# 10 Hz Autoware perception logs (8 egos per network). `rotr-data build --out DIR` with no INPUT uses this.
 recipe_version: 1
 name: sample_world
 source_type: autoware-mcap
@@ -14,6 +14,8 @@ sample_world:
   vehicles_per_lane_km_h: 55
   peak_factor: 1.3
   warmup_s: 240
+  ego_spread_m: 200
+  meter_halted_share: 0.35
 ingest:
   allow_partial: false
 split:

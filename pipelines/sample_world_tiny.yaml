@@ -12,6 +12,8 @@ sample_world:
   generated_iterations: [40, 40]
   egos_per_network: 2
   warmup_s: 180
+  ego_spread_m: 200
+  meter_halted_share: 0.35
   vehicles_per_lane_km_h: 110
 ingest:
   allow_partial: false

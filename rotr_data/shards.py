@@ -179,6 +179,9 @@ class ShardWriter:
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
         })
         self._writer = None
+        # Each shard counts its own rows and bytes: the next one starts empty.
+        self._count = 0
+        self._bytes = 0
 
     def close(self) -> list[dict[str, Any]]:
         self._close_shard()

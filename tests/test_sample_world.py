@@ -284,3 +284,67 @@ def test_generation_reports_no_teleports_and_real_time_factor(world) -> None:  #
     w = json.loads((out / "world.json").read_text())
     assert w["sumo_version"] and w["networks"][0]["teleports"] == 0
     assert res.networks[0].stats["real_time_factor"] > 1.0
+
+
+class _FakeVehicles:
+    """The part of libsumo's vehicle domain that ego choice reads."""
+
+    def __init__(self, res: dict[str, dict[int, object]], types: dict[str, str]) -> None:
+        self.res, self.types = res, types
+
+    def getAllSubscriptionResults(self) -> dict[str, dict[int, object]]:  # noqa: N802 (libsumo's name)
+        return self.res
+
+    def getTypeID(self, v: str) -> str:  # noqa: N802
+        return self.types[v]
+
+    def getIDList(self) -> list[str]:  # noqa: N802
+        return list(self.res)
+
+
+def test_egos_are_moving_cars_spread_apart() -> None:
+    from types import SimpleNamespace
+
+    from rotr_data.sampleworld.simulate import _pick_egos
+
+    tc = SimpleNamespace(VAR_SPEED=0, VAR_POSITION=1)
+    rng = np.random.default_rng(0)
+    # A queue of 20 standing cars, a cluster of 10 moving cars within 30 m, 5 moving cars 500 m apart, and
+    # moving trucks (not candidates).
+    res: dict[str, dict[int, object]] = {}
+    types: dict[str, str] = {}
+    for i in range(20):
+        res[f"q{i}"], types[f"q{i}"] = {0: 0.0, 1: (7.0 * i, 0.0)}, "car"
+    for i in range(10):
+        res[f"c{i}"], types[f"c{i}"] = {0: 8.0, 1: (1000.0 + 3.0 * i, 1000.0)}, "car"
+    for i in range(5):
+        res[f"f{i}"], types[f"f{i}"] = {0: 6.0, 1: (-2000.0 - 500.0 * i, 300.0)}, "car"
+    for i in range(5):
+        res[f"t{i}"], types[f"t{i}"] = {0: 9.0, 1: (5000.0 + 500.0 * i, 0.0)}, "truck"
+    ls = SimpleNamespace(vehicle=_FakeVehicles(res, types))
+    chosen = _pick_egos(ls, tc, ["q0", "q1"], 6, rng, 200.0)
+    assert len(chosen) == 6 and len(set(chosen)) == 6
+    assert not any(v.startswith(("q", "t")) for v in chosen)  # never a standing car or a truck
+    # All five far cars and exactly one of the cluster: the spacing holds wherever the network allows it.
+    assert sorted(v for v in chosen if v.startswith("f")) == [f"f{i}" for i in range(5)]
+    assert sum(v.startswith("c") for v in chosen) == 1
+    # More egos than spread-out cars: the spacing is relaxed, still only moving cars.
+    more = _pick_egos(ls, tc, ["q0"], 12, np.random.default_rng(0), 200.0)
+    assert len(more) == 12 and all(v[0] in "cf" for v in more)
+    # Nothing moves: the inserted egos are the fallback.
+    still = {k: {0: 0.0, 1: v[1]} for k, v in res.items()}
+    assert _pick_egos(SimpleNamespace(vehicle=_FakeVehicles(still, types)), tc, ["q0", "q1"], 6, rng, 200.0) \
+        == ["q0", "q1"]
+
+
+def test_insertion_metering_is_counted_and_never_teleports(tmp_path: Path) -> None:
+    import json
+
+    cfg = dict(TINY, meter_halted_share=0.02)
+    generate_sample_world(tmp_path / "m", SampleWorldConfig(**cfg), workers=1, progress=False)
+    w = json.loads((tmp_path / "m" / "world.json").read_text())["networks"][0]
+    assert w["metered_trips"] > 0 and w["teleports"] == 0
+    assert 0.0 <= w["halted_share_mean"] <= 1.0
+    generate_sample_world(tmp_path / "off", SampleWorldConfig(**dict(TINY, meter_halted_share=1.0)), workers=1,
+                          progress=False)
+    assert json.loads((tmp_path / "off" / "world.json").read_text())["networks"][0]["metered_trips"] == 0

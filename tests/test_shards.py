@@ -101,6 +101,34 @@ def test_deterministic_for_any_worker_count(tiny, tmp_path):
         {s: [r.sha256 for r in v] for s, v in ref.items()}
 
 
+def test_small_shard_target_splits_evenly_and_counts_each_shard(tiny, tmp_path):
+    """Shards of about the target size, each with its own row count (not a running total), and every row
+    readable once, in order."""
+    import pyarrow as pa
+
+    from rotr_data.stages.rasterize import run_rasterize
+
+    d = tmp_path / "small"
+    d.mkdir()
+    for name in ("manifest.json", "events.parquet"):
+        shutil.copy(tiny / name, d / name)
+    shutil.copytree(tiny / "canonical", d / "canonical")
+    ref = ShardSet(tiny, "train", normalize=False)
+    n_train = len(ref)
+    per_row = sum((tiny / r.path).stat().st_size for r in read_dataset_info(tiny).shards["train"]) / n_train
+    target_mb = 4 * per_row / 1e6  # about four rows per shard
+    entry = run_rasterize(d, RasterConfig(shard_target_mb=target_mb), LocalProcessExecutor(1, quiet=True),
+                          quiet=True)
+    shards = entry["shards"]["train"]
+    rows = [pa.ipc.open_file(d / sh["path"]).read_all().num_rows for sh in shards]
+    assert [sh["rows"] for sh in shards] == rows and sum(rows) == n_train
+    assert len(shards) <= n_train / 2  # not one shard per row after the first
+    assert max(rows[:-1]) <= 2 * min(rows[:-1]) + 1  # even split (the last shard takes the rest)
+    small = ShardSet(d, "train", normalize=False)
+    assert len(small) == n_train
+    assert [small.sample(i)["event_id"] for i in range(n_train)] == [ref.sample(i)["event_id"] for i in range(n_train)]
+
+
 @pytest.mark.parametrize("damage", ["flip", "truncate", "missing"])
 def test_corruption_names_the_shard(tiny, tmp_path, damage):
     d = _copy_shards(tiny, tmp_path / damage)

@@ -74,6 +74,10 @@ class SampleWorldConfig(StrictConfig):
     """Simulated before recording starts (fills the network and lets signals settle)."""
     vehicles_per_lane_km_h: PositiveFloat = 40.0
     peak_factor: PositiveFloat = 1.6
+    ego_spread_m: NonNegativeFloat = 200.0
+    """Egos are cars moving when recording starts, this far apart where possible (0: the inserted egos)."""
+    meter_halted_share: Annotated[float, Field(gt=0.0, le=1.0)] = 0.35
+    """Insertion metering: no new trip enters while more than this share of the vehicles stand (1: off)."""
     pedestrians_per_vehicle: NonNegativeFloat = 0.35
     bicycle_share: NonNegativeFloat = 0.08
     legacy_autoware: bool = False
@@ -85,6 +89,9 @@ class SampleWorldConfig(StrictConfig):
     vel_sigma_per_m: NonNegativeFloat = 0.003
     acc_sigma: NonNegativeFloat = 0.04
     acc_sigma_per_m: NonNegativeFloat = 0.0015
+    accel_smoothing_s: PositiveFloat = 3.0
+    """Time constant of the tracker's acceleration low-pass (s): a tracker's acceleration lags and smooths
+    the true one."""
     yaw_sigma: NonNegativeFloat = 0.02
     yaw_sigma_per_m: NonNegativeFloat = 0.0005
     dropout_rate: Probability = 0.002
@@ -133,7 +140,8 @@ class SampleWorldConfig(StrictConfig):
         return PerceptionParams(
             sensor_range_m=self.sensor_range_m, pos_sigma=self.pos_sigma, pos_sigma_per_m=self.pos_sigma_per_m,
             vel_sigma=self.vel_sigma, vel_sigma_per_m=self.vel_sigma_per_m, acc_sigma=self.acc_sigma,
-            acc_sigma_per_m=self.acc_sigma_per_m, yaw_sigma=self.yaw_sigma, yaw_sigma_per_m=self.yaw_sigma_per_m,
+            acc_sigma_per_m=self.acc_sigma_per_m, accel_smoothing_s=self.accel_smoothing_s,
+            yaw_sigma=self.yaw_sigma, yaw_sigma_per_m=self.yaw_sigma_per_m,
             dropout_rate=self.dropout_rate, id_churn_rate=self.id_churn_rate, class_confusion=self.class_confusion,
         )
 
@@ -258,7 +266,8 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
             net=net, routes=routes, index=index, seed=config.seed * 7 + k, n_egos=config.egos_per_network,
             warmup_s=config.warmup_s, record_s=record_s, start_stamp_ns=start_ns,
             perception=config.perception_params(), ego_pos_sigma=config.ego_pos_sigma, make_writer=make_writer,
-            progress_cb=progress_cb,
+            progress_cb=progress_cb, meter_halted_share=config.meter_halted_share,
+            ego_spread_m=config.ego_spread_m,
         )
         for w in writers:
             # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
@@ -284,7 +293,8 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
         stats={"sim_seconds": stats.sim_seconds, "wall_seconds": round(stats.wall_seconds, 3),
                "real_time_factor": round(stats.sim_seconds / max(stats.wall_seconds, 1e-9), 2),
                "messages": stats.messages, "objects": stats.objects, "teleports": stats.teleports,
-               "collisions": stats.collisions, "max_vehicles": stats.max_vehicles, "logs": stats.logs_written},
+               "collisions": stats.collisions, "max_vehicles": stats.max_vehicles, "logs": stats.logs_written,
+               "metered_trips": stats.metered_trips, "halted_share_mean": round(stats.halted_share_mean, 4)},
         warnings=warnings,
     )
 

@@ -69,6 +69,10 @@ class SimStats:
     max_vehicles: int = 0
     logs_written: int = 0
     egos_lost: int = 0
+    metered_trips: int = 0
+    """Trips not admitted because the network was congested (insertion metering)."""
+    halted_share_mean: float = 0.0
+    """Mean share of the network's vehicles standing (< 0.1 m/s) while recording."""
     warnings: list[str] = field(default_factory=list)
 
 
@@ -133,9 +137,18 @@ def _signals_frame(index: NetIndex, states: dict[str, str], stamp_ns: int) -> Tr
 def run_simulation(
     *, net: Path, routes: list[Path], index: NetIndex, seed: int, n_egos: int, warmup_s: float,
     record_s: float, start_stamp_ns: int, perception: PerceptionParams, ego_pos_sigma: float,
-    make_writer: Any, progress_cb: Any = None,
+    make_writer: Any, progress_cb: Any = None, meter_halted_share: float = 1.0, ego_spread_m: float = 0.0,
 ) -> SimStats:
     """Simulate ``warmup_s + record_s`` seconds and record ``n_egos`` logs.
+
+    Insertion metering: while more than ``meter_halted_share`` of the vehicles in the network stand, newly
+    departing trips are not admitted (removed in the step they are inserted, before anyone records them, and
+    counted in ``SimStats.metered_trips``). Fringe trips into a congested network are what turns queues into
+    gridlock; a metered network keeps flowing over logs of any length. 1.0 disables it.
+
+    Ego choice: with ``ego_spread_m`` > 0 the egos are the cars that are moving when recording starts, at
+    least ``ego_spread_m`` apart where the network allows (:func:`_pick_egos`); else the ego vehicles
+    inserted at the start.
 
     ``make_writer(k)`` returns the MCAP writer of ego ``k`` (or None to simulate without writing).
     """
@@ -167,15 +180,49 @@ def run_simulation(
     try:
         return _run(ls, tc, stats, t_wall, index=index, seed=seed, n_egos=n_egos, warmup_s=warmup_s,
                     record_s=record_s, start_stamp_ns=start_stamp_ns, perception=perception,
-                    ego_pos_sigma=ego_pos_sigma, make_writer=make_writer, progress_cb=progress_cb)
+                    ego_pos_sigma=ego_pos_sigma, make_writer=make_writer, progress_cb=progress_cb,
+                    meter_halted_share=meter_halted_share, ego_spread_m=ego_spread_m)
     finally:
         with contextlib.suppress(Exception):  # nothing to close after a failed start
             ls.close()
 
 
+def _pick_egos(ls: Any, tc: Any, egos: list[str], n_egos: int, rng: np.random.Generator,
+               spread_m: float) -> list[str]:
+    """``n_egos`` cars that move (> 3 m/s) when recording starts, pairwise ``spread_m`` apart where possible.
+
+    A survey fleet spread over the town sees more places than cars that started together, and an ego that
+    starts in a queue records one queue for its whole log. The spacing is relaxed (halved) until enough
+    cars qualify; the inserted ego vehicles are the fallback.
+    """
+    res = ls.vehicle.getAllSubscriptionResults()
+    ids = sorted(v for v, d in res.items() if d[tc.VAR_SPEED] > 3.0 and ls.vehicle.getTypeID(v) in ("car", "ego"))
+    if not ids:
+        alive = set(ls.vehicle.getIDList())
+        return [v for v in egos if v in alive][:n_egos]
+    order = [ids[int(i)] for i in rng.permutation(len(ids))]
+    xy = {v: np.asarray(res[v][tc.VAR_POSITION], dtype=np.float64) for v in order}
+    chosen: list[str] = []
+    sep = spread_m
+    while len(chosen) < n_egos and sep >= 1.0:
+        for v in order:
+            if len(chosen) == n_egos:
+                break
+            if v not in chosen and all(np.hypot(*(xy[v] - xy[c])) >= sep for c in chosen):
+                chosen.append(v)
+        sep *= 0.5
+    for v in order:
+        if len(chosen) == n_egos:
+            break
+        if v not in chosen:
+            chosen.append(v)
+    return chosen
+
+
 def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, seed: int, n_egos: int,
          warmup_s: float, record_s: float, start_stamp_ns: int, perception: PerceptionParams,
-         ego_pos_sigma: float, make_writer: Any, progress_cb: Any) -> SimStats:
+         ego_pos_sigma: float, make_writer: Any, progress_cb: Any, meter_halted_share: float,
+         ego_spread_m: float) -> SimStats:
     rng = np.random.default_rng([seed, 0xE60])
     edges = list(index.road_edges)
     # Ego candidates: start on random edges, head for far ones; two spares in case an insertion fails.
@@ -202,6 +249,9 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
     n_warm = round(warmup_s / DT_S)
     n_rec = round(record_s / DT_S)
     logs: list[EgoLog] = []
+    ego_set = set(egos)
+    metering = False
+    halted_sum = 0.0
 
     def retarget() -> None:
         for vid in egos:
@@ -223,6 +273,10 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
     for step in range(n_warm + n_rec):
         ls.simulationStep()
         for v in ls.simulation.getDepartedIDList():
+            if metering and v not in ego_set:
+                ls.vehicle.remove(v)
+                stats.metered_trips += 1
+                continue
             ls.vehicle.subscribe(v, veh_vars)
             agents.add(v, ls.vehicle.getTypeID(v), False)
         for p in ls.simulation.getDepartedPersonIDList():
@@ -235,9 +289,11 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         if step < n_warm:
             continue
         if step == n_warm:
-            alive = set(ls.vehicle.getIDList())
-            chosen = [v for v in egos if v in alive][:n_egos]
+            chosen = _pick_egos(ls, tc, egos, n_egos, rng, ego_spread_m) if ego_spread_m > 0 else \
+                [v for v in egos if v in set(ls.vehicle.getIDList())][:n_egos]
             stats.egos_lost = n_egos - len(chosen)
+            egos[:] = chosen
+            retarget()
             for k, vid in enumerate(chosen):
                 logs.append(EgoLog(k, vid, make_writer(k), Perception(perception, seed=seed, log_index=k, dt_s=DT_S),
                                    np.random.default_rng([seed, k, 0x0D0])))
@@ -251,6 +307,11 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
                        dtype=np.float64).reshape(n, 2)
         ang = np.fromiter((d[tc.VAR_ANGLE] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
         spd = np.fromiter((d[tc.VAR_SPEED] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
+        n_veh = len(vres)
+        halted = float((spd[:n_veh] < 0.1).mean()) if n_veh else 0.0
+        metering = halted > meter_halted_share
+        if step >= n_warm:
+            halted_sum += halted
         acc = np.zeros(n)
         acc[: len(vres)] = np.fromiter((d[tc.VAR_ACCELERATION] for d in vres.values()), dtype=np.float64,
                                        count=len(vres))
@@ -294,6 +355,7 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         if progress_cb is not None and k_rec % 100 == 99:
             progress_cb(100 * len(logs))
     stats.sim_seconds = (n_warm + n_rec) * DT_S
+    stats.halted_share_mean = halted_sum / max(n_rec, 1)
     stats.wall_seconds = time.perf_counter() - t_wall
     stats.messages = sum(lg.messages for lg in logs)
     stats.objects = sum(lg.objects for lg in logs)

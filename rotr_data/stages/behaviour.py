@@ -15,6 +15,8 @@ Definitions (events before the cap):
 * ``signal_approach_light_share``: of targets outside a signalized intersection's polygon whose heading
   points at its centroid (within 45°), those with a ``tl_state``;
 * ``accel_abs_p50_mps2``: median acceleration magnitude at t0 (perception noise shows here);
+* ``accel_abs_moving_p50_mps2``: the same over targets faster than 0.5 m/s at t0 (comparable across datasets
+  whatever their share of parked vehicles);
 * ``intersections_with_events``; ``controls``: events per control type and split (after the split);
 * ``js_tl_state`` / ``js_maneuver``: train/test Jensen-Shannon divergence (``stats.json``);
 * ``teleports``: from the sample world's ``world.json`` (SUMO's count).
@@ -119,6 +121,8 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[s
     fig["intersections_with_events"] = len(counts)
     fig["turn_share"] = float(np.isin(man, ["left", "right"]).mean())
     fig["accel_abs_p50_mps2"] = float(np.nanmedian(acc)) if np.isfinite(acc).any() else None
+    mov = (speed >= 0.5) & np.isfinite(acc)
+    fig["accel_abs_moving_p50_mps2"] = float(np.median(acc[mov])) if mov.any() else None
     fig["maneuver_counts"] = {str(k): int(v) for k, v in zip(*np.unique(man, return_counts=True))}
     # Light states on approaches to signalized intersections.
     it = _intersections(out_dir)
