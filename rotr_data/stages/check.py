@@ -24,6 +24,7 @@ import numpy as np
 import pyarrow as pa
 
 from rotr_data.canonical.io import read_table
+from rotr_data.stages.columnar import sorted_codes
 from rotr_data.stages.events import EVENTS, NS
 
 
@@ -44,49 +45,67 @@ def check_events(
     """Run every leakage check on a split events table. ``window_ns`` is history + future; ``same_place``
     lists groups of intersection ids (of different maps) that are one physical place."""
     rep = CheckReport()
-    inter = np.asarray(events.column("intersection_id").to_pylist(), dtype=object).astype(str)
-    split = np.asarray(events.column("split").to_pylist(), dtype=object).astype(str)
-    eid = np.asarray(events.column("event_id").to_pylist(), dtype=object).astype(str)
-    log = np.asarray(events.column("log_id").to_pylist(), dtype=object).astype(str)
+    # Columnar throughout: every string column becomes sorted dictionary codes; nothing is a Python list of
+    # the dataset.
+    inter, inter_names = sorted_codes(events.column("intersection_id"))
+    split, split_names = sorted_codes(events.column("split"))
+    log, _ = sorted_codes(events.column("log_id"))
+    eid, eid_names = sorted_codes(events.column("event_id"))
     t0 = events.column("t0_ns").to_numpy()
-    rep.counts["events"] = len(eid)
-    unassigned = int((split == "").sum())
+    n = len(t0)
+    rep.counts["events"] = n
+    names = split_names.to_pylist()
+    code_of = {s: k for k, s in enumerate(names)}
+    empty = code_of.get("", -1)
+    train = code_of.get("train", -1)
+    unassigned = int((split == empty).sum())
     if unassigned:
         rep.errors.append(f"{unassigned} events have no split (run the split stage)")
-    per_inter: dict[str, set[str]] = {}
-    for i, s in set(zip(inter.tolist(), split.tolist())):
-        per_inter.setdefault(i, set()).add(s)
-    multi = {i: s for i, s in per_inter.items() if len(s) > 1}
+    pairs = np.unique(inter * len(names) + split) if n else np.zeros(0, dtype=np.int64)
+    p_inter, p_split = pairs // max(len(names), 1), pairs % max(len(names), 1)
+    n_splits = np.bincount(p_inter, minlength=len(inter_names))
+    multi = np.flatnonzero(n_splits > 1)
     rep.counts["intersections_in_several_splits"] = len(multi)
-    for i, s in sorted(multi.items())[:10]:
-        rep.errors.append(f"intersection {i} appears in splits {sorted(s)}")
-    split_of = {i: next(iter(ss)) for i, ss in per_inter.items() if len(ss) == 1}
-    crossing = [g for g in (same_place or []) if len({split_of.get(i) for i in g if i in split_of}) > 1]
+    for i in multi[:10]:
+        rep.errors.append(f"intersection {inter_names[int(i)].as_py()} appears in splits "
+                          f"{sorted(names[int(k)] for k in p_split[p_inter == i])}")
+    crossing = []
+    if same_place:
+        one = n_splits == 1
+        only = np.full(len(inter_names), -1, dtype=np.int64)
+        only[p_inter[one[p_inter]]] = p_split[one[p_inter]]
+        idx = {v: k for k, v in enumerate(inter_names.to_pylist())}
+        for grp in same_place:
+            got = {int(only[idx[i]]) for i in grp if i in idx and only[idx[i]] >= 0}
+            if len(got) > 1:
+                crossing.append(grp)
     rep.counts["same_place_groups_in_several_splits"] = len(crossing)
-    for g in crossing[:10]:
-        rep.errors.append(f"intersections {sorted(g)} are one place (their polygons overlap in a common frame) but "
-                          "are in different splits")
-    u, c = np.unique(eid, return_counts=True)
-    dups = u[c > 1]
-    rep.counts["repeated_event_ids"] = len(dups)
-    if len(dups):
-        rep.errors.append(f"{len(dups)} event_id(s) repeat, e.g. {list(dups[:5])}")
-    overlaps = 0
-    logs_affected = 0
-    for lg in np.unique(log):
-        m = log == lg
-        tr = np.sort(t0[m & (split == "train")])
-        held = t0[m & (split != "train") & (split != "")]
-        if len(tr) == 0 or len(held) == 0:
-            continue
+    for grp in crossing[:10]:
+        rep.errors.append(f"intersections {sorted(grp)} are one place (their polygons overlap in a common frame) "
+                          "but are in different splits")
+    dup_codes = np.flatnonzero(np.bincount(eid, minlength=len(eid_names)) > 1)
+    rep.counts["repeated_event_ids"] = len(dup_codes)
+    if len(dup_codes):
+        rep.errors.append(f"{len(dup_codes)} event_id(s) repeat, e.g. "
+                          f"{eid_names.take(pa.array(dup_codes[:5])).to_pylist()}")
+    # Train windows near each held-out window of the same log. Times are replaced by their dense rank among
+    # every bound, so (log, time) packs into one sortable int64 key.
+    is_train = split == train
+    is_held = (split != train) & (split != empty)
+    overlaps = logs_affected = 0
+    if is_train.any() and is_held.any():
+        tr_t, tr_log = t0[is_train], log[is_train]
+        h_t, h_log = t0[is_held], log[is_held]
+        allv = np.unique(np.concatenate([tr_t, h_t - window_ns, h_t + window_ns]))
+        width = len(allv) + 1
+        tr_key = np.sort(tr_log * width + np.searchsorted(allv, tr_t))
         # Inclusive: windows [t0 - history, t0 + future] whose t0 differ by exactly the window length share
         # their end sample (adjacent windows of one log), which is an overlap too.
-        lo = np.searchsorted(tr, held - window_ns, side="left")
-        hi = np.searchsorted(tr, held + window_ns, side="right")
-        k = int((hi - lo).sum())
-        if k:
-            overlaps += k
-            logs_affected += 1
+        lo = np.searchsorted(tr_key, h_log * width + np.searchsorted(allv, h_t - window_ns), side="left")
+        hi = np.searchsorted(tr_key, h_log * width + np.searchsorted(allv, h_t + window_ns), side="right")
+        k = hi - lo
+        overlaps = int(k.sum())
+        logs_affected = len(np.unique(h_log[k > 0]))
     rep.counts["train_heldout_overlapping_pairs"] = overlaps
     rep.counts["logs_with_overlap"] = logs_affected
     if overlaps:

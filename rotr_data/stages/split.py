@@ -31,6 +31,7 @@ from pydantic import BeforeValidator, Field, model_validator
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.configmodel import PositiveInt, StrictConfig, StrTuple, seq_to_tuple
 from rotr_data.errors import ConfigError
+from rotr_data.stages.columnar import segment_rank, sorted_codes
 
 SPLITS = ("train", "val", "test")
 DP_MAX_WORK = 1 << 35
@@ -82,35 +83,44 @@ def _hash_uniform(seed: int, keys: list[str]) -> np.ndarray:
 
 
 def cap_events(events: pa.Table, cfg: SplitConfig) -> tuple[pa.Table, int]:
-    """Keep at most ``cfg.cap`` events per intersection; returns (kept events, number capped)."""
+    """Keep at most ``cfg.cap`` events per intersection; returns (kept events, number capped).
+
+    Columnar: intersections and strata are dictionary codes, quotas and picks are sorts over them; only the
+    events of capped intersections are hashed.
+    """
     n = events.num_rows
     if n == 0:
         return events, 0
-    inter = np.asarray(events.column("intersection_id").to_pylist(), dtype=object)
-    log = np.asarray(events.column("log_id").to_pylist(), dtype=object)
-    hour = (events.column("t0_ns").to_numpy() // (3600 * 10**9)) % 24
-    eids = events.column("event_id").to_pylist()
-    h = _hash_uniform(cfg.seed, eids)
-    keep = np.zeros(n, dtype=bool)
-    uniq, inv = np.unique(inter.astype(str), return_inverse=True)
-    for gi in range(len(uniq)):
-        rows = np.flatnonzero(inv == gi)
-        if len(rows) <= cfg.cap:
-            keep[rows] = True
-            continue
-        strata = np.char.add(np.char.add(log[rows].astype(str), "|"), hour[rows].astype(str))
-        su, sinv = np.unique(strata, return_inverse=True)
-        sizes = np.bincount(sinv, minlength=len(su))
-        quota = sizes * cfg.cap / len(rows)
+    inter, _ = sorted_codes(events.column("intersection_id"))
+    sizes_i = np.bincount(inter)
+    over = sizes_i[inter] > cfg.cap
+    keep = ~over
+    rows = np.flatnonzero(over)
+    if len(rows):
+        sub = events.take(pa.array(rows))
+        hour = (sub.column("t0_ns").to_numpy() // (3600 * 10**9)) % 24
+        strata_s = pc.binary_join_element_wise(sub.column("log_id").cast(pa.string()),
+                                               pa.array(hour.astype(str)), "|")
+        strata, _ = sorted_codes(strata_s)
+        g = inter[rows]
+        # (intersection, stratum) cells in (intersection, stratum name) order.
+        n_strata = int(strata.max()) + 1
+        key = g * n_strata + strata
+        cells, cell_of, sizes = np.unique(key, return_inverse=True, return_counts=True)
+        cell_g = cells // n_strata
+        quota = sizes * cfg.cap / sizes_i[cell_g]
         alloc = np.floor(quota).astype(np.int64)
-        rest = cfg.cap - int(alloc.sum())
-        # Largest remainder, ties by stratum name (sorted by np.unique), so allocation is deterministic.
-        frac_order = np.lexsort((np.arange(len(su)), -(quota - alloc)))
-        alloc[frac_order[:rest]] += 1
-        for si in range(len(su)):
-            srows = rows[sinv == si]
-            pick = srows[np.argsort(h[srows], kind="stable")[: alloc[si]]]
-            keep[pick] = True
+        rest = cfg.cap - np.bincount(cell_g, weights=alloc, minlength=len(sizes_i)).astype(np.int64)
+        # Largest remainder per intersection, ties by stratum name, so the allocation is deterministic.
+        order = np.lexsort((np.arange(len(cells)), -(quota - alloc), cell_g))
+        r = segment_rank(cell_g[order])
+        alloc[order[r < rest[cell_g[order]]]] += 1
+        # Within a cell the events with the smallest hash win (ties by row order).
+        h = _hash_uniform(cfg.seed, sub.column("event_id").to_pylist())
+        pos = np.arange(len(rows))
+        o = np.lexsort((pos, h, cell_of))
+        pick = o[segment_rank(cell_of[o]) < alloc[cell_of[o]]]
+        keep[rows[pick]] = True
     return events.filter(pa.array(keep)), int(n - keep.sum())
 
 
