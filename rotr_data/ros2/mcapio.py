@@ -1,4 +1,7 @@
-"""A tolerant, linear MCAP record scanner.
+"""MCAP reading: the streaming path (:func:`stream_scan`, the ``mcap`` library's seeking reader) and a
+tolerant, linear record scanner (:func:`scan_mcap`), the recovery path for files without a usable summary.
+
+The scanner:
 
 Unlike the ``mcap`` package's readers, it never needs the summary section and it keeps going up to the
 exact byte where a file stops making sense: complete chunks are read in full, and the decodable prefix
@@ -18,7 +21,10 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import lz4.frame
 import zstandard
@@ -302,4 +308,60 @@ def scan_mcap(data: bytes, *, decode_chunks: bool = True) -> Scan:
     for loss in scan.losses:
         if loss.exact_lost is not None:
             loss.exact_lost = max(loss.exact_lost - loss.recovered, 0)
+    return scan
+
+
+def stream_scan(path: str | Path, topics: Iterable[str]) -> Scan | None:
+    """The messages of ``topics`` (file order), every schema and channel, the attachments (their CRCs checked)
+    and the metadata of a complete, indexed MCAP, read with the ``mcap`` library's seeking reader: chunk by
+    chunk, chunk CRCs validated, zstd and lz4, and only the chunks that hold a wanted topic are read at all.
+    Memory is the wanted messages plus one chunk, whatever else the file holds (a lidar topic).
+
+    Returns None when the file has no usable summary (no footer, no Statistics record) or when anything in it
+    disagrees (a CRC, a message count against the Statistics record, a record that is not what its index
+    says): the caller then reads the file with :func:`scan_mcap`, the recovery path, which accounts for every
+    lost message.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
+
+    wanted = set(topics)
+    scan = Scan()
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(len(MAGIC)) != MAGIC:
+                return None
+            head = fh.read(9)
+            if len(head) == 9 and head[0] == OP_HEADER:
+                _Parser(scan).record(OP_HEADER, memoryview(fh.read(struct.unpack_from("<Q", head, 1)[0])))
+            fh.seek(0)
+            reader = SeekingReader(fh, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return None
+            for sid, sch in summary.schemas.items():
+                scan.schemas[sid] = SchemaRec(sid, sch.name, sch.encoding, bytes(sch.data))
+            for cid, ch in summary.channels.items():
+                scan.channels[cid] = ChannelRec(cid, ch.schema_id, ch.topic, ch.message_encoding)
+            present = sorted(wanted & {ch.topic for ch in summary.channels.values()})
+            if present:
+                for _sch, _ch, msg in reader.iter_messages(topics=present, log_time_order=False):
+                    scan.messages.append((msg.channel_id, msg.log_time, bytes(msg.data)))
+            counts = {int(k): int(v) for k, v in summary.statistics.channel_message_counts.items()}
+            got = Counter(cid for cid, _t, _d in scan.messages)
+            for cid, ch in scan.channels.items():
+                if ch.topic in wanted and got.get(cid, 0) != counts.get(cid, 0):
+                    return None
+            parser = _Parser(scan)
+            for op, indexes in ((OP_ATTACHMENT, summary.attachment_indexes), (OP_METADATA, summary.metadata_indexes)):
+                for idx in indexes:
+                    fh.seek(idx.offset)
+                    rec = fh.read(idx.length)
+                    if len(rec) != idx.length or len(rec) < 9 or rec[0] != op:
+                        return None
+                    parser.record(op, memoryview(rec)[9:])
+    except (McapError, OSError, ValueError, EOFError, KeyError, IndexError, struct.error, UnicodeDecodeError):
+        return None
+    scan.statistics_counts = counts
+    scan.data_complete = True
     return scan

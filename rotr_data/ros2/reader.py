@@ -20,7 +20,7 @@ import numpy as np
 from rotr_data.errors import InputError, PartialInputError
 from rotr_data.ros2 import autoware as aw
 from rotr_data.ros2.cdr import decode_batch
-from rotr_data.ros2.mcapio import Scan, scan_mcap
+from rotr_data.ros2.mcapio import Scan, scan_mcap, stream_scan
 from rotr_data.ros2.writer import AutowareTopics
 
 KINDS = ("objects", "signals", "odometry")
@@ -203,11 +203,16 @@ def read_autoware_mcap(
     """
     path = Path(path)
     topics = topics or AutowareTopics()
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
-    scan = scan_mcap(data)
+    # Streaming first (the mcap library, the wanted topics only); the whole-file scanner only for files
+    # without a usable summary or with damage, where it recovers what can be recovered and counts the rest.
+    scan = stream_scan(path, [getattr(topics, k) for k in KINDS])
+    if scan is None:
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read: {exc}") from None
+        scan = scan_mcap(data)
+        del data
     if scan.truncated_at == 0:
         raise InputError(f"{path}: {scan.error}")
     by_topic = {ch.topic: ch.id for ch in scan.channels.values()}

@@ -65,3 +65,43 @@ def random_odometry_frame(rng: np.random.Generator, stamp_ns: int) -> OdometryFr
         orientation=np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]), pose_cov=_cov(rng, 1)[0],
         twist_linear=rng.normal(size=3), twist_angular=rng.normal(size=3) * 0.1, twist_cov=_cov(rng, 1)[0],
     )
+
+
+POINTCLOUD_SCHEMA = "uint8[] data\n"
+"""A stand-in for ``sensor_msgs/msg/PointCloud2``: one opaque byte array (rotr never decodes it)."""
+
+
+def write_log_with_blob_topic(path: str, *, seconds: float, blob_bytes: int, blob_hz: float = 10.0,
+                              objects_per_frame: int = 30, seed: int = 0, chunk_size: int = 1 << 20,
+                              interleave: bool = True) -> dict[str, int]:
+    """An Autoware log (objects, signals, odometry at 10 Hz) with a lidar-sized opaque topic ``/sensing/lidar``
+    (``blob_bytes`` per message at ``blob_hz``) written beside it; returns message counts per kind.
+
+    ``interleave=False`` writes the lidar messages after all the others (as a merge of per-topic recordings
+    does), so that chunks hold one kind or the other."""
+    from rotr_data.ros2.writer import AutowareMcapWriter
+
+    rng = np.random.default_rng(seed)
+    brng = np.random.default_rng([seed, 1])
+    t0 = 1_700_000_000_000_000_000
+    n = round(seconds * 10)
+    every = max(round(10 / blob_hz), 1)
+    counts = {"objects": 0, "signals": 0, "odometry": 0, "blob": 0}
+    with AutowareMcapWriter(path, chunk_size=chunk_size) as w:
+        ch = w.add_topic("/sensing/lidar", schema_name="rotr_test/msg/Blob", schema_text=POINTCLOUD_SCHEMA)
+        for k in range(n):
+            t = t0 + k * 100_000_000
+            w.write_objects(random_objects_frame(rng, t, objects_per_frame))
+            w.write_signals(random_signals_frame(rng, t, 4))
+            w.write_odometry(random_odometry_frame(rng, t))
+            counts["objects"] += 1
+            counts["signals"] += 1
+            counts["odometry"] += 1
+            if k % every == 0 and interleave:
+                w.write_raw(ch, t, brng.bytes(blob_bytes))  # fresh bytes: incompressible, like clouds
+                counts["blob"] += 1
+        if not interleave:
+            for k in range(0, n, every):
+                w.write_raw(ch, t0 + k * 100_000_000, brng.bytes(blob_bytes))
+                counts["blob"] += 1
+    return counts

@@ -116,6 +116,17 @@ class AutowareMcapWriter:
             self._push("odometry", f, flush=False)
         self._maybe_flush()
 
+    def add_topic(self, topic: str, *, schema_name: str, schema_text: str, message_encoding: str = "cdr") -> int:
+        """Register another topic (e.g. a point cloud beside the Autoware topics); returns its channel id for
+        :meth:`write_raw`. Its messages are written as given, never decoded by rotr."""
+        sid = self._w.register_schema(name=schema_name, encoding="ros2msg", data=schema_text.encode("utf-8"))
+        return self._w.register_channel(topic=topic, message_encoding=message_encoding, schema_id=sid)
+
+    def write_raw(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
+        """Write one already-encoded message on a channel of :meth:`add_topic` (after what is buffered)."""
+        self.flush()
+        self._w.add_message(channel_id=channel_id, log_time=log_time_ns, data=data, publish_time=log_time_ns)
+
     # --------------------------------------------------------------------------------- internals
     def _push(self, kind: str, frame: object, *, flush: bool = True) -> None:
         if self._closed:
