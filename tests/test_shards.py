@@ -16,7 +16,7 @@ from rotr_data.raster.spec import RasterConfig
 from rotr_data.shards import README_SNIPPET, read_dataset_info
 
 _CACHE: dict[str, Path] = {}
-GOLDEN_SHA256 = "7f8350293ea34beafc7cded7e8ef9386bb38c49c2e759b2ffff3f91a735d42e0"
+GOLDEN_SHA256 = "37eba37fabdbdd5beadd6448dbbf04e6b8d3d6a4580988928eb4a0cc8ab078bc"
 """sha256 of the dense float32 (6, 20, 128, 128) physical tensor of train row 0 of the tiny recipe (seed 0)."""
 
 

@@ -35,7 +35,7 @@ from rotr_data.raster.spec import (
     ROAD_PALETTE,
     RasterConfig,
 )
-from rotr_data.stages.events import EventsConfig, sample_states
+from rotr_data.stages.events import NS, EventsConfig, sample_states
 
 EGO_TRACK_ID = "__ego__"
 SHIFT = 4
@@ -335,20 +335,33 @@ class LogRasterizer:
         self.ev_track = np.asarray(ev.column("track_id").to_pylist(), dtype=object)
         self.hist = ecfg.history_offsets_ns
         self.fut = ecfg.future_offsets_ns
-        # One sampling per window (unique t0) for all entities; the target's own samples use the same rows.
+        # One sampling per window (unique t0) for the entities present in it: each track is sampled only in the
+        # windows its time span overlaps (a per-window CSR of track codes), so memory is linear in log length
+        # (a dense windows x tracks x frames table grows with its square).
         self.u_t0, self.ev_u = np.unique(self.ev_t0, return_inverse=True)
-        k = len(self.track_ids)
-        t_hist = (self.u_t0[:, None] + self.hist[None, :])  # (U, T)
-        q = np.repeat(t_hist, k, axis=0)
-        qc = np.tile(np.arange(k), len(self.u_t0))
-        if len(self.codes):
-            st = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], qc, q, ecfg)
-            self.h_row = st.row.reshape(len(self.u_t0), k, -1)  # (U, K, T) row into sorted cols, -1 invalid
-            self.h_x = st.x.reshape(len(self.u_t0), k, -1)
-            self.h_y = st.y.reshape(len(self.u_t0), k, -1)
+        n_u, n_t = len(self.u_t0), len(self.hist)
+        if len(self.codes) and n_u:
+            tol = round(ecfg.tolerance_s * NS)
+            first = np.flatnonzero(np.r_[True, self.codes[1:] != self.codes[:-1]])  # codes 0..K-1, in order
+            t_first = self.cols["t"][first]
+            t_last = self.cols["t"][np.r_[first[1:], len(self.codes)] - 1]
+            lo_u = self.u_t0 + int(self.hist.min()) - tol
+            hi_u = self.u_t0 + int(self.hist.max()) + tol
+            u_start = np.searchsorted(hi_u, t_first, side="left")
+            cnt = np.maximum(np.searchsorted(lo_u, t_last, side="right") - u_start, 0)
+            p_code = np.repeat(np.arange(len(first), dtype=np.int64), cnt)
+            p_u = np.repeat(u_start, cnt) + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+            order = np.lexsort((p_code, p_u))
+            p_code, p_u = p_code[order], p_u[order]
+            st = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], p_code,
+                               self.u_t0[p_u][:, None] + self.hist[None, :], ecfg)
+            self.p_code, self.p_row, self.p_x, self.p_y = p_code, st.row.reshape(-1, n_t), st.x, st.y
+            self.w_off = np.searchsorted(p_u, np.arange(n_u + 1))
         else:
-            self.h_row = np.full((len(self.u_t0), 0, len(self.hist)), -1)
-            self.h_x = self.h_y = np.zeros((len(self.u_t0), 0, len(self.hist)))
+            self.p_code = np.zeros(0, dtype=np.int64)
+            self.p_row = np.full((0, n_t), -1, dtype=np.int64)
+            self.p_x = self.p_y = np.zeros((0, n_t))
+            self.w_off = np.zeros(n_u + 1, dtype=np.int64)
         ev_codes = np.array([self.code_of_track.get(str(t), -1) for t in self.ev_track], dtype=np.int64)
         if (ev_codes < 0).any():
             from rotr_data.errors import InputError
@@ -358,6 +371,10 @@ class LogRasterizer:
                              f"{self.ev_track[bad]!r}, which the canonical tracks do not contain")
         self.ev_code = ev_codes
         if len(ev_codes):
+            # The target's own history, sampled per event (the same lookup as the window's, for one track).
+            hs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
+                               self.ev_t0[:, None] + self.hist[None, :], ecfg)
+            self.th_row, self.th_x, self.th_y = hs.row.reshape(len(ev_codes), -1), hs.x, hs.y
             fs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
                                self.ev_t0[:, None] + self.fut[None, :], ecfg)
             self.f_valid, self.f_x, self.f_y = fs.valid, fs.x, fs.y
@@ -400,12 +417,13 @@ class LogRasterizer:
         """Valid entity samples of window ``u`` (shared by all its events): code, frame, row, map x/y and the
         half-diagonal of the box. Cached for the last window, since events come sorted by t0."""
         if self._win_u != u:
-            rows = self.h_row[u]
-            kk, tt = np.nonzero(rows >= 0)
-            rr = rows[kk, tt]
+            a, b = self.w_off[u], self.w_off[u + 1]
+            rows = self.p_row[a:b]
+            jj, tt = np.nonzero(rows >= 0)
+            rr = rows[jj, tt]
             c = self.cols
             hd = 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
-            self._win = (kk, tt, rr, self.h_x[u][kk, tt], self.h_y[u][kk, tt], hd)
+            self._win = (self.p_code[a + jj], tt, rr, self.p_x[a + jj, tt], self.p_y[a + jj, tt], hd)
             self._win_u = u
         return self._win
 
@@ -414,10 +432,9 @@ class LogRasterizer:
         cfg, n, res, half = self.cfg, self.n, self.res, self.half
         u = self.ev_u[i]
         k_tgt = self.ev_code[i]
-        rows = self.h_row[u]  # (K, T)
-        nt = rows.shape[1]
-        t_rows = rows[k_tgt]
-        hx, hy = self.h_x[u, k_tgt], self.h_y[u, k_tgt]
+        t_rows = self.th_row[i]  # (T,)
+        nt = len(t_rows)
+        hx, hy = self.th_x[i], self.th_y[i]
         x0, y0 = float(hx[-1]), float(hy[-1])
         c = self.cols
         r0 = t_rows[-1]
@@ -589,19 +606,17 @@ class LogRasterizer:
         cfg, half = self.cfg, self.half
         u = self.ev_u[i]
         k_tgt = self.ev_code[i]
-        rows = self.h_row[u]
-        hx, hy = self.h_x[u, k_tgt], self.h_y[u, k_tgt]
+        hx, hy = self.th_x[i], self.th_y[i]
         x0, y0 = float(hx[-1]), float(hy[-1])
         c = self.cols
         heading = 0.0
         if cfg.align == "heading":
-            j = max(0, rows.shape[1] - 3)
+            j = max(0, len(hx) - 3)
             mx, my = x0 - hx[j], y0 - hy[j]
-            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][rows[k_tgt, -1]])
+            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][self.th_row[i, -1]])
         ch, sh = np.cos(heading), np.sin(heading)
-        kk, tt = np.nonzero(rows >= 0)
-        rr = rows[kk, tt]
-        ex, ey = to_raster(self.h_x[u][kk, tt], self.h_y[u][kk, tt], x0, y0, ch, sh)
+        kk, _tt, rr, wx, wy, _hd = self._window(u)
+        ex, ey = to_raster(wx, wy, x0, y0, ch, sh)
         inside = (np.abs(ex) < half) & (np.abs(ey) < half)
         vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
         ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
