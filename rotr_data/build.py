@@ -29,6 +29,7 @@ from rotr_data.config import Recipe, load_recipe
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
 from rotr_data.lock import output_lock
+from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE, update_manifest  # noqa: F401 (re-exported)
 from rotr_data.stages.ingest import (
     LogTask,
     MapTask,
@@ -39,7 +40,6 @@ from rotr_data.stages.ingest import (
     run_map_task,
 )
 
-MANIFEST_VERSION = 1
 RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
                      "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5",
                      "waymo-motion": "waymo_motion", "scenarionet": "scenarionet"}
@@ -64,19 +64,6 @@ class BuildOptions:
     stages: tuple[str, ...] = ("ingest", "events", "split", "normalize", "rasterize", "stats")
     split_overrides: dict[str, Any] = field(default_factory=dict)
     """SplitConfig fields given on the command line; they win over the recipe."""
-
-
-ALL_STAGES = ("ingest", "events", "split", "normalize", "rasterize", "stats")
-STALE: dict[str, tuple[str, ...]] = {
-    "ingest": ALL_STAGES,
-    "events": ("events", "split", "normalize", "rasterize", "stats"),
-    "split": ("split", "normalize", "rasterize", "stats"),
-    # Shards hold physical values and the loaders apply the scales, so new scales never invalidate them.
-    "normalize": ("normalize", "stats"),
-    "rasterize": ("rasterize", "stats"),
-    "stats": ("stats",),
-}
-"""Manifest entries that become stale when a stage is re-run."""
 
 
 @dataclass
@@ -332,19 +319,6 @@ def schema_versions() -> dict[str, int]:
     }
 
 
-def _update_manifest(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
-    """Record ``stage``'s outputs; the entries that depend on it are dropped, being stale now (``STALE``)."""
-    path = dataset_dir / "manifest.json"
-    if not path.exists():
-        raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
-    manifest = cio.read_json(path)
-    stages = manifest.setdefault("stages", {})
-    for later in STALE[stage]:
-        stages.pop(later, None)
-    stages[stage] = entry
-    cio.write_json(path, manifest)
-
-
 def _recipe_of(dataset_dir: Path) -> Recipe:
     from rotr_data.config import recipe_from_dict
 
@@ -389,7 +363,7 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         funnel_sha = cio.sha256_file(dataset_dir / "events" / "funnel.json")
         entry = {"config": cfg.to_json(), "logs": ok, "errors": errors,
                  "funnel": {"path": "events/funnel.json", "sha256": funnel_sha}}
-        _update_manifest(dataset_dir, "events", entry)
+        update_manifest(dataset_dir, "events", entry)
         if not ok:
             raise InputError(f"{dataset_dir}: no log yielded events: {'; '.join(errors)}")
         no_map = sorted(r["log_id"] for r in ok if r["funnel"].get("no_map"))
@@ -406,7 +380,7 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
             raise InputError(f"{dataset_dir}: run the events stage before the split stage")
         cfg = SplitConfig.from_dict({**recipe.split, **(split_overrides or {})})
         res = run_split(str(dataset_dir), cfg, [r["path"] for r in ev["logs"]])
-        _update_manifest(dataset_dir, "split", {k: v for k, v in res.items() if k != "warnings"})
+        update_manifest(dataset_dir, "split", {k: v for k, v in res.items() if k != "warnings"})
         from rotr_data.stages.check import check_dataset
 
         ecfg = EventsConfig.from_dict(recipe.events)
@@ -434,7 +408,7 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         from rotr_data.stages.card import write_card
 
         write_card(dataset_dir)  # DIR/README.md; not a manifest output (it reads the manifest)
-        _update_manifest(dataset_dir, "stats", {
+        update_manifest(dataset_dir, "stats", {
             "outputs": [{"path": "stats/stats.json", "sha256": cio.sha256_file(dataset_dir / "stats" / "stats.json")}]
         })
         return {"warnings": [], "errors": []}

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from rotr_data import __version__
+from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.config import SOURCE_TYPES
 from rotr_data.errors import InputError, PartialInputError, RotrError
 
@@ -48,16 +49,6 @@ def cli(ctx: click.Context, verbose: bool) -> None:
     ctx.ensure_object(_Ctx).verbose = verbose
     if verbose:
         os.environ["ROTR_VERBOSE"] = "1"
-
-
-def _executor_options(f):  # type: ignore[no-untyped-def]
-    f = click.option("--executor", "executor_kind", type=click.Choice(["local", "ray"]), default="local",
-                     show_default=True, help="Run the stage tasks in a local process pool or as Ray tasks "
-                                             "(pip install 'rotr[ray]').")(f)
-    f = click.option("--ray-address", default=None, metavar="ADDR",
-                     help="With --executor ray: the running cluster to use (HOST:PORT of its head node, or "
-                          "'auto'); default: start a local Ray instance with --workers CPUs.")(f)
-    return f
 
 
 def _common_build_options(f):  # type: ignore[no-untyped-def]
@@ -466,8 +457,12 @@ def validate(dataset_dir: Path) -> None:
     click.echo("ok")
 
 
-# Commands of later stages live in their own modules and register themselves on the group.
-from rotr_data import cli_raster, cli_viz  # noqa: E402, F401
+# Commands of later stages live in their own modules; they are added here (they never import this module).
+from rotr_data.cli_raster import normalize, rasterize  # noqa: E402
+from rotr_data.cli_viz import export_mcap, show  # noqa: E402
+
+for _cmd in (normalize, rasterize, show, export_mcap):
+    cli.add_command(_cmd)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -505,8 +500,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # Run as ``python -m rotr_data.cli`` this file is ``__main__``, a different module object from
-    # ``rotr_data.cli`` on which the extension modules register their commands: dispatch to that one.
-    from rotr_data.cli import main as _main
-
-    _main()
+    main()

@@ -1,4 +1,4 @@
-"""``rotr-data`` commands of the rasterize / normalize stages (registered on import by rotr_data.cli)."""
+"""``rotr-data`` commands of the rasterize / normalize stages (added to the group by rotr_data.cli)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from rotr_data.cli import _executor_options, cli
+from rotr_data.cli_options import executor_options as _executor_options
 
 
 def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
@@ -35,7 +35,7 @@ def _options(f):  # type: ignore[no-untyped-def]
     return f
 
 
-@cli.command()
+@click.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @_options
 def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None,
@@ -62,7 +62,7 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
     click.echo(f"normalize: {entry['train_events']} train events; scales {pairs}")
 
 
-@cli.command()
+@click.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
 @_options
 @click.option("--shard-mb", "shard_target_mb", type=float, default=None, help="Target shard size in MB (64).")

@@ -1,4 +1,4 @@
-"""``rotr-data show`` and ``rotr-data export-mcap`` (registered on import by rotr_data.cli)."""
+"""``rotr-data show`` and ``rotr-data export-mcap`` (added to the group by rotr_data.cli)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,10 @@ from pathlib import Path
 
 import click
 
-from rotr_data.cli import cli
 from rotr_data.errors import InputError
 
 
-@cli.command()
+@click.command()
 @click.argument("dataset_dir", type=click.Path(path_type=Path))
 @click.argument("event_id")
 @click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
@@ -94,7 +93,7 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
                f"{others} other-entity pixel(s) at t0)")
 
 
-@cli.command("export-mcap")
+@click.command("export-mcap")
 @click.argument("dataset_dir", type=click.Path(path_type=Path))
 @click.argument("id_value", metavar="EVENT_ID|LOG_ID")
 @click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), required=True,

@@ -147,6 +147,6 @@ def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[s
 
 def record_stage(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
     """Write ``entry`` under ``stages.<stage>`` of ``manifest.json`` (dropping what it makes stale)."""
-    from rotr_data import build
+    from rotr_data.manifest import update_manifest
 
-    build._update_manifest(Path(dataset_dir), stage, entry)
+    update_manifest(Path(dataset_dir), stage, entry)

@@ -1,0 +1,114 @@
+"""The package's modules import each other without cycles (function-level imports included), stage staleness
+follows from the declared stage inputs, and the CLI adds its command modules instead of being imported back."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _graph(package: str) -> dict[str, set[str]]:
+    base = ROOT / package
+    mods: dict[str, Path] = {}
+    for p in base.rglob("*.py"):
+        name = ".".join(p.relative_to(ROOT).with_suffix("").parts)
+        mods[name.removesuffix(".__init__")] = p
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, p in mods.items():
+        pkg = m if p.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                graph[m].update(a.name for a in node.names if a.name in mods)
+            elif isinstance(node, ast.ImportFrom):
+                mod = node.module or ""
+                if node.level:
+                    parts = pkg.split(".")
+                    mod = ".".join(parts[: len(parts) - node.level + 1] + ([mod] if mod else []))
+                subs = [f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in mods]
+                # `from pkg import submodule` imports the submodule; only names that are not modules import
+                # the package's own code.
+                if len(subs) < len(node.names) and mod in mods:
+                    graph[m].add(mod)
+                graph[m].update(subs)
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1 or v in graph[v]:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+@pytest.mark.parametrize("package", ["rotr_data", "rotr_model"])
+def test_no_import_cycles(package: str) -> None:
+    assert _cycles(_graph(package)) == []
+
+
+def test_the_checker_finds_a_cycle() -> None:
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_stages_never_import_the_build_module() -> None:
+    g = _graph("rotr_data")
+    assert not [m for m in g if m.startswith("rotr_data.stages") and "rotr_data.build" in g[m]]
+    assert not [m for m in ("rotr_data.cli_raster", "rotr_data.cli_viz") if "rotr_data.cli" in g[m]]
+
+
+def test_staleness_follows_from_declared_inputs() -> None:
+    from rotr_data.manifest import ALL_STAGES, STAGE_INPUTS, STALE, stale_after
+
+    assert set(STAGE_INPUTS) == set(ALL_STAGES)
+    assert STALE == {
+        "ingest": ALL_STAGES,
+        "events": ("events", "split", "normalize", "rasterize", "stats"),
+        "split": ("split", "normalize", "rasterize", "stats"),
+        "normalize": ("normalize", "stats"),
+        "rasterize": ("rasterize", "stats"),
+        "stats": ("stats",),
+    }
+    # Every stage reads only stages that run before it.
+    for s, ins in STAGE_INPUTS.items():
+        assert all(ALL_STAGES.index(i) < ALL_STAGES.index(s) for i in ins)
+    from rotr_data.errors import InputError
+
+    with pytest.raises(InputError, match="unknown stage"):
+        stale_after("nope")
+
+
+def test_cli_has_every_command() -> None:
+    from rotr_data.cli import cli
+
+    assert {"build", "ingest", "events", "split", "normalize", "rasterize", "stats", "check", "show",
+            "export-mcap", "sample-world", "schemas", "validate"} <= set(cli.commands)
