@@ -4,7 +4,8 @@ Autoware topics, against the whole-file recovery scanner (the former only path) 
 Generates ``--gb`` GB (default 4.2) of MCAP: objects, signals and odometry at 10 Hz plus ``/sensing/lidar``
 (``--blob-mb`` MB of incompressible bytes per message at 10 Hz, interleaved in the same chunks, as a
 recorder writes them). Each reader runs in a fresh subprocess, which reports its peak RSS
-(``ru_maxrss``) and wall time; MB/s is the file size over the wall time.
+(``ru_maxrss``) and wall time of what ingest does with the file (find the attached map and the
+``rotr.log`` metadata, then read and decode the three topics); MB/s is the file size over the wall time.
 
     python bench/bench_mcap_stream.py --out /tmp/big.mcap            # 4.2 GB, both readers
     python bench/bench_mcap_stream.py --out /tmp/big.mcap --skip-baseline
@@ -20,12 +21,16 @@ import time
 from pathlib import Path
 
 CHILD = r"""
-import json, resource, sys, time
-from rotr_data.ros2 import reader
+import json, resource, sys, tempfile, time
+from pathlib import Path
+from rotr_data.ros2 import reader, mcapio
+from rotr_data.stages import ingest
 path, mode = sys.argv[1], sys.argv[2]
 if mode == "recovery":
     reader.stream_scan = lambda *a, **k: None
+    mcapio.stream_scan = lambda *a, **k: None
 t0 = time.perf_counter()
+ingest.extract_mcap_map(Path(path), Path(tempfile.mkdtemp()))  # what ingest does first: the attached map
 log = reader.read_autoware_mcap(path)
 wall = time.perf_counter() - t0
 print(json.dumps({"wall_s": wall, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

@@ -387,16 +387,20 @@ def extract_mcap_map(mcap_path: Path, dest_dir: Path) -> tuple[str | None, Path 
     The attachment is written to ``dest_dir/<sha256[:16]>/<name>`` (content-addressed, so logs that
     carry the same map share one file). Returns (map_id, path, metadata).
     """
-    from rotr_data.ros2.mcapio import scan_mcap
+    from rotr_data.ros2.mcapio import scan_mcap, stream_scan
     from rotr_data.ros2.writer import METADATA_NAME
 
-    try:
-        data = Path(mcap_path).read_bytes()
-    except OSError as exc:
-        raise InputError(f"{mcap_path}: cannot read: {exc}") from None
-    # The tolerant scanner, not the mcap package: a damaged file (no summary, a cut or corrupt record)
-    # still yields the attachments before the damage, and attachment CRCs are checked.
-    scan = scan_mcap(data, decode_chunks=False)
+    # An intact file: attachments and metadata from its summary's indexes (no chunk is read). A damaged one
+    # (no usable summary, a cut or corrupt record): the tolerant scanner, which still yields the attachments
+    # before the damage; attachment CRCs are checked either way.
+    scan = stream_scan(mcap_path, [])
+    if scan is None:
+        try:
+            data = Path(mcap_path).read_bytes()
+        except OSError as exc:
+            raise InputError(f"{mcap_path}: cannot read: {exc}") from None
+        scan = scan_mcap(data, decode_chunks=False)
+        del data
     meta: dict[str, str] = dict(scan.metadata.get(METADATA_NAME, {}))
     found = next((a for a in scan.attachments if a[0].endswith(".osm")), None)
     if scan.error:
