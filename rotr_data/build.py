@@ -28,6 +28,7 @@ from rotr_data.canonical.tables import ALL_TABLES
 from rotr_data.config import Recipe, load_recipe
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
+from rotr_data.journal import files_unchanged, journaled_map, stat_digest, task_key
 from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE, update_manifest  # noqa: F401 (re-exported)
 from rotr_data.stages.ingest import (
@@ -178,8 +179,22 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
             licence, prov = _tag_for(si.source_type, opts)
             log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, None, ingest_cfg))
 
-    map_results = executor.map(run_map_task, [map_tasks[k] for k in sorted(map_tasks)], desc="ingest maps")
-    log_results = executor.map(run_log_task, log_tasks, desc="ingest logs")
+    # Journaled (rotr_data.journal): a rerun after a kill, or with logs added, reuses every completed task
+    # whose inputs are unchanged.
+    dataset_dir = canonical.parent
+    map_list = [map_tasks[k] for k in sorted(map_tasks)]
+    map_keys = [task_key("ingest-map", t, dataset_dir=dataset_dir, inputs=[stat_digest(t.osm_path)])
+                for t in map_list]
+    map_results, reused_maps = journaled_map(executor, run_map_task, map_list, map_keys, dataset_dir=dataset_dir,
+                                             stage="ingest-maps", desc="ingest maps",
+                                             valid=lambda r: _outputs_unchanged(canonical, r))
+    # A log task reads its map (signal lanes, frame): the map's output digests are part of its key.
+    map_digest = {r["map_id"]: cio.canonical_json(r["outputs"]).decode() for r in map_results}
+    log_keys = [task_key("ingest-log", t, dataset_dir=dataset_dir,
+                         inputs=[stat_digest(t.path), map_digest.get(t.map_id or "", "")]) for t in log_tasks]
+    log_results, reused_logs = journaled_map(executor, run_log_task, log_tasks, log_keys, dataset_dir=dataset_dir,
+                                             stage="ingest-logs", desc="ingest logs",
+                                             valid=lambda r: _outputs_unchanged(canonical, r))
     maps = {r["map_id"]: r for r in map_results}
     # A multi-scene source (lyft-l5) returns one summary per scene log.
     log_results, log_tasks = (
@@ -198,7 +213,17 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
         "maps": [maps[k] for k in sorted(maps)],
         "logs": sorted(log_results, key=lambda r: r["log_id"]),
         "map_sources": {k: map_sources[k] for k in sorted(map_sources)},
+        "reused": {"map_tasks": reused_maps, "log_tasks": reused_logs},
     }
+
+
+def _outputs_unchanged(canonical: Path, result: Any) -> bool:
+    """A journaled ingest result still describes the files on disk (its folders' outputs, nested ones too)."""
+    if not isinstance(result, dict):
+        return False
+    if "folder" in result and not files_unchanged(canonical / result["folder"], result.get("outputs") or []):
+        return False
+    return all(_outputs_unchanged(canonical, sub) for sub in (result.get("maps") or []) + (result.get("logs") or []))
 
 
 def _package_versions() -> dict[str, str]:
@@ -215,7 +240,18 @@ def build(opts: BuildOptions) -> BuildResult:
     """Run every stage and write ``manifest.json`` and ``run.json``, holding the output folder's lock
     (a second run into the same folder fails at once, naming this one; see rotr_data.lock)."""
     with output_lock(opts.out_dir):
+        _remove_stale_temporaries(opts.out_dir)
         return _build(opts)
+
+
+def _remove_stale_temporaries(out_dir: Path) -> None:
+    """Delete the temporary files (``.<name>.<random>.tmp``) of a run that was killed mid-write. Holding the
+    folder's lock, no other run can be writing them."""
+    if not out_dir.is_dir():
+        return
+    for p in out_dir.rglob(".*.tmp"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
 
 
 def _build(opts: BuildOptions) -> BuildResult:
@@ -239,6 +275,7 @@ def _build(opts: BuildOptions) -> BuildResult:
         detected = [d for d in detected if d.source_type != "lanelet2"]
     ingest_out = ingest(opts, detected, executor, tags_from_logs=generated)
     timings["ingest"] = time.perf_counter() - t0
+    reused: dict[str, Any] = {"ingest": ingest_out["reused"]}
 
     warnings: list[str] = []
     for m in ingest_out["maps"]:
@@ -287,6 +324,8 @@ def _build(opts: BuildOptions) -> BuildResult:
         t0 = time.perf_counter()
         res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides, quiet=opts.quiet)
         timings[stage] = time.perf_counter() - t0
+        if "reused" in res:
+            reused[stage] = res["reused"]
         warnings += res.get("warnings", [])
         errors += res.get("errors", [])
     manifest = cio.read_json(manifest_path)
@@ -294,6 +333,7 @@ def _build(opts: BuildOptions) -> BuildResult:
         "started_unix_s": t_start,
         "wall_s": time.time() - t_start,
         "stage_wall_s": timings,
+        "reused_tasks": reused,
         "workers": executor.workers,
         "executor": opts.executor,
         "host": {"platform": platform.platform(), "python": sys.version.split()[0], "machine": platform.machine()},
@@ -350,8 +390,22 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
                    else [p.name for p in list_logs(dataset_dir / "canonical")])
         if not log_ids:
             raise InputError(f"{dataset_dir}: no canonical logs to mine events from")
-        results = executor.map(run_events_task, [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids],
-                               desc="mine events")
+        tasks = [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids]
+        # An events task reads its canonical log and map: their output digests (from the ingest entry) key it.
+        ing = cio.read_json(dataset_dir / "manifest.json").get("stages", {}).get("ingest", {})
+        outs = {("log", x["log_id"]): x.get("outputs") for x in ing.get("logs", [])}
+        outs.update({("map", x["map_id"]): x.get("outputs") for x in ing.get("maps", [])})
+        for x in ing.get("logs", []):
+            for m in x.get("maps") or []:
+                outs.setdefault(("map", m["map_id"]), m.get("outputs"))
+        log_map = {x["log_id"]: x.get("map_id") for x in ing.get("logs", [])}
+        keys = [task_key("events", t, dataset_dir=dataset_dir,
+                         inputs=[cio.canonical_json([outs.get(("log", t.log_id)),
+                                                     outs.get(("map", log_map.get(t.log_id)))]).decode()])
+                for t in tasks]
+        results, n_reused = journaled_map(
+            executor, run_events_task, tasks, keys, dataset_dir=dataset_dir, stage="events", desc="mine events",
+            valid=lambda r: isinstance(r, dict) and (not r.get("path") or files_unchanged(dataset_dir, [r])))
         errors = sorted({r["error"] for r in results if r["error"]})
         ok = [r for r in results if not r["error"]]
         total: dict[str, int] = {}
@@ -372,7 +426,7 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         if not any(r["rows"] for r in ok):
             raise InputError(f"{dataset_dir}: no events found (funnel {funnel['total']})"
                              + (f"; {len(no_map)} log(s) have no map: pass --map MAP.osm" if no_map else ""))
-        return {"errors": errors, "warnings": warns}
+        return {"errors": errors, "warnings": warns, "reused": n_reused}
     if stage == "split":
         manifest = cio.read_json(dataset_dir / "manifest.json")
         ev = manifest.get("stages", {}).get("events")
@@ -399,7 +453,9 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
         else:
             from rotr_data.stages.rasterize import run_rasterize
 
-            run_rasterize(dataset_dir, cfg_r, executor, quiet=quiet)
+            counts: dict[str, int] = {}
+            run_rasterize(dataset_dir, cfg_r, executor, quiet=quiet, counts=counts)
+            return {"warnings": [], "errors": [], "reused": counts.get("reused", 0)}
         return {"warnings": [], "errors": []}
     if stage == "stats":
         from rotr_data.stages.stats import write_report

@@ -27,23 +27,28 @@ from rotr_data.canonical import io as cio
 JOURNAL_DIR = ".journal"
 
 
-def _plain(x: Any) -> Any:
-    """JSON-able form of a task field (dataclasses, pydantic models, paths, tuples)."""
+def _plain(x: Any, base: str) -> Any:
+    """JSON-able form of a task field (dataclasses, pydantic models, paths, tuples); paths inside the dataset
+    folder ``base`` are made relative to it, so that keys do not depend on where the dataset lives."""
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        return {f.name: _plain(getattr(x, f.name), base) for f in dataclasses.fields(x)}
     if hasattr(x, "model_dump"):
-        return _plain(x.model_dump(mode="json"))
-    if isinstance(x, Path):
-        return str(x)
+        return _plain(x.model_dump(mode="json"), base)
+    if isinstance(x, (Path, str)):
+        s = str(x)
+        if base and (s == base or s.startswith(base + "/")):
+            return "<dataset>" + s[len(base):]
+        return s
     if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in sorted(x.items(), key=lambda kv: str(kv[0]))}
+        return {str(k): _plain(v, base) for k, v in sorted(x.items(), key=lambda kv: str(kv[0]))}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [_plain(v, base) for v in x]
     return x
 
 
 def stat_digest(path: Path | str) -> str:
-    """Digest of a file or folder tree by (relative path, size, mtime_ns) of its files."""
+    """Digest of a file or folder tree by (relative path, size, mtime_ns) of its files. (A sample world
+    generated into the dataset gets new times when it is regenerated, so its tasks rerun then.)"""
     p = Path(path)
     h = hashlib.sha256()
     files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file()) if p.exists() else []
@@ -54,11 +59,12 @@ def stat_digest(path: Path | str) -> str:
     return h.hexdigest()
 
 
-def task_key(stage: str, task: Any, *, inputs: Sequence[str] = ()) -> str:
+def task_key(stage: str, task: Any, *, dataset_dir: Path, inputs: Sequence[str] = ()) -> str:
     """The journal key of ``task``: its fields, the digests of what it reads, and rotr's version."""
     from rotr_data import __version__
 
-    blob = json.dumps({"stage": stage, "version": __version__, "task": _plain(task), "inputs": list(inputs)},
+    base = str(Path(dataset_dir).resolve())
+    blob = json.dumps({"stage": stage, "version": __version__, "task": _plain(task, base), "inputs": list(inputs)},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 

@@ -23,8 +23,9 @@ def tiny_build(out: Path, workers: int, **kw) -> object:  # type: ignore[no-unty
 
 
 def tree_bytes(root: Path, skip: tuple[str, ...] = ("run.json",)) -> dict[str, bytes]:
+    """Every file of a dataset folder except run.json (timings) and the build journal (a task cache)."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name not in skip}
+            if p.is_file() and p.name not in skip and ".journal" not in p.relative_to(root).parts}
 
 
 @pytest.fixture(scope="module")

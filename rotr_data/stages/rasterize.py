@@ -13,6 +13,8 @@ shards replace ``DIR/shards`` at the end.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +45,8 @@ from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, ShardRef, Sha
 from rotr_data.stages.events import NS, EventsConfig
 
 SPLITS = ("train", "val", "test")
+PARTS_DIR = ".journal/rasterize-parts"
+"""Where per-log part files wait for the shard merge (relative to the dataset folder)."""
 
 
 def shard_meta(cfg: RasterConfig, ecfg: EventsConfig) -> dict[str, Any]:
@@ -97,8 +101,11 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
     ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
     meta = shard_meta(task.config, task.events_config)
-    part_dir = root / "shards.tmp" / "parts" / task.log_id
-    writer = ShardWriter(part_dir, "part", meta, 1 << 62, rel_prefix=f"shards.tmp/parts/{task.log_id}/")
+    # Parts live beside the journal (rotr_data.journal) until the merge has written the shards, so that a
+    # killed build keeps the logs it had rasterized.
+    part_dir = root / PARTS_DIR / task.log_id
+    shutil.rmtree(part_dir, ignore_errors=True)
+    writer = ShardWriter(part_dir, "part", meta, 1 << 62, rel_prefix=f"{PARTS_DIR}/{task.log_id}/")
     cctx = zstandard.ZstdCompressor(level=task.config.zstd_level, write_content_size=True, write_checksum=False)
     strings = {n: ev.column(n).to_pylist() for n in STRING_COLUMNS if n != "licence"}
     strings["licence"] = ev.column("licence").to_pylist()
@@ -126,8 +133,10 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     return {"log_id": task.log_id, "parts": parts, "stats": stats}
 
 
-def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False) -> dict[str, Any]:
-    """Rasterize every split event into shards; record and return the ``stages.rasterize`` manifest entry."""
+def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False,
+                  counts: dict[str, int] | None = None) -> dict[str, Any]:
+    """Rasterize every split event into shards; record and return the ``stages.rasterize`` manifest entry.
+    ``counts["reused"]`` (when given) receives the number of logs whose journaled parts were reused."""
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.errors import InputError
     from rotr_data.progress import progress_bar
@@ -146,8 +155,26 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
         raise InputError(f"{dataset_dir}: events.parquet has no events with a split")
     tmp = dataset_dir / "shards.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    results = executor.map(run_rasterize_task, [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs],
-                           desc="rasterize")
+    from rotr_data.journal import files_unchanged, journaled_map, task_key
+
+    tasks = [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs]
+    # A task reads its log's split events, its canonical log and its map: their digests key it.
+    ing = manifest.get("stages", {}).get("ingest", {})
+    outs = {x["log_id"]: x.get("outputs") for x in ing.get("logs", [])}
+    log_map = {x["log_id"]: x.get("map_id") for x in ing.get("logs", [])}
+    map_outs = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
+    ev_log = ev.column("log_id")
+    keys = []
+    for t in tasks:
+        part = ev.filter(pc.equal(ev_log, t.log_id)).select(["event_id", "split", "intersection_id"])
+        digest = hashlib.sha256(json.dumps(part.to_pydict(), sort_keys=True).encode()).hexdigest()
+        keys.append(task_key("rasterize", t, dataset_dir=dataset_dir,
+                             inputs=[digest, json.dumps([outs.get(t.log_id), map_outs.get(log_map.get(t.log_id))])]))
+    results, n_reused = journaled_map(
+        executor, run_rasterize_task, tasks, keys, dataset_dir=dataset_dir, stage="rasterize", desc="rasterize",
+        valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
+    if counts is not None:
+        counts["reused"] = n_reused
     meta = shard_meta(cfg, ecfg)
     target = int(cfg.shard_target_mb * 1e6)
     shards: dict[str, list[dict[str, Any]]] = {}
@@ -177,7 +204,10 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
             shards[split] = lst
     bar.close()
     del parts
-    shutil.rmtree(tmp / "parts", ignore_errors=True)
+    # The shards are written: the journal entries, then the parts they name, are spent (in this order, so an
+    # entry never outlives its part).
+    shutil.rmtree(dataset_dir / ".journal" / "rasterize", ignore_errors=True)
+    shutil.rmtree(dataset_dir / PARTS_DIR, ignore_errors=True)
     final = dataset_dir / "shards"
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
