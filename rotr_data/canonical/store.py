@@ -196,7 +196,11 @@ def track_summary(tracks: Tracks) -> pa.Table:
     n = len(tracks)
     if n == 0:
         return T.TRACK_SUMMARY.schema.empty_table()
-    ids, code = np.unique(tracks.track_id.astype(str), return_inverse=True)
+    from rotr_data.columnar import sorted_codes
+
+    # Sorted dictionary codes (pyarrow) rather than np.unique over Python strings: the same order, without
+    # sorting a million string objects.
+    code, ids = sorted_codes(pa.array(tracks.track_id, pa.string()))
     order = np.lexsort((tracks.timestamp_ns, code))
     c, t = code[order], tracks.timestamp_ns[order]
     x, y = tracks.x_m[order], tracks.y_m[order]
@@ -218,12 +222,13 @@ def track_summary(tracks: Tracks) -> pa.Table:
     first = np.r_[True, ~same[1:]]
     last = np.r_[~same[1:], True]
     classes = np.asarray(tracks.object_class[order], dtype=object)
-    cls_u, cls_code = np.unique(classes.astype(str), return_inverse=True)
+    cls_code, cls_dict = sorted_codes(pa.array(classes, pa.string()))
+    cls_u = np.asarray(cls_dict.to_pylist(), dtype=object)
     counts = np.zeros((len(ids), len(cls_u)), dtype=np.int64)
     np.add.at(counts, (c, cls_code), 1)
     table = pa.table({
         "log_id": pa.array(tracks.log_id[order][first].astype(str)),
-        "track_id": pa.array(ids),
+        "track_id": ids,
         "object_class": pa.array(cls_u[counts.argmax(axis=1)]),
         "first_ns": pa.array(t[first]),
         "last_ns": pa.array(t[last]),

@@ -24,7 +24,7 @@ import numpy as np
 import pyarrow as pa
 
 from rotr_data.canonical.io import read_table
-from rotr_data.stages.columnar import sorted_codes
+from rotr_data.columnar import sorted_codes
 from rotr_data.stages.events import EVENTS, NS
 
 

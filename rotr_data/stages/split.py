@@ -29,9 +29,9 @@ import pyarrow.compute as pc
 from pydantic import BeforeValidator, Field, model_validator
 
 from rotr_data.canonical.spec import FieldSpec, TableSpec
+from rotr_data.columnar import segment_rank, sorted_codes
 from rotr_data.configmodel import PositiveInt, StrictConfig, StrTuple, seq_to_tuple
 from rotr_data.errors import ConfigError
-from rotr_data.stages.columnar import segment_rank, sorted_codes
 
 SPLITS = ("train", "val", "test")
 DP_MAX_WORK = 1 << 35
