@@ -30,7 +30,13 @@ from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
 from rotr_data.journal import files_unchanged, journaled_map, stat_digest, task_key
 from rotr_data.lock import output_lock
-from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE, update_manifest  # noqa: F401 (re-exported)
+from rotr_data.manifest import (  # noqa: F401 (ALL_STAGES, STALE re-exported)
+    ALL_STAGES,
+    MANIFEST_VERSION,
+    STALE,
+    log_inputs_digest,
+    update_manifest,
+)
 from rotr_data.stages.ingest import (
     LogTask,
     MapTask,
@@ -392,16 +398,8 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
             raise InputError(f"{dataset_dir}: no canonical logs to mine events from")
         tasks = [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids]
         # An events task reads its canonical log and map: their output digests (from the ingest entry) key it.
-        ing = cio.read_json(dataset_dir / "manifest.json").get("stages", {}).get("ingest", {})
-        outs = {("log", x["log_id"]): x.get("outputs") for x in ing.get("logs", [])}
-        outs.update({("map", x["map_id"]): x.get("outputs") for x in ing.get("maps", [])})
-        for x in ing.get("logs", []):
-            for m in x.get("maps") or []:
-                outs.setdefault(("map", m["map_id"]), m.get("outputs"))
-        log_map = {x["log_id"]: x.get("map_id") for x in ing.get("logs", [])}
-        keys = [task_key("events", t, dataset_dir=dataset_dir,
-                         inputs=[cio.canonical_json([outs.get(("log", t.log_id)),
-                                                     outs.get(("map", log_map.get(t.log_id)))]).decode()])
+        manifest = cio.read_json(dataset_dir / "manifest.json")
+        keys = [task_key("events", t, dataset_dir=dataset_dir, inputs=[log_inputs_digest(manifest, t.log_id)])
                 for t in tasks]
         results, n_reused = journaled_map(
             executor, run_events_task, tasks, keys, dataset_dir=dataset_dir, stage="events", desc="mine events",

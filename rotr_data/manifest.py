@@ -50,6 +50,19 @@ STALE: dict[str, tuple[str, ...]] = {s: stale_after(s) for s in ALL_STAGES}
 """Manifest entries that become stale when a stage is re-run (derived from ``STAGE_INPUTS``)."""
 
 
+def log_inputs_digest(manifest: dict[str, Any], log_id: str) -> str:
+    """What a per-log task downstream of ingest reads, as recorded by ingest: the canonical log's output
+    digests and its map's (a map ingested with its log, as for AV2, included)."""
+    ing = manifest.get("stages", {}).get("ingest", {})
+    logs = {x["log_id"]: x for x in ing.get("logs", [])}
+    maps = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
+    for x in logs.values():
+        for m in x.get("maps") or []:
+            maps.setdefault(m["map_id"], m.get("outputs"))
+    log = logs.get(log_id, {})
+    return cio.canonical_json([log.get("outputs"), maps.get(log.get("map_id"))]).decode()
+
+
 def update_manifest(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
     """Record ``stage``'s outputs; the entries that depend on it are dropped, being stale now."""
     path = Path(dataset_dir) / "manifest.json"

@@ -156,20 +156,24 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
     tmp = dataset_dir / "shards.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     from rotr_data.journal import files_unchanged, journaled_map, task_key
+    from rotr_data.manifest import log_inputs_digest
 
     tasks = [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs]
     # A task reads its log's split events, its canonical log and its map: their digests key it.
-    ing = manifest.get("stages", {}).get("ingest", {})
-    outs = {x["log_id"]: x.get("outputs") for x in ing.get("logs", [])}
-    log_map = {x["log_id"]: x.get("map_id") for x in ing.get("logs", [])}
-    map_outs = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
-    ev_log = ev.column("log_id")
+    # One stable sort by log, then a slice per log (not one filter over all events per log).
+    by_log = ev.select(["log_id", "event_id", "split", "intersection_id"]).take(
+        pc.sort_indices(ev, [("log_id", "ascending")]))
+    names = by_log.column("log_id").to_numpy(zero_copy_only=False)
+    starts = {str(names[k]): k for k in np.flatnonzero(np.r_[True, names[1:] != names[:-1]])} if len(names) else {}
+    ends = np.r_[np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)] if len(names) else np.zeros(0, int)
+    end_of = dict(zip(starts, ends.tolist()))
     keys = []
     for t in tasks:
-        part = ev.filter(pc.equal(ev_log, t.log_id)).select(["event_id", "split", "intersection_id"])
+        a = starts.get(t.log_id, 0)
+        part = by_log.slice(a, end_of.get(t.log_id, a) - a).select(["event_id", "split", "intersection_id"])
         digest = hashlib.sha256(json.dumps(part.to_pydict(), sort_keys=True).encode()).hexdigest()
         keys.append(task_key("rasterize", t, dataset_dir=dataset_dir,
-                             inputs=[digest, json.dumps([outs.get(t.log_id), map_outs.get(log_map.get(t.log_id))])]))
+                             inputs=[digest, log_inputs_digest(manifest, t.log_id)]))
     results, n_reused = journaled_map(
         executor, run_rasterize_task, tasks, keys, dataset_dir=dataset_dir, stage="rasterize", desc="rasterize",
         valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
