@@ -57,7 +57,9 @@ class BuildOptions:
     """What the user asked for on the command line."""
 
     inputs: list[Path]
+    """Local paths; :func:`build` also takes ``s3://``, ``gs://`` and ``file://`` URIs (as strings)."""
     out_dir: Path
+    """The dataset folder; :func:`build` also takes a URI (as a string)."""
     recipe: Recipe
     source_type: str | None = None
     map_override: Path | None = None
@@ -71,6 +73,9 @@ class BuildOptions:
     stages: tuple[str, ...] = ("ingest", "events", "split", "normalize", "rasterize", "stats")
     split_overrides: dict[str, Any] = field(default_factory=dict)
     """SplitConfig fields given on the command line; they win over the recipe."""
+    input_labels: dict[str, str] = field(default_factory=dict)
+    """Staged input folder or file (local path) -> the URI it was fetched from (filled by :func:`build`); the
+    manifest records the URI."""
 
 
 @dataclass
@@ -80,6 +85,8 @@ class BuildResult:
     run: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    published: dict[str, Any] | None = None
+    """For an object-store ``--out``: the URI and what :func:`rotr_data.storage.publish` uploaded."""
 
 
 def _rel(path: Path, base: Path) -> str:
@@ -244,10 +251,62 @@ def _package_versions() -> dict[str, str]:
 
 def build(opts: BuildOptions) -> BuildResult:
     """Run every stage and write ``manifest.json`` and ``run.json``, holding the output folder's lock
-    (a second run into the same folder fails at once, naming this one; see rotr_data.lock)."""
+    (a second run into the same folder fails at once, naming this one; see rotr_data.lock).
+
+    Inputs and the output may be URIs (``s3://``, ``gs://``, ``file://``): object-store inputs are fetched
+    into staging folders, an object-store output is built in its staging folder and then published, manifest
+    last (see :mod:`rotr_data.storage`)."""
+    from dataclasses import replace
+
+    from rotr_data import storage
+
+    inputs: list[Path] = []
+    labels = dict(opts.input_labels)
+    for item in opts.inputs:
+        if storage.is_remote(item):
+            got = storage.fetch(str(item), progress=not opts.quiet)
+            labels[str(got.path)] = str(item).split("?", 1)[0]
+            inputs.append(got.path)
+        else:
+            inputs.append(storage.local_path(item))
+    out_uri = str(opts.out_dir) if storage.is_remote(opts.out_dir) else None
+    if out_uri is not None:
+        out_dir = storage.staging_dir(out_uri, "out")
+        out_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        out_dir = storage.local_path(opts.out_dir)
+    map_override: Path | None = None
+    if opts.map_override is not None and storage.is_remote(opts.map_override):
+        got = storage.fetch(str(opts.map_override), progress=not opts.quiet)
+        labels[str(got.path)] = str(opts.map_override).split("?", 1)[0]
+        map_override = got.path
+    elif opts.map_override is not None:
+        map_override = storage.local_path(opts.map_override)
+    opts = replace(opts, inputs=inputs, out_dir=out_dir, map_override=map_override, input_labels=labels)
     with output_lock(opts.out_dir):
+        if out_uri is not None and not (out_dir / "manifest.json").exists():
+            # Another machine (or a wiped cache) built this URI before: start from what it published.
+            storage.pull(out_uri, out_dir, progress=not opts.quiet)
         _remove_stale_temporaries(opts.out_dir)
-        return _build(opts)
+        result = _build(opts)
+        if out_uri is not None:
+            pub = storage.publish(out_dir, out_uri, progress=not opts.quiet)
+            result.published = {"uri": out_uri.split("?", 1)[0], "staging_dir": str(out_dir),
+                                "uploaded": pub.uploaded, "unchanged": pub.unchanged, "deleted": pub.deleted,
+                                "bytes": pub.bytes}
+        return result
+
+
+def _input_label(path: Path, base: Path, labels: dict[str, str]) -> str:
+    """How the manifest names an input: the URI it was fetched from, else its path relative to DIR."""
+    p = Path(path)
+    for local, uri in labels.items():
+        lp = Path(local)
+        if p == lp:
+            return uri
+        if lp in p.parents:
+            return uri.rstrip("/") + "/" + p.relative_to(lp).as_posix()
+    return _rel(p, base)
 
 
 def _remove_stale_temporaries(out_dir: Path) -> None:
@@ -299,14 +358,15 @@ def _build(opts: BuildOptions) -> BuildResult:
         "recipe": opts.recipe.to_json(),
         "options": {
             "source_type": opts.source_type,
-            "map_override": _rel(opts.map_override, base) if opts.map_override else None,
+            "map_override": (_input_label(opts.map_override, base, opts.input_labels) if opts.map_override
+                             else None),
             "allow_partial": opts.allow_partial,
             "licence_override": opts.licence,
             "split_overrides": dict(sorted(opts.split_overrides.items())),
         },
         "schema_versions": schema_versions(),
         "inputs": [
-            {"path": _rel(d.path, base), "source_type": d.source_type,
+            {"path": _input_label(d.path, base, opts.input_labels), "source_type": d.source_type,
              "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
             for d in detected
         ],

@@ -58,8 +58,8 @@ def _common_build_options(f):  # type: ignore[no-untyped-def]
     f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
     f = click.option("--allow-partial", is_flag=True,
                      help="Keep what truncated/corrupt logs yield instead of failing.")(f)
-    f = click.option("--map", "map_override", type=click.Path(path_type=Path, dir_okay=False),
-                     help="Lanelet2 .osm map for MCAP logs (overrides the attached map).")(f)
+    f = click.option("--map", "map_override", type=str, default=None,
+                     help="Lanelet2 .osm map for MCAP logs (overrides the attached map); a path or URI.")(f)
     f = click.option("--licence", default=None, help="Licence/provenance tag for all sources (default: per recipe).")(f)
     return f
 
@@ -87,6 +87,10 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
     for e in result.errors:
         _echo_err(f"error: {e}")
     click.echo(f"manifest: {result.manifest_path}")
+    if result.published:
+        pub = result.published
+        click.echo(f"published {pub['uri']}: {pub['uploaded']} object(s) uploaded ({pub['bytes'] / 1e6:,.1f} MB), "
+                   f"{pub['unchanged']} unchanged, {pub['deleted']} stale deleted; manifest.json last")
     _print_next_steps(result.manifest_path.parent, stages)
 
 
@@ -161,9 +165,10 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
-@click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
-              help="Dataset folder to write.")
+@click.argument("inputs", nargs=-1, type=str)
+@click.option("--out", "-o", "out_dir", type=str, required=True,
+              help="Dataset folder to write, or an s3:// / gs:// / file:// URI (built in a local staging "
+                   "folder, then published with manifest.json last).")
 @click.option("--recipe", default=None,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
@@ -171,14 +176,16 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
               help="Force the source type of every INPUT (default: detect).")
 @_common_build_options
 @_split_options
-def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_type: str | None,
-          workers: int | None, quiet: bool, allow_partial: bool, map_override: Path | None,
+def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type: str | None,
+          workers: int | None, quiet: bool, allow_partial: bool, map_override: str | None,
           licence: str | None, executor_kind: str, ray_address: str | None, **split_opts: object) -> None:
     """Run every stage from raw INPUT to the dataset in --out.
 
     With no INPUT, generates the built-in sample world into OUT/raw first. INPUT may be MCAP files,
     Lanelet2 .osm maps, Argoverse 2 sensor log folders, or folders holding them; the source type of
-    each is detected.
+    each is detected. INPUT and --out may be s3:// or gs:// URIs (objects are fetched into a local staging
+    folder, $ROTR_STAGE_DIR or ~/.cache/rotr/stage; endpoint and credentials from the usual AWS_*
+    variables, e.g. AWS_ENDPOINT_URL for MinIO) or file:// URIs.
 
     \b
     Examples:
@@ -187,27 +194,34 @@ def build(inputs: tuple[Path, ...], out_dir: Path, recipe: str | None, source_ty
       rotr-data build drive_*.mcap --map town.osm --out data/fleet
       rotr-data build ../shared/data/av2-sensor --out data/av2
       rotr-data build raw/ --out data/fleet --executor ray --ray-address 10.0.0.5:6379
+      rotr-data build s3://fleet-logs/2026-12/ --out s3://datasets/fleet-2026-12
     """
     from rotr_data.build import BuildOptions
     from rotr_data.build import build as run_build
     from rotr_data.config import load_recipe
 
     rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
-    opts = BuildOptions(list(inputs), out_dir, rec, source_type=source_type, map_override=map_override,
-                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
-                        split_overrides=_split_overrides(split_opts), executor=executor_kind,
+    from rotr_data.storage import is_uri
+
+    for item in (*inputs, out_dir):
+        if "://" in item and not is_uri(item):
+            raise click.UsageError(f"{item}: unsupported URI scheme (use s3://, gs://, gcs:// or file://)")
+    opts = BuildOptions(list(inputs), out_dir, rec, source_type=source_type,  # type: ignore[arg-type]
+                        map_override=map_override,  # type: ignore[arg-type]
+                        workers=workers, quiet=quiet, allow_partial=allow_partial,
+                        licence=licence, split_overrides=_split_overrides(split_opts), executor=executor_kind,
                         ray_address=ray_address)
     _print_build_summary(run_build(opts), quiet)
 
 
 @cli.command()
 @click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
-@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path, file_okay=False), required=True,
-              help="Dataset folder; tables go to OUT/canonical.")
+@click.argument("paths", nargs=-1, required=True, type=str)
+@click.option("--out", "-o", "out_dir", type=str, required=True,
+              help="Dataset folder (or s3:// / gs:// / file:// URI); tables go to OUT/canonical.")
 @_common_build_options
-def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: int | None, quiet: bool,
-           allow_partial: bool, map_override: Path | None, licence: str | None, executor_kind: str,
+def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int | None, quiet: bool,
+           allow_partial: bool, map_override: str | None, licence: str | None, executor_kind: str,
            ray_address: str | None) -> None:
     """Convert raw PATHs of SOURCE_TYPE into validated canonical tables.
 
@@ -228,9 +242,10 @@ def ingest(source_type: str, paths: tuple[Path, ...], out_dir: Path, workers: in
     from rotr_data.config import load_recipe
 
     rec = load_recipe(RECIPE_FOR_SOURCE[source_type])
-    opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type, map_override=map_override,
-                        workers=workers, quiet=quiet, allow_partial=allow_partial, licence=licence,
-                        stages=("ingest",), executor=executor_kind, ray_address=ray_address)
+    opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type,  # type: ignore[arg-type]
+                        map_override=map_override, workers=workers, quiet=quiet,  # type: ignore[arg-type]
+                        allow_partial=allow_partial, licence=licence, stages=("ingest",), executor=executor_kind,
+                        ray_address=ray_address)
     _print_build_summary(run_build(opts), quiet)
 
 

@@ -50,7 +50,8 @@ def manifest_doc() -> dict[str, Any]:
             {"name": "recipe", "type": "object: the build recipe (pipelines/*.yaml) after validation"},
             {"name": "options", "type": "object: source_type, map_override, allow_partial, licence_override"},
             {"name": "schema_versions", "type": "object: table or document name -> schema version"},
-            {"name": "inputs", "type": "list of {path, source_type, sha256}; paths relative to DIR when inside"},
+            {"name": "inputs", "type": "list of {path, source_type, sha256}; paths relative to DIR when inside, "
+             "the URI for inputs fetched from object storage"},
             {"name": "stages.ingest.maps", "type": "list of {map_id, folder, outputs[{path, rows, sha256}], "
              "warnings, intersections, licence, provenance}"},
             {"name": "stages.ingest.logs", "type": "list of {log_id, map_id, folder, outputs, row_counts, "

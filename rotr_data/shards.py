@@ -197,6 +197,20 @@ class ShardWriter:
         self._bytes = 0
 
 
+def _sha256_remote(uri: str) -> str:
+    from rotr_data.storage import COPY_BLOCK, open_fs
+
+    fs, path = open_fs(uri)
+    h = hashlib.sha256()
+    try:
+        with fs.open_input_stream(path) as fh:
+            while block := fh.read(COPY_BLOCK):
+                h.update(block)
+    except FileNotFoundError:
+        raise InputError(f"shard {uri}: missing (listed in manifest.json)") from None
+    return h.hexdigest()
+
+
 def sha256_path(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -220,9 +234,9 @@ def encode_event(r: Any, meta_row: dict[str, Any], cctx: zstandard.ZstdCompresso
 # ----------------------------------------------------------------------------------------------- reading
 @dataclass
 class ShardRef:
-    """One shard as listed in the manifest."""
+    """One shard as listed in the manifest: a local path, or a URI string for a dataset in an object store."""
 
-    path: Path
+    path: Path | str
     sha256: str
     rows: int
     first_event_id: str = ""
@@ -230,30 +244,69 @@ class ShardRef:
 
 
 class Shard:
-    """A verified, memory-mapped shard with zero-copy numpy views of its columns, per record batch."""
+    """A verified shard with zero-copy numpy views of its columns, per record batch.
+
+    A local shard is memory-mapped and all its batches are validated on open. A shard at an object-store URI
+    (``s3://``, ``gs://``) is opened as a random-access file: the footer and the first batch are read on open,
+    every other batch when a row of it is first asked for (one range read each), and each is validated when
+    read. ``verify`` on a URI streams the whole object once to check its sha256; off, only the structure and
+    the row counts are checked. The writer's rule that every batch but the last holds ``batch_rows`` rows
+    (:class:`ShardWriter`) gives the batch of a row without reading the others.
+    """
 
     def __init__(self, ref: ShardRef, columns: dict[str, dict[str, Any]] | None = None, *, verify: bool = True
                  ) -> None:
+        from rotr_data.storage import CountingFile, is_remote
+
         self.ref = ref
         p = ref.path
-        if not p.exists():
+        self.remote = is_remote(str(p))
+        self.file: CountingFile | None = None
+        if not self.remote and not Path(p).exists():
             raise InputError(f"shard {p}: missing (listed in manifest.json with {ref.rows} rows)")
         if verify:
-            got = sha256_path(p)
+            got = _sha256_remote(str(p)) if self.remote else sha256_path(Path(p))
             if got != ref.sha256:
                 raise InputError(f"shard {p}: checksum mismatch (sha256 {got[:16]}…, manifest {ref.sha256[:16]}…): "
                                  "the file is corrupt or was modified; rebuild with `rotr-data rasterize`")
         try:
-            self._mm = pa.memory_map(str(p))
-            reader = pa.ipc.open_file(self._mm)
-            batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
-            schema = reader.schema
-            # Offsets and UTF-8 are checked once here, so a damaged file (unverified, or damaged after the
-            # checksum) is an error naming the shard, never an out-of-bounds read later.
-            for bt in batches:
-                bt.validate(full=True)
+            if self.remote:
+                self.file = CountingFile(str(p))
+                self._reader = pa.ipc.open_file(self.file)
+            else:
+                self._mm = pa.memory_map(str(p))
+                self._reader = pa.ipc.open_file(self._mm)
+            schema = self._reader.schema
+            n_batches = self._reader.num_record_batches
+            batches: list[pa.RecordBatch | None] = [None] * n_batches
+            # Offsets and UTF-8 are checked when a batch is read, so a damaged file (unverified, or damaged after
+            # the checksum) is an error naming the shard, never an out-of-bounds read later.
+            for i in range(n_batches if not self.remote else min(1, n_batches)):
+                batches[i] = self._reader.get_batch(i)
+                batches[i].validate(full=True)  # type: ignore[union-attr]
         except (pa.ArrowInvalid, OSError) as exc:
             raise InputError(f"shard {p}: truncated or not an Arrow IPC shard: {exc}") from None
+        self._check_meta(schema, columns)
+        self.batches = batches
+        if self.remote:
+            rows = [0] * n_batches
+            if n_batches:
+                width = batches[0].num_rows  # type: ignore[union-attr]
+                rows = [width] * (n_batches - 1) + [ref.rows - width * (n_batches - 1)]
+                if not 0 < rows[-1] <= max(width, 1):
+                    raise InputError(f"shard {p}: {n_batches} record batches of {width} rows cannot hold the "
+                                     f"{ref.rows} rows manifest.json lists")
+            self._expected_rows = rows
+        else:
+            self._expected_rows = [b.num_rows for b in batches]  # type: ignore[union-attr]
+        self.num_rows = sum(self._expected_rows)
+        if self.num_rows != ref.rows:
+            raise InputError(f"shard {p}: {self.num_rows} rows, manifest.json lists {ref.rows}")
+        self.starts = np.cumsum([0, *self._expected_rows])
+        self._views: list[dict[str, Any] | None] = [None] * n_batches
+
+    def _check_meta(self, schema: pa.Schema, columns: dict[str, dict[str, Any]] | None) -> None:
+        p = self.ref.path
         raw = (schema.metadata or {}).get(META_KEY)
         if raw is None:
             raise SchemaError(f"shard {p}: no {META_KEY.decode()} metadata; not a rotr shard")
@@ -276,12 +329,21 @@ class Shard:
             raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}: "
                               f"{schema_difference(expected, schema.remove_metadata())}")
         self.columns = self.meta["columns"]
-        self.num_rows = sum(b.num_rows for b in batches)
-        if self.num_rows != ref.rows:
-            raise InputError(f"shard {p}: {self.num_rows} rows, manifest.json lists {ref.rows}")
-        self.starts = np.cumsum([0] + [b.num_rows for b in batches])
-        self.batches = batches
-        self._views: list[dict[str, Any] | None] = [None] * len(batches)
+
+    def batch(self, b: int) -> pa.RecordBatch:
+        """Record batch ``b`` (read and validated on first use for a shard at a URI)."""
+        bt = self.batches[b]
+        if bt is None:
+            try:
+                bt = self._reader.get_batch(b)
+                bt.validate(full=True)
+            except (pa.ArrowInvalid, OSError) as exc:
+                raise InputError(f"shard {self.ref.path}: record batch {b} is damaged: {exc}") from None
+            if bt.num_rows != self._expected_rows[b]:
+                raise InputError(f"shard {self.ref.path}: record batch {b} holds {bt.num_rows} rows, expected "
+                                 f"{self._expected_rows[b]}")
+            self.batches[b] = bt
+        return bt
 
     def views(self, b: int) -> dict[str, Any]:
         """Column views of record batch ``b``: fixed -> ndarray (n, *shape); binary -> (offsets, data)."""
@@ -296,7 +358,7 @@ class Shard:
         return v
 
     def _make_views(self, b: int) -> dict[str, Any]:
-        batch = self.batches[b]
+        batch = self.batch(b)
         v = {}
         n = batch.num_rows
         for name in STRING_COLUMNS:
@@ -322,7 +384,7 @@ class Shard:
 
 def iter_rows(shard: Shard) -> Iterator[tuple[int, int]]:
     for b in range(len(shard.batches)):
-        for i in range(shard.batches[b].num_rows):
+        for i in range(int(shard.starts[b + 1] - shard.starts[b])):
             yield b, i
 
 
@@ -331,7 +393,8 @@ def iter_rows(shard: Shard) -> Iterator[tuple[int, int]]:
 class DatasetInfo:
     """What a trainer needs to know about a rasterized dataset (from ``manifest.json``)."""
 
-    dataset_dir: Path
+    dataset_dir: Path | str
+    """The dataset folder, or its URI (a string) for a dataset published to an object store."""
     history_frames: int
     channels: int
     size_px: int
@@ -354,12 +417,13 @@ class DatasetInfo:
 def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     """Read the rasterize and normalize entries of ``DIR/manifest.json`` (a malformed entry is an
     :class:`InputError` naming the manifest)."""
+    from rotr_data.storage import is_remote, join
+
+    where = join(str(dataset_dir), "manifest.json") if is_remote(dataset_dir) else Path(dataset_dir) / "manifest.json"
     try:
         info = _read_dataset_info(dataset_dir)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise InputError(f"{Path(dataset_dir) / 'manifest.json'}: malformed rasterize/normalize entry "
-                         f"({type(exc).__name__}: {exc})") from None
-    where = Path(dataset_dir) / "manifest.json"
+        raise InputError(f"{where}: malformed rasterize/normalize entry ({type(exc).__name__}: {exc})") from None
     if info.scales.shape != (14,) or not (np.isfinite(info.scales).all() and (info.scales > 0).all()):
         raise InputError(f"{where}: normalize scales must be 14 positive numbers")
     cols = info.columns
@@ -377,9 +441,26 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
 
 def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     from rotr_data.canonical.io import read_json
+    from rotr_data.storage import is_remote, join, local_path, read_bytes
 
-    d = Path(dataset_dir)
-    m = read_json(d / "manifest.json")
+    remote = is_remote(dataset_dir)
+    if remote:
+        uri = str(dataset_dir)
+        raw = read_bytes(join(uri, "manifest.json"))
+        try:
+            m = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{join(uri, 'manifest.json')}: not JSON: {exc}") from None
+        d: Any = uri
+
+        def at(rel: str) -> Any:
+            return join(uri, rel)
+    else:
+        d = local_path(dataset_dir)
+        m = read_json(d / "manifest.json")
+
+        def at(rel: str) -> Any:
+            return d / rel
     stages = m.get("stages", {})
     ras = stages.get("rasterize")
     if not ras:
@@ -395,7 +476,7 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     if diff:
         raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "
                          f"({'; '.join(diff)}); run `rotr-data normalize {d}` with the shards' settings")
-    shards = {s: [ShardRef(d / x["path"], x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
+    shards = {s: [ShardRef(at(x["path"]), x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
                   for x in lst] for s, lst in ras["shards"].items()}
     return DatasetInfo(
         dataset_dir=d, history_frames=t["history_frames"], channels=t["channels"], size_px=cfg["size_px"],
