@@ -23,33 +23,16 @@ from typing import Any
 
 from rotr_data import __version__
 from rotr_data.canonical import io as cio
-from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION, safe_id
+from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION
 from rotr_data.canonical.tables import ALL_TABLES
-from rotr_data.config import Recipe, load_recipe
+from rotr_data.config import Recipe
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
-from rotr_data.journal import files_unchanged, journaled_map, stat_digest, task_key
 from rotr_data.lock import output_lock
-from rotr_data.manifest import (  # noqa: F401 (ALL_STAGES, STALE re-exported)
-    ALL_STAGES,
-    MANIFEST_VERSION,
-    STALE,
-    log_inputs_digest,
-    update_manifest,
-)
-from rotr_data.stages.ingest import (
-    LogTask,
-    MapTask,
-    SourceInput,
-    detect_inputs,
-    extract_mcap_map,
-    run_log_task,
-    run_map_task,
-)
-
-RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
-                     "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5",
-                     "waymo-motion": "waymo_motion", "scenarionet": "scenarionet"}
+from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
+from rotr_data.stages.base import StageContext
+from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
+from rotr_data.stages.runner import execute, run_registered
 
 
 @dataclass
@@ -97,16 +80,6 @@ def _rel(path: Path, base: Path) -> str:
         return str(path)
 
 
-def _tag_for(source_type: str, opts: BuildOptions) -> tuple[str, str]:
-    """Licence / provenance tag: the recipe's when it names this source type, else that source's recipe."""
-    if opts.licence:
-        return opts.licence, opts.recipe.provenance
-    if opts.recipe.source_type == source_type:
-        return opts.recipe.licence, opts.recipe.provenance
-    r = load_recipe(RECIPE_FOR_SOURCE[source_type])
-    return r.licence, r.provenance
-
-
 def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     """Generate the recipe's sample world into ``DIR/raw`` (reused when already complete and identical)."""
     from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
@@ -120,123 +93,14 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
 
 def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
            tags_from_logs: bool = False) -> dict[str, Any]:
-    """Raw -> canonical. ``tags_from_logs`` (the generated sample world, whose networks differ in licence):
-    each MCAP log and its attached map take the licence/provenance of the log's ``rotr.log`` metadata."""
-    canonical = opts.out_dir / "canonical"
-    canonical.mkdir(parents=True, exist_ok=True)
-    map_tasks: dict[str, MapTask] = {}
-    map_sources: dict[str, str] = {}
-    log_tasks: list[LogTask] = []
-    ingest_cfg = opts.recipe.ingest
-    if opts.allow_partial:
-        ingest_cfg = ingest_cfg.model_copy(update={"allow_partial": True})
-
-    def add_map(osm: Path, map_id: str, st: str = "lanelet2", origin: tuple[float, float] | None = None,
-                tag: tuple[str, str] | None = None) -> str:
-        """Register a map source; returns the map id it is ingested under (an identical file that is already
-        registered keeps its first id, so one map never becomes two)."""
-        licence, prov = tag or _tag_for(st, opts)
-        digest = cio.sha256_file(osm)
-        same = [k for k, d in map_sources.items() if d == digest]
-        if same:
-            return same[0]
-        if map_id in map_sources:
-            raise InputError(
-                f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
-            )
-        map_sources[map_id] = digest
-        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, origin or ingest_cfg.map_origin_lat_lon,
-                                    ingest_cfg.map_frame_id)
-        return map_id
-
-    override_id = None
-    if opts.map_override is not None:
-        if not opts.map_override.exists():
-            raise InputError(f"{opts.map_override}: --map file not found")
-        # INTERACTION positions are metres about (0, 0): a --map given for them is projected the same way.
-        from rotr_data.adapters.interaction import INTERACTION_ORIGIN
-
-        origin = INTERACTION_ORIGIN if any(si.source_type == "interaction" for si in inputs) else None
-        # The map carries the tag of the logs it serves when they are of one source type.
-        kinds = {si.source_type for si in inputs} - {"lanelet2"}
-        st = kinds.pop() if len(kinds) == 1 else "autoware-mcap"
-        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), st, origin)
-    # Maps attached to logs first, then standalone .osm inputs: a standalone copy of an attached map is
-    # recognised by its content and not ingested twice.
-    ordered = sorted(inputs, key=lambda si: si.source_type == "lanelet2")  # stable: keeps the input order
-    for si in ordered:
-        if si.source_type == "lanelet2":
-            add_map(si.path, safe_id(si.path.stem))
-        elif si.source_type == "autoware-mcap":
-            map_id = override_id
-            if map_id is None:
-                mid, osm, meta = extract_mcap_map(si.path, canonical / "map_sources")
-                tag = (meta["licence"], meta.get("provenance", "")) if tags_from_logs and meta.get("licence") \
-                    else None
-                if osm is not None and mid is not None:
-                    mid = add_map(osm, mid, "autoware-mcap", tag=tag)
-                map_id = mid
-            else:
-                tag = None
-            licence, prov = tag or _tag_for(si.source_type, opts)
-            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
-        elif si.source_type in ("interaction", "lyft-l5"):
-            map_id = override_id
-            if map_id is None and si.source_type == "interaction":
-                from rotr_data.adapters.interaction import INTERACTION_ORIGIN, find_map, map_id_for
-
-                map_id = add_map(find_map(si.path), map_id_for(si.path), "interaction", INTERACTION_ORIGIN)
-            licence, prov = _tag_for(si.source_type, opts)
-            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
-        else:
-            licence, prov = _tag_for(si.source_type, opts)
-            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, None, ingest_cfg))
-
-    # Journaled (rotr_data.journal): a rerun after a kill, or with logs added, reuses every completed task
-    # whose inputs are unchanged.
-    dataset_dir = canonical.parent
-    map_list = [map_tasks[k] for k in sorted(map_tasks)]
-    map_keys = [task_key("ingest-map", t, dataset_dir=dataset_dir, inputs=[stat_digest(t.osm_path)])
-                for t in map_list]
-    map_results, reused_maps = journaled_map(executor, run_map_task, map_list, map_keys, dataset_dir=dataset_dir,
-                                             stage="ingest-maps", desc="ingest maps",
-                                             valid=lambda r: _outputs_unchanged(canonical, r))
-    # A log task reads its map (signal lanes, frame): the map's output digests are part of its key.
-    map_digest = {r["map_id"]: cio.canonical_json(r["outputs"]).decode() for r in map_results}
-    log_keys = [task_key("ingest-log", t, dataset_dir=dataset_dir,
-                         inputs=[stat_digest(t.path), map_digest.get(t.map_id or "", "")]) for t in log_tasks]
-    log_results, reused_logs = journaled_map(executor, run_log_task, log_tasks, log_keys, dataset_dir=dataset_dir,
-                                             stage="ingest-logs", desc="ingest logs",
-                                             valid=lambda r: _outputs_unchanged(canonical, r))
-    maps = {r["map_id"]: r for r in map_results}
-    # A multi-scene source (lyft-l5) returns one summary per scene log.
-    log_results, log_tasks = (
-        [x for r in log_results for x in (r["logs"] if r.get("kind") == "logs" else [r])],
-        [t for r, t in zip(log_results, log_tasks) for _ in (r["logs"] if r.get("kind") == "logs" else [r])],
-    )
-    for r in log_results:
-        for m in r.pop("maps", []):
-            maps.setdefault(m["map_id"], m)
-    seen: dict[str, str] = {}
-    for r, t in zip(log_results, log_tasks):
-        if r["log_id"] in seen:
-            raise InputError(f"{t.path}: log id {r['log_id']!r} already produced by {seen[r['log_id']]}")
-        seen[r["log_id"]] = str(t.path)
-    return {
-        "maps": [maps[k] for k in sorted(maps)],
-        "logs": sorted(log_results, key=lambda r: r["log_id"]),
-        "map_sources": {k: map_sources[k] for k in sorted(map_sources)},
-        "reused": {"map_tasks": reused_maps, "log_tasks": reused_logs},
-    }
-
-
-def _outputs_unchanged(canonical: Path, result: Any) -> bool:
-    """A journaled ingest result still describes the files on disk (its folders' outputs, nested ones too)."""
-    if not isinstance(result, dict):
-        return False
-    if "folder" in result and not files_unchanged(canonical / result["folder"], result.get("outputs") or []):
-        return False
-    return all(_outputs_unchanged(canonical, sub) for sub in (result.get("maps") or []) + (result.get("logs") or []))
+    """Raw -> canonical through the registered ingest stage (plan: map tasks, then log tasks; reduce: the
+    ingest entry). ``tags_from_logs`` (the generated sample world, whose networks differ in licence): each
+    MCAP log and its attached map take the licence/provenance of the log's ``rotr.log`` metadata."""
+    ctx = StageContext(opts.out_dir, executor, opts.recipe, quiet=opts.quiet,
+                       extra={"options": opts, "inputs": inputs, "tags_from_logs": tags_from_logs})
+    out = execute(ctx, "ingest")
+    maps_reused, logs_reused = out.batch_reused
+    return {**out.entry, "reused": {"map_tasks": maps_reused, "log_tasks": logs_reused}}
 
 
 def _package_versions() -> dict[str, str]:
@@ -388,7 +252,8 @@ def _build(opts: BuildOptions) -> BuildResult:
             warnings.append(f"no logs were ingested (maps only): the {stage} stage was skipped")
             continue
         t0 = time.perf_counter()
-        res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides, quiet=opts.quiet)
+        res = run_stage(opts.out_dir, stage, executor, split_overrides=opts.split_overrides, quiet=opts.quiet,
+                        reuse=True)
         timings[stage] = time.perf_counter() - t0
         if "reused" in res:
             reused[stage] = res["reused"]
@@ -439,94 +304,20 @@ def _recipe_of(dataset_dir: Path) -> Recipe:
 
 
 def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overrides: dict[str, Any] | None = None,
-              strict: bool = False, quiet: bool = True) -> dict[str, Any]:
-    """Run one of the stages after ingest on an existing dataset folder and record it in the manifest."""
-    from rotr_data.canonical.store import list_logs
-    from rotr_data.stages.events import EventsConfig, EventsTask, run_events_task
-    from rotr_data.stages.split import SplitConfig, run_split
-
+              strict: bool = False, quiet: bool = True, reuse: bool = False) -> dict[str, Any]:
+    """Run one of the stages after ingest on an existing dataset folder and record it in the manifest,
+    through the stage runner (:mod:`rotr_data.stages.runner`). ``reuse``: skip the stage when its fingerprint
+    and written files are unchanged since it last ran (``build`` does; a stage command runs it again)."""
+    if stage not in ALL_STAGES or stage == "ingest":
+        raise InputError(f"unknown stage {stage!r}; stages: {list(ALL_STAGES)}")
     dataset_dir = Path(dataset_dir)
-    recipe = _recipe_of(dataset_dir)
-    if stage == "events":
-        cfg = EventsConfig.from_dict(recipe.events)
-        # The manifest's ingest stage, not the folder listing: a rebuild into an existing DIR may leave the
-        # canonical folders of logs that are no longer inputs.
-        ingested = cio.read_json(dataset_dir / "manifest.json").get("stages", {}).get("ingest", {}).get("logs")
-        log_ids = ([lg["log_id"] for lg in ingested] if ingested is not None
-                   else [p.name for p in list_logs(dataset_dir / "canonical")])
-        if not log_ids:
-            raise InputError(f"{dataset_dir}: no canonical logs to mine events from")
-        tasks = [EventsTask(str(dataset_dir), lg, cfg) for lg in log_ids]
-        # An events task reads its canonical log and map: their output digests (from the ingest entry) key it.
-        manifest = cio.read_json(dataset_dir / "manifest.json")
-        keys = [task_key("events", t, dataset_dir=dataset_dir, inputs=[log_inputs_digest(manifest, t.log_id)])
-                for t in tasks]
-        results, n_reused = journaled_map(
-            executor, run_events_task, tasks, keys, dataset_dir=dataset_dir, stage="events", desc="mine events",
-            valid=lambda r: isinstance(r, dict) and (not r.get("path") or files_unchanged(dataset_dir, [r])))
-        errors = sorted({r["error"] for r in results if r["error"]})
-        ok = [r for r in results if not r["error"]]
-        total: dict[str, int] = {}
-        for r in ok:
-            for k, v in r["funnel"].items():
-                total[k] = total.get(k, 0) + int(v)
-        funnel = {"total": dict(sorted(total.items())), "per_log": {r["log_id"]: r["funnel"] for r in ok}}
-        cio.write_json(dataset_dir / "events" / "funnel.json", funnel)
-        funnel_sha = cio.sha256_file(dataset_dir / "events" / "funnel.json")
-        entry = {"config": cfg.to_json(), "logs": ok, "errors": errors,
-                 "funnel": {"path": "events/funnel.json", "sha256": funnel_sha}}
-        update_manifest(dataset_dir, "events", entry)
-        if not ok:
-            raise InputError(f"{dataset_dir}: no log yielded events: {'; '.join(errors)}")
-        no_map = sorted(r["log_id"] for r in ok if r["funnel"].get("no_map"))
-        warns = [f"log {lg}: no map, so its {funnel['per_log'][lg]['no_map']} candidate(s) that reached the "
-                 "intersection test were rejected as no_map (give one with --map)" for lg in no_map]
-        if not any(r["rows"] for r in ok):
-            raise InputError(f"{dataset_dir}: no events found (funnel {funnel['total']})"
-                             + (f"; {len(no_map)} log(s) have no map: pass --map MAP.osm" if no_map else ""))
-        return {"errors": errors, "warnings": warns, "reused": n_reused}
-    if stage == "split":
-        manifest = cio.read_json(dataset_dir / "manifest.json")
-        ev = manifest.get("stages", {}).get("events")
-        if not ev:
-            raise InputError(f"{dataset_dir}: run the events stage before the split stage")
-        cfg = SplitConfig.from_dict({**recipe.split, **(split_overrides or {})})
-        res = run_split(str(dataset_dir), cfg, [r["path"] for r in ev["logs"]])
-        update_manifest(dataset_dir, "split", {k: v for k, v in res.items() if k != "warnings"})
-        from rotr_data.stages.check import check_dataset
-
-        ecfg = EventsConfig.from_dict(recipe.events)
-        rep = check_dataset(dataset_dir, strict_logs=strict, window_s=ecfg.history_s + ecfg.future_s)
-        if rep.errors:
-            raise InputError(f"{dataset_dir}: leakage check failed: {'; '.join(rep.errors)}")
-        return {"warnings": res["warnings"] + rep.warnings, "errors": []}
-    if stage in ("normalize", "rasterize"):
-        from rotr_data.raster.spec import RasterConfig
-
-        cfg_r = RasterConfig.from_dict(recipe.rasterize)
-        if stage == "normalize":
-            from rotr_data.stages.normalize import run_normalize
-
-            run_normalize(dataset_dir, cfg_r, executor)
-        else:
-            from rotr_data.stages.rasterize import run_rasterize
-
-            counts: dict[str, int] = {}
-            run_rasterize(dataset_dir, cfg_r, executor, quiet=quiet, counts=counts)
-            return {"warnings": [], "errors": [], "reused": counts.get("reused", 0)}
-        return {"warnings": [], "errors": []}
-    if stage == "stats":
-        from rotr_data.stages.stats import write_report
-
-        write_report(dataset_dir)
-        from rotr_data.stages.card import write_card
-
-        write_card(dataset_dir)  # DIR/README.md; not a manifest output (it reads the manifest)
-        update_manifest(dataset_dir, "stats", {
-            "outputs": [{"path": "stats/stats.json", "sha256": cio.sha256_file(dataset_dir / "stats" / "stats.json")}]
-        })
-        return {"warnings": [], "errors": []}
-    raise InputError(f"unknown stage {stage!r}; stages: {list(ALL_STAGES)}")
+    ctx = StageContext(dataset_dir, executor, _recipe_of(dataset_dir), quiet=quiet,
+                       split_overrides=dict(split_overrides or {}), strict=strict)
+    out = run_registered(ctx, stage, reuse=reuse)
+    res: dict[str, Any] = {"warnings": out.warnings, "errors": out.errors}
+    if stage in ("events", "rasterize", "normalize") or out.reused == "stage":
+        res["reused"] = out.reused
+    return res
 
 
 def _dir_digest(folder: Path) -> str:

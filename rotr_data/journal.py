@@ -123,3 +123,16 @@ def files_unchanged(base: Path, files: Sequence[dict[str, Any]]) -> bool:
         if not p.is_file() or cio.sha256_file(p) != f["sha256"]:
             return False
     return True
+
+
+def log_inputs_digest(manifest: dict[str, Any], log_id: str) -> str:
+    """What a per-log task downstream of ingest reads, as recorded by ingest: the canonical log's output
+    digests and its map's (a map ingested with its log, as for AV2, included)."""
+    ing = manifest.get("stages", {}).get("ingest", {})
+    logs = {x["log_id"]: x for x in ing.get("logs", [])}
+    maps = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
+    for x in logs.values():
+        for m in x.get("maps") or []:
+            maps.setdefault(m["map_id"], m.get("outputs"))
+    log = logs.get(log_id, {})
+    return cio.canonical_json([log.get("outputs"), maps.get(log.get("map_id"))]).decode()

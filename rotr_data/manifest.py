@@ -1,9 +1,10 @@
 """``DIR/manifest.json``: the stages of a build, what each reads, and the record of what each wrote.
 
-Each stage declares the stages whose outputs it reads (``STAGE_INPUTS``); re-running a stage makes its own
-entry and every entry downstream of it stale (:func:`stale_after`), so staleness follows from the declared
-inputs instead of a hand-written table. Stages record their outputs with :func:`update_manifest`; this
-module imports no stage and no build code, so stages never import the build module back.
+Each stage declares in the registry (:mod:`rotr_data.stages.registry`) the stages whose outputs it reads
+(``STAGE_INPUTS``); re-running a stage makes its own entry and every entry downstream of it stale
+(:func:`stale_after`), so staleness follows from the declared inputs instead of a hand-written table. The
+stage runner records each stage's entry with :func:`update_manifest`; this module imports only the registry's
+declarations, no stage and no build code.
 """
 
 from __future__ import annotations
@@ -13,22 +14,15 @@ from typing import Any
 
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
+from rotr_data.stages.registry import STAGES
 
 MANIFEST_VERSION = 1
 
-ALL_STAGES = ("ingest", "events", "split", "normalize", "rasterize", "stats")
-"""The stages in run order."""
+ALL_STAGES: tuple[str, ...] = tuple(STAGES)
+"""The stages in run order (the registry's)."""
 
-STAGE_INPUTS: dict[str, tuple[str, ...]] = {
-    "ingest": (),
-    "events": ("ingest",),
-    "split": ("events",),
-    "normalize": ("split",),
-    # Shards hold physical values and the loaders apply the scales: rasterize does not read normalize.
-    "rasterize": ("split",),
-    "stats": ("split", "normalize", "rasterize"),
-}
-"""Per stage, the stages whose outputs it reads."""
+STAGE_INPUTS: dict[str, tuple[str, ...]] = {name: spec.reads for name, spec in STAGES.items()}
+"""Per stage, the stages whose outputs it reads (declared in :mod:`rotr_data.stages.registry`)."""
 
 
 def stale_after(stage: str) -> tuple[str, ...]:
@@ -50,17 +44,16 @@ STALE: dict[str, tuple[str, ...]] = {s: stale_after(s) for s in ALL_STAGES}
 """Manifest entries that become stale when a stage is re-run (derived from ``STAGE_INPUTS``)."""
 
 
-def log_inputs_digest(manifest: dict[str, Any], log_id: str) -> str:
-    """What a per-log task downstream of ingest reads, as recorded by ingest: the canonical log's output
-    digests and its map's (a map ingested with its log, as for AV2, included)."""
-    ing = manifest.get("stages", {}).get("ingest", {})
-    logs = {x["log_id"]: x for x in ing.get("logs", [])}
-    maps = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
-    for x in logs.values():
-        for m in x.get("maps") or []:
-            maps.setdefault(m["map_id"], m.get("outputs"))
-    log = logs.get(log_id, {})
-    return cio.canonical_json([log.get("outputs"), maps.get(log.get("map_id"))]).decode()
+def upstream(stage: str) -> tuple[str, ...]:
+    """Every stage ``stage`` reads, directly or through others (in run order)."""
+    out: set[str] = set()
+    todo = list(STAGE_INPUTS[stage])
+    while todo:
+        s = todo.pop()
+        if s not in out:
+            out.add(s)
+            todo += STAGE_INPUTS[s]
+    return tuple(s for s in ALL_STAGES if s in out)
 
 
 def update_manifest(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:

@@ -73,12 +73,15 @@ def _kill_when(logs: list[Path], out: Path, stage: str, n: int) -> int:
     raise AssertionError("build did not reach the kill point")
 
 
-@pytest.mark.parametrize("stage, n", [("ingest-logs", 1), ("ingest-logs", 4), ("events", 3), ("rasterize", 2)])
+@pytest.mark.parametrize("stage, n", [("ingest-logs", 1), ("ingest-logs", 4), ("events", 3), ("normalize", 1),
+                                      ("rasterize", 2), ("stages", 4)])
 def test_kill_9_then_rerun_finishes_the_rest_byte_identically(raw_logs: list[Path], clean: Path, tmp_path: Path,
                                                              stage: str, n: int) -> None:
     out = tmp_path / "ds"
     done = _kill_when(raw_logs, out, stage, n)
     assert done != -1, "the build finished before the kill point"
+    # Rasterize parts are spent (deleted) once merged, so that count may have moved on; "stages" counts the
+    # stage records (events, split, normalize, rasterize: the kill lands in stats).
     assert stage == "rasterize" or done >= n
     assert not (out / "run.json").exists()
     run = _build(raw_logs, out)
@@ -90,20 +93,17 @@ def test_kill_9_then_rerun_finishes_the_rest_byte_identically(raw_logs: list[Pat
         assert reused["ingest"]["log_tasks"] == len(raw_logs)
         assert reused["events"] >= done
     else:
-        assert reused["events"] == len(raw_logs)
-        assert reused["rasterize"] >= done
-    a, b = tree_bytes(out), tree_bytes(clean)
-    if stage == "rasterize":
-        # Killed after the split stage: the rerun's split takes the registry that stage wrote (the same
-        # assignment), and its report says so; every data file is identical.
-        report = read_json(out / "splits" / "report.json")
-        assert report["reused_registry_entries"] > 0
-        for k in ("manifest.json", "splits/report.json"):
-            a.pop(k), b.pop(k)
-        ma, mb = read_json(out / "manifest.json"), read_json(clean / "manifest.json")
-        assert {k: v for k, v in ma["stages"].items() if k != "split"} == \
-            {k: v for k, v in mb["stages"].items() if k != "split"}
-    assert a == b
+        # Stages that had finished are not run again (fingerprint and written files unchanged): their
+        # journaled entries are recorded as they were, the split report included.
+        assert reused["events"] == reused["split"] == "stage"
+        if stage == "normalize":  # the kill may land after the last normalize task (few train logs)
+            assert reused["normalize"] == "stage" or reused["normalize"] >= done
+        elif stage == "rasterize":
+            assert reused["normalize"] == "stage"
+            assert reused["rasterize"] == "stage" or reused["rasterize"] >= done
+        else:
+            assert reused["normalize"] == reused["rasterize"] == "stage"
+    assert tree_bytes(out) == tree_bytes(clean)
 
 
 def test_adding_a_log_reruns_only_its_tasks(raw_logs: list[Path], clean: Path, tmp_path: Path) -> None:
@@ -129,9 +129,11 @@ def test_a_damaged_journal_entry_is_a_cache_miss(raw_logs: list[Path], clean: Pa
     run = _build(raw_logs, out)
     assert run["reused_tasks"]["ingest"]["log_tasks"] == len(raw_logs) - 1
     assert run["reused_tasks"]["events"] <= len(raw_logs) - 1
-    # Against a rebuild of the undamaged folder (a rebuild into a built folder reuses its split registry,
-    # which its split report says).
+    assert run["reused_tasks"]["split"] == "stage"  # the rewritten events file has the bytes the entry lists
+    # A rebuild of the undamaged folder re-runs no stage, and both give the clean build's bytes.
     ref = tmp_path / "ref"
     shutil.copytree(clean, ref)
-    assert _build(raw_logs, ref)["reused_tasks"]["ingest"]["log_tasks"] == len(raw_logs)
-    assert tree_bytes(out) == tree_bytes(ref)
+    again = _build(raw_logs, ref)["reused_tasks"]
+    assert again["ingest"]["log_tasks"] == len(raw_logs)
+    assert all(again[s] == "stage" for s in ("events", "split", "normalize", "rasterize", "stats")), again
+    assert tree_bytes(out) == tree_bytes(ref) == tree_bytes(clean)

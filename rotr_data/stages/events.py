@@ -534,3 +534,58 @@ def run_events_task(task: EventsTask) -> dict[str, Any]:
     result.update(funnel=mined.funnel, rows=rows, path=f"events/{task.log_id}.parquet", sha256=sha256_file(out),
                   hours=(log.meta.t_end_ns - log.meta.t_start_ns) / 3.6e12)
     return result
+
+
+# ------------------------------------------------------------------------------------- plan / reduce
+def plan_events(ctx: Any) -> Any:
+    """One task per ingested log (the manifest's ingest stage, not the folder listing: a rebuild into an
+    existing DIR may leave canonical folders of logs that are no longer inputs)."""
+    from rotr_data.canonical.io import read_json
+    from rotr_data.canonical.store import list_logs
+    from rotr_data.errors import InputError
+    from rotr_data.journal import files_unchanged, log_inputs_digest, task_key
+    from rotr_data.stages.base import Plan, TaskBatch
+
+    d = ctx.dataset_dir
+    cfg = EventsConfig.from_dict(ctx.recipe.events)
+    manifest = read_json(d / "manifest.json")
+    ingested = manifest.get("stages", {}).get("ingest", {}).get("logs")
+    log_ids = ([lg["log_id"] for lg in ingested] if ingested is not None
+               else [p.name for p in list_logs(d / "canonical")])
+    if not log_ids:
+        raise InputError(f"{d}: no canonical logs to mine events from")
+    tasks = [EventsTask(str(d), lg, cfg) for lg in log_ids]
+    # An events task reads its canonical log and map: their output digests (from the ingest entry) key it.
+    keys = [task_key("events", t, dataset_dir=d, inputs=[log_inputs_digest(manifest, t.log_id)]) for t in tasks]
+    batch = TaskBatch("events", run_events_task, tasks, keys, "mine events",
+                      valid=lambda r: isinstance(r, dict) and (not r.get("path") or files_unchanged(d, [r])))
+    return Plan([batch], {"config": cfg})
+
+
+def reduce_events(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+    """Per-log results -> ``events/funnel.json`` and the ``stages.events`` entry."""
+    from rotr_data.canonical.io import sha256_file, write_json
+    from rotr_data.stages.base import StageOutcome
+
+    d = ctx.dataset_dir
+    res = results[0]
+    errors = sorted({r["error"] for r in res if r["error"]})
+    ok = [r for r in res if not r["error"]]
+    total: dict[str, int] = {}
+    for r in ok:
+        for k, v in r["funnel"].items():
+            total[k] = total.get(k, 0) + int(v)
+    funnel = {"total": dict(sorted(total.items())), "per_log": {r["log_id"]: r["funnel"] for r in ok}}
+    write_json(d / "events" / "funnel.json", funnel)
+    entry = {"config": plan.state["config"].to_json(), "logs": ok, "errors": errors,
+             "funnel": {"path": "events/funnel.json", "sha256": sha256_file(d / "events" / "funnel.json")}}
+    if not ok:
+        return StageOutcome(entry, errors=errors, fatal=f"{d}: no log yielded events: {'; '.join(errors)}")
+    no_map = sorted(r["log_id"] for r in ok if r["funnel"].get("no_map"))
+    warns = [f"log {lg}: no map, so its {funnel['per_log'][lg]['no_map']} candidate(s) that reached the "
+             "intersection test were rejected as no_map (give one with --map)" for lg in no_map]
+    fatal = None
+    if not any(r["rows"] for r in ok):
+        fatal = (f"{d}: no events found (funnel {funnel['total']})"
+                 + (f"; {len(no_map)} log(s) have no map: pass --map MAP.osm" if no_map else ""))
+    return StageOutcome(entry, warns, errors, fatal=fatal)

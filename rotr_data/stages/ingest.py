@@ -421,3 +421,165 @@ __all__ = [
     "LogTask", "MapTask", "PartialInputError", "SourceInput", "detect_inputs", "extract_mcap_map",
     "run_log_task", "run_map_task",
 ]
+
+
+# ------------------------------------------------------------------------------------- plan / reduce
+RECIPE_FOR_SOURCE = {"autoware-mcap": "autoware_mcap", "lanelet2": "lanelet2", "av2-sensor": "av2_sensor",
+                     "av2-motion": "av2_motion", "interaction": "interaction", "lyft-l5": "lyft_l5",
+                     "waymo-motion": "waymo_motion", "scenarionet": "scenarionet"}
+"""The built-in recipe of each source type (its licence/provenance tag)."""
+
+
+def _tag_for(source_type: str, opts: Any) -> tuple[str, str]:
+    """Licence / provenance tag: the recipe's when it names this source type, else that source's recipe."""
+    from rotr_data.config import load_recipe
+
+    if opts.licence:
+        return opts.licence, opts.recipe.provenance
+    if opts.recipe.source_type == source_type:
+        return opts.recipe.licence, opts.recipe.provenance
+    r = load_recipe(RECIPE_FOR_SOURCE[source_type])
+    return r.licence, r.provenance
+
+
+def plan_ingest(ctx: Any) -> Any:
+    """Raw -> canonical tasks: one per map, then one per log (a log task reads its map). ``ctx.extra``:
+    ``options`` (the build options), ``inputs`` (detected :class:`SourceInput`) and ``tags_from_logs`` (the
+    generated sample world, whose networks differ in licence: each MCAP log and its attached map take the
+    licence/provenance of the log's ``rotr.log`` metadata)."""
+    from rotr_data.canonical import io as cio
+    from rotr_data.canonical.store import safe_id
+    from rotr_data.errors import InputError
+    from rotr_data.journal import stat_digest, task_key
+    from rotr_data.stages.base import Plan, TaskBatch
+
+    opts = ctx.extra["options"]
+    inputs: list[SourceInput] = ctx.extra["inputs"]
+    tags_from_logs = bool(ctx.extra.get("tags_from_logs"))
+    canonical = opts.out_dir / "canonical"
+    canonical.mkdir(parents=True, exist_ok=True)
+    map_tasks: dict[str, MapTask] = {}
+    map_sources: dict[str, str] = {}
+    log_tasks: list[LogTask] = []
+    ingest_cfg = opts.recipe.ingest
+    if opts.allow_partial:
+        ingest_cfg = ingest_cfg.model_copy(update={"allow_partial": True})
+
+    def add_map(osm: Path, map_id: str, st: str = "lanelet2", origin: tuple[float, float] | None = None,
+                tag: tuple[str, str] | None = None) -> str:
+        """Register a map source; returns the map id it is ingested under (an identical file that is already
+        registered keeps its first id, so one map never becomes two)."""
+        licence, prov = tag or _tag_for(st, opts)
+        digest = cio.sha256_file(osm)
+        same = [k for k, d in map_sources.items() if d == digest]
+        if same:
+            return same[0]
+        if map_id in map_sources:
+            raise InputError(
+                f"{osm}: map id {map_id!r} is already used by a different map ({map_tasks[map_id].osm_path})"
+            )
+        map_sources[map_id] = digest
+        map_tasks[map_id] = MapTask(osm, map_id, canonical, licence, prov, origin or ingest_cfg.map_origin_lat_lon,
+                                    ingest_cfg.map_frame_id)
+        return map_id
+
+    override_id = None
+    if opts.map_override is not None:
+        if not opts.map_override.exists():
+            raise InputError(f"{opts.map_override}: --map file not found")
+        # INTERACTION positions are metres about (0, 0): a --map given for them is projected the same way.
+        from rotr_data.adapters.interaction import INTERACTION_ORIGIN
+
+        origin = INTERACTION_ORIGIN if any(si.source_type == "interaction" for si in inputs) else None
+        # The map carries the tag of the logs it serves when they are of one source type.
+        kinds = {si.source_type for si in inputs} - {"lanelet2"}
+        st = kinds.pop() if len(kinds) == 1 else "autoware-mcap"
+        override_id = add_map(opts.map_override, safe_id(opts.map_override.stem), st, origin)
+    # Maps attached to logs first, then standalone .osm inputs: a standalone copy of an attached map is
+    # recognised by its content and not ingested twice.
+    ordered = sorted(inputs, key=lambda si: si.source_type == "lanelet2")  # stable: keeps the input order
+    for si in ordered:
+        if si.source_type == "lanelet2":
+            add_map(si.path, safe_id(si.path.stem))
+        elif si.source_type == "autoware-mcap":
+            map_id = override_id
+            if map_id is None:
+                mid, osm, meta = extract_mcap_map(si.path, canonical / "map_sources")
+                tag = (meta["licence"], meta.get("provenance", "")) if tags_from_logs and meta.get("licence") \
+                    else None
+                if osm is not None and mid is not None:
+                    mid = add_map(osm, mid, "autoware-mcap", tag=tag)
+                map_id = mid
+            else:
+                tag = None
+            licence, prov = tag or _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
+        elif si.source_type in ("interaction", "lyft-l5"):
+            map_id = override_id
+            if map_id is None and si.source_type == "interaction":
+                from rotr_data.adapters.interaction import INTERACTION_ORIGIN, find_map, map_id_for
+
+                map_id = add_map(find_map(si.path), map_id_for(si.path), "interaction", INTERACTION_ORIGIN)
+            licence, prov = _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, map_id, ingest_cfg))
+        else:
+            licence, prov = _tag_for(si.source_type, opts)
+            log_tasks.append(LogTask(si.path, si.source_type, canonical, licence, prov, None, ingest_cfg))
+
+    # Journaled (rotr_data.journal): a rerun after a kill, or with logs added, reuses every completed task
+    # whose inputs are unchanged.
+    dataset_dir = canonical.parent
+    map_list = [map_tasks[k] for k in sorted(map_tasks)]
+    map_keys = [task_key("ingest-map", t, dataset_dir=dataset_dir, inputs=[stat_digest(t.osm_path)])
+                for t in map_list]
+    # A log task reads its map (signal lanes, frame): the key of the map's task is part of its key (map
+    # ingest is deterministic, so the same key means the same map outputs).
+    key_of_map = {t.map_id: k for t, k in zip(map_list, map_keys)}
+    log_keys = [task_key("ingest-log", t, dataset_dir=dataset_dir,
+                         inputs=[stat_digest(t.path), key_of_map.get(t.map_id or "", "")]) for t in log_tasks]
+    return Plan([
+        TaskBatch("ingest-maps", run_map_task, map_list, map_keys, "ingest maps",
+                  valid=lambda r: outputs_unchanged(canonical, r)),
+        TaskBatch("ingest-logs", run_log_task, log_tasks, log_keys, "ingest logs",
+                  valid=lambda r: outputs_unchanged(canonical, r)),
+    ], {"map_sources": map_sources, "log_tasks": log_tasks, "map_count": len(map_list)})
+
+
+def reduce_ingest(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+    """Task results -> the ingest entry (maps, logs, map sources; reused counts for ``run.json``)."""
+    from rotr_data.errors import InputError
+    from rotr_data.stages.base import StageOutcome
+
+    map_results, log_results = results
+    log_tasks = plan.state["log_tasks"]
+    map_sources = plan.state["map_sources"]
+    maps = {r["map_id"]: r for r in map_results}
+    # A multi-scene source (lyft-l5) returns one summary per scene log.
+    log_results, log_tasks = (
+        [x for r in log_results for x in (r["logs"] if r.get("kind") == "logs" else [r])],
+        [t for r, t in zip(log_results, log_tasks) for _ in (r["logs"] if r.get("kind") == "logs" else [r])],
+    )
+    for r in log_results:
+        for m in r.pop("maps", []):
+            maps.setdefault(m["map_id"], m)
+    seen: dict[str, str] = {}
+    for r, t in zip(log_results, log_tasks):
+        if r["log_id"] in seen:
+            raise InputError(f"{t.path}: log id {r['log_id']!r} already produced by {seen[r['log_id']]}")
+        seen[r["log_id"]] = str(t.path)
+    return StageOutcome({
+        "maps": [maps[k] for k in sorted(maps)],
+        "logs": sorted(log_results, key=lambda r: r["log_id"]),
+        "map_sources": {k: map_sources[k] for k in sorted(map_sources)},
+    })
+
+
+def outputs_unchanged(canonical: Path, result: Any) -> bool:
+    """A journaled ingest result still describes the files on disk (its folders' outputs, nested ones too)."""
+    if not isinstance(result, dict):
+        return False
+    from rotr_data.journal import files_unchanged
+
+    if "folder" in result and not files_unchanged(canonical / result["folder"], result.get("outputs") or []):
+        return False
+    return all(outputs_unchanged(canonical, sub) for sub in (result.get("maps") or []) + (result.get("logs") or []))

@@ -107,46 +107,83 @@ def scales_from_hist(hist: np.ndarray, q: float = QUANTILE) -> np.ndarray:
     return out
 
 
-def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[str, Any]:
-    """Compute the train-split scales and record them under ``stages.normalize`` of ``manifest.json``."""
+def raster_config_of(ctx: Any) -> RasterConfig:
+    """The raster config a normalize or rasterize run uses: an explicit one (library callers) or the recipe's."""
+    cfg = ctx.extra.get("raster_config")
+    return cfg if cfg is not None else RasterConfig.from_dict(ctx.recipe.rasterize)
+
+
+def plan_normalize(ctx: Any) -> Any:
+    """One task per log with train events; each reads the log's train events, canonical log and map, whose
+    digests key it in the journal."""
+    import hashlib
+    import json
+
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.errors import InputError
+    from rotr_data.journal import log_inputs_digest, task_key
+    from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
 
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = Path(ctx.dataset_dir)
+    cfg = raster_config_of(ctx)
     manifest = read_json(dataset_dir / "manifest.json")
     ev_stage = manifest.get("stages", {}).get("events")
     if not ev_stage or "split" not in manifest.get("stages", {}):
         raise InputError(f"{dataset_dir}: run the events and split stages before normalize")
     ecfg = EventsConfig.from_dict(ev_stage["config"])
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
-    train = ev.filter(pc.equal(ev.column("split"), "train"))
-    logs = sorted(set(train.column("log_id").to_pylist()))
-    results = executor.map(run_normalize_task, [NormalizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs],
-                           desc="normalize")
+    train = ev.filter(pc.equal(ev.column("split"), "train")).select(["log_id", "event_id"])
+    train = train.take(pc.sort_indices(train, [("log_id", "ascending"), ("event_id", "ascending")]))
+    names = train.column("log_id").to_numpy(zero_copy_only=False)
+    ids = train.column("event_id").to_numpy(zero_copy_only=False)
+    cut = np.r_[0, np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)] if len(names) else np.zeros(1, int)
+    tasks, keys = [], []
+    for a, b in zip(cut[:-1], cut[1:]):  # noqa: RUF007 (numpy slices)
+        log_id = str(names[a])
+        t = NormalizeTask(str(dataset_dir), log_id, cfg, ecfg)
+        digest = hashlib.sha256(json.dumps(ids[a:b].tolist()).encode()).hexdigest()
+        tasks.append(t)
+        keys.append(task_key("normalize", t, dataset_dir=dataset_dir,
+                             inputs=[digest, log_inputs_digest(manifest, log_id)]))
+    return Plan([TaskBatch("normalize", run_normalize_task, tasks, keys, "normalize")], {"config": cfg})
+
+
+def reduce_normalize(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+    """Merged histograms -> the scales, as the ``stages.normalize`` entry."""
+    from rotr_data.stages.base import StageOutcome
+
+    res = results[0]
     hist = np.zeros((14, len(BINS) + 1), dtype=np.int64)
-    for r in results:
+    for r in res:
         c, k, n = (np.asarray(x, dtype=np.int64) for x in r["nonzero"])
         np.add.at(hist, (c, k), n)
     scales = scales_from_hist(hist)
     names = [f"target_{n}" for n, _ in STATE_FEATURES] + [f"others_{n}" for n, _ in STATE_FEATURES]
     entry = {
-        "config": cfg.to_json(),
+        "config": plan.state["config"].to_json(),
         "method": "99th percentile of |value| over train (event, frame, entity) samples; log-histogram, 1% bins",
         "quantile": QUANTILE,
         "split": "train",
-        "train_events": int(sum(r["events"] for r in results)),
+        "train_events": int(sum(r["events"] for r in res)),
         "samples": [int(x) for x in hist.sum(axis=1)],
         "scales": [float(x) for x in scales],
         "channels": names,
         "units": [u for _, u in STATE_FEATURES] * 2,
     }
-    record_stage(dataset_dir, "normalize", entry)
-    return entry
+    return StageOutcome(entry)
 
 
-def record_stage(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> None:
-    """Write ``entry`` under ``stages.<stage>`` of ``manifest.json`` (dropping what it makes stale)."""
+def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[str, Any]:
+    """Compute the train-split scales with ``cfg`` and record them under ``stages.normalize`` of
+    ``manifest.json`` (the library form of the stage; ``build`` goes through the stage runner)."""
     from rotr_data.manifest import update_manifest
+    from rotr_data.stages.base import StageContext
+    from rotr_data.stages.runner import run_tasks
 
-    update_manifest(Path(dataset_dir), stage, entry)
+    ctx = StageContext(Path(dataset_dir), executor, None, extra={"raster_config": cfg})
+    plan = plan_normalize(ctx)
+    results, _reused = run_tasks(ctx, plan)
+    entry = reduce_normalize(ctx, plan, results).entry
+    update_manifest(Path(dataset_dir), "normalize", entry)
+    return entry

@@ -133,17 +133,17 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     return {"log_id": task.log_id, "parts": parts, "stats": stats}
 
 
-def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False,
-                  counts: dict[str, int] | None = None) -> dict[str, Any]:
-    """Rasterize every split event into shards; record and return the ``stages.rasterize`` manifest entry.
-    ``counts["reused"]`` (when given) receives the number of logs whose journaled parts were reused."""
+def plan_rasterize(ctx: Any) -> Any:
+    """One task per log with split events, keyed by the log's split events and its canonical inputs."""
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.errors import InputError
-    from rotr_data.progress import progress_bar
+    from rotr_data.journal import files_unchanged, log_inputs_digest, task_key
+    from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
-    from rotr_data.stages.normalize import record_stage
+    from rotr_data.stages.normalize import raster_config_of
 
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = Path(ctx.dataset_dir)
+    cfg = raster_config_of(ctx)
     manifest = read_json(dataset_dir / "manifest.json")
     stages = manifest.get("stages", {})
     if not stages.get("events") or "split" not in stages:
@@ -153,11 +153,6 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
     logs = sorted(set(ev.filter(pc.not_equal(ev.column("split"), "")).column("log_id").to_pylist()))
     if not logs:
         raise InputError(f"{dataset_dir}: events.parquet has no events with a split")
-    tmp = dataset_dir / "shards.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    from rotr_data.journal import files_unchanged, journaled_map, task_key
-    from rotr_data.manifest import log_inputs_digest
-
     tasks = [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs]
     # A task reads its log's split events, its canonical log and its map: their digests key it.
     # One stable sort by log, then a slice per log (not one filter over all events per log).
@@ -174,11 +169,43 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
         digest = hashlib.sha256(json.dumps(part.to_pydict(), sort_keys=True).encode()).hexdigest()
         keys.append(task_key("rasterize", t, dataset_dir=dataset_dir,
                              inputs=[digest, log_inputs_digest(manifest, t.log_id)]))
-    results, n_reused = journaled_map(
-        executor, run_rasterize_task, tasks, keys, dataset_dir=dataset_dir, stage="rasterize", desc="rasterize",
-        valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
+    batch = TaskBatch("rasterize", run_rasterize_task, tasks, keys, "rasterize",
+                      valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
+    return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.get("normalize")})
+
+
+def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False,
+                  counts: dict[str, int] | None = None) -> dict[str, Any]:
+    """Rasterize every split event into shards with ``cfg``; record and return the ``stages.rasterize``
+    manifest entry (the library form of the stage; ``build`` goes through the stage runner).
+    ``counts["reused"]`` (when given) receives the number of logs whose journaled parts were reused."""
+    from rotr_data.manifest import update_manifest
+    from rotr_data.stages.base import StageContext
+    from rotr_data.stages.runner import run_tasks
+
+    ctx = StageContext(Path(dataset_dir), executor, None, quiet=quiet, extra={"raster_config": cfg})
+    plan = plan_rasterize(ctx)
+    results, batch_reused = run_tasks(ctx, plan)
+    n_reused = sum(batch_reused)
     if counts is not None:
         counts["reused"] = n_reused
+    entry = reduce_rasterize(ctx, plan, results).entry
+    update_manifest(Path(dataset_dir), "rasterize", entry)
+    return entry
+
+
+def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
+    """Parts -> shards of about ``shard_target_mb`` per split (rows copied, never re-encoded), then the
+    ``stages.rasterize`` entry."""
+    from rotr_data.progress import progress_bar
+    from rotr_data.stages.base import StageOutcome
+
+    dataset_dir = Path(ctx.dataset_dir)
+    quiet = ctx.quiet
+    cfg, ecfg = plan.state["config"], plan.state["events_config"]
+    results = task_results[0]
+    tmp = dataset_dir / "shards.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
     meta = shard_meta(cfg, ecfg)
     target = int(cfg.shard_target_mb * 1e6)
     shards: dict[str, list[dict[str, Any]]] = {}
@@ -268,10 +295,9 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
         "channel_table": table,
         "shards": shards,
         "splits": per_split,
-        "normalization": (stages.get("normalize") or {}).get("scales"),
+        "normalization": (plan.state["normalize"] or {}).get("scales"),
     }
-    record_stage(dataset_dir, "rasterize", entry)
-    return entry
+    return StageOutcome(entry)
 
 
 def outside_grid_share(dataset_dir: Path) -> dict[str, dict[str, float | None]]:

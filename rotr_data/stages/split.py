@@ -639,3 +639,4 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
         "report": res.report,
         "warnings": [str(w.message) for w in caught],
     }
+

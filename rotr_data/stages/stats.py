@@ -403,3 +403,23 @@ def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, 
     (out / "report.md").write_text("\n".join(md) + "\n")
     (out / "report.html").write_text(render_html(dataset_dir, stats, report_tables(stats), figures, gallery))
     return stats
+
+
+# ------------------------------------------------------------------------------------- plan / reduce
+def plan_stats(ctx: Any) -> Any:
+    """No partition tasks: the report reads the merged tables once, on the driver."""
+    from rotr_data.stages.base import Plan
+
+    return Plan([], {})
+
+
+def reduce_stats(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+    """``stats/`` (report, plots, gallery) and the dataset card ``README.md``, then the ``stages.stats`` entry."""
+    from rotr_data.canonical.io import sha256_file
+    from rotr_data.stages.base import StageOutcome
+    from rotr_data.stages.card import write_card
+
+    d = Path(ctx.dataset_dir)
+    write_report(d)
+    write_card(d)  # DIR/README.md; not a manifest output (it reads the manifest)
+    return StageOutcome({"outputs": [{"path": "stats/stats.json", "sha256": sha256_file(d / "stats" / "stats.json")}]})

@@ -1,0 +1,128 @@
+"""Scale bench: build 1, 4 and 16 h of sample-world logs and show that cost per hour of logs stays flat.
+
+For each size H, the built-in ``sample_world`` recipe (8 networks x 8 egos = 64 logs) is written with
+``duration_s = H x 3600`` (so each log is H x 56 s long; the number of logs is fixed, the logs grow) and built
+end to end with ``rotr-data build --recipe RECIPE --out DIR -q`` in a subprocess: SUMO generation, ingest,
+events, split, normalize, rasterize, stats. Printed per size:
+
+* wall seconds, and wall seconds per hour of logs;
+* CPU seconds (user + sys of the build and every process it started, from ``wait4``) per hour of logs: the
+  per-core cost, which a machine shared with other jobs does not inflate the way it inflates wall time;
+* peak RSS: of the whole process tree (the sum over the build's processes, sampled every 0.2 s from
+  ``/proc``) and of its largest single process (``ru_maxrss``);
+* the dataset's events and bytes on disk.
+
+The baseline is the 1 h build of the same run: each larger size prints its per-hour figures as a ratio to it
+(1.0 = linear cost). ``--hours`` takes any list; the largest build made is the last one.
+
+    python bench/bench_scale.py --out /tmp/scale [--hours 1,4,16] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _tree_rss_bytes(root_pid: int) -> int:
+    """Sum of VmRSS over ``root_pid`` and its descendants (Linux /proc)."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{d}/status") as fh:
+                kb = next((int(x.split()[1]) for x in fh if x.startswith("VmRSS:")), 0)
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(d))
+        rss[int(d)] = kb * 1024
+    total, stack = 0, [root_pid]
+    while stack:
+        p = stack.pop()
+        total += rss.get(p, 0)
+        stack += children.get(p, [])
+    return total
+
+
+def build(hours: float, out: Path, workers: int) -> dict[str, float]:
+    rec = yaml.safe_load((REPO / "pipelines" / "sample_world.yaml").read_text())
+    rec["name"] = f"sample_world_{hours:g}h"
+    rec["sample_world"]["duration_s"] = float(hours * 3600)
+    out.mkdir(parents=True, exist_ok=True)
+    recipe = out.parent / f"{out.name}.yaml"
+    recipe.write_text(yaml.safe_dump(rec, sort_keys=False))
+    if out.exists():
+        shutil.rmtree(out)
+    cmd = [sys.executable, "-m", "rotr_data", "build", "--recipe", str(recipe), "--out", str(out), "-q",
+           "-j", str(workers)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak_tree = 0
+    while proc.poll() is None:
+        peak_tree = max(peak_tree, _tree_rss_bytes(proc.pid))
+        time.sleep(0.2)
+    wall = time.perf_counter() - t0
+    # wait4 through Popen already reaped it; the children's rusage accumulates in RUSAGE_CHILDREN.
+    stdout, stderr = proc.communicate()
+    if proc.returncode != 0:
+        raise SystemExit(f"build of {hours} h failed:\n{stderr[-3000:]}")
+    return {"wall_s": wall, "peak_tree_rss_b": peak_tree, "stdout": stdout}  # type: ignore[dict-item]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, required=True, help="work folder (datasets are kept, one per size)")
+    ap.add_argument("--hours", default="1,4,16", help="comma-separated sizes in hours of logs")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args()
+    sizes = [float(x) for x in args.hours.split(",")]
+    print(f"# Scale bench: sample-world builds of {', '.join(f'{h:g}' for h in sizes)} h of logs, "
+          f"{args.workers} workers, {os.cpu_count()} cores\n")
+    print("| hours of logs | wall s | wall s per h | CPU s per h (per core) | ratio to 1st (CPU/h) | peak RSS tree "
+          "| peak RSS largest process | events | dataset MB |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    base_cpu_h = None
+    for h in sizes:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        r = build(h, args.out / f"h{h:g}", args.workers)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        largest = after.ru_maxrss * 1024  # max over all children so far (sizes run in increasing order)
+        ds = args.out / f"h{h:g}"
+        m = json.loads((ds / "manifest.json").read_text())
+        events = sum(m["stages"]["split"]["report"]["events"].values())
+        size_b = sum(p.stat().st_size for p in ds.rglob("*") if p.is_file() and "raw" not in p.parts)
+        cpu_h = cpu / h
+        base_cpu_h = base_cpu_h or cpu_h
+        row = {"hours": h, "wall_s": r["wall_s"], "cpu_s": cpu, "cpu_s_per_h": cpu_h,
+               "peak_tree_rss_mb": r["peak_tree_rss_b"] / 1e6, "largest_rss_mb": largest / 1e6,
+               "events": events, "dataset_mb": size_b / 1e6, "ratio": cpu_h / base_cpu_h}
+        rows.append(row)
+        print(f"| {h:g} | {r['wall_s']:.0f} | {r['wall_s'] / h:.0f} | {cpu_h:.0f} | {row['ratio']:.2f} | "
+              f"{row['peak_tree_rss_mb']:,.0f} MB | {row['largest_rss_mb']:,.0f} MB | {events:,} | "
+              f"{row['dataset_mb']:,.0f} |", flush=True)
+    print(f"\nlargest build: {sizes[-1]:g} h of logs ({rows[-1]['events']:,} events, "
+          f"{rows[-1]['dataset_mb']:,.0f} MB without raw/) in {args.out / f'h{sizes[-1]:g}'}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

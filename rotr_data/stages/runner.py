@@ -1,0 +1,109 @@
+"""Runs a registered stage: plan -> journaled tasks on the executor -> reduce -> its manifest entry.
+
+Staleness follows from declarations (:mod:`rotr_data.stages.registry`): a stage's *fingerprint* is a sha256
+of rotr's version, the recipe sections it declares as config (and the command-line split overrides), and the
+manifest entries of every stage upstream of it. After a stage has run, the runner journals its fingerprint,
+its entry, its warnings and a (path, size, mtime) digest of the paths it declares as writes in
+``.journal/stages/<name>.json``. With ``reuse`` (what ``build`` does), a stage whose fingerprint is unchanged
+and whose written paths are untouched is not run again: its journaled entry is recorded as is, so a build
+killed after any stage finishes with the same bytes (split report included), and a rerun of a complete build
+only re-checks. A changed upstream entry (a log added, a config changed) changes the fingerprint of every stage
+below it; their partition tasks are still reused one by one where their own keys are unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from rotr_data.canonical import io as cio
+from rotr_data.errors import InputError
+from rotr_data.journal import JOURNAL_DIR, journaled_map, stat_digest
+from rotr_data.manifest import update_manifest, upstream
+from rotr_data.stages.base import Plan, StageContext, StageOutcome
+from rotr_data.stages.registry import STAGES, resolve
+
+STAGE_JOURNAL = "stages"
+
+
+def _plain(x: Any) -> Any:
+    if hasattr(x, "model_dump"):
+        return x.model_dump(mode="json")
+    return x
+
+
+def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
+    """What decides a stage's outputs: rotr's version, its declared config, its upstream manifest entries."""
+    from rotr_data import __version__
+
+    spec = STAGES[stage]
+    config = {sec: _plain(getattr(ctx.recipe, sec, None)) for sec in spec.config}
+    if stage == "split":
+        config["overrides"] = dict(sorted((ctx.split_overrides or {}).items()))
+    stages = manifest.get("stages", {})
+    blob = {"version": __version__, "stage": stage, "config": config,
+            "upstream": {s: stages.get(s) for s in upstream(stage)}}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _writes_digest(dataset_dir: Path, stage: str) -> dict[str, str]:
+    return {w: stat_digest(dataset_dir / w) for w in STAGES[stage].writes}
+
+
+def _record_path(dataset_dir: Path, stage: str) -> Path:
+    return dataset_dir / JOURNAL_DIR / STAGE_JOURNAL / f"{stage}.json"
+
+
+def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]]:
+    """Map every batch of the plan over the executor, in order, through the journal; returns the results and
+    the number of tasks reused, per batch."""
+    results, reused = [], []
+    for batch in plan.batches:
+        res, n = journaled_map(ctx.executor, batch.fn, batch.tasks, batch.keys, dataset_dir=ctx.dataset_dir,
+                               stage=batch.journal, desc=batch.desc,
+                               valid=batch.valid or (lambda r: True))
+        results.append(res)
+        reused.append(n)
+    return results, reused
+
+
+def execute(ctx: StageContext, stage: str) -> StageOutcome:
+    """Plan, tasks and reduce of ``stage`` (no manifest record; ingest's caller composes the manifest)."""
+    spec = STAGES[stage]
+    plan: Plan = resolve(spec.plan)(ctx)
+    results, reused = run_tasks(ctx, plan)
+    outcome: StageOutcome = resolve(spec.reduce)(ctx, plan, results)
+    outcome.reused, outcome.batch_reused = sum(reused), reused
+    return outcome
+
+
+def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcome:
+    """Run ``stage`` on ``ctx.dataset_dir`` (after ingest) and record its entry in ``manifest.json``."""
+    if stage not in STAGES or stage == "ingest":
+        raise InputError(f"unknown stage {stage!r}; stages after ingest: {[s for s in STAGES if s != 'ingest']}")
+    d = ctx.dataset_dir
+    manifest = cio.read_json(d / "manifest.json")
+    fp = fingerprint(ctx, stage, manifest)
+    rec_path = _record_path(d, stage)
+    if reuse and rec_path.exists():
+        try:
+            rec = cio.read_json(rec_path)
+        except Exception:  # a damaged record is only a cache miss
+            rec = None
+        if (isinstance(rec, dict) and rec.get("fingerprint") == fp and isinstance(rec.get("entry"), dict)
+                and rec.get("writes") == _writes_digest(d, stage)):
+            update_manifest(d, stage, rec["entry"])
+            return StageOutcome(rec["entry"], list(rec.get("warnings", [])), list(rec.get("errors", [])),
+                                reused="stage")
+    rec_path.unlink(missing_ok=True)
+    outcome = execute(ctx, stage)
+    update_manifest(d, stage, outcome.entry)
+    if outcome.fatal:
+        raise InputError(outcome.fatal)
+    # Round-tripped as the manifest holds it, so a reused entry is byte-identical to a fresh one.
+    entry = cio.read_json(d / "manifest.json")["stages"][stage]
+    cio.write_json(rec_path, {"fingerprint": fp, "entry": entry, "warnings": outcome.warnings,
+                              "errors": outcome.errors, "writes": _writes_digest(d, stage)})
+    return outcome

@@ -1,0 +1,37 @@
+"""The split stage's plan and reduce: cap, intersection-disjoint split (:mod:`rotr_data.stages.split`), then
+the leakage check (:mod:`rotr_data.stages.check`, which itself uses the split's place groups; a module of its
+own so that neither imports the other back)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def plan_split(ctx: Any) -> Any:
+    """No partition tasks: the split is one decision over every intersection, made on the driver."""
+    from rotr_data.stages.base import Plan
+
+    return Plan([], {})
+
+
+def reduce_split(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+    """Cap, split, then the leakage check (which reads the events entry already in the manifest)."""
+    from rotr_data.canonical.io import read_json
+    from rotr_data.errors import InputError
+    from rotr_data.stages.base import StageOutcome
+    from rotr_data.stages.check import check_dataset
+    from rotr_data.stages.events import EventsConfig
+    from rotr_data.stages.split import SplitConfig, run_split
+
+    d = ctx.dataset_dir
+    ev = read_json(d / "manifest.json").get("stages", {}).get("events")
+    if not ev:
+        raise InputError(f"{d}: run the events stage before the split stage")
+    cfg = SplitConfig.from_dict({**ctx.recipe.split, **(ctx.split_overrides or {})})
+    res = run_split(str(d), cfg, [r["path"] for r in ev["logs"]])
+    entry = {k: v for k, v in res.items() if k != "warnings"}
+    ecfg = EventsConfig.from_dict(ctx.recipe.events)
+    rep = check_dataset(d, strict_logs=ctx.strict, window_s=ecfg.history_s + ecfg.future_s)
+    if rep.errors:
+        raise InputError(f"{d}: leakage check failed: {'; '.join(rep.errors)}")
+    return StageOutcome(entry, res["warnings"] + rep.warnings, [])
