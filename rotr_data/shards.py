@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import zstandard
 
 from rotr_data.canonical.io import publish_file, schema_difference
@@ -125,6 +126,7 @@ class ShardWriter:
         self.rel_prefix = rel_prefix
         self.shards: list[dict[str, Any]] = []
         self._pending: list[pa.RecordBatch] = []
+        """Arrow pieces of the record batch being filled (from :meth:`add_batch`, and :meth:`add`'s rows)."""
         self._rows: dict[str, list[Any]] = {f.name: [] for f in self.schema}
         self._n_pending = 0
         self._bytes = 0
@@ -140,15 +142,67 @@ class ShardWriter:
         self._sink = pa.OSFile(self._tmp, "wb")
         self._writer = pa.ipc.new_file(self._sink, self.schema)
 
+    def _rows_to_piece(self) -> None:
+        """Row values added with :meth:`add` -> one Arrow piece, after the pieces added before them."""
+        if self._rows["event_id"]:
+            arrays = [pa.array(self._rows[f.name], type=f.type) for f in self.schema]
+            self._pending.append(pa.RecordBatch.from_arrays(arrays, schema=self.schema))
+            self._rows = {f.name: [] for f in self.schema}
+
     def _flush_batch(self) -> None:
         if not self._n_pending:
             return
         if self._writer is None:
             self._open()
-        arrays = [pa.array(self._rows[f.name], type=f.type) for f in self.schema]
-        self._writer.write_batch(pa.RecordBatch.from_arrays(arrays, schema=self.schema))  # type: ignore[union-attr]
-        self._rows = {f.name: [] for f in self.schema}
+        self._rows_to_piece()
+        # One record batch with buffers of exactly its rows, whatever pieces it was added in: a slice keeps its
+        # parent's whole value buffers, which the IPC writer would copy out in full. ``take`` compacts them.
+        table = pa.Table.from_batches(self._pending, schema=self.schema)
+        table = table.take(pa.array(np.arange(table.num_rows))).combine_chunks()
+        for batch in table.to_batches():
+            self._writer.write_batch(batch)  # type: ignore[union-attr]
+        self._pending = []
         self._n_pending = 0
+
+    def row_bytes(self, batch: pa.RecordBatch) -> np.ndarray:
+        """int64 (rows,): the tensor bytes of each row, as :meth:`add` counts them."""
+        total = np.zeros(batch.num_rows, dtype=np.int64)
+        for name in self.meta["columns"]:
+            col = batch.column(name)
+            if pa.types.is_fixed_size_binary(col.type):
+                total += col.type.byte_width
+            else:
+                total += pc.binary_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
+        return total
+
+    def add_batch(self, batch: pa.RecordBatch) -> None:
+        """Add the rows of ``batch`` (shard schema) in order, columnar: the same shards, record batches and bytes
+        as :meth:`add` row by row, without turning any column into Python objects."""
+        n = batch.num_rows
+        if n == 0:
+            return
+        batch = pa.RecordBatch.from_arrays(batch.columns, schema=self.schema)  # the writer's metadata
+        self._rows_to_piece()
+        sizes = self.row_bytes(batch)
+        ids = batch.column("event_id")
+        i = 0
+        while i < n:
+            if self._writer is None and not self._n_pending:
+                self._first = ids[i].as_py()
+            room = min(self.batch_rows - self._n_pending, n - i)
+            cum = self._bytes + np.cumsum(sizes[i:i + room])
+            hit = np.flatnonzero(cum >= self.target)
+            take = int(hit[0]) + 1 if len(hit) else room
+            self._pending.append(batch.slice(i, take))
+            self._n_pending += take
+            self._count += take
+            self._bytes = int(cum[take - 1])
+            self._last = ids[i + take - 1].as_py()
+            i += take
+            if self._n_pending >= self.batch_rows:
+                self._flush_batch()
+            if self._bytes >= self.target:
+                self._close_shard()
 
     def add(self, row: dict[str, Any]) -> None:
         """Add one row: strings, ``t0_ns`` int, and bytes per tensor column (see :func:`encode_event`)."""

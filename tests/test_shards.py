@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from rotr_data.errors import InputError
 from rotr_data.executor import LocalProcessExecutor
 from rotr_data.loaders import ShardSet, collate_numpy, densify_numpy
 from rotr_data.raster.spec import RasterConfig
-from rotr_data.shards import README_SNIPPET, read_dataset_info
+from rotr_data.shards import META_KEY, README_SNIPPET, read_dataset_info
 
 _CACHE: dict[str, Path] = {}
 GOLDEN_SHA256 = "37eba37fabdbdd5beadd6448dbbf04e6b8d3d6a4580988928eb4a0cc8ab078bc"
@@ -148,3 +149,34 @@ def test_corruption_names_the_shard(tiny, tmp_path, damage):
     if damage == "truncate":  # without checksum verification the container check still catches it
         with pytest.raises(InputError, match="truncated"):
             ShardSet(d, "train", verify=False).sample(0)
+
+
+@pytest.mark.parametrize("batch_rows, target_kb, piece", [(3, 40, 5), (256, 15, 1), (4, 10_000, 7), (2, 1, 3)])
+def test_columnar_shard_merge_writes_the_row_wise_bytes(tiny, tmp_path: Path, batch_rows: int, target_kb: int,
+                                                        piece: int) -> None:
+    """``ShardWriter.add_batch`` (what the rasterize merge uses) gives the same shards, byte for byte, as
+    adding the same rows one by one, for any slicing of the input into batches."""
+    import pyarrow as pa
+
+    from rotr_data.shards import ShardWriter
+
+    info = read_dataset_info(tiny)
+    tables = [pa.ipc.open_file(pa.memory_map(str(r.path))).read_all() for s in ("train", "val", "test")
+              for r in info.shards.get(s, [])]
+    table = pa.concat_tables(tables).combine_chunks()
+    meta = json.loads(table.schema.metadata[META_KEY])
+    outs = {}
+    for mode in ("rows", "batches"):
+        w = ShardWriter(tmp_path / mode, "train", meta, target_kb * 1000, batch_rows=batch_rows,
+                        rel_prefix="shards/train/")
+        if mode == "rows":
+            for row in table.to_pylist():
+                w.add(row)
+        else:
+            for start in range(0, table.num_rows, piece):
+                for bt in table.slice(start, piece).to_batches():
+                    w.add_batch(bt)
+        outs[mode] = w.close()
+    assert len(outs["rows"]) >= 1
+    assert [(x["rows"], x["sha256"], x["first_event_id"], x["last_event_id"]) for x in outs["rows"]] == \
+        [(x["rows"], x["sha256"], x["first_event_id"], x["last_event_id"]) for x in outs["batches"]]

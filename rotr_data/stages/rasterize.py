@@ -215,21 +215,15 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
              for r in results for p in r["parts"]]
     for split in SPLITS:
         writer = ShardWriter(tmp / split, split, meta, target, rel_prefix=f"shards/{split}/")
+        # Columnar: each part's record batches filtered to the split and appended as Arrow slices (the same
+        # shards and bytes as adding row by row; no column becomes Python objects).
         for part in parts:
             for b in range(len(part.batches)):
-                v = part.views(b)
-                for i in np.flatnonzero(v["split"] == split):
-                    row: dict[str, Any] = {n: v[n][i] for n in STRING_COLUMNS}
-                    row["t0_ns"] = int(v["t0_ns"][i])
-                    for name in meta["columns"]:
-                        x = v[name]
-                        if isinstance(x, tuple):
-                            off, data = x
-                            row[name] = data[off[i]:off[i + 1]].tobytes()
-                        else:
-                            row[name] = x[i].tobytes()
-                    writer.add(row)
-                    bar.update(1)
+                bt = part.batch(b)
+                sel = bt.filter(pc.equal(bt.column("split"), split))
+                if sel.num_rows:
+                    writer.add_batch(sel)
+                    bar.update(sel.num_rows)
         lst = writer.close()
         if lst:
             shards[split] = lst
