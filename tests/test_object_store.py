@@ -7,6 +7,7 @@ shards are read from the bucket with range reads."""
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import shutil
@@ -162,7 +163,14 @@ def test_wiped_staging_is_refilled_from_the_bucket(published: str, raw_logs: lis
     assert (staging / "splits").is_dir(), "the split registry must come back with the dataset"
     shutil.rmtree(staging)
     _build([str(p) for p in raw_logs], published, env)
-    assert _data_files(_remote_tree(fs, f"{BUCKET}/datasets/ds")) == before
+    after = _data_files(_remote_tree(fs, f"{BUCKET}/datasets/ds"))
+    # The journal stays on the machine that built it, so here the split runs again, against the pulled registry:
+    # the same assignment, and a report (and its manifest entry) that counts the registry entries it reused.
+    report = json.loads(after["splits/report.json"])
+    assert report["reused_registry_entries"] > 0
+    for k in ("splits/report.json", "manifest.json"):
+        before.pop(k), after.pop(k)
+    assert after == before
 
 
 def test_manifest_is_published_last(tmp_path: Path, s3, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]

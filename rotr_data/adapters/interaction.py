@@ -53,8 +53,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
-from rotr_data.adapters.kinematics import RowLocator, shared_strings, smoothed_derivatives
-from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
+from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
+from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, full_object, wrap_angle
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.quality import Rejects, quarantine_tracks
@@ -168,24 +168,44 @@ def read_track_csv(path: Path, columns: dict[str, pa.DataType]) -> pa.Table:
     return t
 
 
-def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix: str
+def _track_codes(t: pa.Table, pedestrian_file: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(codes (N,), names (T,) object)``: a code per row (hashed, no sort of every row) and the track id
+    string of each code (``p`` + the number in pedestrian files, whose ids are counted separately)."""
+    enc = pc.dictionary_encode(t.column("track_id").combine_chunks())
+    names = enc.dictionary.to_numpy().astype(str)
+    if pedestrian_file:
+        names = np.char.add("p", names)
+    return enc.indices.to_numpy().astype(np.int64), names.astype(object)
+
+
+def _string_rank(names: np.ndarray) -> np.ndarray:
+    """Rank of each distinct id in string order (numpy's str order: code points, as UTF-8 bytes sort)."""
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
+    return rank
+
+
+def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix: str,
+                  order: np.ndarray | None = None, track_codes: tuple[np.ndarray, np.ndarray] | None = None,
                   ) -> tuple[Tracks, RowLocator]:
-    """One typed INTERACTION table -> Tracks (input row order) + row locators. Columnar."""
+    """One typed INTERACTION table -> Tracks (input row order, or the input rows ``order``) + row locators.
+    Columnar. ``track_codes``: :func:`_track_codes` of ``t``, when the caller has them."""
     f32 = np.float32
-    n = t.num_rows
-    tid = t.column("track_id").to_numpy()
-    ts = t.column("timestamp_ms").to_numpy().astype(np.int64) * 1_000_000
+    rows = np.arange(t.num_rows) if order is None else np.asarray(order, dtype=np.int64)
+    n = len(rows)
+
+    def col(name: str) -> np.ndarray:
+        v = t.column(name).to_numpy()
+        return v if order is None else v[rows]
+
+    code, names = track_codes or _track_codes(t, pedestrian_file)
+    ts = col("timestamp_ms").astype(np.int64) * 1_000_000
     typ = t.column("agent_type").combine_chunks().dictionary_encode()
     typ_names = typ.dictionary.to_pylist()
-    typ_codes = typ.indices.to_numpy()
+    typ_codes = typ.indices.to_numpy()[rows]
     cls = np.asarray([INTERACTION_CLASS_MAP.get(str(v).strip().lower(), "") for v in typ_names], dtype=object)
-    x, y = t.column("x").to_numpy(), t.column("y").to_numpy()
-    vx, vy = t.column("vx").to_numpy(), t.column("vy").to_numpy()
-    prefix = "p" if pedestrian_file else ""
-    track_id = shared_strings(tid)
-    if prefix:
-        uniq, inv = np.unique(track_id.astype(str), return_inverse=True)
-        track_id = np.char.add(prefix, uniq).astype(object)[inv]
+    x, y = col("x"), col("y")
+    vx, vy = col("vx"), col("vy")
     measured = FieldFlag.POSITION | FieldFlag.VELOCITY
     derived = FieldFlag.EXISTENCE
     if pedestrian_file:
@@ -194,13 +214,14 @@ def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix
         length = width = np.full(n, PEDESTRIAN_BOX_M, f32)
         derived |= FieldFlag.YAW | FieldFlag.EXTENT
     else:
-        yaw = t.column("psi_rad").to_numpy()
-        length, width = t.column("length").to_numpy().astype(f32), t.column("width").to_numpy().astype(f32)
+        yaw = col("psi_rad")
+        length, width = col("length").astype(f32), col("width").astype(f32)
         measured |= FieldFlag.YAW | FieldFlag.EXTENT
     nan = np.full(n, np.nan, f32)
     tracks = Tracks(
-        log_id=np.full(n, log_id, dtype=object), timestamp_ns=ts, track_id=track_id, object_class=cls[typ_codes],
-        source_label=np.asarray(typ_names, dtype=object)[typ_codes], existence_prob=np.ones(n, dtype=f32),
+        log_id=full_object(n, log_id), timestamp_ns=ts, track_id=names[code[rows]],
+        object_class=cls[typ_codes], source_label=np.asarray(typ_names, dtype=object)[typ_codes],
+        existence_prob=np.ones(n, dtype=f32),
         x_m=x.astype(np.float64), y_m=y.astype(np.float64), z_m=np.full(n, np.nan),
         yaw_rad=np.where(np.isfinite(yaw), wrap_angle(np.nan_to_num(yaw)), np.nan),
         vx_mps=vx.astype(f32), vy_mps=vy.astype(f32), ax_mps2=nan, ay_mps2=nan.copy(),
@@ -211,25 +232,33 @@ def csv_to_tracks(t: pa.Table, log_id: str, *, pedestrian_file: bool, row_prefix
         measured_mask=np.full(n, int(measured), dtype=np.uint16),
         derived_mask=np.full(n, int(derived), dtype=np.uint16),
     )
-    return tracks, RowLocator(f"{row_prefix} row ", np.arange(n))
+    return tracks, RowLocator(f"{row_prefix} row ", rows)
 
 
-def _derive_acceleration(tracks: Tracks) -> Tracks:
+def _derive_acceleration(tracks: Tracks, codes: np.ndarray | None = None, rank: np.ndarray | None = None
+                         ) -> Tracks:
     """Fill acceleration (+ covariance) by the quadratic fit per track; return the rows in canonical
-    (timestamp, track) order. Track ids are dictionary-encoded (no per-row string sort)."""
-    enc = pa.array(tracks.track_id, pa.string()).dictionary_encode()
-    codes = enc.indices.to_numpy().astype(np.int64)
-    names = np.asarray(enc.dictionary.to_pylist(), dtype=object)
-    rank = np.empty(len(names), dtype=np.int64)
-    rank[np.argsort(names.astype(str), kind="stable")] = np.arange(len(names))
-    order = np.lexsort((tracks.timestamp_ns, codes))
-    d = smoothed_derivatives(tracks.timestamp_ns[order], np.stack([tracks.x_m[order], tracks.y_m[order]], axis=1),
-                             codes[order], k=3)
-    final = np.lexsort((rank[codes], tracks.timestamp_ns))
-    inv = np.empty(len(order), dtype=np.int64)
-    inv[order] = np.arange(len(order))
-    d = {k: v[inv[final]] for k, v in d.items()}
-    tr = tracks.take(final)
+    (timestamp, track) order. ``codes`` (per row) / ``rank`` (per code, in id string order), when the caller
+    has them; otherwise the ids are dictionary-encoded here (no per-row string sort). Rows already in canonical
+    order are not moved."""
+    if codes is None or rank is None:
+        enc = pa.array(tracks.track_id, pa.string()).dictionary_encode()
+        codes = enc.indices.to_numpy().astype(np.int64)
+        rank = _string_rank(np.asarray(enc.dictionary.to_pylist(), dtype=object))
+    ts = tracks.timestamp_ns
+    key = rank[codes]
+    dt, dk = np.diff(ts), np.diff(key)
+    if not np.all((dt > 0) | ((dt == 0) & (dk >= 0))):
+        final = np.lexsort((key, ts))
+        tracks, codes, ts = tracks.take(final), codes[final], ts[final]
+    # Time-sorted rows, stably sorted by track: (track, time) order for the fit.
+    by_track = np.argsort(codes.astype(np.uint16) if len(rank) <= 1 << 16 else codes, kind="stable")
+    d = smoothed_derivatives(ts[by_track], np.stack([tracks.x_m[by_track], tracks.y_m[by_track]], axis=1),
+                             codes[by_track], k=3)
+    back = np.empty(len(by_track), dtype=np.int64)
+    back[by_track] = np.arange(len(by_track))
+    d = {k: d[k][back] for k in ACCELERATION_KEYS}  # reordered: only the outputs used below
+    tr = tracks
     tr.ax_mps2, tr.ay_mps2 = d["ax"].astype(np.float32), d["ay"].astype(np.float32)
     for c in ("xx", "xy", "yy"):
         setattr(tr, f"acc_cov_{c}", d[f"acc_{c}"].astype(np.float32))
@@ -261,13 +290,26 @@ def ingest_interaction(
     log_id = safe_id(f"interaction_{scenario_name(track_file)}_{m['num']}")
     map_id = map_id or map_id_for(track_file)
     rejects = Rejects(log_id)
-    parts = []
+    parts, part_codes = [], []
     for p in files:
         ped = p.name.startswith("pedestrian")
         t = read_track_csv(p, PEDESTRIAN_COLUMNS if ped else VEHICLE_COLUMNS)
-        tr, rec = csv_to_tracks(t, log_id, pedestrian_file=ped, row_prefix=p.name)
-        parts.append(quarantine_tracks(tr, rejects, source=str(p), record=rec))
-    tracks = _derive_acceleration(Tracks.concat(parts))
+        code, names = _track_codes(t, ped)
+        rank = _string_rank(names)
+        # Rows are built in canonical (timestamp, track) order, so neither the fit nor the writer moves a row;
+        # the quarantine rules and the rejects' order still follow the file's row order.
+        ts = t.column("timestamp_ms").to_numpy()
+        order = np.lexsort((rank[code], ts))
+        tr, rec = csv_to_tracks(t, log_id, pedestrian_file=ped, row_prefix=p.name, order=order,
+                                track_codes=(code, names))
+        kept = quarantine_tracks(tr, rejects, source=str(p), record=rec, track_codes=code[order],
+                                 input_order=order)
+        parts.append(kept)
+        part_codes.append(code[order] if len(kept) == len(tr) else None)
+    if len(parts) == 1:  # the rows are in canonical order already; the codes still hold without rejects
+        tracks = _derive_acceleration(parts[0], part_codes[0], rank if part_codes[0] is not None else None)
+    else:
+        tracks = _derive_acceleration(Tracks.concat(parts))
     notes = ["time: timestamp_ms since the start of the recording (no absolute time)",
              "acceleration: local quadratic fit, k=3"]
     speed = np.hypot(tracks.vx_mps, tracks.vy_mps)

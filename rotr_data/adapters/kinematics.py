@@ -19,6 +19,8 @@ import numpy as np
 
 CHUNK_ROWS = 16384
 """Rows per pass: keeps the ``(rows, 2k + 1)`` temporaries in cache."""
+ACCELERATION_KEYS = ("ax", "ay", "acc_xx", "acc_xy", "acc_yy")
+"""The outputs of :func:`smoothed_derivatives` that adapters with measured velocities use."""
 
 
 def _bounds(group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,10 +51,17 @@ def smoothed_derivatives(
     """
     n = len(t_ns)
     keys = ("vx", "vy", "ax", "ay", "vel_xx", "vel_xy", "vel_yy", "acc_xx", "acc_xy", "acc_yy")
-    out = {key: np.full(n, np.nan) for key in keys}
+    # Every row is assigned by the chunk loop below: no fill needed.
+    out = {key: np.empty(n) for key in keys}
     if n == 0:
         return out
     s_row, e_row = _bounds(np.asarray(group))
+    # Contiguous coordinate columns (same dtype, same values) gather faster than xy[win, 0].
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    # Padding slots of short windows index the row itself, so their tau and offsets are exactly 0 without a
+    # mask, except offsets of non-finite positions (x - x = NaN): only then are they masked.
+    mask_xy = not bool(np.isfinite(xy).all())
+    mask_t = not np.issubdtype(np.asarray(t_ns).dtype, np.integer)
     offs = np.arange(2 * k + 1)
     for c0 in range(0, n, CHUNK_ROWS):
         sl = slice(c0, min(n, c0 + CHUNK_ROWS))
@@ -60,39 +69,43 @@ def smoothed_derivatives(
         s, e = s_row[sl], e_row[sl]
         w = np.minimum(2 * k + 1, e - s)
         lo = np.clip(idx - k, s, e - w)
-        valid = offs[None, :] < w[:, None]
-        win = np.where(valid, lo[:, None] + offs[None, :], idx[:, None])
-        part = _fit(t_ns, xy, idx, win, valid, w)
+        win = lo[:, None] + offs[None, :]
+        pad = None  # (rows, W) bool: slots beyond the window (only chunks with a short track have any)
+        if int(w.min()) < 2 * k + 1:
+            pad = offs[None, :] >= w[:, None]
+            win = np.where(pad, idx[:, None], win)
+        part = _fit(t_ns, x, y, idx, win, pad if mask_t else None, pad if mask_xy else None, w)
         for key in keys:
             out[key][sl] = part[key]
     return out
 
 
-def _fit(t_ns: np.ndarray, xy: np.ndarray, idx: np.ndarray, win: np.ndarray, valid: np.ndarray, w: np.ndarray
-         ) -> dict[str, np.ndarray]:
-    """The fit for the rows ``idx`` with windows ``win`` (see :func:`smoothed_derivatives`)."""
+def _fit(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, idx: np.ndarray, win: np.ndarray,
+         pad_t: np.ndarray | None, pad_xy: np.ndarray | None, w: np.ndarray) -> dict[str, np.ndarray]:
+    """The fit for the rows ``idx`` with windows ``win`` (see :func:`smoothed_derivatives`); ``pad_*`` mark
+    the padding slots to zero where they are not exactly zero already."""
     out: dict[str, np.ndarray] = {}
     tau = (t_ns[win] - t_ns[idx, None]).astype(np.float64) * 1e-9
-    tau[~valid] = 0.0
+    if pad_t is not None:
+        tau[pad_t] = 0.0
     # Scale tau to [-1, 1] per window so the normal equations stay well conditioned.
     h = np.abs(tau).max(axis=1)
     h = np.where(h > 0, h, 1.0)
-    u = tau / h[:, None]
-    vm = valid.astype(np.float64)
-    u1 = u * vm
-    u2 = u1 * u
+    u = tau / h[:, None]  # 0 in padding slots, so it needs no validity weight
+    u2 = u * u
 
     def dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:  # row-wise sum of p * q, no temporary
         return np.einsum("nw,nw->n", p, q)
 
-    m = [vm.sum(1), u1.sum(1), dot(u1, u), dot(u2, u1), dot(u2, u2)]  # sum u^j, j = 0..4
+    m = [w.astype(np.float64), u.sum(1), dot(u, u), dot(u2, u), dot(u2, u2)]  # sum u^j, j = 0..4
     # Positions relative to the row's own: the moments then stay small and the residual sums exact.
-    Xx = xy[win, 0] - xy[idx, None, 0]
-    Xy = xy[win, 1] - xy[idx, None, 1]
-    Xx[~valid] = 0.0
-    Xy[~valid] = 0.0
-    bx = [Xx.sum(1), dot(u1, Xx), dot(u2, Xx)]
-    by = [Xy.sum(1), dot(u1, Xy), dot(u2, Xy)]
+    Xx = x[win] - x[idx, None]
+    Xy = y[win] - y[idx, None]
+    if pad_xy is not None:
+        Xx[pad_xy] = 0.0
+        Xy[pad_xy] = 0.0
+    bx = [Xx.sum(1), dot(u, Xx), dot(u2, Xx)]
+    by = [Xy.sum(1), dot(u, Xy), dot(u2, Xy)]
     sxx, sxy, syy = dot(Xx, Xx), dot(Xx, Xy), dot(Xy, Xy)
     with np.errstate(invalid="ignore", divide="ignore"):
         # Quadratic fit (W >= 3): A = [[m0 m1 m2] [m1 m2 m3] [m2 m3 m4]], inverse by the adjugate.
@@ -155,4 +168,4 @@ def shared_strings(codes: np.ndarray) -> np.ndarray:
     return uniq.astype(str).astype(object)[inv]
 
 
-__all__ = ["RowLocator", "shared_strings", "smoothed_derivatives"]
+__all__ = ["ACCELERATION_KEYS", "RowLocator", "shared_strings", "smoothed_derivatives"]

@@ -68,12 +68,20 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from rotr_data.adapters.kinematics import RowLocator, shared_strings, smoothed_derivatives
-from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
+from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
+from rotr_data.canonical.containers import (
+    EgoPoses,
+    Tracks,
+    TrafficLightStates,
+    full_object,
+    wrap_angle,
+    yaw_from_quaternion,
+)
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.quality import Rejects, quarantine_tracks
 from rotr_data.canonical.store import LogData, LogMeta, SourceFile, safe_id
+from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError
 
 SOURCE_TYPE = "lyft_l5"
@@ -251,7 +259,16 @@ def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
 def agents_to_tracks(
     agents: np.ndarray, agent_ts: np.ndarray, labels: list[str], log_id: str, row0: int
 ) -> tuple[Tracks, RowLocator]:
-    """Structured agent rows of one scene -> Tracks (frame order) + row locators. Columnar."""
+    """Structured agent rows of one scene (frame order) -> Tracks in canonical (timestamp, track) order + row
+    locators (``locator.rows - row0``: each row's position in ``agents``). Columnar."""
+    tracks, record, _codes = _agents_to_tracks(agents, agent_ts, labels, log_id, row0)
+    return tracks, record
+
+
+def _agents_to_tracks(
+    agents: np.ndarray, agent_ts: np.ndarray, labels: list[str], log_id: str, row0: int
+) -> tuple[Tracks, RowLocator, np.ndarray]:
+    """:func:`agents_to_tracks`, plus a track code per output row (equal exactly where track ids are)."""
     f32 = np.float32
     n = len(agents)
     probs = agents["label_probabilities"]
@@ -259,29 +276,42 @@ def agents_to_tracks(
         raise InputError(f"label_probabilities has {probs.shape[1:]} columns but .zattrs names {len(labels)} labels")
     best = np.argmax(probs, axis=1)
     p_best = probs[np.arange(n), best].astype(f32)
-    lab = np.asarray(labels, dtype=object)
+    # Track ids: hashed to codes (no sort of every row); the canonical order compares the id strings, so the
+    # distinct ids are ranked in string order (digits: byte order = numpy's str order).
+    enc = pc.dictionary_encode(pa.array(agents["track_id"].astype(np.int64)))
+    code = enc.indices.to_numpy().astype(np.int64)
+    names = enc.dictionary.to_numpy().astype(str)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names, kind="stable")] = np.arange(len(names))
+    # Rows are emitted in canonical (timestamp, track) order, the order the writer stores, so it moves none;
+    # the stable sort keeps repeated (timestamp, track) rows in input order.
+    final = np.lexsort((rank[code], agent_ts))
+    code, ts, best, p_best = code[final], agent_ts[final], best[final], p_best[final]
+    # Low-confidence labels with a known class become "unknown": a lookup per (label, low) pair.
     cls_of_label = np.asarray([LYFT_CLASS_MAP.get(x, "") for x in labels], dtype=object)
-    cls = cls_of_label[best]
-    cls = np.where((p_best < LABEL_THRESHOLD) & (cls != ""), "unknown", cls).astype(object)
-    tid = agents["track_id"].astype(np.int64)
-    xy = agents["centroid"].astype(np.float64)
-    order = np.lexsort((agent_ts, tid))
-    d = smoothed_derivatives(agent_ts[order], xy[order], tid[order], k=3)
-    inv = np.empty(n, dtype=np.int64)
-    inv[order] = np.arange(n)
-    d = {k: v[inv] for k, v in d.items()}
-    ext = agents["extent"].astype(f32)
-    vel = agents["velocity"].astype(f32)
+    cls_low = np.where(cls_of_label != "", "unknown", cls_of_label).astype(object)
+    cls = np.concatenate([cls_of_label, cls_low])[best + len(labels) * (p_best < LABEL_THRESHOLD)]
+    lab = np.asarray(labels, dtype=object)
+    xy = agents["centroid"][final].astype(np.float64)
+    # The fit runs per track in time order: the rows are time-sorted already, so a stable sort by track code
+    # gives (track, time) order, repeated rows in input order as before.
+    by_track = np.argsort(code.astype(np.uint16) if len(names) <= 1 << 16 else code, kind="stable")
+    d = smoothed_derivatives(ts[by_track], xy[by_track], code[by_track], k=3)
+    back = np.empty(n, dtype=np.int64)
+    back[by_track] = np.arange(n)
+    d = {k: d[k][back] for k in ACCELERATION_KEYS}  # reordered: only the outputs used below
+    ext = agents["extent"][final].astype(f32)
+    vel = agents["velocity"][final].astype(f32)
     nan = np.full(n, np.nan, f32)
     measured = int(FieldFlag.POSITION | FieldFlag.YAW | FieldFlag.VELOCITY | FieldFlag.EXTENT | FieldFlag.EXISTENCE)
     der = np.zeros(n, dtype=np.int64)
     der |= np.where(np.isfinite(d["ax"]), int(FieldFlag.ACCELERATION), 0)
     der |= np.where(np.isfinite(d["acc_xx"]), int(FieldFlag.ACCELERATION_COV), 0)
     tracks = Tracks(
-        log_id=np.full(n, log_id, dtype=object), timestamp_ns=agent_ts, track_id=shared_strings(tid),
+        log_id=full_object(n, log_id), timestamp_ns=ts, track_id=names.astype(object)[code],
         object_class=cls, source_label=lab[best], existence_prob=p_best,
         x_m=xy[:, 0].copy(), y_m=xy[:, 1].copy(), z_m=np.full(n, np.nan),
-        yaw_rad=wrap_angle(agents["yaw"].astype(np.float64)),
+        yaw_rad=wrap_angle(agents["yaw"][final].astype(np.float64)),
         vx_mps=vel[:, 0].copy(), vy_mps=vel[:, 1].copy(), ax_mps2=d["ax"].astype(f32), ay_mps2=d["ay"].astype(f32),
         length_m=ext[:, 0].copy(), width_m=ext[:, 1].copy(), height_m=ext[:, 2].copy(),
         pos_cov_xx=nan, pos_cov_xy=nan.copy(), pos_cov_yy=nan.copy(),
@@ -289,7 +319,7 @@ def agents_to_tracks(
         acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
         measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
     )
-    return tracks, RowLocator("agents row ", np.arange(n) + row0)
+    return tracks, RowLocator("agents row ", final + row0), code
 
 
 def _ego(frames: np.ndarray, log_id: str) -> EgoPoses:
@@ -298,7 +328,7 @@ def _ego(frames: np.ndarray, log_id: str) -> EgoPoses:
     q = _quat_from_matrix(frames["ego_rotation"].astype(np.float64))
     d = smoothed_derivatives(ts, p[:, :2], np.zeros(len(ts), dtype=np.int64), k=3)
     return EgoPoses(
-        log_id=np.full(len(ts), log_id, dtype=object), timestamp_ns=ts, x_m=p[:, 0], y_m=p[:, 1], z_m=p[:, 2],
+        log_id=full_object(len(ts), log_id), timestamp_ns=ts, x_m=p[:, 0], y_m=p[:, 1], z_m=p[:, 2],
         qw=q[:, 0], qx=q[:, 1], qy=q[:, 2], qz=q[:, 3], yaw_rad=yaw_from_quaternion(q[:, 0], q[:, 1], q[:, 2], q[:, 3]),
         vx_mps=d["vx"].astype(np.float32), vy_mps=d["vy"].astype(np.float32),
     )
@@ -317,22 +347,33 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
         })
     except (UnicodeDecodeError, pa.ArrowInvalid) as exc:  # a damaged chunk of a <U16 id column
         raise InputError(f"log {log_id}: traffic_light_faces: face or light ids are not text: {exc}") from None
-    # Sorted first: single-threaded aggregation keeps the order of appearance, so face lists come out sorted.
-    t = t.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending"), ("face", "ascending")])
+    # Sorted first: single-threaded aggregation keeps the order of appearance, so face lists come out sorted
+    # (mostly: on the 500k-row bench tile 46 of 13,400 lists are not, e.g. "unknown:dtRI,MGkm"; left as is,
+    # since sorting them would change the table). The same stable order as t.sort_by([t, light, status,
+    # face]), on integer keys: ids as sorted dictionary codes (byte order, as pyarrow compares strings), status
+    # by index (FACE_STATUS is in string order).
+    order = np.lexsort((sorted_codes(t.column("face"))[0], code, sorted_codes(t.column("light"))[0], face_ts))
+    t = t.take(pa.array(order))
     g = t.group_by(["t", "light", "status"], use_threads=False).aggregate([("face", "distinct")])
     g = g.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending")])
     part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(g.column("face_distinct"), ","), ":")
     g = g.append_column("part", part)
     rows = g.group_by(["t", "light"], use_threads=False).aggregate([("part", "list")])
     rows = rows.sort_by([("t", "ascending"), ("light", "ascending")])
-    parts = rows.column("part_list").to_pylist()
+    # Each row's parts sorted (as ``sorted`` would: code point order is UTF-8 byte order) and joined with ";",
+    # columnar: sort the flattened parts by (row, part).
+    parts = rows.column("part_list").combine_chunks()
+    flat = parts.flatten()
+    order = np.lexsort((sorted_codes(flat)[0], pc.list_parent_indices(parts).to_numpy()))
+    offsets = parts.offsets.to_numpy()
+    sorted_parts = pa.ListArray.from_arrays(pa.array(offsets - offsets[0]), flat.take(pa.array(order)))
     n = rows.num_rows
     return TrafficLightStates(
-        log_id=np.full(n, log_id, dtype=object), timestamp_ns=rows.column("t").to_numpy().astype(np.int64),
+        log_id=full_object(n, log_id), timestamp_ns=rows.column("t").to_numpy().astype(np.int64),
         signal_id=np.asarray(rows.column("light").to_pylist(), dtype=object),
         lane_ids=np.asarray([[] for _ in range(n)] + [None], dtype=object)[:-1],
-        state=np.full(n, "unknown", dtype=object),
-        source_state=np.asarray([";".join(sorted(p)) for p in parts], dtype=object),
+        state=full_object(n, "unknown"),
+        source_state=np.asarray(pc.binary_join(sorted_parts, ";").to_pylist(), dtype=object),
     )
 
 
@@ -393,12 +434,13 @@ def iter_lyft_l5(
         agents = _read(ag_arr, a0, a1, f"{zarr_path}/agents")
         agent_ts = np.repeat(ts, ai[:, 1] - ai[:, 0])
         try:
-            tracks, record = agents_to_tracks(agents, agent_ts, labels, log_id, a0)
+            tracks, record, codes = _agents_to_tracks(agents, agent_ts, labels, log_id, a0)
         except InputError as exc:
             raise InputError(f"{zarr_path}/agents: {exc}") from None
         rejects = Rejects(log_id)
-        tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record)
-        # Rows stay in frame (timestamp) order; the writer sorts by (timestamp, track).
+        # The rows come in canonical order; the quarantine rules (and the rejects' order) follow agents order.
+        tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record, track_codes=codes,
+                                   input_order=record.rows - a0)
         t0, t1 = (int(ti[0, 0]), int(ti[-1, 1])) if len(ti) else (0, 0)
         faces = _read(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
         lights = _lights(faces, np.repeat(ts, ti[:, 1] - ti[:, 0]), log_id)

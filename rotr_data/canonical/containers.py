@@ -27,6 +27,32 @@ def _np_dtype(t: pa.DataType) -> Any:
     return t.to_pandas_dtype()
 
 
+def full_object(n: int, value: Any) -> np.ndarray:
+    """``np.full(n, value, dtype=object)`` holding ``value`` itself on every row. (``np.full`` converts a str
+    fill value to a numpy string array first and then makes one new str per row: ~30x slower on 500k rows.)"""
+    out = np.empty(n, dtype=object)
+    out[:] = value
+    return out
+
+
+def _string_array(values: np.ndarray, type_: pa.DataType) -> pa.Array:
+    """``pa.array(values, type_)`` for an object array of str; a column holding one str on every row (a log id)
+    is repeated by pyarrow instead of converted row by row. A few rows are probed by identity first, so other
+    columns cost one small gather."""
+    n = len(values)
+    if n > 16:
+        v0 = values[0]
+        probe = values[np.linspace(0, n - 1, 16).astype(np.intp)]
+        if type(v0) is str and all(p is v0 for p in probe):
+            try:
+                same = bool(np.all(values == v0))
+            except (TypeError, ValueError):  # elements that do not compare to a str (the conversion names them)
+                same = False
+            if same:
+                return pa.repeat(pa.scalar(v0, type_), n)
+    return pa.array(values, type=type_, from_pandas=False)
+
+
 def _string_column(col: pa.ChunkedArray) -> np.ndarray:
     """Object array of ``str`` sharing one Python object per distinct value (ids and labels repeat a lot;
     creating one ``str`` per row dominates reading otherwise)."""
@@ -88,6 +114,8 @@ class _SoA:
             values = getattr(self, f.name)
             if pa.types.is_list(f.type):
                 arrays.append(pa.array(list(values), type=f.type))
+            elif pa.types.is_string(f.type) and isinstance(values, np.ndarray) and values.dtype == object:
+                arrays.append(_string_array(values, f.type))
             else:
                 arrays.append(pa.array(values, type=f.type, from_pandas=False))
         return pa.Table.from_arrays(arrays, schema=self.SPEC.schema)

@@ -14,10 +14,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from rotr_data.canonical.spec import META_EXTRA, META_TABLE, META_VERSION, TableSpec
+from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError, SchemaError
 
 PARQUET_ROW_GROUP = 256 * 1024
@@ -79,10 +82,60 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def sort_table(spec: TableSpec, table: pa.Table) -> pa.Table:
+def _numpy_sort_key(col: pa.ChunkedArray) -> np.ndarray | None:
+    """An int64 key ordering like pyarrow's sort of ``col``, or None when pyarrow must sort it (nulls,
+    floats with their NaN placement, other types). Strings become their sorted dictionary codes: codes follow
+    UTF-8 byte order, the order pyarrow compares strings in, and equal strings share a code."""
+    if col.null_count:
+        return None
+    if pa.types.is_integer(col.type):
+        return col.to_numpy().astype(np.int64, copy=False) if col.type != pa.uint64() else None
+    if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+        return sorted_codes(col)[0]
+    return None
+
+
+def is_lex_sorted(keys: list[np.ndarray]) -> bool:
+    """Whether rows are in non-decreasing lexicographic order of ``keys`` (first key major), vectorized."""
+    if not keys or len(keys[0]) < 2:
+        return True
+    tied = np.ones(len(keys[0]) - 1, dtype=bool)  # adjacent rows equal on every key so far
+    for k in keys:
+        a, b = k[:-1], k[1:]
+        if np.any(tied & (b < a)):
+            return False
+        tied &= b == a
+    return True
+
+
+def sort_order(spec: TableSpec, table: pa.Table) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
+    """``(permutation, keys)`` sorting ``table`` by ``spec.sort_by`` exactly as ``Table.sort_by`` does (a stable
+    sort; ``np.lexsort`` is stable too), computed with numpy on int64 keys; the permutation is None when the
+    rows are already in order (adapters mostly emit canonical order: then no row is moved). ``keys`` holds
+    each numpy sort key in the returned order (string columns as sorted dictionary codes) for callers that
+    group by them next, e.g. the track summary; it is empty when pyarrow had to sort."""
     if not spec.sort_by or table.num_rows == 0:
-        return table
-    return table.sort_by([(k, "ascending") for k in spec.sort_by])
+        return None, {}
+    maybe = [_numpy_sort_key(table.column(k)) for k in spec.sort_by]
+    keys = [k for k in maybe if k is not None]
+    if len(keys) < len(maybe):
+        order = pc_sort_indices(table, spec.sort_by)
+        return (None if np.array_equal(order, np.arange(len(order))) else order), {}
+    if is_lex_sorted(keys):
+        return None, dict(zip(spec.sort_by, keys))
+    order = np.lexsort(keys[::-1])  # lexsort's last key is the major one
+    return order, {name: k[order] for name, k in zip(spec.sort_by, keys)}
+
+
+def pc_sort_indices(table: pa.Table, sort_by: tuple[str, ...]) -> np.ndarray:
+    """pyarrow's stable sort permutation (the general path: nulls, floats, other key types)."""
+    return pc.sort_indices(table, sort_keys=[(k, "ascending") for k in sort_by]).to_numpy()
+
+
+def sort_table(spec: TableSpec, table: pa.Table) -> pa.Table:
+    """``table`` sorted by ``spec.sort_by`` (the same rows and order as ``table.sort_by``)."""
+    order, _ = sort_order(spec, table)
+    return table if order is None else table.take(pa.array(order))
 
 
 def parquet_encodings(schema: pa.Schema) -> dict[str, Any]:
@@ -97,6 +150,20 @@ def parquet_encodings(schema: pa.Schema) -> dict[str, Any]:
     return {"use_dictionary": strings, "column_encoding": floats}
 
 
+def prepare_table(
+    spec: TableSpec, table: pa.Table, *, source: str, sort: bool = True
+) -> tuple[pa.Table, dict[str, np.ndarray]]:
+    """Validate ``table`` against ``spec`` and sort it: the table :func:`write_table` writes, and the numpy
+    sort keys in its row order (see :func:`sort_order`; empty when unsorted or sorted by pyarrow)."""
+    table = spec.conform(table, source=source)
+    keys: dict[str, np.ndarray] = {}
+    if sort:
+        order, keys = sort_order(spec, table)
+        if order is not None:
+            table = table.take(pa.array(order))
+    return table, keys
+
+
 def write_table(
     spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[str, Any] | None = None, sort: bool = True
 ) -> int:
@@ -104,10 +171,13 @@ def write_table(
 
     Returns the number of rows written.
     """
+    table, _ = prepare_table(spec, table, source=str(path), sort=sort)
+    return write_prepared(spec, table, path, extra=extra)
+
+
+def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[str, Any] | None = None) -> int:
+    """Write a table :func:`prepare_table` returned (validated, in order) atomically as zstd Parquet."""
     path = Path(path)
-    table = spec.conform(table, source=str(path))
-    if sort:
-        table = sort_table(spec, table)
     table = table.replace_schema_metadata(spec.metadata(extra))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")

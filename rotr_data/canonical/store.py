@@ -26,8 +26,17 @@ import pyarrow as pa
 
 from rotr_data.canonical import tables as T
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates
-from rotr_data.canonical.io import read_json, read_table, write_json, write_table
+from rotr_data.canonical.io import (
+    prepare_table,
+    read_json,
+    read_table,
+    sort_order,
+    write_json,
+    write_prepared,
+    write_table,
+)
 from rotr_data.canonical.quality import Rejects
+from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError, SchemaError
 
 LOG_META_VERSION = 1
@@ -193,50 +202,68 @@ def _check_id(kind: str, value: str) -> None:
 
 def track_summary(tracks: Tracks) -> pa.Table:
     """One row per track (see :data:`rotr_data.canonical.tables.TRACK_SUMMARY`), vectorized."""
-    n = len(tracks)
+    if len(tracks) == 0:
+        return T.TRACK_SUMMARY.schema.empty_table()
+    table = pa.table({f.name: pa.array(getattr(tracks, f.name), f.type) for f in T.TRACKS.fields
+                      if f.name in _SUMMARY_COLUMNS})
+    order, keys = sort_order(T.TRACKS, table)
+    if order is not None:
+        table = table.take(pa.array(order))
+    return summary_of_sorted(table, keys.get("track_id"))
+
+
+_SUMMARY_COLUMNS = ("log_id", "timestamp_ns", "track_id", "object_class", "x_m", "y_m")
+
+
+def summary_of_sorted(table: pa.Table, code: np.ndarray | None = None) -> pa.Table:
+    """:func:`track_summary` of a TRACKS table already in canonical (timestamp, track) order, as the writer
+    holds it; ``code``: the sorted dictionary codes of its ``track_id`` (computed when not given).
+
+    The same rows as sorting the tracks by (track, time) first: the canonical sort and the stable sort by
+    track code after it keep rows of one (track, time) in input order, as one stable (track, time) sort does.
+    """
+    n = table.num_rows
     if n == 0:
         return T.TRACK_SUMMARY.schema.empty_table()
-    from rotr_data.columnar import sorted_codes
-
-    # Sorted dictionary codes (pyarrow) rather than np.unique over Python strings: the same order, without
-    # sorting a million string objects.
-    code, ids = sorted_codes(pa.array(tracks.track_id, pa.string()))
-    order = np.lexsort((tracks.timestamp_ns, code))
-    c, t = code[order], tracks.timestamp_ns[order]
-    x, y = tracks.x_m[order], tracks.y_m[order]
+    if code is None:
+        code = sorted_codes(table.column("track_id"))[0]
+    n_ids = int(code.max()) + 1
+    # Rows are in time order, so a stable sort by track code alone gives (track, time) order; codes that fit
+    # 16 bits sort by radix (linear time).
+    order = np.argsort(code.astype(np.uint16) if n_ids <= 1 << 16 else code, kind="stable")
+    c = code[order]
+    t = table.column("timestamp_ns").to_numpy()[order]
+    x, y = table.column("x_m").to_numpy()[order], table.column("y_m").to_numpy()[order]
     same = np.r_[False, c[1:] == c[:-1]]
     dt = np.r_[0, np.diff(t)]
     steps = dt[same]
     step = float(np.median(steps)) if len(steps) else 1e8
     gap = ~same | (dt > 1.5 * step)
-    run_id = np.cumsum(gap)
     run_start = np.flatnonzero(gap)
     run_end = np.r_[run_start[1:], n] - 1
     run_len_s = (t[run_end] - t[run_start]) / 1e9
-    run_track = c[run_start]
-    longest = np.zeros(len(ids))
-    np.maximum.at(longest, run_track, run_len_s)
+    # Runs are in track order and every track starts one: the longest per track is a segmented max.
+    track_first_run = np.flatnonzero(~same[run_start])
+    longest = np.maximum.reduceat(run_len_s, track_first_run)
     seg = np.where(same, np.hypot(np.r_[0, np.diff(x)], np.r_[0, np.diff(y)]), 0.0)
-    path = np.bincount(c, weights=seg, minlength=len(ids))
-    del run_id
+    path = np.bincount(c, weights=seg, minlength=n_ids)
     first = np.r_[True, ~same[1:]]
     last = np.r_[~same[1:], True]
-    classes = np.asarray(tracks.object_class[order], dtype=object)
-    cls_code, cls_dict = sorted_codes(pa.array(classes, pa.string()))
-    cls_u = np.asarray(cls_dict.to_pylist(), dtype=object)
-    counts = np.zeros((len(ids), len(cls_u)), dtype=np.int64)
-    np.add.at(counts, (c, cls_code), 1)
-    table = pa.table({
-        "log_id": pa.array(tracks.log_id[order][first].astype(str)),
-        "track_id": ids,
-        "object_class": pa.array(cls_u[counts.argmax(axis=1)]),
+    first_rows = pa.array(order[first])
+    cls_code, cls_dict = sorted_codes(table.column("object_class"))
+    # Majority class per track (ties: the first class in sorted order, argmax's first maximum).
+    counts = np.bincount(code * len(cls_dict) + cls_code, minlength=n_ids * len(cls_dict)).reshape(n_ids, -1)
+    out = pa.table({
+        "log_id": table.column("log_id").take(first_rows),
+        "track_id": table.column("track_id").take(first_rows),
+        "object_class": cls_dict.take(pa.array(counts.argmax(axis=1))),
         "first_ns": pa.array(t[first]),
         "last_ns": pa.array(t[last]),
-        "n_rows": pa.array(np.bincount(c, minlength=len(ids)).astype(np.int64)),
+        "n_rows": pa.array(np.bincount(c, minlength=n_ids).astype(np.int64)),
         "longest_run_s": pa.array(longest),
         "path_length_m": pa.array(path),
     })
-    return T.TRACK_SUMMARY.conform(table, source="track summary")
+    return T.TRACK_SUMMARY.conform(out, source="track summary")
 
 
 def write_log(root: Path, log: LogData) -> Path:
@@ -246,17 +273,23 @@ def write_log(root: Path, log: LogData) -> Path:
     if log.meta.t_end_ns == 0 and (len(log.tracks) or len(log.ego)):
         times = np.concatenate([log.tracks.timestamp_ns, log.ego.timestamp_ns])
         log.meta.t_start_ns, log.meta.t_end_ns = int(times.min()), int(times.max())
+    # The tracks are validated and sorted once; the summary groups the sorted table by the track codes the
+    # sort computed, instead of sorting the tracks again.
+    tracks_path = out / "tracks.parquet"
+    tracks, keys = prepare_table(T.TRACKS, log.tracks.to_arrow(), source=str(tracks_path))
     counts = {
-        "tracks": write_table(T.TRACKS, log.tracks.to_arrow(), out / "tracks.parquet"),
+        "tracks": write_prepared(T.TRACKS, tracks, tracks_path),
         "ego": write_table(T.EGO, log.ego.to_arrow(), out / "ego.parquet"),
         "traffic_lights": write_table(T.TRAFFIC_LIGHTS, log.traffic_lights.to_arrow(), out / "traffic_lights.parquet"),
         "rejects": write_table(T.REJECTS, log.rejects.to_arrow(), out / "rejects.parquet", sort=False),
-        "track_summary": write_table(T.TRACK_SUMMARY, track_summary(log.tracks), out / "track_summary.parquet"),
+        "track_summary": write_table(T.TRACK_SUMMARY, summary_of_sorted(tracks, keys.get("track_id")),
+                                     out / "track_summary.parquet"),
     }
     if log.track_categories is not None:
         counts["track_categories"] = write_table(T.TRACK_CATEGORIES, log.track_categories,
                                                  out / "track_categories.parquet")
-    counts["frames"] = len(np.unique(log.tracks.timestamp_ns))
+    ts = tracks.column("timestamp_ns").to_numpy()
+    counts["frames"] = int(np.count_nonzero(np.diff(ts))) + 1 if len(ts) else 0  # sorted: distinct = changes + 1
     log.meta.row_counts = counts
     log.meta.reject_counts = log.rejects.counts()
     write_json(out / "log.json", log.meta.to_json())
