@@ -1,9 +1,12 @@
 """Scale bench: build 1, 4 and 16 h of sample-world logs and show that cost per hour of logs stays flat.
 
-For each size H, the built-in ``sample_world`` recipe (8 networks x 8 egos = 64 logs) is written with
-``duration_s = H x 3600`` (so each log is H x 56 s long; the number of logs is fixed, the logs grow) and built
-end to end with ``rotr-data build --recipe RECIPE --out DIR -q`` in a subprocess: SUMO generation, ingest,
-events, split, normalize, rasterize, stats. Printed per size:
+For each size H, the built-in ``sample_world`` recipe is written with ``duration_s = H x 3600`` and as many
+logs as it takes to keep each log 56 s long, as a fleet grows: more logs, not longer ones (1 h: 8 networks x 8
+egos, the built-in recipe; 4 h: 8 x 32; 16 h: 32 x 32; the networks beyond Helsinki are generated ones). Each is
+built end to end with ``rotr-data build --recipe RECIPE --out DIR -q`` in a subprocess: SUMO generation,
+ingest, events, split, normalize, rasterize, stats. (``--grow-logs`` instead keeps the 64 logs and makes them
+H x 56 s long: then memory grows with the longest log, which a worker holds whole, and not with the dataset;
+``bench/bench_raster_memory.py`` measures that axis.) Printed per size:
 
 * wall seconds, and wall seconds per hour of logs;
 * CPU seconds (user + sys of the build and every process it started, from ``wait4``) per hour of logs: the
@@ -59,10 +62,17 @@ def _tree_rss_bytes(root_pid: int) -> int:
     return total
 
 
-def build(hours: float, out: Path, workers: int) -> dict[str, float]:
+def build(hours: float, out: Path, workers: int, grow_logs: bool = False) -> dict[str, float]:
     rec = yaml.safe_load((REPO / "pipelines" / "sample_world.yaml").read_text())
     rec["name"] = f"sample_world_{hours:g}h"
-    rec["sample_world"]["duration_s"] = float(hours * 3600)
+    sw = rec["sample_world"]
+    sw["duration_s"] = float(hours * 3600)
+    if not grow_logs and hours > 1:
+        # 64 logs per hour: egos per network up to 32, then more generated networks.
+        logs = round(64 * hours)
+        egos = min(32, max(8, logs // (1 + sw["generated_networks"])))
+        sw["egos_per_network"] = egos
+        sw["generated_networks"] = max(sw["generated_networks"], -(-logs // egos) - (1 if sw.get("helsinki") else 0))
     out.mkdir(parents=True, exist_ok=True)
     recipe = out.parent / f"{out.name}.yaml"
     recipe.write_text(yaml.safe_dump(rec, sort_keys=False))
@@ -90,32 +100,34 @@ def main() -> None:
     ap.add_argument("--hours", default="1,4,16", help="comma-separated sizes in hours of logs")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--grow-logs", action="store_true", help="keep 64 logs and make them longer instead")
     args = ap.parse_args()
     sizes = [float(x) for x in args.hours.split(",")]
     print(f"# Scale bench: sample-world builds of {', '.join(f'{h:g}' for h in sizes)} h of logs, "
           f"{args.workers} workers, {os.cpu_count()} cores\n")
-    print("| hours of logs | wall s | wall s per h | CPU s per h (per core) | ratio to 1st (CPU/h) | peak RSS tree "
-          "| peak RSS largest process | events | dataset MB |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| hours of logs | logs | wall s | wall s per h | CPU s per h (per core) | ratio to 1st (CPU/h) "
+          "| peak RSS tree | peak RSS largest process | events | dataset MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     base_cpu_h = None
     for h in sizes:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        r = build(h, args.out / f"h{h:g}", args.workers)
+        r = build(h, args.out / f"h{h:g}", args.workers, args.grow_logs)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         largest = after.ru_maxrss * 1024  # max over all children so far (sizes run in increasing order)
         ds = args.out / f"h{h:g}"
         m = json.loads((ds / "manifest.json").read_text())
+        n_logs = len(m["stages"]["ingest"]["logs"])
         events = sum(m["stages"]["split"]["report"]["events"].values())
         size_b = sum(p.stat().st_size for p in ds.rglob("*") if p.is_file() and "raw" not in p.parts)
         cpu_h = cpu / h
         base_cpu_h = base_cpu_h or cpu_h
-        row = {"hours": h, "wall_s": r["wall_s"], "cpu_s": cpu, "cpu_s_per_h": cpu_h,
+        row = {"hours": h, "logs": n_logs, "wall_s": r["wall_s"], "cpu_s": cpu, "cpu_s_per_h": cpu_h,
                "peak_tree_rss_mb": r["peak_tree_rss_b"] / 1e6, "largest_rss_mb": largest / 1e6,
                "events": events, "dataset_mb": size_b / 1e6, "ratio": cpu_h / base_cpu_h}
         rows.append(row)
-        print(f"| {h:g} | {r['wall_s']:.0f} | {r['wall_s'] / h:.0f} | {cpu_h:.0f} | {row['ratio']:.2f} | "
+        print(f"| {h:g} | {n_logs} | {r['wall_s']:.0f} | {r['wall_s'] / h:.0f} | {cpu_h:.0f} | {row['ratio']:.2f} | "
               f"{row['peak_tree_rss_mb']:,.0f} MB | {row['largest_rss_mb']:,.0f} MB | {events:,} | "
               f"{row['dataset_mb']:,.0f} |", flush=True)
     print(f"\nlargest build: {sizes[-1]:g} h of logs ({rows[-1]['events']:,} events, "
