@@ -184,3 +184,29 @@ def test_label_list_that_disagrees_with_the_probabilities_is_named(tmp_path: Pat
     with pytest.raises(InputError, match=r"gen\.zarr/agents: label_probabilities has \(17,\) columns but \.zattrs "
                                          r"names 16 labels"):
         list(iter_lyft_l5(store))
+
+
+def test_light_face_lists_are_sorted_whatever_the_input_order() -> None:
+    """``source_state`` lists each status's faces sorted ("go:a,b;stop:c"), however the faces arrive (the
+    aggregation that groups them does not keep an order)."""
+    import numpy as np
+
+    from rotr_data.adapters.lyft_l5 import _lights
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    dt = np.dtype([("face_id", "<U16"), ("traffic_light_id", "<U16"), ("traffic_light_face_status", "<f4", (3,))])
+    faces = np.zeros(n, dtype=dt)
+    faces["face_id"] = [f"f{x:03d}" for x in rng.integers(0, 400, n)]
+    faces["traffic_light_id"] = [f"L{x}" for x in rng.integers(0, 5, n)]
+    faces["traffic_light_face_status"] = rng.random((n, 3)).astype(np.float32)
+    ts = rng.integers(0, 20, n).astype(np.int64) * 100_000_000
+    tl = _lights(faces, ts, "log")
+    assert len(tl) > 0
+    for s in tl.source_state:
+        parts = s.split(";")
+        assert parts == sorted(parts)
+        for p in parts:
+            status, _, listed = p.partition(":")
+            names = listed.split(",")
+            assert names == sorted(names) and len(set(names)) == len(names), s

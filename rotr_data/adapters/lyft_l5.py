@@ -334,6 +334,15 @@ def _ego(frames: np.ndarray, log_id: str) -> EgoPoses:
     )
 
 
+def _sorted_lists(lists: pa.ListArray) -> pa.ListArray:
+    """Each list of strings sorted (as ``sorted`` would: code point order is UTF-8 byte order), columnar: the
+    flattened values sorted by (list, value)."""
+    flat = lists.flatten()
+    order = np.lexsort((sorted_codes(flat)[0], pc.list_parent_indices(lists).to_numpy()))
+    offsets = lists.offsets.to_numpy()
+    return pa.ListArray.from_arrays(pa.array(offsets - offsets[0]), flat.take(pa.array(order)))
+
+
 def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLightStates:
     """One row per (frame, traffic_light_id); state unknown (no map), faces listed in source_state."""
     if len(faces) == 0:
@@ -347,26 +356,22 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
         })
     except (UnicodeDecodeError, pa.ArrowInvalid) as exc:  # a damaged chunk of a <U16 id column
         raise InputError(f"log {log_id}: traffic_light_faces: face or light ids are not text: {exc}") from None
-    # Sorted first: single-threaded aggregation keeps the order of appearance, so face lists come out sorted
-    # (mostly: on the 500k-row bench tile 46 of 13,400 lists are not, e.g. "unknown:dtRI,MGkm"; left as is,
-    # since sorting them would change the table). The same stable order as t.sort_by([t, light, status,
-    # face]), on integer keys: ids as sorted dictionary codes (byte order, as pyarrow compares strings), status
-    # by index (FACE_STATUS is in string order).
+    # Sorted first (the same stable order as t.sort_by([t, light, status, face]), on integer keys: ids as
+    # sorted dictionary codes, byte order as pyarrow compares strings; status by index, FACE_STATUS being in
+    # string order), so the groups come out in order. The "distinct" aggregation does not promise the order of
+    # its lists (on the 500k-row bench tile 46 of 13,400 came out unsorted, e.g. "unknown:dtRI,MGkm"), so each
+    # face list is sorted after it, as the parts of a row are.
     order = np.lexsort((sorted_codes(t.column("face"))[0], code, sorted_codes(t.column("light"))[0], face_ts))
     t = t.take(pa.array(order))
     g = t.group_by(["t", "light", "status"], use_threads=False).aggregate([("face", "distinct")])
     g = g.sort_by([("t", "ascending"), ("light", "ascending"), ("status", "ascending")])
-    part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(g.column("face_distinct"), ","), ":")
+    faces_sorted = _sorted_lists(g.column("face_distinct").combine_chunks())
+    part = pc.binary_join_element_wise(g.column("status"), pc.binary_join(faces_sorted, ","), ":")
     g = g.append_column("part", part)
     rows = g.group_by(["t", "light"], use_threads=False).aggregate([("part", "list")])
     rows = rows.sort_by([("t", "ascending"), ("light", "ascending")])
-    # Each row's parts sorted (as ``sorted`` would: code point order is UTF-8 byte order) and joined with ";",
-    # columnar: sort the flattened parts by (row, part).
-    parts = rows.column("part_list").combine_chunks()
-    flat = parts.flatten()
-    order = np.lexsort((sorted_codes(flat)[0], pc.list_parent_indices(parts).to_numpy()))
-    offsets = parts.offsets.to_numpy()
-    sorted_parts = pa.ListArray.from_arrays(pa.array(offsets - offsets[0]), flat.take(pa.array(order)))
+    # Each row's parts sorted and joined with ";".
+    sorted_parts = _sorted_lists(rows.column("part_list").combine_chunks())
     n = rows.num_rows
     return TrafficLightStates(
         log_id=full_object(n, log_id), timestamp_ns=rows.column("t").to_numpy().astype(np.int64),
