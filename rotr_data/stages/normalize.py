@@ -13,6 +13,7 @@ Shards hold physical values, so new logs change the scales without touching any 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from rotr_data.raster.spec import STATE_FEATURES, RasterConfig
-from rotr_data.stages.events import EventsConfig
+from rotr_data.stages.events import EventsConfig, log_slices, table_from_ipc, table_to_ipc
 
 QUANTILE = 0.99
 BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
@@ -51,6 +52,9 @@ class NormalizeTask:
     log_id: str
     config: RasterConfig
     events_config: EventsConfig
+    events_ipc: bytes = b""
+    """The log's train events (Arrow IPC, from the plan's one read of ``events.parquet``); empty: the task
+    reads the file itself. Not part of the journal key, which digests the same rows."""
 
 
 def _hist(values: np.ndarray) -> np.ndarray:
@@ -75,8 +79,11 @@ def run_normalize_task(task: NormalizeTask) -> dict[str, Any]:
     from rotr_data.stages.events import EVENTS
 
     root = Path(task.dataset_dir)
-    ev = read_table(EVENTS, root / "events.parquet")
-    ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.equal(ev.column("split"), "train")))
+    if task.events_ipc:
+        ev = EVENTS.conform(table_from_ipc(task.events_ipc), source=f"normalize task {task.log_id}")
+    else:
+        ev = read_table(EVENTS, root / "events.parquet")
+        ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.equal(ev.column("split"), "train")))
     log = read_log(root / "canonical" / "logs" / task.log_id)
     vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
     ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
@@ -133,19 +140,16 @@ def plan_normalize(ctx: Any) -> Any:
         raise InputError(f"{dataset_dir}: run the events and split stages before normalize")
     ecfg = EventsConfig.from_dict(ev_stage["config"])
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
-    train = ev.filter(pc.equal(ev.column("split"), "train")).select(["log_id", "event_id"])
-    train = train.take(pc.sort_indices(train, [("log_id", "ascending"), ("event_id", "ascending")]))
-    names = train.column("log_id").to_numpy(zero_copy_only=False)
-    ids = train.column("event_id").to_numpy(zero_copy_only=False)
-    cut = np.r_[0, np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)] if len(names) else np.zeros(1, int)
+    slices = log_slices(ev, pc.equal(ev.column("split"), "train"))
     tasks, keys = [], []
-    for a, b in zip(cut[:-1], cut[1:]):  # noqa: RUF007 (numpy slices)
-        log_id = str(names[a])
+    for log_id in sorted(slices):
+        part = slices[log_id]
         t = NormalizeTask(str(dataset_dir), log_id, cfg, ecfg)
-        digest = hashlib.sha256(json.dumps(ids[a:b].tolist()).encode()).hexdigest()
-        tasks.append(t)
+        ids = sorted(part.column("event_id").to_pylist())
+        digest = hashlib.sha256(json.dumps(ids).encode()).hexdigest()
         keys.append(task_key("normalize", t, dataset_dir=dataset_dir,
                              inputs=[digest, log_inputs_digest(manifest, log_id)]))
+        tasks.append(dataclasses.replace(t, events_ipc=table_to_ipc(part)))
     return Plan([TaskBatch("normalize", run_normalize_task, tasks, keys, "normalize")], {"config": cfg})
 
 

@@ -13,6 +13,7 @@ shards replace ``DIR/shards`` at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -42,7 +43,7 @@ from rotr_data.raster.spec import (
     channel_table,
 )
 from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, ShardRef, ShardWriter, encode_event, tensor_columns
-from rotr_data.stages.events import NS, EventsConfig
+from rotr_data.stages.events import NS, EventsConfig, log_slices, table_from_ipc, table_to_ipc
 
 SPLITS = ("train", "val", "test")
 PARTS_DIR = ".journal/rasterize-parts"
@@ -85,6 +86,9 @@ class RasterizeTask:
     log_id: str
     config: RasterConfig
     events_config: EventsConfig
+    events_ipc: bytes = b""
+    """The log's split events (Arrow IPC, from the plan's one read of ``events.parquet``); empty: the task
+    reads the file itself. Not part of the journal key, which digests the same rows."""
 
 
 def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
@@ -95,8 +99,11 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     from rotr_data.stages.events import EVENTS
 
     root = Path(task.dataset_dir)
-    ev = read_table(EVENTS, root / "events.parquet")
-    ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.not_equal(ev.column("split"), "")))
+    if task.events_ipc:
+        ev = EVENTS.conform(table_from_ipc(task.events_ipc), source=f"rasterize task {task.log_id}")
+    else:
+        ev = read_table(EVENTS, root / "events.parquet")
+        ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.not_equal(ev.column("split"), "")))
     log = read_log(root / "canonical" / "logs" / task.log_id)
     vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
     ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
@@ -150,25 +157,19 @@ def plan_rasterize(ctx: Any) -> Any:
         raise InputError(f"{dataset_dir}: run the events and split stages before rasterize")
     ecfg = EventsConfig.from_dict(stages["events"]["config"])
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
-    logs = sorted(set(ev.filter(pc.not_equal(ev.column("split"), "")).column("log_id").to_pylist()))
-    if not logs:
+    slices = log_slices(ev, pc.not_equal(ev.column("split"), ""))
+    if not slices:
         raise InputError(f"{dataset_dir}: events.parquet has no events with a split")
-    tasks = [RasterizeTask(str(dataset_dir), lg, cfg, ecfg) for lg in logs]
-    # A task reads its log's split events, its canonical log and its map: their digests key it.
-    # One stable sort by log, then a slice per log (not one filter over all events per log).
-    by_log = ev.select(["log_id", "event_id", "split", "intersection_id"]).take(
-        pc.sort_indices(ev, [("log_id", "ascending")]))
-    names = by_log.column("log_id").to_numpy(zero_copy_only=False)
-    starts = {str(names[k]): k for k in np.flatnonzero(np.r_[True, names[1:] != names[:-1]])} if len(names) else {}
-    ends = np.r_[np.flatnonzero(names[1:] != names[:-1]) + 1, len(names)] if len(names) else np.zeros(0, int)
-    end_of = dict(zip(starts, ends.tolist()))
-    keys = []
-    for t in tasks:
-        a = starts.get(t.log_id, 0)
-        part = by_log.slice(a, end_of.get(t.log_id, a) - a).select(["event_id", "split", "intersection_id"])
-        digest = hashlib.sha256(json.dumps(part.to_pydict(), sort_keys=True).encode()).hexdigest()
+    tasks, keys = [], []
+    for log_id in sorted(slices):
+        part = slices[log_id]
+        t = RasterizeTask(str(dataset_dir), log_id, cfg, ecfg)
+        # A task reads its log's split events, its canonical log and its map: their digests key it.
+        digest = hashlib.sha256(json.dumps(part.select(["event_id", "split", "intersection_id"]).to_pydict(),
+                                           sort_keys=True).encode()).hexdigest()
         keys.append(task_key("rasterize", t, dataset_dir=dataset_dir,
-                             inputs=[digest, log_inputs_digest(manifest, t.log_id)]))
+                             inputs=[digest, log_inputs_digest(manifest, log_id)]))
+        tasks.append(dataclasses.replace(t, events_ipc=table_to_ipc(part)))
     batch = TaskBatch("rasterize", run_rasterize_task, tasks, keys, "rasterize",
                       valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
     return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.get("normalize")})
