@@ -13,7 +13,7 @@
    127.0.0.1:PORT`` (stage tasks per second: maps + 4 per log, i.e. ingest, events, normalize, rasterize), and
    prints the ratio. Logs whose network's map the map adapter rejects are left out (printed).
 4. Unless ``--no-local``: the same build with the local process pool (``--workers 2``) as a reference, and a
-   check that all builds wrote byte-identical folders (run.json and PNGs aside).
+   check that all builds wrote byte-identical folders (run.json, PNGs and the build journal aside).
 
 Both nodes share this machine's cores (and, on a shared machine, its load), so the 2-node figure says how
 the executor spreads tasks over nodes, not what two separate machines would give.
@@ -191,7 +191,8 @@ def stage_tasks(out: Path) -> int:
 
 def tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name != "run.json" and p.suffix != ".png"}
+            if p.is_file() and p.name != "run.json" and p.suffix != ".png"
+            and ".journal" not in p.relative_to(root).parts}  # the journal is a task cache (keys hold mtimes)
 
 
 def main() -> None:
@@ -265,7 +266,7 @@ def main() -> None:
             diff = sorted(k for k in set(ref) | set(other) if ref.get(k) != other.get(k))
             if diff:
                 raise SystemExit(f"error: {name} differs from the local build in {diff[:5]}")
-        print("all three builds wrote byte-identical folders (run.json and PNGs aside)")
+        print("all three builds wrote byte-identical folders (run.json, PNGs and the journal aside)")
 
 
 if __name__ == "__main__":

@@ -207,6 +207,6 @@ def test_light_face_lists_are_sorted_whatever_the_input_order() -> None:
         parts = s.split(";")
         assert parts == sorted(parts)
         for p in parts:
-            status, _, listed = p.partition(":")
+            _status, _, listed = p.partition(":")
             names = listed.split(",")
             assert names == sorted(names) and len(set(names)) == len(names), s

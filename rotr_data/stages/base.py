@@ -45,7 +45,9 @@ class TaskBatch:
     fn: Callable[[Any], Any]
     """A module-level function (picklable for process pools and Ray) of one task."""
     tasks: Sequence[Any]
-    keys: Sequence[str]
+    keys: Sequence[str] | Callable[[list[list[Any]]], Sequence[str]]
+    """One journal key per task; or a function of the earlier batches' results (a log task's key holds the
+    output digests of the map it reads, known once the map batch has run)."""
     desc: str
     valid: Callable[[Any], bool] | None = None
     """Whether a journaled result still describes the files on disk (else the task runs again)."""

@@ -532,11 +532,12 @@ def plan_ingest(ctx: Any) -> Any:
     map_list = [map_tasks[k] for k in sorted(map_tasks)]
     map_keys = [task_key("ingest-map", t, dataset_dir=dataset_dir, inputs=[stat_digest(t.osm_path)])
                 for t in map_list]
-    # A log task reads its map (signal lanes, frame): the key of the map's task is part of its key (map
-    # ingest is deterministic, so the same key means the same map outputs).
-    key_of_map = {t.map_id: k for t, k in zip(map_list, map_keys)}
-    log_keys = [task_key("ingest-log", t, dataset_dir=dataset_dir,
-                         inputs=[stat_digest(t.path), key_of_map.get(t.map_id or "", "")]) for t in log_tasks]
+    def log_keys(done: list[list[Any]]) -> list[str]:
+        # A log task reads its map (signal lanes, frame): the map's output digests are part of its key.
+        map_digest = {r["map_id"]: cio.canonical_json(r["outputs"]).decode() for r in done[0]}
+        return [task_key("ingest-log", t, dataset_dir=dataset_dir,
+                         inputs=[stat_digest(t.path), map_digest.get(t.map_id or "", "")]) for t in log_tasks]
+
     return Plan([
         TaskBatch("ingest-maps", run_map_task, map_list, map_keys, "ingest maps",
                   valid=lambda r: outputs_unchanged(canonical, r)),

@@ -61,7 +61,8 @@ def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]
     the number of tasks reused, per batch."""
     results, reused = [], []
     for batch in plan.batches:
-        res, n = journaled_map(ctx.executor, batch.fn, batch.tasks, batch.keys, dataset_dir=ctx.dataset_dir,
+        keys = batch.keys(results) if callable(batch.keys) else batch.keys
+        res, n = journaled_map(ctx.executor, batch.fn, batch.tasks, keys, dataset_dir=ctx.dataset_dir,
                                stage=batch.journal, desc=batch.desc,
                                valid=batch.valid or (lambda r: True))
         results.append(res)
