@@ -352,8 +352,8 @@ def _units(
     polygons in one metric frame, from different maps: e.g. the cropped per-log maps of one AV2 city); each
     group is always one unit. ``group_by == "log"`` also unions intersections that share a log.
     """
-    inter = events.column("intersection_id").to_pylist()
-    uniq = sorted(set(inter))
+    # Distinct values and pairs (Arrow), never a Python list of the event column.
+    uniq = sorted(pc.unique(events.column("intersection_id")).to_pylist())
     if group_by == "intersection" and not same_place:
         return uniq, {u: i for i, u in enumerate(uniq)}
     parent = {u: u for u in uniq}
@@ -375,7 +375,12 @@ def _units(
         return a
 
     by_log: dict[str, str] = {}
-    for i, lg in zip(inter, events.column("log_id").to_pylist()) if group_by == "log" else ():
+    # Union with the first intersection of each log: the components (rooted at their smallest id) do not depend
+    # on the order of the pairs, so distinct (intersection, log) pairs in sorted order suffice.
+    pairs = (events.select(["intersection_id", "log_id"]).group_by(["intersection_id", "log_id"]).aggregate([])
+             .sort_by([("log_id", "ascending"), ("intersection_id", "ascending")]) if group_by == "log" else None)
+    for i, lg in (zip(pairs.column("intersection_id").to_pylist(), pairs.column("log_id").to_pylist())
+                  if pairs is not None else ()):
         if lg in by_log:
             ra, rb = find(i), find(by_log[lg])
             if ra != rb:
@@ -397,10 +402,11 @@ def assign_splits(
     fractions; a unit takes the stratum of its smallest intersection id.
     """
     registry = dict(registry or {})
-    inter = events.column("intersection_id").to_pylist()
-    counts: dict[str, int] = {}
-    for i in inter:
-        counts[i] = counts.get(i, 0) + 1
+    # Events per intersection from one dictionary encoding (Arrow), in first-appearance order as before.
+    enc = pc.dictionary_encode(events.column("intersection_id").combine_chunks())
+    names = enc.dictionary.to_pylist()
+    per = np.bincount(np.asarray(enc.indices), minlength=len(names)) if len(names) else np.zeros(0, np.int64)
+    counts: dict[str, int] = {str(k): int(c) for k, c in zip(names, per.tolist())}
     n = events.num_rows
     unknown_pins = sorted(set(cfg.test_intersections) - set(counts) - set(registry))
     if unknown_pins:
@@ -464,9 +470,12 @@ def assign_splits(
     new_registry = dict(registry)
     for i in counts:
         new_registry.setdefault(i, unit_split[unit_of[i]])
-    split_col = [new_registry[i] for i in inter]
-    out = events.set_column(events.schema.get_field_index("split"), "split", pa.array(split_col, pa.string()))
-    achieved = {s: int(sum(1 for x in split_col if x == s)) for s in SPLITS}
+    # Each event's split through the dictionary: one value per intersection, taken by code.
+    split_of = pa.array([new_registry[str(k)] for k in names], pa.string())
+    split_arr = split_of.take(enc.indices) if len(names) else pa.array([], pa.string())
+    out = events.set_column(events.schema.get_field_index("split"), "split", split_arr)
+    achieved = {s: int(per[np.asarray([new_registry[str(k)] == s for k in names], bool)].sum()) if len(names)
+                else 0 for s in SPLITS}
     frac = achieved["test"] / n if n else 0.0
     report = {
         "events": achieved,
@@ -581,7 +590,7 @@ def intersection_strata(root: Any, events: pa.Table, keys: tuple[str, ...]) -> d
 
     control: dict[str, str] = {}
     if "control" in keys:
-        for mid in sorted(set(events.column("map_id").to_pylist())):
+        for mid in sorted(pc.unique(events.column("map_id")).to_pylist()):
             p = root / "canonical" / "maps" / mid / "intersections.parquet"
             if p.exists():
                 t = pq.read_table(p, columns=["intersection_id", "control"])
@@ -589,10 +598,13 @@ def intersection_strata(root: Any, events: pa.Table, keys: tuple[str, ...]) -> d
                     control[f"{mid}/{iid}"] = str(c)
     source: dict[str, str] = {}
     if "source" in keys:
-        for iid, lic in zip(events.column("intersection_id").to_pylist(), events.column("licence").to_pylist()):
-            source.setdefault(iid, str(lic))
+        # The licence of each intersection's first event (in table order), from one ordered aggregation.
+        first = events.select(["intersection_id", "licence"]).group_by("intersection_id", use_threads=False) \
+            .aggregate([("licence", "first")])
+        source = {str(i): str(lic) for i, lic in zip(first.column("intersection_id").to_pylist(),
+                                                     first.column("licence_first").to_pylist())}
     out = {}
-    for iid in set(events.column("intersection_id").to_pylist()):
+    for iid in pc.unique(events.column("intersection_id")).to_pylist():
         parts = [control.get(iid, "unknown") if k == "control" else source.get(iid, "") for k in keys]
         out[iid] = "|".join(parts)
     return out
@@ -621,7 +633,7 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
         registry = dict(zip(reg.column("intersection_id").to_pylist(), reg.column("split").to_pylist()))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        same = same_place_groups(dataset_dir, capped_events.column("map_id").to_pylist())
+        same = same_place_groups(dataset_dir, pc.unique(capped_events.column("map_id")).to_pylist())
         strata = intersection_strata(root, capped_events, cfg.stratify_by) if cfg.stratify_by else None
         res = assign_splits(capped_events, cfg, registry, same_place=same, stratum_of=strata)
     res.report["same_place_pairs"] = len(same)

@@ -173,18 +173,23 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
         table[f"intersections.{s}"] = len(np.unique(inter[m]))
     summ = inp.summaries
     s_cls = _str_col(summ, "object_class")
-    s_key = np.char.add(np.char.add(np.asarray(summ.column("log_id").to_pylist(), dtype=str), "|"),
-                        np.asarray(summ.column("track_id").to_pylist(), dtype=str))
+    s_key = np.char.add(np.char.add(_str_col(summ, "log_id"), "|"), _str_col(summ, "track_id"))
     s_run = summ.column("longest_run_s").to_numpy()
     is_veh = np.isin(s_cls, list(VEHICLE_CLASSES))
     table["unique_vehicles"] = int(is_veh.sum())
     table["tracks_over_3s"] = int((is_veh & (s_run > 3.0)).sum())
-    run_of = dict(zip(s_key, s_run))
+    # Each split's tracks looked up in the sorted summary keys (a sorted join, no dict over tracks).
+    by_key = np.argsort(s_key, kind="stable")
+    sorted_keys, sorted_run = s_key[by_key], s_run[by_key]
     ev_key = np.char.add(np.char.add(logs, "|"), track)
     for s in splits:
         keys = np.unique(ev_key[split == s])
         table[f"unique_vehicles.{s}"] = len(keys)
-        table[f"tracks_over_3s.{s}"] = int(sum(1 for k in keys if run_of.get(k, 0.0) > 3.0))
+        pos = np.minimum(np.searchsorted(sorted_keys, keys), max(len(sorted_keys) - 1, 0))
+        hit = (sorted_keys[pos] == keys) if len(sorted_keys) else np.zeros(len(keys), bool)
+        # (log, track) is unique in the summary, so a hit is that track's row.
+        table[f"tracks_over_3s.{s}"] = int((hit & (np.where(hit, sorted_run[pos] if len(sorted_keys) else 0.0,
+                                                             0.0) > 3.0)).sum())
     table["hours"] = float(sum(inp.log_hours.values()))
     table["frames"] = int(sum(inp.log_frames.values()))
     table["logs"] = len(inp.log_hours)
