@@ -11,7 +11,10 @@ For each real sample in ROTR_SHARED_DATA (default ../shared/data):
      dict per valid state with every canonical column (``math`` for the yaw wrap), the acceleration by the
      same +-3-sample quadratic fit done per row with ``numpy.polyfit``, then ``pyarrow.Table.from_pylist``;
      run in the same process; the ratio ``tracks / baseline`` is printed.
-   Each is the best of ``--repeat`` runs.
+   One core: the process pins itself to one CPU (``--cpu``, default the first it may use; OpenMP / OpenBLAS
+   and pyarrow single-threaded), and the figure is rows per **CPU second** of this process
+   (``time.process_time``), best of ``--repeat`` runs: on a shared, busy machine wall time also counts the
+   time spent waiting for the CPU. Wall-clock rows/s (best of the same runs) are printed beside it.
 2. **Map agreement**: the share of vehicle centres (vehicle, bus_truck, motorcyclist rows) inside the lane
    polygons (``left + reversed(right)`` of the derived boundaries) and inside the drivable areas.
 3. **Events**: ``rotr-data build`` of the sample folder (every stage) and the events it finds, with the
@@ -47,13 +50,21 @@ from rotr_data.canonical.enums import VEHICLE_CLASSES  # noqa: E402
 from rotr_data.canonical.store import polylines_to_numpy  # noqa: E402
 
 
-def _best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
-    best, rows = math.inf, 0
+def _best(fn: Callable[[], int], repeat: int) -> tuple[float, int, float]:
+    """``(best CPU seconds, rows, best wall seconds)`` over ``repeat`` runs. CPU time of this pinned,
+    single-threaded process is the figure: the machine is shared, so wall time also counts other jobs."""
+    best, best_wall, rows = math.inf, math.inf, 0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, w0 = time.process_time(), time.perf_counter()
         rows = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, rows
+        best, best_wall = min(best, time.process_time() - c0), min(best_wall, time.perf_counter() - w0)
+    return best, rows, best_wall
+
+
+def _fig(r: dict[str, float]) -> str:
+    """Rows per CPU second (the figure), with the CPU ms and the wall-clock figure beside it."""
+    return (f"{r['rows_per_cpu_s']:,.0f} ({r['best_cpu_s'] * 1e3:.1f} ms CPU; wall "
+            f"{r['rows_per_wall_s']:,.0f} rows/s, {r['best_wall_s'] * 1e3:.1f} ms)")
 
 
 def _naive_accel(t_s: list[float], x: list[float], y: list[float]) -> list[tuple[float, float]]:
@@ -221,9 +232,12 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=default_data)
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--no-build", action="store_true", help="skip the end-to-end builds (events per sample)")
+    ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the first allowed)")
     args = ap.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+    cpu = args.cpu if args.cpu is not None else sorted(os.sched_getaffinity(0))[0]
+    os.sched_setaffinity(0, {cpu})  # one core; the figures are CPU seconds of this process
+    pa.set_cpu_count(1)
+    pa.set_io_thread_count(1)
     from rotr_data.adapters.scenarionet import ingest_scenarionet
     from rotr_data.adapters.waymo_motion import ingest_waymo_motion
 
@@ -243,23 +257,23 @@ def main() -> None:
         fns["adapter"]()  # warm imports and caches
         res = {}
         for key in ("tracks", "adapter", "baseline"):
-            dt, rows = _best(fns[key], args.repeat)
-            res[key] = {"rows": rows, "best_s": dt, "rows_per_s": rows / dt}
+            dt, rows, wall = _best(fns[key], args.repeat)
+            res[key] = {"rows": rows, "best_cpu_s": dt, "rows_per_cpu_s": rows / dt, "best_wall_s": wall,
+                        "rows_per_wall_s": rows / wall}
         log, vmap = ingest(path)
-        ratio = res["tracks"]["rows_per_s"] / res["baseline"]["rows_per_s"]
+        ratio = res["tracks"]["rows_per_cpu_s"] / res["baseline"]["rows_per_cpu_s"]
         entry = {"throughput": res, "ratio_tracks_vs_baseline": ratio, "map": map_shares(log, vmap)}
         if not args.no_build:
             entry["build"] = build_events(path.parent)
         report[name] = entry
         t = res
         print(f"\n== {name}: {path.name}")
-        print(f"  track rows/s, one core: tracks path {t['tracks']['rows_per_s']:,.0f} "
-              f"({t['tracks']['rows']:,} rows in {t['tracks']['best_s'] * 1e3:.1f} ms); whole adapter incl. map "
-              f"{t['adapter']['rows_per_s']:,.0f} ({t['adapter']['best_s'] * 1e3:.1f} ms); naive per-object baseline "
-              f"{t['baseline']['rows_per_s']:,.0f} ({t['baseline']['best_s'] * 1e3:.1f} ms)")
-        print(f"  ratio tracks path / baseline: {entry['ratio_tracks_vs_baseline']:.1f}x   "
-              f"(target >= 100,000 rows/s: {'met' if t['tracks']['rows_per_s'] >= 1e5 else 'NOT met'} on the "
-              f"tracks path, {'met' if t['adapter']['rows_per_s'] >= 1e5 else 'NOT met'} for the whole adapter)")
+        print(f"  track rows per CPU second, one core (CPU {cpu}): tracks path {_fig(t['tracks'])} for "
+              f"{t['tracks']['rows']:,} rows; whole adapter incl. map {_fig(t['adapter'])}; naive per-object baseline "
+              f"{_fig(t['baseline'])}")
+        print(f"  ratio tracks path / baseline (CPU): {entry['ratio_tracks_vs_baseline']:.1f}x   "
+              f"(target >= 100,000 rows/s: {'met' if t['tracks']['rows_per_cpu_s'] >= 1e5 else 'NOT met'} on the "
+              f"tracks path, {'met' if t['adapter']['rows_per_cpu_s'] >= 1e5 else 'NOT met'} for the whole adapter)")
         m = entry["map"]
         da = m["inside_drivable_areas"]
         da_text = f"{100 * da:.1f} %" if isinstance(da, float) else da

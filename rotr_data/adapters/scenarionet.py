@@ -87,10 +87,10 @@ from rotr_data.adapters.derived_map import (
     crossing_lanes,
     linestrings,
     nearest_index,
-    offset_boundaries,
-    ray_exit_distance,
-    turn_direction,
-    unit_normals,
+    packed_ray_exit_distances,
+    packed_turn_directions,
+    packed_unit_normals,
+    point_segment_distance,
 )
 from rotr_data.adapters.waymo_motion import WOMD_LIGHT_MAP
 from rotr_data.canonical.builder import MapBuilder
@@ -342,6 +342,12 @@ def scenarionet_map(
     scn: dict, map_id: str, frame: str, dataset: str, stop_points: dict[str, np.ndarray], *, licence: str,
     provenance: str, sources: list[SourceFile], src: str,
 ) -> VectorMap:
+    """The scenario's map features -> a canonical map (see the module docstring for every rule).
+
+    Columnar over all lanes (one map per scenario, so this runs for every scenario): the centrelines are
+    packed once; normals, the ray half widths (every centreline point against its own lane polygon), the
+    boundaries and the marking votes are computed for all points at once; lanes go to the builder as one block.
+    """
     feats = scn.get("map_features")
     if not isinstance(feats, dict) or not feats:
         raise InputError(f"{src}: no map_features")
@@ -396,67 +402,78 @@ def scenarionet_map(
     if n_heading_col:
         warnings.append(f"{n_heading_col} lane polylines carry heading (rad) as their third column: dropped, z unknown")
 
+    # All centrelines packed (lane k owns cl_xyz[cl_off[k]:cl_off[k + 1]]): the derivations below run over
+    # every centreline point at once (one map per scenario, converted for every scenario).
+    n_lanes = len(cls)
+    n_pts = np.array([len(c) for c in cls], dtype=np.int64)
+    cl_off = np.r_[0, np.cumsum(n_pts)]
+    cl_xyz = np.concatenate(cls)
+    n_cl = len(cl_xyz)
+    pt_lane = np.repeat(np.arange(n_lanes), n_pts)
+    normals = packed_unit_normals(cl_xyz, cl_off)  # = unit_normals per lane, bit for bit
+
     # Derived half widths: per centreline point and side, the distance along the normal to the lane polygon
     # outline (at most 3 m). (The plain distance to the outline would be ~0 at both ends, which lie on the
     # polygon's end edges.)
     reach = HALF_WIDTH_CLIP_M[1]
-    sides: list[tuple[np.ndarray, np.ndarray] | None] = []
-    for cl, pg in zip(cls, polys):
-        if pg is None:
-            sides.append(None)
-            continue
-        nrm = unit_normals(cl)
-        sides.append((ray_exit_distance(cl, nrm, pg, reach_m=reach), ray_exit_distance(cl, -nrm, pg, reach_m=reach)))
-    known = np.concatenate([np.concatenate(s) for s in sides if s is not None] or [np.zeros(0)])
+    has_poly = np.array([pg is not None for pg in polys], dtype=bool)
+    poly_lanes = np.flatnonzero(has_poly)
+    ring_slot = np.full(n_lanes, -1, dtype=np.int64)
+    ring_slot[poly_lanes] = np.arange(len(poly_lanes))
+    ring_xy = np.concatenate([polys[k] for k in poly_lanes.tolist()]) if len(poly_lanes) else np.zeros((0, 2))
+    ring_off = np.r_[0, np.cumsum([len(polys[k]) for k in poly_lanes.tolist()])].astype(np.int64)
+    on_poly = np.flatnonzero(has_poly[pt_lane])
+    exit_l, exit_r = np.zeros(n_cl), np.zeros(n_cl)
+    if len(on_poly):
+        ring_of = ring_slot[pt_lane[on_poly]]
+        exit_l[on_poly], exit_r[on_poly] = packed_ray_exit_distances(cl_xyz[on_poly], normals[on_poly], ring_of,
+                                                                     ring_xy, ring_off, reach_m=reach)
+    known = np.concatenate([exit_l[on_poly], exit_r[on_poly]])
     known = known[known > 0]
     default = float(np.median(np.clip(known, *HALF_WIDTH_CLIP_M))) if len(known) else DEFAULT_HALF_WIDTH_M
-    n_default = sum(s is None for s in sides)
-    half_l, half_r = [], []
-    for s, c in zip(sides, cls):
-        for out, k in ((half_l, 0), (half_r, 1)):
-            h = np.full(len(c), default) if s is None else np.where(s[k] > 0, s[k], default)
-            out.append(np.clip(h, *HALF_WIDTH_CLIP_M))
-    halves = [0.5 * (a + b) for a, b in zip(half_l, half_r)]
-    bounds = [offset_boundaries(c, a, b) for c, a, b in zip(cls, half_l, half_r)]
-    warnings.append(f"lane boundaries derived from centrelines and lane polygons ({n_default} of {len(cls)} lanes "
+    n_default = int((~has_poly).sum())
+    pt_poly = has_poly[pt_lane]
+    half_l = np.clip(np.where(pt_poly & (exit_l > 0), exit_l, default), *HALF_WIDTH_CLIP_M)
+    half_r = np.clip(np.where(pt_poly & (exit_r > 0), exit_r, default), *HALF_WIDTH_CLIP_M)
+    halves = 0.5 * (half_l + half_r)
+    # offset_boundaries for every lane at once (same arithmetic).
+    left, right = cl_xyz.copy(), cl_xyz.copy()
+    left[:, :2] += normals * half_l[:, None]
+    right[:, :2] -= normals * half_r[:, None]
+    warnings.append(f"lane boundaries derived from centrelines and lane polygons ({n_default} of {n_lanes} lanes "
                     f"without a polygon use the median half width {default:.2f} m)")
 
     # Markings: nearest line within 1 m of most boundary points.
-    mark_src: list[dict[str, tuple[str, str]]] = [{} for _ in cls]
+    mark_of = np.full((2, n_lanes), -1, dtype=np.int64)  # per side and lane: index into markings, -1 none
     if markings:
         # Query 2-point segments, not whole lines: the road outline is one line of ~1,500 vertices whose
         # bounding box covers everything, which makes a nearest query over whole lines very slow.
         seg_owner = np.concatenate([np.full(len(m[1]) - 1, i) for i, m in enumerate(markings)])
         a = np.concatenate([m[1][:-1] for m in markings])
         b = np.concatenate([m[1][1:] for m in markings])
-        tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
-        for side in (0, 1):
-            # Every 2nd point (~2 m apart) is enough for the vote and halves the queries.
-            sub = [b[side][::2, :2] for b in bounds]
-            pts = np.concatenate(sub)
-            owner = np.repeat(np.arange(len(bounds)), [len(x) for x in sub])
-            qi, li = tree.query_nearest(shapely.points(pts), max_distance=1.0, all_matches=False)
-            votes: dict[int, Counter] = {}
-            for q, m in zip(owner[qi].tolist(), seg_owner[li].tolist()):
-                votes.setdefault(q, Counter())[m] += 1
-            for k in range(len(cls)):
-                v = votes.get(k)
-                if v:
-                    m, cnt = v.most_common(1)[0]
-                    if cnt * 2 >= len(sub[k]):
-                        mark_src[k]["left" if side == 0 else "right"] = (markings[m][0], markings[m][2])
+        index = _SegmentIndex(a, b, seg_owner, 1.0)
+        # Every 2nd point of each boundary (~2 m apart) is enough for the vote and halves the queries.
+        sub = np.flatnonzero((np.arange(n_cl) - cl_off[pt_lane]) % 2 == 0)
+        sub_lane = pt_lane[sub]
+        n_sub = np.bincount(sub_lane, minlength=n_lanes)
+        # Both sides in one query: left points first, then right ones.
+        q, m = index.nearest_owner(np.concatenate([left[sub, :2], right[sub, :2]]))
+        right_side = q >= len(sub)
+        for side, pick in ((0, ~right_side), (1, right_side)):
+            mark_of[side] = _majority(sub_lane[q[pick] - side * len(sub)], m[pick], n_sub, len(markings))
 
     # Connectors and intersections.
-    is_conn = [pg is None and _num(f.get("speed_limit_kmh")) == CONNECTOR_SPEED_KMH for f, pg in zip(lane_feats, polys)]
+    is_conn = np.array([pg is None and _num(f.get("speed_limit_kmh")) == CONNECTOR_SPEED_KMH
+                        for f, pg in zip(lane_feats, polys)], dtype=bool)
     bldr = MapBuilder(map_id)
-    conn = [k for k in range(len(cls)) if is_conn[k]]
+    conn = np.flatnonzero(is_conn).tolist()
     derivation = IntersectionDerivation.LANE_FLAG.value
     if not conn:
-        conn = list(np.flatnonzero(crossing_lanes(cls)))
+        conn = np.flatnonzero(crossing_lanes(cls)).tolist()
         derivation = IntersectionDerivation.JUNCTION_LANES.value
         warnings.append(f"no lane connectors: intersections from {len(conn)} lanes with crossing centrelines")
-    clusters = cluster_intersections([lane_keys[k] for k in conn], [bounds[k][0] for k in conn],
-                                     [bounds[k][1] for k in conn])
+    clusters = cluster_intersections([lane_keys[k] for k in conn], [left[cl_off[k]:cl_off[k + 1]] for k in conn],
+                                     [right[cl_off[k]:cl_off[k + 1]] for k in conn])
     inter_of: dict[str, str] = {}
     for iid, poly, members in clusters:
         for lid in members:
@@ -466,26 +483,30 @@ def scenarionet_map(
         warnings.append(f"intersections: {len(conn)} lane connectors (speed_limit_kmh == {CONNECTOR_SPEED_KMH}, "
                         f"no polygon) in {len(clusters)} clusters")
 
+    # Lanes, as one columnar block (the same rows as one add_lane per lane).
     index = {lid: k for k, lid in enumerate(lane_keys)}
-    for k, (lid, f, cl) in enumerate(zip(lane_keys, lane_feats, cls)):
-        left, right = bounds[k]
-        lm, lsrc = mark_src[k].get("left", (MarkingType.VIRTUAL.value, ""))
-        rm, rsrc = mark_src[k].get("right", (MarkingType.VIRTUAL.value, ""))
-        kmh = _num(f.get("speed_limit_kmh"))
-        mph = _num(f.get("speed_limit_mph"))
-        speed = (float("nan") if is_conn[k] else kmh / 3.6 if kmh and kmh > 0 else mph * 0.44704 if mph and mph > 0
-                 else float("nan"))
-        inter = lid in inter_of
-        bldr.add_lane(
-            lid, centerline=cl, left_boundary=left, right_boundary=right,
-            lane_type="bike" if str(f.get("type")) == "LANE_BIKE_LANE" else "vehicle",
-            left_marking=lm, right_marking=rm, left_marking_source=lsrc, right_marking_source=rsrc,
-            successors=_ids(f.get("exit_lanes")), predecessors=_ids(f.get("entry_lanes")),
-            left_neighbors=_ids(f.get("left_neighbor")), right_neighbors=_ids(f.get("right_neighbor")),
-            turn_direction=turn_direction(cl) if inter else "none", is_intersection=inter,
-            intersection_id=inter_of.get(lid), speed_limit_mps=speed,
-        )
-
+    names = np.empty((len(markings) + 1, 2), dtype=object)  # row -1 (no marking): virtual
+    names[:-1] = [(m[0], m[2]) for m in markings] if markings else np.zeros((0, 2), dtype=object)
+    names[-1] = (MarkingType.VIRTUAL.value, "")
+    left_names, right_names = names[mark_of[0]], names[mark_of[1]]
+    nan = float("nan")
+    kmh = np.array([nan if (v := _num(f.get("speed_limit_kmh"))) is None else v for f in lane_feats])
+    mph = np.array([nan if (v := _num(f.get("speed_limit_mph"))) is None else v for f in lane_feats])
+    with np.errstate(invalid="ignore"):
+        speed = np.where(is_conn, nan, np.where(kmh > 0, kmh / 3.6, np.where(mph > 0, mph * 0.44704, nan)))
+    is_inter = np.array([lid in inter_of for lid in lane_keys], dtype=bool)
+    bldr.add_lanes(
+        lane_keys, centerline=(cl_xyz, cl_off), left_boundary=(left, cl_off), right_boundary=(right, cl_off),
+        lane_type=["bike" if str(f.get("type")) == "LANE_BIKE_LANE" else "vehicle" for f in lane_feats],
+        left_marking=left_names[:, 0], right_marking=right_names[:, 0],
+        left_marking_source=left_names[:, 1], right_marking_source=right_names[:, 1],
+        successors=[_ids(f.get("exit_lanes")) for f in lane_feats],
+        predecessors=[_ids(f.get("entry_lanes")) for f in lane_feats],
+        left_neighbors=[_ids(f.get("left_neighbor")) for f in lane_feats],
+        right_neighbors=[_ids(f.get("right_neighbor")) for f in lane_feats],
+        turn_direction=np.where(is_inter, packed_turn_directions(cl_xyz, cl_off), "none"),
+        is_intersection=is_inter, intersection_id=[inter_of.get(lid) for lid in lane_keys], speed_limit_mps=speed,
+    )
     # Drivable areas: outer rings only.
     ring_polys = [Polygon(r) for _k, r in rings]
     ring_polys = [p if p.is_valid else largest_polygon(shapely.make_valid(p)) for p in ring_polys]
@@ -510,7 +531,7 @@ def scenarionet_map(
         p = p if p.is_valid else largest_polygon(shapely.make_valid(p))
         if not p.is_empty:
             bldr.add_crosswalk(cid, exterior_ccw(p))
-    cl_lines = linestrings([c for c in cls])
+    cl_lines = linestrings(cls) if bumps else np.zeros(0, dtype=object)  # only speed bumps need them
     for bid, pg in bumps:
         if pg.ndim != 2 or len(pg) < 3:
             continue
@@ -525,15 +546,17 @@ def scenarionet_map(
                 continue
             k = index[lid]
             j, _d = nearest_index(cls[k], pos)
-            bldr.add_road_line(f"stopsign_{sid}_{lid}", "stop", cross_line(cls[k], j, halves[k][j], halves[k][j]),
-                               [lid], regulatory_id=f"stopsign_{sid}")
+            h = halves[cl_off[k] + j]
+            bldr.add_road_line(f"stopsign_{sid}_{lid}", "stop", cross_line(cls[k], j, h, h), [lid],
+                               regulatory_id=f"stopsign_{sid}")
     for lane, sp in sorted(stop_points.items()):
         if lane not in index:
             dangling += 1
             continue
         k = index[lane]
         j, _d = nearest_index(cls[k], sp)
-        bldr.add_road_line(f"signal_{lane}", "stop", cross_line(cls[k], j, halves[k][j], halves[k][j]), [lane],
+        h = halves[cl_off[k] + j]
+        bldr.add_road_line(f"signal_{lane}", "stop", cross_line(cls[k], j, h, h), [lane],
                            regulatory_id=f"signal_{lane}")
     if dangling:
         warnings.append(f"{dangling} stop-sign / signal lane ids point outside the map (no stop line)")
@@ -544,6 +567,76 @@ def scenarionet_map(
     meta = MapMeta(map_id=map_id, frame=frame, source_type="scenarionet_map", licence=licence, provenance=provenance,
                    projection=Projection(kind="none"), sources=sources, warnings=warnings)
     return bldr.build(meta)
+
+
+class _SegmentIndex:
+    """2-point segments ``a[i] -> b[i]`` for nearest-within-distance queries from many points (see
+    :meth:`nearest_owner`). The tree holds the segments' bounding boxes grown by the query distance (plus a
+    micrometre against rounding), so a point query finds every segment that can lie within the distance."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, owner: np.ndarray, max_distance_m: float) -> None:
+        self.a, self.b, self.owner, self.r = a, b, owner, max_distance_m
+        g = max_distance_m + 1e-6
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        self.boxes = shapely.STRtree(shapely.box(lo[:, 0] - g, lo[:, 1] - g, hi[:, 0] + g, hi[:, 1] + g))
+        self._lines: shapely.STRtree | None = None
+
+    def nearest_owner(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each point of ``xy`` with a segment within the distance: (point index, ``owner`` of its nearest
+        segment), ascending by point, as ``STRtree(segments).query_nearest(max_distance, all_matches=False)``
+        gives.
+
+        GEOS's point-segment distance on the candidate pairs only
+        (:func:`rotr_data.adapters.derived_map.point_segment_distance`, the distance ``query_nearest``
+        compares, to the bit); a point whose minimal distance is shared by segments of different owners takes
+        ``query_nearest``'s own pick (its choice among equals is the tree's traversal order), so the owners are
+        exactly those of the tree query.
+        """
+        if not len(xy):
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        q, g = self.boxes.query(shapely.points(xy))
+        order = np.argsort(q, kind="stable")
+        q, g = q[order], g[order]
+        a, b = self.a, self.b
+        d = point_segment_distance(xy[q, 0], xy[q, 1], a[g, 0], a[g, 1], b[g, 0], b[g, 1])
+        near = d <= self.r
+        q, g, d = q[near], g[near], d[near]
+        if not len(q):
+            return q.astype(np.int64), q.astype(np.int64)
+        start = np.flatnonzero(np.r_[True, q[1:] != q[:-1]])
+        count = np.diff(np.r_[start, len(q)])
+        at_min = d == np.repeat(np.minimum.reduceat(d, start), count)
+        o = self.owner[g]
+        lo = np.minimum.reduceat(np.where(at_min, o, np.iinfo(np.int64).max), start)
+        hi = np.maximum.reduceat(np.where(at_min, o, -1), start)
+        qs = q[start]
+        tie = np.flatnonzero(lo != hi)
+        if len(tie):
+            if self._lines is None:
+                self._lines = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+            ti, tg = self._lines.query_nearest(shapely.points(xy[qs[tie]]), max_distance=self.r, all_matches=False)
+            lo[tie[ti]] = self.owner[tg]
+        return qs.astype(np.int64), lo.astype(np.int64)
+
+
+def _majority(lane: np.ndarray, mark: np.ndarray, n_points: np.ndarray, n_marks: int) -> np.ndarray:
+    """Per lane, the mark met most often among its points' (``lane``, ``mark``) pairs (in point order), the one
+    met first on a tie (as ``Counter.most_common``), kept when it covers at least half of the lane's
+    ``n_points``; -1 otherwise."""
+    out = np.full(len(n_points), -1, dtype=np.int64)
+    if not len(lane):
+        return out
+    key, inv = np.unique(lane * n_marks + mark, return_inverse=True)
+    cnt = np.bincount(inv)
+    first = np.full(len(key), len(lane))
+    np.minimum.at(first, inv, np.arange(len(lane)))
+    order = np.lexsort((first, -cnt, key // n_marks))
+    grp = key[order] // n_marks
+    top = order[np.r_[True, grp[1:] != grp[:-1]]]
+    k, m = key[top] // n_marks, key[top] % n_marks
+    ok = cnt[top] * 2 >= n_points[k]
+    out[k[ok]] = m[ok]
+    return out
 
 
 def _num(v: Any) -> float | None:
