@@ -44,8 +44,10 @@ Map (see :func:`womd_map`)
       NaN, unknown); TYPE_FREEWAY, TYPE_SURFACE_STREET -> vehicle, TYPE_BIKE_LANE -> bike, TYPE_UNDEFINED ->
       other. **Boundaries are derived**: WOMD gives none per lane, only ``left/right_boundaries`` segments
       naming a road line or road edge over a range of centreline indices. Per centreline point the half
-      width is the distance to that feature (clipped to [0.75, 3.0] m); points without one take the lane's
-      median, else 1.8 m. The boundary is the centreline offset by it along the normal.
+      width is the planar distance to that feature's polyline (where ranges overlap, the later segment in the
+      file names it; clipped to [0.75, 3.0] m); points without one take the median of their lane side's
+      measured half widths, else the median of all (clipped) ones, else 1.8 m. The boundary is the
+      centreline offset by it along the normal (central-difference tangents).
     * Markings (per lane side, the boundary type covering the most centreline points; no boundary
       segment -> virtual): TYPE_BROKEN_SINGLE_WHITE, TYPE_BROKEN_SINGLE_YELLOW, TYPE_BROKEN_DOUBLE_YELLOW ->
       dashed; TYPE_SOLID_SINGLE_WHITE, TYPE_SOLID_SINGLE_YELLOW -> solid; TYPE_SOLID_DOUBLE_WHITE,
@@ -71,7 +73,7 @@ Map (see :func:`womd_map`)
 
 from __future__ import annotations
 
-from collections import Counter
+import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,12 +87,13 @@ from rotr_data.adapters.av2_sensor import smoothed_derivatives
 from rotr_data.adapters.derived_map import (
     DEFAULT_HALF_WIDTH_M,
     cluster_intersections,
-    cross_line,
     crossing_lanes,
+    expand_ranges,
     linestrings,
     nearest_index,
-    offset_boundaries,
-    turn_direction,
+    packed_turn_directions,
+    packed_unit_normals,
+    point_polyline_distances,
 )
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
@@ -100,7 +103,15 @@ from rotr_data.canonical.quality import Rejects, quarantine_tracks
 from rotr_data.canonical.store import LogData, LogMeta, MapMeta, Projection, SourceFile, VectorMap, safe_id
 from rotr_data.errors import InputError
 from rotr_data.formats.tfrecord import iter_records
-from rotr_data.formats.womd import parse_scenario, scenario_pb2
+from rotr_data.formats.womd import (
+    decode_points,
+    flatten_encodings,
+    parse_scenario,
+    points_xyz,
+    repeated_encodings,
+    scenario_encodings,
+    scenario_pb2,
+)
 from rotr_data.maps.geometry import exterior_ccw, largest_polygon
 
 SOURCE_TYPE = "waymo_motion"
@@ -164,13 +175,15 @@ class ScenarioRecord:
     offset: int
     scenario: Any
     unknown_fields: dict[str, int]
+    payload: bytes = b""
+    """The record's bytes (the serialized ``Scenario``), for :func:`rotr_data.formats.womd.scenario_encodings`."""
 
 
 def read_scenarios(path: Path | str) -> Iterator[ScenarioRecord]:
     """Decode every record of a WOMD TFRecord file (checksums verified; see the module docstring)."""
     for rec in iter_records(path):
         scn, unknown = parse_scenario(rec.data, where=f"{path}: record {rec.index} at byte offset {rec.offset}")
-        yield ScenarioRecord(rec.index, rec.offset, scn, unknown)
+        yield ScenarioRecord(rec.index, rec.offset, scn, unknown, rec.data)
 
 
 # ------------------------------------------------------------------------------------ tracks
@@ -187,19 +200,27 @@ _PACKED_STATE = np.dtype([
     for name, number in zip(_STATE_FIELDS, range(2, 12))
 ])
 _PACKED_TAGS = np.array([(n << 3) | (1 if n <= 4 else 5 if n <= 10 else 0) for n in range(2, 12)], dtype=np.uint8)
-_STATES_TAG = (3 << 3) | 2  # Track.states, length-delimited
+# The invalid states of the published files carry only center_z and valid = false: 11 bytes.
+_INVALID_STATE_SIZE = 11
+_INVALID_TAGS = ((4 << 3) | 1, (11 << 3) | 0)
 
 
-def state_columns(scn: Any, where: str) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+def state_columns(
+    scn: Any, where: str, encodings: Any = None
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
     """All ``ObjectState`` fields as flat ``(T * S,)`` columns (track-major), plus each state's track and
     step index.
 
-    Fast path (columnar): each Track is re-serialized (C, ~5 us) and its fully populated 59-byte states are
-    read at once through a numpy structured dtype, after checking their framing and every field tag.
-    States of any other layout (invalid states carry only some fields; unknown fields) are read through
-    protobuf; of an invalid state only ``valid`` is read (the rest is zeros and never becomes a row). The
-    two paths are cross-checked in the tests (:func:`state_columns_protobuf`). Raises :class:`InputError`
-    when a track's state count differs from the number of timestamps.
+    Fast path (columnar): every state's encoding comes from ``encodings`` (the record's
+    :func:`rotr_data.formats.womd.scenario_encodings`) or else from
+    :func:`rotr_data.formats.womd.repeated_encodings` (each Track re-serialized and parsed into a shadow
+    message, in C); the fully populated 59-byte states are read at once through a numpy structured dtype
+    after checking every field tag, and the 11-byte invalid states of the published files (``center_z``,
+    then ``valid = false``) are recognised from their tags. States of any other layout (other fields set,
+    unknown fields) are parsed by protobuf one by one; of an invalid state only ``valid`` is read (the rest
+    is zeros and never becomes a row). The two paths are cross-checked in the tests
+    (:func:`state_columns_protobuf`). Raises :class:`InputError` when a track's state count differs from
+    the number of timestamps.
     """
     n_t = len(scn.timestamps_seconds)
     tracks = scn.tracks
@@ -211,35 +232,44 @@ def state_columns(scn: Any, where: str) -> tuple[dict[str, np.ndarray], np.ndarr
                          f"{n_t} timestamps")
     n = len(tracks) * n_t
     cols = {f: np.zeros(n, dtype=dt) for f, dt in _STATE_DTYPES.items()}
-    raws = [tr.SerializeToString() for tr in tracks]
-    buf = np.frombuffer(b"".join(raws), dtype=np.uint8)
-    # Entry k of a track is (tag 0x1a, 1-byte length, payload); upb writes fields in number order, so the
-    # states close each Track and their offsets follow from their sizes alone (checked below).
-    size = np.fromiter((st.ByteSize() for tr in tracks for st in tr.states), dtype=np.int64, count=n)
-    end = np.cumsum([len(r) for r in raws])
-    ent = (size + 2).reshape(len(tracks), n_t) if n else np.zeros((0, n_t), np.int64)
-    start = (end[:, None] - ent[:, ::-1].cumsum(axis=1)[:, ::-1]).ravel() if n else np.zeros(0, np.int64)
-    framed = (size < 128) & (buf[np.clip(start, 0, max(len(buf) - 1, 0))] == _STATES_TAG)
-    framed &= buf[np.clip(start + 1, 0, max(len(buf) - 1, 0))] == np.minimum(size, 127)
-    fast = np.flatnonzero(framed & (size == _PACKED_STATE.itemsize))
+    entries, _offsets = _state_encodings(scn, encodings)  # track-major, n_t per track (checked above)
+    size = np.fromiter(map(len, entries), dtype=np.int64, count=n)
+    is_full = size == _PACKED_STATE.itemsize
+    fast = np.flatnonzero(is_full)
     slow = np.ones(n, dtype=bool)
     if len(fast):
-        block = buf[(start[fast] + 2)[:, None] + np.arange(_PACKED_STATE.itemsize)]
-        rec = np.ascontiguousarray(block).view(_PACKED_STATE).ravel()
+        # The 59-byte encodings joined back to back are an array of the structured dtype (zero copy).
+        rec = np.frombuffer(b"".join(itertools.compress(entries, is_full.tolist())), dtype=_PACKED_STATE)
         ok = np.all(np.stack([rec[f]["tag"] for f in _STATE_FIELDS], axis=1) == _PACKED_TAGS, axis=1)
         for f in _STATE_FIELDS:
             cols[f][fast[ok]] = rec[f]["v"][ok]
         slow[fast[ok]] = False
+    # (0x21, center_z, 0x58, 0x00): exactly center_z and valid = false; never a row, nothing else to read.
+    is_short = size == _INVALID_STATE_SIZE
+    if is_short.any():
+        raw = np.frombuffer(b"".join(itertools.compress(entries, is_short.tolist())), dtype=np.uint8).reshape(-1, 11)
+        slow[np.flatnonzero(is_short)[(raw[:, 0] == _INVALID_TAGS[0]) & (raw[:, 9] == _INVALID_TAGS[1])
+                                      & (raw[:, 10] == 0)]] = False
     # Everything else through protobuf; a state that is not valid is never a row, so its other fields
     # (zeros) are not read.
     for r in np.flatnonzero(slow).tolist():
-        st = tracks[r // n_t].states[r % n_t]
+        st = scenario_pb2.ObjectState.FromString(entries[r])
         if st.valid:
             for f in _STATE_FIELDS:
                 cols[f][r] = getattr(st, f)
     track_index = np.repeat(np.arange(len(tracks)), n_t)
     step = np.tile(np.arange(n_t), len(tracks))
     return cols, track_index, step
+
+
+def _state_encodings(scn: Any, encodings: Any) -> tuple[list[bytes], np.ndarray]:
+    """Every state's encoding, track-major: from the record's shadow parse when given and consistent (same
+    track and state counts), else by re-serializing the tracks."""
+    if encodings is not None and len(encodings.tracks) == len(scn.tracks):
+        entries, offsets = flatten_encodings([tr.states for tr in encodings.tracks])
+        if np.array_equal(np.diff(offsets), [len(tr.states) for tr in scn.tracks]):
+            return entries, offsets
+    return repeated_encodings(list(scn.tracks), "states")
 
 
 def state_columns_protobuf(scn: Any) -> dict[str, np.ndarray]:
@@ -249,11 +279,11 @@ def state_columns_protobuf(scn: Any) -> dict[str, np.ndarray]:
 
 
 def _tracks_and_ego(
-    scn: Any, log_id: str, t_ns: np.ndarray, where: str
+    scn: Any, log_id: str, t_ns: np.ndarray, where: str, record_prefix: str = "", encodings: Any = None
 ) -> tuple[Tracks, np.ndarray, EgoPoses, int]:
-    """Valid states -> Tracks (canonical order) with record locators, the SDC -> EgoPoses; plus the
-    number of invalid states skipped."""
-    cols, ti, step = state_columns(scn, where)
+    """Valid states -> Tracks (canonical order) with record locators (``f"{record_prefix}track <i> state
+    <k>"``), the SDC -> EgoPoses; plus the number of invalid states skipped."""
+    cols, ti, step = state_columns(scn, where, encodings)
     valid = cols["valid"].astype(bool)
     n_invalid = int((~valid).sum())
     sdc = int(scn.sdc_track_index) if scn.HasField("sdc_track_index") else -1
@@ -297,8 +327,14 @@ def _tracks_and_ego(
         acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
         measured_mask=np.full(n, measured, dtype=np.uint16), derived_mask=der.astype(np.uint16),
     )
-    record = np.char.add(np.char.add(np.char.add("track ", tr_i.astype(str)), " state "), st_i.astype(str))
-    final = np.lexsort((tracks.track_id.astype(str), ts))
+    # Locators from one string per track and one per step (concatenated per row by numpy's object add):
+    # the same strings as formatting every row, at a tenth of the cost.
+    by_track = np.array([f"{record_prefix}track {i} state " for i in range(len(scn.tracks))], dtype=object)
+    by_step = np.array([str(k) for k in range(len(t_ns))], dtype=object)
+    record = by_track[tr_i] + by_step[st_i]
+    # Canonical order (timestamp, track_id string): the ids' sorted ranks order like the strings themselves.
+    _u, id_rank = np.unique(ids.astype(str), return_inverse=True)
+    final = np.lexsort((id_rank[tr_i], ts))
     return tracks.take(final), record[final], ego, n_invalid
 
 
@@ -307,106 +343,200 @@ def _traffic_lights(scn: Any, log_id: str, t_ns: np.ndarray, where: str) -> tupl
     dms = scn.dynamic_map_states
     if len(dms) > len(t_ns):
         raise InputError(f"{where}: {len(dms)} dynamic_map_states but only {len(t_ns)} timestamps")
-    lanes, states, steps = [], [], []
+    # Columnar: the lane and state of every (step, lane state) row in one pass, then names per distinct value.
+    rows = [ls for dm in dms for ls in dm.lane_states]
+    steps = np.repeat(np.arange(len(dms)), [len(dm.lane_states) for dm in dms])
+    lane_u, first, lane_code = np.unique(np.array([ls.lane for ls in rows], dtype=np.int64), return_index=True,
+                                         return_inverse=True)
+    lane_str = np.array([str(v) for v in lane_u.tolist()], dtype=object)
+    lanes = lane_str[lane_code]
+    state_u, state_code = np.unique(np.array([ls.state for ls in rows], dtype=np.int64), return_inverse=True)
+    src_u = np.array([_name(LANE_STATE_NAMES, v, "LaneSignalState") for v in state_u.tolist()], dtype=object)
+    src = src_u[state_code]
+    # The first stop point given for each lane (almost always on the lane's first row).
     stop_points: dict[str, np.ndarray] = {}
-    for k, dm in enumerate(dms):
-        for ls in dm.lane_states:
-            lid = str(ls.lane)
-            lanes.append(lid)
-            states.append(int(ls.state))
-            steps.append(k)
-            if lid not in stop_points and ls.HasField("stop_point"):
-                p = ls.stop_point
-                stop_points[lid] = np.array([p.x, p.y, p.z])
-    n = len(lanes)
-    src = np.array([_name(LANE_STATE_NAMES, s, "LaneSignalState") for s in states], dtype=object)
+    for code, r0 in enumerate(first.tolist()):
+        cand = [r0] if rows[r0].HasField("stop_point") else np.flatnonzero(lane_code == code).tolist()
+        for r in cand:
+            if rows[r].HasField("stop_point"):
+                p = rows[r].stop_point
+                stop_points[str(lane_str[code])] = np.array([p.x, p.y, p.z])
+                break
+    n = len(rows)
+    signal_u = np.array([f"signal_{v}" for v in lane_str], dtype=object)
+    state_u_map = np.array([WOMD_LIGHT_MAP.get(v, "unknown") for v in src_u], dtype=object)
     tl = TrafficLightStates(
-        log_id=np.full(n, log_id, dtype=object), timestamp_ns=t_ns[np.asarray(steps, dtype=np.int64)],
-        signal_id=np.array([f"signal_{lid}" for lid in lanes], dtype=object),
+        log_id=np.full(n, log_id, dtype=object), timestamp_ns=t_ns[steps],
+        signal_id=signal_u[lane_code],
         lane_ids=np.array([[lid] for lid in lanes] + [None], dtype=object)[:-1],
-        state=np.array([WOMD_LIGHT_MAP.get(s, "unknown") for s in src], dtype=object), source_state=src,
+        state=state_u_map[state_code], source_state=src,
     )
     return tl, stop_points
 
 
 # --------------------------------------------------------------------------------------- map
-def _xyz(points: Any) -> np.ndarray:
-    return np.array([(p.x, p.y, p.z) for p in points], dtype=np.float64).reshape(-1, 3)
+def _points(messages: list[Any], field: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rotr_data.formats.womd.points_xyz` of messages of possibly different types (road lines and
+    road edges), in the given order."""
+    kinds = [m.DESCRIPTOR.full_name for m in messages]
+    if len(set(kinds)) <= 1:
+        return points_xyz(messages, field)
+    xyz = [np.zeros((0, 3))] * len(messages)
+    for kind in dict.fromkeys(kinds):
+        idx = [i for i, k in enumerate(kinds) if k == kind]
+        pts, off = points_xyz([messages[i] for i in idx], field)
+        for j, i in enumerate(idx):
+            xyz[i] = pts[off[j]:off[j + 1]]
+    counts = np.array([len(p) for p in xyz], dtype=np.int64)
+    return np.concatenate(xyz), np.r_[0, np.cumsum(counts)]
+
+
+def _group_medians(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """``np.median`` of ``values`` within each group ``0 .. n_groups - 1`` (NaN for an empty group), from one
+    sort instead of one call per group; the same values (the middle one, or the mean of the middle two)."""
+    # By value, then stably by group: numpy radix-sorts 16-bit keys, several times faster than a lexsort.
+    by_value = np.argsort(values)
+    key = group[by_value].astype(np.int16 if n_groups <= np.iinfo(np.int16).max else np.int64)
+    v = values[by_value[np.argsort(key, kind="stable")]]
+    count = np.bincount(group, minlength=n_groups)
+    start = np.cumsum(count) - count
+    med = np.full(n_groups, np.nan)
+    has = count > 0
+    lo, hi = (start + (count - 1) // 2)[has], (start + count // 2)[has]
+    med[has] = (v[lo] + v[hi]) / 2  # odd count: lo == hi and (a + a) / 2 == a exactly
+    return med
 
 
 def womd_map(
     scn: Any, map_id: str, stop_points: dict[str, np.ndarray], *, licence: str, provenance: str,
-    sources: list[SourceFile], where: str,
+    sources: list[SourceFile], where: str, encodings: Any = None,
 ) -> VectorMap:
-    """The scenario's map features -> a canonical map (see the module docstring for every rule)."""
+    """The scenario's map features -> a canonical map (see the module docstring for every rule).
+
+    Columnar over all lanes (one map per scenario, so this runs once per record): polylines are read packed
+    (from ``encodings``, the record's :func:`rotr_data.formats.womd.scenario_encodings`, when given, else
+    by :func:`rotr_data.formats.womd.points_xyz`); half widths, normals and boundaries are computed for every
+    centreline point at once; per-lane medians come from one sort; lanes go to the builder as one block.
+    """
     lanes: dict[str, Any] = {}
-    boundary_feats: dict[int, tuple[str, np.ndarray]] = {}  # id -> (marking, polyline)
-    boundary_src: dict[int, str] = {}
-    crosswalks, bumps, stop_signs = [], [], []
+    lane_at: dict[str, int] = {}  # lane id -> index in scn.map_features
+    boundary_feats: dict[int, tuple[str, str, Any, int]] = {}  # id -> (marking, source name, message, index)
+    crosswalks: list[tuple[str, Any, int]] = []
+    bumps: list[tuple[str, Any, int]] = []
+    stop_signs: list[tuple[str, list[str], np.ndarray]] = []
     n_driveway = 0
-    for f in scn.map_features:
-        kind = f.WhichOneof("feature_data")
+    kinds = [f.WhichOneof("feature_data") for f in scn.map_features]
+    for i, (f, kind) in enumerate(zip(scn.map_features, kinds)):
         if kind == "lane":
-            lanes[str(f.id)] = f.lane
+            lanes[str(f.id)], lane_at[str(f.id)] = f.lane, i
         elif kind == "road_line":
             name = _name(ROAD_LINE_NAMES, f.road_line.type, "RoadLineType")
-            boundary_feats[int(f.id)] = (WOMD_LINE_MARKING.get(name, "unknown"), _xyz(f.road_line.polyline))
-            boundary_src[int(f.id)] = name
+            boundary_feats[int(f.id)] = (WOMD_LINE_MARKING.get(name, "unknown"), name, f.road_line, i)
         elif kind == "road_edge":
-            boundary_feats[int(f.id)] = (MarkingType.CURB.value, _xyz(f.road_edge.polyline))
-            boundary_src[int(f.id)] = _name(ROAD_EDGE_NAMES, f.road_edge.type, "RoadEdgeType")
+            boundary_feats[int(f.id)] = (MarkingType.CURB.value, _name(ROAD_EDGE_NAMES, f.road_edge.type,
+                                                                       "RoadEdgeType"), f.road_edge, i)
         elif kind == "crosswalk":
-            crosswalks.append((str(f.id), _xyz(f.crosswalk.polygon)))
+            crosswalks.append((str(f.id), f.crosswalk, i))
         elif kind == "speed_bump":
-            bumps.append((str(f.id), _xyz(f.speed_bump.polygon)))
+            bumps.append((str(f.id), f.speed_bump, i))
         elif kind == "stop_sign":
-            stop_signs.append((str(f.id), [str(x) for x in f.stop_sign.lane], _xyz([f.stop_sign.position])[0]))
+            p = f.stop_sign.position
+            stop_signs.append((str(f.id), [str(x) for x in f.stop_sign.lane],
+                               np.array([p.x, p.y, p.z], dtype=np.float64)))
         elif kind == "driveway":
             n_driveway += 1
     if not lanes:
         raise InputError(f"{where}: the scenario map has no lanes")
+    shadow = encodings.map_features if encodings is not None else None
+    if shadow is not None and len(shadow) != len(scn.map_features):
+        shadow = None
+
+    def read_points(messages: list[Any], at: list[int], field: str) -> tuple[np.ndarray, np.ndarray]:
+        """Packed points of ``messages`` (features ``at``): from the shadow parse when it agrees with the
+        parsed messages (same point count each; a feature of another kind in the shadow has none), else by
+        re-serializing them."""
+        if shadow is not None:
+            per = [getattr(getattr(shadow[i], kinds[i]), field) for i in at]
+            if [len(x) for x in per] == [len(getattr(m, field)) for m in messages]:
+                return decode_points(*flatten_encodings(per))
+        return _points(messages, field)
+
     ids = sorted(lanes, key=int)
-    cls = [_xyz(lanes[i].polyline) for i in ids]
-    for lid, cl in zip(ids, cls):
-        if len(cl) == 0:
-            raise InputError(f"{where}: lane {lid} has an empty polyline")
+    lane_msgs = [lanes[i] for i in ids]
+    # All centrelines packed; lane k owns cl_off[k]:cl_off[k+1].
+    cl_xyz, cl_off = read_points(lane_msgs, [lane_at[i] for i in ids], "polyline")
+    n_pts = np.diff(cl_off)
+    empty = np.flatnonzero(n_pts == 0)
+    if len(empty):
+        raise InputError(f"{where}: lane {ids[int(empty[0])]} has an empty polyline")
+    bounds = list(zip(cl_off[:-1].tolist(), cl_off[1:].tolist()))
+    cls = [cl_xyz[a:b] for a, b in bounds]
+    n_lanes, n_cl = len(ids), len(cl_xyz)
     warnings: list[str] = []
 
-    # Derived half widths and markings from the boundary segments.
-    lines = {fid: shapely.linestrings(p[:, :2]) for fid, (_m, p) in boundary_feats.items() if len(p) >= 2}
-    half: dict[str, dict[str, np.ndarray]] = {}
-    marking: dict[str, dict[str, tuple[str, str]]] = {}
-    for lid, cl in zip(ids, cls):
-        lane = lanes[lid]
-        half[lid], marking[lid] = {}, {}
-        for side, segs in (("left", lane.left_boundaries), ("right", lane.right_boundaries)):
-            h = np.full(len(cl), np.nan)
-            votes: Counter[tuple[str, str]] = Counter()
-            for seg in segs:
-                fid = int(seg.boundary_feature_id)
-                a, b = max(int(seg.lane_start_index), 0), min(int(seg.lane_end_index), len(cl) - 1)
-                if fid not in lines or b < a:
-                    continue
-                h[a:b + 1] = shapely.distance(shapely.points(cl[a:b + 1, :2]), lines[fid])
-                votes[(boundary_feats[fid][0], boundary_src[fid])] += b - a + 1
-            half[lid][side] = h
-            marking[lid][side] = votes.most_common(1)[0][0] if votes else (MarkingType.VIRTUAL.value, "")
-    known = np.concatenate([v[~np.isnan(v)] for d in half.values() for v in d.values()] or [np.zeros(0)])
+    # Derived half widths and markings from the boundary segments. Per (side, centreline point): the last
+    # segment covering it names the feature it is measured to (later segments overwrite earlier ones).
+    fids = list(boundary_feats)
+    line_xyz, line_off = read_points([boundary_feats[fid][2] for fid in fids], [boundary_feats[fid][3] for fid in fids],
+                                     "polyline")
+    line_of = {fid: k for k, fid in enumerate(fids) if line_off[k + 1] - line_off[k] >= 2}
+    # One row per boundary segment, in file order: (lane, side, feature, first and last centreline index).
+    seg_rows = np.array([(k, side, seg.boundary_feature_id, seg.lane_start_index, seg.lane_end_index)
+                         for k, ln in enumerate(lane_msgs)
+                         for side, segs in ((0, ln.left_boundaries), (1, ln.right_boundaries)) for seg in segs],
+                        dtype=np.int64).reshape(-1, 5)
+    s_lane, s_side = seg_rows[:, 0], seg_rows[:, 1]
+    s_first, s_last = np.maximum(seg_rows[:, 3], 0), np.minimum(seg_rows[:, 4], n_pts[s_lane] - 1)
+    s_line = np.array([line_of.get(fid, -1) for fid in seg_rows[:, 2].tolist()], dtype=np.int64)
+    use = np.flatnonzero((s_line >= 0) & (s_last >= s_first))  # segments naming a polyline, non-empty range
+    s_count = s_last[use] - s_first[use] + 1
+    covering = np.full(2 * n_cl, -1, dtype=np.int64)  # side-major: left half widths, then right ones
+    owner, covered = expand_ranges(s_side[use] * n_cl + cl_off[s_lane[use]] + s_first[use], s_count)
+    np.maximum.at(covering, covered, use[owner])  # the later segment wins where ranges overlap
+    # Markings: per lane side, the (marking, source name) pair covering the most points, the first one met
+    # on a tie (as Counter.most_common); no segment -> virtual.
+    pair_code: dict[tuple[str, str], int] = {}
+    s_pair = np.array([pair_code.setdefault(boundary_feats[fid][:2], len(pair_code))
+                       for fid in seg_rows[use, 2].tolist()], dtype=np.int64)
+    marking = np.full((2 * n_lanes, 2), None, dtype=object)  # row 2 * lane + side: (marking, source name)
+    marking[:] = (MarkingType.VIRTUAL.value, "")
+    if len(use):
+        n_pairs = len(pair_code)
+        key, inv = np.unique((s_lane[use] * 2 + s_side[use]) * n_pairs + s_pair, return_inverse=True)
+        first = np.full(len(key), len(use))
+        np.minimum.at(first, inv, np.arange(len(use)))
+        order = np.lexsort((first, -np.bincount(inv, weights=s_count), key // n_pairs))
+        group = key[order] // n_pairs
+        top = order[np.r_[True, group[1:] != group[:-1]]]
+        pairs = np.empty((n_pairs, 2), dtype=object)
+        pairs[:] = list(pair_code)
+        marking[key[top] // n_pairs] = pairs[key[top] % n_pairs]
+    half = np.full(2 * n_cl, np.nan)
+    measured = np.flatnonzero(covering >= 0)
+    if len(measured):
+        half[measured] = point_polyline_distances(cl_xyz[measured % n_cl, :2], s_line[covering[measured]],
+                                                  line_xyz, line_off)
+    miss = np.isnan(half)
+    known = half[~miss]
     default = float(np.median(np.clip(known, *HALF_WIDTH_CLIP_M))) if len(known) else DEFAULT_HALF_WIDTH_M
-    lefts, rights = {}, {}
-    n_default = 0
-    for lid, cl in zip(ids, cls):
-        hs = {}
-        for side in ("left", "right"):
-            h = half[lid][side]
-            miss = np.isnan(h)
-            n_default += int(miss.sum())
-            fill = float(np.median(h[~miss])) if (~miss).any() else default
-            hs[side] = np.clip(np.where(miss, fill, h), *HALF_WIDTH_CLIP_M)
-        half[lid] = hs
-        lefts[lid], rights[lid] = offset_boundaries(cl, hs["left"], hs["right"])
+    group = np.tile(np.repeat(np.arange(n_lanes), n_pts), 2) + np.repeat([0, n_lanes], n_cl)  # side * L + lane
+    fill = _group_medians(known, group[~miss], 2 * n_lanes)
+    fill = np.where(np.isnan(fill), default, fill)
+    half = np.clip(np.where(miss, fill[group], half), *HALF_WIDTH_CLIP_M)
+    half_l, half_r = half[:n_cl], half[n_cl:]
+    n_default = int(miss.sum())
+    normals = packed_unit_normals(cl_xyz, cl_off)
+    left, right = cl_xyz.copy(), cl_xyz.copy()
+    left[:, :2] += normals * half_l[:, None]
+    right[:, :2] -= normals * half_r[:, None]
     warnings.append(f"lane boundaries derived by offsetting centrelines ({n_default} of "
-                    f"{2 * sum(len(c) for c in cls)} point half-widths defaulted; default {default:.2f} m)")
+                    f"{2 * n_cl} point half-widths defaulted; default {default:.2f} m)")
+
+    def stop_line(lane_k: int, point_k: int) -> np.ndarray:
+        """:func:`cross_line` at centreline point ``point_k`` of lane ``lane_k`` (same arithmetic)."""
+        i = bounds[lane_k][0] + point_k
+        p, nrm = cl_xyz[i, :2], normals[i]
+        return np.stack([p - nrm * half_r[i], p + nrm * half_l[i]])
 
     # Junction lanes.
     index = {lid: k for k, lid in enumerate(ids)}
@@ -425,13 +555,14 @@ def womd_map(
             if float(np.hypot(*(cl[0, :2] - pos[:2]))) <= STOP_SIGN_START_M:
                 stop_lanes.setdefault(lid, sid)
                 k = 0
-            bldr.add_road_line(f"stopsign_{sid}_{lid}", "stop",
-                               cross_line(cl, k, half[lid]["left"][k], half[lid]["right"][k]),
-                               [lid], regulatory_id=f"stopsign_{sid}")
+            bldr.add_road_line(f"stopsign_{sid}_{lid}", "stop", stop_line(index[lid], k), [lid],
+                               regulatory_id=f"stopsign_{sid}")
     crossing = crossing_lanes(cls)
     cross_set = {ids[k] for k in np.flatnonzero(crossing)}
     junction = sorted(signal_lanes | set(stop_lanes) | cross_set, key=int)
-    clusters = cluster_intersections(junction, [lefts[j] for j in junction], [rights[j] for j in junction])
+    jk = [index[j] for j in junction]
+    clusters = cluster_intersections(junction, [left[slice(*bounds[k])] for k in jk],
+                                     [right[slice(*bounds[k])] for k in jk])
     inter_of: dict[str, str] = {}
     for iid, poly, members in clusters:
         mset = set(members)
@@ -451,28 +582,28 @@ def womd_map(
                     f"{len(stop_lanes)} starting at a stop sign, {len(cross_set)} with crossing centrelines "
                     f"-> {len(junction)} lanes in {len(clusters)} intersections")
 
-    # Lanes.
-    dangling = {"successors": 0, "predecessors": 0, "neighbors": 0}
-    for lid, cl in zip(ids, cls):
-        lane = lanes[lid]
-        succ = [str(x) for x in lane.exit_lanes]
-        pred = [str(x) for x in lane.entry_lanes]
-        ln = [str(nb.feature_id) for nb in lane.left_neighbors]
-        rn = [str(nb.feature_id) for nb in lane.right_neighbors]
-        dangling["successors"] += sum(x not in index for x in succ)
-        dangling["predecessors"] += sum(x not in index for x in pred)
-        dangling["neighbors"] += sum(x not in index for x in ln + rn)
-        mph = float(lane.speed_limit_mph)
-        (lm, lsrc), (rm, rsrc) = marking[lid]["left"], marking[lid]["right"]
-        inter = lid in inter_of
-        bldr.add_lane(
-            lid, centerline=cl, left_boundary=lefts[lid], right_boundary=rights[lid],
-            lane_type=WOMD_LANE_TYPE.get(_name(LANE_TYPE_NAMES, lane.type, "LaneType"), "other"),
-            left_marking=lm, right_marking=rm, left_marking_source=lsrc, right_marking_source=rsrc,
-            successors=succ, predecessors=pred, left_neighbors=ln, right_neighbors=rn,
-            turn_direction=turn_direction(cl) if inter else "none", is_intersection=inter,
-            intersection_id=inter_of.get(lid), speed_limit_mps=mph * MPH_TO_MPS if mph > 0 else float("nan"),
-        )
+    # Lanes, as one columnar block.
+    succ = [list(map(str, ln.exit_lanes)) for ln in lane_msgs]
+    pred = [list(map(str, ln.entry_lanes)) for ln in lane_msgs]
+    left_nb = [[str(nb.feature_id) for nb in ln.left_neighbors] for ln in lane_msgs]
+    right_nb = [[str(nb.feature_id) for nb in ln.right_neighbors] for ln in lane_msgs]
+    dangling = {"successors": sum(x not in index for v in succ for x in v),
+                "predecessors": sum(x not in index for v in pred for x in v),
+                "neighbors": sum(x not in index for v in left_nb + right_nb for x in v)}
+    mph = np.array([ln.speed_limit_mph for ln in lane_msgs], dtype=np.float64)
+    lane_types = [ln.type for ln in lane_msgs]
+    lane_type_of = {t: WOMD_LANE_TYPE.get(_name(LANE_TYPE_NAMES, t, "LaneType"), "other") for t in set(lane_types)}
+    is_inter = np.array([lid in inter_of for lid in ids], dtype=bool)
+    bldr.add_lanes(
+        ids, centerline=(cl_xyz, cl_off), left_boundary=(left, cl_off), right_boundary=(right, cl_off),
+        lane_type=[lane_type_of[t] for t in lane_types],
+        left_marking=marking[0::2, 0], right_marking=marking[1::2, 0],
+        left_marking_source=marking[0::2, 1], right_marking_source=marking[1::2, 1],
+        successors=succ, predecessors=pred, left_neighbors=left_nb, right_neighbors=right_nb,
+        turn_direction=np.where(is_inter, packed_turn_directions(cl_xyz, cl_off), "none"),
+        is_intersection=is_inter, intersection_id=[inter_of.get(lid) for lid in ids],
+        speed_limit_mps=np.where(mph > 0, mph * MPH_TO_MPS, np.nan),
+    )
     for what, count in dangling.items():
         if count:
             warnings.append(f"{count} {what} ids point outside the map (kept)")
@@ -483,18 +614,18 @@ def womd_map(
 
     # Signals: association and stop lines at the stop points.
     for lid in sorted(signal_lanes, key=int):
-        cl = cls[index[lid]]
-        k, _d = nearest_index(cl, stop_points[lid])
+        k, _d = nearest_index(cls[index[lid]], stop_points[lid])
         line_id = f"signal_{lid}"
-        bldr.add_road_line(line_id, "stop", cross_line(cl, k, half[lid]["left"][k], half[lid]["right"][k]), [lid],
-                           regulatory_id=line_id)
+        bldr.add_road_line(line_id, "stop", stop_line(index[lid], k), [lid], regulatory_id=line_id)
         bldr.add_traffic_light_lane(line_id, lid, line_id)
         # WOMD controls the junction lane itself; the canonical association also names the approach lanes
         # that end at the stop line (their predecessors), as Lanelet2 maps do.
-        for pred in sorted({str(x) for x in lanes[lid].entry_lanes} & set(index), key=int):
-            bldr.add_traffic_light_lane(line_id, pred, line_id)
+        for p in sorted({str(x) for x in lanes[lid].entry_lanes if str(x) in index}, key=int):
+            bldr.add_traffic_light_lane(line_id, p, line_id)
 
-    for cid, poly in crosswalks:
+    cw_xyz, cw_off = read_points([m for _c, m, _i in crosswalks], [i for _c, _m, i in crosswalks], "polygon")
+    for (cid, _m, _i), a, b in zip(crosswalks, cw_off[:-1], cw_off[1:]):
+        poly = cw_xyz[a:b]
         if len(poly) < 3:
             warnings.append(f"crosswalk {cid}: fewer than 3 points (skipped)")
             continue
@@ -506,15 +637,22 @@ def womd_map(
             continue
         bldr.add_crosswalk(cid, exterior_ccw(p))
     if bumps:
-        cl_lines = linestrings([c for c in cls if len(c) >= 2])
-        cl_ids = [lid for lid, c in zip(ids, cls) if len(c) >= 2]
-        for bid, poly in bumps:
+        # Centreline bounding boxes first: only lanes whose box meets the bump's are tested exactly.
+        cl_lo = np.minimum.reduceat(cl_xyz[:, :2], cl_off[:-1], axis=0)
+        cl_hi = np.maximum.reduceat(cl_xyz[:, :2], cl_off[:-1], axis=0)
+        bump_xyz, bump_off = read_points([m for _b, m, _i in bumps], [i for _b, _m, i in bumps], "polygon")
+        for (bid, _m, _i), a, b in zip(bumps, bump_off[:-1], bump_off[1:]):
+            poly = bump_xyz[a:b]
             if len(poly) < 3:
                 warnings.append(f"speed bump {bid}: fewer than 3 points (skipped)")
                 continue
             outline = np.vstack([poly[:, :2], poly[:1, :2]])
-            hit = shapely.intersects(cl_lines, Polygon(poly[:, :2]).buffer(0))
-            bldr.add_road_line(f"speed_bump_{bid}", "speed_bump", outline, [cl_ids[k] for k in np.flatnonzero(hit)])
+            area = Polygon(poly[:, :2]).buffer(0)
+            x0, y0, x1, y1 = area.bounds if not area.is_empty else (np.nan,) * 4
+            near = np.flatnonzero((n_pts >= 2) & (cl_lo[:, 0] <= x1) & (cl_hi[:, 0] >= x0)
+                                  & (cl_lo[:, 1] <= y1) & (cl_hi[:, 1] >= y0))
+            hit = near[shapely.intersects(linestrings([cls[k] for k in near.tolist()]), area)] if len(near) else near
+            bldr.add_road_line(f"speed_bump_{bid}", "speed_bump", outline, [ids[k] for k in hit.tolist()])
     if n_driveway:
         warnings.append(f"{n_driveway} driveways not converted (no canonical table)")
     meta = MapMeta(map_id=map_id, frame=FRAME, source_type="waymo_motion_map", licence=licence,
@@ -539,12 +677,16 @@ def scenario_to_canonical(
         raise InputError(f"{where}: scenario {sid}: timestamps_seconds are not strictly increasing")
     t_ns = np.round(t_s * 1e9).astype(np.int64)
     sources = [SourceFile(path=str(source), sha256=sha256)]
-    tracks, record, ego, n_invalid = _tracks_and_ego(scn, log_id, t_ns, where)
+    # One shadow parse of the record's bytes gives every state and map point encoding (no re-serializing).
+    encodings = scenario_encodings(rec.payload) if rec.payload else None
+    tracks, record, ego, n_invalid = _tracks_and_ego(scn, log_id, t_ns, where, record_prefix=f"record {rec.index} ",
+                                                     encodings=encodings)
     tl, stop_points = _traffic_lights(scn, log_id, t_ns, where)
-    vmap = womd_map(scn, log_id, stop_points, licence=licence, provenance=prov, sources=list(sources), where=where)
+    vmap = womd_map(scn, log_id, stop_points, licence=licence, provenance=prov, sources=list(sources), where=where,
+                    encodings=encodings)
     rejects = Rejects(log_id)
     tracks = quarantine_tracks(tracks, rejects, source=str(source),
-                               record=np.char.add(f"record {rec.index} ", record.astype(str)))
+                               record=record)
     notes = [f"{n_invalid} invalid states (valid=false) not converted",
              f"current_time_index={int(scn.current_time_index)}",
              "acceleration: local quadratic fit on positions, k=3; velocity measured",

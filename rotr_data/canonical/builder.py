@@ -2,6 +2,10 @@
 
 Maps hold hundreds to tens of thousands of elements, so adapters append Python rows here and convert
 once; the hot per-frame paths (tracks) use the struct-of-arrays containers instead.
+
+Adapters that already hold all lanes as packed numpy arrays (one map per scenario, converted thousands of
+times) add them with :meth:`MapBuilder.add_lanes` instead: the polylines go to Arrow without a Python
+list per point. The rows are the same as one :meth:`MapBuilder.add_lane` call per lane, in call order.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ class MapBuilder:
     def __init__(self, map_id: str) -> None:
         self.map_id = map_id
         self.rows: dict[str, list[dict[str, Any]]] = {name: [] for name in T.MAP_TABLES}
+        # Columnar blocks per table, each with the number of rows added before it (keeps the call order).
+        self._blocks: dict[str, list[tuple[int, pa.Table]]] = {name: [] for name in T.MAP_TABLES}
 
     def add_lane(
         self,
@@ -69,6 +75,63 @@ class MapBuilder:
             )
         )
 
+    def add_lanes(
+        self,
+        lane_ids: Sequence[str],
+        *,
+        centerline: tuple[np.ndarray, np.ndarray],
+        left_boundary: tuple[np.ndarray, np.ndarray],
+        right_boundary: tuple[np.ndarray, np.ndarray],
+        lane_type: Sequence[str],
+        left_marking: Sequence[str],
+        right_marking: Sequence[str],
+        left_marking_source: Sequence[str],
+        right_marking_source: Sequence[str],
+        successors: Sequence[Sequence[str]],
+        predecessors: Sequence[Sequence[str]],
+        left_neighbors: Sequence[Sequence[str]],
+        right_neighbors: Sequence[Sequence[str]],
+        turn_direction: Sequence[str],
+        is_intersection: Sequence[bool] | np.ndarray,
+        intersection_id: Sequence[str | None],
+        speed_limit_mps: Sequence[float] | np.ndarray,
+    ) -> None:
+        """Many lanes at once, columnar: the same rows as :meth:`add_lane` per lane, in order.
+
+        Each polyline column is packed as ``(points (P, D), offsets (N + 1,))``: lane ``i`` owns
+        ``points[offsets[i]:offsets[i + 1]]`` (x, y, z; a missing z reads NaN, as in :meth:`add_lane`).
+        Every other argument has one entry per lane.
+        """
+        n = len(lane_ids)
+        cols: dict[str, Any] = {
+            "map_id": pa.array([self.map_id] * n, pa.string()), "lane_id": pa.array(list(lane_ids), pa.string()),
+            "lane_type": pa.array(list(lane_type), pa.string()),
+        }
+        for name, (points, offsets) in (("centerline", centerline), ("left_boundary", left_boundary),
+                                        ("right_boundary", right_boundary)):
+            off = np.asarray(offsets, dtype=np.int64)
+            if len(off) != n + 1:
+                raise ValueError(f"add_lanes: {name} has {len(off) - 1} polylines for {n} lanes")
+            cols[name] = _packed_polylines(points, off, 3)
+        for name, values in (("left_marking", left_marking), ("right_marking", right_marking),
+                             ("left_marking_source", left_marking_source),
+                             ("right_marking_source", right_marking_source), ("turn_direction", turn_direction),
+                             ("intersection_id", intersection_id)):
+            cols[name] = pa.array(list(values), pa.string())
+        for name, lists in (("successors", successors), ("predecessors", predecessors),
+                            ("left_neighbors", left_neighbors), ("right_neighbors", right_neighbors)):
+            cols[name] = pa.array([list(v) for v in lists], T.LANES.schema.field(name).type)
+        cols["is_intersection"] = pa.array(np.asarray(is_intersection, dtype=bool))
+        cols["speed_limit_mps"] = pa.array(np.asarray(speed_limit_mps, dtype=np.float64)).cast(pa.float32())
+        lengths = {name: len(c) for name, c in cols.items()}
+        if set(lengths.values()) != {n}:
+            raise ValueError(f"add_lanes: columns of different lengths for {n} lanes: {lengths}")
+        # Cast to the spec's types here (float32 speed limit, field names) so that the blocks and the row-wise
+        # tables concatenate; build() validates the whole table once.
+        table = pa.Table.from_arrays([cols[f.name] if cols[f.name].type.equals(f.type) else cols[f.name].cast(f.type)
+                                      for f in T.LANES.schema], schema=T.LANES.schema)
+        self._blocks["lanes"].append((len(self.rows["lanes"]), table))
+
     def add_crosswalk(self, crosswalk_id: str, polygon: Any) -> None:
         self.rows["crosswalks"].append(dict(map_id=self.map_id, crosswalk_id=crosswalk_id, polygon=_pts(polygon, 2)))
 
@@ -103,9 +166,29 @@ class MapBuilder:
         tabs = {}
         for name, spec in T.MAP_TABLES.items():
             rows = self.rows[name]
-            tab = pa.Table.from_pylist(rows, schema=spec.schema) if rows else spec.schema.empty_table()
+            pieces, done = [], 0
+            for before, block in self._blocks[name]:
+                if before > done:
+                    pieces.append(pa.Table.from_pylist(rows[done:before], schema=spec.schema))
+                pieces.append(block)
+                done = before
+            if done < len(rows):
+                pieces.append(pa.Table.from_pylist(rows[done:], schema=spec.schema))
+            tab = ((pa.concat_tables(pieces).combine_chunks() if len(pieces) > 1 else pieces[0]) if pieces
+                   else spec.schema.empty_table())
             tabs[name] = spec.conform(tab, source=f"map {self.map_id}")
         return VectorMap(meta=meta, **tabs)
+
+
+def _packed_polylines(points: Any, offsets: np.ndarray, dim: int) -> pa.Array:
+    """``list<fixed_size_list<float64, dim>>`` from packed points ``(P, D)`` and offsets ``(N + 1,)``, as
+    :func:`_pts` per row would give (missing coordinates NaN, extra ones dropped), without Python lists."""
+    a = np.asarray(points, dtype=np.float64).reshape(len(points), -1) if len(points) else np.zeros((0, dim))
+    if a.shape[1] < dim:
+        a = np.hstack([a, np.full((len(a), dim - a.shape[1]), np.nan)])
+    flat = np.ascontiguousarray(a[int(offsets[0]):int(offsets[-1]), :dim]).ravel()
+    values = pa.FixedSizeListArray.from_arrays(pa.array(flat), dim)
+    return pa.ListArray.from_arrays(pa.array(offsets - offsets[0], pa.int32()), values)
 
 
 def _centroid(poly: np.ndarray) -> tuple[float, float]:

@@ -4,7 +4,8 @@ Two building blocks:
 
 * :func:`cluster_geometries` groups geometries into connected components, where two geometries are
   linked when their planar distance is at most ``gap_m`` (``gap_m = 0`` means touching or overlapping).
-  It uses a shapely ``STRtree`` ``dwithin`` query and a union-find, so it is ``O(N log N)``.
+  It uses a shapely ``STRtree`` (bounding-box candidates, then prepared intersects / distance tests) and a
+  union-find, so it is ``O(N log N)``.
 * :func:`merge_polygon` turns one cluster into one polygon: the union of its members, morphologically
   *closed* (buffer ``+close_m`` then ``-close_m``) so that slivers between lanes are filled; when that is
   still more than one polygon (members only touching at corners), the convex hull of the union is used.
@@ -46,16 +47,57 @@ def cluster_geometries(geoms: Sequence[BaseGeometry], *, gap_m: float = 0.0) -> 
     """
     n = len(geoms)
     parent = np.arange(n)
-    if n:
-        tree = shapely.STRtree(list(geoms))
-        if gap_m > 0:
-            left, right = tree.query(list(geoms), predicate="dwithin", distance=gap_m)
-        else:
-            left, right = tree.query(list(geoms), predicate="intersects")
+
+    def link(left: np.ndarray, right: np.ndarray) -> None:
         for a, b in zip(left.tolist(), right.tolist()):
             ra, rb = _find(parent, a), _find(parent, b)
             if ra != rb:
                 parent[max(ra, rb)] = min(ra, rb)
+
+    if n:
+        arr = np.array(list(geoms), dtype=object)
+        tree = shapely.STRtree(arr)
+        if gap_m > 0:
+            # Same links as tree.query(predicate="dwithin"), cheaper: candidates from the bounding boxes grown
+            # by gap_m; overlapping pairs (most junction lanes) by a prepared intersects test; the exact
+            # distance only for candidate pairs that are not linked by then (the components are the same
+            # whatever the order in which links are found).
+            full = ~shapely.is_empty(arr)
+            x0, y0, x1, y1 = shapely.bounds(arr[full]).T
+            left, right = tree.query(shapely.box(x0 - gap_m, y0 - gap_m, x1 + gap_m, y1 + gap_m))
+            left = np.flatnonzero(full)[left]
+            pair = left < right
+            left, right = left[pair], right[pair]
+            fresh = ~shapely.is_prepared(arr)
+            shapely.prepare(arr[fresh])
+            try:
+                # Round 1: each geometry with its first candidate; round 2: only the pairs still in different
+                # components (most pairs of a big junction are linked through others by then).
+                first = np.r_[True, left[1:] != left[:-1]] if len(left) else np.zeros(0, dtype=bool)
+                disjoint: list[tuple[np.ndarray, np.ndarray]] = []
+                for round_ in (1, 2):
+                    if round_ == 1:
+                        sel = first
+                    else:
+                        roots = np.array([_find(parent, i) for i in range(n)])
+                        sel = roots[left] != roots[right]
+                    a, b = left[sel], right[sel]
+                    hit = shapely.intersects(arr[a], arr[b])
+                    link(a[hit], b[hit])
+                    disjoint.append((a[~hit], b[~hit]))
+                    left, right = left[~sel], right[~sel]
+                # The exact distance for tested pairs that do not touch, when still in different components.
+                left = np.concatenate([d[0] for d in disjoint])
+                right = np.concatenate([d[1] for d in disjoint])
+                roots = np.array([_find(parent, i) for i in range(n)])
+                apart = roots[left] != roots[right]
+                left, right = left[apart], right[apart]
+                near = shapely.dwithin(arr[left], arr[right], gap_m)
+                link(left[near], right[near])
+            finally:
+                shapely.destroy_prepared(arr[fresh])
+        else:
+            link(*tree.query(arr, predicate="intersects"))
     groups: dict[int, list[int]] = {}
     for i in range(n):
         groups.setdefault(_find(parent, i), []).append(i)
