@@ -29,7 +29,7 @@ from shapely.geometry import Polygon
 
 from rotr_data.canonical.containers import wrap_angle
 from rotr_data.maps.geometry import exterior_ccw, lane_polygon, largest_polygon
-from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
+from rotr_data.maps.intersections import cluster_geometries, merge_polygons, smallest_id
 
 DEFAULT_HALF_WIDTH_M = 1.8
 """Half lane width used where a source gives none (a 3.6 m lane, the US standard)."""
@@ -653,9 +653,9 @@ def cluster_intersections(
     polys = _lane_polygons(lefts, rights)
     keep = [i for i, p in enumerate(polys) if not p.is_empty]
     out = []
-    for members in cluster_geometries([polys[i] for i in keep], gap_m=gap_m):
-        idx = [keep[m] for m in members]
-        poly = merge_polygon([polys[i] for i in idx], close_m=close_m)
+    clusters = [[keep[m] for m in members] for members in cluster_geometries([polys[i] for i in keep], gap_m=gap_m)]
+    merged = merge_polygons([[polys[i] for i in idx] for idx in clusters], close_m=close_m)
+    for idx, poly in zip(clusters, merged):
         if poly.is_empty:
             continue
         ids = [lane_ids[i] for i in idx]

@@ -85,6 +85,7 @@ from rotr_data.adapters.derived_map import (
     cluster_intersections,
     cross_line,
     crossing_lanes,
+    expand_ranges,
     linestrings,
     nearest_index,
     packed_ray_exit_distances,
@@ -287,9 +288,15 @@ def _tracks_and_ego(
         acc_cov_xx=d["acc_xx"].astype(f32), acc_cov_xy=d["acc_xy"].astype(f32), acc_cov_yy=d["acc_yy"].astype(f32),
         measured_mask=meas.astype(np.uint16), derived_mask=der.astype(np.uint16),
     )
-    record = np.char.add(np.char.add(np.char.add("track ", key_arr[tr_i].astype(str)), " step "), st_i.astype(str))
-    final = np.lexsort((tracks.track_id.astype(str), ts))
-    return tracks.take(final), record[final], ego, n_invalid
+    # Order by (timestamp, track id): the ids' dense rank among the tracks (equal ids, equal rank; numpy's own
+    # string order) gives the same stable lexsort as the id strings of every row, without sorting strings.
+    _uniq, id_rank = np.unique(tid.astype(str), return_inverse=True)
+    final = np.lexsort((id_rank.reshape(-1)[tr_i], ts))
+    # The locators in the final order, "track {key} step {step}": one string per track and per step, then one
+    # np.char.add over the rows (instead of three chained passes that also format every row's key and step).
+    prefix = np.array([f"track {k} step " for k in key_arr.tolist()], dtype=str)
+    record = np.char.add(prefix[tr_i[final]], np.arange(n_t).astype(str)[st_i[final]])
+    return tracks.take(final), record, ego, n_invalid
 
 
 def _traffic_lights(scn: dict, log_id: str, t_ns: np.ndarray, src: str) -> tuple[TrafficLightStates, dict]:
@@ -475,10 +482,12 @@ def scenarionet_map(
     clusters = cluster_intersections([lane_keys[k] for k in conn], [left[cl_off[k]:cl_off[k + 1]] for k in conn],
                                      [right[cl_off[k]:cl_off[k + 1]] for k in conn])
     inter_of: dict[str, str] = {}
-    for iid, poly, members in clusters:
+    for iid, _poly, members in clusters:
         for lid in members:
             inter_of[lid] = iid
-        bldr.add_intersection(iid, poly, members, control=IntersectionControl.UNKNOWN.value, derivation=derivation)
+    bldr.add_intersections([c[0] for c in clusters], [c[1] for c in clusters], [c[2] for c in clusters],
+                           control=[IntersectionControl.UNKNOWN.value] * len(clusters),
+                           derivation=[derivation] * len(clusters))
     if derivation == IntersectionDerivation.LANE_FLAG.value:
         warnings.append(f"intersections: {len(conn)} lane connectors (speed_limit_kmh == {CONNECTOR_SPEED_KMH}, "
                         f"no polygon) in {len(clusters)} clusters")
@@ -511,6 +520,7 @@ def scenarionet_map(
     ring_polys = [Polygon(r) for _k, r in rings]
     ring_polys = [p if p.is_valid else largest_polygon(shapely.make_valid(p)) for p in ring_polys]
     n_holes = 0
+    area_ids, area_polys = [], []
     for i, (rid, _r) in enumerate(rings):
         p = ring_polys[i]
         if p.is_empty:
@@ -519,7 +529,9 @@ def scenarionet_map(
                for j in range(len(rings))):
             n_holes += 1
             continue
-        bldr.add_drivable_area(rid, exterior_ccw(p))
+        area_ids.append(rid)
+        area_polys.append(exterior_ccw(p))
+    bldr.add_drivable_areas(area_ids, area_polys)
     if n_holes:
         warnings.append(f"{n_holes} boundary rings lie inside another (holes of the drivable area; dropped)")
 
@@ -577,9 +589,53 @@ class _SegmentIndex:
     def __init__(self, a: np.ndarray, b: np.ndarray, owner: np.ndarray, max_distance_m: float) -> None:
         self.a, self.b, self.owner, self.r = a, b, owner, max_distance_m
         g = max_distance_m + 1e-6
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        self.boxes = shapely.STRtree(shapely.box(lo[:, 0] - g, lo[:, 1] - g, hi[:, 0] + g, hi[:, 1] + g))
+        self.lo, self.hi = np.minimum(a, b) - g, np.maximum(a, b) + g
         self._lines: shapely.STRtree | None = None
+
+    def _tree_candidates(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs of :meth:`_candidates` by an STRtree box query (the general fallback)."""
+        lo, hi = self.lo, self.hi
+        tree = shapely.STRtree(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+        q, g = tree.query(shapely.points(xy))
+        order = np.argsort(q, kind="stable")
+        return q[order], g[order]
+
+    def _candidates(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(point, segment) pairs, ascending by point: those whose grown segment box holds the point (bounds
+        included), as an STRtree box query of the points gives. A uniform grid in numpy instead of that query:
+        it needs one shapely Point per query point, whose creation alone costs more than this whole join."""
+        lo, hi = self.lo, self.hi
+        if not len(lo):
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):  # no grid over non-finite boxes
+            return self._tree_candidates(xy)
+        origin = lo.min(axis=0)
+        # Cell side: about a grown segment box, so a box covers few cells and a cell holds few boxes.
+        cell = max(float(np.median(np.max(hi - lo, axis=1))), 1e-3)
+        c_lo = np.floor((lo - origin) / cell).astype(np.int64)
+        c_hi = np.floor((hi - origin) / cell).astype(np.int64)
+        n_y = int(c_hi[:, 1].max()) + 2
+        span = c_hi - c_lo + 1
+        n_cells = span[:, 0] * span[:, 1]
+        if int(n_cells.sum()) > 64 * len(lo) + 100_000:  # a few huge segments: the tree bounds the work
+            return self._tree_candidates(xy)
+        seg, k = expand_ranges(np.zeros(len(lo), dtype=np.int64), n_cells)
+        cx = c_lo[seg, 0] + k // span[seg, 1]
+        cy = c_lo[seg, 1] + k % span[seg, 1]
+        key = cx * n_y + cy
+        by_key = np.argsort(key, kind="stable")
+        key, seg = key[by_key], seg[by_key]
+        pc = np.floor((xy - origin) / cell)
+        inside = (pc[:, 0] >= 0) & (pc[:, 1] >= 0) & (pc[:, 1] < n_y) & (pc[:, 0] <= c_hi[:, 0].max())
+        pk = np.where(inside, pc[:, 0] * n_y + pc[:, 1], -1).astype(np.int64)
+        first = np.searchsorted(key, pk, side="left")
+        count = np.searchsorted(key, pk, side="right") - first
+        q, at = expand_ranges(first, count)
+        g = seg[at]
+        # The box test itself (bounds included, as the tree's): the same pairs as the STRtree query.
+        px, py = xy[q, 0], xy[q, 1]
+        hit = (px >= lo[g, 0]) & (px <= hi[g, 0]) & (py >= lo[g, 1]) & (py <= hi[g, 1])
+        return q[hit], g[hit]
 
     def nearest_owner(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For each point of ``xy`` with a segment within the distance: (point index, ``owner`` of its nearest
@@ -594,9 +650,7 @@ class _SegmentIndex:
         """
         if not len(xy):
             return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        q, g = self.boxes.query(shapely.points(xy))
-        order = np.argsort(q, kind="stable")
-        q, g = q[order], g[order]
+        q, g = self._candidates(xy)
         a, b = self.a, self.b
         d = point_segment_distance(xy[q, 0], xy[q, 1], a[g, 0], a[g, 1], b[g, 0], b[g, 1])
         near = d <= self.r

@@ -564,7 +564,8 @@ def womd_map(
     clusters = cluster_intersections(junction, [left[slice(*bounds[k])] for k in jk],
                                      [right[slice(*bounds[k])] for k in jk])
     inter_of: dict[str, str] = {}
-    for iid, poly, members in clusters:
+    controls: list[str] = []
+    for iid, _poly, members in clusters:
         mset = set(members)
         for lid in members:
             inter_of[lid] = iid
@@ -576,8 +577,10 @@ def womd_map(
                        else IntersectionControl.PRIORITY.value)
         else:
             control = IntersectionControl.UNKNOWN.value
-        bldr.add_intersection(iid, poly, members, control=control,
-                              derivation=IntersectionDerivation.JUNCTION_LANES.value)
+        controls.append(control)
+    # One columnar block: the polygons go straight into Arrow (see MapBuilder.add_intersections).
+    bldr.add_intersections([c[0] for c in clusters], [c[1] for c in clusters], [c[2] for c in clusters],
+                           control=controls, derivation=[IntersectionDerivation.JUNCTION_LANES.value] * len(clusters))
     warnings.append(f"intersections derived from junction lanes: {len(signal_lanes)} signal-controlled, "
                     f"{len(stop_lanes)} starting at a stop sign, {len(cross_set)} with crossing centrelines "
                     f"-> {len(junction)} lanes in {len(clusters)} intersections")

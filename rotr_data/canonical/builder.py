@@ -146,6 +146,24 @@ class MapBuilder:
     def add_drivable_area(self, area_id: str, polygon: Any) -> None:
         self.rows["drivable_areas"].append(dict(map_id=self.map_id, area_id=area_id, polygon=_pts(polygon, 2)))
 
+    def add_drivable_areas(self, area_ids: Sequence[str], polygons: Sequence[np.ndarray]) -> None:
+        """Many drivable areas at once, columnar: the same rows as :meth:`add_drivable_area` per area, in order;
+        the (large) polygons are packed straight into Arrow instead of through nested Python lists."""
+        n = len(area_ids)
+        if not n:
+            return
+        if len(polygons) != n:
+            raise ValueError(f"add_drivable_areas: {len(polygons)} polygons for {n} areas")
+        polys = [np.asarray(p, dtype=np.float64).reshape(len(p), -1) for p in polygons]
+        off = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum([len(p) for p in polys], out=off[1:])
+        spec = T.DRIVABLE_AREAS.schema
+        cols = {"map_id": pa.array([self.map_id] * n, pa.string()), "area_id": pa.array(list(area_ids), pa.string()),
+                "polygon": _packed_polylines(np.concatenate(polys) if off[-1] else np.zeros((0, 2)), off, 2)}
+        table = pa.Table.from_arrays([cols[f.name] if cols[f.name].type.equals(f.type) else cols[f.name].cast(f.type)
+                                      for f in spec], schema=spec)
+        self._blocks["drivable_areas"].append((len(self.rows["drivable_areas"]), table))
+
     def add_intersection(
         self, intersection_id: str, polygon: Any, lane_ids: Sequence[str], *, control: str, derivation: str
     ) -> None:
@@ -156,6 +174,40 @@ class MapBuilder:
                  lane_ids=sorted(lane_ids), control=control, derivation=derivation,
                  centroid_x_m=cx, centroid_y_m=cy)
         )
+
+    def add_intersections(
+        self, intersection_ids: Sequence[str], polygons: Sequence[np.ndarray], lane_ids: Sequence[Sequence[str]], *,
+        control: Sequence[str], derivation: Sequence[str],
+    ) -> None:
+        """Many intersections at once, columnar: the same rows as :meth:`add_intersection` per intersection, in
+        order (one argument entry per intersection). The polygons are packed straight into Arrow: derived
+        intersection polygons carry hundreds of vertices each, and nested Python lists of them cost more than
+        the rest of the table."""
+        n = len(intersection_ids)
+        if not n:
+            return
+        polys = [np.asarray(p, dtype=np.float64).reshape(len(p), -1)[:, :2] for p in polygons]
+        if len(polys) != n:
+            raise ValueError(f"add_intersections: {len(polys)} polygons for {n} intersections")
+        centroids = [_centroid(p) for p in polys]
+        off = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum([len(p) for p in polys], out=off[1:])
+        spec = T.INTERSECTIONS.schema
+        cols: dict[str, Any] = {
+            "map_id": pa.array([self.map_id] * n, pa.string()),
+            "intersection_id": pa.array(list(intersection_ids), pa.string()),
+            "polygon": _packed_polylines(np.concatenate(polys), off, 2),
+            "lane_ids": pa.array([sorted(v) for v in lane_ids], spec.field("lane_ids").type),
+            "control": pa.array(list(control), pa.string()), "derivation": pa.array(list(derivation), pa.string()),
+            "centroid_x_m": pa.array([c[0] for c in centroids], pa.float64()),
+            "centroid_y_m": pa.array([c[1] for c in centroids], pa.float64()),
+        }
+        lengths = {name: len(c) for name, c in cols.items()}
+        if set(lengths.values()) != {n}:
+            raise ValueError(f"add_intersections: columns of different lengths for {n} intersections: {lengths}")
+        table = pa.Table.from_arrays([cols[f.name] if cols[f.name].type.equals(f.type) else cols[f.name].cast(f.type)
+                                      for f in spec], schema=spec)
+        self._blocks["intersections"].append((len(self.rows["intersections"]), table))
 
     def add_traffic_light_lane(self, signal_id: str, lane_id: str, stop_line_id: str | None = None) -> None:
         self.rows["traffic_light_lanes"].append(
@@ -194,7 +246,9 @@ def _packed_polylines(points: Any, offsets: np.ndarray, dim: int) -> pa.Array:
 def _centroid(poly: np.ndarray) -> tuple[float, float]:
     """Area centroid of a simple polygon (falls back to the vertex mean when degenerate)."""
     x, y = poly[:, 0], poly[:, 1]
-    xs, ys = np.roll(x, -1), np.roll(y, -1)
+    # The next vertex of each (np.roll(x, -1), the same values): slicing skips roll's per-call overhead,
+    # which dominates for the few-hundred-vertex polygons of a map.
+    xs, ys = np.concatenate((x[1:], x[:1])), np.concatenate((y[1:], y[:1]))
     cross = x * ys - xs * y
     area = cross.sum() / 2.0
     if abs(area) < 1e-9:

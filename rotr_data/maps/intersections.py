@@ -119,6 +119,31 @@ def merge_polygon(geoms: Sequence[BaseGeometry], *, close_m: float = 0.5) -> Pol
     return hull if isinstance(hull, Polygon) else Polygon()
 
 
+def merge_polygons(groups: Sequence[Sequence[BaseGeometry]], *, close_m: float = 0.5) -> list[Polygon]:
+    """:func:`merge_polygon` of each group, the same polygons bit for bit: the unions one GEOS call per group
+    (as there), the closing buffers and the exteriors one vectorized call over all groups, so the fixed
+    per-call Python cost of those steps is paid once per map rather than once per cluster."""
+    if not groups:
+        return []
+    unions = np.empty(len(groups), dtype=object)
+    unions[:] = [shapely.union_all(np.asarray(list(g), dtype=object)) for g in groups]
+    closed = unions
+    if close_m > 0:
+        closed = shapely.buffer(shapely.buffer(unions, close_m, join_style="mitre"), -close_m, join_style="mitre")
+    # A non-empty Polygon (the usual case) is its own only polygon: its exterior, as merge_polygon keeps.
+    simple = (shapely.get_type_id(closed) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(closed)
+    out = np.empty(len(groups), dtype=object)
+    out[simple] = shapely.polygons(shapely.get_exterior_ring(closed[simple]))
+    for i in np.flatnonzero(~simple).tolist():
+        polys = polygons_of(closed[i])
+        if len(polys) == 1:
+            out[i] = Polygon(polys[0].exterior)
+        else:
+            hull = shapely.convex_hull(unions[i])  # the same union merge_polygon recomputes there
+            out[i] = hull if isinstance(hull, Polygon) else Polygon()
+    return out.tolist()
+
+
 def smallest_id(ids: Sequence[str]) -> str:
     """The smallest id, numerically when all ids are integers (``"9" < "10"``), else lexicographically."""
     if not ids:
