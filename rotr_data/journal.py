@@ -27,22 +27,22 @@ from rotr_data.canonical import io as cio
 JOURNAL_DIR = ".journal"
 
 
-def _plain(x: Any, base: str) -> Any:
+def plain_json(x: Any, base: str) -> Any:
     """JSON-able form of a task field (dataclasses, pydantic models, paths, tuples); paths inside the dataset
     folder ``base`` are made relative to it, so that keys do not depend on where the dataset lives."""
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: _plain(getattr(x, f.name), base) for f in dataclasses.fields(x)}
+        return {f.name: plain_json(getattr(x, f.name), base) for f in dataclasses.fields(x)}
     if hasattr(x, "model_dump"):
-        return _plain(x.model_dump(mode="json"), base)
+        return plain_json(x.model_dump(mode="json"), base)
     if isinstance(x, (Path, str)):
         s = str(x)
         if base and (s == base or s.startswith(base + "/")):
             return "<dataset>" + s[len(base):]
         return s
     if isinstance(x, dict):
-        return {str(k): _plain(v, base) for k, v in sorted(x.items(), key=lambda kv: str(kv[0]))}
+        return {str(k): plain_json(v, base) for k, v in sorted(x.items(), key=lambda kv: str(kv[0]))}
     if isinstance(x, (list, tuple)):
-        return [_plain(v, base) for v in x]
+        return [plain_json(v, base) for v in x]
     return x
 
 
@@ -64,7 +64,7 @@ def task_key(stage: str, task: Any, *, dataset_dir: Path, inputs: Sequence[str] 
     from rotr_data import __version__
 
     base = str(Path(dataset_dir).resolve())
-    blob = json.dumps({"stage": stage, "version": __version__, "task": _plain(task, base), "inputs": list(inputs)},
+    blob = json.dumps({"stage": stage, "version": __version__, "task": plain_json(task, base), "inputs": list(inputs)},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 

@@ -127,6 +127,8 @@ class ShardWriter:
         self.shards: list[dict[str, Any]] = []
         self._pending: list[pa.RecordBatch] = []
         """Arrow pieces of the record batch being filled (from :meth:`add_batch`, and :meth:`add`'s rows)."""
+        self._sliced = False
+        """Whether a piece is a slice of a caller's batch (whose buffers must be compacted before writing)."""
         self._rows: dict[str, list[Any]] = {f.name: [] for f in self.schema}
         self._n_pending = 0
         self._bytes = 0
@@ -157,11 +159,15 @@ class ShardWriter:
         self._rows_to_piece()
         # One record batch with buffers of exactly its rows, whatever pieces it was added in: a slice keeps its
         # parent's whole value buffers, which the IPC writer would copy out in full. ``take`` compacts them.
-        table = pa.Table.from_batches(self._pending, schema=self.schema)
-        table = table.take(pa.array(np.arange(table.num_rows))).combine_chunks()
-        for batch in table.to_batches():
-            self._writer.write_batch(batch)  # type: ignore[union-attr]
+        if len(self._pending) == 1 and not self._sliced:  # built from add()'s rows: already exactly sized
+            self._writer.write_batch(self._pending[0])  # type: ignore[union-attr]
+        else:
+            table = pa.Table.from_batches(self._pending, schema=self.schema)
+            table = table.take(pa.array(np.arange(table.num_rows))).combine_chunks()
+            for batch in table.to_batches():
+                self._writer.write_batch(batch)  # type: ignore[union-attr]
         self._pending = []
+        self._sliced = False
         self._n_pending = 0
 
     def row_bytes(self, batch: pa.RecordBatch) -> np.ndarray:
@@ -194,6 +200,7 @@ class ShardWriter:
             hit = np.flatnonzero(cum >= self.target)
             take = int(hit[0]) + 1 if len(hit) else room
             self._pending.append(batch.slice(i, take))
+            self._sliced = True
             self._n_pending += take
             self._count += take
             self._bytes = int(cum[take - 1])

@@ -45,6 +45,7 @@ from urllib.parse import urlsplit
 
 import pyarrow.fs as pafs
 
+from rotr_data.canonical.io import sha256_file, write_json
 from rotr_data.errors import InputError
 
 REMOTE_SCHEMES = ("s3", "gs", "gcs")
@@ -122,18 +123,18 @@ def staging_dir(uri: str, role: str) -> Path:
     return stage_root() / f"{role}-{digest}-{name}"
 
 
-def _listing(fs: pafs.FileSystem, path: str, uri: str) -> dict[str, pafs.FileInfo]:
-    """``{relative path: FileInfo}`` of the objects under ``path`` (or the one object ``path``)."""
+def _listing(fs: pafs.FileSystem, path: str, uri: str) -> tuple[dict[str, pafs.FileInfo], bool]:
+    """``({relative path: FileInfo} of the objects under path, whether path is itself one object)``."""
     try:
         info = fs.get_file_info(path)
         if info.type == pafs.FileType.File:
-            return {Path(path).name: info}
+            return {Path(path).name: info}, True
         if info.type == pafs.FileType.NotFound:
-            return {}
+            return {}, False
         found = fs.get_file_info(pafs.FileSelector(path, recursive=True, allow_not_found=True))
     except OSError as exc:
         raise InputError(f"{uri}: cannot list: {exc}") from None
-    return {f.path[len(path):].lstrip("/"): f for f in found if f.type == pafs.FileType.File}
+    return {f.path[len(path):].lstrip("/"): f for f in found if f.type == pafs.FileType.File}, False
 
 
 def _mtime_ns(info: pafs.FileInfo) -> int:
@@ -145,6 +146,24 @@ def _copy_stream(src: Any, dst: Any) -> int:
     while block := src.read(COPY_BLOCK):
         dst.write(block)
         n += len(block)
+    return n
+
+
+def _download(fs: pafs.FileSystem, src: str, target: Path, name: str) -> int:
+    """Copy the object ``src`` to ``target`` through a temporary file and a rename; returns the bytes copied.
+    ``name`` (its URI) goes into the error."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as out, fs.open_input_stream(src) as stream:
+            n = _copy_stream(stream, out)
+        os.replace(tmp, target)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise InputError(f"{name}: download failed: {exc}") from None
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return n
 
 
@@ -162,11 +181,10 @@ def fetch(uri: str, *, progress: bool = False) -> FetchResult:
     from rotr_data.progress import progress_bar
 
     fs, path = open_fs(uri)
-    objects = _listing(fs, path, uri)
+    objects, single = _listing(fs, path, uri)
     if not objects:
         raise InputError(f"{uri}: no such object or prefix (nothing listed)")
     root = staging_dir(uri, "in")
-    single = len(objects) == 1 and fs.get_file_info(path).type == pafs.FileType.File
     dest = root / "data"
     dest.mkdir(parents=True, exist_ok=True)
     rec_path = root / FETCH_RECORD
@@ -182,40 +200,14 @@ def fetch(uri: str, *, progress: bool = False) -> FetchResult:
         key = [int(info.size), _mtime_ns(info)]
         if record.get(rel) == key and target.is_file() and target.stat().st_size == info.size:
             skipped += 1
-            bar.update(1)
-            continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as out, fs.open_input_stream(info.path) as src:
-                nbytes += _copy_stream(src, out)
-            os.replace(tmp, target)
-        except OSError as exc:
-            Path(tmp).unlink(missing_ok=True)
-            raise InputError(f"{join(_base(uri), rel) if not single else _base(uri)}: download failed: {exc}") from None
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        record[rel] = key
-        fetched += 1
+        else:
+            nbytes += _download(fs, info.path, target, _base(uri) if single else join(_base(uri), rel))
+            record[rel] = key
+            fetched += 1
         bar.update(1)
     bar.close()
-    _write_json_atomic(rec_path, record)
+    write_json(rec_path, record)
     return FetchResult(dest / next(iter(objects)) if single else dest, fetched, skipped, nbytes)
-
-
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    from rotr_data.canonical.io import write_json
-
-    write_json(path, obj)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(COPY_BLOCK):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _local_files(folder: Path) -> list[str]:
@@ -260,14 +252,14 @@ def publish(folder: Path, uri: str, *, progress: bool = False) -> PublishResult:
     except (OSError, json.JSONDecodeError):
         rec = {}
     last = rec.get("files", {}) if rec.get("uri") == _base(uri) else {}
-    remote = _listing(fs, prefix, uri)
+    remote, _ = _listing(fs, prefix, uri)
     done: dict[str, list[Any]] = {}
     uploaded = unchanged = nbytes = 0
     bar = progress_bar(total=len(files), desc=f"publish {_base(uri)}", disable=not progress, unit="file")
     # manifest.json last: until it is replaced, readers follow the previous one.
     for rel in [f for f in files if f != "manifest.json"] + ["manifest.json"]:
         p = folder / rel
-        key = [p.stat().st_size, _sha256(p)]
+        key = [p.stat().st_size, sha256_file(p)]
         r = remote.get(rel)
         if last.get(rel) == key and r is not None and r.size == key[0] and rel != "manifest.json":
             unchanged += 1
@@ -284,7 +276,7 @@ def publish(folder: Path, uri: str, *, progress: bool = False) -> PublishResult:
         except OSError as exc:
             raise InputError(f"{join(_base(uri), rel)}: could not delete a stale object: {exc}") from None
         deleted += 1
-    _write_json_atomic(rec_path, {"uri": _base(uri), "files": done})
+    write_json(rec_path, {"uri": _base(uri), "files": done})
     return PublishResult(uploaded, unchanged, deleted, nbytes)
 
 
@@ -292,7 +284,7 @@ def pull(uri: str, folder: Path, *, progress: bool = False) -> int:
     """Fill an empty staging ``folder`` from a published ``uri`` (so a build can resume or grow it on another
     machine); returns the number of objects copied, 0 when nothing is published there."""
     fs, prefix = open_fs(uri)
-    objects = _listing(fs, prefix, uri)
+    objects, _ = _listing(fs, prefix, uri)
     if "manifest.json" not in objects:
         return 0
     from rotr_data.progress import progress_bar
@@ -301,19 +293,11 @@ def pull(uri: str, folder: Path, *, progress: bool = False) -> int:
     done: dict[str, list[Any]] = {}
     for rel in sorted(objects):
         target = folder / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as out, fs.open_input_stream(objects[rel].path) as src:
-                _copy_stream(src, out)
-            os.replace(tmp, target)
-        except OSError as exc:
-            Path(tmp).unlink(missing_ok=True)
-            raise InputError(f"{join(_base(uri), rel)}: download failed: {exc}") from None
-        done[rel] = [target.stat().st_size, _sha256(target)]
+        _download(fs, objects[rel].path, target, join(_base(uri), rel))
+        done[rel] = [target.stat().st_size, sha256_file(target)]
         bar.update(1)
     bar.close()
-    _write_json_atomic(folder / PUBLISH_RECORD, {"uri": _base(uri), "files": done})
+    write_json(folder / PUBLISH_RECORD, {"uri": _base(uri), "files": done})
     return len(objects)
 
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
-from rotr_data.journal import JOURNAL_DIR, journaled_map, stat_digest
+from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
 from rotr_data.manifest import update_manifest, upstream
 from rotr_data.stages.base import Plan, StageContext, StageOutcome
 from rotr_data.stages.registry import STAGES, resolve
@@ -28,18 +28,12 @@ from rotr_data.stages.registry import STAGES, resolve
 STAGE_JOURNAL = "stages"
 
 
-def _plain(x: Any) -> Any:
-    if hasattr(x, "model_dump"):
-        return x.model_dump(mode="json")
-    return x
-
-
 def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
     """What decides a stage's outputs: rotr's version, its declared config, its upstream manifest entries."""
     from rotr_data import __version__
 
     spec = STAGES[stage]
-    config = {sec: _plain(getattr(ctx.recipe, sec, None)) for sec in spec.config}
+    config = {sec: plain_json(getattr(ctx.recipe, sec, None), "") for sec in spec.config}
     if stage == "split":
         config["overrides"] = dict(sorted((ctx.split_overrides or {}).items()))
     stages = manifest.get("stages", {})

@@ -185,11 +185,13 @@ def compute_stats(inp: _Inputs) -> dict[str, Any]:
     for s in splits:
         keys = np.unique(ev_key[split == s])
         table[f"unique_vehicles.{s}"] = len(keys)
-        pos = np.minimum(np.searchsorted(sorted_keys, keys), max(len(sorted_keys) - 1, 0))
-        hit = (sorted_keys[pos] == keys) if len(sorted_keys) else np.zeros(len(keys), bool)
-        # (log, track) is unique in the summary, so a hit is that track's row.
-        table[f"tracks_over_3s.{s}"] = int((hit & (np.where(hit, sorted_run[pos] if len(sorted_keys) else 0.0,
-                                                             0.0) > 3.0)).sum())
+        if len(sorted_keys):
+            pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+            # (log, track) is unique in the summary, so a hit is that track's row.
+            over = (sorted_keys[pos] == keys) & (sorted_run[pos] > 3.0)
+        else:
+            over = np.zeros(len(keys), bool)
+        table[f"tracks_over_3s.{s}"] = int(over.sum())
     table["hours"] = float(sum(inp.log_hours.values()))
     table["frames"] = int(sum(inp.log_frames.values()))
     table["logs"] = len(inp.log_hours)
