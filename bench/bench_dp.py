@@ -40,6 +40,7 @@ def synthetic(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.nd
 def from_model(data: Path, checkpoint: Path, split: str, n: int, device: str) -> list[tuple]:
     import torch
 
+    from rotr_model.context import context_inputs
     from rotr_model.data import dense_input, grid_geometry, kinematics, open_dataset, to_numpy
     from rotr_model.evaluate import for_checkpoint
     from rotr_model.train import load_checkpoint
@@ -54,7 +55,8 @@ def from_model(data: Path, checkpoint: Path, split: str, n: int, device: str) ->
     out = []
     with torch.inference_mode():
         for b in src.batches(split, 16):
-            lp = model.predict(dense_input(src, b, model.cfg, device), kin=kinematics(b, device))["log_probs"]
+            lp = model.predict(dense_input(src, b, model.cfg, device), kin=kinematics(b, device),
+                               ctx=context_inputs(src, b, model.cfg, device))["log_probs"]
             vel = to_numpy(b["t0_vel"]).astype(np.float64)
             for i in range(lp.shape[0]):
                 out.append((lp[i].float().cpu().numpy(), geo.xy_to_rc(np.zeros(2)), geo.vel_to_rc(vel[i], dt)))

@@ -15,8 +15,9 @@ Rows (every figure with a 95 % bootstrap interval over test intersections; the w
 * Table 1, grid head: the same three rows; grid top-1 and oracle top-5 (N-best, pruned decoder) of the last;
 * GMM-CVAE (all channels): top-1 and oracle top-5, with its mode usage on test;
 * departures ablation (Gaussian, all channels): the ``paper`` training recipe at the same network size, and the
-  ``cpu`` recipe with one departure switched back at a time (``--no-kinematics``, ``--residual none``,
-  ``--augment none``; ``rotr_model.train.PRESETS``);
+  ``cpu`` recipe with one departure switched back at a time (``--no-kinematics``, ``--residual cv`` instead of
+  the route prior, ``--no-context``, ``--mean-loss nll``, ``--augment none``; ``rotr_model.train.PRESETS``);
+  for the grid head (all channels), ``--no-grid-prior``;
 * cross-source: the learn-world Gaussian and grid models evaluated on a build of the AV2 sensor logs
   (``--av2``, default ``$ROTR_SHARED_DATA/av2-sensor``; every split pooled), beside Linear and CV on the same
   events, with the checkpoint's normalization scales.
@@ -27,7 +28,7 @@ Outputs in ``--out``: ``learn_results.json`` (everything) and ``learn.md`` (the 
 pasted from it).
 
 Profiles: ``cpu`` (default; ``cpu`` size and recipe, 2 threads, training seconds per model from
-``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.5), ``cuda``
+``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.4), ``cuda``
 (``paper`` size, batch 64, the ``cpu`` recipe's departures, 30 epochs per model, no time budget unless given)
 and ``--quick`` (a few batches per model, 200 bootstrap replicates, for checking the pipeline end to end; its
 numbers mean nothing).
@@ -75,13 +76,19 @@ RUNS: tuple[Run, ...] = (
     Run("grid_other", "Grid: + other", "grid", ("target", "other")),
     Run("grid_all", "Grid: + road (+ dynamic)", "grid", ALL),
     Run("gmm_all", "GMM-CVAE (all channels)", "gmm", ALL),
-    Run("abl_paper", "Gaussian, paper recipe (departures off)", "gaussian", ALL, 0.5, "paper", group="ablation"),
-    Run("abl_nokin", "Gaussian, cpu recipe without t0 kinematics", "gaussian", ALL, 0.5,
+    Run("abl_paper", "Gaussian, paper recipe (departures off)", "gaussian", ALL, 0.4, "paper", group="ablation"),
+    Run("abl_nokin", "Gaussian, cpu recipe without t0 kinematics", "gaussian", ALL, 0.4,
         overrides={"kinematics": False}, group="ablation"),
-    Run("abl_noresid", "Gaussian, cpu recipe without the CV residual", "gaussian", ALL, 0.5,
-        overrides={"residual": "none"}, group="ablation"),
-    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.5,
+    Run("abl_cvresid", "Gaussian, cpu recipe with the CV residual instead of the route prior", "gaussian", ALL,
+        0.4, overrides={"residual": "cv"}, group="ablation"),
+    Run("abl_noctx", "Gaussian, cpu recipe without the context features", "gaussian", ALL, 0.4,
+        overrides={"context": False}, group="ablation"),
+    Run("abl_nllmean", "Gaussian, cpu recipe with the means trained on the NLL", "gaussian", ALL, 0.4,
+        overrides={"mean_loss": "nll"}, group="ablation"),
+    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.4,
         overrides={"augment": "none"}, group="ablation"),
+    Run("abl_grid_noprior", "Grid: + road (+ dynamic), cpu recipe without the prior maps", "grid", ALL, 0.4,
+        overrides={"grid_prior": False}, group="ablation"),
 )
 
 
@@ -321,6 +328,19 @@ def epoch_batches(a: argparse.Namespace, seconds: float) -> int:
     return max(10, round(seconds * a.batches_per_s / 4))
 
 
+def warm_route_prior(src: Any) -> float:
+    """Compute every event's route prior once (``rotr_model.context``; cached for all models). Seconds."""
+    from rotr_model.context import context_inputs
+    from rotr_model.models import ModelConfig
+
+    t = time.perf_counter()
+    cfg = ModelConfig.from_dataset(src.info, size="tiny", residual="route", context=True, channels=ALL)
+    for split in ("train", "val", "test"):
+        for b in src.batches(split, 256, shuffle=False):
+            context_inputs(src, b, cfg, "cpu")
+    return time.perf_counter() - t
+
+
 # ------------------------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -373,10 +393,12 @@ def main() -> None:
     reserve = a.eval_reserve_s if a.eval_reserve_s is not None else (
         0 if not budget_s else min(0.25 * budget_s, 60 + n_test * 0.02 * sum(r.head != "grid" for r in runs)
                                    + n_test * 0.12 * sum(r.head == "grid" for r in runs)))
-    per_weight = (budget_s - reserve) / sum(r.weight for r in runs) if budget_s else 0.0
+    t0 = time.perf_counter()
+    t_route = warm_route_prior(src)
+    print(f"route prior of every event: {t_route:.0f} s (counted in the budget)", flush=True)
+    per_weight = (budget_s - reserve - t_route) / sum(r.weight for r in runs) if budget_s else 0.0
     print(f"profile {profile}: {len(runs)} models, size {size}, budget {budget_s:.0f} s "
           f"({reserve:.0f} s reserved for evaluation, {per_weight:.0f} s of training per main model)", flush=True)
-    t0 = time.perf_counter()
     log = lambda m: print(m, flush=True)  # noqa: E731
     rows: dict[str, Scored] = {}
     for b, label in (("linear", "Linear"), ("cv", "Constant velocity"), ("rules", "Rules (lane follower)")):
@@ -386,15 +408,17 @@ def main() -> None:
         run_dir = a.out / f"run-{r.key}"
         kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
+              "mean_loss": None,
               "augment": None, "max_batches": 3 if a.quick else epoch_batches(a, r.weight * per_weight),
               "max_seconds": r.weight * per_weight,
               "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
         kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")
+        ctx_on, gp = r.overrides.get("context"), r.overrides.get("grid_prior")
         for k, v in r.overrides.items():
             if k in kw:
                 kw[k] = v
         mcfg, tcfg = _configs(src, r.head, "oneshot", ",".join(r.channels), size, "3,4", 6, preset=r.preset,
-                              kinematics=kin, residual=res, **kw)
+                              kinematics=kin, residual=res, context=ctx_on, grid_prior=gp, **kw)
         ts = time.perf_counter()
         train(src, mcfg, tcfg, run_dir, device=a.device, resume=(run_dir / "last.pt").exists(), progress=False,
               log=log)
@@ -435,8 +459,9 @@ def main() -> None:
             ordered.append(s)
     checks, comps = must_hold(rows, boot)
     for r in runs:
-        if r.group == "ablation" and "gauss_all" in rows:
-            comps.append(paired(rows[r.key], rows["gauss_all"], "l2_5s", boot))
+        ref = "grid_all" if r.head == "grid" else "gauss_all"
+        if r.group == "ablation" and ref in rows:
+            comps.append(paired(rows[r.key], rows[ref], "l2_5s", boot))
     if len(cross) > 2:
         comps += [paired(c, cross[0], "l2_5s", boot) for c in cross[2:]]
     text = (f"### Learn benchmark ({profile} profile; {data.name}: "

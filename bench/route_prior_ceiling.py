@@ -6,9 +6,13 @@ For every event of a split whose 5 s future is complete, the L2 error at 5 s of:
 * constant velocity (CV) and the Rules lane follower (``rotr_model.baselines``), as in ``bench/learn.py``;
 * CV's direction with the *true* future arc length (oracle speed, straight line);
 * the Rules path (the matched lane and its successors, ``baselines.rules_path``) followed with the *true*
-  future arc length (oracle speed along the route prior).
+  future arc length (oracle speed along the route prior);
+* the route prior the ``cpu`` recipe's models get (``rotr_model.context``: the same path, also for stopped
+  targets, whose heading comes from their history or their box axis) with the true arc length, and at
+  constant speed |v₀|·t (what a route-residual model predicts before it learns anything).
 
-Overall and per manoeuvre. Targets slower than 0.5 m/s at t0 keep CV in every row (no heading to match a lane).
+Overall and per manoeuvre. Targets slower than 0.5 m/s at t0 keep CV in the first rows (no heading to match a
+lane).
 
     python bench/route_prior_ceiling.py --data DIR [--split test]
 """
@@ -62,6 +66,20 @@ def main() -> int:
             route_oracle[i] = (B.interp_path(path, s0 + s_true) - t) @ r
     preds["CV direction, oracle speed"] = cv_oracle
     preds["Rules path, oracle speed"] = route_oracle
+    import torch
+
+    from rotr_model.context import context_inputs
+    from rotr_model.models import ModelConfig
+    from rotr_model.models.model import route_points
+
+    cfg = ModelConfig.from_dataset(src.info, size="tiny", residual="route")
+    routes = [context_inputs(src, b, cfg, "cpu")["route_xy"] for b in src.batches(args.split, 256, shuffle=False)]
+    route = torch.cat(routes).double()
+    steps_all = np.diff(np.concatenate([np.zeros((len(fut), 1, 2)), fut], 1), axis=1)
+    s_true_all = np.nan_to_num(np.cumsum(np.hypot(steps_all[..., 0], steps_all[..., 1]), 1))  # scored: ok only
+    s_cv = np.hypot(vel[:, 0], vel[:, 1])[:, None] * st[None]
+    preds["Route prior, oracle speed"] = route_points(route, torch.from_numpy(s_true_all)).numpy()
+    preds["Route prior, constant speed"] = route_points(route, torch.from_numpy(s_cv)).numpy()
     man = np.asarray(truth.maneuver)[ok]
     kinds = [k for k in ("left", "right", "straight", "lane_change", "stationary") if (man == k).any()]
     print(f"{args.data} {args.split}: {int(ok.sum()):,} events with a complete 5 s future\n")

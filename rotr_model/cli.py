@@ -107,8 +107,15 @@ def _model_options(f: Any) -> Any:
         click.option("--modes", type=int, default=6, show_default=True, help="GMM-CVAE modes k."),
         click.option("--kinematics/--no-kinematics", default=None,
                      help="Feed the t0 velocity/acceleration to the head (departure; cpu preset: on)."),
-        click.option("--residual", type=click.Choice(["none", "cv"]), default=None,
-                     help="Gaussian/GMM means as offsets from constant velocity (departure; cpu preset: cv)."),
+        click.option("--residual", type=click.Choice(["none", "cv", "route"]), default=None,
+                     help="Gaussian/GMM means as offsets from constant velocity (cv) or as points of the route "
+                          "prior at a learned arc length (route; the lane path when the road group is given) "
+                          "(departure; cpu preset: route)."),
+        click.option("--context/--no-context", default=None,
+                     help="Feed features of the model's own groups to the head: the lead vehicle (other), the "
+                          "route's stop line, light and curvature (road, dynamic) (departure; cpu preset: on)."),
+        click.option("--grid-prior/--no-grid-prior", default=None,
+                     help="Grid head: mix route-prior maps into each step's logits (departure; cpu preset: on)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -134,6 +141,9 @@ def _train_options(f: Any) -> Any:
         click.option("--select-by", type=click.Choice(["loss", "l2"]), default=None,
                      help="Best checkpoint and plateau by validation loss (paper) or validation L2 at the last "
                           "step (cpu preset)."),
+        click.option("--mean-loss", type=click.Choice(["nll", "l2"]), default=None,
+                     help="Gaussian/GMM means trained on the NLL (paper) or on the Euclidean distance, the "
+                          "covariances on the NLL (departure; cpu preset: l2)."),
         click.option("--max-batches", type=click.IntRange(0), default=0, help="Cap training batches per epoch."),
         click.option("--max-seconds", type=float, default=0.0,
                      help="Wall-time budget of the run in seconds (0: none); no epoch starts that would overrun."),
@@ -161,7 +171,8 @@ def _run(fn: Any) -> Any:
 
 def _configs(source: Any, model: str, decoder: str, channels: str, size: str | None, temporal_kernels: str,
              modes: int, preset: str = "paper", kinematics: bool | None = None, residual: str | None = None,
-             log: Any = None, **kw: Any) -> tuple[Any, Any]:
+             context: bool | None = None, grid_prior: bool | None = None, log: Any = None, **kw: Any
+             ) -> tuple[Any, Any]:
     """Model and training configs from the preset, overridden by every option given explicitly."""
     from rotr_model.data import parse_channels
     from rotr_model.models import ModelConfig
@@ -177,16 +188,25 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
         if residual is not None:
             from rotr_model.errors import UserError
 
-            raise UserError("--residual cv applies to the gaussian and gmm heads, not grid")
+            raise UserError(f"--residual {res} applies to the gaussian and gmm heads, not grid")
         res = "none"
+    gp = bool(pick("grid_prior", grid_prior))
+    if model != "grid" and gp:
+        if grid_prior is not None:
+            from rotr_model.errors import UserError
+
+            raise UserError("--grid-prior applies to the grid head only")
+        gp = False
     mcfg = ModelConfig.from_dataset(source.info, size=pick("size", size), head=model, decoder=decoder,
                                     channels=parse_channels(channels), temporal_kernels=_kernels(temporal_kernels),
-                                    modes=modes, kinematics=bool(pick("kinematics", kinematics)), residual=res)
+                                    modes=modes, kinematics=bool(pick("kinematics", kinematics)), residual=res,
+                                    context=bool(pick("context", context)), grid_prior=gp)
     tcfg = TrainConfig(epochs=kw["epochs"], batch_size=pick("batch_size", kw["batch_size"]),
                        lr=pick("lr", kw["lr"]), sgd_lr=kw["sgd_lr"],
                        plateau_patience=pick("plateau_patience", kw["plateau_patience"]),
                        mse_pretrain_epochs=pick("mse_pretrain_epochs", kw["mse_pretrain_epochs"]),
                        select_by=pick("select_by", kw["select_by"]), schedule=pick("schedule", kw["schedule"]),
+                       mean_loss=pick("mean_loss", kw.get("mean_loss")),
                        augment=pick("augment", kw["augment"]), max_batches=kw["max_batches"],
                        max_seconds=kw["max_seconds"], threads=kw["threads"], seed=kw["seed"], amp=not kw["no_amp"],
                        tensorboard=kw["tensorboard"])

@@ -212,6 +212,15 @@ VECTOR_CHANNEL_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (2, 3), (7, 8), (9,
 the target and of the others); the covariance norms (4–6, 11–13) are rotation invariant."""
 
 
+def rotate_xy(xy: Any, k: int) -> Any:
+    """Raster-frame points or vectors (..., 2) rotated by k·90° counter-clockwise: (x, y) -> (−y, x) per turn."""
+    import torch
+
+    for _ in range(int(k) % 4):
+        xy = torch.stack([-xy[..., 1], xy[..., 0]], -1)
+    return xy
+
+
 def rotate90(x: Any, targets: dict[str, Any], kin: Any, k: int, grid_cells: int) -> tuple[Any, dict[str, Any], Any]:
     """Rotate a batch by k·90° counter-clockwise about the raster centre (the target), exactly: the pixel grid
     maps onto itself, vector channels and targets are rotated, (x, y) -> (−y, x) per quarter turn.
@@ -228,9 +237,7 @@ def rotate90(x: Any, targets: dict[str, Any], kin: Any, k: int, grid_cells: int)
     x = x.clone()
 
     def rot(xy: Any) -> Any:
-        for _ in range(k):
-            xy = torch.stack([-xy[..., 1], xy[..., 0]], -1)
-        return xy
+        return rotate_xy(xy, k)
 
     for cx, cy in VECTOR_CHANNEL_PAIRS:
         v = rot(torch.stack([x[:, :, cx], x[:, :, cy]], -1))

@@ -92,6 +92,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     printed through ``log`` first (stderr in the CLI)."""
     import torch
 
+    from rotr_model.context import context_inputs
     from rotr_model.gridmap import n_best_trajectories
 
     model.eval()
@@ -110,7 +111,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     prior_sum, prior_n = None, 0
     for b in source.batches(split, batch_size, shuffle=False):
         x = dense_input(source, b, cfg, device)
-        out = model.predict(x, kin=kinematics(b, device))
+        out = model.predict(x, kin=kinematics(b, device), ctx=context_inputs(source, b, cfg, device))
         keep = {k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc",
                                   "map_from_raster")}
         batches.append(keep)

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rotr_model.data import Source, dense_input, kinematics, rotate90, to_numpy
+from rotr_model.context import context_inputs
+from rotr_model.data import Source, dense_input, kinematics, rotate90, rotate_xy, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
 
@@ -70,6 +71,11 @@ class TrainConfig:
     ``cosine`` (departure: Adam with the learning rate annealed from ``lr`` to 0 by a cosine over the run, the
     run being ``epochs`` epochs or ``max_seconds``, whichever ends first; no SGD phase). A short budget never
     reaches the paper's plateau, and a fixed 1e-4 learns too slowly in it."""
+    mean_loss: str = "nll"
+    """Gaussian/GMM means: ``nll`` (the paper's: the Gaussian NLL trains means and covariances together) or
+    ``l2`` (departure: the means on the Euclidean distance, the covariances on the NLL with the means held;
+    ``rotr_model.models.heads.gaussian_loss``). The benchmark's metric is the mean L2, whose minimiser is the
+    spatial median, not the mean the NLL learns."""
     augment: str = "none"
     """``rot90`` (departure): each training batch is rotated by a random multiple of 90° about the target
     (exact on the pixel grid; inputs, vector channels, targets and kinematics), so the few training
@@ -79,20 +85,22 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"size": "paper", "lr": 1e-4, "batch_size": 16, "schedule": "plateau", "kinematics": False,
               "residual": "none", "augment": "none", "mse_pretrain_epochs": 0, "select_by": "loss",
-              "plateau_patience": 2},
+              "plateau_patience": 2, "context": False, "grid_prior": False, "mean_loss": "nll"},
     "cpu": {"size": "cpu", "lr": 1e-3, "batch_size": 32, "schedule": "cosine", "kinematics": True,
-            "residual": "cv", "augment": "rot90", "mse_pretrain_epochs": 0, "select_by": "l2",
-            "plateau_patience": 6},
+            "residual": "route", "augment": "rot90", "mse_pretrain_epochs": 0, "select_by": "l2",
+            "plateau_patience": 6, "context": True, "grid_prior": True, "mean_loss": "l2"},
 }
 """Training recipes (``rotr-model train --preset``). ``paper``: the paper's configuration (VGG16 widths, Adam 1e-4
 then SGD 1e-5 on the validation plateau, NLL from the start, the raw rasters only). ``cpu``: what learns on a
-2-core CPU in minutes; every departure is its own flag (``--size``, ``--lr``, ``--schedule``,
-``--kinematics``, ``--residual``, ``--augment``, ``--select-by``) so an ablation row can switch it back:
-the ``cpu`` size (small widths after a 2×2 pool), lr 1e-3 with a cosine schedule over the budget, the t0
-kinematics fed to the head, Gaussian/GMM means as residuals over constant velocity, 90° rotation
-augmentation, and checkpoints selected by validation L2 at the last step. Explicit flags override the preset;
-``residual`` does not apply to the grid head and ``augment`` not to heading-aligned rasters (both fall back to
-``none`` with a note)."""
+2-core CPU in minutes; every departure is its own flag (``--size``, ``--lr``, ``--schedule``, ``--kinematics``,
+``--residual``, ``--context``, ``--grid-prior``, ``--mean-loss``, ``--augment``, ``--select-by``) so an
+ablation row can switch it back: the ``cpu`` size (small widths after a 2×2 pool), lr 1e-3 with a cosine
+schedule over the budget, the t0 kinematics fed to the head, Gaussian/GMM means along the route prior
+(``rotr_model.context``) at a learned arc length, the context features of the model's own groups fed to the
+head, the grid head's route-prior maps, means trained on the Euclidean distance, 90° rotation augmentation,
+and checkpoints selected by validation L2 at the last step. Explicit flags override the preset; ``residual``
+does not apply to the grid head, ``grid_prior`` only to it, and ``augment`` not to heading-aligned rasters
+(each falls back to ``none`` with a note)."""
 
 
 def resolve_preset(name: str) -> dict[str, Any]:
@@ -111,6 +119,8 @@ def check_train_config(cfg: TrainConfig) -> None:
         raise UserError(f"--schedule must be plateau or cosine, got {cfg.schedule!r}")
     if cfg.augment not in ("none", "rot90"):
         raise UserError(f"--augment must be none or rot90, got {cfg.augment!r}")
+    if cfg.mean_loss not in ("nll", "l2"):
+        raise UserError(f"--mean-loss must be nll or l2, got {cfg.mean_loss!r}")
     if cfg.select_by not in ("loss", "l2"):
         raise UserError(f"--select-by must be loss or l2, got {cfg.select_by!r}")
     if cfg.max_seconds < 0:
@@ -202,7 +212,7 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[RotrMo
 
 
 def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.device, bs: int, amp_ctx: Any,
-                 mse: bool) -> dict[str, float]:
+                 mse: bool, mean_loss: str = "nll") -> dict[str, float]:
     model.eval()
     tot, n = 0.0, 0
     l2 = np.zeros(model.cfg.future_steps)
@@ -212,9 +222,10 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
             x = dense_input(source, b, model.cfg, device)
             t = _batch_to(b, device)
             kin = kinematics(b, device)
+            ctx = context_inputs(source, b, model.cfg, device)
             with amp_ctx():
-                out = model(x, t["future_xy"], t["future_valid"], kin=kin)
-            loss, _ = model.loss(out, t, mse=mse)
+                out = model(x, t["future_xy"], t["future_valid"], kin=kin, ctx=ctx)
+            loss, _ = model.loss(out, t, mse=mse, mean_loss=mean_loss)
             bsz = x.shape[0]
             tot += float(loss) * bsz
             n += bsz
@@ -222,7 +233,7 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
                 if model.cfg.head == "gaussian":  # the training outputs are the test-time ones: no second pass
                     mu = out["mu"].float()
                 else:
-                    p = model.predict(x, kin=kin)
+                    p = model.predict(x, kin=kin, ctx=ctx)
                     best = p["prob"].argmax(1)
                     mu = p["mu"][torch.arange(bsz), best]
                 err = (mu - t["future_xy"]).norm(dim=-1)
@@ -333,8 +344,12 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
             x = dense_input(source, b, model_cfg, dev)
             t = _batch_to(b, dev)
             kin = kinematics(b, dev)
+            ctx = context_inputs(source, b, model_cfg, dev)
             if cfg.augment == "rot90":
-                x, t, kin = rotate90(x, t, kin, int(rng_aug.integers(4)), model_cfg.grid_cells)
+                k_rot = int(rng_aug.integers(4))
+                x, t, kin = rotate90(x, t, kin, k_rot, model_cfg.grid_cells)
+                if ctx is not None:  # the context features are rotation invariant; the route is a path
+                    ctx["route_xy"] = rotate_xy(ctx["route_xy"], k_rot)
             if cfg.schedule == "cosine":
                 frac = step / total_steps
                 if cfg.max_seconds:
@@ -342,8 +357,8 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
             with amp_ctx():
-                out = model(x, t["future_xy"], t["future_valid"], kin=kin)
-            loss, parts = model.loss(out, t, mse=mse)
+                out = model(x, t["future_xy"], t["future_valid"], kin=kin, ctx=ctx)
+            loss, parts = model.loss(out, t, mse=mse, mean_loss=cfg.mean_loss)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"non-finite loss at epoch {epoch + 1}: {parts}")
             opt.zero_grad(set_to_none=True)
@@ -363,7 +378,7 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
                 break
         bar.close()
         if val_split:
-            val = _val_metrics(model, source, val_split, dev, cfg.batch_size, amp_ctx, mse)
+            val = _val_metrics(model, source, val_split, dev, cfg.batch_size, amp_ctx, mse, cfg.mean_loss)
         else:
             val = {"val_loss": total / max(seen, 1)}
         record = {"epoch": epoch + 1, "phase": state["phase"], "objective": "mse" if mse else "main",

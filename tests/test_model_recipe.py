@@ -52,6 +52,9 @@ def test_train_bad_preset_and_learning_rate(dataset: Path, tmp_path: Path) -> No
     _one_error_line(_invoke([*base, "--size", "huge"]), "--size", "paper")
     _one_error_line(_invoke(["train", str(dataset), "--model", "grid", "--residual", "cv", "--size", "tiny",
                              "--out", str(tmp_path / "g")]), "--residual")
+    _one_error_line(_invoke(["train", str(dataset), "--model", "grid", "--residual", "route", "--size", "tiny",
+                             "--out", str(tmp_path / "g")]), "--residual route")
+    _one_error_line(_invoke([*base, "--grid-prior"]), "--grid-prior", "grid head")
     assert not (tmp_path / "r").exists()
 
 
@@ -80,7 +83,7 @@ def test_no_val_split_warns_and_does_not_select_on_train(dataset: Path, tmp_path
     best = torch.load(run / "best.pt", weights_only=True)
     assert best["epoch"] == 2  # the last epoch, not the one with the lowest training loss
     cfg = json.loads((run / "config.json").read_text())
-    assert cfg["model"]["kinematics"] and cfg["model"]["residual"] == "cv"
+    assert cfg["model"]["kinematics"] and cfg["model"]["residual"] == "route" and cfg["model"]["context"]
     assert cfg["train"]["schedule"] == "cosine" and cfg["train"]["augment"] == "rot90"
 
 

@@ -76,11 +76,19 @@ class GaussianHead(nn.Module):
         return gaussian_params(self.fc(h), self.scale)
 
 
-def gaussian_loss(out: dict[str, torch.Tensor], y: torch.Tensor, valid: torch.Tensor, *, mse: bool = False
-                  ) -> torch.Tensor:
-    """Mean NLL (or MSE in m² for pretraining) over valid steps. y (B, F, 2) m, valid (B, F) bool."""
+def gaussian_loss(out: dict[str, torch.Tensor], y: torch.Tensor, valid: torch.Tensor, *, mse: bool = False,
+                  mean_l2: bool = False) -> torch.Tensor:
+    """Mean NLL (or MSE in m² for pretraining) over valid steps. y (B, F, 2) m, valid (B, F) bool.
+
+    ``mean_l2``: the means are trained on the Euclidean distance (m, the evaluation's L2) and σ, ρ on the NLL
+    around the detached means. The NLL's mean is the conditional mean, which for a target that may stay or go
+    lies between the two; the distance's minimiser is the spatial median, the best mean-L2 point."""
     if mse:
         return masked_mean(((out["mu"] - y) ** 2).sum(-1), valid)
+    if mean_l2:
+        dist = ((out["mu"] - y) ** 2).sum(-1).clamp_min(1e-6).sqrt()
+        nll = bivariate_nll(y, out["mu"].detach(), out["log_sigma"], out["rho"])
+        return masked_mean(dist + nll, valid)
     return masked_mean(bivariate_nll(y, out["mu"], out["log_sigma"], out["rho"]), valid)
 
 
@@ -127,7 +135,7 @@ class GridHead(nn.Module):
     """Per-step embeddings (B, F, D) + road channels (B, 3, H, W) → logits (B, F, G, G)."""
 
     def __init__(self, dim: int, steps: int, grid_cells: int = 64, size_px: int = 128, channels: int = 32,
-                 c_out: int = 8, road_channels: int = 3) -> None:
+                 c_out: int = 8, road_channels: int = 3, prior_maps: int = 0) -> None:
         super().__init__()
         n_up = math.log2(grid_cells / 4)
         if n_up != int(n_up) or n_up < 1:
@@ -146,18 +154,25 @@ class GridHead(nn.Module):
             CoordConv2d(road_channels, 16, 3, stride), nn.BatchNorm2d(16), nn.ReLU(inplace=True),
             CoordConv2d(16, 16, 3), nn.BatchNorm2d(16), nn.ReLU(inplace=True), nn.Conv2d(16, 1, 1),
         )
-        self.mix = nn.Conv2d(steps * (c_out + 1), steps, 1, groups=steps)
+        self.prior_maps = prior_maps
+        self.mix = nn.Conv2d(steps * (c_out + 1 + prior_maps), steps, 1, groups=steps)
         self.c_out = c_out
 
-    def forward(self, h: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
+    def forward(self, h: torch.Tensor, road: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        """``prior`` (B, F, prior_maps, G, G): per-step prior maps mixed in with the others (grid_prior)."""
         b, f, _ = h.shape
         x = self.fc(h.reshape(b * f, -1)).view(b * f, self.channels, 4, 4)
         x = self.up(x).view(b, f, self.c_out, self.g, self.g)
         r = self.road(road)
         if r.shape[-1] != self.g:
             r = F.adaptive_avg_pool2d(r, self.g)
-        x = torch.cat([x, r[:, None].expand(b, f, 1, self.g, self.g)], 2)  # (B, F, c_out + 1, G, G)
-        return self.mix(x.reshape(b, f * (self.c_out + 1), self.g, self.g))  # (B, F, G, G)
+        parts = [x, r[:, None].expand(b, f, 1, self.g, self.g)]
+        if self.prior_maps:
+            if prior is None:
+                raise ValueError("this grid head mixes in prior maps; pass them")
+            parts.append(prior.to(x.dtype))
+        x = torch.cat(parts, 2)  # (B, F, c_out + 1 + prior_maps, G, G)
+        return self.mix(x.reshape(b, f * (self.c_out + 1 + self.prior_maps), self.g, self.g))  # (B, F, G, G)
 
 
 def grid_loss(logits: torch.Tensor, cell: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,334 @@
+"""Context inputs of the ``cpu`` recipe's head: features read from the input groups a model is given, and the
+route prior. Departures from the paper (Hong et al. 2019 feed only the rasters); each is its own ModelConfig
+flag and ablation row in ``bench/learn.py``.
+
+Frames and units: everything is in the raster frame (m, m/s), origin at the target's t0 position, like
+``future_xy``. Every feature is computed from the compact batch (``rotr_model.data``) and the dataset's
+canonical maps; nothing comes from the future.
+
+* **Heading** (target group): the unit direction of the t0 velocity when the target moves (≥ 0.5 m/s); else
+  the direction of its history displacement when that is ≥ 0.5 m; else the long axis of its t0 box (the
+  target bit of the stored dynamic layer), whose sign is unknown (``heading_known`` = 0).
+* **Lead features** (other group, ``LEAD_FEATURES``): from the other entities' pixels of the t0 frame
+  (``others_index`` / ``others_state``, the same values as channels 7–13): the nearest one ahead of the target
+  within a corridor 1.8 m either side of its heading (0.5–40 m), its gap (÷ 40 m; 1 when none), its velocity
+  along the heading (÷ 10 m/s) and the closing speed; the nearest one behind (gap); how many others lie within
+  15 m (÷ 10); and the traffic within 30 m: the mean speed of those moving with the target (within ~37° of its
+  heading; ÷ 10 m/s) and their count (÷ 5), the count moving across it faster than 2 m/s (÷ 5), and the count
+  standing (÷ 10). An entity is its t0 centre pixel; the state values are de-normalized with the dataset's
+  scales first.
+* **Route prior** (road and dynamic groups, ``RoutePrior``): the Rules baseline's path
+  (``rotr_model.baselines.rules_path``: the matched lane and its successors, forks taken by the chord best
+  aligned with the heading) resampled at ``ROUTE_STEP_M`` (2 m) from the target's projection for
+  ``ROUTE_POINTS`` points; a target whose box axis is its only heading tries both directions and keeps the
+  better-matching lane. Where no lane matches, a straight line along the heading. Route features
+  (``ROUTE_FEATURES``): matched; the distance to the first stop line ahead on the path (÷ 50 m; 1 when none);
+  whether that line is a light whose t0 state for the target's lane (the event's ``tl_state``, which the light
+  masks of D show) is ``stop``, a stop sign, or a light showing go/yield; the path's heading change at 15 m and
+  30 m (sin) and 1 − cos at 30 m.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rotr_model.data import to_numpy
+from rotr_model.errors import UserError
+
+LEAD_FEATURES = 11
+ROUTE_FEATURES = 8
+CONTEXT_FEATURES = LEAD_FEATURES + ROUTE_FEATURES
+ROUTE_POINTS = 41
+ROUTE_STEP_M = 2.0
+ROUTE_LENGTH_M = ROUTE_STEP_M * (ROUTE_POINTS - 1)
+CORRIDOR_HALF_M = 1.8
+LEAD_RANGE_M = 40.0
+
+
+def _pixel_xy(flat: np.ndarray, w: int, res: float, extent: float) -> np.ndarray:
+    """Flat r·W + c pixel indices -> raster-frame centres (N, 2) m (``rotr_data.raster.spec`` convention)."""
+    r, c = flat // w, flat % w
+    return np.stack([-extent / 2 + (c + 0.5) * res, extent / 2 - (r + 0.5) * res], -1)
+
+
+def headings(batch: dict, info: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Unit heading (B, 2) in the raster frame and whether its sign is known (B,) float (module docstring)."""
+    from rotr_data.raster.spec import DYN_TARGET_SHIFT
+
+    vel = to_numpy(batch["t0_vel"]).astype(np.float64)
+    b = len(vel)
+    u = np.zeros((b, 2))
+    known = np.ones(b)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    moving = speed >= 0.5
+    u[moving] = vel[moving] / speed[moving, None]
+    hx = to_numpy(batch["history_xy"]).astype(np.float64)
+    hv = to_numpy(batch["history_valid"]).astype(bool)
+    first = np.argmax(hv, 1)
+    disp = -hx[np.arange(b), first]  # t0 is the origin
+    dn = np.hypot(disp[:, 0], disp[:, 1])
+    use_hist = ~moving & hv.any(1) & (dn >= 0.5)
+    u[use_hist] = disp[use_hist] / dn[use_hist, None]
+    rest = np.flatnonzero(~moving & ~use_hist)
+    known[rest] = 0.0
+    u[rest] = (1.0, 0.0)
+    if len(rest) and "layers" in batch:
+        layers = to_numpy(batch["layers"])
+        w = layers.shape[-1]
+        extent = float(info.extent_m)
+        res = extent / w
+        for i in rest:  # few events: stopped, with no history displacement
+            pix = np.flatnonzero((layers[i, -1].reshape(-1) >> DYN_TARGET_SHIFT) & 1)
+            if len(pix) < 2:
+                continue
+            p = _pixel_xy(pix, w, res, extent)
+            p = p - p.mean(0)
+            _, evecs = np.linalg.eigh(p.T @ p)
+            u[i] = evecs[:, -1]
+    return u, known
+
+
+def lead_features(batch: dict, info: Any, u: np.ndarray) -> np.ndarray:
+    """(B, LEAD_FEATURES) float32 from the other entities at t0 (module docstring)."""
+    vel = to_numpy(batch["t0_vel"]).astype(np.float64)
+    b = len(vel)
+    out = np.zeros((b, LEAD_FEATURES), np.float32)
+    out[:, 1] = 1.0
+    out[:, 4] = 1.0
+    if "others_index" not in batch or "layers" not in batch:  # a source without entity rasters
+        return out
+    layers_shape = to_numpy(batch["layers"]).shape
+    t1, h, w = layers_shape[1:]
+    t_last = t1 - 2  # others_index frames are 0..T-1, the last is t0
+    oi = to_numpy(batch["others_index"]).astype(np.int64)
+    if not len(oi):
+        return out
+    ob = to_numpy(batch["others_batch"]).astype(np.int64)
+    st = to_numpy(batch["others_state"]).astype(np.float64)
+    keep = oi // (h * w) == t_last
+    oi, ob, st = oi[keep] % (h * w), ob[keep], st[keep]
+    if not len(oi):
+        return out
+    scales = np.asarray(getattr(info, "scales", np.ones(14)), np.float64).reshape(-1)
+    ov = st[:, :2] * (scales[7:9] if len(scales) >= 9 else 1.0)  # m/s
+    extent = float(info.extent_m)
+    p = _pixel_xy(oi, w, extent / w, extent)
+    ub = u[ob]
+    along = (p * ub).sum(1)
+    lat = p[:, 1] * ub[:, 0] - p[:, 0] * ub[:, 1]
+    v_along = (ov * ub).sum(1)
+    speed_t = (vel * u).sum(1)
+    dist = np.hypot(p[:, 0], p[:, 1])
+    np.add.at(out[:, 6], ob, (dist < 15.0).astype(np.float32) / 10.0)
+    # Traffic flow within 30 m: entities moving with the target, across it, or standing. Cross traffic moving
+    # or the target's own stream standing is how the other agents show a light without the light masks.
+    o_speed = np.hypot(ov[:, 0], ov[:, 1])
+    cos = v_along / np.maximum(o_speed, 1e-9)
+    near30 = dist < 30.0
+    with_me = near30 & (o_speed > 0.5) & (cos > 0.8)
+    across = near30 & (o_speed > 2.0) & (np.abs(cos) < 0.7)
+    standing = near30 & (o_speed <= 0.5)
+    n_with = np.zeros(b)
+    np.add.at(n_with, ob[with_me], 1.0)
+    v_with = np.zeros(b)
+    np.add.at(v_with, ob[with_me], v_along[with_me])
+    out[:, 7] = np.where(n_with > 0, v_with / np.maximum(n_with, 1), 0.0) / 10.0
+    out[:, 8] = n_with / 5.0
+    np.add.at(out[:, 9], ob[across], 1.0 / 5.0)
+    np.add.at(out[:, 10], ob[standing], 1.0 / 10.0)
+    for sign, col in ((1.0, 0), (-1.0, 3)):
+        a = sign * along
+        cor = (np.abs(lat) < CORRIDOR_HALF_M) & (a > 0.5) & (a < LEAD_RANGE_M)
+        if not cor.any():
+            continue
+        gap = np.full(b, np.inf)
+        np.minimum.at(gap, ob[cor], a[cor])
+        has = np.isfinite(gap)
+        out[has, col] = 1.0
+        out[has, col + 1] = gap[has] / LEAD_RANGE_M
+        if sign > 0:
+            # the lead's velocity: mean over its nearest pixels (within 1 m of the gap)
+            near = cor & (a <= gap[ob] + 1.0)
+            vs = np.zeros(b)
+            ns = np.zeros(b)
+            np.add.at(vs, ob[near], v_along[near])
+            np.add.at(ns, ob[near], 1.0)
+            lv = np.where(ns > 0, vs / np.maximum(ns, 1), 0.0)
+            out[has, 2] = lv[has] / 10.0
+            # closing speed (positive: the gap shrinks); kept in the fourth slot's place of the back group
+            out[has, 5] = (speed_t[has] - lv[has]) / 10.0
+    return out
+
+
+class RoutePrior:
+    """The Rules path of each event of one dataset, cached by event id (module docstring)."""
+
+    def __init__(self, dataset_dir: str | Path | None) -> None:
+        self.dataset_dir = Path(dataset_dir) if dataset_dir else None
+        self._graphs: dict[str, Any] = {}
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._tl: dict[str, str] | None = None
+
+    def _graph(self, map_id: str) -> Any:
+        from rotr_model import baselines as B
+
+        if map_id not in self._graphs:
+            if self.dataset_dir is None:
+                raise UserError("the route prior needs the dataset's canonical maps")
+            mdir = self.dataset_dir / "canonical" / "maps" / map_id
+            if not (mdir / "map.json").is_file():
+                raise UserError(f"{mdir}: map {map_id!r} is missing (the route prior reads the canonical maps)")
+            from rotr_data.canonical import read_map
+
+            vm = read_map(mdir)
+            self._graphs[map_id] = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
+        return self._graphs[map_id]
+
+    def _tl_states(self) -> dict[str, str]:
+        if self._tl is None:
+            from rotr_model.baselines import load_tl_states
+
+            self._tl = load_tl_states(self.dataset_dir) if self.dataset_dir else {}
+        return self._tl
+
+    def batch(self, batch: dict, u: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """route_xy (B, ROUTE_POINTS, 2) float32 raster frame, route features (B, ROUTE_FEATURES) float32 and the
+        distances (B, 2) m along the route to the first stop line where the Rules baseline halts: a light
+        whose t0 state is ``stop``, and a stop sign (inf: none)."""
+        ids = batch["event_id"]
+        m = to_numpy(batch["map_from_raster"]).astype(np.float64)
+        xy = np.zeros((len(ids), ROUTE_POINTS, 2), np.float32)
+        feat = np.zeros((len(ids), ROUTE_FEATURES), np.float32)
+        halt = np.full((len(ids), 2), np.inf)
+        for i, eid in enumerate(ids):
+            key = f"{batch['map_id'][i]}/{eid}"
+            hit = self._cache.get(key)
+            if hit is None:
+                hit = self._one(batch["map_id"][i], eid, m[i], u[i], bool(known[i]))
+                self._cache[key] = hit
+            xy[i], feat[i], halt[i] = hit
+        return xy, feat, halt
+
+    def _one(self, map_id: str, event_id: str, m: np.ndarray, u: np.ndarray, known: bool
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from rotr_model import baselines as B
+
+        r, t = m[:2, :2], m[:2, 2]
+        s = np.arange(ROUTE_POINTS) * ROUTE_STEP_M
+        feat = np.zeros(ROUTE_FEATURES, np.float32)
+        feat[1] = 1.0
+        graph = self._graph(map_id)
+        u_map = r @ u
+        best = None
+        for sign in ((1.0,) if known else (1.0, -1.0)):
+            h = float(np.arctan2(sign * u_map[1], sign * u_map[0]))
+            res = B.rules_path(graph, t.copy(), h, ROUTE_LENGTH_M + 5.0)
+            if res is None:
+                continue
+            path, s0, stops = res
+            _, d = B._project(t, path)
+            if best is None or d < best[0]:
+                best = (d, path, s0, stops, sign)
+        halt = np.full(2, np.inf)
+        if best is None:
+            return (s[:, None] * u[None, :]).astype(np.float32), feat, halt
+        _, path, s0, stops, sign = best
+        pts_map = B.interp_path(path, s0 + s)
+        xy = ((pts_map - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
+        feat[0] = 1.0
+        tl = self._tl_states().get(event_id, "") or ""
+        d_stop, kind = np.inf, ""
+        for mid, is_tl in stops:
+            sl, dist = B._project(mid, path)
+            if dist < 3.0 and sl - s0 >= 0.5 and sl - s0 < d_stop:
+                d_stop, kind = sl - s0, ("tl" if is_tl else "sign")
+        for mid, is_tl in stops:  # where the Rules baseline halts (baselines.rules_one)
+            sl, dist = B._project(mid, path)
+            if dist < 3.0 and sl - s0 >= 0.5:
+                j = 0 if is_tl else 1
+                if is_tl and tl != "stop":
+                    continue
+                halt[j] = min(halt[j], sl - s0)
+        if np.isfinite(d_stop):
+            feat[1] = min(d_stop, 50.0) / 50.0
+            feat[2] = float(kind == "tl" and tl == "stop")
+            feat[3] = float(kind == "sign")
+            feat[4] = float(kind == "tl" and tl in ("go", "yield"))
+        seg = np.diff(xy.astype(np.float64), axis=0)
+        ang = np.arctan2(seg[:, 1], seg[:, 0])
+        a0 = ang[0]
+        for j, (s_m, col) in enumerate(((15.0, 5), (30.0, 6))):
+            k = min(int(s_m / ROUTE_STEP_M), len(ang) - 1)
+            d = np.arctan2(np.sin(ang[k] - a0), np.cos(ang[k] - a0))
+            feat[col] = np.sin(d)
+            if j == 1:
+                feat[7] = 1.0 - np.cos(d)
+        return xy, feat, halt
+
+
+def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict | None = None
+                   ) -> dict[str, Any] | None:
+    """The context tensors a model of ``cfg`` needs for ``batch`` (None when it needs none): ``feat``
+    (B, CONTEXT_FEATURES) (zeros for the groups the model is not given) and ``route_xy`` (B, ROUTE_POINTS, 2).
+    ``priors``: a cache of ``RoutePrior`` per dataset folder (so each event's path is computed once)."""
+    import torch
+
+    use_ctx = bool(getattr(cfg, "context", False))
+    use_route = getattr(cfg, "residual", "none") == "route" or bool(getattr(cfg, "grid_prior", False))
+    if not (use_ctx or use_route):
+        return None
+    groups = tuple(cfg.channels)
+    u, known = headings(batch, source.info)
+    feat = np.zeros((len(u), CONTEXT_FEATURES), np.float32)
+    out: dict[str, Any] = {}
+    if use_ctx and "other" in groups:
+        feat[:, :LEAD_FEATURES] = lead_features(batch, source.info, u)
+    if "road" in groups and getattr(source, "dataset_dir", None) is not None:
+        key = str(getattr(source, "dataset_dir", None))
+        cache = priors if priors is not None else _PRIORS
+        if key not in cache:
+            cache[key] = RoutePrior(getattr(source, "dataset_dir", None))
+        xy, rf, halt = cache[key].batch(batch, u, known)
+        if "dynamic" not in groups:
+            rf = rf.copy()
+            rf[:, [2, 4]] = 0.0  # the light states are the dynamic group's
+            halt = halt.copy()
+            halt[:, 0] = np.inf
+        if use_ctx:
+            feat[:, LEAD_FEATURES:] = rf
+    else:
+        xy = (np.arange(ROUTE_POINTS)[None, :, None] * ROUTE_STEP_M * u[:, None, :]).astype(np.float32)
+        halt = np.full((len(u), 2), np.inf)
+    vel = to_numpy(batch["t0_vel"]).astype(np.float64)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    out["feat"] = torch.from_numpy(feat).to(device)
+    out["route_xy"] = torch.from_numpy(xy).to(device)
+    out["route_s"] = torch.from_numpy(rules_arc(speed, halt.min(1), _steps(source.info)).astype(np.float32)
+                                      ).to(device)
+    return out
+
+
+def _steps(info: Any) -> np.ndarray:
+    return np.arange(1, int(info.future_steps) + 1) * float(info.future_dt_s)
+
+
+def rules_arc(speed: np.ndarray, halt_m: np.ndarray, steps_s: np.ndarray) -> np.ndarray:
+    """The Rules baseline's arc length (E, F) m along its path: constant speed, or a uniform deceleration to
+    1 m before the halting stop line ``halt_m`` (E,) (inf: none) when the target would pass it within the
+    horizon (``rotr_model.baselines.rules_one``). Targets slower than 0.5 m/s keep constant speed."""
+    sp = speed[:, None]
+    t = steps_s[None, :]
+    s = sp * t
+    d = np.maximum(halt_m - 1.0, 0.0)[:, None]
+    stop = (speed >= 0.5)[:, None] & np.isfinite(d) & (d < sp * steps_s[-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = sp ** 2 / (2 * np.maximum(d, 1e-3))
+        t_stop = sp / a
+        dec = np.where(t < t_stop, sp * t - 0.5 * a * t ** 2, d)
+    return np.where(stop, dec, s)
+
+
+_PRIORS: dict[str, RoutePrior] = {}
