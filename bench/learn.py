@@ -317,15 +317,22 @@ def summary_json(s: Scored) -> dict[str, Any]:
             "extra": s.extra}
 
 
-def epoch_batches(a: argparse.Namespace, seconds: float) -> int:
+BATCHES_PER_S = {"gaussian": 2.5, "gmm": 2.2, "grid": 1.9}
+"""Training throughput of the ``cpu`` network per head (batches of 32 on this 2-core machine, validation and the
+context inputs included), measured in a learn-world run; sizes the epochs of a budgeted run."""
+
+
+def epoch_batches(a: argparse.Namespace, seconds: float, head: str) -> int:
     """Batches per "epoch" for a time-budgeted run: a learn-world epoch can exceed a model's whole budget, and an
-    epoch is never cut (every checkpoint is a whole epoch, selected on val), so a budgeted run uses epochs of
-    about a quarter of its budget (``--epoch-batches`` overrides; 0 = whole epochs)."""
+    epoch is never cut (every checkpoint is a whole epoch, selected on val; no epoch starts that would overrun
+    the budget), so a budgeted run uses epochs of about a sixth of its budget at the head's expected throughput
+    (``--batches-per-s`` overrides it, ``--epoch-batches`` the whole rule; 0 = whole epochs)."""
     if a.epoch_batches is not None:
         return a.epoch_batches
     if not seconds:
         return 0
-    return max(10, round(seconds * a.batches_per_s / 4))
+    rate = a.batches_per_s if a.batches_per_s else BATCHES_PER_S.get(head, 2.5)
+    return max(10, round(seconds * rate / 6))
 
 
 def warm_route_prior(src: Any) -> float:
@@ -354,10 +361,10 @@ def main() -> None:
     ap.add_argument("--eval-reserve-s", type=float, default=None, help="Evaluation share of the budget (s).")
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--epoch-batches", type=int, default=None,
-                    help="Training batches per epoch (default: a quarter of each model's budget; 0: whole epochs).")
-    ap.add_argument("--batches-per-s", type=float, default=4.0,
-                    help="Expected training throughput (batches of 32 on 2 cores, bench/bench_model.py) used to "
-                         "size the epochs of a budgeted run.")
+                    help="Training batches per epoch (default: a sixth of each model's budget; 0: whole epochs).")
+    ap.add_argument("--batches-per-s", type=float, default=None,
+                    help="Expected training throughput (batches/s) used to size the epochs of a budgeted run "
+                         "(default: BATCHES_PER_S per head).")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boot", type=int, default=1000)
     ap.add_argument("--only", default="", help="Comma-separated run keys (default: all).")
@@ -409,7 +416,7 @@ def main() -> None:
         kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
               "mean_loss": None,
-              "augment": None, "max_batches": 3 if a.quick else epoch_batches(a, r.weight * per_weight),
+              "augment": None, "max_batches": 3 if a.quick else epoch_batches(a, r.weight * per_weight, r.head),
               "max_seconds": r.weight * per_weight,
               "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
         kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")

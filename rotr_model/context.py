@@ -9,7 +9,8 @@ canonical maps; nothing comes from the future.
 * **Heading** (target group): the unit direction of the t0 velocity when the target moves (≥ 0.5 m/s); else
   the direction of its history displacement when that is ≥ 0.5 m; else the long axis of its t0 box (the
   target bit of the stored dynamic layer), whose sign is unknown (``heading_known`` = 0).
-* **Lead features** (other group, ``LEAD_FEATURES``): from the other entities' pixels of the t0 frame
+* **Lead features** (other group, ``LEAD_FEATURES``, in this order: has lead, gap, lead speed, has follower,
+  follower gap, closing speed, count within 15 m, then the four flow terms): from the other entities of the t0 frame
   (``others_index`` / ``others_state``, the same values as channels 7–13): the nearest one ahead of the target
   within a corridor 1.8 m either side of its heading (0.5–40 m), its gap (÷ 40 m; 1 when none), its velocity
   along the heading (÷ 10 m/s) and the closing speed; the nearest one behind (gap); how many others lie within
@@ -150,7 +151,7 @@ def lead_features(batch: dict, info: Any, u: np.ndarray) -> np.ndarray:
         out[has, col] = 1.0
         out[has, col + 1] = gap[has] / LEAD_RANGE_M
         if sign > 0:
-            # the lead's velocity: mean over its nearest pixels (within 1 m of the gap)
+            # the lead's velocity: mean over the entities within 1 m of the gap
             near = cor & (a <= gap[ob] + 1.0)
             vs = np.zeros(b)
             ns = np.zeros(b)
@@ -158,7 +159,7 @@ def lead_features(batch: dict, info: Any, u: np.ndarray) -> np.ndarray:
             np.add.at(ns, ob[near], 1.0)
             lv = np.where(ns > 0, vs / np.maximum(ns, 1), 0.0)
             out[has, 2] = lv[has] / 10.0
-            # closing speed (positive: the gap shrinks); kept in the fourth slot's place of the back group
+            # closing speed (positive: the gap shrinks), in slot 5 after the back group's two
             out[has, 5] = (speed_t[has] - lv[has]) / 10.0
     return out
 

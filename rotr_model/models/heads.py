@@ -157,6 +157,14 @@ class GridHead(nn.Module):
         self.prior_maps = prior_maps
         self.mix = nn.Conv2d(steps * (c_out + 1 + prior_maps), steps, 1, groups=steps)
         self.c_out = c_out
+        if prior_maps >= 2:
+            # Start at the prior: the point map (a log-density clipped to [-1, 0] after ÷ 8) weighted 8 is the
+            # Gaussian's own log-density, the route corridor adds a mild pull; the learned maps start small.
+            with torch.no_grad():
+                self.mix.weight.mul_(0.1)
+                self.mix.weight[:, c_out + 1] = 8.0
+                self.mix.weight[:, c_out + 2] = 2.0
+                self.mix.bias.zero_()
 
     def forward(self, h: torch.Tensor, road: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
         """``prior`` (B, F, prior_maps, G, G): per-step prior maps mixed in with the others (grid_prior)."""
