@@ -28,7 +28,7 @@ Outputs in ``--out``: ``learn_results.json`` (everything) and ``learn.md`` (the 
 pasted from it).
 
 Profiles: ``cpu`` (default; ``cpu`` size and recipe, 2 threads, training seconds per model from
-``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.4), ``cuda``
+``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.3), ``cuda``
 (``paper`` size, batch 64, the ``cpu`` recipe's departures, 30 epochs per model, no time budget unless given)
 and ``--quick`` (a few batches per model, 200 bootstrap replicates, for checking the pipeline end to end; its
 numbers mean nothing).
@@ -76,18 +76,18 @@ RUNS: tuple[Run, ...] = (
     Run("grid_other", "Grid: + other", "grid", ("target", "other")),
     Run("grid_all", "Grid: + road (+ dynamic)", "grid", ALL),
     Run("gmm_all", "GMM-CVAE (all channels)", "gmm", ALL),
-    Run("abl_paper", "Gaussian, paper recipe (departures off)", "gaussian", ALL, 0.4, "paper", group="ablation"),
-    Run("abl_nokin", "Gaussian, cpu recipe without t0 kinematics", "gaussian", ALL, 0.4,
+    Run("abl_paper", "Gaussian, paper recipe (departures off)", "gaussian", ALL, 0.3, "paper", group="ablation"),
+    Run("abl_nokin", "Gaussian, cpu recipe without t0 kinematics", "gaussian", ALL, 0.3,
         overrides={"kinematics": False}, group="ablation"),
     Run("abl_cvresid", "Gaussian, cpu recipe with the CV residual instead of the route prior", "gaussian", ALL,
-        0.4, overrides={"residual": "cv"}, group="ablation"),
-    Run("abl_noctx", "Gaussian, cpu recipe without the context features", "gaussian", ALL, 0.4,
+        0.3, overrides={"residual": "cv"}, group="ablation"),
+    Run("abl_noctx", "Gaussian, cpu recipe without the context features", "gaussian", ALL, 0.3,
         overrides={"context": False}, group="ablation"),
-    Run("abl_nllmean", "Gaussian, cpu recipe with the means trained on the NLL", "gaussian", ALL, 0.4,
+    Run("abl_nllmean", "Gaussian, cpu recipe with the means trained on the NLL", "gaussian", ALL, 0.3,
         overrides={"mean_loss": "nll"}, group="ablation"),
-    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.4,
+    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.3,
         overrides={"augment": "none"}, group="ablation"),
-    Run("abl_grid_noprior", "Grid: + road (+ dynamic), cpu recipe without the prior maps", "grid", ALL, 0.4,
+    Run("abl_grid_noprior", "Grid: + road (+ dynamic), cpu recipe without the prior maps", "grid", ALL, 0.3,
         overrides={"grid_prior": False}, group="ablation"),
 )
 
