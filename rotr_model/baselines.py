@@ -178,21 +178,38 @@ def rules_one(graph: LaneGraph, p: np.ndarray, v: np.ndarray, tl_state: str, ste
     if res is None:
         return None
     path, s0, stops = res
-    s = speed * steps_s
+    halt = halt_distance(path, s0, stops, tl_state)
+    s = rules_arc(np.array([speed]), np.array([halt]), steps_s)[0]
+    return interp_path(path, s0 + s)
+
+
+def halt_distance(path: np.ndarray, s0: float, stops: list[tuple[np.ndarray, bool]], tl_state: str) -> float:
+    """Arc length (m) from s0 along ``path`` to the first stop line where the Rules follower halts: a stop sign,
+    or a light whose state for the target's lane at t0 is ``stop``; lines within 3 m of the path and ≥ 0.5 m
+    ahead. inf: none."""
     best = np.inf
     for mid, is_tl in stops:
         if is_tl and tl_state != "stop":
             continue
         sl, dist = _project(mid, path)
         if dist < 3.0 and sl - s0 >= 0.5:
-            best = min(best, sl - s0 - 1.0)
-    if np.isfinite(best):
-        d_stop = max(best, 0.0)
-        if d_stop < horizon:
-            a = speed ** 2 / (2 * max(d_stop, 1e-3))
-            t_stop = speed / a
-            s = np.where(steps_s < t_stop, speed * steps_s - 0.5 * a * steps_s ** 2, d_stop)
-    return interp_path(path, s0 + s)
+            best = min(best, sl - s0)
+    return best
+
+
+def rules_arc(speed: np.ndarray, halt_m: np.ndarray, steps_s: np.ndarray) -> np.ndarray:
+    """The Rules follower's arc length (E, F) m along its path: constant speed, or a uniform deceleration to
+    1 m before the halting stop line ``halt_m`` (E,) m ahead (inf: none) when the target would reach it within
+    the horizon. Targets slower than 0.5 m/s keep constant speed."""
+    sp = np.asarray(speed, np.float64)[:, None]
+    t = steps_s[None, :]
+    d = np.maximum(np.asarray(halt_m, np.float64) - 1.0, 0.0)[:, None]
+    stop = (sp >= 0.5) & np.isfinite(d) & (d < sp * float(steps_s[-1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = sp ** 2 / (2 * np.maximum(d, 1e-3))
+        t_stop = sp / a
+        dec = np.where(t < t_stop, sp * t - 0.5 * a * t ** 2, d)
+    return np.where(stop, dec, sp * t)
 
 
 def load_tl_states(dataset_dir: Path) -> dict[str, str]:

@@ -233,9 +233,8 @@ class RoutePrior:
             _, d = B._project(t, path)
             if best is None or d < best[0]:
                 best = (d, path, s0, stops, sign)
-        halt = np.full(2, np.inf)
         if best is None:
-            return (s[:, None] * u[None, :]).astype(np.float32), feat, halt
+            return (s[:, None] * u[None, :]).astype(np.float32), feat, np.full(2, np.inf)
         _, path, s0, stops, sign = best
         pts_map = B.interp_path(path, s0 + s)
         xy = ((pts_map - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
@@ -246,13 +245,9 @@ class RoutePrior:
             sl, dist = B._project(mid, path)
             if dist < 3.0 and sl - s0 >= 0.5 and sl - s0 < d_stop:
                 d_stop, kind = sl - s0, ("tl" if is_tl else "sign")
-        for mid, is_tl in stops:  # where the Rules baseline halts (baselines.rules_one)
-            sl, dist = B._project(mid, path)
-            if dist < 3.0 and sl - s0 >= 0.5:
-                j = 0 if is_tl else 1
-                if is_tl and tl != "stop":
-                    continue
-                halt[j] = min(halt[j], sl - s0)
+        # where the Rules follower halts: at a red light (kept apart: it needs the dynamic group) or a stop sign
+        halt = np.array([B.halt_distance(path, s0, [x for x in stops if x[1]], tl),
+                         B.halt_distance(path, s0, [x for x in stops if not x[1]], tl)])
         if np.isfinite(d_stop):
             feat[1] = min(d_stop, 50.0) / 50.0
             feat[2] = float(kind == "tl" and tl == "stop")
@@ -296,40 +291,26 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
         if "dynamic" not in groups:
             rf = rf.copy()
             rf[:, [2, 4]] = 0.0  # the light states are the dynamic group's
-            halt = halt.copy()
-            halt[:, 0] = np.inf
+            halt = halt[:, 1]  # stop signs only: the light states are the dynamic group's
+        else:
+            halt = halt.min(1)
         if use_ctx:
             feat[:, LEAD_FEATURES:] = rf
     else:
         xy = (np.arange(ROUTE_POINTS)[None, :, None] * ROUTE_STEP_M * u[:, None, :]).astype(np.float32)
-        halt = np.full((len(u), 2), np.inf)
+        halt = np.full(len(u), np.inf)
     vel = to_numpy(batch["t0_vel"]).astype(np.float64)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     out["feat"] = torch.from_numpy(feat).to(device)
     out["route_xy"] = torch.from_numpy(xy).to(device)
-    out["route_s"] = torch.from_numpy(rules_arc(speed, halt.min(1), _steps(source.info)).astype(np.float32)
-                                      ).to(device)
+    from rotr_model.baselines import rules_arc
+
+    out["route_s"] = torch.from_numpy(rules_arc(speed, halt, _steps(source.info)).astype(np.float32)).to(device)
     return out
 
 
 def _steps(info: Any) -> np.ndarray:
     return np.arange(1, int(info.future_steps) + 1) * float(info.future_dt_s)
-
-
-def rules_arc(speed: np.ndarray, halt_m: np.ndarray, steps_s: np.ndarray) -> np.ndarray:
-    """The Rules baseline's arc length (E, F) m along its path: constant speed, or a uniform deceleration to
-    1 m before the halting stop line ``halt_m`` (E,) (inf: none) when the target would pass it within the
-    horizon (``rotr_model.baselines.rules_one``). Targets slower than 0.5 m/s keep constant speed."""
-    sp = speed[:, None]
-    t = steps_s[None, :]
-    s = sp * t
-    d = np.maximum(halt_m - 1.0, 0.0)[:, None]
-    stop = (speed >= 0.5)[:, None] & np.isfinite(d) & (d < sp * steps_s[-1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = sp ** 2 / (2 * np.maximum(d, 1e-3))
-        t_stop = sp / a
-        dec = np.where(t < t_stop, sp * t - 0.5 * a * t ** 2, d)
-    return np.where(stop, dec, s)
 
 
 _PRIORS: dict[str, RoutePrior] = {}
