@@ -146,6 +146,8 @@ def build(opts: BuildOptions) -> BuildResult:
         map_override = got.path
     elif opts.map_override is not None:
         map_override = storage.local_path(opts.map_override)
+    if out_uri is None:
+        _refuse_out_inside_inputs(out_dir, inputs)
     opts = replace(opts, inputs=inputs, out_dir=out_dir, map_override=map_override, input_labels=labels)
     with output_lock(opts.out_dir):
         if out_uri is not None and not (out_dir / "manifest.json").exists():
@@ -159,6 +161,19 @@ def build(opts: BuildOptions) -> BuildResult:
                                 "uploaded": pub.uploaded, "unchanged": pub.unchanged, "deleted": pub.deleted,
                                 "bytes": pub.bytes}
         return result
+
+
+def _refuse_out_inside_inputs(out_dir: Path, inputs: list[Path]) -> None:
+    """An output folder inside an input folder would be searched as input by the next build (its own
+    ``canonical/map_sources/*.osm`` and ``raw/`` files), so that a rerun silently changes the dataset."""
+    out_real = out_dir.resolve()
+    for inp in inputs:
+        if not inp.is_dir():
+            continue
+        inp_real = inp.resolve()
+        if out_real == inp_real or inp_real in out_real.parents:
+            where = "is the input" if out_real == inp_real else "is inside the input"
+            raise InputError(f"--out {out_dir} {where} {inp}; write the dataset elsewhere")
 
 
 def _input_label(path: Path, base: Path, labels: dict[str, str]) -> str:

@@ -15,6 +15,7 @@ import click
 
 from rotr_data import __version__
 from rotr_data.cli_options import executor_options as _executor_options
+from rotr_data.cli_paths import absolute_paths, recipe_path
 from rotr_data.config import SOURCE_TYPES
 from rotr_data.errors import InputError, PartialInputError, RotrError
 
@@ -58,7 +59,7 @@ def _common_build_options(f):  # type: ignore[no-untyped-def]
     f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
     f = click.option("--allow-partial", is_flag=True,
                      help="Keep what truncated/corrupt logs yield instead of failing.")(f)
-    f = click.option("--map", "map_override", type=str, default=None,
+    f = click.option("--map", "map_override", type=str, default=None, callback=absolute_paths,
                      help="Lanelet2 .osm map for MCAP logs (overrides the attached map); a path or URI.")(f)
     f = click.option("--licence", default=None, help="Licence/provenance tag for all sources (default: per recipe).")(f)
     return f
@@ -165,11 +166,11 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, type=str)
-@click.option("--out", "-o", "out_dir", type=str, required=True,
+@click.argument("inputs", nargs=-1, type=str, callback=absolute_paths)
+@click.option("--out", "-o", "out_dir", type=str, required=True, callback=absolute_paths,
               help="Dataset folder to write, or an s3:// / gs:// / file:// URI (built in a local staging "
                    "folder, then published with manifest.json last).")
-@click.option("--recipe", default=None,
+@click.option("--recipe", default=None, callback=recipe_path,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
 @click.option("--source-type", type=click.Choice(list(SOURCE_TYPES)), default=None,
@@ -216,8 +217,8 @@ def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type
 
 @cli.command()
 @click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
-@click.argument("paths", nargs=-1, required=True, type=str)
-@click.option("--out", "-o", "out_dir", type=str, required=True,
+@click.argument("paths", nargs=-1, required=True, type=str, callback=absolute_paths)
+@click.option("--out", "-o", "out_dir", type=str, required=True, callback=absolute_paths,
               help="Dataset folder (or s3:// / gs:// / file:// URI); tables go to OUT/canonical.")
 @_common_build_options
 def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int | None, quiet: bool,
@@ -265,7 +266,8 @@ def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bo
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @_executor_options
@@ -284,7 +286,8 @@ def events(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: s
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--strict-logs", is_flag=True, help="Fail when train and test events share overlapping log windows.")
 @_split_options
 def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
@@ -305,7 +308,8 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 def stats(dataset_dir: Path) -> None:
     """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, the dataset card
     DATASET_DIR/README.md, and print the paper's table. report.html is one self-contained page.
@@ -329,7 +333,8 @@ def stats(dataset_dir: Path) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--strict-logs", is_flag=True, help="Make shared, overlapping log windows across splits an error.")
 def check(dataset_dir: Path, strict_logs: bool) -> None:
     """Check DATASET_DIR for leakage between splits; exits 2 on failure.
@@ -355,7 +360,7 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
 
 
 @cli.command("sample-world")
-@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False), callback=absolute_paths)
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (networks, demand, perception).")
 @click.option("--duration", default="1h", show_default=True,
               help="Hours of recorded driving over all logs, e.g. 1h, 10m, 90s.")
@@ -365,8 +370,10 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
               help="Ego vehicles (one log each) per network.")
 @click.option("--no-helsinki", is_flag=True, help="Leave out the built-in Helsinki network.")
 @click.option("--net", "net_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              callback=absolute_paths,
               help="Simulate your own SUMO network (.net.xml); repeatable. Replaces the built-in networks.")
 @click.option("--osm", "osm_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              callback=absolute_paths,
               help="Simulate your own OpenStreetMap extract (.osm or .osm.pbf); repeatable.")
 @click.option("--legacy-autoware", is_flag=True, help="Write autoware_auto_perception_msgs (legacy) messages.")
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
@@ -415,9 +422,9 @@ def sample_world(out_dir: Path, seed: int, duration: str, generated: int, egos: 
 
 @cli.command()
 @click.option("--write", "write_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Write one JSON file per table into this folder.")
+              callback=absolute_paths, help="Write one JSON file per table into this folder.")
 @click.option("--check", "check_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Fail if the JSON files in this folder differ from the code's schemas.")
+              callback=absolute_paths, help="Fail if the JSON files in this folder differ from the code's schemas.")
 def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
     """List the versioned schemas of every persisted table, or write/check their JSON documents.
 
@@ -447,7 +454,8 @@ def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 def validate(dataset_dir: Path) -> None:
     """Read and validate every canonical table of DATASET_DIR, and summarise quarantined rows.
 

@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from rotr_data.cli_options import executor_options as _executor_options
+from rotr_data.cli_paths import absolute_paths
 
 
 def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
@@ -36,7 +37,8 @@ def _options(f):  # type: ignore[no-untyped-def]
 
 
 @click.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @_options
 def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None,
               **overrides: Any) -> None:
@@ -63,7 +65,8 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
 
 
 @click.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @_options
 @click.option("--shard-mb", "shard_target_mb", type=float, default=None, help="Target shard size in MB (64).")
 def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: str, ray_address: str | None,

@@ -6,19 +6,21 @@ from pathlib import Path
 
 import click
 
+from rotr_data.cli_paths import absolute_paths
 from rotr_data.errors import InputError
 
 
 @click.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.argument("event_id")
 @click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="PNG of the scene (default: <EVENT_ID>.png).")
+              callback=absolute_paths, help="PNG of the scene (default: <EVENT_ID>.png).")
 @click.option("--grid", "grid_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              callback=absolute_paths,
               help="PNG of the 20 channels x 6 frames decoded from the shard (default: <OUT stem>_channels.png "
                    "beside --out, skipped with a warning when the dataset has no shards).")
 @click.option("--no-grid", is_flag=True, help="Do not draw the channel grid.")
-@click.option("--predictions", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--predictions", type=click.Path(path_type=Path, dir_okay=False), default=None, callback=absolute_paths,
               help="Parquet of predicted modes: event_id, mode, prob, step, x_map, y_map, sigma_x_map, "
                    "sigma_y_map, rho (map frame, m).")
 @click.option("--top-k", type=click.IntRange(min=1), default=3, show_default=True, help="Prediction modes to draw.")
@@ -63,7 +65,7 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
 
     ctx = load_event(dataset_dir, event_id, align=align)
     settings = raster_settings(dataset_dir)
-    out_path = out_path or Path(f"{event_id}.png")
+    out_path = out_path or Path(f"{event_id}.png").absolute()
     info = render_event(ctx, out_path, predictions=predictions, top_k=top_k,
                         extent_m=extent_m or float(settings["extent_m"]), size_px=size_px)
     ego = " + the ego" if info.ego_in_window else " (the ego is outside it)"
@@ -94,10 +96,10 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
 
 
 @click.command("export-mcap")
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.argument("id_value", metavar="EVENT_ID|LOG_ID")
 @click.option("--out", "-o", "out_path", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="MCAP file to write.")
+              callback=absolute_paths, help="MCAP file to write.")
 @click.option("--map-period", "map_period_s", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Re-send the static map every this many seconds (robust seeking in Foxglove).")
 def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, map_period_s: float) -> None:

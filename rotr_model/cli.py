@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 
+from rotr_data.cli_paths import absolute_paths
 from rotr_model import __version__
 
 EXIT_USER_ERROR = 2
@@ -215,13 +216,14 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.option("--model", "model", type=click.Choice(["gaussian", "gmm", "grid"]), required=True,
               help="Head: Gaussian regression, GMM-CVAE or occupancy grid map.")
 @_model_options
 @_train_options
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Run folder.")
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, callback=absolute_paths,
+              help="Run folder.")
 def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, device: str, **kw: Any) -> None:
     """Train a model on DATASET_DIR's train split (validation: its val split).
 
@@ -252,16 +254,17 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 
 
 @cli.command("eval")
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
-@click.option("--checkpoint", type=click.Path(path_type=Path), help="A checkpoint written by train.")
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
+@click.option("--checkpoint", type=click.Path(path_type=Path), callback=absolute_paths,
+              help="A checkpoint written by train.")
 @click.option("--baseline", type=click.Choice(["linear", "cv", "rules"]), help="A baseline without learning.")
-@click.option("--predictions", "predictions", type=click.Path(path_type=Path),
+@click.option("--predictions", "predictions", type=click.Path(path_type=Path), callback=absolute_paths,
               help="Score an external predictions Parquet file (format: rotr_model.predictions).")
 @click.option("--split", default="test", show_default=True)
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True,
               help="Modes for the oracle / minADE metrics (grid: N-best trajectories).")
-@click.option("--out", "out", type=click.Path(path_type=Path), help="Output folder (default: next to the "
-              "checkpoint, else ./eval-<method>).")
+@click.option("--out", "out", type=click.Path(path_type=Path), callback=absolute_paths,
+              help="Output folder (default: next to the checkpoint, else ./eval-<method>).")
 @click.option("--boot", type=click.IntRange(10), default=1000, show_default=True, help="Bootstrap replicates.")
 @click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
@@ -295,7 +298,7 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
         source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
         method = baseline or (checkpoint.parent.name if checkpoint else "predictions")
-        out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}"))
+        out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}").absolute())
         doc = run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
                        predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
                        progress=not quiet, name=name, dp_method=dp_method,
@@ -321,7 +324,7 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.option("--heads", default="gaussian,grid", show_default=True, help="Heads to ablate.")
 @click.option("--split", default="test", show_default=True)
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True)
@@ -332,7 +335,7 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 @click.option("--temporal-kernels", default="3,4", show_default=True)
 @click.option("--modes", type=int, default=6, show_default=True)
 @_train_options
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, callback=absolute_paths)
 def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, max_events: int | None, size: str,
              preset: str, temporal_kernels: str, modes: int, out: Path, quiet: bool, device: str, **kw: Any) -> None:
     """The paper's Table 1: for each head, four cumulative rows — target; + other; + road (road + dynamic);

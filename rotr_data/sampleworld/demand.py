@@ -70,6 +70,8 @@ def profile(hour: float, peak_factor: float) -> float:
 def write_demand(net: Path, out_dir: Path, *, seed: int, lane_km: float, duration_s: float,
                  config: DemandConfig) -> list[Path]:
     """Trips for ``duration_s`` s of simulation; returns the route files (with their vehicle types)."""
+    # randomTrips runs in out_dir (its side files land there): every path it gets must be absolute.
+    net, out_dir = Path(net).absolute(), Path(out_dir).absolute()
     out_dir.mkdir(parents=True, exist_ok=True)
     vtypes = out_dir / "vtypes.add.xml"
     vtypes.write_text(VTYPES_XML, encoding="utf-8")
@@ -81,20 +83,20 @@ def write_demand(net: Path, out_dir: Path, *, seed: int, lane_km: float, duratio
         rate_h = max(config.vehicles_per_lane_km_h * lane_km * profile(hour % 24.0, config.peak_factor), 1.0)
         periods.append(3600.0 / rate_h)
     files: list[Path] = []
-    common = ["-n", str(net), "--begin", "0", "--end", f"{duration_s:.0f}", "--fringe-factor",
-              f"{config.fringe_factor:g}", "--min-distance", "150", "--random-depart", "--validate",
-              "--additional-files", str(vtypes),
-              "--random-routing-factor", f"{config.random_routing_factor:g}"]
+    common: list[str | Path] = [
+        "-n", net, "--begin", "0", "--end", f"{duration_s:.0f}", "--fringe-factor", f"{config.fringe_factor:g}",
+        "--min-distance", "150", "--random-depart", "--validate", "--additional-files", vtypes,
+        "--random-routing-factor", f"{config.random_routing_factor:g}"]
     veh = out_dir / "vehicles.rou.xml"
-    run_tool(["randomTrips.py", *common, "--seed", str(seed), "-o", str(out_dir / "vehicles.trips.xml"),
-              "-r", str(veh), "--prefix", "veh",
+    run_tool(["randomTrips.py", *common, "--seed", str(seed), "-o", out_dir / "vehicles.trips.xml",
+              "-r", veh, "--prefix", "veh",
               "--trip-attributes", 'type="vehicles" departLane="best" departSpeed="max"',
               "--period", ",".join(f"{p:.3f}" for p in periods)], what=net, cwd=out_dir)
     files.append(veh)
     if config.bicycle_share > 0:
         bike = out_dir / "bicycles.rou.xml"
-        run_tool(["randomTrips.py", *common, "--seed", str(seed + 1), "-o", str(out_dir / "bicycles.trips.xml"),
-                  "-r", str(bike), "--prefix", "bike",
+        run_tool(["randomTrips.py", *common, "--seed", str(seed + 1), "-o", out_dir / "bicycles.trips.xml",
+                  "-r", bike, "--prefix", "bike",
                   "--trip-attributes", 'type="bike" departLane="best"',
                   "--period", ",".join(f"{p / config.bicycle_share:.3f}" for p in periods)], what=net,
                  cwd=out_dir)
@@ -102,8 +104,8 @@ def write_demand(net: Path, out_dir: Path, *, seed: int, lane_km: float, duratio
             files.append(bike)
     if config.pedestrians_per_vehicle > 0:
         ped = out_dir / "pedestrians.rou.xml"
-        run_tool(["randomTrips.py", "-n", str(net), "--begin", "0", "--end", f"{duration_s:.0f}",
-                  "--seed", str(seed + 2), "-o", str(ped), "--prefix", "ped", "--pedestrians",
+        run_tool(["randomTrips.py", "-n", net, "--begin", "0", "--end", f"{duration_s:.0f}",
+                  "--seed", str(seed + 2), "-o", ped, "--prefix", "ped", "--pedestrians",
                   "--max-distance", "600", "--random-depart",
                   "--period", ",".join(f"{p / config.pedestrians_per_vehicle:.3f}" for p in periods)],
                  what=net, cwd=out_dir)

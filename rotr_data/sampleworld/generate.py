@@ -221,6 +221,7 @@ def _lane_km(index: Any) -> float:
 def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_dir: Path,
                      progress_cb: Any = None) -> NetworkResult:
     """Build, convert and simulate network ``k``; write its map and its ego logs under ``out_dir``."""
+    out_dir = Path(out_dir).absolute()  # SUMO's tools run in work folders of their own
     from .demand import DemandConfig, write_demand
     from .net2lanelet import convert_net
     from .osm import doc_to_osm
@@ -319,7 +320,8 @@ def generate_sample_world(out_dir: Path, config: SampleWorldConfig | None = None
     config = config or SampleWorldConfig()
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers={workers!r} must be a positive integer")
-    out_dir = Path(out_dir)
+    # Absolute once, here: SUMO's tools run in work folders of their own, and pool workers get the path as text.
+    out_dir = Path(out_dir).absolute()
     for sub in ("maps", "logs"):
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     specs = config.networks()

@@ -227,17 +227,18 @@ def build_generated_network(spec: NetworkSpec, out: Path) -> Path:
 
 def build_network(spec: NetworkSpec, out_dir: Path) -> Path:
     """The SUMO network of ``spec`` as ``out_dir/<name>.net.xml``."""
+    out_dir = Path(out_dir).absolute()  # SUMO's tools get these paths; they must not depend on a cwd
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"{spec.name}.net.xml"
     if spec.kind == "generated":
         return build_generated_network(spec, out)
     if spec.kind == "osm":
-        src = Path(spec.path) if spec.path else HELSINKI_PBF
+        src = Path(spec.path).absolute() if spec.path else HELSINKI_PBF
         if not src.exists():
             raise SumoError(f"{src}: no such OSM file")
         return build_osm_network(src, out)
     if spec.kind == "net":
-        src = Path(spec.path)
+        src = Path(spec.path).absolute()
         if not src.exists():
             raise SumoError(f"{src}: no such SUMO network file")
         shutil.copyfile(src, out)

@@ -3,6 +3,12 @@
 No manual ``SUMO_HOME`` is needed: it is taken from the installed ``sumo`` package when unset. PROJ's data
 directory comes from pyproj, so that ``netconvert`` can project OSM input. Every tool failure is raised as a
 :class:`SumoError` that names the input file and passes on SUMO's own message.
+
+SUMO comes in five distributions (the binaries and tool scripts in ``eclipse-sumo`` and ``sumo-data``, the
+Python bindings ``libsumo``, ``traci`` and ``sumolib``) that are released together and pinned together in
+pyproject.toml. A resolver can still mix releases (e.g. when one part has a newer release than the others);
+importing this module checks that they agree, so a mix fails at once, naming the parts, instead of somewhere in
+a simulation.
 """
 
 from __future__ import annotations
@@ -10,7 +16,9 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Mapping, Sequence
 from functools import cache
+from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 from ..errors import RotrError
@@ -18,6 +26,37 @@ from ..errors import RotrError
 
 class SumoError(RotrError):
     """A SUMO tool failed on an input: ``str(err)`` names the file and carries SUMO's own message."""
+
+
+SUMO_RELEASE = "1.28.0"
+"""The SUMO release that pyproject.toml pins every part to (a test checks that they agree)."""
+
+SUMO_DISTRIBUTIONS = ("eclipse-sumo", "libsumo", "sumo-data", "sumolib", "traci")
+"""The pip distributions of one SUMO release."""
+
+
+def installed_sumo_versions() -> dict[str, str]:
+    """Version of each installed SUMO distribution (those not installed are left out)."""
+    out: dict[str, str] = {}
+    for name in SUMO_DISTRIBUTIONS:
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def check_sumo_versions(versions: Mapping[str, str] | None = None) -> None:
+    """Raise :class:`SumoError` when the installed SUMO parts come from different releases."""
+    found = installed_sumo_versions() if versions is None else dict(versions)
+    if len(set(found.values())) <= 1:
+        return
+    parts = ", ".join(f"{n} {v}" for n, v in sorted(found.items()))
+    fix = " ".join(f"'{n}=={SUMO_RELEASE}'" for n in SUMO_DISTRIBUTIONS)
+    raise SumoError(f"SUMO parts from different releases: {parts}; pip install {fix}")
+
+
+check_sumo_versions()
 
 
 @cache
@@ -75,13 +114,18 @@ def _sumo_message(text: str) -> str:
     return " | ".join(pick)[:800] or "no output"
 
 
-def run_tool(args: list[str], *, what: str | Path, cwd: Path | None = None, timeout_s: float = 600.0) -> str:
+def run_tool(args: Sequence[str | Path], *, what: str | Path, cwd: Path | None = None,
+             timeout_s: float = 600.0) -> str:
     """Run a SUMO binary or tool script; return its stderr+stdout.
 
     ``args[0]`` is a binary name (``netconvert``) or a tool script under ``tools/`` (``randomTrips.py``).
+    Pass file arguments as :class:`~pathlib.Path`: they are made absolute against this process's current
+    directory, so they name the same files when the tool runs in ``cwd`` (a ``str`` is passed on as is).
     ``what`` names the input the user gave, for the error message.
     """
-    name, rest = args[0], args[1:]
+    name = str(args[0])
+    rest = [str(a.absolute()) if isinstance(a, Path) else a for a in args[1:]]
+    cwd = cwd.absolute() if cwd is not None else None
     if name.endswith(".py"):
         cmd = [sys.executable, str(sumo_home() / "tools" / name), *rest]
     else:
