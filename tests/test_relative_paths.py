@@ -298,7 +298,7 @@ def _path_params(cmd: click.Command) -> list[click.Parameter]:
             if p.name and (isinstance(p.type, click.Path) or _PATH_WORDS & set(p.name.split("_")))]
 
 
-COMMANDS = _all_commands()
+COMMANDS = [(n, c) for n, c in _all_commands() if _path_params(c)]  # (rotr-model info takes no path)
 
 
 @pytest.mark.parametrize("name,cmd", COMMANDS, ids=[n for n, _ in COMMANDS])
@@ -342,25 +342,26 @@ def test_command_with_relative_paths(case: str, dataset: Path, request: pytest.F
     assert missing == []
 
 
-def test_build_refuses_an_out_inside_its_input(dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_build_refuses_an_out_inside_its_input(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A dataset written inside its input folder would be read back as input by the next build (its
-    canonical/map_sources/*.osm), so that the rerun changes the manifest."""
+    canonical/map_sources/*.osm), so that the rerun changes the manifest: refused before anything is written."""
+    from motionlib import crossing_osm
+
     (tmp_path / "IN").mkdir()
-    log = sorted((dataset / "raw" / "logs").glob("*.mcap"))[0]
-    shutil.copyfile(log, tmp_path / "IN" / log.name)
+    crossing_osm(tmp_path / "IN" / "town.osm")
     monkeypatch.chdir(tmp_path)
     runs = [["build", "IN", "--out", out] for out in ("IN/out", "IN", "IN/../IN/deeper/out")]
-    runs.append(["ingest", "autoware-mcap", "IN", "--out", "IN/canon"])
-    runs.append(["build", f"IN/{log.name}", "IN", "--out", str(tmp_path / "IN" / "abs")])
+    runs.append(["ingest", "lanelet2", "IN", "--out", "IN/canon"])
+    runs.append(["build", "IN/town.osm", "IN", "--out", str(tmp_path / "IN" / "abs")])
     for args in runs:
         r = subprocess.run([sys.executable, "-m", "rotr_data", *args, "-q", "-j", "1"], env=_env(),
                            capture_output=True, text=True)
         lines = r.stderr.strip().splitlines()
-        assert r.returncode == 2, r.stderr
+        assert r.returncode == 2, (args, r.stderr)
         assert len(lines) == 1 and lines[0].startswith("error: --out "), r.stderr
         assert "inside the input" in lines[0] or "is the input" in lines[0]
         assert lines[0].endswith("; write the dataset elsewhere")
-    assert sorted(p.name for p in (tmp_path / "IN").iterdir()) == [log.name]  # nothing was written
+    assert sorted(p.name for p in (tmp_path / "IN").iterdir()) == ["town.osm"]  # nothing was written
 
 
 def _grid_net(path: Path) -> None:
