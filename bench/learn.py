@@ -427,8 +427,8 @@ def main() -> None:
         mcfg, tcfg = _configs(src, r.head, "oneshot", ",".join(r.channels), size, "3,4", 6, preset=r.preset,
                               kinematics=kin, residual=res, context=ctx_on, grid_prior=gp, **kw)
         ts = time.perf_counter()
-        train(src, mcfg, tcfg, run_dir, device=a.device, resume=(run_dir / "last.pt").exists(), progress=False,
-              log=log)
+        # resume: a run folder of an earlier (or killed) invocation continues; a fresh one starts afresh.
+        train(src, mcfg, tcfg, run_dir, device=a.device, resume=True, progress=False, log=log)
         hist = json.loads((run_dir / "epochs.json").read_text())
         tt = time.perf_counter() - ts
         te = time.perf_counter()

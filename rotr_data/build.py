@@ -21,17 +21,19 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from rotr_data import __version__
+from rotr_data import __version__, safepath
 from rotr_data.canonical import io as cio
 from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION
 from rotr_data.canonical.tables import ALL_TABLES
 from rotr_data.config import Recipe
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
+from rotr_data.journal import JOURNAL_DIR
 from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
 from rotr_data.stages.base import StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
+from rotr_data.stages.registry import STAGES
 from rotr_data.stages.runner import execute, run_registered
 
 
@@ -86,6 +88,8 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
 
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
+    # The generator and SUMO write and delete under raw/ with plain file calls: no link may be in there.
+    safepath.check_tree(opts.out_dir, ("raw",))
     # Generated on this machine (its own pool): a Ray cluster's CPU count says nothing about local cores.
     generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
     return [raw]
@@ -148,6 +152,10 @@ def build(opts: BuildOptions) -> BuildResult:
         map_override = storage.local_path(opts.map_override)
     opts = replace(opts, inputs=inputs, out_dir=out_dir, map_override=map_override, input_labels=labels)
     with output_lock(opts.out_dir):
+        # Fail before the (long) build on a link in place of one of the dataset folder's outputs; each stage
+        # then checks the whole tree it writes (rotr_data.stages.runner.guard_stage).
+        safepath.check_paths(opts.out_dir, (JOURNAL_DIR, "raw", "manifest.json", "run.json",
+                                            *(w for spec in STAGES.values() for w in spec.writes)))
         if out_uri is not None and not (out_dir / "manifest.json").exists():
             # Another machine (or a wiped cache) built this URI before: start from what it published.
             storage.pull(out_uri, out_dir, progress=not opts.quiet)

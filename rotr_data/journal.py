@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from rotr_data import safepath
 from rotr_data.canonical import io as cio
 
 JOURNAL_DIR = ".journal"
@@ -92,8 +93,7 @@ def journaled_map(executor: Any, fn: Callable[[Any], Any], tasks: Sequence[Any],
     """``executor.map(fn, tasks)``, reusing the journaled result of every task whose key is unchanged and for
     which ``valid(result)`` holds (its outputs are still there, unchanged). Returns (results in task order,
     number reused)."""
-    folder = Path(dataset_dir) / JOURNAL_DIR / stage
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = safepath.ensure_dir(Path(dataset_dir) / JOURNAL_DIR / stage, dataset_dir)
     results: list[Any] = [None] * len(tasks)
     todo: list[int] = []
     for i, key in enumerate(keys):

@@ -94,8 +94,12 @@ def _describe(holder: dict[str, object]) -> str:
             f"started {holder.get('started_utc', '?')}, command: {holder.get('command', '?')}")
 
 
-def acquire(dataset_dir: Path | str, *, command: str | None = None) -> Path:
-    """Take the folder's lock (creating the folder) or raise :class:`FolderLockedError` at once.
+def acquire(dataset_dir: Path | str, *, command: str | None = None, tool: str = "rotr-data") -> Path:
+    """Take the folder's lock (creating the folder) or raise :class:`FolderLockedError` at once. ``tool`` names
+    the kind of run in the message (``rotr-model`` locks its run folders too).
+
+    A lock file that is a symlink is refused (:class:`RotrError`): taking the lock empties the file, which
+    through a link would truncate whatever it points to.
 
     Returns the lock file's path. Pair every call with :func:`release`; prefer :func:`output_lock`.
     """
@@ -112,8 +116,11 @@ def acquire(dataset_dir: Path | str, *, command: str | None = None) -> Path:
             held.depth += 1
             return lock_path
         try:
-            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
         except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise RotrError(f"{lock_path}: the folder's lock file is a symlink; rotr does not open it "
+                                "through a link (taking the lock empties the file): remove the link") from None
             raise RotrError(f"{lock_path}: cannot open the folder's lock file: {exc.strerror}") from exc
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -123,7 +130,7 @@ def acquire(dataset_dir: Path | str, *, command: str | None = None) -> Path:
                 raise RotrError(f"{lock_path}: cannot lock the folder: {exc.strerror}") from exc
             holder = read_holder(lock_path)
             raise FolderLockedError(
-                f"{folder}: in use by another rotr-data run ({_describe(holder)}); wait for it to finish or "
+                f"{folder}: in use by another {tool} run ({_describe(holder)}); wait for it to finish or "
                 f"write to another folder (lock file {lock_path})", holder=holder) from None
         # Ours now: replace whatever record a dead holder left.
         os.ftruncate(fd, 0)
@@ -153,9 +160,9 @@ def release(dataset_dir: Path | str) -> None:
 
 
 @contextlib.contextmanager
-def output_lock(dataset_dir: Path | str, *, command: str | None = None) -> Iterator[Path]:
+def output_lock(dataset_dir: Path | str, *, command: str | None = None, tool: str = "rotr-data") -> Iterator[Path]:
     """Hold the dataset folder's lock for the ``with`` block (see the module docstring)."""
-    path = acquire(dataset_dir, command=command)
+    path = acquire(dataset_dir, command=command, tool=tool)
     try:
         yield path
     finally:
@@ -169,7 +176,10 @@ def is_locked(dataset_dir: Path | str) -> bool:
         return False
     if str(lock_path.resolve()) in _held:
         return False
-    fd = os.open(lock_path, os.O_RDONLY)
+    try:
+        fd = os.open(lock_path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return False  # a link is not a lock file any run could hold (acquire refuses it)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:

@@ -29,6 +29,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import zstandard
 
+from rotr_data import safepath
 from rotr_data.canonical.io import publish_file, schema_difference
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
@@ -138,7 +139,7 @@ class ShardWriter:
         self._count = 0
 
     def _open(self) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        safepath.ensure_dir(self.out_dir)  # never into a linked folder of the output folder
         fd, self._tmp = tempfile.mkstemp(dir=self.out_dir, prefix=".shard.", suffix=".tmp")
         os.close(fd)
         self._sink = pa.OSFile(self._tmp, "wb")

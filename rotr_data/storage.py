@@ -45,6 +45,7 @@ from urllib.parse import urlsplit
 
 import pyarrow.fs as pafs
 
+from rotr_data import safepath
 from rotr_data.canonical.io import sha256_file, write_json
 from rotr_data.errors import InputError
 
@@ -152,7 +153,7 @@ def _copy_stream(src: Any, dst: Any) -> int:
 def _download(fs: pafs.FileSystem, src: str, target: Path, name: str) -> int:
     """Copy the object ``src`` to ``target`` through a temporary file and a rename; returns the bytes copied.
     ``name`` (its URI) goes into the error."""
-    target.parent.mkdir(parents=True, exist_ok=True)
+    safepath.ensure_parent(target)  # in a locked output staging folder, never through a link
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as out, fs.open_input_stream(src) as stream:

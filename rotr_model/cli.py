@@ -221,12 +221,19 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
 @_model_options
 @_train_options
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--overwrite", is_flag=True,
+              help="--out holds another run: delete its files (those named below, tensorboard/, eval-*/) and "
+                   "train afresh.")
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Run folder.")
-def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, device: str, **kw: Any) -> None:
+def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: bool, quiet: bool, device: str,
+          **kw: Any) -> None:
     """Train a model on DATASET_DIR's train split (validation: its val split).
 
     Writes RUN_DIR/config.json, last.pt and best.pt (load with torch.load(..., weights_only=True)),
-    epochs.csv and epochs.json.
+    epochs.csv and epochs.json. RUN_DIR is locked while training (a second run into it fails at once), may not
+    hold a symlink, and must not hold another run unless --resume or --overwrite is given: a folder holds a
+    run when it has any of config.json, last.pt, best.pt, epochs.csv, epochs.json, metrics.json,
+    predictions.parquet. Other files in it are left alone.
 
     \b
     Examples:
@@ -244,8 +251,8 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 
         source = open_dataset(dataset_dir)
         mcfg, tcfg = _configs(source, model, **kw)
-        rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, progress=not quiet,
-                        log=lambda m: click.echo(m, err=True))
+        rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, overwrite=overwrite,
+                        progress=not quiet, log=lambda m: click.echo(m, err=True))
         click.echo(json.dumps(rec, default=float))
 
     _run(go)
@@ -271,13 +278,18 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @click.option("--allow-missing", is_flag=True,
               help="With --predictions: score the events that have predictions (the others are counted).")
+@click.option("--overwrite", is_flag=True,
+              help="OUT holds another run: replace its metrics.json and predictions.parquet (other files stay).")
 def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, predictions: Path | None, split: str,
              top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, dp_method: str,
-             name: str | None, quiet: bool, allow_missing: bool = False) -> None:
+             name: str | None, quiet: bool, allow_missing: bool = False, overwrite: bool = False) -> None:
     """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
 
     Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
-    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout.
+    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout. OUT is locked while
+    evaluating, may not hold a symlink, and must not hold another run unless --overwrite is given: a folder
+    holds a run when it has any of config.json, last.pt, best.pt, epochs.csv, epochs.json, metrics.json,
+    predictions.parquet (so a second evaluation into the same OUT needs --overwrite).
 
     \b
     Examples:
@@ -300,7 +312,7 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
                        predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
                        progress=not quiet, name=name, dp_method=dp_method,
                        dp_backend="torch" if dev == "cuda" else "numpy", log=lambda m: click.echo(m, err=True),
-                       allow_missing=allow_missing)
+                       allow_missing=allow_missing, overwrite=overwrite)
         click.echo(table2_text([doc], top_k))
         mu = (doc.get("extra") or {}).get("mode_usage")
         if mu:
@@ -338,6 +350,9 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
     """The paper's Table 1: for each head, four cumulative rows — target; + other; + road (road + dynamic);
     + road with the GRU decoder. Trains and evaluates each and writes OUT/ablation.md (+ ablation.json).
 
+    Each row trains into its own folder OUT/<head>-<row> (locked while written); a row folder that holds a run
+    is continued (train --resume) and evaluated again into its eval-<split>/.
+
     \b
     Examples:
       rotr-model ablation data/sample --size small --epochs 3 --out runs/ablation
@@ -348,6 +363,7 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
         from rotr_model.data import open_dataset
         from rotr_model.evaluate import run_eval
         from rotr_model.metrics import format_value
+        from rotr_model.runs import write_text
         from rotr_model.train import resolve_device
         from rotr_model.train import train as run_train
 
@@ -363,11 +379,12 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
                 run_dir = out / f"{head}-{label.strip('+ ').replace(', ', '-').replace(' ', '_')}"
                 mcfg, tcfg = _configs(source, head, dec, chans, size, temporal_kernels, modes, preset=preset, **kw)
                 click.echo(f"== {head}: {label}", err=True)
-                run_train(source, mcfg, tcfg, run_dir, device=dev, resume=(run_dir / "last.pt").exists(),
+                # resume: a row folder from an earlier (or killed) ablation continues where it stopped.
+                run_train(source, mcfg, tcfg, run_dir, device=dev, resume=True,
                           progress=not quiet, log=lambda m: click.echo(m, err=True))
                 doc = run_eval(source, split=split, out_dir=run_dir / f"eval-{split}",
                                checkpoint=run_dir / "best.pt", top_k=top_k, n_boot=boot, device=dev,
-                               max_events=max_events, progress=not quiet, name=f"{head}: {label}")
+                               max_events=max_events, progress=not quiet, name=f"{head}: {label}", overwrite=True)
                 results.append({"head": head, "row": label, "channels": chans, "decoder": dec, "doc": doc})
         cols = [("l2_1s", "L2 1s"), ("l2_2s", "L2 2s"), ("l2_5s", "L2 5s"), ("hit_5s", "HR 5s"), ("rmse", "RMSE")]
         lines = ["| head | input | " + " | ".join(c[1] for c in cols) + " |",
@@ -378,14 +395,21 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
                 format_value(mets[k]) if k in mets else "–" for k, _ in cols) + " |")
         text = ("# Ablation (Table 1 layout): top-1 metrics on the " + split + " split, 95 % bootstrap "
                 "intervals over intersections\n\n" + "\n".join(lines) + "\n")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "ablation.md").write_text(text)
-        (out / "ablation.json").write_text(json.dumps(
+        write_text(out / "ablation.md", text)
+        write_text(out / "ablation.json", json.dumps(
             [{k: v for k, v in r.items() if k != "doc"} | {"metrics": r["doc"]["metrics"]} for r in results],
             indent=1) + "\n")
         click.echo(text)
 
-    _run(go)
+    _run(lambda: _in_run_folder(out, go))
+
+
+def _in_run_folder(out: Path, fn: Any) -> Any:
+    """``fn()`` holding the lock of the folder ``out`` (checked for links first; rotr_model.runs)."""
+    from rotr_model.runs import run_folder
+
+    with run_folder(out):
+        return fn()
 
 
 def main() -> None:

@@ -198,17 +198,40 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
              baseline: str | None = None, predictions: Path | None = None, top_k: int = 5, n_boot: int = 1000,
              device: str = "cpu", max_events: int | None = None, batch_size: int = 16, progress: bool = False,
              name: str | None = None, dp_backend: str = "numpy", dp_method: str = "pruned",
-             log: Any = None, allow_missing: bool = False) -> dict[str, Any]:
+             log: Any = None, allow_missing: bool = False, overwrite: bool = False) -> dict[str, Any]:
     """Evaluate one method; writes ``metrics.json`` and (except for ``predictions``) ``predictions.parquet``.
 
     A ``predictions`` file is validated first (:func:`rotr_model.predictions.validate_predictions`); events
     of the split without a prediction are an error unless ``allow_missing``. ``metrics.json`` is strict
-    JSON: undefined values (NaN, e.g. an NLL without covariances) are ``null``."""
-    from rotr_model import predictions as P
+    JSON: undefined values (NaN, e.g. an NLL without covariances) are ``null``.
+
+    ``out_dir`` is locked while the evaluation runs; one that holds another run
+    (:data:`rotr_model.runs.RUN_FILES`) is refused unless ``overwrite``, which replaces ``metrics.json`` and
+    ``predictions.parquet`` there (a ``predictions`` input among them is kept) and leaves the other files."""
+    from rotr_model.runs import EVAL_FILES, check_is_folder, refuse_another_run, remove_run, run_folder
 
     if sum(x is not None for x in (checkpoint, baseline, predictions)) != 1:
         raise UserError("give exactly one of --checkpoint, --baseline or --predictions")
     check_split(source, split)
+    out_dir = Path(out_dir)
+    check_is_folder(out_dir)
+    with run_folder(out_dir):
+        refuse_another_run(out_dir, overwrite=overwrite)
+        if overwrite:
+            keep = Path(predictions).resolve() if predictions is not None else None
+            remove_run(out_dir, [n for n in EVAL_FILES if (out_dir / n).resolve() != keep])
+        return _run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
+                         predictions=predictions, top_k=top_k, n_boot=n_boot, device=device,
+                         max_events=max_events, batch_size=batch_size, progress=progress, name=name,
+                         dp_backend=dp_backend, dp_method=dp_method, log=log, allow_missing=allow_missing)
+
+
+def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | None, baseline: str | None,
+              predictions: Path | None, top_k: int, n_boot: int, device: str, max_events: int | None,
+              batch_size: int, progress: bool, name: str | None, dp_backend: str, dp_method: str, log: Any,
+              allow_missing: bool) -> dict[str, Any]:
+    from rotr_model import predictions as P
+
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if baseline is not None:

@@ -180,8 +180,10 @@ def build_table(event_ids: list[str], pred: np.ndarray, prob: np.ndarray, map_fr
 
 def write_predictions(path: str | Path, table: pa.Table, source: dict[str, Any]) -> Path:
     """Atomic write with the table name, version and source description in the metadata."""
+    from rotr_data import safepath
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    safepath.ensure_parent(path.with_name(path.name + ".tmp"))  # inside a locked run folder: never via a link
     meta = {b"rotr.table": TABLE.encode(), b"rotr.schema_version": str(VERSION).encode(),
             b"rotr.source": json.dumps(source, sort_keys=True).encode()}
     tmp = path.with_name(path.name + ".tmp")

@@ -8,7 +8,9 @@ Run folder (``--out RUN_DIR``):
   load with ``torch.load(..., weights_only=True)``;
 * ``epochs.csv`` / ``epochs.json``: per-epoch metrics (train/val loss, val L2 at the horizons for Gaussian and
   GMM heads, learning rate, optimizer phase, seconds);
-* ``tensorboard/`` with ``--tensorboard`` when the tensorboard package is installed.
+* ``tensorboard/`` with ``--tensorboard`` when the tensorboard package is installed;
+* ``.rotr.lock``: the folder's lock while a run writes it. A folder that holds another run is refused unless
+  ``resume`` or ``overwrite``; no file is written through a link (:mod:`rotr_model.runs`).
 
 Recipes: ``PRESETS`` (``--preset paper|cpu``; every departure of ``cpu`` from the paper is its own option).
 Schedule ``plateau`` (the paper's): Adam (lr 1e-4) until the validation loss has not improved for
@@ -22,6 +24,7 @@ GradScaler) on CUDA.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
@@ -36,6 +39,7 @@ from rotr_model.context import context_inputs
 from rotr_model.data import Source, dense_input, kinematics, rotate90, rotate_xy, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
+from rotr_model.runs import RUN_FILES, check_is_folder, refuse_another_run, remove_run, run_folder, write_text
 
 CHECKPOINT_FORMAT = "rotr_model.checkpoint/1"
 
@@ -248,8 +252,27 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
 
 
 def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str = "auto",
-          resume: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
-    """Train and write the run folder (module docstring). Returns the last epoch's record."""
+          resume: bool = False, overwrite: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
+    """Train and write the run folder (module docstring), holding its lock. Returns the last epoch's record.
+
+    A folder that holds another run (:data:`rotr_model.runs.RUN_FILES`) is refused unless ``resume`` (continue
+    from its ``last.pt``; a folder without one starts afresh) or ``overwrite`` (the old run's files are deleted
+    first)."""
+    if resume and overwrite:
+        raise UserError("--resume and --overwrite exclude each other: continue the run in --out, or replace it")
+    out_dir = Path(out_dir)
+    check_is_folder(out_dir)
+    if source.num_events("train") == 0:
+        raise UserError("the dataset's train split has no events")
+    with run_folder(out_dir):
+        refuse_another_run(out_dir, overwrite=overwrite or resume, hint=", --resume to continue it")
+        if overwrite:
+            remove_run(out_dir, RUN_FILES, eval_folders=True)
+        return _train(source, model_cfg, cfg, out_dir, device=device, resume=resume, progress=progress, log=log)
+
+
+def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str,
+           resume: bool, progress: bool, log: Any) -> dict[str, Any]:
     dev = resolve_device(device)
     check_train_config(cfg)
     if cfg.augment == "rot90" and (getattr(source.info, "align", "map") != "map"
@@ -260,12 +283,6 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
         torch.set_num_threads(cfg.threads)
     out_dir = Path(out_dir)
     last = out_dir / "last.pt"
-    if last.exists() and not resume:
-        raise UserError(f"{out_dir}: already holds a run (last.pt); pass --resume to continue it or choose "
-                        "another --out")
-    if source.num_events("train") == 0:
-        raise UserError("the dataset's train split has no events")
-    out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     model = RotrModel(model_cfg)
     state = {"epoch": 0, "phase": "adam", "best_val": math.inf, "bad_epochs": 0}
@@ -291,7 +308,7 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
         return torch.autocast("cuda", dtype=amp_dtype) if use_amp else torch.autocast("cpu", enabled=False)
 
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
-    (out_dir / "config.json").write_text(json.dumps({
+    write_text(out_dir / "config.json", json.dumps({
         "model": model_cfg.to_json(), "train": asdict(cfg), "device": str(dev),
         "dataset": str(source.dataset_dir) if source.dataset_dir else None,
         "dataset_info": {k: getattr(source.info, k) for k in ("history_frames", "channels", "size_px", "extent_m",
@@ -437,17 +454,20 @@ def _eta(t_start: float, done: int, left: int, max_seconds: float) -> str:
 
 
 def _atomic_save(obj: dict[str, Any], path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    from rotr_data import safepath
+
+    tmp = safepath.check_inside(path.with_name(path.name + ".tmp"), path.parent)
     torch.save(obj, tmp)
     tmp.replace(path)
 
 
 def _write_history(out_dir: Path, history: list[dict[str, Any]]) -> None:
-    (out_dir / "epochs.json").write_text(json.dumps(history, indent=1) + "\n")
+    write_text(out_dir / "epochs.json", json.dumps(history, indent=1) + "\n")
     keys: list[str] = []
     for r in history:
         keys += [k for k in r if k not in keys]
-    with open(out_dir / "epochs.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(history)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(history)
+    write_text(out_dir / "epochs.csv", buf.getvalue())

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from rotr_data import safepath
 from rotr_data.canonical.spec import META_EXTRA, META_TABLE, META_VERSION, TableSpec
 from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError, SchemaError
@@ -42,9 +43,9 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file). Inside an
+    output folder, never through a link (:mod:`rotr_data.safepath`)."""
+    path = safepath.ensure_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -179,7 +180,7 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
     """Write a table :func:`prepare_table` returned (validated, in order) atomically as zstd Parquet."""
     path = Path(path)
     table = table.replace_schema_metadata(spec.metadata(extra))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    safepath.ensure_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:

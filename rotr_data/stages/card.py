@@ -185,7 +185,7 @@ def write_card(dataset_dir: Path) -> Path:
     """Write ``DIR/README.md`` atomically and return its path."""
     d = Path(dataset_dir)
     out = d / CARD_NAME
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(render_card(d))
-    tmp.replace(out)
+    from rotr_data.canonical.io import atomic_write_bytes
+
+    atomic_write_bytes(out, render_card(d).encode())  # a temporary file of its own: never through a link
     return out

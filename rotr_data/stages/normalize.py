@@ -183,8 +183,9 @@ def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[s
     ``manifest.json`` (the library form of the stage; ``build`` goes through the stage runner)."""
     from rotr_data.manifest import update_manifest
     from rotr_data.stages.base import StageContext
-    from rotr_data.stages.runner import run_tasks
+    from rotr_data.stages.runner import guard_stage, run_tasks
 
+    guard_stage(Path(dataset_dir), "normalize")
     ctx = StageContext(Path(dataset_dir), executor, None, extra={"raster_config": cfg})
     plan = plan_normalize(ctx)
     results, _reused = run_tasks(ctx, plan)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ import numpy as np
 import pyarrow.compute as pc
 import zstandard
 
+from rotr_data import safepath
 from rotr_data.raster.spec import (
     CLASS_CODES,
     CLASS_COLORS,
@@ -111,7 +111,7 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     # Parts live beside the journal (rotr_data.journal) until the merge has written the shards, so that a
     # killed build keeps the logs it had rasterized.
     part_dir = root / PARTS_DIR / task.log_id
-    shutil.rmtree(part_dir, ignore_errors=True)
+    safepath.remove_tree(part_dir, root)
     writer = ShardWriter(part_dir, "part", meta, 1 << 62, rel_prefix=f"{PARTS_DIR}/{task.log_id}/")
     cctx = zstandard.ZstdCompressor(level=task.config.zstd_level, write_content_size=True, write_checksum=False)
     strings = {n: ev.column(n).to_pylist() for n in STRING_COLUMNS if n != "licence"}
@@ -182,8 +182,9 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
     ``counts["reused"]`` (when given) receives the number of logs whose journaled parts were reused."""
     from rotr_data.manifest import update_manifest
     from rotr_data.stages.base import StageContext
-    from rotr_data.stages.runner import run_tasks
+    from rotr_data.stages.runner import guard_stage, run_tasks
 
+    guard_stage(Path(dataset_dir), "rasterize")
     ctx = StageContext(Path(dataset_dir), executor, None, quiet=quiet, extra={"raster_config": cfg})
     plan = plan_rasterize(ctx)
     results, batch_reused = run_tasks(ctx, plan)
@@ -206,7 +207,7 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
     cfg, ecfg = plan.state["config"], plan.state["events_config"]
     results = task_results[0]
     tmp = dataset_dir / "shards.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
+    safepath.remove_tree(tmp, dataset_dir)
     meta = shard_meta(cfg, ecfg)
     target = int(cfg.shard_target_mb * 1e6)
     shards: dict[str, list[dict[str, Any]]] = {}
@@ -232,10 +233,10 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
     del parts
     # The shards are written: the journal entries, then the parts they name, are spent (in this order, so an
     # entry never outlives its part).
-    shutil.rmtree(dataset_dir / ".journal" / "rasterize", ignore_errors=True)
-    shutil.rmtree(dataset_dir / PARTS_DIR, ignore_errors=True)
+    safepath.remove_tree(dataset_dir / ".journal" / "rasterize", dataset_dir)
+    safepath.remove_tree(dataset_dir / PARTS_DIR, dataset_dir)
     final = dataset_dir / "shards"
-    shutil.rmtree(final, ignore_errors=True)
+    safepath.remove_tree(final, dataset_dir)
     tmp.rename(final)
 
     per_split: dict[str, Any] = {}

@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from rotr_data import safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
 from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
@@ -64,8 +65,22 @@ def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]
     return results, reused
 
 
+def guard_stage(dataset_dir: Path, stage: str) -> None:
+    """Refuse (:class:`rotr_data.safepath.LinkError`, before anything is written) a link anywhere in what
+    ``stage`` writes, in the journal, or at the stage's temporary folders (``shards.tmp``): a stage writes and
+    deletes there, and never through a link out of the dataset folder. The dataset folder itself may be a link."""
+    spec = STAGES[stage]
+    safepath.check_paths(dataset_dir, [f"{w}.tmp" for w in spec.writes])
+    safepath.check_tree(dataset_dir, (JOURNAL_DIR, *spec.writes))
+
+
 def execute(ctx: StageContext, stage: str) -> StageOutcome:
     """Plan, tasks and reduce of ``stage`` (no manifest record; ingest's caller composes the manifest)."""
+    guard_stage(ctx.dataset_dir, stage)
+    return _execute(ctx, stage)
+
+
+def _execute(ctx: StageContext, stage: str) -> StageOutcome:
     spec = STAGES[stage]
     plan: Plan = resolve(spec.plan)(ctx)
     results, reused = run_tasks(ctx, plan)
@@ -79,6 +94,7 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
     if stage not in STAGES or stage == "ingest":
         raise InputError(f"unknown stage {stage!r}; stages after ingest: {[s for s in STAGES if s != 'ingest']}")
     d = ctx.dataset_dir
+    guard_stage(d, stage)
     manifest = cio.read_json(d / "manifest.json")
     fp = fingerprint(ctx, stage, manifest)
     rec_path = _record_path(d, stage)
@@ -92,8 +108,8 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
             update_manifest(d, stage, rec["entry"])
             return StageOutcome(rec["entry"], list(rec.get("warnings", [])), list(rec.get("errors", [])),
                                 reused="stage")
-    rec_path.unlink(missing_ok=True)
-    outcome = execute(ctx, stage)
+    safepath.remove_file(rec_path, d)
+    outcome = _execute(ctx, stage)
     update_manifest(d, stage, outcome.entry)
     if outcome.fatal:
         raise InputError(outcome.fatal)
