@@ -154,7 +154,7 @@ def test_linked_shards_folder_is_refused_and_leaves_nothing_behind(tiny: Path, t
     assert _tree(elsewhere) == before
 
 
-def test_linked_events_and_canonical_folders_are_refused(tiny: Path, tmp_path: Path) -> None:
+def test_a_linked_events_folder_is_refused(tiny: Path, tmp_path: Path) -> None:
     d = _copy_dataset(tiny, tmp_path / "d")
     ev = tmp_path / "events-elsewhere"
     (d / "events").rename(ev)
@@ -164,7 +164,10 @@ def test_linked_events_and_canonical_folders_are_refused(tiny: Path, tmp_path: P
     assert res.returncode == 2
     _one_error_line(res.stderr, f"{d / 'events'}: is a symlink")
     assert _tree(ev) == before
-    # canonical/: ingest writes the canonical maps there.
+
+
+def test_a_linked_canonical_folder_is_refused(tiny: Path, tmp_path: Path) -> None:
+    """Ingest writes the canonical maps under ``canonical/``: on the old code into the link's target."""
     out = tmp_path / "o"
     out.mkdir()
     canon = tmp_path / "canonical-elsewhere"
@@ -176,10 +179,21 @@ def test_linked_events_and_canonical_folders_are_refused(tiny: Path, tmp_path: P
     assert list(canon.iterdir()) == []
 
 
-def test_a_dataset_folder_that_is_itself_a_link_still_builds(tiny: Path, tmp_path: Path) -> None:
+def test_a_dataset_folder_that_is_itself_a_link_is_checked_inside_and_still_builds(tiny: Path,
+                                                                                    tmp_path: Path) -> None:
+    """The folder named on the command line may be a link; a link inside it is refused all the same."""
     real = _copy_dataset(tiny, tmp_path / "real", shards=False)
     link = tmp_path / "link"
     link.symlink_to(real)
+    v2 = tmp_path / "v2"
+    (v2 / "rasterize").mkdir(parents=True)
+    (v2 / "rasterize" / "keep").write_text("keep")
+    (real / ".journal").symlink_to(v2)
+    res = rotr_data_cli("rasterize", str(link), "-q")
+    assert res.returncode == 2
+    _one_error_line(res.stderr, f"{link / '.journal'}: is a symlink")
+    assert _tree(v2) == {"rasterize/keep": b"keep"}
+    (real / ".journal").unlink()
     res = rotr_data_cli("rasterize", str(link), "-q")
     assert res.returncode == 0, res.stderr
     # The same shards as the fixture's (same inputs and config: byte-identical).
@@ -211,8 +225,15 @@ def test_second_train_into_one_out_needs_overwrite(tiny: Path, tmp_path: Path) -
     r = _model_cli(_train_args(tiny, run))
     assert r.exit_code == 2
     _one_error_line(r.output, f"{run}: already holds a run", "--overwrite", "--resume")
-    r = _model_cli([*_train_args(tiny, run), "--overwrite"])
+    old_umask = os.umask(0o022)
+    try:
+        r = _model_cli([*_train_args(tiny, run), "--overwrite"])
+    finally:
+        os.umask(old_umask)
     assert r.exit_code == 0, r.output
+    # Atomic writes keep the modes of the plain writes they replaced (0644 under umask 022).
+    for name in ("config.json", "epochs.csv", "epochs.json", "best.pt", "last.pt"):
+        assert (run / name).stat().st_mode & 0o777 == 0o644, name
     # The old run's files went first (nothing of it outlives the new run); files that are not a run's stay.
     assert not (run / "tensorboard").exists() and (run / "notes.txt").read_text() == "mine"
     assert len(json.loads((run / "epochs.json").read_text())) == 1 and (run / "best.pt").is_file()
@@ -271,12 +292,19 @@ def test_train_never_writes_through_an_epochs_csv_link(tiny: Path, tmp_path: Pat
 
 
 def test_train_into_a_run_folder_that_is_itself_a_link(tiny: Path, tmp_path: Path) -> None:
+    """``--out`` may name a link to a folder: the run goes there, and a second run through the link is refused
+    like any other unless --overwrite."""
     real = tmp_path / "real"
     real.mkdir()
     link = tmp_path / "link"
     link.symlink_to(real)
     assert _model_cli(_train_args(tiny, link)).exit_code == 0
     assert (real / "best.pt").is_file() and (real / "epochs.csv").is_file()
+    r = _model_cli(_train_args(tiny, link))
+    assert r.exit_code == 2
+    _one_error_line(r.output, f"{link}: already holds a run", "--overwrite")
+    assert _model_cli([*_train_args(tiny, link), "--overwrite"]).exit_code == 0
+    assert link.is_symlink() and (real / "best.pt").is_file()
 
 
 @pytest.mark.parametrize("command", ["train", "eval"])
@@ -294,15 +322,3 @@ def test_help_says_what_holds_a_run() -> None:
     for command in ("train", "eval"):
         text = " ".join(_model_cli([command, "--help"]).output.split())
         assert "--overwrite" in text and "holds a run when it has any of config.json" in text, command
-
-
-def test_run_folder_files_are_readable_by_others(tiny: Path, tmp_path: Path) -> None:
-    """Atomic writes keep the modes of the plain writes they replaced (0644 under umask 022)."""
-    old = os.umask(0o022)
-    try:
-        run = tmp_path / "run"
-        assert _model_cli(_train_args(tiny, run)).exit_code == 0
-    finally:
-        os.umask(old)
-    for name in ("config.json", "epochs.csv", "epochs.json", "best.pt", "last.pt"):
-        assert (run / name).stat().st_mode & 0o777 == 0o644, name
