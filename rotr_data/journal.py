@@ -8,9 +8,16 @@ with logs added, takes the recorded result of every task whose key is unchanged 
 hold the bytes the result lists, and runs only the others. Outputs are deterministic, so the result is
 byte-identical to a clean build.
 
-Input files are identified by (path, size, modification time) rather than by content, so that a rerun does
-not re-read terabytes of raw logs to find that they are unchanged; an input rewritten in place with the same
-size and time is not noticed (delete ``DIR/.journal`` to force a clean build).
+Raw input files are identified by (path, size, modification time) rather than by content, so that a rerun
+does not re-read terabytes of raw logs to find that they are unchanged; an input rewritten in place with the
+same size and time is not noticed (delete ``DIR/.journal`` to force a clean build).
+
+The canonical tables a later task reads (its log's and map's, :func:`log_input_files`) are checked against
+the sha256 ingest recorded for them in ``manifest.json``: a task is keyed by those digests, but the files can
+change under the manifest (a damaged disk, a copy gone wrong, an edit). Before a task runs, its worker hashes
+them and refuses a table whose bytes differ (:class:`~rotr_data.errors.InputError` naming the file); the
+journal entry records each input's (size, mtime_ns, sha256), and a journaled result is reused only while each
+input still has that size and time, or else still hashes to that digest (a copy that changed the times).
 """
 
 from __future__ import annotations
@@ -18,11 +25,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from rotr_data.canonical import io as cio
+from rotr_data.errors import InputError
 
 JOURNAL_DIR = ".journal"
 
@@ -77,25 +86,90 @@ class JournaledTask:
     task: Any
     entry: str
     key: str
+    inputs: tuple[tuple[str, str], ...] = ()
+    """(path relative to ``base``, expected sha256) of the canonical files the task reads."""
+    base: str = ""
+
+
+_DIGESTS: dict[tuple[str, int, int], str] = {}
+"""sha256 by (path, size, mtime_ns), per process: the map that many log tasks of one worker read is hashed once."""
+
+
+def _digest(path: Path, st: os.stat_result) -> str:
+    k = (str(path), st.st_size, st.st_mtime_ns)
+    if k not in _DIGESTS:
+        _DIGESTS[k] = cio.sha256_file(path)
+    return _DIGESTS[k]
+
+
+def verify_inputs(base: Path | str, inputs: Sequence[tuple[str, str]]) -> list[dict[str, Any]]:
+    """Check that every ``(path, sha256)`` of ``inputs`` (relative to ``base``) holds the recorded bytes, and
+    return their journal records ``{"path", "size", "mtime_ns", "sha256"}``. Raises :class:`InputError` naming
+    the first file that is missing or differs."""
+    out = []
+    for rel, sha in inputs:
+        p = Path(base) / rel
+        try:
+            st = p.stat()
+        except FileNotFoundError:
+            raise InputError(f"{p}: missing; ingest recorded it in manifest.json (rerun the build or ingest that "
+                             "made this folder to write it again)") from None
+        got = _digest(p, st)
+        if got != sha:
+            raise InputError(f"{p}: its bytes differ from those ingest recorded in manifest.json (sha256 {got}, "
+                             f"manifest {sha}): the file was damaged or replaced after ingest; rerun the build or "
+                             "ingest that made this folder to write it again")
+        out.append({"path": rel, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": sha})
+    return out
+
+
+def inputs_unchanged(base: Path | str, recorded: Any, expected: Sequence[tuple[str, str]]) -> tuple[bool, bool]:
+    """Whether journaled input records still describe the files: the same (path, sha256) list as ``expected``,
+    and each file with its recorded (size, mtime_ns), or else hashing to its sha256. Returns (unchanged, whether
+    some file only changed its size/time records, so that the entry is worth rewriting)."""
+    if not isinstance(recorded, list) or [(r.get("path"), r.get("sha256")) if isinstance(r, dict) else None
+                                          for r in recorded] != [tuple(e) for e in expected]:
+        return False, False
+    restat = False
+    for r in recorded:
+        p = Path(base) / r["path"]
+        try:
+            st = p.stat()
+        except OSError:
+            return False, False
+        if (st.st_size, st.st_mtime_ns) == (r.get("size"), r.get("mtime_ns")):
+            continue
+        if _digest(p, st) != r["sha256"]:
+            return False, False
+        restat = True
+    return True, restat
 
 
 def run_journaled(j: JournaledTask) -> Any:
-    """Run the task, then record its result (after the task has written its outputs)."""
+    """Check the task's canonical inputs, run it, then record its result (after the task has written its
+    outputs) with the inputs' (size, mtime_ns, sha256)."""
+    recorded = verify_inputs(j.base, j.inputs)
     result = j.fn(j.task)
-    cio.write_json(Path(j.entry), {"key": j.key, "result": result})
+    entry: dict[str, Any] = {"key": j.key, "result": result}
+    if j.inputs:
+        entry["inputs"] = recorded
+    cio.write_json(Path(j.entry), entry)
     return result
 
 
 def journaled_map(executor: Any, fn: Callable[[Any], Any], tasks: Sequence[Any], keys: Sequence[str], *,
                   dataset_dir: Path, stage: str, desc: str,
-                  valid: Callable[[Any], bool] = lambda r: True) -> tuple[list[Any], int]:
-    """``executor.map(fn, tasks)``, reusing the journaled result of every task whose key is unchanged and for
-    which ``valid(result)`` holds (its outputs are still there, unchanged). Returns (results in task order,
-    number reused)."""
+                  valid: Callable[[Any], bool] = lambda r: True,
+                  inputs: Sequence[Sequence[tuple[str, str]]] | None = None) -> tuple[list[Any], int]:
+    """``executor.map(fn, tasks)``, reusing the journaled result of every task whose key is unchanged, for
+    which ``valid(result)`` holds (its outputs are still there, unchanged) and whose canonical ``inputs[i]``
+    ((path relative to DIR, sha256) pairs) still hold their bytes (:func:`inputs_unchanged`); the others run,
+    each first checking its inputs (:func:`verify_inputs`). Returns (results in task order, number reused)."""
     folder = Path(dataset_dir) / JOURNAL_DIR / stage
     folder.mkdir(parents=True, exist_ok=True)
     results: list[Any] = [None] * len(tasks)
     todo: list[int] = []
+    need = [tuple(tuple(x) for x in inputs[i]) if inputs is not None else () for i in range(len(tasks))]
     for i, key in enumerate(keys):
         entry = folder / f"{key}.json"
         rec = None
@@ -104,11 +178,17 @@ def journaled_map(executor: Any, fn: Callable[[Any], Any], tasks: Sequence[Any],
                 rec = cio.read_json(entry)
             except Exception:  # a damaged entry is only a cache miss
                 rec = None
-        if isinstance(rec, dict) and rec.get("key") == key and valid(rec.get("result")):
-            results[i] = rec["result"]
+        ok = isinstance(rec, dict) and rec.get("key") == key and valid(rec.get("result"))
+        if ok and need[i]:
+            ok, restat = inputs_unchanged(dataset_dir, rec.get("inputs"), need[i])  # type: ignore[union-attr]
+            if ok and restat:  # same bytes, new times (a copy): record them, so the next run needs no hashing
+                cio.write_json(entry, {**rec, "inputs": verify_inputs(dataset_dir, need[i])})  # type: ignore[dict-item]
+        if ok:
+            results[i] = rec["result"]  # type: ignore[index]
         else:
             todo.append(i)
-    ran = executor.map(run_journaled, [JournaledTask(fn, tasks[i], str(folder / f"{keys[i]}.json"), keys[i])
+    ran = executor.map(run_journaled, [JournaledTask(fn, tasks[i], str(folder / f"{keys[i]}.json"), keys[i],
+                                                     need[i], str(dataset_dir))
                                        for i in todo], desc=desc)
     for i, r in zip(todo, ran):
         # The same JSON round trip as a reused result, so both give identical manifests.
@@ -123,6 +203,31 @@ def files_unchanged(base: Path, files: Sequence[dict[str, Any]]) -> bool:
         if not p.is_file() or cio.sha256_file(p) != f["sha256"]:
             return False
     return True
+
+
+def _ingested(manifest: dict[str, Any], log_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """The ingest entries of a log and of its map (a map ingested with its log, as for AV2, included)."""
+    ing = manifest.get("stages", {}).get("ingest", {})
+    logs = {x["log_id"]: x for x in ing.get("logs", [])}
+    maps = {x["map_id"]: x for x in ing.get("maps", [])}
+    for x in logs.values():
+        for m in x.get("maps") or []:
+            maps.setdefault(m["map_id"], m)
+    log = logs.get(log_id, {})
+    return log, maps.get(log.get("map_id"))  # type: ignore[arg-type]
+
+
+def log_input_files(manifest: dict[str, Any], log_id: str) -> list[tuple[str, str]]:
+    """The canonical files of a log and of its map as ingest recorded them: (path relative to DIR, sha256),
+    what a per-log task downstream of ingest reads (see :func:`verify_inputs`)."""
+    out: list[tuple[str, str]] = []
+    for x in _ingested(manifest, log_id):
+        if not x or "folder" not in x:
+            continue
+        for f in x.get("outputs") or []:
+            if f.get("sha256"):
+                out.append((f"canonical/{x['folder']}/{f['path']}", f["sha256"]))
+    return out
 
 
 def log_inputs_digest(manifest: dict[str, Any], log_id: str) -> str:

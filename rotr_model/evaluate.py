@@ -239,7 +239,7 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
             extra["rows_beyond_max_events"] = int(tab.num_rows - pc.sum(inside).as_py())
             tab = tab.filter(inside)
         pred = P.validate_predictions(tab, truth.event_id, int(source.info.future_steps), source=str(predictions),
-                                      allow_missing=allow_missing)
+                                      allow_missing=allow_missing, map_from_raster=truth.map_from_raster)
         present = pred.pop("present")
         counts = pred.pop("counts")
         if counts["duplicate_rows"]:

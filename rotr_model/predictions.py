@@ -16,6 +16,9 @@ One row per (event, mode, step):
 The key-value metadata holds ``rotr.table = predictions``, ``rotr.schema_version = 1`` and ``rotr.source``
 (JSON: model or baseline description). ``rotr-model eval DATASET --predictions FILE`` scores any file in
 this format; only ``event_id, mode, prob, step, x, y`` are required (missing sigma/map columns are NaN).
+``x_map, y_map`` are ``map_from_raster @ (x, y, 1)`` with the event's 3x3 transform (the shards'
+``map_from_raster``); when a file gives them they must agree with ``x, y`` within ``MAP_FRAME_TOLERANCE_M``
+(0.05 m per axis).
 
 **Validation** (:func:`validate_predictions`, before anything is scored). Each defect class has its own
 error (all subclasses of :class:`PredictionsError`, itself a ``UserError``: one ``error:`` line naming the
@@ -30,6 +33,8 @@ file, the first offending row and the reason):
 | :class:`ProbabilitySumError` | the modes of an event do not sum to 1 (± 1e-3) |
 | :class:`ConflictingDuplicateError` | two rows with one (event, mode, step) and different values |
 | :class:`NonFiniteCoordinateError` | ``x`` or ``y`` NaN or infinite |
+| :class:`ImplausibleCoordinateError` | ``(x, y)`` further than ``MAX_DISTANCE_FROM_T0_M`` (1 km) from t0 |
+| :class:`MapFrameMismatchError` | a given ``x_map``/``y_map`` not finite, or off ``(x, y)`` in the map frame |
 | :class:`InvalidCovarianceError` | ``sigma`` ≤ 0 or infinite, ``|rho|`` ≥ 1, or only part of (σx, σy, ρ) given |
 | :class:`IndexRangeError` | ``step`` outside 1..F, ``mode`` outside 0..MAX_MODES-1 |
 | :class:`IncompleteModeError` | an (event, mode) without all F steps |
@@ -66,6 +71,14 @@ REQUIRED = ("event_id", "mode", "prob", "step", "x", "y")
 MAX_MODES = 64
 """Largest mode count accepted (the arrays are events x modes x steps)."""
 PROB_SUM_TOL = 1e-3
+MAX_DISTANCE_FROM_T0_M = 1000.0
+"""Farthest a predicted position may lie from the target's t0 position (the raster-frame origin): 5 s at
+200 m/s. Anything beyond is a unit or frame error, and would overflow the squared errors of the metrics."""
+MAP_FRAME_TOLERANCE_M = 0.05
+"""Largest difference (per axis, m) between a given ``x_map``/``y_map`` and ``(x, y)`` mapped to the map frame by
+the event's ``map_from_raster``: float32 rounding of the raster position at 1 km, well below any real error."""
+ABSENT_META = b"rotr.absent_columns"
+"""Schema metadata :func:`read_predictions` adds: the optional columns the file did not have (filled with NaN)."""
 
 
 class PredictionsError(UserError):
@@ -98,6 +111,14 @@ class ConflictingDuplicateError(PredictionsError):
 
 class NonFiniteCoordinateError(PredictionsError):
     """A predicted position is NaN or infinite."""
+
+
+class ImplausibleCoordinateError(PredictionsError):
+    """A predicted position further than ``MAX_DISTANCE_FROM_T0_M`` from the target's t0 position."""
+
+
+class MapFrameMismatchError(PredictionsError):
+    """A map-frame position (``x_map``/``y_map``) that is not finite or is not ``(x, y)`` in the map frame."""
 
 
 class InvalidCovarianceError(PredictionsError):
@@ -222,19 +243,33 @@ def read_predictions(path: str | Path) -> pa.Table:
                                 f"{fld.type}: {exc}") from None
         else:
             cols[fld.name] = pa.array(np.full(tab.num_rows, np.nan), fld.type)
-    return pa.table(cols, schema=SCHEMA)
+    absent = [fld.name for fld in SCHEMA if fld.name not in tab.column_names]
+    return pa.table(cols, schema=SCHEMA.with_metadata({ABSENT_META: json.dumps(absent).encode()}))
 
 
 def _row_text(ev: np.ndarray, mode: np.ndarray, step: np.ndarray, i: int) -> str:
     return f"row {i} (event {ev[i]!r}, mode {int(mode[i])}, step {int(step[i])})"
 
 
+def _given_map_columns(tab: pa.Table) -> list[str]:
+    """The map-frame position columns the file gave: all but those :func:`read_predictions` recorded as absent;
+    for a table from elsewhere, those with any non-NaN value."""
+    meta = tab.schema.metadata or {}
+    if ABSENT_META in meta:
+        absent = set(json.loads(meta[ABSENT_META]))
+        return [c for c in ("x_map", "y_map") if c not in absent]
+    return [c for c in ("x_map", "y_map") if c in tab.column_names
+            and not np.isnan(tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)).all()]
+
+
 def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int, *, source: str = "predictions",
-                         allow_missing: bool = False) -> dict[str, Any]:
+                         allow_missing: bool = False, map_from_raster: np.ndarray | None = None) -> dict[str, Any]:
     """Check a predictions table (see the module docstring) and return arrays aligned with ``event_ids``
     (dataset order): pred (E, K, F, 2), prob (E, K), sigma (E, K, F, 2), rho (E, K, F) (NaN where absent),
     ``present`` (E,) bool and ``counts`` (duplicate rows, events without predictions). K = the largest mode
-    count. Raises the :class:`PredictionsError` subclass of the first defect found."""
+    count. ``map_from_raster`` (E, 3, 3), aligned with ``event_ids``: the transforms that given ``x_map``/``y_map``
+    must agree with (without it they need only be finite). Raises the :class:`PredictionsError` subclass of the
+    first defect found."""
     n = tab.num_rows
     for c in REQUIRED:
         nulls = tab.column(c).null_count
@@ -278,8 +313,47 @@ def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int,
     bad = ~(np.isfinite(x) & np.isfinite(y))
     if bad.any():
         i = first(bad)
-        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: position "
+        col = "x" if not np.isfinite(x[i]) else "y"
+        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: column {col} = "
+                                       f"{float((x if col == 'x' else y)[i])!r}: position "
                                        f"({float(x[i])!r}, {float(y[i])!r}) is not finite")
+    dist_m = np.hypot(x, y)
+    bad = ~(dist_m <= MAX_DISTANCE_FROM_T0_M)  # hypot overflows to inf, which is beyond too
+    if bad.any():
+        i = first(bad)
+        col = "x" if abs(x[i]) >= abs(y[i]) else "y"
+        raise ImplausibleCoordinateError(
+            f"{source}: {_row_text(ev, mode, step, i)}: column {col} = {float((x if col == 'x' else y)[i])!r}: "
+            f"position ({float(x[i])!r}, {float(y[i])!r}) is {float(dist_m[i]):.4g} m from the target's t0 "
+            f"position (the raster-frame origin), beyond MAX_DISTANCE_FROM_T0_M = {MAX_DISTANCE_FROM_T0_M:g} m; "
+            "x and y are metres in the raster frame")
+    given = _given_map_columns(tab)
+    if given:
+        ei_all = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
+        expect = None
+        if map_from_raster is not None:
+            mfr = np.asarray(map_from_raster, dtype=np.float64)[ei_all]
+            expect = np.einsum("nij,nj->ni", mfr[:, :2, :2], np.stack([x, y], 1)) + mfr[:, :2, 2]
+        for j, col in enumerate(("x_map", "y_map")):
+            if col not in given:
+                continue
+            v = g(col)
+            bad = ~np.isfinite(v)
+            if bad.any():
+                i = first(bad)
+                raise MapFrameMismatchError(f"{source}: {_row_text(ev, mode, step, i)}: column {col} = "
+                                            f"{float(v[i])!r} is not finite (leave the column out, or give every row)")
+            if expect is None:
+                continue
+            off = np.abs(v - expect[:, j])
+            bad = ~(off <= MAP_FRAME_TOLERANCE_M)
+            if bad.any():
+                i = first(bad)
+                raise MapFrameMismatchError(
+                    f"{source}: {_row_text(ev, mode, step, i)}: column {col} = {float(v[i])!r} is "
+                    f"{float(off[i]):.4g} m from {col[0]} = {float((x if j == 0 else y)[i])!r} mapped by the event's "
+                    f"map_from_raster ({float(expect[i, j])!r}); tolerance MAP_FRAME_TOLERANCE_M = "
+                    f"{MAP_FRAME_TOLERANCE_M:g} m")
     given = ~np.isnan(np.stack([sx, sy, rh], 1))
     bad = given.any(1) & ~given.all(1)
     bad |= given.all(1) & ~((sx > 0) & (sy > 0) & np.isfinite(sx) & np.isfinite(sy) & (np.abs(rh) < 1))

@@ -51,6 +51,10 @@ class TaskBatch:
     desc: str
     valid: Callable[[Any], bool] | None = None
     """Whether a journaled result still describes the files on disk (else the task runs again)."""
+    inputs: Sequence[Sequence[tuple[str, str]]] | None = None
+    """Per task, the canonical files it reads as (path relative to DIR, sha256 recorded by ingest)
+    (:func:`rotr_data.journal.log_input_files`): checked before the task runs and before its journaled result
+    is reused, so a table damaged after ingest is an error, not a silently reused result."""
 
 
 @dataclass

@@ -543,7 +543,7 @@ def plan_events(ctx: Any) -> Any:
     from rotr_data.canonical.io import read_json
     from rotr_data.canonical.store import list_logs
     from rotr_data.errors import InputError
-    from rotr_data.journal import files_unchanged, log_inputs_digest, task_key
+    from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
     from rotr_data.stages.base import Plan, TaskBatch
 
     d = ctx.dataset_dir
@@ -558,7 +558,8 @@ def plan_events(ctx: Any) -> Any:
     # An events task reads its canonical log and map: their output digests (from the ingest entry) key it.
     keys = [task_key("events", t, dataset_dir=d, inputs=[log_inputs_digest(manifest, t.log_id)]) for t in tasks]
     batch = TaskBatch("events", run_events_task, tasks, keys, "mine events",
-                      valid=lambda r: isinstance(r, dict) and (not r.get("path") or files_unchanged(d, [r])))
+                      valid=lambda r: isinstance(r, dict) and (not r.get("path") or files_unchanged(d, [r])),
+                      inputs=[log_input_files(manifest, t.log_id) for t in tasks])
     return Plan([batch], {"config": cfg})
 
 

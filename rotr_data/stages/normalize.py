@@ -128,7 +128,7 @@ def plan_normalize(ctx: Any) -> Any:
 
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.errors import InputError
-    from rotr_data.journal import log_inputs_digest, task_key
+    from rotr_data.journal import log_input_files, log_inputs_digest, task_key
     from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
 
@@ -150,7 +150,8 @@ def plan_normalize(ctx: Any) -> Any:
         keys.append(task_key("normalize", t, dataset_dir=dataset_dir,
                              inputs=[digest, log_inputs_digest(manifest, log_id)]))
         tasks.append(dataclasses.replace(t, events_ipc=table_to_ipc(part)))
-    return Plan([TaskBatch("normalize", run_normalize_task, tasks, keys, "normalize")], {"config": cfg})
+    return Plan([TaskBatch("normalize", run_normalize_task, tasks, keys, "normalize",
+                           inputs=[log_input_files(manifest, t.log_id) for t in tasks])], {"config": cfg})
 
 
 def reduce_normalize(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:

@@ -144,7 +144,7 @@ def plan_rasterize(ctx: Any) -> Any:
     """One task per log with split events, keyed by the log's split events and its canonical inputs."""
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.errors import InputError
-    from rotr_data.journal import files_unchanged, log_inputs_digest, task_key
+    from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
     from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
     from rotr_data.stages.normalize import raster_config_of
@@ -171,7 +171,8 @@ def plan_rasterize(ctx: Any) -> Any:
                              inputs=[digest, log_inputs_digest(manifest, log_id)]))
         tasks.append(dataclasses.replace(t, events_ipc=table_to_ipc(part)))
     batch = TaskBatch("rasterize", run_rasterize_task, tasks, keys, "rasterize",
-                      valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []))
+                      valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []),
+                      inputs=[log_input_files(manifest, t.log_id) for t in tasks])
     return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.get("normalize")})
 
 

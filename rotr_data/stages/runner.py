@@ -58,7 +58,7 @@ def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]
         keys = batch.keys(results) if callable(batch.keys) else batch.keys
         res, n = journaled_map(ctx.executor, batch.fn, batch.tasks, keys, dataset_dir=ctx.dataset_dir,
                                stage=batch.journal, desc=batch.desc,
-                               valid=batch.valid or (lambda r: True))
+                               valid=batch.valid or (lambda r: True), inputs=batch.inputs)
         results.append(res)
         reused.append(n)
     return results, reused

@@ -52,7 +52,7 @@ class SplitConfig(StrictConfig):
     test_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.126
     val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.0
     tolerance: Annotated[float, Field(ge=0, lt=1)] = 0.02
-    """Warn when the achieved test fraction is further than this from the target."""
+    """Warn when the achieved test (or validation) fraction is further than this from its target."""
     group_by: Literal["intersection", "log"] = "intersection"
     test_intersections: StrTuple = ()
     """Global intersection ids (``map_id/intersection_id``) pinned to test; a list in YAML."""
@@ -395,13 +395,16 @@ def _units(
 def assign_splits(
     events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None,
     same_place: list[list[str]] | None = None, stratum_of: dict[str, str] | None = None,
+    registry_path: str = "splits/registry.parquet",
 ) -> SplitResult:
     """Assign every event's split by its intersection (see the module docstring and :func:`_units`).
 
     ``stratum_of`` (intersection id -> stratum key) splits each stratum on its own, each to the target
-    fractions; a unit takes the stratum of its smallest intersection id.
+    fractions; a unit takes the stratum of its smallest intersection id. ``registry_path`` is where
+    ``registry`` was read from (named in the warning when the registry keeps a split off its target).
     """
-    registry = dict(registry or {})
+    prior = dict(registry or {})
+    registry = dict(prior)
     # Events per intersection from one dictionary encoding (Arrow), in first-appearance order as before.
     enc = pc.dictionary_encode(events.column("intersection_id").combine_chunks())
     names = enc.dictionary.to_pylist()
@@ -491,12 +494,40 @@ def assign_splits(
         "subset_sum": {"method": next((r["method"] for r in subset_runs if r.get("method") != "exact_dp"),
                                       "exact_dp"), "runs": subset_runs},
     }
-    if n and abs(frac - cfg.test_fraction) > cfg.tolerance and not registry:
-        msg = (f"test fraction {frac:.3f} is {abs(frac - cfg.test_fraction):.3f} from the target "
-               f"{cfg.test_fraction:.3f} (tolerance {cfg.tolerance}); whole intersections allow no closer split")
-        warnings.warn(msg, stacklevel=2)
-        report["warning"] = msg
+    msgs = _fraction_warnings(achieved, n, cfg, prior, registry_path)
+    if msgs:
+        for msg in msgs:
+            warnings.warn(msg, stacklevel=2)
+        report["warning"] = "; ".join(msgs)
     return SplitResult(out, new_registry, report)
+
+
+def _fraction_warnings(achieved: dict[str, int], n: int, cfg: SplitConfig, prior: dict[str, str],
+                       registry_path: str) -> list[str]:
+    """One warning per split (test, and val when asked for or present) whose achieved share of the ``n`` events
+    is further than ``cfg.tolerance`` from its target. With a registry (``prior``: the intersections assigned
+    before this run), the warning says that its entries keep their split and how to start afresh: a registry
+    pins every intersection it holds, so a changed fraction only applies to new intersections."""
+    if not n:
+        return []
+    out = []
+    for name, target in (("test", cfg.test_fraction), ("val", cfg.val_fraction)):
+        frac = achieved[name] / n
+        if name == "val" and target == 0 and not achieved[name]:
+            continue
+        if abs(frac - target) <= cfg.tolerance:
+            continue
+        head = (f"{name} fraction {frac:.3f} is {abs(frac - target):.3f} from the target {target:.3f} "
+                f"(tolerance {cfg.tolerance})")
+        if prior:
+            per = {s: sum(1 for v in prior.values() if v == s) for s in SPLITS}
+            out.append(f"{head}: the split registry {registry_path} holds {len(prior)} intersection(s) already "
+                       f"assigned (train {per['train']} / val {per['val']} / test {per['test']}), which keep their "
+                       f"split; only new intersections are balanced against the target. To start a fresh split, "
+                       f"delete {registry_path} and rerun")
+        else:
+            out.append(f"{head}; whole intersections allow no closer split")
+    return out
 
 
 def split_mask(events: pa.Table, split: str) -> pa.ChunkedArray:
@@ -635,7 +666,8 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
         warnings.simplefilter("always")
         same = same_place_groups(dataset_dir, pc.unique(capped_events.column("map_id")).to_pylist())
         strata = intersection_strata(root, capped_events, cfg.stratify_by) if cfg.stratify_by else None
-        res = assign_splits(capped_events, cfg, registry, same_place=same, stratum_of=strata)
+        res = assign_splits(capped_events, cfg, registry, same_place=same, stratum_of=strata,
+                            registry_path=str(reg_file))
     res.report["same_place_pairs"] = len(same)
     res.report["capped"] = n_capped
     res.report["config"] = cfg.to_json()
