@@ -32,7 +32,7 @@ from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
 from rotr_data.stages.base import StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
-from rotr_data.stages.runner import execute, run_registered
+from rotr_data.stages.runner import execute, run_registered, stage_running
 
 
 @dataclass
@@ -87,7 +87,8 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
     # Generated on this machine (its own pool): a Ray cluster's CPU count says nothing about local cores.
-    generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
+    with stage_running("sample_world"):
+        generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
     return [raw]
 
 

@@ -96,6 +96,8 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
 
 def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
     """Where the outputs are and what to run next (the last lines of `build`)."""
+    import shlex
+
     import pyarrow.parquet as pq
 
     if (d / "README.md").exists():
@@ -111,11 +113,12 @@ def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
     ev = pq.read_table(d / "events.parquet", columns=["event_id", "split"])
     ids = [e for e, s in zip(ev.column("event_id").to_pylist(), ev.column("split").to_pylist()) if s == "test"]
     eid = min(ids) if ids else (min(ev.column("event_id").to_pylist()) if ev.num_rows else "EVENT_ID")
-    cmds = [(f"rotr-data show {d} {eid} -o event.png", "draw an event (+ its channel grid)"),
-            (f"rotr-data export-mcap {d} {eid} -o event.mcap", "open it in Foxglove")]
+    q = shlex.quote(str(d))  # the lines are meant to be pasted into a shell: a path with spaces stays one word
+    cmds = [(f"rotr-data show {q} {shlex.quote(eid)} -o event.png", "draw an event (+ its channel grid)"),
+            (f"rotr-data export-mcap {q} {shlex.quote(eid)} -o event.mcap", "open it in Foxglove")]
     if shards:
-        cmds += [(f"rotr-model train {d} --model gaussian --out runs/gaussian", "train the paper's model"),
-                 (f"rotr-model eval {d} --baseline linear", "a baseline's metrics")]
+        cmds += [(f"rotr-model train {q} --model gaussian --out runs/gaussian", "train the paper's model"),
+                 (f"rotr-model eval {q} --baseline linear", "a baseline's metrics")]
     width = max(len(c) for c, _ in cmds)
     click.echo("next:")
     for c, why in cmds:
@@ -480,19 +483,48 @@ for _cmd in (normalize, rasterize, show, export_mcap):
     cli.add_command(_cmd)
 
 
+def _usage_line(exc: click.UsageError, prog: str) -> str:
+    """A click usage error (unknown option, bad value, missing argument) as one line naming the help to read."""
+    cmd = exc.ctx.command_path if exc.ctx is not None else prog
+    return f"error: {' '.join(exc.format_message().split())} (see '{cmd} --help')"
+
+
+def _interrupted_line() -> str:
+    """What Ctrl-C stopped: the stage the runner had started (journaled tasks survive, so a rerun resumes)."""
+    from rotr_data.stages.runner import CURRENT_STAGE
+
+    stage = CURRENT_STAGE["name"]
+    if stage is None:
+        return "error: interrupted"
+    return f"error: interrupted during stage {stage!r}; rerun the same command to resume"
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point: maps user errors to one line and exit status 2."""
+    """Console entry point: maps user errors to one line and exit status 2 (Ctrl-C: 130)."""
+    from rotr_data.errors import os_error_line
+    from rotr_data.stages.runner import CURRENT_STAGE
+
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"
+    CURRENT_STAGE["name"] = None
     try:
-        cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
+        rv = cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
+        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
+            sys.exit(rv)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
-        _echo_err("aborted")
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        # click turns Ctrl-C inside a command into Abort.
+        _echo_err(_interrupted_line())
         sys.exit(130)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        exc.show()  # no arguments at all: the help text, as before
+        sys.exit(EXIT_USER_ERROR)
+    except click.UsageError as exc:
+        _echo_err(_usage_line(exc, "rotr-data"))
+        sys.exit(EXIT_USER_ERROR)
     except click.ClickException as exc:
-        exc.show()
+        _echo_err(f"error: {' '.join(exc.format_message().split())}")
         sys.exit(EXIT_USER_ERROR)
     except PartialInputError as exc:
         if verbose:
@@ -504,14 +536,15 @@ def main(argv: list[str] | None = None) -> None:
             traceback.print_exc()
         _echo_err(f"error: {exc}")
         sys.exit(EXIT_USER_ERROR)
-    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
+    except OSError as exc:
+        stage = CURRENT_STAGE["name"]
+        line = os_error_line(exc, context=f"stage {stage!r}" if stage else None)
+        if line is None:
+            raise
         if verbose:
             traceback.print_exc()
-        _echo_err(f"error: {exc.strerror or exc}: {exc.filename}")
+        _echo_err(f"error: {line}")
         sys.exit(EXIT_USER_ERROR)
-    except KeyboardInterrupt:
-        _echo_err("interrupted")
-        sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

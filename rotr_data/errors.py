@@ -30,3 +30,34 @@ class PartialInputError(InputError):
     def __init__(self, message: str, *, recovered: object = None) -> None:
         super().__init__(message)
         self.recovered = recovered
+
+
+_DISK_HINTS = {
+    "ENOSPC": "the disk is full: free space and rerun the same command{resume}",
+    "EDQUOT": "the disk quota is used up: free space and rerun the same command{resume}",
+    "EROFS": "the file system is read-only: write to another folder, or remount it writable and rerun",
+    "EIO": "the disk reported an I/O error: check it, then rerun the same command{resume}",
+}
+
+
+def os_error_line(exc: OSError, *, resume: str = "the build resumes where it stopped",
+                  context: str | None = None) -> str | None:
+    """The one ``error:`` line for an operating-system error the user can act on: a full disk, a used-up quota,
+    a read-only file system or an I/O error (with what to do; ``resume``, what a rerun keeps, if anything), or any other
+    error that names its file (``FileNotFoundError``, ``PermissionError``...). None for one that names no file
+    and no such cause: a bug, whose traceback the CLI shows. ``context`` (e.g. ``stage 'rasterize'``) stands
+    in for the file where the error names none."""
+    import errno as _errno
+    import os as _os
+
+    name = _errno.errorcode.get(exc.errno or -1, "")
+    files = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    if name not in _DISK_HINTS and not files:
+        return None
+    reason = _os.strerror(exc.errno) if exc.errno else (exc.strerror or str(exc))
+    where = " -> ".join(files)
+    where = where or (f"while running {context}" if context else "")
+    line = f"{where}: {reason}" if where else reason
+    if name in _DISK_HINTS:
+        line += f" ({_DISK_HINTS[name].format(resume=f'; {resume}' if resume else '')})"
+    return line

@@ -102,23 +102,25 @@ def _digest(path: Path, st: os.stat_result) -> str:
     return _DIGESTS[k]
 
 
-def verify_inputs(base: Path | str, inputs: Sequence[tuple[str, str]]) -> list[dict[str, Any]]:
+def verify_inputs(base: Path | str, inputs: Sequence[tuple[str, str]], *,
+                  recorded_by: str = "ingest") -> list[dict[str, Any]]:
     """Check that every ``(path, sha256)`` of ``inputs`` (relative to ``base``) holds the recorded bytes, and
     return their journal records ``{"path", "size", "mtime_ns", "sha256"}``. Raises :class:`InputError` naming
-    the first file that is missing or differs."""
+    the first file that is missing or differs (``recorded_by``: the stage whose manifest entry holds the digest,
+    the one to rerun)."""
     out = []
     for rel, sha in inputs:
         p = Path(base) / rel
         try:
             st = p.stat()
         except FileNotFoundError:
-            raise InputError(f"{p}: missing; ingest recorded it in manifest.json (rerun the build or ingest that "
-                             "made this folder to write it again)") from None
+            raise InputError(f"{p}: missing; {recorded_by} recorded it in manifest.json (rerun the build or "
+                             f"{recorded_by} that made this folder to write it again)") from None
         got = _digest(p, st)
         if got != sha:
-            raise InputError(f"{p}: its bytes differ from those ingest recorded in manifest.json (sha256 {got}, "
-                             f"manifest {sha}): the file was damaged or replaced after ingest; rerun the build or "
-                             "ingest that made this folder to write it again")
+            raise InputError(f"{p}: its bytes differ from those {recorded_by} recorded in manifest.json (sha256 "
+                             f"{got}, manifest {sha}): the file was damaged or replaced after {recorded_by}; rerun "
+                             f"the build or {recorded_by} that made this folder to write it again")
         out.append({"path": rel, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": sha})
     return out
 
@@ -227,6 +229,24 @@ def log_input_files(manifest: dict[str, Any], log_id: str) -> list[tuple[str, st
         for f in x.get("outputs") or []:
             if f.get("sha256"):
                 out.append((f"canonical/{x['folder']}/{f['path']}", f["sha256"]))
+    return out
+
+
+def map_input_files(manifest: dict[str, Any], map_ids: Sequence[str]) -> list[tuple[str, str]]:
+    """The canonical files of the maps ``map_ids`` as ingest recorded them: (path relative to DIR, sha256)
+    (a map ingested with its log, as for AV2, included)."""
+    ing = manifest.get("stages", {}).get("ingest", {})
+    maps = {x["map_id"]: x for x in ing.get("maps", [])}
+    for x in ing.get("logs", []):
+        for m in x.get("maps") or []:
+            maps.setdefault(m["map_id"], m)
+    out: list[tuple[str, str]] = []
+    for mid in sorted(set(map_ids)):
+        x = maps.get(mid) or {}
+        if "folder" not in x:
+            continue
+        out += [(f"canonical/{x['folder']}/{f['path']}", f["sha256"]) for f in x.get("outputs") or []
+                if f.get("sha256")]
     return out
 
 

@@ -29,7 +29,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import zstandard
 
-from rotr_data.canonical.io import publish_file, schema_difference
+from rotr_data.canonical.io import publish_file, schema_difference, with_filename
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
 
@@ -151,7 +151,20 @@ class ShardWriter:
             self._pending.append(pa.RecordBatch.from_arrays(arrays, schema=self.schema))
             self._rows = {f.name: [] for f in self.schema}
 
+    def _writing(self) -> Path:
+        """The shard being written (named by an operating-system error while writing it, e.g. a full disk)."""
+        return self.out_dir / f"{self.split}-{len(self.shards):05d}.arrow"
+
     def _flush_batch(self) -> None:
+        try:
+            self._write_pending()
+        except OSError as exc:
+            named = with_filename(exc, self._writing())
+            if named is exc:
+                raise
+            raise named from exc
+
+    def _write_pending(self) -> None:
         if not self._n_pending:
             return
         if self._writer is None:
@@ -230,11 +243,17 @@ class ShardWriter:
         self._flush_batch()
         if self._writer is None:
             return
-        self._writer.close()
-        self._sink.close()
-        name = f"{self.split}-{len(self.shards):05d}.arrow"
-        final = self.out_dir / name
-        publish_file(self._tmp, final)  # type: ignore[arg-type]
+        final = self._writing()
+        name = final.name
+        try:
+            self._writer.close()
+            self._sink.close()
+            publish_file(self._tmp, final)  # type: ignore[arg-type]
+        except OSError as exc:
+            named = with_filename(exc, final)
+            if named is exc:
+                raise
+            raise named from exc
         self.shards.append({
             "path": self.rel_prefix + name, "sha256": sha256_path(final), "rows": self._count,
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
@@ -328,7 +347,7 @@ class Shard:
         if verify:
             got = _sha256_remote(str(p)) if self.remote else sha256_path(Path(p))
             if got != ref.sha256:
-                raise InputError(f"shard {p}: checksum mismatch (sha256 {got[:16]}…, manifest {ref.sha256[:16]}…): "
+                raise InputError(f"shard {p}: checksum mismatch (sha256 {got}, manifest {ref.sha256}): "
                                  "the file is corrupt or was modified; rebuild with `rotr-data rasterize`")
         try:
             if self.remote:

@@ -388,5 +388,63 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
     _run(go)
 
 
-def main() -> None:
-    cli(prog_name="rotr-model")
+def _interrupted_line(args: list[str]) -> str:
+    """What Ctrl-C stopped (the command) and what a rerun does: train resumes from its last checkpoint (written
+    each epoch) with --resume, ablation resumes each of its runs, eval starts over."""
+    cmd = next((a for a in args if a in cli.commands), None)  # type: ignore[attr-defined]
+    if cmd is None:
+        return "error: interrupted"
+    if cmd == "train":
+        how = ("rerun the same command with --resume to continue from the last checkpoint" if "--resume" not in args
+               else "rerun the same command to continue from the last checkpoint")
+    elif cmd == "ablation":  # each run resumes from its own last.pt
+        how = "rerun the same command to continue from each run's last checkpoint"
+    else:
+        how = "rerun the same command to start it again"
+    return f"error: interrupted during 'rotr-model {cmd}'; {how}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point: click's usage errors and operating-system errors (a full disk, a file that cannot be
+    read) as one ``error:`` line with exit status 2, Ctrl-C as one line with status 130."""
+    from rotr_data.errors import os_error_line
+
+    args = sys.argv[1:] if argv is None else argv
+    verbose = "--verbose" in args
+    try:
+        rv = cli.main(args=args, prog_name="rotr-model", standalone_mode=False)
+        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
+            sys.exit(rv)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        click.echo(_interrupted_line(args), err=True)
+        sys.exit(130)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(EXIT_USER_ERROR)
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx is not None else "rotr-model"
+        click.echo(f"error: {' '.join(exc.format_message().split())} (see '{cmd} --help')", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except click.ClickException as exc:
+        click.echo(f"error: {' '.join(exc.format_message().split())}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except _user_errors() as exc:
+        if verbose or _VERBOSE["on"]:
+            traceback.print_exc()
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except OSError as exc:
+        line = os_error_line(exc, resume="with --resume, training continues from its last checkpoint" if "train" in args
+                            else "")
+        if line is None:
+            raise
+        if verbose or _VERBOSE["on"]:
+            traceback.print_exc()
+        click.echo(f"error: {line}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

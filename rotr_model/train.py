@@ -25,6 +25,7 @@ import csv
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -189,6 +190,28 @@ def _make_optimizer(model: torch.nn.Module, cfg: TrainConfig, phase: str) -> tor
                            weight_decay=cfg.weight_decay)
 
 
+_TORCH_ADVICE = ("weights_only", "Weights only load failed", "Please file an issue", "Check the documentation",
+                 "arbitrary code execution", "trusted source")
+"""Lines of torch's refusal text that advise rather than say what is wrong (among them, to load with
+``weights_only=False``, which would execute whatever the file holds: never what rotr suggests)."""
+
+
+def _load_failure(exc: BaseException) -> str:
+    """The line of a ``torch.load`` failure that says what is wrong with the file (e.g. ``Unsupported operand
+    250``, ``Trying to load unsupported GLOBAL posix.system``), without torch's advice around it."""
+    import pickle
+
+    for line in str(exc).splitlines():
+        line = line.strip()
+        if line.startswith("WeightsUnpickler error:"):
+            line = line.removeprefix("WeightsUnpickler error:").strip()
+        if line and not any(a in line for a in _TORCH_ADVICE):
+            # torch's own refusals are UnpicklingErrors; anything else (KeyError(101) for a file that is no zip
+            # nor pickle) means little without its type.
+            return line if isinstance(exc, pickle.UnpicklingError) else f"{type(exc).__name__}: {line}"
+    return type(exc).__name__
+
+
 def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[RotrModel, dict[str, Any]]:
     """Rebuild the model of a checkpoint (``weights_only=True``). Returns (model, checkpoint dict with the
     configs parsed)."""
@@ -196,9 +219,14 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[RotrMo
     if not path.is_file():
         raise UserError(f"{path}: no such checkpoint")
     try:
-        ck = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns about the pickle protocol of a foreign file, asking to file an issue: its error
+            # below says all there is to say.
+            warnings.simplefilter("ignore", UserWarning)
+            ck = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:
-        raise UserError(f"{path}: not a rotr_model checkpoint ({exc})") from exc
+        raise UserError(f"{path}: not a rotr checkpoint (damaged, or not a file rotr-model train wrote: "
+                        f"{_load_failure(exc)})") from exc
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         fmt = ck.get("format") if isinstance(ck, dict) else None
         raise UserError(f"{path}: not a rotr_model checkpoint (format {fmt!r})")

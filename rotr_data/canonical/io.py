@@ -41,6 +41,14 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
     os.replace(tmp, path)
 
 
+def with_filename(exc: OSError, path: Path) -> OSError:
+    """``exc`` with ``path`` as its file when it names none (a write that hit a full disk names no file; the
+    CLI's error line then names the table it was writing)."""
+    if exc.filename is not None or exc.errno is None:
+        return exc
+    return OSError(exc.errno, os.strerror(exc.errno), str(path))
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file)."""
     path = Path(path)
@@ -50,6 +58,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         publish_file(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        named = with_filename(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -194,6 +208,12 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
             **parquet_encodings(table.schema),
         )
         publish_file(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        named = with_filename(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -85,6 +85,8 @@ class Scan:
     """True once the DataEnd record was reached (no message can be missing after it)."""
     bad_attachments: list[str] = field(default_factory=list)
     """Names of attachments dropped because their CRC did not match (or their lengths were inconsistent)."""
+    bad_attachment_offsets: dict[str, int] = field(default_factory=dict)
+    """File byte offset of each bad attachment's record, where known (an attachment record is never in a chunk)."""
     cut_attachment: str | None = None
     """Name of the attachment the end of the file cut off (``"?"`` when even its name is cut), if any."""
 
@@ -113,7 +115,9 @@ class _Parser:
     def __init__(self, scan: Scan) -> None:
         self.s = scan
 
-    def record(self, op: int, body: bytes | memoryview) -> None:
+    def record(self, op: int, body: bytes | memoryview, at: int | None = None) -> None:
+        """Interpret one record; ``at``: its byte offset in the file (None inside a chunk), kept for a bad
+        attachment."""
         s = self.s
         if op == OP_SCHEMA:
             (sid,) = struct.unpack_from("<H", body, 0)
@@ -135,12 +139,11 @@ class _Parser:
             media, o = _str(body, o)
             (n,) = struct.unpack_from("<Q", body, o)
             end = o + 8 + n
-            if end + 4 != len(body):
+            if end + 4 != len(body) or ((crc := struct.unpack_from("<I", body, end)[0])
+                                        and zlib.crc32(body[:end]) != crc):
                 s.bad_attachments.append(name)
-                return
-            (crc,) = struct.unpack_from("<I", body, end)
-            if crc and zlib.crc32(body[:end]) != crc:
-                s.bad_attachments.append(name)
+                if at is not None:
+                    s.bad_attachment_offsets.setdefault(name, at)
                 return
             s.attachments.append((name, log_time, media, bytes(body[o + 8 : end])))
         elif op == OP_METADATA:
@@ -299,7 +302,7 @@ def scan_mcap(data: bytes, *, decode_chunks: bool = True) -> Scan:
             if op == OP_DATA_END:
                 scan.data_complete = True
             try:
-                p.record(op, mv[o + 9 : body_end])
+                p.record(op, mv[o + 9 : body_end], at=o)
             except (struct.error, ValueError, UnicodeDecodeError) as exc:
                 scan.truncated_at, scan.error = o, f"corrupt record (opcode 0x{op:02x}) at byte {o}: {exc}"
                 break
@@ -359,7 +362,7 @@ def stream_scan(path: str | Path, topics: Iterable[str]) -> Scan | None:
                     rec = fh.read(idx.length)
                     if len(rec) != idx.length or len(rec) < 9 or rec[0] != op:
                         return None
-                    parser.record(op, memoryview(rec)[9:])
+                    parser.record(op, memoryview(rec)[9:], at=idx.offset)
     except (McapError, OSError, ValueError, EOFError, KeyError, IndexError, struct.error, UnicodeDecodeError):
         return None
     scan.statistics_counts = counts

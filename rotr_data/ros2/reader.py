@@ -115,6 +115,11 @@ def _decode_topic(kind: str, path: Path, scan: Scan, cid: int, batch_size: int) 
     return (batch, extra), idx.astype(np.int64), bad
 
 
+def _damaged_at(offset: int | None) -> str:
+    """``damaged at byte offset N``, or only ``damaged`` where the offset is not known."""
+    return "damaged" if offset is None else f"damaged at byte offset {offset}"
+
+
 def _partial_info(scan: Scan, cids: dict[str, int]) -> dict[str, Any]:
     """Summarize a damaged scan: byte offset, recovered and lost counts, and how well the loss is known.
 
@@ -162,9 +167,13 @@ def _partial_info(scan: Scan, cids: dict[str, int]) -> dict[str, Any]:
         method = ("per-topic message rate x unrecovered time span of the cut chunk; messages recorded after "
                   "the cut are unknown")
     offset = scan.truncated_at if scan.truncated_at is not None else (scan.losses[0].offset if scan.losses else None)
-    reason = scan.error or "; ".join(loss.reason for loss in scan.losses) or "corrupt attachment"
+    first_bad = scan.bad_attachments[0] if scan.bad_attachments else None
+    if offset is None and first_bad is not None:
+        offset = scan.bad_attachment_offsets.get(first_bad)
+    reason = (scan.error or "; ".join(loss.reason for loss in scan.losses)
+              or (f"corrupt attachment {first_bad!r}" if first_bad is not None else "damaged"))
     count = f"at least {lost_total:,}" if lower_bound else (f"~{lost_total:,}" if not exact else f"{lost_total:,}")
-    summary = (f"damaged at byte offset {offset} ({reason}); {len(scan.messages):,} messages recovered, {count} "
+    summary = (f"{_damaged_at(offset)} ({reason}); {len(scan.messages):,} messages recovered, {count} "
                f"lost ({method})")
     if scan.cut_attachment is not None:
         summary += (f"; the attached map {scan.cut_attachment!r} was cut off and could not be ingested from "
@@ -225,7 +234,7 @@ def read_autoware_mcap(
             if (not scan.data_complete and scan.error) or scan.losses:
                 info = _partial_info(scan, {})
                 raise PartialInputError(
-                    f"{path}: damaged at byte offset {info['byte_offset']} ({info['reason']}); topic {name!r} "
+                    f"{path}: {_damaged_at(info['byte_offset'])} ({info['reason']}); topic {name!r} "
                     f"({kind}) was not found outside the damage, so all of its messages are lost; recovered "
                     f"{info['messages_recovered']} messages of other topics"
                 )

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,19 @@ from rotr_data.stages.base import Plan, StageContext, StageOutcome
 from rotr_data.stages.registry import STAGES, resolve
 
 STAGE_JOURNAL = "stages"
+CURRENT_STAGE: dict[str, str | None] = {"name": None}
+"""The stage this process is running (:func:`stage_running`); still set after a stage stopped by an exception
+(Ctrl-C), so that the CLI can say which stage stopped."""
+
+
+@contextmanager
+def stage_running(stage: str) -> Iterator[None]:
+    """Mark ``stage`` as running in :data:`CURRENT_STAGE`; restored when it ends normally, left set when it
+    raises (what the CLI reports on Ctrl-C)."""
+    prev = CURRENT_STAGE["name"]
+    CURRENT_STAGE["name"] = stage
+    yield
+    CURRENT_STAGE["name"] = prev
 
 
 def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
@@ -67,9 +82,10 @@ def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]
 def execute(ctx: StageContext, stage: str) -> StageOutcome:
     """Plan, tasks and reduce of ``stage`` (no manifest record; ingest's caller composes the manifest)."""
     spec = STAGES[stage]
-    plan: Plan = resolve(spec.plan)(ctx)
-    results, reused = run_tasks(ctx, plan)
-    outcome: StageOutcome = resolve(spec.reduce)(ctx, plan, results)
+    with stage_running(stage):
+        plan: Plan = resolve(spec.plan)(ctx)
+        results, reused = run_tasks(ctx, plan)
+        outcome: StageOutcome = resolve(spec.reduce)(ctx, plan, results)
     outcome.reused, outcome.batch_reused = sum(reused), reused
     return outcome
 

@@ -395,13 +395,14 @@ def _units(
 def assign_splits(
     events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None,
     same_place: list[list[str]] | None = None, stratum_of: dict[str, str] | None = None,
-    registry_path: str = "splits/registry.parquet",
+    registry_path: str = "splits/registry.parquet", dataset_dir: str | None = None,
 ) -> SplitResult:
     """Assign every event's split by its intersection (see the module docstring and :func:`_units`).
 
     ``stratum_of`` (intersection id -> stratum key) splits each stratum on its own, each to the target
     fractions; a unit takes the stratum of its smallest intersection id. ``registry_path`` is where
-    ``registry`` was read from (named in the warning when the registry keeps a split off its target).
+    ``registry`` was read from and ``dataset_dir`` the dataset split (named, with the command that splits it
+    afresh, in the warning when the registry keeps a split off its target).
     """
     prior = dict(registry or {})
     registry = dict(prior)
@@ -494,7 +495,7 @@ def assign_splits(
         "subset_sum": {"method": next((r["method"] for r in subset_runs if r.get("method") != "exact_dp"),
                                       "exact_dp"), "runs": subset_runs},
     }
-    msgs = _fraction_warnings(achieved, n, cfg, prior, registry_path)
+    msgs = _fraction_warnings(achieved, n, cfg, prior, registry_path, dataset_dir)
     if msgs:
         for msg in msgs:
             warnings.warn(msg, stacklevel=2)
@@ -502,8 +503,22 @@ def assign_splits(
     return SplitResult(out, new_registry, report)
 
 
+def _fresh_split_command(cfg: SplitConfig, registry_path: str, dataset_dir: str | None) -> str:
+    """The shell command that discards the registry and splits ``dataset_dir`` afresh at ``cfg``'s fractions
+    (paths shell-quoted: the line is meant to be pasted)."""
+    import shlex
+
+    cmd = f"rm {shlex.quote(registry_path)}"
+    if dataset_dir is None:
+        return cmd
+    cmd += f" && rotr-data split {shlex.quote(str(dataset_dir))} --test-fraction {cfg.test_fraction:g}"
+    if cfg.val_fraction:
+        cmd += f" --val-fraction {cfg.val_fraction:g}"
+    return cmd
+
+
 def _fraction_warnings(achieved: dict[str, int], n: int, cfg: SplitConfig, prior: dict[str, str],
-                       registry_path: str) -> list[str]:
+                       registry_path: str, dataset_dir: str | None = None) -> list[str]:
     """One warning per split (test, and val when asked for or present) whose achieved share of the ``n`` events
     is further than ``cfg.tolerance`` from its target. With a registry (``prior``: the intersections assigned
     before this run), the warning says that its entries keep their split and how to start afresh: a registry
@@ -524,7 +539,7 @@ def _fraction_warnings(achieved: dict[str, int], n: int, cfg: SplitConfig, prior
             out.append(f"{head}: the split registry {registry_path} holds {len(prior)} intersection(s) already "
                        f"assigned (train {per['train']} / val {per['val']} / test {per['test']}), which keep their "
                        f"split; only new intersections are balanced against the target. To start a fresh split, "
-                       f"delete {registry_path} and rerun")
+                       f"delete the registry and rerun: {_fresh_split_command(cfg, registry_path, dataset_dir)}")
         else:
             out.append(f"{head}; whole intersections allow no closer split")
     return out
@@ -667,7 +682,7 @@ def run_split(dataset_dir: str, cfg: SplitConfig, event_files: list[str], *,
         same = same_place_groups(dataset_dir, pc.unique(capped_events.column("map_id")).to_pylist())
         strata = intersection_strata(root, capped_events, cfg.stratify_by) if cfg.stratify_by else None
         res = assign_splits(capped_events, cfg, registry, same_place=same, stratum_of=strata,
-                            registry_path=str(reg_file))
+                            registry_path=str(reg_file), dataset_dir=str(dataset_dir))
     res.report["same_place_pairs"] = len(same)
     res.report["capped"] = n_capped
     res.report["config"] = cfg.to_json()
