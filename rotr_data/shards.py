@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -544,10 +545,10 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     stages = m.get("stages", {})
     ras = stages.get("rasterize")
     if not ras:
-        raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {d}`")
+        raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {shlex.quote(str(d))}`")
     norm = stages.get("normalize")
     if not norm:
-        raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {d}`")
+        raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {shlex.quote(str(d))}`")
     t = ras["tensor"]
     cfg = ras["config"]
     from rotr_data.stages.normalize import frame_mismatch
@@ -555,7 +556,8 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     diff = frame_mismatch(norm.get("config", {}), cfg)
     if diff:
         raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "
-                         f"({'; '.join(diff)}); run `rotr-data normalize {d}` with the shards' settings")
+                         f"({'; '.join(diff)}); run `rotr-data normalize {shlex.quote(str(d))}` with the shards' "
+                         "settings")
     shards = {s: [ShardRef(at(x["path"]), x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
                   for x in lst] for s, lst in ras["shards"].items()}
     return DatasetInfo(

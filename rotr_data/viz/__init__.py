@@ -12,6 +12,7 @@ Frames: positions from the tables are in the log's metric *map frame* (m). The *
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,7 +91,7 @@ def find_event(dataset_dir: Path, event_id: str) -> dict[str, Any] | None:
 
 def _unknown_id_error(d: Path, value: str, *, logs_too: bool) -> InputError:
     if not _events_table_path(d).exists():
-        hint = f"{d}/events.parquet does not exist (run `rotr-data events {d}`)"
+        hint = f"{d}/events.parquet does not exist (run `rotr-data events {shlex.quote(str(d))}`)"
     else:
         hint = f"see {d}/events.parquet (column event_id)"
     if logs_too:

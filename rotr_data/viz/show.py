@@ -33,6 +33,7 @@ two composed colour tiles per frame: D (channels 14-16 as one RGB image) and R (
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -546,7 +547,8 @@ def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
     manifest = read_json(d / "manifest.json") if (d / "manifest.json").exists() else {}
     ras = (manifest.get("stages") or {}).get("rasterize")
     if not ras or not ras.get("shards"):
-        raise InputError(f"{d}: no shards (the rasterize stage was not run; `rotr-data rasterize {d}`)")
+        raise InputError(f"{d}: no shards (the rasterize stage was not run; "
+                         f"`rotr-data rasterize {shlex.quote(str(d))}`)")
     row = find_event(d, event_id)
     splits = [row["split"]] if row and row.get("split") in ras["shards"] else sorted(ras["shards"])
     for split in splits:
