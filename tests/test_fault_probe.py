@@ -244,7 +244,8 @@ def test_garbage_checkpoint_is_one_line_without_torch_advice(tiny: Path, tmp_pat
 # --------------------------------------------------------------- 9: wrong manifest digest
 def test_shard_checksum_mismatch_shows_full_digests(tiny: Path, tmp_path: Path) -> None:
     from rotr_data.errors import InputError
-    from rotr_data.shards import ShardSet, sha256_path
+    from rotr_data.loaders import ShardSet
+    from rotr_data.shards import sha256_path
 
     d = tmp_path / "d"
     d.mkdir()

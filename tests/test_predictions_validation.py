@@ -177,7 +177,8 @@ def test_eval_refuses_bad_predictions_and_writes_strict_json(dataset: Path, tmp_
     # Conflicting duplicates: the last row would have won before.
     dup = good.slice(0, 1)
     dup = dup.set_column(4, "x", pa.array([dup.column("x")[0].as_py() + 50.0]))
-    pq.write_table(pa.concat_tables([good, dup]), tmp_path / "dup.parquet")
+    # Without the map-frame columns, which the changed x would no longer match (a defect of its own).
+    pq.write_table(pa.concat_tables([good, dup]).drop_columns(["x_map", "y_map"]), tmp_path / "dup.parquet")
     r = _eval(str(dataset), "--predictions", str(tmp_path / "dup.parquet"), "--out", str(tmp_path / "o2"))
     assert r.exit_code == 2 and "different values" in r.output, r.output
     # Missing events need --allow-missing; then they are counted.
