@@ -34,7 +34,7 @@ from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401
 from rotr_data.stages.base import StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
 from rotr_data.stages.registry import STAGES
-from rotr_data.stages.runner import execute, run_registered
+from rotr_data.stages.runner import execute, run_registered, stage_running
 
 
 @dataclass
@@ -91,7 +91,8 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     # The generator and SUMO write and delete under raw/ with plain file calls: no link may be in there.
     safepath.check_tree(opts.out_dir, ("raw",))
     # Generated on this machine (its own pool): a Ray cluster's CPU count says nothing about local cores.
-    generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
+    with stage_running("sample_world"):
+        generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
     return [raw]
 
 
