@@ -291,7 +291,7 @@ class Bench:
         pe("predictions with negative probabilities", col(g, "prob", [-1.0] * n),
            "2, names the row and event", 2, r"^error: p\d+\.parquet: row 0 .*negative probability")
         d1 = g.slice(0, 1)
-        d1 = col(d1, "x", [d1.column("x")[0].as_py() + 50])
+        d1 = col(d1, "prob", [d1.column("prob")[0].as_py() * 0.5])  # x, y and x_map, y_map agree
         pe("predictions with a conflicting duplicate row", pa.concat_tables([g, d1]),
            "2, names both rows", 2, r"^error: p\d+\.parquet: rows 0 and \d+ both give")
         xs = g.column("x").to_pylist()

@@ -148,6 +148,25 @@ def inputs_unchanged(base: Path | str, recorded: Any, expected: Sequence[tuple[s
     return True, restat
 
 
+def verify_inputs_cached(base: Path | str, stage: str,
+                         groups: Sequence[tuple[Sequence[tuple[str, str]], str]]) -> None:
+    """:func:`verify_inputs` for a stage that reads many tables at once (``groups``: (inputs, the stage that
+    recorded their digests)), hashing only files whose size or mtime changed since the stage last verified them
+    (``.journal/<stage>/inputs.json``). Raises :class:`InputError` naming the first file that differs."""
+    folder = safepath.ensure_dir(Path(base) / JOURNAL_DIR / stage, base)
+    entry = folder / "inputs.json"
+    expected = [tuple(x) for inputs, _ in groups for x in inputs]
+    try:
+        recorded = cio.read_json(entry).get("inputs") if entry.exists() else None
+    except Exception:  # a damaged entry is only a cache miss
+        recorded = None
+    ok, restat = inputs_unchanged(base, recorded, expected)  # type: ignore[arg-type]
+    if ok and not restat:
+        return
+    records = [r for inputs, by in groups for r in verify_inputs(base, inputs, recorded_by=by)]
+    cio.write_json(entry, {"inputs": records})
+
+
 def run_journaled(j: JournaledTask) -> Any:
     """Check the task's canonical inputs, run it, then record its result (after the task has written its
     outputs) with the inputs' (size, mtime_ns, sha256)."""

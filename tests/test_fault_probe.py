@@ -101,6 +101,18 @@ def test_events_refuses_a_damaged_canonical_table(tiny: Path, tmp_path: Path,
     assert code == 2 and str(bad) in line and "differ" in line, err
 
 
+def test_split_refuses_events_mined_from_a_since_damaged_track_table(tiny: Path, tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    d = _copy(tiny, tmp_path / "d")
+    assert _data(["split", str(d)], capsys)[0] == 0  # records the verified inputs (the fast path below)
+    log = sorted((d / "canonical" / "logs").iterdir())[0]
+    bad = log / "tracks.parquet"
+    bad.write_bytes(np.random.default_rng(1).bytes(3000))
+    code, _, err = _data(["split", str(d)], capsys)
+    line = _one_error(err)
+    assert code == 2 and str(bad) in line and "differ" in line, err
+
+
 def test_split_refuses_a_damaged_map_table(tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     d = _copy(tiny, tmp_path / "d")
     bad = sorted((d / "canonical" / "maps").iterdir())[0] / "intersections.parquet"

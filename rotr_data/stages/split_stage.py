@@ -18,7 +18,7 @@ def reduce_split(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
     """Cap, split, then the leakage check (which reads the events entry already in the manifest)."""
     from rotr_data.canonical.io import read_json
     from rotr_data.errors import InputError
-    from rotr_data.journal import map_input_files, verify_inputs
+    from rotr_data.journal import log_input_files, map_input_files, verify_inputs_cached
     from rotr_data.stages.base import StageOutcome
     from rotr_data.stages.check import check_dataset
     from rotr_data.stages.events import EventsConfig
@@ -32,9 +32,14 @@ def reduce_split(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
     # The split reads the events tables and their maps (places, control types): bytes that changed since the
     # stage that wrote them are an error naming the file, not a split made from a damaged table.
     manifest = read_json(d / "manifest.json")
-    verify_inputs(d, [(r["path"], r["sha256"]) for r in ev["logs"] if r.get("path") and r.get("sha256")],
-                  recorded_by="events")
-    verify_inputs(d, map_input_files(manifest, [r["map_id"] for r in ev["logs"] if r.get("map_id")]))
+    # The canonical tables the events came from are checked too: events mined from a table that has since
+    # been damaged or replaced are stale, and a split of them would hide it.
+    log_ids = sorted({r["log_id"] for r in ev["logs"] if r.get("log_id")})
+    verify_inputs_cached(d, "split", [
+        ([(r["path"], r["sha256"]) for r in ev["logs"] if r.get("path") and r.get("sha256")], "events"),
+        (map_input_files(manifest, [r["map_id"] for r in ev["logs"] if r.get("map_id")]), "ingest"),
+        ([f for lid in log_ids for f in log_input_files(manifest, lid)], "ingest"),
+    ])
     res = run_split(str(d), cfg, [r["path"] for r in ev["logs"]])
     entry = {k: v for k, v in res.items() if k != "warnings"}
     ecfg = EventsConfig.from_dict(ctx.recipe.events)
