@@ -1,6 +1,10 @@
 """Straightforward baseline: per event and per frame, re-render everything into a dense float32
 (T, 20, H, W) tensor (map polygons re-drawn each frame, one fillPoly per entity, no caches), then write
-dense zstd-3 Arrow IPC shards. Used by bench/bench_raster.py as the reference of every figure."""
+dense zstd-3 Arrow IPC shards. Used by bench/bench_raster.py as the reference of every figure.
+
+Helper module, imported by bench/bench_raster.py: not a script (no ``__main__``, no ``--smoke``); its code runs
+in ``python bench/bench_raster.py --smoke``.
+"""
 
 from __future__ import annotations
 
@@ -24,9 +28,11 @@ def render_dense(ras: LogRasterizer, i: int) -> np.ndarray:
     """Dense float32 (T, 20, H, W) of event ``i``, rendered naively (reuses only the sampled states)."""
     n, res, half = ras.n, ras.res, ras.half
     u, k_tgt = ras.ev_u[i], ras.ev_code[i]
-    rows = ras.h_row[u]
+    # The window's entity samples (the rasterizer's per-window CSR: the tracks present in window u).
+    a, b = ras.w_off[u], ras.w_off[u + 1]
+    codes, rows, wx, wy = ras.p_code[a:b], ras.p_row[a:b], ras.p_x[a:b], ras.p_y[a:b]
     nt = rows.shape[1]
-    x0, y0 = float(ras.h_x[u, k_tgt, -1]), float(ras.h_y[u, k_tgt, -1])
+    x0, y0 = float(ras.th_x[i, -1]), float(ras.th_y[i, -1])
     out = np.zeros((nt, 20, n, n), dtype=np.float32)
     c = ras.cols
 
@@ -50,9 +56,9 @@ def render_dense(ras: LogRasterizer, i: int) -> np.ndarray:
                 if ras.light[u, s, t] == k:
                     for p in sigs.polys[s]:
                         cv2.fillPoly(dyn, [px(p[:, 0], p[:, 1])], LIGHT_COLORS[LIGHT_CODES[k]], shift=SHIFT)
-        for kk in list(np.flatnonzero(rows[:, t] >= 0)):
-            r = rows[kk, t]
-            ex, ey = ras.h_x[u, kk, t], ras.h_y[u, kk, t]
+        for j in list(np.flatnonzero(rows[:, t] >= 0)):
+            r, kk = rows[j, t], codes[j]
+            ex, ey = wx[j, t], wy[j, t]
             cy, sy = np.cos(c["yaw"][r]), np.sin(c["yaw"][r])
             hl, hw = c["len"][r] / 2, c["wid"][r] / 2
             cx = ex + np.array([1, 1, -1, -1]) * hl * cy - np.array([1, -1, -1, 1]) * hw * sy

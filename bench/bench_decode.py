@@ -9,7 +9,8 @@ polygon footprints on 30 % of objects, string frame ids), reads the raw payloads
 
 checks every field of the sampled messages is identical, and prints msgs/s for both and the ratio.
 
-Usage: ``python bench/bench_decode.py --messages 2000``
+    python bench/bench_decode.py --messages 2000
+    python bench/bench_decode.py --smoke             # seconds: 20 messages of 5 objects
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import smoke
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
@@ -67,12 +69,15 @@ def _compare(msg: object, batch: aw.ObjectsBatch, i: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--messages", type=int, default=2000)
     ap.add_argument("--objects", type=int, default=50)
     ap.add_argument("--generic-sample", type=int, default=0, help="decode only this many with the generic decoder")
-    ap.add_argument("--legacy", action="store_true")
+    ap.add_argument("--legacy", action="store_true", help="write the legacy autoware_auto_perception_msgs schemas")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    if args.smoke:
+        args.messages, args.objects = min(args.messages, 20), min(args.objects, 5)
 
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:

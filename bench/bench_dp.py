@@ -4,6 +4,7 @@ in the same run, on the grid maps of a trained model (or synthetic ones).
     python bench/bench_dp.py --data DIR --checkpoint RUN/best.pt [--events 100] [--n-best 5]
     python bench/bench_dp.py                       # synthetic peaked 64 x 64 x 5 maps, no model needed
     python bench/bench_dp.py --device cuda ...     # model and log-softmax on the GPU, decoder input from there
+    python bench/bench_dp.py --smoke               # seconds: 2 synthetic 32 x 32 x 5 maps, 2-best
 
 Prints events/s of 1-best and N-best for both solvers and their ratio, and the share of events whose top-1
 trajectory (and whole N-best list) equals the exact one.
@@ -16,18 +17,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+import smoke
 
 
-def synthetic(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def synthetic(n: int, seed: int = 0, grid: int = 64) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Peaked maps like a trained model's: a blob per step around a noisy constant-velocity path, widening with
-    the horizon, plus noise."""
+    the horizon, plus noise. ``grid`` cells per side (the models': 64)."""
     from rotr_model.gridmap import log_softmax_grid
 
     rng = np.random.default_rng(seed)
-    g, r = 64, np.arange(64)
+    g, r = grid, np.arange(grid)
     out = []
     for _ in range(n):
-        xi0, v = np.array([31.5, 31.5]), rng.uniform(-3, 3, 2)
+        xi0, v = np.array([g / 2 - 0.5, g / 2 - 0.5]), rng.uniform(-3, 3, 2) * g / 64
         logits = np.zeros((5, g, g))
         for k in range(5):
             c = xi0 + (k + 1) * v + rng.normal(0, 0.7, 2) * (k + 1)
@@ -76,15 +78,20 @@ def main() -> None:
     ap.add_argument("--beam", type=int, default=512, help="Prefixes kept per step by the pruned solver.")
     ap.add_argument("--top1-only", action="store_true",
                     help="Compare 1-best only (the exact N-best is the slow part), e.g. on many events.")
+    ap.add_argument("--grid", type=int, default=64, help="cells per side of the synthetic maps (default 64)")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.smoke:
+        # No checkpoint is trained for a smoke run: the synthetic path, small maps (the exact DP is the slow part).
+        a.checkpoint, a.events, a.n_best, a.grid, a.beam = None, 2, 2, 32, 64
     import torch
 
     torch.set_num_threads(1)
     from rotr_model import gridmap as G
 
     cases = (from_model(a.data, a.checkpoint, a.split, a.events, a.device) if a.checkpoint
-             else synthetic(a.events))
-    src = "model " + str(a.checkpoint) if a.checkpoint else "synthetic peaked maps"
+             else synthetic(a.events, grid=a.grid))
+    src = "model " + str(a.checkpoint) if a.checkpoint else f"synthetic peaked {a.grid} x {a.grid} maps"
     print(f"{len(cases)} events ({src}), {a.n_best}-best, one core", flush=True)
     res = {}
     for method in ("pruned", "exact"):

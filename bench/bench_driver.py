@@ -10,6 +10,7 @@ The columnar code then runs at the issue's size.
     python bench/bench_driver.py                      # 100k events x 1,000 intersections, then 1 M x 10,000
     python bench/bench_driver.py --events 200000 --intersections 2000 --large-events 0
     python bench/bench_driver.py --merge-rows 50000    # shard merge of 50k rows (~4 KB of layers each)
+    python bench/bench_driver.py --smoke               # seconds: 2,000 / 5,000 events, 200 merge rows, 1 repeat
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import smoke
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -49,7 +51,11 @@ def main() -> int:
     ap.add_argument("--cap", type=int, default=150)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--merge-rows", type=int, default=20_000, help="rows of the shard-merge comparison (0: skip)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    if args.smoke:
+        args.events, args.intersections, args.logs, args.repeat = 2_000, 50, 20, 1
+        args.large_events, args.large_intersections, args.merge_rows = 5_000, 200, 200
     cfg = SplitConfig(cap=args.cap)
     w = round(7.5 * NS)
     ev = _events(np.random.default_rng(0), args.events, args.intersections, args.logs)

@@ -20,7 +20,8 @@ For each real sample in ROTR_SHARED_DATA (default ../shared/data):
 3. **Events**: ``rotr-data build`` of the sample folder (every stage) and the events it finds, with the
    funnel.
 
-    python bench/bench_ingest_sources.py [--repeat 20] [--no-build]
+    python bench/bench_ingest_sources.py [--repeat 20] [--no-build] [--shared DIR]
+    python bench/bench_ingest_sources.py --smoke     # seconds: the first sample found, 1 repeat (skips without one)
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ import shapely
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+import smoke  # noqa: E402
 
 from rotr_data.canonical.enums import VEHICLE_CLASSES  # noqa: E402
 from rotr_data.canonical.store import polylines_to_numpy  # noqa: E402
@@ -228,12 +231,18 @@ def build_events(folder: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    default_data = Path(os.environ.get("ROTR_SHARED_DATA", REPO.parent / "shared" / "data"))
-    ap.add_argument("--data", type=Path, default=default_data)
+    ap.add_argument("--shared", type=Path, default=None,
+                    help="the real samples (default: $ROTR_SHARED_DATA, else ../shared/data)")
+    # The former name of --shared; hidden, since --data names a built dataset in every other bench script.
+    ap.add_argument("--data", type=Path, dest="shared", help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--no-build", action="store_true", help="skip the end-to-end builds (events per sample)")
     ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the first allowed)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    args.data = smoke.shared_data(args.shared)
+    if args.smoke:
+        args.repeat = 1
     cpu = args.cpu if args.cpu is not None else sorted(os.sched_getaffinity(0))[0]
     os.sched_setaffinity(0, {cpu})  # one core; the figures are CPU seconds of this process
     pa.set_cpu_count(1)
@@ -248,6 +257,12 @@ def main() -> None:
          args.data / "nuscenes-mini-scenarionet" / "sd_nuscenes_v1.0-mini_scene-0553.pkl", scenarionet_fns,
          ingest_scenarionet),
     ]
+    if args.smoke:
+        # One small sample is enough to run every step; without any, there is nothing to measure.
+        samples = [s for s in samples if s[1].is_file()][:1]
+        if not samples:
+            print(f"smoke: no WOMD or ScenarioNet sample under {args.data} (set ROTR_SHARED_DATA); skipped")
+            return
     report = {}
     for name, path, fns_of, ingest in samples:
         if not path.is_file():

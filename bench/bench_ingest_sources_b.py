@@ -1,6 +1,8 @@
 """Ingest figures of the AV2 Motion, INTERACTION and Lyft L5 adapters.
 
-Usage: python bench/bench_ingest_sources_b.py [--shared ../shared/data] [--rows 500000] [--skip-build]
+    python bench/bench_ingest_sources_b.py [--shared ../shared/data] [--rows 500000] [--skip-build]
+    python bench/bench_ingest_sources_b.py --smoke   # seconds: the first sample found, ~2,000 rows, 1 repeat
+                                                     # (skips without one)
 
 1. Throughput, one core: the process is pinned to one CPU and pyarrow uses one thread; the figure is rows per
    CPU second of this process, best of 5 (wall-clock rows/s are printed too; on a shared machine they include
@@ -40,14 +42,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import shapely
+import smoke
 
 from rotr_data.adapters.av2_motion import AV2M_CLASS_MAP, AV2M_EXTENT_M, ingest_av2_motion
 from rotr_data.adapters.interaction import INTERACTION_CLASS_MAP, ingest_interaction
 from rotr_data.adapters.lyft_l5 import LABEL_THRESHOLD, LYFT_CLASS_MAP, iter_lyft_l5
 from rotr_data.canonical.enums import VEHICLE_CLASSES
 from rotr_data.canonical.store import polylines_to_numpy, write_log
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def best_of(fn: Callable[[], int], n: int = 3) -> tuple[float, int, float]:
@@ -189,26 +190,43 @@ def naive_lyft(path: Path) -> int:
 
 
 # ------------------------------------------------------------------------------- figures
-def throughput(shared: Path, rows: int, tmp: Path) -> None:
+SOURCES = ("av2-motion", "interaction", "lyft-l5")
+
+
+def present(shared: Path) -> list[str]:
+    """The sources of SOURCES whose real sample is under ``shared``."""
+    found = {"av2-motion": bool(glob.glob(str(shared / "av2-motion" / "*" / "scenario_*.parquet"))),
+             "interaction": (shared / "interaction").is_dir()
+             and next((shared / "interaction").rglob("vehicle_tracks_*.csv"), None) is not None,
+             "lyft-l5": (shared / "lyft-l5" / "single_scene.zarr").is_dir()}
+    return [s for s in SOURCES if found[s]]
+
+
+def throughput(shared: Path, rows: int, tmp: Path, sources: list[str], repeat: int | None = None) -> None:
+    """``repeat``: runs per figure (default: best of 5 for the adapters, 3 for the write, 2 for the baseline)."""
     print(f"\n## Ingest throughput, one core (inputs tiled to ~{rows:,} track rows)\n")
     print("| source | track rows | adapter rows/s (CPU) | +write rows/s (CPU) | naive row-wise rows/s (CPU) | ratio "
           "| adapter / naive rows/s (wall) |")
     print("|---|---|---|---|---|---|---|")
-    av2m_src = Path(glob.glob(str(shared / "av2-motion" / "*"))[0])
-    av2m = tile_av2_motion(av2m_src, tmp / "av2m" / av2m_src.name, rows)
-    inter = tile_interaction(next((shared / "interaction").rglob("vehicle_tracks_*.csv")), tmp / "inter", rows)
-    lyft = tile_lyft(shared / "lyft-l5" / "single_scene.zarr", tmp / "lyft" / "bench.zarr", rows)
-    cases = [
-        ("av2-motion", lambda: ingest_av2_motion(av2m)[0], lambda: naive_av2_motion(av2m)),
-        ("interaction", lambda: ingest_interaction(inter, map_id="m"), lambda: naive_interaction(inter)),
-        ("lyft-l5", lambda: next(iter_lyft_l5(lyft)), lambda: naive_lyft(lyft)),
-    ]
+    cases = []
+    if "av2-motion" in sources:
+        av2m_src = Path(glob.glob(str(shared / "av2-motion" / "*"))[0])
+        av2m = tile_av2_motion(av2m_src, tmp / "av2m" / av2m_src.name, rows)
+        cases.append(("av2-motion", lambda: ingest_av2_motion(av2m)[0], lambda: naive_av2_motion(av2m)))
+    if "interaction" in sources:
+        inter = tile_interaction(next((shared / "interaction").rglob("vehicle_tracks_*.csv")), tmp / "inter", rows)
+        cases.append(("interaction", lambda: ingest_interaction(inter, map_id="m"), lambda: naive_interaction(inter)))
+    if "lyft-l5" in sources:
+        lyft = tile_lyft(shared / "lyft-l5" / "single_scene.zarr", tmp / "lyft" / "bench.zarr", rows)
+        cases.append(("lyft-l5", lambda: next(iter_lyft_l5(lyft)), lambda: naive_lyft(lyft)))
     for name, ours, naive in cases:
         logs: list = []
-        t_ours, n, w_ours = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1], n=5)  # noqa: B023
+        t_ours, n, w_ours = best_of(lambda: (logs.append(ours()), len(logs[-1].tracks))[1],  # noqa: B023
+                                    n=repeat or 5)
         out = tmp / f"out_{name}"
-        t_write, _, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1])  # noqa: B023
-        t_naive, n_naive, w_naive = best_of(naive, n=2)
+        t_write, _, _ = best_of(lambda: (write_log(out, logs[-1]), len(logs[-1].tracks))[1],  # noqa: B023
+                                n=repeat or 3)
+        t_naive, n_naive, w_naive = best_of(naive, n=repeat or 2)
         r_ours, r_naive = n / t_ours, n_naive / t_naive
         print(f"| {name} | {n:,} | {r_ours:,.0f} | {n / (t_ours + t_write):,.0f} | {r_naive:,.0f} | "
               f"{r_ours / r_naive:.1f}x | {n / w_ours:,.0f} / {n_naive / w_naive:,.0f} |")
@@ -231,7 +249,7 @@ def _lane_polys(lanes: pa.Table) -> list:
     return out
 
 
-def samples(shared: Path, tmp: Path) -> None:
+def samples(shared: Path, tmp: Path, sources: list[str]) -> None:
     from rotr_data.build import BuildOptions, build
     from rotr_data.canonical.store import list_logs, read_log, read_map
     from rotr_data.config import load_recipe
@@ -241,7 +259,7 @@ def samples(shared: Path, tmp: Path) -> None:
     print("| sample | vehicle rows | in drivable areas | in lane polygons | moving (> 1 m/s) in lane polygons | events "
           "| funnel / note |")
     print("|---|---|---|---|---|---|---|")
-    for name in ("av2-motion", "interaction", "lyft-l5"):
+    for name in sources:
         out = tmp / f"build_{name}"
         note = ""
         try:
@@ -275,20 +293,30 @@ def samples(shared: Path, tmp: Path) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shared", type=Path,
-                    default=Path(os.environ.get("ROTR_SHARED_DATA", REPO.parent / "shared" / "data")))
-    ap.add_argument("--rows", type=int, default=500_000)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--shared", type=Path, default=None,
+                    help="the real samples (default: $ROTR_SHARED_DATA, else ../shared/data)")
+    ap.add_argument("--rows", type=int, default=500_000, help="track rows each sample is tiled to")
     ap.add_argument("--skip-build", action="store_true", help="only the throughput table")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    shared = smoke.shared_data(args.shared)
+    sources = present(shared) if args.smoke else list(SOURCES)
+    if args.smoke:
+        # One small sample is enough to run every step; without any, there is nothing to measure.
+        if not sources:
+            print(f"smoke: no AV2 Motion, INTERACTION or Lyft L5 sample under {shared} (set ROTR_SHARED_DATA); "
+                  "skipped")
+            return
+        sources, args.rows = sources[:1], min(args.rows, 2_000)
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     pa.set_cpu_count(1)
     pa.set_io_thread_count(1)
     with tempfile.TemporaryDirectory(prefix="rotr_bench_b_") as d:
         tmp = Path(d)
-        throughput(args.shared, args.rows, tmp)
+        throughput(shared, args.rows, tmp, sources, repeat=1 if args.smoke else None)
         if not args.skip_build:
-            samples(args.shared, tmp)
+            samples(shared, tmp, sources)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ frequent light colour there (``light_along_path``) is compared with ``tl_state``
     python bench/bench_light.py DIR [--split test]            # the shards of DIR as built
     python bench/bench_light.py DIR --variants                # also re-render in memory: lane polygons (the old
                                                               # encoding) and centre strips of several widths
+    python bench/bench_light.py --smoke --data DIR            # seconds: every split and variant of the tiny world
+                                                              # (built when DIR is not given)
 
 Events count when their own intersection (``intersection_id``, the nearest at t0, from the map) is signalized,
 its centre lies inside the raster and not behind the target (a moving target that has left it takes the light
@@ -24,6 +26,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import smoke
 
 RULE = ["first"]
 
@@ -181,12 +184,19 @@ def report(name: str, pairs: list[tuple[str, str]]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("dataset", type=Path)
+    ap.add_argument("dataset", type=Path, nargs="?", default=None, help="a built dataset (or --data DIR)")
+    ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
     ap.add_argument("--split", default="test", help="train, val, test or all")
     ap.add_argument("--variants", action="store_true", help="Also re-render with other light encodings.")
     ap.add_argument("--rule", choices=["first", "majority"], default="first",
                     help="Reading rule along the path (rotr_data.raster.spec.light_along_path).")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.dataset and a.data and a.dataset != a.data:
+        ap.error("give the dataset once: DATASET or --data DIR")
+    a.dataset = smoke.dataset(a.dataset or a.data, a.smoke, "DATASET (or --data DIR)")
+    if a.smoke:  # the tiny world is small enough for every split and every variant
+        a.split, a.variants = "all", True
     RULE[0] = a.rule
     t = time.perf_counter()
     splits = ("train", "val", "test") if a.split == "all" else (a.split,)

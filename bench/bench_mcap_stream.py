@@ -9,6 +9,7 @@ recorder writes them). Each reader runs in a fresh subprocess, which reports its
 
     python bench/bench_mcap_stream.py --out /tmp/big.mcap            # 4.2 GB, both readers
     python bench/bench_mcap_stream.py --out /tmp/big.mcap --skip-baseline
+    python bench/bench_mcap_stream.py --out /tmp/small.mcap --smoke  # seconds: 4 MB (10 s of 40 KB blobs)
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import smoke
 
 CHILD = r"""
 import json, resource, sys, tempfile, time
@@ -46,7 +49,10 @@ def main() -> int:
     ap.add_argument("--blob-mb", type=float, default=2.0)
     ap.add_argument("--skip-baseline", action="store_true", help="Do not run the whole-file scanner")
     ap.add_argument("--keep", action="store_true", help="Keep the generated file")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    if args.smoke:
+        args.gb, args.blob_mb = min(args.gb, 0.004), min(args.blob_mb, 0.04)
     from rotr_data.ros2.synthetic import write_log_with_blob_topic
 
     blob = int(args.blob_mb * 1e6)

@@ -9,6 +9,8 @@ rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when a
 float32) in events/s, so the model numbers can be compared with what the loader can feed.
 ``--ref PATH``: a folder holding another ``rotr_model`` package (e.g. ``git archive HEAD rotr_model | tar -x -C
 /tmp/old``); its models are timed interleaved with the current ones (same load), rows marked ``ref``.
+
+    python bench/bench_model.py --smoke [--data DIR]   # seconds: the tiny size, batch 2, 1 step, CPU
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import sys
 import time
 from typing import Any
 
+import smoke
 import torch
 
 
@@ -110,7 +113,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0: torch's default).")
     ap.add_argument("--data", default=None, help="Dataset folder: also time read+collate and densify.")
     ap.add_argument("--ref", default=None, help="Folder with a reference rotr_model package to time alongside.")
+    ap.add_argument("--data-batches", type=int, default=8, help="batches read and densified with --data")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.smoke:  # every head and decoder, at the test size; the data path on 2 batches when --data is given
+        a.size, a.batch, a.steps, a.devices, a.data_batches = "tiny", 2, 1, "cpu", 2
     if a.threads:
         torch.set_num_threads(a.threads)
     sizes = [a.size] if a.size else a.sizes.split(",")
@@ -119,7 +126,7 @@ def main() -> None:
     print(f"batch={a.batch} threads={torch.get_num_threads()} torch {torch.__version__}"
           + (f" gpu={torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""))
     if a.data:
-        r, d = bench_data(a.data, a.batch, 8, None)
+        r, d = bench_data(a.data, a.batch, a.data_batches, None)
         print(f"data {a.data}: read+collate {r:.0f} ev/s, densify {d:.0f} ev/s")
     print(f"{'size':6s} {'tree':4s} {'head':9s} {'decoder':8s} {'device':10s} {'fwd ms':>8s} {'fwd+bwd ms':>11s} "
           f"{'train ev/s':>10s}")

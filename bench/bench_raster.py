@@ -1,7 +1,11 @@
 """Raster / shard / loader benchmarks on one core, each beside the baseline of bench/baseline_raster.py.
 
+Prints a JSON object of every figure (kernel, end to end, loaders, storage formats), then the ratios of the
+raster kernel and of the end-to-end path to the baseline.
+
     rotr-data build --out /tmp/ds1h --workers 2 --quiet   # the default 1 h sample world
     python bench/bench_raster.py /tmp/ds1h
+    python bench/bench_raster.py --smoke --data DIR       # seconds, on the tiny world (built when DIR is not given)
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ pa.set_cpu_count(1)
 pa.set_io_thread_count(1)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import smoke  # noqa: E402
 from baseline_raster import render_dense, write_dense_shard  # noqa: E402
 
 from rotr_data.canonical import read_log, read_map  # noqa: E402
@@ -41,11 +46,17 @@ from rotr_data.stages.events import EventsConfig  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("dataset_dir", type=Path)
-    ap.add_argument("--baseline-events", type=int, default=40)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dataset_dir", type=Path, nargs="?", default=None, help="a built dataset (or --data DIR)")
+    ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
+    ap.add_argument("--baseline-events", type=int, default=40, help="events rendered by the baseline (default 40)")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
-    d = a.dataset_dir
+    if a.dataset_dir and a.data and a.dataset_dir != a.data:
+        ap.error("give the dataset once: DATASET_DIR or --data DIR")
+    d = smoke.dataset(a.dataset_dir or a.data, a.smoke, "DATASET_DIR (or --data DIR)")
+    if a.smoke:
+        a.baseline_events = min(a.baseline_events, 2)
     res: dict[str, object] = {}
     m = read_json(d / "manifest.json")
     ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
@@ -141,6 +152,10 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     del dense
     print(json.dumps(res, indent=1))
+    print(f"raster kernel {res['kernel_events_per_s']:,} events/s vs baseline {res['baseline_kernel_events_per_s']:,} "
+          f"({res['kernel_events_per_s'] / res['baseline_kernel_events_per_s']:.1f}x); end to end "
+          f"{res['end_to_end_events_per_s']:,} vs {res['baseline_end_to_end_events_per_s']:,} events/s "
+          f"({res['end_to_end_events_per_s'] / res['baseline_end_to_end_events_per_s']:.1f}x)")
 
 
 def formats(out: list, tmp: Path) -> dict[str, dict[str, float]]:

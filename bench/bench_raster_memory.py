@@ -11,6 +11,7 @@ RSS (``ru_maxrss``), the RSS once its inputs are in memory, and the bytes of the
 
     python bench/bench_raster_memory.py --data DIR                 # 1 h and 8 h
     python bench/bench_raster_memory.py --data DIR --hours 1,4,8,16
+    python bench/bench_raster_memory.py --smoke --data DIR     # seconds: the tiny world's log tiled to 3 and 6 min
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import smoke
 
 CHILD = r"""
 import json, resource, sys, time
@@ -86,10 +89,14 @@ print(json.dumps(out))
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, required=True, help="A built dataset")
+    ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
     ap.add_argument("--hours", default="1,8")
     ap.add_argument("--log", default=None, help="Log to tile (default: the one with the most events)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    args.data = smoke.dataset(args.data, args.smoke)
+    if args.smoke:
+        args.hours = "0.05,0.1"
     import pyarrow.parquet as pq
 
     ev = pq.read_table(args.data / "events.parquet", columns=["log_id", "split"]).to_pydict()
@@ -115,7 +122,7 @@ def main() -> int:
               f"({r['dense_mb'] / r['hours']:,.0f} MB per hour){extra}", flush=True)
     a, b = rows[0], rows[-1]
     growth = (b["own_mb"] / b["hours"]) / (a["own_mb"] / a["hours"])
-    print(f"rasterizer memory per hour of log, {b['hours']:.0f} h vs {a['hours']:.0f} h: {growth:.2f}x "
+    print(f"rasterizer memory per hour of log, {b['hours']:.3g} h vs {a['hours']:.3g} h: {growth:.2f}x "
           f"(flat: 1.0; the former layout: {(b['dense_mb'] / b['hours']) / (a['dense_mb'] / a['hours']):.1f}x)")
     return 0
 

@@ -1,6 +1,8 @@
 """Ray executor on a 2-node Ray cluster on this machine: tasks per second, and build-time scaling 2 nodes vs 1.
 
     python bench/bench_ray.py [--work /tmp/rotr_bench_ray] [--recipe sample_world] [--port 6391] [--no-local]
+    python bench/bench_ray.py --smoke --data DIR --work /tmp/ray_smoke   # the tiny world's raw logs (DIR/raw),
+                                                                        # 20 trivial tasks
 
 1. Generates the recipe's sample world once into WORK/raw (reused when WORK/raw/world.json exists).
 2. Starts a Ray head node (``ray start --head --block --num-cpus 1``) on 127.0.0.1, and later a second node
@@ -25,6 +27,7 @@ import argparse
 import contextlib
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -34,6 +37,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import smoke  # noqa: E402
 
 
 def free_ports(n: int) -> list[int]:
@@ -130,9 +136,9 @@ def wait_for_cpus(address: str, cpus: int, nodes: list[subprocess.Popen[bytes]],
         time.sleep(2)
 
 
-def tasks_per_second(address: str, n: int) -> tuple[float, float]:
+def tasks_per_second(address: str, n: int, cpu_work: int = 20_000_000) -> tuple[float, float]:
     """Trivial tasks per second through RayExecutor.map on the running cluster (after a warm-up), and the
-    wall time of 8 CPU-bound tasks (``sum(range(2e7))`` each, about 0.3 s of one idle core)."""
+    wall time of 8 CPU-bound tasks (``sum(range(cpu_work))`` each; 2e7: about 0.3 s of one idle core)."""
     import ray
 
     from rotr_data.executor import RayExecutor
@@ -145,7 +151,7 @@ def tasks_per_second(address: str, n: int) -> tuple[float, float]:
         dt = time.perf_counter() - t0
         assert out == list(range(n, 0, -1))
         t0 = time.perf_counter()
-        ex.map(sum, [range(20_000_000)] * 8, desc="cpu")
+        ex.map(sum, [range(cpu_work)] * 8, desc="cpu")
         cpu_s = time.perf_counter() - t0
     finally:
         ray.shutdown()  # disconnects this driver; the cluster keeps running
@@ -197,20 +203,39 @@ def tree(root: Path) -> dict[str, bytes]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/tmp/rotr_bench_ray"))
-    ap.add_argument("--recipe", default="sample_world")
+    ap.add_argument("--work", "--out", type=Path, default=Path("/tmp/rotr_bench_ray"),
+                    help="work folder: the generated world (WORK/raw), the builds and the Ray logs")
+    ap.add_argument("--recipe", default="sample_world", help="the sample world to generate into WORK/raw")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="a built sample-world dataset whose raw/ logs are the input (instead of generating WORK/raw)")
     ap.add_argument("--port", type=int, default=6391, help="GCS port of the head node (127.0.0.1)")
     ap.add_argument("--worker-ports", type=int, default=31000,
                     help="First port of the workers' ranges (node i: 500 ports from here + 500 i)")
     ap.add_argument("--noop-tasks", type=int, default=400)
     ap.add_argument("--no-local", action="store_true", help="Skip the local-pool reference build.")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.smoke:
+        a.noop_tasks, a.recipe = min(a.noop_tasks, 20), "sample_world_tiny"
     # Drivers (this process and the builds it starts) connect to 127.0.0.1 as given: in Ray's single-machine
     # mode it is not swapped for the machine's outward address.
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     work = a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
+    # Ray (>= 2.5x) starts clusters with token authentication on, and `ray start` wants the token to exist: one
+    # fresh token for this bench's private cluster, which its nodes, this driver and the builds it starts (all
+    # inheriting this environment) read from the file RAY_AUTH_TOKEN_PATH names.
+    token = work / "ray_auth_token"
+    token.unlink(missing_ok=True)
+    fd = os.open(token, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secrets.token_hex(32))
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
     raw = work / "raw"
+    if a.data is not None:
+        raw = a.data.resolve() / "raw"
+        if not (raw / "world.json").is_file():
+            smoke.fail(f"{a.data}: no raw/world.json (not a sample-world build)")
     from rotr_data.config import load_recipe
     from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 
@@ -220,6 +245,8 @@ def main() -> None:
         generate_sample_world(raw, cfg, workers=2, progress=False)
         print(f"generated the {a.recipe} sample world into {raw} in {time.perf_counter() - t0:.1f} s")
     inputs = usable_logs(raw)
+    if a.smoke:
+        inputs = inputs[:1]
     print(f"input: {len(inputs)} logs of {raw}; machine: {os.cpu_count()} cores, load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     if not port_is_free(a.port):
@@ -239,34 +266,40 @@ def main() -> None:
                 nodes.append(start_node(["--address", address], work / "ray_worker.log", work,
                                         (a.worker_ports + 500, a.worker_ports + 999)))
                 wait_for_cpus(address, 2, nodes, logs)
-            tps, cpu_s = tasks_per_second(address, a.noop_tasks)
+            tps, cpu_s = tasks_per_second(address, a.noop_tasks, 200_000 if a.smoke else 20_000_000)
+            results[f"ray{n_nodes}"] = {"noop_tps": tps, "cpu_s": cpu_s}
+            line = f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; 8 CPU-bound tasks {cpu_s:5.2f} s"
+            if a.smoke and n_nodes == 1:  # one build is the same code path; the 2-node one also spreads tasks
+                print(line + "; build: on 2 nodes only (smoke)")
+                continue
             out = work / f"out_ray{n_nodes}"
             wall = build(inputs, out, work, ["--executor", "ray", "--ray-address", address])
             n_tasks = stage_tasks(out)
-            results[f"ray{n_nodes}"] = {"noop_tps": tps, "cpu_s": cpu_s, "build_s": wall, "tasks": n_tasks}
+            results[f"ray{n_nodes}"].update(build_s=wall, tasks=n_tasks)
             stages = json.loads((out / "run.json").read_text())["stage_wall_s"]
-            print(f"{n_nodes} node(s): {tps:7.1f} trivial tasks/s; 8 CPU-bound tasks {cpu_s:5.2f} s; "
-                  f"build {wall:6.1f} s, {n_tasks} stage tasks, {n_tasks / wall:.2f} stage tasks/s; stages "
+            print(line + f"; build {wall:6.1f} s, {n_tasks} stage tasks, {n_tasks / wall:.2f} stage tasks/s; stages "
                   + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
     finally:
         for p in reversed(nodes):
             stop_node(p)
         shutil.rmtree(tmp, ignore_errors=True)
     r1, r2 = results["ray1"], results["ray2"]
-    print(f"scaling, 2 nodes vs 1 node: build {r1['build_s'] / r2['build_s']:.2f}x faster "
-          f"({r1['build_s']:.1f} s -> {r2['build_s']:.1f} s); trivial tasks/s {r2['noop_tps'] / r1['noop_tps']:.2f}x; "
+    build_ratio = (f"build {r1['build_s'] / r2['build_s']:.2f}x faster ({r1['build_s']:.1f} s -> {r2['build_s']:.1f} s)"
+                   if "build_s" in r1 else "build on 2 nodes only")
+    print(f"scaling, 2 nodes vs 1 node: {build_ratio}; trivial tasks/s {r2['noop_tps'] / r1['noop_tps']:.2f}x; "
           f"CPU-bound tasks {r1['cpu_s'] / r2['cpu_s']:.2f}x")
     if not a.no_local:
         wall = build(inputs, work / "out_local", work, ["--workers", "2"])
         print(f"reference: local process pool, 2 workers: build {wall:.1f} s "
               f"(Ray 2 nodes / local: {r2['build_s'] / wall:.2f}x the time)")
         ref = tree(work / "out_local")
-        for name in ("out_ray1", "out_ray2"):
+        names = [f"out_{k}" for k, r in results.items() if "build_s" in r]
+        for name in names:
             other = tree(work / name)
             diff = sorted(k for k in set(ref) | set(other) if ref.get(k) != other.get(k))
             if diff:
                 raise SystemExit(f"error: {name} differs from the local build in {diff[:5]}")
-        print("all three builds wrote byte-identical folders (run.json, PNGs and the journal aside)")
+        print(f"all {len(names) + 1} builds wrote byte-identical folders (run.json, PNGs and the journal aside)")
 
 
 if __name__ == "__main__":
