@@ -4,7 +4,8 @@ Generates a recipe's sample world (default: the built-in 1 h ``sample_world``) a
 real-time factor (simulated seconds per wall second of the whole simulation: SUMO, perception and MCAP writing
 of all its egos), then the wall time per hour of logs for the worker count used.
 
-Usage: ``python bench/bench_sample_world.py [--recipe sample_world] [--workers 1] [--out DIR]``
+    python bench/bench_sample_world.py [--recipe sample_world] [--workers 1] [--out DIR]
+    python bench/bench_sample_world.py --smoke    # seconds: the tiny world cut to 40 s of logs, short warm-up
 """
 
 from __future__ import annotations
@@ -14,17 +15,24 @@ import tempfile
 import time
 from pathlib import Path
 
+import smoke
+
 from rotr_data.config import load_recipe
 from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--recipe", default="sample_world")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--recipe", default="sample_world", help="a recipe name or file (default: sample_world)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="output folder (default: a temporary one)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
-    cfg = SampleWorldConfig.from_dict(load_recipe(args.recipe).sample_world or {})
+    sw = dict(load_recipe("sample_world_tiny" if args.smoke else args.recipe).sample_world or {})
+    if args.smoke:  # the same generation, over less simulated time: 2 logs of 20 s after a 30 s warm-up
+        args.recipe = "sample_world_tiny, smoke"
+        sw.update(duration_s=40.0, warmup_s=30.0)
+    cfg = SampleWorldConfig.from_dict(sw)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         t0 = time.perf_counter()

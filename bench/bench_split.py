@@ -2,6 +2,7 @@
 
     python bench/bench_split.py [--units 10000] [--events 1000000] [--baseline-units 1000]
                                 [--baseline-events 100000] [--seed 0]
+    python bench/bench_split.py --smoke     # seconds: 200 units / 20,000 events, small hard cases, 100-unit baseline
 
 1. The scale case: ``--units`` intersections holding ``--events`` events in all, with realistic skewed sizes
    (log-normal, capped at 5000 as the cap stage does), split to the paper's 12.6 % test fraction; prints the
@@ -19,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+import smoke
 
 from rotr_data.stages.split import best_subset
 
@@ -97,13 +99,19 @@ def timed(fn, *args, **kw):  # type: ignore[no-untyped-def]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--units", type=int, default=10_000)
-    ap.add_argument("--events", type=int, default=1_000_000)
-    ap.add_argument("--baseline-units", type=int, default=1000)
-    ap.add_argument("--baseline-events", type=int, default=100_000)
+    ap.add_argument("--units", type=int, default=10_000, help="intersections of the scale case")
+    ap.add_argument("--events", type=int, default=1_000_000, help="events of the scale case")
+    ap.add_argument("--baseline-units", type=int, default=1000, help="units of the case both DPs solve exactly")
+    ap.add_argument("--baseline-events", type=int, default=100_000, help="events of that case")
     ap.add_argument("--test-fraction", type=float, default=0.126)
     ap.add_argument("--seed", type=int, default=0)
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    # The harder inputs: (units, smallest, largest unit size).
+    hard_cases = ((6_000, 2000, 5000), (10_000, 2000, 5000), (20_000, 3000, 5000))
+    if a.smoke:
+        a.units, a.events, a.baseline_units, a.baseline_events = 200, 20_000, 100, 2_000
+        hard_cases = ((60, 200, 500), (100, 300, 500))
     rng = np.random.default_rng(a.seed + 1)
 
     sizes = skewed_sizes(a.units, a.events, a.seed)
@@ -121,7 +129,7 @@ def main() -> None:
 
     # Harder inputs: no tiny units, so the table never closes early. Exact while within the DP's budget,
     # else the greedy + neighbourhood-DP fallback (with its proven lower bound on the gap).
-    for units, lo, hi in ((6_000, 2000, 5000), (10_000, 2000, 5000), (20_000, 3000, 5000)):
+    for units, lo, hi in hard_cases:
         hard = np.random.default_rng(a.seed + units).integers(lo, hi + 1, units)
         htarget = round(a.test_fraction * int(hard.sum()))
         hinfo: dict = {}

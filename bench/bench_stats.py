@@ -1,6 +1,7 @@
 """Statistics-report speed on a synthetic 1 M-event dataset (target: under a minute on this machine).
 
-Usage: python bench/bench_stats.py [--events 1000000] [--logs 200] [--out /tmp/rotr_bench_stats]
+    python bench/bench_stats.py [--events 1000000] [--logs 200] [--out /tmp/rotr_bench_stats]
+    python bench/bench_stats.py --smoke --out /tmp/stats_smoke   # seconds: 2,000 events, 3 logs x 200 tracks
 
 Synthesizes `events.parquet`, the split report, the funnel and per-log `track_summary.parquet` /
 `log.json` files (the tables the report reads), then times `rotr_data.stages.stats.write_report`.
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import smoke
 
 from rotr_data.canonical.io import write_json, write_table
 from rotr_data.canonical.store import LogMeta
@@ -23,7 +25,7 @@ from rotr_data.stages.events import EVENTS, MANEUVERS
 from rotr_data.stages.stats import write_report
 
 
-def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0) -> None:
+def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0, n_tracks: int = 5000) -> None:
     rng = np.random.default_rng(seed)
     n_inter = max(10, n_events // 2500)
     inter = rng.integers(0, n_inter, n_events)
@@ -55,7 +57,7 @@ def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0) -> None:
     for k in range(n_logs):
         lid = f"log{k:04d}"
         d = out / "canonical" / "logs" / lid
-        n_tr = 5000
+        n_tr = n_tracks
         ts = pa.table({
             "log_id": pa.array([lid] * n_tr), "track_id": pa.array([f"t{i}" for i in range(n_tr)]),
             "object_class": pa.array(["vehicle"] * n_tr), "first_ns": pa.array(np.zeros(n_tr, np.int64)),
@@ -69,16 +71,21 @@ def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--events", type=int, default=1_000_000)
     ap.add_argument("--logs", type=int, default=200)
-    ap.add_argument("--out", type=Path, default=Path("/tmp/rotr_bench_stats"))
+    ap.add_argument("--tracks", type=int, default=5000, help="track summaries per log (default 5,000)")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/rotr_bench_stats"),
+                    help="the synthetic dataset's folder (removed first)")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.smoke:
+        a.events, a.logs, a.tracks = min(a.events, 2_000), min(a.logs, 3), min(a.tracks, 200)
     shutil.rmtree(a.out, ignore_errors=True)
     t = time.perf_counter()
-    synthesize(a.out, a.events, a.logs)
+    synthesize(a.out, a.events, a.logs, n_tracks=a.tracks)
     dt = time.perf_counter() - t
-    print(f"synthesized {a.events:,} events and {a.logs} logs x 5,000 track summaries in {dt:.1f} s")
+    print(f"synthesized {a.events:,} events and {a.logs} logs x {a.tracks:,} track summaries in {dt:.1f} s")
     t = time.perf_counter()
     # The synthetic logs have no tracks to draw: no gallery (its cost is bounded, 4 thumbnails per group).
     stats = write_report(a.out, gallery_per_group=0)

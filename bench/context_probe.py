@@ -11,7 +11,10 @@ Printed: the test RMSE of the predicted 5 s arc length (m) against constant spee
 of following the route prior (the Rules path where the road is given, the heading ray otherwise) with that
 arc length. Ridge regression on the features and their pairwise products with the speed.
 
+The baseline is the first row: constant speed |v₀|·t along the same route prior.
+
     python bench/context_probe.py --data DIR
+    python bench/context_probe.py --smoke [--data DIR]   # seconds, on the tiny world (built when DIR is not given)
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import smoke
 import torch
 
 from rotr_model.context import LEAD_FEATURES, context_inputs
@@ -59,9 +63,11 @@ def design(d: dict[str, np.ndarray], n_feat: int) -> np.ndarray:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, required=True)
-    ap.add_argument("--ridge", type=float, default=1.0)
+    ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
+    ap.add_argument("--ridge", type=float, default=1.0, help="ridge penalty of the linear probe")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    args.data = smoke.dataset(args.data, args.smoke)
     src = open_dataset(args.data)
     st = steps_s(src.info)
     print(f"{args.data}: train {src.num_events('train')}, test {src.num_events('test')} events")

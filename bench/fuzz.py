@@ -9,6 +9,7 @@ if any reader crashed.
     python bench/fuzz.py                       # 10,000 cases per reader (~10-15 min on 2 cores)
     python bench/fuzz.py --cases 500 --readers mcap,cdr
     python bench/fuzz.py --dataset data/tiny   # shard fuzzer on an existing rasterized dataset
+    python bench/fuzz.py --smoke [--data DIR]  # seconds: 5 derandomized cases per reader (DIR: the tiny world)
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import smoke  # noqa: E402
 
 
 def _tiny_dataset(out: Path) -> Path:
@@ -34,12 +38,17 @@ def _tiny_dataset(out: Path) -> Path:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", type=int, default=10_000, help="hypothesis examples per reader (default 10,000)")
     ap.add_argument("--readers", default="", help="comma-separated subset (default: all)")
-    ap.add_argument("--dataset", type=Path, default=None, help="rasterized dataset for the shard fuzzer")
+    ap.add_argument("--data", "--dataset", dest="dataset", type=Path, default=None,
+                    help="rasterized dataset for the shard fuzzer (default: the tiny world, built in a temporary "
+                         "folder)")
     ap.add_argument("--derandomize", action="store_true", help="the CI's fixed example sequence")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    if args.smoke:
+        args.cases, args.derandomize = min(args.cases, 5), True
     warnings.simplefilter("ignore")
     import test_fuzz as F
 

@@ -15,6 +15,7 @@ Overall and per manoeuvre. Targets slower than 0.5 m/s at t0 keep CV in the firs
 lane).
 
     python bench/route_prior_ceiling.py --data DIR [--split test]
+    python bench/route_prior_ceiling.py --smoke [--data DIR]   # seconds, on the tiny world (built without DIR)
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import smoke
 
 from rotr_data.canonical import read_map
 from rotr_model import baselines as B
@@ -32,9 +34,11 @@ from rotr_model.evaluate import collect_truth
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, required=True, help="a built dataset (rotr-data build)")
-    ap.add_argument("--split", default="test")
+    ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
+    ap.add_argument("--split", default="test", help="train, val or test (default test)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    args.data = smoke.dataset(args.data, args.smoke)
     src = open_dataset(args.data)
     truth = collect_truth(src, args.split)
     st = steps_s(src.info)
