@@ -9,6 +9,8 @@ target, with PASS/FAIL; then SUMO's real-time factor and the generation cost per
     python bench/bench_sample_city.py --data /tmp/city            # check an existing build
     python bench/bench_sample_city.py --recipe sample_city_learn --out /tmp/learn --min-intersections 88
     python bench/bench_sample_city.py --out /tmp/seeds --seeds 0,1,2,3   # the same recipe over four seeds
+    python bench/bench_sample_city.py --smoke [--data DIR]        # seconds: the tiny world's figures (built
+                                                                  # when DIR is not given); exit 0 on FAIL rows
 
 With ``--seeds`` the recipe is built once per seed (``OUT/seed_K``) and the table gives each seed's value, the
 mean and the worst seed; a figure holds when it holds for every seed.
@@ -22,6 +24,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import smoke
 
 from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
 
@@ -44,7 +48,13 @@ def main() -> int:
                     help="Override the intersections target (the learn world needs 88)")
     ap.add_argument("--json", type=Path, help="Write the figures as JSON here")
     ap.add_argument("--seeds", default=None, help="Comma-separated seeds: build and check each (needs --out)")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    if args.smoke:
+        # The same figures and table on the tiny world (which is not sized to meet the targets), one build.
+        args.seeds, args.recipe = None, "sample_world_tiny"
+        if args.data is None and args.out is None:
+            args.data = smoke.dataset(None, True)
     if args.seeds:
         return _seeds(args)
     if args.data is None and args.out is None:
@@ -90,7 +100,7 @@ def main() -> int:
         print(f"rotr-data build (every stage): {build_s:.1f} s")
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2, sort_keys=True))
-    return 0 if all(ok for *_, ok in rows) and every else 1
+    return 0 if args.smoke or (all(ok for *_, ok in rows) and every) else 1
 
 
 def _recipe_path(name: str) -> Path:

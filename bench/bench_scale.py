@@ -19,20 +19,25 @@ The baseline is the 1 h build of the same run: each larger size prints its per-h
 (1.0 = linear cost). ``--hours`` takes any list; the largest build made is the last one.
 
     python bench/bench_scale.py --out /tmp/scale [--hours 1,4,16] [--workers 2]
+    python bench/bench_scale.py --smoke [--out DIR]   # seconds: the tiny world's recipe at 0.01 and 0.02 h, 30 s
+                                                      # warm-up (DIR: a temporary folder when not given)
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import resource
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+import smoke
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,10 +67,14 @@ def _tree_rss_bytes(root_pid: int) -> int:
     return total
 
 
-def build(hours: float, out: Path, workers: int, grow_logs: bool = False) -> dict[str, float]:
-    rec = yaml.safe_load((REPO / "pipelines" / "sample_world.yaml").read_text())
-    rec["name"] = f"sample_world_{hours:g}h"
+def build(hours: float, out: Path, workers: int, grow_logs: bool = False, base: str = "sample_world",
+          overrides: dict[str, object] | None = None) -> dict[str, float]:
+    """Build ``hours`` of logs of the ``base`` recipe (``pipelines/BASE.yaml``; ``overrides``: more of its
+    ``sample_world`` keys) into ``out``."""
+    rec = yaml.safe_load((REPO / "pipelines" / f"{base}.yaml").read_text())
+    rec["name"] = f"{base}_{hours:g}h"
     sw = rec["sample_world"]
+    sw.update(overrides or {})
     sw["duration_s"] = float(hours * 3600)
     if not grow_logs and hours > 1:
         # 64 logs per hour: egos per network up to 32, then more generated networks.
@@ -96,12 +105,23 @@ def build(hours: float, out: Path, workers: int, grow_logs: bool = False) -> dic
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, required=True, help="work folder (datasets are kept, one per size)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="work folder (datasets are kept, one per size); required unless --smoke")
     ap.add_argument("--hours", default="1,4,16", help="comma-separated sizes in hours of logs")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     ap.add_argument("--grow-logs", action="store_true", help="keep 64 logs and make them longer instead")
+    smoke.add_smoke(ap)
     args = ap.parse_args()
+    base, overrides = "sample_world", None
+    if args.smoke:  # the same builds and table, of the tiny world's one network over 36 and 72 s of logs
+        base, args.hours = "sample_world_tiny", "0.01,0.02"
+        overrides = {"warmup_s": 30.0, "generated_iterations": [15, 15]}
+        if args.out is None:
+            args.out = Path(tempfile.mkdtemp(prefix="rotr_bench_scale_"))
+            atexit.register(shutil.rmtree, args.out, ignore_errors=True)
+    if args.out is None:
+        ap.error("the following arguments are required: --out")
     sizes = [float(x) for x in args.hours.split(",")]
     print(f"# Scale bench: sample-world builds of {', '.join(f'{h:g}' for h in sizes)} h of logs, "
           f"{args.workers} workers, {os.cpu_count()} cores\n")
@@ -112,7 +132,7 @@ def main() -> None:
     base_cpu_h = None
     for h in sizes:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        r = build(h, args.out / f"h{h:g}", args.workers, args.grow_logs)
+        r = build(h, args.out / f"h{h:g}", args.workers, args.grow_logs, base, overrides)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         largest = after.ru_maxrss * 1024  # max over all children so far (sizes run in increasing order)

@@ -4,6 +4,8 @@
     python bench/learn.py --out /tmp/learn --data DIR                # an existing built dataset (with val)
     python bench/learn.py --out /tmp/learn-q --data DIR --quick      # smoke run: every row, a few batches each
     python bench/learn.py --out /tmp/learn-gpu --device cuda         # paper-sized networks on a GPU
+    python bench/learn.py --smoke [--data DIR] [--out OUT]           # seconds: the baselines and one model per
+                                                                     # head (tiny size, 1 batch) on the tiny world
 
 Recipe: ``--recipe`` (default ``pipelines/sample_city_learn.yaml``, falling back to ``sample_world.yaml`` with a
 note while that recipe does not exist). The dataset build is not counted in the budget.
@@ -31,7 +33,9 @@ Profiles: ``cpu`` (default; ``cpu`` size and recipe, 2 threads, training seconds
 ``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.3), ``cuda``
 (``paper`` size, batch 64, the ``cpu`` recipe's departures, 30 epochs per model, no time budget unless given)
 and ``--quick`` (a few batches per model, 200 bootstrap replicates, for checking the pipeline end to end; its
-numbers mean nothing).
+numbers mean nothing). ``--smoke`` is ``--quick`` cut to seconds: the tiny world (``--data`` or built in a
+temporary folder), the ``tiny`` network size, one batch per model, one model per head, 20 bootstrap replicates,
+no cross-source rows.
 """
 
 from __future__ import annotations
@@ -40,8 +44,11 @@ import argparse
 import itertools
 import json
 import os
+import atexit
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +58,10 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import smoke  # noqa: E402
+
 LEARN_RECIPE = ROOT / "pipelines" / "sample_city_learn.yaml"
 FALLBACK_RECIPE = ROOT / "pipelines" / "sample_world.yaml"
 ALL = ("target", "other", "dynamic", "road")
@@ -351,9 +362,11 @@ def warm_route_prior(src: Any) -> float:
 # ------------------------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="results, checkpoints and the built dataset; required unless --smoke")
     ap.add_argument("--recipe", type=Path, default=None, help="Build recipe (default: the learn world's).")
-    ap.add_argument("--data", type=Path, default=None, help="An existing built dataset instead of building.")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="An existing built dataset instead of building (--smoke: the tiny world when not given).")
     ap.add_argument("--hours", type=float, default=None, help="Override the recipe's sample-world duration.")
     ap.add_argument("--av2", type=Path, default=None, help="Raw AV2 sensor logs for the cross-source rows.")
     ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
@@ -368,8 +381,18 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--boot", type=int, default=1000)
     ap.add_argument("--only", default="", help="Comma-separated run keys (default: all).")
-    ap.add_argument("--quick", action="store_true", help="Smoke profile: a few batches per model.")
+    ap.add_argument("--quick", action="store_true", help="Quick profile: a few batches per model.")
+    smoke.add_smoke(ap)
     a = ap.parse_args()
+    if a.smoke:
+        a.quick, a.device, a.boot = True, "cpu", 20
+        a.only = a.only or "gauss_all,grid_all,gmm_all"  # one model per head (the rest differ by settings only)
+        if a.out is None:
+            a.out = Path(tempfile.mkdtemp(prefix="rotr_learn_smoke_"))
+            atexit.register(shutil.rmtree, a.out, ignore_errors=True)
+        a.data = smoke.dataset(a.data, True)
+    if a.out is None:
+        ap.error("the following arguments are required: --out")
     import torch
 
     from rotr_model.cli import _configs
@@ -384,8 +407,8 @@ def main() -> None:
     budget_s = 60 * (a.budget_minutes if a.budget_minutes is not None else
                      {"quick": 6, "cpu": 90, "cuda": 0}[profile])
     epochs = a.epochs or {"quick": 1, "cpu": 60, "cuda": 30}[profile]
-    boot = 200 if a.quick else a.boot
-    size = "paper" if a.device == "cuda" else "cpu"
+    boot = a.boot if a.smoke else 200 if a.quick else a.boot
+    size = "tiny" if a.smoke else "paper" if a.device == "cuda" else "cpu"
     t_build = time.perf_counter()
     data = a.data or build(a.out, a.recipe or default_recipe(), a.hours)
     src = open_dataset(data)
@@ -393,7 +416,7 @@ def main() -> None:
     if not src.num_events("val"):
         print("WARNING: the dataset has no val split; checkpoints cannot be selected on validation", flush=True)
     av2_raw = a.av2 or Path(os.environ.get("ROTR_SHARED_DATA", ROOT.parent / "shared" / "data")) / "av2-sensor"
-    av2 = build_av2(a.out, av2_raw)
+    av2 = None if a.smoke else build_av2(a.out, av2_raw)
     only = set(a.only.split(",")) - {""}
     runs = [r for r in RUNS if not only or r.key in only]
     n_test = src.num_events("test")
@@ -416,7 +439,7 @@ def main() -> None:
         kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
               "mean_loss": None,
-              "augment": None, "max_batches": 3 if a.quick else epoch_batches(a, r.weight * per_weight, r.head),
+              "augment": None, "max_batches": 1 if a.smoke else 3 if a.quick else epoch_batches(a, r.weight * per_weight, r.head),
               "max_seconds": r.weight * per_weight,
               "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
         kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")
