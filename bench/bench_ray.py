@@ -249,6 +249,8 @@ def main() -> None:
         inputs = inputs[:1]
     print(f"input: {len(inputs)} logs of {raw}; machine: {os.cpu_count()} cores, load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    if a.smoke and not port_is_free(a.port):  # a smoke run takes any free port (e.g. beside a full run)
+        a.port = free_ports(1)[0]
     if not port_is_free(a.port):
         raise SystemExit(f"error: port {a.port} on 127.0.0.1 is in use; pass --port")
     address = f"127.0.0.1:{a.port}"

@@ -41,10 +41,10 @@ no cross-source rows.
 from __future__ import annotations
 
 import argparse
+import atexit
 import itertools
 import json
 import os
-import atexit
 import shutil
 import subprocess
 import sys
@@ -439,7 +439,8 @@ def main() -> None:
         kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
               "mean_loss": None,
-              "augment": None, "max_batches": 1 if a.smoke else 3 if a.quick else epoch_batches(a, r.weight * per_weight, r.head),
+              "augment": None,
+              "max_batches": 1 if a.smoke else 3 if a.quick else epoch_batches(a, r.weight * per_weight, r.head),
               "max_seconds": r.weight * per_weight,
               "threads": a.threads, "seed": 0, "no_amp": False, "tensorboard": False}
         kin, res = r.overrides.get("kinematics"), r.overrides.get("residual")

@@ -6,11 +6,14 @@ script (no ``__main__``, no ``--smoke`` of its own).
 Every script of bench/ takes ``--help`` and ``--smoke``: the same code path as its full run (same functions) at
 tiny sizes, one repeat and tiny training budgets, in seconds, printing its table or ratio (whose numbers then mean
 nothing). ``tests/test_bench_smoke.py`` runs every script's ``--smoke`` in CI, so a refactor that breaks a bench
-fails there. The test's protocol: ``python bench/X.py --smoke``, plus ``--data DIR`` when the script's help lists
-``--data`` (DIR: the tiny sample world, built and rasterized once per test session) and ``--out PATH`` when it
-lists ``--out`` (PATH: a fresh path in a temporary folder that does not exist yet). So ``--data`` is reserved for
-a built dataset (``rotr-data build``), and a script that needs one must not fail without it in smoke mode:
-:func:`dataset` builds the tiny world then.
+fails there. The test's protocol: ``python bench/X.py --smoke``, plus ``--data DIR`` when one of the options of
+the script's ``--help`` is spelled ``--data`` (DIR: the tiny sample world, built and rasterized once per test
+session) and ``--out PATH`` when one is spelled ``--out`` (PATH: a fresh path in a temporary folder that does not
+exist yet). So ``--data`` is reserved for a built dataset (``rotr-data build``), and a script that needs one must
+not fail without it in smoke mode: :func:`dataset` builds the tiny world then.
+
+Modules of bench/ without a ``if __name__ == "__main__":`` block (this one, ``baseline_raster``) are helpers, not
+scripts; the test checks that some script imports each of them, so their code runs in that script's smoke.
 """
 
 from __future__ import annotations
