@@ -261,8 +261,7 @@ def main() -> None:
         # One small sample is enough to run every step; without any, there is nothing to measure.
         samples = [s for s in samples if s[1].is_file()][:1]
         if not samples:
-            print(f"smoke: no WOMD or ScenarioNet sample under {args.data} (set ROTR_SHARED_DATA); skipped")
-            return
+            smoke.skipped(f"no WOMD or ScenarioNet sample under {args.data} (set ROTR_SHARED_DATA)")
     report = {}
     for name, path, fns_of, ingest in samples:
         if not path.is_file():

@@ -305,9 +305,7 @@ def main() -> None:
     if args.smoke:
         # One small sample is enough to run every step; without any, there is nothing to measure.
         if not sources:
-            print(f"smoke: no AV2 Motion, INTERACTION or Lyft L5 sample under {shared} (set ROTR_SHARED_DATA); "
-                  "skipped")
-            return
+            smoke.skipped(f"no AV2 Motion, INTERACTION or Lyft L5 sample under {shared} (set ROTR_SHARED_DATA)")
         sources, args.rows = sources[:1], min(args.rows, 2_000)
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     pa.set_cpu_count(1)

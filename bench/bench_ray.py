@@ -101,7 +101,10 @@ def stop_node(proc: subprocess.Popen[bytes]) -> None:
             proc.wait(timeout=60)
     try:  # anything of that node still alive: it is in the session this script created for it
         os.killpg(proc.pid, signal.SIGTERM)
-        time.sleep(2)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:  # gone early: no need to wait the whole grace period
+            time.sleep(0.1)
+            os.killpg(proc.pid, 0)
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass

@@ -19,8 +19,8 @@ The baseline is the 1 h build of the same run: each larger size prints its per-h
 (1.0 = linear cost). ``--hours`` takes any list; the largest build made is the last one.
 
     python bench/bench_scale.py --out /tmp/scale [--hours 1,4,16] [--workers 2]
-    python bench/bench_scale.py --smoke [--out DIR]   # seconds: the tiny world's recipe at 0.01 and 0.02 h, 30 s
-                                                      # warm-up (DIR: a temporary folder when not given)
+    python bench/bench_scale.py --smoke [--out DIR]   # seconds: one log of a small tiny-world network, 0.01 and
+                                                      # 0.02 h (DIR: a temporary folder when not given)
 """
 
 from __future__ import annotations
@@ -114,9 +114,9 @@ def main() -> None:
     smoke.add_smoke(ap)
     args = ap.parse_args()
     base, overrides = "sample_world", None
-    if args.smoke:  # the same builds and table, of the tiny world's one network over 36 and 72 s of logs
+    if args.smoke:  # the same builds and table: one log of the tiny world's network, 36 s and then 72 s long
         base, args.hours = "sample_world_tiny", "0.01,0.02"
-        overrides = {"warmup_s": 30.0, "generated_iterations": [15, 15]}
+        overrides = {"warmup_s": 30.0, "generated_iterations": [15, 15], "egos_per_network": 1}
         if args.out is None:
             args.out = Path(tempfile.mkdtemp(prefix="rotr_bench_scale_"))
             atexit.register(shutil.rmtree, args.out, ignore_errors=True)

@@ -37,6 +37,14 @@ def add_smoke(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--smoke", action="store_true", help=SMOKE_HELP)
 
 
+def skipped(reason: str) -> None:
+    """A smoke run with nothing to measure here (e.g. no real sample on this machine): one line that
+    tests/test_bench_smoke.py reports as a skip, exit status 0."""
+    print(f"smoke: {reason}; skipped", flush=True)
+    raise SystemExit(0)
+
+
+
 def fail(message: str) -> None:
     """A user mistake: one ``error:`` line on stderr, exit status 2."""
     print(f"error: {message}", file=sys.stderr)

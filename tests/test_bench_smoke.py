@@ -114,4 +114,8 @@ def test_smoke(script: Path, tiny_world: Path, tmp_path: Path) -> None:
         args += ["--out", str(tmp_path / "out")]
     res = _run(args, timeout_s=600)
     assert res.returncode == 0, f"{' '.join(args[1:])}\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    # A script with nothing to measure on this machine (bench/smoke.py:skipped) is a skip, not a pass.
+    skip = next((ln for ln in res.stdout.splitlines() if re.match(r"^smoke: .*; skipped$", ln)), None)
+    if skip:
+        pytest.skip(skip)
     assert res.stdout.strip(), "a smoke run prints its table"
