@@ -309,3 +309,8 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+    # Every figure is printed and every node stopped; skip the interpreter's teardown, where Ray's core worker,
+    # after this driver's several ray.init / ray.shutdown cycles, now and then dies of SIGSEGV (exit -11).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
