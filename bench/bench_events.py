@@ -1,7 +1,8 @@
 """Event-mining throughput: canonical track rows mined per second on one core.
 
 Reads every canonical log of the dataset once (not timed), then times `mine_events` over all of them,
-repeated, and prints track rows per second. Target: >= 1,000,000 rows/s/core.
+repeated, and prints track rows per second. Baseline: the target, >= 1,000,000 rows/s/core (no former
+implementation is kept to run beside it).
 
     python bench/bench_events.py DIR                  # a built dataset (rotr-data build --out DIR)
     python bench/bench_events.py                      # builds the 1 h sample world in /tmp/rotr_bench_1h first

@@ -8,7 +8,8 @@ rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when a
 ``--data DIR`` also times the data path of a real dataset (read + collate of compact batches, densify to
 float32) in events/s, so the model numbers can be compared with what the loader can feed.
 ``--ref PATH``: a folder holding another ``rotr_model`` package (e.g. ``git archive HEAD rotr_model | tar -x -C
-/tmp/old``); its models are timed interleaved with the current ones (same load), rows marked ``ref``.
+/tmp/old``); its models are timed interleaved with the current ones (same load), rows marked ``ref``: the
+baseline of a change (without it the table stands alone, beside the data path's events/s).
 
     python bench/bench_model.py --smoke [--data DIR]   # seconds: the tiny size, batch 2, 1 step, CPU
 """

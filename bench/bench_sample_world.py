@@ -2,7 +2,8 @@
 
 Generates a recipe's sample world (default: the built-in 1 h ``sample_world``) and prints, per network, SUMO's
 real-time factor (simulated seconds per wall second of the whole simulation: SUMO, perception and MCAP writing
-of all its egos), then the wall time per hour of logs for the worker count used.
+of all its egos), then the wall time per hour of logs for the worker count used. Baseline: real time (a
+real-time factor of 1 generates as slowly as the egos drive).
 
     python bench/bench_sample_world.py [--recipe sample_world] [--workers 1] [--out DIR]
     python bench/bench_sample_world.py --smoke    # seconds: the tiny world cut to 40 s of logs, short warm-up

@@ -4,7 +4,7 @@ Runs every reader registered in ``tests/test_fuzz.py:READERS`` (MCAP records and
 Lanelet2 OSM XML, shard rows + manifest, predictions Parquet, recipe YAML) and prints, per reader, the
 cases run, how many were accepted or refused with one of the project's own errors (by type), the crashes
 (any other exception: hypothesis shrinks it and the minimal input is printed) and the time. Exit status 1
-if any reader crashed.
+if any reader crashed. Not a speed benchmark: no baseline; the figure that matters is 0 crashes.
 
     python bench/fuzz.py                       # 10,000 cases per reader (~10-15 min on 2 cores)
     python bench/fuzz.py --cases 500 --readers mcap,cdr
