@@ -35,8 +35,15 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-RD = ["rotr-data"]
-RM = ["rotr-model"]
+
+def _cli(name: str) -> list[str]:
+    """The console script beside this interpreter (a venv's, even when it is not activated), else on PATH."""
+    beside = Path(sys.executable).parent / name
+    return [str(beside)] if beside.exists() else [name]
+
+
+RD = _cli("rotr-data")
+RM = _cli("rotr-model")
 TRAIN_TINY = ["--model", "gaussian", "--size", "tiny", "--epochs", "1", "--max-batches", "2"]
 
 

@@ -20,9 +20,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 BENCH = REPO / "bench"
 
-EXCLUDED = {
-    "bad_inputs.py",  # being rewritten as its own tool; gets --help and --smoke with that rewrite
-}
+EXCLUDED: set[str] = set()  # scripts exempt from --help/--smoke (none; a new entry must say why)
 
 
 def _is_script(path: Path) -> bool:
@@ -83,7 +81,7 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_discovery() -> None:
     names = {p.name for p in SCRIPTS}
     assert {"bench_raster.py", "bench_events.py", "learn.py"} <= names
-    assert "bad_inputs.py" not in names
+    assert "bad_inputs.py" in names
     # Exclusions name existing files only (a stale entry would hide nothing and mislead).
     assert all((BENCH / n).is_file() for n in EXCLUDED)
 
