@@ -3,6 +3,8 @@ line and exits 2, without a traceback (``--verbose`` shows it)."""
 
 from __future__ import annotations
 
+import os
+
 
 class RotrError(Exception):
     """Base of all errors caused by input or configuration rather than by a bug."""
@@ -38,6 +40,14 @@ _DISK_HINTS = {
     "EROFS": "the file system is read-only: write to another folder, or remount it writable and rerun",
     "EIO": "the disk reported an I/O error: check it, then rerun the same command{resume}",
 }
+
+
+def with_filename(exc: OSError, path: str | os.PathLike[str]) -> OSError:
+    """``exc`` with ``path`` as its file when it names none (a write that hit a full disk names no file; the
+    CLI's error line then names the table it was writing)."""
+    if exc.filename is not None or exc.errno is None:
+        return exc
+    return OSError(exc.errno, os.strerror(exc.errno), str(path))
 
 
 def os_error_line(exc: OSError, *, resume: str = "the build resumes where it stopped",

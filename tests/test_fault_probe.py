@@ -235,6 +235,37 @@ def test_shard_writer_names_the_shard_on_a_full_disk(tmp_path: Path, monkeypatch
                                                                          "train-00000.arrow")
 
 
+def test_mcap_writer_names_the_log_on_a_full_disk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The sample world's MCAP writer hits a full disk inside the mcap package, whose bare OSError names no file."""
+    import builtins
+
+    from rotr_data.ros2 import writer as W
+
+    real_open = builtins.open
+
+    class Full:
+        def __init__(self, fh: object) -> None:
+            self._fh = fh
+
+        def write(self, data: bytes) -> int:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self._fh, name)
+
+    def full_open(path: object, mode: str = "r", *a: object, **k: object) -> object:
+        fh = real_open(path, mode, *a, **k)  # type: ignore[call-overload]
+        return Full(fh) if "w" in mode and str(path).endswith(".mcap.tmp") else fh
+
+    monkeypatch.setattr(W, "open", full_open, raising=False)
+    log = tmp_path / "drive.mcap"
+    with pytest.raises(OSError) as ei:
+        w = W.AutowareMcapWriter(log)
+        w.attach_map("town.osm", b"<osm/>" * 1000, 0)
+        w.close()
+    assert ei.value.errno == errno.ENOSPC and ei.value.filename == str(log)
+
+
 # --------------------------------------------------------------- 9: garbage checkpoint
 @pytest.mark.parametrize("content", [b"\x80\x04garbage" + bytes(range(256)) * 4, b"hello", "pickle"])
 def test_garbage_checkpoint_is_one_line_without_torch_advice(tiny: Path, tmp_path: Path,

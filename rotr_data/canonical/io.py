@@ -7,10 +7,12 @@ constantly, and rows sorted by the spec's ``sort_by`` key.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,7 @@ import pyarrow.parquet as pq
 from rotr_data import safepath
 from rotr_data.canonical.spec import META_EXTRA, META_TABLE, META_VERSION, TableSpec
 from rotr_data.columnar import sorted_codes
-from rotr_data.errors import InputError, SchemaError
+from rotr_data.errors import InputError, SchemaError, with_filename
 
 PARQUET_ROW_GROUP = 256 * 1024
 ZSTD_LEVEL = 3
@@ -42,23 +44,12 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
     os.replace(tmp, path)
 
 
-def with_filename(exc: OSError, path: Path) -> OSError:
-    """``exc`` with ``path`` as its file when it names none (a write that hit a full disk names no file; the
-    CLI's error line then names the table it was writing)."""
-    if exc.filename is not None or exc.errno is None:
-        return exc
-    return OSError(exc.errno, os.strerror(exc.errno), str(path))
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file). Inside an
-    output folder, never through a link (:mod:`rotr_data.safepath`)."""
-    path = safepath.ensure_parent(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+@contextlib.contextmanager
+def _temp_for(path: Path, tmp: str) -> Iterator[None]:
+    """Remove the temporary file ``tmp`` of an atomic write of ``path`` when the write fails; an OS error (a full
+    disk) comes out naming ``path``, the file the user knows, not the temporary."""
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        publish_file(tmp, path)
+        yield
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
         named = with_filename(exc, path)
@@ -68,6 +59,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file). Inside an
+    output folder, never through a link (:mod:`rotr_data.safepath`)."""
+    path = safepath.ensure_parent(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with _temp_for(path, tmp):
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        publish_file(tmp, path)
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -197,7 +199,7 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
     safepath.ensure_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
-    try:
+    with _temp_for(path, tmp):
         pq.write_table(
             table,
             tmp,
@@ -209,15 +211,6 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
             **parquet_encodings(table.schema),
         )
         publish_file(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        named = with_filename(exc, path)
-        if named is exc:
-            raise
-        raise named from exc
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return table.num_rows
 
 

@@ -13,9 +13,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from rotr_data.errors import with_filename
 from rotr_data.ros2 import autoware as aw
 from rotr_data.ros2.cdr import encode_batch
 from rotr_data.ros2.frames import ObjectsFrame, OdometryFrame, TrafficSignalsFrame
@@ -24,6 +26,36 @@ LIBRARY = "rotr-autoware-mcap-writer/1"
 """Constant MCAP header ``library`` (the mcap package default embeds its version, which would make the
 bytes depend on the installed mcap)."""
 METADATA_NAME = "rotr.log"
+
+
+class _NamedStream:
+    """A binary file whose write errors (a full disk) name the log being written, not the temporary file and not
+    nothing: the mcap writer's ``stream.write`` raises a bare ``OSError(ENOSPC)``."""
+
+    def __init__(self, fh: BinaryIO, path: Path) -> None:
+        self._fh = fh
+        self._path = path
+
+    def _call(self, fn: Any, *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except OSError as exc:
+            named = with_filename(exc, self._path)
+            if named is exc:
+                raise
+            raise named from exc
+
+    def write(self, data: bytes) -> int:
+        return self._call(self._fh.write, data)
+
+    def flush(self) -> None:
+        self._call(self._fh.flush)
+
+    def close(self) -> None:
+        self._call(self._fh.close)
+
+    def __getattr__(self, name: str) -> Any:  # tell(), fileno(), …
+        return getattr(self._fh, name)
 
 
 @dataclass
@@ -61,7 +93,7 @@ class AutowareMcapWriter:
         # Written to a temporary file and renamed on close(), so a crash never leaves a half-written log
         # under the final name.
         self._tmp = self.path.with_name(f".{self.path.name}.tmp")
-        self._fh = open(self._tmp, "wb")  # noqa: SIM115 - closed in close()/abort()
+        self._fh = _NamedStream(open(self._tmp, "wb"), self.path)  # noqa: SIM115 - closed in close()/abort()
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
         self._w.start(profile="ros2", library=LIBRARY)
         self._codecs = {}
