@@ -52,6 +52,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -62,15 +63,15 @@ import shapely
 from lanelet2 import traffic_rules
 from lanelet2.io import Origin
 from lanelet2.projection import UtmProjector
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Polygon
 
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivation, MarkingType, TurnDirection
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.store import MapMeta, Projection, SourceFile, VectorMap, safe_id
 from rotr_data.errors import InputError, MapError
-from rotr_data.maps.geometry import exterior_ccw, fraction_inside, lane_polygon, polygons_of
-from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
+from rotr_data.maps.geometry import exterior_ccw, fractions_inside, lane_polygons, polygons_of
+from rotr_data.maps.intersections import cluster_geometries, merge_polygons, smallest_id
 
 SOURCE_TYPE = "lanelet2_osm"
 LANE_SUBTYPES: dict[str, str] = {
@@ -94,6 +95,9 @@ APPROACH_REACH_M = 10.0
 CLUSTER_GAP_M = 2.0
 MIN_CROSSING_OVERLAP_M2 = 1.0
 MEMBER_FRACTION = 0.5
+_QUAD_SEGS = 16
+"""Segments per quarter circle of the round buffers: ``BaseGeometry.buffer``'s default (the vectorized
+``shapely.buffer`` defaults to 8, which gives other polygons)."""
 
 
 # ---------------------------------------------------------------------------------------- pre-scan
@@ -132,13 +136,90 @@ def _finite(el: ET.Element, key: str, value: str | None, path: Path) -> float:
     return x
 
 
+class _NeedsFullScanError(Exception):
+    """The quick pre-scan met something that the full pre-scan must report or repair."""
+
+
 def _prescan(path: Path) -> _Scan:
-    """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc)."""
+    """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc).
+
+    A map without defects (the usual case) is checked by :func:`_prescan_clean` in a few bulk passes; a map
+    with any defect goes through :func:`_prescan_full`, one element at a time, which names the first bad
+    element and repairs what it can.
+    """
     try:
         tree = ET.parse(path)
     except (OSError, ET.ParseError, LookupError, ValueError) as exc:  # LookupError: unknown XML encoding
         raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
     root = tree.getroot()
+    try:
+        return _prescan_clean(root)
+    except (_NeedsFullScanError, ValueError, TypeError, OverflowError):
+        return _prescan_full(path, root)
+
+
+def _prescan_clean(root: ET.Element) -> _Scan:
+    """What :func:`_prescan_full` returns for a map it neither rejects nor repairs, computed in bulk passes
+    (``map(int, ...)``, ``map(float, ...)``, set tests) instead of per-element checks; raises
+    :class:`_NeedsFullScanError` (or the ``ValueError`` / ``TypeError`` of a bad number) as soon as anything would make
+    :func:`_prescan_full` raise, warn or modify the tree. Only reads ``root``."""
+    node_el, way_el, rel_el = list(root.iter("node")), list(root.iter("way")), list(root.iter("relation"))
+    # int()/float() of the attribute strings, as _int/_finite do; a bad one raises here (-> the full scan).
+    nodes = dict(zip(map(int, [n.get("id") for n in node_el]), node_el))
+    ways = dict(zip(map(int, [w.get("id") for w in way_el]), way_el))
+    rels = dict(zip(map(int, [r.get("id") for r in rel_el]), rel_el))
+    node_list = list(nodes.values())
+    lat_s = [n.get("lat") for n in node_list]
+    lon_s = [n.get("lon") for n in node_list]
+    lats = np.array(list(map(float, [v for v in lat_s if v is not None])), dtype=np.float64)
+    lons = np.array(list(map(float, [v for v in lon_s if v is not None])), dtype=np.float64)
+    if not (np.isfinite(lats).all() and np.isfinite(lons).all()):
+        raise _NeedsFullScanError
+    node_tags = [{t.get("k", ""): t.get("v", "") for t in n.findall("tag")} for n in node_list]
+    values = [tg[k] for tg in node_tags for k in ("local_x", "local_y", "local_z", "ele") if k in tg]
+    if not np.isfinite(np.array(list(map(float, values)), dtype=np.float64)).all():
+        raise _NeedsFullScanError
+    if (len(lats) and np.abs(lats).max() > 90) or (len(lons) and np.abs(lons).max() > 180):
+        raise _NeedsFullScanError
+    n_local = sum(1 for tg in node_tags if "local_x" in tg and "local_y" in tg)
+    if 0 < n_local < len(nodes) or (n_local == 0 and len(lats) < len(nodes)):
+        raise _NeedsFullScanError
+    mean = (float(np.mean(lats)), float(np.mean(lons))) if len(lats) else None
+
+    way_refs = {wid: list(map(int, [nd.get("ref") for nd in w.findall("nd")])) for wid, w in ways.items()}
+    if not nodes.keys() >= {r for refs in way_refs.values() for r in refs}:
+        raise _NeedsFullScanError
+    pools: dict[str, dict[int, ET.Element]] = {"node": nodes, "way": ways, "relation": rels}
+    for rel in rels.values():
+        members = rel.findall("member")
+        refs = list(map(int, [m.get("ref") for m in members]))
+        if _tags(rel).get("type", "") == "lanelet":
+            roles = [m.get("role") for m in members]
+            for role in ("left", "right"):
+                if roles.count(role) != 1:
+                    raise _NeedsFullScanError
+                k = roles.index(role)
+                if members[k].get("type") != "way" or refs[k] not in ways or len(way_refs[refs[k]]) < 2:
+                    raise _NeedsFullScanError
+            if any(ref not in pools.get(m.get("type") or "", {}) for m, ref, role in zip(members, refs, roles)
+                   if role not in ("left", "right")):
+                raise _NeedsFullScanError
+        elif any(ref not in pools.get(m.get("type") or "", {}) for m, ref in zip(members, refs)):
+            raise _NeedsFullScanError
+
+    areas: dict[int, list[int]] = {}
+    for wid in sorted(ways):
+        if _tags(ways[wid]).get("type") != "intersection_area":
+            continue
+        refs = way_refs[wid]
+        if len(set(refs)) < 3 or refs[0] != refs[-1]:
+            raise _NeedsFullScanError
+        areas[wid] = refs
+    return _Scan(mean_latlon=mean, local_xy=n_local > 0, intersection_areas=areas)
+
+
+def _prescan_full(path: Path, root: ET.Element) -> _Scan:
+    """The pre-scan element by element: raises naming the first bad element, repairs and counts the rest."""
     nodes = {_int(n, "id", path): n for n in root.iter("node")}
     ways = {_int(w, "id", path): w for w in root.iter("way")}
     rels = {_int(r, "id", path): r for r in root.iter("relation")}
@@ -281,17 +362,37 @@ class _Lane:
     left: np.ndarray
     right: np.ndarray
     footprint: Polygon
-    point_ids: frozenset[int]
     reg_ids: list[int]
     reg_subtypes: set[str]
 
+    @cached_property
+    def point_ids(self) -> frozenset[int]:
+        """Ids of the points of both bounds (only the clustered intersection derivation needs them)."""
+        return frozenset(p.id for p in self.ll.leftBound) | frozenset(p.id for p in self.ll.rightBound)
 
-def _nearest_line(end: np.ndarray, lines: dict[str, np.ndarray]) -> str | None:
+
+def _nearest_lines(ends: np.ndarray, lines: dict[str, np.ndarray]) -> list[str | None]:
+    """For each centreline end (``(N, >=2)``), the id of the nearest of ``lines`` (ties: the smallest id as a
+    string), None when there are no lines: one vectorized distance call per line."""
     if not lines:
-        return None
-    p = Point(end[:2])
-    return min(sorted(lines), key=lambda k: shapely.LineString(lines[k][:, :2]).distance(p)
-               if len(lines[k]) > 1 else float(np.linalg.norm(lines[k][0, :2] - end[:2])))
+        return [None] * len(ends)
+    keys = sorted(lines)
+    pts = shapely.points(np.asarray(ends, dtype=np.float64).reshape(len(ends), -1)[:, :2])
+    dist = np.empty((len(keys), len(ends)))
+    for k, key in enumerate(keys):
+        line = lines[key]
+        if len(line) > 1:
+            dist[k] = shapely.distance(shapely.LineString(line[:, :2]), pts)
+        else:  # one point: its planar distance as numpy computes it for one pair
+            dist[k] = [float(np.linalg.norm(line[0, :2] - e[:2])) for e in ends]
+    return [keys[i] for i in np.argmin(dist, axis=0).tolist()] if len(ends) else []
+
+
+def _packed(polylines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Polylines ``(N_i, 3)`` as (points, offsets) for :meth:`MapBuilder.add_lanes`."""
+    off = np.zeros(len(polylines) + 1, dtype=np.int64)
+    np.cumsum([len(p) for p in polylines], out=off[1:])
+    return (np.concatenate(polylines) if off[-1] else np.zeros((0, 3))), off
 
 
 PROJECTOR_INFO = "map_projector_info.yaml"
@@ -433,6 +534,7 @@ def ingest_lanelet2(
 
     lanes: dict[str, _Lane] = {}
     crosswalks: list[tuple[str, Any]] = []
+    picked: list[tuple[Any, str, np.ndarray, np.ndarray]] = []  # (lanelet, lane_type, left, right)
     for ll in sorted(lmap.laneletLayer, key=lambda x: x.id):
         sub = _attr(ll, "subtype", "road")
         if sub == "crosswalk":
@@ -440,13 +542,14 @@ def ingest_lanelet2(
             continue
         if sub not in LANE_SUBTYPES:
             continue
-        left, right = _xyz(ll.leftBound), _xyz(ll.rightBound)
+        picked.append((ll, LANE_SUBTYPES[sub], _xyz(ll.leftBound), _xyz(ll.rightBound)))
+    # All footprints in one shapely call (the per-lane constructor dominated this loop).
+    footprints = lane_polygons([p[2] for p in picked], [p[3] for p in picked])
+    for (ll, lane_type, left, right), footprint in zip(picked, footprints):
         regs = sorted(ll.regulatoryElements, key=lambda r: r.id)
         lanes[str(ll.id)] = _Lane(
-            lid=str(ll.id), ll=ll, lane_type=LANE_SUBTYPES[sub], centerline=_xyz(ll.centerline), left=left,
-            right=right, footprint=lane_polygon(left, right),
-            point_ids=frozenset(p.id for p in ll.leftBound) | frozenset(p.id for p in ll.rightBound),
-            reg_ids=[r.id for r in regs], reg_subtypes={_attr(r, "subtype") for r in regs},
+            lid=str(ll.id), ll=ll, lane_type=lane_type, centerline=_xyz(ll.centerline), left=left, right=right,
+            footprint=footprint, reg_ids=[r.id for r in regs], reg_subtypes={_attr(r, "subtype") for r in regs},
         )
     if not lanes:
         raise MapError(f"{path}: map has no road/bus/bicycle lanelets")
@@ -517,8 +620,8 @@ def ingest_lanelet2(
             kind = "stop"
             governed = lanes_of_reg.get(rid, [])
         assign: dict[str, list[str]] = {k: [] for k in ref_lines}
-        for lid in governed:
-            k = _nearest_line(lanes[lid].centerline[-1], ref_lines)
+        nearest = _nearest_lines(np.array([lanes[lid].centerline[-1] for lid in governed]).reshape(-1, 3), ref_lines)
+        for lid, k in zip(governed, nearest):
             if k is not None:
                 assign[k].append(lid)
             if sub == "traffic_light":
@@ -528,13 +631,16 @@ def ingest_lanelet2(
             if kind == "stop":
                 row["kind"] = "stop"
             row["lane_ids"].update(assign[k])
-    ends = {lid: Point(L.centerline[-1, :2]) for lid, L in lanes.items()}
+    lane_ids = list(lanes)
+    ends = shapely.points(np.array([L.centerline[-1, :2] for L in lanes.values()]).reshape(-1, 2))
+    is_road = np.array([L.lane_type in _ROAD_TYPES for L in lanes.values()], dtype=bool)
     for ls in sorted(lmap.lineStringLayer, key=lambda x: x.id):
         if _attr(ls, "type") != "stop_line" or str(ls.id) in line_rows or len(ls) < 2:
             continue
-        geom = shapely.LineString(_xyz(ls)[:, :2])
-        near = {lid for lid, p in ends.items() if geom.distance(p) <= 2.0 and lanes[lid].lane_type in _ROAD_TYPES}
-        line_rows[str(ls.id)] = dict(kind="stop", polyline=_xyz(ls), lane_ids=near, regulatory_id=None)
+        pts = _xyz(ls)
+        near_lane = (shapely.distance(shapely.LineString(pts[:, :2]), ends) <= 2.0) & is_road
+        near = {lane_ids[i] for i in np.flatnonzero(near_lane).tolist()}
+        line_rows[str(ls.id)] = dict(kind="stop", polyline=pts, lane_ids=near, regulatory_id=None)
     for k in sorted(line_rows, key=int):
         row = line_rows[k]
         bldr.add_road_line(k, row["kind"], row["polyline"], sorted(row["lane_ids"], key=int), row["regulatory_id"])
@@ -550,23 +656,28 @@ def ingest_lanelet2(
             inter_of[lid] = iid
         bldr.add_intersection(iid, exterior_ccw(poly), members, control=control, derivation=derivation)
 
-    for lid, L in lanes.items():
-        lm, lsrc = _marking(L.ll.leftBound)
-        rm, rsrc = _marking(L.ll.rightBound)
-        speed = float("nan")
-        if L.ll.speedLimits():
-            speed = _speed_limit_mps(rules, L.ll)
-        bldr.add_lane(
-            lid, centerline=L.centerline, left_boundary=L.left, right_boundary=L.right, lane_type=L.lane_type,
-            left_marking=lm, right_marking=rm, left_marking_source=lsrc, right_marking_source=rsrc,
-            successors=sorted(succ[lid], key=int), predecessors=sorted(pred[lid], key=int),
-            left_neighbors=sorted(lefts[lid] & lanes.keys(), key=int),
-            right_neighbors=sorted(rights[lid] & lanes.keys(), key=int),
-            turn_direction=_TURNS.get(_attr(L.ll, "turn_direction").lower(), TurnDirection.NONE).value,
-            is_intersection=lid in inter_of, intersection_id=inter_of.get(lid), speed_limit_mps=speed,
-        )
-    for cid, ll in crosswalks:
-        poly = lane_polygon(_xyz(ll.leftBound), _xyz(ll.rightBound))
+    # Lanes, columnar: the polylines go to Arrow packed, not as nested Python lists.
+    marks = [(_marking(L.ll.leftBound), _marking(L.ll.rightBound)) for L in lanes.values()]
+    bldr.add_lanes(
+        lane_ids, centerline=_packed([L.centerline for L in lanes.values()]),
+        left_boundary=_packed([L.left for L in lanes.values()]),
+        right_boundary=_packed([L.right for L in lanes.values()]),
+        lane_type=[L.lane_type for L in lanes.values()],
+        left_marking=[m[0][0] for m in marks], right_marking=[m[1][0] for m in marks],
+        left_marking_source=[m[0][1] for m in marks], right_marking_source=[m[1][1] for m in marks],
+        successors=[sorted(succ[lid], key=int) for lid in lane_ids],
+        predecessors=[sorted(pred[lid], key=int) for lid in lane_ids],
+        left_neighbors=[sorted(lefts[lid] & lanes.keys(), key=int) for lid in lane_ids],
+        right_neighbors=[sorted(rights[lid] & lanes.keys(), key=int) for lid in lane_ids],
+        turn_direction=[_TURNS.get(_attr(L.ll, "turn_direction").lower(), TurnDirection.NONE).value
+                        for L in lanes.values()],
+        is_intersection=[lid in inter_of for lid in lane_ids], intersection_id=[inter_of.get(lid) for lid in lane_ids],
+        speed_limit_mps=[_speed_limit_mps(rules, L.ll) if L.ll.speedLimits() else float("nan")
+                         for L in lanes.values()],
+    )
+    cw_polys = lane_polygons([_xyz(ll.leftBound) for _, ll in crosswalks],
+                             [_xyz(ll.rightBound) for _, ll in crosswalks])
+    for (cid, _), poly in zip(crosswalks, cw_polys):
         if poly.is_empty:
             warnings.append(f"crosswalk lanelet {cid} is degenerate (skipped)")
             continue
@@ -655,80 +766,107 @@ def derive_intersections(
     Control (both): from the regulatory elements of the member lanes and of the lanes whose centreline
     ends inside the polygon (the approaches): traffic_light -> signalized, else all_way_stop, else
     right_of_way -> priority, else unknown.
+
+    Columnar: the lane-in-polygon fractions of all (lane, polygon) pairs that meet come from one STRtree
+    query and one vectorized overlay (:func:`rotr_data.maps.geometry.fractions_inside`), the approach ends
+    inside each grown polygon from one ``covers`` query, the crossing overlaps and the cluster polygons from
+    vectorized calls; the results are those of the per-pair tests, bit for bit.
     """
+    lids = list(lanes)
+    lane_list = list(lanes.values())
     cand: dict[str, list[tuple[float, str]]] = {}  # lane -> [(fraction, polygon key)]
     polys: dict[str, Polygon] = {}
+    tags = [""] * len(lids)
     derivation = IntersectionDerivation.TAGGED.value
     if tagged:
         polys = dict(tagged)
-        for lid, L in lanes.items():
-            tag = _attr(L.ll, "intersection_area")
+        tags = [_attr(L.ll, "intersection_area") for L in lane_list]
+        for lid, tag in zip(lids, tags):
             if tag in polys:
                 cand.setdefault(lid, []).append((2.0, tag))  # tag beats geometry
-            for pid, poly in polys.items():
-                f = fraction_inside(L.centerline, poly)
-                if f >= MEMBER_FRACTION and pid != tag:
-                    cand.setdefault(lid, []).append((f, pid))
     else:
         derivation = IntersectionDerivation.CLUSTERED.value
-        seeds: list[Any] = []
-        for L in lanes.values():
-            if _attr(L.ll, "turn_direction") and not L.footprint.is_empty:
-                seeds.append(L.footprint)
-            if L.reg_subtypes & set(_CONTROLLING):
-                # The junction starts at the approach's end (its stop line); its successors run into it,
-                # often via short lanelets before the conflict area, so they are included up to a radius.
-                end = Point(L.centerline[-1, :2])
-                parts = [end.buffer(APPROACH_RADIUS_M)]
-                reach = end.buffer(APPROACH_REACH_M)
-                frontier, seen = sorted(succ.get(L.lid, ())), {L.lid}
-                while frontier:  # successors, transitively, while they reach into the disc
-                    nxt: list[str] = []
-                    for s in frontier:
-                        if s in seen or s not in lanes or not lanes[s].footprint.intersects(reach):
-                            continue
-                        seen.add(s)
-                        parts.append(lanes[s].footprint.intersection(reach))
-                        nxt.extend(sorted(succ.get(s, ())))
-                    frontier = nxt
-                seeds.append(shapely.unary_union(parts))
-        road = [L for L in lanes.values() if L.lane_type in _ROAD_TYPES and not L.footprint.is_empty]
-        fps = [L.footprint for L in road]
-        tree = shapely.STRtree(fps)
-        a_idx, b_idx = tree.query(fps, predicate="intersects")
-        crossing: set[int] = set()
-        for a, b in zip(a_idx.tolist(), b_idx.tolist()):
-            if a >= b or road[a].point_ids & road[b].point_ids:
-                continue
-            if fps[a].intersection(fps[b]).area >= MIN_CROSSING_OVERLAP_M2:
-                crossing.update((a, b))
-        seeds.extend(fps[i] for i in sorted(crossing))
-        for k, members in enumerate(cluster_geometries(seeds, gap_m=CLUSTER_GAP_M)):
-            poly = merge_polygon([seeds[i] for i in members], close_m=CLUSTER_GAP_M)
+        seeds = _cluster_seeds(lanes, succ)
+        clusters = cluster_geometries(seeds, gap_m=CLUSTER_GAP_M)
+        merged = merge_polygons([[seeds[i] for i in members] for members in clusters], close_m=CLUSTER_GAP_M)
+        for k, poly in enumerate(merged):
             if not poly.is_empty:
                 polys[f"c{k}"] = poly
-        for lid, L in lanes.items():
-            for pid, poly in polys.items():
-                f = fraction_inside(L.centerline, poly)
-                if f >= MEMBER_FRACTION:
-                    cand.setdefault(lid, []).append((f, pid))
+    keys = list(polys)
+    line_i, poly_i, frac = fractions_inside([L.centerline for L in lane_list], list(polys.values()))
+    for i, j, f in zip(line_i.tolist(), poly_i.tolist(), frac.tolist()):
+        if f >= MEMBER_FRACTION and keys[j] != tags[i]:
+            cand.setdefault(lids[i], []).append((f, keys[j]))
     members_of: dict[str, list[str]] = {pid: [] for pid in polys}
     for lid in sorted(cand, key=int):
         best = max(cand[lid], key=lambda fp: (fp[0], fp[1]))
         members_of[best[1]].append(lid)
+    kept = [k for k, pid in enumerate(keys) if members_of[pid] or tagged]
+    # The approaches: lanes whose centreline ends in the polygon grown by 1 m, all pairs in one query.
+    poly_arr = np.empty(len(kept), dtype=object)
+    poly_arr[:] = [polys[keys[k]] for k in kept]
+    ends = shapely.points(np.array([L.centerline[-1, :2] for L in lane_list]).reshape(-1, 2))
+    area_i, end_i = shapely.STRtree(ends).query(shapely.buffer(poly_arr, 1.0, quad_segs=_QUAD_SEGS),
+                                                predicate="covers")
+    approach: list[set[int]] = [set() for _ in kept]
+    for a, e in zip(area_i.tolist(), end_i.tolist()):
+        approach[a].add(e)
+    index_of = {lid: i for i, lid in enumerate(lids)}
     out = []
-    for pid, poly in polys.items():
+    for a, k in enumerate(kept):
+        pid = keys[k]
         members = members_of[pid]
-        if not members and not tagged:
-            continue
-        area = poly.buffer(1.0)
         subtypes: set[str] = set()
-        for lid, L in lanes.items():
-            if lid in members or area.covers(Point(L.centerline[-1, :2])):
-                subtypes |= L.reg_subtypes
+        for i in approach[a] | {index_of[lid] for lid in members}:
+            subtypes |= lane_list[i].reg_subtypes
         iid = pid if tagged else smallest_id(members)
-        out.append((iid, poly, members, _control(subtypes, mapped=bool(tagged)), derivation))
+        out.append((iid, polys[pid], members, _control(subtypes, mapped=bool(tagged)), derivation))
     return sorted(out, key=lambda r: (int(r[0]) if r[0].lstrip("-").isdigit() else r[0]))
+
+
+def _cluster_seeds(lanes: dict[str, _Lane], succ: dict[str, set[str]]) -> list[Any]:
+    """The seeds (a), (b), (c) of :func:`derive_intersections`, in its order: per lane (a) then (b), then (c)."""
+    lane_list = list(lanes.values())
+    approach = [L for L in lane_list if L.reg_subtypes & set(_CONTROLLING)]
+    end_pts = shapely.points(np.array([L.centerline[-1, :2] for L in approach]).reshape(-1, 2))
+    discs = dict(zip((L.lid for L in approach),
+                     shapely.buffer(end_pts, APPROACH_RADIUS_M, quad_segs=_QUAD_SEGS).tolist()))
+    reaches = dict(zip((L.lid for L in approach),
+                       shapely.buffer(end_pts, APPROACH_REACH_M, quad_segs=_QUAD_SEGS).tolist()))
+    seeds: list[Any] = []
+    for L in lane_list:
+        if _attr(L.ll, "turn_direction") and not L.footprint.is_empty:
+            seeds.append(L.footprint)
+        if L.lid in discs:
+            # The junction starts at the approach's end (its stop line); its successors run into it,
+            # often via short lanelets before the conflict area, so they are included up to a radius.
+            parts = [discs[L.lid]]
+            reach = reaches[L.lid]
+            frontier, seen = sorted(succ.get(L.lid, ())), {L.lid}
+            while frontier:  # successors, transitively, while they reach into the disc
+                nxt: list[str] = []
+                for s in frontier:
+                    if s in seen or s not in lanes or not lanes[s].footprint.intersects(reach):
+                        continue
+                    seen.add(s)
+                    parts.append(lanes[s].footprint.intersection(reach))
+                    nxt.extend(sorted(succ.get(s, ())))
+                frontier = nxt
+            seeds.append(shapely.unary_union(parts))
+    # (c) Crossing lanes: overlapping footprint pairs (one query) that share no point, overlaps in one call.
+    road = [L for L in lane_list if L.lane_type in _ROAD_TYPES and not L.footprint.is_empty]
+    fps = np.empty(len(road), dtype=object)
+    fps[:] = [L.footprint for L in road]
+    a_idx, b_idx = shapely.STRtree(fps).query(fps, predicate="intersects")
+    pair = a_idx < b_idx
+    a_idx, b_idx = a_idx[pair], b_idx[pair]
+    apart = np.array([not (road[a].point_ids & road[b].point_ids) for a, b in zip(a_idx.tolist(), b_idx.tolist())],
+                     dtype=bool)
+    a_idx, b_idx = a_idx[apart], b_idx[apart]
+    big = shapely.area(shapely.intersection(fps[a_idx], fps[b_idx])) >= MIN_CROSSING_OVERLAP_M2
+    crossing = set(a_idx[big].tolist()) | set(b_idx[big].tolist())
+    seeds.extend(fps[i] for i in sorted(crossing))
+    return seeds
 
 
 __all__ = ["LANE_SUBTYPES", "derive_intersections", "ingest_lanelet2", "utm_crs"]
