@@ -21,18 +21,20 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from rotr_data import __version__
+from rotr_data import __version__, safepath
 from rotr_data.canonical import io as cio
 from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION
 from rotr_data.canonical.tables import ALL_TABLES
 from rotr_data.config import Recipe
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor, default_workers, make_executor
+from rotr_data.journal import JOURNAL_DIR
 from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
 from rotr_data.stages.base import StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
-from rotr_data.stages.runner import execute, run_registered
+from rotr_data.stages.registry import STAGES
+from rotr_data.stages.runner import execute, run_registered, stage_running
 
 
 @dataclass
@@ -86,8 +88,11 @@ def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
 
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
+    # The generator and SUMO write and delete under raw/ with plain file calls: no link may be in there.
+    safepath.check_tree(opts.out_dir, ("raw",))
     # Generated on this machine (its own pool): a Ray cluster's CPU count says nothing about local cores.
-    generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
+    with stage_running("sample_world"):
+        generate_sample_world(raw, cfg, workers=min(executor.workers, default_workers()), progress=not opts.quiet)
     return [raw]
 
 
@@ -146,8 +151,14 @@ def build(opts: BuildOptions) -> BuildResult:
         map_override = got.path
     elif opts.map_override is not None:
         map_override = storage.local_path(opts.map_override)
+    if out_uri is None:
+        _refuse_out_inside_inputs(out_dir, inputs)
     opts = replace(opts, inputs=inputs, out_dir=out_dir, map_override=map_override, input_labels=labels)
     with output_lock(opts.out_dir):
+        # Fail before the (long) build on a link in place of one of the dataset folder's outputs; each stage
+        # then checks the whole tree it writes (rotr_data.stages.runner.guard_stage).
+        safepath.check_paths(opts.out_dir, (JOURNAL_DIR, "raw", "manifest.json", "run.json",
+                                            *(w for spec in STAGES.values() for w in spec.writes)))
         if out_uri is not None and not (out_dir / "manifest.json").exists():
             # Another machine (or a wiped cache) built this URI before: start from what it published.
             storage.pull(out_uri, out_dir, progress=not opts.quiet)
@@ -159,6 +170,19 @@ def build(opts: BuildOptions) -> BuildResult:
                                 "uploaded": pub.uploaded, "unchanged": pub.unchanged, "deleted": pub.deleted,
                                 "bytes": pub.bytes}
         return result
+
+
+def _refuse_out_inside_inputs(out_dir: Path, inputs: list[Path]) -> None:
+    """An output folder inside an input folder would be searched as input by the next build (its own
+    ``canonical/map_sources/*.osm`` and ``raw/`` files), so that a rerun silently changes the dataset."""
+    out_real = out_dir.resolve()
+    for inp in inputs:
+        if not inp.is_dir():
+            continue
+        inp_real = inp.resolve()
+        if out_real == inp_real or inp_real in out_real.parents:
+            where = "is the input" if out_real == inp_real else "is inside the input"
+            raise InputError(f"--out {out_dir} {where} {inp}; write the dataset elsewhere")
 
 
 def _input_label(path: Path, base: Path, labels: dict[str, str]) -> str:

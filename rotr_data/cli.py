@@ -15,6 +15,7 @@ import click
 
 from rotr_data import __version__
 from rotr_data.cli_options import executor_options as _executor_options
+from rotr_data.cli_paths import absolute_paths, recipe_path
 from rotr_data.config import SOURCE_TYPES
 from rotr_data.errors import InputError, PartialInputError, RotrError
 
@@ -58,7 +59,7 @@ def _common_build_options(f):  # type: ignore[no-untyped-def]
     f = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")(f)
     f = click.option("--allow-partial", is_flag=True,
                      help="Keep what truncated/corrupt logs yield instead of failing.")(f)
-    f = click.option("--map", "map_override", type=str, default=None,
+    f = click.option("--map", "map_override", type=str, default=None, callback=absolute_paths,
                      help="Lanelet2 .osm map for MCAP logs (overrides the attached map); a path or URI.")(f)
     f = click.option("--licence", default=None, help="Licence/provenance tag for all sources (default: per recipe).")(f)
     return f
@@ -96,6 +97,8 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
 
 def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
     """Where the outputs are and what to run next (the last lines of `build`)."""
+    import shlex
+
     import pyarrow.parquet as pq
 
     if (d / "README.md").exists():
@@ -111,11 +114,12 @@ def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
     ev = pq.read_table(d / "events.parquet", columns=["event_id", "split"])
     ids = [e for e, s in zip(ev.column("event_id").to_pylist(), ev.column("split").to_pylist()) if s == "test"]
     eid = min(ids) if ids else (min(ev.column("event_id").to_pylist()) if ev.num_rows else "EVENT_ID")
-    cmds = [(f"rotr-data show {d} {eid} -o event.png", "draw an event (+ its channel grid)"),
-            (f"rotr-data export-mcap {d} {eid} -o event.mcap", "open it in Foxglove")]
+    q = shlex.quote(str(d))  # the lines are meant to be pasted into a shell: a path with spaces stays one word
+    cmds = [(f"rotr-data show {q} {shlex.quote(eid)} -o event.png", "draw an event (+ its channel grid)"),
+            (f"rotr-data export-mcap {q} {shlex.quote(eid)} -o event.mcap", "open it in Foxglove")]
     if shards:
-        cmds += [(f"rotr-model train {d} --model gaussian --out runs/gaussian", "train the paper's model"),
-                 (f"rotr-model eval {d} --baseline linear", "a baseline's metrics")]
+        cmds += [(f"rotr-model train {q} --model gaussian --out runs/gaussian", "train the paper's model"),
+                 (f"rotr-model eval {q} --baseline linear", "a baseline's metrics")]
     width = max(len(c) for c, _ in cmds)
     click.echo("next:")
     for c, why in cmds:
@@ -165,11 +169,11 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, type=str)
-@click.option("--out", "-o", "out_dir", type=str, required=True,
+@click.argument("inputs", nargs=-1, type=str, callback=absolute_paths)
+@click.option("--out", "-o", "out_dir", type=str, required=True, callback=absolute_paths,
               help="Dataset folder to write, or an s3:// / gs:// / file:// URI (built in a local staging "
                    "folder, then published with manifest.json last).")
-@click.option("--recipe", default=None,
+@click.option("--recipe", default=None, callback=recipe_path,
               help="Built-in recipe name (pipelines/*.yaml) or a YAML path. Default: sample_world without "
                    "INPUT, auto-detect with INPUT.")
 @click.option("--source-type", type=click.Choice(list(SOURCE_TYPES)), default=None,
@@ -216,8 +220,8 @@ def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type
 
 @cli.command()
 @click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
-@click.argument("paths", nargs=-1, required=True, type=str)
-@click.option("--out", "-o", "out_dir", type=str, required=True,
+@click.argument("paths", nargs=-1, required=True, type=str, callback=absolute_paths)
+@click.option("--out", "-o", "out_dir", type=str, required=True, callback=absolute_paths,
               help="Dataset folder (or s3:// / gs:// / file:// URI); tables go to OUT/canonical.")
 @_common_build_options
 def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int | None, quiet: bool,
@@ -265,7 +269,8 @@ def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bo
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @_executor_options
@@ -284,7 +289,8 @@ def events(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: s
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--strict-logs", is_flag=True, help="Fail when train and test events share overlapping log windows.")
 @_split_options
 def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
@@ -305,7 +311,8 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 def stats(dataset_dir: Path) -> None:
     """Write DATASET_DIR/stats/{stats.json, report.md, report.html} with plots, the dataset card
     DATASET_DIR/README.md, and print the paper's table. report.html is one self-contained page.
@@ -329,7 +336,8 @@ def stats(dataset_dir: Path) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 @click.option("--strict-logs", is_flag=True, help="Make shared, overlapping log windows across splits an error.")
 def check(dataset_dir: Path, strict_logs: bool) -> None:
     """Check DATASET_DIR for leakage between splits; exits 2 on failure.
@@ -355,7 +363,7 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
 
 
 @cli.command("sample-world")
-@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False))
+@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False), callback=absolute_paths)
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (networks, demand, perception).")
 @click.option("--duration", default="1h", show_default=True,
               help="Hours of recorded driving over all logs, e.g. 1h, 10m, 90s.")
@@ -365,8 +373,10 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
               help="Ego vehicles (one log each) per network.")
 @click.option("--no-helsinki", is_flag=True, help="Leave out the built-in Helsinki network.")
 @click.option("--net", "net_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              callback=absolute_paths,
               help="Simulate your own SUMO network (.net.xml); repeatable. Replaces the built-in networks.")
 @click.option("--osm", "osm_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
+              callback=absolute_paths,
               help="Simulate your own OpenStreetMap extract (.osm or .osm.pbf); repeatable.")
 @click.option("--legacy-autoware", is_flag=True, help="Write autoware_auto_perception_msgs (legacy) messages.")
 @click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
@@ -415,9 +425,9 @@ def sample_world(out_dir: Path, seed: int, duration: str, generated: int, egos: 
 
 @cli.command()
 @click.option("--write", "write_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Write one JSON file per table into this folder.")
+              callback=absolute_paths, help="Write one JSON file per table into this folder.")
 @click.option("--check", "check_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Fail if the JSON files in this folder differ from the code's schemas.")
+              callback=absolute_paths, help="Fail if the JSON files in this folder differ from the code's schemas.")
 def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
     """List the versioned schemas of every persisted table, or write/check their JSON documents.
 
@@ -447,7 +457,8 @@ def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
+                callback=absolute_paths)
 def validate(dataset_dir: Path) -> None:
     """Read and validate every canonical table of DATASET_DIR, and summarise quarantined rows.
 
@@ -480,19 +491,48 @@ for _cmd in (normalize, rasterize, show, export_mcap):
     cli.add_command(_cmd)
 
 
+def _usage_line(exc: click.UsageError, prog: str) -> str:
+    """A click usage error (unknown option, bad value, missing argument) as one line naming the help to read."""
+    cmd = exc.ctx.command_path if exc.ctx is not None else prog
+    return f"error: {' '.join(exc.format_message().split())} (see '{cmd} --help')"
+
+
+def _interrupted_line() -> str:
+    """What Ctrl-C stopped: the stage the runner had started (journaled tasks survive, so a rerun resumes)."""
+    from rotr_data.stages.runner import CURRENT_STAGE
+
+    stage = CURRENT_STAGE["name"]
+    if stage is None:
+        return "error: interrupted"
+    return f"error: interrupted during stage {stage!r}; rerun the same command to resume"
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point: maps user errors to one line and exit status 2."""
+    """Console entry point: maps user errors to one line and exit status 2 (Ctrl-C: 130)."""
+    from rotr_data.errors import os_error_line
+    from rotr_data.stages.runner import CURRENT_STAGE
+
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"
+    CURRENT_STAGE["name"] = None
     try:
-        cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
+        rv = cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
+        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
+            sys.exit(rv)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
-        _echo_err("aborted")
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        # click turns Ctrl-C inside a command into Abort.
+        _echo_err(_interrupted_line())
         sys.exit(130)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        exc.show()  # no arguments at all: the help text, as before
+        sys.exit(EXIT_USER_ERROR)
+    except click.UsageError as exc:
+        _echo_err(_usage_line(exc, "rotr-data"))
+        sys.exit(EXIT_USER_ERROR)
     except click.ClickException as exc:
-        exc.show()
+        _echo_err(f"error: {' '.join(exc.format_message().split())}")
         sys.exit(EXIT_USER_ERROR)
     except PartialInputError as exc:
         if verbose:
@@ -504,14 +544,15 @@ def main(argv: list[str] | None = None) -> None:
             traceback.print_exc()
         _echo_err(f"error: {exc}")
         sys.exit(EXIT_USER_ERROR)
-    except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
+    except OSError as exc:
+        stage = CURRENT_STAGE["name"]
+        line = os_error_line(exc, context=f"stage {stage!r}" if stage else None)
+        if line is None:
+            raise
         if verbose:
             traceback.print_exc()
-        _echo_err(f"error: {exc.strerror or exc}: {exc.filename}")
+        _echo_err(f"error: {line}")
         sys.exit(EXIT_USER_ERROR)
-    except KeyboardInterrupt:
-        _echo_err("interrupted")
-        sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

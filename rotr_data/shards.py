@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -29,7 +30,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import zstandard
 
-from rotr_data.canonical.io import publish_file, schema_difference
+from rotr_data import safepath
+from rotr_data.canonical.io import publish_file, schema_difference, with_filename
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
 
@@ -138,7 +140,7 @@ class ShardWriter:
         self._count = 0
 
     def _open(self) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        safepath.ensure_dir(self.out_dir)  # never into a linked folder of the output folder
         fd, self._tmp = tempfile.mkstemp(dir=self.out_dir, prefix=".shard.", suffix=".tmp")
         os.close(fd)
         self._sink = pa.OSFile(self._tmp, "wb")
@@ -151,7 +153,20 @@ class ShardWriter:
             self._pending.append(pa.RecordBatch.from_arrays(arrays, schema=self.schema))
             self._rows = {f.name: [] for f in self.schema}
 
+    def _writing(self) -> Path:
+        """The shard being written (named by an operating-system error while writing it, e.g. a full disk)."""
+        return self.out_dir / f"{self.split}-{len(self.shards):05d}.arrow"
+
     def _flush_batch(self) -> None:
+        try:
+            self._write_pending()
+        except OSError as exc:
+            named = with_filename(exc, self._writing())
+            if named is exc:
+                raise
+            raise named from exc
+
+    def _write_pending(self) -> None:
         if not self._n_pending:
             return
         if self._writer is None:
@@ -230,11 +245,17 @@ class ShardWriter:
         self._flush_batch()
         if self._writer is None:
             return
-        self._writer.close()
-        self._sink.close()
-        name = f"{self.split}-{len(self.shards):05d}.arrow"
-        final = self.out_dir / name
-        publish_file(self._tmp, final)  # type: ignore[arg-type]
+        final = self._writing()
+        name = final.name
+        try:
+            self._writer.close()
+            self._sink.close()
+            publish_file(self._tmp, final)  # type: ignore[arg-type]
+        except OSError as exc:
+            named = with_filename(exc, final)
+            if named is exc:
+                raise
+            raise named from exc
         self.shards.append({
             "path": self.rel_prefix + name, "sha256": sha256_path(final), "rows": self._count,
             "bytes": final.stat().st_size, "first_event_id": self._first, "last_event_id": self._last,
@@ -328,7 +349,7 @@ class Shard:
         if verify:
             got = _sha256_remote(str(p)) if self.remote else sha256_path(Path(p))
             if got != ref.sha256:
-                raise InputError(f"shard {p}: checksum mismatch (sha256 {got[:16]}…, manifest {ref.sha256[:16]}…): "
+                raise InputError(f"shard {p}: checksum mismatch (sha256 {got}, manifest {ref.sha256}): "
                                  "the file is corrupt or was modified; rebuild with `rotr-data rasterize`")
         try:
             if self.remote:
@@ -525,10 +546,10 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     stages = m.get("stages", {})
     ras = stages.get("rasterize")
     if not ras:
-        raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {d}`")
+        raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {shlex.quote(str(d))}`")
     norm = stages.get("normalize")
     if not norm:
-        raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {d}`")
+        raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {shlex.quote(str(d))}`")
     t = ras["tensor"]
     cfg = ras["config"]
     from rotr_data.stages.normalize import frame_mismatch
@@ -536,7 +557,8 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     diff = frame_mismatch(norm.get("config", {}), cfg)
     if diff:
         raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "
-                         f"({'; '.join(diff)}); run `rotr-data normalize {d}` with the shards' settings")
+                         f"({'; '.join(diff)}); run `rotr-data normalize {shlex.quote(str(d))}` with the shards' "
+                         "settings")
     shards = {s: [ShardRef(at(x["path"]), x["sha256"], int(x["rows"]), x["first_event_id"], x["last_event_id"])
                   for x in lst] for s, lst in ras["shards"].items()}
     return DatasetInfo(

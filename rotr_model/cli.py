@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 
+from rotr_data.cli_paths import absolute_paths
 from rotr_model import __version__
 
 EXIT_USER_ERROR = 2
@@ -215,18 +216,26 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.option("--model", "model", type=click.Choice(["gaussian", "gmm", "grid"]), required=True,
               help="Head: Gaussian regression, GMM-CVAE or occupancy grid map.")
 @_model_options
 @_train_options
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True, help="Run folder.")
-def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, device: str, **kw: Any) -> None:
+@click.option("--overwrite", is_flag=True,
+              help="--out holds another run: delete its files (those named below, tensorboard/, eval-*/) and "
+                   "train afresh.")
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, callback=absolute_paths,
+              help="Run folder.")
+def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: bool, quiet: bool, device: str,
+          **kw: Any) -> None:
     """Train a model on DATASET_DIR's train split (validation: its val split).
 
     Writes RUN_DIR/config.json, last.pt and best.pt (load with torch.load(..., weights_only=True)),
-    epochs.csv and epochs.json.
+    epochs.csv and epochs.json. RUN_DIR is locked while training (a second run into it fails at once), may not
+    hold a symlink, and must not hold another run unless --resume or --overwrite is given: a folder holds a
+    run when it has any of config.json, last.pt, best.pt, epochs.csv, epochs.json, metrics.json,
+    predictions.parquet. Other files in it are left alone.
 
     \b
     Examples:
@@ -244,24 +253,25 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 
         source = open_dataset(dataset_dir)
         mcfg, tcfg = _configs(source, model, **kw)
-        rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, progress=not quiet,
-                        log=lambda m: click.echo(m, err=True))
+        rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, overwrite=overwrite,
+                        progress=not quiet, log=lambda m: click.echo(m, err=True))
         click.echo(json.dumps(rec, default=float))
 
     _run(go)
 
 
 @cli.command("eval")
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
-@click.option("--checkpoint", type=click.Path(path_type=Path), help="A checkpoint written by train.")
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
+@click.option("--checkpoint", type=click.Path(path_type=Path), callback=absolute_paths,
+              help="A checkpoint written by train.")
 @click.option("--baseline", type=click.Choice(["linear", "cv", "rules"]), help="A baseline without learning.")
-@click.option("--predictions", "predictions", type=click.Path(path_type=Path),
+@click.option("--predictions", "predictions", type=click.Path(path_type=Path), callback=absolute_paths,
               help="Score an external predictions Parquet file (format: rotr_model.predictions).")
 @click.option("--split", default="test", show_default=True)
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True,
               help="Modes for the oracle / minADE metrics (grid: N-best trajectories).")
-@click.option("--out", "out", type=click.Path(path_type=Path), help="Output folder (default: next to the "
-              "checkpoint, else ./eval-<method>).")
+@click.option("--out", "out", type=click.Path(path_type=Path), callback=absolute_paths,
+              help="Output folder (default: next to the checkpoint, else ./eval-<method>).")
 @click.option("--boot", type=click.IntRange(10), default=1000, show_default=True, help="Bootstrap replicates.")
 @click.option("--max-events", type=click.IntRange(1), default=None, help="Evaluate only the first N events.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
@@ -271,13 +281,18 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, quiet: bool, d
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @click.option("--allow-missing", is_flag=True,
               help="With --predictions: score the events that have predictions (the others are counted).")
+@click.option("--overwrite", is_flag=True,
+              help="OUT holds another run: replace its metrics.json and predictions.parquet (other files stay).")
 def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, predictions: Path | None, split: str,
              top_k: int, out: Path | None, boot: int, max_events: int | None, device: str, dp_method: str,
-             name: str | None, quiet: bool, allow_missing: bool = False) -> None:
+             name: str | None, quiet: bool, allow_missing: bool = False, overwrite: bool = False) -> None:
     """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
 
     Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
-    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout.
+    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout. OUT is locked while
+    evaluating, may not hold a symlink, and must not hold another run unless --overwrite is given: a folder
+    holds a run when it has any of config.json, last.pt, best.pt, epochs.csv, epochs.json, metrics.json,
+    predictions.parquet (so a second evaluation into the same OUT needs --overwrite).
 
     \b
     Examples:
@@ -295,12 +310,12 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
         source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
         method = baseline or (checkpoint.parent.name if checkpoint else "predictions")
-        out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}"))
+        out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}").absolute())
         doc = run_eval(source, split=split, out_dir=out_dir, checkpoint=checkpoint, baseline=baseline,
                        predictions=predictions, top_k=top_k, n_boot=boot, device=dev, max_events=max_events,
                        progress=not quiet, name=name, dp_method=dp_method,
                        dp_backend="torch" if dev == "cuda" else "numpy", log=lambda m: click.echo(m, err=True),
-                       allow_missing=allow_missing)
+                       allow_missing=allow_missing, overwrite=overwrite)
         click.echo(table2_text([doc], top_k))
         mu = (doc.get("extra") or {}).get("mode_usage")
         if mu:
@@ -321,7 +336,7 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 
 
 @cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path))
+@click.argument("dataset_dir", type=click.Path(path_type=Path), callback=absolute_paths)
 @click.option("--heads", default="gaussian,grid", show_default=True, help="Heads to ablate.")
 @click.option("--split", default="test", show_default=True)
 @click.option("--top-k", type=click.IntRange(1), default=5, show_default=True)
@@ -332,11 +347,14 @@ ABLATION_ROWS: tuple[tuple[str, str, str], ...] = (
 @click.option("--temporal-kernels", default="3,4", show_default=True)
 @click.option("--modes", type=int, default=6, show_default=True)
 @_train_options
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True, callback=absolute_paths)
 def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, max_events: int | None, size: str,
              preset: str, temporal_kernels: str, modes: int, out: Path, quiet: bool, device: str, **kw: Any) -> None:
     """The paper's Table 1: for each head, four cumulative rows — target; + other; + road (road + dynamic);
     + road with the GRU decoder. Trains and evaluates each and writes OUT/ablation.md (+ ablation.json).
+
+    Each row trains into its own folder OUT/<head>-<row> (locked while written); a row folder that holds a run
+    is continued (train --resume) and evaluated again into its eval-<split>/.
 
     \b
     Examples:
@@ -348,6 +366,7 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
         from rotr_model.data import open_dataset
         from rotr_model.evaluate import run_eval
         from rotr_model.metrics import format_value
+        from rotr_model.runs import write_text
         from rotr_model.train import resolve_device
         from rotr_model.train import train as run_train
 
@@ -363,11 +382,12 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
                 run_dir = out / f"{head}-{label.strip('+ ').replace(', ', '-').replace(' ', '_')}"
                 mcfg, tcfg = _configs(source, head, dec, chans, size, temporal_kernels, modes, preset=preset, **kw)
                 click.echo(f"== {head}: {label}", err=True)
-                run_train(source, mcfg, tcfg, run_dir, device=dev, resume=(run_dir / "last.pt").exists(),
+                # resume: a row folder from an earlier (or killed) ablation continues where it stopped.
+                run_train(source, mcfg, tcfg, run_dir, device=dev, resume=True,
                           progress=not quiet, log=lambda m: click.echo(m, err=True))
                 doc = run_eval(source, split=split, out_dir=run_dir / f"eval-{split}",
                                checkpoint=run_dir / "best.pt", top_k=top_k, n_boot=boot, device=dev,
-                               max_events=max_events, progress=not quiet, name=f"{head}: {label}")
+                               max_events=max_events, progress=not quiet, name=f"{head}: {label}", overwrite=True)
                 results.append({"head": head, "row": label, "channels": chans, "decoder": dec, "doc": doc})
         cols = [("l2_1s", "L2 1s"), ("l2_2s", "L2 2s"), ("l2_5s", "L2 5s"), ("hit_5s", "HR 5s"), ("rmse", "RMSE")]
         lines = ["| head | input | " + " | ".join(c[1] for c in cols) + " |",
@@ -378,15 +398,80 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
                 format_value(mets[k]) if k in mets else "–" for k, _ in cols) + " |")
         text = ("# Ablation (Table 1 layout): top-1 metrics on the " + split + " split, 95 % bootstrap "
                 "intervals over intersections\n\n" + "\n".join(lines) + "\n")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "ablation.md").write_text(text)
-        (out / "ablation.json").write_text(json.dumps(
+        write_text(out / "ablation.md", text)
+        write_text(out / "ablation.json", json.dumps(
             [{k: v for k, v in r.items() if k != "doc"} | {"metrics": r["doc"]["metrics"]} for r in results],
             indent=1) + "\n")
         click.echo(text)
 
-    _run(go)
+    _run(lambda: _in_run_folder(out, go))
 
 
-def main() -> None:
-    cli(prog_name="rotr-model")
+def _in_run_folder(out: Path, fn: Any) -> Any:
+    """``fn()`` holding the lock of the folder ``out`` (checked for links first; rotr_model.runs)."""
+    from rotr_model.runs import run_folder
+
+    with run_folder(out):
+        return fn()
+
+
+def _interrupted_line(args: list[str]) -> str:
+    """What Ctrl-C stopped (the command) and what a rerun does: train resumes from its last checkpoint (written
+    each epoch) with --resume, ablation resumes each of its runs, eval starts over."""
+    cmd = next((a for a in args if a in cli.commands), None)  # type: ignore[attr-defined]
+    if cmd is None:
+        return "error: interrupted"
+    if cmd == "train":
+        how = ("rerun the same command with --resume to continue from the last checkpoint" if "--resume" not in args
+               else "rerun the same command to continue from the last checkpoint")
+    elif cmd == "ablation":  # each run resumes from its own last.pt
+        how = "rerun the same command to continue from each run's last checkpoint"
+    else:
+        how = "rerun the same command to start it again"
+    return f"error: interrupted during 'rotr-model {cmd}'; {how}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point: click's usage errors and operating-system errors (a full disk, a file that cannot be
+    read) as one ``error:`` line with exit status 2, Ctrl-C as one line with status 130."""
+    from rotr_data.errors import os_error_line
+
+    args = sys.argv[1:] if argv is None else argv
+    verbose = "--verbose" in args
+    try:
+        rv = cli.main(args=args, prog_name="rotr-model", standalone_mode=False)
+        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
+            sys.exit(rv)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        click.echo(_interrupted_line(args), err=True)
+        sys.exit(130)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(EXIT_USER_ERROR)
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx is not None else "rotr-model"
+        click.echo(f"error: {' '.join(exc.format_message().split())} (see '{cmd} --help')", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except click.ClickException as exc:
+        click.echo(f"error: {' '.join(exc.format_message().split())}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except _user_errors() as exc:
+        if verbose or _VERBOSE["on"]:
+            traceback.print_exc()
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+    except OSError as exc:
+        line = os_error_line(exc, resume="with --resume, training continues from its last checkpoint" if "train" in args
+                            else "")
+        if line is None:
+            raise
+        if verbose or _VERBOSE["on"]:
+            traceback.print_exc()
+        click.echo(f"error: {line}", err=True)
+        sys.exit(EXIT_USER_ERROR)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

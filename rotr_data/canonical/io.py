@@ -7,10 +7,12 @@ constantly, and rows sorted by the spec's ``sort_by`` key.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +21,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from rotr_data import safepath
 from rotr_data.canonical.spec import META_EXTRA, META_TABLE, META_VERSION, TableSpec
 from rotr_data.columnar import sorted_codes
-from rotr_data.errors import InputError, SchemaError
+from rotr_data.errors import InputError, SchemaError, with_filename
 
 PARQUET_ROW_GROUP = 256 * 1024
 ZSTD_LEVEL = 3
@@ -41,18 +44,32 @@ def publish_file(tmp: str | Path, path: str | Path) -> None:
     os.replace(tmp, path)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+@contextlib.contextmanager
+def _temp_for(path: Path, tmp: str) -> Iterator[None]:
+    """Remove the temporary file ``tmp`` of an atomic write of ``path`` when the write fails; an OS error (a full
+    disk) comes out naming ``path``, the file the user knows, not the temporary."""
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        publish_file(tmp, path)
+        yield
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        named = with_filename(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (mode as for a normal file). Inside an
+    output folder, never through a link (:mod:`rotr_data.safepath`)."""
+    path = safepath.ensure_parent(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with _temp_for(path, tmp):
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        publish_file(tmp, path)
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -179,10 +196,10 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
     """Write a table :func:`prepare_table` returned (validated, in order) atomically as zstd Parquet."""
     path = Path(path)
     table = table.replace_schema_metadata(spec.metadata(extra))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    safepath.ensure_parent(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
-    try:
+    with _temp_for(path, tmp):
         pq.write_table(
             table,
             tmp,
@@ -194,9 +211,6 @@ def write_prepared(spec: TableSpec, table: pa.Table, path: Path, *, extra: dict[
             **parquet_encodings(table.schema),
         )
         publish_file(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return table.num_rows
 
 

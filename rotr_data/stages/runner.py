@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from rotr_data import safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
 from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
@@ -26,6 +29,19 @@ from rotr_data.stages.base import Plan, StageContext, StageOutcome
 from rotr_data.stages.registry import STAGES, resolve
 
 STAGE_JOURNAL = "stages"
+CURRENT_STAGE: dict[str, str | None] = {"name": None}
+"""The stage this process is running (:func:`stage_running`); still set after a stage stopped by an exception
+(Ctrl-C), so that the CLI can say which stage stopped."""
+
+
+@contextmanager
+def stage_running(stage: str) -> Iterator[None]:
+    """Mark ``stage`` as running in :data:`CURRENT_STAGE`; restored when it ends normally, left set when it
+    raises (what the CLI reports on Ctrl-C)."""
+    prev = CURRENT_STAGE["name"]
+    CURRENT_STAGE["name"] = stage
+    yield
+    CURRENT_STAGE["name"] = prev
 
 
 def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
@@ -58,18 +74,33 @@ def run_tasks(ctx: StageContext, plan: Plan) -> tuple[list[list[Any]], list[int]
         keys = batch.keys(results) if callable(batch.keys) else batch.keys
         res, n = journaled_map(ctx.executor, batch.fn, batch.tasks, keys, dataset_dir=ctx.dataset_dir,
                                stage=batch.journal, desc=batch.desc,
-                               valid=batch.valid or (lambda r: True))
+                               valid=batch.valid or (lambda r: True), inputs=batch.inputs)
         results.append(res)
         reused.append(n)
     return results, reused
 
 
+def guard_stage(dataset_dir: Path, stage: str) -> None:
+    """Refuse (:class:`rotr_data.safepath.LinkError`, before anything is written) a link anywhere in what
+    ``stage`` writes, in the journal, or at the stage's temporary folders (``shards.tmp``): a stage writes and
+    deletes there, and never through a link out of the dataset folder. The dataset folder itself may be a link."""
+    spec = STAGES[stage]
+    safepath.check_paths(dataset_dir, [f"{w}.tmp" for w in spec.writes])
+    safepath.check_tree(dataset_dir, (JOURNAL_DIR, *spec.writes))
+
+
 def execute(ctx: StageContext, stage: str) -> StageOutcome:
     """Plan, tasks and reduce of ``stage`` (no manifest record; ingest's caller composes the manifest)."""
+    guard_stage(ctx.dataset_dir, stage)
+    return _execute(ctx, stage)
+
+
+def _execute(ctx: StageContext, stage: str) -> StageOutcome:
     spec = STAGES[stage]
-    plan: Plan = resolve(spec.plan)(ctx)
-    results, reused = run_tasks(ctx, plan)
-    outcome: StageOutcome = resolve(spec.reduce)(ctx, plan, results)
+    with stage_running(stage):
+        plan: Plan = resolve(spec.plan)(ctx)
+        results, reused = run_tasks(ctx, plan)
+        outcome: StageOutcome = resolve(spec.reduce)(ctx, plan, results)
     outcome.reused, outcome.batch_reused = sum(reused), reused
     return outcome
 
@@ -79,6 +110,7 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
     if stage not in STAGES or stage == "ingest":
         raise InputError(f"unknown stage {stage!r}; stages after ingest: {[s for s in STAGES if s != 'ingest']}")
     d = ctx.dataset_dir
+    guard_stage(d, stage)
     manifest = cio.read_json(d / "manifest.json")
     fp = fingerprint(ctx, stage, manifest)
     rec_path = _record_path(d, stage)
@@ -92,8 +124,8 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
             update_manifest(d, stage, rec["entry"])
             return StageOutcome(rec["entry"], list(rec.get("warnings", [])), list(rec.get("errors", [])),
                                 reused="stage")
-    rec_path.unlink(missing_ok=True)
-    outcome = execute(ctx, stage)
+    safepath.remove_file(rec_path, d)
+    outcome = _execute(ctx, stage)
     update_manifest(d, stage, outcome.entry)
     if outcome.fatal:
         raise InputError(outcome.fatal)
