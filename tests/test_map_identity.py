@@ -64,6 +64,12 @@ TINY: dict[str, str] = {
     "bad_latitude": _osm(NODES.replace("lat='0.0' lon='0.0001'", "lat='nan' lon='0.0001'"), WAYS, LANELETS),
     "not_xml": "<osm><node id='1'",
     "local_xy": LOCAL_XY,
+    # XML the quick pre-scan must read as xml.etree does (or leave to the full scan).
+    "default_namespace": _osm(NODES, WAYS, LANELETS).replace("<osm version='0.6'>", "<osm xmlns='urn:x'>"),
+    "doctype": _osm(NODES, WAYS, LANELETS).replace("<osm ", "<!DOCTYPE osm [<!ENTITY r 'road'>]><osm ").replace(
+        "v='road'", "v='&r;'"),
+    "comments_and_nesting": _osm("<!-- <node id='9' lat='1' lon='1'/> -->", NODES, WAYS,
+                                 "<bounds><tag k='type' v='lanelet'/></bounds>", LANELETS),
 }
 
 

@@ -48,6 +48,7 @@ Tables
 from __future__ import annotations
 
 import math
+import pyexpat
 import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
@@ -143,39 +144,101 @@ class _NeedsFullScanError(Exception):
 def _prescan(path: Path) -> _Scan:
     """Parse the OSM XML, raise on unrepairable dangling references, repair the rest (see module doc).
 
-    A map without defects (the usual case) is checked by :func:`_prescan_clean` in a few bulk passes; a map
-    with any defect goes through :func:`_prescan_full`, one element at a time, which names the first bad
-    element and repairs what it can.
+    A map without defects (the usual case) is checked by :func:`_prescan_clean` in one expat pass and a few
+    bulk checks; a map with any defect goes through :func:`_prescan_full` on the ``xml.etree`` tree, one
+    element at a time, which names the first bad element and repairs what it can.
     """
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
+    try:
+        return _prescan_clean(data)
+    except (_NeedsFullScanError, ValueError, TypeError, OverflowError, LookupError, pyexpat.ExpatError):
+        pass
     try:
         tree = ET.parse(path)
     except (OSError, ET.ParseError, LookupError, ValueError) as exc:  # LookupError: unknown XML encoding
         raise InputError(f"{path}: cannot parse OSM XML: {exc}") from None
-    root = tree.getroot()
-    try:
-        return _prescan_clean(root)
-    except (_NeedsFullScanError, ValueError, TypeError, OverflowError):
-        return _prescan_full(path, root)
+    return _prescan_full(path, tree.getroot())
 
 
-def _prescan_clean(root: ET.Element) -> _Scan:
-    """What :func:`_prescan_full` returns for a map it neither rejects nor repairs, computed in bulk passes
-    (``map(int, ...)``, ``map(float, ...)``, set tests) instead of per-element checks; raises
-    :class:`_NeedsFullScanError` (or the ``ValueError`` / ``TypeError`` of a bad number) as soon as anything would make
-    :func:`_prescan_full` raise, warn or modify the tree. Only reads ``root``."""
-    node_el, way_el, rel_el = list(root.iter("node")), list(root.iter("way")), list(root.iter("relation"))
+_Record = list[Any]
+"""One OSM element of :func:`_osm_records`: ``[kind, id, ...]``, its tags last (dict, the last value of a key wins)."""
+
+
+def _osm_records(data: bytes) -> tuple[list[_Record], list[_Record], list[_Record]]:
+    """The nodes ``[kind, id, lat, lon, tags]``, ways ``[kind, id, nd refs, tags]`` and relations ``[kind, id,
+    members (type, ref, role), tags]`` of an OSM document, in document order, attribute values as strings (None
+    when absent), from one expat pass without building a tree.
+
+    They are what ``xml.etree`` gives for ``root.iter("node")`` etc. and their ``tag`` / ``nd`` / ``member``
+    children: elements are matched anywhere by their plain name (the namespace separator makes a namespaced
+    name another name, as in ``xml.etree``), children only directly below their element.
+    """
+    nodes: list[_Record] = []
+    ways: list[_Record] = []
+    rels: list[_Record] = []
+    stack: list[_Record | None] = []  # per open element: its record, None for the other elements
+    push, pop = stack.append, stack.pop
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        if name == "tag":
+            if stack and (parent := stack[-1]) is not None:
+                parent[-1][attrs.get("k", "")] = attrs.get("v", "")
+            push(None)
+        elif name == "nd":
+            if stack and (parent := stack[-1]) is not None and parent[0] == "way":
+                parent[2].append(attrs.get("ref"))
+            push(None)
+        elif name == "member":
+            if stack and (parent := stack[-1]) is not None and parent[0] == "relation":
+                parent[2].append((attrs.get("type"), attrs.get("ref"), attrs.get("role")))
+            push(None)
+        elif name == "node":
+            rec = ["node", attrs.get("id"), attrs.get("lat"), attrs.get("lon"), {}]
+            nodes.append(rec)
+            push(rec)
+        elif name == "way":
+            rec = ["way", attrs.get("id"), [], {}]
+            ways.append(rec)
+            push(rec)
+        elif name == "relation":
+            rec = ["relation", attrs.get("id"), [], {}]
+            rels.append(rec)
+            push(rec)
+        else:
+            push(None)
+
+    parser = pyexpat.ParserCreate(namespace_separator="}")  # xml.etree's separator
+    parser.StartElementHandler = start
+    parser.EndElementHandler = lambda name: pop()
+    parser.Parse(data, True)
+    return nodes, ways, rels
+
+
+def _prescan_clean(data: bytes) -> _Scan:
+    """What :func:`_prescan_full` returns for a map it neither rejects nor repairs, computed from one expat pass
+    (:func:`_osm_records`) and bulk checks (``map(int, ...)``, ``map(float, ...)``, set tests) instead of
+    per-element checks on a tree; raises :class:`_NeedsFullScanError` (or the ``ValueError`` / ``TypeError`` of
+    a bad number, or expat's error) as soon as anything would make :func:`_prescan_full` raise, warn or modify
+    the tree. A document with a DTD goes to the full scan (entities and default attributes are the tree
+    parser's business)."""
+    if b"<!DOCTYPE" in data:
+        raise _NeedsFullScanError
+    node_el, way_el, rel_el = _osm_records(data)
     # int()/float() of the attribute strings, as _int/_finite do; a bad one raises here (-> the full scan).
-    nodes = dict(zip(map(int, [n.get("id") for n in node_el]), node_el))
-    ways = dict(zip(map(int, [w.get("id") for w in way_el]), way_el))
-    rels = dict(zip(map(int, [r.get("id") for r in rel_el]), rel_el))
+    nodes = dict(zip(map(int, [n[1] for n in node_el]), node_el))
+    ways = dict(zip(map(int, [w[1] for w in way_el]), way_el))
+    rels = dict(zip(map(int, [r[1] for r in rel_el]), rel_el))
     node_list = list(nodes.values())
-    lat_s = [n.get("lat") for n in node_list]
-    lon_s = [n.get("lon") for n in node_list]
+    lat_s = [n[2] for n in node_list]
+    lon_s = [n[3] for n in node_list]
     lats = np.array(list(map(float, [v for v in lat_s if v is not None])), dtype=np.float64)
     lons = np.array(list(map(float, [v for v in lon_s if v is not None])), dtype=np.float64)
     if not (np.isfinite(lats).all() and np.isfinite(lons).all()):
         raise _NeedsFullScanError
-    node_tags = [{t.get("k", ""): t.get("v", "") for t in n.findall("tag")} for n in node_list]
+    node_tags = [n[4] for n in node_list]
     values = [tg[k] for tg in node_tags for k in ("local_x", "local_y", "local_z", "ele") if k in tg]
     if not np.isfinite(np.array(list(map(float, values)), dtype=np.float64)).all():
         raise _NeedsFullScanError
@@ -186,30 +249,30 @@ def _prescan_clean(root: ET.Element) -> _Scan:
         raise _NeedsFullScanError
     mean = (float(np.mean(lats)), float(np.mean(lons))) if len(lats) else None
 
-    way_refs = {wid: list(map(int, [nd.get("ref") for nd in w.findall("nd")])) for wid, w in ways.items()}
+    way_refs = {wid: list(map(int, w[2])) for wid, w in ways.items()}
     if not nodes.keys() >= {r for refs in way_refs.values() for r in refs}:
         raise _NeedsFullScanError
-    pools: dict[str, dict[int, ET.Element]] = {"node": nodes, "way": ways, "relation": rels}
+    pools: dict[str, dict[int, _Record]] = {"node": nodes, "way": ways, "relation": rels}
     for rel in rels.values():
-        members = rel.findall("member")
-        refs = list(map(int, [m.get("ref") for m in members]))
-        if _tags(rel).get("type", "") == "lanelet":
-            roles = [m.get("role") for m in members]
+        members = rel[2]
+        refs = list(map(int, [m[1] for m in members]))
+        if rel[3].get("type", "") == "lanelet":
+            roles = [m[2] for m in members]
             for role in ("left", "right"):
                 if roles.count(role) != 1:
                     raise _NeedsFullScanError
                 k = roles.index(role)
-                if members[k].get("type") != "way" or refs[k] not in ways or len(way_refs[refs[k]]) < 2:
+                if members[k][0] != "way" or refs[k] not in ways or len(way_refs[refs[k]]) < 2:
                     raise _NeedsFullScanError
-            if any(ref not in pools.get(m.get("type") or "", {}) for m, ref, role in zip(members, refs, roles)
+            if any(ref not in pools.get(m[0] or "", {}) for m, ref, role in zip(members, refs, roles)
                    if role not in ("left", "right")):
                 raise _NeedsFullScanError
-        elif any(ref not in pools.get(m.get("type") or "", {}) for m, ref in zip(members, refs)):
+        elif any(ref not in pools.get(m[0] or "", {}) for m, ref in zip(members, refs)):
             raise _NeedsFullScanError
 
     areas: dict[int, list[int]] = {}
     for wid in sorted(ways):
-        if _tags(ways[wid]).get("type") != "intersection_area":
+        if ways[wid][3].get("type") != "intersection_area":
             continue
         refs = way_refs[wid]
         if len(set(refs)) < 3 or refs[0] != refs[-1]:
