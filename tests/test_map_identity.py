@@ -53,6 +53,8 @@ _BOWTIE = """<way id='62'><nd ref='50'/><nd ref='51'/><nd ref='55'/><nd ref='52'
 TINY: dict[str, str] = {
     "two_lanelets": _osm(NODES, WAYS, LANELETS),
     "signal_with_dangling_members": _osm(NODES, WAYS, _REG, _REG_LANELETS),
+    "signal_without_lanes": _osm(NODES, WAYS, _REG.replace("<member type='way' ref='555' role='refers'/>", ""),
+                                 LANELETS),
     "unclosed_area": _osm(NODES, AREA_NODES, WAYS, _UNCLOSED, LANELETS.replace(
         "<tag k='subtype' v='road'/></relation>", "<tag k='subtype' v='road'/><tag k='intersection_area' v='60'/>"
         "</relation>", 1)),

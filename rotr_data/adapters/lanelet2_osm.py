@@ -437,7 +437,7 @@ class _Lane:
 def _nearest_lines(ends: np.ndarray, lines: dict[str, np.ndarray]) -> list[str | None]:
     """For each centreline end (``(N, >=2)``), the id of the nearest of ``lines`` (ties: the smallest id as a
     string), None when there are no lines: one vectorized distance call per line."""
-    if not lines:
+    if not lines or not len(ends):
         return [None] * len(ends)
     keys = sorted(lines)
     pts = shapely.points(np.asarray(ends, dtype=np.float64).reshape(len(ends), -1)[:, :2])
@@ -448,7 +448,7 @@ def _nearest_lines(ends: np.ndarray, lines: dict[str, np.ndarray]) -> list[str |
             dist[k] = shapely.distance(shapely.LineString(line[:, :2]), pts)
         else:  # one point: its planar distance as numpy computes it for one pair
             dist[k] = [float(np.linalg.norm(line[0, :2] - e[:2])) for e in ends]
-    return [keys[i] for i in np.argmin(dist, axis=0).tolist()] if len(ends) else []
+    return [keys[i] for i in np.argmin(dist, axis=0).tolist()]
 
 
 def _packed(polylines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
