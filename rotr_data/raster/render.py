@@ -19,11 +19,13 @@ positions (``history_valid``, ``future_valid``).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
 from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
@@ -92,11 +94,23 @@ def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
     return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
 
 
+def _ragged(pts: np.ndarray, off: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``keep`` (indices) of the ragged array (pts, off), as a new (points, offsets) pair."""
+    lens = off[keep + 1] - off[keep]
+    new_off = np.zeros(len(keep) + 1, dtype=np.int64)
+    np.cumsum(lens, out=new_off[1:])
+    idx = np.arange(int(new_off[-1]), dtype=np.int64) + np.repeat(off[keep] - new_off[:-1], lens)
+    return pts[idx], new_off
+
+
+
 class MapTiles:
     """Palette-index rendering of one map, in square tiles of ``tile_m`` with a margin covering any crop.
 
     Tile ``(i, j)`` covers map x in ``[i * tile_m - margin, (i + 1) * tile_m + margin)`` (same for y), so
-    the crop of an event centred in that tile's core, at any rotation, lies inside it.
+    the crop of an event centred in that tile's core, at any rotation, lies inside it. Geometry is held
+    columnar per layer (all points of a layer in one array, plus row offsets), so a tile's points are
+    transformed in one numpy pass.
     """
 
     def __init__(self, vmap: VectorMap, cfg: RasterConfig) -> None:
@@ -106,39 +120,53 @@ class MapTiles:
         self.tiles: dict[tuple[int, int], tuple[np.ndarray, float, float]] = {}
         # (palette code, polygons or polylines, filled?) in painter's order.
         lanes = vmap.lanes
-        lane_types = lanes.column("lane_type").to_pylist()
-        left, right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
-        lane_polys = [np.concatenate([a, b[::-1]]) for a, b, t in zip(left, right, lane_types)
-                      if t != "crosswalk" and len(a) and len(b)]
-        lm, rm = lanes.column("left_marking").to_pylist(), lanes.column("right_marking").to_pylist()
-        bounds: dict[str, list[np.ndarray]] = {"boundary_solid": [], "boundary_dashed": [], "boundary_curb": []}
-        for pl, mk in [*zip(left, lm), *zip(right, rm)]:
-            kind = ("boundary_solid" if mk in _SOLID else "boundary_dashed" if mk == "dashed"
-                    else "boundary_curb" if mk == "curb" else None)
-            if kind and len(pl) > 1:
-                bounds[kind].append(pl)
-        kinds = vmap.road_lines.column("kind").to_pylist()
-        lines = _polys(vmap.road_lines.column("polyline"), 2)
+        lane_types = np.asarray(lanes.column("lane_type").to_pylist(), dtype=object)
+        lp, lo_ = polylines_to_numpy(lanes.column("left_boundary"), 3)
+        rp, ro = polylines_to_numpy(lanes.column("right_boundary"), 3)
+        lp, rp = lp[:, :2], rp[:, :2]
+        nl, nr = np.diff(lo_), np.diff(ro)
+        # Lane surface: left boundary, then the right one reversed (lanes with both boundaries, no crosswalks).
+        k = np.flatnonzero((lane_types != "crosswalk") & (nl > 0) & (nr > 0))
+        la, lb = nl[k], nr[k]
+        s_off = np.zeros(len(k) + 1, dtype=np.int64)
+        np.cumsum(la + lb, out=s_off[1:])
+        pos = np.arange(int(s_off[-1]), dtype=np.int64) - np.repeat(s_off[:-1], la + lb)
+        ra, rb = np.repeat(la, la + lb), np.repeat(k, la + lb)
+        idx = np.where(pos < ra, lo_[rb] + pos, len(lp) + ro[rb + 1] - 1 - (pos - ra))
+        lane_surface = (np.concatenate([lp, rp])[idx], s_off)
+        # Boundaries: every left boundary, then every right one, by marking.
+        mk = pa.array(lanes.column("left_marking").to_pylist() + lanes.column("right_marking").to_pylist(),
+                      pa.string())
+        both = (np.concatenate([lp, rp]), np.concatenate([lo_[:-1], len(lp) + ro]))
+        both_len = np.diff(both[1])
+
+        def marking(values: list[str]) -> np.ndarray:
+            hit = pc.is_in(mk, value_set=pa.array(values, pa.string()))
+            return hit.fill_null(False).to_numpy(zero_copy_only=False).astype(bool)
+        kinds = np.asarray(vmap.road_lines.column("kind").to_pylist(), dtype=object)
+        lines = polylines_to_numpy(vmap.road_lines.column("polyline"), 2)
         code = {n: k for k, n in enumerate(ROAD_PALETTE)}
         layers = [
-            ("drivable_area", _polys(vmap.drivable_areas.column("polygon"), 2), True),
-            ("lane_surface", lane_polys, True),
-            ("intersection", _polys(vmap.intersections.column("polygon"), 2), True),
-            ("crosswalk", _polys(vmap.crosswalks.column("polygon"), 2), True),
-            ("boundary_solid", bounds["boundary_solid"], False),
-            ("boundary_dashed", bounds["boundary_dashed"], False),
-            ("boundary_curb", bounds["boundary_curb"], False),
-            ("stop_line", [p for p, k in zip(lines, kinds) if k == "stop"], False),
-            ("yield_line", [p for p, k in zip(lines, kinds) if k == "yield"], False),
+            ("drivable_area", polylines_to_numpy(vmap.drivable_areas.column("polygon"), 2), None, True),
+            ("lane_surface", lane_surface, None, True),
+            ("intersection", polylines_to_numpy(vmap.intersections.column("polygon"), 2), None, True),
+            ("crosswalk", polylines_to_numpy(vmap.crosswalks.column("polygon"), 2), None, True),
+            ("boundary_solid", both, marking(sorted(_SOLID)) & (both_len > 1), False),
+            ("boundary_dashed", both, marking(["dashed"]) & (both_len > 1), False),
+            ("boundary_curb", both, marking(["curb"]) & (both_len > 1), False),
+            ("stop_line", lines, kinds == "stop", False),
+            ("yield_line", lines, kinds == "yield", False),
         ]
-        self.layers = []
-        for name, geoms, filled in layers:
-            geoms = [g for g in geoms if len(g) >= (3 if filled else 2)]
-            if not geoms:
+        self.layers: list[tuple[int, np.ndarray, np.ndarray, bool, np.ndarray, np.ndarray]] = []
+        for name, (pts, off), mask, filled in layers:
+            ok = np.diff(off) >= (3 if filled else 2)
+            if mask is not None:
+                ok &= mask
+            pts, off = _ragged(pts[:, :2], off, np.flatnonzero(ok))
+            if len(off) < 2:
                 continue
-            lo = np.array([g.min(0) for g in geoms])
-            hi = np.array([g.max(0) for g in geoms])
-            self.layers.append((code[name], geoms, filled, lo, hi))
+            lo, hi = np.minimum.reduceat(pts, off[:-1], axis=0), np.maximum.reduceat(pts, off[:-1], axis=0)
+            self.layers.append((code[name], pts, off, filled, lo, hi))
 
     def _tile(self, i: int, j: int) -> tuple[np.ndarray, float, float]:
         key = (i, j)
@@ -150,13 +178,14 @@ class MapTiles:
             n = int(np.ceil((tm + 2 * self.margin) / self.res))
             img = np.zeros((n, n), dtype=np.uint8)
             x1, y0 = x0 + n * self.res, y1 - n * self.res
-            for code, geoms, filled, lo, hi in self.layers:
+            for code, gpts, goff, filled, lo, hi in self.layers:
                 sel = np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
                 if not len(sel):
                     continue
+                sp, so = _ragged(gpts, goff, sel)
                 # cv2 puts pixel centres on integer coordinates, hence the -0.5.
-                pts = [_fix(np.stack([(geoms[k][:, 0] - x0) / self.res - 0.5,
-                                      (y1 - geoms[k][:, 1]) / self.res - 0.5], -1)) for k in sel]
+                fx = _fix(np.stack([(sp[:, 0] - x0) / self.res - 0.5, (y1 - sp[:, 1]) / self.res - 0.5], -1))
+                pts = np.split(fx, so[1:-1])
                 if filled:
                     cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
                 else:
@@ -179,30 +208,58 @@ class MapTiles:
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+class _SignalMap:
+    """The map's part of :class:`SignalLanes` (lane graph, boundaries, the map's signal association)."""
+
+    def __init__(self, vmap: VectorMap) -> None:
+        lanes = vmap.lanes
+        self.index = {lid: k for k, lid in enumerate(lanes.column("lane_id").to_pylist())}
+        self.succ = lanes.column("successors").to_pylist()
+        self.inter = lanes.column("is_intersection").to_pylist()
+        self.left, self.right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
+        self.centre = _polys(lanes.column("centerline"), 3)
+        self.approach: dict[str, list[str]] = {}
+        tll = vmap.traffic_light_lanes
+        for sig, lid in zip(tll.column("signal_id").to_pylist(), tll.column("lane_id").to_pylist()):
+            self.approach.setdefault(str(sig), []).append(lid)
+
+
+def _extra_signals(base: _SignalMap, obs_signals: np.ndarray, obs_lanes: np.ndarray
+                   ) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """Signals observed in the log but absent from the map's association, each with the lane ids of its first
+    observation, sorted: one pass over the distinct ids (pyarrow dictionary encoding), not over every row."""
+    if not len(obs_signals):
+        return ()
+    enc = pa.array(np.asarray(obs_signals, dtype=object), pa.string()).dictionary_encode()
+    if enc.null_count:  # a missing id is the signal "None", as str() names it: the row-wise rule
+        extra: dict[str, tuple[str, ...]] = {}
+        for sig, lids in zip(obs_signals, obs_lanes):
+            if str(sig) not in base.approach and str(sig) not in extra:
+                extra[str(sig)] = tuple(lids or [])
+        return tuple(sorted(extra.items()))
+    codes, first = np.unique(enc.indices.to_numpy(zero_copy_only=False), return_index=True)
+    names = enc.dictionary.to_pylist()
+    return tuple(sorted((names[c], tuple(obs_lanes[f] or [])) for c, f in zip(codes.tolist(), first.tolist())
+                        if names[c] not in base.approach))
+
+
 class SignalLanes:
     """Per signal, the junction lane connections it governs (map frame): their polygons and centrelines.
 
     ``traffic_light_lanes`` gives signal -> approach lane; the junction lane connections are that lane's
     successors with ``is_intersection``; an approach lane that is itself inside the junction is drawn
     itself. Signals seen in the log but absent from the map association use the lane ids of their first
-    observation. ``lo``/``hi`` bound the polygons (which contain the centrelines).
+    observation. ``lo``/``hi`` bound the polygons (which contain the centrelines). :func:`signal_lanes`
+    gives the same object, shared by the logs of one map that add the same signals.
     """
 
     def __init__(self, vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray) -> None:
-        lanes = vmap.lanes
-        ids = lanes.column("lane_id").to_pylist()
-        index = {lid: k for k, lid in enumerate(ids)}
-        succ = lanes.column("successors").to_pylist()
-        inter = lanes.column("is_intersection").to_pylist()
-        left, right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
-        centre = _polys(lanes.column("centerline"), 3)
-        approach: dict[str, list[str]] = {}
-        tll = vmap.traffic_light_lanes
-        for sig, lid in zip(tll.column("signal_id").to_pylist(), tll.column("lane_id").to_pylist()):
-            approach.setdefault(str(sig), []).append(lid)
-        for sig, lids in zip(obs_signals, obs_lanes):
-            if str(sig) not in approach:
-                approach[str(sig)] = list(lids or [])
+        base = _signal_map(vmap)
+        self._build(base, _extra_signals(base, obs_signals, obs_lanes))
+
+    def _build(self, base: _SignalMap, extra: tuple[tuple[str, tuple[str, ...]], ...]) -> None:
+        approach = {**base.approach, **{sig: list(lids) for sig, lids in extra}}
+        index, succ, inter, left, right, centre = base.index, base.succ, base.inter, base.left, base.right, base.centre
         self.signal_ids = sorted(approach)
         self.polys: list[list[np.ndarray]] = []
         self.centres: list[list[np.ndarray]] = []
@@ -224,6 +281,59 @@ class SignalLanes:
             if polys:
                 allp = np.concatenate(polys)
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
+
+
+_MAP_MEMO: dict[int, tuple[weakref.ref[VectorMap], dict[object, object]]] = {}
+
+
+def _map_memo(vmap: VectorMap) -> dict[object, object]:
+    """Geometry derived from one map object (road tiles, signal lanes), shared by every log drawn on it and
+    dropped with the map. Maps are read-only once loaded, so what is derived from them stays valid."""
+    key = id(vmap)
+    hit = _MAP_MEMO.get(key)
+    if hit is not None and hit[0]() is vmap:
+        return hit[1]
+    memo: dict[object, object] = {}
+
+    def drop(ref: weakref.ref[VectorMap], key: int = key) -> None:
+        if _MAP_MEMO.get(key, (None,))[0] is ref:
+            del _MAP_MEMO[key]
+
+    _MAP_MEMO[key] = (weakref.ref(vmap, drop), memo)
+    return memo
+
+
+def _signal_map(vmap: VectorMap) -> _SignalMap:
+    memo = _map_memo(vmap)
+    base = memo.get("signal_map")
+    if not isinstance(base, _SignalMap):
+        base = memo["signal_map"] = _SignalMap(vmap)
+    return base
+
+
+def signal_lanes(vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray) -> SignalLanes:
+    """:class:`SignalLanes` of a log on ``vmap``, shared with earlier logs of the same map object."""
+    base = _signal_map(vmap)
+    extra = _extra_signals(base, obs_signals, obs_lanes)
+    memo = _map_memo(vmap)
+    key = ("signals", extra)
+    sl = memo.get(key)
+    if not isinstance(sl, SignalLanes):
+        sl = SignalLanes.__new__(SignalLanes)
+        sl._build(base, extra)
+        memo[key] = sl
+    return sl
+
+
+def map_tiles(vmap: VectorMap, cfg: RasterConfig) -> MapTiles:
+    """:class:`MapTiles` of ``vmap`` for ``cfg``, shared by every log of the same map object (the tiles it has
+    rendered are kept, up to its bound)."""
+    memo = _map_memo(vmap)
+    key = ("tiles", cfg)
+    mt = memo.get(key)
+    if not isinstance(mt, MapTiles):
+        mt = memo[key] = MapTiles(vmap, cfg)
+    return mt
 
 
 def _pieces(p: np.ndarray, step: float) -> list[tuple[float, np.ndarray]]:
@@ -378,9 +488,9 @@ class LogRasterizer:
             fs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
                                self.ev_t0[:, None] + self.fut[None, :], ecfg)
             self.f_valid, self.f_x, self.f_y = fs.valid, fs.x, fs.y
-        self.tiles = tiles if tiles is not None else MapTiles(vmap, cfg)
+        self.tiles = tiles if tiles is not None else map_tiles(vmap, cfg)
         tl = log.traffic_lights
-        self.signals = signals if signals is not None else SignalLanes(vmap, tl.signal_id, tl.lane_ids)
+        self.signals = signals if signals is not None else signal_lanes(vmap, tl.signal_id, tl.lane_ids)
         self._light_states(tl)
         self._win_u: int = -1
         self._win: tuple[np.ndarray, ...] = ()
