@@ -224,13 +224,13 @@ class _SignalMap:
             self.approach.setdefault(str(sig), []).append(lid)
 
 
-def _extra_signals(base: _SignalMap, obs_signals: np.ndarray, obs_lanes: np.ndarray
-                   ) -> tuple[tuple[str, tuple[str, ...]], ...]:
+def _extra_signals(base: _SignalMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
+                   enc: pa.DictionaryArray | None = None) -> tuple[tuple[str, tuple[str, ...]], ...]:
     """Signals observed in the log but absent from the map's association, each with the lane ids of its first
     observation, sorted: one pass over the distinct ids (pyarrow dictionary encoding), not over every row."""
     if not len(obs_signals):
         return ()
-    enc = pa.array(np.asarray(obs_signals, dtype=object), pa.string()).dictionary_encode()
+    enc = _encode(obs_signals) if enc is None else enc
     if enc.null_count:  # a missing id is the signal "None", as str() names it: the row-wise rule
         extra: dict[str, tuple[str, ...]] = {}
         for sig, lids in zip(obs_signals, obs_lanes):
@@ -311,10 +311,12 @@ def _signal_map(vmap: VectorMap) -> _SignalMap:
     return base
 
 
-def signal_lanes(vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray) -> SignalLanes:
-    """:class:`SignalLanes` of a log on ``vmap``, shared with earlier logs of the same map object."""
+def signal_lanes(vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
+                 enc: pa.DictionaryArray | None = None) -> SignalLanes:
+    """:class:`SignalLanes` of a log on ``vmap``, shared with earlier logs of the same map object; ``enc``: the
+    :func:`_encode` of ``obs_signals``, when the caller has it."""
     base = _signal_map(vmap)
-    extra = _extra_signals(base, obs_signals, obs_lanes)
+    extra = _extra_signals(base, obs_signals, obs_lanes, enc)
     memo = _map_memo(vmap)
     key = ("signals", extra)
     sl = memo.get(key)
@@ -376,14 +378,18 @@ def _mid_line(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return 0.5 * (np.stack([left[0], left[-1]]) + np.stack([right[0], right[-1]]))
 
 
-def _codes(values: np.ndarray, table: dict[str, int], default: int) -> np.ndarray:
-    """Map string values to int codes through their distinct values (one dict lookup per distinct value).
+def _encode(values: np.ndarray) -> pa.DictionaryArray:
+    """Dictionary encoding of string values (pyarrow: much cheaper than sorting Python strings with np.unique)."""
+    return pa.array(np.asarray(values, dtype=object), pa.string()).dictionary_encode()
 
-    Dictionary-encodes with pyarrow: much cheaper than sorting Python strings with np.unique.
-    """
+
+def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: pa.DictionaryArray | None = None
+           ) -> np.ndarray:
+    """Map string values to int codes through their distinct values (one dict lookup per distinct value);
+    ``enc``: their :func:`_encode`, when the caller has it already."""
     if not len(values):
         return np.zeros(0, np.int64)
-    enc = pa.array(np.asarray(values, dtype=object), pa.string()).dictionary_encode()
+    enc = _encode(values) if enc is None else enc
     lut = np.array([table.get(u, default) for u in enc.dictionary.to_pylist()], dtype=np.int64)
     return lut[enc.indices.to_numpy(zero_copy_only=False)]
 
@@ -490,12 +496,13 @@ class LogRasterizer:
             self.f_valid, self.f_x, self.f_y = fs.valid, fs.x, fs.y
         self.tiles = tiles if tiles is not None else map_tiles(vmap, cfg)
         tl = log.traffic_lights
-        self.signals = signals if signals is not None else signal_lanes(vmap, tl.signal_id, tl.lane_ids)
-        self._light_states(tl)
+        sig_enc = _encode(tl.signal_id) if len(tl) else None  # shared by both uses below
+        self.signals = signals if signals is not None else signal_lanes(vmap, tl.signal_id, tl.lane_ids, sig_enc)
+        self._light_states(tl, sig_enc)
         self._win_u: int = -1
         self._win: tuple[np.ndarray, ...] = ()
 
-    def _light_states(self, tl: object) -> None:
+    def _light_states(self, tl: object, sig_enc: pa.DictionaryArray | None = None) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
         sig_ids = self.signals.signal_ids
         u, t = len(self.u_t0), len(self.hist)
@@ -503,13 +510,18 @@ class LogRasterizer:
         if not len(tl) or not sig_ids or not u:  # type: ignore[arg-type]
             return
         index = {s: k for k, s in enumerate(sig_ids)}
-        code = _codes(tl.signal_id, index, -1)  # type: ignore[attr-defined]
+        code = _codes(tl.signal_id, index, -1, sig_enc)  # type: ignore[attr-defined]
         keep = code >= 0
         state_code = {n: k for k, n in enumerate(LIGHT_CODES)}
         st_codes = _codes(tl.state, state_code, 0).astype(np.uint8)[keep]  # type: ignore[attr-defined]
         times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
         code = code[keep]
-        order = np.lexsort((times, code))
+        # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
+        # gives the same order (a radix sort on small codes); the full sort is kept for any other input.
+        if len(times) < 2 or bool((times[1:] >= times[:-1]).all()):
+            order = np.argsort(code.astype(np.int32 if len(sig_ids) >= 1 << 15 else np.int16), kind="stable")
+        else:
+            order = np.lexsort((times, code))
         code, times, st_codes = code[order], times[order], st_codes[order]
         ns = len(sig_ids)
         q = np.repeat(self.u_t0[:, None] + self.hist[None, :], ns, axis=0)
