@@ -158,6 +158,123 @@ class ShardSet:
         return out
 
 
+    def batch(self, indices: Sequence[int] | np.ndarray) -> dict[str, Any]:
+        """The batch of global rows ``indices``: equal to ``collate_numpy([self.sample(i) for i in indices])``,
+        column by column instead of row by row (one fancy index per column and record batch; each layers frame
+        is decompressed straight into the batch array). Any row the fast path cannot take as it is (a damaged
+        payload, an index out of range) sends the whole batch through :meth:`sample`, which names the row."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if len(idx) and int(idx.min()) >= 0 and int(idx.max()) < len(self):
+            try:
+                out = self._batch(idx)
+            except Exception:  # the row-wise path below raises the error that names the row
+                out = None
+            if out is not None:
+                return out
+        return collate_numpy([self.sample(int(i)) for i in idx])
+
+    def _batch(self, idx: np.ndarray) -> dict[str, Any] | None:
+        """Columnar :meth:`batch`; None where a row needs the row-wise path."""
+        n_b = len(idx)
+        k_of = np.searchsorted(self.starts, idx, side="right") - 1
+        local = idx - self.starts[k_of]
+        # (shard, record batch, row) of every requested row, grouped by record batch in order of first use.
+        groups: list[tuple[dict[str, Any], np.ndarray, np.ndarray]] = []
+        for k in np.unique(k_of).tolist():
+            pos_k = np.flatnonzero(k_of == k)
+            sh = self.shard(k)
+            b_of = np.searchsorted(sh.starts, local[pos_k], side="right") - 1
+            for b in np.unique(b_of).tolist():
+                pos = pos_k[b_of == b]
+                groups.append((sh.views(b), pos, local[pos] - int(sh.starts[b])))
+        if self._dctx is None:
+            self._dctx = zstandard.ZstdDecompressor()
+        shape, nbytes = self._layers_shape, self._layers_bytes
+        out: dict[str, Any] = {n: [None] * n_b for n in STRING_COLUMNS}
+        t0 = np.empty(n_b, dtype=np.int64)
+        layers = np.empty((n_b, *shape), dtype=np.uint8)
+        if not layers.size:
+            return None
+        flat = memoryview(layers.reshape(-1)).cast("B")
+        fixed: dict[str, np.ndarray] = {}
+        o_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        for v, pos, rows in groups:
+            for name in STRING_COLUMNS:
+                col = out[name]
+                for p, x in zip(pos.tolist(), v[name][rows].tolist()):
+                    col[p] = x
+            t0[pos] = v["t0_ns"][rows]
+            for name in ("future_xy", "future_valid", "future_cell", "history_xy", "history_valid", "t0_vel",
+                         "t0_acc", "map_from_raster", "target_state", "target_pix"):
+                src = v[name]
+                dst = fixed.get(name)
+                if dst is None:
+                    dst = fixed[name] = np.empty((n_b, *src.shape[1:]), dtype=src.dtype)
+                dst[pos] = src[rows]
+            off, data = v["layers"]
+            for p, r in zip(pos.tolist(), rows.tolist()):
+                frame = data[off[r]:off[r + 1]]
+                reader = self._dctx.stream_reader(frame)
+                got = reader.readinto(flat[p * nbytes:(p + 1) * nbytes])
+                extra = reader.read(1)
+                reader.close()
+                if got != nbytes or extra:
+                    return None
+            if "other" in self.groups:
+                oi, od = v["others_index"]
+                so, sd = v["others_state"]
+                o_parts.append((pos, _ragged_bytes(oi, od, rows, 4), _ragged_bytes(so, sd, rows, 28),
+                                (oi[rows + 1] - oi[rows]) // 4))
+        if len(shape) and n_b and (int(layers[:, 0].max()) >= len(ROAD_PALETTE) or
+                                   (shape[0] > 1 and int(layers[:, 1:].max()) >= 64)):
+            return None  # codes beyond the palettes: the row-wise path names the row
+        if len(self.groups) < 4:
+            layers[:, 1:] &= self._dyn_keep
+            if "road" not in self.groups:
+                layers[:, 0] = 0
+        fixed["target_state"] = fixed["target_state"] * (self._inv_t if "target" in self.groups else 0)
+        fixed["target_pix"] = fixed["target_pix"].astype(np.int64)
+        fixed["future_cell"] = fixed["future_cell"].astype(np.int64)
+        fixed["layers"] = layers
+        if o_parts:
+            counts = np.zeros(n_b, dtype=np.int64)
+            for pos, _, _, cnt in o_parts:
+                counts[pos] = cnt
+            o_index = np.concatenate([q[1] for q in o_parts]).view("<i4").astype(np.int64)
+            o_state = np.concatenate([q[2] for q in o_parts]).view("<f4").reshape(-1, 7) * self._inv_o
+            if len(o_parts) > 1 or (np.diff(o_parts[0][0]) < 0).any():  # rows out of order: sort by sample
+                owner = np.concatenate([np.repeat(q[0], q[3]) for q in o_parts])
+                order = np.argsort(owner, kind="stable")
+                o_index, o_state = o_index[order], o_state[order]
+        else:
+            counts = np.zeros(n_b, dtype=np.int64)
+            o_index, o_state = np.zeros(0, np.int64), np.zeros((0, 7), np.float32)
+        n_pix = int(np.prod(shape))
+        if (len(o_index) and (o_index.min() < 0 or o_index.max() >= n_pix)) or len(o_index) != len(o_state) or \
+                (fixed["target_pix"] >= n_pix // shape[0]).any() or (fixed["target_pix"] < -1).any():
+            return None
+        out["t0_ns"] = t0
+        for k in FIXED_KEYS:
+            out[k] = fixed[k]
+        out["others_batch"] = np.repeat(np.arange(n_b, dtype=np.int64), counts)
+        out["others_index"] = o_index
+        out["others_state"] = o_state.astype(np.float32, copy=False)
+        return out
+
+
+def _ragged_bytes(off: np.ndarray, data: np.ndarray, rows: np.ndarray, item: int) -> np.ndarray:
+    """The bytes of binary rows ``rows`` (Arrow offsets ``off`` into ``data``) concatenated, as uint8; raises
+    ValueError when a row is not a whole number of ``item``-byte values."""
+    a, b = off[rows].astype(np.int64), off[rows + 1].astype(np.int64)
+    lens = b - a
+    if (lens % item).any() or (lens < 0).any():
+        raise ValueError("row length is not a whole number of values")
+    if len(rows) and (np.diff(rows) == 1).all():  # consecutive rows: one slice
+        return data[int(a[0]):int(b[-1])]
+    starts = np.repeat(a - np.r_[0, np.cumsum(lens)[:-1]], lens)
+    return data[np.arange(int(lens.sum()), dtype=np.int64) + starts]
+
+
 def collate_numpy(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Stack compact samples into a batch (strings as lists, sparse others concatenated)."""
     out: dict[str, Any] = {n: [s[n] for s in samples] for n in STRING_COLUMNS}
@@ -253,7 +370,7 @@ def iter_batches(dataset_dir: Path | str, split: str, batch_size: int, *, shuffl
         idx = order[s:s + batch_size]
         if drop_last and len(idx) < batch_size:
             break
-        batch = collate_numpy([ss.sample(int(i)) for i in idx])
+        batch = ss.batch(idx)
         if dense:
             batch["dense"] = densify_numpy(batch, channels)
         yield batch

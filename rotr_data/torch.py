@@ -35,7 +35,7 @@ from rotr_data.loaders import (
 from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
 from rotr_data.shards import STRING_COLUMNS
 
-__all__ = ["IterableShardDataset", "ShardDataset", "collate_compact", "densify"]
+__all__ = ["CompactSamples", "IterableShardDataset", "ShardDataset", "collate_compact", "densify"]
 
 
 def _to_torch(sample: dict[str, Any]) -> dict[str, Any]:
@@ -68,6 +68,39 @@ class ShardDataset(Dataset):
         if self.dense:
             s["dense"] = densify_numpy(collate_numpy([s]), self.channels)[0]
         return _to_torch(s)
+
+    def __getitems__(self, indices: Sequence[int]) -> Sequence[dict[str, Any]]:
+        """The DataLoader's batched fetch: the samples of ``indices``, read column by column
+        (:meth:`~rotr_data.loaders.ShardSet.batch`); :func:`collate_compact` takes the batch as read."""
+        if self.dense:
+            return [self[i] for i in indices]
+        return CompactSamples(self, indices)
+
+
+class CompactSamples(Sequence[dict[str, Any]]):
+    """The samples of one DataLoader batch, held as their collated batch (read column by column).
+
+    :func:`collate_compact` returns that batch; any other collate function sees a sequence of samples equal to
+    ``ds[i]`` (each read again on access).
+    """
+
+    def __init__(self, ds: ShardDataset, indices: Sequence[int]) -> None:
+        self.ds, self.indices = ds, list(indices)
+        self.batch = _batch_to_torch(ds.rows.batch(self.indices))
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, j: int) -> dict[str, Any]:  # type: ignore[override]
+        return self.ds[self.indices[j]]
+
+
+def _batch_to_torch(batch: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {n: batch[n] for n in STRING_COLUMNS}
+    for k in ("t0_ns", *FIXED_KEYS, "others_batch", "others_index", "others_state"):
+        v = batch[k]
+        out[k] = torch.from_numpy(v if v.flags.writeable else v.copy())
+    return out
 
 
 class IterableShardDataset(IterableDataset):
@@ -124,6 +157,8 @@ class IterableShardDataset(IterableDataset):
 
 def collate_compact(samples: list[dict[str, Any]]) -> dict[str, Any]:
     """Batch compact samples: tensors stacked, strings as lists, ``others_*`` concatenated + ``others_batch``."""
+    if isinstance(samples, CompactSamples):
+        return dict(samples.batch)
     out: dict[str, Any] = {n: [s[n] for s in samples] for n in STRING_COLUMNS}
     out["t0_ns"] = torch.tensor([int(s["t0_ns"]) for s in samples], dtype=torch.int64)
     for k in FIXED_KEYS:

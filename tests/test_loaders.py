@@ -86,3 +86,107 @@ def test_iterable_epochs_and_equal_steps(tiny):
     for kw, size in (({"drop_last": True}, n // 4), ({"pad": True}, -(-n // 4))):
         lens = [len(IterableShardDataset(tiny, "train", rank=r, world_size=4, **kw)) for r in range(4)]
         assert lens == [size] * 4
+
+
+def _assert_batches_equal(got: dict, ref: dict) -> None:
+    assert sorted(got) == sorted(ref)
+    for k, v in ref.items():
+        g = got[k]
+        if isinstance(v, (list, str)):
+            assert g == v, k
+        else:
+            g = g.numpy() if hasattr(g, "numpy") else g
+            v = v.numpy() if hasattr(v, "numpy") else v
+            assert g.dtype == v.dtype and g.shape == v.shape, k
+            np.testing.assert_array_equal(g, v, err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def small_shards(tiny, tmp_path_factory):
+    """The tiny dataset rasterized into shards of about four rows (rows of one batch span several shards)."""
+    import shutil
+
+    from rotr_data.executor import LocalProcessExecutor
+    from rotr_data.raster.spec import RasterConfig
+    from rotr_data.shards import read_dataset_info
+    from rotr_data.stages.rasterize import run_rasterize
+
+    d = tmp_path_factory.mktemp("small_shards")
+    for name in ("manifest.json", "events.parquet"):
+        shutil.copy(tiny / name, d / name)
+    shutil.copytree(tiny / "canonical", d / "canonical")
+    refs = read_dataset_info(tiny).shards["train"]
+    per_row = sum((tiny / r.path).stat().st_size for r in refs) / sum(r.rows for r in refs)
+    run_rasterize(d, RasterConfig(shard_target_mb=4 * per_row / 1e6), LocalProcessExecutor(1, quiet=True),
+                  quiet=True)
+    assert len(read_dataset_info(d).shards["train"]) > 2
+    return d
+
+
+@pytest.mark.parametrize("channels", [None, ["road", "dynamic"], ["target"], ["other", "road"]])
+@pytest.mark.parametrize("normalize", [True, False])
+def test_columnar_batch_equals_row_wise_collate(small_shards, channels, normalize):
+    ss = ShardSet(small_shards, "train", normalize=normalize, channels=channels)
+    n = len(ss)
+    rng = np.random.default_rng(0)
+    for idx in (np.arange(n), rng.permutation(n), np.array([n - 1, 0, n - 1, 3]), np.array([2])):
+        ref = collate_numpy([ss.sample(int(i)) for i in idx])
+        _assert_batches_equal(ss.batch(idx), ref)
+    with pytest.raises(IndexError):
+        ss.batch([0, n])
+
+
+def test_columnar_batch_names_a_damaged_row(small_shards, tmp_path):
+    """A row whose layers payload does not decode takes the row-wise path, whose error names the row."""
+    import shutil
+
+    from rotr_data.errors import InputError
+
+    d = tmp_path / "damaged"
+    shutil.copytree(small_shards / "shards", d / "shards")
+    shutil.copy(small_shards / "manifest.json", d / "manifest.json")
+    ss = ShardSet(d, "train", verify=False)
+    sh = ss.shard(0)
+    off, data = sh.views(0)["layers"]
+    path = sh.ref.path
+    del ss, sh, off, data
+    with open(path, "rb") as f:
+        raw = bytearray(f.read())
+    ref = ShardSet(small_shards, "train", verify=False)
+    off, data = ref.shard(0).views(0)["layers"]
+    frame = bytes(data[off[1]:off[2]])
+    at = raw.find(frame)
+    assert at > 0
+    raw[at + 4:at + len(frame)] = bytes(len(frame) - 4)  # keep the magic number, zero the rest
+    with open(path, "wb") as f:
+        f.write(bytes(raw))
+    ss = ShardSet(d, "train", verify=False)
+    with pytest.raises(InputError) as row_wise:
+        ss.sample(1)
+    with pytest.raises(InputError) as batched:
+        ShardSet(d, "train", verify=False).batch([0, 1, 2])
+    assert str(batched.value) == str(row_wise.value) and "row 1" in str(batched.value)
+
+
+def test_dataloader_batches_equal_per_sample_collate(small_shards):
+    torch = pytest.importorskip("torch")
+    from torch.utils.data import DataLoader
+
+    from rotr_data.torch import CompactSamples, ShardDataset, collate_compact
+
+    ds = ShardDataset(small_shards, "train")
+    dl = DataLoader(ds, batch_size=5, collate_fn=collate_compact, num_workers=0, shuffle=True,
+                    generator=torch.Generator().manual_seed(1))
+    row_of = {ds[i]["event_id"]: i for i in range(len(ds))}
+    seen = []
+    for b in dl:
+        rows = [row_of[e] for e in b["event_id"]]
+        _assert_batches_equal(b, collate_compact([ds[i] for i in rows]))
+        seen += rows
+    assert sorted(seen) == list(range(len(ds)))
+    got = ds.__getitems__([4, 1])
+    assert isinstance(got, CompactSamples) and len(got) == 2
+    for s_got, s_ref in zip(got, [ds[4], ds[1]]):  # what any other collate function sees: the samples
+        _assert_batches_equal({k: v for k, v in s_got.items() if k != "t0_ns"},
+                              {k: v for k, v in s_ref.items() if k != "t0_ns"})
+        assert s_got["t0_ns"] == s_ref["t0_ns"]
