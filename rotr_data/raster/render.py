@@ -281,6 +281,34 @@ class SignalLanes:
             if polys:
                 allp = np.concatenate(polys)
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
+        self.flat_polys, self.flat_centres = _flatten(self.polys), _flatten(self.centres)
+
+    def geometry_px(self, near: np.ndarray, strip: bool, x0: float, y0: float, ch: float, sh: float, half: float,
+                    res: float) -> list[list[np.ndarray]]:
+        """Per signal of ``near``, its connections (centrelines if ``strip``, else polygons) in fixed-point
+        raster pixels: all points transformed in one pass."""
+        pts, off, first = self.flat_centres if strip else self.flat_polys
+        conn = np.concatenate([np.arange(first[s], first[s + 1]) for s in near.tolist()]).astype(np.int64)
+        sp, so = _ragged(pts, off, conn)
+        rx, ry = to_raster(sp[:, 0], sp[:, 1], x0, y0, ch, sh)
+        px = np.split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so[1:-1])
+        n_conn = (first[near + 1] - first[near]).tolist()
+        out, a = [], 0
+        for m in n_conn:
+            out.append(px[a:a + m] if len(conn) else [])
+            a += m
+        return out
+
+
+def _flatten(geoms: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-signal lists of (N, 2) arrays as (points, offsets per array, first array of each signal)."""
+    flat = [g for gs in geoms for g in gs]
+    off = np.zeros(len(flat) + 1, dtype=np.int64)
+    np.cumsum([len(g) for g in flat], out=off[1:])
+    first = np.zeros(len(geoms) + 1, dtype=np.int64)
+    np.cumsum([len(gs) for gs in geoms], out=first[1:])
+    pts = np.concatenate(flat).astype(np.float64) if flat else np.zeros((0, 2))
+    return pts, off, first
 
 
 _MAP_MEMO: dict[int, tuple[weakref.ref[VectorMap], dict[object, object]]] = {}
@@ -637,13 +665,7 @@ class LogRasterizer:
                         continue
                     cache[key] = t
                     if geoms_px is None:
-                        geoms_px = []
-                        for s in near:
-                            ps = []
-                            for p in (sigs.centres[s] if strip else sigs.polys[s]):
-                                rx, ry = to_raster(p[:, 0], p[:, 1], x0, y0, ch, sh)
-                                ps.append(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)))
-                            geoms_px.append(ps)
+                        geoms_px = sigs.geometry_px(near, strip, x0, y0, ch, sh, half, res)
                     if strip and cfg.light_order == "entry_on_top":
                         # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
                         # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
