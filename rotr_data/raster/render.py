@@ -540,8 +540,7 @@ class LogRasterizer:
         index = {s: k for k, s in enumerate(sig_ids)}
         code = _codes(tl.signal_id, index, -1, sig_enc)  # type: ignore[attr-defined]
         keep = code >= 0
-        state_code = {n: k for k, n in enumerate(LIGHT_CODES)}
-        st_codes = _codes(tl.state, state_code, 0).astype(np.uint8)[keep]  # type: ignore[attr-defined]
+        src = np.flatnonzero(keep)  # row of each kept observation in ``tl``
         times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
         code = code[keep]
         # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
@@ -550,15 +549,19 @@ class LogRasterizer:
             order = np.argsort(code.astype(np.int32 if len(sig_ids) >= 1 << 15 else np.int16), kind="stable")
         else:
             order = np.lexsort((times, code))
-        code, times, st_codes = code[order], times[order], st_codes[order]
+        code, times, src = code[order], times[order], src[order]
         ns = len(sig_ids)
         q = np.repeat(self.u_t0[:, None] + self.hist[None, :], ns, axis=0)
         qc = np.tile(np.arange(ns), u)
         lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
         zeros = np.zeros(len(times))
         st = sample_states(code, times, zeros, zeros, qc, q, lcfg)
-        vals = np.where(st.valid, st_codes[np.clip(st.row, 0, None)], 0)
-        self.light = vals.reshape(u, ns, t).astype(np.uint8)
+        # State codes of the sampled observations only (a few per window and signal, not every row).
+        hit = np.flatnonzero(st.valid)
+        state_code = {n: k for k, n in enumerate(LIGHT_CODES)}
+        vals = np.zeros(st.valid.size, dtype=np.uint8)
+        vals[hit] = _codes(tl.state[src[st.row.ravel()[hit]]], state_code, 0)  # type: ignore[attr-defined]
+        self.light = vals.reshape(u, ns, t)
 
     def __len__(self) -> int:
         return len(self.ev_t0)
