@@ -41,9 +41,9 @@ def render_dense(ras: LogRasterizer, i: int) -> np.ndarray:
 
     for t in range(nt):
         road = np.zeros((n, n, 3), np.uint8)
-        for code, geoms, filled, _lo, _hi in ras.tiles.layers:
+        for code, gpts, goff, filled, _lo, _hi in ras.tiles.layers:
             col = ROAD_COLORS[ROAD_PALETTE[code]]
-            for g in geoms:
+            for g in np.split(gpts, goff[1:-1]):  # the layer's geometries (stored columnar: points + offsets)
                 p = px(g[:, 0], g[:, 1])
                 if filled:
                     cv2.fillPoly(road, [p], col, shift=SHIFT)
