@@ -175,3 +175,37 @@ def test_light_masks_carry_the_governing_state(tiny: Path) -> None:
             assert (d == colour).all(-1).any(), (s["event_id"], want[s["event_id"]])
             seen += 1
     assert seen >= 3
+
+
+def test_logs_of_one_map_share_its_tiles_and_signal_lanes(tiny: Path) -> None:
+    """Road tiles and signal lanes are derived once per map object and reused by its logs; rasters drawn
+    with the shared ones equal those drawn with a fresh map per log."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from rotr_data.canonical.io import read_json
+    from rotr_data.raster.render import LogRasterizer
+    from rotr_data.raster.spec import RasterConfig
+    from rotr_data.stages.events import EventsConfig
+
+    ecfg = EventsConfig.from_dict(read_json(tiny / "manifest.json")["stages"]["events"]["config"])
+    ev = pq.read_table(tiny / "events.parquet")
+    ids = sorted(set(ev.column("log_id").to_pylist()))
+    lgs = [read_log(tiny / "canonical" / "logs" / i) for i in ids]
+    by_map: dict[str, list] = {}
+    for i, lg in zip(ids, lgs):
+        by_map.setdefault(lg.meta.map_id, []).append((i, lg))
+    map_id, members = max(by_map.items(), key=lambda kv: len(kv[1]))
+    assert len(members) > 1
+    shared = read_map(tiny / "canonical" / "maps" / map_id)
+    cfg = RasterConfig()
+    rs = [LogRasterizer(lg, shared, ev.filter(pc.equal(ev.column("log_id"), i)), ecfg, cfg) for i, lg in members]
+    assert all(r.tiles is rs[0].tiles and r.signals is rs[0].signals for r in rs)
+    for (i, lg), r in zip(members, rs):
+        fresh = LogRasterizer(lg, read_map(tiny / "canonical" / "maps" / map_id),
+                              ev.filter(pc.equal(ev.column("log_id"), i)), ecfg, cfg)
+        assert fresh.tiles is not r.tiles
+        for k in range(len(r)):
+            a, b = r.render(k), fresh.render(k)
+            for name, v in vars(a).items():
+                np.testing.assert_array_equal(v, getattr(b, name), err_msg=name)
