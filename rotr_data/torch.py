@@ -141,10 +141,13 @@ _LUTS: dict[tuple[tuple[str, ...], str], tuple[torch.Tensor, torch.Tensor]] = {}
 
 
 def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device: Any = None,
-            dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            dtype: torch.dtype = torch.float32, channels_last: bool = False) -> torch.Tensor:
     """Dense (B, T, 20, H, W) tensor on ``device`` from a compact batch; disabled groups are zeros.
 
     The compact tensors are moved first (uint8 layers are 4x smaller than floats), then expanded there.
+    ``channels_last``: the tensor's memory is laid out (B, T, H, W, 20) (same values and shape), so that its
+    (B·T, 20, H, W) frames are ``torch.channels_last``, the layout in which CPU convolutions run several times
+    faster (``rotr_model``'s encoder); the default gives a contiguous tensor.
     """
     groups = check_groups(channels)
     dev = torch.device(device) if device is not None else batch["layers"].device
@@ -156,24 +159,23 @@ def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device
         _LUTS[key] = (torch.from_numpy(dynamic_lut(groups).astype(np.float32) / 255.0).to(dev),
                       torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
     dl, rl = _LUTS[key]
-    out = torch.empty((b, t, 20, h, w), dtype=dtype, device=dev)
-    out[:, :, :14].zero_()
-    st = out.view(b, t, 20, hw)
+    # Built pixel-major, (B, T, H·W, 20): the state values are scattered into rows of 20 channels and the
+    # colour channels are whole (64- and 10-entry) RGB rows of the tables, gathered straight from the uint8
+    # codes; the road (one layer per event) is decoded once and broadcast over the frames.
+    st = torch.zeros((b, t, hw, 20), dtype=dtype, device=dev)
     if "target" in groups:
         pix = batch["target_pix"].to(dev)
         bb, tt = torch.nonzero(pix >= 0, as_tuple=True)
         vals = batch["target_state"].to(dev, dtype)[bb, tt]  # (M, 7)
-        st[bb[:, None], tt[:, None], torch.arange(7, device=dev)[None, :], pix[bb, tt][:, None]] = vals
+        st[bb[:, None], tt[:, None], pix[bb, tt][:, None], torch.arange(7, device=dev)[None, :]] = vals
     if "other" in groups and batch["others_index"].numel():
         ob = batch["others_batch"].to(dev)
         oi = batch["others_index"].to(dev)
         ot, op = oi // hw, oi % hw
         vals = batch["others_state"].to(dev, dtype)
-        st[ob[:, None], ot[:, None], torch.arange(7, 14, device=dev)[None, :], op[:, None]] = vals
-    # Per-channel flat gathers from 64- and 10-entry tables (cheaper than gathering RGB triples).
-    dyn = layers[:, 1:].long()
-    road = layers[:, 0].long()
-    for c in range(3):
-        out[:, :, 14 + c] = torch.take(dl[:, c].to(dtype).contiguous(), dyn)
-        out[:, :, 17 + c] = torch.take(rl[:, c].to(dtype).contiguous(), road)[:, None]
-    return out
+        st[ob[:, None], ot[:, None], op[:, None], torch.arange(7, 14, device=dev)[None, :]] = vals
+    codes = layers.reshape(b, t1, hw).int()
+    st[..., 14:17] = dl.to(dtype)[codes[:, 1:]]
+    st[..., 17:20] = rl.to(dtype)[codes[:, 0]][:, None]
+    out = st.view(b, t, h, w, 20).permute(0, 1, 4, 2, 3)
+    return out if channels_last else out.contiguous()

@@ -110,17 +110,22 @@ class ShardSource:
 
     def densify(self, batch: dict, channels: tuple[str, ...] | None = None, device: Any = None, pool: int = 1
                 ) -> Any:
-        """Dense rasters; ``pool`` > 1: the p×p average pool of them, built directly at the pooled size
-        (``densify_pooled``) so the full-resolution float tensor is never materialised."""
+        """Dense rasters, laid out channels-last (``rotr_data.torch.densify``); ``pool`` > 1: the p×p average
+        pool of them, built directly at the pooled size (``densify_pooled``) so the full-resolution float tensor
+        is never materialised."""
         if pool > 1:
             return densify_pooled(batch, channels, device, pool)
-        return self._rt.densify(batch, channels=list(channels) if channels else None, device=device)
+        return self._rt.densify(batch, channels=list(channels) if channels else None, device=device,
+                                channels_last=True)
 
 
-def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, pool: int) -> Any:
+def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, pool: int,
+                   channels_last: bool = True) -> Any:
     """``avg_pool2d(rotr_data.torch.densify(batch, channels), pool)`` without building the (B, T, 20, H, W) tensor:
     state values are scatter-added into their pooled pixel (÷ p²), the dynamic layers are expanded through the
-    colour tables and pooled per channel, the road layer (the same in every frame) once per event."""
+    colour tables and pooled per channel, the road layer (the same in every frame) once per event.
+    ``channels_last`` (default): memory laid out (B, T, H/p, W/p, 20), as ``rotr_data.torch.densify``'s option of
+    that name (the layout the encoder runs fastest in on CPU); False: contiguous."""
     import torch
 
     from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
@@ -138,7 +143,8 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
         _POOL_LUTS[key] = (torch.from_numpy(dynamic_lut(groups).astype(np.float32) / 255.0).to(dev),
                            torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
     dl, rl = _POOL_LUTS[key]
-    out = torch.zeros((b, t, 20, hp * wp), dtype=torch.float32, device=dev)
+    # Pixel-major (B, T, H/p·W/p, 20): every write below is a whole run of channels of one pooled pixel.
+    out = torch.zeros((b, t, hp * wp, 20), dtype=torch.float32, device=dev)
     inv = 1.0 / (p * p)
 
     def pooled_index(flat: Any) -> Any:
@@ -149,25 +155,25 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
         bb, tt = torch.nonzero(pix >= 0, as_tuple=True)
         vals = batch["target_state"].to(dev, torch.float32)[bb, tt] * inv  # (M, 7)
         q = pooled_index(pix[bb, tt])
-        out.index_put_((bb[:, None], tt[:, None], torch.arange(7, device=dev)[None, :], q[:, None]), vals,
+        out.index_put_((bb[:, None], tt[:, None], q[:, None], torch.arange(7, device=dev)[None, :]), vals,
                        accumulate=True)
     if "other" in groups and batch["others_index"].numel():
         ob = batch["others_batch"].to(dev)
         oi = batch["others_index"].to(dev)
         ot, op = oi // (h * w), oi % (h * w)
         vals = batch["others_state"].to(dev, torch.float32) * inv
-        out.index_put_((ob[:, None], ot[:, None], torch.arange(7, 14, device=dev)[None, :],
-                        pooled_index(op)[:, None]), vals, accumulate=True)
-    out = out.view(b, t, 20, hp, wp)
+        out.index_put_((ob[:, None], ot[:, None], pooled_index(op)[:, None],
+                        torch.arange(7, 14, device=dev)[None, :]), vals, accumulate=True)
 
-    def pooled_colours(codes: Any, lut: Any) -> Any:  # (N, H, W) uint8 codes -> (N, 3, H/p, W/p) block means
+    def pooled_colours(codes: Any, lut: Any) -> Any:  # (N, H, W) uint8 codes -> (N, H/p·W/p, 3) block means
         n = codes.shape[0]
-        blocks = codes.view(n, hp, p, wp, p).permute(0, 1, 3, 2, 4).reshape(-1, p * p).long()
-        return torch.nn.functional.embedding_bag(blocks, lut, mode="mean").view(n, hp, wp, 3).permute(0, 3, 1, 2)
+        blocks = codes.reshape(n, hp, p, wp, p).permute(0, 1, 3, 2, 4).reshape(-1, p * p).long()
+        return torch.nn.functional.embedding_bag(blocks, lut, mode="mean").view(n, hp * wp, 3)
 
-    out[:, :, 14:17] = pooled_colours(layers[:, 1:].reshape(b * t, h, w), dl).view(b, t, 3, hp, wp)
-    out[:, :, 17:20] = pooled_colours(layers[:, 0], rl)[:, None]
-    return out
+    out[..., 14:17] = pooled_colours(layers[:, 1:].reshape(b * t, h, w), dl).view(b, t, hp * wp, 3)
+    out[..., 17:20] = pooled_colours(layers[:, 0], rl)[:, None]
+    out = out.view(b, t, hp, wp, 20).permute(0, 1, 4, 2, 3)
+    return out if channels_last else out.contiguous()
 
 
 _POOL_LUTS: dict[Any, Any] = {}

@@ -114,3 +114,66 @@ def test_time_budget_stops_after_one_epoch(tmp_path) -> None:
     rec = train(src, cfg, TrainConfig(epochs=5, batch_size=4, max_seconds=1e-9, threads=1), tmp_path / "r",
                 device="cpu", progress=False, log=lambda *_: None)
     assert rec["epoch"] == 1
+
+
+def _reference_input_path() -> object:
+    """bench/baseline_train.py: the dense input path before the channels-last rewrite, kept verbatim."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    bench = str(Path(__file__).resolve().parents[1] / "bench")
+    if bench not in sys.path:
+        sys.path.insert(0, bench)
+    return importlib.import_module("baseline_train")
+
+
+@pytest.mark.parametrize("channels", [None, ("target", "other"), ("dynamic", "road")])
+def test_channels_last_densify_equals_reference(channels: tuple[str, ...] | None) -> None:
+    from rotr_data.torch import densify
+
+    ref = _reference_input_path()
+    batch = _compact_batch()
+    groups = list(channels) if channels else None
+    old = ref.densify(batch, groups)
+    new = densify(batch, groups, channels_last=True)
+    assert new.shape == old.shape and new.reshape(-1, *new.shape[2:]).is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(new, old) and torch.equal(densify(batch, groups), old)
+    new_p = densify_pooled(batch, channels, "cpu", 2)
+    assert new_p.reshape(-1, *new_p.shape[2:]).is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(new_p, ref.densify_pooled(batch, channels, "cpu", 2), atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("size", ["cpu", "small"])
+@pytest.mark.parametrize("head", ["gaussian", "gmm", "grid"])
+def test_training_loss_equals_reference_path(size: str, head: str) -> None:
+    """One fixed batch: the loss and the gradients of the channels-last path (densify + encoder) equal those of
+    the old NCHW path (reference densify, ``Encoder.channels_last`` off) to float rounding."""
+    ref = _reference_input_path()
+    batch = _compact_batch(b=3, h=128, seed=1)
+    pool = SIZES[size].get("stem_pool", 1)
+    old_x = ref.densify_pooled(batch, None, "cpu", pool) if pool > 1 else ref.densify(batch)
+    from rotr_data.torch import densify
+
+    new_x = densify_pooled(batch, None, "cpu", pool) if pool > 1 else densify(batch, channels_last=True)
+    rng = np.random.default_rng(2)
+    t = {"future_xy": torch.from_numpy(rng.normal(0, 8, (3, 5, 2)).astype(np.float32)),
+         "future_valid": torch.ones(3, 5, dtype=torch.bool),
+         "future_cell": torch.from_numpy(rng.integers(0, 64 * 64, (3, 5)))}
+    torch.manual_seed(0)
+    model = RotrModel(ModelConfig(head=head, **SIZES[size]))
+    res = []
+    for x, fast in ((old_x, False), (new_x, True)):
+        model.zero_grad(set_to_none=True)
+        model.encoder.channels_last = fast
+        torch.manual_seed(1)  # the GMM's Gumbel sample
+        loss, _ = model.loss(model(x, t["future_xy"], t["future_valid"]), t)
+        loss.backward()
+        res.append((loss.detach(), [p.grad.clone() for p in model.parameters() if p.grad is not None]))
+    (l_old, g_old), (l_new, g_new) = res
+    torch.testing.assert_close(l_new, l_old, rtol=1e-5, atol=0)
+    assert len(g_new) == len(g_old)
+    # All the gradients as one vector: single entries, even whole tensors (BatchNorm biases before a BatchNorm),
+    # are cancellations of large terms whose rounding differs between the two convolution layouts.
+    g_a, g_b = torch.cat([g.flatten() for g in g_new]), torch.cat([g.flatten() for g in g_old])
+    assert float((g_a - g_b).norm()) <= 5e-2 * float(g_b.norm())  # a misplaced channel or pixel: O(1)

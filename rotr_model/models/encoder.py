@@ -61,6 +61,12 @@ def coord_maps(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torc
     return c
 
 
+def _layout(x: torch.Tensor) -> torch.memory_format:
+    """``torch.channels_last`` for a channels-last (N, C, H, W) tensor, else ``torch.contiguous_format``."""
+    return torch.channels_last if not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last) \
+        else torch.contiguous_format
+
+
 class AddCoords(nn.Module):
     """Append x and y coordinate channels in [−1, 1] (x grows with the column, y with the row)."""
 
@@ -97,7 +103,13 @@ class CoordConv2d(nn.Module):
         if self.depthwise:
             y = F.conv2d(x, w[: self.cin], None, c.stride, c.padding, groups=self.cin)
             yc = F.conv2d(cm, w[self.cin:], None, c.stride, c.padding, groups=2)
-            return torch.cat([y, yc.expand(x.shape[0], *yc.shape[1:])], 1)
+            # Written into one tensor of y's layout: torch.cat of a channels-last y and the broadcast yc
+            # would fall back to NCHW, and every later layer with it.
+            out = torch.empty((y.shape[0], y.shape[1] + 2, *y.shape[2:]), dtype=y.dtype, device=y.device,
+                              memory_format=_layout(y))
+            out[:, : self.cin] = y
+            out[:, self.cin:] = yc
+            return out
         y = F.conv2d(x, w[:, : self.cin], None, c.stride, c.padding)
         return y + F.conv2d(cm, w[:, self.cin:], None, c.stride, c.padding)
 
@@ -183,12 +195,22 @@ class Encoder(nn.Module):
         b, t, c, h, w = x.shape
         return self.pool(x.reshape(b * t, c, h, w)).view(b, t, c, h // p, w // p)
 
+    channels_last: bool = True
+    """Run the convolutions channels-last (NHWC, and NDHWC for the temporal convs): several times faster than
+    NCHW on CPU, same values to float rounding. The frames go in channels-last (a copy unless the input comes
+    laid out (B, T, H, W, C), as ``rotr_model.data``'s dense inputs do); every later layout follows from the
+    convolutions, with no copies between the per-frame and the temporal layers. False: the NCHW path (the
+    reference of bench/bench_model.py's ``base`` rows). A runtime setting, not part of the config or checkpoint."""
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 5 or x.shape[1] != self.history_frames:
             raise ModelConfigError(f"encoder expects (B, {self.history_frames}, C, H, W), got {tuple(x.shape)}")
         x = self.prepool(x)
         b, t, c, h, w = x.shape
-        x = self.stage1(x.reshape(b * t, c, h, w))  # every frame in one call over B·T
+        x = x.reshape(b * t, c, h, w)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = self.stage1(x)  # every frame in one call over B·T
         x = x.reshape(b, t, *x.shape[1:]).permute(0, 2, 1, 3, 4)  # (B, C, T, H', W')
         x = self.temporal1(x)
         x = self._per_frame(self.stages, x)
