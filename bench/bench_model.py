@@ -2,11 +2,22 @@
 rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
 ``stem_pool`` p > 1 get (128/p)² input, as in training, where ``rotr_model.data.densify_pooled`` builds it.
 
+Every row is timed on two paths, step by step interleaved (same load), with their ratio: ``base``, the code as it
+was before the channels-last rewrite (contiguous NCHW input, ``Encoder.channels_last`` off, glibc's settled
+malloc thresholds; the dense input from bench/baseline_train.py), and ``new``, what training runs now (input laid
+out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``). ``--paths new``
+times one. The first line gives the machine's load (``os.getloadavg``): the figures of a shared machine move
+with it, their ratio much less.
+
+    python bench/bench_model.py --sizes cpu,paper --heads gaussian,gmm,grid --decoders oneshot --batch 32 \
+        --threads 2 --data DIR
+
     python bench/bench_model.py [--sizes small,cpu] [--heads gaussian,grid] [--batch 16] [--steps 3]
                                 [--devices cpu,cuda] [--threads 2] [--data DIR]
 
-``--data DIR`` also times the data path of a real dataset (read + collate of compact batches, densify to
-float32) in events/s, so the model numbers can be compared with what the loader can feed.
+``--data DIR`` also times the data path of a real dataset (read + collate of compact batches; densify to
+float32 at each size's resolution, base and new) in events/s, so the model numbers can be compared with what the
+loader can feed.
 ``--ref PATH``: a folder holding another ``rotr_model`` package (e.g. ``git archive HEAD rotr_model | tar -x -C
 /tmp/old``); its models are timed interleaved with the current ones (same load), rows marked ``ref``: the
 baseline of a change (without it the table stands alone, beside the data path's events/s).
@@ -18,12 +29,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from typing import Any
 
+import baseline_train
 import smoke
 import torch
+
+from rotr_model.train import reuse_large_allocations
+
+PATHS = ("base", "new")
 
 
 def _models_module(ref: str | None) -> Any:
@@ -43,17 +60,29 @@ def _models_module(ref: str | None) -> Any:
     return mod
 
 
-def bench(mod: Any, head: str, decoder: str, size: str, batch: int, steps: int, device: str, amp: bool
-          ) -> tuple[float, float]:
+def _channels_last(x: torch.Tensor) -> torch.Tensor:
+    """(B, T, C, H, W) with memory (B, T, H, W, C), as rotr_model.data's dense inputs are laid out."""
+    return x.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+
+
+def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: str, batch: int, steps: int,
+          device: str, amp: bool) -> dict[str, tuple[float, float]]:
+    """(fwd ms, fwd+bwd+step ms) of each (tag, models module, path) variant, their steps interleaved."""
+    side = 128 // variants[0][1].SIZES[size].get("stem_pool", 1)  # pooled presets get their input pooled at load
     torch.manual_seed(0)
-    m = mod.RotrModel(mod.ModelConfig(head=head, decoder=decoder, **mod.SIZES[size])).to(device)
-    opt = torch.optim.Adam(m.parameters(), 1e-4)
-    side = 128 // mod.SIZES[size].get("stem_pool", 1)  # pooled presets get their input pooled at load time
-    x = torch.randn(batch, 6, 20, side, side, device=device)
+    x0 = torch.randn(batch, 6, 20, side, side, device=device)
     t = {"future_xy": torch.randn(batch, 5, 2, device=device) * 10,
          "future_valid": torch.ones(batch, 5, dtype=torch.bool, device=device),
          "future_cell": torch.randint(0, 4096, (batch, 5), device=device)}
     dt = torch.bfloat16 if device == "cuda" and torch.cuda.is_bf16_supported() else torch.float16
+    runs = []
+    for tag, mod, path in variants:
+        torch.manual_seed(0)
+        m = mod.RotrModel(mod.ModelConfig(head=head, decoder=decoder, **mod.SIZES[size])).to(device)
+        if hasattr(m.encoder, "channels_last"):  # a --ref tree from before the option runs its own (NCHW) path
+            m.encoder.channels_last = path == "new"
+        x = _channels_last(x0) if path == "new" else x0
+        runs.append((tag, path, m, torch.optim.Adam(m.parameters(), 1e-4), x, [], []))
 
     def ctx() -> Any:
         return torch.autocast("cuda", dtype=dt) if amp else torch.autocast("cpu", enabled=False)
@@ -62,44 +91,67 @@ def bench(mod: Any, head: str, decoder: str, size: str, batch: int, steps: int, 
         if device == "cuda":
             torch.cuda.synchronize()
 
-    fw, fb = [], []
     for i in range(steps + 1):
-        sync()
-        t0 = time.perf_counter()
-        with ctx():
-            out = m(x, t["future_xy"], t["future_valid"])
-        loss, _ = m.loss(out, t)
-        sync()
-        t1 = time.perf_counter()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sync()
-        t2 = time.perf_counter()
-        if i:  # first step is warm-up
-            fw.append(t1 - t0)
-            fb.append(t2 - t0)
-    return 1000 * sum(fw) / len(fw), 1000 * sum(fb) / len(fb)
+        for _tag, path, m, opt, x, fw, fb in runs:
+            reuse_large_allocations(path == "new")
+            sync()
+            t0 = time.perf_counter()
+            with ctx():
+                out = m(x, t["future_xy"], t["future_valid"])
+            loss, _ = m.loss(out, t)
+            sync()
+            t1 = time.perf_counter()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sync()
+            t2 = time.perf_counter()
+            if i:  # first step is warm-up
+                fw.append(t1 - t0)
+                fb.append(t2 - t0)
+    return {f"{tag}{path}": (1000 * sum(fw) / len(fw), 1000 * sum(fb) / len(fb))
+            for tag, path, _m, _o, _x, fw, fb in runs}
 
 
-def bench_data(path: str, batch: int, n_batches: int, channels: tuple[str, ...] | None) -> tuple[float, float]:
-    """events/s of (read + collate) and of densify on the train split."""
-    from rotr_model.data import open_dataset
+def bench_data(path: str, batch: int, n_batches: int, pool: int, paths: list[str]) -> dict[str, float]:
+    """events/s of (read + collate) and of densify on the train split (cycled), base and new, interleaved."""
+    from rotr_model.data import densify_pooled, open_dataset
 
     src = open_dataset(path)
-    it = src.batches("train", batch, shuffle=True, seed=0)
-    t_read = t_dense = 0.0
-    n = 0
-    for _ in range(n_batches):
-        t0 = time.perf_counter()
-        b = next(it)
-        t1 = time.perf_counter()
-        src.densify(b, channels=channels, device="cpu")
-        t2 = time.perf_counter()
-        t_read += t1 - t0
-        t_dense += t2 - t1
-        n += len(b["event_id"])
-    return n / t_read, n / t_dense
+    n_train = src.num_events("train")
+    if n_train == 0:
+        return {}
+    t_read, n, got = 0.0, 0, []
+    while len(got) < n_batches:
+        it = src.batches("train", batch, shuffle=True, seed=len(got))
+        while len(got) < n_batches:
+            t0 = time.perf_counter()
+            b = next(it, None)
+            if b is None:
+                break
+            t_read += time.perf_counter() - t0
+            n += len(b["event_id"])
+            got.append(b)
+
+    def new(b: dict) -> Any:
+        return densify_pooled(b, None, "cpu", pool) if pool > 1 else src.densify(b, device="cpu")
+
+    def base(b: dict) -> Any:
+        return baseline_train.densify_pooled(b, None, "cpu", pool) if pool > 1 else \
+            baseline_train.densify(b, device="cpu")
+
+    fns = {"base": base, "new": new}
+    spent = dict.fromkeys(paths, 0.0)
+    for b in got[:1]:  # warm-up (tables, allocator)
+        for p in paths:
+            fns[p](b)
+    for b in got:
+        for p in paths:
+            reuse_large_allocations(p == "new")
+            t0 = time.perf_counter()
+            fns[p](b)
+            spent[p] += time.perf_counter() - t0
+    return {"read+collate": n / t_read, **{f"densify {p}": n / spent[p] for p in paths}}
 
 
 def main() -> None:
@@ -114,7 +166,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch.set_num_threads (0: torch's default).")
     ap.add_argument("--data", default=None, help="Dataset folder: also time read+collate and densify.")
     ap.add_argument("--ref", default=None, help="Folder with a reference rotr_model package to time alongside.")
-    ap.add_argument("--data-batches", type=int, default=8, help="batches read and densified with --data")
+    ap.add_argument("--data-batches", type=int, default=8, help="batches read and densified with --data (the "
+                    "train split cycled when it has fewer)")
+    ap.add_argument("--paths", default="base,new", help="base (the code before the channels-last rewrite), new "
+                    "(what training runs now), or both (default), their steps interleaved.")
     smoke.add_smoke(ap)
     a = ap.parse_args()
     if a.smoke:  # every head and decoder, at the test size; the data path on 2 batches when --data is given
@@ -123,26 +178,42 @@ def main() -> None:
         torch.set_num_threads(a.threads)
     sizes = [a.size] if a.size else a.sizes.split(",")
     devs = [d for d in a.devices.split(",") if d == "cpu" or (d == "cuda" and torch.cuda.is_available())]
+    paths = [p for p in a.paths.split(",") if p]
+    bad = [p for p in paths if p not in PATHS]
+    if bad or not paths:
+        sys.exit(f"error: --paths: unknown path(s) {bad}; choose from {','.join(PATHS)}")
     mods = [("", _models_module(None))] + ([("ref", _models_module(a.ref))] if a.ref else [])
-    print(f"batch={a.batch} threads={torch.get_num_threads()} torch {torch.__version__}"
+    variants = [(tag, mod, p) for tag, mod in mods for p in (paths if not tag else ["base"])]
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    print(f"batch={a.batch} threads={torch.get_num_threads()} torch {torch.__version__} cores={os.cpu_count()} "
+          f"load={load[0]:.2f},{load[1]:.2f},{load[2]:.2f}"
           + (f" gpu={torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""))
     if a.data:
-        r, d = bench_data(a.data, a.batch, a.data_batches, None)
-        print(f"data {a.data}: read+collate {r:.0f} ev/s, densify {d:.0f} ev/s")
-    print(f"{'size':6s} {'tree':4s} {'head':9s} {'decoder':8s} {'device':10s} {'fwd ms':>8s} {'fwd+bwd ms':>11s} "
+        for size in sizes:
+            pool = int(mods[0][1].SIZES[size].get("stem_pool", 1))
+            r = bench_data(a.data, a.batch, a.data_batches, pool, paths)
+            ratio = f"  new/base {r['densify new'] / r['densify base']:.2f}x" if len(r) == 3 else ""
+            print(f"data {a.data} ({size}, {128 // pool} px): "
+                  + ", ".join(f"{k} {v:.0f} ev/s" for k, v in r.items()) + ratio)
+    print(f"{'size':6s} {'path':8s} {'head':9s} {'decoder':8s} {'device':10s} {'fwd ms':>8s} {'fwd+bwd ms':>11s} "
           f"{'train ev/s':>10s}")
     for size in sizes:
         for head in a.heads.split(","):
             for dec in a.decoders.split(","):
                 for d in devs:
                     for amp in ((False, True) if d == "cuda" else (False,)):
-                        for tag, mod in mods:
-                            if size not in mod.SIZES:
-                                continue
-                            f, b = bench(mod, head, dec, size, a.batch, a.steps, d, amp)
-                            print(f"{size:6s} {tag:4s} {head:9s} {dec:8s} {d + ('+amp' if amp else ''):10s} "
-                                  f"{f:8.1f} {b:11.1f} {1000 * a.batch / b:10.1f}", flush=True)
-
+                        vs = [v for v in variants if size in v[1].SIZES]
+                        if not vs:
+                            continue
+                        res = bench(vs, head, dec, size, a.batch, a.steps, d, amp)
+                        dev = d + ("+amp" if amp else "")
+                        for name, (f, b) in res.items():
+                            print(f"{size:6s} {name:8s} {head:9s} {dec:8s} {dev:10s} {f:8.1f} {b:11.1f} "
+                                  f"{1000 * a.batch / b:10.1f}", flush=True)
+                        if "base" in res and "new" in res:
+                            print(f"{size:6s} {'new/base':8s} {head:9s} {dec:8s} {dev:10s} "
+                                  f"{res['base'][0] / res['new'][0]:7.2f}x {res['base'][1] / res['new'][1]:10.2f}x "
+                                  f"{res['base'][1] / res['new'][1]:9.2f}x", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -138,6 +138,7 @@ def collate_compact(samples: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 _LUTS: dict[tuple[tuple[str, ...], str], tuple[torch.Tensor, torch.Tensor]] = {}
+_ROWS: dict[tuple[tuple[str, ...], str, torch.dtype], torch.Tensor] = {}
 
 
 def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device: Any = None,
@@ -159,10 +160,20 @@ def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device
         _LUTS[key] = (torch.from_numpy(dynamic_lut(groups).astype(np.float32) / 255.0).to(dev),
                       torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
     dl, rl = _LUTS[key]
-    # Built pixel-major, (B, T, H·W, 20): the state values are scattered into rows of 20 channels and the
-    # colour channels are whole (64- and 10-entry) RGB rows of the tables, gathered straight from the uint8
-    # codes; the road (one layer per event) is decoded once and broadcast over the frames.
-    st = torch.zeros((b, t, hw, 20), dtype=dtype, device=dev)
+    nr = rl.shape[0]
+    tkey = (groups, str(dev), dtype)
+    if tkey not in _ROWS:  # every (dynamic, road) code pair -> its whole 20-channel row, the states zero
+        rows = torch.zeros((dl.shape[0], nr, 20), dtype=dtype, device=dev)
+        rows[:, :, 14:17] = dl.to(dtype)[:, None]
+        rows[:, :, 17:20] = rl.to(dtype)[None, :]
+        _ROWS[tkey] = rows.view(-1, 20)
+    # Built pixel-major, (B, T, H·W, 20), in one pass: each pixel's row is gathered from the table of code
+    # pairs (so nothing is zeroed first and the uint8 codes are read once), then the state values are written
+    # into their rows.
+    codes = layers.reshape(b, t1, hw).int()
+    pair = codes[:, 1:] * nr + codes[:, :1]  # (B, T, H·W): dynamic code · |road| + road code
+    st = torch.empty((b, t, hw, 20), dtype=dtype, device=dev)
+    torch.index_select(_ROWS[tkey], 0, pair.view(-1), out=st.view(-1, 20))
     if "target" in groups:
         pix = batch["target_pix"].to(dev)
         bb, tt = torch.nonzero(pix >= 0, as_tuple=True)
@@ -174,8 +185,5 @@ def densify(batch: dict[str, Any], channels: Sequence[str] | None = None, device
         ot, op = oi // hw, oi % hw
         vals = batch["others_state"].to(dev, dtype)
         st[ob[:, None], ot[:, None], op[:, None], torch.arange(7, 14, device=dev)[None, :]] = vals
-    codes = layers.reshape(b, t1, hw).int()
-    st[..., 14:17] = dl.to(dtype)[codes[:, 1:]]
-    st[..., 17:20] = rl.to(dtype)[codes[:, 0]][:, None]
     out = st.view(b, t, h, w, 20).permute(0, 1, 4, 2, 3)
     return out if channels_last else out.contiguous()

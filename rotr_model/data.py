@@ -144,7 +144,8 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
                            torch.from_numpy(road_lut(groups).astype(np.float32) / 255.0).to(dev))
     dl, rl = _POOL_LUTS[key]
     # Pixel-major (B, T, H/p·W/p, 20): every write below is a whole run of channels of one pooled pixel.
-    out = torch.zeros((b, t, hp * wp, 20), dtype=torch.float32, device=dev)
+    out = torch.empty((b, t, hp * wp, 20), dtype=torch.float32, device=dev)
+    out[..., :14] = 0.0
     inv = 1.0 / (p * p)
 
     def pooled_index(flat: Any) -> Any:
@@ -166,9 +167,16 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
                         torch.arange(7, 14, device=dev)[None, :]), vals, accumulate=True)
 
     def pooled_colours(codes: Any, lut: Any) -> Any:  # (N, H, W) uint8 codes -> (N, H/p·W/p, 3) block means
+        # The block's colours summed in raster order (row by row), then ÷ p² (as embedding_bag's mean, bit for bit),
+        # one gather per block pixel straight from the codes.
         n = codes.shape[0]
-        blocks = codes.reshape(n, hp, p, wp, p).permute(0, 1, 3, 2, 4).reshape(-1, p * p).long()
-        return torch.nn.functional.embedding_bag(blocks, lut, mode="mean").view(n, hp * wp, 3)
+        blocks = codes.view(n, hp, p, wp, p)
+        acc = None
+        for i in range(p):
+            for j in range(p):
+                c = torch.index_select(lut, 0, blocks[:, :, i, :, j].reshape(-1).int())
+                acc = c if acc is None else acc.add_(c)
+        return acc.div_(p * p).view(n, hp * wp, 3)
 
     out[..., 14:17] = pooled_colours(layers[:, 1:].reshape(b * t, h, w), dl).view(b, t, hp * wp, 3)
     out[..., 17:20] = pooled_colours(layers[:, 0], rl)[:, None]

@@ -183,6 +183,29 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def reuse_large_allocations(enable: bool = True) -> bool:
+    """Make glibc's malloc keep freed blocks of up to 1 GiB for reuse (``mallopt``) instead of returning each to
+    the kernel. Every training batch allocates dense inputs (tens of MB) and activations of the same sizes again;
+    above glibc's threshold (which settles at 32 MB) each one is a fresh ``mmap`` whose pages the kernel faults in
+    and zeroes on first touch, which costs as much as building the tensor. Process-wide, and the process's
+    resident memory then stays at its peak. ``enable=False``: the thresholds glibc's own adaptation settles at
+    (32 MB, trim 64 MB), the reference of bench/bench_model.py's ``base`` rows. Returns False where this is not
+    glibc (nothing changed)."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    mmap_b, trim_b = (1 << 30, 1 << 30) if enable else (32 << 20, 64 << 20)
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        return bool(libc.mallopt(m_mmap_threshold, mmap_b)) and bool(libc.mallopt(m_trim_threshold, trim_b))
+    except (OSError, AttributeError):
+        return False
+
+
 def _batch_to(b: dict, device: torch.device) -> dict[str, torch.Tensor]:
     return {k: torch.as_tensor(to_numpy(b[k])).to(device) for k in ("future_xy", "future_valid", "future_cell")}
 
@@ -309,6 +332,8 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
         cfg = TrainConfig(**{**asdict(cfg), "augment": "none"})
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    if dev.type == "cpu":
+        reuse_large_allocations()
     out_dir = Path(out_dir)
     last = out_dir / "last.pt"
     torch.manual_seed(cfg.seed)
