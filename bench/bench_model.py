@@ -1,5 +1,5 @@
 """Training throughput of every head (and decoder): forward and forward+backward+Adam step per batch on synthetic
-rasters, as ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
+rasters, as the median ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
 ``stem_pool`` p > 1 get (128/p)² input, as in training, where ``rotr_model.data.densify_pooled`` builds it.
 
 Every row is timed on two paths, step by step interleaved (same load), with their ratio: ``base``, the code as it
@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import statistics
 import sys
 import time
 from typing import Any
@@ -109,7 +110,8 @@ def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: s
             if i:  # first step is warm-up
                 fw.append(t1 - t0)
                 fb.append(t2 - t0)
-    return {f"{tag}{path}": (1000 * sum(fw) / len(fw), 1000 * sum(fb) / len(fb))
+    # medians: on a shared machine a step now and then waits for a core
+    return {f"{tag}{path}": (1000 * statistics.median(fw), 1000 * statistics.median(fb))
             for tag, path, _m, _o, _x, fw, fb in runs}
 
 

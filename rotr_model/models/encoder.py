@@ -67,6 +67,21 @@ def _layout(x: torch.Tensor) -> torch.memory_format:
         else torch.contiguous_format
 
 
+class _AddMap(torch.autograd.Function):
+    """y (N, C, H, W) + m (1, C, H, W), both channels-last. Autograd's own reduction of the gradient over N
+    (``sum_to_size``) runs ~10x slower on channels-last tensors than this sum over the flat (N, H·W·C) memory."""
+
+    @staticmethod
+    def forward(ctx: object, y: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        return y + m
+
+    @staticmethod
+    def backward(ctx: object, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        n, c, h, w = g.shape
+        gm = g.permute(0, 2, 3, 1).reshape(n, h * w * c).sum(0).view(1, h, w, c).permute(0, 3, 1, 2)
+        return g, gm
+
+
 class AddCoords(nn.Module):
     """Append x and y coordinate channels in [−1, 1] (x grows with the column, y with the row)."""
 
@@ -111,7 +126,10 @@ class CoordConv2d(nn.Module):
             out[:, self.cin:] = yc
             return out
         y = F.conv2d(x, w[:, : self.cin], None, c.stride, c.padding)
-        return y + F.conv2d(cm, w[:, self.cin:], None, c.stride, c.padding)
+        yc = F.conv2d(cm, w[:, self.cin:], None, c.stride, c.padding)
+        if _layout(y) is torch.channels_last:
+            return _AddMap.apply(y, yc.contiguous(memory_format=torch.channels_last))
+        return y + yc
 
 
 class ConvBNReLU(nn.Sequential):

@@ -167,20 +167,34 @@ class GridHead(nn.Module):
                 self.mix.bias.zero_()
 
     def forward(self, h: torch.Tensor, road: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
-        """``prior`` (B, F, prior_maps, G, G): per-step prior maps mixed in with the others (grid_prior)."""
+        """``prior`` (B, F, prior_maps, G, G): per-step prior maps mixed in with the others (grid_prior). The
+        convolutions run in the layout of ``road`` (channels-last from a channels-last encoder input)."""
         b, f, _ = h.shape
         x = self.fc(h.reshape(b * f, -1)).view(b * f, self.channels, 4, 4)
-        x = self.up(x).view(b, f, self.c_out, self.g, self.g)
+        if _is_channels_last(road):
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = self.up(x).reshape(b, f, self.c_out, self.g, self.g)
         r = self.road(road)
         if r.shape[-1] != self.g:
             r = F.adaptive_avg_pool2d(r, self.g)
-        parts = [x, r[:, None].expand(b, f, 1, self.g, self.g)]
+        if self.prior_maps and prior is None:
+            raise ValueError("this grid head mixes in prior maps; pass them")
+        if not _is_channels_last(road):  # the NCHW path as it was (bench/bench_model.py's base rows)
+            parts = [x, r[:, None].expand(b, f, 1, self.g, self.g)] + ([prior.to(x.dtype)] if self.prior_maps else [])
+            x = torch.cat(parts, 2)  # (B, F, c_out + 1 + prior_maps, G, G)
+            return self.mix(x.reshape(b, f * (self.c_out + 1 + self.prior_maps), self.g, self.g))
+        # self.mix (a 1×1 conv per step over [maps, road, priors]) as a weighted sum of the parts: the same
+        # products, without concatenating the (B, F, c_out + 1 + prior_maps, G, G) input.
+        w = self.mix.weight.view(f, -1).to(x.dtype)
+        c = self.c_out
+        out = torch.einsum("bfchw,fc->bfhw", x, w[:, :c]) + r.reshape(b, 1, self.g, self.g) * w[None, :, c, None, None]
         if self.prior_maps:
-            if prior is None:
-                raise ValueError("this grid head mixes in prior maps; pass them")
-            parts.append(prior.to(x.dtype))
-        x = torch.cat(parts, 2)  # (B, F, c_out + 1 + prior_maps, G, G)
-        return self.mix(x.reshape(b, f * (self.c_out + 1 + self.prior_maps), self.g, self.g))  # (B, F, G, G)
+            out = out + torch.einsum("bfchw,fc->bfhw", prior.to(x.dtype), w[:, c + 1:])
+        return out + self.mix.bias.to(x.dtype)[None, :, None, None]  # (B, F, G, G)
+
+
+def _is_channels_last(x: torch.Tensor) -> bool:
+    return x.dim() == 4 and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last)
 
 
 def grid_loss(logits: torch.Tensor, cell: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -160,6 +160,12 @@ class RotrModel(nn.Module):
                                  channels=cfg.grid_channels, prior_maps=2 if cfg.grid_prior else 0)
 
     # ------------------------------------------------------------------ inputs
+    def _road(self, x: torch.Tensor) -> torch.Tensor:
+        """The road channels of the last frame (B, 3, H, W), channels-last when the encoder runs so (the grid
+        head's convolutions follow)."""
+        road = x[:, -1, list(ROAD_CHANNELS)]
+        return road.contiguous(memory_format=torch.channels_last) if self.encoder.channels_last else road
+
     def _latent(self, x: torch.Tensor, kin: torch.Tensor | None, ctx: dict[str, torch.Tensor] | None
                 ) -> torch.Tensor:
         lat = self.encoder(x)
@@ -212,7 +218,7 @@ class RotrModel(nn.Module):
         if self.cfg.head == "gaussian":
             return self._gauss(self.decoder(lat), cv, kin, route, route_s)
         if self.cfg.head == "grid":
-            return {"logits": self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)], self._prior_maps(kin, ctx))}
+            return {"logits": self.grid(self.decoder(lat), self._road(x), self._prior_maps(kin, ctx))}
         p_logits = self.cvae.prior(lat)
         if future_xy is None or future_valid is None:
             raise ValueError("the GMM-CVAE needs future_xy/future_valid in training (use predict at test time)")
@@ -258,7 +264,7 @@ class RotrModel(nn.Module):
         route = ctx["route_xy"] if ctx is not None else None
         route_s = ctx.get("route_s") if ctx is not None else None
         if self.cfg.head == "grid":
-            logits = self.grid(self.decoder(lat), x[:, -1, list(ROAD_CHANNELS)], self._prior_maps(kin, ctx)).float()
+            logits = self.grid(self.decoder(lat), self._road(x), self._prior_maps(kin, ctx)).float()
             b, f, g, _ = logits.shape
             return {"log_probs": F.log_softmax(logits.view(b, f, -1), -1).view(b, f, g, g)}
         if self.cfg.head == "gaussian":
