@@ -83,6 +83,8 @@ SIZE_HELP: dict[str, str] = {
     "small": "widths 16-64, one conv per stage, 128-d latent",
     "tiny": "widths 4-16, 32-d latent (tests)",
     "cpu": "the small widths after a 2x2 average pool of the input (~4x fewer pixels per conv; CPU training)",
+    "cpu-lowres": "departure: the cpu size after a 4x4 pool (32 px input, 1.6 m per pixel; ~4x fewer pixels per "
+                  "conv than cpu)",
 }
 """One line per ``rotr_model.models.model.SIZES`` preset (kept here so --help needs no torch; a test checks both
 name the same presets)."""

@@ -184,10 +184,13 @@ class GridHead(nn.Module):
             x = torch.cat(parts, 2)  # (B, F, c_out + 1 + prior_maps, G, G)
             return self.mix(x.reshape(b, f * (self.c_out + 1 + self.prior_maps), self.g, self.g))
         # self.mix (a 1×1 conv per step over [maps, road, priors]) as a weighted sum of the parts: the same
-        # products, without concatenating the (B, F, c_out + 1 + prior_maps, G, G) input.
+        # products, without concatenating the (B, F, c_out + 1 + prior_maps, G, G) input; the maps' weighted sum is
+        # a matmul over their channels-last memory (B, F, G·G, c_out), so that no operand is copied.
         w = self.mix.weight.view(f, -1).to(x.dtype)
-        c = self.c_out
-        out = torch.einsum("bfchw,fc->bfhw", x, w[:, :c]) + r.reshape(b, 1, self.g, self.g) * w[None, :, c, None, None]
+        c, gg = self.c_out, self.g * self.g
+        maps = x.permute(0, 1, 3, 4, 2).reshape(b, f, gg, c)  # a view: x is channels-last
+        out = torch.matmul(maps, w[None, :, :c, None]).view(b, f, self.g, self.g)
+        out = out + r.reshape(b, 1, self.g, self.g) * w[None, :, c, None, None]
         if self.prior_maps:
             out = out + torch.einsum("bfchw,fc->bfhw", prior.to(x.dtype), w[:, c + 1:])
         return out + self.mix.bias.to(x.dtype)[None, :, None, None]  # (B, F, G, G)

@@ -37,10 +37,15 @@ SIZES: dict[str, dict[str, Any]] = {
     "tiny": {"widths": (4, 8, 8, 16, 16), "depths": (1, 1, 1, 1, 1), "latent": 32, "grid_channels": 8},
     "cpu": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 16,
             "stem_pool": 2},
+    "cpu-lowres": {"widths": (16, 24, 32, 48, 64), "depths": (1, 1, 1, 1, 1), "latent": 128, "grid_channels": 16,
+                   "stem_pool": 4},
 }
 """Named width/depth presets: ``paper`` (VGG16 widths, 512-d latent), ``small`` (CPU training), ``tiny`` (tests),
 ``cpu`` (the ``small`` widths after a 2×2 average pool of the 128 px input, ``stem_pool`` = 2: ~4× fewer pixels
-per conv; CPU training)."""
+per conv; CPU training), ``cpu-lowres`` (departure: the same after a 4×4 pool, 32 px input at 1.56 m per pixel
+for the 50 m raster, so ~4× fewer pixels per conv again and a 1 px last map; single-pixel states are averaged
+over 16 pixels, which the ``cpu`` results do not cover: an option for a CPU budget, not the ``cpu`` preset's
+default)."""
 
 
 @dataclass
