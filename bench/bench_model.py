@@ -2,7 +2,7 @@
 rasters, as the median ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
 ``stem_pool`` p > 1 get (128/p)² input, as in training, where ``rotr_model.data.densify_pooled`` builds it.
 
-Every row is timed on two paths, step by step interleaved (same load), with their ratio: ``base``, the code as it
+Every row is timed on two paths, in alternating blocks of steps (same load), with their ratio: ``base``, the code as it
 was before the channels-last rewrite (contiguous NCHW input, ``Encoder.channels_last`` off, glibc's settled
 malloc thresholds; the dense input from bench/baseline_train.py), and ``new``, what training runs now (input laid
 out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``). ``--paths new``
@@ -68,7 +68,7 @@ def _channels_last(x: torch.Tensor) -> torch.Tensor:
 
 def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: str, batch: int, steps: int,
           device: str, amp: bool) -> dict[str, tuple[float, float]]:
-    """(fwd ms, fwd+bwd+step ms) of each (tag, models module, path) variant, their steps interleaved."""
+    """Median (fwd ms, fwd+bwd+step ms) of each (tag, models module, path) variant, in alternating blocks."""
     side = 128 // variants[0][1].SIZES[size].get("stem_pool", 1)  # pooled presets get their input pooled at load
     torch.manual_seed(0)
     x0 = torch.randn(batch, 6, 20, side, side, device=device)
@@ -92,31 +92,34 @@ def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: s
         if device == "cuda":
             torch.cuda.synchronize()
 
-    for i in range(steps + 1):
+    # Blocks of steps, alternating between the variants twice (same load): each block starts with a warm-up step
+    # under its own allocator setting, which a step-by-step alternation would undo (reuse_large_allocations).
+    for _round in range(2):
         for _tag, path, m, opt, x, fw, fb in runs:
             reuse_large_allocations(path == "new")
-            sync()
-            t0 = time.perf_counter()
-            with ctx():
-                out = m(x, t["future_xy"], t["future_valid"])
-            loss, _ = m.loss(out, t)
-            sync()
-            t1 = time.perf_counter()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sync()
-            t2 = time.perf_counter()
-            if i:  # first step is warm-up
-                fw.append(t1 - t0)
-                fb.append(t2 - t0)
+            for i in range(max(1, steps // 2) + 1):
+                sync()
+                t0 = time.perf_counter()
+                with ctx():
+                    out = m(x, t["future_xy"], t["future_valid"])
+                loss, _ = m.loss(out, t)
+                sync()
+                t1 = time.perf_counter()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sync()
+                t2 = time.perf_counter()
+                if i:  # the block's first step is its warm-up
+                    fw.append(t1 - t0)
+                    fb.append(t2 - t0)
     # medians: on a shared machine a step now and then waits for a core
     return {f"{tag}{path}": (1000 * statistics.median(fw), 1000 * statistics.median(fb))
             for tag, path, _m, _o, _x, fw, fb in runs}
 
 
 def bench_data(path: str, batch: int, n_batches: int, pool: int, paths: list[str]) -> dict[str, float]:
-    """events/s of (read + collate) and of densify on the train split (cycled), base and new, interleaved."""
+    """events/s of (read + collate) and of densify on the train split (cycled), base and new, alternating."""
     from rotr_model.data import densify_pooled, open_dataset
 
     src = open_dataset(path)
@@ -144,15 +147,15 @@ def bench_data(path: str, batch: int, n_batches: int, pool: int, paths: list[str
 
     fns = {"base": base, "new": new}
     spent = dict.fromkeys(paths, 0.0)
-    for b in got[:1]:  # warm-up (tables, allocator)
-        for p in paths:
-            fns[p](b)
-    for b in got:
+    for _round in range(2):  # blocks, alternating, each after a warm-up under its allocator setting
         for p in paths:
             reuse_large_allocations(p == "new")
-            t0 = time.perf_counter()
-            fns[p](b)
-            spent[p] += time.perf_counter() - t0
+            fns[p](got[0])
+            for b in got:
+                t0 = time.perf_counter()
+                fns[p](b)
+                spent[p] += time.perf_counter() - t0
+    n *= 2
     return {"read+collate": n / t_read, **{f"densify {p}": n / spent[p] for p in paths}}
 
 
@@ -171,7 +174,7 @@ def main() -> None:
     ap.add_argument("--data-batches", type=int, default=8, help="batches read and densified with --data (the "
                     "train split cycled when it has fewer)")
     ap.add_argument("--paths", default="base,new", help="base (the code before the channels-last rewrite), new "
-                    "(what training runs now), or both (default), their steps interleaved.")
+                    "(what training runs now), or both (default), in alternating blocks of steps.")
     smoke.add_smoke(ap)
     a = ap.parse_args()
     if a.smoke:  # every head and decoder, at the test size; the data path on 2 batches when --data is given

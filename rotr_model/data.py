@@ -247,8 +247,10 @@ def rotate90(x: Any, targets: dict[str, Any], kin: Any, k: int, grid_cells: int)
     k = int(k) % 4
     if k == 0:
         return x, targets, kin
+    channels_last = x.dim() == 5 and x.stride(2) == 1 and x.shape[2] > 1  # laid out (B, T, H, W, C)
     x = torch.rot90(x, k, dims=(-2, -1))  # rows towards columns: counter-clockwise as displayed (row 0 on top)
-    x = x.clone()
+    # a copy (the channels are written below) in the input's layout: channels-last stays so for the encoder
+    x = x.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3) if channels_last else x.clone()
 
     def rot(xy: Any) -> Any:
         return rotate_xy(xy, k)

@@ -177,3 +177,16 @@ def test_training_loss_equals_reference_path(size: str, head: str) -> None:
     # are cancellations of large terms whose rounding differs between the two convolution layouts.
     g_a, g_b = torch.cat([g.flatten() for g in g_new]), torch.cat([g.flatten() for g in g_old])
     assert float((g_a - g_b).norm()) <= 5e-2 * float(g_b.norm())  # a misplaced channel or pixel: O(1)
+
+
+def test_rotate90_keeps_the_channels_last_layout() -> None:
+    from rotr_model.data import rotate90
+
+    batch = _compact_batch(b=3, h=16)
+    x = densify_pooled(batch, None, "cpu", 2)
+    t = {"future_xy": torch.zeros(3, 5, 2), "future_cell": torch.zeros(3, 5, dtype=torch.int64)}
+    for k in (1, 2, 3):
+        y, _, _ = rotate90(x, t, None, k, 64)
+        ref, _, _ = rotate90(x.contiguous(), t, None, k, 64)
+        assert torch.equal(y, ref)
+        assert y.reshape(-1, *y.shape[2:]).is_contiguous(memory_format=torch.channels_last)
