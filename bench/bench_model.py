@@ -2,12 +2,14 @@
 rasters, as the median ms per batch and events/s; CPU, and CUDA with and without AMP when available. Presets with
 ``stem_pool`` p > 1 get (128/p)² input, as in training, where ``rotr_model.data.densify_pooled`` builds it.
 
-Every row is timed on two paths, in alternating blocks of steps (same load), with their ratio: ``base``, the code as it
-was before the channels-last rewrite (contiguous NCHW input, ``Encoder.channels_last`` off, glibc's settled
-malloc thresholds; the dense input from bench/baseline_train.py), and ``new``, what training runs now (input laid
-out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``). ``--paths new``
-times one. The first line gives the machine's load (``os.getloadavg``): the figures of a shared machine move
-with it, their ratio much less.
+Every row is timed on two paths, in alternating blocks of steps (same load), with their ratio: ``base``, the
+code as it was before the channels-last rewrite (contiguous NCHW input, ``Encoder.channels_last`` off, glibc's
+settled malloc thresholds; the dense input from bench/baseline_train.py), and ``new``, what training runs now
+(input laid out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``).
+``--paths new`` times one; ``--paths base,new,bf16`` adds ``bf16``: the new path under CPU bf16 autocast, a
+measurement of what bf16 would give on a CPU with bf16 instructions (other numerics; training does not use it).
+The first line gives the machine's load (``os.getloadavg``): the figures of a shared machine move with it, their
+ratio much less. ``--steps``: timed steps per row, in two blocks.
 
     python bench/bench_model.py --sizes cpu,paper --heads gaussian,gmm,grid --decoders oneshot --batch 32 \
         --threads 2 --data DIR
@@ -41,7 +43,7 @@ import torch
 
 from rotr_model.train import reuse_large_allocations
 
-PATHS = ("base", "new")
+PATHS = ("base", "new", "bf16")
 
 
 def _models_module(ref: str | None) -> Any:
@@ -81,11 +83,13 @@ def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: s
         torch.manual_seed(0)
         m = mod.RotrModel(mod.ModelConfig(head=head, decoder=decoder, **mod.SIZES[size])).to(device)
         if hasattr(m.encoder, "channels_last"):  # a --ref tree from before the option runs its own (NCHW) path
-            m.encoder.channels_last = path == "new"
-        x = _channels_last(x0) if path == "new" else x0
+            m.encoder.channels_last = path != "base"
+        x = _channels_last(x0) if path != "base" else x0
         runs.append((tag, path, m, torch.optim.Adam(m.parameters(), 1e-4), x, [], []))
 
-    def ctx() -> Any:
+    def ctx(path: str) -> Any:
+        if path == "bf16" and device == "cpu":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
         return torch.autocast("cuda", dtype=dt) if amp else torch.autocast("cpu", enabled=False)
 
     def sync() -> None:
@@ -96,11 +100,11 @@ def bench(variants: list[tuple[str, Any, str]], head: str, decoder: str, size: s
     # under its own allocator setting, which a step-by-step alternation would undo (reuse_large_allocations).
     for _round in range(2):
         for _tag, path, m, opt, x, fw, fb in runs:
-            reuse_large_allocations(path == "new")
+            reuse_large_allocations(path != "base")
             for i in range(max(1, steps // 2) + 1):
                 sync()
                 t0 = time.perf_counter()
-                with ctx():
+                with ctx(path):
                     out = m(x, t["future_xy"], t["future_valid"])
                 loss, _ = m.loss(out, t)
                 sync()
@@ -174,7 +178,8 @@ def main() -> None:
     ap.add_argument("--data-batches", type=int, default=8, help="batches read and densified with --data (the "
                     "train split cycled when it has fewer)")
     ap.add_argument("--paths", default="base,new", help="base (the code before the channels-last rewrite), new "
-                    "(what training runs now), or both (default), in alternating blocks of steps.")
+                    "(what training runs now), bf16 (new under CPU bf16 autocast; a measurement only), comma-separated "
+                    "(default base,new), in alternating blocks of steps.")
     smoke.add_smoke(ap)
     a = ap.parse_args()
     if a.smoke:  # every head and decoder, at the test size; the data path on 2 batches when --data is given
@@ -189,6 +194,7 @@ def main() -> None:
         sys.exit(f"error: --paths: unknown path(s) {bad}; choose from {','.join(PATHS)}")
     mods = [("", _models_module(None))] + ([("ref", _models_module(a.ref))] if a.ref else [])
     variants = [(tag, mod, p) for tag, mod in mods for p in (paths if not tag else ["base"])]
+    data_paths = [p for p in paths if p != "bf16"]
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     print(f"batch={a.batch} threads={torch.get_num_threads()} torch {torch.__version__} cores={os.cpu_count()} "
           f"load={load[0]:.2f},{load[1]:.2f},{load[2]:.2f}"
@@ -196,7 +202,7 @@ def main() -> None:
     if a.data:
         for size in sizes:
             pool = int(mods[0][1].SIZES[size].get("stem_pool", 1))
-            r = bench_data(a.data, a.batch, a.data_batches, pool, paths)
+            r = bench_data(a.data, a.batch, a.data_batches, pool, data_paths)
             ratio = f"  new/base {r['densify new'] / r['densify base']:.2f}x" if len(r) == 3 else ""
             print(f"data {a.data} ({size}, {128 // pool} px): "
                   + ", ".join(f"{k} {v:.0f} ev/s" for k, v in r.items()) + ratio)
@@ -215,10 +221,11 @@ def main() -> None:
                         for name, (f, b) in res.items():
                             print(f"{size:6s} {name:8s} {head:9s} {dec:8s} {dev:10s} {f:8.1f} {b:11.1f} "
                                   f"{1000 * a.batch / b:10.1f}", flush=True)
-                        if "base" in res and "new" in res:
-                            print(f"{size:6s} {'new/base':8s} {head:9s} {dec:8s} {dev:10s} "
-                                  f"{res['base'][0] / res['new'][0]:7.2f}x {res['base'][1] / res['new'][1]:10.2f}x "
-                                  f"{res['base'][1] / res['new'][1]:9.2f}x", flush=True)
+                        for p in ("new", "bf16"):
+                            if "base" in res and p in res:
+                                print(f"{size:6s} {p + '/base':8s} {head:9s} {dec:8s} {dev:10s} "
+                                      f"{res['base'][0] / res[p][0]:7.2f}x {res['base'][1] / res[p][1]:10.2f}x "
+                                      f"{res['base'][1] / res[p][1]:9.2f}x", flush=True)
 
 if __name__ == "__main__":
     main()
