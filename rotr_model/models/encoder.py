@@ -220,6 +220,15 @@ class Encoder(nn.Module):
     convolutions, with no copies between the per-frame and the temporal layers. False: the NCHW path (the
     reference of bench/bench_model.py's ``base`` rows). A runtime setting, not part of the config or checkpoint."""
 
+    def _channels_last_weights(self) -> None:
+        """Store the temporal convs' weights channels-last (NDHWC) once, in place: in the layout of their input,
+        else every call reorders them (the paper size's second one is 38 MB) forward and backward. Same values;
+        the parameters stay the same objects (optimizer, ``load_state_dict`` and checkpoints unchanged)."""
+        for mod in (self.temporal1[0], self.temporal2[0]):
+            wt = mod.weight
+            if not wt.is_contiguous(memory_format=torch.channels_last_3d):
+                wt.data = wt.data.contiguous(memory_format=torch.channels_last_3d)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 5 or x.shape[1] != self.history_frames:
             raise ModelConfigError(f"encoder expects (B, {self.history_frames}, C, H, W), got {tuple(x.shape)}")
@@ -228,6 +237,7 @@ class Encoder(nn.Module):
         x = x.reshape(b * t, c, h, w)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
+            self._channels_last_weights()
         x = self.stage1(x)  # every frame in one call over B·T
         x = x.reshape(b, t, *x.shape[1:]).permute(0, 2, 1, 3, 4)  # (B, C, T, H', W')
         x = self.temporal1(x)
