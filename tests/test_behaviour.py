@@ -51,3 +51,18 @@ def test_figures_on_known_events(tmp_path: Path) -> None:
     assert not checks["busiest_intersection_share"] and not checks["js_maneuver"]
     assert not checks["signal_approach_light_share"]  # undefined without canonical maps: never "met"
     assert set(checks) == set(TARGETS)
+
+
+def test_a_map_without_intersections_does_not_break_the_figures(tmp_path: Path) -> None:
+    # One source of a multi-source build (INTERACTION's toy map) has an empty intersections table.
+    from rotr_data.stages.behaviour import _intersections
+
+    for mid, rows in (("empty", []), ("m", [{"intersection_id": "1", "control": "signalized",
+                                             "centroid_x_m": 1.0, "centroid_y_m": 2.0}])):
+        d = tmp_path / "canonical" / "maps" / mid
+        d.mkdir(parents=True)
+        schema = pa.schema([("intersection_id", pa.string()), ("control", pa.string()),
+                            ("centroid_x_m", pa.float64()), ("centroid_y_m", pa.float64())])
+        pq.write_table(pa.Table.from_pylist(rows, schema=schema), d / "intersections.parquet")
+    it = _intersections(tmp_path)
+    assert it.column("intersection_id").to_pylist() == ["m/1"]

@@ -144,6 +144,30 @@ def test_numpy_arrays_and_containers_load() -> None:
     np.testing.assert_array_equal(loads(raw, source="mem"), np.arange(3))
 
 
+def test_defaultdict_loads_only_with_a_plain_factory() -> None:
+    import collections
+
+    back = loads(pickle.dumps({"c": collections.defaultdict(int, {"a": 2})}), source="mem")
+    assert isinstance(back["c"], collections.defaultdict) and back["c"]["a"] == 2 and back["c"]["zz"] == 0
+    evil = pickle.dumps(collections.defaultdict(list), protocol=0).replace(b"c__builtin__\nlist", b"cposix\nsystem")
+    with pytest.raises(UnsafePickleError, match=r"posix\.system"):
+        loads(evil, source="mem")
+    # A factory that resolves but is not a plain type (a numpy reconstruction callable) is refused too.
+    sneaky = pickle.dumps(collections.defaultdict(list), protocol=0).replace(b"c__builtin__\nlist", b"cnumpy\ndtype")
+    with pytest.raises(UnsafePickleError, match="defaultdict factory"):
+        loads(sneaky, source="mem")
+
+
+WAYMO_SD = SAMPLE.parents[1] / "waymo-scenarionet" / "sd_waymo_v1.2_eb4b91b10ca94ff2.pkl"
+
+
+@pytest.mark.skipif(not WAYMO_SD.is_file(), reason=f"{WAYMO_SD} not found (set ROTR_SHARED_DATA)")
+def test_real_waymo_scenarionet_sample_loads() -> None:
+    # ScenarioNet's Waymo conversion pickles defaultdict(int) counters.
+    log, vmap = ingest_scenarionet(WAYMO_SD)
+    assert len(set(log.tracks.track_id)) > 0 and vmap.lanes.num_rows > 0
+
+
 def test_malformed_pickle_is_a_named_error(tmp_path: Path) -> None:
     p = tmp_path / "sd_cut.pkl"
     p.write_bytes(pickle.dumps(synthetic_scenario(), protocol=4)[:500])

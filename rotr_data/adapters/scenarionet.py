@@ -363,14 +363,18 @@ def scenarionet_map(
     rings: list[tuple[str, np.ndarray]] = []
     crosswalks, bumps, stop_signs = [], [], []
     n_driveway, n_heading_col, n_other = 0, 0, Counter()
+    short_lanes: list[str] = []
     for key in sorted(feats, key=str):
         f = feats[key]
         t = str(f.get("type", ""))
         where = f"{src}: map_features[{key}]"
         if t.startswith("LANE_"):
             pl = np.asarray(f.get("polyline", []), dtype=np.float64)
-            if pl.ndim != 2 or len(pl) < 2 or pl.shape[1] < 2:
+            if pl.ndim != 2 or pl.shape[1] < 2:
                 raise InputError(f"{where}: lane polyline must be (N >= 2, 2 or 3), got shape {pl.shape}")
+            if len(pl) < 2:  # a one-point lane (WOMD has them): no direction, no centreline; counted, not kept
+                short_lanes.append(str(key))
+                continue
             cl = np.full((len(pl), 3), np.nan)
             cl[:, :2] = pl[:, :2]
             if pl.shape[1] >= 3:
@@ -406,6 +410,9 @@ def scenarionet_map(
     if not lane_keys:
         raise InputError(f"{src}: the map has no LANE_* features")
     warnings: list[str] = []
+    if short_lanes:
+        warnings.append(f"{len(short_lanes)} lane polylines of fewer than 2 points skipped (map_features "
+                        f"{', '.join(short_lanes[:5])}{' …' if len(short_lanes) > 5 else ''}); links to them dropped")
     if n_heading_col:
         warnings.append(f"{n_heading_col} lane polylines carry heading (rad) as their third column: dropped, z unknown")
 
@@ -504,13 +511,14 @@ def scenarionet_map(
     with np.errstate(invalid="ignore"):
         speed = np.where(is_conn, nan, np.where(kmh > 0, kmh / 3.6, np.where(mph > 0, mph * 0.44704, nan)))
     is_inter = np.array([lid in inter_of for lid in lane_keys], dtype=bool)
+    skipped = set(short_lanes)
     bldr.add_lanes(
         lane_keys, centerline=(cl_xyz, cl_off), left_boundary=(left, cl_off), right_boundary=(right, cl_off),
         lane_type=["bike" if str(f.get("type")) == "LANE_BIKE_LANE" else "vehicle" for f in lane_feats],
         left_marking=left_names[:, 0], right_marking=right_names[:, 0],
         left_marking_source=left_names[:, 1], right_marking_source=right_names[:, 1],
-        successors=[_ids(f.get("exit_lanes")) for f in lane_feats],
-        predecessors=[_ids(f.get("entry_lanes")) for f in lane_feats],
+        successors=[[x for x in _ids(f.get("exit_lanes")) if x not in skipped] for f in lane_feats],
+        predecessors=[[x for x in _ids(f.get("entry_lanes")) if x not in skipped] for f in lane_feats],
         left_neighbors=[_ids(f.get("left_neighbor")) for f in lane_feats],
         right_neighbors=[_ids(f.get("right_neighbor")) for f in lane_feats],
         turn_direction=np.where(is_inter, packed_turn_directions(cl_xyz, cl_off), "none"),

@@ -1,10 +1,11 @@
 """A restricted unpickler for data pickles (ScenarioNet scenarios): numpy arrays and plain containers only.
 
 ``pickle.load`` runs whatever callable a file names, so an untrusted pickle can execute code. This
-unpickler resolves a global only if it is one of numpy's array-reconstruction callables listed in
-:data:`ALLOWED_GLOBALS`; any other name (``os.system``, ``builtins.eval``, a class of any package, even
-other numpy functions) raises :class:`UnsafePickleError` *before* anything is called. Dicts, lists,
-tuples, sets, str, bytes, int, float, bool and None need no global and load as usual.
+unpickler resolves a global only if it is one of numpy's array-reconstruction callables, or
+``collections.defaultdict`` with a plain-type factory, listed in :data:`ALLOWED_GLOBALS`; any other name
+(``os.system``, ``builtins.eval``, a class of any package, even other numpy functions) raises
+:class:`UnsafePickleError` *before* anything is called. Dicts, lists, tuples, sets, str, bytes, int, float,
+bool and None need no global and load as usual.
 
 numpy >= 2 moved ``numpy.core`` to ``numpy._core``; both spellings are accepted and resolved to the
 installed module.
@@ -12,6 +13,7 @@ installed module.
 
 from __future__ import annotations
 
+import collections
 import io
 import pickle
 from pathlib import Path
@@ -26,7 +28,22 @@ try:  # numpy >= 2
 except ImportError:  # pragma: no cover - numpy 1.x
     from numpy.core import multiarray as _multiarray  # type: ignore[no-redef]
 
+_FACTORIES = (int, float, list, dict, set, str)
+"""The ``default_factory`` values a pickled ``collections.defaultdict`` may name (ScenarioNet's Waymo
+conversion stores ``defaultdict(int)`` counters); calling any of them builds a plain value and runs nothing
+else."""
+
+
+def _defaultdict(factory: Any = None, *args: Any) -> collections.defaultdict:
+    """``collections.defaultdict`` restricted to :data:`_FACTORIES` (or none) and no other arguments."""
+    if args or (factory is not None and factory not in _FACTORIES):
+        raise UnsafePickleError(f"refused defaultdict factory {factory!r}")
+    return collections.defaultdict(factory)
+
+
 ALLOWED_GLOBALS: dict[tuple[str, str], Any] = {
+    ("collections", "defaultdict"): _defaultdict,
+    **{("builtins", f.__name__): f for f in _FACTORIES},
     ("numpy.core.multiarray", "_reconstruct"): _multiarray._reconstruct,
     ("numpy._core.multiarray", "_reconstruct"): _multiarray._reconstruct,
     ("numpy.core.multiarray", "scalar"): _multiarray.scalar,
@@ -34,8 +51,9 @@ ALLOWED_GLOBALS: dict[tuple[str, str], Any] = {
     ("numpy", "ndarray"): np.ndarray,
     ("numpy", "dtype"): np.dtype,
 }
-"""(module, name) -> object: ndarray reconstruction (``_reconstruct``, ``ndarray``, ``dtype``) and numpy
-scalar reconstruction (``scalar``)."""
+"""(module, name) -> object: ndarray reconstruction (``_reconstruct``, ``ndarray``, ``dtype``), numpy scalar
+reconstruction (``scalar``), and ``collections.defaultdict`` with a plain-type factory (the builtins ``int``,
+``float``, ``list``, ``dict``, ``set``, ``str``, which construct values and nothing else)."""
 
 
 class UnsafePickleError(InputError):

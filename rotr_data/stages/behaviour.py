@@ -86,7 +86,8 @@ def _intersections(out_dir: Path) -> pa.Table:
         if t is None:
             continue
         mid = p.parent.name
-        gid = pc.binary_join_element_wise(pa.array([mid] * t.num_rows), t.column("intersection_id"), "/")
+        gid = pc.binary_join_element_wise(pa.array([mid] * t.num_rows, pa.string()),
+                                     t.column("intersection_id").cast(pa.string()), "/")
         parts.append(pa.table({"intersection_id": gid, "control": t.column("control"),
                                "cx": t.column("centroid_x_m"), "cy": t.column("centroid_y_m")}))
     if not parts:
