@@ -224,13 +224,17 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
 @_model_options
 @_train_options
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--init", "init", type=click.Path(path_type=Path), callback=absolute_paths, default=None,
+              help="Fine-tune this checkpoint (e.g. a sim-trained best.pt) on DATASET_DIR: its head, architecture "
+                   "and normalization scales are kept (model options left out take its values; one that asks "
+                   "for another is an error), the optimizer and schedule start afresh.")
 @click.option("--overwrite", is_flag=True,
               help="--out holds another run: delete its files (those named below, tensorboard/, eval-*/) and "
                    "train afresh.")
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True, callback=absolute_paths,
               help="Run folder.")
 def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: bool, quiet: bool, device: str,
-          **kw: Any) -> None:
+          init: Path | None, **kw: Any) -> None:
     """Train a model on DATASET_DIR's train split (validation: its val split).
 
     Writes RUN_DIR/config.json, last.pt and best.pt (load with torch.load(..., weights_only=True)),
@@ -247,16 +251,28 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: boo
       rotr-model train data/sample --model grid --decoder gru --channels target,other --out runs/grid
       rotr-model train data/sample --model gmm --device cuda --epochs 30 --out runs/gmm
       rotr-model train data/sample --model gaussian --out runs/gauss --epochs 10 --resume
+      rotr-model train data/fleet --model gaussian --init runs/gauss-cpu/best.pt --preset cpu --lr 1e-4 \
+          --epochs 5 --out runs/gauss-fleet        # fine-tune a sim-trained model on your own logs
     """
+    ctx = click.get_current_context()
+    from click.core import ParameterSource
+
+    explicit = {n for n in ("model", "decoder", "channels", "size", "temporal_kernels", "modes", "kinematics",
+                            "residual", "context", "grid_prior")
+                if ctx.get_parameter_source(n) == ParameterSource.COMMANDLINE}
 
     def go() -> None:
         from rotr_model.data import open_dataset
+        from rotr_model.train import fine_tune_config, load_checkpoint
         from rotr_model.train import train as run_train
 
         source = open_dataset(dataset_dir)
         mcfg, tcfg = _configs(source, model, **kw)
+        if init is not None and not (resume and (out / "last.pt").is_file()):
+            _, ck = load_checkpoint(init)
+            mcfg = fine_tune_config(ck["model_config"], mcfg, explicit, str(init))
         rec = run_train(source, mcfg, tcfg, out, device=device, resume=resume, overwrite=overwrite,
-                        progress=not quiet, log=lambda m: click.echo(m, err=True))
+                        progress=not quiet, log=lambda m: click.echo(m, err=True), init=init)
         click.echo(json.dumps(rec, default=float))
 
     _run(go)

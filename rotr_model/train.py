@@ -9,6 +9,8 @@ Run folder (``--out RUN_DIR``):
 * ``epochs.csv`` / ``epochs.json``: per-epoch metrics (train/val loss, val L2 at the horizons for Gaussian and
   GMM heads, learning rate, optimizer phase, seconds);
 * ``tensorboard/`` with ``--tensorboard`` when the tensorboard package is installed;
+* ``init`` in ``config.json`` (``--init CKPT``): the checkpoint a fine-tune started from (path, sha256, its
+  epochs) — see :func:`fine_tune_config`;
 * ``.rotr.lock``: the folder's lock while a run writes it. A folder that holds another run is refused unless
   ``resume`` or ``overwrite``; no file is written through a link (:mod:`rotr_model.runs`).
 
@@ -173,6 +175,49 @@ def check_compatible(trained: dict[str, Any], info: Any, where: str) -> None:
                                    " rasterize the dataset with the checkpoint's settings")
 
 
+ARCH_OPTIONS: dict[str, tuple[str, ...]] = {
+    "model": ("head",), "decoder": ("decoder",), "channels": ("channels",),
+    "size": ("widths", "depths", "latent", "stem_pool", "grid_channels", "pos_scale_m", "gumbel_tau"),
+    "temporal_kernels": ("temporal_kernels",), "modes": ("modes",), "kinematics": ("kinematics",),
+    "residual": ("residual",), "context": ("context",), "grid_prior": ("grid_prior",),
+}
+"""``rotr-model train`` option -> the ``ModelConfig`` fields it sets (what a fine-tune must keep)."""
+
+DATASET_FIELDS = ("history_frames", "in_channels", "size_px", "future_steps", "grid_cells", "extent_m",
+                  "future_dt_s")
+"""``ModelConfig`` fields that come from the dataset's rasters rather than from an option."""
+
+
+class InitMismatchError(UserError):
+    """``--init``: the checkpoint's model cannot be fine-tuned as asked (another head, architecture or raster)."""
+
+
+def fine_tune_config(init_cfg: dict[str, Any], requested: ModelConfig, explicit: set[str], where: str
+                     ) -> ModelConfig:
+    """The model config of a fine-tune from a checkpoint whose config is ``init_cfg``: the checkpoint's.
+
+    ``requested`` is the config the options and the new dataset give; ``explicit`` the option names the user
+    gave (keys of :data:`ARCH_OPTIONS`). An explicit option that asks for another architecture (another head,
+    width, channel set, decoder, …) and a dataset whose rasters differ from the checkpoint's
+    (:data:`DATASET_FIELDS`) raise :class:`InitMismatchError` naming each difference; options left at their
+    defaults take the checkpoint's values."""
+    ck = ModelConfig.from_json(init_cfg)
+    want, have = requested.to_json(), ck.to_json()
+    diffs = []
+    for opt in sorted(explicit & set(ARCH_OPTIONS)):
+        for f in ARCH_OPTIONS[opt]:
+            if want.get(f) != have.get(f):
+                diffs.append(f"--{opt.replace('_', '-')}: checkpoint {f} {have.get(f)!r}, asked {want.get(f)!r}")
+    for f in DATASET_FIELDS:
+        a, b = want.get(f), have.get(f)
+        if a is not None and b is not None and abs(float(a) - float(b)) > 1e-9:
+            diffs.append(f"raster {f}: checkpoint {b!r}, dataset {a!r}")
+    if diffs:
+        raise InitMismatchError(f"{where}: cannot fine-tune this checkpoint ({'; '.join(diffs)}); a fine-tune keeps "
+                                "the checkpoint's head, architecture and raster settings")
+    return ck
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -303,12 +348,21 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
 
 
 def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str = "auto",
-          resume: bool = False, overwrite: bool = False, progress: bool = True, log: Any = print) -> dict[str, Any]:
+          resume: bool = False, overwrite: bool = False, progress: bool = True, log: Any = print,
+          init: str | Path | None = None) -> dict[str, Any]:
     """Train and write the run folder (module docstring), holding its lock. Returns the last epoch's record.
 
     A folder that holds another run (:data:`rotr_model.runs.RUN_FILES`) is refused unless ``resume`` (continue
     from its ``last.pt``; a folder without one starts afresh) or ``overwrite`` (the old run's files are deleted
-    first)."""
+    first).
+
+    ``init``: fine-tune the weights of this checkpoint (``weights_only`` load) instead of a random start. Its
+    model config must equal ``model_cfg`` (:func:`fine_tune_config` builds it) and its rasters the dataset's
+    (:class:`InitMismatchError` otherwise). The state channels are divided by the *checkpoint's* normalization
+    scales, so every input keeps the meaning the weights learnt, and the fine-tuned checkpoints record those
+    scales (evaluation elsewhere applies them, as for any checkpoint). The optimizer, schedule and epochs start
+    afresh. With ``resume`` and a ``last.pt`` in the folder, the run continues from it and ``init`` is not read
+    again."""
     if resume and overwrite:
         raise UserError("--resume and --overwrite exclude each other: continue the run in --out, or replace it")
     out_dir = Path(out_dir)
@@ -319,11 +373,24 @@ def train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pat
         refuse_another_run(out_dir, overwrite=overwrite or resume, hint=", --resume to continue it")
         if overwrite:
             remove_run(out_dir, RUN_FILES, eval_folders=True)
-        return _train(source, model_cfg, cfg, out_dir, device=device, resume=resume, progress=progress, log=log)
+        return _train(source, model_cfg, cfg, out_dir, device=device, resume=resume, progress=progress, log=log,
+                      init=Path(init) if init is not None else None)
+
+
+def _file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str,
-           resume: bool, progress: bool, log: Any) -> dict[str, Any]:
+           resume: bool, progress: bool, log: Any, init: Path | None = None) -> dict[str, Any]:
+    from rotr_model.evaluate import for_checkpoint
+
     dev = resolve_device(device)
     check_train_config(cfg)
     if cfg.augment == "rot90" and (getattr(source.info, "align", "map") != "map"
@@ -341,6 +408,7 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
     state = {"epoch": 0, "phase": "adam", "best_val": math.inf, "bad_epochs": 0}
     history: list[dict[str, Any]] = []
     opt_state = None
+    init_rec = None
     if resume and last.exists():
         m2, ck = load_checkpoint(last)
         if ck["model_config"] != model_cfg.to_json():
@@ -350,6 +418,21 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
         state = {k: ck[k] for k in state}
         history = json.loads(ck["history"])
         opt_state = ck["optimizer"]
+        # A fine-tune trains under its initial checkpoint's scales, which last.pt records: keep them.
+        source = for_checkpoint(source, ck, last)
+        prev = (out_dir / "config.json")
+        if prev.is_file():
+            init_rec = json.loads(prev.read_text()).get("init")
+    elif init is not None:
+        m_init, ck_init = load_checkpoint(init)
+        fine_tune_config(ck_init["model_config"], model_cfg, set(ARCH_OPTIONS), str(init))
+        source = for_checkpoint(source, ck_init, init)
+        model = m_init
+        model_cfg = model.cfg
+        init_rec = {"path": str(init), "sha256": _file_sha256(init),
+                    "epochs": len(json.loads(ck_init.get("history") or "[]"))}
+        log(f"fine-tuning {init} ({model_cfg.head}, {init_rec['epochs']} epochs trained; its normalization "
+            "scales)")
     model.to(dev)
     opt = _make_optimizer(model, cfg, state["phase"])
     if opt_state is not None:
@@ -364,6 +447,7 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
     write_text(out_dir / "config.json", json.dumps({
         "model": model_cfg.to_json(), "train": asdict(cfg), "device": str(dev),
         "dataset": str(source.dataset_dir) if source.dataset_dir else None,
+        **({"init": init_rec} if init_rec else {}),
         "dataset_info": {k: getattr(source.info, k) for k in ("history_frames", "channels", "size_px", "extent_m",
                                                               "future_steps", "future_dt_s", "grid_cells")},
     }, indent=1, default=str) + "\n")
