@@ -135,8 +135,9 @@ def _train_options(f: Any) -> Any:
         click.option("--schedule", type=click.Choice(["plateau", "cosine"]), default=None,
                      help="plateau: Adam then SGD on the validation plateau (paper); cosine: Adam annealed over "
                           "the run or --max-seconds (cpu preset)."),
-        click.option("--augment", type=click.Choice(["none", "rot90"]), default=None,
-                     help="rot90: random quarter-turn rotations of each batch (departure; cpu preset)."),
+        click.option("--augment", type=click.Choice(["none", "rot90", "mirror", "rot90-mirror"]), default=None,
+                     help="rot90: random quarter-turn rotations of each batch; mirror: half the batches mirrored "
+                          "(x -> -x: left-hand traffic); rot90-mirror: both (departures; cpu preset: rot90)."),
         click.option("--plateau-patience", type=click.IntRange(1), default=None,
                      help="Epochs without validation improvement before switching Adam -> SGD."),
         click.option("--mse-pretrain-epochs", type=click.IntRange(0), default=None,

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from rotr_model.context import context_inputs
-from rotr_model.data import Source, dense_input, kinematics, rotate90, rotate_xy, to_numpy
+from rotr_model.data import Source, dense_input, kinematics, mirror_x, rotate90, rotate_xy, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.runs import RUN_FILES, check_is_folder, refuse_another_run, remove_run, run_folder, write_text
@@ -86,15 +86,21 @@ class TrainConfig:
     augment: str = "none"
     """``rot90`` (departure): each training batch is rotated by a random multiple of 90° about the target
     (exact on the pixel grid; inputs, vector channels, targets and kinematics), so the few training
-    intersections are seen in four orientations. Map-aligned rasters only. ``none``: the paper's."""
+    intersections are seen in four orientations. Map-aligned rasters only. ``none``: the paper's.
+    ``mirror``: each batch is mirrored (x -> −x, ``rotr_model.data.mirror_x``) with probability ½, so
+    right-hand traffic is also seen as left-hand traffic (Singapore, the UK, Japan). ``rot90-mirror``: both, i.e.
+    each batch gets one of the 8 symmetries of the pixel grid."""
 
+
+AUGMENTS = ("none", "rot90", "mirror", "rot90-mirror")
+"""``TrainConfig.augment`` values."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"size": "paper", "lr": 1e-4, "batch_size": 16, "schedule": "plateau", "kinematics": False,
               "residual": "none", "augment": "none", "mse_pretrain_epochs": 0, "select_by": "loss",
               "plateau_patience": 2, "context": False, "grid_prior": False, "mean_loss": "nll"},
     "cpu": {"size": "cpu", "lr": 1e-3, "batch_size": 32, "schedule": "cosine", "kinematics": True,
-            "residual": "route", "augment": "rot90", "mse_pretrain_epochs": 0, "select_by": "l2",
+            "residual": "route", "augment": "rot90-mirror", "mse_pretrain_epochs": 0, "select_by": "l2",
             "plateau_patience": 6, "context": True, "grid_prior": True, "mean_loss": "l2"},
 }
 """Training recipes (``rotr-model train --preset``). ``paper``: the paper's configuration (VGG16 widths, Adam 1e-4
@@ -104,7 +110,8 @@ then SGD 1e-5 on the validation plateau, NLL from the start, the raw rasters onl
 ablation row can switch it back: the ``cpu`` size (small widths after a 2×2 pool), lr 1e-3 with a cosine
 schedule over the budget, the t0 kinematics fed to the head, Gaussian/GMM means along the route prior
 (``rotr_model.context``) at a learned arc length, the context features of the model's own groups fed to the
-head, the grid head's route-prior maps, means trained on the Euclidean distance, 90° rotation augmentation,
+head, the grid head's route-prior maps, means trained on the Euclidean distance, augmentation by the 8
+symmetries of the pixel grid (quarter turns, and mirrors that show right-hand traffic as left-hand traffic),
 and checkpoints selected by validation L2 at the last step. Explicit flags override the preset; ``residual``
 does not apply to the grid head, ``grid_prior`` only to it, and ``augment`` not to heading-aligned rasters
 (each falls back to ``none`` with a note)."""
@@ -124,8 +131,8 @@ def check_train_config(cfg: TrainConfig) -> None:
         raise UserError(f"--sgd-lr: the learning rate must be positive, got {cfg.sgd_lr!r}")
     if cfg.schedule not in ("plateau", "cosine"):
         raise UserError(f"--schedule must be plateau or cosine, got {cfg.schedule!r}")
-    if cfg.augment not in ("none", "rot90"):
-        raise UserError(f"--augment must be none or rot90, got {cfg.augment!r}")
+    if cfg.augment not in AUGMENTS:
+        raise UserError(f"--augment must be one of {', '.join(AUGMENTS)}, got {cfg.augment!r}")
     if cfg.mean_loss not in ("nll", "l2"):
         raise UserError(f"--mean-loss must be nll or l2, got {cfg.mean_loss!r}")
     if cfg.select_by not in ("loss", "l2"):
@@ -393,9 +400,9 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
 
     dev = resolve_device(device)
     check_train_config(cfg)
-    if cfg.augment == "rot90" and (getattr(source.info, "align", "map") != "map"
-                                   or float(getattr(source.info, "grid_forward_offset_m", 0.0))):
-        log("note: --augment rot90 needs map-aligned rasters with a centred grid; training without it")
+    if cfg.augment != "none" and (getattr(source.info, "align", "map") != "map"
+                                  or float(getattr(source.info, "grid_forward_offset_m", 0.0))):
+        log(f"note: --augment {cfg.augment} needs map-aligned rasters with a centred grid; training without it")
         cfg = TrainConfig(**{**asdict(cfg), "augment": "none"})
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -499,11 +506,13 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
             t = _batch_to(b, dev)
             kin = kinematics(b, dev)
             ctx = context_inputs(source, b, model_cfg, dev)
-            if cfg.augment == "rot90":
+            if cfg.augment in ("rot90", "rot90-mirror"):
                 k_rot = int(rng_aug.integers(4))
                 x, t, kin = rotate90(x, t, kin, k_rot, model_cfg.grid_cells)
                 if ctx is not None:  # the context features are rotation invariant; the route is a path
                     ctx["route_xy"] = rotate_xy(ctx["route_xy"], k_rot)
+            if cfg.augment in ("mirror", "rot90-mirror") and rng_aug.random() < 0.5:
+                x, t, kin, ctx = mirror_x(x, t, kin, model_cfg.grid_cells, ctx)
             if cfg.schedule == "cosine":
                 frac = step / total_steps
                 if cfg.max_seconds:

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from rotr_model import evaluate as E
 from rotr_model.cli import SIZE_HELP, cli
-from rotr_model.data import VECTOR_CHANNEL_PAIRS, rotate90
+from rotr_model.data import SIGNED_ROUTE_FEATURES, VECTOR_CHANNEL_PAIRS, mirror_x, rotate90
 from rotr_model.gridmap import GridGeometry
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.models.model import SIZES
@@ -168,6 +168,64 @@ def test_rotate90_is_exact() -> None:
         x4, t4, k4 = rotate90(x4, t4, k4, 1, g)
     assert torch.equal(x4, x) and torch.equal(t4["future_cell"], cell) and torch.allclose(k4, kin)
     assert len(VECTOR_CHANNEL_PAIRS) == 4
+
+
+def test_mirror_is_exact_and_turns_right_hand_into_left_hand_traffic() -> None:
+    from rotr_model.context import CONTEXT_FEATURES, LEAD_FEATURES
+
+    g = 64
+    geo = GridGeometry(g, 50.0)
+    rng = np.random.default_rng(1)
+    xy = torch.as_tensor(rng.uniform(-20, 20, (3, 5, 2)), dtype=torch.float32)
+    cell = torch.as_tensor(geo.xy_to_cell(xy.numpy()))
+    cell[1, 2] = -1
+    x = torch.zeros(3, 2, 20, 8, 8)
+    x[0, 1, 0, 2, 5] = 1.0  # vx = 1 at pixel (2, 5)
+    x[0, 1, 1, 2, 5] = 0.25  # vy
+    x[0, 1, 17, 2, 5] = 0.5  # road colour follows the pixel
+    kin = torch.tensor([[1.0, 2.0, 3.0, 4.0]] * 3)
+    feat = torch.as_tensor(rng.uniform(-1, 1, (3, CONTEXT_FEATURES)), dtype=torch.float32)
+    route = torch.as_tensor(rng.uniform(-20, 20, (3, 41, 2)), dtype=torch.float32)
+    ctx = {"feat": feat, "route_xy": route, "route_s": torch.ones(3, 5)}
+    xm, tm, km, cm = mirror_x(x, {"future_xy": xy, "future_cell": cell}, kin, g, ctx)
+    # column c -> W - 1 - c, vx -> -vx, vy and the colours kept
+    assert xm[0, 1, 0, 2, 2] == -1.0 and xm[0, 1, 1, 2, 2] == 0.25 and xm[0, 1, 17, 2, 2] == 0.5
+    assert xm[0, 1, 0, 2, 5] == 0
+    assert torch.allclose(tm["future_xy"], xy * torch.tensor([-1.0, 1.0]))
+    want = torch.as_tensor(geo.xy_to_cell(tm["future_xy"].numpy()))
+    want[1, 2] = -1
+    assert torch.equal(tm["future_cell"], want)
+    assert torch.allclose(km[0], torch.tensor([-1.0, 2.0, -3.0, 4.0]))
+    assert torch.allclose(cm["route_xy"], route * torch.tensor([-1.0, 1.0]))
+    signed = [LEAD_FEATURES + j for j in SIGNED_ROUTE_FEATURES]
+    others = [j for j in range(CONTEXT_FEATURES) if j not in signed]
+    assert torch.equal(cm["feat"][:, signed], -feat[:, signed]) and torch.equal(cm["feat"][:, others], feat[:, others])
+    assert torch.equal(ctx["feat"], feat)  # the input batch is not modified
+    x2, t2, k2, c2 = mirror_x(xm, tm, km, g, cm)
+    assert torch.equal(x2, x) and torch.equal(t2["future_cell"], cell) and torch.equal(k2, kin)
+    assert torch.equal(c2["feat"], feat) and torch.equal(c2["route_xy"], route)
+    # With the quarter turns: the 8 symmetries of the square, all distinct on a generic image.
+    img = torch.as_tensor(rng.uniform(size=(1, 1, 20, 8, 8)), dtype=torch.float32)
+    t0 = {"future_xy": xy[:1], "future_cell": cell[:1]}
+    seen = set()
+    for k in range(4):
+        xr, tr, _ = rotate90(img, t0, None, k, g)
+        for m in (False, True):
+            xx = mirror_x(xr, tr, None, g)[0] if m else xr
+            seen.add(tuple(np.round(xx[0, 0, 17].numpy().ravel(), 6)))
+    assert len(seen) == 8
+
+
+def test_training_with_the_mirror_augmentation(tmp_path: Path) -> None:
+    src = FakeSource({"train": 16, "val": 8})
+    cfg = ModelConfig.from_dataset(src.info, size="tiny", kinematics=True)
+    for aug in ("mirror", "rot90-mirror"):
+        rec = train(src, cfg, TrainConfig(epochs=1, batch_size=4, augment=aug, threads=1), tmp_path / aug,
+                    device="cpu", progress=False, log=lambda *_: None)
+        assert rec["epoch"] == 1
+    r = CliRunner().invoke(cli, ["train", str(tmp_path), "--model", "gaussian", "--augment", "flip", "--out",
+                                 str(tmp_path / "x")])
+    assert r.exit_code == 2 and "flip" in r.output
 
 
 def test_residual_over_constant_velocity_and_kinematics() -> None:
