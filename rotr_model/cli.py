@@ -290,9 +290,10 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
              name: str | None, quiet: bool, allow_missing: bool = False, overwrite: bool = False) -> None:
     """Evaluate a checkpoint, a baseline or a predictions file on a split of DATASET_DIR.
 
-    Writes OUT/metrics.json (overall and per maneuver, each metric with a bootstrap 95 % interval over
-    intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout. OUT is locked while
-    evaluating, may not hold a symlink, and must not hold another run unless --overwrite is given: a folder
+    Writes OUT/metrics.json (overall, per maneuver and per difficulty bin, each metric with a bootstrap 95 %
+    interval over intersections) and OUT/predictions.parquet, and prints the paper's Table 2 layout and the L2
+    per difficulty bin (terciles of a constant-velocity Kalman filter's 5 s error; rotr_model.difficulty). OUT is
+    locked while evaluating, may not hold a symlink, and must not hold another run unless --overwrite is given: a folder
     holds a run when it has any of config.json, last.pt, best.pt, epochs.csv, epochs.json, metrics.json,
     predictions.parquet (so a second evaluation into the same OUT needs --overwrite).
 
@@ -306,7 +307,7 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
 
     def go() -> None:
         from rotr_model.data import open_dataset
-        from rotr_model.evaluate import run_eval, table2_text
+        from rotr_model.evaluate import difficulty_text, run_eval, table2_text
         from rotr_model.train import resolve_device
 
         source = open_dataset(dataset_dir)
@@ -319,6 +320,9 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
                        dp_backend="torch" if dev == "cuda" else "numpy", log=lambda m: click.echo(m, err=True),
                        allow_missing=allow_missing, overwrite=overwrite)
         click.echo(table2_text([doc], top_k))
+        dtext = difficulty_text(doc)
+        if dtext:
+            click.echo("\n" + dtext)
         mu = (doc.get("extra") or {}).get("mode_usage")
         if mu:
             click.echo("\nmode usage (mean prior probability per mode on " + split + "): "

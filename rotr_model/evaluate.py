@@ -1,7 +1,7 @@
 """Evaluation: predictions from a checkpoint, a baseline or a file, scored against a dataset split.
 
-Outputs of ``run_eval`` in ``out_dir``: ``metrics.json`` (overall and per-maneuver metrics, each with its
-bootstrap 95 % interval over test intersections, plus the share of future steps outside the grid) and
+Outputs of ``run_eval`` in ``out_dir``: ``metrics.json`` (overall, per-maneuver and per-difficulty metrics, each
+with its bootstrap 95 % interval over test intersections, plus the share of future steps outside the grid) and
 ``predictions.parquet`` (``rotr_model.predictions``).
 """
 
@@ -28,29 +28,37 @@ class Truth:
     intersection_id: list[str] = field(default_factory=list)
     maneuver: list[str] = field(default_factory=list)
     map_id: list[str] = field(default_factory=list)
+    log_id: list[str] = field(default_factory=list)
     future_xy: np.ndarray | None = None
     future_valid: np.ndarray | None = None
     future_cell: np.ndarray | None = None
     t0_vel: np.ndarray | None = None
     t0_acc: np.ndarray | None = None
     map_from_raster: np.ndarray | None = None
+    history_xy: np.ndarray | None = None
+    history_valid: np.ndarray | None = None
 
     @classmethod
     def from_batches(cls, batches: list[dict]) -> Truth:
         t = cls()
-        for k in ("event_id", "intersection_id", "maneuver", "map_id"):
-            setattr(t, k, [x for b in batches for x in b[k]])
-        for k in ("future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc", "map_from_raster"):
-            setattr(t, k, np.concatenate([to_numpy(b[k]) for b in batches]) if batches else None)
+        for k in ("event_id", "intersection_id", "maneuver", "map_id", "log_id"):
+            setattr(t, k, [x for b in batches for x in b.get(k, [""] * len(b["event_id"]))])
+        for k in ARRAYS:
+            if all(k in b for b in batches):
+                setattr(t, k, np.concatenate([to_numpy(b[k]) for b in batches]) if batches else None)
         return t
+
+
+ARRAYS = ("future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc", "map_from_raster", "history_xy",
+          "history_valid")
+"""The per-event arrays a ``Truth`` keeps from a batch (the history: for the difficulty bins)."""
 
 
 def collect_truth(source: Source, split: str, batch_size: int = 64, max_events: int | None = None) -> Truth:
     batches = []
     n = 0
     for b in source.batches(split, batch_size, shuffle=False):
-        batches.append({k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel",
-                                           "t0_acc", "map_from_raster")})
+        batches.append({k: b[k] for k in (*META_KEYS, *ARRAYS) if k in b})
         n += len(b["event_id"])
         if max_events and n >= max_events:
             break
@@ -112,8 +120,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     for b in source.batches(split, batch_size, shuffle=False):
         x = dense_input(source, b, cfg, device)
         out = model.predict(x, kin=kinematics(b, device), ctx=context_inputs(source, b, cfg, device))
-        keep = {k: b[k] for k in (*META_KEYS, "future_xy", "future_valid", "future_cell", "t0_vel", "t0_acc",
-                                  "map_from_raster")}
+        keep = {k: b[k] for k in (*META_KEYS, *ARRAYS) if k in b}
         batches.append(keep)
         if cfg.head == "grid":
             lp = out["log_probs"]
@@ -185,13 +192,21 @@ def _take_modes(t: Any, order: Any) -> np.ndarray:
 
 def score(pred: dict[str, Any], truth: Truth, info: Any, *, top_k: int = 5, n_boot: int = 1000, seed: int = 0
           ) -> dict[str, Any]:
-    """Metrics with bootstrap intervals, overall and per maneuver (``rotr_model.metrics``)."""
+    """Metrics with bootstrap intervals, overall, per maneuver and per difficulty bin (``by_difficulty``: terciles
+    of the constant-velocity Kalman filter's 5 s error over the evaluated events, ``rotr_model.difficulty``; the
+    binning itself under ``difficulty``) (``rotr_model.metrics``)."""
     if not truth.event_id:
         raise UserError("the split has no events to evaluate")
+    from rotr_model.difficulty import difficulty_record, event_difficulty
+
     comps = M.components(pred["pred"], pred["prob"], truth.future_xy, truth.future_valid, steps_s(info),
                          sigma=pred.get("sigma"), rho=pred.get("rho"), outside=truth.future_cell < 0, top_k=top_k)
-    return M.summarize(comps, np.asarray(truth.intersection_id), maneuvers=np.asarray(truth.maneuver),
-                       n_boot=n_boot, seed=seed)
+    diff = event_difficulty(truth, info)
+    summary = M.summarize(comps, np.asarray(truth.intersection_id), maneuvers=np.asarray(truth.maneuver),
+                          n_boot=n_boot, seed=seed, groups={"difficulty": diff[1]} if diff else None)
+    if diff:
+        summary["difficulty"] = difficulty_record(*diff)
+    return summary
 
 
 def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: Path | None = None,
@@ -356,3 +371,30 @@ def table2_text(docs: list[dict[str, Any]], top_k: int | None = None) -> str:
 def _multimodal(d: dict[str, Any]) -> bool:
     cfg = (d.get("method") or {}).get("model_config") or {}
     return cfg.get("head") in ("gmm", "grid")
+
+
+def difficulty_text(doc: dict[str, Any]) -> str:
+    """Markdown: the method's L2 at 1/2/5 s per difficulty bin (``by_difficulty`` of ``score``), with each bin's
+    range of the constant-velocity Kalman filter's 5 s error. Empty when the summary has no bins."""
+    by = doc.get("by_difficulty") or {}
+    rec = doc.get("difficulty") or {}
+    if not by:
+        return ""
+    from rotr_model.difficulty import BINS, UNKNOWN
+
+    edges = list(rec.get("edges_m") or [])
+    ranges = {BINS[0]: f"≤ {edges[0]:.2f}" if len(edges) > 0 else "",
+              BINS[1]: f"{edges[0]:.2f}–{edges[1]:.2f}" if len(edges) > 1 else "",
+              BINS[2]: f"> {edges[1]:.2f}" if len(edges) > 1 else "", UNKNOWN: "no history / no 5 s truth"}
+    cols = ("l2_1s", "l2_2s", "l2_5s")
+    lines = [f"Per difficulty (terciles of a constant-velocity Kalman filter's {rec.get('horizon_s', 5):g} s "
+             f"error, m; rotr_model.difficulty), {doc.get('name', '')}:", "",
+             "| bin | KF 5 s error (m) | " + " | ".join(f"L2 {c[3:-1]} s (m)" for c in cols) + " | events |",
+             "|---|---|" + "---|" * (len(cols) + 1)]
+    for b in (*BINS, UNKNOWN):
+        if b not in by:
+            continue
+        m = by[b].get("metrics", {})
+        lines.append(f"| {b} | {ranges[b]} | " + " | ".join(M.format_value(m[c]) if c in m else "–" for c in cols)
+                     + f" | {by[b].get('n_events', 0)} |")
+    return "\n".join(lines)

@@ -137,13 +137,15 @@ def _finish(name: str, num: Any, den: Any) -> Any:
 
 def summarize(
     comps: dict[str, tuple[np.ndarray, np.ndarray]], intersections: np.ndarray, *, maneuvers: np.ndarray | None = None,
-    n_boot: int = 1000, seed: int = 0, level: float = 0.95,
+    n_boot: int = 1000, seed: int = 0, level: float = 0.95, groups: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Point values and bootstrap intervals.
 
     The bootstrap resamples *intersections* with replacement (``n_boot`` times, seeded); each replicate's metric is
     the ratio of the summed per-event terms of the drawn intersections, with their multiplicity. Returns
-    ``{"n_events", "n_intersections", "metrics": {name: {"value", "lo", "hi"}}, "by_maneuver": {m: {...}}}``.
+    ``{"n_events", "n_intersections", "metrics": {name: {"value", "lo", "hi"}}, "by_maneuver": {m: {...}}}``;
+    each entry ``name: labels (E,)`` of ``groups`` adds ``"by_<name>": {label: {...}}`` the same way (e.g.
+    ``difficulty``: the bins of ``rotr_model.difficulty``).
     """
     intersections = np.asarray(intersections).astype(str)
 
@@ -170,7 +172,19 @@ def summarize(
     if maneuvers is not None:
         man = np.asarray(maneuvers).astype(str)
         out["by_maneuver"] = {m: one(man == m) for m in sorted(set(man.tolist()))}
+    for gname, labels in (groups or {}).items():
+        lab = np.asarray(labels).astype(str)
+        out[f"by_{gname}"] = {g: one(lab == g) for g in sorted(set(lab.tolist()))}
     return out
+
+
+def resampling_units(intersections: Any, fallback: Any) -> np.ndarray:
+    """The bootstrap's resampling unit per event: its intersection id, or where it has none (empty / None) the
+    ``fallback`` id (the scene: its log id), so events without an intersection are resampled by scene (events of
+    one scene are correlated as those of one intersection are). Fallback ids are prefixed ``scene:``."""
+    inter = np.asarray([("" if x is None else str(x)) for x in intersections], dtype=object)
+    fb = np.asarray([f"scene:{x}" for x in fallback], dtype=object)
+    return np.where(inter == "", fb, inter).astype(str)
 
 
 def format_value(m: dict[str, float], digits: int = 2) -> str:
