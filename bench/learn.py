@@ -20,9 +20,12 @@ Rows (every figure with a 95 % bootstrap interval over test intersections; the w
   ``cpu`` recipe with one departure switched back at a time (``--no-kinematics``, ``--residual cv`` instead of
   the route prior, ``--no-context``, ``--mean-loss nll``, ``--augment none``; ``rotr_model.train.PRESETS``);
   for the grid head (all channels), ``--no-grid-prior``;
-* cross-source: the learn-world Gaussian and grid models evaluated on a build of the AV2 sensor logs
-  (``--av2``, default ``$ROTR_SHARED_DATA/av2-sensor``; every split pooled), beside Linear and CV on the same
-  events, with the checkpoint's normalization scales.
+* cross-source: bench/real.py on this run's output folder: every real sample of ``--shared`` (default
+  ``$ROTR_SHARED_DATA``) built into one pool (``OUT/real``; every split pooled), the baselines and this run's
+  checkpoints (each with its own normalization scales), pooled and per source, per manoeuvre and per
+  difficulty bin, with the real-data must-hold checks; written to ``OUT/real_results.json`` and
+  ``OUT/real.md`` too. (``--av2 DIR``, the former AV2-only rows, is deprecated: DIR's parent folder is taken as
+  ``--shared``.)
 
 Comparisons use a *paired* bootstrap over test intersections (the same resamples for both methods,
 ``rotr_model.metrics.paired_difference``). The issue's must-hold checks are printed as PASS/FAIL lines.
@@ -44,7 +47,6 @@ import argparse
 import atexit
 import itertools
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -128,18 +130,6 @@ def build(out: Path, recipe: Path, hours: float | None) -> Path:
     if not (r.get("split") or {}).get("val_fraction"):
         cmd += ["--val-fraction", "0.1"]  # selection needs an intersection-disjoint val split
     subprocess.run(cmd, check=True)
-    return data
-
-
-def build_av2(out: Path, raw: Path) -> Path | None:
-    data = out / "av2"
-    if (data / "manifest.json").is_file() and (data / "shards").is_dir():
-        return data
-    if not raw.is_dir():
-        print(f"note: {raw} not found; no cross-source rows", flush=True)
-        return None
-    subprocess.run([sys.executable, "-m", "rotr_data", "build", str(raw), "--out", str(data), "-j", "2", "-q"],
-                   check=True)
     return data
 
 
@@ -368,7 +358,11 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None,
                     help="An existing built dataset instead of building (--smoke: the tiny world when not given).")
     ap.add_argument("--hours", type=float, default=None, help="Override the recipe's sample-world duration.")
-    ap.add_argument("--av2", type=Path, default=None, help="Raw AV2 sensor logs for the cross-source rows.")
+    ap.add_argument("--shared", type=Path, default=None,
+                    help="Real-sample folder for the cross-source section (bench/real.py; default: "
+                         "$ROTR_SHARED_DATA, else ../shared/data).")
+    ap.add_argument("--av2", type=Path, default=None,
+                    help="Deprecated (the cross-source section covers every real sample): DIR/.. is used as --shared.")
     ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     ap.add_argument("--budget-minutes", type=float, default=None, help="All training + evaluation (cpu: 90).")
     ap.add_argument("--eval-reserve-s", type=float, default=None, help="Evaluation share of the budget (s).")
@@ -415,8 +409,10 @@ def main() -> None:
     print(f"dataset {data}: {src.info.split_sizes} (build/open {time.perf_counter() - t_build:.0f} s)", flush=True)
     if not src.num_events("val"):
         print("WARNING: the dataset has no val split; checkpoints cannot be selected on validation", flush=True)
-    av2_raw = a.av2 or Path(os.environ.get("ROTR_SHARED_DATA", ROOT.parent / "shared" / "data")) / "av2-sensor"
-    av2 = None if a.smoke else build_av2(a.out, av2_raw)
+    if a.av2 is not None:
+        print(f"note: --av2 is deprecated (the cross-source section is bench/real.py on every real sample); "
+              f"using {a.av2.resolve().parent} as --shared", flush=True)
+    shared = a.shared or (a.av2.resolve().parent if a.av2 is not None else smoke.shared_data(None))
     only = set(a.only.split(",")) - {""}
     runs = [r for r in RUNS if not only or r.key in only]
     n_test = src.num_events("test")
@@ -464,21 +460,12 @@ def main() -> None:
         print(f"{r.label}: {len(hist)} epochs, train {tt:.0f} s, eval {timings[r.key]['eval_s']:.0f} s; "
               f"L2 5 s {value(rows[r.key], 'l2_5s'):.2f} m", flush=True)
     total = time.perf_counter() - t0
-    # --- cross-source
-    cross: list[Scored] = []
-    if av2 is not None:
-        asrc = open_dataset(av2)
-        splits = tuple(s for s in ("train", "val", "test") if asrc.num_events(s))
-        for b, label in (("linear", "AV2: Linear"), ("cv", "AV2: Constant velocity")):
-            cross.append(score_method(label, asrc, splits, baseline=b, n_boot=boot))
-        for key in ("gauss_all", "gauss_other", "grid_all"):
-            if key in rows:
-                try:
-                    cross.append(score_method(f"AV2: {rows[key].name} (learn-world model)", asrc, splits,
-                                              checkpoint=a.out / f"run-{key}" / "best.pt", device=a.device,
-                                              n_boot=boot, log=log))
-                except Exception as exc:  # a refused raster config is a result to report, not a crash
-                    print(f"AV2: {rows[key].name}: {exc}", flush=True)
+    # --- cross-source (bench/real.py on this output folder; not in --smoke: real.py has its own smoke)
+    cross = None
+    if not a.smoke:
+        import real
+
+        cross = real.cross_source(a.out, shared, a.out, boot=boot, device=a.device, log=log)
     # --- tables, checks
     ordered: list[Scored] = [rows[k] for k in ("linear", "cv", "rules") if k in rows]
     for r in runs:
@@ -493,8 +480,6 @@ def main() -> None:
         ref = "grid_all" if r.head == "grid" else "gauss_all"
         if r.group == "ablation" and ref in rows:
             comps.append(paired(rows[r.key], rows[ref], "l2_5s", boot))
-    if len(cross) > 2:
-        comps += [paired(c, cross[0], "l2_5s", boot) for c in cross[2:]]
     text = (f"### Learn benchmark ({profile} profile; {data.name}: "
             + ", ".join(f"{k} {v}" for k, v in sorted(src.info.split_sizes.items()))
             + f" events; {rows['linear'].summary['n_intersections']} test intersections)\n\n"
@@ -503,19 +488,21 @@ def main() -> None:
                 "gauss_target", "gauss_other", "gauss_all", "grid_all", "gmm_all") if k in rows])
             + "\n\nPaired comparisons (same bootstrap resamples of test intersections for both methods):\n\n"
             + comparisons_table(comps)
-            + ("\n\nCross-source (AV2 sensor logs, every split; learn-world checkpoints with their own "
-               "normalization):\n\n" + table(cross) if cross else "")
+            + ("\n\nCross-source (bench/real.py: every real sample, every split; learn-world checkpoints with "
+               "their own normalization):\n\n" + cross[1].replace("### ", "#### ", 1) if cross else "")
             + "\n\nMust hold:\n\n" + "\n".join(f"- {'PASS' if c['pass'] else 'FAIL'}: {c['check']} ({c['detail']})"
                                                 for c in checks)
             + f"\n\nTraining + evaluation: {total:.0f} s (budget {budget_s:.0f} s).\n")
     print("\n" + text, flush=True)
     for c in checks:
         print(f"{'PASS' if c['pass'] else 'FAIL'}: {c['check']} -- {c['detail']}")
+    for c in (cross[0]["checks"] if cross else []):
+        print(f"{real.status(c)}: real data: {c['check']} -- {c['detail']}")
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "learn.md").write_text(text)
     doc = {"profile": profile, "data": str(data), "split_sizes": src.info.split_sizes, "size": size,
            "budget_s": budget_s, "total_s": round(total, 1), "timings": timings,
-           "rows": [summary_json(s) for s in ordered], "cross_source": [summary_json(s) for s in cross],
+           "rows": [summary_json(s) for s in ordered], "cross_source": cross[0] if cross else None,
            "comparisons": comps, "checks": checks}
     tmp = a.out / "learn_results.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1, default=float) + "\n")
