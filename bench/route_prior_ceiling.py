@@ -5,8 +5,8 @@ For every event of a split whose 5 s future is complete, the L2 error at 5 s of:
 
 * constant velocity (CV) and the Rules lane follower (``rotr_model.baselines``), as in ``bench/learn.py``;
 * CV's direction with the *true* future arc length (oracle speed, straight line);
-* the Rules path (the matched lane and its successors, ``baselines.rules_path``) followed with the *true*
-  future arc length (oracle speed along the route prior);
+* the Rules path (the matched lane and its successors, joined from the t0 position and heading,
+  ``baselines.rules_route``) followed with the *true* future arc length (oracle speed along the route prior);
 * the route prior the ``cpu`` recipe's models get (``rotr_model.context``: the same path, also for stopped
   targets, whose heading comes from their history or their box axis) with the true arc length, and at
   constant speed |v₀|·t (what a route-residual model predicts before it learns anything).
@@ -64,10 +64,10 @@ def main() -> int:
             graphs[mid] = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
         r, t = m[i, :2, :2], m[i, :2, 2]  # raster -> map: p_map = R p + t
         v_map = r @ vel[i]
-        res = B.rules_path(graphs[mid], t.copy(), float(np.arctan2(v_map[1], v_map[0])), float(s_true[-1]) + 5.0)
+        res = B.rules_route(graphs[mid], t.copy(), float(np.arctan2(v_map[1], v_map[0])), float(s_true[-1]) + 5.0,
+                            speed=speed)
         if res is not None:
-            path, s0, _stops = res
-            route_oracle[i] = (B.interp_path(path, s0 + s_true) - t) @ r
+            route_oracle[i] = (B.interp_path(res.path, s_true) - t) @ r
     preds["CV direction, oracle speed"] = cv_oracle
     preds["Rules path, oracle speed"] = route_oracle
     import torch

@@ -3,18 +3,38 @@
 * ``linear``: the most recent velocity and acceleration held constant: x(t) = v·t + ½·a·t².
 * ``cv``: constant velocity: x(t) = v·t.
 * ``rules``: a rule-based lane follower (this is *not* the paper's closed-source "Industry" baseline): constant
-  speed along the centreline of the matched lane, stopping at red lights and at stop lines.
+  speed along a path that starts where the target is and joins the centreline of the matched lane, stopping at
+  red lights and at stop lines.
 
   - Matched lane: the vehicle-lane centreline segment nearest the target's t0 position within 3 m whose
     direction agrees with the heading (direction of the t0 velocity) within 60°. No match, or speed < 0.5 m/s:
     falls back to constant velocity (which for a stopped target is standing still).
-  - Path: from the projection onto that lane, follow successors; at a fork take the successor whose chord
+  - Lane path: from the matched lane, follow successors; at a fork take the successor whose chord
     (first → last centreline point) is best aligned with the t0 heading; past the last lane, extend straight.
+  - Join (``rules_route``): the predicted path starts exactly at the t0 position with the t0 heading and
+    settles onto the lane path. In the Frenet frame of the lane path (s: arc length along the centreline from
+    the projection of the t0 position, m; l: signed lateral offset, m, positive to the left of the lane
+    direction) the offset is the cubic Hermite l(s) = h₀₀(s/L)·l₀ + h₁₀(s/L)·L·l′₀ for 0 ≤ s ≤ L, 0 beyond:
+    l(0) = l₀ (the t0 offset), l′(0) = l′₀ ≈ tan(Δψ)·(1 − κ·l₀) (Δψ: heading minus lane direction at the
+    projection, clipped to ±``JOIN_MAX_ANGLE_DEG``; κ: the centreline's curvature there; l′₀ is solved so
+    that the path's tangent at s = 0 is the heading exactly), l(L) = l′(L) = 0. The join length grows with speed:
+    L = clip(``JOIN_MIN_M`` + T·|v₀|, ``JOIN_MIN_M``, ``JOIN_MAX_M``), the distance a driver covers while
+    settling back into the lane, with T = max(``JOIN_TIME_S``, √(6·|l₀| / ``JOIN_LAT_ACC_MPS2``)) (5 m,
+    2.5 s, 0.5 m/s², 60 m: a larger offset is returned at the same gentle peak lateral acceleration).
+    Map frame, m. A target on the centreline and aligned with it
+    (l₀ = 0, Δψ = 0) gets the centreline itself.
+  - Speed profile: arc lengths (``rules_arc``) are measured along the joined path, and stop lines are found on
+    the lane path and carried over to the joined path's arc length.
   - Stops: the first stop line on the path (a ``road_lines`` row of kind ``stop`` governing a lane of the path;
-    its position is the projection of the line's midpoint onto the path) at least 0.5 m ahead stops the target
-    1 m before it, decelerating uniformly, when the line belongs to a traffic light whose state for the
+    its position is the projection of the line's midpoint onto the lane path) at least 0.5 m ahead stops the
+    target 1 m before it, decelerating uniformly, when the line belongs to a traffic light whose state for the
     target's lane at t0 is ``stop`` (the event's ``tl_state`` from ``DIR/events.parquet``), or when it belongs
     to no traffic light (a stop sign).
+
+  Handedness: nothing here depends on the driving side. Matching takes the nearest lane that agrees with the
+  heading, forks are chosen by angle, stop lines by position, and the join's offset is signed, so a mirrored
+  (left-hand traffic) map gives the mirrored prediction (``tests/test_left_hand.py``). ``driving_side`` infers
+  the side of a map from its geometry, for reports and checks.
 """
 
 from __future__ import annotations
@@ -118,10 +138,37 @@ def _project(p: np.ndarray, line: np.ndarray) -> tuple[float, float]:
     return float(np.concatenate([[0.0], np.cumsum(ln)])[k] + u[k] * ln[k]), float(d[k])
 
 
-def rules_path(graph: LaneGraph, p: np.ndarray, heading: float, length: float
-               ) -> tuple[np.ndarray, float, list[tuple[np.ndarray, bool]]] | None:
-    """Path polyline (P, 2) from the matched lane's start, the arc length of p on it, and the stop lines of its
-    lanes; None when no lane matches."""
+JOIN_MIN_M = 5.0
+"""Shortest join (m): about a car length, the least distance over which a slow car can turn back into a lane."""
+JOIN_TIME_S = 2.5
+"""Shortest join time (s): how long a driver takes to settle back onto the lane centre from a small offset
+(a Hermite return from l₀ over T peaks at 6·|l₀|/T² lateral acceleration: 0.5 m/s² for 0.5 m in 2.5 s)."""
+JOIN_LAT_ACC_MPS2 = 0.5
+"""Peak lateral acceleration (m/s²) of the return: the gentle end of lane-keeping and lane-change manoeuvres
+(lane changes peak at ~0.5–1.5 m/s²). A larger offset takes longer: T = max(``JOIN_TIME_S``, √(6·|l₀|/a))."""
+JOIN_MAX_M = 60.0
+"""Longest join (m), reached at 22 m/s; beyond it the lane ahead, not the t0 offset, decides where a car is."""
+JOIN_MAX_ANGLE_DEG = 45.0
+"""The heading's angle to the lane (deg) is clipped to this for the join's initial slope, so a target crossing
+its lane steeply (matching accepts up to 60°) does not swing far off the lane."""
+_LANE_BACK_M = 5.0  # straight extension before the matched lane, so a target just behind its start projects
+
+
+def join_time(offset_m: float = 0.0) -> float:
+    """Join time T (s) for a t0 lateral offset (m) from the lane centre (``JOIN_LAT_ACC_MPS2``)."""
+    return max(JOIN_TIME_S, float(np.sqrt(6.0 * abs(float(offset_m)) / JOIN_LAT_ACC_MPS2)))
+
+
+def join_length(speed_mps: float, offset_m: float = 0.0) -> float:
+    """Join length L = clip(``JOIN_MIN_M`` + T·|v₀|, ``JOIN_MIN_M``, ``JOIN_MAX_M``) (m) for a t0 speed (m/s)
+    and lateral offset (m), T = ``join_time(offset_m)`` (module docstring)."""
+    t = join_time(offset_m)
+    return float(np.clip(JOIN_MIN_M + t * max(float(speed_mps), 0.0), JOIN_MIN_M, JOIN_MAX_M))
+
+
+def match_lane(graph: LaneGraph, p: np.ndarray, heading: float) -> tuple[int, float] | None:
+    """(lane index, distance m) of the segment nearest p (2,) within 3 m whose direction agrees with
+    ``heading`` (rad, map frame) within 60°; None when none does. Ties go to the first segment in map order."""
     if len(graph.seg_a) == 0:
         return None
     ab = graph.seg_b - graph.seg_a
@@ -133,14 +180,77 @@ def rules_path(graph: LaneGraph, p: np.ndarray, heading: float, length: float
     if not ok.any():
         return None
     k = np.flatnonzero(ok)[np.argmin(d[ok])]
-    lane = int(graph.seg_lane[k])
-    pts = [graph.lines[lane]]
+    return int(graph.seg_lane[k]), float(d[k])
+
+
+@dataclass
+class RulesRoute:
+    """The Rules follower's route for one target (module docstring: Join)."""
+
+    path: np.ndarray
+    """Joined path (P, 2) m, map frame: starts at the t0 position with the t0 heading, arc length 0 there."""
+    lane_path: np.ndarray
+    """The lane path's centreline (Q, 2) m, map frame, from 5 m before the matched lane, extended straight."""
+    lane_s0: float
+    """Arc length (m) of the t0 position's projection on ``lane_path``."""
+    stops: list[tuple[np.ndarray, bool]]
+    """Stop lines of the lanes of the path: (midpoint (2,), governed by a traffic light)."""
+    dist_m: float
+    """Distance from the t0 position to the matched lane's centreline."""
+    offset_m: float
+    """Signed lateral offset l₀ at t0 (positive: left of the lane direction)."""
+    join_m: float
+    """Join length L."""
+    knots_lane: np.ndarray
+    knots_path: np.ndarray
+    """Arc lengths on ``lane_path`` and the matching arc lengths on ``path`` (increasing), to carry positions
+    found on the centreline over to the joined path."""
+
+    def path_arc(self, s_lane: np.ndarray | float) -> Any:
+        """Arc length on ``path`` of the point abreast of arc length ``s_lane`` on ``lane_path``."""
+        s = np.asarray(s_lane, np.float64)
+        beyond = self.knots_path[-1] + (s - self.knots_lane[-1])
+        return np.where(s > self.knots_lane[-1], beyond, np.interp(s, self.knots_lane, self.knots_path))
+
+    def halt(self, tl_state: str, stops: list[tuple[np.ndarray, bool]] | None = None) -> float:
+        """Arc length (m) along ``path`` to the first stop line where the Rules follower halts (as
+        ``halt_distance``, with the lines located on the lane path). inf: none."""
+        best = np.inf
+        for mid, is_tl in (self.stops if stops is None else stops):
+            if is_tl and tl_state != "stop":
+                continue
+            sl, dist = _project(mid, self.lane_path)
+            if dist < 3.0 and sl - self.lane_s0 >= 0.5:
+                best = min(best, float(self.path_arc(sl)))
+        return best
+
+
+def _tangent(line: np.ndarray, s: np.ndarray, h: float) -> np.ndarray:
+    """Unit tangents (N, 2) of polyline ``line`` at arc lengths s, by a central difference over ±h m (smooth
+    across vertices)."""
+    d = interp_path(line, s + h) - interp_path(line, s - h)
+    return d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+
+
+def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float
+                ) -> RulesRoute | None:
+    """The joined route from p (2,) m with ``heading`` (rad) and ``speed`` (m/s, map frame), at least
+    ``length`` m long; None when no lane matches (module docstring)."""
+    hit = match_lane(graph, p, heading)
+    if hit is None:
+        return None
+    lane, dist = hit
+    first = graph.lines[lane]
+    d0 = first[1] - first[0]
+    d0 = d0 / max(float(np.hypot(*d0)), 1e-9)
+    pts = [first[:1] - d0 * _LANE_BACK_M, first]
     stops = list(graph.stops[lane])
-    s0, _ = _project(p, graph.lines[lane])
-    total = float(np.hypot(*np.diff(graph.lines[lane], axis=0).T).sum())
+    s0, _ = _project(p, np.concatenate(pts))
+    total = _LANE_BACK_M + float(np.hypot(*np.diff(first, axis=0).T).sum())
+    need = length + JOIN_MAX_M
     seen = {lane}
     cur = lane
-    while total - s0 < length:
+    while total - s0 < need:
         cands = [s for s in graph.successors[cur] if s not in seen and len(graph.lines[s]) >= 2]
         if not cands:
             break
@@ -151,12 +261,62 @@ def rules_path(graph: LaneGraph, p: np.ndarray, heading: float, length: float
         pts.append(graph.lines[cur][1:] if np.allclose(graph.lines[cur][0], pts[-1][-1]) else graph.lines[cur])
         stops += graph.stops[cur]
         total += float(np.hypot(*np.diff(np.concatenate([pts[-2][-1:], pts[-1]]), axis=0).T).sum())
-    path = np.concatenate(pts)
+    lane_path = np.concatenate(pts)
     # extend straight beyond the last lane
-    last = path[-1] - path[-2] if len(path) >= 2 else np.array([np.cos(heading), np.sin(heading)])
-    last = last / max(np.hypot(*last), 1e-9)
-    path = np.concatenate([path, path[-1:] + last * (length + 1.0)])
-    return path, s0, stops
+    last = lane_path[-1] - lane_path[-2]
+    last = last / max(float(np.hypot(*last)), 1e-9)
+    lane_path = np.concatenate([lane_path, lane_path[-1:] + last * (need + 1.0)])
+    # Frenet frame at the projection; one Newton step puts p abreast of s0 on the smoothed tangent
+    h = 0.5
+    t0 = _tangent(lane_path, np.array([s0]), h)[0]
+    s0 = s0 + float((p - interp_path(lane_path, np.array([s0]))[0]) @ t0)
+    c0 = interp_path(lane_path, np.array([s0]))[0]
+    t0 = _tangent(lane_path, np.array([s0]), h)[0]
+    n0 = np.array([-t0[1], t0[0]])
+    l0 = float((p - c0) @ n0)
+    join = join_length(speed, l0)
+    dpsi = float(_wrap(heading - np.arctan2(t0[1], t0[0])))
+    dpsi = float(np.clip(dpsi, -np.radians(JOIN_MAX_ANGLE_DEG), np.radians(JOIN_MAX_ANGLE_DEG)))
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lane_path, axis=0).T))])
+    after = lane_path[cum > s0 + join + 1e-6]
+    if abs(l0) < 1e-9 and abs(dpsi) < 1e-9:  # on the centreline and aligned: the lane path itself
+        # the centreline from the projection on (its vertices, so the geometry is the lane's own)
+        path = np.concatenate([p[None, :].astype(np.float64), lane_path[cum > s0 + 1e-6]])
+        knots_lane, knots_path = np.array([s0, s0 + 1.0]), np.array([0.0, 1.0])
+        return RulesRoute(path, lane_path, s0, stops, dist, 0.0, join, knots_lane, knots_path)
+    # sample the join densely at its start (so the first chord has the t0 heading), then every ≤ 0.5 m
+    u = np.concatenate([[1e-4, 1e-3, 1e-2, 3e-2], np.linspace(0.05, 1.0, max(10, int(np.ceil(join / 0.5))))])
+    blend_s = s0 + join * u
+    tan = _tangent(lane_path, blend_s, h)
+    nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
+    h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
+    base = interp_path(lane_path, blend_s) + (h00 * l0)[:, None] * nrm
+    w = (h10 * join)[:, None] * nrm  # the offset per unit initial slope l'(0)
+    # l'(0): the slope whose first chord (p -> the first sample, 1e-4·L long) points along the (clipped)
+    # heading: tan(dpsi)·(1 − κ·l0) to first order, solved on the polyline itself (whose direction between
+    # vertices differs from the smoothed tangent by up to half a vertex angle)
+    a = float(np.arctan2(t0[1], t0[0])) + dpsi
+    hv = np.array([np.cos(a), np.sin(a)])
+    cross = lambda x: float(x[0] * hv[1] - x[1] * hv[0])  # noqa: E731
+    m0 = -cross(base[0] - p) / cross(w[0]) if abs(cross(w[0])) > 1e-12 else float(np.tan(dpsi))
+    if not np.isfinite(m0) or abs(m0) > 2.0 or float((base[0] - p + m0 * w[0]) @ hv) <= 0.0:
+        # a degenerate first chord: the first-order slope
+        m0 = float(np.tan(dpsi))
+    blend = base + m0 * w
+    path = np.concatenate([p[None, :].astype(np.float64), blend, after])
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    knots_lane = np.concatenate([[s0], blend_s])
+    knots_path = arc[: len(knots_lane)]
+    return RulesRoute(path, lane_path, s0, stops, dist, l0, join, knots_lane, knots_path)
+
+
+def rules_path(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float
+               ) -> tuple[np.ndarray, float, list[tuple[np.ndarray, bool]]] | None:
+    """The joined path polyline (P, 2) (``rules_route``), the arc length of p on it (0: it starts at p), and
+    the stop lines of its lanes; None when no lane matches."""
+    r = rules_route(graph, p, heading, length, speed=speed)
+    return None if r is None else (r.path, 0.0, r.stops)
 
 
 def interp_path(path: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -174,19 +334,17 @@ def rules_one(graph: LaneGraph, p: np.ndarray, v: np.ndarray, tl_state: str, ste
         return None
     heading = float(np.arctan2(v[1], v[0]))
     horizon = speed * float(steps_s[-1])
-    res = rules_path(graph, p, heading, horizon + 5.0)
-    if res is None:
+    r = rules_route(graph, p, heading, horizon + 5.0, speed=speed)
+    if r is None:
         return None
-    path, s0, stops = res
-    halt = halt_distance(path, s0, stops, tl_state)
-    s = rules_arc(np.array([speed]), np.array([halt]), steps_s)[0]
-    return interp_path(path, s0 + s)
+    s = rules_arc(np.array([speed]), np.array([r.halt(tl_state)]), steps_s)[0]
+    return interp_path(r.path, s)
 
 
 def halt_distance(path: np.ndarray, s0: float, stops: list[tuple[np.ndarray, bool]], tl_state: str) -> float:
     """Arc length (m) from s0 along ``path`` to the first stop line where the Rules follower halts: a stop sign,
     or a light whose state for the target's lane at t0 is ``stop``; lines within 3 m of the path and ≥ 0.5 m
-    ahead. inf: none."""
+    ahead. inf: none. (``RulesRoute.halt`` does the same for a joined path, locating lines on its lane.)"""
     best = np.inf
     for mid, is_tl in stops:
         if is_tl and tl_state != "stop":

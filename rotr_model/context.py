@@ -19,14 +19,17 @@ canonical maps; nothing comes from the future.
   standing (÷ 10). An entity is its t0 centre pixel; the state values are de-normalized with the dataset's
   scales first.
 * **Route prior** (road and dynamic groups, ``RoutePrior``): the Rules baseline's path
-  (``rotr_model.baselines.rules_path``: the matched lane and its successors, forks taken by the chord best
-  aligned with the heading) resampled at ``ROUTE_STEP_M`` (2 m) from the target's projection for
-  ``ROUTE_POINTS`` points; a target whose box axis is its only heading tries both directions and keeps the
-  better-matching lane. Where no lane matches, a straight line along the heading. Route features
-  (``ROUTE_FEATURES``): matched; the distance to the first stop line ahead on the path (÷ 50 m; 1 when none);
-  whether that line is a light whose t0 state for the target's lane (the event's ``tl_state``, which the light
-  masks of D show) is ``stop``, a stop sign, or a light showing go/yield; the path's heading change at 15 m and
-  30 m (sin) and 1 − cos at 30 m.
+  (``rotr_model.baselines.rules_route``: the matched lane and its successors, forks taken by the chord best
+  aligned with the heading, joined from the target's t0 position and heading onto the centreline over a
+  length that grows with the t0 speed, ``baselines.join_length``) resampled at ``ROUTE_STEP_M``
+  (2 m) of arc length along the joined path from the target's t0 position (the raster origin: ``route_xy[0]``
+  is (0, 0)) for ``ROUTE_POINTS`` points; a target whose box axis is its only heading tries both directions
+  and keeps the better-matching lane (nearer centreline). Where no lane matches, a straight line along the
+  heading. Route features (``ROUTE_FEATURES``): matched; the distance along the joined path to the first stop
+  line ahead (÷ 50 m; 1 when none); whether that line is a light whose t0 state for the target's lane (the
+  event's ``tl_state``, which the light masks of D show) is ``stop``, a stop sign, or a light showing
+  go/yield; the lane's heading change at 15 m and 30 m along its centreline from the projection (sin) and
+  1 − cos at 30 m (a property of the road ahead, so not changed by the join).
 """
 
 from __future__ import annotations
@@ -201,6 +204,8 @@ class RoutePrior:
         whose t0 state is ``stop``, and a stop sign (inf: none)."""
         ids = batch["event_id"]
         m = to_numpy(batch["map_from_raster"]).astype(np.float64)
+        vel = to_numpy(batch["t0_vel"]).astype(np.float64)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
         xy = np.zeros((len(ids), ROUTE_POINTS, 2), np.float32)
         feat = np.zeros((len(ids), ROUTE_FEATURES), np.float32)
         halt = np.full((len(ids), 2), np.inf)
@@ -208,13 +213,15 @@ class RoutePrior:
             key = f"{batch['map_id'][i]}/{eid}"
             hit = self._cache.get(key)
             if hit is None:
-                hit = self._one(batch["map_id"][i], eid, m[i], u[i], bool(known[i]))
+                hit = self._one(batch["map_id"][i], eid, m[i], u[i], bool(known[i]), float(speed[i]))
                 self._cache[key] = hit
             xy[i], feat[i], halt[i] = hit
         return xy, feat, halt
 
-    def _one(self, map_id: str, event_id: str, m: np.ndarray, u: np.ndarray, known: bool
+    def _one(self, map_id: str, event_id: str, m: np.ndarray, u: np.ndarray, known: bool, speed: float = 0.0
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One event: raster-frame map transform ``m`` (3, 3), unit heading ``u`` (2,) raster frame, whether
+        its sign is known, t0 speed (m/s) -> (route_xy, route features, halt distances) (``batch``)."""
         from rotr_model import baselines as B
 
         r, t = m[:2, :2], m[:2, 2]
@@ -226,34 +233,33 @@ class RoutePrior:
         best = None
         for sign in ((1.0,) if known else (1.0, -1.0)):
             h = float(np.arctan2(sign * u_map[1], sign * u_map[0]))
-            res = B.rules_path(graph, t.copy(), h, ROUTE_LENGTH_M + 5.0)
-            if res is None:
-                continue
-            path, s0, stops = res
-            _, d = B._project(t, path)
-            if best is None or d < best[0]:
-                best = (d, path, s0, stops, sign)
+            route = B.rules_route(graph, t.copy(), h, ROUTE_LENGTH_M + 5.0, speed=speed)
+            if route is not None and (best is None or route.dist_m < best.dist_m):
+                best = route
         if best is None:
             return (s[:, None] * u[None, :]).astype(np.float32), feat, np.full(2, np.inf)
-        _, path, s0, stops, sign = best
-        pts_map = B.interp_path(path, s0 + s)
-        xy = ((pts_map - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
+        route = best
+        xy = ((B.interp_path(route.path, s) - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
         feat[0] = 1.0
         tl = self._tl_states().get(event_id, "") or ""
         d_stop, kind = np.inf, ""
-        for mid, is_tl in stops:
-            sl, dist = B._project(mid, path)
-            if dist < 3.0 and sl - s0 >= 0.5 and sl - s0 < d_stop:
-                d_stop, kind = sl - s0, ("tl" if is_tl else "sign")
+        for mid, is_tl in route.stops:
+            sl, dist = B._project(mid, route.lane_path)
+            if dist < 3.0 and sl - route.lane_s0 >= 0.5:
+                d = float(route.path_arc(sl))
+                if d < d_stop:
+                    d_stop, kind = d, ("tl" if is_tl else "sign")
         # where the Rules follower halts: at a red light (kept apart: it needs the dynamic group) or a stop sign
-        halt = np.array([B.halt_distance(path, s0, [x for x in stops if x[1]], tl),
-                         B.halt_distance(path, s0, [x for x in stops if not x[1]], tl)])
+        halt = np.array([route.halt(tl, [x for x in route.stops if x[1]]),
+                         route.halt(tl, [x for x in route.stops if not x[1]])])
         if np.isfinite(d_stop):
             feat[1] = min(d_stop, 50.0) / 50.0
             feat[2] = float(kind == "tl" and tl == "stop")
             feat[3] = float(kind == "sign")
             feat[4] = float(kind == "tl" and tl in ("go", "yield"))
-        seg = np.diff(xy.astype(np.float64), axis=0)
+        # the road's heading change ahead, along the centreline from the projection (not the join)
+        lane_xy = B.interp_path(route.lane_path, route.lane_s0 + s)
+        seg = np.diff(lane_xy, axis=0)
         ang = np.arctan2(seg[:, 1], seg[:, 0])
         a0 = ang[0]
         for j, (s_m, col) in enumerate(((15.0, 5), (30.0, 6))):

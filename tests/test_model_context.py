@@ -187,8 +187,9 @@ def test_route_prior_is_the_rules_path_and_beats_the_heading_ray(dataset: Path) 
                     vm = read_map(dataset / "canonical" / "maps" / b["map_id"][i])
                     g = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
                     v_map = r @ vel[i]
+                    # the path starts at the target and its join depends on the t0 speed
                     path, s0, _ = B.rules_path(g, t.copy(), float(np.arctan2(v_map[1], v_map[0])),
-                                               C.ROUTE_LENGTH_M + 5.0)
+                                               C.ROUTE_LENGTH_M + 5.0, speed=float(np.hypot(*vel[i])))
                     want = (B.interp_path(path, s0 + np.arange(C.ROUTE_POINTS) * C.ROUTE_STEP_M) - t) @ r
                     assert np.allclose(route[i], want, atol=1e-3)
                     checked += 1

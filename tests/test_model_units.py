@@ -130,17 +130,18 @@ def _graph(tl_stop: bool) -> B.LaneGraph:
 def test_rules_follows_lane_and_stops() -> None:
     ts = np.arange(1, 6, dtype=float)
     g = _graph(tl_stop=True)
-    # green: constant speed 5 m/s along a then the straight successor b (not the turn c)
-    go = B.rules_one(g, np.array([2.0, 0.5]), np.array([5.0, 0.0]), "go", ts)
+    # green: constant speed 5 m/s along a then the straight successor b (not the turn c); on the centreline, so
+    # the path is the lane's (an offset target joins it, tests/test_prior_t0.py)
+    go = B.rules_one(g, np.array([2.0, 0.0]), np.array([5.0, 0.0]), "go", ts)
     assert go[:, 0] == pytest.approx(2.0 + 5 * ts)
     assert go[:, 1] == pytest.approx(0.0)
     # red: decelerates uniformly to stop 1 m before the stop line at x = 20 (9 m ahead: a = 25/18, 3.6 s)
-    red = B.rules_one(g, np.array([10.0, 0.5]), np.array([5.0, 0.0]), "stop", ts)
+    red = B.rules_one(g, np.array([10.0, 0.0]), np.array([5.0, 0.0]), "stop", ts)
     assert red[0, 0] == pytest.approx(10 + 5 - 0.5 * 25 / 18)
     assert red[-2:, 0] == pytest.approx([19.0, 19.0])
     assert np.all(np.diff(red[:, 0]) >= -1e-9)
     # stop sign (no light): stops whatever the light state
-    sign = B.rules_one(_graph(tl_stop=False), np.array([10.0, 0.5]), np.array([5.0, 0.0]), "", ts)
+    sign = B.rules_one(_graph(tl_stop=False), np.array([10.0, 0.0]), np.array([5.0, 0.0]), "", ts)
     assert sign[-1, 0] == pytest.approx(19.0)
     # no lane nearby / stopped target: no rule (caller falls back to constant velocity)
     assert B.rules_one(g, np.array([0.0, 50.0]), np.array([5.0, 0.0]), "go", ts) is None
