@@ -19,8 +19,9 @@
     projection, clipped to ±``JOIN_MAX_ANGLE_DEG``; κ: the centreline's curvature there; l′₀ is solved so
     that the path's tangent at s = 0 is the heading exactly), l(L) = l′(L) = 0. The join length grows with speed:
     L = clip(``JOIN_MIN_M`` + T·|v₀|, ``JOIN_MIN_M``, ``JOIN_MAX_M``), the distance a driver covers while
-    settling back into the lane, with T = max(``JOIN_TIME_S``, √(6·|l₀| / ``JOIN_LAT_ACC_MPS2``)) (5 m,
-    2.5 s, 0.5 m/s², 60 m: a larger offset is returned at the same gentle peak lateral acceleration).
+    settling back into the lane, with T ≥ ``JOIN_TIME_S`` the shortest time whose return keeps the lateral
+    acceleration v²·|l″| within ``JOIN_LAT_ACC_MPS2`` (``join_time``: 5 m, 2.5 s, 0.5 m/s², 60 m; a larger
+    offset, or a target moving across its lane, is returned at the same gentle lateral acceleration).
     Map frame, m. A target on the centreline and aligned with it
     (l₀ = 0, Δψ = 0) gets the centreline itself.
   - Speed profile: arc lengths (``rules_arc``) are measured along the joined path, and stop lines are found on
@@ -145,7 +146,7 @@ JOIN_TIME_S = 2.5
 (a Hermite return from l₀ over T peaks at 6·|l₀|/T² lateral acceleration: 0.5 m/s² for 0.5 m in 2.5 s)."""
 JOIN_LAT_ACC_MPS2 = 0.5
 """Peak lateral acceleration (m/s²) of the return: the gentle end of lane-keeping and lane-change manoeuvres
-(lane changes peak at ~0.5–1.5 m/s²). A larger offset takes longer: T = max(``JOIN_TIME_S``, √(6·|l₀|/a))."""
+(lane changes peak at ~0.5–1.5 m/s²). A larger offset or angle to the lane takes longer (``join_time``)."""
 JOIN_MAX_M = 60.0
 """Longest join (m), reached at 22 m/s; beyond it the lane ahead, not the t0 offset, decides where a car is."""
 JOIN_MAX_ANGLE_DEG = 45.0
@@ -154,16 +155,21 @@ its lane steeply (matching accepts up to 60°) does not swing far off the lane."
 _LANE_BACK_M = 5.0  # straight extension before the matched lane, so a target just behind its start projects
 
 
-def join_time(offset_m: float = 0.0) -> float:
-    """Join time T (s) for a t0 lateral offset (m) from the lane centre (``JOIN_LAT_ACC_MPS2``)."""
-    return max(JOIN_TIME_S, float(np.sqrt(6.0 * abs(float(offset_m)) / JOIN_LAT_ACC_MPS2)))
+def join_time(offset_m: float = 0.0, slope: float = 0.0, speed_mps: float = 0.0) -> float:
+    """Join time T (s): the shortest return from lateral offset l₀ = ``offset_m`` (m) and initial slope
+    l′₀ = ``slope`` (tan of the angle to the lane) at ``speed_mps`` whose lateral acceleration stays within
+    ``JOIN_LAT_ACC_MPS2``, and at least ``JOIN_TIME_S``. The Hermite's l″ is extreme at its ends, where
+    |l″|·L² ≤ 6·|l₀| + 4·|l′₀|·L; with L = v·T, v²·|l″| ≤ a holds for a·T² − 4·|l′₀|·v·T − 6·|l₀| ≥ 0."""
+    a, m, v = JOIN_LAT_ACC_MPS2, abs(float(slope)), max(float(speed_mps), 0.0)
+    t = (4 * m * v + np.sqrt(16 * m * m * v * v + 24 * a * abs(float(offset_m)))) / (2 * a)
+    return max(JOIN_TIME_S, float(t))
 
 
-def join_length(speed_mps: float, offset_m: float = 0.0) -> float:
-    """Join length L = clip(``JOIN_MIN_M`` + T·|v₀|, ``JOIN_MIN_M``, ``JOIN_MAX_M``) (m) for a t0 speed (m/s)
-    and lateral offset (m), T = ``join_time(offset_m)`` (module docstring)."""
-    t = join_time(offset_m)
-    return float(np.clip(JOIN_MIN_M + t * max(float(speed_mps), 0.0), JOIN_MIN_M, JOIN_MAX_M))
+def join_length(speed_mps: float, offset_m: float = 0.0, slope: float = 0.0) -> float:
+    """Join length L = clip(``JOIN_MIN_M`` + T·|v₀|, ``JOIN_MIN_M``, ``JOIN_MAX_M``) (m) for a t0 speed (m/s),
+    lateral offset (m) and initial slope, T = ``join_time`` (module docstring)."""
+    v = max(float(speed_mps), 0.0)
+    return float(np.clip(JOIN_MIN_M + join_time(offset_m, slope, v) * v, JOIN_MIN_M, JOIN_MAX_M))
 
 
 def match_lane(graph: LaneGraph, p: np.ndarray, heading: float) -> tuple[int, float] | None:
@@ -274,9 +280,9 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
     t0 = _tangent(lane_path, np.array([s0]), h)[0]
     n0 = np.array([-t0[1], t0[0]])
     l0 = float((p - c0) @ n0)
-    join = join_length(speed, l0)
     dpsi = float(_wrap(heading - np.arctan2(t0[1], t0[0])))
     dpsi = float(np.clip(dpsi, -np.radians(JOIN_MAX_ANGLE_DEG), np.radians(JOIN_MAX_ANGLE_DEG)))
+    join = join_length(speed, l0, float(np.tan(dpsi)))
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lane_path, axis=0).T))])
     after = lane_path[cum > s0 + join + 1e-6]
     if abs(l0) < 1e-9 and abs(dpsi) < 1e-9:  # on the centreline and aligned: the lane path itself
@@ -290,11 +296,16 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
     tan = _tangent(lane_path, blend_s, h)
     nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
     h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
-    base = interp_path(lane_path, blend_s) + (h00 * l0)[:, None] * nrm
+    # The centreline under the join: near its start the smoothed curve (integrated smoothed tangents, so a
+    # polyline vertex near the projection does not bend the start), handing over to the polyline itself by
+    # s = L (weight 1 − h00: zero slope at 0, so the start direction stays the smoothed tangent's).
+    ds = np.diff(np.concatenate([[s0], blend_s]))
+    smooth = c0 + np.cumsum(_tangent(lane_path, blend_s - ds / 2, h) * ds[:, None], axis=0)
+    centre = h00[:, None] * smooth + (1 - h00)[:, None] * interp_path(lane_path, blend_s)
+    base = centre + (h00 * l0)[:, None] * nrm
     w = (h10 * join)[:, None] * nrm  # the offset per unit initial slope l'(0)
     # l'(0): the slope whose first chord (p -> the first sample, 1e-4·L long) points along the (clipped)
-    # heading: tan(dpsi)·(1 − κ·l0) to first order, solved on the polyline itself (whose direction between
-    # vertices differs from the smoothed tangent by up to half a vertex angle)
+    # heading: tan(dpsi)·(1 − κ·l0) to first order (κ: the smoothed centreline's curvature), solved exactly
     a = float(np.arctan2(t0[1], t0[0])) + dpsi
     hv = np.array([np.cos(a), np.sin(a)])
     cross = lambda x: float(x[0] * hv[1] - x[1] * hv[0])  # noqa: E731

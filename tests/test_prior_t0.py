@@ -50,10 +50,10 @@ def test_path_starts_at_the_t0_position_with_the_t0_heading(curve: bool) -> None
     assert s0 == 0.0
     assert np.allclose(path[0], p, atol=1e-9)
     assert _heading(path) == pytest.approx(heading, abs=np.radians(0.05))
-    # the follower's first tenth of a second is the heading ray
+    # the follower's first hundredths of a second are the heading ray
     v = 8.0 * np.array([np.cos(heading), np.sin(heading)])
-    fut = B.rules_one(g, p, v, "go", np.array([0.05, 0.1]))
-    assert np.allclose(fut, p + v * np.array([[0.05], [0.1]]), atol=5e-3)
+    fut = B.rules_one(g, p, v, "go", np.array([0.01, 0.02]))
+    assert np.allclose(fut, p + v * np.array([[0.01], [0.02]]), atol=1e-3)
 
 
 def test_path_reaches_the_centreline_by_the_join_length() -> None:
@@ -61,7 +61,7 @@ def test_path_reaches_the_centreline_by_the_join_length() -> None:
     p, heading, speed = np.array([10.0, 1.0]), np.radians(5.0), 6.0
     r = B.rules_route(g, p, heading, 80.0, speed=speed)
     assert r is not None and r.offset_m == pytest.approx(1.0)
-    L = B.join_length(speed, 1.0)
+    L = B.join_length(speed, 1.0, np.tan(heading))
     assert r.join_m == pytest.approx(L)
     beyond = r.path[r.path[:, 0] >= 10.0 + L - 1e-6]
     assert len(beyond) > 0 and np.allclose(beyond[:, 1], 0.0, atol=1e-9)
@@ -81,6 +81,7 @@ def test_join_length_grows_with_speed() -> None:
     assert np.all(np.diff(ls) > 0)
     assert B.join_length(100.0) == pytest.approx(B.JOIN_MAX_M)
     assert B.join_length(5.0, 2.0) > B.join_length(5.0, 0.2)  # a larger offset returns more slowly
+    assert B.join_length(5.0, 0.0, 0.2) > B.join_length(5.0)  # and so does a target moving across its lane
     # on the map: the faster target is still further off the lane after the same 10 m of travel
     g = _graph(stop_x=None)
     offs = []
