@@ -124,6 +124,33 @@ def lane_graph(lanes: Any, road_lines: Any, traffic_light_lanes: Any) -> LaneGra
                      seg_s=cat(ss, (0,)))
 
 
+def driving_side(graph: LaneGraph) -> str:
+    """``"right"`` or ``"left"``: the side of the road traffic keeps to on this map, inferred from geometry; ``""``
+    when the map shows no two-way road. For the middle segment of each lane, the nearest centreline segment
+    running the opposite way (within 150–180°) abreast of it (within 5 m along) and 1–8 m to one side is its
+    oncoming neighbour: to its left in right-hand traffic, to its right in left-hand traffic. Majority vote."""
+    if len(graph.seg_a) == 0:
+        return ""
+    mid = 0.5 * (graph.seg_a + graph.seg_b)
+    d = graph.seg_b - graph.seg_a
+    d = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    first = np.searchsorted(graph.seg_lane, np.arange(len(graph.lines)))
+    last = np.searchsorted(graph.seg_lane, np.arange(len(graph.lines)), side="right")
+    votes = 0
+    for a, b in zip(first, last):
+        if b <= a:
+            continue
+        k = (a + b - 1) // 2
+        rel = mid - mid[k]
+        along = rel @ d[k]
+        lat = d[k, 0] * rel[:, 1] - d[k, 1] * rel[:, 0]  # + left
+        opp = (d @ d[k] < np.cos(np.radians(150))) & (np.abs(along) < 5.0) & (np.abs(lat) > 1.0) \
+            & (np.abs(lat) < 8.0)
+        if opp.any():
+            votes += 1 if lat[opp][np.argmin(np.abs(lat[opp]))] > 0 else -1
+    return "" if votes == 0 else ("right" if votes > 0 else "left")
+
+
 def _wrap(a: np.ndarray | float) -> Any:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
