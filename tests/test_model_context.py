@@ -240,5 +240,6 @@ def test_untrained_route_model_is_the_rules_baseline(dataset: Path) -> None:
         errs.append(np.hypot(*(mu[moving] - rules[moving]).transpose(2, 0, 1)).ravel())
     err = np.concatenate(errs)
     assert len(err) >= 5 * 10
-    # the same path, resampled every ROUTE_STEP_M: chords cut the curves by at most a few decimetres
-    assert np.median(err) < 1e-3 and err.max() < 0.25, np.sort(err)[-10:]
+    # the same path, resampled every ROUTE_STEP_M: chords cut the curves by at most a few decimetres (the join
+    # from an off-centre start onto the lane, ≥ 5 m long, bends more sharply than the lanes do)
+    assert np.median(err) < 1e-3 and err.max() < 0.5, np.sort(err)[-10:]
