@@ -62,21 +62,44 @@ def _splitmix(x: np.ndarray) -> np.ndarray:
         return z ^ (z >> np.uint64(31))
 
 
+def _smoothed_sd(rho: float, b: float) -> float:
+    """Standard deviation of a unit-variance AR(1) (``rho``) after two low-passes ``y = b y + (1 - b) u``:
+    the root sum of squares of the whole chain's impulse response to the AR(1)'s innovation."""
+    if b == 0.0:
+        return 1.0
+    n = int(60 / max(1 - rho, 1 - b, 1e-3)) + 10
+    u = np.empty(n)
+    y1 = y2 = 0.0
+    x = np.sqrt(1 - rho**2)
+    for k in range(n):
+        y1 = b * y1 + (1 - b) * x
+        y2 = b * y2 + (1 - b) * y1
+        u[k] = y2
+        x *= rho
+    return float(np.sqrt(np.sum(u * u)))
+
+
 @dataclass(frozen=True)
 class PerceptionParams:
     """Noise model. Standard deviations are ``base + per_m * distance`` (m, m/s, m/s², rad)."""
 
     sensor_range_m: float = 90.0
-    pos_sigma: float = 0.05
-    pos_sigma_per_m: float = 0.0015
-    vel_sigma: float = 0.08
-    vel_sigma_per_m: float = 0.003
+    pos_sigma: float = 0.09
+    pos_sigma_per_m: float = 0.0008
+    vel_sigma: float = 0.05
+    vel_sigma_per_m: float = 0.001
     acc_sigma: float = 0.04
     acc_sigma_per_m: float = 0.0015
-    yaw_sigma: float = 0.02
-    yaw_sigma_per_m: float = 0.0005
+    yaw_sigma: float = 0.003
+    yaw_sigma_per_m: float = 0.0
     accel_smoothing_s: float = 3.0
     """Time constant of the tracker's acceleration low-pass, s."""
+    noise_rho: float = 0.97
+    """Per-0.1 s AR(1) coefficient of the error drift (0.97: ~0.74 correlation over 1 s)."""
+    noise_smoothing_s: float = 1.0
+    """Time constant of each of the two first-order low-passes (a critically damped second-order smoother) the
+    drift goes through before it is reported, s (0: none, the drift is reported as is). A smoothing tracker
+    (or an offline annotation) has almost no step-to-step jitter: see :mod:`rotr_data.realism`."""
     dropout_rate: float = 0.002
     """Per-step probability of losing a track at the sensor range (scales with distance / range)."""
     id_churn_rate: float = 0.0005
@@ -98,6 +121,7 @@ class Perception:
         self.salt = np.uint64((seed * 1_000_003 + log_index * 7919 + 1) & 0xFFFFFFFFFFFF)
         self.cap = 0
         self.noise = np.zeros((0, 7))  # x, y, yaw, v, vlat, a, yaw_rate (unit variance AR(1))
+        self.smooth = np.zeros((0, 2, 7))  # the drift after the first and the second low-pass (unnormalised)
         self.hidden_until = np.zeros(0)
         self.gen = np.zeros(0, dtype=np.int64)
         self.seen = np.zeros(0, dtype=bool)
@@ -107,8 +131,12 @@ class Perception:
         self.cls_n = np.ones(0, dtype=np.int64)
         self.dim_scale = np.ones((0, 3))
         # Per-step AR(1) memory of the errors: a tracker's estimate drifts slowly rather than jittering, so a
-        # standing object does not appear to move (0.97 per 0.1 s: ~0.74 correlation over 1 s).
-        self.rho = 0.97
+        # standing object does not appear to move; the low-pass after it removes the drift's step-to-step
+        # innovation, as a smoothing tracker does (real tracks' second differences are positively correlated,
+        # which no AR(1) alone gives).
+        self.rho = float(params.noise_rho)
+        self.b = float(np.exp(-dt_s / params.noise_smoothing_s)) if params.noise_smoothing_s > 0 else 0.0
+        self.smooth_sd = _smoothed_sd(self.rho, self.b)
         self._grow(capacity)
 
     def _grow(self, n: int) -> None:
@@ -121,6 +149,7 @@ class Perception:
             return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)])
 
         self.noise, self.hidden_until, self.gen = pad(self.noise, 0), pad(self.hidden_until, 0), pad(self.gen, 0)
+        self.smooth = pad(self.smooth, 0)
         self.seen, self.acc_f = pad(self.seen, False), pad(self.acc_f, 0)
         self.cls_label, self.cls_prob = pad(self.cls_label, 0), pad(self.cls_prob, 0)
         self.cls_n, self.dim_scale = pad(self.cls_n, 1), pad(self.dim_scale, 1)
@@ -155,7 +184,16 @@ class Perception:
         in_range = (d < p.sensor_range_m) & (slot != ego_slot)
         # Noise memory advances for every present agent (keeps the draw count independent of who is visible).
         eps = self.rng.standard_normal((n, 7))
+        new_slot = ~self.seen[slot] & (self.gen[slot] == 0)
         self.noise[slot] = self.rho * self.noise[slot] + np.sqrt(1 - self.rho**2) * eps
+        # A first sighting starts the low-pass at its stationary state (no warm-up ramp from zero).
+        b = self.b
+        s1 = b * self.smooth[slot, 0] + (1 - b) * self.noise[slot]
+        s2 = b * self.smooth[slot, 1] + (1 - b) * s1
+        # A first sighting starts the smoother at a stationary state (no warm-up ramp from zero).
+        start = self.noise[slot] * self.smooth_sd
+        self.smooth[slot, 0] = np.where(new_slot[:, None], start, s1)
+        self.smooth[slot, 1] = np.where(new_slot[:, None], start, s2)
         a = min(self.dt_s / max(p.accel_smoothing_s, 1e-9), 1.0)
         self.acc_f[slot] = (1 - a) * self.acc_f[slot] + a * np.stack([st.accel, st.lat_accel], axis=1)
         u = self.rng.random((n, 3))
@@ -173,7 +211,7 @@ class Perception:
         k = len(idx)
         sl = slot[idx]
         dk = d[idx]
-        nz = self.noise[sl]
+        nz = self.smooth[sl, 1] / self.smooth_sd
         sp = p.pos_sigma + p.pos_sigma_per_m * dk
         sv = p.vel_sigma + p.vel_sigma_per_m * dk
         sa = p.acc_sigma + p.acc_sigma_per_m * dk

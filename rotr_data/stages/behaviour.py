@@ -7,8 +7,19 @@ them against the targets of the sample city.
 
 Definitions (events before the cap):
 
-* ``stationary_share``: maneuver ``stationary`` (final displacement < 2 m);
-* ``moving_t0_speed_p50_mps``: median t0 speed of the other events;
+* ``parked``: a ``stationary`` target whose t0 position is off every vehicle lane of its map: farther than
+  ``PARKED_OFFSET_M`` (half a 3.5 m lane) from every vehicle-lane centreline point whose direction is within
+  ``PARKED_HEADING_DEG`` of the target's heading (either way round for the heading, since a box's yaw is
+  only defined up to the vehicle's facing). A car queued at a light stands on its lane's centreline, a
+  parked car at the kerb or in a lot does not; the test reads only the canonical lanes, so it is the same
+  for the sample world and every real map (left-hand traffic included). Events of a map without lanes (and
+  events whose t0 state is not found) are never parked (``parked_unknown_events`` counts them);
+* ``parked_share``: parked events over all events;
+* ``stationary_share``: maneuver ``stationary`` (final displacement < 2 m) over the events that are not
+  parked (the targets that wait in traffic); ``stationary_share_all``: the same over every event;
+* ``moving_t0_speed_p50_mps``: median t0 speed of the non-stationary events;
+* ``speed_moving_p50_mps``: median t0 speed of the targets faster than 0.5 m/s at t0;
+* ``lane_change_share``: maneuver ``lane_change``;
 * ``stopped_move_off_share``: of targets below 0.5 m/s at t0, those not stationary over the 5 s;
 * ``busiest_intersection_share``: events at the intersection that holds the most;
 * ``turn_share``: maneuver ``left`` or ``right``;
@@ -47,6 +58,70 @@ TARGETS: dict[str, tuple[str, float]] = {
     "accel_abs_p50_mps2": ("<=", 0.25),
 }
 """The sample city's targets (default build): figure -> (comparison, bound)."""
+
+PARKED_OFFSET_M = 1.75
+"""A stationary target this far from every direction-matching vehicle-lane centreline is parked (m)."""
+PARKED_HEADING_DEG = 60.0
+"""Heading tolerance of a matching lane (deg)."""
+_LANE_STEP_M = 0.5
+_CELL_M = 10.0
+
+
+def _lane_points(out_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """map_id -> (points (N, 2) m, direction (N,) rad) of every vehicle-lane centreline, densified to 0.5 m."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for p in sorted((out_dir / "canonical" / "maps").glob("*/lanes.parquet")):
+        t = pq.read_table(p, columns=["lane_type", "centerline"])
+        pts, dirs = [], []
+        for lt, cl in zip(t.column("lane_type").to_pylist(), t.column("centerline").to_pylist()):
+            if lt not in ("vehicle", "bus") or not cl or len(cl) < 2:
+                continue
+            c = np.asarray(cl, dtype=float)[:, :2]
+            seg = np.diff(c, axis=0)
+            ln = np.hypot(seg[:, 0], seg[:, 1])
+            for a, d, L in zip(c[:-1], seg, ln):
+                if L <= 0:
+                    continue
+                k = max(int(np.ceil(L / _LANE_STEP_M)), 1)
+                f = (np.arange(k) + 0.5) / k
+                pts.append(a[None, :] + f[:, None] * d[None, :])
+                dirs.append(np.full(k, np.arctan2(d[1], d[0])))
+        if pts:
+            out[p.parent.name] = (np.concatenate(pts), np.concatenate(dirs))
+    return out
+
+
+def off_lane(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, lanes: tuple[np.ndarray, np.ndarray],
+             offset_m: float = PARKED_OFFSET_M, heading_deg: float = PARKED_HEADING_DEG) -> np.ndarray:
+    """Per query (x, y, yaw), whether no lane point of ``lanes`` (points, directions) within ``offset_m``
+    has a direction within ``heading_deg`` of ``yaw`` or of ``yaw + pi``. NaN queries are not off-lane."""
+    pts, dirs = lanes
+    key = np.floor(pts / _CELL_M).astype(np.int64)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, pts, dirs = key[order], pts[order], dirs[order]
+    cells: dict[tuple[int, int], slice] = {}
+    if len(key):
+        brk = np.flatnonzero(np.any(np.diff(key, axis=0) != 0, axis=1)) + 1
+        starts = np.concatenate([[0], brk])
+        ends = np.concatenate([brk, [len(key)]])
+        for s0, e0 in zip(starts, ends):
+            cells[(int(key[s0, 0]), int(key[s0, 1]))] = slice(int(s0), int(e0))
+    tol = np.radians(heading_deg)
+    out = np.zeros(len(x), dtype=bool)
+    for i in range(len(x)):
+        if not (np.isfinite(x[i]) and np.isfinite(y[i]) and np.isfinite(yaw[i])):
+            continue
+        cx, cy = int(np.floor(x[i] / _CELL_M)), int(np.floor(y[i] / _CELL_M))
+        idx = [cells[(a, b)] for a in (cx - 1, cx, cx + 1) for b in (cy - 1, cy, cy + 1) if (a, b) in cells]
+        if not idx:
+            out[i] = True
+            continue
+        p = np.concatenate([pts[s] for s in idx])
+        d = np.concatenate([dirs[s] for s in idx])
+        near = np.hypot(p[:, 0] - x[i], p[:, 1] - y[i]) <= offset_m
+        dpsi = np.abs(np.arctan2(np.sin(d[near] - yaw[i]), np.cos(d[near] - yaw[i])))
+        out[i] = not np.any((dpsi < tol) | (dpsi > np.pi - tol))
+    return out
 
 
 def _read_events(out_dir: Path) -> pa.Table:
@@ -113,8 +188,29 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[s
     inter = ev.column("intersection_id").to_numpy(zero_copy_only=False).astype(str)
     tl = ev.column("tl_state").to_numpy(zero_copy_only=False).astype(str)
     stationary = man == "stationary"
-    fig["stationary_share"] = float(stationary.mean())
+    # Parked: stationary and off every direction-matching vehicle lane at t0.
+    parked = np.zeros(ev.num_rows, dtype=bool)
+    unknown = np.ones(ev.num_rows, dtype=bool)
+    t0: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    lanes = _lane_points(out_dir)
+    if stationary.any() and lanes:
+        t0 = _t0_states(out_dir, ev)
+        maps = ev.column("map_id").to_numpy(zero_copy_only=False).astype(str)
+        for mid, lp in lanes.items():
+            sel = np.flatnonzero(maps == mid)
+            ok = sel[np.isfinite(t0[0][sel])]
+            unknown[ok] = False
+            st = ok[stationary[ok]]
+            if len(st):
+                parked[st] = off_lane(t0[0][st], t0[1][st], t0[2][st], lp)
+    fig["parked_share"] = float(parked.mean())
+    fig["parked_unknown_events"] = int(unknown.sum())
+    fig["stationary_share_all"] = float(stationary.mean())
+    fig["stationary_share"] = float(stationary[~parked].mean()) if (~parked).any() else None
     fig["moving_t0_speed_p50_mps"] = float(np.median(speed[~stationary])) if (~stationary).any() else None
+    fig["lane_change_share"] = float((man == "lane_change").mean())
+    fast = speed >= 0.5
+    fig["speed_moving_p50_mps"] = float(np.median(speed[fast])) if fast.any() else None
     stopped = speed < 0.5
     fig["stopped_move_off_share"] = float((~stationary[stopped]).mean()) if stopped.any() else None
     _, counts = np.unique(inter, return_counts=True)
@@ -133,7 +229,7 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[s
     control = np.array([ctrl.get(i, "unknown") for i in inter])
     sig = (control == "signalized") & (ev.column("distance_m").to_numpy(zero_copy_only=False) > 0)
     if sig.any():
-        x0, y0, yaw = _t0_states(out_dir, ev)
+        x0, y0, yaw = t0 if t0 is not None else _t0_states(out_dir, ev)
         c = np.array([cxy.get(i, (np.nan, np.nan)) for i in inter], dtype=float)
         bearing = np.arctan2(c[:, 1] - y0, c[:, 0] - x0)
         dpsi = np.abs(np.arctan2(np.sin(bearing - yaw), np.cos(bearing - yaw)))
