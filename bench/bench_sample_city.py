@@ -12,6 +12,13 @@ target, with PASS/FAIL; then SUMO's real-time factor and the generation cost per
     python bench/bench_sample_city.py --smoke [--data DIR]        # seconds: the tiny world's figures (built
                                                                   # when DIR is not given); exit 0 on FAIL rows
 
+Beside the city, the same figures on the real samples (``--real DIR``, a build of them; else built here from
+``$ROTR_SHARED_DATA`` with every real sample, skipped when there is none, or with ``--no-real``): one column
+per real source and the pooled value, and the realism checks: moving targets' median t0 speed and median
+|accel| within 15 % of the pooled real value, the lane-change share within 2x of it, and the perception noise
+of ``bench/perception_noise.py`` within 25 % of AV2 Sensor's. The stationary share (``stationary_share``,
+parked cars excluded) keeps its own target.
+
 With ``--seeds`` the recipe is built once per seed (``OUT/seed_K``) and the table gives each seed's value, the
 mean and the worst seed; a figure holds when it holds for every seed.
 """
@@ -19,15 +26,30 @@ mean and the worst seed; a figure holds when it holds for every seed.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+import perception_noise
 import smoke
 
+from rotr_data.realism import source_of
 from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
+
+EXTRA = ("parked_share", "stationary_share_all", "lane_change_share", "speed_moving_p50_mps",
+         "accel_abs_moving_p50_mps2", "events_before_cap")
+"""Figures shown without a target of their own (the realism checks compare some with the real samples)."""
+REAL_CHECKS: dict[str, tuple[str, float]] = {
+    "speed_moving_p50_mps": ("within", 0.15),
+    "accel_abs_moving_p50_mps2": ("within", 0.15),
+    "lane_change_share": ("factor", 2.0),
+}
+"""figure -> ("within", relative tolerance) or ("factor", max ratio either way) against the pooled real value."""
 
 V01 = {
     "stationary_share": 0.58, "moving_t0_speed_p50_mps": 1.78, "stopped_move_off_share": 0.21,
@@ -48,6 +70,8 @@ def main() -> int:
                     help="Override the intersections target (the learn world needs 88)")
     ap.add_argument("--json", type=Path, help="Write the figures as JSON here")
     ap.add_argument("--seeds", default=None, help="Comma-separated seeds: build and check each (needs --out)")
+    ap.add_argument("--real", type=Path, help="a build of the real samples (default: built from ROTR_SHARED_DATA)")
+    ap.add_argument("--no-real", action="store_true", help="no real columns or realism checks")
     smoke.add_smoke(ap)
     args = ap.parse_args()
     if args.smoke:
@@ -71,14 +95,43 @@ def main() -> int:
     if args.min_intersections is not None:
         targets["intersections_with_events"] = (">=", args.min_intersections)
     rows = check_targets(fig, targets)
+    real_root = None if args.no_real else _real_build(args.real)
+    real = _real_figures(real_root) if real_root is not None else {}
+    cols = list(real)
     print(f"events before the cap: {fig['events_before_cap']:,}")
-    print("| figure | v0.1 | now | target | holds |\n|---|---|---|---|---|")
+    print("| figure | v0.1 | now | " + "".join(f"{c} | " for c in cols) + "target | holds |")
+    print("|---|---|---|" + "---|" * len(cols) + "---|---|")
+
     def fmt(x: object) -> str:
         return "—" if x is None else (f"{x:.3f}" if isinstance(x, float) else f"{x:,}")
 
+    def reals(name: str) -> str:
+        return "".join(f"{fmt(real[c].get(name))} | " for c in cols)
+
     for name, v, target, ok in rows:
         old = V01.get(name)
-        print(f"| {name} | {fmt(old)} | {fmt(v)} | {target} | {'PASS' if ok else 'FAIL'} |")
+        print(f"| {name} | {fmt(old)} | {fmt(v)} | {reals(name)}{target} | {'PASS' if ok else 'FAIL'} |")
+    for name in EXTRA:
+        print(f"| {name} | — | {fmt(fig.get(name))} | {reals(name)} | |")
+    real_ok = True
+    if real:
+        pooled = real["real pooled"]
+        for name, (kind, tol) in REAL_CHECKS.items():
+            v, r = fig.get(name), pooled.get(name)
+            if v is None or not r:
+                ok, text = False, "undefined"
+            elif kind == "within":
+                ok, text = abs(v / r - 1) <= tol, f"within {tol:.0%} of real {r:.3f}"
+            else:
+                ok, text = 1 / tol <= v / r <= tol, f"within {tol:g}x of real {r:.3f}"
+            real_ok &= bool(ok)
+            print(f"| realism: {name} | — | {fmt(v)} | {reals(name)}{text} | {'PASS' if ok else 'FAIL'} |")
+        for name, v, r, ok in perception_noise.check_rows(real_root, root):
+            real_ok &= ok
+            cells = "".join((f"{r:.3g} | " if c == perception_noise.REFERENCE and r is not None else "— | ")
+                            for c in cols)
+            print(f"| realism: {name} | — | {'—' if v is None else f'{v:.3g}'} | {cells}"
+                  f"within {perception_noise.TOLERANCE:.0%} of AV2 sensor | {'PASS' if ok else 'FAIL'} |")
     cps = fig.get("controls_per_split", {})
     controls = sorted({c for d in cps.values() for c in d})
     every = all(cps.get(s, {}).get(c, 0) > 0 for s in ("train", "test") for c in controls)
@@ -100,7 +153,37 @@ def main() -> int:
         print(f"rotr-data build (every stage): {build_s:.1f} s")
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2, sort_keys=True))
-    return 0 if args.smoke or (all(ok for *_, ok in rows) and every) else 1
+    return 0 if args.smoke or (all(ok for *_, ok in rows) and every and real_ok) else 1
+
+
+def _real_build(given: Path | None) -> Path | None:
+    """The real-sample build: ``given``, else built from ROTR_SHARED_DATA into a temporary folder (None, with a
+    note, when there is no real sample)."""
+    if given is not None:
+        if not (given / "manifest.json").is_file():
+            smoke.fail(f"{given}: not a built dataset (no manifest.json)")
+        return given
+    shared = smoke.shared_data(None)
+    if not any((shared / s).exists() for s in perception_noise.REAL_SOURCES):
+        print(f"no real samples under {shared}: real columns and realism checks left out")
+        return None
+    tmp = Path(tempfile.mkdtemp(prefix="rotr_real_"))
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+    return perception_noise.build_real(shared, tmp / "real")
+
+
+def _real_figures(root: Path) -> dict[str, dict]:
+    """Column name -> behaviour figures: one per real source (with events), then the pooled value."""
+    by: dict[str, set[str]] = {}
+    for log in sorted((root / "canonical" / "logs").iterdir()):
+        by.setdefault(source_of(log), set()).add(log.name)
+    out = {}
+    for s in sorted(by):
+        f = behaviour_figures(root, js={}, log_ids=by[s])  # the train/test divergence is build-wide
+        if f.get("events_before_cap"):
+            out[s] = f
+    out["real pooled"] = behaviour_figures(root)
+    return out
 
 
 def _recipe_path(name: str) -> Path:

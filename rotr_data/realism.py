@@ -42,6 +42,7 @@ Method
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -123,7 +124,7 @@ def split_runs(t_s: np.ndarray, h_s: float = 0.1) -> list[slice]:
     """Slices of ``t_s`` (sorted) without a gap over 1.5 steps, at least :data:`MIN_RUN` long."""
     cut = np.flatnonzero(np.diff(t_s) > 1.5 * h_s) + 1
     edges = np.concatenate([[0], cut, [len(t_s)]])
-    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b - a >= MIN_RUN]
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges) if b - a >= MIN_RUN]
 
 
 def log_runs(log_dir: Path, classes: Iterable[str] = VEHICLE_CLASSES, h_s: float = 0.1) -> Iterator[Run]:
@@ -167,22 +168,16 @@ def log_runs(log_dir: Path, classes: Iterable[str] = VEHICLE_CLASSES, h_s: float
 
 
 def source_of(log_dir: Path) -> str:
-    """The ``source_type`` of a canonical log (``log.json``), ``unknown`` when absent."""
+    """The ``source_type`` of a canonical log (``log.json``; ``unknown`` when absent), with ScenarioNet's logs
+    named by their dataset (``scenarionet_nuscenes``, ``scenarionet_waymo``): they differ in kind (nuScenes'
+    are interpolated keyframes)."""
     p = log_dir / "log.json"
     if not p.exists():
         return "unknown"
-    return str(json.loads(p.read_text()).get("source_type", "unknown"))
-
-
-@dataclass
-class _Acc:
-    """Second differences of one quantity, gathered per run (for the pooled lag-1 autocorrelation)."""
-
-    parts: list[np.ndarray]
-
-    def add(self, d: np.ndarray) -> None:
-        if len(d):
-            self.parts.append(d)
+    s = str(json.loads(p.read_text()).get("source_type", "unknown"))
+    if s == "scenarionet":
+        s += "_" + log_dir.name.split("_", 1)[0]
+    return s
 
 
 def _figures(parts: list[np.ndarray], prefix: str) -> dict[str, float]:
@@ -221,11 +216,6 @@ def _stationary(parts: list[np.ndarray], prefix: str) -> dict[str, float]:
         den += float(np.sum(c * c))
     return {f"{prefix}_stat_sigma": float(_MAD * np.median(np.abs(dev))),
             f"{prefix}_stat_r1": num / den if den > 0 else float("nan")}
-
-
-def _yaw_d2(run: Run, h_s: float) -> np.ndarray:
-    d = second_difference(run.t_s, run.yaw, h_s)
-    return d[np.abs(d) < 1.0]
 
 
 def noise_figures(runs: Iterable[Run], h_s: float = 0.1) -> dict[str, dict[str, float]]:
@@ -319,4 +309,4 @@ def sources_in(out_dir: Path) -> dict[str, int]:
 
 
 __all__ = ["RANGE_BINS_M", "Run", "ar1_d2_autocorr", "ar1_d2_var", "dataset_runs", "log_runs", "noise_figures",
-           "rho_from_d2_r1", "robust_sd", "second_difference", "sources_in", "split_runs"]
+           "rho_from_d2_r1", "robust_sd", "second_difference", "source_of", "sources_in", "split_runs"]

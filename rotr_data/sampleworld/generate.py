@@ -85,7 +85,7 @@ class SampleWorldConfig(StrictConfig):
     sensor_range_m: PositiveFloat = 90.0
     # Perception noise calibrated on the AV2 Sensor tracks' second differences (bench/perception_noise.py,
     # rotr_data.realism): a sensor-model calibration, not the choice of a predictor constant.
-    pos_sigma: NonNegativeFloat = 0.09
+    pos_sigma: NonNegativeFloat = 0.095
     pos_sigma_per_m: NonNegativeFloat = 0.0008
     vel_sigma: NonNegativeFloat = 0.05
     vel_sigma_per_m: NonNegativeFloat = 0.001
@@ -94,11 +94,11 @@ class SampleWorldConfig(StrictConfig):
     accel_smoothing_s: PositiveFloat = 3.0
     """Time constant of the tracker's acceleration low-pass (s): a tracker's acceleration lags and smooths
     the true one."""
-    yaw_sigma: NonNegativeFloat = 0.003
+    yaw_sigma: NonNegativeFloat = 0.004
     yaw_sigma_per_m: NonNegativeFloat = 0.0
     noise_rho: Probability = 0.97
     """Per-0.1 s AR(1) coefficient of the perception errors' drift."""
-    noise_smoothing_s: NonNegativeFloat = 1.0
+    noise_smoothing_s: NonNegativeFloat = 1.2
     """Time constant of each stage of the second-order smoother after the drift (s; 0: the old raw AR(1))."""
     dropout_rate: Probability = 0.002
     id_churn_rate: Probability = 0.0005
@@ -148,7 +148,8 @@ class SampleWorldConfig(StrictConfig):
             vel_sigma=self.vel_sigma, vel_sigma_per_m=self.vel_sigma_per_m, acc_sigma=self.acc_sigma,
             acc_sigma_per_m=self.acc_sigma_per_m, accel_smoothing_s=self.accel_smoothing_s,
             yaw_sigma=self.yaw_sigma, yaw_sigma_per_m=self.yaw_sigma_per_m, noise_rho=self.noise_rho,
-            noise_smoothing_s=self.noise_smoothing_s, dropout_rate=self.dropout_rate, id_churn_rate=self.id_churn_rate, class_confusion=self.class_confusion,
+            noise_smoothing_s=self.noise_smoothing_s, dropout_rate=self.dropout_rate,
+            id_churn_rate=self.id_churn_rate, class_confusion=self.class_confusion,
         )
 
 

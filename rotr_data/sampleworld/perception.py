@@ -84,19 +84,19 @@ class PerceptionParams:
     """Noise model. Standard deviations are ``base + per_m * distance`` (m, m/s, m/s², rad)."""
 
     sensor_range_m: float = 90.0
-    pos_sigma: float = 0.09
+    pos_sigma: float = 0.095
     pos_sigma_per_m: float = 0.0008
     vel_sigma: float = 0.05
     vel_sigma_per_m: float = 0.001
     acc_sigma: float = 0.04
     acc_sigma_per_m: float = 0.0015
-    yaw_sigma: float = 0.003
+    yaw_sigma: float = 0.004
     yaw_sigma_per_m: float = 0.0
     accel_smoothing_s: float = 3.0
     """Time constant of the tracker's acceleration low-pass, s."""
     noise_rho: float = 0.97
     """Per-0.1 s AR(1) coefficient of the error drift (0.97: ~0.74 correlation over 1 s)."""
-    noise_smoothing_s: float = 1.0
+    noise_smoothing_s: float = 1.2
     """Time constant of each of the two first-order low-passes (a critically damped second-order smoother) the
     drift goes through before it is reported, s (0: none, the drift is reported as is). A smoothing tracker
     (or an offline annotation) has almost no step-to-step jitter: see :mod:`rotr_data.realism`."""

@@ -131,11 +131,14 @@ def _read_events(out_dir: Path) -> pa.Table:
     return pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
 
 
-def _t0_states(out_dir: Path, ev: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Target (x, y, yaw) at t0 per event row, map frame (m, rad), joined from the canonical tracks (NaN when
-    not found)."""
+def _t0_states(out_dir: Path, ev: pa.Table, tol_ns: int = 60_000_000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Target (x, y, yaw) at t0 per event row, map frame (m, rad), from the canonical track row nearest to t0
+    (within ``tol_ns``: some sources' event times are on a resampled grid, not the sweep times; NaN when not
+    found)."""
     out = np.full((3, ev.num_rows), np.nan)
-    logs = ev.column("log_id").to_numpy(zero_copy_only=False)
+    logs = ev.column("log_id").to_numpy(zero_copy_only=False).astype(str)
+    t0 = ev.column("t0_ns").to_numpy()
+    tids = ev.column("track_id").to_numpy(zero_copy_only=False).astype(str)
     rows = np.arange(ev.num_rows)
     for lid in np.unique(logs):
         sel = rows[logs == lid]
@@ -143,13 +146,19 @@ def _t0_states(out_dir: Path, ev: pa.Table) -> tuple[np.ndarray, np.ndarray, np.
         if not path.exists():
             continue
         tr = pq.read_table(path, columns=["timestamp_ns", "track_id", "x_m", "y_m", "yaw_rad"])
-        key = pa.table({"timestamp_ns": ev.column("t0_ns").take(pa.array(sel)),
-                        "track_id": ev.column("track_id").take(pa.array(sel)).cast(tr.schema.field("track_id").type),
-                        "_row": pa.array(sel)})
-        j = key.join(tr, ["timestamp_ns", "track_id"], join_type="left outer")
-        r = j.column("_row").to_numpy()
-        for k, name in enumerate(("x_m", "y_m", "yaw_rad")):
-            out[k, r] = j.column(name).to_numpy(zero_copy_only=False).astype(float)
+        tt = tr.column("track_id").to_numpy(zero_copy_only=False).astype(str)
+        ts = tr.column("timestamp_ns").to_numpy()
+        vals = np.stack([tr.column(c).to_numpy(zero_copy_only=False).astype(float)
+                         for c in ("x_m", "y_m", "yaw_rad")])
+        order = np.lexsort((ts, tt))
+        tt, ts, vals = tt[order], ts[order], vals[:, order]
+        for r in sel:
+            lo, hi = np.searchsorted(tt, tids[r], "left"), np.searchsorted(tt, tids[r], "right")
+            if lo == hi:
+                continue
+            k = lo + int(np.argmin(np.abs(ts[lo:hi] - t0[r])))
+            if abs(int(ts[k]) - int(t0[r])) <= tol_ns:
+                out[:, r] = vals[:, k]
     return out[0], out[1], out[2]
 
 
@@ -171,14 +180,18 @@ def _intersections(out_dir: Path) -> pa.Table:
     return pa.concat_tables(parts)
 
 
-def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None) -> dict[str, Any]:
+def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None,
+                      log_ids: set[str] | None = None) -> dict[str, Any]:
     """The figures above for the dataset in ``out_dir`` (values are None where undefined).
 
     ``js`` is the train/test divergence table (``stats.json``'s ``shift_js_divergence``); read from
-    ``stats/stats.json`` when not given.
+    ``stats/stats.json`` when not given. ``log_ids``: only the events of these logs (e.g. one real source of
+    a pooled build).
     """
     out_dir = Path(out_dir)
     ev = _read_events(out_dir)
+    if log_ids is not None and ev.num_rows:
+        ev = ev.filter(pc.is_in(ev.column("log_id"), pa.array(sorted(log_ids), pa.string())))
     fig: dict[str, Any] = {"events_before_cap": ev.num_rows}
     if ev.num_rows == 0:
         return fig
