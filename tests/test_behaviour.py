@@ -66,3 +66,54 @@ def test_a_map_without_intersections_does_not_break_the_figures(tmp_path: Path) 
         pq.write_table(pa.Table.from_pylist(rows, schema=schema), d / "intersections.parquet")
     it = _intersections(tmp_path)
     assert it.column("intersection_id").to_pylist() == ["m/1"]
+
+
+def _lane_world(tmp_path: Path, targets: list[tuple[float, float, float]]) -> None:
+    """One straight vehicle lane along +x (y = 0) in map ``m`` and each event's t0 box (x, y, yaw) in log L
+    (event k: track ``t{k}`` at ``k * 10 s``; a row 30 ms off t0 too, as a resampled source has)."""
+    d = tmp_path / "canonical" / "maps" / "m"
+    d.mkdir(parents=True)
+    cl = [[float(x), 0.0, 0.0] for x in range(0, 101, 10)]
+    pq.write_table(pa.table({"lane_type": ["vehicle"], "centerline": [cl]}), d / "lanes.parquet")
+    ld = tmp_path / "canonical" / "logs" / "L"
+    ld.mkdir(parents=True)
+    rows = [{"timestamp_ns": k * 10**10 + 30_000_000, "track_id": f"t{k}", "x_m": x, "y_m": y, "yaw_rad": yaw}
+            for k, (x, y, yaw) in enumerate(targets)]
+    pq.write_table(pa.Table.from_pylist(rows), ld / "tracks.parquet")
+
+
+def test_parked_cars_are_reported_apart_from_queued_ones(tmp_path: Path) -> None:
+    rows = [
+        ("1", "stationary", 0.0, 0.0, "stop"),   # queued at a light, on its lane
+        ("1", "stationary", 0.0, 0.0, "stop"),   # queued, facing the lane's other way (a box's yaw flips)
+        ("1", "stationary", 0.0, 0.0, ""),       # parked at the kerb, 3.5 m off the centreline
+        ("1", "stationary", 0.0, 0.0, ""),       # parked across the lane's direction (a lot)
+        ("2", "straight", 6.0, 0.8, ""),
+        ("2", "lane_change", 8.0, 0.2, ""),
+        ("3", "straight", 0.3, 0.1, ""),          # slow at t0: not a mover for the moving medians
+        ("3", "left", 4.0, 0.6, ""),
+    ]
+    targets = [(10.0, 0.3, 0.02), (20.0, -0.4, 3.1), (30.0, 3.5, 0.0), (40.0, 0.5, 1.57),
+               (50.0, 0.0, 0.0), (60.0, 1.0, 0.1), (70.0, 0.0, 0.0), (80.0, 0.0, 0.0)]
+    (tmp_path / "events").mkdir()
+    pq.write_table(_events(rows), tmp_path / "events" / "L.parquet")
+    _lane_world(tmp_path, targets)
+    fig = behaviour_figures(tmp_path, js={})
+    assert fig["parked_share"] == pytest.approx(2 / 8)
+    assert fig["parked_unknown_events"] == 0
+    assert fig["stationary_share_all"] == pytest.approx(4 / 8)
+    assert fig["stationary_share"] == pytest.approx(2 / 6)  # queued ones count, parked ones do not
+    assert fig["lane_change_share"] == pytest.approx(1 / 8)
+    assert fig["speed_moving_p50_mps"] == pytest.approx(6.0)  # median of 6, 8, 4
+    assert fig["accel_abs_moving_p50_mps2"] == pytest.approx(0.6)
+    # The same events restricted to a log subset: the figures of that subset.
+    assert behaviour_figures(tmp_path, js={}, log_ids={"other"})["events_before_cap"] == 0
+
+
+def test_without_lanes_nothing_is_parked(tmp_path: Path) -> None:
+    rows = [("1", "stationary", 0.0, 0.0, ""), ("2", "straight", 5.0, 0.1, "")]
+    (tmp_path / "events").mkdir()
+    pq.write_table(_events(rows), tmp_path / "events" / "L.parquet")
+    fig = behaviour_figures(tmp_path, js={})
+    assert fig["parked_share"] == 0.0 and fig["parked_unknown_events"] == 2
+    assert fig["stationary_share"] == fig["stationary_share_all"] == pytest.approx(0.5)
