@@ -252,7 +252,9 @@ def _state(xy: np.ndarray, speed: float = 5.0) -> AgentState:
 
 def test_perception_noise_grows_with_distance_and_excludes_the_ego() -> None:
     xy = np.array([[0.0, 0.0], [10.0, 0.0], [80.0, 0.0], [200.0, 0.0]])
-    per = Perception(PerceptionParams(dropout_rate=0.0, id_churn_rate=0.0), seed=0, log_index=0)
+    params = PerceptionParams(dropout_rate=0.0, id_churn_rate=0.0, pos_sigma=0.05, pos_sigma_per_m=0.0015,
+                              noise_smoothing_s=0.0)
+    per = Perception(params, seed=0, log_index=0)
     err = {1: [], 2: []}  # type: dict[int, list[float]]
     for k in range(400):
         f = per.observe(_state(xy), xy[0], 0, k * 0.1, k)
