@@ -2,8 +2,13 @@
 
 Per object within ``sensor_range_m`` of the ego (the ego itself excluded):
 
-* position/yaw/velocity/acceleration noise: AR(1) (temporally correlated, like a tracker's output) with
-  standard deviations growing linearly with distance; the reported covariances are those variances. The
+* position/yaw/velocity/acceleration noise: an AR(1) drift (per-step coefficient ``noise_rho``) run through a
+  critically damped second-order smoother (two first-order low-passes of ``noise_smoothing_s``) and rescaled
+  to unit variance, times standard deviations growing linearly with distance; the reported covariances are
+  those variances. The defaults are calibrated on the AV2 Sensor tracks (:mod:`rotr_data.realism`,
+  ``bench/perception_noise.py``): their error drifts over seconds (a 7 cm spread on parked cars) with almost
+  no step-to-step jitter (0.2 mm in the second difference), which a raw AR(1) cannot give. Calibrating the
+  sensor model on real tracks selects no predictor. The
   acceleration is what a tracker reports: the true acceleration low-passed (time constant
   ``accel_smoothing_s``) plus a small correlated error, not raw differentiated noise;
 * occlusion dropouts: a visible track is lost with a per-step probability that grows with distance, stays
