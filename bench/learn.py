@@ -98,7 +98,7 @@ RUNS: tuple[Run, ...] = (
         overrides={"context": False}, group="ablation"),
     Run("abl_nllmean", "Gaussian, cpu recipe with the means trained on the NLL", "gaussian", ALL, 0.3,
         overrides={"mean_loss": "nll"}, group="ablation"),
-    Run("abl_noaug", "Gaussian, cpu recipe without rot90 augmentation", "gaussian", ALL, 0.3,
+    Run("abl_noaug", "Gaussian, cpu recipe without augmentation (rot90 + mirror)", "gaussian", ALL, 0.3,
         overrides={"augment": "none"}, group="ablation"),
     Run("abl_grid_noprior", "Grid: + road (+ dynamic), cpu recipe without the prior maps", "grid", ALL, 0.3,
         overrides={"grid_prior": False}, group="ablation"),
