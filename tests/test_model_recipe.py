@@ -84,7 +84,7 @@ def test_no_val_split_warns_and_does_not_select_on_train(dataset: Path, tmp_path
     assert best["epoch"] == 2  # the last epoch, not the one with the lowest training loss
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"]["kinematics"] and cfg["model"]["residual"] == "route" and cfg["model"]["context"]
-    assert cfg["train"]["schedule"] == "cosine" and cfg["train"]["augment"] == "rot90"
+    assert cfg["train"]["schedule"] == "cosine" and cfg["train"]["augment"] == "rot90-mirror"
 
 
 def test_grid_eval_prints_expected_time(dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
