@@ -13,6 +13,7 @@ byte-identical for any worker count.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from concurrent.futures import ProcessPoolExecutor
@@ -28,7 +29,7 @@ from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, StrictConfig,
 from ..errors import ConfigError
 from .networks import GENERATED_LICENCE, OSM_LICENCE, NetworkSpec, build_network
 from .perception import PerceptionParams
-from .simulate import DT_S, SimStats, run_simulation
+from .simulate import DT_S, LateralParams, SimStats, run_simulation
 from .sumo import sumo_version
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
@@ -44,6 +45,30 @@ def _iterations(value: Any) -> Any:
             and not (5 <= value[0] <= value[1] <= 2000):
         raise ValueError("must be [min, max] with 5 <= min <= max <= 2000")
     return value
+
+
+def _range(lo: float, hi: float) -> BeforeValidator:
+    """A value or a ``[min, max]`` range within ``[lo, hi]``, as a (min, max) tuple (a value v is (v, v))."""
+    def check(value: Any) -> Any:
+        value = seq_to_tuple(value)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = (value, value)
+        if isinstance(value, tuple) and len(value) == 2 and \
+                all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+            if not lo <= value[0] <= value[1] <= hi:
+                raise ValueError(f"must be a value or [min, max] with {lo:g} <= min <= max <= {hi:g}")
+            return (float(value[0]), float(value[1]))
+        return value  # the wrong type is named by the tuple[float, float] check
+
+    return BeforeValidator(check)
+
+
+FloatRange = tuple[float, float]
+NETWORK_DRAW_SALT = 0xD0_4A1
+"""Seeds the per-network draws of the randomized fields (:meth:`SampleWorldConfig.network_draws`)."""
+PERCEPTION_SIGMAS = ("pos_sigma", "pos_sigma_per_m", "vel_sigma", "vel_sigma_per_m", "acc_sigma",
+                     "acc_sigma_per_m", "yaw_sigma", "yaw_sigma_per_m")
+"""The perception model's noise sigmas that ``perception_noise_scale`` multiplies."""
 
 
 class SampleWorldConfig(StrictConfig):
@@ -99,6 +124,27 @@ class SampleWorldConfig(StrictConfig):
     class_confusion: Probability = 0.03
     ego_pos_sigma: NonNegativeFloat = 0.02
     """Localization noise of the ego odometry, m."""
+    parking_edge_share: Probability = 0.4
+    """Share of the road edges (at least 40 m long) with kerbside parking; 0: no parked cars."""
+    parking_occupancy: Probability = 0.6
+    """Share of the kerbside spaces (6.5 m each) holding a parked car when the simulation starts."""
+    parking_turnover: Probability = 0.15
+    """Share of the parked cars that pull out during the simulation; as many cars arrive and park."""
+    speed_factor_mean: Annotated[FloatRange, _range(0.5, 1.5)] = (1.1, 1.1)
+    """Mean drivers' speed factor (desired speed / speed limit); a [min, max] range is drawn per network."""
+    speed_factor_dev: Annotated[float, Field(ge=0.0, le=0.5)] = 0.1
+    """Standard deviation of the drivers' speed factor over the vehicles of a network."""
+    lane_offset_sigma_m: Annotated[FloatRange, _range(0.0, 1.0)] = (0.3, 0.3)
+    """Standard deviation of a driver's constant lateral offset from the lane centre line (m); a
+    [min, max] range is drawn per network. Bounded so that the vehicle stays in its lane."""
+    lane_wander_m: Annotated[FloatRange, _range(0.0, 0.5)] = (0.1, 0.1)
+    """Amplitude of each of the two slow (15-45 s) sinusoids a driver wanders by about that offset (m);
+    a [min, max] range is drawn per network."""
+    perception_noise_scale: Annotated[FloatRange, _range(0.0, 10.0)] = (1.0, 1.0)
+    """Factor on every perception noise sigma (position, velocity, acceleration, yaw; base and per metre);
+    a [min, max] range is drawn per network."""
+    lefthand_share: Probability = 0.0
+    """Share of the generated networks built for left-hand traffic (mirrored: traffic keeps left)."""
 
     @model_validator(mode="after")
     def _has_networks(self) -> SampleWorldConfig:
@@ -119,13 +165,25 @@ class SampleWorldConfig(StrictConfig):
         lo, hi = self.generated_iterations
         for k in range(self.generated_networks):
             s = self.seed * 1000 + k
+            # Low-discrepancy choice of the left-hand networks: the share holds over any first n networks.
+            lefthand = (k * 0.6180339887498949 + 0.5) % 1.0 < self.lefthand_share
             iters = lo + (s * 7919) % (hi - lo + 1)
             # Generated networks are placed on a fictitious grid of origins so that no two share a place.
             specs.append(NetworkSpec(name=f"gen_s{self.seed}_{k:03d}", kind="generated", seed=s, iterations=iters,
                                      max_lanes=self.max_lanes, min_edge_m=60.0 + 10.0 * (k % 3),
                                      max_edge_m=160.0 + 20.0 * (k % 4),
-                                     origin_lat_lon=(10.0 + 0.1 * (k // 50), 10.0 + 0.1 * (k % 50))))
+                                     origin_lat_lon=(10.0 + 0.1 * (k // 50), 10.0 + 0.1 * (k % 50)),
+                                     lefthand=lefthand))
         return specs
+
+    def network_draws(self, k: int) -> dict[str, float]:
+        """The randomized fields' values for network ``k`` (uniform in each [min, max]; fixed by seed, k)."""
+        import numpy as np
+
+        rng = np.random.default_rng([self.seed, k, NETWORK_DRAW_SALT])
+        names = ("speed_factor_mean", "lane_offset_sigma_m", "lane_wander_m", "perception_noise_scale")
+        u = rng.random(len(names))
+        return {n: float(lo + x * (hi - lo)) for n, x, (lo, hi) in zip(names, u, (getattr(self, n) for n in names))}
 
     @property
     def n_logs(self) -> int:
@@ -235,9 +293,17 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
     atomic_write_bytes(map_path, osm)
     licence = spec.licence or config_licence(spec)
     start_hour = (6.5 + 1.7 * k) % 24.0
+    draws = config.network_draws(k)
     dcfg = DemandConfig(vehicles_per_lane_km_h=config.vehicles_per_lane_km_h, peak_factor=config.peak_factor,
                         start_hour=start_hour, bicycle_share=config.bicycle_share,
-                        pedestrians_per_vehicle=config.pedestrians_per_vehicle)
+                        pedestrians_per_vehicle=config.pedestrians_per_vehicle,
+                        parking_edge_share=config.parking_edge_share, parking_occupancy=config.parking_occupancy,
+                        parking_turnover=config.parking_turnover, speed_factor_mean=draws["speed_factor_mean"],
+                        speed_factor_dev=config.speed_factor_dev)
+    base = config.perception_params()
+    scale = draws["perception_noise_scale"]
+    perception = dataclasses.replace(base, **{n: getattr(base, n) * scale for n in PERCEPTION_SIGMAS})
+    lateral = LateralParams(offset_sigma_m=draws["lane_offset_sigma_m"], wander_m=draws["lane_wander_m"])
     record_s = config.log_duration_s
     routes = write_demand(net, work / "demand", seed=spec.seed * 31 + config.seed, lane_km=_lane_km(index),
                           duration_s=config.warmup_s + record_s, config=dcfg)
@@ -266,9 +332,9 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
         stats: SimStats = run_simulation(
             net=net, routes=routes, index=index, seed=config.seed * 7 + k, n_egos=config.egos_per_network,
             warmup_s=config.warmup_s, record_s=record_s, start_stamp_ns=start_ns,
-            perception=config.perception_params(), ego_pos_sigma=config.ego_pos_sigma, make_writer=make_writer,
+            perception=perception, ego_pos_sigma=config.ego_pos_sigma, make_writer=make_writer,
             progress_cb=progress_cb, meter_halted_share=config.meter_halted_share,
-            ego_spread_m=config.ego_spread_m,
+            ego_spread_m=config.ego_spread_m, lateral=lateral,
         )
         for w in writers:
             # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
@@ -295,7 +361,9 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
                "real_time_factor": round(stats.sim_seconds / max(stats.wall_seconds, 1e-9), 2),
                "messages": stats.messages, "objects": stats.objects, "teleports": stats.teleports,
                "collisions": stats.collisions, "max_vehicles": stats.max_vehicles, "logs": stats.logs_written,
-               "metered_trips": stats.metered_trips, "halted_share_mean": round(stats.halted_share_mean, 4)},
+               "metered_trips": stats.metered_trips, "halted_share_mean": round(stats.halted_share_mean, 4),
+               "parked_vehicles": stats.parked_vehicles, "lefthand": spec.lefthand,
+               "draws": {n: round(v, 4) for n, v in draws.items()}},
         warnings=warnings,
     )
 

@@ -12,7 +12,8 @@ frame; ``local_x``/``local_y`` tags carry it exactly):
   lane(s) (a chain through an internal junction is merged), with ``virtual`` bounds that start at the
   incoming lanelet's end points and end at the outgoing lanelet's start points, so that Lanelet2's routing
   graph links them. At intersections it carries ``turn_direction`` from the connection's ``dir``
-  (``s`` straight, ``l``/``L`` left, ``r``/``R`` right, ``t`` left) and ``intersection_area``.
+  (``s`` straight, ``l``/``L`` left, ``r``/``R`` right, ``t`` left; right in left-hand traffic) and
+  ``intersection_area``.
 * **Intersections** are junctions joining at least three roads (distinct neighbouring junctions over
   vehicle edges); their junction shape becomes an ``intersection_area`` polygon.
 * **Signals.** A signal group is one traffic-light program's set of link indices whose state is the same in
@@ -29,6 +30,9 @@ frame; ``local_x``/``local_y`` tags carry it exactly):
   every incoming lanelet, its stop line and a stop sign. ``right_before_left`` junctions have no element
   (Lanelet2's default rule for an unsigned junction).
 * **Crossings** become ``crosswalk`` lanelets.
+* **Left-hand traffic** (a net written with ``--lefthand``): SUMO's lane 0 is then the leftmost lane (the
+  kerb's), so the bounds are mirrored (the kerb is each lanelet's left bound, the centre line its right), a
+  turnaround (``t``) is a ``right`` turn, and poles and signs stand on the left kerb.
 
 Signal groups that cannot be mapped to road lanes (a program whose links are all pedestrian) are counted
 in :attr:`NetIndex.warnings` and left out; the logs keep going.
@@ -58,6 +62,8 @@ CONTROL_OF_TYPE = {
 UPSTREAM_LIGHT_M = 60.0
 """How far (m) upstream of its stop line a light governs the lanelets of a split approach."""
 TURN_OF_DIR = {"s": "straight", "l": "left", "L": "left", "r": "right", "R": "right", "t": "left"}
+TURN_OF_DIR_LEFTHAND = {**TURN_OF_DIR, "t": "right"}
+"""A turnaround crosses the opposite traffic: to the left in right-hand traffic, to the right in left-hand."""
 # SUMO signal character -> index into rotr_data.ros2.frames.TL_COLORS (0 unknown, 1 red, 2 amber, 3 green) and
 # TL_STATUSES (2 solid on, 3 flashing).
 _COLOR = {"G": 3, "g": 3, "y": 2, "Y": 2, "r": 1, "u": 1, "s": 1, "o": 2, "O": 0}
@@ -183,6 +189,16 @@ def _origin_of(net: object, fallback: tuple[float, float]) -> tuple[float, float
     return float(lat), float(lon)
 
 
+def is_lefthand(path: Path) -> bool:
+    """Whether the SUMO network at ``path`` is for left-hand traffic (``lefthand="true"`` on its root)."""
+    import re
+
+    with open(path, "rb") as f:
+        head = f.read(8192).decode("utf-8", errors="replace")
+    m = re.search(r"<net\b[^>]*>", head)
+    return bool(m and re.search(r'\blefthand="(true|1)"', m.group(0)))
+
+
 def read_net(path: Path) -> object:
     """Parse a SUMO network with sumolib (internal lanes, signal programs); errors name the file."""
     import sumolib
@@ -197,6 +213,9 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
                 generator: str = "rotr sample city") -> NetIndex:
     """Convert the SUMO network at ``path`` into a Lanelet2 document and its signal index."""
     net = read_net(path)
+    lefthand = is_lefthand(path)
+    side = -1.0 if lefthand else 1.0  # +1: lane 0 is the rightmost (the kerb on the right)
+    turn_of = TURN_OF_DIR_LEFTHAND if lefthand else TURN_OF_DIR
     b = _Builder()
     warnings: list[str] = []
 
@@ -219,12 +238,13 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
         shapes = [_dedupe(np.asarray(ln.getShape(), dtype=np.float64)[:, :2]) for ln in lanes]
         widths = [float(ln.getWidth()) for ln in lanes]
         bidi = (e.getToNode().getID(), e.getFromNode().getID()) in pairs
-        bounds: list[np.ndarray] = [_offset(shapes[0], -0.5 * widths[0])]
+        # bounds[0] is the kerb's, bounds[-1] the centre side's (SUMO counts lanes from the kerb).
+        bounds: list[np.ndarray] = [_offset(shapes[0], -side * 0.5 * widths[0])]
         for k in range(1, len(lanes)):
-            lft = _offset(shapes[k - 1], 0.5 * widths[k - 1])
-            rgt = _offset(shapes[k], -0.5 * widths[k])
+            lft = _offset(shapes[k - 1], side * 0.5 * widths[k - 1])
+            rgt = _offset(shapes[k], -side * 0.5 * widths[k])
             bounds.append(0.5 * (lft + rgt) if len(lft) == len(rgt) else lft)
-        bounds.append(_offset(shapes[-1], 0.5 * widths[-1]))
+        bounds.append(_offset(shapes[-1], side * 0.5 * widths[-1]))
         ways: list[tuple[int, list[int]]] = []
         for k, bxy in enumerate(bounds):
             if k == 0:
@@ -238,12 +258,13 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
             kmh = max(round(float(ln.getSpeed()) * 3.6), 5)
             tags = {"type": "lanelet", "subtype": "road", "location": "urban", "one_way": "yes",
                     "participant:vehicle": "yes", "speed_limit": str(kmh)}
-            ll = Lanelet(b.new_id(), ways[k + 1][0], ways[k][0], tags)
+            lw, rw = (ways[k], ways[k + 1]) if lefthand else (ways[k + 1], ways[k])
+            ll = Lanelet(b.new_id(), lw[0], rw[0], tags)
             b.lanelets.append(ll)
             lane_ll[ln.getID()] = ll.id
             lane_lanelet_obj[ln.getID()] = ll
-            lane_starts[ln.getID()] = (ways[k + 1][1][0], ways[k][1][0])
-            lane_ends[ln.getID()] = (ways[k + 1][1][-1], ways[k][1][-1])
+            lane_starts[ln.getID()] = (lw[1][0], rw[1][0])
+            lane_ends[ln.getID()] = (lw[1][-1], rw[1][-1])
 
     # ---- intersections -----------------------------------------------------------------------------------
     neighbours: dict[str, set[str]] = {}
@@ -313,7 +334,7 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
                     "participant:vehicle": "yes", "speed_limit": str(max(round(speed * 3.6), 5))}
             jid = c.getFrom().getToNode().getID()
             if jid in area_of:
-                tags["turn_direction"] = TURN_OF_DIR.get(c.getDirection(), "straight")
+                tags["turn_direction"] = turn_of.get(c.getDirection(), "straight")
                 tags["intersection_area"] = str(area_of[jid])
             ll = Lanelet(b.new_id(), lw, rw, tags)
             b.lanelets.append(ll)
@@ -384,13 +405,15 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
                 g_tls.append(tls.getID())
                 g_link.append(ks[0])
                 ends = [lane_ends[lid] for lid in in_lanes]
-                # Stop line from the right bound of the rightmost lane to the left bound of the leftmost.
-                p_r = b.points[ends[0][1]]
-                p_l = b.points[ends[-1][0]]
+                # Stop line from the right bound of the rightmost lane to the left bound of the leftmost
+                # (in_lanes go from the kerb outwards: right to left, or left to right in left-hand traffic).
+                p_r = b.points[ends[-1][1] if lefthand else ends[0][1]]
+                p_l = b.points[ends[0][0] if lefthand else ends[-1][0]]
                 sl = b.way([b.pt(p_r[0], p_r[1]), b.pt(p_l[0], p_l[1])], {"type": "stop_line"})
                 d = np.array([p_l[0] - p_r[0], p_l[1] - p_r[1]])
                 d = d / max(float(np.linalg.norm(d)), 1e-9)
-                base = np.array(p_r[:2]) - 1.0 * d
+                # The pole stands 1 m beyond the kerb: right of the stop line (left in left-hand traffic).
+                base = np.array(p_l[:2]) + 1.6 * d if lefthand else np.array(p_r[:2]) - 1.0 * d
                 pole = b.way([b.pt(base[0], base[1], 5.0), b.pt(base[0] - 0.6 * d[0], base[1] - 0.6 * d[1], 5.0)],
                              {"type": "traffic_light", "subtype": "red_yellow_green", "height": "1.2"})
                 b.regelems.append(RegElem(rid, {"type": "regulatory_element", "subtype": "traffic_light"},
@@ -460,7 +483,7 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
             members += [("way", stop_of(lid), "ref_line") for lid in inc]
             for lid in inc:
                 xy = np.asarray(net.getLane(lid).getShape(), dtype=np.float64)[-2:, :2]  # type: ignore[attr-defined]
-                p = _offset(xy, -0.5 * float(net.getLane(lid).getWidth()) - 1.0)[-1]  # type: ignore[attr-defined]
+                p = _offset(xy, -side * (0.5 * float(net.getLane(lid).getWidth()) + 1.0))[-1]  # type: ignore[attr-defined]
                 members.append(("way", b.way([b.pt(p[0], p[1], 2.0), b.pt(p[0] + 0.3, p[1] + 0.3, 2.0)],
                                              dict(sign_tags)), "refers"))
             rid = b.new_id()
@@ -479,7 +502,7 @@ def convert_net(path: Path, *, origin_lat_lon: tuple[float, float] = (49.0, 8.4)
         members += [("way", stop_of(lid), "ref_line") for lid in minor]
         if typ == "priority_stop":
             xy = np.asarray(net.getLane(minor[0]).getShape(), dtype=np.float64)[-2:, :2]  # type: ignore[attr-defined]
-            p = _offset(xy, -3.0)[-1]
+            p = _offset(xy, -side * 3.0)[-1]
             members.append(("way", b.way([b.pt(p[0], p[1], 2.0), b.pt(p[0] + 0.3, p[1] + 0.3, 2.0)],
                                          dict(sign_tags)), "refers"))
         rid = b.new_id()

@@ -51,7 +51,9 @@ class NetworkSpec:
     ``kind`` is ``generated``, ``osm`` or ``net``. ``path`` is the OSM or net file (``osm``/``net``; empty for
     the built-in Helsinki extract). For ``generated``: ``seed``, ``iterations`` (netgenerate growth steps, about
     the number of edges), edge lengths ``min_edge_m``..``max_edge_m`` and ``max_lanes`` (1-3).
-    ``origin_lat_lon`` places a network without its own projection on the globe (degrees).
+    ``origin_lat_lon`` places a network without its own projection on the globe (degrees). ``lefthand``
+    (generated networks): built for left-hand traffic (``--lefthand``: vehicles keep left, roundabouts turn
+    clockwise, unsigned junctions give way to the left).
     """
 
     name: str
@@ -63,6 +65,7 @@ class NetworkSpec:
     max_lanes: int = 2
     path: str = ""
     origin_lat_lon: tuple[float, float] = (49.0, 8.4)
+    lefthand: bool = False
 
     @property
     def licence(self) -> str:
@@ -140,8 +143,9 @@ def _arms(incident: list[tuple[float, ET.Element, bool, float]]) -> list[float]:
     return arms
 
 
-def _make_roundabout(net: _PlainNet, node: ET.Element) -> bool:
-    """Replace junction ``node`` by a one-lane roundabout: one ring node per arm, ring edges counter-clockwise.
+def _make_roundabout(net: _PlainNet, node: ET.Element, *, lefthand: bool = False) -> bool:
+    """Replace junction ``node`` by a one-lane roundabout: one ring node per arm, ring edges counter-clockwise
+    (clockwise in left-hand traffic).
 
     Arms keep their far ends; their near ends move to the ring. Returns False (nothing changed) unless the
     junction has 3-4 arms at least 50 degrees apart and long enough for a ring.
@@ -169,13 +173,15 @@ def _make_roundabout(net: _PlainNet, node: ET.Element) -> bool:
         e.attrib.pop("shape", None)
         net.incident.setdefault(ring_ids[k], []).append(e)
     ring_edges = []
+    step = -1 if lefthand else 1
     for k, rid in enumerate(ring_ids):
         eid = f"{nid}_ring{k}"
         ring_edges.append(eid)
-        ring = ET.SubElement(edges, "edge", id=eid, attrib={"from": rid, "to": ring_ids[(k + 1) % len(ring_ids)]},
+        nxt = ring_ids[(k + step) % len(ring_ids)]
+        ring = ET.SubElement(edges, "edge", id=eid, attrib={"from": rid, "to": nxt},
                              numLanes="1", speed="8.33", priority="10")
         net.incident.setdefault(rid, []).append(ring)
-        net.incident.setdefault(ring_ids[(k + 1) % len(ring_ids)], []).append(ring)
+        net.incident.setdefault(nxt, []).append(ring)
     ET.SubElement(edges, "roundabout", nodes=" ".join(ring_ids), edges=" ".join(ring_edges))
     nodes.remove(node)
     net.incident.pop(nid, None)
@@ -187,6 +193,7 @@ def build_generated_network(spec: NetworkSpec, out: Path) -> Path:
     work = out.parent / f".{out.stem}.work"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
+    side = ["--lefthand"] if spec.lefthand else []
     try:
         prefix = work / "g"
         run_tool([
@@ -196,7 +203,7 @@ def build_generated_network(spec: NetworkSpec, out: Path) -> Path:
             "--rand.neighbor-dist6", "0", "--random-lanenumber", "-L", str(spec.max_lanes),
             "--turn-lanes", "1", "--turn-lanes.length", "30", "-S", "13.89", "--junctions.join",
             "--no-turnarounds.except-deadend", "--plain-output-prefix", str(prefix), "-o", str(work / "raw.net.xml"),
-            "--no-warnings",
+            "--no-warnings", *side,
         ], what=f"netgenerate seed {spec.seed}")
         ntree, etree = ET.parse(f"{prefix}.nod.xml"), ET.parse(f"{prefix}.edg.xml")
         nodes, edges = ntree.getroot(), etree.getroot()
@@ -211,14 +218,16 @@ def build_generated_network(spec: NetworkSpec, out: Path) -> Path:
                 continue
             kind = kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
             if kind == "roundabout":
-                if deg <= 4 and _make_roundabout(plain, node):
+                if deg <= 4 and _make_roundabout(plain, node, lefthand=spec.lefthand):
                     continue
                 kind = "priority"
+            if kind == "right_before_left" and spec.lefthand:
+                kind = "left_before_right"  # the unsigned junction's rule of left-hand traffic
             node.set("type", kind)
         ntree.write(work / "n.nod.xml", encoding="utf-8", xml_declaration=True)
         etree.write(work / "e.edg.xml", encoding="utf-8", xml_declaration=True)
         run_tool(["netconvert", "--node-files", str(work / "n.nod.xml"), "--edge-files", str(work / "e.edg.xml"),
-                  "-o", str(out), *_NETCONVERT_COMMON], what=f"netconvert of generated network {spec.name}")
+                  "-o", str(out), *_NETCONVERT_COMMON, *side], what=f"netconvert of generated network {spec.name}")
         _strip_header(out)
     finally:
         shutil.rmtree(work, ignore_errors=True)

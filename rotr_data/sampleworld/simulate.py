@@ -37,9 +37,46 @@ DT_S = 0.1
 _TYPES: dict[str, tuple[int, float, float, float]] = {
     "car": (CAR, 4.6, 1.85, 1.5), "truck": (TRUCK, 8.5, 2.5, 3.3), "bus": (BUS, 12.0, 2.55, 3.2),
     "motorcycle": (MOTORCYCLE, 2.2, 0.8, 1.4), "bike": (BICYCLE, 1.8, 0.6, 1.7), "ego": (CAR, 4.8, 1.9, 1.6),
+    "parked_car": (CAR, 4.6, 1.85, 1.5),
 }
 _PED = (PEDESTRIAN, 0.5, 0.5, 1.75)
 PERSON_SLOT_BASE = 1_000_000
+PARKED_TYPE = "parked_car"
+LANE_WIDTH_M = 3.2
+"""Lane width the lateral offsets are bounded by (SUMO's default width, the generated networks' lanes)."""
+WANDER_PERIOD_S = (15.0, 45.0)
+"""Periods of the two slow sinusoids of a driver's lane-keeping wander (drawn per vehicle, s)."""
+
+
+@dataclass(frozen=True)
+class LateralParams:
+    """Imperfect lane keeping: SUMO drives every vehicle on its lane's centre line; a driver keeps a
+    constant offset of ``N(0, offset_sigma_m)`` and wanders about it by two slow sinusoids of amplitude
+    ``wander_m`` each (periods in :data:`WANDER_PERIOD_S`). The offset is bounded so that the vehicle stays in
+    its lane (0.1 m of margin to a :data:`LANE_WIDTH_M` lane; at most 0.6 m); parked cars and pedestrians keep
+    SUMO's position. All 0: vehicles on the centre line."""
+
+    offset_sigma_m: float = 0.0
+    wander_m: float = 0.0
+
+    def draw(self, rng: np.random.Generator, width_m: float) -> tuple[float, ...]:
+        limit = min(max(0.5 * (LANE_WIDTH_M - width_m) - 0.1, 0.0), 0.6)
+        u = rng.random(5)
+        return (float(rng.standard_normal()) * self.offset_sigma_m, limit,
+                self.wander_m, WANDER_PERIOD_S[0] + u[0] * (WANDER_PERIOD_S[1] - WANDER_PERIOD_S[0]),
+                2 * math.pi * u[1], WANDER_PERIOD_S[0] + u[2] * (WANDER_PERIOD_S[1] - WANDER_PERIOD_S[0]),
+                2 * math.pi * u[3])
+
+
+def lateral_offsets(lat: np.ndarray, t_s: float) -> np.ndarray:
+    """Offsets (N,) m to the left of the driving direction at time ``t_s`` for per-vehicle rows of
+    :meth:`LateralParams.draw` (N, 7)."""
+    if not len(lat):
+        return np.zeros(0)
+    bias, lim, amp, p1, f1, p2, f2 = lat.T
+    off = bias + amp * (np.sin(2 * math.pi * t_s / np.maximum(p1, 1e-9) + f1)
+                        + np.sin(2 * math.pi * t_s / np.maximum(p2, 1e-9) + f2))
+    return np.clip(off, -lim, lim)
 """Agent ids of pedestrians start here (vehicles count from 0)."""
 
 
@@ -71,6 +108,8 @@ class SimStats:
     egos_lost: int = 0
     metered_trips: int = 0
     """Trips not admitted because the network was congested (insertion metering)."""
+    parked_vehicles: int = 0
+    """``parked_car`` vehicles simulated (kerbside parking, :func:`.demand.write_parking`)."""
     halted_share_mean: float = 0.0
     """Mean share of the network's vehicles standing (< 0.1 m/s) while recording."""
     warnings: list[str] = field(default_factory=list)
@@ -88,10 +127,23 @@ class _Agents:
         self.prev_rate: dict[int, float] = {}
         self.n_veh = 0
         self.n_ped = 0
+        self.parked: list[bool] = []
+        """A ``parked_car`` (kerbside parking): no lane-keeping wander, not counted by insertion metering."""
+        self.lat: list[tuple[float, float, float, float, float, float, float]] = []
+        """Lateral offset in the lane per slot: (bias, limit, amp1, period1, phase1, amp2 period2... m, s)."""
 
-    def add(self, sid: str, type_id: str, person: bool) -> int:
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(parked (S,) bool, lateral parameters (S, 7)) per slot, rebuilt only when agents were added."""
+        if getattr(self, "_cache_n", -1) != len(self.lat):
+            self._cache = (np.asarray(self.parked, dtype=bool), np.asarray(self.lat, dtype=np.float64).reshape(-1, 7))
+            self._cache_n = len(self.lat)
+        return self._cache
+
+    def add(self, sid: str, type_id: str, person: bool, lat: tuple[float, ...] = (0.0,) * 7) -> int:
         k = len(self.label)
         self.slot[sid] = k
+        self.parked.append(type_id.split("@")[0] == PARKED_TYPE)
+        self.lat.append(lat)  # type: ignore[arg-type]
         if person:
             lab, ln, wd, ht = _PED
             self.agent_id.append(PERSON_SLOT_BASE + self.n_ped)
@@ -138,6 +190,7 @@ def run_simulation(
     *, net: Path, routes: list[Path], index: NetIndex, seed: int, n_egos: int, warmup_s: float,
     record_s: float, start_stamp_ns: int, perception: PerceptionParams, ego_pos_sigma: float,
     make_writer: Any, progress_cb: Any = None, meter_halted_share: float = 1.0, ego_spread_m: float = 0.0,
+    lateral: LateralParams | None = None,
 ) -> SimStats:
     """Simulate ``warmup_s + record_s`` seconds and record ``n_egos`` logs.
 
@@ -151,6 +204,9 @@ def run_simulation(
     inserted at the start.
 
     ``make_writer(k)`` returns the MCAP writer of ego ``k`` (or None to simulate without writing).
+    ``lateral`` is the vehicles' imperfect lane keeping (:class:`LateralParams`; None: on the centre line).
+    Parked cars (``parked_car`` vehicles of :func:`.demand.write_parking`) are recorded like any vehicle and
+    not counted by insertion metering.
     """
     import os
 
@@ -163,7 +219,9 @@ def run_simulation(
 
     stats = SimStats()
     t_wall = time.perf_counter()
-    cmd = ["sumo", "-n", str(net), "-a", str(routes[0]), "-r", ",".join(str(r) for r in routes[1:]),
+    adds = [str(r) for r in routes if r.name.endswith(".add.xml")]
+    cmd = ["sumo", "-n", str(net), "-a", ",".join(adds),
+           "-r", ",".join(str(r) for r in routes if not r.name.endswith(".add.xml")),
            "--step-length", f"{DT_S}", "--time-to-teleport", "-1", "--time-to-teleport.highways", "-1",
            "--no-step-log", "--no-warnings", "--seed", str(seed), "--device.rerouting.probability", "0.5",
            "--device.rerouting.period", "60", "--collision.action", "warn", "--collision.check-junctions",
@@ -181,7 +239,8 @@ def run_simulation(
         return _run(ls, tc, stats, t_wall, index=index, seed=seed, n_egos=n_egos, warmup_s=warmup_s,
                     record_s=record_s, start_stamp_ns=start_stamp_ns, perception=perception,
                     ego_pos_sigma=ego_pos_sigma, make_writer=make_writer, progress_cb=progress_cb,
-                    meter_halted_share=meter_halted_share, ego_spread_m=ego_spread_m)
+                    meter_halted_share=meter_halted_share, ego_spread_m=ego_spread_m,
+                    lateral=lateral or LateralParams())
     finally:
         with contextlib.suppress(Exception):  # nothing to close after a failed start
             ls.close()
@@ -222,8 +281,9 @@ def _pick_egos(ls: Any, tc: Any, egos: list[str], n_egos: int, rng: np.random.Ge
 def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, seed: int, n_egos: int,
          warmup_s: float, record_s: float, start_stamp_ns: int, perception: PerceptionParams,
          ego_pos_sigma: float, make_writer: Any, progress_cb: Any, meter_halted_share: float,
-         ego_spread_m: float) -> SimStats:
+         ego_spread_m: float, lateral: LateralParams) -> SimStats:
     rng = np.random.default_rng([seed, 0xE60])
+    lat_rng = np.random.default_rng([seed, 0x1A7])
     edges = list(index.road_edges)
     # Ego candidates: start on random edges, head for far ones; two spares in case an insertion fails.
     egos: list[str] = []
@@ -278,7 +338,10 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
                 stats.metered_trips += 1
                 continue
             ls.vehicle.subscribe(v, veh_vars)
-            agents.add(v, ls.vehicle.getTypeID(v), False)
+            tid = ls.vehicle.getTypeID(v)
+            width = _TYPES.get(tid.split("@")[0], _TYPES["car"])[2]
+            stats.parked_vehicles += tid == PARKED_TYPE
+            agents.add(v, tid, False, (0.0,) * 7 if tid == PARKED_TYPE else lateral.draw(lat_rng, width))
         for p in ls.simulation.getDepartedPersonIDList():
             ls.person.subscribe(p, ped_vars)
             agents.add(p, "", True)
@@ -308,7 +371,9 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         ang = np.fromiter((d[tc.VAR_ANGLE] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
         spd = np.fromiter((d[tc.VAR_SPEED] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
         n_veh = len(vres)
-        halted = float((spd[:n_veh] < 0.1).mean()) if n_veh else 0.0
+        parked_all, lat_all = agents.arrays()
+        parked = parked_all[slot[:n_veh]]
+        halted = float((spd[:n_veh][~parked] < 0.1).mean()) if (~parked).any() else 0.0
         metering = halted > meter_halted_share
         if step >= n_warm:
             halted_sum += halted
@@ -321,6 +386,9 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         # SUMO positions a vehicle by its front bumper; perception reports box centres.
         is_veh = np.arange(n) < len(vres)
         pos[is_veh] -= 0.5 * dims[is_veh, :1] * np.stack([np.cos(yaw[is_veh]), np.sin(yaw[is_veh])], 1)
+        if lateral.offset_sigma_m > 0 or lateral.wander_m > 0:
+            off = lateral_offsets(lat_all[slot[:n_veh]], (step + 1) * DT_S)
+            pos[:n_veh] += off[:, None] * np.stack([-np.sin(yaw[:n_veh]), np.cos(yaw[:n_veh])], 1)
         prev = np.array([agents.prev_yaw.get(int(s), np.nan) for s in slot])
         dyaw = np.arctan2(np.sin(yaw - prev), np.cos(yaw - prev))
         raw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
