@@ -20,7 +20,7 @@ VTYPES_XML = """<?xml version="1.0" encoding="UTF-8"?>
 <additional>
     <vTypeDistribution id="vehicles">
         <vType id="car" vClass="passenger" length="4.6" width="1.85" height="1.5" probability="0.86"
-               carFollowModel="Krauss" sigma="0" accel="0.8" decel="1.5" minGap="2.5" tau="1.2"
+               carFollowModel="Krauss" sigma="0" accel="1.2" decel="2.0" minGap="2.5" tau="1.2"
                speedFactor="{speed_factor}" {lc}/>
         <vType id="truck" vClass="truck" length="8.5" width="2.5" height="3.3" probability="0.06"
                carFollowModel="Krauss" sigma="0" accel="0.8" decel="2.0" minGap="2.5" tau="1.5" {lc}/>
@@ -79,9 +79,9 @@ class DemandConfig:
     more turning traffic."""
     parking_edge_share: float = 0.0
     """Share of the road edges (at least :data:`PARKING_MIN_EDGE_M` long) with a kerbside parking lane."""
-    parking_occupancy: float = 0.7
+    parking_occupancy: float = 0.5
     """Share of the kerbside spaces taken when the simulation starts."""
-    parking_turnover: float = 0.15
+    parking_turnover: float = 0.05
     """Share of the parked cars that leave during the simulation; as many cars arrive and park."""
     speed_factor_mean: float = 1.0
     """Mean of the drivers' speed factor (desired speed / speed limit)."""

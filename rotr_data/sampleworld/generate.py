@@ -124,11 +124,11 @@ class SampleWorldConfig(StrictConfig):
     class_confusion: Probability = 0.03
     ego_pos_sigma: NonNegativeFloat = 0.02
     """Localization noise of the ego odometry, m."""
-    parking_edge_share: Probability = 0.4
+    parking_edge_share: Probability = 0.3
     """Share of the road edges (at least 40 m long) with kerbside parking; 0: no parked cars."""
-    parking_occupancy: Probability = 0.6
+    parking_occupancy: Probability = 0.5
     """Share of the kerbside spaces (6.5 m each) holding a parked car when the simulation starts."""
-    parking_turnover: Probability = 0.15
+    parking_turnover: Probability = 0.05
     """Share of the parked cars that pull out during the simulation; as many cars arrive and park."""
     speed_factor_mean: Annotated[FloatRange, _range(0.5, 1.5)] = (1.1, 1.1)
     """Mean drivers' speed factor (desired speed / speed limit); a [min, max] range is drawn per network."""
