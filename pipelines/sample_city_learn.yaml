@@ -16,6 +16,14 @@ sample_world:
   warmup_s: 240
   ego_spread_m: 200
   meter_halted_share: 0.35
+  # Domain randomization: each network draws its value from [min, max] (SampleWorldConfig.network_draws),
+  # so that a model learns traffic that is not one simulator's constants.
+  speed_factor_mean: [0.95, 1.25]     # drivers' mean desired speed / speed limit
+  lane_offset_sigma_m: [0.15, 0.45]   # std of a driver's constant offset from the lane centre line, m
+  lane_wander_m: [0.05, 0.2]          # amplitude of the slow (15-45 s) lane-keeping wander, m
+  perception_noise_scale: [0.5, 2.0]  # factor on every perception noise sigma
+  lefthand_share: 0.25                # share of generated networks in left-hand traffic
+  parking_edge_share: 0.3             # share of road edges with kerbside parking
 ingest:
   allow_partial: false
 split:
