@@ -41,7 +41,8 @@ import smoke
 from rotr_data.realism import source_of
 from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
 
-EXTRA = ("parked_share", "stationary_share_all", "lane_change_share", "speed_moving_p50_mps",
+EXTRA = ("parked_share", "stationary_share_all", "stopped_move_off_share_all", "turn_share_all", "lane_change_share",
+         "lane_change_share_all", "speed_moving_p50_mps",
          "accel_abs_moving_p50_mps2", "events_before_cap")
 """Figures shown without a target of their own (the realism checks compare some with the real samples)."""
 REAL_CHECKS: dict[str, tuple[str, float]] = {

@@ -103,7 +103,13 @@ def test_parked_cars_are_reported_apart_from_queued_ones(tmp_path: Path) -> None
     assert fig["parked_unknown_events"] == 0
     assert fig["stationary_share_all"] == pytest.approx(4 / 8)
     assert fig["stationary_share"] == pytest.approx(2 / 6)  # queued ones count, parked ones do not
-    assert fig["lane_change_share"] == pytest.approx(1 / 8)
+    assert fig["lane_change_share"] == pytest.approx(1 / 4)  # of the 4 events that move
+    assert fig["lane_change_share_all"] == pytest.approx(1 / 8)
+    assert fig["turn_share"] == pytest.approx(1 / 6) and fig["turn_share_all"] == pytest.approx(1 / 8)
+    # Stopped at t0: the two queued, the two parked and the slow "straight" one (which moves off); the parked
+    # ones are not waiting to go.
+    assert fig["stopped_move_off_share"] == pytest.approx(1 / 3)
+    assert fig["stopped_move_off_share_all"] == pytest.approx(1 / 5)
     assert fig["speed_moving_p50_mps"] == pytest.approx(6.0)  # median of 6, 8, 4
     assert fig["accel_abs_moving_p50_mps2"] == pytest.approx(0.6)
     # The same events restricted to a log subset: the figures of that subset.

@@ -19,10 +19,15 @@ Definitions (events before the cap):
   parked (the targets that wait in traffic); ``stationary_share_all``: the same over every event;
 * ``moving_t0_speed_p50_mps``: median t0 speed of the non-stationary events;
 * ``speed_moving_p50_mps``: median t0 speed of the targets faster than 0.5 m/s at t0;
-* ``lane_change_share``: maneuver ``lane_change``;
-* ``stopped_move_off_share``: of targets below 0.5 m/s at t0, those not stationary over the 5 s;
+* ``lane_change_share``: maneuver ``lane_change`` over the events that are not ``stationary`` (a standing
+  target changes no lane, so the movers' manoeuvre mix compares across datasets whatever their share of parked
+  and queued cars); ``lane_change_share_all``: over every event;
+* ``stopped_move_off_share``: of the non-parked targets below 0.5 m/s at t0, those not stationary over the
+  5 s (queues discharging; a parked car is not waiting to go); ``stopped_move_off_share_all``: over every
+  stopped target;
 * ``busiest_intersection_share``: events at the intersection that holds the most;
-* ``turn_share``: maneuver ``left`` or ``right``;
+* ``turn_share``: maneuver ``left`` or ``right`` over the non-parked events; ``turn_share_all``: over every
+  event;
 * ``signal_approach_light_share``: of targets outside a signalized intersection's polygon whose heading
   points at its centroid (within 45°), those with a ``tl_state``;
 * ``accel_abs_p50_mps2``: median acceleration magnitude at t0 (perception noise shows here);
@@ -221,15 +226,21 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None,
     fig["stationary_share_all"] = float(stationary.mean())
     fig["stationary_share"] = float(stationary[~parked].mean()) if (~parked).any() else None
     fig["moving_t0_speed_p50_mps"] = float(np.median(speed[~stationary])) if (~stationary).any() else None
-    fig["lane_change_share"] = float((man == "lane_change").mean())
+    moving = ~stationary
+    fig["lane_change_share"] = float((man[moving] == "lane_change").mean()) if moving.any() else None
+    fig["lane_change_share_all"] = float((man == "lane_change").mean())
     fast = speed >= 0.5
     fig["speed_moving_p50_mps"] = float(np.median(speed[fast])) if fast.any() else None
     stopped = speed < 0.5
-    fig["stopped_move_off_share"] = float((~stationary[stopped]).mean()) if stopped.any() else None
+    queued = stopped & ~parked
+    fig["stopped_move_off_share"] = float((~stationary[queued]).mean()) if queued.any() else None
+    fig["stopped_move_off_share_all"] = float((~stationary[stopped]).mean()) if stopped.any() else None
     _, counts = np.unique(inter, return_counts=True)
     fig["busiest_intersection_share"] = float(counts.max() / len(inter))
     fig["intersections_with_events"] = len(counts)
-    fig["turn_share"] = float(np.isin(man, ["left", "right"]).mean())
+    turn = np.isin(man, ["left", "right"])
+    fig["turn_share"] = float(turn[~parked].mean()) if (~parked).any() else None
+    fig["turn_share_all"] = float(turn.mean())
     fig["accel_abs_p50_mps2"] = float(np.nanmedian(acc)) if np.isfinite(acc).any() else None
     mov = (speed >= 0.5) & np.isfinite(acc)
     fig["accel_abs_moving_p50_mps2"] = float(np.median(acc[mov])) if mov.any() else None
