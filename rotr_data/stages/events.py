@@ -196,7 +196,8 @@ def sample_states(
 
 
 def classify_maneuver(
-    x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, fx: np.ndarray, fy: np.ndarray, cfg: EventsConfig
+    x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, fx: np.ndarray, fy: np.ndarray, cfg: EventsConfig,
+    yaw0_lag_m: np.ndarray | float = 0.0,
 ) -> np.ndarray:
     """Maneuver per event from the future positions ``fx, fy`` (E, F) relative to the t0 pose.
 
@@ -204,28 +205,60 @@ def classify_maneuver(
     * otherwise the heading change is taken from the path: the direction of the last future segment
       relative to the t0 heading, wrapped to (-180, 180] deg:
       ``uturn`` if |change| > ``uturn_deg`` (150), ``left`` if > ``turn_deg`` (30), ``right`` if < -30;
-    * else ``lane_change`` if the lateral offset of the final position in the t0 frame exceeds
-      ``lane_change_m`` (2.5 m), else ``straight``.
+    * else ``lane_change`` if the final position lies more than ``lane_change_m`` (2.5 m) to the side of
+      where a constant-curvature arc with the observed heading change ends, else ``straight``.
+
+    The arc is the path of a car that follows its lane through a bend: it starts at the t0 position, has the
+    path's arc length s (the summed segment lengths) and turns at the constant rate that matches the
+    observed headings, so it ends at longitudinal s·sin(Δψ)/Δψ and lateral s·(1 − cos Δψ)/Δψ in the frame
+    of its start heading. The side offset is measured along the normal of the arc's end heading. Measuring
+    the offset in the t0 frame instead would call every bend a lane change: 50 m through a 20° bend ends
+    8.7 m to the side. The test is map-free and mirror-symmetric (left-hand traffic swaps the signs only).
+
+    A heading taken as the direction of a chord is the tangent at the chord's midpoint, so the observed
+    change spans from ``yaw0_lag_m`` before t0 (half the chord that gave ``yaw0``; 0 when ``yaw0`` is the
+    heading at t0) to the middle of the last future segment (of the whole path when the slow-segment
+    fallback gives the final direction); the arc's curvature is that change over that arc length, and its
+    start heading is ``yaw0`` turned by the curvature times ``yaw0_lag_m``. Without this a 25° bend leaves a
+    2 m offset at 50 m.
     """
-    c, s = np.cos(yaw0), np.sin(yaw0)
     dx, dy = fx - x0[:, None], fy - y0[:, None]
-    lon = dx * c[:, None] + dy * s[:, None]
-    lat = -dx * s[:, None] + dy * c[:, None]
     disp = np.hypot(dx[:, -1], dy[:, -1])
     seg_x = fx[:, -1] - fx[:, -2] if fx.shape[1] > 1 else dx[:, -1]
     seg_y = fy[:, -1] - fy[:, -2] if fy.shape[1] > 1 else dy[:, -1]
     seg_len = np.hypot(seg_x, seg_y)
     # A slow final segment gives a noisy direction: fall back to the overall displacement direction.
-    hx = np.where(seg_len > 0.5, seg_x, dx[:, -1])
-    hy = np.where(seg_len > 0.5, seg_y, dy[:, -1])
-    dyaw = np.degrees(wrap_angle(np.arctan2(hy, hx) - yaw0))
+    last_ok = seg_len > 0.5
+    hx = np.where(last_ok, seg_x, dx[:, -1])
+    hy = np.where(last_ok, seg_y, dy[:, -1])
+    dyaw_rad = wrap_angle(np.arctan2(hy, hx) - yaw0)
+    dyaw = np.degrees(dyaw_rad)
+    # Arc length along the path, and the arc position where the final direction holds (a chord's midpoint).
+    px = np.concatenate([x0[:, None], fx], axis=1)
+    py = np.concatenate([y0[:, None], fy], axis=1)
+    arc_m = np.hypot(np.diff(px, axis=1), np.diff(py, axis=1)).sum(axis=1)
+    at_m = np.where(last_ok, arc_m - seg_len / 2, arc_m / 2)
+    lag_m = np.broadcast_to(np.asarray(yaw0_lag_m, dtype=np.float64), x0.shape)
+    span_m = lag_m + at_m
+    curv = np.where(span_m > 1e-6, dyaw_rad / np.maximum(span_m, 1e-6), 0.0)
+    head0 = yaw0 + curv * lag_m
+    turn = curv * arc_m
+    # s·sin(φ)/φ and s·(1 − cos φ)/φ, with their series near φ = 0 (a straight path).
+    small = np.abs(turn) < 1e-4
+    safe = np.where(small, 1.0, turn)
+    lon_a = arc_m * np.where(small, 1 - turn ** 2 / 6, np.sin(safe) / safe)
+    lat_a = arc_m * np.where(small, turn / 2, (1 - np.cos(safe)) / safe)
+    c0, s0 = np.cos(head0), np.sin(head0)
+    end_x = x0 + c0 * lon_a - s0 * lat_a
+    end_y = y0 + s0 * lon_a + c0 * lat_a
+    head_end = head0 + turn
+    side_m = -(fx[:, -1] - end_x) * np.sin(head_end) + (fy[:, -1] - end_y) * np.cos(head_end)
     out = np.full(len(x0), "straight", dtype=object)
-    out[np.abs(lat[:, -1]) > cfg.lane_change_m] = "lane_change"
+    out[np.abs(side_m) > cfg.lane_change_m] = "lane_change"
     out[dyaw > cfg.turn_deg] = "left"
     out[dyaw < -cfg.turn_deg] = "right"
     out[np.abs(dyaw) > cfg.uturn_deg] = "uturn"
     out[disp < cfg.stationary_m] = "stationary"
-    del lon
     return out
 
 
@@ -354,8 +387,10 @@ def mine_events(log: LogData, vmap: VectorMap | None, cfg: EventsConfig) -> Mine
     # Heading at t0 from the motion over the last history second when moving, else the box yaw.
     hx = x0k - st.x[keep, max(0, n_h - 3)]
     hy = y0k - st.y[keep, max(0, n_h - 3)]
-    yaw0 = np.where(np.hypot(hx, hy) > 0.5, np.arctan2(hy, hx), tr.yaw_rad[rows_t0])
-    maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg)
+    moved = np.hypot(hx, hy) > 0.5
+    yaw0 = np.where(moved, np.arctan2(hy, hx), tr.yaw_rad[rows_t0])
+    # That chord's direction is the heading at its midpoint, half its length behind t0.
+    maneuver = classify_maneuver(x0k, y0k, yaw0, fx, fy, cfg, yaw0_lag_m=np.where(moved, np.hypot(hx, hy) / 2, 0.0))
     n_agents = _count_agents(tr, codes, e_t0, x0k, y0k, cand_code[keep], cfg)
     tl_state = _tl_states(log, vmap, x0k, y0k, yaw0, e_t0, cfg)
     # Longitudinal direction: the velocity when it is reliable, else the t0 heading (a stopped target's
