@@ -213,14 +213,14 @@ def classify_maneuver(
     observed headings, so it ends at longitudinal s·sin(Δψ)/Δψ and lateral s·(1 − cos Δψ)/Δψ in the frame
     of its start heading. The side offset is measured along the normal of the arc's end heading. Measuring
     the offset in the t0 frame instead would call every bend a lane change: 50 m through a 20° bend ends
-    8.7 m to the side. The test is map-free and mirror-symmetric (left-hand traffic swaps the signs only).
+    8.6 m to the side. The test is map-free and mirror-symmetric (left-hand traffic swaps the signs only).
 
     A heading taken as the direction of a chord is the tangent at the chord's midpoint, so the observed
     change spans from ``yaw0_lag_m`` before t0 (half the chord that gave ``yaw0``; 0 when ``yaw0`` is the
     heading at t0) to the middle of the last future segment (of the whole path when the slow-segment
     fallback gives the final direction); the arc's curvature is that change over that arc length, and its
-    start heading is ``yaw0`` turned by the curvature times ``yaw0_lag_m``. Without this a 25° bend leaves a
-    2 m offset at 50 m.
+    start heading is ``yaw0`` turned by the curvature times ``yaw0_lag_m``. Without the lag a 25° bend
+    sampled like a mined event (1 s history chord, 1 s future steps, 10 m/s) leaves a 0.9 m side offset.
     """
     dx, dy = fx - x0[:, None], fy - y0[:, None]
     disp = np.hypot(dx[:, -1], dy[:, -1])
