@@ -212,12 +212,21 @@ def grid_geometry(info: Any) -> Any:
     return GridGeometry(int(info.grid_cells), float(info.extent_m), float(getattr(info, "grid_forward_offset_m", 0.0)))
 
 
+ACCEL_LIMIT_MPS2 = 8.0
+"""Largest t0 acceleration magnitude a model's kinematics input takes (m/s²): about 0.8 g, a car's emergency
+braking on dry asphalt, beyond what any car accelerates. A larger estimate is a tracking error (a box that
+jumps: the AV2 Motion sample has a standing car estimated at 16 m/s²), and a model must not extrapolate it."""
+
+
 def kinematics(batch: dict, device: Any) -> Any:
-    """(B, 4) float32 tensor of the target's t0 velocity and acceleration, raster frame (m/s, m/s²)."""
+    """(B, 4) float32 tensor of the target's t0 velocity and acceleration, raster frame (m/s, m/s²); the
+    acceleration's magnitude clipped to :data:`ACCEL_LIMIT_MPS2` (its direction kept)."""
     import torch
 
     v = torch.as_tensor(to_numpy(batch["t0_vel"]), dtype=torch.float32)
-    a = torch.as_tensor(to_numpy(batch["t0_acc"]), dtype=torch.float32)
+    a = torch.nan_to_num(torch.as_tensor(to_numpy(batch["t0_acc"]), dtype=torch.float32))
+    n = a.norm(dim=1, keepdim=True)
+    a = a * (ACCEL_LIMIT_MPS2 / n.clamp_min(ACCEL_LIMIT_MPS2))
     return torch.cat([v, a], 1).to(device)
 
 

@@ -252,3 +252,14 @@ def test_presets_and_cosine_schedule(tmp_path: Path) -> None:
                                       threads=1), tmp_path / "r", device="cpu", progress=False, log=lambda *_: None)
     assert rec["epoch"] == 2 and rec["lr"] < 1e-3 * 0.2  # annealed towards 0 by the end of the run
     assert rec["val_split"] == "val"
+
+
+def test_kinematics_clip_an_impossible_acceleration() -> None:
+    from rotr_model.data import ACCEL_LIMIT_MPS2, kinematics
+
+    b = {"t0_vel": np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]], np.float32),
+         "t0_acc": np.array([[0.6, -0.8], [0.0, -16.0], [np.nan, 0.0]], np.float32)}
+    k = kinematics(b, "cpu")
+    assert torch.allclose(k[0], torch.tensor([3.0, 4.0, 0.6, -0.8]))  # a plausible one is kept as is
+    assert torch.allclose(k[1], torch.tensor([0.0, 0.0, 0.0, -ACCEL_LIMIT_MPS2]))  # 16 m/s²: a tracking error
+    assert torch.isfinite(k).all()
