@@ -52,6 +52,46 @@ CORRIDOR_HALF_M = 1.8
 LEAD_RANGE_M = 40.0
 
 
+SIGNED_ROUTE_FEATURES: tuple[int, ...] = (5, 6)
+"""Route features (``rotr_model.context``, after the lead features) whose sign follows the turn direction: the
+route's heading change at 15 m and 30 m (sin). A mirror negates them; every other context feature is
+mirror invariant (the lead corridor is symmetric, the counts and speeds have no side)."""
+
+
+def mirror_x(x: Any, targets: dict[str, Any], kin: Any, grid_cells: int, ctx: dict[str, Any] | None = None
+             ) -> tuple[Any, dict[str, Any], Any, dict[str, Any] | None]:
+    """Mirror a batch about the raster's y axis (x -> −x), exactly: pixel column c maps to W − 1 − c (the
+    target's t0 position lies on the corner between the two middle columns), the x components of the vector
+    channels, targets, kinematics and route prior are negated, and the signed route features too
+    (:data:`SIGNED_ROUTE_FEATURES`). Right-hand traffic becomes left-hand traffic. Same inputs and validity as
+    :func:`rotr_model.data.rotate90` (map-aligned rasters, grid centred on the target)."""
+    import torch
+
+    from rotr_model.data import VECTOR_CHANNEL_PAIRS
+
+    channels_last = x.dim() == 5 and x.stride(2) == 1 and x.shape[2] > 1
+    x = torch.flip(x, dims=(-1,))
+    x = x.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3) if channels_last else x.contiguous()
+    for cx, _ in VECTOR_CHANNEL_PAIRS:
+        x[:, :, cx] = -x[:, :, cx]
+    sx = torch.tensor([-1.0, 1.0], dtype=targets["future_xy"].dtype, device=targets["future_xy"].device)
+    t = dict(targets)
+    t["future_xy"] = targets["future_xy"] * sx
+    cell = targets["future_cell"]
+    r, c = cell // grid_cells, cell % grid_cells
+    t["future_cell"] = torch.where(cell >= 0, r * grid_cells + (grid_cells - 1 - c), cell)
+    if kin is not None:
+        kin = kin * torch.tensor([-1.0, 1.0, -1.0, 1.0], dtype=kin.dtype, device=kin.device)
+    if ctx is not None:
+        ctx = dict(ctx)
+        ctx["route_xy"] = ctx["route_xy"] * sx.to(ctx["route_xy"].dtype)
+        feat = ctx["feat"].clone()
+        for j in SIGNED_ROUTE_FEATURES:
+            feat[:, LEAD_FEATURES + j] = -feat[:, LEAD_FEATURES + j]
+        ctx["feat"] = feat
+    return x, t, kin, ctx
+
+
 def _pixel_xy(flat: np.ndarray, w: int, res: float, extent: float) -> np.ndarray:
     """Flat r·W + c pixel indices -> raster-frame centres (N, 2) m (``rotr_data.raster.spec`` convention)."""
     r, c = flat // w, flat % w

@@ -343,16 +343,11 @@ def check_split(source: Source, split: str) -> None:
 
 def for_checkpoint(source: Source, ck: dict[str, Any], path: Any) -> Source:
     """The source as the checkpoint's model must see it: raster settings checked (``RasterConfigMismatchError``)
-    and the state channels divided by the *training* dataset's normalization scales."""
-    from rotr_model.train import check_compatible
+    and the state channels divided by the *training* dataset's normalization scales
+    (:func:`rotr_model.train.checkpoint_view`)."""
+    from rotr_model.train import checkpoint_view
 
-    rec = ck.get("dataset") or {}
-    if not rec:
-        return source  # a checkpoint written before the record existed: nothing to check or apply
-    check_compatible(rec, source.info, f"{getattr(source, 'dataset_dir', 'dataset')} with {path}")
-    if rec.get("scales") is not None and hasattr(source, "with_scales"):
-        return source.with_scales(np.asarray(rec["scales"], np.float32))
-    return source
+    return checkpoint_view(source, ck, path)
 
 
 def table2_text(docs: list[dict[str, Any]], top_k: int | None = None) -> str:

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rotr_model.context import context_inputs
-from rotr_model.data import Source, dense_input, kinematics, mirror_x, rotate90, rotate_xy, to_numpy
+from rotr_model.context import context_inputs, mirror_x
+from rotr_model.data import Source, dense_input, kinematics, rotate90, rotate_xy, to_numpy
 from rotr_model.errors import UserError
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.runs import RUN_FILES, check_is_folder, refuse_another_run, remove_run, run_folder, write_text
@@ -87,7 +87,7 @@ class TrainConfig:
     """``rot90`` (departure): each training batch is rotated by a random multiple of 90° about the target
     (exact on the pixel grid; inputs, vector channels, targets and kinematics), so the few training
     intersections are seen in four orientations. Map-aligned rasters only. ``none``: the paper's.
-    ``mirror``: each batch is mirrored (x -> −x, ``rotr_model.data.mirror_x``) with probability ½, so
+    ``mirror``: each batch is mirrored (x -> −x, ``rotr_model.context.mirror_x``) with probability ½, so
     right-hand traffic is also seen as left-hand traffic (Singapore, the UK, Japan). ``rot90-mirror``: both, i.e.
     each batch gets one of the 8 symmetries of the pixel grid."""
 
@@ -223,6 +223,18 @@ def fine_tune_config(init_cfg: dict[str, Any], requested: ModelConfig, explicit:
         raise InitMismatchError(f"{where}: cannot fine-tune this checkpoint ({'; '.join(diffs)}); a fine-tune keeps "
                                 "the checkpoint's head, architecture and raster settings")
     return ck
+
+
+def checkpoint_view(source: Source, ck: dict[str, Any], path: Any) -> Source:
+    """The source as the checkpoint's model must see it: raster settings checked (``RasterConfigMismatchError``)
+    and the state channels divided by the *training* dataset's normalization scales (its ``dataset`` record)."""
+    rec = ck.get("dataset") or {}
+    if not rec:
+        return source  # a checkpoint written before the record existed: nothing to check or apply
+    check_compatible(rec, source.info, f"{getattr(source, 'dataset_dir', 'dataset')} with {path}")
+    if rec.get("scales") is not None and hasattr(source, "with_scales"):
+        return source.with_scales(np.asarray(rec["scales"], np.float32))
+    return source
 
 
 def resolve_device(name: str) -> torch.device:
@@ -396,7 +408,6 @@ def _file_sha256(path: Path) -> str:
 
 def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Path, *, device: str,
            resume: bool, progress: bool, log: Any, init: Path | None = None) -> dict[str, Any]:
-    from rotr_model.evaluate import for_checkpoint
 
     dev = resolve_device(device)
     check_train_config(cfg)
@@ -426,14 +437,14 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
         history = json.loads(ck["history"])
         opt_state = ck["optimizer"]
         # A fine-tune trains under its initial checkpoint's scales, which last.pt records: keep them.
-        source = for_checkpoint(source, ck, last)
+        source = checkpoint_view(source, ck, last)
         prev = (out_dir / "config.json")
         if prev.is_file():
             init_rec = json.loads(prev.read_text()).get("init")
     elif init is not None:
         m_init, ck_init = load_checkpoint(init)
         fine_tune_config(ck_init["model_config"], model_cfg, set(ARCH_OPTIONS), str(init))
-        source = for_checkpoint(source, ck_init, init)
+        source = checkpoint_view(source, ck_init, init)
         model = m_init
         model_cfg = model.cfg
         init_rec = {"path": str(init), "sha256": _file_sha256(init),

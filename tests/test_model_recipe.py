@@ -15,7 +15,8 @@ from click.testing import CliRunner
 
 from rotr_model import evaluate as E
 from rotr_model.cli import SIZE_HELP, cli
-from rotr_model.data import SIGNED_ROUTE_FEATURES, VECTOR_CHANNEL_PAIRS, mirror_x, rotate90
+from rotr_model.context import SIGNED_ROUTE_FEATURES, mirror_x
+from rotr_model.data import VECTOR_CHANNEL_PAIRS, rotate90
 from rotr_model.gridmap import GridGeometry
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.models.model import SIZES

@@ -123,14 +123,19 @@ def test_road_layer_lies_under_the_lanes(tiny: Path, samples: list[dict]) -> Non
     on_lane = {tuple(ROAD_COLORS[k]) for k in ("lane_surface", "intersection", "crosswalk", "stop_line",
                                                "yield_line", "boundary_solid", "boundary_dashed")}
     maps: dict[str, object] = {}
-    hits = total = 0
+    hits = total = on_lane_targets = 0
     for s in samples:
         vm = maps.get(s["map_id"]) or read_map(tiny / "canonical" / "maps" / s["map_id"])
         maps[s["map_id"]] = vm
         dense = densify_numpy(collate_numpy([s]))[0]
         road = _rgb(dense[-1], 17)
         assert {tuple(x) for x in road.reshape(-1, 3)} <= palette
-        assert tuple(road[64, 64]) in on_lane  # a vehicle near a junction is on a lane
+        # A vehicle near a junction is on a lane, unless it is a car parked at the kerb: standing (final
+        # displacement < 2 m) on the drivable area beside the lane.
+        parked = float(np.hypot(*np.asarray(s["future_xy"])[-1])) < 2.0
+        centre = tuple(road[64, 64])
+        assert centre in on_lane or (parked and centre == tuple(ROAD_COLORS["drivable_area"])), (centre, parked)
+        on_lane_targets += centre in on_lane
         pts, off = polylines_to_numpy(vm.lanes.column("centerline"), 3)  # type: ignore[attr-defined]
         all_xy = _raster_xy(s, np.asarray(pts)[:, :2].astype(np.float64))
         xy = all_xy[(np.abs(all_xy) < info.extent_m / 2 - 1).all(1)]
@@ -148,6 +153,7 @@ def test_road_layer_lies_under_the_lanes(tiny: Path, samples: list[dict]) -> Non
         assert all(tuple(road[a, b]) != tuple(ROAD_COLORS["lane_surface"])
                    for a, b in zip(rr.ravel()[far], cc.ravel()[far]))
     assert total > 100 and hits >= 0.95 * total, (hits, total)
+    assert on_lane_targets >= 0.5 * len(samples), (on_lane_targets, len(samples))
 
 
 def test_light_masks_carry_the_governing_state(tiny: Path) -> None:

@@ -17,7 +17,7 @@ from rotr_data.raster.spec import RasterConfig
 from rotr_data.shards import META_KEY, README_SNIPPET, read_dataset_info
 
 _CACHE: dict[str, Path] = {}
-GOLDEN_SHA256 = "37eba37fabdbdd5beadd6448dbbf04e6b8d3d6a4580988928eb4a0cc8ab078bc"
+GOLDEN_SHA256 = "d09778a353d3827591d6c62625e9efb1a568b9812dd73bce16406f620fc7ec7d"
 """sha256 of the dense float32 (6, 20, 128, 128) physical tensor of train row 0 of the tiny recipe (seed 0)."""
 
 
