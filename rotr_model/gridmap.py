@@ -421,6 +421,163 @@ def best_trajectory(
 
 
 # ------------------------------------------------------------------------------ pruned (default) solver
+class _PrunedDecoder:
+    """The prefix-pruned forward search of :func:`pruned_best_trajectory` on one map, reusable across the passes of
+    :func:`n_best_trajectories`.
+
+    ``log P`` is kept in a copy padded by ``2D + 2`` cells of −inf on every side, so the candidate cells of one
+    prefix are one contiguous window of it whatever the position (a window that would leave the padding lies
+    wholly outside the grid: it is clamped to a window of the padding, all −inf) — no bounds tests per candidate.
+    The beam after every step is kept; :meth:`mask` removes cells of one step and drops the beams of that step and
+    later ones only, so a later pass resumes from the last beam the masks did not touch (with the default radii,
+    step 1's).
+    """
+
+    def __init__(self, logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float, max_dev: int, beam: int,
+                 backend: str = "numpy") -> None:
+        if backend == "torch":
+            import torch
+
+            if isinstance(logp, torch.Tensor):
+                logp = logp.detach().float().cpu().numpy()
+        lp = np.asarray(logp)
+        if lp.dtype not in (np.float32, np.float64):
+            lp = lp.astype(np.float64)
+        self.t_steps, self.g, _ = lp.shape
+        self.xi0 = np.asarray(xi0, np.float64)
+        self.v0 = np.asarray(v0, np.float64)
+        self.lam, self.d, self.beam = float(lam), int(max_dev), int(beam)
+        d, g = self.d, self.g
+        self.pad = p = 2 * d + 2
+        self.width = w = g + 2 * p
+        self.padded = np.full((self.t_steps, w, w), NEG_INF, dtype=lp.dtype)
+        self.padded[:, p: p + g, p: p + g] = lp
+        self.flat = self.padded.reshape(self.t_steps, -1)
+        ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
+        self.lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
+        self.states: list[tuple[np.ndarray, ...]] = []  # per step: (cells (B, 2), parents (B,), score (B,), prev)
+
+    def mask(self, t: int, r0: int, c0: int, radius: int) -> None:
+        """log P_t = −inf on the cells within ∞-norm ``radius`` of (r0, c0); forget the beams of steps ≥ t."""
+        p = self.pad
+        self.padded[t, max(0, r0 - radius + p): max(0, r0 + radius + 1 + p),
+                    max(0, c0 - radius + p): max(0, c0 + radius + 1 + p)] = NEG_INF
+        del self.states[t:]
+
+    def _first(self) -> tuple[np.ndarray, ...] | None:
+        """Step 1: every cell within D of ξ0 + v0."""
+        g, d = self.g, self.d
+        c1 = self.xi0 + self.v0
+        rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
+        cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
+        if not len(rr) or not len(cc):
+            return None
+        cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
+        off = cur - c1
+        p = self.pad
+        score = self.flat[0][(cur[:, 0] + p) * self.width + cur[:, 1] + p].astype(np.float64) \
+            - self.lam * (off * off).sum(1)
+        ok = np.isfinite(score)
+        cur, score = cur[ok], score[ok]
+        if not len(cur):
+            return None
+        return cur, np.zeros(len(cur), np.int64), score, np.broadcast_to(self.xi0, (len(cur), 2))
+
+    def _step(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...] | None:
+        """Expand the beam of step t − 1 (0-based) by one step: the ``beam`` best prefixes, one per DP state."""
+        g, d, p, wd, beam = self.g, self.d, self.pad, self.width, self.beam
+        cells, _, score, prev = state
+        cur_r, cur_c = cells[:, 0], cells[:, 1]
+        pr, pc = 2.0 * cur_r - prev[:, 0], 2.0 * cur_c - prev[:, 1]  # constant-velocity successor
+        if t == 1:
+            # ξ_0 is continuous: integer cells within D of a continuous point are floor + [-D, D+1], with their
+            # penalties computed directly (the same arithmetic as the lookup's, +inf outside the box)
+            side = 2 * d + 2
+            r_lo, c_lo = np.floor(pr).astype(np.int64) - d, np.floor(pc).astype(np.int64) - d
+            e = np.arange(side)
+            orr = (r_lo[:, None] + e[None]) - pr[:, None]  # (B, side)
+            occ = (c_lo[:, None] + e[None]) - pc[:, None]
+            orr3, occ3 = orr[:, :, None], occ[:, None, :]
+            pen = np.where(np.maximum(np.abs(orr3), np.abs(occ3)) <= d, self.lam * (orr3 * orr3 + occ3 * occ3),
+                           np.inf).reshape(len(pr), -1)
+            base = score[:, None] - pen
+        else:
+            side = 2 * d + 1
+            r_lo, c_lo = pr.astype(np.int64) - d, pc.astype(np.int64) - d
+            base = score[:, None] - self.lut[None]
+        # a window wholly off the grid is clamped into the padding (all −inf, like the cells it stands for)
+        r_lo = np.clip(r_lo, -p, g + p - side)
+        c_lo = np.clip(c_lo, -p, g + p - side)
+        e = np.arange(side)
+        win = (e[:, None] * wd + e[None, :]).reshape(-1)  # offsets of the window's cells in the padded map
+        cand = base
+        cand += self.flat[t].take(((r_lo + p) * wd + (c_lo + p))[:, None] + win[None])
+        top = self._top(cand, min(cand.size, 2 * beam), side)
+        if not len(top):
+            return None
+        k = cand.shape[1]
+        par, j = np.divmod(top, k)
+        nr, nc = r_lo[par] + j // side, c_lo[par] + j % side
+        nxt = nr * g + nc
+        # one prefix per state (ξ_{t−1}, ξ_t): the best one (the first, in the score order)
+        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
+        _, first = np.unique(key, return_index=True)
+        sel = np.sort(first)[:beam]
+        par = par[sel]
+        return np.stack([nr[sel], nc[sel]], -1), par, cand.reshape(-1)[top[sel]], cells[par]
+
+    @staticmethod
+    def _top(cand: np.ndarray, m: int, side: int) -> np.ndarray:
+        """Flat indices of the m best finite candidates of ``cand`` (B, side²), best first; ties by index.
+
+        A full selection over B·side² values is the costly part, so a threshold first: the m-th best value of a
+        subset (the central block of every window, where the successors that keep the velocity lie) is a lower
+        bound of the m-th best of all, and only the candidates at or above it are ranked."""
+        flat = cand.reshape(-1)
+        sel = None
+        if m < flat.size:
+            b = cand.shape[0]
+            c = min(side, max(1, math.ceil(math.sqrt(2 * m / b))))
+            lo = (side - c) // 2
+            sub = cand.reshape(b, side, side)[:, lo: lo + c, lo: lo + c].reshape(-1)
+            if sub.size >= m:
+                thr = np.partition(sub, sub.size - m)[sub.size - m]
+                if thr > NEG_INF:
+                    sel = np.flatnonzero(flat >= thr)
+        if sel is None:
+            sel = np.flatnonzero(flat > NEG_INF)
+        vals = flat[sel]
+        if len(sel) > m:
+            kth = np.partition(vals, len(vals) - m)[len(vals) - m]
+            above = vals > kth
+            n_eq = m - int(above.sum())
+            keep = above | ((vals == kth) & (np.cumsum(vals == kth) <= n_eq))
+            sel, vals = sel[keep], vals[keep]
+        return sel[np.argsort(-vals, kind="stable")]
+
+    def best(self) -> tuple[np.ndarray, float]:
+        """The best trajectory on the current (masked) map, resuming from the beams the masks left."""
+        fail = (np.full((self.t_steps, 2), -1, np.int64), NEG_INF)
+        if not self.states:
+            first = self._first()
+            if first is None:
+                return fail
+            self.states.append(first)
+        for t in range(len(self.states), self.t_steps):
+            nxt = self._step(t, self.states[-1])
+            if nxt is None:
+                return fail
+            self.states.append(nxt)
+        score = self.states[-1][2]
+        k = int(np.argmax(score))
+        best = float(score[k])
+        traj = np.zeros((self.t_steps, 2), np.int64)
+        for t in range(self.t_steps - 1, -1, -1):
+            traj[t] = self.states[t][0][k]
+            k = int(self.states[t][1][k])
+        return traj, best
+
+
 def pruned_best_trajectory(
     logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 512,
     backend: str = "numpy",
@@ -432,89 +589,16 @@ def pruned_best_trajectory(
     into a state dominates every other one into it, so merging is exact; only the pruning can lose the
     optimum). Expanding a prefix tries the (2D+1)² accelerations a; from step 3 on every position is an
     integer cell, so the penalties λ‖a‖² come from one lookup table and each step is a gather of
-    ``beam × (2D+1)²`` log-probabilities. Steps 1–2 use the continuous ξ_0 and v_0 directly. Cost O(T · beam ·
-    (2D+1)²) instead of the exact DP's O(T · G² · (10T+1)²); ``bench/bench_dp.py`` measures speed and agreement
-    with the exact solver on a trained model's maps.
+    ``beam × (2D+1)²`` log-probabilities (one window of a −inf-padded copy of the map per prefix). Of those the
+    2·``beam`` best are ranked (ties by candidate order), then merged per state. Steps 1–2 use the continuous
+    ξ_0 and v_0 directly. Cost O(T · beam · (2D+1)²) instead of the exact DP's O(T · G² · (10T+1)²);
+    ``bench/bench_dp.py`` measures speed and agreement with the exact solver on a trained model's maps.
+
+    With ``backend="torch"`` a tensor ``logp`` (any device) is decoded on the CPU in float32.
 
     Returns ``(trajectory (T, 2) int64 (row, col), score)``; −inf (all −1) if no prefix survives.
     """
-    if backend == "torch":
-        import torch
-
-        if isinstance(logp, torch.Tensor):
-            logp = logp.detach().float().cpu().numpy()
-    lp = np.asarray(logp)
-    if lp.dtype not in (np.float32, np.float64):
-        lp = lp.astype(np.float64)
-    t_steps, g, _ = lp.shape
-    xi0 = np.asarray(xi0, np.float64)
-    v0 = np.asarray(v0, np.float64)
-    d = int(max_dev)
-    flat = lp.reshape(t_steps, -1)
-    fail = (np.full((t_steps, 2), -1, np.int64), NEG_INF)
-    # step 1: every cell within D of ξ0 + v0
-    c1 = xi0 + v0
-    rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
-    cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
-    if not len(rr) or not len(cc):
-        return fail
-    cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
-    off = cur - c1
-    score = flat[0][cur[:, 0] * g + cur[:, 1]].astype(np.float64) - lam * (off * off).sum(1)
-    ok = np.isfinite(score)
-    cur, score = cur[ok], score[ok]
-    if not len(cur):
-        return fail
-    parents: list[np.ndarray] = []
-    cells = [cur]
-    ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
-    lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
-    prev_r = np.full(len(cur), xi0[0])
-    prev_c = np.full(len(cur), xi0[1])
-    cur_r, cur_c = cur[:, 0].astype(np.int64), cur[:, 1].astype(np.int64)
-    for t in range(1, t_steps):
-        pr, pc = 2.0 * cur_r - prev_r, 2.0 * cur_c - prev_c  # constant-velocity successor (continuous at t=1)
-        if t == 1:
-            # integer cells within D of a continuous point: floor + [-D, D+1], penalties computed directly
-            e = np.arange(-d, d + 2)
-            er, ec = (x.reshape(-1) for x in np.meshgrid(e, e, indexing="ij"))
-            nr = np.floor(pr).astype(np.int64)[:, None] + er[None]
-            nc = np.floor(pc).astype(np.int64)[:, None] + ec[None]
-            orr, occ = nr - pr[:, None], nc - pc[:, None]
-            pen = np.where(np.maximum(np.abs(orr), np.abs(occ)) <= d, lam * (orr * orr + occ * occ), np.inf)
-        else:
-            nr = pr.astype(np.int64)[:, None] + ar[None]
-            nc = pc.astype(np.int64)[:, None] + ac[None]
-            pen = lut[None]
-        inside = (nr >= 0) & (nr < g) & (nc >= 0) & (nc < g)
-        idx = np.where(inside, nr * g + nc, 0)
-        cand = np.where(inside, score[:, None] - pen + flat[t][idx], NEG_INF).reshape(-1)
-        # the 2·beam best expansions, then one prefix per state (ξ_{t−1}, ξ_t): the best one
-        m = min(len(cand), 2 * beam)
-        top = np.argpartition(cand, len(cand) - m)[len(cand) - m:] if m < len(cand) else np.arange(len(cand))
-        top = top[np.argsort(-cand[top], kind="stable")]
-        top = top[np.isfinite(cand[top])]
-        if not len(top):
-            return fail
-        par = top // nr.shape[1]
-        nxt = idx.reshape(-1)[top]
-        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
-        _, first = np.unique(key, return_index=True)
-        sel = np.sort(first)[:beam]
-        top, par = top[sel], par[sel]
-        prev_r, prev_c = cur_r[par].astype(np.float64), cur_c[par].astype(np.float64)
-        cur_r, cur_c = nxt[sel] // g, nxt[sel] % g
-        score = cand[top]
-        parents.append(par)
-        cells.append(np.stack([cur_r, cur_c], -1))
-    k = int(np.argmax(score))
-    best = float(score[k])
-    traj = np.zeros((t_steps, 2), np.int64)
-    for t in range(t_steps - 1, -1, -1):
-        traj[t] = cells[t][k]
-        if t > 0:
-            k = int(parents[t - 1][k])
-    return traj, best
+    return _PrunedDecoder(logp, xi0, v0, lam=lam, max_dev=max_dev, beam=beam, backend=backend).best()
 
 
 def trajectory_score(
@@ -587,16 +671,21 @@ def n_best_trajectories(
     Returns ``(trajectories (K, T, 2) int64 (row, col), scores (K,) float64, weights (K,) float64)`` with
     K ≤ n, best first; weights = softmax(scores).
     """
-    xp, lp = _backend(logp, backend)
-    lp = xp.copy(lp)
-    t_steps = lp.shape[0]
-    rad = _radii(radii, t_steps)
-    trajs, scores = [], []
     if method not in ("pruned", "exact"):
         raise ValueError(f"unknown method {method!r}: use 'pruned' or 'exact'")
+    if method == "pruned":
+        # one decoder for all passes: it keeps the padded map and the beams of the steps no mask has touched
+        dec = _PrunedDecoder(logp, xi0, v0, lam=lam, max_dev=max_dev, beam=beam, backend=backend)
+        t_steps = dec.t_steps
+    else:
+        xp, lp = _backend(logp, backend)
+        lp = xp.copy(lp)
+        t_steps = lp.shape[0]
+    rad = _radii(radii, t_steps)
+    trajs, scores = [], []
     for _ in range(n):
         if method == "pruned":
-            traj, s = pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend, beam=beam)
+            traj, s = dec.best()
         else:
             traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend)
         if not math.isfinite(s):
@@ -607,7 +696,10 @@ def n_best_trajectories(
             if r is None:
                 continue
             r0, c0 = int(traj[t, 0]), int(traj[t, 1])
-            lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = NEG_INF
+            if method == "pruned":
+                dec.mask(t, r0, c0, r)
+            else:
+                lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = NEG_INF
     if not trajs:
         return np.zeros((0, t_steps, 2), np.int64), np.zeros(0), np.zeros(0)
     sc = np.array(scores, dtype=np.float64)

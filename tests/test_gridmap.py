@@ -169,3 +169,72 @@ def test_n_best_exact_method_equals_brute_force_sequence() -> None:
             masked[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = -np.inf
     tp, sp, _ = n_best_trajectories(lp, xi0, v0, n=3, max_dev=2, beam=10**6)
     assert np.array_equal(tp, trajs) and sp == pytest.approx(scores)
+
+
+def _previous() -> tuple:
+    """The pruned decoder before the padded-window rewrite, kept in bench/bench_dp.py as the bench's baseline."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from bench_dp import previous_n_best_trajectories, previous_pruned_best_trajectory
+
+    return previous_pruned_best_trajectory, previous_n_best_trajectories
+
+
+def _same(a: tuple, b: tuple) -> None:
+    assert a[0].shape == b[0].shape and np.array_equal(a[0], b[0])
+    assert np.allclose(a[1], b[1], rtol=1e-12, atol=1e-12) or np.array_equal(a[1], b[1])
+
+
+def _edge_case(rng: np.random.Generator, g: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A random map with −inf holes, the target near a border and fast: trajectories run off the grid."""
+    lp = log_softmax_grid(rng.normal(0, 2, (5, g, g)))
+    lp[rng.random(lp.shape) < 0.2] = -np.inf
+    xi0 = rng.choice([rng.uniform(0, 3), rng.uniform(g - 4, g - 1)], 2)
+    return lp.astype(np.float32), xi0, rng.uniform(-6, 6, 2)
+
+
+@pytest.mark.parametrize("beam", [8, 64, 512])
+def test_pruned_equals_previous_implementation(beam: int) -> None:
+    """Same trajectories and scores as the previous decoder, 1-best and 5-best, on peaked 64-cell maps, random
+    maps with holes that run off the grid, other D and λ, small beams (where the pruning decides)."""
+    prev_one, prev_n = _previous()
+    rng = np.random.default_rng(beam)
+    cases = [(*_peaked(rng), 0.1, 5) for _ in range(3)]
+    cases += [(*_edge_case(rng, 24), float(rng.uniform(0.05, 0.5)), int(rng.integers(1, 6))) for _ in range(6)]
+    cases += [(*_random_case(rng, 4, 12), 0.3, 2)]
+    for lp, xi0, v0, lam, d in cases:
+        _same(pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, beam=beam),
+              prev_one(lp, xi0, v0, lam=lam, max_dev=d, beam=beam))
+        _same(n_best_trajectories(lp, xi0, v0, n=5, lam=lam, max_dev=d, beam=beam),
+              prev_n(lp, xi0, v0, n=5, lam=lam, max_dev=d, beam=beam))
+
+
+def test_pruned_torch_input_equals_numpy() -> None:
+    import torch
+
+    lp, xi0, v0 = _peaked(np.random.default_rng(9))
+    a = n_best_trajectories(torch.as_tensor(lp), xi0, v0, n=3, backend="torch")
+    _same(a, n_best_trajectories(lp, xi0, v0, n=3))
+
+
+def test_pruned_decoder_resumes_from_unmasked_steps() -> None:
+    """Masking step t keeps the beams of the steps before t (reused by the next N-best pass) and drops the later
+    ones; the resumed decode equals a fresh decode of the masked map."""
+    from rotr_model.gridmap import _PrunedDecoder
+
+    lp, xi0, v0 = _peaked(np.random.default_rng(11))
+    dec = _PrunedDecoder(lp, xi0, v0, lam=0.1, max_dev=5, beam=512)
+    traj, _ = dec.best()
+    assert len(dec.states) == 5
+    kept = [s[0] for s in dec.states[:2]]
+    masked = lp.copy()
+    for t, r in ((2, 3), (3, 5), (4, 5)):
+        dec.mask(t, int(traj[t, 0]), int(traj[t, 1]), r)
+        r0, c0 = traj[t]
+        masked[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = -np.inf
+    assert len(dec.states) == 2 and all(a is b[0] for a, b in zip(kept, dec.states))
+    again = dec.best()
+    _same(again, pruned_best_trajectory(masked, xi0, v0))
+    assert not np.array_equal(again[0], traj)
