@@ -421,6 +421,9 @@ def best_trajectory(
 
 
 # ------------------------------------------------------------------------------ pruned (default) solver
+_SUB_MIN, _SUB_MUL = 3, 2
+
+
 class _PrunedDecoder:
     """The prefix-pruned forward search of :func:`pruned_best_trajectory` on one map, reusable across the passes of
     :func:`n_best_trajectories`.
@@ -453,9 +456,13 @@ class _PrunedDecoder:
         self.padded = np.full((self.t_steps, w, w), NEG_INF, dtype=lp.dtype)
         self.padded[:, p: p + g, p: p + g] = lp
         self.flat = self.padded.reshape(self.t_steps, -1)
+        # (T, W − s + 1, W − s + 1, s, s) views: the s × s window at each corner, for s = 2D+2 (step 2) and 2D+1
+        self.windows = {s: np.lib.stride_tricks.sliding_window_view(self.padded, (s, s), axis=(1, 2))
+                        for s in (2 * d + 1, 2 * d + 2)}
         ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
         self.lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
         self.states: list[tuple[np.ndarray, ...]] = []  # per step: (cells (B, 2), parents (B,), score (B,), prev)
+        self._exp: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}  # by step: _expansion
 
     def mask(self, t: int, r0: int, c0: int, radius: int) -> None:
         """log P_t = −inf on the cells within ∞-norm ``radius`` of (r0, c0); forget the beams of steps ≥ t."""
@@ -463,6 +470,8 @@ class _PrunedDecoder:
         self.padded[t, max(0, r0 - radius + p): max(0, r0 + radius + 1 + p),
                     max(0, c0 - radius + p): max(0, c0 + radius + 1 + p)] = NEG_INF
         del self.states[t:]
+        for k in [k for k in self._exp if k > t]:  # their source states are gone
+            del self._exp[k]
 
     def _first(self) -> tuple[np.ndarray, ...] | None:
         """Step 1: every cell within D of ξ0 + v0."""
@@ -483,12 +492,15 @@ class _PrunedDecoder:
             return None
         return cur, np.zeros(len(cur), np.int64), score, np.broadcast_to(self.xi0, (len(cur), 2))
 
-    def _step(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...] | None:
-        """Expand the beam of step t − 1 (0-based) by one step: the ``beam`` best prefixes, one per DP state."""
-        g, d, p, wd, beam = self.g, self.d, self.pad, self.width, self.beam
+    def _expansion(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """Where the prefixes of ``state`` (step t − 1, 0-based) go at step t: the window side s, the windows'
+        corners (B,) rows and columns, and the prefix scores less the penalties (B, s²). It does not depend on log
+        P, so it is kept as long as the state is (across the N-best passes)."""
+        if t in self._exp:
+            return self._exp[t]
+        g, d, p = self.g, self.d, self.pad
         cells, _, score, prev = state
-        cur_r, cur_c = cells[:, 0], cells[:, 1]
-        pr, pc = 2.0 * cur_r - prev[:, 0], 2.0 * cur_c - prev[:, 1]  # constant-velocity successor
+        pr, pc = 2.0 * cells[:, 0] - prev[:, 0], 2.0 * cells[:, 1] - prev[:, 1]  # constant-velocity successor
         if t == 1:
             # ξ_0 is continuous: integer cells within D of a continuous point are floor + [-D, D+1], with their
             # penalties computed directly (the same arithmetic as the lookup's, +inf outside the box)
@@ -508,10 +520,16 @@ class _PrunedDecoder:
         # a window wholly off the grid is clamped into the padding (all −inf, like the cells it stands for)
         r_lo = np.clip(r_lo, -p, g + p - side)
         c_lo = np.clip(c_lo, -p, g + p - side)
-        e = np.arange(side)
-        win = (e[:, None] * wd + e[None, :]).reshape(-1)  # offsets of the window's cells in the padded map
-        cand = base
-        cand += self.flat[t].take(((r_lo + p) * wd + (c_lo + p))[:, None] + win[None])
+        self._exp[t] = side, r_lo, c_lo, base
+        return self._exp[t]
+
+    def _step(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...] | None:
+        """Expand the beam of step t − 1 (0-based) by one step: the ``beam`` best prefixes, one per DP state."""
+        g, p, beam = self.g, self.pad, self.beam
+        cells = state[0]
+        cur_r, cur_c = cells[:, 0], cells[:, 1]
+        side, r_lo, c_lo, base = self._expansion(t, state)
+        cand = base + self.windows[side][t, r_lo + p, c_lo + p].reshape(len(base), -1)
         top = self._top(cand, min(cand.size, 2 * beam), side)
         if not len(top):
             return None
@@ -521,8 +539,12 @@ class _PrunedDecoder:
         nxt = nr * g + nc
         # one prefix per state (ξ_{t−1}, ξ_t): the best one (the first, in the score order)
         key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
-        _, first = np.unique(key, return_index=True)
-        sel = np.sort(first)[:beam]
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        is_first = np.empty(len(sk), bool)
+        is_first[0] = True
+        np.not_equal(sk[1:], sk[:-1], out=is_first[1:])
+        sel = np.sort(order[is_first])[:beam]
         par = par[sel]
         return np.stack([nr[sel], nc[sel]], -1), par, cand.reshape(-1)[top[sel]], cells[par]
 
@@ -537,7 +559,8 @@ class _PrunedDecoder:
         sel = None
         if m < flat.size:
             b = cand.shape[0]
-            c = min(side, max(1, math.ceil(math.sqrt(2 * m / b))))
+            c = min(side, max(_SUB_MIN, math.ceil(math.sqrt(_SUB_MUL * m / b))))
+            c += (side - c) % 2  # centred
             lo = (side - c) // 2
             sub = cand.reshape(b, side, side)[:, lo: lo + c, lo: lo + c].reshape(-1)
             if sub.size >= m:
@@ -549,9 +572,10 @@ class _PrunedDecoder:
         vals = flat[sel]
         if len(sel) > m:
             kth = np.partition(vals, len(vals) - m)[len(vals) - m]
-            above = vals > kth
-            n_eq = m - int(above.sum())
-            keep = above | ((vals == kth) & (np.cumsum(vals == kth) <= n_eq))
+            keep = vals >= kth
+            if keep.sum() > m:  # ties at the m-th value: the first ones by index
+                above = vals > kth
+                keep = above | ((vals == kth) & (np.cumsum(vals == kth) <= m - int(above.sum())))
             sel, vals = sel[keep], vals[keep]
         return sel[np.argsort(-vals, kind="stable")]
 
