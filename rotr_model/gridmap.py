@@ -421,9 +421,6 @@ def best_trajectory(
 
 
 # ------------------------------------------------------------------------------ pruned (default) solver
-_SUB_MIN, _SUB_MUL = 3, 2
-
-
 class _PrunedDecoder:
     """The prefix-pruned forward search of :func:`pruned_best_trajectory` on one map, reusable across the passes of
     :func:`n_best_trajectories`.
@@ -463,6 +460,9 @@ class _PrunedDecoder:
         self.lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
         self.states: list[tuple[np.ndarray, ...]] = []  # per step: (cells (B, 2), parents (B,), score (B,), prev)
         self._exp: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}  # by step: _expansion
+        # candidate scores (B, s²) by window side s, reused every step: a fresh array of that size per step costs
+        # page faults
+        self._cand_buf: dict[int, np.ndarray] = {}
 
     def mask(self, t: int, r0: int, c0: int, radius: int) -> None:
         """log P_t = −inf on the cells within ∞-norm ``radius`` of (r0, c0); forget the beams of steps ≥ t."""
@@ -529,7 +529,10 @@ class _PrunedDecoder:
         cells = state[0]
         cur_r, cur_c = cells[:, 0], cells[:, 1]
         side, r_lo, c_lo, base = self._expansion(t, state)
-        cand = base + self.windows[side][t, r_lo + p, c_lo + p].reshape(len(base), -1)
+        buf = self._cand_buf.get(side)
+        if buf is None or buf.shape[0] < len(base):
+            buf = self._cand_buf[side] = np.empty((max(len(base), beam), side * side))
+        cand = np.add(base, self.windows[side][t, r_lo + p, c_lo + p].reshape(len(base), -1), out=buf[: len(base)])
         top = self._top(cand, min(cand.size, 2 * beam), side)
         if not len(top):
             return None
@@ -559,7 +562,9 @@ class _PrunedDecoder:
         sel = None
         if m < flat.size:
             b = cand.shape[0]
-            c = min(side, max(_SUB_MIN, math.ceil(math.sqrt(_SUB_MUL * m / b))))
+            # a c × c block (at least 3 × 3) with about 2m values in all: a tighter bound than m values give,
+            # at a small cost
+            c = min(side, max(3, math.ceil(math.sqrt(2 * m / b))))
             c += (side - c) % 2  # centred
             lo = (side - c) // 2
             sub = cand.reshape(b, side, side)[:, lo: lo + c, lo: lo + c].reshape(-1)
