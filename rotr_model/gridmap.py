@@ -494,12 +494,12 @@ class _PrunedDecoder:
 
     def _expansion(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         """Where the prefixes of ``state`` (step t − 1, 0-based) go at step t: the window side s, the windows'
-        corners (B,) rows and columns, and the prefix scores less the penalties (B, s²). It does not depend on log
-        P, so it is kept as long as the state is (across the N-best passes)."""
+        corners (B,) rows and columns, and the penalties of the window cells ((B, s²), or (1, s²) when the same
+        for all). It does not depend on log P, so it is kept as long as the state is (across the N-best passes)."""
         if t in self._exp:
             return self._exp[t]
         g, d, p = self.g, self.d, self.pad
-        cells, _, score, prev = state
+        cells, _, _, prev = state
         pr, pc = 2.0 * cells[:, 0] - prev[:, 0], 2.0 * cells[:, 1] - prev[:, 1]  # constant-velocity successor
         if t == 1:
             # ξ_0 is continuous: integer cells within D of a continuous point are floor + [-D, D+1], with their
@@ -512,15 +512,14 @@ class _PrunedDecoder:
             orr3, occ3 = orr[:, :, None], occ[:, None, :]
             pen = np.where(np.maximum(np.abs(orr3), np.abs(occ3)) <= d, self.lam * (orr3 * orr3 + occ3 * occ3),
                            np.inf).reshape(len(pr), -1)
-            base = score[:, None] - pen
         else:
             side = 2 * d + 1
             r_lo, c_lo = pr.astype(np.int64) - d, pc.astype(np.int64) - d
-            base = score[:, None] - self.lut[None]
+            pen = self.lut[None]
         # a window wholly off the grid is clamped into the padding (all −inf, like the cells it stands for)
         r_lo = np.clip(r_lo, -p, g + p - side)
         c_lo = np.clip(c_lo, -p, g + p - side)
-        self._exp[t] = side, r_lo, c_lo, base
+        self._exp[t] = side, r_lo, c_lo, pen
         return self._exp[t]
 
     def _step(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...] | None:
@@ -528,11 +527,14 @@ class _PrunedDecoder:
         g, p, beam = self.g, self.pad, self.beam
         cells = state[0]
         cur_r, cur_c = cells[:, 0], cells[:, 1]
-        side, r_lo, c_lo, base = self._expansion(t, state)
+        score = state[2]
+        b = len(score)
+        side, r_lo, c_lo, pen = self._expansion(t, state)
         buf = self._cand_buf.get(side)
-        if buf is None or buf.shape[0] < len(base):
-            buf = self._cand_buf[side] = np.empty((max(len(base), beam), side * side))
-        cand = np.add(base, self.windows[side][t, r_lo + p, c_lo + p].reshape(len(base), -1), out=buf[: len(base)])
+        if buf is None or buf.shape[0] < b:
+            buf = self._cand_buf[side] = np.empty((max(b, beam), side * side))
+        cand = np.subtract(score[:, None], pen, out=buf[:b])  # (score − penalty) + log P, in that order
+        cand += self.windows[side][t, r_lo + p, c_lo + p].reshape(b, -1)
         top = self._top(cand, min(cand.size, 2 * beam), side)
         if not len(top):
             return None
