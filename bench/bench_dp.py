@@ -221,15 +221,27 @@ def main() -> None:
     nb_fn = {"pruned": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam),
              "previous": lambda lp, x, v: previous_n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam),
              "exact": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, method="exact")}
-    res = {}
+    # the pruned decoder and its previous implementation interleaved event by event (alternating which goes
+    # first), so that both see the same machine load; one warm-up call of each first
+    for fn in (*one_fn.values(), nb_fn["pruned"], nb_fn["previous"]):
+        fn(*cases[0])
+    out: dict[str, tuple[list, list]] = {"pruned": ([], []), "previous": ([], [])}
+    secs = {(mth, kind): 0.0 for mth in out for kind in ("one", "nb")}
+    for i, case in enumerate(cases):
+        for mth in ("pruned", "previous") if i % 2 == 0 else ("previous", "pruned"):
+            for kind, fns in (("one", one_fn), ("nb", nb_fn)):
+                t = time.perf_counter()
+                out[mth][kind == "nb"].append(fns[mth](*case))
+                secs[mth, kind] += time.perf_counter() - t
+    res = {mth: (one, nb, secs[mth, "one"], secs[mth, "nb"]) for mth, (one, nb) in out.items()}
+    t = time.perf_counter()
+    one = [one_fn["exact"](*case) for case in cases]
+    t1 = time.perf_counter() - t
+    t = time.perf_counter()
+    nb = [] if a.top1_only else [nb_fn["exact"](*case) for case in cases]
+    res["exact"] = (one, nb, t1, time.perf_counter() - t if nb else float("nan"))
     for method in ("pruned", "previous", "exact"):
-        t = time.perf_counter()
-        one = [one_fn[method](lp, x, v) for lp, x, v in cases]
-        t1 = time.perf_counter() - t
-        t = time.perf_counter()
-        nb = [] if a.top1_only and method == "exact" else [nb_fn[method](lp, x, v) for lp, x, v in cases]
-        tn = time.perf_counter() - t if nb else float("nan")
-        res[method] = (one, nb, t1, tn)
+        _, _, t1, tn = res[method]
         print(f"{method:8s} 1-best {len(cases) / t1:8.1f} events/s   {a.n_best}-best {len(cases) / tn:8.1f} events/s",
               flush=True)
     p1, pn, pt1, ptn = res["pruned"]
