@@ -30,7 +30,9 @@ unconstrained. Every later trajectory therefore differs from every earlier one b
 (and 3) and by more than 5 cells at steps 4–5, which implies the paper's diversity rule
 ‖diag([0, 1/3, 1/3, 1/5, 1/5]) (ξ − ξ')‖_∞ > 1 over per-step cell differences (the masking is stricter: it
 requires the separation at *every* masked step, the norm at *one*). Trajectory weights are the softmax of the
-scores of the returned set. Fewer than N trajectories come back when the masks leave no feasible path.
+scores of the returned set. Fewer than N trajectories come back when the masks leave no feasible path. With the
+pruned decoder the N passes share one decoder state: the padded map (masked in place) and the beams of the steps
+before the first masked one, which the masks cannot change (with the default radii, step 1's).
 
 Two backends share one implementation: numpy (``backend="numpy"``) and torch (``backend="torch"``, any
 device).
