@@ -30,7 +30,9 @@ unconstrained. Every later trajectory therefore differs from every earlier one b
 (and 3) and by more than 5 cells at steps 4–5, which implies the paper's diversity rule
 ‖diag([0, 1/3, 1/3, 1/5, 1/5]) (ξ − ξ')‖_∞ > 1 over per-step cell differences (the masking is stricter: it
 requires the separation at *every* masked step, the norm at *one*). Trajectory weights are the softmax of the
-scores of the returned set. Fewer than N trajectories come back when the masks leave no feasible path.
+scores of the returned set. Fewer than N trajectories come back when the masks leave no feasible path. With the
+pruned decoder the N passes share one decoder state: the padded map (masked in place) and the beams of the steps
+before the first masked one, which the masks cannot change (with the default radii, step 1's).
 
 Two backends share one implementation: numpy (``backend="numpy"``) and torch (``backend="torch"``, any
 device).
@@ -421,6 +423,194 @@ def best_trajectory(
 
 
 # ------------------------------------------------------------------------------ pruned (default) solver
+class _PrunedDecoder:
+    """The prefix-pruned forward search of :func:`pruned_best_trajectory` on one map, reusable across the passes of
+    :func:`n_best_trajectories`.
+
+    ``log P`` is kept in a copy padded by ``2D + 2`` cells of −inf on every side, so the candidate cells of one
+    prefix are one contiguous window of it whatever the position (a window that would leave the padding lies
+    wholly outside the grid: it is clamped to a window of the padding, all −inf) — no bounds tests per candidate.
+    The beam after every step is kept; :meth:`mask` removes cells of one step and drops the beams of that step and
+    later ones only, so a later pass resumes from the last beam the masks did not touch (with the default radii,
+    step 1's).
+    """
+
+    def __init__(self, logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float, max_dev: int, beam: int,
+                 backend: str = "numpy") -> None:
+        if backend == "torch":
+            import torch
+
+            if isinstance(logp, torch.Tensor):
+                logp = logp.detach().float().cpu().numpy()
+        lp = np.asarray(logp)
+        if lp.dtype not in (np.float32, np.float64):
+            lp = lp.astype(np.float64)
+        self.t_steps, self.g, _ = lp.shape
+        self.xi0 = np.asarray(xi0, np.float64)
+        self.v0 = np.asarray(v0, np.float64)
+        self.lam, self.d, self.beam = float(lam), int(max_dev), int(beam)
+        d, g = self.d, self.g
+        self.pad = p = 2 * d + 2
+        self.width = w = g + 2 * p
+        self.padded = np.full((self.t_steps, w, w), NEG_INF, dtype=lp.dtype)
+        self.padded[:, p: p + g, p: p + g] = lp
+        self.flat = self.padded.reshape(self.t_steps, -1)
+        # (T, W − s + 1, W − s + 1, s, s) views: the s × s window at each corner, for s = 2D+2 (step 2) and 2D+1
+        self.windows = {s: np.lib.stride_tricks.sliding_window_view(self.padded, (s, s), axis=(1, 2))
+                        for s in (2 * d + 1, 2 * d + 2)}
+        ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
+        self.lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
+        self.states: list[tuple[np.ndarray, ...]] = []  # per step: (cells (B, 2), parents (B,), score (B,), prev)
+        self._exp: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}  # by step: _expansion
+        # candidate scores (B, s²) by window side s, reused every step: a fresh array of that size per step costs
+        # page faults
+        self._cand_buf: dict[int, np.ndarray] = {}
+
+    def mask(self, t: int, r0: int, c0: int, radius: int) -> None:
+        """log P_t = −inf on the cells within ∞-norm ``radius`` of (r0, c0); forget the beams of steps ≥ t."""
+        p = self.pad
+        self.padded[t, max(0, r0 - radius + p): max(0, r0 + radius + 1 + p),
+                    max(0, c0 - radius + p): max(0, c0 + radius + 1 + p)] = NEG_INF
+        del self.states[t:]
+        for k in [k for k in self._exp if k > t]:  # their source states are gone
+            del self._exp[k]
+
+    def _first(self) -> tuple[np.ndarray, ...] | None:
+        """Step 1: every cell within D of ξ0 + v0."""
+        g, d = self.g, self.d
+        c1 = self.xi0 + self.v0
+        rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
+        cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
+        if not len(rr) or not len(cc):
+            return None
+        cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
+        off = cur - c1
+        p = self.pad
+        score = self.flat[0][(cur[:, 0] + p) * self.width + cur[:, 1] + p].astype(np.float64) \
+            - self.lam * (off * off).sum(1)
+        ok = np.isfinite(score)
+        cur, score = cur[ok], score[ok]
+        if not len(cur):
+            return None
+        return cur, np.zeros(len(cur), np.int64), score, np.broadcast_to(self.xi0, (len(cur), 2))
+
+    def _expansion(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """Where the prefixes of ``state`` (step t − 1, 0-based) go at step t: the window side s, the windows'
+        corners (B,) rows and columns, and the penalties of the window cells ((B, s²), or (1, s²) when the same
+        for all). It does not depend on log P, so it is kept as long as the state is (across the N-best passes)."""
+        if t in self._exp:
+            return self._exp[t]
+        g, d, p = self.g, self.d, self.pad
+        cells, _, _, prev = state
+        pr, pc = 2.0 * cells[:, 0] - prev[:, 0], 2.0 * cells[:, 1] - prev[:, 1]  # constant-velocity successor
+        if t == 1:
+            # ξ_0 is continuous: integer cells within D of a continuous point are floor + [-D, D+1], with their
+            # penalties computed directly (the same arithmetic as the lookup's, +inf outside the box)
+            side = 2 * d + 2
+            r_lo, c_lo = np.floor(pr).astype(np.int64) - d, np.floor(pc).astype(np.int64) - d
+            e = np.arange(side)
+            orr = (r_lo[:, None] + e[None]) - pr[:, None]  # (B, side)
+            occ = (c_lo[:, None] + e[None]) - pc[:, None]
+            orr3, occ3 = orr[:, :, None], occ[:, None, :]
+            pen = np.where(np.maximum(np.abs(orr3), np.abs(occ3)) <= d, self.lam * (orr3 * orr3 + occ3 * occ3),
+                           np.inf).reshape(len(pr), -1)
+        else:
+            side = 2 * d + 1
+            r_lo, c_lo = pr.astype(np.int64) - d, pc.astype(np.int64) - d
+            pen = self.lut[None]
+        # a window wholly off the grid is clamped into the padding (all −inf, like the cells it stands for)
+        r_lo = np.clip(r_lo, -p, g + p - side)
+        c_lo = np.clip(c_lo, -p, g + p - side)
+        self._exp[t] = side, r_lo, c_lo, pen
+        return self._exp[t]
+
+    def _step(self, t: int, state: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...] | None:
+        """Expand the beam of step t − 1 (0-based) by one step: the ``beam`` best prefixes, one per DP state."""
+        g, p, beam = self.g, self.pad, self.beam
+        cells = state[0]
+        cur_r, cur_c = cells[:, 0], cells[:, 1]
+        score = state[2]
+        b = len(score)
+        side, r_lo, c_lo, pen = self._expansion(t, state)
+        buf = self._cand_buf.get(side)
+        if buf is None or buf.shape[0] < b:
+            buf = self._cand_buf[side] = np.empty((max(b, beam), side * side))
+        cand = np.subtract(score[:, None], pen, out=buf[:b])  # (score − penalty) + log P, in that order
+        cand += self.windows[side][t, r_lo + p, c_lo + p].reshape(b, -1)
+        top = self._top(cand, min(cand.size, 2 * beam), side)
+        if not len(top):
+            return None
+        k = cand.shape[1]
+        par, j = np.divmod(top, k)
+        nr, nc = r_lo[par] + j // side, c_lo[par] + j % side
+        nxt = nr * g + nc
+        # one prefix per state (ξ_{t−1}, ξ_t): the best one (the first, in the score order)
+        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        is_first = np.empty(len(sk), bool)
+        is_first[0] = True
+        np.not_equal(sk[1:], sk[:-1], out=is_first[1:])
+        sel = np.sort(order[is_first])[:beam]
+        par = par[sel]
+        return np.stack([nr[sel], nc[sel]], -1), par, cand.reshape(-1)[top[sel]], cells[par]
+
+    @staticmethod
+    def _top(cand: np.ndarray, m: int, side: int) -> np.ndarray:
+        """Flat indices of the m best finite candidates of ``cand`` (B, side²), best first; ties by index.
+
+        A full selection over B·side² values is the costly part, so a threshold first: the m-th best value of a
+        subset (the central block of every window, where the successors that keep the velocity lie) is a lower
+        bound of the m-th best of all, and only the candidates at or above it are ranked."""
+        flat = cand.reshape(-1)
+        sel = None
+        if m < flat.size:
+            b = cand.shape[0]
+            # a c × c block (at least 3 × 3) with about 2m values in all: a tighter bound than m values give,
+            # at a small cost
+            c = min(side, max(3, math.ceil(math.sqrt(2 * m / b))))
+            c += (side - c) % 2  # centred
+            lo = (side - c) // 2
+            sub = cand.reshape(b, side, side)[:, lo: lo + c, lo: lo + c].reshape(-1)
+            if sub.size >= m:
+                thr = np.partition(sub, sub.size - m)[sub.size - m]
+                if thr > NEG_INF:
+                    sel = np.flatnonzero(flat >= thr)
+        if sel is None:
+            sel = np.flatnonzero(flat > NEG_INF)
+        vals = flat[sel]
+        if len(sel) > m:
+            kth = np.partition(vals, len(vals) - m)[len(vals) - m]
+            keep = vals >= kth
+            if keep.sum() > m:  # ties at the m-th value: the first ones by index
+                above = vals > kth
+                keep = above | ((vals == kth) & (np.cumsum(vals == kth) <= m - int(above.sum())))
+            sel, vals = sel[keep], vals[keep]
+        return sel[np.argsort(-vals, kind="stable")]
+
+    def best(self) -> tuple[np.ndarray, float]:
+        """The best trajectory on the current (masked) map, resuming from the beams the masks left."""
+        fail = (np.full((self.t_steps, 2), -1, np.int64), NEG_INF)
+        if not self.states:
+            first = self._first()
+            if first is None:
+                return fail
+            self.states.append(first)
+        for t in range(len(self.states), self.t_steps):
+            nxt = self._step(t, self.states[-1])
+            if nxt is None:
+                return fail
+            self.states.append(nxt)
+        score = self.states[-1][2]
+        k = int(np.argmax(score))
+        best = float(score[k])
+        traj = np.zeros((self.t_steps, 2), np.int64)
+        for t in range(self.t_steps - 1, -1, -1):
+            traj[t] = self.states[t][0][k]
+            k = int(self.states[t][1][k])
+        return traj, best
+
+
 def pruned_best_trajectory(
     logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 512,
     backend: str = "numpy",
@@ -432,89 +622,16 @@ def pruned_best_trajectory(
     into a state dominates every other one into it, so merging is exact; only the pruning can lose the
     optimum). Expanding a prefix tries the (2D+1)² accelerations a; from step 3 on every position is an
     integer cell, so the penalties λ‖a‖² come from one lookup table and each step is a gather of
-    ``beam × (2D+1)²`` log-probabilities. Steps 1–2 use the continuous ξ_0 and v_0 directly. Cost O(T · beam ·
-    (2D+1)²) instead of the exact DP's O(T · G² · (10T+1)²); ``bench/bench_dp.py`` measures speed and agreement
-    with the exact solver on a trained model's maps.
+    ``beam × (2D+1)²`` log-probabilities (one window of a −inf-padded copy of the map per prefix). Of those the
+    2·``beam`` best are ranked (ties by candidate order), then merged per state. Steps 1–2 use the continuous
+    ξ_0 and v_0 directly. Cost O(T · beam · (2D+1)²) instead of the exact DP's O(T · G² · (10T+1)²);
+    ``bench/bench_dp.py`` measures speed and agreement with the exact solver on a trained model's maps.
+
+    With ``backend="torch"`` a tensor ``logp`` (any device) is decoded on the CPU in float32.
 
     Returns ``(trajectory (T, 2) int64 (row, col), score)``; −inf (all −1) if no prefix survives.
     """
-    if backend == "torch":
-        import torch
-
-        if isinstance(logp, torch.Tensor):
-            logp = logp.detach().float().cpu().numpy()
-    lp = np.asarray(logp)
-    if lp.dtype not in (np.float32, np.float64):
-        lp = lp.astype(np.float64)
-    t_steps, g, _ = lp.shape
-    xi0 = np.asarray(xi0, np.float64)
-    v0 = np.asarray(v0, np.float64)
-    d = int(max_dev)
-    flat = lp.reshape(t_steps, -1)
-    fail = (np.full((t_steps, 2), -1, np.int64), NEG_INF)
-    # step 1: every cell within D of ξ0 + v0
-    c1 = xi0 + v0
-    rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
-    cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
-    if not len(rr) or not len(cc):
-        return fail
-    cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
-    off = cur - c1
-    score = flat[0][cur[:, 0] * g + cur[:, 1]].astype(np.float64) - lam * (off * off).sum(1)
-    ok = np.isfinite(score)
-    cur, score = cur[ok], score[ok]
-    if not len(cur):
-        return fail
-    parents: list[np.ndarray] = []
-    cells = [cur]
-    ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
-    lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
-    prev_r = np.full(len(cur), xi0[0])
-    prev_c = np.full(len(cur), xi0[1])
-    cur_r, cur_c = cur[:, 0].astype(np.int64), cur[:, 1].astype(np.int64)
-    for t in range(1, t_steps):
-        pr, pc = 2.0 * cur_r - prev_r, 2.0 * cur_c - prev_c  # constant-velocity successor (continuous at t=1)
-        if t == 1:
-            # integer cells within D of a continuous point: floor + [-D, D+1], penalties computed directly
-            e = np.arange(-d, d + 2)
-            er, ec = (x.reshape(-1) for x in np.meshgrid(e, e, indexing="ij"))
-            nr = np.floor(pr).astype(np.int64)[:, None] + er[None]
-            nc = np.floor(pc).astype(np.int64)[:, None] + ec[None]
-            orr, occ = nr - pr[:, None], nc - pc[:, None]
-            pen = np.where(np.maximum(np.abs(orr), np.abs(occ)) <= d, lam * (orr * orr + occ * occ), np.inf)
-        else:
-            nr = pr.astype(np.int64)[:, None] + ar[None]
-            nc = pc.astype(np.int64)[:, None] + ac[None]
-            pen = lut[None]
-        inside = (nr >= 0) & (nr < g) & (nc >= 0) & (nc < g)
-        idx = np.where(inside, nr * g + nc, 0)
-        cand = np.where(inside, score[:, None] - pen + flat[t][idx], NEG_INF).reshape(-1)
-        # the 2·beam best expansions, then one prefix per state (ξ_{t−1}, ξ_t): the best one
-        m = min(len(cand), 2 * beam)
-        top = np.argpartition(cand, len(cand) - m)[len(cand) - m:] if m < len(cand) else np.arange(len(cand))
-        top = top[np.argsort(-cand[top], kind="stable")]
-        top = top[np.isfinite(cand[top])]
-        if not len(top):
-            return fail
-        par = top // nr.shape[1]
-        nxt = idx.reshape(-1)[top]
-        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
-        _, first = np.unique(key, return_index=True)
-        sel = np.sort(first)[:beam]
-        top, par = top[sel], par[sel]
-        prev_r, prev_c = cur_r[par].astype(np.float64), cur_c[par].astype(np.float64)
-        cur_r, cur_c = nxt[sel] // g, nxt[sel] % g
-        score = cand[top]
-        parents.append(par)
-        cells.append(np.stack([cur_r, cur_c], -1))
-    k = int(np.argmax(score))
-    best = float(score[k])
-    traj = np.zeros((t_steps, 2), np.int64)
-    for t in range(t_steps - 1, -1, -1):
-        traj[t] = cells[t][k]
-        if t > 0:
-            k = int(parents[t - 1][k])
-    return traj, best
+    return _PrunedDecoder(logp, xi0, v0, lam=lam, max_dev=max_dev, beam=beam, backend=backend).best()
 
 
 def trajectory_score(
@@ -587,16 +704,21 @@ def n_best_trajectories(
     Returns ``(trajectories (K, T, 2) int64 (row, col), scores (K,) float64, weights (K,) float64)`` with
     K ≤ n, best first; weights = softmax(scores).
     """
-    xp, lp = _backend(logp, backend)
-    lp = xp.copy(lp)
-    t_steps = lp.shape[0]
-    rad = _radii(radii, t_steps)
-    trajs, scores = [], []
     if method not in ("pruned", "exact"):
         raise ValueError(f"unknown method {method!r}: use 'pruned' or 'exact'")
+    if method == "pruned":
+        # one decoder for all passes: it keeps the padded map and the beams of the steps no mask has touched
+        dec = _PrunedDecoder(logp, xi0, v0, lam=lam, max_dev=max_dev, beam=beam, backend=backend)
+        t_steps = dec.t_steps
+    else:
+        xp, lp = _backend(logp, backend)
+        lp = xp.copy(lp)
+        t_steps = lp.shape[0]
+    rad = _radii(radii, t_steps)
+    trajs, scores = [], []
     for _ in range(n):
         if method == "pruned":
-            traj, s = pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend, beam=beam)
+            traj, s = dec.best()
         else:
             traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, backend=backend)
         if not math.isfinite(s):
@@ -607,7 +729,10 @@ def n_best_trajectories(
             if r is None:
                 continue
             r0, c0 = int(traj[t, 0]), int(traj[t, 1])
-            lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = NEG_INF
+            if method == "pruned":
+                dec.mask(t, r0, c0, r)
+            else:
+                lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = NEG_INF
     if not trajs:
         return np.zeros((0, t_steps, 2), np.int64), np.zeros(0), np.zeros(0)
     sc = np.array(scores, dtype=np.float64)
