@@ -48,7 +48,7 @@ def straight_drive(n: int = 100, dt_s: float = 0.1, x0_m: float = -40.0, speed_m
 
 
 def reference_fit(
-    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3
+    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3, causal: bool = True
 ) -> dict[str, np.ndarray]:
     """Reference for rotr_data.adapters.kinematics.smoothed_derivatives: the same fit by per-row normal
     equations (einsum + numpy.linalg.inv), written independently of the moment-based solver.
@@ -58,7 +58,9 @@ def reference_fit(
         xy: ``(N, 2)`` float64 positions, m.
         group: ``(N,)`` integer group (track) codes. Rows must be sorted by (group, time), times strictly
             increasing within a group.
-        k: half window, samples; the window has ``W = min(2k + 1, group size)`` samples.
+        k: half window, samples; the centred window has ``W = min(2k + 1, group size)`` samples, the causal
+            one ``W = min(4k + 3, samples up to the row)``, ending at the row.
+        causal: one-sided windows ending at each row.
 
     Returns:
         Dict of ``(N,)`` float64 arrays: ``vx, vy`` (m/s), ``ax, ay`` (m/s^2) and covariance entries
@@ -74,13 +76,18 @@ def reference_fit(
     idx = np.arange(n)
     starts = np.r_[0, np.flatnonzero(group[1:] != group[:-1]) + 1]
     ends = np.r_[starts[1:], n]
-    size = ends - starts
-    gid = np.repeat(np.arange(len(starts)), size)
+    run = ends - starts
+    gid = np.repeat(np.arange(len(starts)), run)
     s, e = starts[gid], ends[gid]
-    w = np.minimum(2 * k + 1, e - s)  # samples in each row's window
-    lo = np.clip(idx - k, s, e - w)
-    offs = np.arange(2 * k + 1)
-    win = lo[:, None] + offs[None, :]  # (N, 2k+1)
+    size = 4 * k + 3 if causal else 2 * k + 1
+    if causal:
+        w = np.minimum(size, idx - s + 1)  # samples in each row's window, the row last
+        lo = idx - w + 1
+    else:
+        w = np.minimum(size, e - s)
+        lo = np.clip(idx - k, s, e - w)
+    offs = np.arange(size)
+    win = lo[:, None] + offs[None, :]  # (N, W)
     valid = offs[None, :] < w[:, None]
     win = np.where(valid, win, idx[:, None])
     tau = (t_ns[win] - t_ns[:, None]).astype(np.float64) * 1e-9

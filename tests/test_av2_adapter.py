@@ -24,18 +24,38 @@ def test_smoothed_derivatives_recovers_quadratic_on_irregular_times() -> None:
     t_ns = np.round(t * 1e9).astype(np.int64)
     ts = t_ns * 1e-9
     xy = np.stack([1.0 + 2.0 * ts + 0.5 * 0.8 * ts**2, -3.0 * ts], axis=1)
-    d = smoothed_derivatives(t_ns, xy, np.zeros(30, dtype=np.int64), k=3)
-    np.testing.assert_allclose(d["vx"], 2.0 + 0.8 * ts, atol=1e-6)  # ends included (one-sided windows)
-    np.testing.assert_allclose(d["vy"], -3.0, atol=1e-6)
-    np.testing.assert_allclose(d["ax"], 0.8, atol=1e-4)
-    np.testing.assert_allclose(d["vel_xx"], 0.0, atol=1e-9)  # exact fit: zero residual variance
+    for causal in (True, False):
+        d = smoothed_derivatives(t_ns, xy, np.zeros(30, dtype=np.int64), k=3, causal=causal)
+        np.testing.assert_allclose(d["vx"][2:], 2.0 + 0.8 * ts[2:], atol=1e-6)  # ends included
+        np.testing.assert_allclose(d["vy"][1:], -3.0, atol=1e-6)
+        np.testing.assert_allclose(d["ax"][2:], 0.8, atol=1e-4)
+        np.testing.assert_allclose(d["vel_xx"][3:], 0.0, atol=1e-9)  # exact fit: zero residual variance
+    # Causal: the first sample has nothing before it, the second gives a line (no acceleration).
+    d_c = smoothed_derivatives(t_ns, xy, np.zeros(30, dtype=np.int64), k=3)
+    assert np.isnan(d_c["vx"][0]) and np.isnan(d_c["ax"][1])
+
+
+def test_smoothed_derivatives_are_causal() -> None:
+    """A sample's velocity and acceleration never read a later position: an event's t0 state must not see
+    its future. Changing every position after row i leaves rows <= i unchanged; the centred fit does not."""
+    rng = np.random.default_rng(3)
+    t_ns = np.cumsum(rng.integers(90_000_000, 110_000_000, 60)).astype(np.int64)
+    xy = np.cumsum(rng.normal(size=(60, 2)), axis=0)
+    g = np.zeros(60, dtype=np.int64)
+    bent = xy.copy()
+    bent[31:] += rng.normal(size=(29, 2)) * 5.0
+    a, b = smoothed_derivatives(t_ns, xy, g), smoothed_derivatives(t_ns, bent, g)
+    for key in ("vx", "vy", "ax", "ay", "vel_xx", "acc_yy"):
+        np.testing.assert_array_equal(a[key][:31], b[key][:31], err_msg=key)
+    c, d = smoothed_derivatives(t_ns, xy, g, causal=False), smoothed_derivatives(t_ns, bent, g, causal=False)
+    assert not np.array_equal(c["vx"][:31], d["vx"][:31])
 
 
 def test_smoothed_derivatives_short_tracks() -> None:
     t_ns = np.array([0, 100_000_000, 0, 0, 100_000_000, 200_000_000], dtype=np.int64)
     xy = np.array([[0, 0], [1, 0], [5, 5], [0, 0], [1, 1], [2, 2]], dtype=np.float64)
     g = np.array([0, 0, 1, 2, 2, 2])
-    d = smoothed_derivatives(t_ns, xy, g, k=3)
+    d = smoothed_derivatives(t_ns, xy, g, k=3, causal=False)
     np.testing.assert_allclose(d["vx"][:2], 10.0)  # two samples: a line
     assert np.isnan(d["ax"][:2]).all() and np.isnan(d["vel_xx"][:2]).all()
     assert np.isnan(d["vx"][2])  # one sample: nothing
@@ -104,7 +124,13 @@ def test_derived_speeds_plausible(ingested) -> None:
     t = log.tracks
     veh = np.isin(t.object_class.astype(str), sorted(VEHICLE_CLASSES))
     speed = np.hypot(t.vx_mps, t.vy_mps)
-    assert np.isfinite(speed[veh]).mean() > 0.99
+    # The causal fit knows no velocity at a track's first sample (nothing before it), and knows it at every
+    # later one.
+    tid = t.track_id.astype(str)
+    order = np.lexsort((t.timestamp_ns, tid))
+    first = np.zeros(len(tid), bool)
+    first[order] = np.r_[True, tid[order][1:] != tid[order][:-1]]
+    assert np.isnan(speed[first]).all() and np.isfinite(speed[veh & ~first]).all()
     assert np.nanmax(speed[veh]) < 40.0
     assert np.all(t.derived_mask[np.isfinite(speed)] & FieldFlag.VELOCITY)
     ped = t.object_class == "pedestrian"

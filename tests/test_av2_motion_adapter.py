@@ -129,7 +129,11 @@ def test_generated_scenario_ingests(tmp_path: Path) -> None:
     assert log.meta.frame == "av2/PIT_city" and len(log.tracks) == 110 and len(log.ego) == 110
     assert log.track_categories.column("category").to_pylist() == ["focal"]
     assert vmap.intersections.num_rows == 1
-    np.testing.assert_allclose(log.tracks.ax_mps2, 0.0, atol=1e-3)  # constant speed: derived acceleration 0
+    ax = np.asarray(log.tracks.ax_mps2)
+    # Constant speed: derived acceleration 0, from the third sample of a track on (the causal fit has no
+    # acceleration before it has three positions).
+    assert np.isnan(ax[:2]).all()
+    np.testing.assert_allclose(ax[2:], 0.0, atol=1e-3)
 
 
 def test_missing_column_is_a_named_error(tmp_path: Path) -> None:
@@ -177,7 +181,8 @@ def test_moment_fit_matches_the_reference_normal_equations() -> None:
     g = np.sort(rng.integers(0, 400, n))  # many short tracks: 1-, 2- and 3-sample windows occur
     t = np.cumsum(rng.integers(90_000_000, 110_000_000, n)).astype(np.int64)
     xy = np.cumsum(rng.normal(size=(n, 2)), axis=0) + 4000.0  # city-frame magnitudes
-    a, b = reference_fit(t, xy, g, k=3), smoothed_derivatives(t, xy, g, k=3)
-    for key in a:
-        assert np.array_equal(np.isfinite(a[key]), np.isfinite(b[key])), key
-        np.testing.assert_allclose(b[key], a[key], rtol=1e-6, atol=1e-9, err_msg=key)
+    for causal in (True, False):
+        a, b = reference_fit(t, xy, g, k=3, causal=causal), smoothed_derivatives(t, xy, g, k=3, causal=causal)
+        for key in a:
+            assert np.array_equal(np.isfinite(a[key]), np.isfinite(b[key])), (causal, key)
+            np.testing.assert_allclose(b[key], a[key], rtol=1e-6, atol=1e-9, err_msg=f"{causal} {key}")

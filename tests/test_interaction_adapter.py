@@ -58,7 +58,10 @@ def test_real_sample_ingests_in_the_maps_projection(shared_data: Path, tmp_path:
     assert 0.5 < pts[:, 0].min() < 1.5 and 100 < pts[:, 0].max() < 102
     da = shapely.union_all([shapely.Polygon(pts[off[i]:off[i + 1]]) for i in range(len(off) - 1)])
     assert shapely.contains_xy(da, log.tracks.x_m, log.tracks.y_m).mean() > 0.95
-    assert np.all(log.tracks.measured_mask & FieldFlag.YAW) and np.all(log.tracks.derived_mask & FieldFlag.ACCELERATION)
+    # Acceleration is derived wherever the causal fit has three positions (all but ~2 rows per track).
+    has_acc = (log.tracks.derived_mask & FieldFlag.ACCELERATION) > 0
+    assert np.all(log.tracks.measured_mask & FieldFlag.YAW)
+    assert np.array_equal(has_acc, np.isfinite(log.tracks.ax_mps2)) and has_acc.mean() > 0.9
     assert any("psi_rad disagrees" in n for n in log.meta.notes)  # track 2: psi = pi while vx = +10
 
 
@@ -119,7 +122,10 @@ def test_non_finite_values_and_unknown_labels_are_quarantined_and_counted(tmp_pa
     assert len(log.tracks) == 4
     assert log.rejects.counts() == {"duplicate_timestamp_track": 1, "non_finite": 1, "unknown_class_label": 1,
                                     "zero_size_box": 1}
-    assert np.isfinite(log.tracks.ax_mps2).all()  # the fit ran on the surviving rows only
+    # The fit ran on the surviving rows only (the NaN row would poison the windows after it); the causal
+    # fit gives acceleration from a track's third position on.
+    ax = np.asarray(log.tracks.ax_mps2)
+    assert np.isnan(ax[:2]).all() and np.isfinite(ax[2:]).all()
     assert "vehicle_tracks_000.csv row 2" in log.rejects.rows["record"]
 
 

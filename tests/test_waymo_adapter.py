@@ -270,7 +270,9 @@ def test_synthetic_conversion(synth_file: Path, tmp_path: Path) -> None:
     np.testing.assert_allclose(tr.yaw_rad[veh], 0.0, atol=1e-6)  # 2 pi unwrapped -> wrapped
     assert np.all((tr.yaw_rad > -np.pi) & (tr.yaw_rad <= np.pi))
     np.testing.assert_allclose(tr.vx_mps[veh], 5.0)
-    np.testing.assert_allclose(tr.ax_mps2[veh], 0.0, atol=1e-3)
+    ax = np.asarray(tr.ax_mps2[veh])
+    assert np.isnan(ax[:2]).all()  # the causal fit: no acceleration before a track's third position
+    np.testing.assert_allclose(ax[2:], 0.0, atol=1e-3)
     assert set(tr.object_class[veh]) == {"vehicle"} and set(tr.source_label[~veh]) == {"TYPE_PEDESTRIAN"}
     assert len(log.ego) == 91 and np.allclose(log.ego.yaw_rad, np.pi / 2)
     np.testing.assert_allclose(log.ego.qz, np.sin(np.pi / 4))

@@ -311,7 +311,7 @@ def ingest_av2_motion(
         t_start_ns=int(all_ts.min()) if len(all_ts) else 0, t_end_ns=int(all_ts.max()) if len(all_ts) else 0,
         notes=[f"scenario {scenario_id}, focal track {t.column('focal_track_id')[0].as_py()}, "
                f"city {t.column('city')[0].as_py()}",
-               "extent: class defaults (derived); acceleration: local quadratic fit, k=3"],
+               "extent: class defaults (derived); acceleration: causal local quadratic fit, 15 samples (k=3)"],
     )
     return LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=TrafficLightStates.empty(), rejects=rejects,
                    track_categories=cats), vmap

@@ -18,14 +18,14 @@ Frames and conventions
 
 Velocity and acceleration (``derived_mask``)
     Per track, sorted by time, a quadratic ``p(tau) = a + b tau + c tau^2`` is fitted by least squares to
-    x and y over a window of ``2k + 1`` samples (``k = 3`` for 10 Hz cuboids) around each sample, on the
-    *actual* timestamps (``tau = t - t_i``, s). At track starts/ends the window is shifted to stay inside
-    the track (one-sided fit). Velocity is ``b`` and acceleration ``2c`` at ``tau = 0``. Tracks with
-    fewer samples use a smaller window: 2 samples give a line (velocity only), 1 sample gives nothing
-    (NaN). Covariances come from the fit: the residual (co)variance ``s_uv = sum r_u r_v / (W - 3)``
-    times the relevant diagonal entry of ``(A^T A)^-1``; they are NaN when the fit has no residual degrees
-    of freedom (``W <= 3``). They describe fit noise, not annotation bias. Ego velocity uses the same
-    fit over ``k = 10`` pose samples (~±50 ms at ~170 Hz).
+    x and y over the sample and the ``4k + 2`` before it (``k = 3`` for 10 Hz cuboids: 15 samples, 1.4 s),
+    on the *actual* timestamps (``tau = t - t_i``, s): a causal fit, as a tracker's, so that an event's t0
+    state reads no future position (:mod:`rotr_data.adapters.kinematics`). Velocity is ``b`` and
+    acceleration ``2c`` at ``tau = 0``. Early in a track the window is shorter: 2 samples give a line
+    (velocity only), 1 sample gives nothing (NaN). Covariances come from the fit: the residual
+    (co)variance ``s_uv = sum r_u r_v / (W - 3)`` times the relevant diagonal entry of ``(A^T A)^-1``; they
+    are NaN when the fit has no residual degrees of freedom (``W <= 3``). They describe fit noise, not
+    annotation bias. Ego velocity uses the same causal fit over 23 pose samples (~130 ms at ~170 Hz).
 
 Fields
     Position (x, y, z), yaw and extent are *measured* (human-annotated). Position covariance is unknown
@@ -144,7 +144,7 @@ def _read_ego(path: Path, log_id: str) -> tuple[EgoPoses, np.ndarray, np.ndarray
     if not np.all(np.isfinite(q)) or not np.all(np.isfinite(p)):
         raise InputError(f"{src}: non-finite ego pose")
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    d = smoothed_derivatives(ts, p[:, :2], np.zeros(len(ts), dtype=np.int64), k=10)
+    d = smoothed_derivatives(ts, p[:, :2], np.zeros(len(ts), dtype=np.int64), k=5)  # the causal window: 23 poses
     ego = EgoPoses(
         log_id=np.full(len(ts), log_id, dtype=object), timestamp_ns=ts,
         x_m=p[:, 0], y_m=p[:, 1], z_m=p[:, 2],
@@ -272,7 +272,7 @@ def ingest_av2_sensor(
         sources=[SourceFile(path=str(p), sha256=sha256_file(p)) for p in (ann_path, ego_path, map_path)],
         t_start_ns=int(all_ts.min()) if len(all_ts) else 0, t_end_ns=int(all_ts.max()) if len(all_ts) else 0,
         notes=["ego: all city_SE3_egovehicle rows kept (irregular ~170 Hz)",
-               "velocity/acceleration: local quadratic fit, k=3 (tracks), k=10 (ego)"],
+               "velocity/acceleration: causal local quadratic fit, 15 samples (tracks), 23 (ego)"],
     )
     return LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=TrafficLightStates.empty(),
                    rejects=rejects), vmap

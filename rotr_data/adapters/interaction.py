@@ -311,7 +311,7 @@ def ingest_interaction(
     else:
         tracks = _derive_acceleration(Tracks.concat(parts))
     notes = ["time: timestamp_ms since the start of the recording (no absolute time)",
-             "acceleration: local quadratic fit, k=3"]
+             "acceleration: causal local quadratic fit, 15 samples (k=3)"]
     speed = np.hypot(tracks.vx_mps, tracks.vy_mps)
     moving = speed > 1.0
     if moving.any():

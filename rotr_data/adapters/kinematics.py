@@ -1,9 +1,20 @@
 """Velocity / acceleration from positions: local quadratic least squares per track, shared by the adapters.
 
 Per track, sorted by time, ``p(tau) = a + b tau + c tau^2`` is fitted by least squares to x and y over a
-window of ``W = min(2k + 1, track length)`` samples around each sample, on the *actual* timestamps
-(``tau = t - t_i``, s). At track starts/ends the window is shifted to stay inside the track (one-sided fit).
-Velocity is ``b`` and acceleration ``2c`` at ``tau = 0``. 2 samples give a line (velocity only), 1 sample
+window of samples on the *actual* timestamps (``tau = t - t_i``, s). Velocity is ``b`` and acceleration
+``2c`` at ``tau = 0``.
+
+* **Causal** (the default, what every adapter uses): the window is the sample and the ``4k + 2`` before it
+  (``W = min(4k + 3, samples so far)``), as a tracker estimates the state from what it has seen. A centred
+  window reads ``k`` samples past ``t_i``: at an event's t0 that is future motion (0.3 s at 10 Hz for
+  ``k = 3``) leaking into the target's t0 velocity and acceleration, and so into the constant-velocity and
+  Linear baselines and every model input. The one-sided window is twice the centred one's span because a fit's
+  end-point slope is noisier than its centre slope on the same samples: at 10 Hz with ``k = 3`` the velocity
+  noise is 2.26 x the position noise per second (centred 7 samples: 1.89) and the acceleration noise 3.1 x
+  per s^2 (centred: 21.8).
+* **Centred** (``causal=False``): ``W = min(2k + 1, track length)`` samples around each sample, shifted at
+  track starts/ends to stay inside the track (one-sided there). For offline smoothing only.
+ 2 samples give a line (velocity only), 1 sample
 gives nothing (NaN). Covariances come from the fit: the residual (co)variance ``s_uv = sum r_u r_v / (W - p)``
 (``p`` = 2 or 3 parameters) times the matching diagonal entry of ``(A^T A)^-1``; NaN without residual degrees
 of freedom. They describe fit noise, not measurement bias.
@@ -33,7 +44,7 @@ def _bounds(group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def smoothed_derivatives(
-    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3
+    t_ns: np.ndarray, xy: np.ndarray, group: np.ndarray, *, k: int = 3, causal: bool = True
 ) -> dict[str, np.ndarray]:
     """Velocity / acceleration by local quadratic least squares per group (track), on actual timestamps.
 
@@ -42,7 +53,8 @@ def smoothed_derivatives(
         xy: ``(N, 2)`` float64 positions, m.
         group: ``(N,)`` integer group (track) codes. Rows must be sorted by (group, time), times strictly
             increasing within a group.
-        k: half window, samples.
+        k: half window of the centred fit, samples; the causal window has ``4k + 3`` samples.
+        causal: fit each sample on itself and the samples before it only (see the module docstring).
 
     Returns:
         Dict of ``(N,)`` float64 arrays: ``vx, vy`` (m/s), ``ax, ay`` (m/s^2) and covariance entries
@@ -62,16 +74,21 @@ def smoothed_derivatives(
     # mask, except offsets of non-finite positions (x - x = NaN): only then are they masked.
     mask_xy = not bool(np.isfinite(xy).all())
     mask_t = not np.issubdtype(np.asarray(t_ns).dtype, np.integer)
-    offs = np.arange(2 * k + 1)
+    size = 4 * k + 3 if causal else 2 * k + 1
+    offs = np.arange(size)
     for c0 in range(0, n, CHUNK_ROWS):
         sl = slice(c0, min(n, c0 + CHUNK_ROWS))
         idx = np.arange(sl.start, sl.stop)
         s, e = s_row[sl], e_row[sl]
-        w = np.minimum(2 * k + 1, e - s)
-        lo = np.clip(idx - k, s, e - w)
+        if causal:  # the sample and the ones before it: never a later one
+            w = np.minimum(size, idx - s + 1)
+            lo = idx - w + 1
+        else:
+            w = np.minimum(size, e - s)
+            lo = np.clip(idx - k, s, e - w)
         win = lo[:, None] + offs[None, :]
         pad = None  # (rows, W) bool: slots beyond the window (only chunks with a short track have any)
-        if int(w.min()) < 2 * k + 1:
+        if int(w.min()) < size:
             pad = offs[None, :] >= w[:, None]
             win = np.where(pad, idx[:, None], win)
         part = _fit(t_ns, x, y, idx, win, pad if mask_t else None, pad if mask_xy else None, w)

@@ -764,7 +764,7 @@ def ingest_scenarionet(
     rejects = Rejects(log_id)
     tracks = quarantine_tracks(tracks, rejects, source=src, record=record)
     notes = [f"{n_invalid} invalid steps (valid=0) not converted",
-             "acceleration: local quadratic fit on positions, k=3",
+             "acceleration: causal local quadratic fit on positions, 15 samples (k=3)",
              f"sdc_id={md.get('sdc_id')} -> ego"]
     if dataset == "nuscenes":
         notes.append("nuScenes 2 Hz keyframes interpolated to 10 Hz by ScenarioNet; velocity by its finite "

@@ -692,7 +692,7 @@ def scenario_to_canonical(
                                record=record)
     notes = [f"{n_invalid} invalid states (valid=false) not converted",
              f"current_time_index={int(scn.current_time_index)}",
-             "acceleration: local quadratic fit on positions, k=3; velocity measured",
+             "acceleration: causal local quadratic fit on positions, 15 samples (k=3); velocity measured",
              f"sdc_track_index={int(scn.sdc_track_index)} -> ego"]
     if len(scn.tracks_to_predict):
         notes.append("tracks_to_predict: " + ", ".join(
