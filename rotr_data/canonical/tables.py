@@ -26,6 +26,8 @@ from rotr_data.canonical.enums import (
 from rotr_data.canonical.spec import POLYLINE2, POLYLINE3, STRING_LIST, FieldSpec, TableSpec
 
 F32 = pa.float32()
+_CAUSAL = "; NaN if unknown; when derived (derived_mask), from this and earlier positions only"
+"""Velocity and acceleration that rotr derives never read a later position (``adapters.kinematics``)."""
 F64 = pa.float64()
 I64 = pa.int64()
 STR = pa.string()
@@ -54,10 +56,10 @@ TRACKS = TableSpec(
         FieldSpec("y_m", F64, "m", "Box centre y, map frame", finite=True),
         FieldSpec("z_m", F64, "m", "Box centre z, map frame; NaN if unknown"),
         FieldSpec("yaw_rad", F64, "rad", "Heading of the box +x axis, CCW from map +x, in (-pi, pi]", finite=True),
-        FieldSpec("vx_mps", F32, "m/s", "Velocity x, map frame"),
-        FieldSpec("vy_mps", F32, "m/s", "Velocity y, map frame"),
-        FieldSpec("ax_mps2", F32, "m/s^2", "Acceleration x, map frame"),
-        FieldSpec("ay_mps2", F32, "m/s^2", "Acceleration y, map frame"),
+        FieldSpec("vx_mps", F32, "m/s", "Velocity x, map frame" + _CAUSAL),
+        FieldSpec("vy_mps", F32, "m/s", "Velocity y, map frame" + _CAUSAL),
+        FieldSpec("ax_mps2", F32, "m/s^2", "Acceleration x, map frame" + _CAUSAL),
+        FieldSpec("ay_mps2", F32, "m/s^2", "Acceleration y, map frame" + _CAUSAL),
         FieldSpec("length_m", F32, "m", "Box extent along its heading", finite=True),
         FieldSpec("width_m", F32, "m", "Box extent across its heading", finite=True),
         FieldSpec("height_m", F32, "m", "Box height; NaN if unknown"),
