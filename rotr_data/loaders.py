@@ -14,6 +14,8 @@ stacks samples. Keys (shapes for one sample; a batch adds a leading B, except th
   ``others_index`` (N,) int64 flat ``t*H*W + r*W + c``, ``others_state`` (N, 7) float32; in a batch also
   ``others_batch`` (N,) int64, the sample of each entry. State values are divided by the manifest's scales
   when ``normalize`` (default).
+* route prior (v2 shards only; :func:`rotr_data.shards.route_columns`): ``route_xy`` (41, 2) float32 m, raster
+  frame; ``route_feat`` (8,) float32; ``route_halt_m`` (2,) float64 m. Absent from samples of v1 shards.
 
 Disabled channel groups (``channels``) are zeroed in the compact form already, so the dense shape never
 changes. :func:`densify_numpy` builds the dense float32 (B, T, 20, H, W).
@@ -40,7 +42,7 @@ from rotr_data.raster.spec import (
     dynamic_lut,
     road_lut,
 )
-from rotr_data.shards import STRING_COLUMNS, DatasetInfo, Shard, read_dataset_info
+from rotr_data.shards import ROUTE_KEYS, STRING_COLUMNS, DatasetInfo, Shard, read_dataset_info
 
 FIXED_KEYS = ("future_xy", "future_valid", "future_cell", "history_xy", "history_valid", "t0_vel", "t0_acc",
               "map_from_raster", "layers", "target_state", "target_pix")
@@ -83,6 +85,8 @@ class ShardSet:
         lay = self.info.columns["layers"]
         self._layers_shape = tuple(int(x) for x in lay["shape"])
         self._layers_bytes = int(np.prod(self._layers_shape))
+        self.route_keys = tuple(k for k in ROUTE_KEYS if k in self.info.columns)
+        """The route prior columns of the split's shards (all of them in v2 shards, none in v1)."""
 
     def __len__(self) -> int:
         return int(self.starts[-1])
@@ -149,6 +153,8 @@ class ShardSet:
                      "map_from_raster"):
             out[name] = v[name][i].copy()
         out["future_cell"] = v["future_cell"][i].astype(np.int64)
+        for name in self.route_keys:
+            out[name] = v[name][i].copy()
         # Indices that would scatter outside the tensor mean a damaged row (only reachable unverified).
         n_pix = int(np.prod(self._layers_shape))
         if (len(out["others_index"]) and (out["others_index"].min() < 0 or out["others_index"].max() >= n_pix)) or \
@@ -205,7 +211,7 @@ class ShardSet:
                     col[p] = x
             t0[pos] = v["t0_ns"][rows]
             for name in ("future_xy", "future_valid", "future_cell", "history_xy", "history_valid", "t0_vel",
-                         "t0_acc", "map_from_raster", "target_state", "target_pix"):
+                         "t0_acc", "map_from_raster", "target_state", "target_pix", *self.route_keys):
                 src = v[name]
                 dst = fixed.get(name)
                 if dst is None:
@@ -254,7 +260,7 @@ class ShardSet:
                 (fixed["target_pix"] >= n_pix // shape[0]).any() or (fixed["target_pix"] < -1).any():
             return None
         out["t0_ns"] = t0
-        for k in FIXED_KEYS:
+        for k in (*FIXED_KEYS, *self.route_keys):
             out[k] = fixed[k]
         out["others_batch"] = np.repeat(np.arange(n_b, dtype=np.int64), counts)
         out["others_index"] = o_index
@@ -275,11 +281,16 @@ def _ragged_bytes(off: np.ndarray, data: np.ndarray, rows: np.ndarray, item: int
     return data[np.arange(int(lens.sum()), dtype=np.int64) + starts]
 
 
+def route_keys(samples: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    """The route prior keys every sample has (none when one comes from a v1 shard)."""
+    return tuple(k for k in ROUTE_KEYS if samples and all(k in s for s in samples))
+
+
 def collate_numpy(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Stack compact samples into a batch (strings as lists, sparse others concatenated)."""
     out: dict[str, Any] = {n: [s[n] for s in samples] for n in STRING_COLUMNS}
     out["t0_ns"] = np.array([s["t0_ns"] for s in samples], dtype=np.int64)
-    for k in FIXED_KEYS:
+    for k in (*FIXED_KEYS, *route_keys(samples)):
         out[k] = np.stack([s[k] for s in samples])
     n = [len(s["others_index"]) for s in samples]
     out["others_batch"] = np.repeat(np.arange(len(samples), dtype=np.int64), n)

@@ -1,6 +1,6 @@
 """Compressed, self-describing event shards (``DIR/shards/<split>/<split>-NNNNN.arrow``).
 
-Format (schema ``rotr.shard`` version 1, :data:`SHARD_SPEC`): an **Arrow IPC file** (Feather v2) without
+Format (schema ``rotr.shard`` version 2, :data:`SHARD_SPEC`): an **Arrow IPC file** (Feather v2) without
 IPC-level compression, one row per event, so a memory map gives zero-copy random access by row and the
 file can be streamed batch by batch. Numeric tensors are stored as raw little-endian bytes in
 ``fixed_size_binary`` columns (fixed shapes) or ``binary`` columns (sparse, variable length); the bulky
@@ -9,6 +9,7 @@ be re-cut by copying bytes. The schema metadata key ``rotr.shard`` holds a JSON 
 ``dtype``, ``shape`` (-1: variable) and ``encoding`` (``raw`` / ``zstd``), plus the palettes, the bit layout
 of the dynamic layer, the channel table and the raster config. Values are physical (unscaled); the
 normalization scales live in ``manifest.json`` (``stages.normalize``) and are applied by the loaders.
+Version 2 added the route prior columns (:func:`route_columns`); version 1 shards are still read.
 
 Load one event with pyarrow and numpy only (:data:`README_SNIPPET`, executed by ``tests/test_shards.py``).
 """
@@ -35,8 +36,17 @@ from rotr_data.canonical.io import publish_file, schema_difference, with_filenam
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
 
-SHARD_VERSION = 1
+SHARD_VERSION = 2
+READ_VERSIONS = (1, 2)
+"""Shard schema versions this rotr reads. v2 added the route prior columns (:func:`route_columns`); a v1 shard
+(without them) is read as it is, and ``rotr_model`` computes the route prior from the canonical maps for it."""
 META_KEY = b"rotr.shard"
+
+ROUTE_POINTS = 41
+"""Points of the stored route prior (``route_xy``), every ``ROUTE_STEP_M`` of arc length from the target."""
+ROUTE_STEP_M = 2.0
+ROUTE_FEATURES = 8
+"""Route features per event (``route_feat``; their meaning: ``rotr_model.context``)."""
 
 README_SNIPPET = '''\
 import json, numpy as np, pyarrow as pa
@@ -72,7 +82,30 @@ def tensor_columns(t: int, f: int, h: int, w: int) -> dict[str, dict[str, Any]]:
         "t0_vel": {"dtype": "<f4", "shape": [2], "encoding": "raw", "doc": "m/s, raster frame"},
         "t0_acc": {"dtype": "<f4", "shape": [2], "encoding": "raw", "doc": "m/s^2, raster frame"},
         "map_from_raster": {"dtype": "<f8", "shape": [3, 3], "encoding": "raw", "doc": "homogeneous, m"},
+        **route_columns(),
     }
+
+
+def route_columns() -> dict[str, dict[str, Any]]:
+    """The route prior columns (schema v2; ``rotr_data.raster.route``): the Rules baseline's lane path of the
+    target as a model given the road sees it, computed at rasterize time from the canonical map and the event's
+    ``tl_state``. A model without the road uses the ray along the heading instead (built from the kinematics at
+    load time), and one without the dynamic group drops the light terms (``rotr_model.context``)."""
+    return {
+        "route_xy": {"dtype": "<f4", "shape": [ROUTE_POINTS, 2], "encoding": "raw",
+                     "doc": f"m, raster frame: the Rules lane path every {ROUTE_STEP_M:g} m of arc length from the "
+                            "target (row 0: the origin); the ray along the heading where no lane matches"},
+        "route_feat": {"dtype": "<f4", "shape": [ROUTE_FEATURES], "encoding": "raw",
+                       "doc": "matched, stop-line distance / 50 m (1: none), red light, stop sign, green/yellow "
+                              "light, sin of the lane's heading change at 15 m and 30 m, 1 - cos at 30 m"},
+        "route_halt_m": {"dtype": "<f8", "shape": [2], "encoding": "raw",
+                         "doc": "m along route_xy to the stop line where the Rules follower halts: a red light, "
+                                "a stop sign (inf: none)"},
+    }
+
+
+ROUTE_KEYS = tuple(route_columns())
+"""Names of the route prior columns (present in v2 shards only)."""
 
 
 def _nbytes(col: dict[str, Any]) -> int:
@@ -98,7 +131,10 @@ SHARD_SPEC = TableSpec(
     name="shard",
     version=SHARD_VERSION,
     description=("Rasterized events: Arrow IPC file, one row per event; tensor columns are raw little-endian "
-                 "bytes (layers: one zstd frame per row); dtype/shape/encoding per column in metadata rotr.shard"),
+                 "bytes (layers: one zstd frame per row); dtype/shape/encoding per column in metadata rotr.shard. "
+                 "v2 added the route prior columns route_xy, route_feat and route_halt_m (v1 shards are still read: "
+                 "rotr-model then computes the route prior from the canonical maps; re-run `rotr-data rasterize` "
+                 "to add them)"),
     sort_by=("log_id", "t0_ns", "track_id"),
     fields=tuple(
         [FieldSpec(n, pa.string(), "", _DOCS[n]) for n in STRING_COLUMNS]
@@ -301,9 +337,19 @@ def sha256_path(path: Path) -> str:
     return h.hexdigest()
 
 
-def encode_event(r: Any, meta_row: dict[str, Any], cctx: zstandard.ZstdCompressor) -> dict[str, Any]:
-    """One :class:`~rotr_data.raster.render.EventRaster` + its metadata strings -> a shard row."""
+def encode_route(route: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """The route prior columns (:func:`route_columns`) of one event -> their shard row bytes."""
+    return {name: np.ascontiguousarray(route[name], dtype=col["dtype"]).tobytes()
+            for name, col in route_columns().items()}
+
+
+def encode_event(r: Any, meta_row: dict[str, Any], cctx: zstandard.ZstdCompressor,
+                 route: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+    """One :class:`~rotr_data.raster.render.EventRaster` + its metadata strings (+ its route prior columns,
+    :func:`route_columns`, which a v2 shard needs: :func:`encode_route`) -> a shard row."""
     row = dict(meta_row)
+    if route is not None:
+        row.update(encode_route(route))
     row["layers"] = cctx.compress(np.ascontiguousarray(r.layers).tobytes())
     for name, dt in (("target_state", "<f4"), ("target_pix", "<i4"), ("others_index", "<i4"),
                      ("others_state", "<f4"), ("future_xy", "<f4"), ("future_valid", "|b1"), ("future_cell", "<i4"),
@@ -398,9 +444,17 @@ class Shard:
             raise SchemaError(f"shard {p}: unreadable {META_KEY.decode()} metadata: {exc}") from None
         if not isinstance(self.meta, dict) or not isinstance(self.meta.get("columns"), dict):
             raise SchemaError(f"shard {p}: {META_KEY.decode()} metadata is not a shard description")
-        if self.meta.get("version") != SHARD_VERSION:
-            raise SchemaError(f"shard {p}: shard schema version {self.meta.get('version')!r}, "
-                              f"this rotr reads version {SHARD_VERSION}")
+        version = self.meta.get("version")
+        if version not in READ_VERSIONS:
+            raise SchemaError(f"shard {p}: shard schema version {version!r}, this rotr reads versions "
+                              f"{', '.join(map(str, READ_VERSIONS))}")
+        route = {k: self.meta["columns"].get(k) for k in ROUTE_KEYS}
+        if version >= 2 and route != route_columns():
+            raise SchemaError(f"shard {p}: a v{version} shard needs the route prior columns {route_columns()}, "
+                              f"got {route}; re-run `rotr-data rasterize`")
+        if version < 2 and any(v is not None for v in route.values()):
+            raise SchemaError(f"shard {p}: a v{version} shard has no route prior columns, got {route}")
+        self.version = int(version)
         if columns is not None and self.meta["columns"] != columns:
             raise SchemaError(f"shard {p}: tensor shapes/dtypes {self.meta['columns']} differ from the manifest's")
         try:
@@ -408,7 +462,7 @@ class Shard:
         except (KeyError, TypeError, ValueError) as exc:
             raise SchemaError(f"shard {p}: malformed column description in {META_KEY.decode()}: {exc!r}") from None
         if not schema.remove_metadata().equals(expected):
-            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{SHARD_VERSION}: "
+            raise SchemaError(f"shard {p}: Arrow schema does not match shard schema v{version}: "
                               f"{schema_difference(expected, schema.remove_metadata())}")
         self.columns = self.meta["columns"]
 

@@ -30,10 +30,11 @@ from rotr_data.loaders import (
     densify_numpy,
     epoch_order,
     partition,
+    route_keys,
     shuffle_buffer,
 )
 from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
-from rotr_data.shards import STRING_COLUMNS
+from rotr_data.shards import ROUTE_KEYS, STRING_COLUMNS
 
 __all__ = ["CompactSamples", "IterableShardDataset", "ShardDataset", "collate_compact", "densify"]
 
@@ -97,7 +98,8 @@ class CompactSamples(Sequence[dict[str, Any]]):
 
 def _batch_to_torch(batch: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {n: batch[n] for n in STRING_COLUMNS}
-    for k in ("t0_ns", *FIXED_KEYS, "others_batch", "others_index", "others_state"):
+    for k in ("t0_ns", *FIXED_KEYS, *(k for k in ROUTE_KEYS if k in batch), "others_batch", "others_index",
+              "others_state"):
         v = batch[k]
         out[k] = torch.from_numpy(v if v.flags.writeable else v.copy())
     return out
@@ -161,7 +163,7 @@ def collate_compact(samples: list[dict[str, Any]]) -> dict[str, Any]:
         return dict(samples.batch)
     out: dict[str, Any] = {n: [s[n] for s in samples] for n in STRING_COLUMNS}
     out["t0_ns"] = torch.tensor([int(s["t0_ns"]) for s in samples], dtype=torch.int64)
-    for k in FIXED_KEYS:
+    for k in (*FIXED_KEYS, *route_keys(samples)):
         out[k] = torch.stack([s[k] for s in samples])
     n = torch.tensor([len(s["others_index"]) for s in samples], dtype=torch.int64)
     out["others_batch"] = torch.repeat_interleave(torch.arange(len(samples)), n)

@@ -216,6 +216,49 @@ def match_lane(graph: LaneGraph, p: np.ndarray, heading: float) -> tuple[int, fl
     return int(graph.seg_lane[k]), float(d[k])
 
 
+def match_lanes(graph: LaneGraph, p: np.ndarray, heading: np.ndarray, *, chunk: int = 1 << 20
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``match_lane`` for many queries at once: p (Q, 2) m, heading (Q,) rad (map frame) -> lane index (Q,)
+    int64 (−1: none) and distance (Q,) m (inf: none), equal to ``match_lane`` query by query (the same
+    elementwise arithmetic; the same tie rule: the first segment in map order). Only the (query, segment)
+    pairs whose segment bounding box lies within 3 m of the query are evaluated (a segment farther away cannot
+    be within 3 m), ``chunk`` of them at a time."""
+    q = len(p)
+    lane = np.full(q, -1, np.int64)
+    dist = np.full(q, np.inf)
+    if len(graph.seg_a) == 0 or q == 0:
+        return lane, dist
+    a, b = graph.seg_a, graph.seg_b
+    ab = b - a
+    den = np.maximum((ab ** 2).sum(1), 1e-12)
+    seg_dir = np.arctan2(ab[:, 1], ab[:, 0])
+    margin = 3.0 + 1e-6  # the closest point lies in the box up to rounding
+    lo, hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
+    # Queries sorted by x, so the segments near a block of queries are found by one box test per block.
+    order = np.argsort(p[:, 0], kind="stable")
+    block = max(1, min(q, chunk // max(len(a), 1)))
+    for i0 in range(0, q, block):
+        qi = order[i0:i0 + block]
+        pq = p[qi]
+        near = ((pq[:, None, 0] > lo[None, :, 0]) & (pq[:, None, 0] < hi[None, :, 0])
+                & (pq[:, None, 1] > lo[None, :, 1]) & (pq[:, None, 1] < hi[None, :, 1]))
+        r, k = np.nonzero(near)
+        if not len(r):
+            continue
+        pr = pq[r]
+        u = np.clip(((pr - a[k]) * ab[k]).sum(1) / den[k], 0, 1)
+        d = np.hypot(*(a[k] + u[:, None] * ab[k] - pr).T)
+        ok = (d < 3.0) & (np.abs(_wrap(seg_dir[k] - heading[qi][r])) < np.radians(60))
+        r, k, d = r[ok], k[ok], d[ok]
+        if not len(r):
+            continue
+        best = np.lexsort((k, d, r))  # per query: the nearest, then the first segment
+        first = best[np.r_[True, r[best][1:] != r[best][:-1]]]
+        lane[qi[r[first]]] = graph.seg_lane[k[first]]
+        dist[qi[r[first]]] = d[first]
+    return lane, dist
+
+
 @dataclass
 class RulesRoute:
     """The Rules follower's route for one target (module docstring: Join)."""
@@ -265,11 +308,13 @@ def _tangent(line: np.ndarray, s: np.ndarray, h: float) -> np.ndarray:
     return d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
 
 
-def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float
-                ) -> RulesRoute | None:
+def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float,
+                hit: tuple[int, float] | None = None) -> RulesRoute | None:
     """The joined route from p (2,) m with ``heading`` (rad) and ``speed`` (m/s, map frame), at least
-    ``length`` m long; None when no lane matches (module docstring)."""
-    hit = match_lane(graph, p, heading)
+    ``length`` m long; None when no lane matches (module docstring). ``hit``: the (lane, distance) that
+    ``match_lane`` gives for (p, heading), when already found (``match_lanes`` for many targets at once)."""
+    if hit is None:
+        hit = match_lane(graph, p, heading)
     if hit is None:
         return None
     lane, dist = hit

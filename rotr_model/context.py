@@ -39,14 +39,12 @@ from typing import Any
 
 import numpy as np
 
+from rotr_data.shards import ROUTE_FEATURES, ROUTE_KEYS, ROUTE_POINTS, ROUTE_STEP_M
 from rotr_model.data import to_numpy
 from rotr_model.errors import UserError
 
 LEAD_FEATURES = 11
-ROUTE_FEATURES = 8
 CONTEXT_FEATURES = LEAD_FEATURES + ROUTE_FEATURES
-ROUTE_POINTS = 41
-ROUTE_STEP_M = 2.0
 ROUTE_LENGTH_M = ROUTE_STEP_M * (ROUTE_POINTS - 1)
 CORRIDOR_HALF_M = 1.8
 LEAD_RANGE_M = 40.0
@@ -262,60 +260,112 @@ class RoutePrior:
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One event: raster-frame map transform ``m`` (3, 3), unit heading ``u`` (2,) raster frame, whether
         its sign is known, t0 speed (m/s) -> (route_xy, route features, halt distances) (``batch``)."""
-        from rotr_model import baselines as B
+        return route_prior_one(self._graph(map_id), m, u, known, speed, self._tl_states().get(event_id, "") or "")
 
-        r, t = m[:2, :2], m[:2, 2]
-        s = np.arange(ROUTE_POINTS) * ROUTE_STEP_M
-        feat = np.zeros(ROUTE_FEATURES, np.float32)
-        feat[1] = 1.0
-        graph = self._graph(map_id)
-        u_map = r @ u
-        best = None
+
+def route_prior_one(graph: Any, m: np.ndarray, u: np.ndarray, known: bool, speed: float, tl: str,
+                    hit: tuple[float, int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The route prior of one event on lane graph ``graph`` (``RoutePrior._one``; ``tl``: the event's
+    ``tl_state``). ``hit``: the lane match already found for it, (heading sign, lane, distance) (lane −1: none),
+    as :func:`route_prior_batch` finds it for many events at once; None: matched here."""
+    from rotr_model import baselines as B
+
+    r, t = m[:2, :2], m[:2, 2]
+    s = np.arange(ROUTE_POINTS) * ROUTE_STEP_M
+    feat = np.zeros(ROUTE_FEATURES, np.float32)
+    feat[1] = 1.0
+    u_map = r @ u
+    best = None
+    if hit is None:
         for sign in ((1.0,) if known else (1.0, -1.0)):
             h = float(np.arctan2(sign * u_map[1], sign * u_map[0]))
             route = B.rules_route(graph, t.copy(), h, ROUTE_LENGTH_M + 5.0, speed=speed)
             if route is not None and (best is None or route.dist_m < best.dist_m):
                 best = route
-        if best is None:
-            return (s[:, None] * u[None, :]).astype(np.float32), feat, np.full(2, np.inf)
-        route = best
-        xy = ((B.interp_path(route.path, s) - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
-        feat[0] = 1.0
-        tl = self._tl_states().get(event_id, "") or ""
-        d_stop, kind = np.inf, ""
-        for mid, is_tl in route.stops:
-            sl, dist = B._project(mid, route.lane_path)
-            if dist < 3.0 and sl - route.lane_s0 >= 0.5:
-                d = float(route.path_arc(sl))
-                if d < d_stop:
-                    d_stop, kind = d, ("tl" if is_tl else "sign")
-        # where the Rules follower halts: at a red light (kept apart: it needs the dynamic group) or a stop sign
-        halt = np.array([route.halt(tl, [x for x in route.stops if x[1]]),
-                         route.halt(tl, [x for x in route.stops if not x[1]])])
-        if np.isfinite(d_stop):
-            feat[1] = min(d_stop, 50.0) / 50.0
-            feat[2] = float(kind == "tl" and tl == "stop")
-            feat[3] = float(kind == "sign")
-            feat[4] = float(kind == "tl" and tl in ("go", "yield"))
-        # the road's heading change ahead, along the centreline from the projection (not the join)
-        lane_xy = B.interp_path(route.lane_path, route.lane_s0 + s)
-        seg = np.diff(lane_xy, axis=0)
-        ang = np.arctan2(seg[:, 1], seg[:, 0])
-        a0 = ang[0]
-        for j, (s_m, col) in enumerate(((15.0, 5), (30.0, 6))):
-            k = min(int(s_m / ROUTE_STEP_M), len(ang) - 1)
-            d = np.arctan2(np.sin(ang[k] - a0), np.cos(ang[k] - a0))
-            feat[col] = np.sin(d)
-            if j == 1:
-                feat[7] = 1.0 - np.cos(d)
+    elif hit[1] >= 0:
+        sign = hit[0]
+        h = float(np.arctan2(sign * u_map[1], sign * u_map[0]))
+        best = B.rules_route(graph, t.copy(), h, ROUTE_LENGTH_M + 5.0, speed=speed, hit=(int(hit[1]), hit[2]))
+    if best is None:
+        return (s[:, None] * u[None, :]).astype(np.float32), feat, np.full(2, np.inf)
+    route = best
+    xy = ((B.interp_path(route.path, s) - t) @ r).astype(np.float32)  # map -> raster: Rᵀ (p − t)
+    feat[0] = 1.0
+    d_stop, kind = np.inf, ""
+    for mid, is_tl in route.stops:
+        sl, dist = B._project(mid, route.lane_path)
+        if dist < 3.0 and sl - route.lane_s0 >= 0.5:
+            d = float(route.path_arc(sl))
+            if d < d_stop:
+                d_stop, kind = d, ("tl" if is_tl else "sign")
+    # where the Rules follower halts: at a red light (kept apart: it needs the dynamic group) or a stop sign
+    halt = np.array([route.halt(tl, [x for x in route.stops if x[1]]),
+                     route.halt(tl, [x for x in route.stops if not x[1]])])
+    if np.isfinite(d_stop):
+        feat[1] = min(d_stop, 50.0) / 50.0
+        feat[2] = float(kind == "tl" and tl == "stop")
+        feat[3] = float(kind == "sign")
+        feat[4] = float(kind == "tl" and tl in ("go", "yield"))
+    # the road's heading change ahead, along the centreline from the projection (not the join)
+    lane_xy = B.interp_path(route.lane_path, route.lane_s0 + s)
+    seg = np.diff(lane_xy, axis=0)
+    ang = np.arctan2(seg[:, 1], seg[:, 0])
+    a0 = ang[0]
+    for j, (s_m, col) in enumerate(((15.0, 5), (30.0, 6))):
+        k = min(int(s_m / ROUTE_STEP_M), len(ang) - 1)
+        d = np.arctan2(np.sin(ang[k] - a0), np.cos(ang[k] - a0))
+        feat[col] = np.sin(d)
+        if j == 1:
+            feat[7] = 1.0 - np.cos(d)
+    return xy, feat, halt
+
+
+def route_prior_batch(graph: Any, m: np.ndarray, u: np.ndarray, known: np.ndarray, speed: np.ndarray,
+                      tl: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`route_prior_one` for the events of one map at once, equal to it event by event: every event's
+    lane match (both heading signs where the sign is unknown) in one batched pass
+    (``rotr_model.baselines.match_lanes``), then each event's join and resampling. m (E, 3, 3), u (E, 2),
+    known (E,), speed (E,) m/s, tl (E,) -> route_xy (E, ROUTE_POINTS, 2) float32, route features
+    (E, ROUTE_FEATURES) float32, halt distances (E, 2) m (``RoutePrior.batch``)."""
+    from rotr_model import baselines as B
+
+    e = len(m)
+    xy = np.zeros((e, ROUTE_POINTS, 2), np.float32)
+    feat = np.zeros((e, ROUTE_FEATURES), np.float32)
+    halt = np.full((e, 2), np.inf)
+    if e == 0:
         return xy, feat, halt
+    # the queries: each event's heading, and the reversed one where its sign is unknown (as route_prior_one)
+    who, sign, h = [], [], []
+    for i in range(e):
+        u_map = m[i, :2, :2] @ u[i]
+        for sg in ((1.0,) if known[i] else (1.0, -1.0)):
+            who.append(i)
+            sign.append(sg)
+            h.append(float(np.arctan2(sg * u_map[1], sg * u_map[0])))
+    who_a = np.asarray(who)
+    lane, dist = B.match_lanes(graph, m[who_a, :2, 2], np.asarray(h))
+    hits: list[tuple[float, int, float]] = [(1.0, -1, np.inf)] * e
+    for j, i in enumerate(who):  # the nearer lane; a tie keeps the first sign (route_prior_one: strictly nearer)
+        if lane[j] >= 0 and (hits[i][1] < 0 or dist[j] < hits[i][2]):
+            hits[i] = (sign[j], int(lane[j]), float(dist[j]))
+    for i in range(e):
+        xy[i], feat[i], halt[i] = route_prior_one(graph, m[i], u[i], bool(known[i]), float(speed[i]), tl[i],
+                                                  hit=hits[i])
+    return xy, feat, halt
 
 
 def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict | None = None
                    ) -> dict[str, Any] | None:
     """The context tensors a model of ``cfg`` needs for ``batch`` (None when it needs none): ``feat``
     (B, CONTEXT_FEATURES) (zeros for the groups the model is not given) and ``route_xy`` (B, ROUTE_POINTS, 2).
-    ``priors``: a cache of ``RoutePrior`` per dataset folder (so each event's path is computed once)."""
+    ``priors``: a cache of ``RoutePrior`` per dataset folder (so each event's path is computed once).
+
+    The route prior of a model given the road comes from the batch's ``route_xy`` / ``route_feat`` /
+    ``route_halt_m`` (shards of schema v2, computed by the rasterize stage: no canonical map is read here);
+    for a batch without them (v1 shards: re-run ``rotr-data rasterize`` to add them) it is computed from the
+    dataset's canonical maps as before, by ``RoutePrior``, the same values event by event. The lead features
+    and the headings are computed from the batch (vectorized numpy, no map)."""
     import torch
 
     use_ctx = bool(getattr(cfg, "context", False))
@@ -328,12 +378,18 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
     out: dict[str, Any] = {}
     if use_ctx and "other" in groups:
         feat[:, :LEAD_FEATURES] = lead_features(batch, source.info, u)
-    if "road" in groups and getattr(source, "dataset_dir", None) is not None:
-        key = str(getattr(source, "dataset_dir", None))
-        cache = priors if priors is not None else _PRIORS
-        if key not in cache:
-            cache[key] = RoutePrior(getattr(source, "dataset_dir", None))
-        xy, rf, halt = cache[key].batch(batch, u, known)
+    stored = all(k in batch for k in ROUTE_KEYS)
+    if "road" in groups and (stored or getattr(source, "dataset_dir", None) is not None):
+        if stored:  # v2 shards: computed at rasterize time, the same values as RoutePrior's
+            xy = to_numpy(batch["route_xy"]).astype(np.float32)
+            rf = to_numpy(batch["route_feat"]).astype(np.float32)
+            halt = to_numpy(batch["route_halt_m"]).astype(np.float64)
+        else:  # v1 shards (or a source without them): from the canonical maps, event by event
+            key = str(getattr(source, "dataset_dir", None))
+            cache = priors if priors is not None else _PRIORS
+            if key not in cache:
+                cache[key] = RoutePrior(getattr(source, "dataset_dir", None))
+            xy, rf, halt = cache[key].batch(batch, u, known)
         if "dynamic" not in groups:
             rf = rf.copy()
             rf[:, [2, 4]] = 0.0  # the light states are the dynamic group's

@@ -243,3 +243,44 @@ def test_untrained_route_model_is_the_rules_baseline(dataset: Path) -> None:
     # the same path, resampled every ROUTE_STEP_M: chords cut the curves by at most a few decimetres (the join
     # from an off-centre start onto the lane, ≥ 5 m long, bends more sharply than the lanes do)
     assert np.median(err) < 1e-3 and err.max() < 0.5, np.sort(err)[-10:]
+
+
+def test_stored_route_prior_equals_the_per_event_one(dataset: Path) -> None:
+    """The route prior columns the rasterize stage stores (shard schema v2) give context inputs identical, bit for
+    bit, to those computed event by event from the canonical maps (``RoutePrior``, the path of v1 shards), for
+    every channel grouping (with and without the road or the light states) and through the mirror and rotation
+    augmentations; with the columns, no canonical map is read."""
+    import shutil
+
+    from rotr_data.shards import ROUTE_KEYS
+    from rotr_model.data import open_dataset, rotate_xy
+
+    src = open_dataset(dataset)
+    assert set(ROUTE_KEYS) <= set(src.info.columns)
+    tmp = dataset.parent / "maps-away"
+    checked = 0
+    for chans in (("target", "other", "dynamic", "road"), ("target", "other", "road"), ("target", "other")):
+        cfg = ModelConfig.from_dataset(src.info, size="tiny", residual="route", context=True, channels=chans)
+        for split in ("train", "val", "test"):
+            for b in src.batches(split, 16):
+                assert all(k in b for k in ROUTE_KEYS)
+                old = C.context_inputs(src, {k: v for k, v in b.items() if k not in ROUTE_KEYS}, cfg, "cpu",
+                                       priors={})
+                shutil.move(dataset / "canonical" / "maps", tmp)  # the stored path reads no map
+                try:
+                    new = C.context_inputs(src, b, cfg, "cpu", priors={})
+                finally:
+                    shutil.move(tmp, dataset / "canonical" / "maps")
+                assert old.keys() == new.keys()
+                for k in old:
+                    assert torch.equal(old[k], new[k]), (chans, split, k)
+                targets = {"future_xy": b["future_xy"], "future_cell": b["future_cell"]}
+                x = torch.zeros(len(b["event_id"]), 1, 20, 4, 4)
+                mo, mn = C.mirror_x(x, targets, None, 4, old)[3], C.mirror_x(x, targets, None, 4, new)[3]
+                assert torch.equal(mo["route_xy"], mn["route_xy"]) and torch.equal(mo["feat"], mn["feat"])
+                assert torch.equal(rotate_xy(old["route_xy"], 1), rotate_xy(new["route_xy"], 1))
+                checked += len(b["event_id"])
+    assert checked > 0
+    # the stored path is the one that matched lanes (not all rays)
+    b = next(iter(src.batches("train", 64)))
+    assert (b["route_feat"][:, 0] == 1).any()

@@ -42,7 +42,16 @@ from rotr_data.raster.spec import (
     RasterConfig,
     channel_table,
 )
-from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, ShardRef, ShardWriter, encode_event, tensor_columns
+from rotr_data.shards import (
+    SHARD_VERSION,
+    STRING_COLUMNS,
+    Shard,
+    ShardRef,
+    ShardWriter,
+    encode_event,
+    encode_route,
+    tensor_columns,
+)
 from rotr_data.stages.events import NS, EventsConfig, log_slices, table_from_ipc, table_to_ipc
 
 SPLITS = ("train", "val", "test")
@@ -96,6 +105,7 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     from rotr_data.canonical.io import read_table
     from rotr_data.canonical.store import read_log, read_map
     from rotr_data.raster.render import LogRasterizer
+    from rotr_data.raster.route import CHUNK_EVENTS, LogRoutePrior, route_inputs
     from rotr_data.stages.events import EVENTS
 
     root = Path(task.dataset_dir)
@@ -117,22 +127,33 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     strings = {n: ev.column(n).to_pylist() for n in STRING_COLUMNS if n != "licence"}
     strings["licence"] = ev.column("licence").to_pylist()
     t0 = ev.column("t0_ns").to_pylist()
+    tl = ev.column("tl_state").to_pylist()
+    route = LogRoutePrior(vmap, task.config.extent_m)
     f = len(task.events_config.future_offsets_ns)
     stats: dict[str, dict[str, Any]] = {}
     try:
-        for i in range(len(ras)):
-            r = ras.render(i)
-            split = strings["split"][i]
-            row = encode_event(r, {**{n: strings[n][i] for n in STRING_COLUMNS}, "t0_ns": t0[i]}, cctx)
-            writer.add(row)
-            s = stats.setdefault(split, {"rows": 0, "outside": [0] * f, "valid": [0] * f, "lights": [0] * 4,
-                                         "bytes": 0})
-            s["rows"] += 1
-            s["bytes"] += sum(len(row[k]) for k in meta["columns"])
-            for k in range(f):
-                s["valid"][k] += int(r.future_valid[k])
-                s["outside"][k] += int(r.future_valid[k] and r.future_cell[k] < 0)
-            s["lights"] = [a + int(b) for a, b in zip(s["lights"], r.light_counts)]
+        for c0 in range(0, len(ras), CHUNK_EVENTS):
+            # A chunk of events encoded, then its route prior in one batched pass (the rows wait for it, holding
+            # only what the route prior reads of each raster), then its rows in events.parquet order.
+            idx = range(c0, min(c0 + CHUNK_EVENTS, len(ras)))
+            rows, inputs = [], []
+            for i in idx:
+                r = ras.render(i)
+                split = strings["split"][i]
+                rows.append(encode_event(r, {**{n: strings[n][i] for n in STRING_COLUMNS}, "t0_ns": t0[i]}, cctx))
+                inputs.append(route_inputs(r))
+                s = stats.setdefault(split, {"rows": 0, "outside": [0] * f, "valid": [0] * f, "lights": [0] * 4,
+                                             "bytes": 0})
+                s["rows"] += 1
+                for k in range(f):
+                    s["valid"][k] += int(r.future_valid[k])
+                    s["outside"][k] += int(r.future_valid[k] and r.future_cell[k] < 0)
+                s["lights"] = [a + int(b) for a, b in zip(s["lights"], r.light_counts)]
+            cols = route.columns(inputs, [tl[i] for i in idx])
+            for j, (i, row) in enumerate(zip(idx, rows)):
+                row.update(encode_route({k: v[j] for k, v in cols.items()}))
+                writer.add(row)
+                stats[strings["split"][i]]["bytes"] += sum(len(row[k]) for k in meta["columns"])
         parts = writer.close()
     except BaseException:
         writer.abort()
@@ -165,8 +186,9 @@ def plan_rasterize(ctx: Any) -> Any:
         part = slices[log_id]
         t = RasterizeTask(str(dataset_dir), log_id, cfg, ecfg)
         # A task reads its log's split events, its canonical log and its map: their digests key it.
-        digest = hashlib.sha256(json.dumps(part.select(["event_id", "split", "intersection_id"]).to_pydict(),
-                                           sort_keys=True).encode()).hexdigest()
+        # tl_state: the route prior columns depend on it
+        rows = part.select(["event_id", "split", "intersection_id", "tl_state"]).to_pydict()
+        digest = hashlib.sha256(json.dumps(rows, sort_keys=True).encode()).hexdigest()
         keys.append(task_key("rasterize", t, dataset_dir=dataset_dir,
                              inputs=[digest, log_inputs_digest(manifest, log_id)]))
         tasks.append(dataclasses.replace(t, events_ipc=table_to_ipc(part)))
