@@ -40,7 +40,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import itertools
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,9 @@ class LaneGraph:
     seg_lane: np.ndarray
     seg_s: np.ndarray
     """Arc length at each segment's start along its lane."""
+    memo: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    """What ``rules_route`` derives from the map alone (lane paths, their arc lengths, stop-line projections),
+    kept across targets: the same values it would compute again."""
 
 
 def lane_graph(lanes: Any, road_lines: Any, traffic_light_lanes: Any) -> LaneGraph:
@@ -282,6 +286,26 @@ class RulesRoute:
     """Arc lengths on ``lane_path`` and the matching arc lengths on ``path`` (increasing), to carry positions
     found on the centreline over to the joined path."""
 
+    lane_cum: np.ndarray | None = None
+    """Arc length at each vertex of ``lane_path`` (as ``interp_path`` computes it), shared by the routes on it."""
+    stop_proj: dict[int, tuple[float, float]] | None = None
+    """``_project`` of the stop lines onto ``lane_path`` by ``id`` of their midpoint, shared likewise."""
+
+    def project(self, mid: np.ndarray) -> tuple[float, float]:
+        """``_project(mid, lane_path)``: (arc length, distance) of a stop line's midpoint on the lane path."""
+        if self.stop_proj is None:
+            return _project(mid, self.lane_path)
+        hit = self.stop_proj.get(id(mid))
+        if hit is None:
+            hit = self.stop_proj[id(mid)] = _project(mid, self.lane_path)
+        return hit
+
+    def lane_points(self, s: np.ndarray) -> np.ndarray:
+        """``interp_path(lane_path, s)``."""
+        if self.lane_cum is None:
+            return interp_path(self.lane_path, s)
+        return _interp_cum(self.lane_path, self.lane_cum, s)
+
     def path_arc(self, s_lane: np.ndarray | float) -> Any:
         """Arc length on ``path`` of the point abreast of arc length ``s_lane`` on ``lane_path``."""
         s = np.asarray(s_lane, np.float64)
@@ -295,17 +319,77 @@ class RulesRoute:
         for mid, is_tl in (self.stops if stops is None else stops):
             if is_tl and tl_state != "stop":
                 continue
-            sl, dist = _project(mid, self.lane_path)
+            sl, dist = self.project(mid)
             if dist < 3.0 and sl - self.lane_s0 >= 0.5:
                 best = min(best, float(self.path_arc(sl)))
         return best
 
 
-def _tangent(line: np.ndarray, s: np.ndarray, h: float) -> np.ndarray:
+def _tangent(line: np.ndarray, s: np.ndarray, h: float, cum: np.ndarray | None = None) -> np.ndarray:
     """Unit tangents (N, 2) of polyline ``line`` at arc lengths s, by a central difference over ±h m (smooth
-    across vertices)."""
-    d = interp_path(line, s + h) - interp_path(line, s - h)
+    across vertices). ``cum``: the line's vertex arc lengths, when known (``_path_cum``)."""
+    if cum is None:
+        cum = _path_cum(line)
+    n = len(s)
+    q = _interp_cum(line, cum, np.concatenate([s + h, s - h]))
+    return _unit(q[:n] - q[n:])
+
+
+def _unit(d: np.ndarray) -> np.ndarray:
+    """Rows of d (N, 2) divided by their length (``_tangent``'s central differences)."""
     return d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+
+
+def _path_cum(path: np.ndarray) -> np.ndarray:
+    """Arc length (P,) at each vertex of ``path`` (P, 2), as ``interp_path`` computes it."""
+    seg = np.diff(path, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+
+
+def _interp_cum(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``interp_path(path, s)`` with the vertex arc lengths ``cum`` already computed."""
+    out = np.empty((len(s), 2))
+    out[:, 0] = np.interp(s, cum, path[:, 0])
+    out[:, 1] = np.interp(s, cum, path[:, 1])
+    return out
+
+
+def _route_start(graph: LaneGraph, lane: int) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """The start of a lane path from ``lane`` (memoized per graph): its pieces (5 m straight before the lane,
+    the lane), their concatenation, and its length."""
+    key = ("start", lane)
+    hit = graph.memo.get(key)
+    if hit is None:
+        first = graph.lines[lane]
+        d0 = first[1] - first[0]
+        d0 = d0 / max(float(np.hypot(*d0)), 1e-9)
+        pts = [first[:1] - d0 * _LANE_BACK_M, first]
+        total = _LANE_BACK_M + float(np.hypot(*np.diff(first, axis=0).T).sum())
+        hit = graph.memo[key] = (pts, np.concatenate(pts), total)
+    return hit
+
+
+def _chord_angle(graph: LaneGraph, lane: int) -> Any:
+    """Direction (rad) of a lane's chord, first -> last centreline point (memoized per graph)."""
+    key = ("chord", lane)
+    hit = graph.memo.get(key)
+    if hit is None:
+        c = graph.lines[lane][-1] - graph.lines[lane][0]
+        hit = graph.memo[key] = np.arctan2(c[1], c[0])
+    return hit
+
+
+def _route_step(graph: LaneGraph, prev: int, cur: int) -> tuple[np.ndarray, float]:
+    """The piece of lane ``cur`` appended after lane ``prev`` (without its first point where it starts where
+    ``prev`` ends) and the length it adds (memoized per graph)."""
+    key = ("step", prev, cur)
+    hit = graph.memo.get(key)
+    if hit is None:
+        end = graph.lines[prev][-1:]
+        piece = graph.lines[cur][1:] if np.allclose(graph.lines[cur][0], end[-1]) else graph.lines[cur]
+        add = float(np.hypot(*np.diff(np.concatenate([end, piece]), axis=0).T).sum())
+        hit = graph.memo[key] = (piece, add)
+    return hit
 
 
 def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float,
@@ -318,13 +402,9 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
     if hit is None:
         return None
     lane, dist = hit
-    first = graph.lines[lane]
-    d0 = first[1] - first[0]
-    d0 = d0 / max(float(np.hypot(*d0)), 1e-9)
-    pts = [first[:1] - d0 * _LANE_BACK_M, first]
-    stops = list(graph.stops[lane])
-    s0, _ = _project(p, np.concatenate(pts))
-    total = _LANE_BACK_M + float(np.hypot(*np.diff(first, axis=0).T).sum())
+    pts, line0, total = _route_start(graph, lane)
+    seq = [lane]
+    s0, _ = _project(p, line0)
     need = length + JOIN_MAX_M
     seen = {lane}
     cur = lane
@@ -332,48 +412,60 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
         cands = [s for s in graph.successors[cur] if s not in seen and len(graph.lines[s]) >= 2]
         if not cands:
             break
-        chords = [graph.lines[s][-1] - graph.lines[s][0] for s in cands]
-        ang = [abs(_wrap(np.arctan2(c[1], c[0]) - heading)) for c in chords]
-        cur = cands[int(np.argmin(ang))]
+        ang = [abs(_wrap(_chord_angle(graph, s) - heading)) for s in cands]
+        prev, cur = cur, cands[int(np.argmin(ang))]
         seen.add(cur)
-        pts.append(graph.lines[cur][1:] if np.allclose(graph.lines[cur][0], pts[-1][-1]) else graph.lines[cur])
-        stops += graph.stops[cur]
-        total += float(np.hypot(*np.diff(np.concatenate([pts[-2][-1:], pts[-1]]), axis=0).T).sum())
-    lane_path = np.concatenate(pts)
-    # extend straight beyond the last lane
-    last = lane_path[-1] - lane_path[-2]
-    last = last / max(float(np.hypot(*last)), 1e-9)
-    lane_path = np.concatenate([lane_path, lane_path[-1:] + last * (need + 1.0)])
+        seq.append(cur)
+        total += _route_step(graph, prev, cur)[1]
+    key = ("path", tuple(seq), need)
+    shared = graph.memo.get(key)
+    if shared is None:
+        stops = [x for ln in seq for x in graph.stops[ln]]
+        lane_path = np.concatenate(pts + [_route_step(graph, a, b)[0] for a, b in itertools.pairwise(seq)])
+        # extend straight beyond the last lane
+        last = lane_path[-1] - lane_path[-2]
+        last = last / max(float(np.hypot(*last)), 1e-9)
+        lane_path = np.concatenate([lane_path, lane_path[-1:] + last * (need + 1.0)])
+        shared = graph.memo[key] = (lane_path, _path_cum(lane_path), stops, {})
+    lane_path, cum, stops, proj = shared
+    stops = list(stops)
     # Frenet frame at the projection; one Newton step puts p abreast of s0 on the smoothed tangent
     h = 0.5
-    t0 = _tangent(lane_path, np.array([s0]), h)[0]
-    s0 = s0 + float((p - interp_path(lane_path, np.array([s0]))[0]) @ t0)
-    c0 = interp_path(lane_path, np.array([s0]))[0]
-    t0 = _tangent(lane_path, np.array([s0]), h)[0]
+    # (points at s0 + h, s0 − h, s0: the tangent there and the point, in one interpolation)
+    q = _interp_cum(lane_path, cum, np.array([s0 + h, s0 - h, s0]))
+    t0 = _unit(q[:1] - q[1:2])[0]
+    s0 = s0 + float((p - q[2]) @ t0)
+    q = _interp_cum(lane_path, cum, np.array([s0 + h, s0 - h, s0]))
+    c0 = q[2]
+    t0 = _unit(q[:1] - q[1:2])[0]
     n0 = np.array([-t0[1], t0[0]])
     l0 = float((p - c0) @ n0)
     dpsi = float(_wrap(heading - np.arctan2(t0[1], t0[0])))
     dpsi = float(np.clip(dpsi, -np.radians(JOIN_MAX_ANGLE_DEG), np.radians(JOIN_MAX_ANGLE_DEG)))
     join = join_length(speed, l0, float(np.tan(dpsi)))
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(lane_path, axis=0).T))])
     after = lane_path[cum > s0 + join + 1e-6]
     if abs(l0) < 1e-9 and abs(dpsi) < 1e-9:  # on the centreline and aligned: the lane path itself
         # the centreline from the projection on (its vertices, so the geometry is the lane's own)
         path = np.concatenate([p[None, :].astype(np.float64), lane_path[cum > s0 + 1e-6]])
         knots_lane, knots_path = np.array([s0, s0 + 1.0]), np.array([0.0, 1.0])
-        return RulesRoute(path, lane_path, s0, stops, dist, 0.0, join, knots_lane, knots_path)
+        return RulesRoute(path, lane_path, s0, stops, dist, 0.0, join, knots_lane, knots_path, cum, proj)
     # sample the join densely at its start (so the first chord has the t0 heading), then every ≤ 0.5 m
     u = np.concatenate([[1e-4, 1e-3, 1e-2, 3e-2], np.linspace(0.05, 1.0, max(10, int(np.ceil(join / 0.5))))])
     blend_s = s0 + join * u
-    tan = _tangent(lane_path, blend_s, h)
+    ds = np.diff(np.concatenate([[s0], blend_s]))
+    mid_s = blend_s - ds / 2
+    # every point the join reads of the lane path in one interpolation: the tangents at blend_s and at the
+    # midpoints (central differences), and the points at blend_s
+    nb = len(blend_s)
+    q = _interp_cum(lane_path, cum, np.concatenate([blend_s + h, blend_s - h, mid_s + h, mid_s - h, blend_s]))
+    tan = _unit(q[:nb] - q[nb:2 * nb])
     nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
     h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
     # The centreline under the join: near its start the smoothed curve (integrated smoothed tangents, so a
     # polyline vertex near the projection does not bend the start), handing over to the polyline itself by
     # s = L (weight 1 − h00: zero slope at 0, so the start direction stays the smoothed tangent's).
-    ds = np.diff(np.concatenate([[s0], blend_s]))
-    smooth = c0 + np.cumsum(_tangent(lane_path, blend_s - ds / 2, h) * ds[:, None], axis=0)
-    centre = h00[:, None] * smooth + (1 - h00)[:, None] * interp_path(lane_path, blend_s)
+    smooth = c0 + np.cumsum(_unit(q[2 * nb:3 * nb] - q[3 * nb:4 * nb]) * ds[:, None], axis=0)
+    centre = h00[:, None] * smooth + (1 - h00)[:, None] * q[4 * nb:]
     base = centre + (h00 * l0)[:, None] * nrm
     w = (h10 * join)[:, None] * nrm  # the offset per unit initial slope l'(0)
     # l'(0): the slope whose first chord (p -> the first sample, 1e-4·L long) points along the (clipped)
@@ -391,7 +483,7 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     knots_lane = np.concatenate([[s0], blend_s])
     knots_path = arc[: len(knots_lane)]
-    return RulesRoute(path, lane_path, s0, stops, dist, l0, join, knots_lane, knots_path)
+    return RulesRoute(path, lane_path, s0, stops, dist, l0, join, knots_lane, knots_path, cum, proj)
 
 
 def rules_path(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float

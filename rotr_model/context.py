@@ -293,7 +293,7 @@ def route_prior_one(graph: Any, m: np.ndarray, u: np.ndarray, known: bool, speed
     feat[0] = 1.0
     d_stop, kind = np.inf, ""
     for mid, is_tl in route.stops:
-        sl, dist = B._project(mid, route.lane_path)
+        sl, dist = route.project(mid)
         if dist < 3.0 and sl - route.lane_s0 >= 0.5:
             d = float(route.path_arc(sl))
             if d < d_stop:
@@ -307,7 +307,7 @@ def route_prior_one(graph: Any, m: np.ndarray, u: np.ndarray, known: bool, speed
         feat[3] = float(kind == "sign")
         feat[4] = float(kind == "tl" and tl in ("go", "yield"))
     # the road's heading change ahead, along the centreline from the projection (not the join)
-    lane_xy = B.interp_path(route.lane_path, route.lane_s0 + s)
+    lane_xy = route.lane_points(route.lane_s0 + s)
     seg = np.diff(lane_xy, axis=0)
     ang = np.arctan2(seg[:, 1], seg[:, 0])
     a0 = ang[0]
