@@ -180,3 +180,65 @@ def test_columnar_shard_merge_writes_the_row_wise_bytes(tiny, tmp_path: Path, ba
     assert len(outs["rows"]) >= 1
     assert [(x["rows"], x["sha256"], x["first_event_id"], x["last_event_id"]) for x in outs["rows"]] == \
         [(x["rows"], x["sha256"], x["first_event_id"], x["last_event_id"]) for x in outs["batches"]]
+
+
+def _drop_route_columns(ds: Path, version: int) -> None:
+    """Rewrite every shard of ``ds`` (a copy) without the route prior columns, as schema ``version``, and its
+    manifest's column list to match (what a v1 build wrote, for version 1)."""
+    import pyarrow as pa
+
+    from rotr_data.canonical.io import read_json, write_json
+    from rotr_data.shards import ROUTE_KEYS, sha256_path
+
+    m = read_json(ds / "manifest.json")
+    ras = m["stages"]["rasterize"]
+    for lst in ras["shards"].values():
+        for x in lst:
+            p = ds / x["path"]
+            table = pa.ipc.open_file(pa.BufferReader(p.read_bytes())).read_all()  # not mapped: rewritten below
+            meta = json.loads(table.schema.metadata[META_KEY])
+            meta["version"] = version
+            meta["columns"] = {k: v for k, v in meta["columns"].items() if k not in ROUTE_KEYS}
+            table = table.drop_columns(list(ROUTE_KEYS)).replace_schema_metadata(
+                {META_KEY: json.dumps(meta, sort_keys=True).encode()})
+            with pa.OSFile(str(p), "wb") as sink, pa.ipc.new_file(sink, table.schema) as w:
+                for b in table.to_batches(max_chunksize=256):
+                    w.write_batch(b)
+            x["sha256"] = sha256_path(p)
+    ras["columns"] = {k: v for k, v in ras["columns"].items() if k not in ROUTE_KEYS}
+    write_json(ds / "manifest.json", m)
+
+
+def test_route_prior_columns_read_with_pyarrow_numpy_and_v1_shards_still_read(tiny, tmp_path):
+    """v2 shards hold the route prior columns (readable with the README's pyarrow + numpy snippet, the values the
+    loaders give); a v1 shard (no route columns) is still read, its samples without them; a v2 shard that lacks
+    them is refused naming the shard."""
+    from rotr_data.errors import SchemaError
+    from rotr_data.shards import ROUTE_KEYS, SHARD_VERSION, route_columns
+
+    assert SHARD_VERSION == 2
+    info = read_dataset_info(tiny)
+    assert {k: info.columns[k] for k in ROUTE_KEYS} == route_columns()
+    ns = {"SHARD_PATH": str(tiny / info.shards["train"][0].path)}
+    exec(compile(README_SNIPPET, "README_SNIPPET", "exec"), ns)
+    ss = ShardSet(tiny, "train", normalize=False)
+    s0 = ss.sample(0)
+    for k in ROUTE_KEYS:
+        got = ns["get"](k, 0)
+        assert got.shape == tuple(route_columns()[k]["shape"])
+        np.testing.assert_array_equal(got, s0[k])
+        np.testing.assert_array_equal(ss.batch([0, 1])[k][0], s0[k])
+    assert np.isfinite(s0["route_xy"]).all() and (s0["route_xy"][0] == 0).all()
+
+    v1 = _copy_shards(tiny, tmp_path / "v1")
+    _drop_route_columns(v1, 1)
+    old = ShardSet(v1, "train", normalize=False)
+    o0 = old.sample(0)
+    assert not set(ROUTE_KEYS) & set(o0) and not set(ROUTE_KEYS) & set(old.batch([0, 1]))
+    np.testing.assert_array_equal(o0["layers"], s0["layers"])
+    np.testing.assert_array_equal(o0["future_xy"], s0["future_xy"])
+
+    bad = _copy_shards(tiny, tmp_path / "bad")
+    _drop_route_columns(bad, 2)
+    with pytest.raises(SchemaError, match=r"shard .*train-00000\.arrow: a v2 shard needs the route prior columns"):
+        ShardSet(bad, "train").sample(0)
