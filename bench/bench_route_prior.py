@@ -1,9 +1,10 @@
 """Route prior per event: the rasterize stage's batched pass (``rotr_data.raster.route``, one lane match for a
 chunk of a log's events, then each event's join and resampling) beside the per-event path that reads the canonical
 maps at training time (``rotr_model.context.RoutePrior``, what v1 shards still use), in the same run, on the same
-events, on one core. Both start each repeat from a fresh lane graph (its memo empty) that is already built (the
-graph build, once per log in the stage and once per map in the per-event path, is printed apart); the per-event
-path's event cache is emptied too. Checks that both give the same values, bit for bit.
+events, on one core. Both start each repeat from a fresh lane graph per map (its memo of lane paths empty) that is
+already built (the graph build, once per map and process in both, is printed apart; the stage's timing includes
+the key of each log's map folder that finds its cached graph); the per-event path's event cache is emptied too.
+Checks that both give the same values, bit for bit (and the same as the shards' route prior columns).
 
     rotr-data build --out /tmp/ds1h --workers 2 --quiet   # the default 1 h sample world
     python bench/bench_route_prior.py --data /tmp/ds1h
@@ -34,6 +35,7 @@ import smoke
 
 from rotr_data.canonical import read_log, read_map
 from rotr_data.canonical.io import read_json
+from rotr_data.raster import route as R
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.route import LogRoutePrior, route_inputs
 from rotr_data.raster.spec import RasterConfig
@@ -65,7 +67,7 @@ def main() -> None:
         logs = logs[:2]
 
     # The stage's inputs: each log's rendered events (rendering is not timed here: bench/bench_raster.py).
-    per_log, graphs, t_graph = [], {}, 0.0
+    per_log, graphs, keys, t_graph = [], {}, {}, 0.0
     for log_id in logs:
         log = read_log(d / "canonical" / "logs" / log_id)
         vmap = read_map(d / "canonical" / "maps" / log.meta.map_id)
@@ -76,6 +78,7 @@ def main() -> None:
             t = time.perf_counter()
             graphs[log.meta.map_id] = B.lane_graph(vmap.lanes, vmap.road_lines, vmap.traffic_light_lanes)
             t_graph += time.perf_counter() - t
+            keys[log.meta.map_id] = R.map_dir_key(d / "canonical" / "maps" / log.meta.map_id)
         per_log.append((log.meta.map_id, vmap, e.column("event_id").to_pylist(), e.column("tl_state").to_pylist(),
                         inputs))
     n = sum(len(x[4]) for x in per_log)
@@ -86,10 +89,14 @@ def main() -> None:
         return dataclasses.replace(graphs[map_id], memo={})
 
     def batched() -> dict[str, tuple[np.ndarray, ...]]:
+        # as in the stage: the logs of a map share its cached graph (rotr_data.raster.route.map_graph), seeded
+        # here with a fresh copy of the built graph (its memo empty), so the build is not timed
+        R._GRAPHS.clear()
+        for map_id in graphs:
+            R._GRAPHS[keys[map_id]] = fresh(map_id)
         out = {}
         for map_id, vmap, ids, tl, inputs in per_log:
-            lp = LogRoutePrior(vmap, cfg.extent_m)
-            lp._graph = fresh(map_id)
+            lp = LogRoutePrior(vmap, cfg.extent_m, R.map_dir_key(d / "canonical" / "maps" / map_id))
             cols = lp.columns(inputs, tl)
             for j, eid in enumerate(ids):
                 out[eid] = (cols["route_xy"][j], cols["route_feat"][j], cols["route_halt_m"][j])

@@ -10,6 +10,8 @@ geometry lives in ``rotr_model`` (numpy only, no torch), as the predictions form
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -26,19 +28,63 @@ def route_inputs(r: Any) -> SimpleNamespace:
                            map_from_raster=r.map_from_raster, layers=np.array(r.layers[-1:]))
 
 
+GRAPH_CACHE_MAPS = 8
+"""Lane graphs kept per process (the logs a worker rasterizes on one map share its graph and its memo of lane
+paths, ``rotr_model.baselines.LaneGraph.memo``)."""
+_GRAPHS: dict[str, Any] = {}
+
+
+def map_key(vmap: Any) -> str:
+    """A digest of the map tables the lane graph is built from: the cache key of :func:`map_graph`."""
+    import hashlib
+
+    import pyarrow as pa
+
+    h = hashlib.sha256()
+    for t in (vmap.lanes, vmap.road_lines, vmap.traffic_light_lanes):
+        sink = pa.BufferOutputStream()
+        with pa.ipc.new_stream(sink, t.schema) as w:
+            w.write_table(t)
+        h.update(sink.getvalue())
+    return h.hexdigest()
+
+
+def map_dir_key(map_dir: Path) -> str:
+    """A cheaper cache key for a map read from ``map_dir``: its path and each file's name, size and mtime (a map
+    rewritten in place gets a new key)."""
+    files = sorted((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in Path(map_dir).iterdir() if p.is_file())
+    return json.dumps([str(Path(map_dir).resolve()), files])
+
+
+def map_graph(vmap: Any, key: str | None = None) -> Any:
+    """The lane graph (``rotr_model.baselines.lane_graph``) of canonical map ``vmap``, cached per process by
+    ``key`` (default: its tables' digest, :func:`map_key`; :data:`GRAPH_CACHE_MAPS` maps, least recently used
+    dropped)."""
+    from rotr_model.baselines import lane_graph
+
+    key = key or map_key(vmap)
+    g = _GRAPHS.pop(key, None)
+    if g is None:
+        g = lane_graph(vmap.lanes, vmap.road_lines, vmap.traffic_light_lanes)
+    _GRAPHS[key] = g
+    while len(_GRAPHS) > GRAPH_CACHE_MAPS:
+        del _GRAPHS[next(iter(_GRAPHS))]
+    return g
+
+
 class LogRoutePrior:
     """The route prior columns of the events of one log, on its map ``vmap`` (canonical tables)."""
 
-    def __init__(self, vmap: Any, extent_m: float) -> None:
+    def __init__(self, vmap: Any, extent_m: float, map_key: str | None = None) -> None:
         self.vmap = vmap
+        self.map_key = map_key
+        """The cache key of the map's lane graph (:func:`map_graph`)."""
         self.info = SimpleNamespace(extent_m=float(extent_m))
         self._graph: Any = None
 
     def graph(self) -> Any:
         if self._graph is None:
-            from rotr_model.baselines import lane_graph
-
-            self._graph = lane_graph(self.vmap.lanes, self.vmap.road_lines, self.vmap.traffic_light_lanes)
+            self._graph = map_graph(self.vmap, self.map_key)
         return self._graph
 
     def columns(self, rasters: list[Any], tl_states: list[str]) -> dict[str, np.ndarray]:

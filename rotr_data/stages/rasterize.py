@@ -105,7 +105,7 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     from rotr_data.canonical.io import read_table
     from rotr_data.canonical.store import read_log, read_map
     from rotr_data.raster.render import LogRasterizer
-    from rotr_data.raster.route import CHUNK_EVENTS, LogRoutePrior, route_inputs
+    from rotr_data.raster.route import CHUNK_EVENTS, LogRoutePrior, map_dir_key, route_inputs
     from rotr_data.stages.events import EVENTS
 
     root = Path(task.dataset_dir)
@@ -115,7 +115,8 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
         ev = read_table(EVENTS, root / "events.parquet")
         ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.not_equal(ev.column("split"), "")))
     log = read_log(root / "canonical" / "logs" / task.log_id)
-    vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
+    map_dir = root / "canonical" / "maps" / log.meta.map_id
+    vmap = read_map(map_dir)
     ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
     meta = shard_meta(task.config, task.events_config)
     # Parts live beside the journal (rotr_data.journal) until the merge has written the shards, so that a
@@ -128,7 +129,7 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     strings["licence"] = ev.column("licence").to_pylist()
     t0 = ev.column("t0_ns").to_pylist()
     tl = ev.column("tl_state").to_pylist()
-    route = LogRoutePrior(vmap, task.config.extent_m)
+    route = LogRoutePrior(vmap, task.config.extent_m, map_dir_key(map_dir))
     f = len(task.events_config.future_offsets_ns)
     stats: dict[str, dict[str, Any]] = {}
     try:
