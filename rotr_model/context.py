@@ -4,7 +4,8 @@ flag and ablation row in ``bench/learn.py``.
 
 Frames and units: everything is in the raster frame (m, m/s), origin at the target's t0 position, like
 ``future_xy``. Every feature is computed from the compact batch (``rotr_model.data``) and the dataset's
-canonical maps; nothing comes from the future.
+canonical maps (the route prior: by the rasterize stage, stored in the shards of schema v2, read from the
+batch; from the maps here only for v1 shards); nothing comes from the future.
 
 * **Heading** (target group): the unit direction of the t0 velocity when the target moves (≥ 0.5 m/s); else
   the direction of its history displacement when that is ≥ 0.5 m; else the long axis of its t0 box (the
