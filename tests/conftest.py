@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -20,3 +21,14 @@ def shared_data() -> Path:
     if not p.is_dir():
         pytest.skip(f"real sample data not found at {p} (set ROTR_SHARED_DATA to the shared/data folder)")
     return p
+
+
+def tiny_world_copy(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """A private copy of the session's tiny dataset (``test_shards.tiny_raster``: the tiny recipe built and
+    rasterized once per session), for a module that writes into its dataset folder. Copying takes well under a
+    second; building another takes most of a minute on a 2-core machine."""
+    from test_shards import tiny_raster
+
+    d = tmp_path_factory.mktemp(name) / "ds"
+    shutil.copytree(tiny_raster(tmp_path_factory), d, symlinks=True)
+    return d

@@ -43,10 +43,9 @@ def _mirror_map(vm: object) -> tuple[pa.Table, pa.Table, pa.Table]:
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("lh") / "ds"
-    subprocess.run([sys.executable, "-m", "rotr_data", "build", "--recipe", "sample_world_tiny", "--out", str(d),
-                    "-j", "2", "-q"], check=True, capture_output=True)
-    return d
+    from test_shards import tiny_raster
+
+    return tiny_raster(tmp_path_factory)  # the session's tiny dataset, read only here
 
 
 def _events(d: Path) -> list[tuple[str, str, np.ndarray, np.ndarray, np.ndarray, str]]:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +15,9 @@ from rotr_model.cli import cli
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("tiny") / "ds"
-    exe = [sys.executable, "-m", "rotr_data"]
-    subprocess.run([*exe, "build", "--recipe", "sample_world_tiny", "--out", str(d), "-j", "2", "-q"], check=True,
-                   capture_output=True)
-    subprocess.run([*exe, "rasterize", str(d), "-j", "2", "-q"], check=True, capture_output=True)
-    return d
+    from conftest import tiny_world_copy
+
+    return tiny_world_copy(tmp_path_factory, "tiny")  # the session's tiny dataset (built and rasterized), a copy
 
 
 def _ok(args: list[str]) -> str:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -150,10 +148,9 @@ def test_route_residual_with_zero_offsets_is_the_route_at_constant_speed() -> No
 # ------------------------------------------------------------------ on a built dataset (the tiny sample world)
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("ctx") / "ds"
-    subprocess.run([sys.executable, "-m", "rotr_data", "build", "--recipe", "sample_world_tiny", "--out", str(d),
-                    "-j", "2", "-q"], check=True, capture_output=True)
-    return d
+    from conftest import tiny_world_copy
+
+    return tiny_world_copy(tmp_path_factory, "ctx")  # a copy: a test here moves its maps away and back
 
 
 def test_route_prior_is_the_rules_path_and_beats_the_heading_ray(dataset: Path) -> None:
