@@ -4,6 +4,8 @@
     python bench/learn.py --out /tmp/learn --data DIR                # an existing built dataset (with val)
     python bench/learn.py --out /tmp/learn-q --data DIR --quick      # smoke run: every row, a few batches each
     python bench/learn.py --out /tmp/learn-gpu --device cuda         # paper-sized networks on a GPU
+    python bench/learn.py --out /tmp/learn-gpu --device cuda --budget-minutes 9   # the same in 9 minutes
+    python bench/learn.py --smoke --profile cuda                     # the GPU profile's code path on a CPU
     python bench/learn.py --smoke [--data DIR] [--out OUT]           # seconds: the baselines and one model per
                                                                      # head (tiny size, 1 batch) on the tiny world
 
@@ -160,7 +162,7 @@ def _concat(truths: list[Any]) -> Any:
 
 def score_method(name: str, src: Any, splits: tuple[str, ...], *, baseline: str | None = None,
                  checkpoint: Path | None = None, device: str = "cpu", n_boot: int = 1000, top_k: int = 5,
-                 log: Any = print) -> Scored:
+                 log: Any = print, dp_backend: str | None = None) -> Scored:
     from rotr_model import evaluate as E
     from rotr_model import metrics as M
     from rotr_model.data import steps_s
@@ -181,7 +183,7 @@ def score_method(name: str, src: Any, splits: tuple[str, ...], *, baseline: str 
             pred = E.baseline_predictions(baseline, truth, src)
         else:
             pred, truth, ex = E.model_predictions(model, src, split, device=device, top_k=top_k, log=log,
-                                                  dp_backend="torch" if device == "cuda" else "numpy")
+                                                  dp_backend=dp_backend or ("torch" if device == "cuda" else "numpy"))
             for k, v in ex.items():
                 extra.setdefault(k, v)
         preds.append(pred)
@@ -364,6 +366,10 @@ def main() -> None:
     ap.add_argument("--av2", type=Path, default=None,
                     help="Deprecated (the cross-source section covers every real sample): DIR/.. is used as --shared.")
     ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    ap.add_argument("--profile", choices=["cpu", "cuda"], default=None,
+                    help="Training profile (default: the device's): cuda = paper size, batch 64, 30 epochs, the "
+                         "torch grid decoder. '--profile cuda --device cpu --smoke' runs the GPU profile's code "
+                         "path on a CPU, at the tiny size.")
     ap.add_argument("--budget-minutes", type=float, default=None, help="All training + evaluation (cpu: 90).")
     ap.add_argument("--eval-reserve-s", type=float, default=None, help="Evaluation share of the budget (s).")
     ap.add_argument("--epochs", type=int, default=None)
@@ -397,12 +403,14 @@ def main() -> None:
         raise SystemExit("error: --device cuda: CUDA is not available on this machine")
     if a.threads:
         torch.set_num_threads(a.threads)
-    profile = "quick" if a.quick else a.device
+    hw = a.profile or a.device  # the recipe profile: what a GPU run would train, wherever this runs
+    profile = "quick" if a.quick else hw
     budget_s = 60 * (a.budget_minutes if a.budget_minutes is not None else
                      {"quick": 6, "cpu": 90, "cuda": 0}[profile])
+    dp_backend = "torch" if hw == "cuda" else "numpy"
     epochs = a.epochs or {"quick": 1, "cpu": 60, "cuda": 30}[profile]
     boot = a.boot if a.smoke else 200 if a.quick else a.boot
-    size = "tiny" if a.smoke else "paper" if a.device == "cuda" else "cpu"
+    size = "tiny" if a.smoke else "paper" if hw == "cuda" else "cpu"
     t_build = time.perf_counter()
     data = a.data or build(a.out, a.recipe or default_recipe(), a.hours)
     src = open_dataset(data)
@@ -432,7 +440,7 @@ def main() -> None:
     timings: dict[str, Any] = {}
     for r in runs:
         run_dir = a.out / f"run-{r.key}"
-        kw = {"epochs": epochs, "batch_size": 64 if a.device == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
+        kw = {"epochs": epochs, "batch_size": 64 if hw == "cuda" else None, "lr": None, "sgd_lr": 1e-5,
               "plateau_patience": None, "mse_pretrain_epochs": None, "select_by": None, "schedule": None,
               "mean_loss": None,
               "augment": None,
@@ -453,7 +461,7 @@ def main() -> None:
         tt = time.perf_counter() - ts
         te = time.perf_counter()
         rows[r.key] = score_method(r.label, src, ("test",), checkpoint=run_dir / "best.pt", device=a.device,
-                                   n_boot=boot, log=log)
+                                   n_boot=boot, log=log, dp_backend=dp_backend)
         timings[r.key] = {"train_s": round(tt, 1), "eval_s": round(time.perf_counter() - te, 1),
                           "epochs": len(hist), "curve": [{k: h.get(k) for k in ("epoch", "train_loss", "val_loss",
                                                                                "val_l2_step5", "lr")} for h in hist]}
@@ -500,7 +508,9 @@ def main() -> None:
         print(f"{real.status(c)}: real data: {c['check']} -- {c['detail']}")
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "learn.md").write_text(text)
-    doc = {"profile": profile, "data": str(data), "split_sizes": src.info.split_sizes, "size": size,
+    doc = {"profile": profile, "recipe_profile": hw, "device": a.device, "dp_backend": dp_backend,
+           "batch_size": 64 if hw == "cuda" else None, "data": str(data),
+           "split_sizes": src.info.split_sizes, "size": size,
            "budget_s": budget_s, "total_s": round(total, 1), "timings": timings,
            "rows": [summary_json(s) for s in ordered], "cross_source": cross[0] if cross else None,
            "comparisons": comps, "checks": checks}

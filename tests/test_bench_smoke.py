@@ -117,3 +117,17 @@ def test_smoke(script: Path, tiny_world: Path, tmp_path: Path) -> None:
     if skip:
         pytest.skip(skip)
     assert res.stdout.strip(), "a smoke run prints its table"
+
+
+def test_learn_gpu_profile_code_path_runs_on_cpu(tiny_world: Path, tmp_path: Path) -> None:
+    """The ``cuda`` profile of bench/learn.py (batch 64, 30 epochs, the torch grid decoder) runs end to end on a
+    CPU at the tiny size, so the GPU run's code path cannot rot on machines without one."""
+    import json
+
+    out = tmp_path / "gpu"
+    res = _run([str(BENCH / "learn.py"), "--smoke", "--profile", "cuda", "--data", str(tiny_world), "--out",
+                str(out), "--only", "gauss_all,grid_all"], timeout_s=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    doc = json.loads((out / "learn_results.json").read_text())
+    assert (doc["recipe_profile"], doc["device"], doc["dp_backend"], doc["batch_size"]) == ("cuda", "cpu", "torch", 64)
+    assert {r["name"] for r in doc["rows"]} >= {"Linear", "Constant velocity"} and len(doc["timings"]) == 2
