@@ -1,3 +1,3 @@
 """rotr_data: raw driving logs and vector maps to leakage-free, rasterized behaviour-prediction datasets."""
 
-__version__ = "0.1.0"
+__version__ = "0.6.0"
