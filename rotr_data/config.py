@@ -8,7 +8,6 @@ rejected with a :class:`ConfigError` that names the field and the value.
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -87,13 +86,17 @@ class Recipe(StrictConfig):
 def data_dir(name: str) -> Path:
     """A top-level data folder of the repository (``pipelines``, ``schemas``).
 
-    In a source checkout or editable install it is the folder beside ``rotr_data/``; a wheel ships it as
-    the package ``rotr_data.<name>``.
+    A wheel ships it inside the package, as ``rotr_data/<name>/``; in a source checkout or editable install it
+    is the folder beside ``rotr_data/``. The package's own copy is looked for first: beside an installed
+    ``rotr_data/`` lies ``site-packages/``, where another distribution's top-level ``pipelines`` may be. (Not
+    ``importlib.resources``: a data folder without ``__init__.py`` is a namespace package, whose
+    ``MultiplexedPath`` is no path.)
     """
-    here = Path(__file__).resolve().parent.parent / name
-    if here.is_dir():
-        return here
-    return Path(str(resources.files(f"rotr_data.{name}")))
+    pkg = Path(__file__).resolve().parent
+    inside = pkg / name
+    if inside.is_dir():
+        return inside
+    return pkg.parent / name
 
 
 def builtin_recipe_path(name: str) -> Path:

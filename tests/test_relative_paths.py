@@ -212,6 +212,12 @@ def _export_mcap(w: Work) -> tuple[Commands, list[str]]:
     return [("data", ["export-mcap", ds, _test_event(w.dataset), "-o", "out/e.mcap"])], ["out/e.mcap"]
 
 
+def _export_hf(w: Work) -> tuple[Commands, list[str]]:
+    ds = w.link_dataset()
+    return [("data", ["export-hf", ds, "hub/t"])], ["hub/t/README.md", "hub/t/rotr_shard.json",
+                                                    "hub/t/data/train-*.parquet"]
+
+
 def _sample_world(w: Work) -> tuple[Commands, list[str]]:
     w.link("raw", w.dataset / "raw")
     net = sorted((w.dataset / "raw" / "networks").glob("*/*.net.xml"))[0].relative_to(w.dataset)
@@ -265,6 +271,7 @@ CASES: dict[str, Callable[[Work], tuple[Commands, list[str]]]] = {
     "build": _build, "ingest": _ingest, "events": _events, "split": _split, "check": _check,
     "normalize": _normalize, "rasterize": _rasterize, "stats": _stats, "validate": _validate, "show": _show,
     "show-default-out": _show_default_out, "show-predictions": _show_predictions, "export-mcap": _export_mcap,
+    "export-hf": _export_hf,
     "sample-world": _sample_world, "schemas": _schemas, "train": _train, "eval-baseline": _eval_baseline,
     "eval-checkpoint": _eval_checkpoint, "eval-predictions": _eval_predictions, "ablation": _ablation,
 }
