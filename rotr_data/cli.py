@@ -484,8 +484,8 @@ def validate(dataset_dir: Path) -> None:
 
 
 # Commands of later stages live in their own modules; they are added here (they never import this module).
-from rotr_data.cli_raster import normalize, rasterize  # noqa: E402
 from rotr_data.cli_hf import export_hf  # noqa: E402
+from rotr_data.cli_raster import normalize, rasterize  # noqa: E402
 from rotr_data.cli_viz import export_mcap, show  # noqa: E402
 
 for _cmd in (normalize, rasterize, show, export_mcap, export_hf):

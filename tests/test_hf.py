@@ -170,3 +170,11 @@ def test_export_never_writes_through_a_link(tiny: Path, tmp_path: Path) -> None:
     with pytest.raises(LinkError, match="is a symlink"):
         rhf.export_hf(tiny, out, splits=["test"])
     assert list(elsewhere.iterdir()) == []
+
+
+def test_readme_shows_the_card_usage() -> None:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Hugging Face datasets", 1)[1].split("\n## ", 1)[0]
+    assert rhf.CARD_USAGE.format(src="hf/sample") in section
+    assert 'rotr_data.hf.to_hf("data/sample", "train")' in section
+    assert "rotr-data export-hf data/sample hf/sample" in section
