@@ -143,7 +143,8 @@ def to_hf(dataset_dir: Path | str, split: str = "train", *, normalize: bool = Fa
     ``future_xy`` (F, 2) float32 m, ``others_index`` (N,) int64 … (:mod:`rotr_data.loaders`).
 
     The table wraps the memory-mapped shards (each checked against the manifest's sha256 when ``verify``), so
-    nothing is copied; the decoding is a ``with_transform`` and runs on the rows read.
+    nothing is copied; the decoding is a ``with_transform`` and runs on the rows read. (Sending the dataset to
+    other processes, as ``map(num_proc=…)`` does, pickles the table's bytes: a copy per worker.)
     """
     datasets = _import_datasets()
     from datasets.table import InMemoryTable
