@@ -21,11 +21,13 @@ changes. :func:`densify_numpy` builds the dense float32 (B, T, 20, H, W).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import zstandard
 
 from rotr_data.errors import InputError
@@ -40,7 +42,7 @@ from rotr_data.raster.spec import (
     dynamic_lut,
     road_lut,
 )
-from rotr_data.shards import STRING_COLUMNS, DatasetInfo, Shard, read_dataset_info
+from rotr_data.shards import STRING_COLUMNS, DatasetInfo, Shard, ShardRef, read_dataset_info, shard_schema
 
 FIXED_KEYS = ("future_xy", "future_valid", "future_cell", "history_xy", "history_valid", "t0_vel", "t0_acc",
               "map_from_raster", "layers", "target_state", "target_pix")
@@ -99,6 +101,17 @@ class ShardSet:
             sh = Shard(self.refs[k], self.info.columns, verify=self.verify)
             self._shards[k] = sh
         return sh
+
+    def over_table(self, table: pa.Table | pa.RecordBatch, where: str = "<in-memory rows>") -> ShardSet:
+        """This split's decoding (scales, channel groups) over the raw shard rows ``table`` (rows of shard
+        record batches, as a Ray Data block holds them) instead of its shards: ``.batch(range(len(table)))``
+        is the compact batch of those rows, decoded exactly as from the shards."""
+        other = copy.copy(self)
+        sh = TableShard(table, self.info.columns, where)
+        other.refs = [sh.ref]
+        other.starts = np.array([0, sh.num_rows], dtype=np.int64)
+        other._shards = {0: sh}
+        return other
 
     def locate(self, index: int) -> tuple[int, int]:
         if not 0 <= index < len(self):
@@ -260,6 +273,34 @@ class ShardSet:
         out["others_index"] = o_index
         out["others_state"] = o_state.astype(np.float32, copy=False)
         return out
+
+
+class TableShard(Shard):
+    """Raw shard rows held in memory (a table with the shard columns, e.g. a Ray Data block), read as a shard
+    of one record batch: the views and the decoding are :class:`~rotr_data.shards.Shard`'s and
+    :class:`ShardSet`'s. The columns are cast to the shard schema of ``columns`` (the manifest's), which also
+    takes the large-binary / chunked forms a dataframe library may hand back."""
+
+    def __init__(self, table: pa.Table | pa.RecordBatch, columns: dict[str, dict[str, Any]], where: str) -> None:
+        schema = shard_schema(columns)
+        try:
+            if isinstance(table, pa.RecordBatch):
+                table = pa.Table.from_batches([table])
+            table = table.select(schema.names).cast(schema).combine_chunks()
+            batches = table.to_batches()
+            batch = batches[0] if batches else pa.RecordBatch.from_pylist([], schema=schema)
+            batch.validate(full=True)
+        except (KeyError, ValueError, TypeError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+            raise InputError(f"{where}: not rows of a rotr shard with the manifest's columns: {exc}") from None
+        n = batch.num_rows
+        self.ref = ShardRef(where, "", n)
+        self.remote, self.file = False, None
+        self.meta, self.columns = {"columns": columns}, columns
+        self.batches = [batch]
+        self._expected_rows = [n]
+        self.num_rows = n
+        self.starts = np.array([0, n], dtype=np.int64)
+        self._views = [None]
 
 
 def _ragged_bytes(off: np.ndarray, data: np.ndarray, rows: np.ndarray, item: int) -> np.ndarray:

@@ -61,8 +61,11 @@ class ShardSource:
     """A rotr dataset on disk, read through ``rotr_data.shards`` and ``rotr_data.torch``."""
 
     def __init__(self, dataset_dir: str | Path) -> None:
-        self.dataset_dir = Path(dataset_dir)
-        if not self.dataset_dir.is_dir():
+        from rotr_data.storage import is_remote
+
+        # A dataset published to an object store (s3://, gs://) is read in place: its URI stays a string.
+        self.dataset_dir: Any = str(dataset_dir) if is_remote(str(dataset_dir)) else Path(dataset_dir)
+        if isinstance(self.dataset_dir, Path) and not self.dataset_dir.is_dir():
             raise UserError(f"{self.dataset_dir}: no such dataset folder")
         try:
             from rotr_data import shards as _shards

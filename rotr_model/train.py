@@ -274,6 +274,40 @@ def _batch_to(b: dict, device: torch.device) -> dict[str, torch.Tensor]:
     return {k: torch.as_tensor(to_numpy(b[k])).to(device) for k in ("future_xy", "future_valid", "future_cell")}
 
 
+def batch_inputs(source: Source, b: dict, model_cfg: ModelConfig, device: torch.device, *, augment: str = "none",
+                 rng: np.random.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor], Any, Any]:
+    """The model inputs of a compact batch: dense rasters, targets, kinematics and context on ``device``, with
+    ``augment`` (``TrainConfig.augment``) drawn from ``rng``."""
+    x = dense_input(source, b, model_cfg, device)
+    t = _batch_to(b, device)
+    kin = kinematics(b, device)
+    ctx = context_inputs(source, b, model_cfg, device)
+    if augment in ("rot90", "rot90-mirror"):
+        assert rng is not None
+        k_rot = int(rng.integers(4))
+        x, t, kin = rotate90(x, t, kin, k_rot, model_cfg.grid_cells)
+        if ctx is not None:  # the context features are rotation invariant; the route is a path
+            ctx["route_xy"] = rotate_xy(ctx["route_xy"], k_rot)
+    if augment in ("mirror", "rot90-mirror"):
+        assert rng is not None
+        if rng.random() < 0.5:
+            x, t, kin, ctx = mirror_x(x, t, kin, model_cfg.grid_cells, ctx)
+    return x, t, kin, ctx
+
+
+def batch_loss(model: RotrModel, source: Source, b: dict, device: torch.device, *, mse: bool = False,
+               mean_loss: str = "nll", augment: str = "none", rng: np.random.Generator | None = None,
+               amp_ctx: Any = None, forward: Any = None) -> tuple[torch.Tensor, dict[str, Any], int]:
+    """The training loss of one compact batch (the training step's forward pass): ``(loss, parts, batch
+    size)``. ``forward``: the module to call instead of ``model`` (a ``DistributedDataParallel`` wrapper of
+    it); the loss is ``model.loss``."""
+    x, t, kin, ctx = batch_inputs(source, b, model.cfg, device, augment=augment, rng=rng)
+    with amp_ctx() if amp_ctx is not None else torch.autocast(device.type, enabled=False):
+        out = (forward or model)(x, t["future_xy"], t["future_valid"], kin=kin, ctx=ctx)
+    loss, parts = model.loss(out, t, mse=mse, mean_loss=mean_loss)
+    return loss, parts, int(x.shape[0])
+
+
 def _make_optimizer(model: torch.nn.Module, cfg: TrainConfig, phase: str) -> torch.optim.Optimizer:
     if phase == "adam":
         return torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -338,10 +372,7 @@ def _val_metrics(model: RotrModel, source: Source, split: str, device: torch.dev
     cnt = np.zeros(model.cfg.future_steps)
     with torch.inference_mode():
         for b in source.batches(split, bs, shuffle=False):
-            x = dense_input(source, b, model.cfg, device)
-            t = _batch_to(b, device)
-            kin = kinematics(b, device)
-            ctx = context_inputs(source, b, model.cfg, device)
+            x, t, kin, ctx = batch_inputs(source, b, model.cfg, device)
             with amp_ctx():
                 out = model(x, t["future_xy"], t["future_valid"], kin=kin, ctx=ctx)
             loss, _ = model.loss(out, t, mse=mse, mean_loss=mean_loss)
@@ -513,26 +544,14 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
         for b in source.batches("train", cfg.batch_size, shuffle=True, seed=cfg.seed * 1000 + epoch):
             if len(b["event_id"]) < 2:
                 continue  # BatchNorm needs two samples
-            x = dense_input(source, b, model_cfg, dev)
-            t = _batch_to(b, dev)
-            kin = kinematics(b, dev)
-            ctx = context_inputs(source, b, model_cfg, dev)
-            if cfg.augment in ("rot90", "rot90-mirror"):
-                k_rot = int(rng_aug.integers(4))
-                x, t, kin = rotate90(x, t, kin, k_rot, model_cfg.grid_cells)
-                if ctx is not None:  # the context features are rotation invariant; the route is a path
-                    ctx["route_xy"] = rotate_xy(ctx["route_xy"], k_rot)
-            if cfg.augment in ("mirror", "rot90-mirror") and rng_aug.random() < 0.5:
-                x, t, kin, ctx = mirror_x(x, t, kin, model_cfg.grid_cells, ctx)
             if cfg.schedule == "cosine":
                 frac = step / total_steps
                 if cfg.max_seconds:
                     frac = max(frac, (time.perf_counter() - t_start) / cfg.max_seconds)
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
-            with amp_ctx():
-                out = model(x, t["future_xy"], t["future_valid"], kin=kin, ctx=ctx)
-            loss, parts = model.loss(out, t, mse=mse, mean_loss=cfg.mean_loss)
+            loss, parts, bsz = batch_loss(model, source, b, dev, mse=mse, mean_loss=cfg.mean_loss,
+                                          augment=cfg.augment, rng=rng_aug, amp_ctx=amp_ctx)
             if not torch.isfinite(loss):
                 raise RuntimeError(f"non-finite loss at epoch {epoch + 1}: {parts}")
             opt.zero_grad(set_to_none=True)
@@ -541,8 +560,8 @@ def _train(source: Source, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: Pa
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
             scaler.step(opt)
             scaler.update()
-            total += float(loss.detach()) * x.shape[0]
-            seen += x.shape[0]
+            total += float(loss.detach()) * bsz
+            seen += bsz
             nb += 1
             step += 1
             bar.update(1)

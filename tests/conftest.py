@@ -20,3 +20,18 @@ def shared_data() -> Path:
     if not p.is_dir():
         pytest.skip(f"real sample data not found at {p} (set ROTR_SHARED_DATA to the shared/data folder)")
     return p
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``sample_world_tiny`` recipe built and rasterized once per session (read-only for the tests
+    that share it: the integrations, the examples)."""
+    import subprocess
+    import sys
+
+    d = tmp_path_factory.mktemp("tiny_world") / "city"
+    exe = [sys.executable, "-m", "rotr_data"]
+    subprocess.run([*exe, "build", "--recipe", "sample_world_tiny", "--out", str(d), "-j", "2", "-q"], check=True,
+                   capture_output=True)
+    subprocess.run([*exe, "rasterize", str(d), "-j", "2", "-q"], check=True, capture_output=True)
+    return d
