@@ -24,8 +24,8 @@ def shared_data() -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The ``sample_world_tiny`` recipe built and rasterized once per session (read-only for the tests
-    that share it: the integrations, the examples)."""
+    """The ``sample_world_tiny`` recipe built once per session, shards included; read-only for the tests that
+    share it (the Ray Data and Lightning integrations, the examples)."""
     import subprocess
     import sys
 
@@ -33,5 +33,4 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     exe = [sys.executable, "-m", "rotr_data"]
     subprocess.run([*exe, "build", "--recipe", "sample_world_tiny", "--out", str(d), "-j", "2", "-q"], check=True,
                    capture_output=True)
-    subprocess.run([*exe, "rasterize", str(d), "-j", "2", "-q"], check=True, capture_output=True)
     return d
