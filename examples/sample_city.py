@@ -43,4 +43,4 @@ for name, args in [("gaussian", ["--checkpoint", out / "gaussian" / "best.pt"]),
     results[name] = json.loads((out / f"eval_{name}" / "metrics.json").read_text())["metrics"]
 print("method     L2 at 1 s / 2 s / 5 s (m)")
 for name, m in results.items():
-    print(f"{name:10s} {m['l2_1s']:.2f} / {m['l2_2s']:.2f} / {m['l2_5s']:.2f}")
+    print(f"{name:10s} {m['l2_1s']['value']:.2f} / {m['l2_2s']['value']:.2f} / {m['l2_5s']['value']:.2f}")

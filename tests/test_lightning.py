@@ -25,13 +25,14 @@ def test_trainer_three_steps(tiny_world: Path, tmp_path: Path) -> None:
     trainer.fit(module, dm)
     assert trainer.global_step == 3
     assert torch.isfinite(trainer.callback_metrics["train_loss"])
-    assert torch.isfinite(trainer.callback_metrics["val_loss"])
+    val = trainer.validate(module, dm, verbose=False)
+    assert val and torch.isfinite(torch.tensor(val[0]["val_loss"]))
     assert any(not torch.equal(before[k], v) for k, v in module.model.state_dict().items())
     # the validation loss is rotr-model train's loss on the same batch
     module.eval()
     batch = next(iter(dm.val_dataloader()))
     with torch.no_grad():
-        ours = module.validation_step(batch, 0)
+        ours, _ = module._loss(batch, "none")
         ref, _, _ = batch_loss(module.model, dm.source, batch, torch.device("cpu"))
     assert torch.allclose(ours, ref)
     res = trainer.test(module, dm, verbose=False)
