@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -31,7 +32,9 @@ else:
     host, port = server.get_host_and_port()
     os.environ.update({"AWS_ENDPOINT_URL": f"http://{host}:{port}", "AWS_ACCESS_KEY_ID": "example",
                        "AWS_SECRET_ACCESS_KEY": "example", "AWS_DEFAULT_REGION": "us-east-1",
-                       "AWS_EC2_METADATA_DISABLED": "true"})
+                       "AWS_EC2_METADATA_DISABLED": "true",
+                       # the build's local staging copy: a fresh folder for a bucket that lives only this run
+                       "ROTR_STAGE_DIR": tempfile.mkdtemp(prefix="rotr_stage_")})
     pafs.S3FileSystem(endpoint_override=f"http://{host}:{port}", allow_bucket_creation=True).create_dir("rotr")
     uri = "s3://rotr/datasets/city"
 print(f"dataset: {uri}")
@@ -46,7 +49,7 @@ import ray
 
 from rotr_data.ray import iter_torch_batches, read_shards
 
-ray.init(address=os.environ.get("RAY_ADDRESS"), num_cpus=None if os.environ.get("RAY_ADDRESS") else 2,
+ray.init(address=os.environ.get("RAY_ADDRESS") or None, num_cpus=None if os.environ.get("RAY_ADDRESS") else 2,
          include_dashboard=False, log_to_driver=False)
 ds = read_shards(uri, "train")
 print(f"{ds.count()} train events in {ds.materialize().num_blocks()} blocks (one per shard record batch)")

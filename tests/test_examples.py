@@ -13,7 +13,8 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _run(name: str, *args: object) -> str:
-    env = {**os.environ, "ROTR_EXAMPLE_QUICK": "1", "ROTR_EXAMPLE_STEPS": "3", "RAY_ADDRESS": ""}
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}  # a local Ray instance, never a cluster
+    env.update({"ROTR_EXAMPLE_QUICK": "1", "ROTR_EXAMPLE_STEPS": "3"})
     res = subprocess.run([sys.executable, str(EXAMPLES / name), *map(str, args)], capture_output=True, text=True,
                          env=env, timeout=900)
     assert res.returncode == 0, f"{name}: {res.stdout[-2000:]}\n{res.stderr[-3000:]}"
