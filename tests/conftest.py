@@ -32,3 +32,13 @@ def tiny_world_copy(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path
     d = tmp_path_factory.mktemp(name) / "ds"
     shutil.copytree(tiny_raster(tmp_path_factory), d, symlinks=True)
     return d
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session's tiny dataset (``test_shards.tiny_raster``: the ``sample_world_tiny`` recipe built and
+    rasterized once per session); read-only for the tests that share it (the Ray Data and Lightning
+    integrations, the examples, the bench smoke runs)."""
+    from test_shards import tiny_raster
+
+    return tiny_raster(tmp_path_factory)
