@@ -19,6 +19,7 @@ positions (``history_valid``, ``future_valid``).
 
 from __future__ import annotations
 
+import ctypes
 import weakref
 from dataclasses import dataclass
 
@@ -225,22 +226,20 @@ class _SignalMap:
 
 
 def _extra_signals(base: _SignalMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
-                   enc: pa.DictionaryArray | None = None) -> tuple[tuple[str, tuple[str, ...]], ...]:
+                   enc: _Encoded | None = None) -> tuple[tuple[str, tuple[str, ...]], ...]:
     """Signals observed in the log but absent from the map's association, each with the lane ids of its first
     observation, sorted: one pass over the distinct ids (pyarrow dictionary encoding), not over every row."""
     if not len(obs_signals):
         return ()
     enc = _encode(obs_signals) if enc is None else enc
-    if enc.null_count:  # a missing id is the signal "None", as str() names it: the row-wise rule
+    if enc.has_null:  # a missing id is the signal "None", as str() names it: the row-wise rule
         extra: dict[str, tuple[str, ...]] = {}
         for sig, lids in zip(obs_signals, obs_lanes):
             if str(sig) not in base.approach and str(sig) not in extra:
                 extra[str(sig)] = tuple(lids or [])
         return tuple(sorted(extra.items()))
-    codes, first = np.unique(enc.indices.to_numpy(zero_copy_only=False), return_index=True)
-    names = enc.dictionary.to_pylist()
-    return tuple(sorted((names[c], tuple(obs_lanes[f] or [])) for c, f in zip(codes.tolist(), first.tolist())
-                        if names[c] not in base.approach))
+    return tuple(sorted((name, tuple(obs_lanes[f] or [])) for name, f in zip(enc.names, enc.first.tolist())
+                        if name not in base.approach))
 
 
 class SignalLanes:
@@ -340,7 +339,7 @@ def _signal_map(vmap: VectorMap) -> _SignalMap:
 
 
 def signal_lanes(vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
-                 enc: pa.DictionaryArray | None = None) -> SignalLanes:
+                 enc: _Encoded | None = None) -> SignalLanes:
     """:class:`SignalLanes` of a log on ``vmap``, shared with earlier logs of the same map object; ``enc``: the
     :func:`_encode` of ``obs_signals``, when the caller has it."""
     base = _signal_map(vmap)
@@ -406,20 +405,91 @@ def _mid_line(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return 0.5 * (np.stack([left[0], left[-1]]) + np.stack([right[0], right[-1]]))
 
 
-def _encode(values: np.ndarray) -> pa.DictionaryArray:
-    """Dictionary encoding of string values (pyarrow: much cheaper than sorting Python strings with np.unique)."""
-    return pa.array(np.asarray(values, dtype=object), pa.string()).dictionary_encode()
+@dataclass
+class _Encoded:
+    """Distinct values of an object array and the code of every row (codes in first-appearance order, as
+    pyarrow's ``dictionary_encode`` numbers them)."""
+
+    codes: np.ndarray
+    """int64 per row."""
+    names: list[str | None]
+    """The distinct values, by code."""
+    first: np.ndarray
+    """int64 per code: the first row holding it."""
+
+    @property
+    def has_null(self) -> bool:
+        return None in self.names
 
 
-def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: pa.DictionaryArray | None = None
-           ) -> np.ndarray:
+def _encode(values: np.ndarray) -> _Encoded:
+    """Dictionary encoding of an object array of ``str`` (``None`` allowed).
+
+    The canonical containers hold one Python object per distinct string (:mod:`rotr_data.canonical.containers`),
+    so rows are first grouped by object identity -- a hash of the object pointers, no string conversion -- and
+    only the distinct objects are compared as strings (equal strings held by different objects share a code).
+    """
+    v = np.ascontiguousarray(np.asarray(values, dtype=object))
+    if not len(v):
+        return _Encoded(np.zeros(0, np.int64), [], np.zeros(0, np.int64))
+    # The pointers of the row objects, copied out of the array's own buffer (the array keeps them alive).
+    buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
+    ptr = np.frombuffer(buf, dtype=np.uintp).copy()
+    obj_code, obj_first = _group_pointers(ptr)
+    objs = v[obj_first]
+    if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
+        return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
+    lut = np.empty(len(objs), dtype=np.int64)
+    code_of: dict[str | None, int] = {}
+    names: list[str | None] = []
+    first: list[int] = []
+    for k in np.argsort(obj_first, kind="stable").tolist():  # objects in first-appearance order
+        name = objs[k]
+        c = code_of.get(name)
+        if c is None:
+            c = code_of[name] = len(names)
+            names.append(name)
+            first.append(int(obj_first[k]))
+        lut[k] = c
+    return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+
+
+_HASH_SLOTS = 65521
+"""Slots of the pointer hash table of :func:`_group_pointers` (a prime: object addresses are multiples of 16)."""
+
+
+def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Group equal values of ``ptr`` (uintp, non-zero): (group of every row, first row of every group).
+
+    A direct-mapped hash table, a handful of vector passes instead of a sort of every row: each slot keeps one
+    of the pointers hashed to it, and the rows of the other pointers of a slot (rare: an id column holds few
+    distinct objects) are grouped by sorting just those rows."""
+    slot = (ptr % np.uintp(_HASH_SLOTS)).astype(np.intp)
+    table = np.zeros(_HASH_SLOTS, dtype=np.uintp)
+    table[slot] = ptr
+    used = np.flatnonzero(table)
+    lut = np.empty(_HASH_SLOTS, dtype=np.intp)
+    lut[used] = np.arange(len(used))
+    code = lut[slot]
+    n_groups = len(used)
+    miss = np.flatnonzero(table[slot] != ptr)
+    if len(miss):  # pointers not kept in their slot: never equal to a kept one
+        _, inv = np.unique(ptr[miss], return_inverse=True)
+        code[miss] = n_groups + inv.ravel()
+        n_groups += int(inv.max()) + 1
+    first = np.full(n_groups, len(ptr), dtype=np.int64)
+    np.minimum.at(first, code, np.arange(len(ptr), dtype=np.int64))
+    return code, first
+
+
+def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:
     """Map string values to int codes through their distinct values (one dict lookup per distinct value);
     ``enc``: their :func:`_encode`, when the caller has it already."""
     if not len(values):
         return np.zeros(0, np.int64)
     enc = _encode(values) if enc is None else enc
-    lut = np.array([table.get(u, default) for u in enc.dictionary.to_pylist()], dtype=np.int64)
-    return lut[enc.indices.to_numpy(zero_copy_only=False)]
+    lut = np.array([table.get(u, default) if u is not None else default for u in enc.names], dtype=np.int64)
+    return lut[enc.codes]
 
 
 def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
@@ -463,10 +533,9 @@ class LogRasterizer:
                 cols[k] = np.concatenate([cols[k], extra.get(k, np.zeros(m))])
         # Track codes in first-appearance order (pyarrow dictionary encoding; no string sort). Outputs do not
         # depend on the code order: entities are addressed by code only within this log.
-        enc = pa.array(ids, pa.string()).dictionary_encode() if len(ids) else None
-        self.track_ids = (np.asarray(enc.dictionary.to_pylist(), dtype=object) if enc is not None
-                          else np.zeros(0, dtype=object))
-        codes = enc.indices.to_numpy(zero_copy_only=False).astype(np.int64) if enc is not None else np.zeros(0, int)
+        enc = _encode(ids)
+        self.track_ids = np.asarray(enc.names, dtype=object)
+        codes = enc.codes
         order = np.lexsort((cols["t"], codes))
         self.codes = codes[order]
         self.cols = {k: v[order] for k, v in cols.items()}
@@ -530,7 +599,7 @@ class LogRasterizer:
         self._win_u: int = -1
         self._win: tuple[np.ndarray, ...] = ()
 
-    def _light_states(self, tl: object, sig_enc: pa.DictionaryArray | None = None) -> None:
+    def _light_states(self, tl: object, sig_enc: _Encoded | None = None) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
         sig_ids = self.signals.signal_ids
         u, t = len(self.u_t0), len(self.hist)
