@@ -29,7 +29,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
-from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
+from rotr_data.raster.geometry import grid_cell, rotate_vec, to_raster
 from rotr_data.raster.spec import (
     CLASS_CODES,
     DYN_OTHER_SHIFT,
@@ -497,6 +497,47 @@ def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     return np.nan_to_num(f, nan=0.0)
 
 
+_CHUNK_EVENTS = 256
+"""Events whose numpy work :meth:`LogRasterizer.render` does in one pass (bounds the memory of a pass)."""
+
+
+@dataclass
+class _Chunk:
+    """Per-event values of a run of events (``lo`` onwards), computed together; see :meth:`LogRasterizer._chunk`.
+
+    Entity samples kept (culled) are rows of ``tt``/``pts``, event ``e``'s being ``e_off[e]:e_off[e + 1]``;
+    ``tgt``/``oth`` index the target's and the other entities' rows, ``tgt_off``/``oth_off`` their per-event runs.
+    """
+
+    lo: int
+    x0: list[float]
+    y0: list[float]
+    heading: list[float]
+    ch: list[float]
+    sh: list[float]
+    e_off: list[int]
+    tt: np.ndarray
+    pts: np.ndarray
+    tgt: np.ndarray
+    tgt_off: list[int]
+    oth: np.ndarray
+    oth_val: np.ndarray
+    oth_off: list[int]
+    t_state: np.ndarray
+    t_pix: np.ndarray
+    o_index: np.ndarray
+    o_state: np.ndarray
+    o_off: list[int]
+    history_xy: np.ndarray
+    h_valid: np.ndarray
+    future_xy: np.ndarray
+    f_valid: np.ndarray
+    f_cell: np.ndarray
+    v0: np.ndarray
+    a0: np.ndarray
+    mfr: np.ndarray
+
+
 class LogRasterizer:
     """Rasterize the events of one log. ``events`` is the log's slice of ``events.parquet``."""
 
@@ -598,6 +639,9 @@ class LogRasterizer:
         self._light_states(tl, sig_enc)
         self._win_u: int = -1
         self._win: tuple[np.ndarray, ...] = ()
+        self._all: tuple[np.ndarray, ...] | None = None
+        self._chunk_k: int = -1
+        self._chunk_v: _Chunk | None = None
 
     def _light_states(self, tl: object, sig_enc: _Encoded | None = None) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
@@ -649,68 +693,148 @@ class LogRasterizer:
             self._win_u = u
         return self._win
 
-    def render(self, i: int) -> EventRaster:
-        """The compact raster of event ``i`` (row ``i`` of the log's events)."""
+    def _samples(self) -> tuple[np.ndarray, ...]:
+        """Valid entity samples of every window, windows contiguous: code, frame, row, map x/y, the box's
+        half-diagonal, and the offset of each window's first sample (the :meth:`_window` rows of all windows)."""
+        if self._all is None:
+            jj, tt = np.nonzero(self.p_row >= 0)
+            rr = self.p_row[jj, tt]
+            c = self.cols
+            hd = 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
+            s_off = np.searchsorted(jj, self.w_off)
+            self._all = (self.p_code[jj], tt, rr, self.p_x[jj, tt], self.p_y[jj, tt], hd, s_off)
+        return self._all
+
+    def _chunk(self, i: int) -> _Chunk:
+        """Everything of the events of ``i``'s chunk that numpy computes (culling, states, box corners, target
+        metadata), in one vector pass over all their entity samples: :meth:`render` only draws and slices."""
+        k = i // _CHUNK_EVENTS
+        if self._chunk_k == k and self._chunk_v is not None:
+            return self._chunk_v
         cfg, n, res, half = self.cfg, self.n, self.res, self.half
-        u = self.ev_u[i]
-        k_tgt = self.ev_code[i]
-        t_rows = self.th_row[i]  # (T,)
-        nt = len(t_rows)
-        hx, hy = self.th_x[i], self.th_y[i]
-        x0, y0 = float(hx[-1]), float(hy[-1])
+        lo, hi = k * _CHUNK_EVENTS, min((k + 1) * _CHUNK_EVENTS, len(self.ev_t0))
+        ne = hi - lo
         c = self.cols
-        r0 = t_rows[-1]
+        u = self.ev_u[lo:hi]
+        t_rows = self.th_row[lo:hi]  # (E, T)
+        nt = t_rows.shape[1]
+        hx, hy = self.th_x[lo:hi], self.th_y[lo:hi]
+        x0, y0 = hx[:, -1].copy(), hy[:, -1].copy()
+        r0 = t_rows[:, -1]
         if cfg.align == "heading":
             j = max(0, nt - 3)
-            mx, my = x0 - hx[j], y0 - hy[j]
-            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][r0])
+            mx, my = x0 - hx[:, j], y0 - hy[:, j]
+            heading = np.where(np.hypot(mx, my) > 0.5, np.arctan2(my, mx), c["yaw"][r0])
         else:
-            heading = 0.0
+            heading = np.zeros(ne)
         ch, sh = np.cos(heading), np.sin(heading)
 
-        # --- entities at all frames, culled to the extent (plus their half-diagonal)
-        kk, tt, rr, wx, wy, half_diag = self._window(u)
+        # --- entity samples of every event (its window's), culled to the extent (plus their half-diagonal)
+        s_code, s_t, s_row, s_x, s_y, s_hd, s_off = self._samples()
+        a, b = s_off[u], s_off[u + 1]
+        lens = b - a
+        ev = np.repeat(np.arange(ne), lens)
+        idx = np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens)
+        wx, wy, half_diag = s_x[idx], s_y[idx], s_hd[idx]
         # Cheap axis-aligned pre-cull in the map frame: a point within `reach` of the centre along both raster
         # axes is within reach * sqrt(2) along both map axes, whatever the rotation.
         lim = (half + half_diag) * 1.4143
-        pre = np.flatnonzero((np.abs(wx - x0) <= lim) & (np.abs(wy - y0) <= lim))
-        kk, tt, rr, half_diag = kk[pre], tt[pre], rr[pre], half_diag[pre]
-        ex, ey = to_raster(wx[pre], wy[pre], x0, y0, ch, sh)
+        pre = np.flatnonzero((np.abs(wx - x0[ev]) <= lim) & (np.abs(wy - y0[ev]) <= lim))
+        idx, ev, half_diag = idx[pre], ev[pre], half_diag[pre]
+        ex, ey = to_raster(wx[pre], wy[pre], x0[ev], y0[ev], ch[ev], sh[ev])
         reach = half + half_diag
-        keep = (np.abs(ex) <= reach) & (np.abs(ey) <= reach)
-        kk, tt, rr, ex, ey, half_diag = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep], half_diag[keep]
-        yaw = c["yaw"][rr] - heading
-        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
-        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
+        keep = np.flatnonzero((np.abs(ex) <= reach) & (np.abs(ey) <= reach))
+        idx, ev, ex, ey = idx[keep], ev[keep], ex[keep], ey[keep]
+        kk, tt, rr = s_code[idx], s_t[idx], s_row[idx]
+        ech, esh = ch[ev], sh[ev]
+        yaw = c["yaw"][rr] - heading[ev]
+        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ech, esh)
+        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ech, esh)
         state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1).astype(np.float32)
         col = np.floor((ex + half) / res).astype(np.int64)
         row = np.floor((half - ey) / res).astype(np.int64)
         inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
         flat = tt * (n * n) + row * n + col
-        is_tgt = kk == k_tgt
+        is_tgt = kk == self.ev_code[lo:hi][ev]
 
-        # --- boxes (sub-pixel cv2 coordinates; pixel centres are integers in cv2)
+        # --- box corners (sub-pixel cv2 coordinates; pixel centres are integers in cv2)
         cy, sy = np.cos(yaw), np.sin(yaw)
         hl, hw = 0.5 * c["len"][rr], 0.5 * c["wid"][rr]
         corner_l = np.array([1, 1, -1, -1])[None, :]
         corner_w = np.array([1, -1, -1, 1])[None, :]
         px = ex[:, None] + corner_l * (hl * cy)[:, None] - corner_w * (hw * sy)[:, None]
         py = ey[:, None] + corner_l * (hl * sy)[:, None] + corner_w * (hw * cy)[:, None]
-        pts = _fix(np.stack([(px + half) / res - 0.5, (half - py) / res - 0.5], -1))  # (E, 4, 2)
+        pts = _fix(np.stack([(px + half) / res - 0.5, (half - py) / res - 0.5], -1))  # (P, 4, 2)
+        e_off = np.searchsorted(ev, np.arange(ne + 1))
+        tgt = np.flatnonzero(is_tgt)
+        oth = np.flatnonzero(~is_tgt)
+        oth_val = (self.cls_code[rr[oth]].astype(np.int64) << DYN_OTHER_SHIFT)
+
+        # --- states: target scalars per frame; others summed per pixel (collisions add)
+        t_state = np.zeros((ne, nt, 7), dtype=np.float32)
+        t_pix = np.full((ne, nt), -1, dtype=np.int32)
+        t_state[ev[tgt], tt[tgt]] = state[tgt]
+        ok = tgt[inside[tgt]]
+        t_pix[ev[ok], tt[ok]] = (row[ok] * n + col[ok]).astype(np.int32)
+        oi = np.flatnonzero(~is_tgt & inside)
+        if len(oi):
+            # Per event, the stable order of its pixels: one stable sort of (event, pixel) keys.
+            order = oi[np.argsort(ev[oi] * (nt * n * n) + flat[oi], kind="stable")]
+            fo, eo = flat[order], ev[order]
+            starts = np.flatnonzero(np.r_[True, (fo[1:] != fo[:-1]) | (eo[1:] != eo[:-1])])
+            o_index = fo[starts].astype(np.int32)
+            o_state = np.add.reduceat(state[order].astype(np.float64), starts, axis=0).astype(np.float32)
+            o_off = np.searchsorted(eo[starts], np.arange(ne + 1))
+        else:
+            o_index, o_state = np.zeros(0, np.int32), np.zeros((0, 7), np.float32)
+            o_off = np.zeros(ne + 1, dtype=np.int64)
+
+        # --- targets and metadata
+        hxr, hyr = to_raster(hx, hy, x0[:, None], y0[:, None], ch[:, None], sh[:, None])
+        h_valid = t_rows >= 0
+        history_xy = np.where(h_valid[..., None], np.stack([hxr, hyr], -1), 0.0).astype(np.float32)
+        f_valid = self.f_valid[lo:hi]
+        fxr, fyr = to_raster(self.f_x[lo:hi], self.f_y[lo:hi], x0[:, None], y0[:, None], ch[:, None], sh[:, None])
+        future_xy = np.where(f_valid[..., None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
+        f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
+                           valid=f_valid).astype(np.int32)
+        v0 = np.stack(rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh), -1).astype(np.float32)
+        a0 = np.stack(rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh), -1).astype(np.float32)
+        mfr = np.zeros((ne, 3, 3))
+        mfr[:, 0, 0], mfr[:, 0, 1], mfr[:, 0, 2] = ch, -sh, x0
+        mfr[:, 1, 0], mfr[:, 1, 1], mfr[:, 1, 2] = sh, ch, y0
+        mfr[:, 2, 2] = 1.0
+        self._chunk_v = _Chunk(
+            lo=lo, x0=x0.tolist(), y0=y0.tolist(), heading=heading.tolist(), ch=list(ch), sh=list(sh),
+            e_off=e_off.tolist(), tt=tt, pts=pts, tgt=tgt, tgt_off=np.searchsorted(tgt, e_off).tolist(),
+            oth=oth, oth_val=oth_val, oth_off=np.searchsorted(oth, e_off).tolist(),
+            t_state=t_state, t_pix=t_pix, o_index=o_index, o_state=o_state, o_off=o_off.tolist(),
+            history_xy=history_xy, h_valid=h_valid, future_xy=future_xy, f_valid=f_valid, f_cell=f_cell,
+            v0=v0, a0=a0, mfr=mfr)
+        self._chunk_k = k
+        return self._chunk_v
+
+    def render(self, i: int) -> EventRaster:
+        """The compact raster of event ``i`` (row ``i`` of the log's events)."""
+        cfg, n, res, half = self.cfg, self.n, self.res, self.half
+        ck = self._chunk(i)
+        e = i - ck.lo
+        u = self.ev_u[i]
+        nt = ck.t_pix.shape[1]
+        x0, y0, heading, ch, sh = ck.x0[e], ck.y0[e], ck.heading[e], ck.ch[e], ck.sh[e]
+
+        # --- boxes: the target's with fillPoly, the others' with one fillConvexPoly each (a multi-polygon
+        # fillPoly fills overlaps even-odd, leaving holes where two boxes overlap; boxes are convex)
         other = np.zeros((nt, n, n), dtype=np.uint8)
         target = np.zeros((nt, n, n), dtype=np.uint8)
-        ccode = self.cls_code[rr]
-        tgt = np.flatnonzero(is_tgt)
-        for j in tgt:
+        pts, tt = ck.pts, ck.tt
+        for j in ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist():
             cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
-        # One fillPoly per (frame, class): group the other entities once instead of per frame.
-        oth = np.flatnonzero(~is_tgt)
-        if len(oth):
-            # One fillConvexPoly per box: a multi-polygon fillPoly fills overlaps even-odd (holes where two
-            # boxes overlap); boxes are convex, and per-box calls are as cheap as detecting the overlaps.
-            vals = (ccode[oth].astype(np.int64) << DYN_OTHER_SHIFT).tolist()
-            for j, v, t_ in zip(oth.tolist(), vals, tt[oth].tolist()):
-                cv2.fillConvexPoly(other[t_], pts[j], v, lineType=cv2.LINE_8, shift=SHIFT)
+        a, b = ck.oth_off[e], ck.oth_off[e + 1]
+        if b > a:
+            oth = ck.oth[a:b]
+            for p, v, t_ in zip(pts[oth], ck.oth_val[a:b].tolist(), tt[oth].tolist()):
+                cv2.fillConvexPoly(other[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
 
         # --- traffic-light masks: per distinct light configuration of the window
         lights = np.zeros((nt, n, n), dtype=np.uint8)
@@ -722,9 +846,12 @@ class LogRasterizer:
                                   & (sigs.hi[:, 1] >= y0 - lim) & (sigs.lo[:, 1] <= y0 + lim))
             if len(near):
                 codes = self.light[u][near]  # (S', T)
-                for k in range(1, 4):
-                    counts[k - 1] = int((codes == k).sum())
-                counts[3] = int((codes == 0).sum())
+                bc = np.bincount(codes.ravel(), minlength=4)
+                counts[:3], counts[3] = bc[1:4], bc[0]
+                # Only signals drawn at some frame need their geometry (dropping the others keeps the drawing
+                # order of the rest, and frames with equal codes equal).
+                drawn = codes.any(axis=1)
+                near, codes = near[drawn], codes[drawn]
                 cache: dict[bytes, int] = {}
                 geoms_px = None
                 strip = cfg.light_mask == "strip"
@@ -777,40 +904,14 @@ class LogRasterizer:
         np.bitwise_or(lights, other, out=layers[1:])
         layers[1:] |= target
 
-        # --- states: target scalars per frame; others summed per pixel (collisions add)
-        t_state = np.zeros((nt, 7), dtype=np.float32)
-        t_pix = np.full(nt, -1, dtype=np.int32)
-        ti = np.flatnonzero(is_tgt)
-        t_state[tt[ti]] = state[ti]
-        ok = ti[inside[ti]]
-        t_pix[tt[ok]] = (row[ok] * n + col[ok]).astype(np.int32)
-        oi = np.flatnonzero(~is_tgt & inside)
-        if len(oi):
-            order = np.argsort(flat[oi], kind="stable")
-            fo = flat[oi][order]
-            starts = np.flatnonzero(np.r_[True, fo[1:] != fo[:-1]])
-            o_index = fo[starts].astype(np.int32)
-            o_state = np.add.reduceat(state[oi][order].astype(np.float64), starts, axis=0).astype(np.float32)
-        else:
-            o_index = np.zeros(0, np.int32)
-            o_state = np.zeros((0, 7), np.float32)
-
-        # --- targets and metadata
-        hxr, hyr = to_raster(hx, hy, x0, y0, ch, sh)
-        h_valid = t_rows >= 0
-        history_xy = np.where(h_valid[:, None], np.stack([hxr, hyr], -1), 0.0).astype(np.float32)
-        f_valid = self.f_valid[i]
-        fxr, fyr = to_raster(self.f_x[i], self.f_y[i], x0, y0, ch, sh)
-        future_xy = np.where(f_valid[:, None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
-        f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
-                           valid=f_valid).astype(np.int32)
-        v0 = rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh)
-        a0 = rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh)
+        # --- states and metadata: slices of the chunk's
+        o0, o1 = ck.o_off[e], ck.o_off[e + 1]
         return EventRaster(
-            layers=layers, target_state=t_state, target_pix=t_pix, others_index=o_index, others_state=o_state,
-            future_xy=future_xy, future_valid=f_valid, future_cell=f_cell, history_xy=history_xy,
-            history_valid=h_valid, t0_vel=np.array(v0, np.float32), t0_acc=np.array(a0, np.float32),
-            map_from_raster=map_from_raster_matrix(x0, y0, heading), light_counts=counts,
+            layers=layers, target_state=ck.t_state[e].copy(), target_pix=ck.t_pix[e].copy(),
+            others_index=ck.o_index[o0:o1].copy(), others_state=ck.o_state[o0:o1].copy(),
+            future_xy=ck.future_xy[e].copy(), future_valid=ck.f_valid[e].copy(), future_cell=ck.f_cell[e].copy(),
+            history_xy=ck.history_xy[e].copy(), history_valid=ck.h_valid[e].copy(), t0_vel=ck.v0[e].copy(),
+            t0_acc=ck.a0[e].copy(), map_from_raster=ck.mfr[e].copy(), light_counts=counts,
         )
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
