@@ -28,6 +28,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rotr_data.canonical.containers import full_object
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
 from rotr_data.raster.geometry import grid_cell, rotate_vec, to_raster
 from rotr_data.raster.spec import (
@@ -454,8 +455,8 @@ def _encode(values: np.ndarray) -> _Encoded:
     return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
 
 
-_HASH_SLOTS = 65521
-"""Slots of the pointer hash table of :func:`_group_pointers` (a prime: object addresses are multiples of 16)."""
+_HASH_SLOTS = (1021, 4093, 16381, 65521)
+"""Sizes of the pointer hash table of :func:`_group_pointers` (primes: object addresses are multiples of 16)."""
 
 
 def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -464,11 +465,12 @@ def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     A direct-mapped hash table, a handful of vector passes instead of a sort of every row: each slot keeps one
     of the pointers hashed to it, and the rows of the other pointers of a slot (rare: an id column holds few
     distinct objects) are grouped by sorting just those rows."""
-    slot = (ptr % np.uintp(_HASH_SLOTS)).astype(np.intp)
-    table = np.zeros(_HASH_SLOTS, dtype=np.uintp)
+    size = next((p for p in _HASH_SLOTS if p >= 2 * len(ptr)), _HASH_SLOTS[-1])  # no larger than needed: scanned
+    slot = (ptr % np.uintp(size)).astype(np.intp)
+    table = np.zeros(size, dtype=np.uintp)
     table[slot] = ptr
     used = np.flatnonzero(table)
-    lut = np.empty(_HASH_SLOTS, dtype=np.intp)
+    lut = np.empty(size, dtype=np.intp)
     lut[used] = np.arange(len(used))
     code = lut[slot]
     n_groups = len(used)
@@ -564,7 +566,7 @@ class LogRasterizer:
         if cfg.include_ego and len(log.ego):
             eg = log.ego
             m = len(eg)
-            ids = np.concatenate([ids, np.full(m, EGO_TRACK_ID, dtype=object)])
+            ids = np.concatenate([ids, full_object(m, EGO_TRACK_ID)])  # one str object: see _encode
             cls_code = np.concatenate([cls_code, np.full(m, code_of["vehicle"], np.uint8)])
             extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad,
                      "vx": np.nan_to_num(eg.vx_mps.astype(np.float64)),
@@ -652,10 +654,13 @@ class LogRasterizer:
             return
         index = {s: k for k, s in enumerate(sig_ids)}
         code = _codes(tl.signal_id, index, -1, sig_enc)  # type: ignore[attr-defined]
-        keep = code >= 0
-        src = np.flatnonzero(keep)  # row of each kept observation in ``tl``
-        times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
-        code = code[keep]
+        times = tl.timestamp_ns  # type: ignore[attr-defined]
+        if bool((code >= 0).all()):  # the usual case: every observed signal is drawn
+            src = np.arange(len(code))
+        else:
+            keep = code >= 0
+            src = np.flatnonzero(keep)  # row of each kept observation in ``tl``
+            times, code = times[keep], code[keep]
         # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
         # gives the same order (a radix sort on small codes); the full sort is kept for any other input.
         if len(times) < 2 or bool((times[1:] >= times[:-1]).all()):
