@@ -1,7 +1,8 @@
-"""Raster / shard / loader benchmarks on one core, each beside the baseline of bench/baseline_raster.py.
+"""Raster / shard / loader benchmarks on one core, each beside the baseline of bench/baseline_raster.py (and the
+raster kernel also beside the previous kernel, bench/baseline_render.py, checked to give the same bytes).
 
 Prints a JSON object of every figure (kernel, end to end, loaders, storage formats), then the ratios of the
-raster kernel and of the end-to-end path to the baseline.
+raster kernel to the previous kernel and to the baseline, and of the end-to-end path to the baseline.
 
     rotr-data build --out /tmp/ds1h --workers 2 --quiet   # the default 1 h sample world
     python bench/bench_raster.py /tmp/ds1h
@@ -36,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import smoke  # noqa: E402
 from baseline_raster import render_dense, write_dense_shard  # noqa: E402
+from baseline_render import LogRasterizer as PreviousLogRasterizer  # noqa: E402
 
 from rotr_data.canonical import read_log, read_map  # noqa: E402
 from rotr_data.canonical.io import read_json  # noqa: E402
@@ -50,6 +52,7 @@ def main() -> None:
     ap.add_argument("dataset_dir", type=Path, nargs="?", default=None, help="a built dataset (or --data DIR)")
     ap.add_argument("--data", type=Path, default=None, help=smoke.DATA_HELP)
     ap.add_argument("--baseline-events", type=int, default=40, help="events rendered by the baseline (default 40)")
+    ap.add_argument("--passes", type=int, default=3, help="kernel passes over every log; the best counts (default 3)")
     smoke.add_smoke(ap)
     a = ap.parse_args()
     if a.dataset_dir and a.data and a.dataset_dir != a.data:
@@ -57,6 +60,7 @@ def main() -> None:
     d = smoke.dataset(a.dataset_dir or a.data, a.smoke, "DATASET_DIR (or --data DIR)")
     if a.smoke:
         a.baseline_events = min(a.baseline_events, 2)
+        a.passes = 1
     res: dict[str, object] = {}
     m = read_json(d / "manifest.json")
     ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
@@ -68,18 +72,31 @@ def main() -> None:
     vmap = read_map(d / "canonical" / "maps" / log.meta.map_id)
 
     # 1. raster kernel: the compact tensor of every event of every log, including each log's setup and
-    #    tile renders (canonical tables are read beforehand, untimed)
+    #    tile renders (canonical tables and maps are read beforehand, untimed; fresh map objects per pass, so
+    #    no pass reuses another's tiles), beside the previous kernel (bench/baseline_render.py), log by log
+    #    interleaved; the best of --passes passes of each
     logs = {lg: read_log(d / "canonical" / "logs" / lg) for lg in sorted(set(ev.column("log_id").to_pylist()))}
-    maps = {m_id: read_map(d / "canonical" / "maps" / m_id) for m_id in {lg.meta.map_id for lg in logs.values()}}
-    n_k, dt = 0, 0.0
-    for lg_id, lg in logs.items():
-        ev_lg = ev.filter(pc.equal(ev.column("log_id"), lg_id))
-        t = time.perf_counter()
-        ras_k = LogRasterizer(lg, maps[lg.meta.map_id], ev_lg, ecfg, cfg)
-        out_k = [ras_k.render(i) for i in range(len(ras_k))]
-        dt += time.perf_counter() - t
-        n_k += len(out_k)
-    res["kernel_events_per_s"] = round(n_k / dt, 1)
+    ev_of = {lg_id: ev.filter(pc.equal(ev.column("log_id"), lg_id)) for lg_id in logs}
+    map_ids = {lg.meta.map_id for lg in logs.values()}
+    kernels = {"kernel": LogRasterizer, "previous_kernel": PreviousLogRasterizer}
+    best = dict.fromkeys(kernels, 0.0)
+    for pas in range(a.passes):
+        maps_of = {k: {m_id: read_map(d / "canonical" / "maps" / m_id) for m_id in map_ids} for k in kernels}
+        n_k, dt = 0, dict.fromkeys(kernels, 0.0)
+        for lg_id, lg in logs.items():
+            outs = {}
+            for k, kernel in kernels.items():
+                t = time.perf_counter()
+                ras_k = kernel(lg, maps_of[k][lg.meta.map_id], ev_of[lg_id], ecfg, cfg)
+                outs[k] = [ras_k.render(i) for i in range(len(ras_k))]
+                dt[k] += time.perf_counter() - t
+            n_k += len(outs["kernel"])
+            if pas == 0 and not all(_same(x, y) for x, y in zip(outs["kernel"], outs["previous_kernel"])):
+                raise SystemExit(f"error: {d}: log {lg_id}: the kernel and the previous kernel differ")
+        for k in kernels:
+            best[k] = max(best[k], n_k / dt[k])
+    res["kernel_events_per_s"] = round(best["kernel"], 1)
+    res["previous_kernel_events_per_s"] = round(best["previous_kernel"], 1)
     ras = LogRasterizer(log, vmap, e, ecfg, cfg)
     out = [ras.render(i) for i in range(len(ras))]
     nb = min(a.baseline_events, len(ras))
@@ -152,10 +169,20 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     del dense
     print(json.dumps(res, indent=1))
-    print(f"raster kernel {res['kernel_events_per_s']:,} events/s vs baseline {res['baseline_kernel_events_per_s']:,} "
+    kps, pps = res["kernel_events_per_s"], res["previous_kernel_events_per_s"]
+    print(f"raster kernel {kps:,} events/s vs the previous kernel {pps:,} ({kps / pps:.2f}x) "
+          f"and the dense baseline {res['baseline_kernel_events_per_s']:,} "
           f"({res['kernel_events_per_s'] / res['baseline_kernel_events_per_s']:.1f}x); end to end "
           f"{res['end_to_end_events_per_s']:,} vs {res['baseline_end_to_end_events_per_s']:,} events/s "
           f"({res['end_to_end_events_per_s'] / res['baseline_end_to_end_events_per_s']:.1f}x)")
+
+
+def _same(x: object, y: object) -> bool:
+    """Two EventRasters (of either kernel) hold the same bytes, field by field."""
+    fx, fy = vars(x), vars(y)
+    return fx.keys() == fy.keys() and all(
+        a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+        for a, b in ((np.asarray(fx[k]), np.asarray(fy[k])) for k in fx))
 
 
 def formats(out: list, tmp: Path) -> dict[str, dict[str, float]]:

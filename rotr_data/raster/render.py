@@ -652,15 +652,25 @@ class LogRasterizer:
         self.light = np.zeros((u, len(sig_ids), t), dtype=np.uint8)
         if not len(tl) or not sig_ids or not u:  # type: ignore[arg-type]
             return
-        index = {s: k for k, s in enumerate(sig_ids)}
-        code = _codes(tl.signal_id, index, -1, sig_enc)  # type: ignore[attr-defined]
+        lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
+        tol = round(lcfg.tolerance_s * NS)  # sample_states's
+        # Only observations within the tolerance of some frame time can be sampled (nearest within tolerance):
+        # the others are dropped first, so the sort and the lookup see a few rows per frame, not the whole log.
         times = tl.timestamp_ns  # type: ignore[attr-defined]
-        if bool((code >= 0).all()):  # the usual case: every observed signal is drawn
-            src = np.arange(len(code))
-        else:
+        qt = np.unique(self.u_t0[:, None] + self.hist[None, :])
+        k = np.searchsorted(qt, times)
+        near = np.minimum(np.abs(times - qt[np.maximum(k - 1, 0)]), np.abs(qt[np.minimum(k, len(qt) - 1)] - times))
+        src = np.flatnonzero(near <= tol)  # row of each kept observation in ``tl``
+        if not len(src):
+            return
+        enc = sig_enc if sig_enc is not None else _encode(tl.signal_id)  # type: ignore[attr-defined]
+        index = {s: k for k, s in enumerate(sig_ids)}
+        lut = np.array([index.get(nm, -1) if nm is not None else -1 for nm in enc.names], dtype=np.int64)
+        code = lut[enc.codes[src]]
+        times = times[src]
+        if not bool((code >= 0).all()):  # signals without geometry are not drawn
             keep = code >= 0
-            src = np.flatnonzero(keep)  # row of each kept observation in ``tl``
-            times, code = times[keep], code[keep]
+            src, times, code = src[keep], times[keep], code[keep]
         # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
         # gives the same order (a radix sort on small codes); the full sort is kept for any other input.
         if len(times) < 2 or bool((times[1:] >= times[:-1]).all()):
@@ -671,7 +681,6 @@ class LogRasterizer:
         ns = len(sig_ids)
         q = np.repeat(self.u_t0[:, None] + self.hist[None, :], ns, axis=0)
         qc = np.tile(np.arange(ns), u)
-        lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
         zeros = np.zeros(len(times))
         st = sample_states(code, times, zeros, zeros, qc, q, lcfg)
         # State codes of the sampled observations only (a few per window and signal, not every row).
