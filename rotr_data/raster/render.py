@@ -22,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import weakref
 from dataclasses import dataclass
+from itertools import pairwise
 
 import cv2
 import numpy as np
@@ -94,6 +95,11 @@ def _fix(pts: np.ndarray) -> np.ndarray:
 def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
     pts, off = polylines_to_numpy(col, dim)
     return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
+
+
+def _split(pts: np.ndarray, off: np.ndarray) -> list[np.ndarray]:
+    """The rows of the ragged array (pts, off) as views (``np.split`` makes the same views, several times slower)."""
+    return [pts[a:b] for a, b in pairwise(off.tolist())]
 
 
 def _ragged(pts: np.ndarray, off: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +193,7 @@ class MapTiles:
                 sp, so = _ragged(gpts, goff, sel)
                 # cv2 puts pixel centres on integer coordinates, hence the -0.5.
                 fx = _fix(np.stack([(sp[:, 0] - x0) / self.res - 0.5, (y1 - sp[:, 1]) / self.res - 0.5], -1))
-                pts = np.split(fx, so[1:-1])
+                pts = _split(fx, so)
                 if filled:
                     cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
                 else:
@@ -291,7 +297,7 @@ class SignalLanes:
         conn = np.concatenate([np.arange(first[s], first[s + 1]) for s in near.tolist()]).astype(np.int64)
         sp, so = _ragged(pts, off, conn)
         rx, ry = to_raster(sp[:, 0], sp[:, 1], x0, y0, ch, sh)
-        px = np.split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so[1:-1])
+        px = _split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so)
         n_conn = (first[near + 1] - first[near]).tolist()
         out, a = [], 0
         for m in n_conn:
@@ -455,22 +461,24 @@ def _encode(values: np.ndarray) -> _Encoded:
     return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
 
 
-_HASH_SLOTS = (1021, 4093, 16381, 65521)
-"""Sizes of the pointer hash table of :func:`_group_pointers` (primes: object addresses are multiples of 16)."""
+_FIB = np.uint64(0x9E3779B97F4A7C15)
+"""2^64 / golden ratio: the multiplier of the Fibonacci hashing of :func:`_group_pointers`."""
 
 
 def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Group equal values of ``ptr`` (uintp, non-zero): (group of every row, first row of every group).
 
-    A direct-mapped hash table, a handful of vector passes instead of a sort of every row: each slot keeps one
-    of the pointers hashed to it, and the rows of the other pointers of a slot (rare: an id column holds few
-    distinct objects) are grouped by sorting just those rows."""
-    size = next((p for p in _HASH_SLOTS if p >= 2 * len(ptr)), _HASH_SLOTS[-1])  # no larger than needed: scanned
-    slot = (ptr % np.uintp(size)).astype(np.intp)
-    table = np.zeros(size, dtype=np.uintp)
+    A direct-mapped hash table (Fibonacci hashing into 2^10..2^16 slots, about twice the rows), a handful of
+    vector passes instead of a sort of every row: each slot keeps one of the pointers hashed to it, and the rows
+    of the other pointers of a slot (rare: an id column holds few distinct objects) are grouped by sorting just
+    those rows."""
+    n = len(ptr)
+    bits = max(10, min(16, (2 * n - 1).bit_length()))
+    slot = (((ptr >> np.uintp(4)).astype(np.uint64) * _FIB) >> np.uint64(64 - bits)).astype(np.intp)
+    table = np.zeros(1 << bits, dtype=np.uintp)
     table[slot] = ptr
     used = np.flatnonzero(table)
-    lut = np.empty(size, dtype=np.intp)
+    lut = np.empty(1 << bits, dtype=np.intp)
     lut[used] = np.arange(len(used))
     code = lut[slot]
     n_groups = len(used)
@@ -479,8 +487,8 @@ def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _, inv = np.unique(ptr[miss], return_inverse=True)
         code[miss] = n_groups + inv.ravel()
         n_groups += int(inv.max()) + 1
-    first = np.full(n_groups, len(ptr), dtype=np.int64)
-    np.minimum.at(first, code, np.arange(len(ptr), dtype=np.int64))
+    first = np.full(n_groups, n, dtype=np.int64)
+    np.minimum.at(first, code, np.arange(n, dtype=np.int64))
     return code, first
 
 
