@@ -212,6 +212,14 @@ class MapTiles:
         # dst pixel (col, row) -> src pixel (u, v); derivation in the module docstring of geometry.
         m = np.array([[c, s, (x0 - tx0) / res - 0.5 + a * (c + s)],
                       [-s, c, (ty1 - y0) / res - 0.5 + a * (c - s)]], dtype=np.float64)
+        if c == 1.0 and s == 0.0:
+            # No rotation: the nearest-neighbour warp is a shift by the rounded offset, i.e. a slice -- except
+            # where an offset is (nearly) half a pixel, where the warp's own rounding decides (kept below).
+            tx, ty = float(m[0, 2]), float(m[1, 2])
+            if abs(tx - np.floor(tx) - 0.5) > 1e-3 and abs(ty - np.floor(ty) - 0.5) > 1e-3:
+                c0, r0 = int(np.floor(tx + 0.5)), int(np.floor(ty + 0.5))
+                if 0 <= c0 <= img.shape[1] - n and 0 <= r0 <= img.shape[0] - n:
+                    return img[r0:r0 + n, c0:c0 + n].copy()
         return cv2.warpAffine(img, m, (n, n), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
