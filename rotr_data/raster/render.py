@@ -528,11 +528,12 @@ class _Chunk:
     """
 
     lo: int
+    l_counts: np.ndarray
+    l_sig: list[np.ndarray]
+    l_geom: list[list[list[np.ndarray]]]
     x0: list[float]
     y0: list[float]
     heading: list[float]
-    ch: list[float]
-    sh: list[float]
     e_off: list[int]
     tt: np.ndarray
     pts: np.ndarray
@@ -834,8 +835,40 @@ class LogRasterizer:
         mfr[:, 0, 0], mfr[:, 0, 1], mfr[:, 0, 2] = ch, -sh, x0
         mfr[:, 1, 0], mfr[:, 1, 1], mfr[:, 1, 2] = sh, ch, y0
         mfr[:, 2, 2] = 1.0
+        # --- traffic lights: the signals near each event (their bounding boxes), their counts by light code,
+        # and the fixed-point raster geometry of those drawn at some frame, all transformed in one pass
+        l_counts = np.zeros((ne, 4), dtype=np.int64)
+        l_sig: list[np.ndarray] = [np.zeros(0, np.int64)] * ne
+        l_geom: list[list[list[np.ndarray]]] = [[] for _ in range(ne)]
+        sigs = self.signals
+        if len(sigs.signal_ids):
+            lim = half * np.sqrt(2) + 1.0
+            near = ((sigs.hi[None, :, 0] >= (x0 - lim)[:, None]) & (sigs.lo[None, :, 0] <= (x0 + lim)[:, None])
+                    & (sigs.hi[None, :, 1] >= (y0 - lim)[:, None]) & (sigs.lo[None, :, 1] <= (y0 + lim)[:, None]))
+            lc = self.light[u]  # (E, S, T)
+            for code in range(4):
+                l_counts[:, code - 1 if code else 3] = ((lc == code) & near[:, :, None]).sum(axis=(1, 2))
+            pe, ps = np.nonzero(near & lc.any(axis=2))  # per event, its signals in order
+            if len(pe):
+                strip = cfg.light_mask == "strip"
+                g_pts, g_off, g_first = sigs.flat_centres if strip else sigs.flat_polys
+                n_conn = g_first[ps + 1] - g_first[ps]
+                conn = (np.arange(int(n_conn.sum()), dtype=np.int64)
+                        + np.repeat(g_first[ps] - (np.cumsum(n_conn) - n_conn), n_conn))
+                sp, so = _ragged(g_pts, g_off, conn)
+                pt_e = np.repeat(np.repeat(pe, n_conn), np.diff(so))
+                rx, ry = to_raster(sp[:, 0], sp[:, 1], x0[pt_e], y0[pt_e], ch[pt_e], sh[pt_e])
+                px = _split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so)
+                p_off = np.searchsorted(pe, np.arange(ne + 1)).tolist()
+                c_end = np.cumsum(n_conn).tolist()
+                c_beg = [b - m for b, m in zip(c_end, n_conn.tolist())]
+                for ee in np.unique(pe).tolist():
+                    a_, b_ = p_off[ee], p_off[ee + 1]
+                    l_sig[ee] = ps[a_:b_]
+                    l_geom[ee] = [px[c_beg[q]:c_end[q]] for q in range(a_, b_)]
         self._chunk_v = _Chunk(
-            lo=lo, x0=x0.tolist(), y0=y0.tolist(), heading=heading.tolist(), ch=list(ch), sh=list(sh),
+            lo=lo, l_counts=l_counts, l_sig=l_sig, l_geom=l_geom, x0=x0.tolist(), y0=y0.tolist(),
+            heading=heading.tolist(),
             e_off=e_off.tolist(), tt=tt, pts=pts, tgt=tgt, tgt_off=np.searchsorted(tgt, e_off).tolist(),
             oth=oth, oth_val=oth_val, oth_off=np.searchsorted(oth, e_off).tolist(),
             t_state=t_state, t_pix=t_pix, o_index=o_index, o_state=o_state, o_off=o_off.tolist(),
@@ -846,12 +879,12 @@ class LogRasterizer:
 
     def render(self, i: int) -> EventRaster:
         """The compact raster of event ``i`` (row ``i`` of the log's events)."""
-        cfg, n, res, half = self.cfg, self.n, self.res, self.half
+        cfg, n, res = self.cfg, self.n, self.res
         ck = self._chunk(i)
         e = i - ck.lo
         u = self.ev_u[i]
         nt = ck.t_pix.shape[1]
-        x0, y0, heading, ch, sh = ck.x0[e], ck.y0[e], ck.heading[e], ck.ch[e], ck.sh[e]
+        x0, y0, heading = ck.x0[e], ck.y0[e], ck.heading[e]
 
         # --- boxes: the target's with fillPoly, the others' with one fillConvexPoly each (a multi-polygon
         # fillPoly fills overlaps even-odd, leaving holes where two boxes overlap; boxes are convex)
@@ -867,72 +900,62 @@ class LogRasterizer:
                 cv2.fillConvexPoly(other[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
 
         # --- traffic-light masks: per distinct light configuration of the window
-        lights = np.zeros((nt, n, n), dtype=np.uint8)
-        counts = np.zeros(4, dtype=np.int64)
-        sigs = self.signals
-        if len(sigs.signal_ids):
-            lim = half * np.sqrt(2) + 1.0
-            near = np.flatnonzero((sigs.hi[:, 0] >= x0 - lim) & (sigs.lo[:, 0] <= x0 + lim)
-                                  & (sigs.hi[:, 1] >= y0 - lim) & (sigs.lo[:, 1] <= y0 + lim))
-            if len(near):
-                codes = self.light[u][near]  # (S', T)
-                bc = np.bincount(codes.ravel(), minlength=4)
-                counts[:3], counts[3] = bc[1:4], bc[0]
-                # Only signals drawn at some frame need their geometry (dropping the others keeps the drawing
-                # order of the rest, and frames with equal codes equal).
-                drawn = codes.any(axis=1)
-                near, codes = near[drawn], codes[drawn]
-                cache: dict[bytes, int] = {}
-                geoms_px = None
-                strip = cfg.light_mask == "strip"
-                thick = max(1, round(cfg.light_strip_m / res))
-                piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
-                for t in range(nt):
-                    key = codes[:, t].tobytes()
-                    if key in cache:
-                        lights[t] = lights[cache[key]]
+        lights = None
+        counts = ck.l_counts[e].copy()
+        near = ck.l_sig[e]  # the signals near the event drawn at some frame
+        if len(near):
+            lights = np.zeros((nt, n, n), dtype=np.uint8)
+            codes = self.light[u][near]  # (S', T)
+            geoms_px = ck.l_geom[e]
+            cache: dict[bytes, int] = {}
+            strip = cfg.light_mask == "strip"
+            thick = max(1, round(cfg.light_strip_m / res))
+            piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
+            for t in range(nt):
+                key = codes[:, t].tobytes()
+                if key in cache:
+                    lights[t] = lights[cache[key]]
+                    continue
+                cache[key] = t
+                if strip and cfg.light_order == "entry_on_top":
+                    # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
+                    # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
+                    pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
+                                     for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
+                                    key=lambda x: (-x[0], x[1]))
+                    for _, j, q in pieces:
+                        cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
+                                      lineType=cv2.LINE_8, shift=SHIFT)
+                    continue
+                for k in _LIGHT_ORDER[cfg.light_order]:
+                    sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
+                    if not sel:
                         continue
-                    cache[key] = t
-                    if geoms_px is None:
-                        geoms_px = sigs.geometry_px(near, strip, x0, y0, ch, sh, half, res)
-                    if strip and cfg.light_order == "entry_on_top":
-                        # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
-                        # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
-                        pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
-                                         for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
-                                        key=lambda x: (-x[0], x[1]))
-                        for _, j, q in pieces:
-                            cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
-                                          lineType=cv2.LINE_8, shift=SHIFT)
-                        continue
+                    if strip:
+                        # Centre strips: a connection's own state covers its own path; conflicting
+                        # connections meet only where their centrelines cross (spec.py, "Light masks").
+                        cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+                                      shift=SHIFT)
+                    else:
+                        # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
+                        # leave even-odd holes where they do.
+                        for p in sel:
+                            cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
+                if strip and cfg.light_entry_m > 0:
+                    # Entry stubs on top: the first metres after each stop line show that connection's
+                    # own state, whatever crosses it later (spec.py, "Light masks").
                     for k in _LIGHT_ORDER[cfg.light_order]:
-                        sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
-                        if not sel:
-                            continue
-                        if strip:
-                            # Centre strips: a connection's own state covers its own path; conflicting
-                            # connections meet only where their centrelines cross (spec.py, "Light masks").
+                        sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
+                               if s == k for p in geoms_px[j]]
+                        if sel:
                             cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
                                           shift=SHIFT)
-                        else:
-                            # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
-                            # leave even-odd holes where they do.
-                            for p in sel:
-                                cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
-                    if strip and cfg.light_entry_m > 0:
-                        # Entry stubs on top: the first metres after each stop line show that connection's
-                        # own state, whatever crosses it later (spec.py, "Light masks").
-                        for k in _LIGHT_ORDER[cfg.light_order]:
-                            sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
-                                   if s == k for p in geoms_px[j]]
-                            if sel:
-                                cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
-                                              shift=SHIFT)
 
         layers = np.empty((1 + nt, n, n), dtype=np.uint8)
         layers[0] = self.tiles.crop(x0, y0, heading)
-        np.bitwise_or(lights, other, out=layers[1:])
-        layers[1:] |= target
+        np.bitwise_or(other, target, out=layers[1:])
+        if lights is not None:
+            layers[1:] |= lights
 
         # --- states and metadata: slices of the chunk's
         o0, o1 = ck.o_off[e], ck.o_off[e + 1]
