@@ -473,15 +473,14 @@ _FIB = np.uint64(0x9E3779B97F4A7C15)
 """2^64 / golden ratio: the multiplier of the Fibonacci hashing of :func:`_group_pointers`."""
 
 
-def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _group_pointers(ptr: np.ndarray, bits: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """Group equal values of ``ptr`` (uintp, non-zero): (group of every row, first row of every group).
 
-    A direct-mapped hash table (Fibonacci hashing into 2^10..2^16 slots, about twice the rows), a handful of
-    vector passes instead of a sort of every row: each slot keeps one of the pointers hashed to it, and the rows
-    of the other pointers of a slot (rare: an id column holds few distinct objects) are grouped by sorting just
-    those rows."""
+    A direct-mapped hash table (Fibonacci hashing into ``2^bits`` slots; small, so it stays in cache), a handful
+    of vector passes instead of a sort of every row: each slot keeps one of the pointers hashed to it, and the
+    rows of the other pointers of a slot (few: an id column holds few distinct objects) are grouped by sorting
+    just those rows; when they are many, the grouping starts again with a table of 2^16 slots."""
     n = len(ptr)
-    bits = max(10, min(16, (2 * n - 1).bit_length()))
     slot = (((ptr >> np.uintp(4)).astype(np.uint64) * _FIB) >> np.uint64(64 - bits)).astype(np.intp)
     table = np.zeros(1 << bits, dtype=np.uintp)
     table[slot] = ptr
@@ -491,6 +490,8 @@ def _group_pointers(ptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     code = lut[slot]
     n_groups = len(used)
     miss = np.flatnonzero(table[slot] != ptr)
+    if len(miss) > n // 8 and bits < 16:
+        return _group_pointers(ptr, 16)
     if len(miss):  # pointers not kept in their slot: never equal to a kept one
         _, inv = np.unique(ptr[miss], return_inverse=True)
         code[miss] = n_groups + inv.ravel()
