@@ -297,22 +297,6 @@ class SignalLanes:
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
         self.flat_polys, self.flat_centres = _flatten(self.polys), _flatten(self.centres)
 
-    def geometry_px(self, near: np.ndarray, strip: bool, x0: float, y0: float, ch: float, sh: float, half: float,
-                    res: float) -> list[list[np.ndarray]]:
-        """Per signal of ``near``, its connections (centrelines if ``strip``, else polygons) in fixed-point
-        raster pixels: all points transformed in one pass."""
-        pts, off, first = self.flat_centres if strip else self.flat_polys
-        conn = np.concatenate([np.arange(first[s], first[s + 1]) for s in near.tolist()]).astype(np.int64)
-        sp, so = _ragged(pts, off, conn)
-        rx, ry = to_raster(sp[:, 0], sp[:, 1], x0, y0, ch, sh)
-        px = _split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so)
-        n_conn = (first[near + 1] - first[near]).tolist()
-        out, a = [], 0
-        for m in n_conn:
-            out.append(px[a:a + m] if len(conn) else [])
-            a += m
-        return out
-
 
 def _flatten(geoms: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-signal lists of (N, 2) arrays as (points, offsets per array, first array of each signal)."""
@@ -676,9 +660,15 @@ class LogRasterizer:
         # the others are dropped first, so the sort and the lookup see a few rows per frame, not the whole log.
         times = tl.timestamp_ns  # type: ignore[attr-defined]
         qt = np.unique(self.u_t0[:, None] + self.hist[None, :])
-        k = np.searchsorted(qt, times)
-        near = np.minimum(np.abs(times - qt[np.maximum(k - 1, 0)]), np.abs(qt[np.minimum(k, len(qt) - 1)] - times))
-        src = np.flatnonzero(near <= tol)  # row of each kept observation in ``tl``
+        in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
+        if in_order:  # the rows within tolerance of each frame time: a run of rows each
+            a = np.searchsorted(times, qt - tol, side="left")
+            lens = np.searchsorted(times, qt + tol, side="right") - a
+            src = np.unique(np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens))
+        else:
+            k = np.searchsorted(qt, times)
+            near = np.minimum(np.abs(times - qt[np.maximum(k - 1, 0)]), np.abs(qt[np.minimum(k, len(qt) - 1)] - times))
+            src = np.flatnonzero(near <= tol)  # row of each kept observation in ``tl``
         if not len(src):
             return
         enc = sig_enc if sig_enc is not None else _encode(tl.signal_id)  # type: ignore[attr-defined]
@@ -691,7 +681,7 @@ class LogRasterizer:
             src, times, code = src[keep], times[keep], code[keep]
         # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
         # gives the same order (a radix sort on small codes); the full sort is kept for any other input.
-        if len(times) < 2 or bool((times[1:] >= times[:-1]).all()):
+        if in_order:
             order = np.argsort(code.astype(np.int32 if len(sig_ids) >= 1 << 15 else np.int16), kind="stable")
         else:
             order = np.lexsort((times, code))
