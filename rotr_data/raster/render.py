@@ -7,10 +7,14 @@ Per log, once:
   ``events.tolerance_s``) -- all events of one window share these samples;
 * every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
 * the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one
-  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact).
+  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact; unrotated, a slice of the tile);
+* string ids (tracks, classes, signals) are encoded through the identity of their Python objects
+  (:func:`_encode`), never converted row by row.
 
-Per event: entities are culled to the extent, boxes drawn with one ``cv2.fillPoly`` per (frame, class),
-states scattered with numpy, light masks drawn per distinct light configuration of the window.
+Per run of events (:data:`_CHUNK_EVENTS`, one numpy pass for all of them): entities are culled to the extent,
+their states, box corners and pixels computed, the others' states summed per pixel, the signals near each
+event found and their light geometry transformed. Per event: one ``cv2.fillConvexPoly`` per box, light masks
+drawn per distinct light configuration of the window, the road crop.
 
 Unknown values: NaN velocities, accelerations and covariance entries are written as 0 (``unknown`` and
 ``zero`` cannot be told apart in the tensor, as in the paper's input); the stored validity masks only cover
