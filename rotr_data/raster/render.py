@@ -179,6 +179,16 @@ class MapTiles:
                 continue
             lo, hi = np.minimum.reduceat(pts, off[:-1], axis=0), np.maximum.reduceat(pts, off[:-1], axis=0)
             self.layers.append((code[name], pts, off, filled, lo, hi))
+        # All layers' geometries in one ragged table, layer by layer, so a tile selects and transforms its
+        # points in one pass (``_g_layer``: the index in ``self.layers`` of each geometry).
+        if self.layers:
+            counts = [len(lo) for _, _, _, _, lo, _ in self.layers]
+            self._g_layer = np.repeat(np.arange(len(self.layers)), counts)
+            self._g_pts = np.concatenate([pts for _, pts, _, _, _, _ in self.layers])
+            starts = np.cumsum([0] + [len(pts) for _, pts, _, _, _, _ in self.layers])
+            self._g_off = np.concatenate([[0]] + [off[1:] + a for (_, _, off, _, _, _), a in zip(self.layers, starts)])
+            self._g_lo = np.concatenate([lo for _, _, _, _, lo, _ in self.layers])
+            self._g_hi = np.concatenate([hi for _, _, _, _, _, hi in self.layers])
 
     def _tile(self, i: int, j: int) -> tuple[np.ndarray, float, float]:
         key = (i, j)
@@ -190,18 +200,23 @@ class MapTiles:
             n = int(np.ceil((tm + 2 * self.margin) / self.res))
             img = np.zeros((n, n), dtype=np.uint8)
             x1, y0 = x0 + n * self.res, y1 - n * self.res
-            for code, gpts, goff, filled, lo, hi in self.layers:
-                sel = np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
-                if not len(sel):
-                    continue
-                sp, so = _ragged(gpts, goff, sel)
+            lo, hi = self._g_lo, self._g_hi
+            sel = (np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
+                   if self.layers else np.zeros(0, dtype=np.int64))
+            if len(sel):
+                sp, so = _ragged(self._g_pts, self._g_off, sel)
                 # cv2 puts pixel centres on integer coordinates, hence the -0.5.
                 fx = _fix(np.stack([(sp[:, 0] - x0) / self.res - 0.5, (y1 - sp[:, 1]) / self.res - 0.5], -1))
-                pts = _split(fx, so)
-                if filled:
-                    cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
-                else:
-                    cv2.polylines(img, pts, False, int(code), thickness=1, lineType=cv2.LINE_8, shift=SHIFT)
+                geoms = _split(fx, so)
+                bounds = np.searchsorted(self._g_layer[sel], np.arange(len(self.layers) + 1)).tolist()
+                for k, (code, _, _, filled, _, _) in enumerate(self.layers):  # painter's order
+                    pts = geoms[bounds[k]:bounds[k + 1]]
+                    if not pts:
+                        continue
+                    if filled:
+                        cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
+                    else:
+                        cv2.polylines(img, pts, False, int(code), thickness=1, lineType=cv2.LINE_8, shift=SHIFT)
             self.tiles[key] = (img, x0, y1)
         return self.tiles[key]
 
