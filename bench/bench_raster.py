@@ -80,23 +80,28 @@ def main() -> None:
     map_ids = {lg.meta.map_id for lg in logs.values()}
     kernels = {"kernel": LogRasterizer, "previous_kernel": PreviousLogRasterizer}
     best = dict.fromkeys(kernels, 0.0)
+    best_cpu = dict.fromkeys(kernels, 0.0)  # process CPU time: less sensitive to other work on a shared core
     for pas in range(a.passes):
         maps_of = {k: {m_id: read_map(d / "canonical" / "maps" / m_id) for m_id in map_ids} for k in kernels}
-        n_k, dt = 0, dict.fromkeys(kernels, 0.0)
+        n_k, dt, dc = 0, dict.fromkeys(kernels, 0.0), dict.fromkeys(kernels, 0.0)
         for lg_id, lg in logs.items():
             outs = {}
             for k, kernel in kernels.items():
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 ras_k = kernel(lg, maps_of[k][lg.meta.map_id], ev_of[lg_id], ecfg, cfg)
                 outs[k] = [ras_k.render(i) for i in range(len(ras_k))]
                 dt[k] += time.perf_counter() - t
+                dc[k] += time.process_time() - c
             n_k += len(outs["kernel"])
             if pas == 0 and not all(_same(x, y) for x, y in zip(outs["kernel"], outs["previous_kernel"])):
                 raise SystemExit(f"error: {d}: log {lg_id}: the kernel and the previous kernel differ")
         for k in kernels:
             best[k] = max(best[k], n_k / dt[k])
+            best_cpu[k] = max(best_cpu[k], n_k / max(dc[k], 1e-9))
     res["kernel_events_per_s"] = round(best["kernel"], 1)
     res["previous_kernel_events_per_s"] = round(best["previous_kernel"], 1)
+    res["kernel_events_per_cpu_s"] = round(best_cpu["kernel"], 1)
+    res["previous_kernel_events_per_cpu_s"] = round(best_cpu["previous_kernel"], 1)
     ras = LogRasterizer(log, vmap, e, ecfg, cfg)
     out = [ras.render(i) for i in range(len(ras))]
     nb = min(a.baseline_events, len(ras))
@@ -170,7 +175,9 @@ def main() -> None:
     del dense
     print(json.dumps(res, indent=1))
     kps, pps = res["kernel_events_per_s"], res["previous_kernel_events_per_s"]
-    print(f"raster kernel {kps:,} events/s vs the previous kernel {pps:,} ({kps / pps:.2f}x) "
+    kc, pc_ = res["kernel_events_per_cpu_s"], res["previous_kernel_events_per_cpu_s"]
+    print(f"raster kernel {kps:,} events/s ({kc:,} per CPU second) vs the previous kernel {pps:,} ({pc_:,}; "
+          f"{kps / pps:.2f}x, {kc / pc_:.2f}x per CPU second) "
           f"and the dense baseline {res['baseline_kernel_events_per_s']:,} "
           f"({res['kernel_events_per_s'] / res['baseline_kernel_events_per_s']:.1f}x); end to end "
           f"{res['end_to_end_events_per_s']:,} vs {res['baseline_end_to_end_events_per_s']:,} events/s "

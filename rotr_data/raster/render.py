@@ -680,10 +680,11 @@ class LogRasterizer:
         times = tl.timestamp_ns  # type: ignore[attr-defined]
         qt = np.unique(self.u_t0[:, None] + self.hist[None, :])
         in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
-        if in_order:  # the rows within tolerance of each frame time: a run of rows each
-            a = np.searchsorted(times, qt - tol, side="left")
-            lens = np.searchsorted(times, qt + tol, side="right") - a
-            src = np.unique(np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens))
+        if in_order:  # the rows within tolerance of each frame time: a run of rows each, in order
+            b = np.searchsorted(times, qt + tol, side="right")
+            a = np.maximum(np.searchsorted(times, qt - tol, side="left"), np.r_[0, b[:-1]])  # runs overlap: trim
+            lens = np.maximum(b - a, 0)
+            src = np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens)
         else:
             k = np.searchsorted(qt, times)
             near = np.minimum(np.abs(times - qt[np.maximum(k - 1, 0)]), np.abs(qt[np.minimum(k, len(qt) - 1)] - times))
