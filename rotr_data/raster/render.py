@@ -98,7 +98,7 @@ def _fix(pts: np.ndarray) -> np.ndarray:
 
 def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
     pts, off = polylines_to_numpy(col, dim)
-    return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
+    return _split(pts[:, :2], off)
 
 
 def _split(pts: np.ndarray, off: np.ndarray) -> list[np.ndarray]:
