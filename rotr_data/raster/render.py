@@ -7,10 +7,14 @@ Per log, once:
   ``events.tolerance_s``) -- all events of one window share these samples;
 * every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
 * the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one
-  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact).
+  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact; unrotated, a slice of the tile);
+* string ids (tracks, classes, signals) are encoded through the identity of their Python objects
+  (:func:`_encode`), never converted row by row.
 
-Per event: entities are culled to the extent, boxes drawn with one ``cv2.fillPoly`` per (frame, class),
-states scattered with numpy, light masks drawn per distinct light configuration of the window.
+Per run of events (:data:`_CHUNK_EVENTS`, one numpy pass for all of them): entities are culled to the extent,
+their states, box corners and pixels computed, the others' states summed per pixel, the signals near each
+event found and their light geometry transformed. Per event: one ``cv2.fillConvexPoly`` per box, light masks
+drawn per distinct light configuration of the window, the road crop.
 
 Unknown values: NaN velocities, accelerations and covariance entries are written as 0 (``unknown`` and
 ``zero`` cannot be told apart in the tensor, as in the paper's input); the stored validity masks only cover
@@ -19,16 +23,19 @@ positions (``history_valid``, ``future_valid``).
 
 from __future__ import annotations
 
+import ctypes
 import weakref
 from dataclasses import dataclass
+from itertools import pairwise
 
 import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from rotr_data.canonical.containers import full_object
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
-from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
+from rotr_data.raster.geometry import grid_cell, rotate_vec, to_raster
 from rotr_data.raster.spec import (
     CLASS_CODES,
     DYN_OTHER_SHIFT,
@@ -91,7 +98,12 @@ def _fix(pts: np.ndarray) -> np.ndarray:
 
 def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
     pts, off = polylines_to_numpy(col, dim)
-    return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
+    return _split(pts[:, :2], off)
+
+
+def _split(pts: np.ndarray, off: np.ndarray) -> list[np.ndarray]:
+    """The rows of the ragged array (pts, off) as views (``np.split`` makes the same views, several times slower)."""
+    return [pts[a:b] for a, b in pairwise(off.tolist())]
 
 
 def _ragged(pts: np.ndarray, off: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,6 +179,16 @@ class MapTiles:
                 continue
             lo, hi = np.minimum.reduceat(pts, off[:-1], axis=0), np.maximum.reduceat(pts, off[:-1], axis=0)
             self.layers.append((code[name], pts, off, filled, lo, hi))
+        # All layers' geometries in one ragged table, layer by layer, so a tile selects and transforms its
+        # points in one pass (``_g_layer``: the index in ``self.layers`` of each geometry).
+        if self.layers:
+            counts = [len(lo) for _, _, _, _, lo, _ in self.layers]
+            self._g_layer = np.repeat(np.arange(len(self.layers)), counts)
+            self._g_pts = np.concatenate([pts for _, pts, _, _, _, _ in self.layers])
+            starts = np.cumsum([0] + [len(pts) for _, pts, _, _, _, _ in self.layers])
+            self._g_off = np.concatenate([[0]] + [off[1:] + a for (_, _, off, _, _, _), a in zip(self.layers, starts)])
+            self._g_lo = np.concatenate([lo for _, _, _, _, lo, _ in self.layers])
+            self._g_hi = np.concatenate([hi for _, _, _, _, _, hi in self.layers])
 
     def _tile(self, i: int, j: int) -> tuple[np.ndarray, float, float]:
         key = (i, j)
@@ -178,18 +200,23 @@ class MapTiles:
             n = int(np.ceil((tm + 2 * self.margin) / self.res))
             img = np.zeros((n, n), dtype=np.uint8)
             x1, y0 = x0 + n * self.res, y1 - n * self.res
-            for code, gpts, goff, filled, lo, hi in self.layers:
-                sel = np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
-                if not len(sel):
-                    continue
-                sp, so = _ragged(gpts, goff, sel)
+            lo, hi = self._g_lo, self._g_hi
+            sel = (np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
+                   if self.layers else np.zeros(0, dtype=np.int64))
+            if len(sel):
+                sp, so = _ragged(self._g_pts, self._g_off, sel)
                 # cv2 puts pixel centres on integer coordinates, hence the -0.5.
                 fx = _fix(np.stack([(sp[:, 0] - x0) / self.res - 0.5, (y1 - sp[:, 1]) / self.res - 0.5], -1))
-                pts = np.split(fx, so[1:-1])
-                if filled:
-                    cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
-                else:
-                    cv2.polylines(img, pts, False, int(code), thickness=1, lineType=cv2.LINE_8, shift=SHIFT)
+                geoms = _split(fx, so)
+                bounds = np.searchsorted(self._g_layer[sel], np.arange(len(self.layers) + 1)).tolist()
+                for k, (code, _, _, filled, _, _) in enumerate(self.layers):  # painter's order
+                    pts = geoms[bounds[k]:bounds[k + 1]]
+                    if not pts:
+                        continue
+                    if filled:
+                        cv2.fillPoly(img, pts, int(code), lineType=cv2.LINE_8, shift=SHIFT)
+                    else:
+                        cv2.polylines(img, pts, False, int(code), thickness=1, lineType=cv2.LINE_8, shift=SHIFT)
             self.tiles[key] = (img, x0, y1)
         return self.tiles[key]
 
@@ -204,6 +231,14 @@ class MapTiles:
         # dst pixel (col, row) -> src pixel (u, v); derivation in the module docstring of geometry.
         m = np.array([[c, s, (x0 - tx0) / res - 0.5 + a * (c + s)],
                       [-s, c, (ty1 - y0) / res - 0.5 + a * (c - s)]], dtype=np.float64)
+        if c == 1.0 and s == 0.0:
+            # No rotation: the nearest-neighbour warp is a shift by the rounded offset, i.e. a slice -- except
+            # where an offset is (nearly) half a pixel, where the warp's own rounding decides (kept below).
+            tx, ty = float(m[0, 2]), float(m[1, 2])
+            if abs(tx - np.floor(tx) - 0.5) > 1e-3 and abs(ty - np.floor(ty) - 0.5) > 1e-3:
+                c0, r0 = int(np.floor(tx + 0.5)), int(np.floor(ty + 0.5))
+                if 0 <= c0 <= img.shape[1] - n and 0 <= r0 <= img.shape[0] - n:
+                    return img[r0:r0 + n, c0:c0 + n].copy()
         return cv2.warpAffine(img, m, (n, n), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
@@ -225,22 +260,20 @@ class _SignalMap:
 
 
 def _extra_signals(base: _SignalMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
-                   enc: pa.DictionaryArray | None = None) -> tuple[tuple[str, tuple[str, ...]], ...]:
+                   enc: _Encoded | None = None) -> tuple[tuple[str, tuple[str, ...]], ...]:
     """Signals observed in the log but absent from the map's association, each with the lane ids of its first
     observation, sorted: one pass over the distinct ids (pyarrow dictionary encoding), not over every row."""
     if not len(obs_signals):
         return ()
     enc = _encode(obs_signals) if enc is None else enc
-    if enc.null_count:  # a missing id is the signal "None", as str() names it: the row-wise rule
+    if enc.has_null:  # a missing id is the signal "None", as str() names it: the row-wise rule
         extra: dict[str, tuple[str, ...]] = {}
         for sig, lids in zip(obs_signals, obs_lanes):
             if str(sig) not in base.approach and str(sig) not in extra:
                 extra[str(sig)] = tuple(lids or [])
         return tuple(sorted(extra.items()))
-    codes, first = np.unique(enc.indices.to_numpy(zero_copy_only=False), return_index=True)
-    names = enc.dictionary.to_pylist()
-    return tuple(sorted((names[c], tuple(obs_lanes[f] or [])) for c, f in zip(codes.tolist(), first.tolist())
-                        if names[c] not in base.approach))
+    return tuple(sorted((name, tuple(obs_lanes[f] or [])) for name, f in zip(enc.names, enc.first.tolist())
+                        if name not in base.approach))
 
 
 class SignalLanes:
@@ -283,22 +316,6 @@ class SignalLanes:
                 self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
         self.flat_polys, self.flat_centres = _flatten(self.polys), _flatten(self.centres)
 
-    def geometry_px(self, near: np.ndarray, strip: bool, x0: float, y0: float, ch: float, sh: float, half: float,
-                    res: float) -> list[list[np.ndarray]]:
-        """Per signal of ``near``, its connections (centrelines if ``strip``, else polygons) in fixed-point
-        raster pixels: all points transformed in one pass."""
-        pts, off, first = self.flat_centres if strip else self.flat_polys
-        conn = np.concatenate([np.arange(first[s], first[s + 1]) for s in near.tolist()]).astype(np.int64)
-        sp, so = _ragged(pts, off, conn)
-        rx, ry = to_raster(sp[:, 0], sp[:, 1], x0, y0, ch, sh)
-        px = np.split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so[1:-1])
-        n_conn = (first[near + 1] - first[near]).tolist()
-        out, a = [], 0
-        for m in n_conn:
-            out.append(px[a:a + m] if len(conn) else [])
-            a += m
-        return out
-
 
 def _flatten(geoms: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-signal lists of (N, 2) arrays as (points, offsets per array, first array of each signal)."""
@@ -340,7 +357,7 @@ def _signal_map(vmap: VectorMap) -> _SignalMap:
 
 
 def signal_lanes(vmap: VectorMap, obs_signals: np.ndarray, obs_lanes: np.ndarray,
-                 enc: pa.DictionaryArray | None = None) -> SignalLanes:
+                 enc: _Encoded | None = None) -> SignalLanes:
     """:class:`SignalLanes` of a log on ``vmap``, shared with earlier logs of the same map object; ``enc``: the
     :func:`_encode` of ``obs_signals``, when the caller has it."""
     base = _signal_map(vmap)
@@ -406,25 +423,142 @@ def _mid_line(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return 0.5 * (np.stack([left[0], left[-1]]) + np.stack([right[0], right[-1]]))
 
 
-def _encode(values: np.ndarray) -> pa.DictionaryArray:
-    """Dictionary encoding of string values (pyarrow: much cheaper than sorting Python strings with np.unique)."""
-    return pa.array(np.asarray(values, dtype=object), pa.string()).dictionary_encode()
+@dataclass
+class _Encoded:
+    """Distinct values of an object array and the code of every row (codes in first-appearance order, as
+    pyarrow's ``dictionary_encode`` numbers them)."""
+
+    codes: np.ndarray
+    """int64 per row."""
+    names: list[str | None]
+    """The distinct values, by code."""
+    first: np.ndarray
+    """int64 per code: the first row holding it."""
+
+    @property
+    def has_null(self) -> bool:
+        return None in self.names
 
 
-def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: pa.DictionaryArray | None = None
-           ) -> np.ndarray:
+def _encode(values: np.ndarray) -> _Encoded:
+    """Dictionary encoding of an object array of ``str`` (``None`` allowed).
+
+    The canonical containers hold one Python object per distinct string (:mod:`rotr_data.canonical.containers`),
+    so rows are first grouped by object identity -- a hash of the object pointers, no string conversion -- and
+    only the distinct objects are compared as strings (equal strings held by different objects share a code).
+    """
+    v = np.ascontiguousarray(np.asarray(values, dtype=object))
+    if not len(v):
+        return _Encoded(np.zeros(0, np.int64), [], np.zeros(0, np.int64))
+    # The pointers of the row objects, copied out of the array's own buffer (the array keeps them alive).
+    buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
+    ptr = np.frombuffer(buf, dtype=np.uintp).copy()
+    obj_code, obj_first = _group_pointers(ptr)
+    objs = v[obj_first]
+    if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
+        return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
+    lut = np.empty(len(objs), dtype=np.int64)
+    code_of: dict[str | None, int] = {}
+    names: list[str | None] = []
+    first: list[int] = []
+    for k in np.argsort(obj_first, kind="stable").tolist():  # objects in first-appearance order
+        name = objs[k]
+        c = code_of.get(name)
+        if c is None:
+            c = code_of[name] = len(names)
+            names.append(name)
+            first.append(int(obj_first[k]))
+        lut[k] = c
+    return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+
+
+_FIB = np.uint64(0x9E3779B97F4A7C15)
+"""2^64 / golden ratio: the multiplier of the Fibonacci hashing of :func:`_group_pointers`."""
+
+
+def _group_pointers(ptr: np.ndarray, bits: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Group equal values of ``ptr`` (uintp, non-zero): (group of every row, first row of every group).
+
+    A direct-mapped hash table (Fibonacci hashing into ``2^bits`` slots; small, so it stays in cache), a handful
+    of vector passes instead of a sort of every row: each slot keeps one of the pointers hashed to it, and the
+    rows of the other pointers of a slot (few: an id column holds few distinct objects) are grouped by sorting
+    just those rows; when they are many, the grouping starts again with a table of 2^16 slots."""
+    n = len(ptr)
+    slot = (((ptr >> np.uintp(4)).astype(np.uint64) * _FIB) >> np.uint64(64 - bits)).astype(np.intp)
+    table = np.zeros(1 << bits, dtype=np.uintp)
+    table[slot] = ptr
+    used = np.flatnonzero(table)
+    lut = np.empty(1 << bits, dtype=np.intp)
+    lut[used] = np.arange(len(used))
+    code = lut[slot]
+    n_groups = len(used)
+    miss = np.flatnonzero(table[slot] != ptr)
+    if len(miss) > n // 8 and bits < 16:
+        return _group_pointers(ptr, 16)
+    if len(miss):  # pointers not kept in their slot: never equal to a kept one
+        _, inv = np.unique(ptr[miss], return_inverse=True)
+        code[miss] = n_groups + inv.ravel()
+        n_groups += int(inv.max()) + 1
+    first = np.full(n_groups, n, dtype=np.int64)
+    np.minimum.at(first, code, np.arange(n, dtype=np.int64))
+    return code, first
+
+
+def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:
     """Map string values to int codes through their distinct values (one dict lookup per distinct value);
     ``enc``: their :func:`_encode`, when the caller has it already."""
     if not len(values):
         return np.zeros(0, np.int64)
     enc = _encode(values) if enc is None else enc
-    lut = np.array([table.get(u, default) for u in enc.dictionary.to_pylist()], dtype=np.int64)
-    return lut[enc.indices.to_numpy(zero_copy_only=False)]
+    lut = np.array([table.get(u, default) if u is not None else default for u in enc.names], dtype=np.int64)
+    return lut[enc.codes]
 
 
 def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     f = np.sqrt(xx.astype(np.float64) ** 2 + 2.0 * xy.astype(np.float64) ** 2 + yy.astype(np.float64) ** 2)
     return np.nan_to_num(f, nan=0.0)
+
+
+_CHUNK_EVENTS = 256
+"""Events whose numpy work :meth:`LogRasterizer.render` does in one pass (bounds the memory of a pass)."""
+
+
+@dataclass
+class _Chunk:
+    """Per-event values of a run of events (``lo`` onwards), computed together; see :meth:`LogRasterizer._chunk`.
+
+    Entity samples kept (culled) are rows of ``tt``/``pts``, event ``e``'s being ``e_off[e]:e_off[e + 1]``;
+    ``tgt``/``oth`` index the target's and the other entities' rows, ``tgt_off``/``oth_off`` their per-event runs.
+    """
+
+    lo: int
+    l_counts: np.ndarray
+    l_sig: list[np.ndarray]
+    l_geom: list[list[list[np.ndarray]]]
+    x0: list[float]
+    y0: list[float]
+    heading: list[float]
+    e_off: list[int]
+    tt: np.ndarray
+    pts: np.ndarray
+    tgt: np.ndarray
+    tgt_off: list[int]
+    oth: np.ndarray
+    oth_val: np.ndarray
+    oth_off: list[int]
+    t_state: np.ndarray
+    t_pix: np.ndarray
+    o_index: np.ndarray
+    o_state: np.ndarray
+    o_off: list[int]
+    history_xy: np.ndarray
+    h_valid: np.ndarray
+    future_xy: np.ndarray
+    f_valid: np.ndarray
+    f_cell: np.ndarray
+    v0: np.ndarray
+    a0: np.ndarray
+    mfr: np.ndarray
 
 
 class LogRasterizer:
@@ -453,7 +587,7 @@ class LogRasterizer:
         if cfg.include_ego and len(log.ego):
             eg = log.ego
             m = len(eg)
-            ids = np.concatenate([ids, np.full(m, EGO_TRACK_ID, dtype=object)])
+            ids = np.concatenate([ids, full_object(m, EGO_TRACK_ID)])  # one str object: see _encode
             cls_code = np.concatenate([cls_code, np.full(m, code_of["vehicle"], np.uint8)])
             extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad,
                      "vx": np.nan_to_num(eg.vx_mps.astype(np.float64)),
@@ -463,10 +597,9 @@ class LogRasterizer:
                 cols[k] = np.concatenate([cols[k], extra.get(k, np.zeros(m))])
         # Track codes in first-appearance order (pyarrow dictionary encoding; no string sort). Outputs do not
         # depend on the code order: entities are addressed by code only within this log.
-        enc = pa.array(ids, pa.string()).dictionary_encode() if len(ids) else None
-        self.track_ids = (np.asarray(enc.dictionary.to_pylist(), dtype=object) if enc is not None
-                          else np.zeros(0, dtype=object))
-        codes = enc.indices.to_numpy(zero_copy_only=False).astype(np.int64) if enc is not None else np.zeros(0, int)
+        enc = _encode(ids)
+        self.track_ids = np.asarray(enc.names, dtype=object)
+        codes = enc.codes
         order = np.lexsort((cols["t"], codes))
         self.codes = codes[order]
         self.cols = {k: v[order] for k, v in cols.items()}
@@ -529,23 +662,46 @@ class LogRasterizer:
         self._light_states(tl, sig_enc)
         self._win_u: int = -1
         self._win: tuple[np.ndarray, ...] = ()
+        self._all: tuple[np.ndarray, ...] | None = None
+        self._chunk_k: int = -1
+        self._chunk_v: _Chunk | None = None
 
-    def _light_states(self, tl: object, sig_enc: pa.DictionaryArray | None = None) -> None:
+    def _light_states(self, tl: object, sig_enc: _Encoded | None = None) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
         sig_ids = self.signals.signal_ids
         u, t = len(self.u_t0), len(self.hist)
         self.light = np.zeros((u, len(sig_ids), t), dtype=np.uint8)
         if not len(tl) or not sig_ids or not u:  # type: ignore[arg-type]
             return
+        lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
+        tol = round(lcfg.tolerance_s * NS)  # sample_states's
+        # Only observations within the tolerance of some frame time can be sampled (nearest within tolerance):
+        # the others are dropped first, so the sort and the lookup see a few rows per frame, not the whole log.
+        times = tl.timestamp_ns  # type: ignore[attr-defined]
+        qt = np.unique(self.u_t0[:, None] + self.hist[None, :])
+        in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
+        if in_order:  # the rows within tolerance of each frame time: a run of rows each, in order
+            b = np.searchsorted(times, qt + tol, side="right")
+            a = np.maximum(np.searchsorted(times, qt - tol, side="left"), np.r_[0, b[:-1]])  # runs overlap: trim
+            lens = np.maximum(b - a, 0)
+            src = np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens)
+        else:
+            k = np.searchsorted(qt, times)
+            near = np.minimum(np.abs(times - qt[np.maximum(k - 1, 0)]), np.abs(qt[np.minimum(k, len(qt) - 1)] - times))
+            src = np.flatnonzero(near <= tol)  # row of each kept observation in ``tl``
+        if not len(src):
+            return
+        enc = sig_enc if sig_enc is not None else _encode(tl.signal_id)  # type: ignore[attr-defined]
         index = {s: k for k, s in enumerate(sig_ids)}
-        code = _codes(tl.signal_id, index, -1, sig_enc)  # type: ignore[attr-defined]
-        keep = code >= 0
-        src = np.flatnonzero(keep)  # row of each kept observation in ``tl``
-        times = tl.timestamp_ns[keep]  # type: ignore[attr-defined]
-        code = code[keep]
+        lut = np.array([index.get(nm, -1) if nm is not None else -1 for nm in enc.names], dtype=np.int64)
+        code = lut[enc.codes[src]]
+        times = times[src]
+        if not bool((code >= 0).all()):  # signals without geometry are not drawn
+            keep = code >= 0
+            src, times, code = src[keep], times[keep], code[keep]
         # Sort by (signal, time). Observations are stored in time order, so a stable sort by signal alone
         # gives the same order (a radix sort on small codes); the full sort is kept for any other input.
-        if len(times) < 2 or bool((times[1:] >= times[:-1]).all()):
+        if in_order:
             order = np.argsort(code.astype(np.int32 if len(sig_ids) >= 1 << 15 else np.int16), kind="stable")
         else:
             order = np.lexsort((times, code))
@@ -553,7 +709,6 @@ class LogRasterizer:
         ns = len(sig_ids)
         q = np.repeat(self.u_t0[:, None] + self.hist[None, :], ns, axis=0)
         qc = np.tile(np.arange(ns), u)
-        lcfg = EventsConfig(tolerance_s=max(self.cfg.light_tolerance_s, 1e-9), interpolate=False)
         zeros = np.zeros(len(times))
         st = sample_states(code, times, zeros, zeros, qc, q, lcfg)
         # State codes of the sampled observations only (a few per window and signal, not every row).
@@ -580,168 +735,247 @@ class LogRasterizer:
             self._win_u = u
         return self._win
 
-    def render(self, i: int) -> EventRaster:
-        """The compact raster of event ``i`` (row ``i`` of the log's events)."""
+    def _samples(self) -> tuple[np.ndarray, ...]:
+        """Valid entity samples of every window, windows contiguous: code, frame, row, map x/y, the box's
+        half-diagonal, and the offset of each window's first sample (the :meth:`_window` rows of all windows)."""
+        if self._all is None:
+            jj, tt = np.nonzero(self.p_row >= 0)
+            rr = self.p_row[jj, tt]
+            c = self.cols
+            hd = 0.5 * np.hypot(c["len"][rr], c["wid"][rr])
+            s_off = np.searchsorted(jj, self.w_off)
+            self._all = (self.p_code[jj], tt, rr, self.p_x[jj, tt], self.p_y[jj, tt], hd, s_off)
+        return self._all
+
+    def _chunk(self, i: int) -> _Chunk:
+        """Everything of the events of ``i``'s chunk that numpy computes (culling, states, box corners, target
+        metadata), in one vector pass over all their entity samples: :meth:`render` only draws and slices."""
+        k = i // _CHUNK_EVENTS
+        if self._chunk_k == k and self._chunk_v is not None:
+            return self._chunk_v
         cfg, n, res, half = self.cfg, self.n, self.res, self.half
-        u = self.ev_u[i]
-        k_tgt = self.ev_code[i]
-        t_rows = self.th_row[i]  # (T,)
-        nt = len(t_rows)
-        hx, hy = self.th_x[i], self.th_y[i]
-        x0, y0 = float(hx[-1]), float(hy[-1])
+        lo, hi = k * _CHUNK_EVENTS, min((k + 1) * _CHUNK_EVENTS, len(self.ev_t0))
+        ne = hi - lo
         c = self.cols
-        r0 = t_rows[-1]
+        u = self.ev_u[lo:hi]
+        t_rows = self.th_row[lo:hi]  # (E, T)
+        nt = t_rows.shape[1]
+        hx, hy = self.th_x[lo:hi], self.th_y[lo:hi]
+        x0, y0 = hx[:, -1].copy(), hy[:, -1].copy()
+        r0 = t_rows[:, -1]
         if cfg.align == "heading":
             j = max(0, nt - 3)
-            mx, my = x0 - hx[j], y0 - hy[j]
-            heading = float(np.arctan2(my, mx)) if np.hypot(mx, my) > 0.5 else float(c["yaw"][r0])
+            mx, my = x0 - hx[:, j], y0 - hy[:, j]
+            heading = np.where(np.hypot(mx, my) > 0.5, np.arctan2(my, mx), c["yaw"][r0])
         else:
-            heading = 0.0
+            heading = np.zeros(ne)
         ch, sh = np.cos(heading), np.sin(heading)
 
-        # --- entities at all frames, culled to the extent (plus their half-diagonal)
-        kk, tt, rr, wx, wy, half_diag = self._window(u)
+        # --- entity samples of every event (its window's), culled to the extent (plus their half-diagonal)
+        s_code, s_t, s_row, s_x, s_y, s_hd, s_off = self._samples()
+        a, b = s_off[u], s_off[u + 1]
+        lens = b - a
+        ev = np.repeat(np.arange(ne), lens)
+        idx = np.arange(int(lens.sum()), dtype=np.int64) + np.repeat(a - (np.cumsum(lens) - lens), lens)
+        wx, wy, half_diag = s_x[idx], s_y[idx], s_hd[idx]
         # Cheap axis-aligned pre-cull in the map frame: a point within `reach` of the centre along both raster
         # axes is within reach * sqrt(2) along both map axes, whatever the rotation.
         lim = (half + half_diag) * 1.4143
-        pre = np.flatnonzero((np.abs(wx - x0) <= lim) & (np.abs(wy - y0) <= lim))
-        kk, tt, rr, half_diag = kk[pre], tt[pre], rr[pre], half_diag[pre]
-        ex, ey = to_raster(wx[pre], wy[pre], x0, y0, ch, sh)
+        pre = np.flatnonzero((np.abs(wx - x0[ev]) <= lim) & (np.abs(wy - y0[ev]) <= lim))
+        idx, ev, half_diag = idx[pre], ev[pre], half_diag[pre]
+        ex, ey = to_raster(wx[pre], wy[pre], x0[ev], y0[ev], ch[ev], sh[ev])
         reach = half + half_diag
-        keep = (np.abs(ex) <= reach) & (np.abs(ey) <= reach)
-        kk, tt, rr, ex, ey, half_diag = kk[keep], tt[keep], rr[keep], ex[keep], ey[keep], half_diag[keep]
-        yaw = c["yaw"][rr] - heading
-        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
-        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
+        keep = np.flatnonzero((np.abs(ex) <= reach) & (np.abs(ey) <= reach))
+        idx, ev, ex, ey = idx[keep], ev[keep], ex[keep], ey[keep]
+        kk, tt, rr = s_code[idx], s_t[idx], s_row[idx]
+        ech, esh = ch[ev], sh[ev]
+        yaw = c["yaw"][rr] - heading[ev]
+        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ech, esh)
+        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ech, esh)
         state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1).astype(np.float32)
         col = np.floor((ex + half) / res).astype(np.int64)
         row = np.floor((half - ey) / res).astype(np.int64)
         inside = (col >= 0) & (col < n) & (row >= 0) & (row < n)
         flat = tt * (n * n) + row * n + col
-        is_tgt = kk == k_tgt
+        is_tgt = kk == self.ev_code[lo:hi][ev]
 
-        # --- boxes (sub-pixel cv2 coordinates; pixel centres are integers in cv2)
+        # --- box corners (sub-pixel cv2 coordinates; pixel centres are integers in cv2)
         cy, sy = np.cos(yaw), np.sin(yaw)
         hl, hw = 0.5 * c["len"][rr], 0.5 * c["wid"][rr]
         corner_l = np.array([1, 1, -1, -1])[None, :]
         corner_w = np.array([1, -1, -1, 1])[None, :]
         px = ex[:, None] + corner_l * (hl * cy)[:, None] - corner_w * (hw * sy)[:, None]
         py = ey[:, None] + corner_l * (hl * sy)[:, None] + corner_w * (hw * cy)[:, None]
-        pts = _fix(np.stack([(px + half) / res - 0.5, (half - py) / res - 0.5], -1))  # (E, 4, 2)
-        other = np.zeros((nt, n, n), dtype=np.uint8)
-        target = np.zeros((nt, n, n), dtype=np.uint8)
-        ccode = self.cls_code[rr]
+        pts = _fix(np.stack([(px + half) / res - 0.5, (half - py) / res - 0.5], -1))  # (P, 4, 2)
+        e_off = np.searchsorted(ev, np.arange(ne + 1))
         tgt = np.flatnonzero(is_tgt)
-        for j in tgt:
-            cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
-        # One fillPoly per (frame, class): group the other entities once instead of per frame.
         oth = np.flatnonzero(~is_tgt)
-        if len(oth):
-            # One fillConvexPoly per box: a multi-polygon fillPoly fills overlaps even-odd (holes where two
-            # boxes overlap); boxes are convex, and per-box calls are as cheap as detecting the overlaps.
-            vals = (ccode[oth].astype(np.int64) << DYN_OTHER_SHIFT).tolist()
-            for j, v, t_ in zip(oth.tolist(), vals, tt[oth].tolist()):
-                cv2.fillConvexPoly(other[t_], pts[j], v, lineType=cv2.LINE_8, shift=SHIFT)
+        oth_val = (self.cls_code[rr[oth]].astype(np.int64) << DYN_OTHER_SHIFT)
 
-        # --- traffic-light masks: per distinct light configuration of the window
-        lights = np.zeros((nt, n, n), dtype=np.uint8)
-        counts = np.zeros(4, dtype=np.int64)
+        # --- states: target scalars per frame; others summed per pixel (collisions add)
+        t_state = np.zeros((ne, nt, 7), dtype=np.float32)
+        t_pix = np.full((ne, nt), -1, dtype=np.int32)
+        t_state[ev[tgt], tt[tgt]] = state[tgt]
+        ok = tgt[inside[tgt]]
+        t_pix[ev[ok], tt[ok]] = (row[ok] * n + col[ok]).astype(np.int32)
+        oi = np.flatnonzero(~is_tgt & inside)
+        if len(oi):
+            # Per event, the stable order of its pixels: one stable sort of (event, pixel) keys.
+            order = oi[np.argsort(ev[oi] * (nt * n * n) + flat[oi], kind="stable")]
+            fo, eo = flat[order], ev[order]
+            starts = np.flatnonzero(np.r_[True, (fo[1:] != fo[:-1]) | (eo[1:] != eo[:-1])])
+            o_index = fo[starts].astype(np.int32)
+            o_state = np.add.reduceat(state[order].astype(np.float64), starts, axis=0).astype(np.float32)
+            o_off = np.searchsorted(eo[starts], np.arange(ne + 1))
+        else:
+            o_index, o_state = np.zeros(0, np.int32), np.zeros((0, 7), np.float32)
+            o_off = np.zeros(ne + 1, dtype=np.int64)
+
+        # --- targets and metadata
+        hxr, hyr = to_raster(hx, hy, x0[:, None], y0[:, None], ch[:, None], sh[:, None])
+        h_valid = t_rows >= 0
+        history_xy = np.where(h_valid[..., None], np.stack([hxr, hyr], -1), 0.0).astype(np.float32)
+        f_valid = self.f_valid[lo:hi]
+        fxr, fyr = to_raster(self.f_x[lo:hi], self.f_y[lo:hi], x0[:, None], y0[:, None], ch[:, None], sh[:, None])
+        future_xy = np.where(f_valid[..., None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
+        f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
+                           valid=f_valid).astype(np.int32)
+        v0 = np.stack(rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh), -1).astype(np.float32)
+        a0 = np.stack(rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh), -1).astype(np.float32)
+        mfr = np.zeros((ne, 3, 3))
+        mfr[:, 0, 0], mfr[:, 0, 1], mfr[:, 0, 2] = ch, -sh, x0
+        mfr[:, 1, 0], mfr[:, 1, 1], mfr[:, 1, 2] = sh, ch, y0
+        mfr[:, 2, 2] = 1.0
+        # --- traffic lights: the signals near each event (their bounding boxes), their counts by light code,
+        # and the fixed-point raster geometry of those drawn at some frame, all transformed in one pass
+        l_counts = np.zeros((ne, 4), dtype=np.int64)
+        l_sig: list[np.ndarray] = [np.zeros(0, np.int64)] * ne
+        l_geom: list[list[list[np.ndarray]]] = [[] for _ in range(ne)]
         sigs = self.signals
         if len(sigs.signal_ids):
             lim = half * np.sqrt(2) + 1.0
-            near = np.flatnonzero((sigs.hi[:, 0] >= x0 - lim) & (sigs.lo[:, 0] <= x0 + lim)
-                                  & (sigs.hi[:, 1] >= y0 - lim) & (sigs.lo[:, 1] <= y0 + lim))
-            if len(near):
-                codes = self.light[u][near]  # (S', T)
-                for k in range(1, 4):
-                    counts[k - 1] = int((codes == k).sum())
-                counts[3] = int((codes == 0).sum())
-                cache: dict[bytes, int] = {}
-                geoms_px = None
+            near = ((sigs.hi[None, :, 0] >= (x0 - lim)[:, None]) & (sigs.lo[None, :, 0] <= (x0 + lim)[:, None])
+                    & (sigs.hi[None, :, 1] >= (y0 - lim)[:, None]) & (sigs.lo[None, :, 1] <= (y0 + lim)[:, None]))
+            lc = self.light[u]  # (E, S, T)
+            for code in range(4):
+                l_counts[:, code - 1 if code else 3] = ((lc == code) & near[:, :, None]).sum(axis=(1, 2))
+            pe, ps = np.nonzero(near & lc.any(axis=2))  # per event, its signals in order
+            if len(pe):
                 strip = cfg.light_mask == "strip"
-                thick = max(1, round(cfg.light_strip_m / res))
-                piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
-                for t in range(nt):
-                    key = codes[:, t].tobytes()
-                    if key in cache:
-                        lights[t] = lights[cache[key]]
+                g_pts, g_off, g_first = sigs.flat_centres if strip else sigs.flat_polys
+                n_conn = g_first[ps + 1] - g_first[ps]
+                conn = (np.arange(int(n_conn.sum()), dtype=np.int64)
+                        + np.repeat(g_first[ps] - (np.cumsum(n_conn) - n_conn), n_conn))
+                sp, so = _ragged(g_pts, g_off, conn)
+                pt_e = np.repeat(np.repeat(pe, n_conn), np.diff(so))
+                rx, ry = to_raster(sp[:, 0], sp[:, 1], x0[pt_e], y0[pt_e], ch[pt_e], sh[pt_e])
+                px = _split(_fix(np.stack([(rx + half) / res - 0.5, (half - ry) / res - 0.5], -1)), so)
+                p_off = np.searchsorted(pe, np.arange(ne + 1)).tolist()
+                c_end = np.cumsum(n_conn).tolist()
+                c_beg = [b - m for b, m in zip(c_end, n_conn.tolist())]
+                for ee in np.unique(pe).tolist():
+                    a_, b_ = p_off[ee], p_off[ee + 1]
+                    l_sig[ee] = ps[a_:b_]
+                    l_geom[ee] = [px[c_beg[q]:c_end[q]] for q in range(a_, b_)]
+        self._chunk_v = _Chunk(
+            lo=lo, l_counts=l_counts, l_sig=l_sig, l_geom=l_geom, x0=x0.tolist(), y0=y0.tolist(),
+            heading=heading.tolist(),
+            e_off=e_off.tolist(), tt=tt, pts=pts, tgt=tgt, tgt_off=np.searchsorted(tgt, e_off).tolist(),
+            oth=oth, oth_val=oth_val, oth_off=np.searchsorted(oth, e_off).tolist(),
+            t_state=t_state, t_pix=t_pix, o_index=o_index, o_state=o_state, o_off=o_off.tolist(),
+            history_xy=history_xy, h_valid=h_valid, future_xy=future_xy, f_valid=f_valid, f_cell=f_cell,
+            v0=v0, a0=a0, mfr=mfr)
+        self._chunk_k = k
+        return self._chunk_v
+
+    def render(self, i: int) -> EventRaster:
+        """The compact raster of event ``i`` (row ``i`` of the log's events)."""
+        cfg, n, res = self.cfg, self.n, self.res
+        ck = self._chunk(i)
+        e = i - ck.lo
+        u = self.ev_u[i]
+        nt = ck.t_pix.shape[1]
+        x0, y0, heading = ck.x0[e], ck.y0[e], ck.heading[e]
+
+        # --- boxes: the target's with fillPoly, the others' with one fillConvexPoly each (a multi-polygon
+        # fillPoly fills overlaps even-odd, leaving holes where two boxes overlap; boxes are convex)
+        other = np.zeros((nt, n, n), dtype=np.uint8)
+        target = np.zeros((nt, n, n), dtype=np.uint8)
+        pts, tt = ck.pts, ck.tt
+        for j in ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist():
+            cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+        a, b = ck.oth_off[e], ck.oth_off[e + 1]
+        if b > a:
+            oth = ck.oth[a:b]
+            for p, v, t_ in zip(pts[oth], ck.oth_val[a:b].tolist(), tt[oth].tolist()):
+                cv2.fillConvexPoly(other[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
+
+        # --- traffic-light masks: per distinct light configuration of the window
+        lights = None
+        counts = ck.l_counts[e].copy()
+        near = ck.l_sig[e]  # the signals near the event drawn at some frame
+        if len(near):
+            lights = np.zeros((nt, n, n), dtype=np.uint8)
+            codes = self.light[u][near]  # (S', T)
+            geoms_px = ck.l_geom[e]
+            cache: dict[bytes, int] = {}
+            strip = cfg.light_mask == "strip"
+            thick = max(1, round(cfg.light_strip_m / res))
+            piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
+            for t in range(nt):
+                key = codes[:, t].tobytes()
+                if key in cache:
+                    lights[t] = lights[cache[key]]
+                    continue
+                cache[key] = t
+                if strip and cfg.light_order == "entry_on_top":
+                    # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
+                    # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
+                    pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
+                                     for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
+                                    key=lambda x: (-x[0], x[1]))
+                    for _, j, q in pieces:
+                        cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
+                                      lineType=cv2.LINE_8, shift=SHIFT)
+                    continue
+                for k in _LIGHT_ORDER[cfg.light_order]:
+                    sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
+                    if not sel:
                         continue
-                    cache[key] = t
-                    if geoms_px is None:
-                        geoms_px = sigs.geometry_px(near, strip, x0, y0, ch, sh, half, res)
-                    if strip and cfg.light_order == "entry_on_top":
-                        # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
-                        # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
-                        pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
-                                         for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
-                                        key=lambda x: (-x[0], x[1]))
-                        for _, j, q in pieces:
-                            cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
-                                          lineType=cv2.LINE_8, shift=SHIFT)
-                        continue
+                    if strip:
+                        # Centre strips: a connection's own state covers its own path; conflicting
+                        # connections meet only where their centrelines cross (spec.py, "Light masks").
+                        cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+                                      shift=SHIFT)
+                    else:
+                        # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
+                        # leave even-odd holes where they do.
+                        for p in sel:
+                            cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
+                if strip and cfg.light_entry_m > 0:
+                    # Entry stubs on top: the first metres after each stop line show that connection's
+                    # own state, whatever crosses it later (spec.py, "Light masks").
                     for k in _LIGHT_ORDER[cfg.light_order]:
-                        sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
-                        if not sel:
-                            continue
-                        if strip:
-                            # Centre strips: a connection's own state covers its own path; conflicting
-                            # connections meet only where their centrelines cross (spec.py, "Light masks").
+                        sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
+                               if s == k for p in geoms_px[j]]
+                        if sel:
                             cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
                                           shift=SHIFT)
-                        else:
-                            # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
-                            # leave even-odd holes where they do.
-                            for p in sel:
-                                cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
-                    if strip and cfg.light_entry_m > 0:
-                        # Entry stubs on top: the first metres after each stop line show that connection's
-                        # own state, whatever crosses it later (spec.py, "Light masks").
-                        for k in _LIGHT_ORDER[cfg.light_order]:
-                            sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
-                                   if s == k for p in geoms_px[j]]
-                            if sel:
-                                cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
-                                              shift=SHIFT)
 
         layers = np.empty((1 + nt, n, n), dtype=np.uint8)
         layers[0] = self.tiles.crop(x0, y0, heading)
-        np.bitwise_or(lights, other, out=layers[1:])
-        layers[1:] |= target
+        np.bitwise_or(other, target, out=layers[1:])
+        if lights is not None:
+            layers[1:] |= lights
 
-        # --- states: target scalars per frame; others summed per pixel (collisions add)
-        t_state = np.zeros((nt, 7), dtype=np.float32)
-        t_pix = np.full(nt, -1, dtype=np.int32)
-        ti = np.flatnonzero(is_tgt)
-        t_state[tt[ti]] = state[ti]
-        ok = ti[inside[ti]]
-        t_pix[tt[ok]] = (row[ok] * n + col[ok]).astype(np.int32)
-        oi = np.flatnonzero(~is_tgt & inside)
-        if len(oi):
-            order = np.argsort(flat[oi], kind="stable")
-            fo = flat[oi][order]
-            starts = np.flatnonzero(np.r_[True, fo[1:] != fo[:-1]])
-            o_index = fo[starts].astype(np.int32)
-            o_state = np.add.reduceat(state[oi][order].astype(np.float64), starts, axis=0).astype(np.float32)
-        else:
-            o_index = np.zeros(0, np.int32)
-            o_state = np.zeros((0, 7), np.float32)
-
-        # --- targets and metadata
-        hxr, hyr = to_raster(hx, hy, x0, y0, ch, sh)
-        h_valid = t_rows >= 0
-        history_xy = np.where(h_valid[:, None], np.stack([hxr, hyr], -1), 0.0).astype(np.float32)
-        f_valid = self.f_valid[i]
-        fxr, fyr = to_raster(self.f_x[i], self.f_y[i], x0, y0, ch, sh)
-        future_xy = np.where(f_valid[:, None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
-        f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
-                           valid=f_valid).astype(np.int32)
-        v0 = rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh)
-        a0 = rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh)
+        # --- states and metadata: slices of the chunk's
+        o0, o1 = ck.o_off[e], ck.o_off[e + 1]
         return EventRaster(
-            layers=layers, target_state=t_state, target_pix=t_pix, others_index=o_index, others_state=o_state,
-            future_xy=future_xy, future_valid=f_valid, future_cell=f_cell, history_xy=history_xy,
-            history_valid=h_valid, t0_vel=np.array(v0, np.float32), t0_acc=np.array(a0, np.float32),
-            map_from_raster=map_from_raster_matrix(x0, y0, heading), light_counts=counts,
+            layers=layers, target_state=ck.t_state[e].copy(), target_pix=ck.t_pix[e].copy(),
+            others_index=ck.o_index[o0:o1].copy(), others_state=ck.o_state[o0:o1].copy(),
+            future_xy=ck.future_xy[e].copy(), future_valid=ck.f_valid[e].copy(), future_cell=ck.f_cell[e].copy(),
+            history_xy=ck.history_xy[e].copy(), history_valid=ck.h_valid[e].copy(), t0_vel=ck.v0[e].copy(),
+            t0_acc=ck.a0[e].copy(), map_from_raster=ck.mfr[e].copy(), light_counts=counts,
         )
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
