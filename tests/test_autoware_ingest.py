@@ -243,3 +243,35 @@ def test_reader_requires_topics(tmp_path: Path) -> None:
     p = _write(tmp_path / "x.mcap", *_frames(n=2))
     log = read_autoware_mcap(p)
     assert log.layout == "current" and len(log.objects) == 2
+
+
+def test_traffic_light_strings_match_group_by_group() -> None:
+    """The columnar naming of signal elements and groups equals the group-by-group join it replaced: empty
+    groups, groups of one to four elements, repeated ids, and lanes shared by the rows of one signal."""
+    from types import SimpleNamespace
+
+    from rotr_data.adapters.autoware_mcap import _joined_states, _traffic_lights
+    from rotr_data.ros2.autoware import SignalsBatch
+
+    rng = np.random.default_rng(5)
+    frames = []
+    for k in range(40):
+        g = int(rng.integers(0, 6))
+        counts = rng.integers(0, 5, g)
+        e = int(counts.sum())
+        frames.append(TrafficSignalsFrame(
+            stamp_ns=1000 * k, group_id=rng.integers(100, 104, g), element_offsets=np.r_[0, np.cumsum(counts)],
+            color=rng.integers(0, len(TL_COLORS), e).astype(np.uint8),
+            shape=rng.integers(0, len(TL_SHAPES), e).astype(np.uint8),
+            status=rng.integers(0, len(TL_STATUSES), e).astype(np.uint8), confidence=np.ones(e, np.float32)))
+    s = SignalsBatch.from_frames(frames)
+    lanes = {"100": ["1", "2"], "102": ["7"]}
+    tl = _traffic_lights(SimpleNamespace(signals=s), "log", lanes)  # type: ignore[arg-type]
+    eo = s.element_offsets.tolist()
+    elem = [f"{TL_COLORS[c].lower()}/{TL_SHAPES[h].lower()}/{TL_STATUSES[u].lower()}"
+            for c, h, u in zip(s.color, s.shape, s.status)]
+    want = ["+".join(elem[eo[i]:eo[i + 1]]) for i in range(len(s.group_id))]
+    assert list(tl.source_state) == want and any("+" in w for w in want) and "" in want
+    assert list(tl.signal_id) == [str(x) for x in s.group_id]
+    assert [list(x) for x in tl.lane_ids] == [lanes.get(str(x), []) for x in s.group_id]
+    assert list(_joined_states(np.zeros(0, dtype=object), np.zeros(3, dtype=np.int64))) == ["", ""]

@@ -233,6 +233,25 @@ def _names(values: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
     return table[values.astype(np.int64)]
 
 
+def _joined_states(elem: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``"+".join(elem[offsets[i]:offsets[i + 1]])`` for every group ``i``, as an object array of str.
+
+    Built column by column (the j-th element of every group that has one), not group by group: a log holds
+    tens of thousands of groups with one to a few elements each."""
+    g = len(offsets) - 1
+    count = np.diff(offsets)
+    out = np.empty(g, dtype=object)
+    out[:] = ""
+    if not len(elem):
+        return out
+    first = count > 0
+    out[first] = elem[offsets[:-1][first]]
+    for j in range(1, int(count.max())):
+        more = count > j
+        out[more] = out[more] + "+" + elem[offsets[:-1][more] + j]
+    return out
+
+
 def _traffic_lights(log: AutowareLog, log_id: str, signal_lanes: dict[str, list[str]] | None) -> TrafficLightStates:
     s = log.signals
     if s is None or not len(s.group_id):
@@ -247,12 +266,21 @@ def _traffic_lights(log: AutowareLog, log_id: str, signal_lanes: dict[str, list[
     if len(votes):
         best[nz] = np.maximum.reduceat(votes.astype(np.int64), s.element_offsets[:-1][nz])
     state = np.array(_RANK_NAMES, dtype=object)[np.maximum(best, 0)]
-    elem = _names(s.color, TL_COLORS) + "/" + _names(s.shape, TL_SHAPES) + "/" + _names(s.status, TL_STATUSES)
-    eo = s.element_offsets.tolist()
-    source_state = np.array(["+".join(elem[eo[i] : eo[i + 1]]) for i in range(g)] + [None], dtype=object)[:-1]
-    sid = s.group_id.astype(str).astype(object)
+    # Each distinct (color, shape, status) element and each distinct group id is named once: a log repeats
+    # a few of them on every row.
+    code = (s.color.astype(np.int64) << 16) | (s.shape.astype(np.int64) << 8) | s.status.astype(np.int64)
+    ucode, einv = np.unique(code, return_inverse=True)
+    uc, ush, ust = (ucode >> 16) & 0xFF, (ucode >> 8) & 0xFF, ucode & 0xFF
+    names = _names(uc, TL_COLORS) + "/" + _names(ush, TL_SHAPES) + "/" + _names(ust, TL_STATUSES)
+    elem = names[einv.reshape(-1)]
+    source_state = _joined_states(elem, s.element_offsets)
+    ugid, ginv = np.unique(s.group_id, return_inverse=True)
+    usid = ugid.astype(str).astype(object)
+    sid = usid[ginv.reshape(-1)]
     lanes = signal_lanes or {}
-    lane_ids = np.array([list(lanes.get(x, [])) for x in sid] + [None], dtype=object)[:-1]
+    # Rows of one signal share one list object (as the canonical reader gives them).
+    ulanes = np.array([list(lanes.get(x, [])) for x in usid] + [None], dtype=object)[:-1]
+    lane_ids = ulanes[ginv.reshape(-1)]
     return TrafficLightStates(
         log_id=np.full(g, log_id, dtype=object), timestamp_ns=s.stamp_ns[msg].astype(np.int64),
         signal_id=sid, lane_ids=lane_ids, state=state, source_state=source_state,
