@@ -27,7 +27,7 @@ from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION
 from rotr_data.canonical.tables import ALL_TABLES
 from rotr_data.config import Recipe
 from rotr_data.errors import InputError
-from rotr_data.executor import Executor, default_workers, make_executor
+from rotr_data.executor import Executor, LocalProcessExecutor, default_workers, make_executor
 from rotr_data.journal import JOURNAL_DIR
 from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
@@ -209,8 +209,17 @@ def _remove_stale_temporaries(out_dir: Path) -> None:
 
 def _build(opts: BuildOptions) -> BuildResult:
     t_start = time.time()
+    # One local pool for every stage: the workers import the stages' dependencies once.
+    executor = make_executor(opts.executor, opts.workers, opts.ray_address, opts.quiet, persistent=True)
+    try:
+        return _build_with(opts, executor, t_start)
+    finally:
+        if isinstance(executor, LocalProcessExecutor):
+            executor.close()
+
+
+def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> BuildResult:
     timings: dict[str, float] = {}
-    executor = make_executor(opts.executor, opts.workers, opts.ray_address, opts.quiet)
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     inputs = list(opts.inputs)
     generated = False

@@ -51,9 +51,23 @@ class LocalProcessExecutor:
     so they inherit no threads or state of the caller (pyarrow's thread pools make plain fork unsafe).
     """
 
-    def __init__(self, workers: int | None = None, *, quiet: bool = False) -> None:
+    def __init__(self, workers: int | None = None, *, quiet: bool = False, persistent: bool = False) -> None:
         self.workers = workers if workers and workers > 0 else default_workers()
         self.quiet = quiet
+        # persistent: one pool serves every map() call until close(), so that a build's stages share their
+        # workers (which import pyarrow, lanelet2, shapely, ... once, not once per stage); off, each call owns
+        # its pool and nothing is left running between calls.
+        self.persistent = persistent
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _get_pool(self, n_tasks: int) -> ProcessPoolExecutor:
+        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        ctx = mp.get_context(method)
+        if not self.persistent:
+            return ProcessPoolExecutor(max_workers=min(self.workers, n_tasks), mp_context=ctx)
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        return self._pool
 
     def map(self, fn: Callable[[TaskT], Any], tasks: Sequence[TaskT], *, desc: str) -> list[Any]:
         tasks = list(tasks)
@@ -67,20 +81,33 @@ class LocalProcessExecutor:
                     out.append(fn(t))
                     bar.update(1)
                 return out
-            method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
             results: list[Any] = [None] * len(tasks)
-            ctx = mp.get_context(method)
-            with ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)), mp_context=ctx) as pool:
-                futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+            pool = self._get_pool(len(tasks))
+            futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+            try:
                 for fut in as_completed(futures):
                     results[futures[fut]] = fut.result()
                     bar.update(1)
+            except BaseException:
+                # A failed task (or Ctrl-C) ends the call as leaving a `with` block of the pool does: the tasks
+                # in flight finish and the pool shuts down (a persistent one is started afresh by the next call).
+                self._shutdown(pool)
+                raise
+            if not self.persistent:
+                self._shutdown(pool)
             return results
         finally:
             bar.close()
 
+    def _shutdown(self, pool: ProcessPoolExecutor) -> None:
+        pool.shutdown(wait=True)
+        if pool is self._pool:
+            self._pool = None
+
     def close(self) -> None:
-        """Nothing to release: each :meth:`map` call owns its pool."""
+        """Stop the persistent pool's workers (nothing to release otherwise: each call owned its pool)."""
+        if self._pool is not None:
+            self._shutdown(self._pool)
 
     def __enter__(self) -> LocalProcessExecutor:
         return self
@@ -223,12 +250,13 @@ class RayExecutor:
 
 
 def make_executor(kind: str = "local", workers: int | None = None, ray_address: str | None = None,
-                  quiet: bool = False) -> LocalProcessExecutor | RayExecutor:
-    """The executor of ``--executor KIND`` (``local`` or ``ray``); ``ray_address`` only with ``ray``."""
+                  quiet: bool = False, *, persistent: bool = False) -> LocalProcessExecutor | RayExecutor:
+    """The executor of ``--executor KIND`` (``local`` or ``ray``); ``ray_address`` only with ``ray``;
+    ``persistent`` keeps a local pool's workers for every call until ``close()``."""
     if kind == "local":
         if ray_address:
             raise ConfigError("--ray-address needs --executor ray")
-        return LocalProcessExecutor(workers, quiet=quiet)
+        return LocalProcessExecutor(workers, quiet=quiet, persistent=persistent)
     if kind == "ray":
         return RayExecutor(workers, address=ray_address or None, quiet=quiet)
     raise ConfigError(f"--executor: unknown executor {kind!r}; choose one of {list(EXECUTORS)}")
