@@ -22,6 +22,8 @@ end bins and reported as ``clipped``.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -375,24 +377,55 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
             *["| " + " | ".join(r) + " |" for r in esc[1:]]]
 
 
-def write_report(dataset_dir: Path, *, gallery_per_group: int = 4) -> dict[str, Any]:
+def write_report(dataset_dir: Path, *, gallery_per_group: int = 4, parallel: bool = False) -> dict[str, Any]:
     """Compute the statistics and write ``stats.json``, the plots, ``report.md`` and ``report.html``.
 
-    ``gallery_per_group`` test events are drawn per maneuver and per light state (0: no gallery).
+    ``gallery_per_group`` test events are drawn per maneuver and per light state (0: no gallery). With
+    ``parallel`` the gallery is drawn in a second process while this one computes the statistics and draws
+    the plots (the same files: the gallery reads the dataset, not the statistics).
     """
-    from rotr_data.viz.report import render_html, report_figures
+    from rotr_data.viz.report import draw_gallery
 
     dataset_dir = Path(dataset_dir)
+    out = dataset_dir / "stats"
+    out.mkdir(parents=True, exist_ok=True)
+    with _side_process(parallel and gallery_per_group > 0) as side:
+        later = None
+        if side is not None:
+            fut = side.submit(draw_gallery, dataset_dir, out, gallery_per_group)
+            later = fut.result
+        return _write_report(dataset_dir, out, gallery_per_group, later)
+
+
+@contextmanager
+def _side_process(wanted: bool) -> Iterator[Any]:
+    """A one-process pool (forkserver where available, as the build's pool), or None when not wanted."""
+    if not wanted:
+        yield None
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context(method)) as pool:
+        yield pool
+
+
+def _write_report(dataset_dir: Path, out: Path, gallery_per_group: int,
+                  drawn_elsewhere: Callable[[], Any] | None) -> dict[str, Any]:
+    """:func:`write_report` past the gallery's start (``drawn_elsewhere``: the gallery's result when another
+    process draws it; None: drawn here)."""
+    from rotr_data.viz.report import render_html, report_figures
+
     stats = compute_stats(_load(dataset_dir))
     from rotr_data.stages.behaviour import behaviour_figures, check_targets
 
     beh = behaviour_figures(dataset_dir, js=stats["shift_js_divergence"])
     beh["checks"] = [{"figure": k, "value": v, "target": t, "holds": ok} for k, v, t, ok in check_targets(beh)]
     stats["behaviour"] = beh
-    out = dataset_dir / "stats"
-    out.mkdir(parents=True, exist_ok=True)
     write_json(out / "stats.json", stats)
-    figures, gallery = report_figures(dataset_dir, stats, out, gallery_per_group=gallery_per_group)
+    figures, gallery = report_figures(dataset_dir, stats, out, gallery_per_group=gallery_per_group,
+                                      gallery=drawn_elsewhere)
     md = ["# Dataset statistics", ""]
     md += ["## Warnings", ""] + ([f"- {w['message']}" for w in stats["warnings"]] or ["None."]) + [""]
     for _anchor, title, header, rows in report_tables(stats):
@@ -423,10 +456,12 @@ def plan_stats(ctx: Any) -> Any:
 def reduce_stats(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
     """``stats/`` (report, plots, gallery) and the dataset card ``README.md``, then the ``stages.stats`` entry."""
     from rotr_data.canonical.io import sha256_file
+    from rotr_data.executor import default_workers
     from rotr_data.stages.base import StageOutcome
     from rotr_data.stages.card import write_card
 
     d = Path(ctx.dataset_dir)
-    write_report(d)
+    # The gallery beside the plots when the build may use a second core.
+    write_report(d, parallel=min(ctx.executor.workers, default_workers()) > 1)
     write_card(d)  # DIR/README.md; not a manifest output (it reads the manifest)
     return StageOutcome({"outputs": [{"path": "stats/stats.json", "sha256": sha256_file(d / "stats" / "stats.json")}]})

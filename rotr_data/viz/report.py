@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import base64
 import html
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -379,9 +380,16 @@ def _gallery(dataset_dir: Path, out: Path, per_group: int) -> list[GalleryGroup]
     return [g for g in groups if g.items]
 
 
-def report_figures(dataset_dir: Path, stats: dict[str, Any], out: Path, *,
-                   gallery_per_group: int = 4) -> tuple[list[Figure], list[GalleryGroup]]:
-    """Draw every plot of the report into ``out`` and the gallery into ``out/gallery``."""
+def draw_gallery(dataset_dir: Path, out: Path, per_group: int) -> list[GalleryGroup]:
+    """The gallery alone (``out/gallery``): it reads the dataset, not ``stats.json``, so it can be drawn in
+    another process while the plots are drawn (:func:`report_figures` with ``gallery=``)."""
+    return _gallery(Path(dataset_dir), Path(out), per_group)
+
+
+def report_figures(dataset_dir: Path, stats: dict[str, Any], out: Path, *, gallery_per_group: int = 4,
+                   gallery: Callable[[], list[GalleryGroup]] | None = None) -> tuple[list[Figure], list[GalleryGroup]]:
+    """Draw every plot of the report into ``out`` and the gallery into ``out/gallery`` (``gallery``: a call
+    that returns the gallery drawn elsewhere, after the plots, instead of drawing it here)."""
     for old in [*out.glob("split_map*.png"), out / "accel_mps2.png"]:
         old.unlink(missing_ok=True)  # stale files of an earlier report (another frame count, old plot names)
     figs: list[Figure] = []
@@ -393,7 +401,7 @@ def report_figures(dataset_dir: Path, stats: dict[str, Any], out: Path, *,
     for col in HIST_TITLES:
         _histogram(stats, col, out, figs)
     _split_map(Path(dataset_dir), stats, out, figs)
-    return figs, _gallery(Path(dataset_dir), out, gallery_per_group)
+    return figs, gallery() if gallery is not None else _gallery(Path(dataset_dir), out, gallery_per_group)
 
 
 # ---------------------------------------------------------------------------------------------- HTML
