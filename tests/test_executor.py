@@ -43,6 +43,29 @@ def _fail_on_three(x: int) -> int:
     return x
 
 
+def _pid(x: int) -> int:
+    import os
+
+    time.sleep(0.05)
+    return os.getpid()
+
+
+def test_persistent_local_pool_keeps_its_workers_until_closed() -> None:
+    """A persistent pool serves every call with the same worker processes (a build's stages share them);
+    a plain one starts new workers per call."""
+    ex = LocalProcessExecutor(2, quiet=True, persistent=True)
+    try:
+        first, second = ex.map(_pid, range(6), desc="a"), ex.map(_pid, range(6), desc="b")
+        assert set(first) | set(second) == set(first) and len(set(first)) <= 2
+    finally:
+        ex.close()
+    assert ex._pool is None
+    assert ex.map(_pid, range(4), desc="c")  # a call after close() starts a new pool
+    ex.close()
+    plain = LocalProcessExecutor(2, quiet=True)
+    assert not set(plain.map(_pid, range(4), desc="d")) & set(plain.map(_pid, range(4), desc="e"))
+
+
 def _write_relative(name: str) -> str:
     Path(name).write_text("written by a worker")
     return str(Path.cwd())

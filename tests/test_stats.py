@@ -173,6 +173,24 @@ def test_report_is_deterministic(tiny: Path, tmp_path: Path) -> None:
         assert (copy / "stats" / name).read_bytes() == (tiny / "stats" / name).read_bytes(), name
 
 
+def test_report_with_the_gallery_in_a_second_process_is_the_same(tiny: Path, tmp_path: Path) -> None:
+    """``parallel=True`` (what a build with two workers does) writes the same files as drawing it all here."""
+    import shutil
+
+    from rotr_data.stages.stats import write_report
+
+    a, b = tmp_path / "here", tmp_path / "side"
+    shutil.copytree(tiny, a)
+    shutil.copytree(tiny, b)
+    write_report(a, parallel=False)
+    write_report(b, parallel=True)
+    files = sorted(p.relative_to(a / "stats") for p in (a / "stats").rglob("*") if p.is_file())
+    assert any(f.parts[0] == "gallery" for f in files)
+    assert files == sorted(p.relative_to(b / "stats") for p in (b / "stats").rglob("*") if p.is_file())
+    for f in files:
+        assert (a / "stats" / f).read_bytes() == (b / "stats" / f).read_bytes(), f
+
+
 def test_dataset_card(tiny: Path) -> None:
     from rotr_data.stages.card import licence_rank
 

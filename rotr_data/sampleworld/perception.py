@@ -290,4 +290,211 @@ class Perception:
         )
 
 
-__all__ = ["CAR", "AgentState", "Perception", "PerceptionParams"]
+class PerceptionGroup:
+    """The perceptions of the egos of one simulation, advanced together: ego ``e`` perceives exactly what
+    ``Perception(params, seed=seed, log_index=log_indices[e], dt_s=dt_s)`` would (same random streams, same
+    arithmetic per object, so the same bytes), but one :meth:`observe` call does every ego's step with array
+    operations over (egos x agents) instead of one small call per ego.
+    """
+
+    def __init__(self, params: PerceptionParams, *, seed: int, log_indices: list[int], dt_s: float = 0.1,
+                 capacity: int = 256) -> None:
+        self.p = params
+        self.dt_s = dt_s
+        self.rngs = [np.random.default_rng([seed, k, 0x9E7]) for k in log_indices]
+        self.salt = np.array([(seed * 1_000_003 + k * 7919 + 1) & 0xFFFFFFFFFFFF for k in log_indices],
+                             dtype=np.uint64)
+        e = len(log_indices)
+        self.cap = 0
+        self.noise = np.zeros((e, 0, 7))
+        self.smooth = np.zeros((e, 0, 2, 7))
+        self.hidden_until = np.zeros((e, 0))
+        self.gen = np.zeros((e, 0), dtype=np.int64)
+        self.seen = np.zeros((e, 0), dtype=bool)
+        self.acc_f = np.zeros((e, 0, 2))
+        self.cls_label = np.zeros((e, 0, 3), dtype=np.uint8)
+        self.cls_prob = np.zeros((e, 0, 3), dtype=np.float32)
+        self.cls_n = np.ones((e, 0), dtype=np.int64)
+        self.dim_scale = np.ones((e, 0, 3))
+        self.rho = float(params.noise_rho)
+        self.b = float(np.exp(-dt_s / params.noise_smoothing_s)) if params.noise_smoothing_s > 0 else 0.0
+        self.smooth_sd = _smoothed_sd(self.rho, self.b)
+        self._grow(capacity)
+
+    def _grow(self, n: int) -> None:
+        if n <= self.cap:
+            return
+        new = max(n, 2 * self.cap)
+        extra = new - self.cap
+
+        def pad(a: np.ndarray, fill: float) -> np.ndarray:
+            return np.concatenate([a, np.full((a.shape[0], extra, *a.shape[2:]), fill, dtype=a.dtype)], axis=1)
+
+        self.noise, self.hidden_until, self.gen = pad(self.noise, 0), pad(self.hidden_until, 0), pad(self.gen, 0)
+        self.smooth = pad(self.smooth, 0)
+        self.seen, self.acc_f = pad(self.seen, False), pad(self.acc_f, 0)
+        self.cls_label, self.cls_prob = pad(self.cls_label, 0), pad(self.cls_prob, 0)
+        self.cls_n, self.dim_scale = pad(self.cls_n, 1), pad(self.dim_scale, 1)
+        self.cap = new
+
+    def _draw_classes(self, e: int, idx: np.ndarray, label: np.ndarray) -> None:
+        """:meth:`Perception._draw_classes` of ego ``e`` (its own random stream)."""
+        n = len(idx)
+        rng = self.rngs[e]
+        r = rng.random((n, 4))
+        alt = np.array([_CONFUSE.get(int(c), (0, 0)) for c in label], dtype=np.uint8).reshape(n, 2)
+        confused = r[:, 0] < self.p.class_confusion
+        top = np.where(confused, alt[:, 0], label)
+        second = np.where(confused, label, alt[:, 0])
+        p1 = 0.55 + 0.43 * r[:, 1]
+        ncls = np.where(r[:, 2] < 0.5, 1, np.where(r[:, 2] < 0.85, 2, 3))
+        p2 = np.where(ncls >= 2, (1 - p1) * np.where(ncls == 3, 0.7, 1.0), 0.0)
+        p3 = np.where(ncls == 3, 1 - p1 - p2, 0.0)
+        p1 = np.where(ncls == 1, 1.0, p1)
+        self.cls_label[e, idx] = np.stack([top, second, alt[:, 1]], axis=1)
+        self.cls_prob[e, idx] = np.stack([p1, p2, p3], axis=1).astype(np.float32)
+        self.cls_n[e, idx] = ncls
+        self.dim_scale[e, idx] = 1.0 + 0.04 * (rng.random((n, 3)) - 0.5)
+
+    def observe(self, st: AgentState, egos: np.ndarray, ego_xy: np.ndarray, ego_slot: np.ndarray, t: float,
+                stamp_ns: int) -> list[ObjectsFrame]:
+        """The ObjectsFrame of each ego in ``egos`` (A,) (indices into ``log_indices``; egos not listed do not
+        advance), at ``ego_xy`` (A, 2) m with agent slots ``ego_slot`` (A,): :meth:`Perception.observe` of
+        each. Row for row the same operations on the same values as that method, so the same bytes."""
+        p = self.p
+        egos = np.asarray(egos, dtype=np.int64)
+        if len(st.slot):
+            self._grow(int(st.slot.max()) + 1)
+        slot = st.slot
+        n = len(slot)
+        na = len(egos)
+        ix = np.ix_(egos, slot)
+        d = np.hypot(st.xy[None, :, 0] - ego_xy[:, None, 0], st.xy[None, :, 1] - ego_xy[:, None, 1])
+        in_range = (d < p.sensor_range_m) & (slot[None, :] != np.asarray(ego_slot)[:, None])
+        # Each ego's stream gives its step's draws in Perception.observe's order (noise, then the uniforms;
+        # new classes after both).
+        eps = np.empty((na, n, 7))
+        u = np.empty((na, n, 3))
+        for r, e in enumerate(egos.tolist()):
+            eps[r] = self.rngs[e].standard_normal((n, 7))
+            u[r] = self.rngs[e].random((n, 3))
+        seen = self.seen[ix]
+        new_slot = ~seen & (self.gen[ix] == 0)
+        noise = self.rho * self.noise[ix] + np.sqrt(1 - self.rho**2) * eps
+        self.noise[ix] = noise
+        b = self.b
+        sm = self.smooth[ix]
+        s1 = b * sm[:, :, 0] + (1 - b) * noise
+        s2 = b * sm[:, :, 1] + (1 - b) * s1
+        start = noise * self.smooth_sd
+        sm[:, :, 0] = np.where(new_slot[:, :, None], start, s1)
+        sm[:, :, 1] = np.where(new_slot[:, :, None], start, s2)
+        self.smooth[ix] = sm
+        a = min(self.dt_s / max(p.accel_smoothing_s, 1e-9), 1.0)
+        acc_f = (1 - a) * self.acc_f[ix] + a * np.stack([st.accel, st.lat_accel], axis=1)
+        self.acc_f[ix] = acc_f
+        hidden = self.hidden_until[ix]
+        visible = in_range & (t >= hidden)
+        drop = visible & seen & (u[:, :, 0] < p.dropout_rate * d / p.sensor_range_m)
+        self.hidden_until[ix] = np.where(drop, t + 0.5 + 2.5 * u[:, :, 1], hidden)
+        visible &= ~drop
+        new = visible & (~seen | (u[:, :, 2] < p.id_churn_rate))
+        gen = self.gen[ix] + new
+        self.gen[ix] = gen
+        for r in np.flatnonzero(new.any(axis=1)).tolist():
+            self._draw_classes(int(egos[r]), slot[new[r]], st.label[new[r]])
+        self.seen[ix] = visible
+        # Every visible (ego, object) pair, ego by ego, objects in agent order (as Perception.observe's rows).
+        ri, idx = np.nonzero(visible)
+        er = egos[ri]
+        k = len(idx)
+        sl = slot[idx]
+        dk = d[ri, idx]
+        nz = sm[ri, idx, 1] / self.smooth_sd
+        sp = p.pos_sigma + p.pos_sigma_per_m * dk
+        sv = p.vel_sigma + p.vel_sigma_per_m * dk
+        sa = p.acc_sigma + p.acc_sigma_per_m * dk
+        sy = p.yaw_sigma + p.yaw_sigma_per_m * dk
+        lab = st.label[idx]
+        dims = st.dims[idx] * self.dim_scale[er, sl]
+        pos = np.zeros((k, 3))
+        pos[:, :2] = st.xy[idx] + nz[:, :2] * sp[:, None]
+        pos[:, 2] = 0.5 * dims[:, 2]
+        yaw = st.yaw[idx] + nz[:, 2] * sy
+        orient = np.zeros((k, 4))
+        orient[:, 2] = np.sin(0.5 * yaw)
+        orient[:, 3] = np.cos(0.5 * yaw)
+        pose_cov = np.zeros((k, 6, 6))
+        pose_cov[:, 0, 0] = pose_cov[:, 1, 1] = sp**2
+        pose_cov[:, 2, 2] = 0.01
+        pose_cov[:, 3, 3] = pose_cov[:, 4, 4] = 1e-4
+        pose_cov[:, 5, 5] = sy**2
+        speed = st.speed[idx]
+        tw = np.zeros((k, 3))
+        tw[:, 0] = np.maximum(speed + nz[:, 3] * sv, 0.0) * (speed > 0.05)
+        tw[:, 1] = nz[:, 4] * sv * 0.3 * (speed > 0.05)
+        twa = np.zeros((k, 3))
+        twa[:, 2] = st.yaw_rate[idx] + nz[:, 6] * sy
+        twist_cov = np.zeros((k, 6, 6))
+        twist_cov[:, 0, 0] = sv**2
+        twist_cov[:, 1, 1] = (0.3 * sv) ** 2
+        twist_cov[:, 2, 2] = 0.01
+        twist_cov[:, 3, 3] = twist_cov[:, 4, 4] = 1e-4
+        twist_cov[:, 5, 5] = sy**2
+        acc = np.zeros((k, 3))
+        moving = speed > 0.05
+        acc_rows = acc_f[ri, idx]
+        acc[:, 0] = (acc_rows[:, 0] + nz[:, 5] * sa) * moving
+        acc[:, 1] = acc_rows[:, 1] * moving
+        acc_cov = np.zeros((k, 6, 6))
+        acc_cov[:, 0, 0] = acc_cov[:, 1, 1] = sa**2
+        acc_cov[:, 2, 2] = 0.01
+        acc_cov[:, 3, 3] = acc_cov[:, 4, 4] = acc_cov[:, 5, 5] = 1e-3
+        base = (self.salt[er] << np.uint64(20)) ^ (st.agent_id[idx].astype(np.uint64) << np.uint64(24)) ^ \
+            gen[ri, idx].astype(np.uint64)
+        h1 = _splitmix(base)
+        h2 = _splitmix(h1 ^ np.uint64(0x5851F42D4C957F2D))
+        uu = np.stack([h1, h2], axis=1).astype("<u8").view(np.uint8).reshape(k, 16).copy()
+        uu[:, 6] = (uu[:, 6] & 0x0F) | 0x40
+        uu[:, 8] = (uu[:, 8] & 0x3F) | 0x80
+        ncls = self.cls_n[er, sl]
+        offs = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum(ncls, out=offs[1:])
+        sel = np.arange(3)[None, :] < ncls[:, None]
+        cls_label = self.cls_label[er, sl][sel]
+        cls_prob = self.cls_prob[er, sl][sel]
+        is_ped = lab == PEDESTRIAN
+        poly = (lab == BUS) | (lab == TRUCK)
+        shape = np.where(is_ped, 1, np.where(poly, 2, 0)).astype(np.uint8)
+        fo = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum(np.where(poly, 4, 0), out=fo[1:])
+        hl, hw = 0.5 * dims[poly, 0], 0.5 * dims[poly, 1]
+        fp = np.empty((len(hl), 4, 2))
+        fp[:, 0, 0], fp[:, 0, 1], fp[:, 1, 0], fp[:, 1, 1] = hl, hw, -hl, hw
+        fp[:, 2, 0], fp[:, 2, 1], fp[:, 3, 0], fp[:, 3, 1] = -hl, -hw, hl, -hw
+        footprint = np.zeros((4 * len(hl), 3), dtype=np.float32)
+        footprint[:, :2] = fp.reshape(-1, 2)
+        exist = np.clip(0.97 - 0.25 * dk / p.sensor_range_m - 0.05 * nz[:, 0] ** 2, 0.3, 1.0).astype(np.float32)
+        avail = np.where(is_ped, 1, 2).astype(np.uint8)
+        stationary = speed < 0.1
+        accel_angular = np.zeros((k, 3))
+        rows = np.zeros(na + 1, dtype=np.int64)
+        np.cumsum(np.bincount(ri, minlength=na), out=rows[1:])
+        frames = []
+        for r in range(na):
+            i0, i1 = int(rows[r]), int(rows[r + 1])
+            c0, c1 = int(offs[i0]), int(offs[i1])
+            f0, f1 = int(fo[i0]), int(fo[i1])
+            frames.append(ObjectsFrame(
+                stamp_ns=stamp_ns, frame_id="map", uuid=uu[i0:i1], existence_prob=exist[i0:i1],
+                class_offsets=offs[i0:i1 + 1] - c0, class_label=cls_label[c0:c1], class_prob=cls_prob[c0:c1],
+                position=pos[i0:i1], orientation=orient[i0:i1], pose_cov=pose_cov[i0:i1],
+                orientation_availability=avail[i0:i1], twist_linear=tw[i0:i1], twist_angular=twa[i0:i1],
+                twist_cov=twist_cov[i0:i1], accel_linear=acc[i0:i1], accel_angular=accel_angular[i0:i1],
+                accel_cov=acc_cov[i0:i1], is_stationary=stationary[i0:i1], shape_type=shape[i0:i1],
+                footprint_offsets=fo[i0:i1 + 1] - f0, footprint=footprint[f0:f1], dimensions=dims[i0:i1],
+            ))
+        return frames
+
+
+__all__ = ["CAR", "AgentState", "Perception", "PerceptionGroup", "PerceptionParams"]

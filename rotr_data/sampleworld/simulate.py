@@ -27,7 +27,7 @@ import numpy as np
 
 from ..ros2.frames import OdometryFrame, TrafficSignalsFrame
 from .net2lanelet import NetIndex
-from .perception import BICYCLE, BUS, CAR, MOTORCYCLE, PEDESTRIAN, TRUCK, AgentState, Perception, PerceptionParams
+from .perception import BICYCLE, BUS, CAR, MOTORCYCLE, PEDESTRIAN, TRUCK, AgentState, PerceptionGroup, PerceptionParams
 from .sumo import SumoError, tool_env
 
 DT_S = 0.1
@@ -82,12 +82,12 @@ def lateral_offsets(lat: np.ndarray, t_s: float) -> np.ndarray:
 
 @dataclass
 class EgoLog:
-    """What one ego's recording needs: its writer, perception and odometry noise."""
+    """What one ego's recording needs: its writer and odometry noise (its perception is row ``index`` of the
+    simulation's :class:`~.perception.PerceptionGroup`)."""
 
     index: int
     vehicle_id: str
     writer: Any
-    perception: Perception
     odo_rng: np.random.Generator
     objects: int = 0
     messages: int = 0
@@ -309,6 +309,7 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
     n_warm = round(warmup_s / DT_S)
     n_rec = round(record_s / DT_S)
     logs: list[EgoLog] = []
+    seeing = PerceptionGroup(perception, seed=seed, log_indices=[], dt_s=DT_S)  # the egos' (chosen below)
     ego_set = set(egos)
     metering = False
     halted_sum = 0.0
@@ -358,8 +359,9 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
             egos[:] = chosen
             retarget()
             for k, vid in enumerate(chosen):
-                logs.append(EgoLog(k, vid, make_writer(k), Perception(perception, seed=seed, log_index=k, dt_s=DT_S),
-                                   np.random.default_rng([seed, k, 0x0D0])))
+                logs.append(EgoLog(k, vid, make_writer(k), np.random.default_rng([seed, k, 0x0D0])))
+            # Ego k perceives as Perception(perception, seed=seed, log_index=k) would, all egos in one call.
+            seeing = PerceptionGroup(perception, seed=seed, log_indices=list(range(len(chosen))), dt_s=DT_S)
         vres = ls.vehicle.getAllSubscriptionResults()
         pres = ls.person.getAllSubscriptionResults()
         stats.max_vehicles = max(stats.max_vehicles, len(vres))
@@ -406,12 +408,17 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
         tstates = {t: r[tc.TL_RED_YELLOW_GREEN_STATE] for t, r in ls.trafficlight.getAllSubscriptionResults().items()}
         sig = _signals_frame(index, tstates, stamp)
         row_of = {int(s): i for i, s in enumerate(slot.tolist())}
+        here: list[tuple[EgoLog, int, int]] = []  # (log, its ego's row, its ego's slot)
         for lg in logs:
             es = agents.slot.get(lg.vehicle_id)
             i = row_of.get(es, -1) if es is not None else -1
-            if i < 0:
-                continue  # the ego has left (counted when the log closes short)
-            frame = lg.perception.observe(st, pos[i], es, (step + 1) * DT_S, stamp)
+            if i >= 0:  # else the ego has left (counted when the log closes short)
+                here.append((lg, i, es))  # type: ignore[arg-type]
+        rows = np.array([i for _, i, _ in here], dtype=np.int64)
+        frames = seeing.observe(st, np.array([lg.index for lg, _, _ in here], dtype=np.int64), pos[rows],
+                                np.array([es for _, _, es in here], dtype=np.int64), (step + 1) * DT_S, stamp) \
+            if here else []
+        for (lg, i, _), frame in zip(here, frames):
             odo = _odometry(pos[i], float(yaw[i]), float(spd[i]), float(yaw_rate[i]), lg.odo_rng, ego_pos_sigma,
                             stamp)
             lg.objects += len(frame)
