@@ -16,7 +16,7 @@ from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_wo
 from rotr_data.sampleworld.net2lanelet import SignalGroups, convert_net
 from rotr_data.sampleworld.networks import NetworkSpec, build_network
 from rotr_data.sampleworld.osm import doc_to_osm
-from rotr_data.sampleworld.perception import CAR, AgentState, Perception, PerceptionParams
+from rotr_data.sampleworld.perception import CAR, AgentState, Perception, PerceptionGroup, PerceptionParams
 from rotr_data.sampleworld.sumo import SumoError, run_tool
 
 TINY = dict(seed=0, duration_s=60.0, helsinki=False, generated_networks=1, generated_iterations=(25, 25),
@@ -277,6 +277,45 @@ def test_perceived_acceleration_is_smooth_and_zero_at_rest() -> None:
     a = np.array(acc)
     assert np.median(np.abs(a[:, 0])) < 0.1  # cruising: only the small tracker error
     assert np.all(a[:, 1] == 0.0)  # at rest: none
+
+
+def test_perception_group_equals_one_perception_per_ego() -> None:
+    """Every ego's frames from the batched group equal those of its own Perception, bit for bit: agents that
+    appear and leave (slots past the initial capacity), every class (boxes, polygons, cylinders), dropouts,
+    id churn, and egos that leave and come back (they do not advance meanwhile)."""
+    from dataclasses import fields
+
+    from rotr_data.sampleworld.perception import BUS, PEDESTRIAN, TRUCK
+
+    params = PerceptionParams(dropout_rate=0.05, id_churn_rate=0.02, class_confusion=0.3)
+    n_egos, seed = 3, 11
+    solo = [Perception(params, seed=seed, log_index=k, capacity=4) for k in range(n_egos)]
+    group = PerceptionGroup(params, seed=seed, log_indices=list(range(n_egos)), capacity=4)
+    rng = np.random.default_rng(2)
+    labels = np.array([CAR, TRUCK, BUS, PEDESTRIAN], dtype=np.uint8)
+    compared = 0
+    for step in range(120):
+        slots = np.sort(rng.choice(40, size=int(rng.integers(0, 30)), replace=False)).astype(np.int64)
+        n = len(slots)
+        st = AgentState(slot=slots, xy=rng.uniform(-100, 100, (n, 2)), yaw=rng.uniform(-3, 3, n),
+                        speed=np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0, 15, n)), accel=rng.normal(0, 1, n),
+                        yaw_rate=rng.normal(0, 0.2, n), lat_accel=rng.normal(0, 1, n),
+                        label=labels[slots % 4], dims=np.tile([4.6, 1.85, 1.5], (n, 1)) * (1 + slots[:, None] % 3),
+                        agent_id=slots * 7)
+        here = [e for e in range(n_egos) if n and (e != 1 or step % 30 < 20)]  # ego 1 leaves for 10 steps
+        rows = [int(e % n) if n else 0 for e in here]
+        t, stamp = step * 0.1, step * 10**8
+        got = group.observe(st, np.array(here, dtype=np.int64), st.xy[rows], slots[rows], t, stamp) if here else []
+        for e, row, frame in zip(here, rows, got):
+            want = solo[e].observe(st, st.xy[row], int(slots[row]), t, stamp)
+            for f in fields(want):
+                a, b = getattr(want, f.name), getattr(frame, f.name)
+                if isinstance(a, np.ndarray):
+                    assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), f.name
+                else:
+                    assert a == b, f.name
+            compared += len(want)
+    assert compared > 1000
 
 
 def test_generation_reports_no_teleports_and_real_time_factor(world) -> None:  # type: ignore[no-untyped-def]
