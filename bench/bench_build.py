@@ -6,8 +6,10 @@ the code under test. The baseline is the tree of a git commit (``--baseline-ref`
 the shared stage pool and the columnar traffic-light naming), unpacked with ``git archive`` into the work
 folder, or a checkout given as ``--baseline-path``. Runs alternate baseline, new, baseline, new, ... so that a
 load change on a shared machine hits both. Printed per run: wall time and each stage's wall time (from
-``run.json``); then the range of each and the ratio of the medians; then whether every output file (run.json,
-the lock and the journal aside) is byte-identical between the two codes.
+``run.json``) and CPU time (user + sys of the build and every process it started, its forkserver's pool
+workers included: this process reaps them), which other jobs on a shared machine inflate far less than wall
+time; then the range of each and the ratio of the medians; then whether every output file (run.json, the lock
+and the journal aside) is byte-identical between the two codes.
 
     python bench/bench_build.py --out DIR [--repeat 2] [--baseline-ref REF | --baseline-path CHECKOUT]
     python bench/bench_build.py --smoke    # the tiny world (about 30 s a build), one run each
@@ -19,6 +21,7 @@ import argparse
 import hashlib
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -56,19 +59,49 @@ def _digests(folder: Path) -> dict[str, str]:
     return out
 
 
+def _subreaper() -> bool:
+    """Make this process the reaper of its orphaned descendants (Linux): a build's forkserver outlives it and
+    its pool workers are the forkserver's children, so only thus does their CPU time reach RUSAGE_CHILDREN."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return False
+
+
+def _reap_orphans(timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            time.sleep(0.05)
+
+
+def _cpu_children_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _build(code: Path, out: Path, recipe: str | None, workers: int) -> dict[str, float]:
     env = dict(os.environ, PYTHONPATH=str(code), MPLBACKEND="Agg")
     cmd = [sys.executable, "-m", "rotr_data.cli", "build", "--out", str(out), "-q", "--workers", str(workers)]
     if recipe:
         cmd += ["--recipe", recipe]
+    cpu0 = _cpu_children_s()
     t0 = time.perf_counter()
     # Run from the output's parent folder: `python -m` puts the working folder first on sys.path.
     res = subprocess.run(cmd, cwd=out.parent, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    _reap_orphans()
+    cpu = _cpu_children_s() - cpu0
     if res.returncode != 0:
         smoke.fail(f"build with the code of {code} failed: {(res.stderr or res.stdout).strip()[-800:]}")
     run = json.loads((out / "run.json").read_text())
-    return {"wall": wall, **{s: float(run["stage_wall_s"].get(s, 0.0)) for s in STAGES}}
+    return {"wall": wall, "cpu": cpu, **{s: float(run["stage_wall_s"].get(s, 0.0)) for s in STAGES}}
 
 
 def _load() -> str:
@@ -109,6 +142,7 @@ def main() -> None:
         times: dict[str, list[dict[str, float]]] = {"baseline": [], "new": []}
         print(f"default build, recipe {args.recipe or 'sample_world'}, {args.workers} workers, {os.cpu_count()} cores; "
               f"baseline {args.baseline_path or args.baseline_ref}")
+        counted = _subreaper()
         for i in range(args.repeat):
             for label in ("baseline", "new"):
                 out = work / f"{label}{i}"
@@ -116,14 +150,17 @@ def main() -> None:
                 t = _build(codes[label], out, args.recipe, args.workers)
                 times[label].append(t)
                 stages = "  ".join(f"{s} {t[s]:.1f}" for s in STAGES)
-                print(f"{label:8s} run {i}: {t['wall']:6.1f} s  (load before {load})  {stages}", flush=True)
+                print(f"{label:8s} run {i}: {t['wall']:6.1f} s, CPU {t['cpu']:6.1f} s  (load before {load})  {stages}",
+                      flush=True)
         print()
-        for key in ("wall", *STAGES):
+        for key in ("wall", "cpu", *STAGES):
             b = [t[key] for t in times["baseline"]]
             n = [t[key] for t in times["new"]]
             ratio = statistics.median(b) / max(statistics.median(n), 1e-9)
             print(f"{key:12s} baseline {min(b):6.1f}-{max(b):6.1f} s  new {min(n):6.1f}-{max(n):6.1f} s  "
                   f"ratio of medians {ratio:.2f}x")
+        if not counted:
+            print("(CPU: the build and the processes it waited for; pool workers of a forkserver are not counted here)")
         ref, new = _digests(work / "baseline0"), _digests(work / f"new{args.repeat - 1}")
         diff = sorted(k for k in ref.keys() | new.keys() if ref.get(k) != new.get(k))
         print(f"outputs: {len(new)} files, " + ("all byte-identical to the baseline's" if not diff else
