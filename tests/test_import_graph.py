@@ -86,6 +86,41 @@ def test_stages_never_import_the_build_module() -> None:
     assert not [m for m in ("rotr_data.cli_raster", "rotr_data.cli_viz") if "rotr_data.cli" in g[m]]
 
 
+def _foreign_imports(package: str, other: str, root: Path = ROOT) -> dict[str, set[str]]:
+    """Per module of ``package``: the modules of package ``other`` it imports, anywhere in it (function-level
+    imports included)."""
+    out: dict[str, set[str]] = {}
+    for p in (root / package).rglob("*.py"):
+        name = ".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            mods: list[str] = []
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names if node.module == other]
+            hit = {m for m in mods if m == other or m.startswith(other + ".")}
+            if hit:
+                out.setdefault(name, set()).update(hit)
+    return out
+
+
+# The one import of rotr_model by rotr_data: the schema documents include the predictions format of
+# `rotr-model eval` (defined with the evaluator, imported only when the documents are written).
+ALLOWED_MODEL_IMPORTS = {"rotr_data.schema_docs": {"rotr_model", "rotr_model.predictions"}}
+
+
+def test_the_data_package_never_imports_the_model_package() -> None:
+    assert _foreign_imports("rotr_data", "rotr_model") == ALLOWED_MODEL_IMPORTS
+
+
+def test_the_foreign_import_checker_sees_function_level_imports(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg_a"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "m.py").write_text("def f():\n    from pkg_b.x import y\n    import pkg_b\n")
+    assert _foreign_imports("pkg_a", "pkg_b", tmp_path) == {"pkg_a.m": {"pkg_b", "pkg_b.x"}}
+
+
 def test_staleness_follows_from_declared_inputs() -> None:
     from rotr_data.manifest import ALL_STAGES, STAGE_INPUTS, STALE, stale_after
 

@@ -3,9 +3,8 @@ the rasterize stage, so that training and evaluation read them instead of the ca
 
 The values are those of ``rotr_model.context.RoutePrior`` (the Rules baseline's lane path resampled every 2 m,
 the route features and the halt distances), for a chunk of events at once: the headings from the stored-precision
-kinematics and t0 target box (``rotr_model.context.headings``), every event's lane match in one batched pass
-(``rotr_model.baselines.match_lanes``), then each event's join and resampling (``route_prior_batch``). The Rules
-geometry lives in ``rotr_model`` (numpy only, no torch), as the predictions format of ``rotr_data.schema_docs``.
+kinematics and t0 target box (:func:`rotr_data.routing.prior.headings`), every event's lane match in one batched
+pass, then the joins and resampling of all of them as arrays (:func:`rotr_data.routing.prior.route_prior_batch`).
 """
 
 from __future__ import annotations
@@ -16,6 +15,9 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+
+from rotr_data.routing.lanes import LaneGraph, lane_graph
+from rotr_data.routing.prior import headings, route_prior_batch
 
 CHUNK_EVENTS = 256
 """Events whose route prior is computed in one batched pass (their encoded rows wait for it)."""
@@ -30,8 +32,8 @@ def route_inputs(r: Any) -> SimpleNamespace:
 
 GRAPH_CACHE_MAPS = 8
 """Lane graphs kept per process (the logs a worker rasterizes on one map share its graph and its memo of lane
-paths, ``rotr_model.baselines.LaneGraph.memo``)."""
-_GRAPHS: dict[str, Any] = {}
+paths, ``rotr_data.routing.lanes.LaneGraph.memo``)."""
+_GRAPHS: dict[str, LaneGraph] = {}
 
 
 def map_key(vmap: Any) -> str:
@@ -56,12 +58,10 @@ def map_dir_key(map_dir: Path) -> str:
     return json.dumps([str(Path(map_dir).resolve()), files])
 
 
-def map_graph(vmap: Any, key: str | None = None) -> Any:
-    """The lane graph (``rotr_model.baselines.lane_graph``) of canonical map ``vmap``, cached per process by
+def map_graph(vmap: Any, key: str | None = None) -> LaneGraph:
+    """The lane graph (:func:`~rotr_data.routing.lanes.lane_graph`) of canonical map ``vmap``, cached per process by
     ``key`` (default: its tables' digest, :func:`map_key`; :data:`GRAPH_CACHE_MAPS` maps, least recently used
     dropped)."""
-    from rotr_model.baselines import lane_graph
-
     key = key or map_key(vmap)
     g = _GRAPHS.pop(key, None)
     if g is None:
@@ -80,9 +80,9 @@ class LogRoutePrior:
         self.map_key = map_key
         """The cache key of the map's lane graph (:func:`map_graph`)."""
         self.info = SimpleNamespace(extent_m=float(extent_m))
-        self._graph: Any = None
+        self._graph: LaneGraph | None = None
 
-    def graph(self) -> Any:
+    def graph(self) -> LaneGraph:
         if self._graph is None:
             self._graph = map_graph(self.vmap, self.map_key)
         return self._graph
@@ -91,8 +91,6 @@ class LogRoutePrior:
         """``route_xy`` (E, 41, 2) float32, ``route_feat`` (E, 8) float32, ``route_halt_m`` (E, 2) float64 of
         the events of ``rasters`` (:class:`~rotr_data.raster.render.EventRaster` or :func:`route_inputs`) with
         their ``tl_state``."""
-        from rotr_model.context import headings, route_prior_batch
-
         if not rasters:
             return {"route_xy": np.zeros((0, 41, 2), np.float32), "route_feat": np.zeros((0, 8), np.float32),
                     "route_halt_m": np.zeros((0, 2))}
