@@ -295,8 +295,8 @@ def _tangent(line: np.ndarray, s: np.ndarray, h: float, cum: np.ndarray | None =
 
 
 def _unit(d: np.ndarray) -> np.ndarray:
-    """Rows of d (N, 2) divided by their length (``_tangent``'s central differences)."""
-    return d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    """Rows of d (..., 2) divided by their length (``_tangent``'s central differences)."""
+    return d / np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-12)[..., None]
 
 
 def _path_cum(path: np.ndarray) -> np.ndarray:
@@ -351,20 +351,12 @@ def _route_step(graph: LaneGraph, prev: int, cur: int) -> tuple[np.ndarray, floa
     return hit
 
 
-def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float,
-                hit: tuple[int, float] | None = None) -> RulesRoute | None:
-    """The joined route from p (2,) m with ``heading`` (rad) and ``speed`` (m/s, map frame), at least
-    ``length`` m long; None when no lane matches (module docstring). ``hit``: the (lane, distance) that
-    ``match_lane`` gives for (p, heading), when already found (``match_lanes`` for many targets at once)."""
-    if hit is None:
-        hit = match_lane(graph, p, heading)
-    if hit is None:
-        return None
-    lane, dist = hit
-    pts, line0, total = _route_start(graph, lane)
+def lane_sequence(graph: LaneGraph, lane: int, s0: float, heading: float, need: float) -> tuple[int, ...]:
+    """The lanes of the lane path from ``lane`` (module docstring: Lane path) for a target projecting at arc
+    length ``s0`` (m) on its start (``_route_start``) with ``heading`` (rad): successors are followed until the
+    path reaches ``need`` m beyond s0 or ends."""
+    total = _route_start(graph, lane)[2]
     seq = [lane]
-    s0, _ = _project(p, line0)
-    need = length + JOIN_MAX_M
     seen = {lane}
     cur = lane
     while total - s0 < need:
@@ -376,9 +368,18 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
         seen.add(cur)
         seq.append(cur)
         total += _route_step(graph, prev, cur)[1]
-    key = ("path", tuple(seq), need)
+    return tuple(seq)
+
+
+def lane_path_of(graph: LaneGraph, seq: tuple[int, ...], need: float
+                 ) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, bool]], dict[int, tuple[float, float]]]:
+    """The lane path (Q, 2) m of lanes ``seq`` (``lane_sequence``), extended straight by ``need`` + 1 m, its
+    vertex arc lengths (Q,), the stop lines of its lanes and the memo of their projections onto it
+    (``RulesRoute.stop_proj``), memoized per graph: every target on the same lanes shares them."""
+    key = ("path", seq, need)
     shared = graph.memo.get(key)
     if shared is None:
+        pts = _route_start(graph, seq[0])[0]
         stops = [x for ln in seq for x in graph.stops[ln]]
         lane_path = np.concatenate(pts + [_route_step(graph, a, b)[0] for a, b in itertools.pairwise(seq)])
         # extend straight beyond the last lane
@@ -386,7 +387,23 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
         last = last / max(float(np.hypot(*last)), 1e-9)
         lane_path = np.concatenate([lane_path, lane_path[-1:] + last * (need + 1.0)])
         shared = graph.memo[key] = (lane_path, _path_cum(lane_path), stops, {})
-    lane_path, cum, stops, proj = shared
+    return shared
+
+
+def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, *, speed: float,
+                hit: tuple[int, float] | None = None) -> RulesRoute | None:
+    """The joined route from p (2,) m with ``heading`` (rad) and ``speed`` (m/s, map frame), at least
+    ``length`` m long; None when no lane matches (module docstring). ``hit``: the (lane, distance) that
+    ``match_lane`` gives for (p, heading), when already found (``match_lanes`` for many targets at once)."""
+    if hit is None:
+        hit = match_lane(graph, p, heading)
+    if hit is None:
+        return None
+    lane, dist = hit
+    line0 = _route_start(graph, lane)[1]
+    s0, _ = _project(p, line0)
+    need = length + JOIN_MAX_M
+    lane_path, cum, stops, proj = lane_path_of(graph, lane_sequence(graph, lane, s0, heading, need), need)
     stops = list(stops)
     # Frenet frame at the projection; one Newton step puts p abreast of s0 on the smoothed tangent
     h = 0.5

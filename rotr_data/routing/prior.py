@@ -124,11 +124,79 @@ def route_prior_one(graph: Any, m: np.ndarray, u: np.ndarray, known: bool, speed
     return xy, feat, halt
 
 
+_H_M = 0.5
+"""The step (m) of the central differences for the join's tangents (``rules_route``'s h)."""
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products (N,) of a, b (N, 2), each as ``a[i] @ b[i]`` rounds it: one BLAS dot per row
+    (a stacked matmul), which may fuse its multiply-adds, so an elementwise sum of products can differ."""
+    return (np.ascontiguousarray(a)[:, None, :] @ np.ascontiguousarray(b)[:, :, None])[:, 0, 0]
+
+
+def _interp_rows(xp: np.ndarray, fp: np.ndarray, n: np.ndarray, rows: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``np.interp`` of many polylines at once, with its arithmetic: the values (R, Q, D) at x (R, Q) along
+    polyline ``rows[r]`` of knots xp (K, P) (non-decreasing; the first ``n[k]`` ≥ 2 of row k are its knots) with
+    values fp (K, P, D): fp[0] below the first knot, the last value at or beyond the last knot, fp[j] at a knot,
+    else slope·(x − xp[j]) + fp[j], slope = (fp[j+1] − fp[j]) / (xp[j+1] − xp[j]), xp[j] < x < xp[j+1]."""
+    j = np.empty(x.shape, np.int64)
+    nl = n.tolist()
+    for r, k in enumerate(rows.tolist()):  # one search per row (np.interp's bracket: side right, minus one)
+        j[r] = np.searchsorted(xp[k, :nl[k]], x[r], side="right")
+    j -= 1
+    rr = rows[:, None]
+    nr = n[rr]
+    jc = np.clip(j, 0, nr - 2)
+    x0, x1 = xp[rr, jc], xp[rr, jc + 1]
+    f0, f1 = fp[rr, jc], fp[rr, jc + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
+    out = np.where(((j < 0) | (x0 == x))[..., None], f0, out)
+    return np.where((j >= nr - 1)[..., None], fp[rr, nr - 1], out)
+
+
+def _start_segments(graph: lanes.LaneGraph, lane: int) -> tuple[np.ndarray, ...]:
+    """The segments of the start of a lane path from ``lane`` (``_route_start``) as ``_project`` computes them:
+    starts a, directions ab, lengths ln, max(ln², 1e-12), vertex arc lengths (memoized per graph)."""
+    key = ("start_segments", lane)
+    hit = graph.memo.get(key)
+    if hit is None:
+        line = lanes._route_start(graph, lane)[1]
+        a, b = line[:-1], line[1:]
+        ab = b - a
+        ln = np.hypot(ab[:, 0], ab[:, 1])
+        hit = graph.memo[key] = (a, ab, ln, np.maximum(ln ** 2, 1e-12), np.concatenate([[0.0], np.cumsum(ln)]))
+    return hit
+
+
+def _pad(rows: list[np.ndarray], fill: float = 0.0) -> np.ndarray:
+    """Rows (n_k, ...) stacked into (K, max n_k, ...), ``fill`` after each row's end."""
+    out = np.full((len(rows), max(len(r) for r in rows), *rows[0].shape[1:]), fill, np.float64)
+    for k, r in enumerate(rows):
+        out[k, :len(r)] = r
+    return out
+
+
+_JOIN_SAMPLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _join_samples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``rules_route``'s join parameters u (4 + n,) for ``n`` evenly spaced samples and the Hermite basis
+    h00(u), h10(u) there, computed as it computes them (cached)."""
+    hit = _JOIN_SAMPLES.get(n)
+    if hit is None:
+        u = np.concatenate([[1e-4, 1e-3, 1e-2, 3e-2], np.linspace(0.05, 1.0, n)])
+        hit = _JOIN_SAMPLES[n] = (u, 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u)
+    return hit
+
+
 def route_prior_batch(graph: Any, m: np.ndarray, u: np.ndarray, known: np.ndarray, speed: np.ndarray,
                       tl: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`route_prior_one` for the events of one map at once, equal to it event by event: every event's
-    lane match (both heading signs where the sign is unknown) in one batched pass
-    (:func:`~rotr_data.routing.lanes.match_lanes`), then each event's join and resampling. m (E, 3, 3), u (E, 2),
+    """:func:`route_prior_one` for the events of one map at once, equal to it event by event, bit for bit: every
+    event's lane match (both heading signs where the sign is unknown) in one batched pass
+    (:func:`~rotr_data.routing.lanes.match_lanes`), then the joins and resampling of all matched events as
+    padded arrays (``rules_route``'s and ``route_prior_one``'s arithmetic, step by step; per event only the
+    walk along the lane successors and the bracket searches of the interpolations). m (E, 3, 3), u (E, 2),
     known (E,), speed (E,) m/s, tl (E,) -> route_xy (E, ROUTE_POINTS, 2) float32, route features
     (E, ROUTE_FEATURES) float32, halt distances (E, 2) m (``RoutePrior.batch``)."""
     e = len(m)
@@ -137,21 +205,190 @@ def route_prior_batch(graph: Any, m: np.ndarray, u: np.ndarray, known: np.ndarra
     halt = np.full((e, 2), np.inf)
     if e == 0:
         return xy, feat, halt
+    m = np.asarray(m, np.float64)
+    u = np.asarray(u, np.float64)
+    speed = np.asarray(speed, np.float64)
     # the queries: each event's heading, and the reversed one where its sign is unknown (as route_prior_one)
-    who, sign, h = [], [], []
-    for i in range(e):
-        u_map = m[i, :2, :2] @ u[i]
-        for sg in ((1.0,) if known[i] else (1.0, -1.0)):
-            who.append(i)
-            sign.append(sg)
-            h.append(float(np.arctan2(sg * u_map[1], sg * u_map[0])))
-    who_a = np.asarray(who)
-    lane, dist = lanes.match_lanes(graph, m[who_a, :2, 2], np.asarray(h))
-    hits: list[tuple[float, int, float]] = [(1.0, -1, np.inf)] * e
-    for j, i in enumerate(who):  # the nearer lane; a tie keeps the first sign (route_prior_one: strictly nearer)
-        if lane[j] >= 0 and (hits[i][1] < 0 or dist[j] < hits[i][2]):
-            hits[i] = (sign[j], int(lane[j]), float(dist[j]))
-    for i in range(e):
+    u_map = (m[:, :2, :2] @ u[:, :, None])[:, :, 0]
+    two = ~np.asarray(known, bool)
+    who = np.repeat(np.arange(e), np.where(two, 2, 1))
+    sign = np.ones(len(who))
+    sign[1:][who[1:] == who[:-1]] = -1.0
+    h = np.arctan2(sign * u_map[who, 1], sign * u_map[who, 0])
+    lane, dist = lanes.match_lanes(graph, m[who, :2, 2], h)
+    best = np.full(e, -1)  # the chosen query per event: the nearer lane; a tie keeps the first sign
+    for j, i in enumerate(who.tolist()):
+        if lane[j] >= 0 and (best[i] < 0 or dist[j] < dist[best[i]]):
+            best[i] = j
+    s = np.arange(ROUTE_POINTS) * ROUTE_STEP_M
+    feat[:, 1] = 1.0
+    none = best < 0
+    xy[none] = (s[None, :, None] * u[none][:, None, :]).astype(np.float32)  # no lane: the ray along the heading
+    ev = np.flatnonzero(~none)
+    if not len(ev):
+        return xy, feat, halt
+    q_of = best[ev]
+    for i in _join_batch(graph, m[ev], h[q_of], lane[q_of], speed[ev], [tl[i] for i in ev], s, xy, feat, halt,
+                         ev).tolist():
+        j = int(best[i])
         xy[i], feat[i], halt[i] = route_prior_one(graph, m[i], u[i], bool(known[i]), float(speed[i]), tl[i],
-                                                  hit=hits[i])
+                                                  hit=(float(sign[j]), int(lane[j]), float(dist[j])))
     return xy, feat, halt
+
+
+def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.ndarray, speed: np.ndarray,
+                tl: list[str], s: np.ndarray, xy: np.ndarray, feat: np.ndarray, halt: np.ndarray, ev: np.ndarray
+                ) -> np.ndarray:
+    """The route prior of the matched events ``ev`` (rows of ``xy``, ``feat``, ``halt``, written in place):
+    map transforms m (N, 3, 3), headings hd (N,) rad (map frame), matched lanes (N,), speeds (N,) m/s and
+    ``tl_state`` (N,); ``rules_route`` then ``route_prior_one``, as arrays. Returns the events (of ``ev``) on
+    their lane's centreline and aligned with it, whose rows the caller computes with ``route_prior_one``."""
+    n = len(m)
+    ar = np.arange(n)
+    p = np.ascontiguousarray(m[:, :2, 2])
+    # the projection onto the start of the lane path (``_project`` onto ``_route_start``)
+    lanes_u, g = np.unique(lane, return_inverse=True)
+    seg = [_start_segments(graph, int(k)) for k in lanes_u]
+    a_, ab_, ln_, den_ = (_pad([x[j] for x in seg], 1.0) for j in range(4))
+    cum_ = _pad([x[4] for x in seg])
+    valid = np.arange(a_.shape[1])[None, :] < np.array([len(x[0]) for x in seg])[:, None]
+    uu = np.clip(((p[:, None, :] - a_[g]) * ab_[g]).sum(-1) / den_[g], 0, 1)
+    dd = a_[g] + uu[..., None] * ab_[g] - p[:, None, :]
+    dd = np.where(valid[g], np.hypot(dd[..., 0], dd[..., 1]), np.inf)
+    k = np.argmin(dd, 1)
+    s0 = cum_[g, k] + uu[ar, k] * ln_[g, k]
+    # the lanes ahead (per event: the walk along the successors) and their lane paths, shared where equal
+    need = ROUTE_LENGTH_M + 5.0 + lanes.JOIN_MAX_M
+    paths: dict[int, int] = {}
+    shared: list[tuple[Any, ...]] = []
+    ki = np.empty(n, np.int64)
+    for r, (ln0, s00, h0) in enumerate(zip(lane.tolist(), s0.tolist(), hd.tolist())):
+        sh = lanes.lane_path_of(graph, lanes.lane_sequence(graph, ln0, s00, h0, need), need)
+        ki[r] = paths.setdefault(id(sh), len(shared))
+        if ki[r] == len(shared):
+            shared.append(sh)
+    lp = _pad([x[0] for x in shared])
+    lcum = _pad([x[1] for x in shared])
+    lnum = np.array([len(x[0]) for x in shared])
+    # Frenet frame at the projection; one Newton step (rules_route)
+    hm = _H_M
+    q = _interp_rows(lcum, lp, lnum, ki, np.stack([s0 + hm, s0 - hm, s0], 1))
+    t0 = lanes._unit(q[:, 0] - q[:, 1])
+    s0 = s0 + _dot(p - q[:, 2], t0)
+    q = _interp_rows(lcum, lp, lnum, ki, np.stack([s0 + hm, s0 - hm, s0], 1))
+    c0 = q[:, 2]
+    t0 = lanes._unit(q[:, 0] - q[:, 1])
+    l0 = _dot(p - c0, np.stack([-t0[:, 1], t0[:, 0]], -1))
+    psi = np.arctan2(t0[:, 1], t0[:, 0])
+    lim = np.radians(lanes.JOIN_MAX_ANGLE_DEG)
+    dpsi = np.clip(lanes._wrap(hd - psi), -lim, lim)
+    slope = np.tan(dpsi)
+    # join_length, elementwise
+    v = np.maximum(speed, 0.0)
+    mabs = np.abs(slope)
+    acc = lanes.JOIN_LAT_ACC_MPS2
+    t_j = (4 * mabs * v + np.sqrt(16 * mabs * mabs * v * v + 24 * acc * np.abs(l0))) / (2 * acc)
+    join = np.clip(lanes.JOIN_MIN_M + np.maximum(lanes.JOIN_TIME_S, t_j) * v, lanes.JOIN_MIN_M, lanes.JOIN_MAX_M)
+    # the join's samples, padded to the longest (u = 1 beyond a row's end)
+    nlin = np.maximum(10, np.ceil(join / 0.5).astype(np.int64))
+    nb = 4 + nlin
+    smp = [_join_samples(int(x)) for x in nlin]
+    u_ = _pad([x[0] for x in smp], 1.0)
+    h00 = _pad([x[1] for x in smp])
+    h10 = _pad([x[2] for x in smp])
+    w_nb = u_.shape[1]
+    blend_s = s0[:, None] + join[:, None] * u_
+    ds = np.diff(np.concatenate([s0[:, None], blend_s], 1), axis=1)
+    mid_s = blend_s - ds / 2
+    # every point the join reads of the lane path in one interpolation, and the centreline ahead (features)
+    q = _interp_rows(lcum, lp, lnum, ki, np.concatenate(
+        [blend_s + hm, blend_s - hm, mid_s + hm, mid_s - hm, blend_s, s0[:, None] + s[None, :]], 1))
+    qb = [q[:, j * w_nb:(j + 1) * w_nb] for j in range(5)]
+    tan = lanes._unit(qb[0] - qb[1])
+    nrm = np.stack([-tan[..., 1], tan[..., 0]], -1)
+    smooth = c0[:, None, :] + np.cumsum(lanes._unit(qb[2] - qb[3]) * ds[..., None], axis=1)
+    centre = h00[..., None] * smooth + (1 - h00)[..., None] * qb[4]
+    base = centre + (h00 * l0[:, None])[..., None] * nrm
+    w = (h10 * join[:, None])[..., None] * nrm
+    a = psi + dpsi
+    hv = np.stack([np.cos(a), np.sin(a)], -1)
+
+    def cross(x: np.ndarray) -> np.ndarray:
+        return x[:, 0] * hv[:, 1] - x[:, 1] * hv[:, 0]
+
+    cw = cross(w[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m0 = np.where(np.abs(cw) > 1e-12, -cross(base[:, 0] - p) / cw, slope)
+    bad = ~np.isfinite(m0) | (np.abs(m0) > 2.0)
+    m0 = np.where(bad, 0.0, m0)
+    bad |= _dot(base[:, 0] - p + m0[:, None] * w[:, 0], hv) <= 0.0
+    m0 = np.where(bad, slope, m0)
+    blend = base + m0[:, None, None] * w
+    # the joined path: t0 position, the join, the lane path's vertices beyond it
+    after = np.empty(n, np.int64)
+    thr = (s0 + join + 1e-6).tolist()
+    ln_l = lnum.tolist()
+    for r, kk in enumerate(ki.tolist()):
+        after[r] = np.searchsorted(lcum[kk, :ln_l[kk]], thr[r], side="right")
+    plen = 1 + nb + lnum[ki] - after
+    col = np.minimum(np.arange(plen.max())[None, :], plen[:, None] - 1)
+    src = np.concatenate([p, blend.reshape(-1, 2), lp.reshape(-1, 2)])
+    nbc = nb[:, None]
+    idx = np.where(col == 0, ar[:, None], np.where(
+        col <= nbc, n + ar[:, None] * w_nb + col - 1,
+        n + n * w_nb + ki[:, None] * lp.shape[1] + after[:, None] + col - 1 - nbc))
+    path = src[idx]
+    dp = np.diff(path, axis=1)
+    arc = np.concatenate([np.zeros((n, 1)), np.cumsum(np.hypot(dp[..., 0], dp[..., 1]), axis=1)], 1)
+    pts = _interp_rows(arc, path, plen, ar, np.broadcast_to(s, (n, len(s))))
+    xy[ev] = ((pts - p[:, None, :]) @ m[:, :2, :2]).astype(np.float32)  # map -> raster: Rᵀ (p − t)
+    feat[ev, 0] = 1.0
+    # the stop lines ahead (located on the lane path, carried to the joined path's arc length: path_arc)
+    pr, sl, is_tl = [], [], []
+    s0l = s0.tolist()
+    for r, kk in enumerate(ki.tolist()):
+        lane_path, _, stops, proj = shared[kk]
+        for mid, tl_line in stops:
+            hit = proj.get(id(mid))
+            if hit is None:
+                hit = proj[id(mid)] = lanes._project(mid, lane_path)
+            if hit[1] < 3.0 and hit[0] - s0l[r] >= 0.5:
+                pr.append(r)
+                sl.append(hit[0])
+                is_tl.append(tl_line)
+    if pr:
+        pra, sla = np.array(pr), np.array(sl)
+        kl = np.concatenate([s0[:, None], blend_s], 1)
+        kp = arc[:, :kl.shape[1], None]
+        last_l, last_p = kl[pra, nb[pra]], kp[pra, nb[pra], 0]
+        d_arc = np.where(sla > last_l, last_p + (sla - last_l),
+                         _interp_rows(kl, kp, nb + 1, pra, sla[:, None])[:, 0, 0]).tolist()
+        d_stop = [np.inf] * n
+        kind = [""] * n
+        halts = [[np.inf, np.inf] for _ in range(n)]
+        for r, d, tl_line in zip(pr, d_arc, is_tl):
+            if d < d_stop[r]:
+                d_stop[r], kind[r] = d, ("tl" if tl_line else "sign")
+            if not tl_line:
+                halts[r][1] = min(halts[r][1], d)
+            elif tl[r] == "stop":
+                halts[r][0] = min(halts[r][0], d)
+        halt[ev] = halts
+        for r in set(pr):
+            f = feat[ev[r]]
+            f[1] = min(d_stop[r], 50.0) / 50.0
+            f[2] = float(kind[r] == "tl" and tl[r] == "stop")
+            f[3] = float(kind[r] == "sign")
+            f[4] = float(kind[r] == "tl" and tl[r] in ("go", "yield"))
+    # the road's heading change ahead, along the centreline from the projection (not the join)
+    seg_l = np.diff(q[:, 5 * w_nb:], axis=1)
+    ang = np.arctan2(seg_l[..., 1], seg_l[..., 0])
+    a0 = ang[:, 0]
+    for j, (s_m, c) in enumerate(((15.0, 5), (30.0, 6))):
+        kk = min(int(s_m / ROUTE_STEP_M), ang.shape[1] - 1)
+        d = np.arctan2(np.sin(ang[:, kk] - a0), np.cos(ang[:, kk] - a0))
+        feat[ev, c] = np.sin(d)
+        if j == 1:
+            feat[ev, 7] = 1.0 - np.cos(d)
+    # on the centreline and aligned, rules_route keeps the lane's own vertices: left to route_prior_one (rare)
+    return ev[(np.abs(l0) < 1e-9) & (np.abs(dpsi) < 1e-9)]
