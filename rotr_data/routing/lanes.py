@@ -17,6 +17,7 @@ Nothing here depends on the driving side (``driving_side`` infers it from a map'
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -118,6 +119,16 @@ def _wrap(a: np.ndarray | float) -> Any:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def _wrap_float(a: float) -> float:
+    """``_wrap`` of one angle (rad) in Python floats: the same value (Python's float ``%`` rounds as numpy's)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _allclose2(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.allclose(a, b)`` (rtol 1e-5, atol 1e-8) of two points, in Python floats: the same answer."""
+    return all(x == y or abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(a.tolist(), b.tolist()))
+
+
 def _project(p: np.ndarray, line: np.ndarray) -> tuple[float, float]:
     """(arc length of the projection of p onto polyline (P, 2), distance)."""
     a, b = line[:-1], line[1:]
@@ -179,46 +190,73 @@ def match_lane(graph: LaneGraph, p: np.ndarray, heading: float) -> tuple[int, fl
     return int(graph.seg_lane[k]), float(d[k])
 
 
-def match_lanes(graph: LaneGraph, p: np.ndarray, heading: np.ndarray, *, chunk: int = 1 << 20
-                ) -> tuple[np.ndarray, np.ndarray]:
+GRID_CELL_M = 20.0
+"""Cell size (m) of the grid that finds the segments near a query (``match_lanes``)."""
+
+
+def _segment_grid(graph: LaneGraph) -> tuple[np.ndarray, ...]:
+    """The segments' directions ab, max(|ab|², 1e-12), headings (rad), and a grid of ``GRID_CELL_M`` cells
+    listing every segment whose bounding box, grown by 3 m, reaches into the cell: sorted cell keys, the start
+    of each cell's run in the segment list, and the list (memoized per graph)."""
+    hit = graph.memo.get("segment_grid")
+    if hit is None:
+        a, b = graph.seg_a, graph.seg_b
+        ab = b - a
+        den = np.maximum((ab ** 2).sum(1), 1e-12)
+        seg_dir = np.arctan2(ab[:, 1], ab[:, 0])
+        margin = 3.0 + 1e-6  # the closest point lies in the box up to rounding
+        lo = np.floor((np.minimum(a, b) - margin) / GRID_CELL_M).astype(np.int64)
+        hi = np.floor((np.maximum(a, b) + margin) / GRID_CELL_M).astype(np.int64)
+        ny = hi[:, 1] - lo[:, 1] + 1
+        cnt = (hi[:, 0] - lo[:, 0] + 1) * ny
+        seg = np.repeat(np.arange(len(a)), cnt)
+        local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        key = _cell_key(lo[seg, 0] + local // ny[seg], lo[seg, 1] + local % ny[seg])
+        order = np.argsort(key, kind="stable")
+        keys, start = np.unique(key[order], return_index=True)
+        hit = graph.memo["segment_grid"] = (ab, den, seg_dir, keys, np.append(start, len(key)), seg[order])
+    return hit
+
+
+def _cell_key(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    """One int64 per grid cell (cell indices within ±2²⁰)."""
+    return (cx + (1 << 20)) * (1 << 21) + (cy + (1 << 20))
+
+
+def match_lanes(graph: LaneGraph, p: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``match_lane`` for many queries at once: p (Q, 2) m, heading (Q,) rad (map frame) -> lane index (Q,)
     int64 (−1: none) and distance (Q,) m (inf: none), equal to ``match_lane`` query by query (the same
     elementwise arithmetic; the same tie rule: the first segment in map order). Only the (query, segment)
-    pairs whose segment bounding box lies within 3 m of the query are evaluated (a segment farther away cannot
-    be within 3 m), ``chunk`` of them at a time."""
+    pairs whose segment's grown bounding box reaches into the query's grid cell are evaluated
+    (``_segment_grid``: a segment farther away cannot be within 3 m)."""
     q = len(p)
     lane = np.full(q, -1, np.int64)
     dist = np.full(q, np.inf)
     if len(graph.seg_a) == 0 or q == 0:
         return lane, dist
-    a, b = graph.seg_a, graph.seg_b
-    ab = b - a
-    den = np.maximum((ab ** 2).sum(1), 1e-12)
-    seg_dir = np.arctan2(ab[:, 1], ab[:, 0])
-    margin = 3.0 + 1e-6  # the closest point lies in the box up to rounding
-    lo, hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
-    # Queries sorted by x, so the segments near a block of queries are found by one box test per block.
-    order = np.argsort(p[:, 0], kind="stable")
-    block = max(1, min(q, chunk // max(len(a), 1)))
-    for i0 in range(0, q, block):
-        qi = order[i0:i0 + block]
-        pq = p[qi]
-        near = ((pq[:, None, 0] > lo[None, :, 0]) & (pq[:, None, 0] < hi[None, :, 0])
-                & (pq[:, None, 1] > lo[None, :, 1]) & (pq[:, None, 1] < hi[None, :, 1]))
-        r, k = np.nonzero(near)
-        if not len(r):
-            continue
-        pr = pq[r]
-        u = np.clip(((pr - a[k]) * ab[k]).sum(1) / den[k], 0, 1)
-        d = np.hypot(*(a[k] + u[:, None] * ab[k] - pr).T)
-        ok = (d < 3.0) & (np.abs(_wrap(seg_dir[k] - heading[qi][r])) < np.radians(60))
-        r, k, d = r[ok], k[ok], d[ok]
-        if not len(r):
-            continue
-        best = np.lexsort((k, d, r))  # per query: the nearest, then the first segment
-        first = best[np.r_[True, r[best][1:] != r[best][:-1]]]
-        lane[qi[r[first]]] = graph.seg_lane[k[first]]
-        dist[qi[r[first]]] = d[first]
+    a = graph.seg_a
+    ab, den, seg_dir, keys, start, segs = _segment_grid(graph)
+    cell = np.floor(np.asarray(p, np.float64) / GRID_CELL_M).astype(np.int64)
+    qk = _cell_key(cell[:, 0], cell[:, 1])
+    pos = np.minimum(np.searchsorted(keys, qk), len(keys) - 1)
+    found = keys[pos] == qk
+    lo = np.where(found, start[pos], 0)
+    cnt = np.where(found, start[pos + 1] - lo, 0)
+    r = np.repeat(np.arange(q), cnt)
+    if not len(r):
+        return lane, dist
+    k = segs[np.repeat(lo, cnt) + np.arange(len(r)) - np.repeat(np.cumsum(cnt) - cnt, cnt)]
+    pr = p[r]
+    u = np.clip(((pr - a[k]) * ab[k]).sum(1) / den[k], 0, 1)
+    d = np.hypot(*(a[k] + u[:, None] * ab[k] - pr).T)
+    ok = (d < 3.0) & (np.abs(_wrap(seg_dir[k] - heading[r])) < np.radians(60))
+    r, k, d = r[ok], k[ok], d[ok]
+    if not len(r):
+        return lane, dist
+    best = np.lexsort((k, d, r))  # per query: the nearest, then the first segment
+    first = best[np.r_[True, r[best][1:] != r[best][:-1]]]
+    lane[r[first]] = graph.seg_lane[k[first]]
+    dist[r[first]] = d[first]
     return lane, dist
 
 
@@ -334,7 +372,7 @@ def _chord_angle(graph: LaneGraph, lane: int) -> Any:
     hit = graph.memo.get(key)
     if hit is None:
         c = graph.lines[lane][-1] - graph.lines[lane][0]
-        hit = graph.memo[key] = np.arctan2(c[1], c[0])
+        hit = graph.memo[key] = float(np.arctan2(c[1], c[0]))
     return hit
 
 
@@ -345,7 +383,7 @@ def _route_step(graph: LaneGraph, prev: int, cur: int) -> tuple[np.ndarray, floa
     hit = graph.memo.get(key)
     if hit is None:
         end = graph.lines[prev][-1:]
-        piece = graph.lines[cur][1:] if np.allclose(graph.lines[cur][0], end[-1]) else graph.lines[cur]
+        piece = graph.lines[cur][1:] if _allclose2(graph.lines[cur][0], end[-1]) else graph.lines[cur]
         add = float(np.hypot(*np.diff(np.concatenate([end, piece]), axis=0).T).sum())
         hit = graph.memo[key] = (piece, add)
     return hit
@@ -363,8 +401,8 @@ def lane_sequence(graph: LaneGraph, lane: int, s0: float, heading: float, need: 
         cands = [s for s in graph.successors[cur] if s not in seen and len(graph.lines[s]) >= 2]
         if not cands:
             break
-        ang = [abs(_wrap(_chord_angle(graph, s) - heading)) for s in cands]
-        prev, cur = cur, cands[int(np.argmin(ang))]
+        ang = [abs(_wrap_float(_chord_angle(graph, s) - heading)) for s in cands]
+        prev, cur = cur, cands[ang.index(min(ang))]  # the first of the best aligned, as np.argmin
         seen.add(cur)
         seq.append(cur)
         total += _route_step(graph, prev, cur)[1]
