@@ -393,20 +393,42 @@ def lane_sequence(graph: LaneGraph, lane: int, s0: float, heading: float, need: 
     """The lanes of the lane path from ``lane`` (module docstring: Lane path) for a target projecting at arc
     length ``s0`` (m) on its start (``_route_start``) with ``heading`` (rad): successors are followed until the
     path reaches ``need`` m beyond s0 or ends."""
+    succ, chord = _walk_tables(graph)
+    steps = graph.memo.setdefault("step_lengths", {})
     total = _route_start(graph, lane)[2]
     seq = [lane]
     seen = {lane}
     cur = lane
+    pi, two_pi = math.pi, 2 * math.pi
     while total - s0 < need:
-        cands = [s for s in graph.successors[cur] if s not in seen and len(graph.lines[s]) >= 2]
-        if not cands:
+        nxt, best = -1, math.inf
+        for c in succ[cur]:  # the first of the best aligned (``_wrap`` in Python floats: the same values)
+            if c not in seen:
+                a = abs((chord[c] - heading + pi) % two_pi - pi)
+                if nxt < 0 or a < best:
+                    nxt, best = c, a
+        if nxt < 0:
             break
-        ang = [abs(_wrap_float(_chord_angle(graph, s) - heading)) for s in cands]
-        prev, cur = cur, cands[ang.index(min(ang))]  # the first of the best aligned, as np.argmin
+        prev, cur = cur, nxt
         seen.add(cur)
         seq.append(cur)
-        total += _route_step(graph, prev, cur)[1]
+        add = steps.get((prev, cur))
+        if add is None:
+            add = steps[(prev, cur)] = _route_step(graph, prev, cur)[1]
+        total += add
     return tuple(seq)
+
+
+def _walk_tables(graph: LaneGraph) -> tuple[list[list[int]], list[float]]:
+    """Per lane: its successors with at least two centreline points, and its chord direction
+    (``_chord_angle``), as Python lists for ``lane_sequence`` (memoized per graph)."""
+    hit = graph.memo.get("walk")
+    if hit is None:
+        succ = [[c for c in graph.successors[j] if len(graph.lines[c]) >= 2] for j in range(len(graph.lines))]
+        ends = np.array([(ln[0], ln[-1]) if len(ln) else np.zeros((2, 2)) for ln in graph.lines]).reshape(-1, 2, 2)
+        c = ends[:, 1] - ends[:, 0]  # elementwise as _chord_angle
+        hit = graph.memo["walk"] = (succ, np.arctan2(c[:, 1], c[:, 0]).tolist())
+    return hit
 
 
 def lane_path_of(graph: LaneGraph, seq: tuple[int, ...], need: float

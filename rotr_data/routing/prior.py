@@ -135,24 +135,17 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _interp_rows(xp: np.ndarray, fp: np.ndarray, n: np.ndarray, rows: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``np.interp`` of many polylines at once, with its arithmetic: the values (R, Q, D) at x (R, Q) along
-    polyline ``rows[r]`` of knots xp (K, P) (non-decreasing; the first ``n[k]`` ≥ 2 of row k are its knots) with
-    values fp (K, P, D): fp[0] below the first knot, the last value at or beyond the last knot, fp[j] at a knot,
-    else slope·(x − xp[j]) + fp[j], slope = (fp[j+1] − fp[j]) / (xp[j+1] − xp[j]), xp[j] < x < xp[j+1]."""
-    j = np.empty(x.shape, np.int64)
+    """``np.interp`` along many polylines: the values (R, Q, D) at x (R, Q) along polyline ``rows[r]`` of knots
+    xp (K, P) (the first ``n[k]`` of row k) with values fp (K, P, D), one ``np.interp`` per row and value (its
+    C loop is faster than the same arithmetic over padded arrays)."""
     nl = n.tolist()
-    for r, k in enumerate(rows.tolist()):  # one search per row (np.interp's bracket: side right, minus one)
-        j[r] = np.searchsorted(xp[k, :nl[k]], x[r], side="right")
-    j -= 1
-    rr = rows[:, None]
-    nr = n[rr]
-    jc = np.clip(j, 0, nr - 2)
-    x0, x1 = xp[rr, jc], xp[rr, jc + 1]
-    f0, f1 = fp[rr, jc], fp[rr, jc + 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
-    out = np.where(((j < 0) | (x0 == x))[..., None], f0, out)
-    return np.where((j >= nr - 1)[..., None], fp[rr, nr - 1], out)
+    fpt = np.ascontiguousarray(np.moveaxis(fp, -1, 1))  # (K, D, P): each value's knots contiguous
+    out = np.empty((len(rows), fp.shape[-1], x.shape[1]))
+    for r, k in enumerate(rows.tolist()):
+        c = xp[k, :nl[k]]
+        for d in range(fp.shape[-1]):
+            out[r, d] = np.interp(x[r], c, fpt[k, d, :nl[k]])
+    return np.moveaxis(out, 1, 2)
 
 
 def _start_segments(graph: lanes.LaneGraph, lane: int) -> tuple[np.ndarray, ...]:
