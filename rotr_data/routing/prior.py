@@ -58,14 +58,21 @@ def headings(batch: dict, info: Any, to_numpy: Callable[[Any], np.ndarray] = np.
         w = layers.shape[-1]
         extent = float(info.extent_m)
         res = extent / w
-        for i in rest:  # few events: stopped, with no history displacement
-            pix = np.flatnonzero((layers[i, -1].reshape(-1) >> DYN_TARGET_SHIFT) & 1)
-            if len(pix) < 2:
+        # few events (stopped, with no history displacement): their target pixels in one pass, then the long
+        # axis of each (one eigh for all)
+        bits = np.asarray(layers[rest, -1]).reshape(len(rest), -1) & (1 << DYN_TARGET_SHIFT)
+        ev, pix = np.nonzero(bits)
+        ends = np.searchsorted(ev, np.arange(len(rest) + 1))
+        cov, who = [], []
+        for j, i in enumerate(rest.tolist()):
+            if ends[j + 1] - ends[j] < 2:
                 continue
-            p = _pixel_xy(pix, w, res, extent)
+            p = _pixel_xy(pix[ends[j]:ends[j + 1]], w, res, extent)
             p = p - p.mean(0)
-            _, evecs = np.linalg.eigh(p.T @ p)
-            u[i] = evecs[:, -1]
+            cov.append(p.T @ p)
+            who.append(i)
+        if cov:
+            u[who] = np.linalg.eigh(np.stack(cov))[1][:, :, -1]
     return u, known
 
 
@@ -160,6 +167,20 @@ def _start_segments(graph: lanes.LaneGraph, lane: int) -> tuple[np.ndarray, ...]
         ln = np.hypot(ab[:, 0], ab[:, 1])
         hit = graph.memo[key] = (a, ab, ln, np.maximum(ln ** 2, 1e-12), np.concatenate([[0.0], np.cumsum(ln)]))
     return hit
+
+
+def _project_many(pts: np.ndarray, line: np.ndarray) -> list[tuple[float, float]]:
+    """``_project(p, line)`` of each point p of pts (M, 2): (arc length, distance), with its arithmetic."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    ln = np.hypot(ab[:, 0], ab[:, 1])
+    u = np.clip(((pts[:, None, :] - a) * ab).sum(-1) / np.maximum(ln ** 2, 1e-12), 0, 1)
+    d = a + u[..., None] * ab - pts[:, None, :]
+    d = np.hypot(d[..., 0], d[..., 1])
+    k = np.argmin(d, 1)
+    ar = np.arange(len(pts))
+    s = np.concatenate([[0.0], np.cumsum(ln)])[k] + u[ar, k] * ln[k]
+    return list(zip(s.tolist(), d[ar, k].tolist()))
 
 
 def _pad(rows: list[np.ndarray], fill: float = 0.0) -> np.ndarray:
@@ -337,14 +358,17 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
     xy[ev] = ((pts - p[:, None, :]) @ m[:, :2, :2]).astype(np.float32)  # map -> raster: Rᵀ (p − t)
     feat[ev, 0] = 1.0
     # the stop lines ahead (located on the lane path, carried to the joined path's arc length: path_arc)
+    for lane_path, _, stops, proj in shared:  # the lines not yet located on their lane path, at once
+        todo = [mid for mid, _ in stops if id(mid) not in proj]
+        if todo:
+            for mid, hit in zip(todo, _project_many(np.array(todo), lane_path)):
+                proj[id(mid)] = hit
     pr, sl, is_tl = [], [], []
     s0l = s0.tolist()
     for r, kk in enumerate(ki.tolist()):
-        lane_path, _, stops, proj = shared[kk]
+        _, _, stops, proj = shared[kk]
         for mid, tl_line in stops:
-            hit = proj.get(id(mid))
-            if hit is None:
-                hit = proj[id(mid)] = lanes._project(mid, lane_path)
+            hit = proj[id(mid)]
             if hit[1] < 3.0 and hit[0] - s0l[r] >= 0.5:
                 pr.append(r)
                 sl.append(hit[0])
