@@ -284,3 +284,52 @@ def test_stored_route_prior_equals_the_per_event_one(dataset: Path) -> None:
     # the stored path is the one that matched lanes (not all rays)
     b = next(iter(src.batches("train", 64)))
     assert (b["route_feat"][:, 0] == 1).any()
+
+
+def test_batched_route_prior_equals_the_per_event_one_on_every_branch(dataset: Path) -> None:
+    """``route_prior_batch`` (the joins and resampling of many events as padded arrays) gives, bit for bit, what
+    ``route_prior_one`` gives event by event, in one batch mixing every branch: targets on a centreline and
+    aligned with it (the lane's own vertices), off it at angles up to the join's clip, a heading sign unknown,
+    no lane near, standing and fast (joins of every length), each light state."""
+    from rotr_data.canonical import read_map
+    from rotr_data.routing.prior import route_prior_batch, route_prior_one
+
+    mdir = next(p for p in sorted((dataset / "canonical" / "maps").iterdir()) if (p / "map.json").is_file())
+    vm = read_map(mdir)
+    graph = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
+    rng = np.random.default_rng(3)
+    seg = graph.seg_b - graph.seg_a
+    long = np.flatnonzero(np.hypot(seg[:, 0], seg[:, 1]) > 2.0)
+    ms, us, known, speed, tl = [], [], [], [], []
+    for j, k in enumerate(rng.choice(long, 60)):
+        psi = float(np.arctan2(seg[k, 1], seg[k, 0]))
+        p = 0.5 * (graph.seg_a[k] + graph.seg_b[k])
+        aligned = j % 4 == 0
+        if not aligned:
+            p = p + rng.normal(scale=1.0, size=2)
+            psi += float(rng.uniform(-0.9, 0.9))
+        if j % 7 == 3:
+            p = p + 500.0  # no lane near
+        rot = 0.0 if aligned else float(rng.uniform(-np.pi, np.pi))  # the raster frame's rotation
+        m = np.eye(3)
+        m[:2, :2] = [[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]]
+        m[:2, 2] = p
+        ms.append(m)
+        us.append(m[:2, :2].T @ [np.cos(psi), np.sin(psi)] if not aligned else np.array([np.cos(psi), np.sin(psi)]))
+        known.append(float(j % 5 != 1))
+        speed.append(float((0.0, 0.3, 4.0, 12.0, 30.0)[j % 5]))
+        tl.append(("", "stop", "go", "yield")[j % 4 if j % 3 else 1])
+    m_a, u_a, k_a, v_a = np.stack(ms), np.stack(us), np.array(known), np.array(speed)
+    xy, feat, halt = route_prior_batch(graph, m_a, u_a, k_a, v_a, tl)
+    fresh = B.LaneGraph(**{f: getattr(graph, f) for f in ("ids", "lines", "successors", "stops", "seg_a", "seg_b",
+                                                         "seg_lane", "seg_s")})  # an empty memo
+    for i in range(len(ms)):
+        want = route_prior_one(fresh, m_a[i], u_a[i], bool(k_a[i]), float(v_a[i]), tl[i])
+        assert np.array_equal(xy[i], want[0]) and np.array_equal(feat[i], want[1]), i
+        assert np.array_equal(halt[i], want[2]), i
+    # every branch was taken: matched and not, on the centreline and aligned (offset exactly 0), stop lines
+    assert 0 < int(feat[:, 0].sum()) < len(ms)
+    on_lane = [B.rules_route(fresh, m_a[i, :2, 2].copy(), float(np.arctan2(u_a[i, 1], u_a[i, 0])), 85.0,
+                             speed=float(v_a[i])) for i in range(0, len(ms), 4)]
+    assert any(r is not None and r.offset_m == 0.0 for r in on_lane)
+    assert (feat[:, 1] < 1).any()
