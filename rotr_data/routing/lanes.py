@@ -421,12 +421,17 @@ def lane_sequence(graph: LaneGraph, lane: int, s0: float, heading: float, need: 
 
 def _walk_tables(graph: LaneGraph) -> tuple[list[list[int]], list[float]]:
     """Per lane: its successors with at least two centreline points, and its chord direction
-    (``_chord_angle``), as Python lists for ``lane_sequence`` (memoized per graph)."""
+    (``_chord_angle``, the same values: from its first segment's start to its last one's end), as Python lists
+    for ``lane_sequence`` (memoized per graph)."""
     hit = graph.memo.get("walk")
     if hit is None:
-        succ = [[c for c in graph.successors[j] if len(graph.lines[c]) >= 2] for j in range(len(graph.lines))]
-        ends = np.array([(ln[0], ln[-1]) if len(ln) else np.zeros((2, 2)) for ln in graph.lines]).reshape(-1, 2, 2)
-        c = ends[:, 1] - ends[:, 0]  # elementwise as _chord_angle
+        nl = len(graph.lines)
+        first = np.searchsorted(graph.seg_lane, np.arange(nl))
+        last = np.searchsorted(graph.seg_lane, np.arange(nl), side="right") - 1
+        has = (last >= first).tolist()  # lanes of two points or more
+        c = graph.seg_b[np.maximum(last, 0)] - graph.seg_a[np.minimum(first, max(len(graph.seg_a) - 1, 0))] \
+            if len(graph.seg_a) else np.zeros((nl, 2))
+        succ = [[x for x in graph.successors[j] if has[x]] for j in range(nl)]
         hit = graph.memo["walk"] = (succ, np.arctan2(c[:, 1], c[:, 0]).tolist())
     return hit
 

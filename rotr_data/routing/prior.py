@@ -60,8 +60,8 @@ def headings(batch: dict, info: Any, to_numpy: Callable[[Any], np.ndarray] = np.
         res = extent / w
         # few events (stopped, with no history displacement): their target pixels in one pass, then the long
         # axis of each (one eigh for all)
-        bits = np.asarray(layers[rest, -1]).reshape(len(rest), -1) & (1 << DYN_TARGET_SHIFT)
-        ev, pix = np.nonzero(bits)
+        target = (np.asarray(layers[rest, -1]).reshape(len(rest), -1) & (1 << DYN_TARGET_SHIFT)) != 0
+        ev, pix = np.nonzero(target)  # (a boolean mask: nonzero is much faster on it than on the bytes)
         ends = np.searchsorted(ev, np.arange(len(rest) + 1))
         cov, who = [], []
         for j, i in enumerate(rest.tolist()):
