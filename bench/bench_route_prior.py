@@ -1,5 +1,5 @@
 """Route prior per event: the rasterize stage's batched pass (``rotr_data.raster.route``, one lane match for a
-chunk of a log's events, then each event's join and resampling) beside the per-event path that reads the canonical
+chunk of a log's events, then their joins and resampling as arrays) beside the per-event path that reads the canonical
 maps at training time (``rotr_model.context.RoutePrior``, what v1 shards still use), in the same run, on the same
 events, on one core. Both start each repeat from a fresh lane graph per map (its memo of lane paths empty) that is
 already built (the graph build, once per map and process in both, is printed apart; the stage's timing includes

@@ -5,7 +5,13 @@ shards: the Rules follower's joined path (:func:`rotr_data.routing.lanes.rules_r
 ``rotr_model.context``'s module docstring).
 
 :func:`route_prior_one` computes one event; :func:`route_prior_batch` the events of one map at once, equal to it
-event by event, bit for bit.
+event by event, bit for bit. How the batched pass keeps every bit: elementwise operations round alike in any array
+shape; the sums of two products stay reductions along the last axis of length 2 and the cumulative sums run along
+each row (sequential, as on one event's array); each dot product of two 2-vectors is a stacked ``matmul`` (one
+BLAS dot per row, as ``a @ b``, whose multiply-adds may be fused, which an elementwise ``a·b`` sum would not
+reproduce); interpolation is ``np.interp`` per row; the join's sample parameters are computed once per sample
+count, as ``rules_route`` computes them; a target on its lane's centreline and aligned with it is left to
+``route_prior_one``.
 """
 
 from __future__ import annotations
@@ -210,7 +216,7 @@ def route_prior_batch(graph: Any, m: np.ndarray, u: np.ndarray, known: np.ndarra
     event's lane match (both heading signs where the sign is unknown) in one batched pass
     (:func:`~rotr_data.routing.lanes.match_lanes`), then the joins and resampling of all matched events as
     padded arrays (``rules_route``'s and ``route_prior_one``'s arithmetic, step by step; per event only the
-    walk along the lane successors and the bracket searches of the interpolations). m (E, 3, 3), u (E, 2),
+    walk along the lane successors and one ``np.interp`` per polyline and coordinate). m (E, 3, 3), u (E, 2),
     known (E,), speed (E,) m/s, tl (E,) -> route_xy (E, ROUTE_POINTS, 2) float32, route features
     (E, ROUTE_FEATURES) float32, halt distances (E, 2) m (``RoutePrior.batch``)."""
     e = len(m)
