@@ -68,13 +68,14 @@ def headings(batch: dict, info: Any, to_numpy: Callable[[Any], np.ndarray] = np.
         # axis of each (one eigh for all)
         target = (np.asarray(layers[rest, -1]).reshape(len(rest), -1) & (1 << DYN_TARGET_SHIFT)) != 0
         ev, pix = np.nonzero(target)  # (a boolean mask: nonzero is much faster on it than on the bytes)
-        ends = np.searchsorted(ev, np.arange(len(rest) + 1))
+        ends = np.searchsorted(ev, np.arange(len(rest) + 1)).tolist()
+        xy_all = _pixel_xy(pix, w, res, extent)
         cov, who = [], []
         for j, i in enumerate(rest.tolist()):
             if ends[j + 1] - ends[j] < 2:
                 continue
-            p = _pixel_xy(pix[ends[j]:ends[j + 1]], w, res, extent)
-            p = p - p.mean(0)
+            p = xy_all[ends[j]:ends[j + 1]]
+            p = p - p.sum(0) / len(p)  # p.mean(0), without its Python overhead
             cov.append(p.T @ p)
             who.append(i)
         if cov:
