@@ -1,4 +1,4 @@
-"""The README's "Bad inputs tried" table: each bad input through the CLIs, what must happen, and what did.
+"""The "Bad inputs tried" table of docs/bad-input.md: each bad input through the CLIs, what must happen, and what did.
 
     python bench/bad_inputs.py --data DATASET --work WORKDIR   # DATASET: a built tiny dataset
                                                                # (rotr-data build --recipe sample_world_tiny
@@ -658,7 +658,7 @@ class Bench:
 
 def main() -> None:
     ap = argparse.ArgumentParser(
-        description="Run each bad input of the README's 'Bad inputs tried' table through the CLIs and check "
+        description="Run each bad input of docs/bad-input.md's 'Bad inputs tried' table through the CLIs and check "
                     "what must happen. Prints case | expected | observed | verdict; exits 1 if any is BAD.",
         epilog="example: python bench/bad_inputs.py --data /tmp/tiny --work /tmp/bad",
         formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -31,8 +31,8 @@ Rows (every figure with a 95 % bootstrap interval over test intersections; the w
 
 Comparisons use a *paired* bootstrap over test intersections (the same resamples for both methods,
 ``rotr_model.metrics.paired_difference``). The issue's must-hold checks are printed as PASS/FAIL lines.
-Outputs in ``--out``: ``learn_results.json`` (everything) and ``learn.md`` (the tables; the README table is
-pasted from it).
+Outputs in ``--out``: ``learn_results.json`` (everything) and ``learn.md`` (the tables; docs/learn-benchmark.md pastes
+its table from it).
 
 Profiles: ``cpu`` (default; ``cpu`` size and recipe, 2 threads, training seconds per model from
 ``--budget-minutes`` (90) minus an evaluation reserve, main rows weighted 1, ablation rows 0.3), ``cuda``

@@ -4,7 +4,7 @@ Reads only persisted tables: ``events.parquet``, ``events/funnel.json``, ``split
 ``track_summary.parquet`` and ``log.json`` files written at ingest, and the canonical maps (for the map of
 the split and the gallery's drawings). Never re-reads raw logs.
 
-Writes ``DIR/stats/stats.json`` (keys documented in the README), ``report.md`` with PNG plots beside it, and
+Writes ``DIR/stats/stats.json`` (keys in docs/events-and-splits.md), ``report.md`` with PNG plots beside it, and
 ``report.html``: one self-contained file (every image embedded as a ``data:`` URI, no script, no external
 resource) that holds every table of ``report.md``, the warnings, the plots, the map of the split and a
 gallery of test events. Both reports are byte-identical for the same dataset.
