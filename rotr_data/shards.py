@@ -412,7 +412,7 @@ class Shard:
             for i in range(n_batches if not self.remote else min(1, n_batches)):
                 batches[i] = self._reader.get_batch(i)
                 batches[i].validate(full=True)  # type: ignore[union-attr]
-        except (pa.ArrowInvalid, OSError) as exc:
+        except (pa.ArrowException, OSError) as exc:  # any Arrow error: a flipped byte can land anywhere
             raise InputError(f"shard {p}: truncated or not an Arrow IPC shard: {exc}") from None
         self._check_meta(schema, columns)
         self.batches = batches
@@ -473,7 +473,7 @@ class Shard:
             try:
                 bt = self._reader.get_batch(b)
                 bt.validate(full=True)
-            except (pa.ArrowInvalid, OSError) as exc:
+            except (pa.ArrowException, OSError) as exc:
                 raise InputError(f"shard {self.ref.path}: record batch {b} is damaged: {exc}") from None
             if bt.num_rows != self._expected_rows[b]:
                 raise InputError(f"shard {self.ref.path}: record batch {b} holds {bt.num_rows} rows, expected "
