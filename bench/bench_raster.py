@@ -146,9 +146,12 @@ def main() -> None:
         dl = DataLoader(ds, batch_size=64, collate_fn=collate_compact, num_workers=0)
         for _ in dl:  # first pass opens and verifies the shards
             pass
-        t = time.perf_counter()
-        n = sum(len(b["event_id"]) for b in dl)
-        res["loader_torch_compact_events_per_s"] = round(n / (time.perf_counter() - t), 1)
+        rates = []
+        for _ in range(3):  # one pass is tens of ms: the best of three, as for the kernel
+            t = time.perf_counter()
+            n = sum(len(b["event_id"]) for b in dl)
+            rates.append(n / (time.perf_counter() - t))
+        res["loader_torch_compact_events_per_s"] = round(max(rates), 1)
         t = time.perf_counter()
         n = 0
         for k, b in enumerate(dl):
