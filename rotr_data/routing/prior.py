@@ -148,6 +148,11 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (np.ascontiguousarray(a)[:, None, :] @ np.ascontiguousarray(b)[:, :, None])[:, 0, 0]
 
 
+# np.interp's C loop without its Python wrapper (an iscomplexobj check and a dispatch per call): the same function,
+# so the same bits; the wrapper was a tenth of the batched pass (about 9,000 calls per 1,000 events).
+_INTERP = getattr(getattr(np, "_core", np).multiarray, "interp", None) or np.interp
+
+
 def _interp_rows(xp: np.ndarray, fp: np.ndarray, n: np.ndarray, rows: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``np.interp`` along many polylines: the values (R, Q, D) at x (R, Q) along polyline ``rows[r]`` of knots
     xp (K, P) (the first ``n[k]`` of row k) with values fp (K, P, D), one ``np.interp`` per row and value (its
@@ -158,7 +163,7 @@ def _interp_rows(xp: np.ndarray, fp: np.ndarray, n: np.ndarray, rows: np.ndarray
     for r, k in enumerate(rows.tolist()):
         c = xp[k, :nl[k]]
         for d in range(fp.shape[-1]):
-            out[r, d] = np.interp(x[r], c, fpt[k, d, :nl[k]])
+            out[r, d] = _INTERP(x[r], c, fpt[k, d, :nl[k]])
     return np.moveaxis(out, 1, 2)
 
 
