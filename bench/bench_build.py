@@ -12,6 +12,7 @@ time; then the range of each and the ratio of the medians; then whether every ou
 and the journal aside) is byte-identical between the two codes.
 
     python bench/bench_build.py --out DIR [--repeat 2] [--baseline-ref REF | --baseline-path CHECKOUT]
+                                [--require-identical]
     python bench/bench_build.py --smoke    # the tiny world (about 30 s a build), one run each
 """
 
@@ -33,8 +34,9 @@ from pathlib import Path
 import smoke
 
 REPO = Path(__file__).resolve().parents[1]
-BASELINE_REF = "a1508c1"
-"""The release before the build's shared worker pool and columnar traffic-light naming."""
+BASELINE_REF = "3c2600114a142096395e5659ffeabdb98eef5765"
+"""The code just before the build's shared worker pool, columnar traffic-light naming and batched perception
+(its outputs are this release's, byte for byte; the previous release, a1508c1, wrote version-1 shards)."""
 STAGES = ("sample_world", "ingest", "events", "split", "normalize", "rasterize", "stats")
 SKIP = {"run.json", ".rotr.lock"}
 
@@ -121,6 +123,9 @@ def main() -> None:
                     help=f"git commit of the baseline (default: {BASELINE_REF})")
     ap.add_argument("--baseline-path", type=Path, default=None,
                     help="a checkout of the baseline code instead of --baseline-ref")
+    ap.add_argument("--require-identical", action="store_true",
+                    help="exit 1 when an output file differs from the baseline's (a baseline whose outputs this "
+                         "code must reproduce, such as the default)")
     smoke.add_smoke(ap)
     args = ap.parse_args()
     if args.smoke:
@@ -165,7 +170,7 @@ def main() -> None:
         diff = sorted(k for k in ref.keys() | new.keys() if ref.get(k) != new.get(k))
         print(f"outputs: {len(new)} files, " + ("all byte-identical to the baseline's" if not diff else
                                                f"{len(diff)} differ: {', '.join(diff[:10])}"))
-        if diff:
+        if diff and args.require_identical:
             raise SystemExit(1)
     finally:
         if args.out is None:
