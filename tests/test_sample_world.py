@@ -280,7 +280,7 @@ def test_perceived_acceleration_is_smooth_and_zero_at_rest() -> None:
 
 
 def test_perception_group_equals_one_perception_per_ego() -> None:
-    """Every ego's frames from the batched group equal those of its own Perception, bit for bit: agents that
+    """Every ego's frames from the batched group equal those of the single-ego reference, bit for bit: agents that
     appear and leave (slots past the initial capacity), every class (boxes, polygons, cylinders), dropouts,
     id churn, and egos that leave and come back (they do not advance meanwhile)."""
     from dataclasses import fields
@@ -289,7 +289,9 @@ def test_perception_group_equals_one_perception_per_ego() -> None:
 
     params = PerceptionParams(dropout_rate=0.05, id_churn_rate=0.02, class_confusion=0.3)
     n_egos, seed = 3, 11
-    solo = [Perception(params, seed=seed, log_index=k, capacity=4) for k in range(n_egos)]
+    from perception_reference import ReferencePerception
+
+    solo = [ReferencePerception(params, seed=seed, log_index=k, capacity=4) for k in range(n_egos)]
     group = PerceptionGroup(params, seed=seed, log_indices=list(range(n_egos)), capacity=4)
     rng = np.random.default_rng(2)
     labels = np.array([CAR, TRUCK, BUS, PEDESTRIAN], dtype=np.uint8)

@@ -360,7 +360,7 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
             retarget()
             for k, vid in enumerate(chosen):
                 logs.append(EgoLog(k, vid, make_writer(k), np.random.default_rng([seed, k, 0x0D0])))
-            # Ego k perceives as Perception(perception, seed=seed, log_index=k) would, all egos in one call.
+            # Ego k has its own stream (log index k), all egos in one call.
             seeing = PerceptionGroup(perception, seed=seed, log_indices=list(range(len(chosen))), dt_s=DT_S)
         vres = ls.vehicle.getAllSubscriptionResults()
         pres = ls.person.getAllSubscriptionResults()
