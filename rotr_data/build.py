@@ -31,7 +31,7 @@ from rotr_data.executor import Executor, LocalProcessExecutor, default_workers, 
 from rotr_data.journal import JOURNAL_DIR
 from rotr_data.lock import output_lock
 from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
-from rotr_data.stages.base import StageContext
+from rotr_data.stages.base import IngestRequest, StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
 from rotr_data.stages.registry import STAGES
 from rotr_data.stages.runner import execute, run_registered, stage_running
@@ -102,7 +102,7 @@ def ingest(opts: BuildOptions, inputs: list[SourceInput], executor: Executor, *,
     ingest entry). ``tags_from_logs`` (the generated sample world, whose networks differ in licence): each
     MCAP log and its attached map take the licence/provenance of the log's ``rotr.log`` metadata."""
     ctx = StageContext(opts.out_dir, executor, opts.recipe, quiet=opts.quiet,
-                       extra={"options": opts, "inputs": inputs, "tags_from_logs": tags_from_logs})
+                       ingest=IngestRequest(opts, inputs, tags_from_logs))
     out = execute(ctx, "ingest")
     maps_reused, logs_reused = out.batch_reused
     return {**out.entry, "reused": {"map_tasks": maps_reused, "log_tasks": logs_reused}}

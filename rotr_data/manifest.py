@@ -1,6 +1,6 @@
 """``DIR/manifest.json``: the stages of a build, what each reads, and the record of what each wrote.
 
-Each stage declares in the registry (:mod:`rotr_data.stages.registry`) the stages whose outputs it reads
+Each stage declares in the registry (:mod:`rotr_data.stage_specs`) the stages whose outputs it reads
 (``STAGE_INPUTS``); re-running a stage makes its own entry and every entry downstream of it stale
 (:func:`stale_after`), so staleness follows from the declared inputs instead of a hand-written table. The
 stage runner records each stage's entry with :func:`update_manifest`; this module imports only the registry's
@@ -14,7 +14,7 @@ from typing import Any
 
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
-from rotr_data.stages.registry import STAGES
+from rotr_data.stage_specs import STAGES
 
 MANIFEST_VERSION = 1
 

@@ -35,6 +35,7 @@ from rotr_data import safepath
 from rotr_data.canonical.io import publish_file, schema_difference, with_filename
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
+from rotr_data.raster.spec import frame_mismatch
 
 SHARD_VERSION = 2
 READ_VERSIONS = (1, 2)
@@ -606,8 +607,6 @@ def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
         raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {shlex.quote(str(d))}`")
     t = ras["tensor"]
     cfg = ras["config"]
-    from rotr_data.stages.normalize import frame_mismatch
-
     diff = frame_mismatch(norm.get("config", {}), cfg)
     if diff:
         raise InputError(f"{d}: the normalize scales were computed in another raster frame than the shards "

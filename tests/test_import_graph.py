@@ -147,3 +147,50 @@ def test_cli_has_every_command() -> None:
 
     assert {"build", "ingest", "events", "split", "normalize", "rasterize", "stats", "check", "show",
             "export-mcap", "sample-world", "schemas", "validate"} <= set(cli.commands)
+
+
+# The floors of rotr_data, lowest first: a module imports only modules of its own floor or of the floors
+# below it (function-level imports included). A module is on the floor of its longest listed prefix.
+FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("foundation", ("rotr_data", "rotr_data.errors", "rotr_data.units", "rotr_data.safepath", "rotr_data.storage",
+                    "rotr_data.columnar", "rotr_data.configmodel", "rotr_data.progress", "rotr_data.lock",
+                    "rotr_data.journal", "rotr_data.executor", "rotr_data.stage_specs", "rotr_data.manifest",
+                    "rotr_data.canonical", "rotr_data.formats", "rotr_data.maps", "rotr_data.ros2",
+                    "rotr_data.realism")),
+    ("domain", ("rotr_data.adapters", "rotr_data.sampleworld", "rotr_data.mining", "rotr_data.splitting",
+                "rotr_data.routing", "rotr_data.raster", "rotr_data.reporting", "rotr_data.viz", "rotr_data.shards",
+                "rotr_data.loaders", "rotr_data.torch", "rotr_data.ray", "rotr_data.config")),
+    ("stages", ("rotr_data.stages",)),
+    ("top", ("rotr_data.build", "rotr_data.hf", "rotr_data.schema_docs", "rotr_data.cli", "rotr_data.cli_hf",
+             "rotr_data.cli_options", "rotr_data.cli_paths", "rotr_data.cli_raster", "rotr_data.cli_viz",
+             "rotr_data.__main__")),
+)
+
+
+def _floor(module: str, floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS) -> int:
+    best = (-1, -1)
+    for level, (_, prefixes) in enumerate(floors):
+        for p in prefixes:
+            if (module == p or module.startswith(p + ".")) and len(p) > best[0]:
+                best = (len(p), level)
+    if best[1] < 0:
+        raise AssertionError(f"{module} is on no floor; add it to FLOORS")
+    return best[1]
+
+
+def _upward_imports(graph: dict[str, set[str]],
+                    floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS) -> list[tuple[str, str]]:
+    """Every (importer, imported) pair whose imported module sits on a higher floor than its importer."""
+    return sorted((m, d) for m in graph for d in graph[m] if _floor(d, floors) > _floor(m, floors))
+
+
+def test_no_import_runs_upward() -> None:
+    assert _upward_imports(_graph("rotr_data")) == []
+
+
+def test_the_layering_checker_finds_an_upward_import() -> None:
+    floors = (("low", ("p.a",)), ("high", ("p.b",)))
+    graph = {"p.a.x": {"p.b"}, "p.a.y": {"p.a.x"}, "p.b": {"p.a.y"}}
+    assert _upward_imports(graph, floors) == [("p.a.x", "p.b")]
+    with pytest.raises(AssertionError, match="on no floor"):
+        _upward_imports({"q": set()}, floors)

@@ -3,7 +3,7 @@
 Per log, once:
 
 * every track (and the ego, as the pseudo track ``__ego__``) is sampled at each event's history frame
-  times with the events stage's rule (:func:`rotr_data.stages.events.sample_states`: nearest row within
+  times with the events stage's rule (:func:`rotr_data.mining.sampling.sample_states`: nearest row within
   ``events.tolerance_s``) -- all events of one window share these samples;
 * every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
 * the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one
@@ -35,6 +35,8 @@ import pyarrow.compute as pc
 
 from rotr_data.canonical.containers import full_object
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
+from rotr_data.mining.config import NS, EventsConfig
+from rotr_data.mining.sampling import sample_states
 from rotr_data.raster.geometry import grid_cell, rotate_vec, to_raster
 from rotr_data.raster.spec import (
     CLASS_CODES,
@@ -44,7 +46,6 @@ from rotr_data.raster.spec import (
     ROAD_PALETTE,
     RasterConfig,
 )
-from rotr_data.stages.events import NS, EventsConfig, sample_states
 
 EGO_TRACK_ID = "__ego__"
 SHIFT = 4

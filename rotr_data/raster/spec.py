@@ -44,7 +44,7 @@ and ``light_entry_m`` (entry stubs redrawn on top) keep the alternatives selecta
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -254,6 +254,24 @@ class RasterConfig(StrictConfig):
     @property
     def cell_m(self) -> float:
         return self.extent_m / self.grid_cells
+
+
+# The contract between the normalize scales and the shards: the scales apply to shards of the same frame.
+SCALE_FRAME_FIELDS = ("align", "extent_m", "size_px", "include_ego")
+"""Raster settings the scales depend on: the frame the velocities and accelerations are expressed in
+(``align``), which entities fall inside the extent, and whether the ego is one of them."""
+
+
+def frame_mismatch(scales_config: dict[str, Any], raster_config: dict[str, Any]) -> list[str]:
+    """The :data:`SCALE_FRAME_FIELDS` on which the normalize entry's config and a rasterize config differ,
+    as ``"align: map != heading"`` strings (empty: the scales apply to those shards)."""
+    defaults = RasterConfig().to_json()
+    out = []
+    for k in SCALE_FRAME_FIELDS:
+        a, b = scales_config.get(k, defaults[k]), raster_config.get(k, defaults[k])
+        if a != b:
+            out.append(f"{k}: {a!r} != {b!r}")
+    return out
 
 
 def world_to_pixel(xy: np.ndarray, extent_m: float, size_px: int) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,47 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+from rotr_data.config import Recipe
+from rotr_data.executor import Executor
+from rotr_data.raster.spec import RasterConfig
+
+
+class IngestOptions(Protocol):
+    """What the ingest stage reads of the build's options (a :class:`rotr_data.build.BuildOptions`)."""
+
+    @property
+    def out_dir(self) -> Path: ...
+    @property
+    def recipe(self) -> Recipe: ...
+    @property
+    def map_override(self) -> Path | None: ...
+    @property
+    def licence(self) -> str | None: ...
+    @property
+    def allow_partial(self) -> bool: ...
+
+
+class RawInput(Protocol):
+    """One detected raw input (a :class:`rotr_data.stages.ingest.SourceInput`)."""
+
+    @property
+    def path(self) -> Path: ...
+    @property
+    def source_type(self) -> str: ...
+
+
+@dataclass
+class IngestRequest:
+    """The ingest stage's driver inputs."""
+
+    options: IngestOptions
+    inputs: Sequence[RawInput]
+    """The detected inputs, in the order they are ingested."""
+    tags_from_logs: bool = False
+    """The generated sample world, whose networks differ in licence: each MCAP log and its attached map take
+    the licence/provenance of the log's ``rotr.log`` metadata."""
 
 
 @dataclass
@@ -26,15 +66,16 @@ class StageContext:
     """What a stage's plan and reduce see."""
 
     dataset_dir: Path
-    executor: Any
-    """A :class:`rotr_data.executor.Executor` (``map``, ``workers``)."""
-    recipe: Any
-    """The dataset's :class:`rotr_data.config.Recipe`."""
+    executor: Executor
+    recipe: Recipe | None
+    """The dataset's recipe; None for library runs of normalize / rasterize given a ``raster_config``."""
     quiet: bool = True
     split_overrides: dict[str, Any] = field(default_factory=dict)
     strict: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
-    """Stage-specific driver inputs (ingest: the build options and detected inputs)."""
+    raster_config: RasterConfig | None = None
+    """normalize / rasterize: an explicit raster config (library callers); None: the recipe's ``rasterize``."""
+    ingest: IngestRequest | None = None
+    """ingest: the build options and detected inputs (set by :func:`rotr_data.build.ingest`)."""
 
 
 @dataclass
@@ -77,21 +118,3 @@ class StageOutcome:
     by the runner."""
     batch_reused: list[int] = field(default_factory=list)
     """Tasks reused per batch of the plan; filled by the runner."""
-
-
-@dataclass(frozen=True)
-class StageSpec:
-    """One registered stage."""
-
-    name: str
-    reads: tuple[str, ...]
-    """The stages whose outputs (manifest entries and files) it reads."""
-    writes: tuple[str, ...]
-    """Paths under DIR it writes (besides its manifest entry)."""
-    config: tuple[str, ...]
-    """Recipe sections that configure it (their values are part of its fingerprint)."""
-    plan: str
-    """``module:function`` of ``plan(ctx) -> Plan``."""
-    reduce: str
-    """``module:function`` of ``reduce(ctx, plan, results) -> StageOutcome``; ``results[i]`` holds batch i's."""
-    doc: str

@@ -443,7 +443,7 @@ def _tag_for(source_type: str, opts: Any) -> tuple[str, str]:
 
 
 def plan_ingest(ctx: Any) -> Any:
-    """Raw -> canonical tasks: one per map, then one per log (a log task reads its map). ``ctx.extra``:
+    """Raw -> canonical tasks: one per map, then one per log (a log task reads its map). ``ctx.ingest``:
     ``options`` (the build options), ``inputs`` (detected :class:`SourceInput`) and ``tags_from_logs`` (the
     generated sample world, whose networks differ in licence: each MCAP log and its attached map take the
     licence/provenance of the log's ``rotr.log`` metadata)."""
@@ -453,9 +453,9 @@ def plan_ingest(ctx: Any) -> Any:
     from rotr_data.journal import stat_digest, task_key
     from rotr_data.stages.base import Plan, TaskBatch
 
-    opts = ctx.extra["options"]
-    inputs: list[SourceInput] = ctx.extra["inputs"]
-    tags_from_logs = bool(ctx.extra.get("tags_from_logs"))
+    opts = ctx.ingest.options
+    inputs: list[SourceInput] = list(ctx.ingest.inputs)
+    tags_from_logs = ctx.ingest.tags_from_logs
     canonical = opts.out_dir / "canonical"
     canonical.mkdir(parents=True, exist_ok=True)
     map_tasks: dict[str, MapTask] = {}

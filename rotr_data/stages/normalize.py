@@ -14,6 +14,8 @@ Shards hold physical values, so new logs change the scales without touching any 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,29 +23,22 @@ from typing import Any
 import numpy as np
 import pyarrow.compute as pc
 
+from rotr_data.canonical.io import read_json, read_table
+from rotr_data.canonical.store import read_log, read_map
+from rotr_data.columnar import log_slices, table_from_ipc, table_to_ipc
+from rotr_data.errors import InputError
+from rotr_data.executor import Executor
+from rotr_data.journal import log_input_files, log_inputs_digest, task_key
+from rotr_data.manifest import update_manifest
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.schema import EVENTS
 from rotr_data.raster.spec import STATE_FEATURES, RasterConfig
-from rotr_data.stages.events import EventsConfig, log_slices, table_from_ipc, table_to_ipc
+from rotr_data.stages.base import Plan, StageContext, StageOutcome, TaskBatch
+from rotr_data.stages.runner import guard_stage, run_tasks
 
 QUANTILE = 0.99
 BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
 """Histogram edges of |value|; values below 1e-6 count as 0, above 1e6 in the last bin."""
-
-
-SCALE_FRAME_FIELDS = ("align", "extent_m", "size_px", "include_ego")
-"""Raster settings the scales depend on: the frame the velocities and accelerations are expressed in
-(``align``), which entities fall inside the extent, and whether the ego is one of them."""
-
-
-def frame_mismatch(scales_config: dict[str, Any], raster_config: dict[str, Any]) -> list[str]:
-    """The :data:`SCALE_FRAME_FIELDS` on which the normalize entry's config and a rasterize config differ,
-    as ``"align: map != heading"`` strings (empty: the scales apply to those shards)."""
-    defaults = RasterConfig().to_json()
-    out = []
-    for k in SCALE_FRAME_FIELDS:
-        a, b = scales_config.get(k, defaults[k]), raster_config.get(k, defaults[k])
-        if a != b:
-            out.append(f"{k}: {a!r} != {b!r}")
-    return out
 
 
 @dataclass(frozen=True)
@@ -73,10 +68,7 @@ def _hist(values: np.ndarray) -> np.ndarray:
 
 def run_normalize_task(task: NormalizeTask) -> dict[str, Any]:
     """Pure stage function: the train events of one log -> histograms (as lists of ints)."""
-    from rotr_data.canonical.io import read_table
-    from rotr_data.canonical.store import read_log, read_map
-    from rotr_data.raster.render import LogRasterizer
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.raster.render import LogRasterizer  # local: it imports cv2, which is heavy
 
     root = Path(task.dataset_dir)
     if task.events_ipc:
@@ -114,24 +106,18 @@ def scales_from_hist(hist: np.ndarray, q: float = QUANTILE) -> np.ndarray:
     return out
 
 
-def raster_config_of(ctx: Any) -> RasterConfig:
+def raster_config_of(ctx: StageContext) -> RasterConfig:
     """The raster config a normalize or rasterize run uses: an explicit one (library callers) or the recipe's."""
-    cfg = ctx.extra.get("raster_config")
-    return cfg if cfg is not None else RasterConfig.from_dict(ctx.recipe.rasterize)
+    if ctx.raster_config is not None:
+        return ctx.raster_config
+    if ctx.recipe is None:
+        raise InputError(f"{ctx.dataset_dir}: no raster config and no recipe to take it from")
+    return RasterConfig.from_dict(ctx.recipe.rasterize)
 
 
-def plan_normalize(ctx: Any) -> Any:
+def plan_normalize(ctx: StageContext) -> Plan:
     """One task per log with train events; each reads the log's train events, canonical log and map, whose
     digests key it in the journal."""
-    import hashlib
-    import json
-
-    from rotr_data.canonical.io import read_json, read_table
-    from rotr_data.errors import InputError
-    from rotr_data.journal import log_input_files, log_inputs_digest, task_key
-    from rotr_data.stages.base import Plan, TaskBatch
-    from rotr_data.stages.events import EVENTS
-
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)
     manifest = read_json(dataset_dir / "manifest.json")
@@ -154,10 +140,8 @@ def plan_normalize(ctx: Any) -> Any:
                            inputs=[log_input_files(manifest, t.log_id) for t in tasks])], {"config": cfg})
 
 
-def reduce_normalize(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
+def reduce_normalize(ctx: StageContext, plan: Plan, results: list[list[Any]]) -> StageOutcome:
     """Merged histograms -> the scales, as the ``stages.normalize`` entry."""
-    from rotr_data.stages.base import StageOutcome
-
     res = results[0]
     hist = np.zeros((14, len(BINS) + 1), dtype=np.int64)
     for r in res:
@@ -179,15 +163,11 @@ def reduce_normalize(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
     return StageOutcome(entry)
 
 
-def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Any) -> dict[str, Any]:
+def run_normalize(dataset_dir: Path, cfg: RasterConfig, executor: Executor) -> dict[str, Any]:
     """Compute the train-split scales with ``cfg`` and record them under ``stages.normalize`` of
     ``manifest.json`` (the library form of the stage; ``build`` goes through the stage runner)."""
-    from rotr_data.manifest import update_manifest
-    from rotr_data.stages.base import StageContext
-    from rotr_data.stages.runner import guard_stage, run_tasks
-
     guard_stage(Path(dataset_dir), "normalize")
-    ctx = StageContext(Path(dataset_dir), executor, None, extra={"raster_config": cfg})
+    ctx = StageContext(Path(dataset_dir), executor, None, raster_config=cfg)
     plan = plan_normalize(ctx)
     results, _reused = run_tasks(ctx, plan)
     entry = reduce_normalize(ctx, plan, results).entry

@@ -25,6 +25,17 @@ import pyarrow.compute as pc
 import zstandard
 
 from rotr_data import safepath
+from rotr_data.canonical.io import read_json, read_table
+from rotr_data.canonical.store import read_log, read_map
+from rotr_data.columnar import log_slices, table_from_ipc, table_to_ipc
+from rotr_data.errors import InputError
+from rotr_data.executor import Executor
+from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
+from rotr_data.manifest import update_manifest
+from rotr_data.mining.config import NS, EventsConfig
+from rotr_data.mining.schema import EVENTS
+from rotr_data.progress import progress_bar
+from rotr_data.raster.route import CHUNK_EVENTS, LogRoutePrior, map_dir_key, route_inputs
 from rotr_data.raster.spec import (
     CLASS_CODES,
     CLASS_COLORS,
@@ -52,7 +63,9 @@ from rotr_data.shards import (
     encode_route,
     tensor_columns,
 )
-from rotr_data.stages.events import NS, EventsConfig, log_slices, table_from_ipc, table_to_ipc
+from rotr_data.stages.base import Plan, StageContext, StageOutcome, TaskBatch
+from rotr_data.stages.normalize import raster_config_of
+from rotr_data.stages.runner import guard_stage, run_tasks
 
 SPLITS = ("train", "val", "test")
 PARTS_DIR = ".journal/rasterize-parts"
@@ -102,11 +115,7 @@ class RasterizeTask:
 
 def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     """Pure stage function: one log's events -> one part file; returns counts per split."""
-    from rotr_data.canonical.io import read_table
-    from rotr_data.canonical.store import read_log, read_map
-    from rotr_data.raster.render import LogRasterizer
-    from rotr_data.raster.route import CHUNK_EVENTS, LogRoutePrior, map_dir_key, route_inputs
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.raster.render import LogRasterizer  # local: it imports cv2, which is heavy
 
     root = Path(task.dataset_dir)
     if task.events_ipc:
@@ -162,15 +171,8 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     return {"log_id": task.log_id, "parts": parts, "stats": stats}
 
 
-def plan_rasterize(ctx: Any) -> Any:
+def plan_rasterize(ctx: StageContext) -> Plan:
     """One task per log with split events, keyed by the log's split events and its canonical inputs."""
-    from rotr_data.canonical.io import read_json, read_table
-    from rotr_data.errors import InputError
-    from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
-    from rotr_data.stages.base import Plan, TaskBatch
-    from rotr_data.stages.events import EVENTS
-    from rotr_data.stages.normalize import raster_config_of
-
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)
     manifest = read_json(dataset_dir / "manifest.json")
@@ -199,17 +201,13 @@ def plan_rasterize(ctx: Any) -> Any:
     return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.get("normalize")})
 
 
-def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False,
+def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Executor, *, quiet: bool = False,
                   counts: dict[str, int] | None = None) -> dict[str, Any]:
     """Rasterize every split event into shards with ``cfg``; record and return the ``stages.rasterize``
     manifest entry (the library form of the stage; ``build`` goes through the stage runner).
     ``counts["reused"]`` (when given) receives the number of logs whose journaled parts were reused."""
-    from rotr_data.manifest import update_manifest
-    from rotr_data.stages.base import StageContext
-    from rotr_data.stages.runner import guard_stage, run_tasks
-
     guard_stage(Path(dataset_dir), "rasterize")
-    ctx = StageContext(Path(dataset_dir), executor, None, quiet=quiet, extra={"raster_config": cfg})
+    ctx = StageContext(Path(dataset_dir), executor, None, quiet=quiet, raster_config=cfg)
     plan = plan_rasterize(ctx)
     results, batch_reused = run_tasks(ctx, plan)
     n_reused = sum(batch_reused)
@@ -220,20 +218,12 @@ def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet:
     return entry
 
 
-def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
-    """Parts -> shards of about ``shard_target_mb`` per split (rows copied, never re-encoded), then the
-    ``stages.rasterize`` entry."""
-    from rotr_data.progress import progress_bar
-    from rotr_data.stages.base import StageOutcome
-
-    dataset_dir = Path(ctx.dataset_dir)
-    quiet = ctx.quiet
-    cfg, ecfg = plan.state["config"], plan.state["events_config"]
-    results = task_results[0]
+def _merge_parts(dataset_dir: Path, results: list[Any], meta: dict[str, Any], target: int,
+                 quiet: bool) -> dict[str, list[dict[str, Any]]]:
+    """Copy the rows of every part file into ``DIR/shards/<split>/`` (about ``target`` bytes a shard), then drop
+    the spent journal entries and parts; returns the shard records per split."""
     tmp = dataset_dir / "shards.tmp"
     safepath.remove_tree(tmp, dataset_dir)
-    meta = shard_meta(cfg, ecfg)
-    target = int(cfg.shard_target_mb * 1e6)
     shards: dict[str, list[dict[str, Any]]] = {}
     bar = progress_bar(total=sum(p["rows"] for r in results for p in r["parts"]), desc="write shards",
                        disable=quiet)
@@ -262,9 +252,13 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
     final = dataset_dir / "shards"
     safepath.remove_tree(final, dataset_dir)
     tmp.rename(final)
+    return shards
 
+
+def _split_summaries(results: list[Any], shards: dict[str, list[dict[str, Any]]],
+                     f_s: list[float]) -> dict[str, Any]:
+    """Per split with rows: rows, bytes per event, the share outside the grid per horizon and light counts."""
     per_split: dict[str, Any] = {}
-    f_s = [float(x) / NS for x in ecfg.future_offsets_ns]
     for split in SPLITS:
         agg = {"rows": 0, "outside": np.zeros(len(f_s), np.int64), "valid": np.zeros(len(f_s), np.int64),
                "lights": np.zeros(4, np.int64), "bytes": 0}
@@ -286,9 +280,12 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
                              for h, o, v in zip(f_s, agg["outside"], agg["valid"])},
             "light_frame_signals": dict(zip(("go", "yield", "stop", "unknown"), (int(x) for x in agg["lights"]))),
         }
-    t = len(ecfg.history_offsets_ns)
+    return per_split
+
+
+def _channel_entries(pal: dict[str, Any]) -> list[dict[str, Any]]:
+    """The channel table of the manifest: which channels are scaled, and the colours of the others."""
     table = []
-    pal = palettes()
     for c in channel_table():
         d = dict(c.__dict__)
         if c.group in ("target", "other") and c.index < 14:
@@ -299,6 +296,21 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
                            {"target": pal["target_color"], "classes": pal["class_colors"],
                             "lights": pal["light_colors"]})
         table.append(d)
+    return table
+
+
+def reduce_rasterize(ctx: StageContext, plan: Plan, task_results: list[list[Any]]) -> StageOutcome:
+    """Parts -> shards of about ``shard_target_mb`` per split (rows copied, never re-encoded), then the
+    ``stages.rasterize`` entry."""
+    dataset_dir = Path(ctx.dataset_dir)
+    cfg, ecfg = plan.state["config"], plan.state["events_config"]
+    results = task_results[0]
+    meta = shard_meta(cfg, ecfg)
+    shards = _merge_parts(dataset_dir, results, meta, int(cfg.shard_target_mb * 1e6), ctx.quiet)
+    f_s = [float(x) / NS for x in ecfg.future_offsets_ns]
+    per_split = _split_summaries(results, shards, f_s)
+    t = len(ecfg.history_offsets_ns)
+    pal = palettes()
     entry = {
         "config": cfg.to_json(),
         "tensor": {
@@ -312,7 +324,7 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
                          "schema": "shard", "schema_version": SHARD_VERSION},
         "columns": meta["columns"],
         "palettes": pal,
-        "channel_table": table,
+        "channel_table": _channel_entries(pal),
         "shards": shards,
         "splits": per_split,
         "normalization": (plan.state["normalize"] or {}).get("scales"),
@@ -322,8 +334,6 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
 
 def outside_grid_share(dataset_dir: Path) -> dict[str, dict[str, float | None]]:
     """For the stats stage: share of valid future steps outside the output grid, per split and horizon (s)."""
-    from rotr_data.canonical.io import read_json
-
     m = read_json(Path(dataset_dir) / "manifest.json")
     ras = m.get("stages", {}).get("rasterize", {})
     return {s: v["outside_grid"] for s, v in ras.get("splits", {}).items()}

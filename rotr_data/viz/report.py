@@ -26,7 +26,7 @@ import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.patches import Patch
 
-from rotr_data.stages.events import REJECT_REASONS
+from rotr_data.mining.schema import REJECT_REASONS
 
 SPLIT_COLORS = {"train": "#1f77b4", "val": "#2ca02c", "test": "#d62728"}
 NO_EVENTS_COLOR = "#ffffff"
@@ -341,7 +341,7 @@ def _gallery(dataset_dir: Path, out: Path, per_group: int) -> list[GalleryGroup]
     Events are taken in event-id order (a hash of log, t0 and track: a fair, stable sample)."""
     import pyarrow.parquet as pq
 
-    from rotr_data.stages.events import MANEUVERS
+    from rotr_data.mining.schema import MANEUVERS
     from rotr_data.viz import event_context, load_log
     from rotr_data.viz.show import render_event
 

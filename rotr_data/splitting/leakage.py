@@ -1,4 +1,4 @@
-"""Leakage checks of a split dataset (``rotr-data check DIR``).
+"""Leakage checks of a split dataset (``rotr-data check DIR``; the split stage runs them too).
 
 Errors:
 
@@ -23,9 +23,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from rotr_data.canonical.io import read_table
+from rotr_data.canonical.io import read_json, read_table
 from rotr_data.columnar import sorted_codes
-from rotr_data.stages.events import EVENTS, NS
+from rotr_data.errors import InputError
+from rotr_data.mining.config import NS, EventsConfig
+from rotr_data.mining.schema import EVENTS
+from rotr_data.splitting.places import same_place_groups
 
 
 @dataclass
@@ -118,21 +121,14 @@ def check_events(
 def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: float | None = None) -> CheckReport:
     """Check ``DIR/events.parquet``. ``window_s`` (history + future) defaults to the dataset's own events
     config from ``manifest.json`` (7.5 s, the paper's, when there is none)."""
-    from rotr_data.errors import InputError
-
     p = Path(dataset_dir) / "events.parquet"
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
     if window_s is None:
-        from rotr_data.canonical.io import read_json
-        from rotr_data.stages.events import EventsConfig
-
         m = Path(dataset_dir) / "manifest.json"
         cfg = (read_json(m).get("stages", {}).get("events") or {}).get("config") if m.exists() else None
         ecfg = EventsConfig.from_dict(cfg, where=str(m)) if cfg else EventsConfig()
         window_s = ecfg.history_s + ecfg.future_s
-    from rotr_data.stages.split import same_place_groups
-
     events = read_table(EVENTS, p)
     same = same_place_groups(str(dataset_dir), events.column("map_id").to_pylist())
     return check_events(events, window_ns=round(window_s * NS), strict_logs=strict_logs, same_place=same)
