@@ -185,6 +185,78 @@ def _intersections(out_dir: Path) -> pa.Table:
     return pa.concat_tables(parts)
 
 
+def _parked(out_dir: Path, ev: pa.Table, stationary: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+    """(parked, unknown, t0 states or None): parked events are stationary and off every direction-matching
+    vehicle lane at t0; unknown ones have no t0 state on a map with lanes."""
+    # Parked: stationary and off every direction-matching vehicle lane at t0.
+    parked = np.zeros(ev.num_rows, dtype=bool)
+    unknown = np.ones(ev.num_rows, dtype=bool)
+    t0: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    lanes = _lane_points(out_dir)
+    if stationary.any() and lanes:
+        t0 = _t0_states(out_dir, ev)
+        maps = ev.column("map_id").to_numpy(zero_copy_only=False).astype(str)
+        for mid, lp in lanes.items():
+            sel = np.flatnonzero(maps == mid)
+            ok = sel[np.isfinite(t0[0][sel])]
+            unknown[ok] = False
+            st = ok[stationary[ok]]
+            if len(st):
+                parked[st] = off_lane(t0[0][st], t0[1][st], t0[2][st], lp)
+    return parked, unknown, t0
+
+
+def _signal_figures(out_dir: Path, ev: pa.Table, inter: np.ndarray, tl: np.ndarray,
+                    t0: tuple[np.ndarray, np.ndarray, np.ndarray] | None, fig: dict[str, Any]) -> dict[str, str]:
+    """Add the light-state figures of signalized approaches and the events per control type to ``fig``;
+    returns the control type per intersection id."""
+    # Light states on approaches to signalized intersections.
+    it = _intersections(out_dir)
+    ctrl = dict(zip(it.column("intersection_id").to_pylist(), it.column("control").to_pylist()))
+    cxy = dict(zip(it.column("intersection_id").to_pylist(),
+                   zip(it.column("cx").to_pylist(), it.column("cy").to_pylist())))
+    control = np.array([ctrl.get(i, "unknown") for i in inter])
+    sig = (control == "signalized") & (ev.column("distance_m").to_numpy(zero_copy_only=False) > 0)
+    if sig.any():
+        x0, y0, yaw = t0 if t0 is not None else _t0_states(out_dir, ev)
+        c = np.array([cxy.get(i, (np.nan, np.nan)) for i in inter], dtype=float)
+        bearing = np.arctan2(c[:, 1] - y0, c[:, 0] - x0)
+        dpsi = np.abs(np.arctan2(np.sin(bearing - yaw), np.cos(bearing - yaw)))
+        approach = sig & (dpsi < np.radians(45))
+        fig["signal_approach_events"] = int(approach.sum())
+        fig["signal_approach_light_share"] = float((tl[approach] != "").mean()) if approach.any() else None
+    else:
+        fig["signal_approach_events"] = 0
+        fig["signal_approach_light_share"] = None
+    fig["events_per_control"] = {str(k): int(v) for k, v in zip(*np.unique(control, return_counts=True))}
+    return ctrl
+
+
+def _split_and_world_figures(out_dir: Path, ctrl: dict[str, str], js: dict[str, Any] | None,
+                             fig: dict[str, Any]) -> None:
+    """Add the control types per split, the train/test divergences and the sample world's counts to ``fig``."""
+    # After the split: control types per split.
+    final = out_dir / "events.parquet"
+    if final.exists():
+        fe = pq.read_table(final, columns=["intersection_id", "split"])
+        fc = np.array([ctrl.get(i, "unknown") for i in fe.column("intersection_id").to_pylist()])
+        fs = fe.column("split").to_numpy(zero_copy_only=False).astype(str)
+        fig["controls_per_split"] = {s: {str(k): int(v) for k, v in zip(*np.unique(fc[fs == s], return_counts=True))}
+                                     for s in sorted(set(fs.tolist()))}
+    stats = out_dir / "stats" / "stats.json"
+    if js is None and stats.exists():
+        js = json.loads(stats.read_text()).get("shift_js_divergence", {})
+    if js is not None:
+        fig["js_tl_state"] = js.get("tl_state")
+        fig["js_maneuver"] = js.get("maneuver")
+    world = out_dir / "raw" / "world.json"
+    if world.exists():
+        w = json.loads(world.read_text())
+        fig["teleports"] = int(sum(n.get("teleports", 0) for n in w.get("networks", [])))
+        fig["collisions"] = int(sum(n.get("collisions", 0) for n in w.get("networks", [])))
+
+
 def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None,
                       log_ids: set[str] | None = None) -> dict[str, Any]:
     """The figures above for the dataset in ``out_dir`` (values are None where undefined).
@@ -206,21 +278,7 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None,
     inter = ev.column("intersection_id").to_numpy(zero_copy_only=False).astype(str)
     tl = ev.column("tl_state").to_numpy(zero_copy_only=False).astype(str)
     stationary = man == "stationary"
-    # Parked: stationary and off every direction-matching vehicle lane at t0.
-    parked = np.zeros(ev.num_rows, dtype=bool)
-    unknown = np.ones(ev.num_rows, dtype=bool)
-    t0: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    lanes = _lane_points(out_dir)
-    if stationary.any() and lanes:
-        t0 = _t0_states(out_dir, ev)
-        maps = ev.column("map_id").to_numpy(zero_copy_only=False).astype(str)
-        for mid, lp in lanes.items():
-            sel = np.flatnonzero(maps == mid)
-            ok = sel[np.isfinite(t0[0][sel])]
-            unknown[ok] = False
-            st = ok[stationary[ok]]
-            if len(st):
-                parked[st] = off_lane(t0[0][st], t0[1][st], t0[2][st], lp)
+    parked, unknown, t0 = _parked(out_dir, ev, stationary)
     fig["parked_share"] = float(parked.mean())
     fig["parked_unknown_events"] = int(unknown.sum())
     fig["stationary_share_all"] = float(stationary.mean())
@@ -245,44 +303,8 @@ def behaviour_figures(out_dir: Path, js: dict[str, Any] | None = None,
     mov = (speed >= 0.5) & np.isfinite(acc)
     fig["accel_abs_moving_p50_mps2"] = float(np.median(acc[mov])) if mov.any() else None
     fig["maneuver_counts"] = {str(k): int(v) for k, v in zip(*np.unique(man, return_counts=True))}
-    # Light states on approaches to signalized intersections.
-    it = _intersections(out_dir)
-    ctrl = dict(zip(it.column("intersection_id").to_pylist(), it.column("control").to_pylist()))
-    cxy = dict(zip(it.column("intersection_id").to_pylist(),
-                   zip(it.column("cx").to_pylist(), it.column("cy").to_pylist())))
-    control = np.array([ctrl.get(i, "unknown") for i in inter])
-    sig = (control == "signalized") & (ev.column("distance_m").to_numpy(zero_copy_only=False) > 0)
-    if sig.any():
-        x0, y0, yaw = t0 if t0 is not None else _t0_states(out_dir, ev)
-        c = np.array([cxy.get(i, (np.nan, np.nan)) for i in inter], dtype=float)
-        bearing = np.arctan2(c[:, 1] - y0, c[:, 0] - x0)
-        dpsi = np.abs(np.arctan2(np.sin(bearing - yaw), np.cos(bearing - yaw)))
-        approach = sig & (dpsi < np.radians(45))
-        fig["signal_approach_events"] = int(approach.sum())
-        fig["signal_approach_light_share"] = float((tl[approach] != "").mean()) if approach.any() else None
-    else:
-        fig["signal_approach_events"] = 0
-        fig["signal_approach_light_share"] = None
-    fig["events_per_control"] = {str(k): int(v) for k, v in zip(*np.unique(control, return_counts=True))}
-    # After the split: control types per split.
-    final = out_dir / "events.parquet"
-    if final.exists():
-        fe = pq.read_table(final, columns=["intersection_id", "split"])
-        fc = np.array([ctrl.get(i, "unknown") for i in fe.column("intersection_id").to_pylist()])
-        fs = fe.column("split").to_numpy(zero_copy_only=False).astype(str)
-        fig["controls_per_split"] = {s: {str(k): int(v) for k, v in zip(*np.unique(fc[fs == s], return_counts=True))}
-                                     for s in sorted(set(fs.tolist()))}
-    stats = out_dir / "stats" / "stats.json"
-    if js is None and stats.exists():
-        js = json.loads(stats.read_text()).get("shift_js_divergence", {})
-    if js is not None:
-        fig["js_tl_state"] = js.get("tl_state")
-        fig["js_maneuver"] = js.get("maneuver")
-    world = out_dir / "raw" / "world.json"
-    if world.exists():
-        w = json.loads(world.read_text())
-        fig["teleports"] = int(sum(n.get("teleports", 0) for n in w.get("networks", [])))
-        fig["collisions"] = int(sum(n.get("collisions", 0) for n in w.get("networks", [])))
+    ctrl = _signal_figures(out_dir, ev, inter, tl, t0, fig)
+    _split_and_world_figures(out_dir, ctrl, js, fig)
     return fig
 
 

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rotr_data.canonical.io import read_json
+from rotr_data.canonical.io import atomic_write_bytes, read_json
 
 CARD_NAME = "README.md"
 
@@ -58,16 +58,11 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
             *["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]]
 
 
-def render_card(dataset_dir: Path) -> str:
-    """The card's Markdown text (see the module docstring)."""
-    d = Path(dataset_dir)
-    manifest = read_json(d / "manifest.json")
-    stages = manifest.get("stages", {})
-    stats = read_json(d / "stats" / "stats.json") if (d / "stats" / "stats.json").exists() else {}
-    split_rep = read_json(d / "splits" / "report.json") if (d / "splits" / "report.json").exists() else {}
-    recipe = manifest.get("recipe", {})
+def _intro(manifest: dict[str, Any], recipe: dict[str, Any], ras: dict[str, Any] | None) -> list[str]:
+    """The title, what an event is, and the raster inputs."""
+    lines: list[str] = []
     # Named by its recipe, not its folder: the card is the same wherever the dataset is built or moved.
-    lines = [f"# `{recipe.get('name', 'rotr')}`: a Rules-of-the-Road behaviour-prediction dataset", ""]
+    lines += [f"# `{recipe.get('name', 'rotr')}`: a Rules-of-the-Road behaviour-prediction dataset", ""]
     lines += [
         f"Built by rotr {manifest.get('rotr_version', '')} with the recipe "
         f"`{recipe.get('name', '?')}`. Each **event** is a 7.5 s window of a driving log around one target vehicle "
@@ -77,7 +72,6 @@ def render_card(dataset_dir: Path) -> str:
         "is tested on places it has never seen.",
         "",
     ]
-    ras = stages.get("rasterize")
     if ras:
         t = ras.get("tensor", {})
         cfg = ras.get("config", {})
@@ -87,7 +81,12 @@ def render_card(dataset_dir: Path) -> str:
                   "targets are the future positions at t0 + "
                   f"{', '.join(f'{x:g}' for x in t.get('future_offsets_s', []))} s and their cells in a "
                   f"{' x '.join(str(x) for x in t.get('grid_shape', []))} grid.", ""]
-    # ---------------------------------------------------------------- licences
+    return lines
+
+
+def _licence_section(manifest: dict[str, Any]) -> list[str]:
+    """Every source and its licence, most restrictive first."""
+    lines: list[str] = []
     lic = _licences(manifest)
     lines += ["## Sources and licences", ""]
     if lic:
@@ -99,7 +98,12 @@ def render_card(dataset_dir: Path) -> str:
         lines.append("No sources were recorded.")
     lines += ["", "The licence tag of its source is stored on every canonical log and map, on every event "
               "(`licence` column) and in `manifest.json` (`provenance`).", ""]
-    # ---------------------------------------------------------------- counts
+    return lines
+
+
+def _splits_section(stats: dict[str, Any], split_rep: dict[str, Any], ras: dict[str, Any] | None) -> list[str]:
+    """Events, intersections, logs, hours and shards per split, and the statistics' warnings."""
+    lines: list[str] = []
     lines += ["## Splits", ""]
     pt = stats.get("paper_table", {})
     cov = (stats.get("coverage") or {}).get("per_split", {})
@@ -127,7 +131,13 @@ def render_card(dataset_dir: Path) -> str:
     if warns:
         lines += ["", "Warnings from the statistics (details in `stats/report.html`):", ""]
         lines += [f"- {w['message']}" for w in warns]
-    # ---------------------------------------------------------------- config
+    return lines
+
+
+def _config_section(recipe: dict[str, Any], stages: dict[str, Any], split_rep: dict[str, Any],
+                    ras: dict[str, Any] | None) -> list[str]:
+    """The recipe as built."""
+    lines: list[str] = []
     lines += ["", "## Config", "", "The recipe as built (defaults filled in; `manifest.json` holds it with every "
               "input's sha256 and every stage's outputs):", "", "```json"]
     cfg = {"recipe": recipe.get("name"), "licence": recipe.get("licence"),
@@ -136,7 +146,12 @@ def render_card(dataset_dir: Path) -> str:
            "split": split_rep.get("config", recipe.get("split")),
            "rasterize": (ras or {}).get("config", recipe.get("rasterize"))}
     lines += [json.dumps({k: v for k, v in cfg.items() if v is not None}, indent=2, sort_keys=True), "```", ""]
-    # ---------------------------------------------------------------- files
+    return lines
+
+
+def _files_section() -> list[str]:
+    """What the dataset folder holds."""
+    lines: list[str] = []
     lines += ["## Files", "", "```",
               "README.md                this card",
               "stats/report.html        the statistics report (one self-contained page: tables, warnings, plots, "
@@ -147,7 +162,12 @@ def render_card(dataset_dir: Path) -> str:
               "shards/<split>/*.arrow   the rasterized events (schemas/shard.v1.json)",
               "canonical/               the canonical logs and maps every stage read",
               "manifest.json            the deterministic build record", "```", ""]
-    # ---------------------------------------------------------------- loading
+    return lines
+
+
+def _loading_section(shards: dict[str, Any]) -> list[str]:
+    """How to read the events and the shards, and the citation."""
+    lines: list[str] = []
     first = next((x for s in ("train", "test", "val") for x in shards.get(s, [])), None)
     shard_path = first["path"] if first else "shards/train/train-00000.arrow"
     lines += ["## Loading", "", "Events need nothing but pyarrow (run from this folder):", "", "```python",
@@ -178,6 +198,24 @@ def render_card(dataset_dir: Path) -> str:
               "`rotr-model train . --model gaussian --out run/` trains the paper's model.", ""]
     lines += ["## Citation", "", "If you use this dataset, cite the paper whose protocol it follows:", "", "```bibtex",
               CITATION, "```", ""]
+    return lines
+
+
+def render_card(dataset_dir: Path) -> str:
+    """The card's Markdown text (see the module docstring)."""
+    d = Path(dataset_dir)
+    manifest = read_json(d / "manifest.json")
+    stages = manifest.get("stages", {})
+    stats = read_json(d / "stats" / "stats.json") if (d / "stats" / "stats.json").exists() else {}
+    split_rep = read_json(d / "splits" / "report.json") if (d / "splits" / "report.json").exists() else {}
+    recipe = manifest.get("recipe", {})
+    ras = stages.get("rasterize")
+    lines = _intro(manifest, recipe, ras)
+    lines += _licence_section(manifest)
+    lines += _splits_section(stats, split_rep, ras)
+    lines += _config_section(recipe, stages, split_rep, ras)
+    lines += _files_section()
+    lines += _loading_section((ras or {}).get("shards", {}))
     return "\n".join(lines)
 
 
@@ -185,7 +223,5 @@ def write_card(dataset_dir: Path) -> Path:
     """Write ``DIR/README.md`` atomically and return its path."""
     d = Path(dataset_dir)
     out = d / CARD_NAME
-    from rotr_data.canonical.io import atomic_write_bytes
-
     atomic_write_bytes(out, render_card(d).encode())  # a temporary file of its own: never through a link
     return out
