@@ -37,6 +37,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
+from rotr_data.mining.config import NS, EventsConfig
+from rotr_data.mining.sampling import sample_states
 from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
 from rotr_data.raster.spec import (
     CLASS_CODES,
@@ -46,7 +48,6 @@ from rotr_data.raster.spec import (
     ROAD_PALETTE,
     RasterConfig,
 )
-from rotr_data.stages.events import NS, EventsConfig, sample_states
 
 EGO_TRACK_ID = "__ego__"
 SHIFT = 4

@@ -27,9 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_columnar_driver import _cap_reference, _check_reference, _events
 
-from rotr_data.stages.check import check_events
-from rotr_data.stages.events import NS
-from rotr_data.stages.split import SplitConfig, cap_events
+from rotr_data.mining.config import NS
+from rotr_data.splitting.assign import cap_events
+from rotr_data.splitting.config import SplitConfig
+from rotr_data.splitting.leakage import check_events
 
 
 def _best(fn, repeat: int) -> float:  # type: ignore[no-untyped-def]

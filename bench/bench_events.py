@@ -20,7 +20,8 @@ from pathlib import Path
 import smoke
 
 from rotr_data.canonical.store import list_logs, read_log, read_map
-from rotr_data.stages.events import EventsConfig, mine_events
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.mine import mine_events
 
 DEFAULT_DIR = Path("/tmp/rotr_bench_1h")
 

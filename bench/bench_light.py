@@ -87,7 +87,7 @@ def tl_events(dataset: Path, at_signal: bool = True) -> dict[str, tuple[str, np.
     ``at_signal``: only events whose own intersection (the nearest at t0, the one the event is mined for) is
     signalized."""
     from rotr_data.canonical.io import read_table
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.mining.schema import EVENTS
 
     ev = read_table(EVENTS, dataset / "events.parquet")
     sig = signalized(dataset)
@@ -140,9 +140,10 @@ def from_render(dataset: Path, split: str, cfg_kw: dict, at_signal: bool = True)
 
     from rotr_data.canonical.io import read_json, read_table
     from rotr_data.canonical.store import read_log, read_map
+    from rotr_data.mining.config import EventsConfig
+    from rotr_data.mining.schema import EVENTS
     from rotr_data.raster.render import LogRasterizer
     from rotr_data.raster.spec import RasterConfig
-    from rotr_data.stages.events import EVENTS, EventsConfig
 
     man = read_json(dataset / "manifest.json")["stages"]
     ecfg = EventsConfig.from_dict(man["events"]["config"])

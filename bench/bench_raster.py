@@ -42,9 +42,9 @@ from baseline_render import LogRasterizer as PreviousLogRasterizer  # noqa: E402
 from rotr_data.canonical import read_log, read_map  # noqa: E402
 from rotr_data.canonical.io import read_json  # noqa: E402
 from rotr_data.executor import LocalProcessExecutor  # noqa: E402
+from rotr_data.mining.config import EventsConfig  # noqa: E402
 from rotr_data.raster.render import LogRasterizer  # noqa: E402
 from rotr_data.raster.spec import RasterConfig  # noqa: E402
-from rotr_data.stages.events import EventsConfig  # noqa: E402
 
 
 def main() -> None:

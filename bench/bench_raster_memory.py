@@ -33,7 +33,9 @@ from rotr_data.canonical.io import read_json, read_table
 from rotr_data.canonical.store import LogData, read_log, read_map
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.spec import RasterConfig
-from rotr_data.stages.events import EVENTS, EventsConfig, sample_states
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.sampling import sample_states
+from rotr_data.mining.schema import EVENTS
 
 root, log_id, hours, dense = Path(sys.argv[1]), sys.argv[2], float(sys.argv[3]), sys.argv[4] == "1"
 rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -35,11 +35,11 @@ import smoke
 
 from rotr_data.canonical import read_log, read_map
 from rotr_data.canonical.io import read_json
+from rotr_data.mining.config import EventsConfig
 from rotr_data.raster import route as R
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.route import LogRoutePrior, route_inputs
 from rotr_data.raster.spec import RasterConfig
-from rotr_data.stages.events import EventsConfig
 from rotr_model import baselines as B
 from rotr_model import context as C
 from rotr_model.data import open_dataset, to_numpy

@@ -39,7 +39,7 @@ import perception_noise
 import smoke
 
 from rotr_data.realism import source_of
-from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
+from rotr_data.reporting.behaviour import TARGETS, behaviour_figures, check_targets
 
 EXTRA = ("parked_share", "stationary_share_all", "stopped_move_off_share_all", "turn_share_all", "lane_change_share",
          "lane_change_share_all", "speed_moving_p50_mps",

@@ -22,7 +22,7 @@ import time
 import numpy as np
 import smoke
 
-from rotr_data.stages.split import best_subset
+from rotr_data.splitting.subset import best_subset
 
 FORMER_MAX_DP_BITS = 1 << 27
 

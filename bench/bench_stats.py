@@ -22,8 +22,8 @@ import smoke
 from rotr_data.canonical.io import write_json, write_table
 from rotr_data.canonical.store import LogMeta
 from rotr_data.canonical.tables import TRACK_SUMMARY
-from rotr_data.stages.events import EVENTS, MANEUVERS
-from rotr_data.stages.stats import write_report
+from rotr_data.mining.schema import EVENTS, MANEUVERS
+from rotr_data.reporting.statistics import write_report
 
 
 def synthesize(out: Path, n_events: int, n_logs: int, seed: int = 0, n_tracks: int = 5000) -> None:

@@ -311,8 +311,8 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
 
 
 def schema_versions() -> dict[str, int]:
-    from rotr_data.stages.events import EVENTS
-    from rotr_data.stages.split import REGISTRY
+    from rotr_data.mining.schema import EVENTS
+    from rotr_data.splitting.config import REGISTRY
 
     return {
         **{name: spec.version for name, spec in sorted(ALL_TABLES.items())},

@@ -128,7 +128,7 @@ def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
 
 def _print_paper_table(dataset_dir: Path, *, report_line: bool = True) -> None:
     from rotr_data.canonical.io import read_json
-    from rotr_data.stages.stats import _paper_row
+    from rotr_data.reporting.statistics import _paper_row
 
     stats = read_json(dataset_dir / "stats" / "stats.json")
     cols, vals = _paper_row(stats["paper_table"])
@@ -162,7 +162,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
     if opts.get("test_intersections"):
         out["test_intersections"] = [x.strip() for x in str(opts["test_intersections"]).split(",") if x.strip()]
     if out:
-        from rotr_data.stages.split import SplitConfig
+        from rotr_data.splitting.config import SplitConfig
 
         SplitConfig.from_dict(out)  # validate early, naming the field
     return out
@@ -350,7 +350,7 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
       rotr-data check data/sample
       rotr-data check data/sample --strict-logs
     """
-    from rotr_data.stages.check import check_dataset
+    from rotr_data.splitting.leakage import check_dataset
 
     rep = check_dataset(dataset_dir, strict_logs=strict_logs)
     for k, v in rep.counts.items():

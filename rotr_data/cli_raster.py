@@ -85,7 +85,8 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
     from rotr_data.canonical.io import read_json
     from rotr_data.executor import make_executor
     from rotr_data.lock import output_lock
-    from rotr_data.stages.normalize import frame_mismatch, run_normalize
+    from rotr_data.raster.spec import frame_mismatch
+    from rotr_data.stages.normalize import run_normalize
     from rotr_data.stages.rasterize import run_rasterize
 
     with output_lock(dataset_dir):

@@ -134,9 +134,9 @@ def recipe_from_dict(data: dict[str, Any], *, where: str = "recipe") -> Recipe:
         raise ConfigError(f"{where}: recipe_version {version!r} unsupported (expected {RECIPE_VERSION})")
     data = {k: v for k, v in data.items() if not (k in ("events", "split", "rasterize") and v is None)}
     recipe = Recipe.from_dict(data, where=where)
+    from rotr_data.mining.config import EventsConfig
     from rotr_data.raster.spec import RasterConfig
-    from rotr_data.stages.events import EventsConfig
-    from rotr_data.stages.split import SplitConfig
+    from rotr_data.splitting.config import SplitConfig
 
     EventsConfig.from_dict(recipe.events, where=where)
     SplitConfig.from_dict(recipe.split, where=where)

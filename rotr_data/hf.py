@@ -300,7 +300,7 @@ def _yaml_str(s: str) -> str:
 
 def card_header(manifest: dict[str, Any], rows: dict[str, int]) -> dict[str, Any]:
     """The card's YAML header as a dict (keys the Hub reads)."""
-    from rotr_data.stages.card import _licences
+    from rotr_data.reporting.card import _licences
 
     lic = _licences(manifest)
     ids: list[str] = []
@@ -351,7 +351,7 @@ def _yaml(head: dict[str, Any]) -> list[str]:
 
 def render_hf_card(manifest: dict[str, Any], doc: dict[str, Any], files: dict[str, list[str]]) -> str:
     """The exported ``README.md``: the YAML header, what the rows hold, the one-line usage, licences, citation."""
-    from rotr_data.stages.card import CITATION, _licences, _table
+    from rotr_data.reporting.card import CITATION, _licences, _table
 
     rows = doc["splits"]
     recipe = manifest.get("recipe", {}).get("name", "rotr")

@@ -67,8 +67,8 @@ def manifest_doc() -> dict[str, Any]:
 
 def schema_documents() -> dict[str, dict[str, Any]]:
     docs: dict[str, dict[str, Any]] = {}
-    from rotr_data.stages.events import EVENTS
-    from rotr_data.stages.split import REGISTRY
+    from rotr_data.mining.schema import EVENTS
+    from rotr_data.splitting.config import REGISTRY
 
     for name, spec in sorted({**ALL_TABLES, EVENTS.name: EVENTS, REGISTRY.name: REGISTRY}.items()):
         docs[f"{name}.v{spec.version}"] = spec.to_json()

@@ -8,8 +8,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
-from rotr_data.stages.events import EVENTS
+from rotr_data.mining.schema import EVENTS
+from rotr_data.reporting.behaviour import TARGETS, behaviour_figures, check_targets
 
 
 def _events(rows: list[tuple[str, str, float, float, str]]) -> pa.Table:
@@ -55,7 +55,7 @@ def test_figures_on_known_events(tmp_path: Path) -> None:
 
 def test_a_map_without_intersections_does_not_break_the_figures(tmp_path: Path) -> None:
     # One source of a multi-source build (INTERACTION's toy map) has an empty intersections table.
-    from rotr_data.stages.behaviour import _intersections
+    from rotr_data.reporting.behaviour import _intersections
 
     for mid, rows in (("empty", []), ("m", [{"intersection_id": "1", "control": "signalized",
                                              "centroid_x_m": 1.0, "centroid_y_m": 2.0}])):

@@ -14,8 +14,8 @@ from rotr_data.canonical.io import read_json, read_table
 from rotr_data.canonical.store import list_logs, list_maps, read_log, read_map
 from rotr_data.config import load_recipe, recipe_from_dict
 from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
-from rotr_data.stages.check import check_dataset
-from rotr_data.stages.split import REGISTRY
+from rotr_data.splitting.config import REGISTRY
+from rotr_data.splitting.leakage import check_dataset
 
 
 def tiny_build(out: Path, workers: int, **kw) -> object:  # type: ignore[no-untyped-def]
@@ -149,7 +149,7 @@ def test_truncated_mcap_fails_unless_allow_partial(tiny_raw: Path, tmp_path: Pat
 def test_av2_events_land_on_their_own_map(shared_data: Path, tmp_path: Path) -> None:
     res = build(BuildOptions([shared_data / "av2-sensor"], tmp_path / "av2", load_recipe("auto"), workers=1,
                              quiet=True))
-    ev = read_table(__import__("rotr_data.stages.events", fromlist=["EVENTS"]).EVENTS,
+    ev = read_table(__import__("rotr_data.mining.schema", fromlist=["EVENTS"]).EVENTS,
                     tmp_path / "av2" / "events.parquet").to_pydict()
     assert len(ev["event_id"]) > 0
     for map_id, inter in zip(ev["map_id"], ev["intersection_id"]):

@@ -11,9 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rotr_data.stages.check import CheckReport, check_events
-from rotr_data.stages.events import EVENTS, NS
-from rotr_data.stages.split import SplitConfig, _hash_uniform, cap_events
+from rotr_data.mining.config import NS
+from rotr_data.mining.schema import EVENTS
+from rotr_data.splitting.assign import _hash_uniform, cap_events
+from rotr_data.splitting.config import SplitConfig
+from rotr_data.splitting.leakage import CheckReport, check_events
 
 # ------------------------------------------------------------------------------- references (former code)
 
@@ -183,7 +185,7 @@ def test_adjacent_windows_of_one_log_overlap() -> None:
 def test_only_capped_intersections_are_hashed(monkeypatch: pytest.MonkeyPatch) -> None:
     """The per-event hash (the one Python-level step of the cap) runs on the events of capped intersections
     only, and not at all when nothing is capped."""
-    import rotr_data.stages.split as S
+    import rotr_data.splitting.assign as S
 
     ev = _events(np.random.default_rng(1), 2000, 40, 10)
     calls: list[int] = []

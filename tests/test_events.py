@@ -10,7 +10,9 @@ from eventlib import NS, make_log, make_tracks, square_map, straight_track
 
 from rotr_data.canonical import Rejects, quarantine_tracks, write_log, write_map
 from rotr_data.errors import ConfigError
-from rotr_data.stages.events import EventsConfig, EventsTask, mine_events, run_events_task
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.mine import mine_events
+from rotr_data.stages.events import EventsTask, run_events_task
 
 
 def mine(rows, cfg: EventsConfig | None = None, vmap=None):  # type: ignore[no-untyped-def]
@@ -160,7 +162,7 @@ def test_map_without_intersections_is_a_clear_error_for_that_map(tmp_path: Path)
 def test_light_state_is_not_inherited_past_the_junction() -> None:
     """A lane leaving a signalized junction toward an unsignalized one carries no light state."""
     from rotr_data.canonical import MapBuilder, MapMeta, TrafficLightStates
-    from rotr_data.stages.events import _tl_states
+    from rotr_data.mining.lights import traffic_light_states as _tl_states
 
     def line(x0: float, x1: float) -> list[list[float]]:
         return [[x0, 0.0, 0.0], [x1, 0.0, 0.0]]

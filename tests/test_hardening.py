@@ -133,7 +133,7 @@ def test_atomic_writer_follows_a_strict_umask(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ case 8: schema mismatch names the column
 def test_schema_mismatch_names_the_missing_column(tmp_path: Path) -> None:
     from rotr_data.canonical.io import read_table, write_table
-    from rotr_data.stages.split import REGISTRY
+    from rotr_data.splitting.config import REGISTRY
 
     p = tmp_path / "registry.parquet"
     write_table(REGISTRY, pa.table({"intersection_id": ["m/1"], "split": ["train"]}), p)
@@ -184,8 +184,8 @@ def test_recipe_errors_are_one_line_cli_errors(tmp_path: Path) -> None:
 
 def test_config_models_are_strict_in_python_too() -> None:
     from rotr_data.errors import ConfigError
-    from rotr_data.stages.events import EventsConfig
-    from rotr_data.stages.split import SplitConfig
+    from rotr_data.mining.config import EventsConfig
+    from rotr_data.splitting.config import SplitConfig
 
     assert SplitConfig.from_dict({"test_intersections": ["m/1", "m/2"]}).test_intersections == ("m/1", "m/2")
     assert EventsConfig.from_dict({"radius_m": 30}).radius_m == 30.0  # an int is a valid float
@@ -359,7 +359,7 @@ def test_allow_partial_warns_when_the_attached_map_was_cut_off(tiny: Path, tmp_p
 # ------------------------------------------------------------------ case 2: one place in two map versions
 def _events(rows: list[tuple[str, str, str, int]]) -> pa.Table:
     """Events (map_id, local intersection id, split, t0_s) with every other column filled."""
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.mining.schema import EVENTS
 
     n = len(rows)
     zero = {pa.string(): "", pa.float32(): 0.0, pa.int32(): 0, pa.int64(): 0}
@@ -378,7 +378,7 @@ def _two_version_dataset(tmp_path: Path, osm_text: str, names: tuple[str, str], 
     from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
     from rotr_data.canonical.io import write_table
     from rotr_data.canonical.store import write_map
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.mining.schema import EVENTS
 
     d = tmp_path / "ds"
     src = tmp_path / "src"
@@ -437,7 +437,7 @@ def test_maps_of_different_places_do_not_unify(tiny: Path, tmp_path: Path) -> No
 
 
 def test_adjacent_windows_of_one_log_count_as_overlapping() -> None:
-    from rotr_data.stages.check import check_events
+    from rotr_data.splitting.leakage import check_events
 
     ev = _events([("m", "1", "train", 10), ("m", "2", "test", 17)])
     t0 = pa.array([10 * 10**9, 17_500_000_000], pa.int64())
@@ -461,8 +461,8 @@ def test_unknown_state_values_do_not_inflate_the_scales() -> None:
 
 def test_check_uses_the_datasets_own_window(tmp_path: Path) -> None:
     from rotr_data.canonical.io import write_json, write_table
-    from rotr_data.stages.check import check_dataset
-    from rotr_data.stages.events import EVENTS
+    from rotr_data.mining.schema import EVENTS
+    from rotr_data.splitting.leakage import check_dataset
 
     ev = _events([("m", "1", "train", 10), ("m", "2", "test", 18)])
     ev = ev.set_column(ev.schema.get_field_index("log_id"), "log_id", pa.array(["L", "L"]))

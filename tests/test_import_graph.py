@@ -180,8 +180,10 @@ def _floor(module: str, floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS
 
 def _upward_imports(graph: dict[str, set[str]],
                     floors: tuple[tuple[str, tuple[str, ...]], ...] = FLOORS) -> list[tuple[str, str]]:
-    """Every (importer, imported) pair whose imported module sits on a higher floor than its importer."""
-    return sorted((m, d) for m in graph for d in graph[m] if _floor(d, floors) > _floor(m, floors))
+    """Every (importer, imported) pair whose imported module sits on a higher floor than its importer (every
+    module must be on a floor)."""
+    floor = {m: _floor(m, floors) for m in graph}
+    return sorted((m, d) for m in graph for d in graph[m] if floor[d] > floor[m])
 
 
 def test_no_import_runs_upward() -> None:

@@ -69,7 +69,8 @@ def _events(d: Path) -> list[tuple[str, str, np.ndarray, np.ndarray, np.ndarray,
 
 def test_mirrored_world_gives_mirrored_rules_route_prior_and_labels(world: Path) -> None:
     from rotr_data.canonical import read_map
-    from rotr_data.stages.events import EventsConfig, classify_maneuver
+    from rotr_data.mining.config import EventsConfig
+    from rotr_data.mining.maneuver import classify_maneuver
     from rotr_model.data import open_dataset, steps_s
 
     st = steps_s(open_dataset(world).info)

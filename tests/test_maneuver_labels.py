@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from eventlib import make_log, make_tracks, square_map
 
-from rotr_data.stages.events import EventsConfig, classify_maneuver, mine_events
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.maneuver import classify_maneuver
+from rotr_data.mining.mine import mine_events
 
 SPEED_MPS = 10.0
 T0_S = 2.5  # the first window's t0 (2.5 s of history)

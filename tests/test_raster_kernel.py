@@ -109,7 +109,7 @@ def _rasters(kernel: type, tiny: Path, cfg: RasterConfig) -> list:
 
     from rotr_data.canonical.io import read_json
     from rotr_data.canonical.store import read_log, read_map
-    from rotr_data.stages.events import EventsConfig
+    from rotr_data.mining.config import EventsConfig
 
     ecfg = EventsConfig.from_dict(read_json(tiny / "manifest.json")["stages"]["events"]["config"])
     ev = pq.read_table(tiny / "events.parquet")

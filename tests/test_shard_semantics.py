@@ -190,9 +190,9 @@ def test_logs_of_one_map_share_its_tiles_and_signal_lanes(tiny: Path) -> None:
     import pyarrow.parquet as pq
 
     from rotr_data.canonical.io import read_json
+    from rotr_data.mining.config import EventsConfig
     from rotr_data.raster.render import LogRasterizer
     from rotr_data.raster.spec import RasterConfig
-    from rotr_data.stages.events import EventsConfig
 
     ecfg = EventsConfig.from_dict(read_json(tiny / "manifest.json")["stages"]["events"]["config"])
     ev = pq.read_table(tiny / "events.parquet")

@@ -12,9 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rotr_data.errors import ConfigError
-from rotr_data.stages.check import check_events
-from rotr_data.stages.events import EVENTS
-from rotr_data.stages.split import SplitConfig, assign_splits, best_subset, cap_events
+from rotr_data.mining.schema import EVENTS
+from rotr_data.splitting.assign import assign_splits, cap_events
+from rotr_data.splitting.config import SplitConfig
+from rotr_data.splitting.leakage import check_events
+from rotr_data.splitting.subset import best_subset
 
 NS = 1_000_000_000
 
@@ -179,7 +181,7 @@ def test_leakage_check_catches_each_case() -> None:
 
 def test_check_cli_on_built_dataset(tmp_path: Path) -> None:
     from rotr_data.canonical.io import write_table
-    from rotr_data.stages.check import check_dataset
+    from rotr_data.splitting.leakage import check_dataset
 
     ev = assign_splits(synth_events([5, 5, 5, 5]), SplitConfig(test_fraction=0.25, tolerance=0.99)).events
     write_table(EVENTS, ev, tmp_path / "events.parquet")
@@ -191,7 +193,7 @@ def test_same_place_in_two_maps_is_one_unit(tmp_path: Path) -> None:
     from eventlib import square_map
 
     from rotr_data.canonical import write_map
-    from rotr_data.stages.split import same_place_groups
+    from rotr_data.splitting.places import same_place_groups
 
     # Maps a and b share frame "city/map"; a/I0 and b/I0 overlap; c is another frame at the same coordinates.
     for mid, centres in (("a", ((0.0, 0.0), (500.0, 0.0))), ("b", ((3.0, 0.0),)), ("c", ((0.0, 0.0),))):
@@ -291,7 +293,7 @@ def test_best_subset_is_the_exact_optimum_on_small_cases(sizes: list[int], targe
 @given(sizes=st.lists(st.integers(min_value=1, max_value=80), min_size=2, max_size=10),
        frac=st.floats(min_value=0.0, max_value=1.2), proper=st.booleans())
 def test_fallback_records_its_name_gap_and_a_valid_lower_bound(sizes: list[int], frac: float, proper: bool) -> None:
-    import rotr_data.stages.split as split_mod
+    import rotr_data.splitting.subset as split_mod
 
     target = max(1, round(frac * sum(sizes)))
     old = split_mod.DP_MAX_WORK

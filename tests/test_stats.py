@@ -15,8 +15,10 @@ import pytest
 from eventlib import make_log, make_tracks, square_map, straight_track
 
 from rotr_data.canonical.tables import TRACK_SUMMARY
-from rotr_data.stages.events import EVENTS, EventsConfig, mine_events
-from rotr_data.stages.stats import _Inputs, compute_stats, fit_bins, report_tables
+from rotr_data.mining.config import EventsConfig
+from rotr_data.mining.mine import mine_events
+from rotr_data.mining.schema import EVENTS
+from rotr_data.reporting.statistics import _Inputs, compute_stats, fit_bins, report_tables
 
 
 def _events(per_split: dict[str, dict[str, int]], *, accel: float = 0.0, speed: float = 5.0,
@@ -164,7 +166,7 @@ def test_report_html_is_self_contained_and_complete(tiny: Path) -> None:
 def test_report_is_deterministic(tiny: Path, tmp_path: Path) -> None:
     import shutil
 
-    from rotr_data.stages.stats import write_report
+    from rotr_data.reporting.statistics import write_report
 
     copy = tmp_path / "elsewhere"  # another folder: the reports do not depend on where the dataset is
     shutil.copytree(tiny, copy)
@@ -177,7 +179,7 @@ def test_report_with_the_gallery_in_a_second_process_is_the_same(tiny: Path, tmp
     """``parallel=True`` (what a build with two workers does) writes the same files as drawing it all here."""
     import shutil
 
-    from rotr_data.stages.stats import write_report
+    from rotr_data.reporting.statistics import write_report
 
     a, b = tmp_path / "here", tmp_path / "side"
     shutil.copytree(tiny, a)
@@ -192,7 +194,7 @@ def test_report_with_the_gallery_in_a_second_process_is_the_same(tiny: Path, tmp
 
 
 def test_dataset_card(tiny: Path) -> None:
-    from rotr_data.stages.card import licence_rank
+    from rotr_data.reporting.card import licence_rank
 
     card = (tiny / "README.md").read_text()
     for needle in ("## Sources and licences", "## Splits", "## Config", "## Loading", "## Citation",
@@ -207,7 +209,7 @@ def test_dataset_card(tiny: Path) -> None:
 
 
 def test_dataset_card_orders_licences(tmp_path: Path) -> None:
-    from rotr_data.stages.card import render_card
+    from rotr_data.reporting.card import render_card
 
     manifest = {"recipe": {"name": "auto"}, "stages": {"ingest": {
         "maps": [{"map_id": "m1", "licence": "CC0-1.0", "provenance": "synthetic"}],
