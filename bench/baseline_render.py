@@ -12,7 +12,7 @@ The raster kernel: canonical log + map + events -> one compact :class:`EventRast
 Per log, once:
 
 * every track (and the ego, as the pseudo track ``__ego__``) is sampled at each event's history frame
-  times with the events stage's rule (:func:`rotr_data.stages.events.sample_states`: nearest row within
+  times with the events stage's rule (:func:`rotr_data.mining.sampling.sample_states`: nearest row within
   ``events.tolerance_s``) -- all events of one window share these samples;
 * every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
 * the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one

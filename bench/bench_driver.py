@@ -1,5 +1,5 @@
 """Driver-side steps, columnar against the former per-group loops: the per-intersection cap and the leakage
-checks (``rotr_data.stages.split.cap_events``, ``rotr_data.stages.check.check_events``), and the rasterize
+checks (``rotr_data.splitting.assign.cap_events``, ``rotr_data.splitting.leakage.check_events``), and the rasterize
 stage's shard merge (``ShardWriter.add_batch`` on Arrow slices against the former row-by-row ``add`` of Python
 row dicts; same output bytes, checked here and in ``tests/test_shards.py``).
 

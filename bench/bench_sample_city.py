@@ -1,7 +1,7 @@
 """The sample city's behaviour figures and generation cost, against the targets and the v0.1 world.
 
 Builds the recipe (default: the built-in 1 h ``sample_world``) with ``rotr-data build`` unless ``--data`` names
-an existing build, then prints every figure of ``rotr_data.stages.behaviour`` beside the v0.1 home-made
+an existing build, then prints every figure of ``rotr_data.reporting.behaviour`` beside the v0.1 home-made
 traffic model's value (measured on its default build, recorded here because that model is gone) and the
 target, with PASS/FAIL; then SUMO's real-time factor and the generation cost per hour of logs.
 

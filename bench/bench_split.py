@@ -1,4 +1,4 @@
-"""Time the subset-sum split (``best_subset`` in rotr_data.stages.split) against the former implementation.
+"""Time the subset-sum split (``best_subset`` in rotr_data.splitting.subset) against the former implementation.
 
     python bench/bench_split.py [--units 10000] [--events 1000000] [--baseline-units 1000]
                                 [--baseline-events 100000] [--seed 0]

@@ -4,7 +4,7 @@
     python bench/bench_stats.py --smoke --out /tmp/stats_smoke   # seconds: 2,000 events, 3 logs x 200 tracks
 
 Synthesizes `events.parquet`, the split report, the funnel and per-log `track_summary.parquet` /
-`log.json` files (the tables the report reads), then times `rotr_data.stages.stats.write_report`. Baseline: the
+`log.json` files (the tables the report reads), then times `rotr_data.reporting.statistics.write_report`. Baseline: the
 target of under 60 s for 1 M events (no former implementation is kept to run beside it).
 """
 

@@ -1,4 +1,4 @@
-"""Behaviour figures (rotr_data.stages.behaviour) on hand-made events with known answers."""
+"""Behaviour figures (rotr_data.reporting.behaviour) on hand-made events with known answers."""
 
 from __future__ import annotations
 

@@ -143,6 +143,58 @@ def _units(
     return roots, {u: ridx[find(u)] for u in uniq}
 
 
+def _unit_sizes(counts: dict[str, int], unit_of: dict[str, int], n_units: int,
+                registry: dict[str, str]) -> tuple[np.ndarray, list[str | None]]:
+    """Events per unit, and the split each unit is fixed to by the registry (None: free)."""
+    unit_size = np.zeros(n_units, dtype=np.int64)
+    unit_fixed: list[str | None] = [None] * n_units
+    for i, c in counts.items():
+        unit_size[unit_of[i]] += c
+        if i in registry:
+            s = registry[i]
+            u = unit_of[i]
+            if unit_fixed[u] not in (None, s):
+                raise ConfigError(f"intersection {i} is registered as {s} but shares a split unit (the same "
+                                  f"place in another map, or a log group) with intersections registered as "
+                                  f"{unit_fixed[u]}")
+            unit_fixed[u] = s
+    return unit_size, unit_fixed
+
+
+def _split_stratum(cfg: SplitConfig, units: list[str], unit_size: np.ndarray, unit_fixed: list[str | None],
+                   unit_split: list[str], members: np.ndarray, stratum: str, *, fresh_proper: bool,
+                   single: bool) -> list[dict[str, Any]]:
+    """Assign the free units of one stratum (``members``) to test, then val, in ``unit_split``; returns how
+    each subset-sum was solved (:func:`best_subset`'s info). ``single``: the only stratum."""
+    runs: list[dict[str, Any]] = []
+    n_s = int(unit_size[members].sum())
+    fixed_s = {sp: int(sum(unit_size[u] for u in members if unit_fixed[u] == sp)) for sp in SPLITS}
+    free = np.array([u for u in members if unit_fixed[u] is None], dtype=np.int64)
+    order_key = _hash_uniform(cfg.seed, [units[u] for u in free])
+    seeded = np.argsort(order_key, kind="stable")
+    test_target = round(cfg.test_fraction * n_s) - fixed_s["test"]
+    proper = fresh_proper and (single or len(free) >= 3)
+    chosen = np.zeros(0, int)
+    if len(free):
+        how: dict[str, Any] = {}
+        chosen = free[best_subset(unit_size[free], test_target, order=seeded, proper=proper, info=how)]
+        runs.append({"split": "test", "stratum": stratum, **how})
+    for u in chosen:
+        unit_split[u] = "test"
+    if cfg.val_fraction > 0:
+        rest = np.array([u for u in free if unit_split[u] == "train"], dtype=np.int64)
+        val_target = round(cfg.val_fraction * n_s) - fixed_s["val"]
+        vk = _hash_uniform(cfg.seed + 1, [units[u] for u in rest])
+        vproper = not single and fresh_proper and len(rest) >= 3
+        vhow: dict[str, Any] = {}
+        vchosen = rest[best_subset(unit_size[rest], val_target, order=np.argsort(vk, kind="stable"),
+                                   proper=vproper, info=vhow)]
+        runs.append({"split": "val", "stratum": stratum, **vhow})
+        for u in vchosen:
+            unit_split[u] = "val"
+    return runs
+
+
 def assign_splits(
     events: pa.Table, cfg: SplitConfig, registry: dict[str, str] | None = None,
     same_place: list[list[str]] | None = None, stratum_of: dict[str, str] | None = None,
@@ -172,20 +224,8 @@ def assign_splits(
                               "intersection keeps its split")
         registry.setdefault(pin, "test")
     units, unit_of = _units(events, cfg.group_by, same_place)
-    unit_size = np.zeros(len(units), dtype=np.int64)
-    unit_fixed: list[str | None] = [None] * len(units)
-    for i, c in counts.items():
-        unit_size[unit_of[i]] += c
-        if i in registry:
-            s = registry[i]
-            u = unit_of[i]
-            if unit_fixed[u] not in (None, s):
-                raise ConfigError(f"intersection {i} is registered as {s} but shares a split unit (the same "
-                                  f"place in another map, or a log group) with intersections registered as "
-                                  f"{unit_fixed[u]}")
-            unit_fixed[u] = s
+    unit_size, unit_fixed = _unit_sizes(counts, unit_of, len(units), registry)
     fixed_count = {s: int(sum(unit_size[u] for u in range(len(units)) if unit_fixed[u] == s)) for s in SPLITS}
-    free = np.array([u for u in range(len(units)) if unit_fixed[u] is None], dtype=np.int64)
     unit_split = [unit_fixed[u] or "train" for u in range(len(units))]
     unit_stratum = [""] * len(units)
     if stratum_of:
@@ -197,31 +237,8 @@ def assign_splits(
     subset_runs: list[dict[str, Any]] = []  # how each subset-sum was solved (best_subset's info)
     for stratum in strata:
         members = np.array([u for u in range(len(units)) if unit_stratum[u] == stratum], dtype=np.int64)
-        n_s = int(unit_size[members].sum())
-        fixed_s = {sp: int(sum(unit_size[u] for u in members if unit_fixed[u] == sp)) for sp in SPLITS}
-        free = np.array([u for u in members if unit_fixed[u] is None], dtype=np.int64)
-        order_key = _hash_uniform(cfg.seed, [units[u] for u in free])
-        seeded = np.argsort(order_key, kind="stable")
-        test_target = round(cfg.test_fraction * n_s) - fixed_s["test"]
-        proper = fresh_proper and (len(strata) == 1 or len(free) >= 3)
-        chosen = np.zeros(0, int)
-        if len(free):
-            how: dict[str, Any] = {}
-            chosen = free[best_subset(unit_size[free], test_target, order=seeded, proper=proper, info=how)]
-            subset_runs.append({"split": "test", "stratum": stratum, **how})
-        for u in chosen:
-            unit_split[u] = "test"
-        if cfg.val_fraction > 0:
-            rest = np.array([u for u in free if unit_split[u] == "train"], dtype=np.int64)
-            val_target = round(cfg.val_fraction * n_s) - fixed_s["val"]
-            vk = _hash_uniform(cfg.seed + 1, [units[u] for u in rest])
-            vproper = len(strata) > 1 and fresh_proper and len(rest) >= 3
-            vhow: dict[str, Any] = {}
-            vchosen = rest[best_subset(unit_size[rest], val_target, order=np.argsort(vk, kind="stable"),
-                                       proper=vproper, info=vhow)]
-            subset_runs.append({"split": "val", "stratum": stratum, **vhow})
-            for u in vchosen:
-                unit_split[u] = "val"
+        subset_runs += _split_stratum(cfg, units, unit_size, unit_fixed, unit_split, members, stratum,
+                                      fresh_proper=fresh_proper, single=len(strata) == 1)
     new_registry = dict(registry)
     for i in counts:
         new_registry.setdefault(i, unit_split[unit_of[i]])

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from rotr_data import safepath
+from rotr_data import __version__, safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
 from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
@@ -46,8 +46,6 @@ def stage_running(stage: str) -> Iterator[None]:
 
 def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
     """What decides a stage's outputs: rotr's version, its declared config, its upstream manifest entries."""
-    from rotr_data import __version__
-
     spec = STAGES[stage]
     config = {sec: plain_json(getattr(ctx.recipe, sec, None), "") for sec in spec.config}
     if stage == "split":

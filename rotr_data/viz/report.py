@@ -1,6 +1,6 @@
 """Plots, the map of the split, the gallery and the self-contained HTML of the statistics report.
 
-Called by :func:`rotr_data.stages.stats.write_report`; everything here is drawn from ``stats.json`` (computed
+Called by :func:`rotr_data.reporting.statistics.write_report`; everything here is drawn from ``stats.json`` (computed
 from the persisted tables), the canonical maps and, for the gallery, the canonical logs of a few test events.
 
 Colours: train blue, val green, test red everywhere (bars, map, tables). PNGs carry no software version, so
