@@ -9,8 +9,9 @@ A stage runs in three steps (driven by :mod:`rotr_data.stages.runner`):
 3. **reduce** (driver): combines the task results, writes the stage's own files (shards, reports) and returns
    a :class:`StageOutcome` whose ``entry`` the runner records under ``stages.<name>`` of ``manifest.json``.
 
-Plan and reduce never record to the manifest and never import the build module or the runner; the registry
-(:mod:`rotr_data.stages.registry`) declares each stage's reads, writes and config sections.
+Plan and reduce never record to the manifest and never call the build module or the runner; the declarations
+(:mod:`rotr_data.stage_specs`, resolved by :mod:`rotr_data.stages.registry`) give each stage's reads, writes
+and config sections.
 """
 
 from __future__ import annotations
