@@ -27,13 +27,13 @@ CHILD = r"""
 import json, resource, sys, tempfile, time
 from pathlib import Path
 from rotr_data.ros2 import reader, mcapio
-from rotr_data.stages import ingest
+from rotr_data.adapters import autoware_mcap
 path, mode = sys.argv[1], sys.argv[2]
 if mode == "recovery":
     reader.stream_scan = lambda *a, **k: None
     mcapio.stream_scan = lambda *a, **k: None
 t0 = time.perf_counter()
-ingest.extract_mcap_map(Path(path), Path(tempfile.mkdtemp()))  # what ingest does first: the attached map
+autoware_mcap.extract_mcap_map(Path(path), Path(tempfile.mkdtemp()))  # what ingest does first: the attached map
 log = reader.read_autoware_mcap(path)
 wall = time.perf_counter() - t0
 print(json.dumps({"wall_s": wall, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

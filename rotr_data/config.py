@@ -14,12 +14,11 @@ from typing import Annotated, Any, ClassVar, Literal
 import yaml
 from pydantic import BeforeValidator, Field, field_validator
 
+from rotr_data.adapters.registry import SOURCE_TYPES  # every source type, in registry order: the CLI's choices
 from rotr_data.configmodel import StrictConfig, seq_to_tuple
 from rotr_data.errors import ConfigError
 
 RECIPE_VERSION = 1
-SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor", "av2-motion", "interaction", "lyft-l5",
-                "waymo-motion", "scenarionet")
 NonEmptyStr = Annotated[str, Field(min_length=1)]
 
 

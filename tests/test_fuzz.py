@@ -158,9 +158,9 @@ def _strategy_mcap(draw: st.DrawFn) -> bytes:
 
 
 def _target_mcap(data: bytes) -> None:
+    from rotr_data.adapters.autoware_mcap import extract_mcap_map
     from rotr_data.ros2.mcapio import scan_mcap
     from rotr_data.ros2.reader import read_autoware_mcap
-    from rotr_data.stages.ingest import extract_mcap_map
 
     scan = scan_mcap(data)  # must never raise
     assert isinstance(scan.messages, list)

@@ -34,17 +34,21 @@ Conversion rules (all vectorized over the whole log):
 from __future__ import annotations
 
 import binascii
+import hashlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from rotr_data.adapters.protocol import Adapter, AttachedMap, Ingested, IngestRequest
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag, ObjectClass, RejectReason, TrafficLightState
-from rotr_data.canonical.io import sha256_file
+from rotr_data.canonical.io import atomic_write_bytes, sha256_file
 from rotr_data.canonical.quality import Rejects, quarantine_tracks
-from rotr_data.canonical.store import LogData, LogMeta, SourceFile, safe_id
-from rotr_data.errors import PartialInputError
+from rotr_data.canonical.store import LogData, LogMeta, SourceFile, read_map, safe_id
+from rotr_data.errors import InputError, PartialInputError
+from rotr_data.ros2 import mcapio
 from rotr_data.ros2.frames import AUTOWARE_LABELS, TL_COLORS, TL_SHAPES, TL_STATUSES
 from rotr_data.ros2.reader import AutowareLog, read_autoware_mcap
 from rotr_data.ros2.writer import METADATA_NAME, AutowareTopics
@@ -354,3 +358,95 @@ def ingest_autoware_mcap(
             raise
         raise PartialInputError(str(exc), recovered=_convert(rec, path, **kw)) from None
     return _convert(log, path, **kw)
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def extract_mcap_map(mcap_path: Path, dest_dir: Path) -> tuple[str | None, Path | None, dict[str, str]]:
+    """Find the ``.osm`` attachment and ``rotr.log`` metadata of an MCAP without decoding messages.
+
+    The attachment is written to ``dest_dir/<sha256[:16]>/<name>`` (content-addressed, so logs that
+    carry the same map share one file). Returns (map_id, path, metadata).
+    """
+    # An intact file: attachments and metadata from its summary's indexes (no chunk is read). A damaged one
+    # (no usable summary, a cut or corrupt record): the tolerant scanner, which still yields the attachments
+    # before the damage; attachment CRCs are checked either way.
+    scan = mcapio.stream_scan(mcap_path, [])
+    if scan is None:
+        try:
+            data = Path(mcap_path).read_bytes()
+        except OSError as exc:
+            raise InputError(f"{mcap_path}: cannot read: {exc}") from None
+        scan = mcapio.scan_mcap(data, decode_chunks=False)
+        del data
+    meta: dict[str, str] = dict(scan.metadata.get(METADATA_NAME, {}))
+    found = next((a for a in scan.attachments if a[0].endswith(".osm")), None)
+    if scan.error:
+        # The log task reports the damage in detail (and names a cut-off map attachment).
+        meta["_scan_error"] = scan.error
+    if found is None:
+        return meta.get("map_id"), None, meta
+    name, _t, _media, blob = found
+    digest = hashlib.sha256(blob).hexdigest()
+    dest = dest_dir / digest[:16] / Path(name).name
+    if not dest.exists():
+        atomic_write_bytes(dest, blob)
+    map_id = meta.get("map_id") or safe_id(Path(name).stem)
+    return map_id, dest, meta
+
+
+def _attached_map(path: Path, dest_dir: Path) -> AttachedMap:
+    """The map attached to the MCAP (or only named by its metadata), with the log's own licence tag."""
+    map_id, osm, meta = extract_mcap_map(path, dest_dir)
+    tag = (meta["licence"], meta.get("provenance", "")) if meta.get("licence") else None
+    return AttachedMap(map_id, osm, tag)
+
+
+def _signal_lanes(req: IngestRequest) -> dict[str, list[str]] | None:
+    """Signal id -> the lanes it controls, from the log's ingested map (None if no such map)."""
+    folder = req.map_folder()
+    if folder is None:
+        return None
+    tll = read_map(folder).traffic_light_lanes.to_pydict()
+    lanes: dict[str, list[str]] = {}
+    for sig, lane in zip(tll["signal_id"], tll["lane_id"]):
+        lanes.setdefault(sig, []).append(lane)
+    return {k: sorted(set(v)) for k, v in lanes.items()}
+
+
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    t = req.settings.topics
+    topics = AutowareTopics(objects=t.objects, signals=t.signals, odometry=t.odometry)
+    res = ingest_autoware_mcap(req.path, topics=topics, signal_lanes=_signal_lanes(req), licence=req.licence,
+                               provenance=req.provenance, allow_partial=req.settings.allow_partial)
+    log = res.log
+    if req.map_id:
+        log.meta.map_id = req.map_id
+        frame = req.map_frame()
+        if frame is not None:
+            # The log's positions are in its map's metric frame: name that frame, as the map does.
+            log.meta.frame = frame
+        elif not log.meta.frame.startswith(f"{req.map_id}/"):
+            log.meta.frame = f"{req.map_id}/{log.meta.frame.split('/')[-1]}"
+    partial = f"{req.path}: {log.meta.partial.get('summary')}" if log.meta.partial else None
+    yield Ingested(log=log, partial_error=partial)
+
+
+def _is_mcap(p: Path) -> bool:
+    return p.is_file() and p.suffix == ".mcap"
+
+
+def _expand(p: Path) -> list[Path]:
+    if not p.is_dir():
+        return [p]
+    files = sorted(p.rglob("*.mcap"))
+    if not files:
+        raise InputError(f"{p}: no .mcap files found for source type autoware-mcap")
+    return files
+
+
+ADAPTER = Adapter(
+    name="autoware-mcap", detect=_is_mcap, detect_rule="*.mcap (a ROS 2 bag; its map: the attached .osm or --map)",
+    recipe="autoware_mcap", licence="unknown (set the licence of your logs here)", ingest=_ingest,
+    expand=_expand, find=lambda folder, entries: [q for q in entries if _is_mcap(q)],
+    takes_map=True, attached_map=_attached_map,
+)

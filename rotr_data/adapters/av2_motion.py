@@ -45,6 +45,7 @@ Map
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,7 @@ import pyarrow.parquet as pq
 
 from rotr_data.adapters.av2_map import city_frame, ingest_av2_map
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, full_object, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, TrackCategory
 from rotr_data.canonical.io import sha256_file
@@ -319,3 +321,26 @@ def ingest_av2_motion(
 
 __all__ = ["AV2M_CATEGORY", "AV2M_CLASS_MAP", "AV2M_EXTENT_M", "find_scenario_files", "ingest_av2_motion",
            "is_scenario_folder", "scenario_to_tracks"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    log, vmap = ingest_av2_motion(req.path, licence=req.licence, provenance=req.provenance)
+    yield Ingested(log=log, map=vmap)
+
+
+def _expand(p: Path) -> list[Path]:
+    """The scenario folders at or below ``p``."""
+    found = [q for q in [p, *sorted(p.rglob("*"))] if is_scenario_folder(q)] if p.is_dir() else []
+    if not found:
+        raise InputError(f"{p}: no av2-motion input found (a folder with scenario_*.parquet and "
+                         "log_map_archive_*.json)")
+    return found
+
+
+ADAPTER = Adapter(
+    name="av2-motion", detect=is_scenario_folder,
+    detect_rule="a folder with scenario_*.parquet and log_map_archive_*.json", recipe="av2_motion",
+    licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest, expand=_expand,
+    find=lambda folder, entries: [q for q in entries if is_scenario_folder(q)],
+)

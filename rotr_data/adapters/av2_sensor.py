@@ -55,6 +55,7 @@ Map (:func:`rotr_data.adapters.av2_map.ingest_av2_map`, shared with ``av2_motion
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +64,7 @@ import pyarrow.feather as feather
 
 from rotr_data.adapters.av2_map import AV2_MARKING_MAP, ingest_av2_map, map_id_from_filename
 from rotr_data.adapters.kinematics import smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -280,3 +282,34 @@ def ingest_av2_sensor(
 
 __all__ = ["AV2_CLASS_MAP", "AV2_MARKING_MAP", "find_map_file", "ingest_av2_map", "ingest_av2_sensor",
            "map_id_from_filename", "smoothed_derivatives"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    log, vmap = ingest_av2_sensor(req.path, licence=req.licence, provenance=req.provenance)
+    yield Ingested(log=log, map=vmap)
+
+
+def is_av2_log(p: Path) -> bool:
+    """An AV2 sensor log folder: annotations and ``city_SE3_egovehicle.feather``."""
+    has_ann = any((p / a).exists() for a in ANNOTATION_FILES)
+    return p.is_dir() and has_ann and (p / "city_SE3_egovehicle.feather").exists()
+
+
+def _expand(p: Path) -> list[Path]:
+    """A log folder, or a folder of log folders (one level)."""
+    if not p.is_dir() or is_av2_log(p):
+        return [p]
+    subs = sorted(q for q in p.iterdir() if is_av2_log(q))
+    if not subs:
+        raise InputError(f"{p}: not an Argoverse 2 sensor log folder (needs {ANNOTATION_FILES[0]} "
+                         "and city_SE3_egovehicle.feather)")
+    return subs
+
+
+ADAPTER = Adapter(
+    name="av2-sensor", detect=is_av2_log,
+    detect_rule="a folder with annotations.feather and city_SE3_egovehicle.feather (its map: map/*.json)",
+    recipe="av2_sensor", licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest,
+    expand=_expand, find=lambda folder, entries: [q for q in entries if is_av2_log(q)],
+)

@@ -46,6 +46,7 @@ Bad input
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, AttachedMap, Ingested, IngestRequest
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, full_object, wrap_angle
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -332,3 +334,40 @@ def ingest_interaction(
 
 __all__ = ["INTERACTION_CLASS_MAP", "INTERACTION_ORIGIN", "PEDESTRIAN_COLUMNS", "VEHICLE_COLUMNS", "csv_to_tracks",
            "find_map", "ingest_interaction", "is_track_file", "map_id_for", "read_track_csv", "recording_files"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    yield Ingested(log=ingest_interaction(req.path, map_id=req.map_id, frame=req.map_frame(), licence=req.licence,
+                                          provenance=req.provenance))
+
+
+def _recordings(track_files: list[Path]) -> list[Path]:
+    """One input per recording, named by its first file (vehicle tracks, else pedestrian tracks)."""
+    return sorted({recording_files(q)[0] for q in track_files})
+
+
+def _expand(p: Path) -> list[Path]:
+    candidates = [p, *sorted(p.rglob("*"))] if p.is_dir() else [p]
+    found = [q for q in candidates if is_track_file(q)]
+    if not found:
+        raise InputError(f"{p}: no interaction input found (vehicle_tracks_NNN.csv)")
+    return _recordings(found)
+
+
+def _attached_map(track_file: Path, dest_dir: Path) -> AttachedMap:
+    return AttachedMap(map_id_for(track_file), find_map(track_file))
+
+
+def _is_map(q: Path) -> bool:
+    """An ``.osm`` in ``<root>/maps`` beside ``<root>/recorded_trackfiles``: read through its track files."""
+    return q.suffix == ".osm" and q.parent.name == "maps" and (q.parent.parent / "recorded_trackfiles").is_dir()
+
+
+ADAPTER = Adapter(
+    name="interaction", detect=is_track_file,
+    detect_rule="vehicle_tracks_NNN.csv / pedestrian_tracks_NNN.csv (its map: <root>/maps/<scenario>.osm)",
+    recipe="interaction", licence="INTERACTION dataset licence (non-commercial research use)", ingest=_ingest,
+    expand=_expand, find=lambda folder, entries: _recordings([q for q in entries if is_track_file(q)]),
+    takes_map=True, attached_map=_attached_map, map_origin=INTERACTION_ORIGIN, owns=_is_map,
+)

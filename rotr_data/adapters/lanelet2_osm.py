@@ -51,7 +51,7 @@ import math
 import pyexpat
 import tempfile
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -66,6 +66,7 @@ from lanelet2.io import Origin
 from lanelet2.projection import UtmProjector
 from shapely.geometry import Polygon
 
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivation, MarkingType, TurnDirection
 from rotr_data.canonical.io import sha256_file
@@ -933,3 +934,29 @@ def _cluster_seeds(lanes: dict[str, _Lane], succ: dict[str, set[str]]) -> list[A
 
 
 __all__ = ["LANE_SUBTYPES", "derive_intersections", "ingest_lanelet2", "utm_crs"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    yield Ingested(map=ingest_lanelet2(req.path, map_id=req.map_id, origin=req.origin, licence=req.licence,
+                                       provenance=req.provenance, frame_id=req.frame_id))
+
+
+def _is_osm(p: Path) -> bool:
+    return p.is_file() and p.suffix == ".osm"
+
+
+def _expand(p: Path) -> list[Path]:
+    if not p.is_dir():
+        return [p]
+    files = sorted(p.rglob("*.osm"))
+    if not files:
+        raise InputError(f"{p}: no .osm files found for source type lanelet2")
+    return files
+
+
+ADAPTER = Adapter(
+    name="lanelet2", detect=_is_osm, detect_rule="*.osm (a Lanelet2 map)", recipe="lanelet2",
+    licence="unknown (set the licence of your map here)", ingest=_ingest, expand=_expand,
+    find=lambda folder, entries: [q for q in entries if _is_osm(q)], maps_only=True,
+)

@@ -69,6 +69,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
 from rotr_data.canonical.containers import (
     EgoPoses,
     Tracks,
@@ -477,3 +478,32 @@ def _zarr_digest(folder: Path) -> str:
 
 __all__ = ["FACE_STATUS", "LABEL_THRESHOLD", "LYFT_CLASS_MAP", "agents_to_tracks", "check_chunks", "find_meta_json",
            "is_lyft_zarr", "iter_lyft_l5", "read_world", "scene_count"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    frame = req.map_frame()
+    for lg in iter_lyft_l5(req.path, licence=req.licence, provenance=req.provenance):
+        if req.map_id:
+            # --map: the map must be in the scene's world frame; the log takes its id and frame name.
+            lg.meta.map_id, lg.meta.frame = req.map_id, frame or lg.meta.frame
+            lg.meta.notes = [n for n in lg.meta.notes if not n.startswith("map: none")]
+            lg.meta.notes.append(f"map: {req.map_id} (--map)")
+        yield Ingested(log=lg)
+
+
+def _expand(p: Path) -> list[Path]:
+    found = [q for q in [p, *sorted(p.rglob("*"))] if is_lyft_zarr(q)] if p.is_dir() else []
+    if not found:
+        raise InputError(f"{p}: no lyft-l5 input found (an l5kit .zarr folder)")
+    return found
+
+
+ADAPTER = Adapter(
+    name="lyft-l5", detect=is_lyft_zarr,
+    detect_rule="an l5kit zarr v2 folder (scenes, frames, agents; meta.json beside it); no map unless --map",
+    recipe="lyft_l5",
+    licence="CC BY-NC-SA 4.0 (Lyft Level 5 Prediction dataset terms; confirm before use beyond internal testing)",
+    ingest=_ingest, extra="lyft", requires=("zarr",), expand=_expand,
+    find=lambda folder, entries: [q for q in entries if is_lyft_zarr(q)], many_logs=True, takes_map=True,
+)

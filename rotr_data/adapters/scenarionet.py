@@ -20,7 +20,7 @@ Tracks: measured vs derived
     * Velocity: measured for every dataset except nuScenes, where ScenarioNet computed it by finite
       differences; there it is flagged in ``derived_mask`` instead.
     * Derived: acceleration (+ covariance) by the local quadratic fit of
-      :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3), ``existence_prob`` = 1.0.
+      :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3), ``existence_prob`` = 1.0.
     * Unknown (NaN): position and velocity covariance.
     * Steps with ``valid == 0`` (filled with zeros) never become rows. Every state array must have the
       scenario's length along axis 0; otherwise the file is refused naming the track and the array.
@@ -60,7 +60,7 @@ Map features (by ``type``)
       its lanes at their nearest point; DRIVEWAY counted.
     * ``dynamic_map_states[id]`` = {``lane``, ``state.object_state`` (one state name per step),
       ``stop_point``}: one signal per entry (WOMD state names, mapped as in
-      :data:`rotr_data.adapters.waymo_motion.WOMD_LIGHT_MAP`; also TRAFFIC_LIGHT_GREEN -> go,
+      :data:`rotr_data.adapters.womd_names.WOMD_LIGHT_MAP`; also TRAFFIC_LIGHT_GREEN -> go,
       TRAFFIC_LIGHT_YELLOW -> yield, TRAFFIC_LIGHT_RED -> stop, TRAFFIC_LIGHT_UNKNOWN -> unknown).
 
 Provenance
@@ -72,6 +72,7 @@ Provenance
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +80,6 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from rotr_data.adapters.av2_sensor import smoothed_derivatives
 from rotr_data.adapters.derived_map import (
     DEFAULT_HALF_WIDTH_M,
     cluster_intersections,
@@ -93,7 +93,9 @@ from rotr_data.adapters.derived_map import (
     packed_unit_normals,
     point_segment_distance,
 )
-from rotr_data.adapters.waymo_motion import WOMD_LIGHT_MAP
+from rotr_data.adapters.kinematics import smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.womd_names import WOMD_LIGHT_MAP
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, IntersectionControl, IntersectionDerivation, MarkingType
@@ -776,3 +778,49 @@ def ingest_scenarionet(
 
 __all__ = ["LICENCES", "NUSCENES_REFINE", "SN_CLASS_MAP", "SN_LIGHT_MAP", "SN_MARKING", "ingest_scenarionet",
            "is_dataset_folder", "is_scenario_file", "scenario_files", "scenarionet_map"]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    # The built-in recipe's tag is a fallback: each log then takes its source dataset's licence. A --licence or
+    # another recipe's tag wins.
+    log, vmap = ingest_scenarionet(req.path, licence=None if req.licence == ADAPTER.licence else req.licence,
+                                   provenance=req.provenance)
+    yield Ingested(log=log, map=vmap)
+
+
+def _pickles(p: Path, entries: Sequence[Path], *, any_pkl: bool) -> list[Path]:
+    """Scenario pickles of a folder: a dataset folder's listed files, else ``sd_*.pkl`` (any ``*.pkl`` but
+    ``dataset_*.pkl`` when ``any_pkl``), recursively."""
+    if is_dataset_folder(p):
+        return scenario_files(p)
+    out: list[Path] = []
+    for q in entries:
+        if not q.name.endswith(".pkl"):
+            continue
+        if is_dataset_folder(q.parent) and q.parent != p:
+            continue  # listed by its own summary below
+        if q.name.startswith("sd_") or (any_pkl and not q.name.startswith("dataset_")):
+            out.append(q)
+    for d in sorted({q.parent for q in entries if q.name == SUMMARY_FILE} - {p}):
+        out += scenario_files(d)
+    return sorted(set(out))
+
+
+def _expand(p: Path) -> list[Path]:
+    if not p.is_dir():
+        return [p]
+    files = _pickles(p, sorted(p.rglob("*")), any_pkl=True)
+    if not files:
+        raise InputError(f"{p}: no *.pkl files found for source type scenarionet")
+    return files
+
+
+ADAPTER = Adapter(
+    name="scenarionet", detect=is_scenario_file,
+    detect_rule="sd_*.pkl, or a folder with dataset_summary.pkl (nuScenes, WOMD, ... converted by ScenarioNet)",
+    recipe="scenarionet",
+    licence="per source dataset (nuScenes: CC BY-NC-SA 4.0 nuScenes Terms of Use; non-commercial)",
+    ingest=_ingest, expand=_expand, find=lambda folder, entries: _pickles(folder, entries, any_pkl=False),
+    many_logs=True,
+)

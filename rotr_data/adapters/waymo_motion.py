@@ -17,7 +17,7 @@ Tracks: measured vs derived
     * Measured: position x, y, z (``center_*``), yaw (``heading``, unwrapped in the file, wrapped here to
       (-pi, pi]), velocity (``velocity_x/y``) and extent (``length, width, height``).
     * Derived (``derived_mask``): acceleration and its covariance, by the local quadratic least-squares
-      fit on positions of :func:`rotr_data.adapters.av2_sensor.smoothed_derivatives` (k = 3, actual
+      fit on positions of :func:`rotr_data.adapters.kinematics.smoothed_derivatives` (k = 3, actual
       timestamps; per track; a gap in ``valid`` is bridged on real time); ``existence_prob`` = 1.0.
     * Unknown (NaN): position and velocity covariance (WOMD publishes none).
     * Invalid states (``valid = false``; all their fields are 0) never become rows; their count is
@@ -74,7 +74,7 @@ Map (see :func:`womd_map`)
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,7 +83,6 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from rotr_data.adapters.av2_sensor import smoothed_derivatives
 from rotr_data.adapters.derived_map import (
     DEFAULT_HALF_WIDTH_M,
     cluster_intersections,
@@ -95,6 +94,9 @@ from rotr_data.adapters.derived_map import (
     packed_unit_normals,
     point_polyline_distances,
 )
+from rotr_data.adapters.kinematics import smoothed_derivatives
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.womd_names import WOMD_LIGHT_MAP
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, IntersectionControl, IntersectionDerivation, MarkingType
@@ -137,15 +139,6 @@ WOMD_CLASS_MAP: dict[str, str] = {
     "TYPE_OTHER": "unknown", "TYPE_UNSET": "unknown",
 }
 """WOMD object type name -> canonical class (other values: "" = quarantined)."""
-
-WOMD_LIGHT_MAP: dict[str, str] = {
-    "LANE_STATE_GO": "go", "LANE_STATE_ARROW_GO": "go",
-    "LANE_STATE_CAUTION": "yield", "LANE_STATE_ARROW_CAUTION": "yield",
-    "LANE_STATE_FLASHING_CAUTION": "yield", "LANE_STATE_FLASHING_STOP": "yield",
-    "LANE_STATE_STOP": "stop", "LANE_STATE_ARROW_STOP": "stop",
-    "LANE_STATE_UNKNOWN": "unknown",
-}
-"""WOMD lane signal state name -> canonical TrafficLightState value (other values: unknown)."""
 
 WOMD_LINE_MARKING: dict[str, str] = {
     "TYPE_BROKEN_SINGLE_WHITE": MarkingType.DASHED.value, "TYPE_BROKEN_SINGLE_YELLOW": MarkingType.DASHED.value,
@@ -742,3 +735,37 @@ __all__ = [
     "ingest_waymo_motion", "is_womd_tfrecord", "iter_waymo_motion", "read_scenarios", "scenario_to_canonical",
     "state_columns", "state_columns_protobuf", "womd_map",
 ]
+
+
+# ------------------------------------------------------------------------------------------ adapter
+def _ingest(req: IngestRequest) -> Iterator[Ingested]:
+    """Written one scenario at a time: a WOMD shard holds hundreds."""
+    n = 0
+    for log, vmap in iter_waymo_motion(req.path, licence=req.licence, provenance=req.provenance):
+        n += 1
+        yield Ingested(log=log, map=vmap)
+    if not n:
+        raise InputError(f"{req.path}: TFRecord file holds no records")
+
+
+def _files(entries: Sequence[Path]) -> list[Path]:
+    return [q for q in entries if q.is_file() and is_womd_tfrecord(q)]
+
+
+def _expand(p: Path) -> list[Path]:
+    if not p.is_dir():
+        return [p]
+    files = _files(sorted(p.rglob("*")))
+    if not files:
+        raise InputError(f"{p}: no *.tfrecord files found for source type waymo-motion")
+    return files
+
+
+ADAPTER = Adapter(
+    # A file named as INPUT with .tfrecord anywhere in its name; in folders, the release names only.
+    name="waymo-motion", detect=lambda p: p.is_file() and ".tfrecord" in p.name,
+    detect_rule="*.tfrecord, *.tfrecord-NNNNN-of-NNNNN (WOMD scenario protos; one log and map per scenario)",
+    recipe="waymo_motion", licence="Waymo Open Dataset License for Non-Commercial Use", ingest=_ingest,
+    extra="waymo", requires=("google.protobuf", "google_crc32c"), expand=_expand,
+    find=lambda folder, entries: _files(entries), many_logs=True,
+)
