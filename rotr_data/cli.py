@@ -7,6 +7,7 @@ exit with status 2; ``--verbose`` adds the traceback. Anything else is a bug and
 from __future__ import annotations
 
 import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -14,10 +15,13 @@ from pathlib import Path
 import click
 
 from rotr_data import __version__
+from rotr_data.adapters.registry import load_adapter, sources_markdown
 from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.cli_paths import absolute_paths, recipe_path
-from rotr_data.config import SOURCE_TYPES
-from rotr_data.errors import InputError, PartialInputError, RotrError
+from rotr_data.config import SOURCE_TYPES, load_recipe
+from rotr_data.errors import PartialInputError, RotrError, os_error_line
+from rotr_data.executor import make_executor
+from rotr_data.lock import output_lock
 
 EXIT_USER_ERROR = 2
 
@@ -97,9 +101,7 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
 
 def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
     """Where the outputs are and what to run next (the last lines of `build`)."""
-    import shlex
-
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # local: pyarrow is heavy
 
     if (d / "README.md").exists():
         click.echo(f"dataset card: {d / 'README.md'}")
@@ -127,8 +129,8 @@ def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
 
 
 def _print_paper_table(dataset_dir: Path, *, report_line: bool = True) -> None:
-    from rotr_data.canonical.io import read_json
-    from rotr_data.stages.stats import _paper_row
+    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
+    from rotr_data.stages.stats import _paper_row  # local: pyarrow, shapely are heavy
 
     stats = read_json(dataset_dir / "stats" / "stats.json")
     cols, vals = _paper_row(stats["paper_table"])
@@ -162,7 +164,7 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
     if opts.get("test_intersections"):
         out["test_intersections"] = [x.strip() for x in str(opts["test_intersections"]).split(",") if x.strip()]
     if out:
-        from rotr_data.stages.split import SplitConfig
+        from rotr_data.stages.split import SplitConfig  # local: pyarrow is heavy
 
         SplitConfig.from_dict(out)  # validate early, naming the field
     return out
@@ -200,12 +202,11 @@ def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type
       rotr-data build raw/ --out data/fleet --executor ray --ray-address 10.0.0.5:6379
       rotr-data build s3://fleet-logs/2026-12/ --out s3://datasets/fleet-2026-12
     """
-    from rotr_data.build import BuildOptions
+    from rotr_data.build import BuildOptions  # local: pyarrow is heavy
     from rotr_data.build import build as run_build
-    from rotr_data.config import load_recipe
+    from rotr_data.storage import is_uri  # local: pyarrow is heavy
 
     rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
-    from rotr_data.storage import is_uri
 
     for item in (*inputs, out_dir):
         if "://" in item and not is_uri(item):
@@ -218,7 +219,17 @@ def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type
     _print_build_summary(run_build(opts), quiet)
 
 
+def _list_sources(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    """``--list-sources``: the registry as a Markdown table (docs/sources.md holds the same), then exit 0."""
+    if not value or ctx.resilient_parsing:
+        return
+    click.echo(sources_markdown())
+    ctx.exit(0)
+
+
 @cli.command()
+@click.option("--list-sources", is_flag=True, is_eager=True, expose_value=False, callback=_list_sources,
+              help="Print every source type (detection rule, default licence, pip extra) and exit.")
 @click.argument("source_type", type=click.Choice(list(SOURCE_TYPES)))
 @click.argument("paths", nargs=-1, required=True, type=str, callback=absolute_paths)
 @click.option("--out", "-o", "out_dir", type=str, required=True, callback=absolute_paths,
@@ -240,12 +251,12 @@ def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int 
       rotr-data ingest lyft-l5 ../shared/data/lyft-l5/single_scene.zarr --out data/lyft
       rotr-data ingest waymo-motion ../shared/data/waymo-motion --out data/womd
       rotr-data ingest scenarionet ../shared/data/nuscenes-mini-scenarionet --out data/nusc
+      rotr-data ingest --list-sources   # every source type: detection rule, default licence, pip extra
     """
-    from rotr_data.build import RECIPE_FOR_SOURCE, BuildOptions
+    from rotr_data.build import BuildOptions  # local: pyarrow is heavy
     from rotr_data.build import build as run_build
-    from rotr_data.config import load_recipe
 
-    rec = load_recipe(RECIPE_FOR_SOURCE[source_type])
+    rec = load_recipe(load_adapter(source_type).recipe)
     opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type,  # type: ignore[arg-type]
                         map_override=map_override, workers=workers, quiet=quiet,  # type: ignore[arg-type]
                         allow_partial=allow_partial, licence=licence, stages=("ingest",), executor=executor_kind,
@@ -255,9 +266,7 @@ def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int 
 
 def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bool, *, executor_kind: str = "local",
                    ray_address: str | None = None, **kw: object) -> None:
-    from rotr_data.build import run_stage
-    from rotr_data.executor import make_executor
-    from rotr_data.lock import output_lock
+    from rotr_data.build import run_stage  # local: pyarrow is heavy
 
     with output_lock(dataset_dir):
         ex = make_executor(executor_kind, workers, ray_address, quiet)
@@ -282,7 +291,7 @@ def events(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: s
       rotr-data events data/sample
     """
     _stage_command("events", dataset_dir, workers, quiet, executor_kind=executor_kind, ray_address=ray_address)
-    from rotr_data.canonical.io import read_json
+    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     total = read_json(dataset_dir / "events" / "funnel.json")["total"]
     click.echo("funnel: " + ", ".join(f"{k} {v:,}" for k, v in total.items()))
@@ -303,7 +312,7 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
       rotr-data split data/sample --test-intersections sample_town/1001,sample_town/1002
     """
     _stage_command("split", dataset_dir, 1, True, split_overrides=_split_overrides(split_opts), strict=strict_logs)
-    from rotr_data.canonical.io import read_json
+    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     rep = read_json(dataset_dir / "splits" / "report.json")
     click.echo(f"events {rep['events']}, intersections {rep['intersections']}, "
@@ -323,7 +332,7 @@ def stats(dataset_dir: Path) -> None:
     """
     _stage_command("stats", dataset_dir, 1, True)
     _print_paper_table(dataset_dir)
-    from rotr_data.canonical.io import read_json
+    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     stats = read_json(dataset_dir / "stats" / "stats.json")
     checks = stats.get("behaviour", {}).get("checks", [])
@@ -350,7 +359,7 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
       rotr-data check data/sample
       rotr-data check data/sample --strict-logs
     """
-    from rotr_data.stages.check import check_dataset
+    from rotr_data.stages.check import check_dataset  # local: pyarrow, shapely are heavy
 
     rep = check_dataset(dataset_dir, strict_logs=strict_logs)
     for k, v in rep.counts.items():
@@ -362,133 +371,14 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
     click.echo("check passed")
 
 
-@cli.command("sample-world")
-@click.argument("out_dir", type=click.Path(path_type=Path, file_okay=False), callback=absolute_paths)
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (networks, demand, perception).")
-@click.option("--duration", default="1h", show_default=True,
-              help="Hours of recorded driving over all logs, e.g. 1h, 10m, 90s.")
-@click.option("--networks", "generated", type=click.IntRange(min=0), default=5, show_default=True,
-              help="Generated (netgenerate) networks, beside central Helsinki.")
-@click.option("--egos", type=click.IntRange(min=1, max=64), default=6, show_default=True,
-              help="Ego vehicles (one log each) per network.")
-@click.option("--no-helsinki", is_flag=True, help="Leave out the built-in Helsinki network.")
-@click.option("--net", "net_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
-              callback=absolute_paths,
-              help="Simulate your own SUMO network (.net.xml); repeatable. Replaces the built-in networks.")
-@click.option("--osm", "osm_files", multiple=True, type=click.Path(path_type=Path, dir_okay=False),
-              callback=absolute_paths,
-              help="Simulate your own OpenStreetMap extract (.osm or .osm.pbf); repeatable.")
-@click.option("--legacy-autoware", is_flag=True, help="Write autoware_auto_perception_msgs (legacy) messages.")
-@click.option("--workers", "-j", type=click.IntRange(min=1), default=None, help="Processes (default: all cores).")
-@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sample_world(out_dir: Path, seed: int, duration: str, generated: int, egos: int, no_helsinki: bool,
-                 net_files: tuple[Path, ...], osm_files: tuple[Path, ...], legacy_autoware: bool,
-                 workers: int | None, quiet: bool) -> None:
-    """Generate the built-in sample city: SUMO traffic on real and generated networks, as Autoware MCAP logs.
-
-    Each network (central Helsinki from OpenStreetMap, generated random networks, or your own) is simulated
-    once by Eclipse SUMO with several ego vehicles; each ego's perception is one log. Writes
-    OUT_DIR/maps/<network>.osm (Lanelet2), OUT_DIR/logs/<network>_ego<k>.mcap, the SUMO networks under
-    OUT_DIR/networks/ and OUT_DIR/world.json. The same seed gives byte-identical files.
-
-    \b
-    Examples:
-      rotr-data sample-world raw/ --seed 0 --duration 1h
-      rotr-data sample-world raw/ --duration 20m --networks 2 --egos 4
-      rotr-data sample-world raw/ --net my_city.net.xml --duration 30m
-      rotr-data sample-world raw/ --osm district.osm.pbf --duration 30m
-    """
-    from rotr_data.executor import default_workers
-    from rotr_data.units import parse_duration_s
-
-    duration_s = parse_duration_s(duration, field="--duration")
-    for f in (*net_files, *osm_files):
-        if not f.exists():
-            raise InputError(f"{f}: no such file")
-    from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
-
-    cfg = SampleWorldConfig.from_dict({
-        "seed": seed, "duration_s": duration_s, "legacy_autoware": legacy_autoware, "generated_networks": generated,
-        "egos_per_network": egos, "helsinki": not no_helsinki, "net_files": [str(f) for f in net_files],
-        "osm_files": [str(f) for f in osm_files],
-    })
-    res = generate_sample_world(out_dir, cfg, workers=workers or default_workers(), progress=not quiet)
-    for n in res.networks:
-        rtf = n.stats["real_time_factor"]
-        click.echo(f"{n.name}: {n.n_intersections} intersections {n.intersection_controls}, "
-                   f"{len(n.log_paths)} logs, SUMO {rtf}x real time, teleports {n.stats['teleports']}")
-        for w in n.warnings:
-            click.echo(f"warning: {n.name}: {w}", err=True)
-    click.echo(f"maps: {out_dir / 'maps'}")
-    click.echo(f"logs: {len(res.log_paths)} in {out_dir / 'logs'}")
-
-
-@cli.command()
-@click.option("--write", "write_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              callback=absolute_paths, help="Write one JSON file per table into this folder.")
-@click.option("--check", "check_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              callback=absolute_paths, help="Fail if the JSON files in this folder differ from the code's schemas.")
-def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
-    """List the versioned schemas of every persisted table, or write/check their JSON documents.
-
-    \b
-    Examples:
-      rotr-data schemas
-      rotr-data schemas --write schemas/
-      rotr-data schemas --check schemas/
-    """
-    from rotr_data.schema_docs import check_schema_dir, schema_documents, write_schema_dir
-
-    if write_dir is not None:
-        for p in write_schema_dir(write_dir):
-            click.echo(f"wrote {p}")
-        return
-    if check_dir is not None:
-        stale = check_schema_dir(check_dir)
-        if stale:
-            raise RotrError(
-                f"schemas out of date in {check_dir}: {', '.join(stale)}; run `rotr-data schemas --write {check_dir}`"
-            )
-        click.echo(f"{check_dir}: up to date")
-        return
-    for name, doc in schema_documents().items():
-        cols = doc.get("columns") or doc.get("properties") or []
-        click.echo(f"{name:24s} v{doc.get('schema_version')}  {len(cols)} fields")
-
-
-@cli.command()
-@click.argument("dataset_dir", type=click.Path(path_type=Path, file_okay=False, exists=True),
-                callback=absolute_paths)
-def validate(dataset_dir: Path) -> None:
-    """Read and validate every canonical table of DATASET_DIR, and summarise quarantined rows.
-
-    \b
-    Examples:
-      rotr-data validate data/sample
-    """
-    from rotr_data.canonical.store import list_logs, list_maps, read_log, read_map
-
-    root = dataset_dir / "canonical"
-    logs, maps = list_logs(root), list_maps(root)
-    if not logs and not maps:
-        raise RotrError(f"{dataset_dir}: no canonical logs or maps (expected {root}/logs/*/log.json)")
-    for m in maps:
-        vm = read_map(m)
-        click.echo(f"map {vm.meta.map_id}: {vm.lanes.num_rows} lanes, {vm.intersections.num_rows} intersections, "
-                   f"{vm.crosswalks.num_rows} crosswalks")
-    for lg in logs:
-        ld = read_log(lg)
-        click.echo(f"log {ld.meta.log_id}: {len(ld.tracks):,} track rows, {len(ld.ego):,} ego poses, "
-                   f"{len(ld.traffic_lights):,} light states, rejects {ld.rejects.counts() or 'none'}")
-    click.echo("ok")
-
-
 # Commands of later stages live in their own modules; they are added here (they never import this module).
+from rotr_data.cli_canonical import schemas, validate  # noqa: E402
 from rotr_data.cli_hf import export_hf  # noqa: E402
 from rotr_data.cli_raster import normalize, rasterize  # noqa: E402
 from rotr_data.cli_viz import export_mcap, show  # noqa: E402
+from rotr_data.cli_world import sample_world  # noqa: E402
 
-for _cmd in (normalize, rasterize, show, export_mcap, export_hf):
+for _cmd in (sample_world, schemas, validate, normalize, rasterize, show, export_mcap, export_hf):
     cli.add_command(_cmd)
 
 
@@ -500,7 +390,7 @@ def _usage_line(exc: click.UsageError, prog: str) -> str:
 
 def _interrupted_line() -> str:
     """What Ctrl-C stopped: the stage the runner had started (journaled tasks survive, so a rerun resumes)."""
-    from rotr_data.stages.runner import CURRENT_STAGE
+    from rotr_data.stages.runner import CURRENT_STAGE  # local: pyarrow is heavy
 
     stage = CURRENT_STAGE["name"]
     if stage is None:
@@ -510,8 +400,7 @@ def _interrupted_line() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: maps user errors to one line and exit status 2 (Ctrl-C: 130)."""
-    from rotr_data.errors import os_error_line
-    from rotr_data.stages.runner import CURRENT_STAGE
+    from rotr_data.stages.runner import CURRENT_STAGE  # local: pyarrow is heavy
 
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"

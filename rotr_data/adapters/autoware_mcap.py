@@ -445,7 +445,8 @@ def _expand(p: Path) -> list[Path]:
 
 
 ADAPTER = Adapter(
-    name="autoware-mcap", detect=_is_mcap, detect_rule="*.mcap (a ROS 2 bag; its map: the attached .osm or --map)",
+    name="autoware-mcap", detect=_is_mcap,
+    detect_rule="`*.mcap` (a ROS 2 bag; its map: the attached `.osm` or `--map`)",
     recipe="autoware_mcap", licence="unknown (set the licence of your logs here)", ingest=_ingest,
     expand=_expand, find=lambda folder, entries: [q for q in entries if _is_mcap(q)],
     takes_map=True, attached_map=_attached_map,

@@ -340,7 +340,7 @@ def _expand(p: Path) -> list[Path]:
 
 ADAPTER = Adapter(
     name="av2-motion", detect=is_scenario_folder,
-    detect_rule="a folder with scenario_*.parquet and log_map_archive_*.json", recipe="av2_motion",
+    detect_rule="a folder with `scenario_*.parquet` and `log_map_archive_*.json`", recipe="av2_motion",
     licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest, expand=_expand,
     find=lambda folder, entries: [q for q in entries if is_scenario_folder(q)],
 )

@@ -366,7 +366,7 @@ def _is_map(q: Path) -> bool:
 
 ADAPTER = Adapter(
     name="interaction", detect=is_track_file,
-    detect_rule="vehicle_tracks_NNN.csv / pedestrian_tracks_NNN.csv (its map: <root>/maps/<scenario>.osm)",
+    detect_rule="`vehicle_tracks_NNN.csv`, `pedestrian_tracks_NNN.csv` (its map: `<root>/maps/<scenario>.osm`)",
     recipe="interaction", licence="INTERACTION dataset licence (non-commercial research use)", ingest=_ingest,
     expand=_expand, find=lambda folder, entries: _recordings([q for q in entries if is_track_file(q)]),
     takes_map=True, attached_map=_attached_map, map_origin=INTERACTION_ORIGIN, owns=_is_map,

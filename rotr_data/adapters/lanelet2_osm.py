@@ -956,7 +956,7 @@ def _expand(p: Path) -> list[Path]:
 
 
 ADAPTER = Adapter(
-    name="lanelet2", detect=_is_osm, detect_rule="*.osm (a Lanelet2 map)", recipe="lanelet2",
+    name="lanelet2", detect=_is_osm, detect_rule="`*.osm` (a Lanelet2 map)", recipe="lanelet2",
     licence="unknown (set the licence of your map here)", ingest=_ingest, expand=_expand,
     find=lambda folder, entries: [q for q in entries if _is_osm(q)], maps_only=True,
 )

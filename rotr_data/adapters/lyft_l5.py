@@ -501,7 +501,7 @@ def _expand(p: Path) -> list[Path]:
 
 ADAPTER = Adapter(
     name="lyft-l5", detect=is_lyft_zarr,
-    detect_rule="an l5kit zarr v2 folder (scenes, frames, agents; meta.json beside it); no map unless --map",
+    detect_rule="an l5kit zarr v2 folder (scenes, frames, agents; `meta.json` beside it); no map unless `--map`",
     recipe="lyft_l5",
     licence="CC BY-NC-SA 4.0 (Lyft Level 5 Prediction dataset terms; confirm before use beyond internal testing)",
     ingest=_ingest, extra="lyft", requires=("zarr",), expand=_expand,

@@ -96,13 +96,20 @@ def sources_table() -> list[tuple[str, str, str, str]]:
         try:
             a = load_adapter(s.name)
         except MissingExtraError:
-            rows.append((s.name, f"(not installed: pip install rotr[{s.extra}])", "", extra))
+            rows.append((s.name, f"(not installed: pip install 'rotr[{s.extra}]')", "", extra))
             continue
         rows.append((a.name, a.detect_rule, a.licence, extra))
     return rows
 
 
+def sources_markdown() -> str:
+    """:func:`sources_table` as a Markdown table (``rotr-data ingest --list-sources``; docs/sources.md)."""
+    lines = ["| source type | detected as | default licence | extra |", "|---|---|---|---|"]
+    lines += [f"| `{name}` | {rule} | {licence} | {extra} |" for name, rule, licence, extra in sources_table()]
+    return "\n".join(lines)
+
+
 __all__ = [
     "MAP_SOURCE", "SOURCES", "SOURCE_TYPES", "Source", "available_adapters", "load_adapter", "require_adapter",
-    "source", "sources_table",
+    "source", "sources_markdown", "sources_table",
 ]

@@ -818,7 +818,7 @@ def _expand(p: Path) -> list[Path]:
 
 ADAPTER = Adapter(
     name="scenarionet", detect=is_scenario_file,
-    detect_rule="sd_*.pkl, or a folder with dataset_summary.pkl (nuScenes, WOMD, ... converted by ScenarioNet)",
+    detect_rule="`sd_*.pkl`, or a folder with `dataset_summary.pkl` (nuScenes, WOMD, ... converted by ScenarioNet)",
     recipe="scenarionet",
     licence="per source dataset (nuScenes: CC BY-NC-SA 4.0 nuScenes Terms of Use; non-commercial)",
     ingest=_ingest, expand=_expand, find=lambda folder, entries: _pickles(folder, entries, any_pkl=False),

@@ -764,7 +764,7 @@ def _expand(p: Path) -> list[Path]:
 ADAPTER = Adapter(
     # A file named as INPUT with .tfrecord anywhere in its name; in folders, the release names only.
     name="waymo-motion", detect=lambda p: p.is_file() and ".tfrecord" in p.name,
-    detect_rule="*.tfrecord, *.tfrecord-NNNNN-of-NNNNN (WOMD scenario protos; one log and map per scenario)",
+    detect_rule="`*.tfrecord`, `*.tfrecord-NNNNN-of-NNNNN` (WOMD scenario protos; a log and a map per scenario)",
     recipe="waymo_motion", licence="Waymo Open Dataset License for Non-Commercial Use", ingest=_ingest,
     extra="waymo", requires=("google.protobuf", "google_crc32c"), expand=_expand,
     find=lambda folder, entries: _files(entries), many_logs=True,
