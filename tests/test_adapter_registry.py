@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from rotr_data.adapters import registry
-from rotr_data.adapters.protocol import Adapter, IngestRequest, Ingested, MissingExtraError
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest, MissingExtraError
 from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map, write_log, write_map
 from rotr_data.cli import main
 from rotr_data.config import SOURCE_TYPES, IngestConfig, load_recipe
@@ -84,11 +84,22 @@ def test_each_shared_sample_is_detected_by_its_adapter(shared_data: Path, sample
         pytest.skip(f"{folder} not found")
     found = detect_inputs([folder])
     assert found and {si.source_type for si in found} == {SAMPLE_SOURCE[sample]}
-    entries = sorted(folder.rglob("*"))
-    claims = [a.name for a in registry.available_adapters()[0] if a.detect(folder) or a.find(folder, entries)]
+    adapters = registry.available_adapters()[0]
+    # Folder searches skip the files a source reads through its inputs (INTERACTION's maps).
+    entries = [q for q in sorted(folder.rglob("*")) if not any(a.owns and a.owns(q) for a in adapters)]
+    claims = [a.name for a in adapters if a.detect(folder) or a.find(folder, entries)]
     assert claims == [SAMPLE_SOURCE[sample]]  # no other adapter claims anything in it
     assert {si.source_type for si in detect_inputs([folder], source_type=SAMPLE_SOURCE[sample])} \
         == {SAMPLE_SOURCE[sample]}
+
+
+def _cli(args: list[str]) -> int:
+    """``rotr-data ARGS`` in-process; its exit status."""
+    try:
+        main(args)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
 
 
 def _request(path: Path, root: Path, licence: str) -> IngestRequest:
@@ -119,10 +130,8 @@ def test_each_adapter_round_trips_its_shared_sample(shared_data: Path, sample: s
 
 
 def test_list_sources_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["ingest", "--list-sources"])
+    assert _cli(["ingest", "--list-sources"]) == 0
     out = capsys.readouterr().out
-    assert exc.value.code == 0
     lines = out.strip().splitlines()
     assert lines[0] == "| source type | detected as | default licence | extra |" and len(lines) == 2 + len(SOURCE_TYPES)
     for name, line in zip(SOURCE_TYPES, lines[2:]):
@@ -134,10 +143,9 @@ def test_list_sources_prints_the_table(capsys: pytest.CaptureFixture[str]) -> No
 
 
 def test_ingest_help_names_list_sources(capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["ingest", "--help"])
+    assert _cli(["ingest", "--help"]) == 0
     out = capsys.readouterr().out
-    assert exc.value.code == 0 and "--list-sources" in out and "rotr-data ingest --list-sources" in out
+    assert "--list-sources" in out and "rotr-data ingest --list-sources" in out
 
 
 def test_missing_extra_is_one_error_line(shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -148,13 +156,11 @@ def test_missing_extra_is_one_error_line(shared_data: Path, tmp_path: Path, monk
     zarr_dir = shared_data / "lyft-l5" / "single_scene.zarr"
     if not zarr_dir.is_dir():
         pytest.skip(f"{zarr_dir} not found")
-    with pytest.raises(SystemExit) as exc:
-        main(["ingest", "lyft-l5", str(zarr_dir), "--out", str(tmp_path / "out"), "-q"])
-    err = capsys.readouterr().err
-    assert exc.value.code == 2 and err == "error: lyft-l5 needs 'pip install rotr[lyft]'\n"
-    with pytest.raises(SystemExit) as exc:  # detected, not named: the same line, before any work
-        main(["build", str(zarr_dir.parent), "--out", str(tmp_path / "out2"), "-q"])
-    assert exc.value.code == 2 and capsys.readouterr().err == "error: lyft-l5 needs 'pip install rotr[lyft]'\n"
+    assert _cli(["ingest", "lyft-l5", str(zarr_dir), "--out", str(tmp_path / "out"), "-q"]) == 2
+    assert capsys.readouterr().err == "error: lyft-l5 needs 'pip install rotr[lyft]'\n"
+    # Detected, not named: the same line, before any work.
+    assert _cli(["build", str(zarr_dir.parent), "--out", str(tmp_path / "out2"), "-q"]) == 2
+    assert capsys.readouterr().err == "error: lyft-l5 needs 'pip install rotr[lyft]'\n"
     assert not (tmp_path / "out2" / "canonical" / "logs").exists()
 
 
@@ -163,13 +169,15 @@ def test_a_source_whose_module_cannot_import_leaves_the_others(shared_data: Path
     # As if 'pip install rotr' without [waymo]: the WOMD adapter's module fails to import.
     monkeypatch.setitem(sys.modules, "google_crc32c", None)
     for mod in ("rotr_data.formats.tfrecord", "rotr_data.adapters.waymo_motion", "rotr_data.adapters.scenarionet"):
-        monkeypatch.delitem(sys.modules, mod, raising=False)
+        package, _, name = mod.rpartition(".")
+        monkeypatch.setattr(sys.modules[package], name, sys.modules[mod])  # put back with the module afterwards
+        monkeypatch.delitem(sys.modules, mod)
     with pytest.raises(MissingExtraError, match=r"^waymo-motion needs 'pip install rotr\[waymo\]'$"):
         registry.load_adapter("waymo-motion")
     found, missing = registry.available_adapters()
     assert [a.name for a in found] == [s for s in SOURCE_TYPES if s != "waymo-motion"]
     assert [m.source for m in missing] == ["waymo-motion"]
-    assert "waymo-motion needs 'pip install rotr[waymo]'" in registry.sources_markdown()
+    assert "| `waymo-motion` | (not installed: pip install 'rotr[waymo]') |" in registry.sources_markdown()
     for sample in ("nuscenes-mini-scenarionet", "av2-motion"):  # ScenarioNet (WOMD vocabulary too) still reads
         if (shared_data / sample).is_dir():
             assert {si.source_type for si in detect_inputs([shared_data / sample])} == {SAMPLE_SOURCE[sample]}
