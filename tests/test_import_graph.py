@@ -163,6 +163,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("stages", ("rotr_data.stages",)),
     ("top", ("rotr_data.build", "rotr_data.hf", "rotr_data.schema_docs", "rotr_data.cli", "rotr_data.cli_hf",
              "rotr_data.cli_options", "rotr_data.cli_paths", "rotr_data.cli_raster", "rotr_data.cli_viz",
+             "rotr_data.cli_world", "rotr_data.cli_canonical",
              "rotr_data.__main__")),
 )
 

@@ -51,7 +51,7 @@ class RawInput(Protocol):
 
 
 @dataclass
-class IngestRequest:
+class IngestInputs:
     """The ingest stage's driver inputs."""
 
     options: IngestOptions
@@ -75,7 +75,7 @@ class StageContext:
     strict: bool = False
     raster_config: RasterConfig | None = None
     """normalize / rasterize: an explicit raster config (library callers); None: the recipe's ``rasterize``."""
-    ingest: IngestRequest | None = None
+    ingest: IngestInputs | None = None
     """ingest: the build options and detected inputs (set by :func:`rotr_data.build.ingest`)."""
 
 
