@@ -30,7 +30,7 @@ from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivatio
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.store import MapMeta, Projection, SourceFile, VectorMap, safe_id
 from rotr_data.errors import InputError, MapError
-from rotr_data.maps.geometry import exterior_ccw, fraction_inside, lane_polygon, polygons_of
+from rotr_data.geometry.polygon import exterior_ccw, fraction_inside, lane_polygon, polygons_of
 from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
 
 SOURCE_TYPE = "lanelet2_osm"

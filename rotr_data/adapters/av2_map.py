@@ -7,7 +7,7 @@ Motion-forecasting lane segments also carry a ``centerline`` (z = 0); sensor-log
 
 Mapping
     * lanes: centreline from the file when present, else the mean of both boundaries resampled to a common
-      point count (:func:`rotr_data.maps.geometry.centerline_from_boundaries`); ``lane_type`` VEHICLE /
+      point count (:func:`rotr_data.geometry.polyline.centerline_from_boundaries`); ``lane_type`` VEHICLE /
       BIKE / BUS -> vehicle / bike / bus (else other); markings by :data:`AV2_MARKING_MAP`; successors,
       predecessors and same-direction neighbours (ids outside the cropped map are kept and counted in
       ``MapMeta.warnings``; neighbour ids of opposite-direction lanes are dropped and counted).
@@ -39,7 +39,8 @@ from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivatio
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.store import MapMeta, Projection, SourceFile, VectorMap
 from rotr_data.errors import InputError, MapError
-from rotr_data.maps.geometry import centerline_from_boundaries, exterior_ccw, lane_polygon, largest_polygon
+from rotr_data.geometry.polygon import exterior_ccw, lane_polygon, largest_polygon
+from rotr_data.geometry.polyline import centerline_from_boundaries
 from rotr_data.maps.intersections import cluster_geometries, merge_polygon, smallest_id
 
 AV2_CITY_CODES: dict[str, str] = {

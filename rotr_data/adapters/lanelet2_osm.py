@@ -71,7 +71,7 @@ from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivatio
 from rotr_data.canonical.io import sha256_file
 from rotr_data.canonical.store import MapMeta, Projection, SourceFile, VectorMap, safe_id
 from rotr_data.errors import InputError, MapError
-from rotr_data.maps.geometry import exterior_ccw, fractions_inside, lane_polygons, polygons_of
+from rotr_data.geometry.polygon import exterior_ccw, fractions_inside, lane_polygons, polygons_of
 from rotr_data.maps.intersections import cluster_geometries, merge_polygons, smallest_id
 
 SOURCE_TYPE = "lanelet2_osm"
@@ -831,7 +831,7 @@ def derive_intersections(
     right_of_way -> priority, else unknown.
 
     Columnar: the lane-in-polygon fractions of all (lane, polygon) pairs that meet come from one STRtree
-    query and one vectorized overlay (:func:`rotr_data.maps.geometry.fractions_inside`), the approach ends
+    query and one vectorized overlay (:func:`rotr_data.geometry.polygon.fractions_inside`), the approach ends
     inside each grown polygon from one ``covers`` query, the crossing overlaps and the cluster polygons from
     vectorized calls; the results are those of the per-pair tests, bit for bit.
     """

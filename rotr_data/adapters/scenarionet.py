@@ -80,19 +80,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from rotr_data.adapters.av2_sensor import smoothed_derivatives
-from rotr_data.adapters.derived_map import (
-    DEFAULT_HALF_WIDTH_M,
-    cluster_intersections,
-    cross_line,
-    crossing_lanes,
-    expand_ranges,
-    linestrings,
-    nearest_index,
-    packed_ray_exit_distances,
-    packed_turn_directions,
-    packed_unit_normals,
-    point_segment_distance,
-)
+from rotr_data.adapters.derived_map import DEFAULT_HALF_WIDTH_M, cluster_intersections, crossing_lanes
 from rotr_data.adapters.waymo_motion import WOMD_LIGHT_MAP
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
@@ -102,7 +90,10 @@ from rotr_data.canonical.quality import Rejects, quarantine_tracks
 from rotr_data.canonical.store import LogData, LogMeta, MapMeta, Projection, SourceFile, VectorMap, safe_id
 from rotr_data.errors import InputError
 from rotr_data.formats.safe_pickle import load_pickle
-from rotr_data.maps.geometry import exterior_ccw, largest_polygon
+from rotr_data.geometry.distance import packed_ray_exit_distances, point_segment_distance
+from rotr_data.geometry.polygon import exterior_ccw, largest_polygon, linestrings
+from rotr_data.geometry.polyline import cross_line, nearest_index, packed_turn_directions, packed_unit_normals
+from rotr_data.geometry.ragged import expand_ranges
 
 SOURCE_TYPE = "scenarionet"
 SUMMARY_FILE = "dataset_summary.pkl"
@@ -651,7 +642,7 @@ class _SegmentIndex:
         gives.
 
         GEOS's point-segment distance on the candidate pairs only
-        (:func:`rotr_data.adapters.derived_map.point_segment_distance`, the distance ``query_nearest``
+        (:func:`rotr_data.geometry.distance.point_segment_distance`, the distance ``query_nearest``
         compares, to the bit); a point whose minimal distance is shared by segments of different owners takes
         ``query_nearest``'s own pick (its choice among equals is the tree's traversal order), so the owners are
         exactly those of the tree query.

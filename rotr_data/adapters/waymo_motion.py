@@ -84,17 +84,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from rotr_data.adapters.av2_sensor import smoothed_derivatives
-from rotr_data.adapters.derived_map import (
-    DEFAULT_HALF_WIDTH_M,
-    cluster_intersections,
-    crossing_lanes,
-    expand_ranges,
-    linestrings,
-    nearest_index,
-    packed_turn_directions,
-    packed_unit_normals,
-    point_polyline_distances,
-)
+from rotr_data.adapters.derived_map import DEFAULT_HALF_WIDTH_M, cluster_intersections, crossing_lanes
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, IntersectionControl, IntersectionDerivation, MarkingType
@@ -112,7 +102,10 @@ from rotr_data.formats.womd import (
     scenario_encodings,
     scenario_pb2,
 )
-from rotr_data.maps.geometry import exterior_ccw, largest_polygon
+from rotr_data.geometry.distance import point_polyline_distances
+from rotr_data.geometry.polygon import exterior_ccw, largest_polygon, linestrings
+from rotr_data.geometry.polyline import nearest_index, packed_turn_directions, packed_unit_normals
+from rotr_data.geometry.ragged import expand_ranges
 
 SOURCE_TYPE = "waymo_motion"
 FRAME = "womd/global"

@@ -17,6 +17,7 @@ import pyarrow.compute as pc
 
 from rotr_data.canonical.spec import TableSpec
 from rotr_data.canonical.tables import EGO, TRACKS, TRAFFIC_LIGHTS
+from rotr_data.geometry.se2 import wrap_angle
 
 T = TypeVar("T", bound="_SoA")
 
@@ -210,13 +211,6 @@ class TrafficLightStates(_SoA):
     lane_ids: np.ndarray
     state: np.ndarray
     source_state: np.ndarray
-
-
-def wrap_angle(rad: np.ndarray) -> np.ndarray:
-    """Wrap angles to (-pi, pi]."""
-    out = np.mod(np.asarray(rad, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
-    out[out == -np.pi] = np.pi
-    return out
 
 
 def yaw_from_quaternion(qw: np.ndarray, qx: np.ndarray, qy: np.ndarray, qz: np.ndarray) -> np.ndarray:

@@ -1,1 +1,2 @@
-"""Map geometry and intersection derivation shared by the map adapters (Lanelet2, AV2, ...)."""
+"""Intersection derivation shared by the map adapters (Lanelet2, AV2, ...); their geometry is
+:mod:`rotr_data.geometry`."""

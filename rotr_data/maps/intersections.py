@@ -23,7 +23,7 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
-from rotr_data.maps.geometry import polygons_of
+from rotr_data.geometry.polygon import polygons_of
 
 
 def _find(parent: np.ndarray, i: int) -> int:
