@@ -7,7 +7,6 @@ map-frame point ``p`` to ``R(h)^T (p - p0)``; its inverse is the homogeneous mat
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -23,12 +22,6 @@ def wrap_angle(rad: np.ndarray) -> np.ndarray:
 def wrap_pi(a: np.ndarray | float) -> Any:
     """Wrap angles (rad) to [-pi, pi) (unlike :func:`wrap_angle`, -pi stays -pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def wrap_pi_float(a: float) -> float:
-    """:func:`wrap_pi` of one angle (rad) in Python floats: the same value (Python's float ``%`` rounds as
-    numpy's)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def unit(d: np.ndarray) -> np.ndarray:

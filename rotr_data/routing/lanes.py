@@ -23,6 +23,15 @@ from typing import Any
 
 import numpy as np
 
+from rotr_data.canonical import polylines_to_numpy
+from rotr_data.geometry.polyline import arc_lengths as _path_cum
+from rotr_data.geometry.polyline import interp_arc as _interp_cum
+from rotr_data.geometry.polyline import interp_path
+from rotr_data.geometry.polyline import project_point as _project
+from rotr_data.geometry.polyline import tangent as _tangent  # noqa: F401  (rotr_model.baselines imports it from here)
+from rotr_data.geometry.se2 import unit as _unit
+from rotr_data.geometry.se2 import wrap_pi as _wrap
+
 
 @dataclass
 class LaneGraph:
@@ -46,8 +55,6 @@ class LaneGraph:
 
 def lane_graph(lanes: Any, road_lines: Any, traffic_light_lanes: Any) -> LaneGraph:
     """Build from the canonical map tables (pyarrow: ``lanes``, ``road_lines``, ``traffic_light_lanes``)."""
-    from rotr_data.canonical import polylines_to_numpy
-
     ids = lanes.column("lane_id").to_pylist()
     types = lanes.column("lane_type").to_pylist() if "lane_type" in lanes.column_names else ["vehicle"] * len(ids)
     pts, off = polylines_to_numpy(lanes.column("centerline"), 3)
@@ -76,12 +83,10 @@ def lane_graph(lanes: Any, road_lines: Any, traffic_light_lanes: Any) -> LaneGra
     for j, ln in enumerate(lines):
         if len(ln) < 2:
             continue
-        seg = np.diff(ln, axis=0)
-        cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))[:-1]])
         sa.append(ln[:-1])
         sb.append(ln[1:])
-        sl.append(np.full(len(seg), j))
-        ss.append(cum)
+        sl.append(np.full(len(ln) - 1, j))
+        ss.append(_path_cum(ln)[:-1])  # arc length at each segment's start
     cat = (lambda x, d: np.concatenate(x) if x else np.zeros(d))  # noqa: E731
     return LaneGraph(ids=[ids[i] for i in keep], lines=lines, successors=successors, stops=stops,
                      seg_a=cat(sa, (0, 2)), seg_b=cat(sb, (0, 2)), seg_lane=cat(sl, (0,)).astype(np.int64),
@@ -115,29 +120,9 @@ def driving_side(graph: LaneGraph) -> str:
     return "" if votes == 0 else ("right" if votes > 0 else "left")
 
 
-def _wrap(a: np.ndarray | float) -> Any:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def _wrap_float(a: float) -> float:
-    """``_wrap`` of one angle (rad) in Python floats: the same value (Python's float ``%`` rounds as numpy's)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def _allclose2(a: np.ndarray, b: np.ndarray) -> bool:
     """``np.allclose(a, b)`` (rtol 1e-5, atol 1e-8) of two points, in Python floats: the same answer."""
     return all(x == y or abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(a.tolist(), b.tolist()))
-
-
-def _project(p: np.ndarray, line: np.ndarray) -> tuple[float, float]:
-    """(arc length of the projection of p onto polyline (P, 2), distance)."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    ln = np.hypot(ab[:, 0], ab[:, 1])
-    u = np.clip(((p - a) * ab).sum(1) / np.maximum(ln ** 2, 1e-12), 0, 1)
-    d = np.hypot(*(a + u[:, None] * ab - p).T)
-    k = int(np.argmin(d))
-    return float(np.concatenate([[0.0], np.cumsum(ln)])[k] + u[k] * ln[k]), float(d[k])
 
 
 JOIN_MIN_M = 5.0
@@ -322,35 +307,6 @@ class RulesRoute:
         return best
 
 
-def _tangent(line: np.ndarray, s: np.ndarray, h: float, cum: np.ndarray | None = None) -> np.ndarray:
-    """Unit tangents (N, 2) of polyline ``line`` at arc lengths s, by a central difference over ±h m (smooth
-    across vertices). ``cum``: the line's vertex arc lengths, when known (``_path_cum``)."""
-    if cum is None:
-        cum = _path_cum(line)
-    n = len(s)
-    q = _interp_cum(line, cum, np.concatenate([s + h, s - h]))
-    return _unit(q[:n] - q[n:])
-
-
-def _unit(d: np.ndarray) -> np.ndarray:
-    """Rows of d (..., 2) divided by their length (``_tangent``'s central differences)."""
-    return d / np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-12)[..., None]
-
-
-def _path_cum(path: np.ndarray) -> np.ndarray:
-    """Arc length (P,) at each vertex of ``path`` (P, 2), as ``interp_path`` computes it."""
-    seg = np.diff(path, axis=0)
-    return np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
-
-
-def _interp_cum(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``interp_path(path, s)`` with the vertex arc lengths ``cum`` already computed."""
-    out = np.empty((len(s), 2))
-    out[:, 0] = np.interp(s, cum, path[:, 0])
-    out[:, 1] = np.interp(s, cum, path[:, 1])
-    return out
-
-
 def _route_start(graph: LaneGraph, lane: int) -> tuple[list[np.ndarray], np.ndarray, float]:
     """The start of a lane path from ``lane`` (memoized per graph): its pieces (5 m straight before the lane,
     the lane), their concatenation, and its length."""
@@ -525,13 +481,3 @@ def rules_route(graph: LaneGraph, p: np.ndarray, heading: float, length: float, 
     knots_lane = np.concatenate([[s0], blend_s])
     knots_path = arc[: len(knots_lane)]
     return RulesRoute(path, lane_path, s0, stops, dist, l0, join, knots_lane, knots_path, cum, proj)
-
-
-
-
-def interp_path(path: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths s (F,) along path (P, 2)."""
-    seg = np.diff(path, axis=0)
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
-    return np.stack([np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])], -1)
-

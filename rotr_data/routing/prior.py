@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from rotr_data.raster.spec import DYN_TARGET_SHIFT
+from rotr_data.geometry.polyline import project_points
+from rotr_data.raster.spec import DYN_TARGET_SHIFT, pixel_to_world
 from rotr_data.routing import lanes
 from rotr_data.shards import ROUTE_FEATURES, ROUTE_POINTS, ROUTE_STEP_M
 
@@ -29,9 +30,9 @@ ROUTE_LENGTH_M = ROUTE_STEP_M * (ROUTE_POINTS - 1)
 
 
 def _pixel_xy(flat: np.ndarray, w: int, res: float, extent: float) -> np.ndarray:
-    """Flat r·W + c pixel indices -> raster-frame centres (N, 2) m (``rotr_data.raster.spec`` convention)."""
-    r, c = flat // w, flat % w
-    return np.stack([-extent / 2 + (c + 0.5) * res, extent / 2 - (r + 0.5) * res], -1)
+    """Flat r·W + c pixel indices -> raster-frame centres (N, 2) m (:func:`rotr_data.raster.spec.pixel_to_world`;
+    ``res`` is ``extent / w``)."""
+    return pixel_to_world(flat // w, flat % w, extent, w)
 
 
 def headings(batch: dict, info: Any, to_numpy: Callable[[Any], np.ndarray] = np.asarray
@@ -181,20 +182,6 @@ def _start_segments(graph: lanes.LaneGraph, lane: int) -> tuple[np.ndarray, ...]
     return hit
 
 
-def _project_many(pts: np.ndarray, line: np.ndarray) -> list[tuple[float, float]]:
-    """``_project(p, line)`` of each point p of pts (M, 2): (arc length, distance), with its arithmetic."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    ln = np.hypot(ab[:, 0], ab[:, 1])
-    u = np.clip(((pts[:, None, :] - a) * ab).sum(-1) / np.maximum(ln ** 2, 1e-12), 0, 1)
-    d = a + u[..., None] * ab - pts[:, None, :]
-    d = np.hypot(d[..., 0], d[..., 1])
-    k = np.argmin(d, 1)
-    ar = np.arange(len(pts))
-    s = np.concatenate([[0.0], np.cumsum(ln)])[k] + u[ar, k] * ln[k]
-    return list(zip(s.tolist(), d[ar, k].tolist()))
-
-
 def _pad(rows: list[np.ndarray], fill: float = 0.0) -> np.ndarray:
     """Rows (n_k, ...) stacked into (K, max n_k, ...), ``fill`` after each row's end."""
     out = np.full((len(rows), max(len(r) for r in rows), *rows[0].shape[1:]), fill, np.float64)
@@ -262,17 +249,10 @@ def route_prior_batch(graph: Any, m: np.ndarray, u: np.ndarray, known: np.ndarra
     return xy, feat, halt
 
 
-def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.ndarray, speed: np.ndarray,
-                tl: list[str], s: np.ndarray, xy: np.ndarray, feat: np.ndarray, halt: np.ndarray, ev: np.ndarray
-                ) -> np.ndarray:
-    """The route prior of the matched events ``ev`` (rows of ``xy``, ``feat``, ``halt``, written in place):
-    map transforms m (N, 3, 3), headings hd (N,) rad (map frame), matched lanes (N,), speeds (N,) m/s and
-    ``tl_state`` (N,); ``rules_route`` then ``route_prior_one``, as arrays. Returns the events (of ``ev``) on
-    their lane's centreline and aligned with it, whose rows the caller computes with ``route_prior_one``."""
-    n = len(m)
-    ar = np.arange(n)
-    p = np.ascontiguousarray(m[:, :2, 2])
-    # the projection onto the start of the lane path (``_project`` onto ``_route_start``)
+def _start_arc(graph: lanes.LaneGraph, p: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """Arc length (N,) of each event's projection onto the start of its lane path (``_project`` onto
+    ``_route_start``), the lanes' segments padded to the longest."""
+    ar = np.arange(len(p))
     lanes_u, g = np.unique(lane, return_inverse=True)
     seg = [_start_segments(graph, int(k)) for k in lanes_u]
     a_, ab_, ln_, den_ = (_pad([x[j] for x in seg], 1.0) for j in range(4))
@@ -282,21 +262,31 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
     dd = a_[g] + uu[..., None] * ab_[g] - p[:, None, :]
     dd = np.where(valid[g], np.hypot(dd[..., 0], dd[..., 1]), np.inf)
     k = np.argmin(dd, 1)
-    s0 = cum_[g, k] + uu[ar, k] * ln_[g, k]
-    # the lanes ahead (per event: the walk along the successors) and their lane paths, shared where equal
+    return cum_[g, k] + uu[ar, k] * ln_[g, k]
+
+
+def _shared_paths(graph: lanes.LaneGraph, lane: np.ndarray, s0: np.ndarray, hd: np.ndarray
+                  ) -> tuple[list[tuple[Any, ...]], np.ndarray]:
+    """The lanes ahead (per event: the walk along the successors) and their lane paths (``lane_path_of``),
+    shared where equal: the distinct ones and the index of each event's."""
     need = ROUTE_LENGTH_M + 5.0 + lanes.JOIN_MAX_M
     paths: dict[int, int] = {}
     shared: list[tuple[Any, ...]] = []
-    ki = np.empty(n, np.int64)
+    ki = np.empty(len(lane), np.int64)
     for r, (ln0, s00, h0) in enumerate(zip(lane.tolist(), s0.tolist(), hd.tolist())):
         sh = lanes.lane_path_of(graph, lanes.lane_sequence(graph, ln0, s00, h0, need), need)
         ki[r] = paths.setdefault(id(sh), len(shared))
         if ki[r] == len(shared):
             shared.append(sh)
-    lp = _pad([x[0] for x in shared])
-    lcum = _pad([x[1] for x in shared])
-    lnum = np.array([len(x[0]) for x in shared])
-    # Frenet frame at the projection; one Newton step (rules_route)
+    return shared, ki
+
+
+def _frenet(paths: tuple[np.ndarray, ...], p: np.ndarray, s0: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Frenet frame at the projection after one Newton step (``rules_route``): s0, the centre point c0,
+    the lateral offset l0 and the tangent's direction psi (rad). ``paths``: (arc lengths, points, counts,
+    index per event) of the padded lane paths."""
+    lcum, lp, lnum, ki = paths
     hm = _H_M
     q = _interp_rows(lcum, lp, lnum, ki, np.stack([s0 + hm, s0 - hm, s0], 1))
     t0 = lanes._unit(q[:, 0] - q[:, 1])
@@ -305,19 +295,47 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
     c0 = q[:, 2]
     t0 = lanes._unit(q[:, 0] - q[:, 1])
     l0 = _dot(p - c0, np.stack([-t0[:, 1], t0[:, 0]], -1))
-    psi = np.arctan2(t0[:, 1], t0[:, 0])
+    return s0, c0, l0, np.arctan2(t0[:, 1], t0[:, 0])
+
+
+def _join_lengths(hd: np.ndarray, psi: np.ndarray, speed: np.ndarray, l0: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The clipped heading angle to the lane dpsi (rad), its slope tan(dpsi) and ``join_length``, elementwise."""
     lim = np.radians(lanes.JOIN_MAX_ANGLE_DEG)
     dpsi = np.clip(lanes._wrap(hd - psi), -lim, lim)
     slope = np.tan(dpsi)
-    # join_length, elementwise
     v = np.maximum(speed, 0.0)
     mabs = np.abs(slope)
     acc = lanes.JOIN_LAT_ACC_MPS2
     t_j = (4 * mabs * v + np.sqrt(16 * mabs * mabs * v * v + 24 * acc * np.abs(l0))) / (2 * acc)
     join = np.clip(lanes.JOIN_MIN_M + np.maximum(lanes.JOIN_TIME_S, t_j) * v, lanes.JOIN_MIN_M, lanes.JOIN_MAX_M)
-    # the join's samples, padded to the longest (u = 1 beyond a row's end)
+    return dpsi, slope, join
+
+
+def _initial_slope(base: np.ndarray, w: np.ndarray, p: np.ndarray, hv: np.ndarray, slope: np.ndarray) -> np.ndarray:
+    """l'(0) per event: the slope whose first chord points along the (clipped) heading ``hv``, else the
+    first-order slope (``rules_route``)."""
+    def cross(x: np.ndarray) -> np.ndarray:
+        return x[:, 0] * hv[:, 1] - x[:, 1] * hv[:, 0]
+
+    cw = cross(w[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m0 = np.where(np.abs(cw) > 1e-12, -cross(base[:, 0] - p) / cw, slope)
+    bad = ~np.isfinite(m0) | (np.abs(m0) > 2.0)
+    m0 = np.where(bad, 0.0, m0)
+    bad |= _dot(base[:, 0] - p + m0[:, None] * w[:, 0], hv) <= 0.0
+    return np.where(bad, slope, m0)
+
+
+def _join_points(paths: tuple[np.ndarray, ...], p: np.ndarray, s0: np.ndarray, c0: np.ndarray, l0: np.ndarray,
+                 psi: np.ndarray, dpsi: np.ndarray, slope: np.ndarray, join: np.ndarray, s: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The join's samples (``rules_route``, padded to the longest: u = 1 beyond a row's end): their points
+    (N, W, 2), their arc lengths on the lane path (N, W), their count per event (N,), and the centreline
+    ahead of the projection at arc lengths s (N, len(s), 2)."""
+    lcum, lp, lnum, ki = paths
+    hm = _H_M
     nlin = np.maximum(10, np.ceil(join / 0.5).astype(np.int64))
-    nb = 4 + nlin
     smp = [_join_samples(int(x)) for x in nlin]
     u_ = _pad([x[0] for x in smp], 1.0)
     h00 = _pad([x[1] for x in smp])
@@ -337,25 +355,23 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
     base = centre + (h00 * l0[:, None])[..., None] * nrm
     w = (h10 * join[:, None])[..., None] * nrm
     a = psi + dpsi
-    hv = np.stack([np.cos(a), np.sin(a)], -1)
+    m0 = _initial_slope(base, w, p, np.stack([np.cos(a), np.sin(a)], -1), slope)
+    return base + m0[:, None, None] * w, blend_s, 4 + nlin, q[:, 5 * w_nb:]
 
-    def cross(x: np.ndarray) -> np.ndarray:
-        return x[:, 0] * hv[:, 1] - x[:, 1] * hv[:, 0]
 
-    cw = cross(w[:, 0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        m0 = np.where(np.abs(cw) > 1e-12, -cross(base[:, 0] - p) / cw, slope)
-    bad = ~np.isfinite(m0) | (np.abs(m0) > 2.0)
-    m0 = np.where(bad, 0.0, m0)
-    bad |= _dot(base[:, 0] - p + m0[:, None] * w[:, 0], hv) <= 0.0
-    m0 = np.where(bad, slope, m0)
-    blend = base + m0[:, None, None] * w
-    # the joined path: t0 position, the join, the lane path's vertices beyond it
+def _joined_path(paths: tuple[np.ndarray, ...], p: np.ndarray, blend: np.ndarray, nb: np.ndarray,
+                 thr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The joined paths, padded (repeating each last point): t0 position, the join, the lane path's vertices
+    beyond arc length ``thr``; their point counts and vertex arc lengths."""
+    lcum, lp, lnum, ki = paths
+    n = len(p)
+    ar = np.arange(n)
+    w_nb = blend.shape[1]
     after = np.empty(n, np.int64)
-    thr = (s0 + join + 1e-6).tolist()
+    thr_l = thr.tolist()
     ln_l = lnum.tolist()
     for r, kk in enumerate(ki.tolist()):
-        after[r] = np.searchsorted(lcum[kk, :ln_l[kk]], thr[r], side="right")
+        after[r] = np.searchsorted(lcum[kk, :ln_l[kk]], thr_l[r], side="right")
     plen = 1 + nb + lnum[ki] - after
     col = np.minimum(np.arange(plen.max())[None, :], plen[:, None] - 1)
     src = np.concatenate([p, blend.reshape(-1, 2), lp.reshape(-1, 2)])
@@ -366,14 +382,17 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
     path = src[idx]
     dp = np.diff(path, axis=1)
     arc = np.concatenate([np.zeros((n, 1)), np.cumsum(np.hypot(dp[..., 0], dp[..., 1]), axis=1)], 1)
-    pts = _interp_rows(arc, path, plen, ar, np.broadcast_to(s, (n, len(s))))
-    xy[ev] = ((pts - p[:, None, :]) @ m[:, :2, :2]).astype(np.float32)  # map -> raster: Rᵀ (p − t)
-    feat[ev, 0] = 1.0
-    # the stop lines ahead (located on the lane path, carried to the joined path's arc length: path_arc)
-    for lane_path, _, stops, proj in shared:  # the lines not yet located on their lane path, at once
+    return path, plen, arc
+
+
+def _stops_ahead(shared: list[tuple[Any, ...]], ki: np.ndarray, s0: np.ndarray) -> tuple[list[int], list[float],
+                                                                                          list[bool]]:
+    """The stop lines ahead of each event on its lane path (located on it; the lines not yet located, at
+    once): (event row, arc length on the lane path, governed by a traffic light) per line."""
+    for lane_path, _, stops, proj in shared:
         todo = [mid for mid, _ in stops if id(mid) not in proj]
         if todo:
-            for mid, hit in zip(todo, _project_many(np.array(todo), lane_path)):
+            for mid, hit in zip(todo, project_points(np.array(todo), lane_path)):
                 proj[id(mid)] = hit
     pr, sl, is_tl = [], [], []
     s0l = s0.tolist()
@@ -385,32 +404,67 @@ def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.
                 pr.append(r)
                 sl.append(hit[0])
                 is_tl.append(tl_line)
-    if pr:
-        pra, sla = np.array(pr), np.array(sl)
-        kl = np.concatenate([s0[:, None], blend_s], 1)
-        kp = arc[:, :kl.shape[1], None]
-        last_l, last_p = kl[pra, nb[pra]], kp[pra, nb[pra], 0]
-        d_arc = np.where(sla > last_l, last_p + (sla - last_l),
-                         _interp_rows(kl, kp, nb + 1, pra, sla[:, None])[:, 0, 0]).tolist()
-        d_stop = [np.inf] * n
-        kind = [""] * n
-        halts = [[np.inf, np.inf] for _ in range(n)]
-        for r, d, tl_line in zip(pr, d_arc, is_tl):
-            if d < d_stop[r]:
-                d_stop[r], kind[r] = d, ("tl" if tl_line else "sign")
-            if not tl_line:
-                halts[r][1] = min(halts[r][1], d)
-            elif tl[r] == "stop":
-                halts[r][0] = min(halts[r][0], d)
-        halt[ev] = halts
-        for r in set(pr):
-            f = feat[ev[r]]
-            f[1] = min(d_stop[r], 50.0) / 50.0
-            f[2] = float(kind[r] == "tl" and tl[r] == "stop")
-            f[3] = float(kind[r] == "sign")
-            f[4] = float(kind[r] == "tl" and tl[r] in ("go", "yield"))
+    return pr, sl, is_tl
+
+
+def _stop_features(stops: tuple[list[int], list[float], list[bool]], knots: tuple[np.ndarray, np.ndarray, np.ndarray],
+                   tl: list[str], ev: np.ndarray, feat: np.ndarray, halt: np.ndarray) -> None:
+    """The stop-line features and halt distances of the events ``ev`` (written in place), the lines'
+    positions carried to the joined path's arc length (``path_arc``): ``knots`` are the lane-path arc lengths
+    of the join's start and samples (N, W + 1), the joined path's vertex arc lengths, the sample counts."""
+    pr, sl, is_tl = stops
+    if not pr:
+        return
+    kl, arc, nb = knots
+    n = len(kl)
+    pra, sla = np.array(pr), np.array(sl)
+    kp = arc[:, :kl.shape[1], None]
+    last_l, last_p = kl[pra, nb[pra]], kp[pra, nb[pra], 0]
+    d_arc = np.where(sla > last_l, last_p + (sla - last_l),
+                     _interp_rows(kl, kp, nb + 1, pra, sla[:, None])[:, 0, 0]).tolist()
+    d_stop = [np.inf] * n
+    kind = [""] * n
+    halts = [[np.inf, np.inf] for _ in range(n)]
+    for r, d, tl_line in zip(pr, d_arc, is_tl):
+        if d < d_stop[r]:
+            d_stop[r], kind[r] = d, ("tl" if tl_line else "sign")
+        if not tl_line:
+            halts[r][1] = min(halts[r][1], d)
+        elif tl[r] == "stop":
+            halts[r][0] = min(halts[r][0], d)
+    halt[ev] = halts
+    for r in set(pr):
+        f = feat[ev[r]]
+        f[1] = min(d_stop[r], 50.0) / 50.0
+        f[2] = float(kind[r] == "tl" and tl[r] == "stop")
+        f[3] = float(kind[r] == "sign")
+        f[4] = float(kind[r] == "tl" and tl[r] in ("go", "yield"))
+
+
+def _join_batch(graph: lanes.LaneGraph, m: np.ndarray, hd: np.ndarray, lane: np.ndarray, speed: np.ndarray,
+                tl: list[str], s: np.ndarray, xy: np.ndarray, feat: np.ndarray, halt: np.ndarray, ev: np.ndarray
+                ) -> np.ndarray:
+    """The route prior of the matched events ``ev`` (rows of ``xy``, ``feat``, ``halt``, written in place):
+    map transforms m (N, 3, 3), headings hd (N,) rad (map frame), matched lanes (N,), speeds (N,) m/s and
+    ``tl_state`` (N,); ``rules_route`` then ``route_prior_one``, as arrays. Returns the events (of ``ev``) on
+    their lane's centreline and aligned with it, whose rows the caller computes with ``route_prior_one``."""
+    n = len(m)
+    ar = np.arange(n)
+    p = np.ascontiguousarray(m[:, :2, 2])
+    s0 = _start_arc(graph, p, lane)
+    shared, ki = _shared_paths(graph, lane, s0, hd)
+    paths = (_pad([x[1] for x in shared]), _pad([x[0] for x in shared]), np.array([len(x[0]) for x in shared]), ki)
+    s0, c0, l0, psi = _frenet(paths, p, s0)
+    dpsi, slope, join = _join_lengths(hd, psi, speed, l0)
+    blend, blend_s, nb, ahead = _join_points(paths, p, s0, c0, l0, psi, dpsi, slope, join, s)
+    path, plen, arc = _joined_path(paths, p, blend, nb, s0 + join + 1e-6)
+    pts = _interp_rows(arc, path, plen, ar, np.broadcast_to(s, (n, len(s))))
+    xy[ev] = ((pts - p[:, None, :]) @ m[:, :2, :2]).astype(np.float32)  # map -> raster: Rᵀ (p − t)
+    feat[ev, 0] = 1.0
+    _stop_features(_stops_ahead(shared, ki, s0), (np.concatenate([s0[:, None], blend_s], 1), arc, nb), tl, ev,
+                   feat, halt)
     # the road's heading change ahead, along the centreline from the projection (not the join)
-    seg_l = np.diff(q[:, 5 * w_nb:], axis=1)
+    seg_l = np.diff(ahead, axis=1)
     ang = np.arctan2(seg_l[..., 1], seg_l[..., 0])
     a0 = ang[:, 0]
     for j, (s_m, c) in enumerate(((15.0, 5), (30.0, 6))):
