@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pyarrow as pa
 
-from rotr_data.raster.render import SHIFT, LogRasterizer, _fix
+from rotr_data.raster.maptiles import SHIFT, _fix
+from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.spec import (
     CLASS_CODES,
     CLASS_COLORS,

@@ -37,7 +37,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
-from rotr_data.raster.geometry import grid_cell, map_from_raster_matrix, rotate_vec, to_raster
+from rotr_data.geometry.se2 import map_from_raster_matrix, rotate_vec, to_raster
+from rotr_data.raster.geometry import grid_cell
 from rotr_data.raster.spec import (
     CLASS_CODES,
     DYN_OTHER_SHIFT,

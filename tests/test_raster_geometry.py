@@ -8,8 +8,9 @@ import pytest
 from eventlib import NS, make_tracks, straight_track
 
 from rotr_data.canonical import EgoPoses, LogData, LogMeta, MapBuilder, MapMeta, Rejects, TrafficLightStates
+from rotr_data.geometry.se2 import apply_transform, to_raster
 from rotr_data.loaders import collate_numpy, densify_numpy, sample_from_raster
-from rotr_data.raster.geometry import apply_transform, grid_cell, grid_cell_center, to_raster
+from rotr_data.raster.geometry import grid_cell, grid_cell_center
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.spec import LIGHT_COLORS, TARGET_BOX_COLOR, RasterConfig, pixel_to_world, world_to_pixel
 from rotr_data.stages.events import EventsConfig

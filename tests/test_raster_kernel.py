@@ -21,7 +21,8 @@ import pytest
 from test_shards import tiny_raster
 
 from rotr_data.raster import render
-from rotr_data.raster.render import MapTiles, _encode, _group_pointers
+from rotr_data.raster.encode import _encode, _group_pointers
+from rotr_data.raster.maptiles import MapTiles
 from rotr_data.raster.spec import RasterConfig
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"

@@ -1,4 +1,5 @@
-"""Frames and grids of the raster (see :mod:`rotr_data.raster.spec` for the pixel convention).
+"""Frames and grids of the raster (see :mod:`rotr_data.raster.spec` for the pixel convention; the frame
+transforms themselves are :mod:`rotr_data.geometry.se2`).
 
 * ``raster_from_map``: a map point ``p`` (m) maps to ``R(heading)^T (p - p0)`` where ``p0`` is the target's
   t0 position and ``heading`` is 0 under ``align: map`` and the target's t0 heading under ``align: heading``.
@@ -10,30 +11,6 @@
 from __future__ import annotations
 
 import numpy as np
-
-
-def map_from_raster_matrix(x0: float, y0: float, heading: float) -> np.ndarray:
-    """3x3 float64 homogeneous transform taking raster-frame points (m) to map-frame points (m)."""
-    c, s = np.cos(heading), np.sin(heading)
-    return np.array([[c, -s, x0], [s, c, y0], [0.0, 0.0, 1.0]], dtype=np.float64)
-
-
-def to_raster(x: np.ndarray, y: np.ndarray, x0: float, y0: float, cos_h: float, sin_h: float
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Map-frame points -> raster-frame points (m): rotate the offset from the target by -heading."""
-    dx, dy = x - x0, y - y0
-    return cos_h * dx + sin_h * dy, -sin_h * dx + cos_h * dy
-
-
-def rotate_vec(vx: np.ndarray, vy: np.ndarray, cos_h: float, sin_h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Map-frame vectors (velocity, acceleration) -> raster-frame vectors."""
-    return cos_h * vx + sin_h * vy, -sin_h * vx + cos_h * vy
-
-
-def apply_transform(m: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Apply a 3x3 homogeneous transform to points (N, 2)."""
-    xy = np.asarray(xy, dtype=np.float64)
-    return xy @ m[:2, :2].T + m[:2, 2]
 
 
 def grid_cell(xy: np.ndarray, extent_m: float, cells: int, forward_offset_m: float = 0.0,

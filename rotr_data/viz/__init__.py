@@ -264,7 +264,7 @@ def map_geometry(vmap: VectorMap) -> dict[str, list[np.ndarray]]:
     }
     left = _split(vmap.lanes.column("left_boundary"), 3)
     right = _split(vmap.lanes.column("right_boundary"), 3)
-    out["lane_surface"] = [np.vstack([a, b[::-1]]) for a, b in zip(left, right) if len(a) + len(b) >= 3]
+    out["lane_surface"] = [lane_ring(a, b) for a, b in zip(left, right) if len(a) + len(b) >= 3]
     for side, lines in (("left_marking", left), ("right_marking", right)):
         for marking, line in zip(vmap.lanes.column(side).to_pylist(), lines):
             if len(line) >= 2:
@@ -339,7 +339,7 @@ def lane_polylines(vmap: VectorMap) -> tuple[list[str], list[np.ndarray], list[n
     centre = _split(vmap.lanes.column("centerline"), 3)
     left = _split(vmap.lanes.column("left_boundary"), 3)
     right = _split(vmap.lanes.column("right_boundary"), 3)
-    surface = [np.vstack([a, b[::-1]]) for a, b in zip(left, right)]
+    surface = [lane_ring(a, b) for a, b in zip(left, right)]
     return ids, centre, surface
 
 

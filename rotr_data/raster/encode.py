@@ -1,0 +1,101 @@
+"""Dictionary encoding of string columns through the identity of their Python objects (the raster kernel's
+ids: tracks, classes, signals), never converting them row by row."""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+
+@dataclass
+class _Encoded:
+    """Distinct values of an object array and the code of every row (codes in first-appearance order, as
+    pyarrow's ``dictionary_encode`` numbers them)."""
+
+    codes: np.ndarray
+    """int64 per row."""
+    names: list[str | None]
+    """The distinct values, by code."""
+    first: np.ndarray
+    """int64 per code: the first row holding it."""
+
+    @property
+    def has_null(self) -> bool:
+        return None in self.names
+
+
+def _encode(values: np.ndarray) -> _Encoded:
+    """Dictionary encoding of an object array of ``str`` (``None`` allowed).
+
+    The canonical containers hold one Python object per distinct string (:mod:`rotr_data.canonical.containers`),
+    so rows are first grouped by object identity -- a hash of the object pointers, no string conversion -- and
+    only the distinct objects are compared as strings (equal strings held by different objects share a code).
+    """
+    v = np.ascontiguousarray(np.asarray(values, dtype=object))
+    if not len(v):
+        return _Encoded(np.zeros(0, np.int64), [], np.zeros(0, np.int64))
+    # The pointers of the row objects, copied out of the array's own buffer (the array keeps them alive).
+    buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
+    ptr = np.frombuffer(buf, dtype=np.uintp).copy()
+    obj_code, obj_first = _group_pointers(ptr)
+    objs = v[obj_first]
+    if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
+        return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
+    lut = np.empty(len(objs), dtype=np.int64)
+    code_of: dict[str | None, int] = {}
+    names: list[str | None] = []
+    first: list[int] = []
+    for k in np.argsort(obj_first, kind="stable").tolist():  # objects in first-appearance order
+        name = objs[k]
+        c = code_of.get(name)
+        if c is None:
+            c = code_of[name] = len(names)
+            names.append(name)
+            first.append(int(obj_first[k]))
+        lut[k] = c
+    return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+
+
+_FIB = np.uint64(0x9E3779B97F4A7C15)
+"""2^64 / golden ratio: the multiplier of the Fibonacci hashing of :func:`_group_pointers`."""
+
+
+def _group_pointers(ptr: np.ndarray, bits: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Group equal values of ``ptr`` (uintp, non-zero): (group of every row, first row of every group).
+
+    A direct-mapped hash table (Fibonacci hashing into ``2^bits`` slots; small, so it stays in cache), a handful
+    of vector passes instead of a sort of every row: each slot keeps one of the pointers hashed to it, and the
+    rows of the other pointers of a slot (few: an id column holds few distinct objects) are grouped by sorting
+    just those rows; when they are many, the grouping starts again with a table of 2^16 slots."""
+    n = len(ptr)
+    slot = (((ptr >> np.uintp(4)).astype(np.uint64) * _FIB) >> np.uint64(64 - bits)).astype(np.intp)
+    table = np.zeros(1 << bits, dtype=np.uintp)
+    table[slot] = ptr
+    used = np.flatnonzero(table)
+    lut = np.empty(1 << bits, dtype=np.intp)
+    lut[used] = np.arange(len(used))
+    code = lut[slot]
+    n_groups = len(used)
+    miss = np.flatnonzero(table[slot] != ptr)
+    if len(miss) > n // 8 and bits < 16:
+        return _group_pointers(ptr, 16)
+    if len(miss):  # pointers not kept in their slot: never equal to a kept one
+        _, inv = np.unique(ptr[miss], return_inverse=True)
+        code[miss] = n_groups + inv.ravel()
+        n_groups += int(inv.max()) + 1
+    first = np.full(n_groups, n, dtype=np.int64)
+    np.minimum.at(first, code, np.arange(n, dtype=np.int64))
+    return code, first
+
+
+def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:
+    """Map string values to int codes through their distinct values (one dict lookup per distinct value);
+    ``enc``: their :func:`_encode`, when the caller has it already."""
+    if not len(values):
+        return np.zeros(0, np.int64)
+    enc = _encode(values) if enc is None else enc
+    lut = np.array([table.get(u, default) if u is not None else default for u in enc.names], dtype=np.int64)
+    return lut[enc.codes]
