@@ -1,6 +1,6 @@
 """The raster kernel's fast paths give exactly what the straightforward code gives.
 
-* string ids encoded through object identity (:func:`rotr_data.raster.render._encode`) equal pyarrow's
+* string ids encoded through object identity (:func:`rotr_data.raster.encode._encode`) equal pyarrow's
   dictionary encoding (codes in first-appearance order), whether or not equal strings share one object;
 * an unrotated crop (a slice of the tile) equals the nearest-neighbour warp, offsets of about half a pixel
   included;
@@ -20,7 +20,7 @@ import pyarrow as pa
 import pytest
 from test_shards import tiny_raster
 
-from rotr_data.raster import render
+from rotr_data.raster import encode, render
 from rotr_data.raster.encode import _encode, _group_pointers
 from rotr_data.raster.maptiles import MapTiles
 from rotr_data.raster.spec import RasterConfig
@@ -57,7 +57,7 @@ def test_encode_none_and_empty() -> None:
 
 
 def _slot(ptr: np.ndarray, bits: int = 12) -> np.ndarray:
-    return ((ptr >> np.uintp(4)).astype(np.uint64) * render._FIB) >> np.uint64(64 - bits)
+    return ((ptr >> np.uintp(4)).astype(np.uint64) * encode._FIB) >> np.uint64(64 - bits)
 
 
 def test_group_pointers_with_colliding_slots() -> None:

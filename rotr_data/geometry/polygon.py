@@ -4,7 +4,8 @@ All inputs are numpy arrays of points, shape ``(N, 2)`` or ``(N, 3)``, float64, 
 Polygons are returned as open rings (first point not repeated), counter-clockwise, as the canonical
 map tables expect.
 
-* Lane footprints (``left + reversed(right)``): :func:`lane_ring`, :func:`lane_polygon`, :func:`lane_polygons`.
+* Lane footprints (``left + reversed(right)``, :func:`~rotr_data.geometry.polyline.lane_ring`):
+  :func:`lane_polygon`, :func:`lane_polygons`.
 * Repair: :func:`largest_polygon` of ``shapely.make_valid``, or :func:`make_valid_areas` (GEOS's own
   make-valid steps, vectorized over many polygons: the same polygons, bit for bit).
 * Overlaps: :func:`fraction_inside`, :func:`fractions_inside`.
@@ -19,10 +20,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
-
-def lane_ring(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """The footprint ring of a lane, ``left + reversed(right)``, planar ``(L + R, 2)``."""
-    return np.vstack([np.asarray(left)[:, :2], np.asarray(right)[::-1, :2]])
+from rotr_data.geometry.polyline import lane_ring
 
 
 def lane_polygon(left: np.ndarray, right: np.ndarray) -> Polygon:

@@ -50,6 +50,11 @@ def centerline_from_boundaries(left: np.ndarray, right: np.ndarray, *, min_point
     return 0.5 * (resample_polyline(left, n) + resample_polyline(right, n))
 
 
+def lane_ring(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """The footprint ring of a lane, ``left + reversed(right)``, planar ``(L + R, 2)``."""
+    return np.vstack([np.asarray(left)[:, :2], np.asarray(right)[::-1, :2]])
+
+
 def arc_lengths(path: np.ndarray) -> np.ndarray:
     """Arc length (P,) at each vertex of ``path`` (P, 2), from 0 (``np.hypot`` of the steps, summed in order)."""
     seg = np.diff(path, axis=0)

@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.canonical.store import VectorMap, polylines_to_numpy
-from rotr_data.geometry.polygon import lane_ring
+from rotr_data.geometry.polyline import lane_ring
 from rotr_data.geometry.ragged import split_rows as _split
 from rotr_data.geometry.ragged import take_rows as _ragged
 from rotr_data.raster.encode import _encode, _Encoded

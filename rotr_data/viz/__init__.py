@@ -24,6 +24,7 @@ from rotr_data.canonical.containers import EgoPoses, Tracks
 from rotr_data.canonical.io import read_json
 from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map
 from rotr_data.errors import InputError
+from rotr_data.geometry.polyline import lane_ring
 
 NS = 1_000_000_000
 TOLERANCE_NS = 50_000_000
