@@ -25,6 +25,7 @@ from rotr_data.canonical.io import read_json
 from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map
 from rotr_data.errors import InputError
 from rotr_data.geometry.polyline import lane_ring
+from rotr_data.geometry.se2 import frame_rotation, to_frame
 
 NS = 1_000_000_000
 TOLERANCE_NS = 50_000_000
@@ -152,17 +153,6 @@ def ego_at(ego: EgoPoses, t_ns: int, tol_ns: int = 2 * TOLERANCE_NS) -> int | No
         return None
     i = int(np.argmin(np.abs(ego.timestamp_ns.astype(np.int64) - np.int64(t_ns))))
     return i if abs(int(ego.timestamp_ns[i]) - t_ns) <= tol_ns else None
-
-
-def frame_rotation(yaw_rad: float) -> np.ndarray:
-    """2x2 matrix taking map-frame vectors to a frame rotated by ``yaw_rad`` (CCW) about z."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, s], [-s, c]])
-
-
-def to_frame(xy_map: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """Map-frame points (..., 2) m -> frame with ``origin`` (map frame, m) and rotation ``rot`` (2x2)."""
-    return (np.asarray(xy_map, dtype=np.float64) - origin) @ rot.T
 
 
 @dataclass

@@ -44,12 +44,12 @@ matplotlib.use("Agg")  # headless and deterministic; must precede pyplot
 
 import matplotlib.pyplot as plt
 import numpy as np
-import pyarrow.parquet as pq
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
 
 from rotr_data.errors import InputError
+from rotr_data.geometry.se2 import box_corners
 from rotr_data.viz import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
@@ -65,9 +65,8 @@ from rotr_data.viz import (
     to_frame,
     track_ids,
 )
-
-PNG_METADATA = {"Software": None}
-"""No matplotlib version in the PNG, so the same inputs give the same bytes across installs."""
+from rotr_data.viz.grid import PNG_METADATA, frame_labels, render_channel_grid  # noqa: F401  (public names)
+from rotr_data.viz.predictions import PREDICTION_COLUMNS, read_predictions  # noqa: F401  (public names)
 
 CLASS_COLORS: dict[str, str] = {
     "vehicle": "#1f4fd8",
@@ -130,71 +129,12 @@ class RenderInfo:
 
 
 # ----------------------------------------------------------------------------------------- geometry
-def box_corners(cx: np.ndarray, cy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """Corners (N, 4, 2) of oriented boxes, counter-clockwise from front-left; same frame as the inputs."""
-    cx, cy, yaw = np.atleast_1d(cx), np.atleast_1d(cy), np.atleast_1d(yaw)
-    hl, hw = np.atleast_1d(length) / 2, np.atleast_1d(width) / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1),
-                      np.stack([hl, -hw], -1)], 1)  # (N, 4, 2)
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    x = local[..., 0] * c - local[..., 1] * s + cx[:, None]
-    y = local[..., 0] * s + local[..., 1] * c + cy[:, None]
-    return np.stack([x, y], -1)
-
-
 def _frame_yaw(ctx: EventContext, yaw_map: np.ndarray) -> np.ndarray:
     """Map-frame yaw -> raster-frame yaw."""
     return np.asarray(yaw_map) - np.arctan2(-ctx.rot[1, 0], ctx.rot[0, 0])
 
 
 # ---------------------------------------------------------------------------------------- predictions
-PREDICTION_COLUMNS = ("event_id", "mode", "prob", "step", "x_map", "y_map", "sigma_x_map", "sigma_y_map", "rho")
-
-
-def read_predictions(path: Path, event_id: str) -> list[dict[str, Any]]:
-    """Read the predicted modes of ``event_id`` from a Parquet file written by the model package.
-
-    Expected columns, one row per (event, mode, future step)::
-
-        event_id     string   the event (DIR/events.parquet)
-        mode         int      mode index within the event
-        prob         float    mode probability (the same on every row of a mode); modes sum to ~1
-        step         int      future step; only its order matters (rows are sorted by it)
-        x_map        float    predicted position x, map frame (m)
-        y_map        float    predicted position y, map frame (m)
-        sigma_x_map  float    1-sigma std of x (m), map frame
-        sigma_y_map  float    1-sigma std of y (m), map frame
-        rho          float    correlation of x and y, in (-1, 1)
-
-    Returns a list of modes sorted by descending probability, each
-    ``{"mode", "prob", "xy" (S, 2) map m, "cov" (S, 2, 2) map m^2}``.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: predictions file not found")
-    try:
-        schema = pq.read_schema(p)
-    except Exception as exc:  # pyarrow raises several types for non-Parquet input
-        raise InputError(f"{p}: not a Parquet file ({exc})") from None
-    missing = [c for c in PREDICTION_COLUMNS if c not in schema.names]
-    if missing:
-        raise InputError(f"{p}: predictions lack column(s) {missing}; expected {list(PREDICTION_COLUMNS)}")
-    table = pq.read_table(p, columns=list(PREDICTION_COLUMNS), filters=[("event_id", "=", str(event_id))])
-    if table.num_rows == 0:
-        raise InputError(f"{p}: no predictions for event {event_id!r}")
-    cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in PREDICTION_COLUMNS[1:]}
-    modes = []
-    for m in np.unique(cols["mode"]):
-        rows = np.flatnonzero(cols["mode"] == m)
-        rows = rows[np.argsort(cols["step"][rows], kind="stable")]
-        sx, sy, rho = (cols[k][rows].astype(np.float64) for k in ("sigma_x_map", "sigma_y_map", "rho"))
-        cov = np.stack([np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)], -2)
-        xy = np.stack([cols["x_map"][rows], cols["y_map"][rows]], -1).astype(np.float64)
-        modes.append({"mode": int(m), "prob": float(cols["prob"][rows].max()), "xy": xy, "cov": cov})
-    modes.sort(key=lambda d: (-d["prob"], d["mode"]))
-    return modes
-
-
 def _cov_ellipse(center: np.ndarray, cov: np.ndarray, **kw: Any) -> Ellipse | None:
     """1-sigma ellipse of a 2x2 covariance (m^2) at ``center`` (m)."""
     if not np.isfinite(cov).all():
@@ -265,21 +205,10 @@ def _draw_agent(ax: plt.Axes, xy: np.ndarray, yaw: float, length: float, width: 
         ax.plot([xy[0], xy[0] + vel[0]], [xy[1], xy[1] + vel[1]], color="black", lw=1.0, zorder=z + 0.1)
 
 
-def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None = None, top_k: int = 3,
-                 extent_m: float = 50.0, size_px: int = 800, history_s: float = 2.5,
-                 future_s: float = 5.0, thumbnail: bool = False) -> RenderInfo:
-    """Draw the event's scene into ``out_path`` (PNG, ``size_px`` x ``size_px``).
-
-    The view is the raster frame of ``ctx`` (metres, target at (0, 0)), ``extent_m`` wide. The image centre
-    is the target's t0 position: the axes are placed with equal margins on every side. ``thumbnail`` draws
-    the scene alone (no title, legend or axis labels) for galleries.
-    """
-    tr = ctx.log.tracks
-    half = extent_m / 2
-    t0 = ctx.t0_ns
-    dpi = 100
+def _scene_axes(ctx: EventContext, half: float, size_px: int, dpi: int, margin: float, thumbnail: bool
+                ) -> tuple[Any, plt.Axes]:
+    """The figure and the axes of the scene: the raster frame's square of half-size ``half`` (m)."""
     fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
-    margin = 0.01 if thumbnail else 0.07
     ax = fig.add_axes((margin, margin, 1 - 2 * margin, 1 - 2 * margin))
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
@@ -293,11 +222,14 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
         frame_name = "map-aligned" if ctx.align == "map" else "target heading = +x"
         ax.set_xlabel(f"x (m, raster frame: {frame_name})", fontsize=7, labelpad=1)
         ax.set_ylabel("y (m)", fontsize=7, labelpad=1)
-    _draw_map(ax, ctx, half)
-    lights = _draw_lights(ax, ctx, half)
+    return fig, ax
 
+
+def _draw_tracks(ax: plt.Axes, ctx: EventContext, half: float, t_hist: int) -> tuple[int, int]:
+    """Every track at t0 within 10 m of the window, with its history trail from ``t_hist``: (n_agents, n_drawn)."""
+    tr = ctx.log.tracks
+    t0 = ctx.t0_ns
     # History trails come from every row in [t0 - history, t0] (10 Hz logs give smooth trails).
-    t_hist = t0 - round(history_s * NS)
     hist_rows = np.flatnonzero((tr.timestamp_ns >= t_hist) & (tr.timestamp_ns <= t0))
     hist_rows = hist_rows[np.argsort(tr.timestamp_ns[hist_rows], kind="stable")]
     ids = track_ids(tr)
@@ -319,71 +251,114 @@ def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None 
         _draw_agent(ax, xy, float(tr.yaw_rad[r] + yaw_off), float(tr.length_m[r]), float(tr.width_m[r]), vel, trail,
                     color, 6.0 if is_target else 4.0)
         n_drawn += 0 if is_target else 1
+    return n_agents, n_drawn
 
+
+def _draw_ego(ax: plt.Axes, ctx: EventContext, half: float, t_hist: int) -> tuple[bool, bool]:
+    """The ego at t0 with its trail: (its centre lies in the window's square, it moves)."""
     eg = ctx.log.ego
+    t0 = ctx.t0_ns
     ie = ego_at(eg, t0)
-    ego_in = ego_moving = False
-    if ie is not None:
-        ego_in = bool(abs(eg.x_m[ie] - ctx.origin[0]) <= half and abs(eg.y_m[ie] - ctx.origin[1]) <= half)
-        ego_moving = bool(np.hypot(eg.vx_mps[ie], eg.vy_mps[ie]) > 0)
-        hr = np.flatnonzero((eg.timestamp_ns >= t_hist) & (eg.timestamp_ns <= t0))
-        trail = to_frame(np.stack([eg.x_m[hr], eg.y_m[hr]], -1), ctx.origin, ctx.rot)
-        xy = to_frame(np.array([eg.x_m[ie], eg.y_m[ie]]), ctx.origin, ctx.rot)
-        vel = np.array([eg.vx_mps[ie], eg.vy_mps[ie]], dtype=np.float64) @ ctx.rot.T
-        _draw_agent(ax, xy, float(eg.yaw_rad[ie] + yaw_off), EGO_LENGTH_M, EGO_WIDTH_M, vel, trail, EGO_COLOR, 5.0)
+    if ie is None:
+        return False, False
+    ego_in = bool(abs(eg.x_m[ie] - ctx.origin[0]) <= half and abs(eg.y_m[ie] - ctx.origin[1]) <= half)
+    ego_moving = bool(np.hypot(eg.vx_mps[ie], eg.vy_mps[ie]) > 0)
+    hr = np.flatnonzero((eg.timestamp_ns >= t_hist) & (eg.timestamp_ns <= t0))
+    trail = to_frame(np.stack([eg.x_m[hr], eg.y_m[hr]], -1), ctx.origin, ctx.rot)
+    xy = to_frame(np.array([eg.x_m[ie], eg.y_m[ie]]), ctx.origin, ctx.rot)
+    vel = np.array([eg.vx_mps[ie], eg.vy_mps[ie]], dtype=np.float64) @ ctx.rot.T
+    _draw_agent(ax, xy, float(eg.yaw_rad[ie] + _frame_yaw(ctx, 0.0)), EGO_LENGTH_M, EGO_WIDTH_M, vel, trail,
+                EGO_COLOR, 5.0)
+    return ego_in, ego_moving
 
-    # True future: the dense path in pink and the 1 Hz control points t0+1 … t0+future_s as dots.
+
+def _draw_future(ax: plt.Axes, ctx: EventContext, future_s: float) -> None:
+    """True future: the dense path in pink and the 1 Hz control points t0+1 … t0+future_s as dots."""
+    tr = ctx.log.tracks
+    t0 = ctx.t0_ns
     rows = ctx.target_rows()
     fut = rows[(tr.timestamp_ns[rows] > t0) & (tr.timestamp_ns[rows] <= t0 + round(future_s * NS) + NS // 20)]
-    if len(fut):
-        path = to_frame(np.stack([tr.x_m[np.r_[ctx.target_row, fut]], tr.y_m[np.r_[ctx.target_row, fut]]], -1),
-                        ctx.origin, ctx.rot)
-        ax.plot(path[:, 0], path[:, 1], color=FUTURE_COLOR, lw=2.5, zorder=5.5, solid_capstyle="round")
-        steps = np.arange(1, round(future_s) + 1)
-        pts = []
-        for k in steps:
-            near = rows[np.argmin(np.abs(tr.timestamp_ns[rows].astype(np.int64) - (t0 + k * NS)))]
-            if abs(int(tr.timestamp_ns[near]) - (t0 + k * NS)) <= NS // 20:
-                pts.append([tr.x_m[near], tr.y_m[near]])
-        if pts:
-            q = to_frame(np.asarray(pts), ctx.origin, ctx.rot)
-            ax.scatter(q[:, 0], q[:, 1], s=22, color=FUTURE_COLOR, edgecolors="#c0307a", linewidths=0.8, zorder=5.6)
+    if not len(fut):
+        return
+    path = to_frame(np.stack([tr.x_m[np.r_[ctx.target_row, fut]], tr.y_m[np.r_[ctx.target_row, fut]]], -1),
+                    ctx.origin, ctx.rot)
+    ax.plot(path[:, 0], path[:, 1], color=FUTURE_COLOR, lw=2.5, zorder=5.5, solid_capstyle="round")
+    steps = np.arange(1, round(future_s) + 1)
+    pts = []
+    for k in steps:
+        near = rows[np.argmin(np.abs(tr.timestamp_ns[rows].astype(np.int64) - (t0 + k * NS)))]
+        if abs(int(tr.timestamp_ns[near]) - (t0 + k * NS)) <= NS // 20:
+            pts.append([tr.x_m[near], tr.y_m[near]])
+    if pts:
+        q = to_frame(np.asarray(pts), ctx.origin, ctx.rot)
+        ax.scatter(q[:, 0], q[:, 1], s=22, color=FUTURE_COLOR, edgecolors="#c0307a", linewidths=0.8, zorder=5.6)
 
-    n_modes = 0
+
+def _draw_predictions(ax: plt.Axes, ctx: EventContext, predictions: Path, top_k: int, handles: list[Any]) -> int:
+    """The ``top_k`` most probable predicted modes with their 1-sigma ellipses (legend entries appended to
+    ``handles``): the number drawn."""
+    modes = read_predictions(predictions, ctx.event_id)[:top_k]
+    pmax = max(m["prob"] for m in modes) or 1.0
+    for i, m in enumerate(modes):
+        color = PREDICTION_COLORS[i % len(PREDICTION_COLORS)]
+        alpha = 0.3 + 0.7 * m["prob"] / pmax
+        xy = to_frame(m["xy"], ctx.origin, ctx.rot)
+        line = np.vstack([[0.0, 0.0], xy])
+        ax.plot(line[:, 0], line[:, 1], color=color, lw=1.8, alpha=alpha, zorder=7, marker="o", ms=2.5)
+        cov = ctx.rot @ m["cov"] @ ctx.rot.T
+        for c_xy, c in zip(xy, cov):
+            e = _cov_ellipse(c_xy, c, facecolor="none", edgecolor=color, lw=0.9, alpha=alpha, zorder=7)
+            if e is not None:
+                ax.add_patch(e)
+        label = f"mode {m['mode']} p={m['prob']:.2f}"
+        handles.append(Line2D([], [], color=color, alpha=alpha, lw=1.8, label=label))
+    return len(modes)
+
+
+def _legend_handles(lights: dict[str, int], future_s: float) -> list[Any]:
     handles = [Patch(color=CLASS_COLORS["vehicle"], label="vehicle"),
                Patch(color=CLASS_COLORS["pedestrian"], label="pedestrian"),
                Patch(color=CLASS_COLORS["cyclist"], label="cyclist"),
                Patch(color=EGO_COLOR, label="ego"), Patch(color=TARGET_COLOR, label="target"),
                Line2D([], [], color=FUTURE_COLOR, lw=2.5, label=f"true future ({future_s:g} s)"),
                Line2D([], [], color="black", lw=1.0, label="velocity (1 s)")]
-    handles += [Line2D([], [], color=LIGHT_COLORS[k], lw=2.2, label=f"lane light: {k}") for k in lights]
-    if predictions is not None:
-        modes = read_predictions(predictions, ctx.event_id)[:top_k]
-        pmax = max(m["prob"] for m in modes) or 1.0
-        for i, m in enumerate(modes):
-            color = PREDICTION_COLORS[i % len(PREDICTION_COLORS)]
-            alpha = 0.3 + 0.7 * m["prob"] / pmax
-            xy = to_frame(m["xy"], ctx.origin, ctx.rot)
-            line = np.vstack([[0.0, 0.0], xy])
-            ax.plot(line[:, 0], line[:, 1], color=color, lw=1.8, alpha=alpha, zorder=7, marker="o", ms=2.5)
-            cov = ctx.rot @ m["cov"] @ ctx.rot.T
-            for c_xy, c in zip(xy, cov):
-                e = _cov_ellipse(c_xy, c, facecolor="none", edgecolor=color, lw=0.9, alpha=alpha, zorder=7)
-                if e is not None:
-                    ax.add_patch(e)
-            label = f"mode {m['mode']} p={m['prob']:.2f}"
-            handles.append(Line2D([], [], color=color, alpha=alpha, lw=1.8, label=label))
-        n_modes = len(modes)
+    return handles + [Line2D([], [], color=LIGHT_COLORS[k], lw=2.2, label=f"lane light: {k}") for k in lights]
+
+
+def _title(ctx: EventContext, n_agents: int, ego_in: bool, extent_m: float) -> str:
+    ev, t0 = ctx.event, ctx.t0_ns
+    ego_txt = " + ego" if ego_in else " (ego outside)"
+    return (f"event {ctx.event_id}  ·  log {ev['log_id']}  ·  t0 {t0 / NS:.1f} s  ·  {ev.get('split') or '-'}  ·  "
+            f"{ev['intersection_id']}\n"
+            f"target {ev['object_class']} {ctx.track_id[:8]}  ·  {ev['maneuver']}  ·  "
+            f"{float(ev['speed_mps']):.1f} m/s  ·  light {ev.get('tl_state') or 'none'}  ·  "
+            f"{n_agents} other agents in the {extent_m:g} m square{ego_txt}")
+
+
+def render_event(ctx: EventContext, out_path: Path, *, predictions: Path | None = None, top_k: int = 3,
+                 extent_m: float = 50.0, size_px: int = 800, history_s: float = 2.5,
+                 future_s: float = 5.0, thumbnail: bool = False) -> RenderInfo:
+    """Draw the event's scene into ``out_path`` (PNG, ``size_px`` x ``size_px``).
+
+    The view is the raster frame of ``ctx`` (metres, target at (0, 0)), ``extent_m`` wide. The image centre
+    is the target's t0 position: the axes are placed with equal margins on every side. ``thumbnail`` draws
+    the scene alone (no title, legend or axis labels) for galleries.
+    """
+    half = extent_m / 2
+    dpi = 100
+    margin = 0.01 if thumbnail else 0.07
+    fig, ax = _scene_axes(ctx, half, size_px, dpi, margin, thumbnail)
+    _draw_map(ax, ctx, half)
+    lights = _draw_lights(ax, ctx, half)
+    t_hist = ctx.t0_ns - round(history_s * NS)
+    n_agents, n_drawn = _draw_tracks(ax, ctx, half, t_hist)
+    ego_in, ego_moving = _draw_ego(ax, ctx, half, t_hist)
+    _draw_future(ax, ctx, future_s)
+    handles = _legend_handles(lights, future_s)
+    n_modes = 0 if predictions is None else _draw_predictions(ax, ctx, predictions, top_k, handles)
     if not thumbnail:
         ax.legend(handles=handles, loc="lower left", fontsize=6.5, framealpha=0.85, ncol=2)
-        ev = ctx.event
-        ego_txt = " + ego" if ego_in else " (ego outside)"
-        title = (f"event {ctx.event_id}  ·  log {ev['log_id']}  ·  t0 {t0 / NS:.1f} s  ·  {ev.get('split') or '-'}  ·  "
-                 f"{ev['intersection_id']}\n"
-                 f"target {ev['object_class']} {ctx.track_id[:8]}  ·  {ev['maneuver']}  ·  "
-                 f"{float(ev['speed_mps']):.1f} m/s  ·  light {ev.get('tl_state') or 'none'}  ·  "
-                 f"{n_agents} other agents in the {extent_m:g} m square{ego_txt}")
-        fig.text(0.5, 1 - margin / 2, title, ha="center", va="center", fontsize=7.5)
+        fig.text(0.5, 1 - margin / 2, _title(ctx, n_agents, ego_in, extent_m), ha="center", va="center", fontsize=7.5)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
@@ -418,88 +393,6 @@ def manifest_channel_names(dataset_dir: Path | None) -> list[str]:
         if got:
             return got
     return [c.name for c in channel_table()]
-
-
-def render_channel_grid(tensor: np.ndarray, out_path: Path, *, channel_names: list[str] | None = None,
-                        frame_labels: list[str] | None = None, title: str = "", tile_px: int = 140) -> list[list[str]]:
-    """Draw a ``(T, 20, H, W)`` tensor as T rows (frames, oldest first) x 20 columns (channels) of tiles.
-
-    Row 0 of each tile is the top of the raster (+y up, as in ``rotr_data.raster.spec``), so tiles overlay the
-    scene drawn by :func:`render_event` with ``align`` unchanged. State channels (0-13) use a diverging map
-    symmetric about 0 with one scale per channel across frames; the RGB channels (14-19) use grey on [0, 1].
-    Each tile's title is ``"<index> <name>"`` and its value range. Two more tiles per row compose channels
-    14-16 (D) and 17-19 (R) as RGB images, as the paper shows them. Returns the channel tile titles, shape (T, 20).
-    """
-    x = np.asarray(tensor, dtype=np.float32)
-    if x.ndim != 4 or x.shape[1] != 20:
-        raise ValueError(f"expected a (T, 20, H, W) tensor, got shape {x.shape}")
-    t_n = x.shape[0]
-    names = channel_names or manifest_channel_names(None)
-    if len(names) != 20:
-        raise ValueError(f"expected 20 channel names, got {len(names)}")
-    labels = frame_labels or [f"frame {i}" for i in range(t_n)]
-    dpi = 100
-    tile_in = tile_px / dpi
-    n_cols = 20 + 2  # the 20 channels, then D and R composed as RGB
-    fig = plt.figure(figsize=(n_cols * tile_in + 0.9, t_n * (tile_in + 0.32) + 0.8), dpi=dpi)
-    gs = fig.add_gridspec(t_n, n_cols, left=0.6 / fig.get_figwidth(), right=0.995, bottom=0.01,
-                          top=1 - 0.75 / fig.get_figheight(), wspace=0.04, hspace=0.32,
-                          width_ratios=[1.0] * 20 + [1.0, 1.0])
-    titles: list[list[str]] = []
-    for t in range(t_n):
-        row_titles = []
-        for c in range(20):
-            ax = fig.add_subplot(gs[t, c])
-            img = x[t, c]
-            finite = np.isfinite(x[:, c])
-            if c < 14:
-                vmax = float(np.abs(x[:, c][finite]).max()) if finite.any() else 0.0
-                vmax = vmax or 1.0
-                ax.imshow(img, cmap="RdBu_r", vmin=-vmax, vmax=vmax, interpolation="nearest")
-                # State values sit on single centre pixels: ring the non-zero ones so they can be found at
-                # a glance (the pixels themselves are drawn unchanged).
-                rr, cc = np.nonzero(np.nan_to_num(img))
-                if 0 < len(rr) <= 200:
-                    ax.scatter(cc, rr, s=40, facecolors="none", edgecolors="#222222", linewidths=0.6)
-                    ax.set_xlim(-0.5, img.shape[1] - 0.5)
-                    ax.set_ylim(img.shape[0] - 0.5, -0.5)
-                rng = f"±{vmax:.3g}  nz {len(rr)}"
-            else:
-                ax.imshow(img, cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
-                rng = f"max {float(np.nanmax(img)) if np.isfinite(img).any() else 0:.2f}"
-            name = f"{c} {names[c]}"
-            ax.set_title(f"{name}\n{rng}", fontsize=5.5, pad=1.5)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if c == 0:
-                ax.set_ylabel(labels[t], fontsize=6.5)
-            row_titles.append(name)
-        for k, (lo, label) in enumerate(((14, "D = 14-16 as RGB"), (17, "R = 17-19 as RGB"))):
-            ax = fig.add_subplot(gs[t, 20 + k])
-            rgb = np.clip(np.nan_to_num(x[t, lo:lo + 3]).transpose(1, 2, 0), 0.0, 1.0)
-            ax.imshow(rgb, interpolation="nearest")
-            ax.set_title(label, fontsize=5.5, pad=1.5, fontweight="bold")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            for sp in ax.spines.values():
-                sp.set_edgecolor("#444444")
-                sp.set_linewidth(1.2)
-        titles.append(row_titles)
-    if title:
-        fig.suptitle(title, fontsize=10, y=1 - 0.2 / fig.get_figheight())
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=dpi, metadata=PNG_METADATA)
-    plt.close(fig)
-    return titles
-
-
-def frame_labels(n_frames: int, history_s: float = 2.5) -> list[str]:
-    """Row labels of the channel grid: frame offsets from t0 (s), oldest first."""
-    if n_frames == 1:
-        return ["t0"]
-    step = history_s / (n_frames - 1)
-    return [f"t0{-(n_frames - 1 - i) * step:+.1f} s" if i < n_frames - 1 else "t0" for i in range(n_frames)]
 
 
 def decode_event_tensor(layers: np.ndarray, target_state: np.ndarray, target_pix: np.ndarray,
