@@ -31,6 +31,7 @@ import pyarrow as pa
 
 from rotr_data.canonical.containers import TrafficLightStates
 from rotr_data.canonical.store import LogData, VectorMap
+from rotr_data.errors import InputError
 from rotr_data.geometry.ragged import split_rows as _split
 from rotr_data.geometry.ragged import take_rows as _ragged
 from rotr_data.geometry.se2 import box_corners, map_from_raster_matrices, rotate_vec, to_raster
@@ -162,8 +163,6 @@ class LogRasterizer:
         self._sample_windows(ecfg)
         ev_codes = np.array([self.code_of_track.get(str(t), -1) for t in self.ev_track], dtype=np.int64)
         if (ev_codes < 0).any():
-            from rotr_data.errors import InputError
-
             bad = int(np.flatnonzero(ev_codes < 0)[0])
             raise InputError(f"log {log.meta.log_id}: event {ev.column('event_id')[bad]} names track "
                              f"{self.ev_track[bad]!r}, which the canonical tracks do not contain")

@@ -9,12 +9,14 @@ pass, then the joins and resampling of all of them as arrays (:func:`rotr_data.r
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from rotr_data.routing.lanes import LaneGraph, lane_graph
 from rotr_data.routing.prior import headings, route_prior_batch
@@ -38,9 +40,7 @@ _GRAPHS: dict[str, LaneGraph] = {}
 
 def map_key(vmap: Any) -> str:
     """A digest of the map tables the lane graph is built from: the cache key of :func:`map_graph`."""
-    import hashlib
 
-    import pyarrow as pa
 
     h = hashlib.sha256()
     for t in (vmap.lanes, vmap.road_lines, vmap.traffic_light_lanes):

@@ -415,7 +415,8 @@ def _write_report(dataset_dir: Path, out: Path, gallery_per_group: int,
                   drawn_elsewhere: Callable[[], Any] | None) -> dict[str, Any]:
     """:func:`write_report` past the gallery's start (``drawn_elsewhere``: the gallery's result when another
     process draws it; None: drawn here)."""
-    from rotr_data.viz.report import render_html, report_figures
+    from rotr_data.viz.html import render_html
+    from rotr_data.viz.report import report_figures
 
     stats = compute_stats(_load(dataset_dir))
     from rotr_data.stages.behaviour import behaviour_figures, check_targets

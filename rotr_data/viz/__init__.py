@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 
 from rotr_data.canonical.containers import EgoPoses, Tracks
 from rotr_data.canonical.io import read_json
-from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map
+from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy, read_log, read_map
 from rotr_data.errors import InputError
 from rotr_data.geometry.polyline import lane_ring
 from rotr_data.geometry.se2 import frame_rotation, to_frame
@@ -235,8 +235,6 @@ def event_context(dataset_dir: Path, row: dict[str, Any], log: LogData, vmap: Ve
 
 
 def _split(column: Any, dim: int) -> list[np.ndarray]:
-    from rotr_data.canonical.store import polylines_to_numpy
-
     pts, off = polylines_to_numpy(column, dim)
     return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
 

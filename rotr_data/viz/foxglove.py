@@ -36,6 +36,7 @@ wall-clock times; fixed library string; deterministic protobuf serialisation).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +54,10 @@ from rotr_data.viz import (
     frame_rotation,
     lane_polylines,
     lane_signals,
+    load_event,
+    load_log,
     map_geometry,
+    resolve_id,
 )
 
 try:  # optional dependency: only the export needs it
@@ -178,7 +182,7 @@ class _Writer:
     """A thin MCAP writer of protobuf messages with deterministic headers."""
 
     def __init__(self, stream: Any) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, Writer  # local: optional dependency (the export extra)
 
         self._w = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"rotr {__version__}")
@@ -299,6 +303,81 @@ def _cube(x: float, y: float, z: float, yaw: float, size: tuple[float, float, fl
                          size=Vector3(x=size[0], y=size[1], z=size[2]), color=_color(rgba))
 
 
+@dataclass
+class _Export:
+    """What an export draws: the log and map, the time span (ns), the target (events only), the map
+    geometry (map frame) and which lane centrelines carry lights (``keep``)."""
+
+    kind: str
+    ctx: Any
+    log: Any
+    vmap: Any
+    t_start: int
+    t_end: int
+    target: str | None
+    geom: dict[str, list[np.ndarray]]
+    keep: Callable[[np.ndarray], bool]
+
+
+def _export_source(dataset_dir: Path, id_value: str, map_radius_m: float) -> _Export:
+    """The event (map elements within ``map_radius_m`` of the target's t0 position) or the log (whole map)."""
+    kind, row = resolve_id(dataset_dir, id_value)
+    if kind != "event":
+        log, vmap = load_log(dataset_dir, row)
+        return _Export(kind, None, log, vmap, int(log.meta.t_start_ns), int(log.meta.t_end_ns), None,
+                       _with_centerlines(vmap), lambda c: True)
+    ctx = load_event(dataset_dir, id_value, align="map")
+    geom = crop_geometry(_with_centerlines(ctx.vmap), ctx.origin, frame_rotation(0.0), map_radius_m)
+    geom = {k: [p + ctx.origin for p in v] for k, v in geom.items()}  # back to the map frame
+    origin = ctx.origin
+
+    def keep(c: np.ndarray) -> bool:
+        return bool(len(c)) and bool((np.abs(c - origin) <= map_radius_m).all(axis=1).any())
+    return _Export(kind, ctx, ctx.log, ctx.vmap, ctx.t0_ns - round(2.5 * NS), ctx.t0_ns + 5 * NS, ctx.track_id,
+                   geom, keep)
+
+
+def _object_entities(src: _Export, t: int, rows: list[int], ego_rows: np.ndarray | None, ids: np.ndarray,
+                     h_of: np.ndarray, z_of: np.ndarray) -> list[SceneEntity]:
+    """The boxes of the tracks (rows) and of the ego on one frame at ``t`` (ns)."""
+    tr, eg = src.log.tracks, src.log.ego
+    entities = []
+    for r in rows:
+        is_t = ids[r] == src.target
+        rgba = RGBA["target"] if is_t else RGBA.get(str(tr.object_class[r]), RGBA["unknown"])
+        h = float(h_of[r])
+        speed = float(np.hypot(tr.vx_mps[r], tr.vy_mps[r]))
+        entities.append(SceneEntity(
+            timestamp=_ts(t), frame_id=MAP_FRAME, id=f"track/{ids[r]}", lifetime=Duration(),
+            metadata=[KeyValuePair(key="class", value=str(tr.object_class[r])),
+                      KeyValuePair(key="speed_mps", value=f"{speed:.2f}")],
+            cubes=[_cube(float(tr.x_m[r]), float(tr.y_m[r]), float(z_of[r]), float(tr.yaw_rad[r]),
+                         (float(tr.length_m[r]), float(tr.width_m[r]), h), rgba)]))
+    if ego_rows is not None and len(ego_rows):
+        e = int(ego_rows[0])
+        entities.append(SceneEntity(
+            timestamp=_ts(t), frame_id=MAP_FRAME, id="ego", lifetime=Duration(),
+            metadata=[KeyValuePair(key="class", value="ego")],
+            cubes=[_cube(float(eg.x_m[e]), float(eg.y_m[e]), 0.75, float(eg.yaw_rad[e]),
+                         (EGO_LENGTH_M, EGO_WIDTH_M, 1.5), RGBA["ego"])]))
+    return entities
+
+
+def _frame_pose(src: _Export, rows: np.ndarray, ego_rows: np.ndarray | None, ids: np.ndarray
+                ) -> tuple[str, float, float, float] | None:
+    """map -> target (event) or map -> ego (log), from the nearest state on this frame: (child, x, y, yaw)."""
+    tr, eg = src.log.tracks, src.log.ego
+    if src.target is not None:
+        hit = rows[ids[rows] == src.target]
+        if len(hit):
+            r = int(hit[0])
+            return ("target", float(tr.x_m[r]), float(tr.y_m[r]), float(tr.yaw_rad[r]))
+    elif ego_rows is not None and len(ego_rows):
+        e = int(ego_rows[0])
+        return ("ego", float(eg.x_m[e]), float(eg.y_m[e]), float(eg.yaw_rad[e]))
+    return None
+
+
 def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, *, map_period_s: float = 2.0,
                 map_radius_m: float = 150.0) -> ExportInfo:
     """Write the event or log ``id_value`` of ``dataset_dir`` to ``out_path`` (see the module docstring).
@@ -307,79 +386,40 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, *, map_period_
     export keeps the whole map.
     """
     _require()
-    from rotr_data.viz import load_event, load_log, resolve_id
-
-    kind, row = resolve_id(dataset_dir, id_value)
-    if kind == "event":
-        ctx = load_event(dataset_dir, id_value, align="map")
-        log, vmap = ctx.log, ctx.vmap
-        t_start, t_end = ctx.t0_ns - round(2.5 * NS), ctx.t0_ns + 5 * NS
-        target = ctx.track_id
-        geom = crop_geometry(_with_centerlines(vmap), ctx.origin, frame_rotation(0.0), map_radius_m)
-        geom = {k: [p + ctx.origin for p in v] for k, v in geom.items()}  # back to the map frame
-        origin = ctx.origin
-
-        def keep(c: np.ndarray) -> bool:
-            return bool(len(c)) and bool((np.abs(c - origin) <= map_radius_m).all(axis=1).any())
-    else:
-        log, vmap = load_log(dataset_dir, row)
-        t_start, t_end = int(log.meta.t_start_ns), int(log.meta.t_end_ns)
-        target = None
-        geom = _with_centerlines(vmap)
-
-        def keep(c: np.ndarray) -> bool:
-            return True
+    src = _export_source(dataset_dir, id_value, map_radius_m)
+    log, ctx, target = src.log, src.ctx, src.target
     tr, eg = log.tracks, log.ego
-    grid = _grid(t_start, t_end)
-    light_lanes, light_states = _light_frames(log, vmap, grid, keep)
+    grid = _grid(src.t_start, src.t_end)
+    light_lanes, light_states = _light_frames(log, src.vmap, grid, src.keep)
     ids = tr.track_id.astype(str)
     per_frame = _states_on_grid(tr.timestamp_ns, ids, grid, NS // 20)
     ego_frames = _states_on_grid(eg.timestamp_ns, np.zeros(len(eg), dtype="<U1"), grid, NS // 20)
     h_of = np.where(np.isfinite(tr.height_m), tr.height_m, 1.5).astype(np.float64)
     # z_m is the box centre; without it the box stands on z = 0.
     z_of = np.where(np.isfinite(tr.z_m), tr.z_m, h_of / 2)
-
     future_pts = np.zeros((0, 2))
     if target is not None:
         trow = ctx.target_rows()
         fut = trow[(tr.timestamp_ns[trow] >= ctx.t0_ns) & (tr.timestamp_ns[trow] <= ctx.t0_ns + 5 * NS + NS // 20)]
         future_pts = np.stack([tr.x_m[fut], tr.y_m[fut]], -1)
-
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    info = ExportInfo(out_path, kind, len(grid))
+    info = ExportInfo(out_path, src.kind, len(grid))
     map_every = max(1, round(map_period_s * FRAME_HZ))
     tmp = out_path.with_name(out_path.name + ".tmp")
     with open(tmp, "wb") as fh:
         w = _Writer(fh)
-        w.metadata("rotr", {"dataset": Path(dataset_dir).name, "kind": kind, "id": str(id_value),
+        w.metadata("rotr", {"dataset": Path(dataset_dir).name, "kind": src.kind, "id": str(id_value),
                             "log_id": log.meta.log_id, "map_id": log.meta.map_id, "map_frame": log.meta.frame,
                             "licence": log.meta.licence, "rotr_version": __version__})
         for g, t in enumerate(grid.tolist()):
             if g % map_every == 0:
-                mu = map_update(geom, t)
+                mu = map_update(src.geom, t)
                 info.map_entities = len(mu.entities)
                 w.write("/map", mu, t)
-            entities = []
-            for r in per_frame.get(g, np.zeros(0, dtype=np.int64)).tolist():
-                is_t = ids[r] == target
-                rgba = RGBA["target"] if is_t else RGBA.get(str(tr.object_class[r]), RGBA["unknown"])
-                h = float(h_of[r])
-                speed = float(np.hypot(tr.vx_mps[r], tr.vy_mps[r]))
-                entities.append(SceneEntity(
-                    timestamp=_ts(t), frame_id=MAP_FRAME, id=f"track/{ids[r]}", lifetime=Duration(),
-                    metadata=[KeyValuePair(key="class", value=str(tr.object_class[r])),
-                              KeyValuePair(key="speed_mps", value=f"{speed:.2f}")],
-                    cubes=[_cube(float(tr.x_m[r]), float(tr.y_m[r]), float(z_of[r]), float(tr.yaw_rad[r]),
-                                 (float(tr.length_m[r]), float(tr.width_m[r]), h), rgba)]))
+            rows = per_frame.get(g, np.zeros(0, dtype=np.int64))
             ego_rows = ego_frames.get(g)
-            if ego_rows is not None and len(ego_rows):
-                e = int(ego_rows[0])
-                entities.append(SceneEntity(
-                    timestamp=_ts(t), frame_id=MAP_FRAME, id="ego", lifetime=Duration(),
-                    metadata=[KeyValuePair(key="class", value="ego")],
-                    cubes=[_cube(float(eg.x_m[e]), float(eg.y_m[e]), 0.75, float(eg.yaw_rad[e]),
-                                 (EGO_LENGTH_M, EGO_WIDTH_M, 1.5), RGBA["ego"])]))
+            entities = _object_entities(src, t, rows.tolist(), ego_rows, ids, h_of, z_of)
             info.object_entities += len(entities)
             # Delete everything older than this frame first, so tracks that ended do not linger (deletions
             # only remove entities with an earlier timestamp, never the ones of this message).
@@ -393,17 +433,7 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, *, map_period_
                     timestamp=_ts(t), frame_id=MAP_FRAME, id="target/future", lifetime=Duration(), frame_locked=True,
                     metadata=[KeyValuePair(key="t0_ns", value=str(ctx.t0_ns))],
                     lines=[_line(future_pts, LinePrimitive.LINE_STRIP, RGBA["future"], 0.3, 0.05)])]), t)
-            # map -> target (event) or map -> ego (log), from the nearest state on this frame.
-            pose = None
-            if target is not None:
-                rows = per_frame.get(g, np.zeros(0, dtype=np.int64))
-                hit = rows[ids[rows] == target]
-                if len(hit):
-                    r = int(hit[0])
-                    pose = ("target", float(tr.x_m[r]), float(tr.y_m[r]), float(tr.yaw_rad[r]))
-            elif ego_rows is not None and len(ego_rows):
-                e = int(ego_rows[0])
-                pose = ("ego", float(eg.x_m[e]), float(eg.y_m[e]), float(eg.yaw_rad[e]))
+            pose = _frame_pose(src, rows, ego_rows, ids)
             if pose is not None:
                 w.write("/tf", FrameTransform(timestamp=_ts(t), parent_frame_id=MAP_FRAME, child_frame_id=pose[0],
                                               translation=Vector3(x=pose[1], y=pose[2], z=0.0),

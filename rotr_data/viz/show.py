@@ -50,6 +50,7 @@ from matplotlib.patches import Ellipse, Patch
 
 from rotr_data.errors import InputError
 from rotr_data.geometry.se2 import box_corners
+from rotr_data.raster.spec import dynamic_lut, road_lut
 from rotr_data.viz import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
@@ -403,7 +404,6 @@ def decode_event_tensor(layers: np.ndarray, target_state: np.ndarray, target_pix
     scene; the loaders divide channels 0-13 by the dataset's scales for training. Channels 14-19 are the
     dynamic (D) and road (R) RGB images in [0, 1], composed with the spec's lookup tables.
     """
-    from rotr_data.raster.spec import dynamic_lut, road_lut
 
     t_n, h, w = layers.shape[0] - 1, layers.shape[1], layers.shape[2]
     out = np.zeros((t_n, 20, h, w), dtype=np.float32)
