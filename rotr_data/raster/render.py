@@ -6,10 +6,11 @@ Per log, once:
   times with the events stage's rule (:func:`rotr_data.stages.events.sample_states`: nearest row within
   ``events.tolerance_s``) -- all events of one window share these samples;
 * every signal is sampled at the same times (nearest observation within ``rasterize.light_tolerance_s``);
-* the map is rendered lazily into palette-index tiles (:class:`MapTiles`), cropped per event with one
-  ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact; unrotated, a slice of the tile);
+* the map is rendered lazily into palette-index tiles (:class:`~rotr_data.raster.maptiles.MapTiles`),
+  cropped per event with one ``cv2.warpAffine`` (nearest neighbour, so palette indices stay exact;
+  unrotated, a slice of the tile);
 * string ids (tracks, classes, signals) are encoded through the identity of their Python objects
-  (:func:`_encode`), never converted row by row.
+  (:func:`~rotr_data.raster.encode._encode`), never converted row by row.
 
 Per run of events (:data:`_CHUNK_EVENTS`, one numpy pass for all of them): entities are culled to the extent,
 their states, box corners and pixels computed, the others' states summed per pixel, the signals near each

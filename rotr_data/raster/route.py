@@ -40,8 +40,6 @@ _GRAPHS: dict[str, LaneGraph] = {}
 
 def map_key(vmap: Any) -> str:
     """A digest of the map tables the lane graph is built from: the cache key of :func:`map_graph`."""
-
-
     h = hashlib.sha256()
     for t in (vmap.lanes, vmap.road_lines, vmap.traffic_light_lanes):
         sink = pa.BufferOutputStream()
