@@ -67,9 +67,9 @@ class Recipe(StrictConfig):
     """SampleWorldConfig fields, for recipes that generate the sample world."""
     ingest: IngestConfig = IngestConfig()
     events: dict[str, Any] = Field(default_factory=dict)
-    """EventsConfig fields (rotr_data.stages.events); defaults are the paper's."""
+    """EventsConfig fields (rotr_data.mining.config); defaults are the paper's."""
     split: dict[str, Any] = Field(default_factory=dict)
-    """SplitConfig fields (rotr_data.stages.split); defaults are the paper's."""
+    """SplitConfig fields (rotr_data.splitting.config); defaults are the paper's."""
     rasterize: dict[str, Any] = Field(default_factory=dict)
     """RasterConfig fields (rotr_data.raster.spec); defaults are the paper's."""
     recipe_version: Literal[1] = RECIPE_VERSION

@@ -155,7 +155,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("rotr_data", "rotr_data.errors", "rotr_data.units", "rotr_data.safepath", "rotr_data.storage",
                     "rotr_data.columnar", "rotr_data.configmodel", "rotr_data.progress", "rotr_data.lock",
                     "rotr_data.journal", "rotr_data.executor", "rotr_data.stage_specs", "rotr_data.manifest",
-                    "rotr_data.canonical", "rotr_data.formats", "rotr_data.maps", "rotr_data.ros2",
+                    "rotr_data.canonical", "rotr_data.formats", "rotr_data.maps", "rotr_data.ros2", "rotr_data.geometry",
                     "rotr_data.realism")),
     ("domain", ("rotr_data.adapters", "rotr_data.sampleworld", "rotr_data.mining", "rotr_data.splitting",
                 "rotr_data.routing", "rotr_data.raster", "rotr_data.reporting", "rotr_data.viz", "rotr_data.shards",

@@ -443,7 +443,8 @@ def _write_report(dataset_dir: Path, out: Path, gallery_per_group: int,
                   drawn_elsewhere: Callable[[], Any] | None) -> dict[str, Any]:
     """:func:`write_report` past the gallery's start (``drawn_elsewhere``: the gallery's result when another
     process draws it; None: drawn here)."""
-    from rotr_data.viz.report import render_html, report_figures  # local: it imports matplotlib, which is heavy
+    from rotr_data.viz.html import render_html  # local: the report modules import matplotlib, which is heavy
+    from rotr_data.viz.report import report_figures  # local: it imports matplotlib, which is heavy
 
     stats = compute_stats(_load(dataset_dir))
     beh = behaviour_figures(dataset_dir, js=stats["shift_js_divergence"])

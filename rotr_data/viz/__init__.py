@@ -22,8 +22,10 @@ import pyarrow.parquet as pq
 
 from rotr_data.canonical.containers import EgoPoses, Tracks
 from rotr_data.canonical.io import read_json
-from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map
+from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy, read_log, read_map
 from rotr_data.errors import InputError
+from rotr_data.geometry.polyline import lane_ring
+from rotr_data.geometry.se2 import frame_rotation, to_frame
 
 NS = 1_000_000_000
 TOLERANCE_NS = 50_000_000
@@ -153,17 +155,6 @@ def ego_at(ego: EgoPoses, t_ns: int, tol_ns: int = 2 * TOLERANCE_NS) -> int | No
     return i if abs(int(ego.timestamp_ns[i]) - t_ns) <= tol_ns else None
 
 
-def frame_rotation(yaw_rad: float) -> np.ndarray:
-    """2x2 matrix taking map-frame vectors to a frame rotated by ``yaw_rad`` (CCW) about z."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, s], [-s, c]])
-
-
-def to_frame(xy_map: np.ndarray, origin: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """Map-frame points (..., 2) m -> frame with ``origin`` (map frame, m) and rotation ``rot`` (2x2)."""
-    return (np.asarray(xy_map, dtype=np.float64) - origin) @ rot.T
-
-
 @dataclass
 class EventContext:
     """One event with its canonical log and map.
@@ -244,8 +235,6 @@ def event_context(dataset_dir: Path, row: dict[str, Any], log: LogData, vmap: Ve
 
 
 def _split(column: Any, dim: int) -> list[np.ndarray]:
-    from rotr_data.canonical.store import polylines_to_numpy
-
     pts, off = polylines_to_numpy(column, dim)
     return [pts[off[i]:off[i + 1], :2] for i in range(len(off) - 1)]
 
@@ -264,7 +253,7 @@ def map_geometry(vmap: VectorMap) -> dict[str, list[np.ndarray]]:
     }
     left = _split(vmap.lanes.column("left_boundary"), 3)
     right = _split(vmap.lanes.column("right_boundary"), 3)
-    out["lane_surface"] = [np.vstack([a, b[::-1]]) for a, b in zip(left, right) if len(a) + len(b) >= 3]
+    out["lane_surface"] = [lane_ring(a, b) for a, b in zip(left, right) if len(a) + len(b) >= 3]
     for side, lines in (("left_marking", left), ("right_marking", right)):
         for marking, line in zip(vmap.lanes.column(side).to_pylist(), lines):
             if len(line) >= 2:
@@ -339,7 +328,7 @@ def lane_polylines(vmap: VectorMap) -> tuple[list[str], list[np.ndarray], list[n
     centre = _split(vmap.lanes.column("centerline"), 3)
     left = _split(vmap.lanes.column("left_boundary"), 3)
     right = _split(vmap.lanes.column("right_boundary"), 3)
-    surface = [np.vstack([a, b[::-1]]) for a, b in zip(left, right)]
+    surface = [lane_ring(a, b) for a, b in zip(left, right)]
     return ids, centre, surface
 
 
