@@ -20,7 +20,7 @@ Rows (every figure with a 95 % bootstrap interval over test intersections; the w
 * GMM-CVAE (all channels): top-1 and oracle top-5, with its mode usage on test;
 * departures ablation (Gaussian, all channels): the ``paper`` training recipe at the same network size, and the
   ``cpu`` recipe with one departure switched back at a time (``--no-kinematics``, ``--residual cv`` instead of
-  the route prior, ``--no-context``, ``--mean-loss nll``, ``--augment none``; ``rotr_model.train.PRESETS``);
+  the route prior, ``--no-context``, ``--mean-loss nll``, ``--augment none``; ``rotr_model.train_config.PRESETS``);
   for the grid head (all channels), ``--no-grid-prior``;
 * cross-source: bench/real.py on this run's output folder: every real sample of ``--shared`` (default
   ``$ROTR_SHARED_DATA``) built into one pool (``OUT/real``; every split pooled), the baselines and this run's

@@ -180,7 +180,7 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
     """Model and training configs from the preset, overridden by every option given explicitly."""
     from rotr_model.data import parse_channels
     from rotr_model.models import ModelConfig
-    from rotr_model.train import TrainConfig, check_train_config, resolve_preset
+    from rotr_model.train_config import TrainConfig, check_train_config, resolve_preset
 
     p = resolve_preset(preset)
 
@@ -264,7 +264,7 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: boo
 
     def go() -> None:
         from rotr_model.data import open_dataset
-        from rotr_model.train import fine_tune_config, load_checkpoint
+        from rotr_model.checkpoint import fine_tune_config, load_checkpoint
         from rotr_model.train import train as run_train
 
         source = open_dataset(dataset_dir)

@@ -254,7 +254,7 @@ def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | N
         pred = baseline_predictions(baseline, truth, source)
         method = {"kind": "baseline", "name": baseline}
     elif checkpoint is not None:
-        from rotr_model.train import load_checkpoint
+        from rotr_model.checkpoint import load_checkpoint
 
         model, ck = load_checkpoint(checkpoint, map_location=device)
         model.to(device)
@@ -344,8 +344,8 @@ def check_split(source: Source, split: str) -> None:
 def for_checkpoint(source: Source, ck: dict[str, Any], path: Any) -> Source:
     """The source as the checkpoint's model must see it: raster settings checked (``RasterConfigMismatchError``)
     and the state channels divided by the *training* dataset's normalization scales
-    (:func:`rotr_model.train.checkpoint_view`)."""
-    from rotr_model.train import checkpoint_view
+    (:func:`rotr_model.checkpoint.checkpoint_view`)."""
+    from rotr_model.checkpoint import checkpoint_view
 
     return checkpoint_view(source, ck, path)
 

@@ -10,42 +10,27 @@ path, so models can learn from them.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from rotr_data.raster.contract import RasterContract
+from rotr_data.shards import DatasetInfo
 from rotr_model.data import CHANNEL_GROUPS
 from rotr_model.gridmap import GridGeometry
 
 GROUP_SLICES = {"target": slice(0, 7), "other": slice(7, 14), "dynamic": slice(14, 17), "road": slice(17, 20)}
 
 
-@dataclass
-class FakeInfo:
-    """The ``DatasetInfo`` fields rotr_model uses."""
-
-    history_frames: int = 6
-    channels: int = 20
-    size_px: int = 128
-    extent_m: float = 50.0
-    future_steps: int = 5
-    future_dt_s: float = 1.0
-    grid_cells: int = 64
-    grid_forward_offset_m: float = 0.0
-    align: str = "map"
-    scales: dict = field(default_factory=dict)
-    split_sizes: dict = field(default_factory=dict)
-    channel_table: list = field(default_factory=list)
-
-
 class FakeSource:
-    """``n`` events per split (dict), deterministic from ``seed``."""
+    """``n`` events per split (dict), deterministic from ``seed``, with the rasters of ``info``'s contract (default:
+    :class:`~rotr_data.raster.contract.RasterContract`'s, no normalization scales)."""
 
-    def __init__(self, n: dict[str, int] | None = None, *, seed: int = 0, info: FakeInfo | None = None,
+    def __init__(self, n: dict[str, int] | None = None, *, seed: int = 0, info: DatasetInfo | None = None,
                  n_intersections: int = 6) -> None:
-        self.info = info or FakeInfo()
+        self.info = info or DatasetInfo("", RasterContract(), scales={})
         n = n or {"train": 32, "val": 8, "test": 16}
         self.info.split_sizes = dict(n)
         self.dataset_dir: Path | None = None
@@ -90,8 +75,6 @@ class FakeSource:
         return len(self._data.get(split, {"event_id": []})["event_id"])
 
     def batches(self, split: str, batch_size: int, *, shuffle: bool = False, seed: int = 0) -> Iterator[dict]:
-        import torch
-
         d = self._data.get(split)
         if d is None:
             return
@@ -110,8 +93,6 @@ class FakeSource:
             yield b
 
     def densify(self, batch: dict, channels: tuple[str, ...] | None = None, device: Any = None) -> Any:
-        import torch
-
         info = self.info
         d = self._data[batch["_split"]]
         idx = batch["_index"]

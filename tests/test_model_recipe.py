@@ -21,7 +21,8 @@ from rotr_model.gridmap import GridGeometry
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.models.model import SIZES
 from rotr_model.testing import FakeSource
-from rotr_model.train import PRESETS, TrainConfig, train
+from rotr_model.train import TrainConfig, train
+from rotr_model.train_config import PRESETS
 
 
 @pytest.fixture(scope="module")

@@ -6,13 +6,15 @@ Inputs: dense rasters (B, T, 20, H, W) float32 from ``rotr_data.torch.densify``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 import torch.nn.functional as F
+from pydantic import BeforeValidator
 from torch import nn
 
+from rotr_data.configmodel import StrictConfig, seq_to_tuple
+from rotr_data.raster.contract import RasterContract
 from rotr_model.context import CONTEXT_FEATURES, ROUTE_STEP_M
 from rotr_model.errors import ModelConfigError
 from rotr_model.models.decoders import make_decoder
@@ -48,29 +50,46 @@ over 16 pixels, which the ``cpu`` results do not cover: an option for a CPU budg
 default)."""
 
 
-@dataclass
-class ModelConfig:
-    """Everything needed to rebuild a model (stored in ``config.json`` and in every checkpoint)."""
+def _ints(value: Any) -> Any:
+    """A list or tuple of integers (YAML/JSON lists, numpy integers) -> a tuple of ints."""
+    return tuple(int(x) for x in value) if isinstance(value, (list, tuple)) else value
+
+
+IntTuple = Annotated[tuple[int, ...], BeforeValidator(_ints)]
+IntPair = Annotated[tuple[int, int], BeforeValidator(_ints)]
+NameTuple = Annotated[tuple[str, ...], BeforeValidator(seq_to_tuple)]
+
+RASTER_FIELDS: dict[str, str] = {"history_frames": "history_frames", "in_channels": "channels",
+                                 "size_px": "size_px", "future_steps": "future_steps", "grid_cells": "grid_cells",
+                                 "extent_m": "extent_m", "future_dt_s": "future_dt_s"}
+"""``ModelConfig`` fields that come from the dataset's raster contract -> the contract's field of each (the
+model keeps them as its own fields, so ``config.json`` and checkpoints hold them under these names)."""
+_RASTER = RasterContract()
+
+
+class ModelConfig(StrictConfig):
+    """Everything needed to rebuild a model (stored in ``config.json`` and in every checkpoint); a strict model
+    (:mod:`rotr_data.configmodel`). An impossible combination is a :class:`ModelConfigError` naming the option."""
 
     head: str = "gaussian"
     decoder: str = "oneshot"
-    history_frames: int = 6
-    in_channels: int = 20
-    size_px: int = 128
-    future_steps: int = 5
-    grid_cells: int = 64
-    extent_m: float = 50.0
+    history_frames: int = _RASTER.history_frames
+    in_channels: int = _RASTER.channels
+    size_px: int = _RASTER.size_px
+    future_steps: int = _RASTER.future_steps
+    grid_cells: int = _RASTER.grid_cells
+    extent_m: float = _RASTER.extent_m
     """Raster (and grid) extent (m), for the grid prior maps."""
-    widths: tuple[int, ...] = (64, 128, 256, 512, 512)
-    depths: tuple[int, ...] = (2, 2, 3, 3, 3)
+    widths: IntTuple = (64, 128, 256, 512, 512)
+    depths: IntTuple = (2, 2, 3, 3, 3)
     latent: int = 512
-    temporal_kernels: tuple[int, int] = (3, 4)
+    temporal_kernels: IntPair = (3, 4)
     modes: int = 6
     gumbel_tau: float = 0.5
     pos_scale_m: float = 10.0
     grid_channels: int = 64
     stem_pool: int = 1
-    channels: tuple[str, ...] = field(default=("target", "other", "dynamic", "road"))
+    channels: NameTuple = ("target", "other", "dynamic", "road")
     kinematics: bool = False
     """Departure from the paper: the target's t0 velocity and acceleration (raster frame; ÷ 10 m/s and
     ÷ 3 m/s², plus the speed) go through a small MLP that is added to the latent before the decoder. The
@@ -92,14 +111,16 @@ class ModelConfig:
     """Departure from the paper (grid head): two prior maps per step join the road map in each step's 1×1
     mix: the log-density of a Gaussian (σ = 1 + 0.6·t m) at the route prior's point at |v₀|·t, and the
     distance to the route prior's polyline (both clipped, in [−1, 0])."""
-    future_dt_s: float = 1.0
+    future_dt_s: float = _RASTER.future_dt_s
     """Time between future steps (s), for the constant-velocity residual."""
 
-    def __post_init__(self) -> None:
-        self.widths = tuple(int(w) for w in self.widths)
-        self.depths = tuple(int(d) for d in self.depths)
-        self.temporal_kernels = tuple(int(k) for k in self.temporal_kernels)  # type: ignore[assignment]
-        self.channels = tuple(self.channels)
+    def __init__(self, **data: Any) -> None:
+        super().__init__(**data)
+        # Checked after validation, outside pydantic: a ModelConfigError (a ValueError) raised in a validator would
+        # come out as a ConfigError without the option's name.
+        self._check_options()
+
+    def _check_options(self) -> None:
         if self.head not in HEADS:
             raise ModelConfigError(f"--model must be one of {', '.join(HEADS)}, got {self.head!r}")
         if self.decoder not in DECODERS:
@@ -115,24 +136,27 @@ class ModelConfig:
 
     @classmethod
     def from_dataset(cls, info: Any, *, size: str = "paper", **kw: Any) -> ModelConfig:
-        """Config for a dataset (``DatasetInfo``): frames, channels, size, steps and grid from its manifest."""
+        """Config for a dataset (``DatasetInfo``): frames, channels, size, steps and grid from its raster
+        contract (:data:`RASTER_FIELDS`)."""
         if size not in SIZES:
             raise ModelConfigError(f"--size must be one of {', '.join(SIZES)}, got {size!r}")
         base = dict(SIZES[size])
         base.update(kw)
-        return cls(history_frames=int(info.history_frames), in_channels=int(info.channels),
-                   size_px=int(info.size_px), future_steps=int(info.future_steps),
-                   grid_cells=int(info.grid_cells), extent_m=float(getattr(info, "extent_m", 50.0)),
-                   future_dt_s=float(getattr(info, "future_dt_s", 1.0)), **base)
+        raster = RasterContract.of(info)
+        own = {f: type(getattr(_RASTER, r))(getattr(raster, r)) for f, r in RASTER_FIELDS.items()}
+        return cls(**own, **base)
+
+    def raster_fields(self) -> dict[str, Any]:
+        """The fields that come from the dataset (:data:`RASTER_FIELDS`), by their ``ModelConfig`` names."""
+        return {f: getattr(self, f) for f in RASTER_FIELDS}
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return self.model_dump(mode="json")
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ModelConfig:
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
+        """A config from its :meth:`to_json` (keys of another rotr version that this one lacks are ignored)."""
+        return cls(**{k: v for k, v in d.items() if k in cls.model_fields})
 
 
 class RotrModel(nn.Module):
