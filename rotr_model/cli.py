@@ -263,8 +263,8 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: boo
                 if ctx.get_parameter_source(n) == ParameterSource.COMMANDLINE}
 
     def go() -> None:
-        from rotr_model.data import open_dataset
         from rotr_model.checkpoint import fine_tune_config, load_checkpoint
+        from rotr_model.data import open_dataset
         from rotr_model.train import train as run_train
 
         source = open_dataset(dataset_dir)

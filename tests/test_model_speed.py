@@ -9,7 +9,8 @@ import torch
 import torch.nn.functional as F
 
 from rotr_model.data import densify_pooled
-from rotr_model.gridmap import best_trajectory, brute_force_best, log_softmax_grid, n_best_trajectories, support_box
+from rotr_model.griddp import best_trajectory, support_box
+from rotr_model.gridmap import brute_force_best, log_softmax_grid, n_best_trajectories
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.models.encoder import AddCoords, CoordConv2d
 from rotr_model.models.model import SIZES
