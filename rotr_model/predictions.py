@@ -50,6 +50,7 @@ Identical duplicate rows are tolerated and counted (``duplicate_rows``).
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -264,6 +265,200 @@ def _given_map_columns(tab: pa.Table) -> list[str]:
             and not np.isnan(tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)).all()]
 
 
+@dataclass
+class _Rows:
+    """The columns of a predictions table as numpy arrays, one entry per row."""
+
+    ev: np.ndarray
+    mode: np.ndarray
+    step: np.ndarray
+    prob: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sx: np.ndarray
+    sy: np.ndarray
+    rh: np.ndarray
+
+    def text(self, i: int) -> str:
+        return _row_text(self.ev, self.mode, self.step, i)
+
+
+def _first(bad: np.ndarray) -> int:
+    return int(np.flatnonzero(bad)[0])  # the first row with a defect
+
+
+def _read_rows(tab: pa.Table, source: str) -> _Rows:
+    for c in REQUIRED:
+        nulls = tab.column(c).null_count
+        if nulls:
+            i = int(np.flatnonzero(np.asarray(tab.column(c).is_null()))[0])
+            raise NullValueError(f"{source}: column {c} has {nulls} null(s), first at row {i}")
+    return _Rows(np.asarray(tab.column("event_id").to_pylist(), dtype=object),
+                 tab.column("mode").to_numpy().astype(np.int64), tab.column("step").to_numpy().astype(np.int64),
+                 *(tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+                   for c in ("prob", "x", "y", "sigma_x", "sigma_y", "rho")))
+
+
+def _check_values(r: _Rows, index: dict[str, int], future_steps: int, source: str) -> None:
+    """Known events, indices in range, probabilities in [0, 1], finite and plausible positions."""
+    known = np.array([e in index for e in r.ev.tolist()], dtype=bool)
+    if not known.all():
+        unknown = sorted({e for e in r.ev[~known].tolist()})
+        raise UnknownEventError(f"{source}: predictions name {len(unknown)} event(s) not in this split, e.g. "
+                                f"{unknown[0]!r} ({r.text(_first(~known))})")
+    bad = (r.step < 1) | (r.step > future_steps)
+    if bad.any():
+        raise IndexRangeError(f"{source}: {r.text(_first(bad))}: step must be in 1..{future_steps}")
+    bad = (r.mode < 0) | (r.mode >= MAX_MODES)
+    if bad.any():
+        raise IndexRangeError(f"{source}: {r.text(_first(bad))}: mode must be in 0..{MAX_MODES - 1}")
+    bad = r.prob < 0
+    if bad.any():
+        i = _first(bad)
+        raise NegativeProbabilityError(f"{source}: {r.text(i)}: negative probability {float(r.prob[i])!r}")
+    bad = ~np.isfinite(r.prob) | (r.prob > 1 + 1e-6)
+    if bad.any():
+        i = _first(bad)
+        raise InvalidProbabilityError(f"{source}: {r.text(i)}: probability {float(r.prob[i])!r} is not in [0, 1]")
+    x, y = r.x, r.y
+    bad = ~(np.isfinite(x) & np.isfinite(y))
+    if bad.any():
+        i = _first(bad)
+        col = "x" if not np.isfinite(x[i]) else "y"
+        raise NonFiniteCoordinateError(f"{source}: {r.text(i)}: column {col} = "
+                                       f"{float((x if col == 'x' else y)[i])!r}: position "
+                                       f"({float(x[i])!r}, {float(y[i])!r}) is not finite")
+    dist_m = np.hypot(x, y)
+    bad = ~(dist_m <= MAX_DISTANCE_FROM_T0_M)  # hypot overflows to inf, which is beyond too
+    if bad.any():
+        i = _first(bad)
+        col = "x" if abs(x[i]) >= abs(y[i]) else "y"
+        raise ImplausibleCoordinateError(
+            f"{source}: {r.text(i)}: column {col} = {float((x if col == 'x' else y)[i])!r}: "
+            f"position ({float(x[i])!r}, {float(y[i])!r}) is {float(dist_m[i]):.4g} m from the target's t0 "
+            f"position (the raster-frame origin), beyond MAX_DISTANCE_FROM_T0_M = {MAX_DISTANCE_FROM_T0_M:g} m; "
+            "x and y are metres in the raster frame")
+
+
+def _check_map_columns(tab: pa.Table, r: _Rows, index: dict[str, int], map_from_raster: np.ndarray | None,
+                       source: str) -> None:
+    """Given ``x_map`` / ``y_map`` are finite and, with ``map_from_raster``, agree with x / y mapped by it."""
+    given = _given_map_columns(tab)
+    if not given:
+        return
+    ei_all = np.array([index[e] for e in r.ev.tolist()], dtype=np.int64)
+    expect = None
+    if map_from_raster is not None:
+        mfr = np.asarray(map_from_raster, dtype=np.float64)[ei_all]
+        expect = np.einsum("nij,nj->ni", mfr[:, :2, :2], np.stack([r.x, r.y], 1)) + mfr[:, :2, 2]
+    for j, col in enumerate(("x_map", "y_map")):
+        if col not in given:
+            continue
+        v = tab.column(col).to_numpy(zero_copy_only=False).astype(np.float64)
+        bad = ~np.isfinite(v)
+        if bad.any():
+            i = _first(bad)
+            raise MapFrameMismatchError(f"{source}: {r.text(i)}: column {col} = "
+                                        f"{float(v[i])!r} is not finite (leave the column out, or give every row)")
+        if expect is None:
+            continue
+        off = np.abs(v - expect[:, j])
+        bad = ~(off <= MAP_FRAME_TOLERANCE_M)
+        if bad.any():
+            i = _first(bad)
+            raise MapFrameMismatchError(
+                f"{source}: {r.text(i)}: column {col} = {float(v[i])!r} is "
+                f"{float(off[i]):.4g} m from {col[0]} = {float((r.x if j == 0 else r.y)[i])!r} mapped by the event's "
+                f"map_from_raster ({float(expect[i, j])!r}); tolerance MAP_FRAME_TOLERANCE_M = "
+                f"{MAP_FRAME_TOLERANCE_M:g} m")
+
+
+def _check_covariance(r: _Rows, source: str) -> None:
+    sx, sy, rh = r.sx, r.sy, r.rh
+    given = ~np.isnan(np.stack([sx, sy, rh], 1))
+    bad = given.any(1) & ~given.all(1)
+    bad |= given.all(1) & ~((sx > 0) & (sy > 0) & np.isfinite(sx) & np.isfinite(sy) & (np.abs(rh) < 1))
+    if bad.any():
+        i = _first(bad)
+        raise InvalidCovarianceError(f"{source}: {r.text(i)}: (sigma_x, sigma_y, rho) = "
+                                     f"({float(sx[i])!r}, {float(sy[i])!r}, {float(rh[i])!r}); need sigmas > 0 and "
+                                     "finite, |rho| < 1, or all three NaN")
+
+
+def _dedupe(r: _Rows, ei: np.ndarray, source: str) -> tuple[np.ndarray, int]:
+    """Rows kept, one per (event, mode, step) in key order, and the number of duplicate rows dropped (equal
+    duplicates only: :class:`ConflictingDuplicateError` otherwise)."""
+    n = len(ei)
+    # Duplicates: sort by (event, mode, step) and compare neighbours; NaN equals NaN here.
+    order = np.lexsort((r.step, r.mode, ei))
+    key = np.stack([ei, r.mode, r.step], 1)[order]
+    same = np.zeros(n, dtype=bool)
+    if n > 1:
+        same[1:] = (key[1:] == key[:-1]).all(1)
+    n_dup = int(same.sum())
+    if n_dup:
+        vals = np.stack([r.prob, r.x, r.y, r.sx, r.sy, r.rh], 1)[order]
+        eq = (vals[1:] == vals[:-1]) | (np.isnan(vals[1:]) & np.isnan(vals[:-1]))
+        conflict = same[1:] & ~eq.all(1)
+        if conflict.any():
+            j = int(np.flatnonzero(conflict)[0]) + 1
+            a, b = int(order[j - 1]), int(order[j])
+            raise ConflictingDuplicateError(f"{source}: rows {a} and {b} both give event {r.ev[a]!r}, mode "
+                                            f"{int(r.mode[a])}, step {int(r.step[a])} with different values")
+    return order[~same], n_dup
+
+
+def _check_modes(r: _Rows, keep: np.ndarray, ke: np.ndarray, km: np.ndarray, future_steps: int, source: str
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per (event, mode) of the kept rows: all F steps and one probability. Returns the index in ``keep`` of
+    each mode's first row and each mode's probability."""
+    grp_start = np.ones(len(keep), dtype=bool)
+    if len(keep) > 1:
+        grp_start[1:] = (ke[1:] != ke[:-1]) | (km[1:] != km[:-1])
+    starts = np.flatnonzero(grp_start)
+    sizes = np.diff(np.r_[starts, len(keep)])
+    bad = sizes != future_steps
+    if bad.any():
+        i = int(keep[starts[_first(bad)]])
+        raise IncompleteModeError(f"{source}: event {r.ev[i]!r} mode {int(r.mode[i])} has "
+                                  f"{int(sizes[_first(bad)])} of {future_steps} steps")
+    gp = r.prob[keep]
+    gid = np.cumsum(grp_start) - 1
+    pmax = np.full(len(starts), -np.inf)
+    pmin = np.full(len(starts), np.inf)
+    np.maximum.at(pmax, gid, gp)
+    np.minimum.at(pmin, gid, gp)
+    bad = pmax - pmin > 1e-6
+    if bad.any():
+        j = _first(bad)
+        rows = keep[gid == j]
+        i = int(rows[0])
+        raise ModeProbabilityMismatchError(
+            f"{source}: event {r.ev[i]!r} mode {int(r.mode[i])}: its steps give different probabilities "
+            f"({float(pmin[j])!r} .. {float(pmax[j])!r}, rows {sorted(int(row) for row in rows[:3])}…)")
+    return starts, gp[starts]
+
+
+def _check_events(event_ids: list[str], mode_event: np.ndarray, mode_prob: np.ndarray, allow_missing: bool,
+                  source: str) -> tuple[np.ndarray, int]:
+    """The modes of each event sum to 1; events without predictions only with ``allow_missing``. Returns
+    ``present`` (E,) and the number missing."""
+    psum = np.bincount(mode_event, weights=mode_prob, minlength=len(event_ids))
+    present = np.zeros(len(event_ids), dtype=bool)
+    present[mode_event] = True
+    bad = present & (np.abs(psum - 1.0) > PROB_SUM_TOL)
+    if bad.any():
+        j = _first(bad)
+        raise ProbabilitySumError(f"{source}: the modes of event {event_ids[j]!r} sum to probability "
+                                  f"{float(psum[j]):.6g}, not 1")
+    n_missing = int((~present).sum())
+    if n_missing and not allow_missing:
+        j = _first(~present)
+        raise MissingEventsError(f"{source}: {n_missing} of {len(event_ids)} events of the split have no "
+                                 f"prediction, e.g. {event_ids[j]!r}; pass --allow-missing to score the others")
+    return present, n_missing
+
+
 def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int, *, source: str = "predictions",
                          allow_missing: bool = False, map_from_raster: np.ndarray | None = None) -> dict[str, Any]:
     """Check a predictions table (see the module docstring) and return arrays aligned with ``event_ids``
@@ -272,168 +467,27 @@ def validate_predictions(tab: pa.Table, event_ids: list[str], future_steps: int,
     count. ``map_from_raster`` (E, 3, 3), aligned with ``event_ids``: the transforms that given ``x_map``/``y_map``
     must agree with (without it they need only be finite). Raises the :class:`PredictionsError` subclass of the
     first defect found."""
-    n = tab.num_rows
-    for c in REQUIRED:
-        nulls = tab.column(c).null_count
-        if nulls:
-            i = int(np.flatnonzero(np.asarray(tab.column(c).is_null()))[0])
-            raise NullValueError(f"{source}: column {c} has {nulls} null(s), first at row {i}")
-    ev = np.asarray(tab.column("event_id").to_pylist(), dtype=object)
-    mode = tab.column("mode").to_numpy().astype(np.int64)
-    step = tab.column("step").to_numpy().astype(np.int64)
-    g = lambda c: tab.column(c).to_numpy(zero_copy_only=False).astype(np.float64)  # noqa: E731
-    prob, x, y = g("prob"), g("x"), g("y")
-    sx, sy, rh = g("sigma_x"), g("sigma_y"), g("rho")
-
-    def first(bad: np.ndarray) -> int:
-        return int(np.flatnonzero(bad)[0])
-
+    r = _read_rows(tab, source)
     index = {e: i for i, e in enumerate(event_ids)}
-    known = np.array([e in index for e in ev.tolist()], dtype=bool)
-    if not known.all():
-        unknown = sorted({e for e in ev[~known].tolist()})
-        raise UnknownEventError(f"{source}: predictions name {len(unknown)} event(s) not in this split, e.g. "
-                                f"{unknown[0]!r} ({_row_text(ev, mode, step, first(~known))})")
-    bad = (step < 1) | (step > future_steps)
-    if bad.any():
-        i = first(bad)
-        raise IndexRangeError(f"{source}: {_row_text(ev, mode, step, i)}: step must be in 1..{future_steps}")
-    bad = (mode < 0) | (mode >= MAX_MODES)
-    if bad.any():
-        i = first(bad)
-        raise IndexRangeError(f"{source}: {_row_text(ev, mode, step, i)}: mode must be in 0..{MAX_MODES - 1}")
-    bad = prob < 0
-    if bad.any():
-        i = first(bad)
-        raise NegativeProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: negative probability "
-                                       f"{float(prob[i])!r}")
-    bad = ~np.isfinite(prob) | (prob > 1 + 1e-6)
-    if bad.any():
-        i = first(bad)
-        raise InvalidProbabilityError(f"{source}: {_row_text(ev, mode, step, i)}: probability "
-                                      f"{float(prob[i])!r} is not in [0, 1]")
-    bad = ~(np.isfinite(x) & np.isfinite(y))
-    if bad.any():
-        i = first(bad)
-        col = "x" if not np.isfinite(x[i]) else "y"
-        raise NonFiniteCoordinateError(f"{source}: {_row_text(ev, mode, step, i)}: column {col} = "
-                                       f"{float((x if col == 'x' else y)[i])!r}: position "
-                                       f"({float(x[i])!r}, {float(y[i])!r}) is not finite")
-    dist_m = np.hypot(x, y)
-    bad = ~(dist_m <= MAX_DISTANCE_FROM_T0_M)  # hypot overflows to inf, which is beyond too
-    if bad.any():
-        i = first(bad)
-        col = "x" if abs(x[i]) >= abs(y[i]) else "y"
-        raise ImplausibleCoordinateError(
-            f"{source}: {_row_text(ev, mode, step, i)}: column {col} = {float((x if col == 'x' else y)[i])!r}: "
-            f"position ({float(x[i])!r}, {float(y[i])!r}) is {float(dist_m[i]):.4g} m from the target's t0 "
-            f"position (the raster-frame origin), beyond MAX_DISTANCE_FROM_T0_M = {MAX_DISTANCE_FROM_T0_M:g} m; "
-            "x and y are metres in the raster frame")
-    given = _given_map_columns(tab)
-    if given:
-        ei_all = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
-        expect = None
-        if map_from_raster is not None:
-            mfr = np.asarray(map_from_raster, dtype=np.float64)[ei_all]
-            expect = np.einsum("nij,nj->ni", mfr[:, :2, :2], np.stack([x, y], 1)) + mfr[:, :2, 2]
-        for j, col in enumerate(("x_map", "y_map")):
-            if col not in given:
-                continue
-            v = g(col)
-            bad = ~np.isfinite(v)
-            if bad.any():
-                i = first(bad)
-                raise MapFrameMismatchError(f"{source}: {_row_text(ev, mode, step, i)}: column {col} = "
-                                            f"{float(v[i])!r} is not finite (leave the column out, or give every row)")
-            if expect is None:
-                continue
-            off = np.abs(v - expect[:, j])
-            bad = ~(off <= MAP_FRAME_TOLERANCE_M)
-            if bad.any():
-                i = first(bad)
-                raise MapFrameMismatchError(
-                    f"{source}: {_row_text(ev, mode, step, i)}: column {col} = {float(v[i])!r} is "
-                    f"{float(off[i]):.4g} m from {col[0]} = {float((x if j == 0 else y)[i])!r} mapped by the event's "
-                    f"map_from_raster ({float(expect[i, j])!r}); tolerance MAP_FRAME_TOLERANCE_M = "
-                    f"{MAP_FRAME_TOLERANCE_M:g} m")
-    given = ~np.isnan(np.stack([sx, sy, rh], 1))
-    bad = given.any(1) & ~given.all(1)
-    bad |= given.all(1) & ~((sx > 0) & (sy > 0) & np.isfinite(sx) & np.isfinite(sy) & (np.abs(rh) < 1))
-    if bad.any():
-        i = first(bad)
-        raise InvalidCovarianceError(f"{source}: {_row_text(ev, mode, step, i)}: (sigma_x, sigma_y, rho) = "
-                                     f"({float(sx[i])!r}, {float(sy[i])!r}, {float(rh[i])!r}); need sigmas > 0 and "
-                                     "finite, |rho| < 1, or all three NaN")
-    ei = np.array([index[e] for e in ev.tolist()], dtype=np.int64)
-    # Duplicates: sort by (event, mode, step) and compare neighbours; NaN equals NaN here.
-    order = np.lexsort((step, mode, ei))
-    key = np.stack([ei, mode, step], 1)[order]
-    same = np.zeros(n, dtype=bool)
-    if n > 1:
-        same[1:] = (key[1:] == key[:-1]).all(1)
-    n_dup = int(same.sum())
-    if n_dup:
-        vals = np.stack([prob, x, y, sx, sy, rh], 1)[order]
-        eq = (vals[1:] == vals[:-1]) | (np.isnan(vals[1:]) & np.isnan(vals[:-1]))
-        conflict = same[1:] & ~eq.all(1)
-        if conflict.any():
-            j = int(np.flatnonzero(conflict)[0]) + 1
-            a, b = int(order[j - 1]), int(order[j])
-            raise ConflictingDuplicateError(f"{source}: rows {a} and {b} both give event {ev[a]!r}, mode "
-                                            f"{int(mode[a])}, step {int(step[a])} with different values")
-    keep = order[~same]  # one row per (event, mode, step), in key order
-    ke, km, ks = ei[keep], mode[keep], step[keep]
-    # Per (event, mode): all F steps, one probability.
-    grp_start = np.ones(len(keep), dtype=bool)
-    if len(keep) > 1:
-        grp_start[1:] = (ke[1:] != ke[:-1]) | (km[1:] != km[:-1])
-    starts = np.flatnonzero(grp_start)
-    sizes = np.diff(np.r_[starts, len(keep)])
-    bad = sizes != future_steps
-    if bad.any():
-        i = int(keep[starts[first(bad)]])
-        raise IncompleteModeError(f"{source}: event {ev[i]!r} mode {int(mode[i])} has {int(sizes[first(bad)])} of "
-                                  f"{future_steps} steps")
-    gp = prob[keep]
-    gid = np.cumsum(grp_start) - 1
-    pmax = np.full(len(starts), -np.inf)
-    pmin = np.full(len(starts), np.inf)
-    np.maximum.at(pmax, gid, gp)
-    np.minimum.at(pmin, gid, gp)
-    bad = pmax - pmin > 1e-6
-    if bad.any():
-        j = first(bad)
-        rows = keep[gid == j]
-        i = int(rows[0])
-        raise ModeProbabilityMismatchError(
-            f"{source}: event {ev[i]!r} mode {int(mode[i])}: its steps give different probabilities "
-            f"({float(pmin[j])!r} .. {float(pmax[j])!r}, rows {sorted(int(r) for r in rows[:3])}…)")
-    mode_prob = gp[starts]
-    mode_event = ke[starts]
-    psum = np.bincount(mode_event, weights=mode_prob, minlength=len(event_ids))
-    present = np.zeros(len(event_ids), dtype=bool)
-    present[mode_event] = True
-    bad = present & (np.abs(psum - 1.0) > PROB_SUM_TOL)
-    if bad.any():
-        j = first(bad)
-        raise ProbabilitySumError(f"{source}: the modes of event {event_ids[j]!r} sum to probability "
-                                  f"{float(psum[j]):.6g}, not 1")
-    n_missing = int((~present).sum())
-    if n_missing and not allow_missing:
-        j = first(~present)
-        raise MissingEventsError(f"{source}: {n_missing} of {len(event_ids)} events of the split have no "
-                                 f"prediction, e.g. {event_ids[j]!r}; pass --allow-missing to score the others")
-    k = int(mode.max()) + 1 if n else 1
+    _check_values(r, index, future_steps, source)
+    _check_map_columns(tab, r, index, map_from_raster, source)
+    _check_covariance(r, source)
+    ei = np.array([index[e] for e in r.ev.tolist()], dtype=np.int64)
+    keep, n_dup = _dedupe(r, ei, source)
+    ke, km, ks = ei[keep], r.mode[keep], r.step[keep]
+    starts, mode_prob = _check_modes(r, keep, ke, km, future_steps, source)
+    present, n_missing = _check_events(event_ids, ke[starts], mode_prob, allow_missing, source)
+    k = int(r.mode.max()) + 1 if tab.num_rows else 1
     e = len(event_ids)
     pred = np.full((e, k, future_steps, 2), np.nan)
     sigma = np.full((e, k, future_steps, 2), np.nan)
     rho = np.full((e, k, future_steps), np.nan)
     prob_ek = np.zeros((e, k))
     s_ = ks - 1
-    pred[ke, km, s_, 0], pred[ke, km, s_, 1] = x[keep], y[keep]
-    sigma[ke, km, s_, 0], sigma[ke, km, s_, 1] = sx[keep], sy[keep]
-    rho[ke, km, s_] = rh[keep]
-    prob_ek[ke, km] = gp
+    pred[ke, km, s_, 0], pred[ke, km, s_, 1] = r.x[keep], r.y[keep]
+    sigma[ke, km, s_, 0], sigma[ke, km, s_, 1] = r.sx[keep], r.sy[keep]
+    rho[ke, km, s_] = r.rh[keep]
+    prob_ek[ke, km] = r.prob[keep]
     return {"pred": pred, "prob": prob_ek, "sigma": sigma, "rho": rho, "present": present,
             "counts": {"duplicate_rows": n_dup, "events_without_predictions": n_missing}}
 
