@@ -14,10 +14,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from tqdm import tqdm
 
+from rotr_data.canonical.io import atomic_write_bytes
+from rotr_model import baselines as B
 from rotr_model import metrics as M
+from rotr_model import predictions as P
+from rotr_model.context import context_inputs
 from rotr_model.data import META_KEYS, Source, dense_input, grid_geometry, kinematics, steps_s, to_numpy
+from rotr_model.difficulty import BINS, UNKNOWN, difficulty_record, event_difficulty
 from rotr_model.errors import UserError
+from rotr_model.gridmap import n_best_trajectories
+from rotr_model.runs import EVAL_FILES, check_is_folder, refuse_another_run, remove_run, run_folder
 
 
 @dataclass
@@ -75,8 +85,6 @@ def _truncate(t: Truth, n: int) -> None:
 
 
 def baseline_predictions(name: str, truth: Truth, source: Source) -> dict[str, Any]:
-    from rotr_model import baselines as B
-
     ts = steps_s(source.info)
     vel = truth.t0_vel.astype(np.float64)
     if name == "linear":
@@ -90,6 +98,46 @@ def baseline_predictions(name: str, truth: Truth, source: Source) -> dict[str, A
     return {"pred": xy[:, None], "prob": np.ones((len(xy), 1))}
 
 
+def _grid_batch(lp: Any, b: dict, geo: Any, dt: float, future_steps: int, *, top_k: int, dp_lambda: float,
+                dp_backend: str, dp_method: str) -> tuple[dict[str, np.ndarray], float, int]:
+    """The ``top_k`` trajectories of each event of a batch from its grid log-probabilities ``lp`` (B, F, G, G),
+    and the batch's summed cross-entropy of the true cells and their count."""
+    import torch  # local: torch is optional in this module (scoring a predictions file needs no model)
+
+    cell = torch.as_tensor(to_numpy(b["future_cell"])).to(lp.device)
+    ok = torch.as_tensor(to_numpy(b["future_valid"])).to(lp.device) & (cell >= 0)
+    flat = lp.flatten(2)
+    picked = flat.gather(2, cell.clamp_min(0)[..., None])[..., 0]
+    ce = float(-(picked * ok).sum())
+    xi0 = geo.xy_to_rc(np.zeros(2))
+    vel = to_numpy(b["t0_vel"]).astype(np.float64)
+    bs = lp.shape[0]
+    pr = np.full((bs, top_k, future_steps, 2), np.nan)
+    pb = np.zeros((bs, top_k))
+    for i in range(bs):
+        src = lp[i] if dp_backend == "torch" else lp[i].cpu().numpy()
+        trajs, _, w = n_best_trajectories(src, xi0, geo.vel_to_rc(vel[i], dt), n=top_k, lam=dp_lambda,
+                                          backend=dp_backend, method=dp_method)
+        if len(trajs):
+            pr[i, : len(trajs)] = geo.rc_to_xy(trajs)
+            pb[i, : len(trajs)] = w
+        else:  # no feasible trajectory: constant velocity
+            pr[i, 0] = vel[i][None] * (np.arange(1, future_steps + 1) * dt)[:, None]
+            pb[i, 0] = 1.0
+    return {"pred": pr, "prob": pb}, ce, int(ok.sum())
+
+
+def _mode_batch(out: dict[str, Any], top_k: int) -> dict[str, np.ndarray]:
+    """The ``top_k`` most probable modes of a Gaussian / GMM head's predictions, most probable first."""
+    import torch  # local: torch is optional in this module (scoring a predictions file needs no model)
+
+    prob = out["prob"]
+    k = min(top_k, prob.shape[1])
+    order = torch.argsort(prob, 1, descending=True)[:, :k]
+    return {"pred": _take_modes(out["mu"], order), "prob": _take_modes(prob, order),
+            "sigma": _take_modes(out["sigma"], order), "rho": _take_modes(out["rho"], order)}
+
+
 def model_predictions(model: Any, source: Source, split: str, *, device: Any = "cpu", top_k: int = 5,
                       batch_size: int = 16, max_events: int | None = None, dp_lambda: float = 0.1,
                       dp_backend: str = "numpy", dp_method: str = "pruned", progress: bool = False,
@@ -98,11 +146,6 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     mode usage). Grid heads: the trajectory decoder (``dp_method``: ``pruned`` default, ``exact``) runs per
     event; on more than ``GRID_ETA_EVENTS`` events the expected decoding time, measured on the first batch, is
     printed through ``log`` first (stderr in the CLI)."""
-    import torch
-
-    from rotr_model.context import context_inputs
-    from rotr_model.gridmap import n_best_trajectories
-
     model.eval()
     cfg = model.cfg
     geo = grid_geometry(source.info)
@@ -112,8 +155,6 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
     ce_sum, ce_n = 0.0, 0
     n = 0
     total = source.num_events(split) if not max_events else min(max_events, source.num_events(split))
-    from tqdm import tqdm
-
     bar = tqdm(total=total, desc=f"predict {split}", unit="ev", disable=not progress)
     t_first = time.perf_counter()
     prior_sum, prior_n = None, 0
@@ -123,31 +164,13 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
         keep = {k: b[k] for k in (*META_KEYS, *ARRAYS) if k in b}
         batches.append(keep)
         if cfg.head == "grid":
-            lp = out["log_probs"]
-            cell = torch.as_tensor(to_numpy(b["future_cell"])).to(lp.device)
-            ok = torch.as_tensor(to_numpy(b["future_valid"])).to(lp.device) & (cell >= 0)
-            flat = lp.flatten(2)
-            picked = flat.gather(2, cell.clamp_min(0)[..., None])[..., 0]
-            ce_sum += float(-(picked * ok).sum())
-            ce_n += int(ok.sum())
-            xi0 = geo.xy_to_rc(np.zeros(2))
-            vel = to_numpy(b["t0_vel"]).astype(np.float64)
-            bs = lp.shape[0]
-            pr = np.full((bs, top_k, cfg.future_steps, 2), np.nan)
-            pb = np.zeros((bs, top_k))
-            for i in range(bs):
-                src = lp[i] if dp_backend == "torch" else lp[i].cpu().numpy()
-                trajs, _, w = n_best_trajectories(src, xi0, geo.vel_to_rc(vel[i], dt), n=top_k, lam=dp_lambda,
-                                                  backend=dp_backend, method=dp_method)
-                if len(trajs):
-                    pr[i, : len(trajs)] = geo.rc_to_xy(trajs)
-                    pb[i, : len(trajs)] = w
-                else:  # no feasible trajectory: constant velocity
-                    pr[i, 0] = vel[i][None] * (np.arange(1, cfg.future_steps + 1) * dt)[:, None]
-                    pb[i, 0] = 1.0
-            preds.append({"pred": pr, "prob": pb})
+            pred, ce, ok_n = _grid_batch(out["log_probs"], b, geo, dt, cfg.future_steps, top_k=top_k,
+                                         dp_lambda=dp_lambda, dp_backend=dp_backend, dp_method=dp_method)
+            ce_sum += ce
+            ce_n += ok_n
+            preds.append(pred)
             if n == 0 and log is not None and total > GRID_ETA_EVENTS:
-                per = (time.perf_counter() - t_first) / max(bs, 1)
+                per = (time.perf_counter() - t_first) / max(len(pred["prob"]), 1)
                 log(f"grid decoding: {total} events at ~{1 / per:.1f} events/s ({top_k}-best, {dp_method} DP, "
                     f"measured on the first batch): expected {per * total / 60:.1f} min; --max-events N caps it")
         else:
@@ -155,11 +178,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
                 pp = to_numpy(out["prob"]).astype(np.float64)
                 prior_sum = pp.sum(0) if prior_sum is None else prior_sum + pp.sum(0)
                 prior_n += len(pp)
-            k = min(top_k, out["prob"].shape[1]) if cfg.head == "gmm" else 1
-            prob = out["prob"]
-            order = torch.argsort(prob, 1, descending=True)[:, :k]
-            preds.append({"pred": _take_modes(out["mu"], order), "prob": _take_modes(prob, order),
-                          "sigma": _take_modes(out["sigma"], order), "rho": _take_modes(out["rho"], order)})
+            preds.append(_mode_batch(out, top_k if cfg.head == "gmm" else 1))
         n += len(b["event_id"])
         bar.update(len(b["event_id"]))
         if max_events and n >= max_events:
@@ -172,9 +191,7 @@ def model_predictions(model: Any, source: Source, split: str, *, device: Any = "
         res = {k: v[:max_events] for k, v in res.items()}
     extra: dict[str, Any] = {"grid_nll": ce_sum / ce_n} if ce_n else {}
     if prior_sum is not None and prior_n:
-        from rotr_model.metrics import mode_usage
-
-        extra["mode_usage"] = mode_usage(prior_sum / prior_n)
+        extra["mode_usage"] = M.mode_usage(prior_sum / prior_n)
     return res, truth, extra
 
 
@@ -184,7 +201,7 @@ GRID_ETA_EVENTS = 200
 
 def _take_modes(t: Any, order: Any) -> np.ndarray:
     """Select modes ``order`` (B, k) along dim 1 of t (B, K, ...) -> float64 numpy (B, k, ...)."""
-    import torch
+    import torch  # local: torch is optional in this module (scoring a predictions file needs no model)
 
     idx = order.view(*order.shape, *([1] * (t.dim() - 2)))
     return to_numpy(torch.take_along_dim(t, idx, 1)).astype(np.float64)
@@ -197,8 +214,6 @@ def score(pred: dict[str, Any], truth: Truth, info: Any, *, top_k: int = 5, n_bo
     binning itself under ``difficulty``) (``rotr_model.metrics``)."""
     if not truth.event_id:
         raise UserError("the split has no events to evaluate")
-    from rotr_model.difficulty import difficulty_record, event_difficulty
-
     comps = M.components(pred["pred"], pred["prob"], truth.future_xy, truth.future_valid, steps_s(info),
                          sigma=pred.get("sigma"), rho=pred.get("rho"), outside=truth.future_cell < 0, top_k=top_k)
     diff = event_difficulty(truth, info)
@@ -223,8 +238,6 @@ def run_eval(source: Source, *, split: str = "test", out_dir: Path, checkpoint: 
     ``out_dir`` is locked while the evaluation runs; one that holds another run
     (:data:`rotr_model.runs.RUN_FILES`) is refused unless ``overwrite``, which replaces ``metrics.json`` and
     ``predictions.parquet`` there (a ``predictions`` input among them is kept) and leaves the other files."""
-    from rotr_model.runs import EVAL_FILES, check_is_folder, refuse_another_run, remove_run, run_folder
-
     if sum(x is not None for x in (checkpoint, baseline, predictions)) != 1:
         raise UserError("give exactly one of --checkpoint, --baseline or --predictions")
     check_split(source, split)
@@ -245,8 +258,6 @@ def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | N
               predictions: Path | None, top_k: int, n_boot: int, device: str, max_events: int | None,
               batch_size: int, progress: bool, name: str | None, dp_backend: str, dp_method: str, log: Any,
               allow_missing: bool) -> dict[str, Any]:
-    from rotr_model import predictions as P
-
     t0 = time.perf_counter()
     extra: dict[str, Any] = {}
     if baseline is not None:
@@ -254,7 +265,7 @@ def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | N
         pred = baseline_predictions(baseline, truth, source)
         method = {"kind": "baseline", "name": baseline}
     elif checkpoint is not None:
-        from rotr_model.checkpoint import load_checkpoint
+        from rotr_model.checkpoint import load_checkpoint  # local: it imports torch (a model is optional here)
 
         model, ck = load_checkpoint(checkpoint, map_location=device)
         model.to(device)
@@ -269,9 +280,6 @@ def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | N
         tab = P.read_predictions(predictions)
         if max_events:
             # Only the first max_events events are evaluated: rows of the later ones are not "unknown events".
-            import pyarrow as pa
-            import pyarrow.compute as pc
-
             inside = pc.fill_null(pc.is_in(tab.column("event_id"), value_set=pa.array(truth.event_id, pa.string())),
                                   True)
             extra["rows_beyond_max_events"] = int(tab.num_rows - pc.sum(inside).as_py())
@@ -304,8 +312,6 @@ def _run_eval(source: Source, *, split: str, out_dir: Path, checkpoint: Path | N
     label = name or (baseline if baseline else (Path(checkpoint).parent.name if checkpoint else "predictions"))
     doc = {"method": method, "name": label, "split": split, "top_k": top_k, "n_boot": n_boot,
            "seconds": round(time.perf_counter() - t0, 3), **summary}
-    from rotr_data.canonical.io import atomic_write_bytes
-
     atomic_write_bytes(out_dir / "metrics.json",
                        (json.dumps(strict_json(doc), indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
     return doc
@@ -345,7 +351,7 @@ def for_checkpoint(source: Source, ck: dict[str, Any], path: Any) -> Source:
     """The source as the checkpoint's model must see it: raster settings checked (``RasterConfigMismatchError``)
     and the state channels divided by the *training* dataset's normalization scales
     (:func:`rotr_model.checkpoint.checkpoint_view`)."""
-    from rotr_model.checkpoint import checkpoint_view
+    from rotr_model.checkpoint import checkpoint_view  # local: it imports torch (a model is optional here)
 
     return checkpoint_view(source, ck, path)
 
@@ -375,8 +381,6 @@ def difficulty_text(doc: dict[str, Any]) -> str:
     rec = doc.get("difficulty") or {}
     if not by:
         return ""
-    from rotr_model.difficulty import BINS, UNKNOWN
-
     edges = list(rec.get("edges_m") or [])
     ranges = {BINS[0]: f"≤ {edges[0]:.2f}" if len(edges) > 0 else "",
               BINS[1]: f"{edges[0]:.2f}–{edges[1]:.2f}" if len(edges) > 1 else "",
