@@ -45,7 +45,7 @@ import numpy as np
 from rotr_data.routing.prior import ROUTE_LENGTH_M, _pixel_xy, route_prior_batch, route_prior_one  # noqa: F401
 from rotr_data.routing.prior import headings as _headings
 from rotr_data.shards import ROUTE_FEATURES, ROUTE_KEYS, ROUTE_POINTS, ROUTE_STEP_M
-from rotr_model.data import to_numpy
+from rotr_model.data import VECTOR_CHANNEL_PAIRS, to_numpy
 from rotr_model.errors import UserError
 
 LEAD_FEATURES = 11
@@ -67,9 +67,7 @@ def mirror_x(x: Any, targets: dict[str, Any], kin: Any, grid_cells: int, ctx: di
     channels, targets, kinematics and route prior are negated, and the signed route features too
     (:data:`SIGNED_ROUTE_FEATURES`). Right-hand traffic becomes left-hand traffic. Same inputs and validity as
     :func:`rotr_model.data.rotate90` (map-aligned rasters, grid centred on the target)."""
-    import torch
-
-    from rotr_model.data import VECTOR_CHANNEL_PAIRS
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     channels_last = x.dim() == 5 and x.stride(2) == 1 and x.shape[2] > 1
     x = torch.flip(x, dims=(-1,))
@@ -241,7 +239,7 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
     for a batch without them (v1 shards: re-run ``rotr-data rasterize`` to add them) it is computed from the
     dataset's canonical maps as before, by ``RoutePrior``, the same values event by event. The lead features
     and the headings are computed from the batch (vectorized numpy, no map)."""
-    import torch
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     use_ctx = bool(getattr(cfg, "context", False))
     use_route = getattr(cfg, "residual", "none") == "route" or bool(getattr(cfg, "grid_prior", False))

@@ -11,13 +11,19 @@ raster-frame m; ``future_valid`` (B, F) bool; ``future_cell`` (B, F) int64 (−1
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
+from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
+from rotr_data.shards import read_dataset_info
+from rotr_data.storage import is_remote
 from rotr_model.errors import UserError
+from rotr_model.gridmap import GridGeometry
 
 CHANNEL_GROUPS = ("target", "other", "dynamic", "road")
 META_KEYS = ("event_id", "split", "intersection_id", "map_id", "log_id", "maneuver", "object_class")
@@ -61,22 +67,15 @@ class ShardSource:
     """A rotr dataset on disk, read through ``rotr_data.shards`` and ``rotr_data.torch``."""
 
     def __init__(self, dataset_dir: str | Path) -> None:
-        from rotr_data.storage import is_remote
-
         # A dataset published to an object store (s3://, gs://) is read in place: its URI stays a string.
         self.dataset_dir: Any = str(dataset_dir) if is_remote(str(dataset_dir)) else Path(dataset_dir)
         if isinstance(self.dataset_dir, Path) and not self.dataset_dir.is_dir():
             raise UserError(f"{self.dataset_dir}: no such dataset folder")
         try:
-            from rotr_data import shards as _shards
-        except ImportError as exc:  # the loaders are a later release of rotr_data
-            raise UserError(f"{self.dataset_dir}: this rotr_data has no shard reader (rotr_data.shards): {exc}"
-                            ) from exc
-        try:
-            self.info = _shards.read_dataset_info(self.dataset_dir)
+            self.info = read_dataset_info(self.dataset_dir)
         except Exception as exc:
             raise UserError(f"{self.dataset_dir}: not a rasterized rotr dataset ({exc})") from exc
-        from rotr_data import torch as rtorch
+        from rotr_data import torch as rtorch  # local: it imports torch, optional here
 
         self._rt = rtorch
         self._ds: dict[str, Any] = {}
@@ -89,9 +88,6 @@ class ShardSource:
     def with_scales(self, scales: Any) -> ShardSource:
         """The same dataset with its state channels divided by ``scales`` (14,) instead of its own manifest's:
         a model is evaluated on another dataset with the normalization it was trained with."""
-        import copy
-        import dataclasses
-
         other = copy.copy(self)
         other.info = dataclasses.replace(self.info, scales=np.asarray(scales, np.float32))
         other._ds = {}
@@ -101,8 +97,8 @@ class ShardSource:
         return int(self.info.split_sizes.get(split, 0))
 
     def batches(self, split: str, batch_size: int, *, shuffle: bool = False, seed: int = 0) -> Iterator[dict]:
-        import torch
-        from torch.utils.data import DataLoader
+        import torch  # local: optional here (scoring a predictions file needs no torch)
+        from torch.utils.data import DataLoader  # local: as torch
 
         if self.num_events(split) == 0:
             return iter(())
@@ -129,9 +125,7 @@ def densify_pooled(batch: dict, channels: tuple[str, ...] | None, device: Any, p
     colour tables and pooled per channel, the road layer (the same in every frame) once per event.
     ``channels_last`` (default): memory laid out (B, T, H/p, W/p, 20), as ``rotr_data.torch.densify``'s option of
     that name (the layout the encoder runs fastest in on CPU); False: contiguous."""
-    import torch
-
-    from rotr_data.raster.spec import check_groups, dynamic_lut, road_lut
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     groups = check_groups(list(channels) if channels else None)
     dev = torch.device(device) if device is not None else batch["layers"].device
@@ -210,8 +204,6 @@ def steps_s(info: Any) -> np.ndarray:
 
 
 def grid_geometry(info: Any) -> Any:
-    from rotr_model.gridmap import GridGeometry
-
     return GridGeometry(int(info.grid_cells), float(info.extent_m), float(getattr(info, "grid_forward_offset_m", 0.0)))
 
 
@@ -224,7 +216,7 @@ jumps: the AV2 Motion sample has a standing car estimated at 16 m/s²), and a mo
 def kinematics(batch: dict, device: Any) -> Any:
     """(B, 4) float32 tensor of the target's t0 velocity and acceleration, raster frame (m/s, m/s²); the
     acceleration's magnitude clipped to :data:`ACCEL_LIMIT_MPS2` (its direction kept)."""
-    import torch
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     v = torch.as_tensor(to_numpy(batch["t0_vel"]), dtype=torch.float32)
     a = torch.nan_to_num(torch.as_tensor(to_numpy(batch["t0_acc"]), dtype=torch.float32))
@@ -240,7 +232,7 @@ the target and of the others); the covariance norms (4–6, 11–13) are rotatio
 
 def rotate_xy(xy: Any, k: int) -> Any:
     """Raster-frame points or vectors (..., 2) rotated by k·90° counter-clockwise: (x, y) -> (−y, x) per turn."""
-    import torch
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     for _ in range(int(k) % 4):
         xy = torch.stack([-xy[..., 1], xy[..., 0]], -1)
@@ -254,7 +246,7 @@ def rotate90(x: Any, targets: dict[str, Any], kin: Any, k: int, grid_cells: int)
     x (B, T, C, H, W) dense input (any pooling), targets with ``future_xy`` (B, F, 2), ``future_cell`` (B, F)
     (flat row·G + col, −1 kept), kin (B, 4) or None. Valid for map-aligned rasters with the grid centred on the
     target (no forward offset)."""
-    import torch
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     k = int(k) % 4
     if k == 0:

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from rotr_data.torch import collate_compact
 from rotr_model.data import ShardSource, open_dataset
 from rotr_model.models import ModelConfig, RotrModel
 from rotr_model.train import batch_loss
@@ -39,8 +40,6 @@ class RotrDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        from rotr_data.torch import collate_compact
-
         return DataLoader(self.source._dataset(split), batch_size=self.batch_size, shuffle=shuffle,
                           generator=torch.Generator().manual_seed(self.seed), collate_fn=collate_compact,
                           num_workers=self.num_workers, drop_last=shuffle)  # BatchNorm needs two samples

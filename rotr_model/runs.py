@@ -19,6 +19,9 @@ import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from rotr_data import safepath
+from rotr_data.canonical.io import atomic_write_bytes
+from rotr_data.lock import output_lock
 from rotr_model.errors import UserError
 
 TRAIN_FILES = ("config.json", "last.pt", "best.pt", "epochs.csv", "epochs.json")
@@ -48,9 +51,6 @@ def held_files(out_dir: Path) -> list[str]:
 def run_folder(out_dir: Path) -> Iterator[Path]:
     """Create and lock ``out_dir`` for the ``with`` block, after refusing a file there, then refuse a link
     inside it (:class:`rotr_data.safepath.LinkError`)."""
-    from rotr_data import safepath
-    from rotr_data.lock import output_lock
-
     out_dir = Path(out_dir)
     check_is_folder(out_dir)
     with output_lock(out_dir, tool="rotr-model"):
@@ -71,8 +71,6 @@ def refuse_another_run(out_dir: Path, *, overwrite: bool, hint: str = "") -> lis
 def remove_run(out_dir: Path, names: Sequence[str], *, eval_folders: bool = False) -> None:
     """Delete ``names`` (and their leftover ``.tmp`` files) from ``out_dir``; with ``eval_folders``, also
     ``tensorboard/`` and every ``eval-*/`` folder that holds an evaluation. Never through a link."""
-    from rotr_data import safepath
-
     for n in names:
         for p in (out_dir / n, out_dir / f"{n}.tmp"):
             safepath.remove_file(p, out_dir)
@@ -85,8 +83,6 @@ def remove_run(out_dir: Path, names: Sequence[str], *, eval_folders: bool = Fals
 
 def write_text(path: Path, text: str) -> None:
     """Atomic text write that never goes through a link (rotr_data's atomic writer)."""
-    from rotr_data.canonical.io import atomic_write_bytes
-
     atomic_write_bytes(path, text.encode())
 
 
