@@ -47,6 +47,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
+
+from rotr_data.canonical import read_map
 
 # The lane machinery (numpy only) lives in the data package, where the rasterize stage computes the route prior
 # with it; its names stay available here.
@@ -73,6 +76,7 @@ from rotr_data.routing.lanes import (  # noqa: F401
     match_lanes,
     rules_route,
 )
+from rotr_model.data import to_numpy
 from rotr_model.errors import UserError
 
 BASELINES = ("linear", "cv", "rules")
@@ -144,8 +148,6 @@ def rules_arc(speed: np.ndarray, halt_m: np.ndarray, steps_s: np.ndarray) -> np.
 
 def load_tl_states(dataset_dir: Path) -> dict[str, str]:
     """event_id -> tl_state from ``DIR/events.parquet`` (the split stage's output); {} if absent."""
-    import pyarrow.parquet as pq
-
     f = Path(dataset_dir) / "events.parquet"
     if not f.is_file():
         return {}
@@ -159,8 +161,6 @@ def rules(truth: Any, dataset_dir: Path | None, steps_s: np.ndarray, *,
 
     Maps are read from ``DIR/canonical/maps/<map_id>`` (or given in ``graphs``); events without a matched lane
     get constant velocity."""
-    from rotr_model.data import to_numpy
-
     graphs = dict(graphs or {})
     if tl_states is None:
         tl_states = load_tl_states(dataset_dir) if dataset_dir else {}
@@ -174,8 +174,6 @@ def rules(truth: Any, dataset_dir: Path | None, steps_s: np.ndarray, *,
             mdir = Path(dataset_dir) / "canonical" / "maps" / mid
             if not (mdir / "map.json").is_file():
                 raise UserError(f"{mdir}: map {mid!r} of event {eid} is missing (rules baseline)")
-            from rotr_data.canonical import read_map
-
             vm = read_map(mdir)
             graphs[mid] = lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
         r, t = m[i, :2, :2], m[i, :2, 2]

@@ -42,9 +42,11 @@ import numpy as np
 
 # The route prior (numpy only) lives in the data package, where the rasterize stage computes it; its names stay
 # available here.
+from rotr_data.canonical import read_map
 from rotr_data.routing.prior import ROUTE_LENGTH_M, _pixel_xy, route_prior_batch, route_prior_one  # noqa: F401
 from rotr_data.routing.prior import headings as _headings
 from rotr_data.shards import ROUTE_FEATURES, ROUTE_KEYS, ROUTE_POINTS, ROUTE_STEP_M
+from rotr_model import baselines as B
 from rotr_model.data import VECTOR_CHANNEL_PAIRS, to_numpy
 from rotr_model.errors import UserError
 
@@ -180,25 +182,19 @@ class RoutePrior:
         self._tl: dict[str, str] | None = None
 
     def _graph(self, map_id: str) -> Any:
-        from rotr_model import baselines as B
-
         if map_id not in self._graphs:
             if self.dataset_dir is None:
                 raise UserError("the route prior needs the dataset's canonical maps")
             mdir = self.dataset_dir / "canonical" / "maps" / map_id
             if not (mdir / "map.json").is_file():
                 raise UserError(f"{mdir}: map {map_id!r} is missing (the route prior reads the canonical maps)")
-            from rotr_data.canonical import read_map
-
             vm = read_map(mdir)
             self._graphs[map_id] = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
         return self._graphs[map_id]
 
     def _tl_states(self) -> dict[str, str]:
         if self._tl is None:
-            from rotr_model.baselines import load_tl_states
-
-            self._tl = load_tl_states(self.dataset_dir) if self.dataset_dir else {}
+            self._tl = B.load_tl_states(self.dataset_dir) if self.dataset_dir else {}
         return self._tl
 
     def batch(self, batch: dict, u: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -278,9 +274,7 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
     speed = np.hypot(vel[:, 0], vel[:, 1])
     out["feat"] = torch.from_numpy(feat).to(device)
     out["route_xy"] = torch.from_numpy(xy).to(device)
-    from rotr_model.baselines import rules_arc
-
-    out["route_s"] = torch.from_numpy(rules_arc(speed, halt, _steps(source.info)).astype(np.float32)).to(device)
+    out["route_s"] = torch.from_numpy(B.rules_arc(speed, halt, _steps(source.info)).astype(np.float32)).to(device)
     return out
 
 
