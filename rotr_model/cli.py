@@ -13,25 +13,24 @@ from pathlib import Path
 from typing import Any
 
 import click
+from click.core import ParameterSource
 
 from rotr_data.cli_paths import absolute_paths
+from rotr_data.errors import RotrError, os_error_line
 from rotr_model import __version__
+from rotr_model.data import open_dataset, parse_channels
+from rotr_model.errors import UserError
+from rotr_model.evaluate import difficulty_text, run_eval, table2_text
+from rotr_model.metrics import format_value
+from rotr_model.runs import run_folder, write_text
+from rotr_model.train_config import TrainConfig, check_train_config, resolve_preset
 
 EXIT_USER_ERROR = 2
 _VERBOSE = {"on": False}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
-    from rotr_model.errors import UserError
-
-    errs: list[type[BaseException]] = [UserError]
-    try:
-        from rotr_data.errors import RotrError
-
-        errs.append(RotrError)
-    except ImportError:  # pragma: no cover
-        pass
-    return tuple(errs)
+    return (UserError, RotrError)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -60,7 +59,7 @@ def info() -> None:
       rotr-model info
     """
     try:
-        import torch
+        import torch  # local: this command reports whether torch is installed
     except ImportError:
         click.echo("error: torch is not installed; pip install 'rotr[torch]'", err=True)
         sys.exit(2)
@@ -72,8 +71,6 @@ def _kernels(text: str) -> tuple[int, int]:
     try:
         a, b = (int(x) for x in text.split(","))
     except ValueError:
-        from rotr_model.errors import UserError
-
         raise UserError(f"--temporal-kernels: expected two integers like 3,4, got {text!r}") from None
     return a, b
 
@@ -178,9 +175,7 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
              context: bool | None = None, grid_prior: bool | None = None, log: Any = None, **kw: Any
              ) -> tuple[Any, Any]:
     """Model and training configs from the preset, overridden by every option given explicitly."""
-    from rotr_model.data import parse_channels
-    from rotr_model.models import ModelConfig
-    from rotr_model.train_config import TrainConfig, check_train_config, resolve_preset
+    from rotr_model.models import ModelConfig  # local: it imports torch (rotr-model info runs without it)
 
     p = resolve_preset(preset)
 
@@ -190,15 +185,11 @@ def _configs(source: Any, model: str, decoder: str, channels: str, size: str | N
     res = pick("residual", residual)
     if model == "grid" and res != "none":
         if residual is not None:
-            from rotr_model.errors import UserError
-
             raise UserError(f"--residual {res} applies to the gaussian and gmm heads, not grid")
         res = "none"
     gp = bool(pick("grid_prior", grid_prior))
     if model != "grid" and gp:
         if grid_prior is not None:
-            from rotr_model.errors import UserError
-
             raise UserError("--grid-prior applies to the grid head only")
         gp = False
     mcfg = ModelConfig.from_dataset(source.info, size=pick("size", size), head=model, decoder=decoder,
@@ -256,16 +247,13 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: boo
           --epochs 5 --out runs/gauss-fleet        # fine-tune a sim-trained model on your own logs
     """
     ctx = click.get_current_context()
-    from click.core import ParameterSource
-
     explicit = {n for n in ("model", "decoder", "channels", "size", "temporal_kernels", "modes", "kinematics",
                             "residual", "context", "grid_prior")
                 if ctx.get_parameter_source(n) == ParameterSource.COMMANDLINE}
 
     def go() -> None:
-        from rotr_model.checkpoint import fine_tune_config, load_checkpoint
-        from rotr_model.data import open_dataset
-        from rotr_model.train import train as run_train
+        from rotr_model.checkpoint import fine_tune_config, load_checkpoint  # local: it imports torch
+        from rotr_model.train import train as run_train  # local: it imports torch
 
         source = open_dataset(dataset_dir)
         mcfg, tcfg = _configs(source, model, **kw)
@@ -323,9 +311,7 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
     """
 
     def go() -> None:
-        from rotr_model.data import open_dataset
-        from rotr_model.evaluate import difficulty_text, run_eval, table2_text
-        from rotr_model.train import resolve_device
+        from rotr_model.train import resolve_device  # local: it imports torch
 
         source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
@@ -386,20 +372,14 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
     """
 
     def go() -> None:
-        from rotr_model.data import open_dataset
-        from rotr_model.evaluate import run_eval
-        from rotr_model.metrics import format_value
-        from rotr_model.runs import write_text
-        from rotr_model.train import resolve_device
-        from rotr_model.train import train as run_train
+        from rotr_model.train import resolve_device  # local: it imports torch
+        from rotr_model.train import train as run_train  # local: it imports torch
 
         source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
         results: list[dict[str, Any]] = []
         for head in [h.strip() for h in heads.split(",") if h.strip()]:
             if head not in ("gaussian", "gmm", "grid"):
-                from rotr_model.errors import UserError
-
                 raise UserError(f"--heads: unknown head {head!r}")
             for label, chans, dec in ABLATION_ROWS:
                 run_dir = out / f"{head}-{label.strip('+ ').replace(', ', '-').replace(' ', '_')}"
@@ -432,8 +412,6 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
 
 def _in_run_folder(out: Path, fn: Any) -> Any:
     """``fn()`` holding the lock of the folder ``out`` (checked for links first; rotr_model.runs)."""
-    from rotr_model.runs import run_folder
-
     with run_folder(out):
         return fn()
 
@@ -457,8 +435,6 @@ def _interrupted_line(args: list[str]) -> str:
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: click's usage errors and operating-system errors (a full disk, a file that cannot be
     read) as one ``error:`` line with exit status 2, Ctrl-C as one line with status 130."""
-    from rotr_data.errors import os_error_line
-
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args
     try:

@@ -142,8 +142,8 @@ def test_init_fine_tunes_a_checkpoint_with_its_scales(dataset: Path, tmp_path: P
 
 
 def test_init_with_an_incompatible_checkpoint_is_one_error_line(dataset: Path, tmp_path: Path) -> None:
-    from rotr_model.models import ModelConfig
     from rotr_model.checkpoint import InitMismatchError, fine_tune_config, load_checkpoint
+    from rotr_model.models import ModelConfig
 
     run = tmp_path / "g"
     _ok(["train", str(dataset), "--model", "gaussian", "--size", "tiny", "--max-batches", "1", "--batch-size", "8",
