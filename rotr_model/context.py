@@ -42,10 +42,12 @@ import numpy as np
 
 # The route prior (numpy only) lives in the data package, where the rasterize stage computes it; its names stay
 # available here.
+from rotr_data.canonical import read_map
 from rotr_data.routing.prior import ROUTE_LENGTH_M, _pixel_xy, route_prior_batch, route_prior_one  # noqa: F401
 from rotr_data.routing.prior import headings as _headings
 from rotr_data.shards import ROUTE_FEATURES, ROUTE_KEYS, ROUTE_POINTS, ROUTE_STEP_M
-from rotr_model.data import to_numpy
+from rotr_model import baselines as B
+from rotr_model.data import VECTOR_CHANNEL_PAIRS, to_numpy
 from rotr_model.errors import UserError
 
 LEAD_FEATURES = 11
@@ -67,9 +69,7 @@ def mirror_x(x: Any, targets: dict[str, Any], kin: Any, grid_cells: int, ctx: di
     channels, targets, kinematics and route prior are negated, and the signed route features too
     (:data:`SIGNED_ROUTE_FEATURES`). Right-hand traffic becomes left-hand traffic. Same inputs and validity as
     :func:`rotr_model.data.rotate90` (map-aligned rasters, grid centred on the target)."""
-    import torch
-
-    from rotr_model.data import VECTOR_CHANNEL_PAIRS
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     channels_last = x.dim() == 5 and x.stride(2) == 1 and x.shape[2] > 1
     x = torch.flip(x, dims=(-1,))
@@ -182,25 +182,19 @@ class RoutePrior:
         self._tl: dict[str, str] | None = None
 
     def _graph(self, map_id: str) -> Any:
-        from rotr_model import baselines as B
-
         if map_id not in self._graphs:
             if self.dataset_dir is None:
                 raise UserError("the route prior needs the dataset's canonical maps")
             mdir = self.dataset_dir / "canonical" / "maps" / map_id
             if not (mdir / "map.json").is_file():
                 raise UserError(f"{mdir}: map {map_id!r} is missing (the route prior reads the canonical maps)")
-            from rotr_data.canonical import read_map
-
             vm = read_map(mdir)
             self._graphs[map_id] = B.lane_graph(vm.lanes, vm.road_lines, vm.traffic_light_lanes)
         return self._graphs[map_id]
 
     def _tl_states(self) -> dict[str, str]:
         if self._tl is None:
-            from rotr_model.baselines import load_tl_states
-
-            self._tl = load_tl_states(self.dataset_dir) if self.dataset_dir else {}
+            self._tl = B.load_tl_states(self.dataset_dir) if self.dataset_dir else {}
         return self._tl
 
     def batch(self, batch: dict, u: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -241,7 +235,7 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
     for a batch without them (v1 shards: re-run ``rotr-data rasterize`` to add them) it is computed from the
     dataset's canonical maps as before, by ``RoutePrior``, the same values event by event. The lead features
     and the headings are computed from the batch (vectorized numpy, no map)."""
-    import torch
+    import torch  # local: optional here (scoring a predictions file needs no torch)
 
     use_ctx = bool(getattr(cfg, "context", False))
     use_route = getattr(cfg, "residual", "none") == "route" or bool(getattr(cfg, "grid_prior", False))
@@ -280,9 +274,7 @@ def context_inputs(source: Any, batch: dict, cfg: Any, device: Any, priors: dict
     speed = np.hypot(vel[:, 0], vel[:, 1])
     out["feat"] = torch.from_numpy(feat).to(device)
     out["route_xy"] = torch.from_numpy(xy).to(device)
-    from rotr_model.baselines import rules_arc
-
-    out["route_s"] = torch.from_numpy(rules_arc(speed, halt, _steps(source.info)).astype(np.float32)).to(device)
+    out["route_s"] = torch.from_numpy(B.rules_arc(speed, halt, _steps(source.info)).astype(np.float32)).to(device)
     return out
 
 
