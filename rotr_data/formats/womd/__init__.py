@@ -49,6 +49,16 @@ _FIXED32 = {FieldDescriptor.TYPE_FLOAT, FieldDescriptor.TYPE_FIXED32, FieldDescr
 _LEN = {FieldDescriptor.TYPE_STRING, FieldDescriptor.TYPE_BYTES, FieldDescriptor.TYPE_MESSAGE}
 
 
+def enum_names(enum: Any) -> dict[int, str]:
+    """Value -> name of a generated protobuf enum (e.g. ``scenario_pb2.ObjectType``)."""
+    return {v.number: v.name for v in enum.DESCRIPTOR.values}
+
+
+def enum_name(names: dict[int, str], value: int, enum: str) -> str:
+    """The name of ``value`` in ``names`` (from :func:`enum_names`), else ``<enum>_<value>``."""
+    return names.get(int(value), f"{enum}_{int(value)}")
+
+
 def expected_wire_types(field: FieldDescriptor) -> set[int]:
     """Wire types a parser accepts for ``field`` (repeated scalars may come packed or unpacked)."""
     if field.type in _LEN:
@@ -246,6 +256,7 @@ def decode_points(entries: Sequence[bytes], offsets: np.ndarray) -> tuple[np.nda
 
 
 __all__ = [
-    "Scenario", "decode_points", "expected_wire_types", "flatten_encodings", "parse_scenario", "points_xyz",
+    "Scenario", "decode_points", "enum_name", "enum_names", "expected_wire_types", "flatten_encodings",
+    "parse_scenario", "points_xyz",
     "repeated_encodings", "scenario_encodings", "scenario_pb2",
 ]
