@@ -27,7 +27,8 @@ from typing import Any
 import baseline_map
 import smoke
 
-from rotr_data.adapters.lanelet2_osm import _prescan, ingest_lanelet2
+from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
+from rotr_data.adapters.lanelet2_scan import prescan
 from rotr_data.canonical.store import write_map
 
 
@@ -70,7 +71,7 @@ def _sample_city_map(spec: Any, work: Path) -> Path:
 
 
 def measure(name: str, path: Path, repeat: int, work: Path, baseline: bool) -> dict[str, Any]:
-    scan = _prescan(path)
+    scan = prescan(path)
     assert scan.mean_latlon is not None, path
     origin = (round(scan.mean_latlon[0], 3), round(scan.mean_latlon[1], 3))  # the ingest's default origin
     ours_s, vmap = _best(lambda: ingest_lanelet2(path), repeat)
