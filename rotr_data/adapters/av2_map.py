@@ -90,6 +90,105 @@ def map_id_from_filename(name: str) -> tuple[str, str]:
     return f"av2_{m['city']}_city_{m['n']}", f"av2/{m['city']}_city"
 
 
+def _read_lanes(path: Path, segs: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The lane segments by id (numeric ids ascending): source dict, boundaries and centreline (None if absent)."""
+    lanes: dict[str, dict[str, Any]] = {}
+    for key in sorted(segs, key=lambda s: int(s) if s.lstrip("-").isdigit() else s):
+        s = segs[key]
+        lid = str(s.get("id", key))
+        where = f"{path.name}: lane_segment {lid}"
+        left = _pts(s.get("left_lane_boundary", []), where + " left_lane_boundary")
+        right = _pts(s.get("right_lane_boundary", []), where + " right_lane_boundary")
+        cl = _pts(s["centerline"], where + " centerline") if s.get("centerline") else None
+        lanes[lid] = dict(src=s, left=left, right=right, cl=cl)
+    return lanes
+
+
+def _heading(lane: dict[str, Any]) -> np.ndarray:
+    # Start -> end of the boundary midpoints: robust enough for the straight-ish neighbour pairs.
+    v = (lane["left"][-1, :2] + lane["right"][-1, :2]) - (lane["left"][0, :2] + lane["right"][0, :2])
+    return v / (np.linalg.norm(v) or 1.0)
+
+
+def _add_intersections(bldr: MapBuilder, lanes: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """Clusters of ``is_intersection`` lanes -> intersections; returns lane id -> intersection id."""
+    is_int = {lid: bool(L["src"].get("is_intersection", False)) for lid, L in lanes.items()}
+    inter_of: dict[str, str] = {}
+    int_ids = [lid for lid in lanes if is_int[lid]]
+    polys = [lane_polygon(lanes[i]["left"], lanes[i]["right"]) for i in int_ids]
+    clusters = cluster_geometries(polys, gap_m=0.05)  # 5 cm: map points are rounded to 1 cm
+    for members in clusters:
+        ids = [int_ids[i] for i in members]
+        iid = smallest_id(ids)
+        poly = merge_polygon([polys[i] for i in members], close_m=0.25)
+        if poly.is_empty:
+            continue
+        for lid in ids:
+            inter_of[lid] = iid
+        bldr.add_intersection(iid, exterior_ccw(poly), ids, control=IntersectionControl.UNKNOWN.value,
+                              derivation=IntersectionDerivation.LANE_FLAG.value)
+    return inter_of
+
+
+def _add_lanes(
+    bldr: MapBuilder, lanes: dict[str, dict[str, Any]], inter_of: dict[str, str], warnings: list[str]
+) -> None:
+    """One lane row per segment; same-direction neighbours only; dangling and opposite ids counted."""
+    dangling = {"successors": 0, "predecessors": 0, "neighbors": 0}
+    opposite = 0
+    for lid, L in lanes.items():
+        s = L["src"]
+        succ = [str(x) for x in s.get("successors") or []]
+        pred = [str(x) for x in s.get("predecessors") or []]
+        dangling["successors"] += sum(x not in lanes for x in succ)
+        dangling["predecessors"] += sum(x not in lanes for x in pred)
+        nbrs: dict[str, list[str]] = {}
+        for side in ("left", "right"):
+            nid = s.get(f"{side}_neighbor_id")
+            nbrs[side] = []
+            if nid is None:
+                continue
+            nid = str(nid)
+            if nid not in lanes:
+                dangling["neighbors"] += 1
+                nbrs[side].append(nid)
+            elif float(_heading(L) @ _heading(lanes[nid])) > 0.0:
+                nbrs[side].append(nid)
+            else:
+                opposite += 1
+        cl = L["cl"]
+        if cl is None:
+            cl = centerline_from_boundaries(L["left"], L["right"])
+        lm, rm = str(s.get("left_lane_mark_type", "UNKNOWN")), str(s.get("right_lane_mark_type", "UNKNOWN"))
+        ltype = str(s.get("lane_type", "")).lower()
+        bldr.add_lane(
+            lid, centerline=cl, left_boundary=L["left"], right_boundary=L["right"],
+            lane_type=ltype if ltype in ("vehicle", "bike", "bus") else "other",
+            left_marking=AV2_MARKING_MAP.get(lm, MarkingType.UNKNOWN.value),
+            right_marking=AV2_MARKING_MAP.get(rm, MarkingType.UNKNOWN.value),
+            left_marking_source=lm, right_marking_source=rm, successors=succ, predecessors=pred,
+            left_neighbors=nbrs["left"], right_neighbors=nbrs["right"],
+            is_intersection=lid in inter_of, intersection_id=inter_of.get(lid),
+        )
+    for what, count in dangling.items():
+        if count:
+            warnings.append(f"{count} {what} ids point outside the cropped map (kept)")
+    if opposite:
+        warnings.append(f"{opposite} neighbour ids refer to opposite-direction lanes (dropped)")
+
+
+def _add_crosswalks(bldr: MapBuilder, path: Path, crossings: dict[str, Any]) -> None:
+    for key in sorted(crossings, key=str):
+        c = crossings[key]
+        cid = str(c.get("id", key))
+        e1 = _pts(c.get("edge1", []), f"{path.name}: pedestrian_crossing {cid} edge1")
+        e2 = _pts(c.get("edge2", []), f"{path.name}: pedestrian_crossing {cid} edge2")
+        poly = lane_polygon(e1, e2)
+        if poly.is_empty:
+            raise MapError(f"{path.name}: pedestrian_crossing {cid} is degenerate")
+        bldr.add_crosswalk(cid, exterior_ccw(poly))
+
+
 def ingest_av2_map(
     path: Path,
     *,
@@ -126,92 +225,13 @@ def ingest_av2_map(
     if not segs:
         raise MapError(f"{path}: map has no lane segments")
 
-    lanes: dict[str, dict[str, Any]] = {}
-    for key in sorted(segs, key=lambda s: int(s) if s.lstrip("-").isdigit() else s):
-        s = segs[key]
-        lid = str(s.get("id", key))
-        where = f"{path.name}: lane_segment {lid}"
-        left = _pts(s.get("left_lane_boundary", []), where + " left_lane_boundary")
-        right = _pts(s.get("right_lane_boundary", []), where + " right_lane_boundary")
-        cl = _pts(s["centerline"], where + " centerline") if s.get("centerline") else None
-        lanes[lid] = dict(src=s, left=left, right=right, cl=cl)
-
+    lanes = _read_lanes(path, segs)
     warnings: list[str] = []
-    dangling = {"successors": 0, "predecessors": 0, "neighbors": 0}
-    opposite = 0
     bldr = MapBuilder(map_id)
-
-    def heading(lane: dict[str, Any]) -> np.ndarray:
-        # Start -> end of the boundary midpoints: robust enough for the straight-ish neighbour pairs.
-        v = (lane["left"][-1, :2] + lane["right"][-1, :2]) - (lane["left"][0, :2] + lane["right"][0, :2])
-        return v / (np.linalg.norm(v) or 1.0)
-
-    is_int = {lid: bool(L["src"].get("is_intersection", False)) for lid, L in lanes.items()}
-    inter_of: dict[str, str] = {}
     # Intersections first so that lane rows can carry their intersection id.
-    int_ids = [lid for lid in lanes if is_int[lid]]
-    polys = [lane_polygon(lanes[i]["left"], lanes[i]["right"]) for i in int_ids]
-    clusters = cluster_geometries(polys, gap_m=0.05)  # 5 cm: map points are rounded to 1 cm
-    for members in clusters:
-        ids = [int_ids[i] for i in members]
-        iid = smallest_id(ids)
-        poly = merge_polygon([polys[i] for i in members], close_m=0.25)
-        if poly.is_empty:
-            continue
-        for lid in ids:
-            inter_of[lid] = iid
-        bldr.add_intersection(iid, exterior_ccw(poly), ids, control=IntersectionControl.UNKNOWN.value,
-                              derivation=IntersectionDerivation.LANE_FLAG.value)
-
-    for lid, L in lanes.items():
-        s = L["src"]
-        succ = [str(x) for x in s.get("successors") or []]
-        pred = [str(x) for x in s.get("predecessors") or []]
-        dangling["successors"] += sum(x not in lanes for x in succ)
-        dangling["predecessors"] += sum(x not in lanes for x in pred)
-        nbrs: dict[str, list[str]] = {}
-        for side in ("left", "right"):
-            nid = s.get(f"{side}_neighbor_id")
-            nbrs[side] = []
-            if nid is None:
-                continue
-            nid = str(nid)
-            if nid not in lanes:
-                dangling["neighbors"] += 1
-                nbrs[side].append(nid)
-            elif float(heading(L) @ heading(lanes[nid])) > 0.0:
-                nbrs[side].append(nid)
-            else:
-                opposite += 1
-        cl = L["cl"]
-        if cl is None:
-            cl = centerline_from_boundaries(L["left"], L["right"])
-        lm, rm = str(s.get("left_lane_mark_type", "UNKNOWN")), str(s.get("right_lane_mark_type", "UNKNOWN"))
-        ltype = str(s.get("lane_type", "")).lower()
-        bldr.add_lane(
-            lid, centerline=cl, left_boundary=L["left"], right_boundary=L["right"],
-            lane_type=ltype if ltype in ("vehicle", "bike", "bus") else "other",
-            left_marking=AV2_MARKING_MAP.get(lm, MarkingType.UNKNOWN.value),
-            right_marking=AV2_MARKING_MAP.get(rm, MarkingType.UNKNOWN.value),
-            left_marking_source=lm, right_marking_source=rm, successors=succ, predecessors=pred,
-            left_neighbors=nbrs["left"], right_neighbors=nbrs["right"],
-            is_intersection=lid in inter_of, intersection_id=inter_of.get(lid),
-        )
-    for what, count in dangling.items():
-        if count:
-            warnings.append(f"{count} {what} ids point outside the cropped map (kept)")
-    if opposite:
-        warnings.append(f"{opposite} neighbour ids refer to opposite-direction lanes (dropped)")
-
-    for key in sorted(obj["pedestrian_crossings"], key=str):
-        c = obj["pedestrian_crossings"][key]
-        cid = str(c.get("id", key))
-        e1 = _pts(c.get("edge1", []), f"{path.name}: pedestrian_crossing {cid} edge1")
-        e2 = _pts(c.get("edge2", []), f"{path.name}: pedestrian_crossing {cid} edge2")
-        poly = lane_polygon(e1, e2)
-        if poly.is_empty:
-            raise MapError(f"{path.name}: pedestrian_crossing {cid} is degenerate")
-        bldr.add_crosswalk(cid, exterior_ccw(poly))
+    inter_of = _add_intersections(bldr, lanes)
+    _add_lanes(bldr, lanes, inter_of, warnings)
+    _add_crosswalks(bldr, path, obj["pedestrian_crossings"])
     n_da_fixed = 0
     for key in sorted(obj["drivable_areas"], key=str):
         d = obj["drivable_areas"][key]

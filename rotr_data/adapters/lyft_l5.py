@@ -67,6 +67,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyproj
 
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
 from rotr_data.canonical.containers import (
@@ -137,8 +138,6 @@ def read_world(meta_path: Path) -> tuple[str, np.ndarray, list[str]]:
     frame = f"lyft_l5/world_{hashlib.sha256(np.ascontiguousarray(w2e).tobytes()).hexdigest()[:8]}"
     notes = [f"world_to_ecef: {json.dumps(w2e.tolist())}"]
     try:
-        import pyproj
-
         tf = pyproj.Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
         lon, lat, h = tf.transform(*w2e[:3, 3])
         notes.append(f"world origin: lat {lat:.6f} deg, lon {lon:.6f} deg, height {h:.1f} m (WGS84)")
@@ -149,7 +148,7 @@ def read_world(meta_path: Path) -> tuple[str, np.ndarray, list[str]]:
 
 def _open_group(path: Path) -> Any:
     try:
-        import zarr
+        import zarr  # local: zarr is heavy
     except ImportError:  # pragma: no cover - a declared dependency
         raise InputError("reading Lyft L5 needs the 'zarr' package (zarr>=2.18,<3)") from None
     if int(zarr.__version__.split(".")[0]) >= 3:
