@@ -135,7 +135,7 @@ def encode_record(data: bytes) -> bytes:
 
 def write_records(path: Path | str, payloads: Iterable[bytes]) -> None:
     """Write ``payloads`` as a TFRecord file (atomically: temporary file, then rename)."""
-    from rotr_data.canonical.io import atomic_write_bytes
+    from rotr_data.canonical.io import atomic_write_bytes  # local: canonical.io loads pyarrow (heavy)
 
     atomic_write_bytes(Path(path), b"".join(encode_record(p) for p in payloads))
 

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import lz4.frame
 import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -325,9 +327,6 @@ def stream_scan(path: str | Path, topics: Iterable[str]) -> Scan | None:
     says): the caller then reads the file with :func:`scan_mcap`, the recovery path, which accounts for every
     lost message.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import SeekingReader
-
     wanted = set(topics)
     scan = Scan()
     try:

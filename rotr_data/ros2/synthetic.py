@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rotr_data.ros2.frames import AUTOWARE_LABELS, ObjectsFrame, OdometryFrame, TrafficSignalsFrame
+from rotr_data.ros2.writer import AutowareMcapWriter
 
 
 def _cov(rng: np.random.Generator, k: int) -> np.ndarray:
@@ -79,8 +80,6 @@ def write_log_with_blob_topic(path: str, *, seconds: float, blob_bytes: int, blo
 
     ``interleave=False`` writes the lidar messages after all the others (as a merge of per-topic recordings
     does), so that chunks hold one kind or the other."""
-    from rotr_data.ros2.writer import AutowareMcapWriter
-
     rng = np.random.default_rng(seed)
     brng = np.random.default_rng([seed, 1])
     t0 = 1_700_000_000_000_000_000

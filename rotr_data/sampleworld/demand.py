@@ -161,7 +161,7 @@ def write_parking(net: Path, out_dir: Path, *, seed: int, duration_s: float, con
     Parked cars stand off the lane (``parking="true"``: they block no one) and are vehicles like any other to
     the perception model.
     """
-    import sumolib
+    import sumolib  # local: sumolib is heavy
 
     n = sumolib.net.readNet(str(net))
     rng = np.random.default_rng([seed, 0x9A4C])

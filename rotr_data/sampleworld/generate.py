@@ -21,13 +21,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, ClassVar
 
+import numpy as np
 from pydantic import BeforeValidator, Field, model_validator
 
 from rotr_data.canonical.io import atomic_write_bytes
 from rotr_data.configmodel import NonNegativeFloat, PositiveFloat, StrictConfig, StrTuple, seq_to_tuple
 
 from ..errors import ConfigError
+from ..progress import progress_bar
+from ..ros2.writer import AutowareMcapWriter
+from .demand import DemandConfig, write_demand
+from .net2lanelet import convert_net
 from .networks import GENERATED_LICENCE, OSM_LICENCE, NetworkSpec, build_network
+from .osm import doc_to_osm
 from .perception import PerceptionParams
 from .simulate import DT_S, LateralParams, SimStats, run_simulation
 from .sumo import sumo_version
@@ -184,8 +190,6 @@ class SampleWorldConfig(StrictConfig):
 
     def network_draws(self, k: int) -> dict[str, float]:
         """The randomized fields' values for network ``k`` (uniform in each [min, max]; fixed by seed, k)."""
-        import numpy as np
-
         rng = np.random.default_rng([self.seed, k, NETWORK_DRAW_SALT])
         names = ("speed_factor_mean", "lane_offset_sigma_m", "lane_wander_m", "perception_noise_scale")
         u = rng.random(len(names))
@@ -270,8 +274,6 @@ def map_id_for(network: str) -> str:
 
 def _lane_km(index: Any) -> float:
     """Total length of the network's road lanes, km (sizes the demand)."""
-    import numpy as np
-
     total = 0.0
     way_len: dict[int, float] = {}
     for w in index.doc.ways:
@@ -287,9 +289,6 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
                      progress_cb: Any = None) -> NetworkResult:
     """Build, convert and simulate network ``k``; write its map and its ego logs under ``out_dir``."""
     out_dir = Path(out_dir).absolute()  # SUMO's tools run in work folders of their own
-    from .demand import DemandConfig, write_demand
-    from .net2lanelet import convert_net
-    from .osm import doc_to_osm
 
     work = out_dir / "networks" / spec.name
     work.mkdir(parents=True, exist_ok=True)
@@ -319,7 +318,6 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
     ids: list[str] = []
     paths: list[Path] = []
     writers: list[Any] = []
-    from ..ros2.writer import AutowareMcapWriter
 
     def make_writer(ego: int) -> Any:
         lid = log_id_for(spec.name, ego)
@@ -402,8 +400,6 @@ def generate_sample_world(out_dir: Path, config: SampleWorldConfig | None = None
     specs = config.networks()
     bar = None
     if progress:
-        from ..progress import progress_bar
-
         bar = progress_bar(total=round(config.duration_s / DT_S), unit="frame", desc="sample city")
     results: list[NetworkResult] = []
     try:

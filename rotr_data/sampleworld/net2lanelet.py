@@ -40,11 +40,13 @@ in :attr:`NetIndex.warnings` and left out; the logs keep going.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyproj
+import shapely
 
 from .osm import Lanelet, LaneletDoc, RegElem, Way, utm_epsg
 from .sumo import SumoError
@@ -127,8 +129,6 @@ def _offset(xy: np.ndarray, d: float) -> np.ndarray:
 def _valid_ring(xy: np.ndarray) -> np.ndarray:
     """A simple polygon ring (open, counter-clockwise) for a junction shape; SUMO's shapes of oddly angled
     junctions can self-intersect, and then their convex hull stands in."""
-    import shapely
-
     poly = shapely.Polygon(xy)
     if not poly.is_valid or poly.area <= 0:
         poly = shapely.convex_hull(shapely.MultiPoint(xy))
@@ -191,8 +191,6 @@ def _origin_of(net: object, fallback: tuple[float, float]) -> tuple[float, float
 
 def is_lefthand(path: Path) -> bool:
     """Whether the SUMO network at ``path`` is for left-hand traffic (``lefthand="true"`` on its root)."""
-    import re
-
     with open(path, "rb") as f:
         head = f.read(8192).decode("utf-8", errors="replace")
     m = re.search(r"<net\b[^>]*>", head)
@@ -201,7 +199,7 @@ def is_lefthand(path: Path) -> bool:
 
 def read_net(path: Path) -> object:
     """Parse a SUMO network with sumolib (internal lanes, signal programs); errors name the file."""
-    import sumolib
+    import sumolib  # local: sumolib is heavy
 
     try:
         return sumolib.net.readNet(str(path), withInternal=True, withPrograms=True, withPedestrianConnections=True)

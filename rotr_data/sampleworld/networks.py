@@ -81,7 +81,7 @@ def _strip_header(path: Path) -> None:
 
 def pbf_to_osm_xml(pbf: Path, out: Path) -> Path:
     """Convert an ``.osm.pbf`` extract to OSM XML with pyosmium (netconvert reads XML only)."""
-    import osmium
+    import osmium  # local: osmium (libosmium) is heavy and only OSM extracts need it
 
     out.unlink(missing_ok=True)
     try:

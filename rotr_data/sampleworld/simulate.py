@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -208,14 +209,12 @@ def run_simulation(
     Parked cars (``parked_car`` vehicles of :func:`.demand.write_parking`) are recorded like any vehicle and
     not counted by insertion metering.
     """
-    import os
-
     os.environ.update({k: v for k, v in tool_env().items() if k in ("SUMO_HOME", "PROJ_DATA", "PROJ_LIB")})
     with contextlib.redirect_stdout(io.StringIO()):
         # libsumo prints a warning when the installed pyarrow differs from the Arrow it was built with; that
         # Arrow serves only SUMO's own Parquet outputs, which rotr does not use.
-        import libsumo as ls
-    from libsumo import constants as tc
+        import libsumo as ls  # local: libsumo is heavy
+    from libsumo import constants as tc  # local: libsumo is heavy
 
     stats = SimStats()
     t_wall = time.perf_counter()

@@ -21,6 +21,8 @@ from functools import cache
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
+import pyproj
+
 from ..errors import RotrError
 
 
@@ -65,7 +67,7 @@ def sumo_home() -> Path:
     home = os.environ.get("SUMO_HOME")
     if not home:
         try:
-            import sumo  # the eclipse-sumo wheel
+            import sumo  # local: the eclipse-sumo wheel, optional where SUMO_HOME is set
         except ImportError as exc:  # pragma: no cover - a broken install
             raise SumoError("Eclipse SUMO is not installed: pip install eclipse-sumo") from exc
         home = sumo.SUMO_HOME
@@ -77,9 +79,7 @@ def sumo_home() -> Path:
 def sumo_version() -> str:
     """The SUMO release, e.g. ``1.28.0`` (recorded with every generated world)."""
     try:
-        from importlib.metadata import version
-
-        return version("eclipse-sumo")
+        return importlib_metadata.version("eclipse-sumo")
     except Exception:  # pragma: no cover - SUMO from another installer
         return "unknown"
 
@@ -89,8 +89,6 @@ def tool_env() -> dict[str, str]:
     env = dict(os.environ)
     env["SUMO_HOME"] = str(sumo_home())
     try:
-        import pyproj
-
         env.setdefault("PROJ_DATA", pyproj.datadir.get_data_dir())
         env.setdefault("PROJ_LIB", env["PROJ_DATA"])
     except Exception:  # pragma: no cover - pyproj is a hard dependency
