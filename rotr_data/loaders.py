@@ -192,12 +192,11 @@ class ShardSet:
                 return out
         return collate_numpy([self.sample(int(i)) for i in idx])
 
-    def _batch(self, idx: np.ndarray) -> dict[str, Any] | None:
-        """Columnar :meth:`batch`; None where a row needs the row-wise path."""
-        n_b = len(idx)
+    def _batch_groups(self, idx: np.ndarray) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
+        """(record batch views, batch positions, rows) of every requested row, grouped by record batch in order
+        of first use."""
         k_of = np.searchsorted(self.starts, idx, side="right") - 1
         local = idx - self.starts[k_of]
-        # (shard, record batch, row) of every requested row, grouped by record batch in order of first use.
         groups: list[tuple[dict[str, Any], np.ndarray, np.ndarray]] = []
         for k in np.unique(k_of).tolist():
             pos_k = np.flatnonzero(k_of == k)
@@ -206,6 +205,29 @@ class ShardSet:
             for b in np.unique(b_of).tolist():
                 pos = pos_k[b_of == b]
                 groups.append((sh.views(b), pos, local[pos] - int(sh.starts[b])))
+        return groups
+
+    def _batch_others(
+        self, o_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], n_b: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per sample the number of other agents, and their packed indices and states in sample order."""
+        counts = np.zeros(n_b, dtype=np.int64)
+        if not o_parts:
+            return counts, np.zeros(0, np.int64), np.zeros((0, 7), np.float32)
+        for pos, _, _, cnt in o_parts:
+            counts[pos] = cnt
+        o_index = np.concatenate([q[1] for q in o_parts]).view("<i4").astype(np.int64)
+        o_state = np.concatenate([q[2] for q in o_parts]).view("<f4").reshape(-1, 7) * self._inv_o
+        if len(o_parts) > 1 or (np.diff(o_parts[0][0]) < 0).any():  # rows out of order: sort by sample
+            owner = np.concatenate([np.repeat(q[0], q[3]) for q in o_parts])
+            order = np.argsort(owner, kind="stable")
+            o_index, o_state = o_index[order], o_state[order]
+        return counts, o_index, o_state
+
+    def _batch(self, idx: np.ndarray) -> dict[str, Any] | None:
+        """Columnar :meth:`batch`; None where a row needs the row-wise path."""
+        n_b = len(idx)
+        groups = self._batch_groups(idx)
         if self._dctx is None:
             self._dctx = zstandard.ZstdDecompressor()
         shape, nbytes = self._layers_shape, self._layers_bytes
@@ -255,19 +277,7 @@ class ShardSet:
         fixed["target_pix"] = fixed["target_pix"].astype(np.int64)
         fixed["future_cell"] = fixed["future_cell"].astype(np.int64)
         fixed["layers"] = layers
-        if o_parts:
-            counts = np.zeros(n_b, dtype=np.int64)
-            for pos, _, _, cnt in o_parts:
-                counts[pos] = cnt
-            o_index = np.concatenate([q[1] for q in o_parts]).view("<i4").astype(np.int64)
-            o_state = np.concatenate([q[2] for q in o_parts]).view("<f4").reshape(-1, 7) * self._inv_o
-            if len(o_parts) > 1 or (np.diff(o_parts[0][0]) < 0).any():  # rows out of order: sort by sample
-                owner = np.concatenate([np.repeat(q[0], q[3]) for q in o_parts])
-                order = np.argsort(owner, kind="stable")
-                o_index, o_state = o_index[order], o_state[order]
-        else:
-            counts = np.zeros(n_b, dtype=np.int64)
-            o_index, o_state = np.zeros(0, np.int64), np.zeros((0, 7), np.float32)
+        counts, o_index, o_state = self._batch_others(o_parts, n_b)
         n_pix = int(np.prod(shape))
         if (len(o_index) and (o_index.min() < 0 or o_index.max() >= n_pix)) or len(o_index) != len(o_state) or \
                 (fixed["target_pix"] >= n_pix // shape[0]).any() or (fixed["target_pix"] < -1).any():

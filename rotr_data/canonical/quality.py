@@ -132,6 +132,27 @@ def _mark_repeats(tid_all: np.ndarray, trank_all: np.ndarray, reason: np.ndarray
     mark(m, RejectReason.OUT_OF_ORDER, "timestamp earlier than a previous row of the same track")
 
 
+def _append_rejects(
+    rejects: Rejects, tracks: Tracks, bad: np.ndarray, reasons: list[str], detail: np.ndarray, *, source: str,
+    record: np.ndarray | None, input_order: np.ndarray | None,
+) -> None:
+    """Append the rows ``bad`` of ``tracks`` (in input order) to ``rejects`` with their reasons and details."""
+    row = bad if input_order is None else np.asarray(input_order)[bad]
+    rec = record[bad] if record is not None else np.char.add("row ", row.astype(str))
+    rejects.extend_columns(
+        {
+            "log_id": [rejects.log_id] * len(bad),
+            "table": ["tracks"] * len(bad),
+            "reason": reasons,
+            "detail": list(detail[bad]),
+            "source": [source] * len(bad),
+            "record": [str(r) for r in rec],
+            "timestamp_ns": [int(t) for t in tracks.timestamp_ns[bad]],
+            "track_id": [str(t) for t in tracks.track_id[bad]],
+        }
+    )
+
+
 def quarantine_tracks(
     tracks: Tracks, rejects: Rejects, *, source: str, record: np.ndarray | None = None,
     track_codes: np.ndarray | None = None, input_order: np.ndarray | None = None,
@@ -200,18 +221,6 @@ def quarantine_tracks(
             _mark_repeats(tid_all, _dense_rank(ts_all), reason, lambda: in_input_order(reason < 0), mark)
     bad = in_input_order(reason >= 0)
     if len(bad):
-        row = bad if input_order is None else np.asarray(input_order)[bad]
-        rec = record[bad] if record is not None else np.char.add("row ", row.astype(str))
-        rejects.extend_columns(
-            {
-                "log_id": [rejects.log_id] * len(bad),
-                "table": ["tracks"] * len(bad),
-                "reason": [codes[i].value for i in reason[bad]],
-                "detail": list(detail[bad]),
-                "source": [source] * len(bad),
-                "record": [str(r) for r in rec],
-                "timestamp_ns": [int(t) for t in tracks.timestamp_ns[bad]],
-                "track_id": [str(t) for t in tracks.track_id[bad]],
-            }
-        )
+        _append_rejects(rejects, tracks, bad, [codes[i].value for i in reason[bad]], detail, source=source,
+                        record=record, input_order=input_order)
     return tracks.take(np.flatnonzero(reason < 0)) if len(bad) else tracks
