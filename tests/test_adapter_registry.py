@@ -33,7 +33,6 @@ SAMPLE_SOURCE = {
 }
 """Shared sample folder -> the source type of every input in it."""
 
-NEUTRAL_MODULES = {"protocol", "registry", "kinematics", "derived_map", "av2_map", "womd_names"}
 """Helper modules of rotr_data/adapters that any adapter may import (they register no source)."""
 
 
@@ -74,7 +73,9 @@ def test_no_adapter_imports_another() -> None:
                     if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("rotr_data.adapters.")}
         imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
                      and n.module == "rotr_data.adapters" for a in n.names}
-        assert imported <= NEUTRAL_MODULES, f"{name} imports {sorted(imported - NEUTRAL_MODULES)}"
+        # Helper modules of one source (e.g. womd_map of waymo_motion) and the neutral ones are fine; another
+        # registered source is not.
+        assert not imported & adapters, f"{name} imports the adapters {sorted(imported & adapters)}"
 
 
 @pytest.mark.parametrize("sample", sorted(SAMPLE_SOURCE))
