@@ -284,7 +284,61 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
     rng = np.random.default_rng([seed, 0xE60])
     lat_rng = np.random.default_rng([seed, 0x1A7])
     edges = list(index.road_edges)
-    # Ego candidates: start on random edges, head for far ones; two spares in case an insertion fails.
+    egos = _insert_egos(ls, edges, n_egos, rng)
+    agents = _Agents()
+    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
+    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    tls_ids = sorted(set(index.signals.tls_id))
+    for t in tls_ids:
+        ls.trafficlight.subscribe(t, [tc.TL_RED_YELLOW_GREEN_STATE])
+    n_warm = round(warmup_s / DT_S)
+    n_rec = round(record_s / DT_S)
+    logs: list[EgoLog] = []
+    seeing = PerceptionGroup(perception, seed=seed, log_indices=[], dt_s=DT_S)  # the egos' (chosen below)
+    ego_set = set(egos)
+    metering = False
+    halted_sum = 0.0
+    for step in range(n_warm + n_rec):
+        ls.simulationStep()
+        _admit_departed(ls, stats, agents, metering=metering, ego_set=ego_set, veh_vars=veh_vars,
+                        ped_vars=ped_vars, lateral=lateral, lat_rng=lat_rng)
+        stats.teleports += ls.simulation.getStartingTeleportNumber()
+        stats.collisions += ls.simulation.getCollidingVehiclesNumber()
+        if step % 10 == 0:
+            _retarget(ls, egos, edges, rng)
+        if step < n_warm:
+            continue
+        if step == n_warm:
+            chosen = _pick_egos(ls, tc, egos, n_egos, rng, ego_spread_m) if ego_spread_m > 0 else \
+                [v for v in egos if v in set(ls.vehicle.getIDList())][:n_egos]
+            stats.egos_lost = n_egos - len(chosen)
+            egos[:] = chosen
+            _retarget(ls, egos, edges, rng)
+            for k, vid in enumerate(chosen):
+                logs.append(EgoLog(k, vid, make_writer(k), np.random.default_rng([seed, k, 0x0D0])))
+            # Ego k has its own stream (log index k), all egos in one call.
+            seeing = PerceptionGroup(perception, seed=seed, log_indices=list(range(len(chosen))), dt_s=DT_S)
+        st, halted = _ground_truth(ls, tc, stats, agents, lateral, step)
+        metering = halted > meter_halted_share
+        halted_sum += halted
+        k_rec = step - n_warm
+        stamp = start_stamp_ns + k_rec * round(DT_S * 1e9)
+        tstates = {t: r[tc.TL_RED_YELLOW_GREEN_STATE] for t, r in ls.trafficlight.getAllSubscriptionResults().items()}
+        _record_step(logs, agents, seeing, st, _signals_frame(index, tstates, stamp), (step + 1) * DT_S, stamp,
+                     ego_pos_sigma)
+        if progress_cb is not None and k_rec % 100 == 99:
+            progress_cb(100 * len(logs))
+    stats.sim_seconds = (n_warm + n_rec) * DT_S
+    stats.halted_share_mean = halted_sum / max(n_rec, 1)
+    stats.wall_seconds = time.perf_counter() - t_wall
+    stats.messages = sum(lg.messages for lg in logs)
+    stats.objects = sum(lg.objects for lg in logs)
+    stats.logs_written = len(logs)
+    return stats
+
+
+def _insert_egos(ls: Any, edges: list[str], n_egos: int, rng: np.random.Generator) -> list[str]:
+    """Ego candidates: start on random edges, head for far ones; two spares in case an insertion fails."""
     egos: list[str] = []
     for k in range(n_egos + 2):
         for _ in range(50):
@@ -299,139 +353,113 @@ def _run(ls: Any, tc: Any, stats: SimStats, t_wall: float, *, index: NetIndex, s
                 break
     if not egos:
         raise SumoError("no route for an ego vehicle in the network")
-    agents = _Agents()
-    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION]
-    ped_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
-    tls_ids = sorted(set(index.signals.tls_id))
-    for t in tls_ids:
-        ls.trafficlight.subscribe(t, [tc.TL_RED_YELLOW_GREEN_STATE])
-    n_warm = round(warmup_s / DT_S)
-    n_rec = round(record_s / DT_S)
-    logs: list[EgoLog] = []
-    seeing = PerceptionGroup(perception, seed=seed, log_indices=[], dt_s=DT_S)  # the egos' (chosen below)
-    ego_set = set(egos)
-    metering = False
-    halted_sum = 0.0
+    return egos
 
-    def retarget() -> None:
-        for vid in egos:
-            try:
-                ri = ls.vehicle.getRouteIndex(vid)
-                route = ls.vehicle.getRoute(vid)
-            except Exception:
-                continue
-            if ri >= 0 and len(route) - ri <= 3:
-                for _ in range(20):
-                    dest = edges[int(rng.integers(len(edges)))]
-                    try:
-                        ls.vehicle.changeTarget(vid, dest)
-                    except Exception:
-                        continue
-                    if len(ls.vehicle.getRoute(vid)) - ls.vehicle.getRouteIndex(vid) > 4:
-                        break
 
-    for step in range(n_warm + n_rec):
-        ls.simulationStep()
-        for v in ls.simulation.getDepartedIDList():
-            if metering and v not in ego_set:
-                ls.vehicle.remove(v)
-                stats.metered_trips += 1
-                continue
-            ls.vehicle.subscribe(v, veh_vars)
-            tid = ls.vehicle.getTypeID(v)
-            width = _TYPES.get(tid.split("@")[0], _TYPES["car"])[2]
-            stats.parked_vehicles += tid == PARKED_TYPE
-            agents.add(v, tid, False, (0.0,) * 7 if tid == PARKED_TYPE else lateral.draw(lat_rng, width))
-        for p in ls.simulation.getDepartedPersonIDList():
-            ls.person.subscribe(p, ped_vars)
-            agents.add(p, "", True)
-        stats.teleports += ls.simulation.getStartingTeleportNumber()
-        stats.collisions += ls.simulation.getCollidingVehiclesNumber()
-        if step % 10 == 0:
-            retarget()
-        if step < n_warm:
+def _retarget(ls: Any, egos: list[str], edges: list[str], rng: np.random.Generator) -> None:
+    """A new random destination for each ego close to the end of its route, so that it never arrives."""
+    for vid in egos:
+        try:
+            ri = ls.vehicle.getRouteIndex(vid)
+            route = ls.vehicle.getRoute(vid)
+        except Exception:
             continue
-        if step == n_warm:
-            chosen = _pick_egos(ls, tc, egos, n_egos, rng, ego_spread_m) if ego_spread_m > 0 else \
-                [v for v in egos if v in set(ls.vehicle.getIDList())][:n_egos]
-            stats.egos_lost = n_egos - len(chosen)
-            egos[:] = chosen
-            retarget()
-            for k, vid in enumerate(chosen):
-                logs.append(EgoLog(k, vid, make_writer(k), np.random.default_rng([seed, k, 0x0D0])))
-            # Ego k has its own stream (log index k), all egos in one call.
-            seeing = PerceptionGroup(perception, seed=seed, log_indices=list(range(len(chosen))), dt_s=DT_S)
-        vres = ls.vehicle.getAllSubscriptionResults()
-        pres = ls.person.getAllSubscriptionResults()
-        stats.max_vehicles = max(stats.max_vehicles, len(vres))
-        ids = list(vres) + list(pres)
-        n = len(ids)
-        slot = np.fromiter((agents.slot[i] for i in ids), dtype=np.int64, count=n)
-        pos = np.array([d[tc.VAR_POSITION] for d in vres.values()] + [d[tc.VAR_POSITION] for d in pres.values()],
-                       dtype=np.float64).reshape(n, 2)
-        ang = np.fromiter((d[tc.VAR_ANGLE] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
-        spd = np.fromiter((d[tc.VAR_SPEED] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
-        n_veh = len(vres)
-        parked_all, lat_all = agents.arrays()
-        parked = parked_all[slot[:n_veh]]
-        halted = float((spd[:n_veh][~parked] < 0.1).mean()) if (~parked).any() else 0.0
-        metering = halted > meter_halted_share
-        if step >= n_warm:
-            halted_sum += halted
-        acc = np.zeros(n)
-        acc[: len(vres)] = np.fromiter((d[tc.VAR_ACCELERATION] for d in vres.values()), dtype=np.float64,
-                                       count=len(vres))
-        yaw = _yaw_from_angle(ang)
-        lab = np.asarray(agents.label, dtype=np.uint8)[slot]
-        dims = np.asarray(agents.dims, dtype=np.float64)[slot]
-        # SUMO positions a vehicle by its front bumper; perception reports box centres.
-        is_veh = np.arange(n) < len(vres)
-        pos[is_veh] -= 0.5 * dims[is_veh, :1] * np.stack([np.cos(yaw[is_veh]), np.sin(yaw[is_veh])], 1)
-        if lateral.offset_sigma_m > 0 or lateral.wander_m > 0:
-            off = lateral_offsets(lat_all[slot[:n_veh]], (step + 1) * DT_S)
-            pos[:n_veh] += off[:, None] * np.stack([-np.sin(yaw[:n_veh]), np.cos(yaw[:n_veh])], 1)
-        prev = np.array([agents.prev_yaw.get(int(s), np.nan) for s in slot])
-        dyaw = np.arctan2(np.sin(yaw - prev), np.cos(yaw - prev))
-        raw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
-        # SUMO's heading turns in steps at the vertices of lane shapes; the yaw rate is low-passed (0.5 s) so
-        # that a vertex is not a spike of lateral acceleration.
-        prev_rate = np.array([agents.prev_rate.get(int(s), 0.0) for s in slot])
-        yaw_rate = prev_rate + (DT_S / 0.5) * (raw_rate - prev_rate)
-        agents.prev_yaw = dict(zip(slot.tolist(), yaw.tolist()))
-        agents.prev_rate = dict(zip(slot.tolist(), yaw_rate.tolist()))
-        st = AgentState(slot=slot, xy=pos, yaw=yaw, speed=spd, accel=acc, yaw_rate=yaw_rate,
-                        lat_accel=spd * yaw_rate, label=lab, dims=dims,
-                        agent_id=np.asarray(agents.agent_id, dtype=np.int64)[slot])
-        k_rec = step - n_warm
-        stamp = start_stamp_ns + k_rec * round(DT_S * 1e9)
-        tstates = {t: r[tc.TL_RED_YELLOW_GREEN_STATE] for t, r in ls.trafficlight.getAllSubscriptionResults().items()}
-        sig = _signals_frame(index, tstates, stamp)
-        row_of = {int(s): i for i, s in enumerate(slot.tolist())}
-        here: list[tuple[EgoLog, int, int]] = []  # (log, its ego's row, its ego's slot)
-        for lg in logs:
-            es = agents.slot.get(lg.vehicle_id)
-            i = row_of.get(es, -1) if es is not None else -1
-            if i >= 0:  # else the ego has left (counted when the log closes short)
-                here.append((lg, i, es))  # type: ignore[arg-type]
-        rows = np.array([i for _, i, _ in here], dtype=np.int64)
-        frames = seeing.observe(st, np.array([lg.index for lg, _, _ in here], dtype=np.int64), pos[rows],
-                                np.array([es for _, _, es in here], dtype=np.int64), (step + 1) * DT_S, stamp) \
-            if here else []
-        for (lg, i, _), frame in zip(here, frames):
-            odo = _odometry(pos[i], float(yaw[i]), float(spd[i]), float(yaw_rate[i]), lg.odo_rng, ego_pos_sigma,
-                            stamp)
-            lg.objects += len(frame)
-            lg.messages += 3
-            if lg.writer is not None:
-                lg.writer.write_objects(frame)
-                lg.writer.write_signals(sig)
-                lg.writer.write_odometry(odo)
-        if progress_cb is not None and k_rec % 100 == 99:
-            progress_cb(100 * len(logs))
-    stats.sim_seconds = (n_warm + n_rec) * DT_S
-    stats.halted_share_mean = halted_sum / max(n_rec, 1)
-    stats.wall_seconds = time.perf_counter() - t_wall
-    stats.messages = sum(lg.messages for lg in logs)
-    stats.objects = sum(lg.objects for lg in logs)
-    stats.logs_written = len(logs)
-    return stats
+        if ri >= 0 and len(route) - ri <= 3:
+            for _ in range(20):
+                dest = edges[int(rng.integers(len(edges)))]
+                try:
+                    ls.vehicle.changeTarget(vid, dest)
+                except Exception:
+                    continue
+                if len(ls.vehicle.getRoute(vid)) - ls.vehicle.getRouteIndex(vid) > 4:
+                    break
+
+
+def _admit_departed(ls: Any, stats: SimStats, agents: _Agents, *, metering: bool, ego_set: set[str],
+                    veh_vars: list[int], ped_vars: list[int], lateral: LateralParams,
+                    lat_rng: np.random.Generator) -> None:
+    """Subscribe to the agents that departed this step (a metered trip is removed instead)."""
+    for v in ls.simulation.getDepartedIDList():
+        if metering and v not in ego_set:
+            ls.vehicle.remove(v)
+            stats.metered_trips += 1
+            continue
+        ls.vehicle.subscribe(v, veh_vars)
+        tid = ls.vehicle.getTypeID(v)
+        width = _TYPES.get(tid.split("@")[0], _TYPES["car"])[2]
+        stats.parked_vehicles += tid == PARKED_TYPE
+        agents.add(v, tid, False, (0.0,) * 7 if tid == PARKED_TYPE else lateral.draw(lat_rng, width))
+    for p in ls.simulation.getDepartedPersonIDList():
+        ls.person.subscribe(p, ped_vars)
+        agents.add(p, "", True)
+
+
+def _ground_truth(ls: Any, tc: Any, stats: SimStats, agents: _Agents, lateral: LateralParams,
+                  step: int) -> tuple[AgentState, float]:
+    """The agents' state at this step (box centres, lateral offsets, low-passed yaw rates), and the share of
+    the vehicles that stand."""
+    vres = ls.vehicle.getAllSubscriptionResults()
+    pres = ls.person.getAllSubscriptionResults()
+    stats.max_vehicles = max(stats.max_vehicles, len(vres))
+    ids = list(vres) + list(pres)
+    n = len(ids)
+    slot = np.fromiter((agents.slot[i] for i in ids), dtype=np.int64, count=n)
+    pos = np.array([d[tc.VAR_POSITION] for d in vres.values()] + [d[tc.VAR_POSITION] for d in pres.values()],
+                   dtype=np.float64).reshape(n, 2)
+    ang = np.fromiter((d[tc.VAR_ANGLE] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
+    spd = np.fromiter((d[tc.VAR_SPEED] for d in (*vres.values(), *pres.values())), dtype=np.float64, count=n)
+    n_veh = len(vres)
+    parked_all, lat_all = agents.arrays()
+    parked = parked_all[slot[:n_veh]]
+    halted = float((spd[:n_veh][~parked] < 0.1).mean()) if (~parked).any() else 0.0
+    acc = np.zeros(n)
+    acc[: len(vres)] = np.fromiter((d[tc.VAR_ACCELERATION] for d in vres.values()), dtype=np.float64,
+                                   count=len(vres))
+    yaw = _yaw_from_angle(ang)
+    lab = np.asarray(agents.label, dtype=np.uint8)[slot]
+    dims = np.asarray(agents.dims, dtype=np.float64)[slot]
+    # SUMO positions a vehicle by its front bumper; perception reports box centres.
+    is_veh = np.arange(n) < len(vres)
+    pos[is_veh] -= 0.5 * dims[is_veh, :1] * np.stack([np.cos(yaw[is_veh]), np.sin(yaw[is_veh])], 1)
+    if lateral.offset_sigma_m > 0 or lateral.wander_m > 0:
+        off = lateral_offsets(lat_all[slot[:n_veh]], (step + 1) * DT_S)
+        pos[:n_veh] += off[:, None] * np.stack([-np.sin(yaw[:n_veh]), np.cos(yaw[:n_veh])], 1)
+    prev = np.array([agents.prev_yaw.get(int(s), np.nan) for s in slot])
+    dyaw = np.arctan2(np.sin(yaw - prev), np.cos(yaw - prev))
+    raw_rate = np.where(np.isfinite(dyaw), dyaw / DT_S, 0.0)
+    # SUMO's heading turns in steps at the vertices of lane shapes; the yaw rate is low-passed (0.5 s) so
+    # that a vertex is not a spike of lateral acceleration.
+    prev_rate = np.array([agents.prev_rate.get(int(s), 0.0) for s in slot])
+    yaw_rate = prev_rate + (DT_S / 0.5) * (raw_rate - prev_rate)
+    agents.prev_yaw = dict(zip(slot.tolist(), yaw.tolist()))
+    agents.prev_rate = dict(zip(slot.tolist(), yaw_rate.tolist()))
+    st = AgentState(slot=slot, xy=pos, yaw=yaw, speed=spd, accel=acc, yaw_rate=yaw_rate,
+                    lat_accel=spd * yaw_rate, label=lab, dims=dims,
+                    agent_id=np.asarray(agents.agent_id, dtype=np.int64)[slot])
+    return st, halted
+
+
+def _record_step(logs: list[EgoLog], agents: _Agents, seeing: PerceptionGroup, st: AgentState,
+                 sig: TrafficSignalsFrame, t_s: float, stamp: int, ego_pos_sigma: float) -> None:
+    """Each present ego's objects (its perception), the signals and its odometry, into its log."""
+    pos, yaw, spd, yaw_rate = st.xy, st.yaw, st.speed, st.yaw_rate
+    row_of = {int(s): i for i, s in enumerate(st.slot.tolist())}
+    here: list[tuple[EgoLog, int, int]] = []  # (log, its ego's row, its ego's slot)
+    for lg in logs:
+        es = agents.slot.get(lg.vehicle_id)
+        i = row_of.get(es, -1) if es is not None else -1
+        if i >= 0:  # else the ego has left (counted when the log closes short)
+            here.append((lg, i, es))  # type: ignore[arg-type]
+    rows = np.array([i for _, i, _ in here], dtype=np.int64)
+    frames = seeing.observe(st, np.array([lg.index for lg, _, _ in here], dtype=np.int64), pos[rows],
+                            np.array([es for _, _, es in here], dtype=np.int64), t_s, stamp) \
+        if here else []
+    for (lg, i, _), frame in zip(here, frames):
+        odo = _odometry(pos[i], float(yaw[i]), float(spd[i]), float(yaw_rate[i]), lg.odo_rng, ego_pos_sigma,
+                        stamp)
+        lg.objects += len(frame)
+        lg.messages += 3
+        if lg.writer is not None:
+            lg.writer.write_objects(frame)
+            lg.writer.write_signals(sig)
+            lg.writer.write_odometry(odo)
