@@ -185,10 +185,26 @@ class PerceptionGroup:
         """The ObjectsFrame of each ego in ``egos`` (A,) (indices into ``log_indices``; egos not listed do not
         advance), at ``ego_xy`` (A, 2) m with agent slots ``ego_slot`` (A,)
         (:class:`Perception` is the one-ego view)."""
-        p = self.p
         egos = np.asarray(egos, dtype=np.int64)
         if len(st.slot):
             self._grow(int(st.slot.max()) + 1)
+        visible, d, sm, acc_f, gen = self._advance(st, egos, ego_xy, ego_slot, t)
+        # Every visible (ego, object) pair, ego by ego, objects in agent order (a single ego's row order).
+        ri, idx = np.nonzero(visible)
+        er = egos[ri]
+        dk = d[ri, idx]
+        nz = sm[ri, idx, 1] / self.smooth_sd
+        dims = st.dims[idx] * self.dim_scale[er, st.slot[idx]]
+        rows = self._motion(st, idx, dk, nz, acc_f[ri, idx], dims)
+        rows.update(self._appearance(st, er, idx, gen[ri, idx], dk, nz, dims))
+        return _split_by_ego(rows, ri, len(egos), stamp_ns)
+
+    def _advance(self, st: AgentState, egos: np.ndarray, ego_xy: np.ndarray, ego_slot: np.ndarray,
+                 t: float) -> tuple[np.ndarray, ...]:
+        """One step of every listed ego's perception state over the agents (noise, smoothing, acceleration
+        low-pass, dropouts, new track incarnations and their classes); (visible (A, N), distance (A, N) m,
+        smoothed noise (A, N, 2, 7), filtered acceleration (A, N, 2), incarnation (A, N))."""
+        p = self.p
         slot = st.slot
         n = len(slot)
         na = len(egos)
@@ -228,19 +244,18 @@ class PerceptionGroup:
         for r in np.flatnonzero(new.any(axis=1)).tolist():
             self._draw_classes(int(egos[r]), slot[new[r]], st.label[new[r]])
         self.seen[ix] = visible
-        # Every visible (ego, object) pair, ego by ego, objects in agent order (a single ego's row order).
-        ri, idx = np.nonzero(visible)
-        er = egos[ri]
+        return visible, d, sm, acc_f, gen
+
+    def _motion(self, st: AgentState, idx: np.ndarray, dk: np.ndarray, nz: np.ndarray, acc_rows: np.ndarray,
+                dims: np.ndarray) -> dict[str, np.ndarray]:
+        """The noisy pose, twist and acceleration (with their covariances) of the visible pairs (K,): agent
+        rows ``idx``, distances ``dk`` m, unit noise ``nz`` (K, 7), filtered accelerations ``acc_rows``."""
+        p = self.p
         k = len(idx)
-        sl = slot[idx]
-        dk = d[ri, idx]
-        nz = sm[ri, idx, 1] / self.smooth_sd
         sp = p.pos_sigma + p.pos_sigma_per_m * dk
         sv = p.vel_sigma + p.vel_sigma_per_m * dk
         sa = p.acc_sigma + p.acc_sigma_per_m * dk
         sy = p.yaw_sigma + p.yaw_sigma_per_m * dk
-        lab = st.label[idx]
-        dims = st.dims[idx] * self.dim_scale[er, sl]
         pos = np.zeros((k, 3))
         pos[:, :2] = st.xy[idx] + nz[:, :2] * sp[:, None]
         pos[:, 2] = 0.5 * dims[:, 2]
@@ -267,15 +282,27 @@ class PerceptionGroup:
         twist_cov[:, 5, 5] = sy**2
         acc = np.zeros((k, 3))
         moving = speed > 0.05
-        acc_rows = acc_f[ri, idx]
         acc[:, 0] = (acc_rows[:, 0] + nz[:, 5] * sa) * moving
         acc[:, 1] = acc_rows[:, 1] * moving
         acc_cov = np.zeros((k, 6, 6))
         acc_cov[:, 0, 0] = acc_cov[:, 1, 1] = sa**2
         acc_cov[:, 2, 2] = 0.01
         acc_cov[:, 3, 3] = acc_cov[:, 4, 4] = acc_cov[:, 5, 5] = 1e-3
+        return {"position": pos, "orientation": orient, "pose_cov": pose_cov, "twist_linear": tw,
+                "twist_angular": twa, "twist_cov": twist_cov, "accel_linear": acc,
+                "accel_angular": np.zeros((k, 3)), "accel_cov": acc_cov, "is_stationary": speed < 0.1,
+                "dimensions": dims}
+
+    def _appearance(self, st: AgentState, er: np.ndarray, idx: np.ndarray, gen_rows: np.ndarray,
+                    dk: np.ndarray, nz: np.ndarray, dims: np.ndarray) -> dict[str, np.ndarray]:
+        """The track identity (UUID of the incarnation), classes, shape and existence of the visible pairs:
+        egos ``er`` (K,), agent rows ``idx``, incarnations ``gen_rows``. Offsets arrays have K + 1 entries."""
+        p = self.p
+        k = len(idx)
+        sl = st.slot[idx]
+        lab = st.label[idx]
         base = (self.salt[er] << np.uint64(20)) ^ (st.agent_id[idx].astype(np.uint64) << np.uint64(24)) ^ \
-            gen[ri, idx].astype(np.uint64)
+            gen_rows.astype(np.uint64)
         h1 = _splitmix(base)
         h2 = _splitmix(h1 ^ np.uint64(0x5851F42D4C957F2D))
         uu = np.stack([h1, h2], axis=1).astype("<u8").view(np.uint8).reshape(k, 16).copy()
@@ -285,11 +312,8 @@ class PerceptionGroup:
         offs = np.zeros(k + 1, dtype=np.int64)
         np.cumsum(ncls, out=offs[1:])
         sel = np.arange(3)[None, :] < ncls[:, None]
-        cls_label = self.cls_label[er, sl][sel]
-        cls_prob = self.cls_prob[er, sl][sel]
         is_ped = lab == PEDESTRIAN
         poly = (lab == BUS) | (lab == TRUCK)
-        shape = np.where(is_ped, 1, np.where(poly, 2, 0)).astype(np.uint8)
         fo = np.zeros(k + 1, dtype=np.int64)
         np.cumsum(np.where(poly, 4, 0), out=fo[1:])
         hl, hw = 0.5 * dims[poly, 0], 0.5 * dims[poly, 1]
@@ -299,26 +323,34 @@ class PerceptionGroup:
         footprint = np.zeros((4 * len(hl), 3), dtype=np.float32)
         footprint[:, :2] = fp.reshape(-1, 2)
         exist = np.clip(0.97 - 0.25 * dk / p.sensor_range_m - 0.05 * nz[:, 0] ** 2, 0.3, 1.0).astype(np.float32)
-        avail = np.where(is_ped, 1, 2).astype(np.uint8)
-        stationary = speed < 0.1
-        accel_angular = np.zeros((k, 3))
-        rows = np.zeros(na + 1, dtype=np.int64)
-        np.cumsum(np.bincount(ri, minlength=na), out=rows[1:])
-        frames = []
-        for r in range(na):
-            i0, i1 = int(rows[r]), int(rows[r + 1])
-            c0, c1 = int(offs[i0]), int(offs[i1])
-            f0, f1 = int(fo[i0]), int(fo[i1])
-            frames.append(ObjectsFrame(
-                stamp_ns=stamp_ns, frame_id="map", uuid=uu[i0:i1], existence_prob=exist[i0:i1],
-                class_offsets=offs[i0:i1 + 1] - c0, class_label=cls_label[c0:c1], class_prob=cls_prob[c0:c1],
-                position=pos[i0:i1], orientation=orient[i0:i1], pose_cov=pose_cov[i0:i1],
-                orientation_availability=avail[i0:i1], twist_linear=tw[i0:i1], twist_angular=twa[i0:i1],
-                twist_cov=twist_cov[i0:i1], accel_linear=acc[i0:i1], accel_angular=accel_angular[i0:i1],
-                accel_cov=acc_cov[i0:i1], is_stationary=stationary[i0:i1], shape_type=shape[i0:i1],
-                footprint_offsets=fo[i0:i1 + 1] - f0, footprint=footprint[f0:f1], dimensions=dims[i0:i1],
-            ))
-        return frames
+        return {"uuid": uu, "existence_prob": exist, "class_offsets": offs,
+                "class_label": self.cls_label[er, sl][sel], "class_prob": self.cls_prob[er, sl][sel],
+                "orientation_availability": np.where(is_ped, 1, 2).astype(np.uint8),
+                "shape_type": np.where(is_ped, 1, np.where(poly, 2, 0)).astype(np.uint8),
+                "footprint_offsets": fo, "footprint": footprint}
+
+
+_OFFSETS = {"class_offsets": ("class_label", "class_prob"), "footprint_offsets": ("footprint",)}
+"""Offsets arrays (K + 1) of the visible pairs -> the flat arrays they index."""
+
+
+def _split_by_ego(rows: dict[str, np.ndarray], ri: np.ndarray, na: int, stamp_ns: int) -> list[ObjectsFrame]:
+    """One ObjectsFrame per ego from the arrays of the visible pairs (K rows, ego by ego; ego rows ``ri``)."""
+    bounds = np.zeros(na + 1, dtype=np.int64)
+    np.cumsum(np.bincount(ri, minlength=na), out=bounds[1:])
+    flat = {name for names in _OFFSETS.values() for name in names}
+    frames = []
+    for r in range(na):
+        i0, i1 = int(bounds[r]), int(bounds[r + 1])
+        cols = {name: a[i0:i1] for name, a in rows.items() if name not in flat and name not in _OFFSETS}
+        for off_name, names in _OFFSETS.items():
+            off = rows[off_name]
+            o0, o1 = int(off[i0]), int(off[i1])
+            cols[off_name] = off[i0:i1 + 1] - o0
+            for name in names:
+                cols[name] = rows[name][o0:o1]
+        frames.append(ObjectsFrame(stamp_ns=stamp_ns, frame_id="map", **cols))
+    return frames
 
 
 __all__ = ["CAR", "AgentState", "Perception", "PerceptionGroup", "PerceptionParams"]
