@@ -31,7 +31,7 @@ from ..errors import ConfigError
 from ..progress import progress_bar
 from ..ros2.writer import AutowareMcapWriter
 from .demand import DemandConfig, write_demand
-from .net2lanelet import convert_net
+from .net2lanelet import NetIndex, convert_net
 from .networks import GENERATED_LICENCE, OSM_LICENCE, NetworkSpec, build_network
 from .osm import doc_to_osm
 from .perception import PerceptionParams
@@ -300,12 +300,7 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
     licence = spec.licence or config_licence(spec)
     start_hour = (6.5 + 1.7 * k) % 24.0
     draws = config.network_draws(k)
-    dcfg = DemandConfig(vehicles_per_lane_km_h=config.vehicles_per_lane_km_h, peak_factor=config.peak_factor,
-                        start_hour=start_hour, bicycle_share=config.bicycle_share,
-                        pedestrians_per_vehicle=config.pedestrians_per_vehicle,
-                        parking_edge_share=config.parking_edge_share, parking_occupancy=config.parking_occupancy,
-                        parking_turnover=config.parking_turnover, speed_factor_mean=draws["speed_factor_mean"],
-                        speed_factor_dev=config.speed_factor_dev)
+    dcfg = _demand_config(config, start_hour, draws)
     base = config.perception_params()
     scale = draws["perception_noise_scale"]
     perception = dataclasses.replace(base, **{n: getattr(base, n) * scale for n in PERCEPTION_SIGMAS})
@@ -315,43 +310,67 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
                           duration_s=config.warmup_s + record_s, config=dcfg)
     # The first recorded message is at start_hour + warm-up on day k.
     start_ns = BASE_STAMP_NS + k * DAY_NS + round((start_hour * 3600.0 + config.warmup_s) * 1e9)
-    ids: list[str] = []
-    paths: list[Path] = []
-    writers: list[Any] = []
-
-    def make_writer(ego: int) -> Any:
-        lid = log_id_for(spec.name, ego)
-        path = out_dir / "logs" / f"{lid}.mcap"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        w = AutowareMcapWriter(path, legacy=config.legacy_autoware, metadata={
-            "log_id": lid, "map_id": map_id_for(spec.name), "licence": licence,
-            "provenance": f"rotr sample city seed={config.seed} network={spec.name} (SUMO {sumo_version()})",
-            "ego": str(ego),
-        })
-        ids.append(lid)
-        paths.append(path)
-        writers.append(w)
-        return w
-
+    logs = _LogWriters(config, spec, out_dir, licence)
     try:
         stats: SimStats = run_simulation(
             net=net, routes=routes, index=index, seed=config.seed * 7 + k, n_egos=config.egos_per_network,
             warmup_s=config.warmup_s, record_s=record_s, start_stamp_ns=start_ns,
-            perception=perception, ego_pos_sigma=config.ego_pos_sigma, make_writer=make_writer,
+            perception=perception, ego_pos_sigma=config.ego_pos_sigma, make_writer=logs.make_writer,
             progress_cb=progress_cb, meter_halted_share=config.meter_halted_share,
             ego_spread_m=config.ego_spread_m, lateral=lateral,
         )
-        for w in writers:
+        for w in logs.writers:
             # The map goes after the messages: a recording cut short loses the (re-obtainable) map, not the
             # messages before the cut.
             w.attach_map(map_path.name, osm, start_ns)
             w.close()
     except BaseException:
-        for w in writers:
+        for w in logs.writers:
             w.abort()
         raise
     finally:
         shutil.rmtree(work / "demand", ignore_errors=True)
+    return _network_result(spec, index, stats, draws, map_path=map_path, logs=logs, licence=licence)
+
+
+def _demand_config(config: SampleWorldConfig, start_hour: float, draws: dict[str, float]) -> DemandConfig:
+    """The traffic demand of one network, from the world's config and the network's draws."""
+    return DemandConfig(vehicles_per_lane_km_h=config.vehicles_per_lane_km_h, peak_factor=config.peak_factor,
+                        start_hour=start_hour, bicycle_share=config.bicycle_share,
+                        pedestrians_per_vehicle=config.pedestrians_per_vehicle,
+                        parking_edge_share=config.parking_edge_share, parking_occupancy=config.parking_occupancy,
+                        parking_turnover=config.parking_turnover, speed_factor_mean=draws["speed_factor_mean"],
+                        speed_factor_dev=config.speed_factor_dev)
+
+
+class _LogWriters:
+    """The MCAP writers of one network's ego logs, opened as the simulation asks for them."""
+
+    def __init__(self, config: SampleWorldConfig, spec: NetworkSpec, out_dir: Path, licence: str) -> None:
+        self.config, self.spec, self.out_dir, self.licence = config, spec, out_dir, licence
+        self.ids: list[str] = []
+        self.paths: list[Path] = []
+        self.writers: list[Any] = []
+
+    def make_writer(self, ego: int) -> Any:
+        lid = log_id_for(self.spec.name, ego)
+        path = self.out_dir / "logs" / f"{lid}.mcap"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        w = AutowareMcapWriter(path, legacy=self.config.legacy_autoware, metadata={
+            "log_id": lid, "map_id": map_id_for(self.spec.name), "licence": self.licence,
+            "provenance": f"rotr sample city seed={self.config.seed} network={self.spec.name} "
+                          f"(SUMO {sumo_version()})",
+            "ego": str(ego),
+        })
+        self.ids.append(lid)
+        self.paths.append(path)
+        self.writers.append(w)
+        return w
+
+
+def _network_result(spec: NetworkSpec, index: NetIndex, stats: SimStats, draws: dict[str, float], *,
+                    map_path: Path, logs: _LogWriters, licence: str) -> NetworkResult:
+    """What a simulated network reports: its map, logs, controls, simulation counts and warnings."""
     controls: dict[str, int] = {}
     for c in index.intersections.values():
         controls[c] = controls.get(c, 0) + 1
@@ -359,7 +378,7 @@ def simulate_network(config: SampleWorldConfig, k: int, spec: NetworkSpec, out_d
     if stats.egos_lost:
         warnings.append(f"{stats.egos_lost} ego(s) could not enter network {spec.name}; fewer logs")
     return NetworkResult(
-        name=spec.name, map_path=map_path, map_id=map_id_for(spec.name), log_paths=paths, log_ids=ids,
+        name=spec.name, map_path=map_path, map_id=map_id_for(spec.name), log_paths=logs.paths, log_ids=logs.ids,
         licence=licence, n_intersections=len(index.intersections), intersection_controls=dict(sorted(controls.items())),
         n_signal_groups=len(index.signals.group_id),
         stats={"sim_seconds": stats.sim_seconds, "wall_seconds": round(stats.wall_seconds, 3),
