@@ -241,65 +241,16 @@ def scan_mcap(data: bytes, *, decode_chunks: bool = True) -> Scan:
             o = body_end
             continue
         if op == OP_CHUNK:
-            try:
-                start, end, usize, crc = struct.unpack_from("<QQQI", data, o + 9)
-                comp, q = _str(mv, o + 9 + 28)
-                (clen,) = struct.unpack_from("<Q", data, q)
-                q += 8
-            except (struct.error, ValueError, UnicodeDecodeError) as exc:
-                if body_end > n:
-                    scan.truncated_at, scan.error = o, "file ends inside a chunk header"
-                else:
-                    scan.truncated_at, scan.error = o, f"corrupt chunk header at byte {o}: {exc}"
+            stop, pending_loss = _scan_chunk(scan, p, data, mv, o, body_end)
+            if stop:
                 break
-            if body_end <= n and q + clen != body_end:
-                scan.truncated_at = o
-                scan.error = f"corrupt chunk header at byte {o}: records length {clen} does not fit the chunk"
-                break
-            cut = body_end > n
-            payload = mv[q : min(q + clen, n)]
-            reason = ""
-            try:
-                raw, complete = _decompress(comp, payload, usize)
-            except ValueError as exc:
-                raw, complete, reason = b"", False, str(exc)
-            if complete and crc and zlib.crc32(raw) != crc:
-                raw, complete, reason = b"", False, f"chunk CRC mismatch (stored {crc:08x}, computed " \
-                                                      f"{zlib.crc32(raw):08x})"
-            got, bad = p.inner(raw, complete=complete)
-            if bad:
-                complete, reason = False, bad
-            if cut or not complete:
-                if not reason:
-                    reason = "file ends inside this chunk" if cut else "chunk does not decompress"
-                loss = ChunkLoss(o, start, end, None, got, reason)
-                scan.losses.append(loss)
-                if cut:
-                    scan.truncated_at = o
-                    scan.error = f"file ends inside the chunk at byte {o} (chunk needs {body_end - n} more bytes)"
-                    break
-                pending_loss = loss
-                loss.exact_lost = 0
-            else:
-                pending_loss = None
             o = body_end
             continue
         if body_end > n:
-            scan.truncated_at, scan.error = o, f"file ends inside a record (opcode 0x{op:02x}) at byte {o}"
-            if op == OP_ATTACHMENT:
-                try:
-                    scan.cut_attachment, _ = _str(mv[: n], o + 9 + 16)
-                except (struct.error, ValueError, UnicodeDecodeError):
-                    scan.cut_attachment = "?"
+            _record_cut(scan, mv, o, op)
             break
         if op == OP_MESSAGE_INDEX and pending_loss is not None:
-            try:
-                (rl,) = struct.unpack_from("<I", data, o + 9 + 2)
-            except struct.error:
-                rl = 0
-            assert pending_loss.exact_lost is not None
-            # records: (log_time u64, offset u64) per message of this channel in the chunk.
-            pending_loss.exact_lost += min(rl, max(ln - 6, 0)) // 16
+            _count_lost(pending_loss, data, o, ln)
         else:
             if op == OP_DATA_END:
                 scan.data_complete = True
@@ -314,6 +265,76 @@ def scan_mcap(data: bytes, *, decode_chunks: bool = True) -> Scan:
         if loss.exact_lost is not None:
             loss.exact_lost = max(loss.exact_lost - loss.recovered, 0)
     return scan
+
+
+def _scan_chunk(scan: Scan, p: _Parser, data: bytes, mv: memoryview, o: int,
+                body_end: int) -> tuple[bool, ChunkLoss | None]:
+    """The chunk record at byte ``o``: what decodes of its records goes into ``scan``. Returns (whether the
+    scan stops here, the chunk's loss when it is damaged and the file goes on: the message indexes that
+    follow it count its lost messages)."""
+    n = len(data)
+    try:
+        start, end, usize, crc = struct.unpack_from("<QQQI", data, o + 9)
+        comp, q = _str(mv, o + 9 + 28)
+        (clen,) = struct.unpack_from("<Q", data, q)
+        q += 8
+    except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        if body_end > n:
+            scan.truncated_at, scan.error = o, "file ends inside a chunk header"
+        else:
+            scan.truncated_at, scan.error = o, f"corrupt chunk header at byte {o}: {exc}"
+        return True, None
+    if body_end <= n and q + clen != body_end:
+        scan.truncated_at = o
+        scan.error = f"corrupt chunk header at byte {o}: records length {clen} does not fit the chunk"
+        return True, None
+    cut = body_end > n
+    payload = mv[q : min(q + clen, n)]
+    reason = ""
+    try:
+        raw, complete = _decompress(comp, payload, usize)
+    except ValueError as exc:
+        raw, complete, reason = b"", False, str(exc)
+    if complete and crc and zlib.crc32(raw) != crc:
+        raw, complete, reason = b"", False, f"chunk CRC mismatch (stored {crc:08x}, computed " \
+                                              f"{zlib.crc32(raw):08x})"
+    got, bad = p.inner(raw, complete=complete)
+    if bad:
+        complete, reason = False, bad
+    if not cut and complete:
+        return False, None
+    if not reason:
+        reason = "file ends inside this chunk" if cut else "chunk does not decompress"
+    loss = ChunkLoss(o, start, end, None, got, reason)
+    scan.losses.append(loss)
+    if cut:
+        scan.truncated_at = o
+        scan.error = f"file ends inside the chunk at byte {o} (chunk needs {body_end - n} more bytes)"
+        return True, None
+    loss.exact_lost = 0
+    return False, loss
+
+
+def _record_cut(scan: Scan, mv: memoryview, o: int, op: int) -> None:
+    """The file ends inside the (non-chunk) record at byte ``o``; a cut attachment is named."""
+    scan.truncated_at, scan.error = o, f"file ends inside a record (opcode 0x{op:02x}) at byte {o}"
+    if op == OP_ATTACHMENT:
+        try:
+            scan.cut_attachment, _ = _str(mv, o + 9 + 16)
+        except (struct.error, ValueError, UnicodeDecodeError):
+            scan.cut_attachment = "?"
+
+
+def _count_lost(loss: ChunkLoss, data: bytes, o: int, ln: int) -> None:
+    """Add the messages that the message index record at byte ``o`` (length ``ln``) lists to a damaged chunk's
+    ``exact_lost``."""
+    try:
+        (rl,) = struct.unpack_from("<I", data, o + 9 + 2)
+    except struct.error:
+        rl = 0
+    assert loss.exact_lost is not None
+    # records: (log_time u64, offset u64) per message of this channel in the chunk.
+    loss.exact_lost += min(rl, max(ln - 6, 0)) // 16
 
 
 def stream_scan(path: str | Path, topics: Iterable[str]) -> Scan | None:
