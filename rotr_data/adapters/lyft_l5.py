@@ -62,7 +62,6 @@ import hashlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -86,6 +85,8 @@ from rotr_data.canonical.store import LogData, LogMeta, SourceFile, safe_id
 from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError
 
+from .lyft_l5_zarr import ARRAYS, check_chunks, check_intervals, is_lyft_zarr, open_group, read_rows, zarr_digest
+
 SOURCE_TYPE = "lyft_l5"
 LABEL_THRESHOLD = 0.5
 """Minimum probability of the argmax label for it to set the class; below it the class is ``unknown``."""
@@ -103,19 +104,6 @@ LYFT_CLASS_MAP: dict[str, str] = {
 
 FACE_STATUS = ("active", "inactive", "unknown")
 """Order of the one-hot ``traffic_light_face_status`` columns."""
-ARRAYS = ("scenes", "frames", "agents", "traffic_light_faces")
-_FIELDS = {
-    "scenes": ("frame_index_interval",),
-    "frames": ("timestamp", "agent_index_interval", "traffic_light_faces_index_interval", "ego_translation",
-               "ego_rotation"),
-    "agents": ("centroid", "extent", "yaw", "velocity", "track_id", "label_probabilities"),
-    "traffic_light_faces": ("face_id", "traffic_light_id", "traffic_light_face_status"),
-}
-
-
-def is_lyft_zarr(p: Path) -> bool:
-    """A zarr v2 group folder with l5kit's four arrays."""
-    return p.is_dir() and (p / ".zgroup").is_file() and all((p / a / ".zarray").is_file() for a in ARRAYS[:3])
 
 
 def find_meta_json(zarr_path: Path) -> Path:
@@ -146,95 +134,6 @@ def read_world(meta_path: Path) -> tuple[str, np.ndarray, list[str]]:
         pass
     return frame, w2e, notes
 
-
-def _open_group(path: Path) -> Any:
-    try:
-        import zarr  # local: zarr is heavy
-    except ImportError:  # pragma: no cover - a declared dependency
-        raise InputError("reading Lyft L5 needs the 'zarr' package (zarr>=2.18,<3)") from None
-    if int(zarr.__version__.split(".")[0]) >= 3:
-        raise InputError(f"zarr {zarr.__version__} cannot read l5kit's zarr v2 stores; install 'zarr>=2.18,<3'")
-    try:
-        g = zarr.open_group(str(path), mode="r")
-    except Exception as exc:  # zarr raises unrelated types
-        raise InputError(f"{path}: not a readable zarr v2 group: {exc}") from None
-    for name in ARRAYS:
-        try:
-            present = name in g
-            arr = g[name] if present else None
-        except Exception as exc:  # malformed .zarray/.zattrs: zarr raises JSON, Unicode and value errors
-            raise InputError(f"{path}/{name}: unreadable zarr array metadata: {type(exc).__name__}: {exc}") from None
-        if arr is None:
-            raise InputError(f"{path}: zarr group has no '{name}' array")
-        fields = arr.dtype.names or ()
-        missing = [f for f in _FIELDS[name] if f not in fields]
-        if missing:
-            raise InputError(f"{path}/{name}: missing field(s) {missing}; has {list(fields)}")
-        try:
-            check_chunks(arr, f"{path}/{name}")
-        except InputError:
-            raise
-        except Exception as exc:  # inconsistent .zarray (zero or mismatched chunk sizes): zarr's own errors
-            raise InputError(f"{path}/{name}: inconsistent zarr array metadata: {type(exc).__name__}: {exc}") \
-                from None
-    return g
-
-
-def check_chunks(arr: Any, where: str) -> None:
-    """Raise InputError when a chunk of a 1-D zarr array is absent from its store."""
-    if arr.ndim != 1:
-        raise InputError(f"{where}: expected a 1-D array, got shape {arr.shape}")
-    prefix = f"{arr.path}/" if arr.path else ""
-    if arr.nchunks_initialized != arr.nchunks:
-        for i in range(arr.nchunks):
-            if f"{prefix}{i}" not in arr.store:
-                lo, hi = i * arr.chunks[0], min((i + 1) * arr.chunks[0], arr.shape[0])
-                raise InputError(f"{where}: chunk {i} (rows {lo}..{hi - 1}) is missing from the store "
-                                 f"({arr.nchunks - arr.nchunks_initialized} of {arr.nchunks} chunks missing)")
-    codec = arr.compressor.get_config() if arr.compressor is not None else {}
-    if codec.get("id") == "blosc":
-        # c-blosc trusts the sizes in a chunk's 16-byte header: a damaged header can crash the process when
-        # the chunk is decompressed, so each header is checked against the array first.
-        full = arr.chunks[0] * arr.dtype.itemsize
-        for i in range(arr.nchunks):
-            data = arr.store[f"{prefix}{i}"]
-            _check_blosc_header(bytes(data[:16]), len(data), full, f"{where}: chunk {i}")
-
-
-def _check_blosc_header(head: bytes, size: int, nbytes_expected: int, where: str) -> None:
-    """The blosc header of a chunk: version, versionlz, flags, typesize, then nbytes, blocksize, cbytes (u32)."""
-    if len(head) < 16:
-        raise InputError(f"{where}: corrupt blosc chunk ({size} bytes, shorter than its header)")
-    version, _vlz, _flags, typesize = head[0], head[1], head[2], head[3]
-    nbytes, blocksize, cbytes = np.frombuffer(head, "<u4", 3, 4).tolist()
-    bad = []
-    if version == 0 or version > 4:
-        bad.append(f"version {version}")
-    if nbytes != nbytes_expected:
-        bad.append(f"{nbytes} uncompressed bytes, expected {nbytes_expected}")
-    if cbytes != size:
-        bad.append(f"{cbytes} compressed bytes in the header, {size} in the store")
-    if not 0 < blocksize <= max(nbytes, 1) or typesize == 0:
-        bad.append(f"block size {blocksize}, type size {typesize}")
-    if bad:
-        raise InputError(f"{where}: corrupt blosc chunk header ({'; '.join(bad)})")
-
-
-def _read(arr: Any, lo: int, hi: int, where: str) -> np.ndarray:
-    try:
-        return arr[lo:hi]
-    except Exception as exc:  # codec errors vary
-        c0, c1 = lo // arr.chunks[0], max(lo, hi - 1) // arr.chunks[0]
-        raise InputError(f"{where}: cannot decode rows {lo}..{hi - 1} (chunks {c0}..{c1}): {exc}") from None
-
-
-def _check_intervals(iv: np.ndarray, n: int, where: str, what: str) -> None:
-    bad = np.flatnonzero((iv[:, 0] > iv[:, 1]) | (iv[:, 0] < 0) | (iv[:, 1] > n))
-    if len(bad):
-        raise InputError(f"{where}: row {int(bad[0])}: {what} {iv[bad[0]].tolist()} outside [0, {n}]")
-    gap = np.flatnonzero(iv[1:, 0] != iv[:-1, 1])
-    if len(gap):
-        raise InputError(f"{where}: rows {int(gap[0])}/{int(gap[0]) + 1}: {what} not contiguous")
 
 
 def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -383,7 +282,7 @@ def _lights(faces: np.ndarray, face_ts: np.ndarray, log_id: str) -> TrafficLight
 
 
 def scene_count(zarr_path: Path) -> int:
-    return int(_open_group(Path(zarr_path))["scenes"].shape[0])
+    return int(open_group(Path(zarr_path))["scenes"].shape[0])
 
 
 def _text_field(row: np.void, name: str) -> str:
@@ -407,7 +306,7 @@ def iter_lyft_l5(
     zarr_path = Path(zarr_path)
     meta_path = find_meta_json(zarr_path)
     frame_name, _w2e, world_notes = read_world(meta_path)
-    g = _open_group(zarr_path)
+    g = open_group(zarr_path)
     try:
         labels = list(g.attrs.get("labels", []))
     except Exception as exc:  # a malformed .zattrs
@@ -415,17 +314,17 @@ def iter_lyft_l5(
     if not labels:
         raise InputError(f"{zarr_path}/.zattrs: no 'labels' list (needed to name label_probabilities columns)")
     sc_arr, fr_arr, ag_arr, tl_arr = (g[a] for a in ARRAYS)
-    all_scenes = _read(sc_arr, 0, sc_arr.shape[0], f"{zarr_path}/scenes")
-    _check_intervals(all_scenes["frame_index_interval"].astype(np.int64), fr_arr.shape[0], f"{zarr_path}/scenes",
+    all_scenes = read_rows(sc_arr, 0, sc_arr.shape[0], f"{zarr_path}/scenes")
+    check_intervals(all_scenes["frame_index_interval"].astype(np.int64), fr_arr.shape[0], f"{zarr_path}/scenes",
                      "frame_index_interval")
     sources = [SourceFile(path=str(meta_path), sha256=sha256_file(meta_path)),
-               SourceFile(path=str(zarr_path), sha256=_zarr_digest(zarr_path))]
+               SourceFile(path=str(zarr_path), sha256=zarr_digest(zarr_path))]
     for si in (scenes if scenes is not None else range(len(all_scenes))):
         if not 0 <= si < len(all_scenes):
             raise InputError(f"{zarr_path}: scene {si} does not exist ({len(all_scenes)} scenes)")
         f0, f1 = (int(v) for v in all_scenes["frame_index_interval"][si])
         log_id = safe_id(f"lyft_{zarr_path.stem}_{si:05d}")
-        frames = _read(fr_arr, f0, f1, f"{zarr_path}/frames")
+        frames = read_rows(fr_arr, f0, f1, f"{zarr_path}/frames")
         where = f"{zarr_path}/frames"
         ts = frames["timestamp"].astype(np.int64)
         if len(ts) > 1 and np.any(np.diff(ts) <= 0):
@@ -433,10 +332,10 @@ def iter_lyft_l5(
             raise InputError(f"{where}: row {f0 + k}: timestamp {ts[k]} not after the previous frame")
         ai = frames["agent_index_interval"].astype(np.int64)
         ti = frames["traffic_light_faces_index_interval"].astype(np.int64)
-        _check_intervals(ai, ag_arr.shape[0], where, "agent_index_interval")
-        _check_intervals(ti, tl_arr.shape[0], where, "traffic_light_faces_index_interval")
+        check_intervals(ai, ag_arr.shape[0], where, "agent_index_interval")
+        check_intervals(ti, tl_arr.shape[0], where, "traffic_light_faces_index_interval")
         a0, a1 = (int(ai[0, 0]), int(ai[-1, 1])) if len(ai) else (0, 0)
-        agents = _read(ag_arr, a0, a1, f"{zarr_path}/agents")
+        agents = read_rows(ag_arr, a0, a1, f"{zarr_path}/agents")
         agent_ts = np.repeat(ts, ai[:, 1] - ai[:, 0])
         try:
             tracks, record, codes = _agents_to_tracks(agents, agent_ts, labels, log_id, a0)
@@ -447,7 +346,7 @@ def iter_lyft_l5(
         tracks = quarantine_tracks(tracks, rejects, source=f"{zarr_path}/agents", record=record, track_codes=codes,
                                    input_order=record.rows - a0)
         t0, t1 = (int(ti[0, 0]), int(ti[-1, 1])) if len(ti) else (0, 0)
-        faces = _read(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
+        faces = read_rows(tl_arr, t0, t1, f"{zarr_path}/traffic_light_faces")
         lights = _lights(faces, np.repeat(ts, ti[:, 1] - ti[:, 0]), log_id)
         ego = _ego(frames, log_id)
         sc = all_scenes[si]
@@ -465,14 +364,6 @@ def iter_lyft_l5(
                    *world_notes],
         )
         yield LogData(meta=meta, tracks=tracks, ego=ego, traffic_lights=lights, rejects=rejects)
-
-
-def _zarr_digest(folder: Path) -> str:
-    """sha256 over (relative path, sha256) of every file of a zarr folder, sorted (hidden .z* files included)."""
-    h = hashlib.sha256()
-    for p in sorted(q for q in Path(folder).rglob("*") if q.is_file()):
-        h.update(str(p.relative_to(folder)).encode() + b"\0" + sha256_file(p).encode() + b"\n")
-    return h.hexdigest()
 
 
 __all__ = ["FACE_STATUS", "LABEL_THRESHOLD", "LYFT_CLASS_MAP", "agents_to_tracks", "check_chunks", "find_meta_json",
