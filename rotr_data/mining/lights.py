@@ -11,6 +11,25 @@ from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy
 from rotr_data.mining.config import NS, EventsConfig
 
 
+def lane_signals(vmap: VectorMap) -> dict[str, str]:
+    """lane_id -> signal_id of the light that governs it, by the events stage's rule: the lanes of
+    ``traffic_light_lanes`` (the approaches), and the junction lanes (``is_intersection``) leaving an approach
+    lane, one level only, so an exit lane never inherits the light of the junction behind it."""
+    tll = vmap.traffic_light_lanes
+    approach: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
+    out = dict(approach)
+    lanes = vmap.lanes
+    # From the map's association only (not from lanes filled in here): one level.
+    for lid, pred, inter in zip(lanes.column("lane_id").to_pylist(), lanes.column("predecessors").to_pylist(),
+                                lanes.column("is_intersection").to_pylist()):
+        if lid not in out and inter:
+            for q in pred:
+                if q in approach:
+                    out[lid] = approach[q]
+                    break
+    return out
+
+
 def traffic_light_states(
     log: LogData, vmap: VectorMap, x0: np.ndarray, y0: np.ndarray, yaw0: np.ndarray, e_t0: np.ndarray,
     cfg: EventsConfig,
@@ -27,19 +46,9 @@ def traffic_light_states(
     tl = log.traffic_lights
     if len(e_t0) == 0 or tll.num_rows == 0 or len(tl) == 0:
         return out
-    approach: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
-    lane_signal = dict(approach)
+    lane_signal = lane_signals(vmap)
     lanes = vmap.lanes
     lane_ids = lanes.column("lane_id").to_pylist()
-    # Junction lanes take the light of their approach lane: one level only, from the map's association
-    # (not from lanes filled in here), so an exit lane never inherits the light of the junction behind it.
-    for lid, pr, inter in zip(lane_ids, lanes.column("predecessors").to_pylist(),
-                              lanes.column("is_intersection").to_pylist()):
-        if lid not in lane_signal and inter:
-            for q in pr:
-                if q in approach:
-                    lane_signal[lid] = approach[q]
-                    break
     pts, off = polylines_to_numpy(lanes.column("centerline"), 3)
     n_seg = np.maximum(np.diff(off) - 1, 0)
     seg_lane = np.repeat(np.arange(len(lane_ids)), n_seg)

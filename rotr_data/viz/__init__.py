@@ -26,6 +26,7 @@ from rotr_data.canonical.store import LogData, VectorMap, polylines_to_numpy, re
 from rotr_data.errors import InputError
 from rotr_data.geometry.polyline import lane_ring
 from rotr_data.geometry.se2 import frame_rotation, to_frame
+from rotr_data.mining.lights import lane_signals
 
 NS = 1_000_000_000
 TOLERANCE_NS = 50_000_000
@@ -282,24 +283,6 @@ def crop_geometry(geom: dict[str, list[np.ndarray]], origin: np.ndarray, rot: np
 
 
 # ------------------------------------------------------------------------------------------- lights
-def lane_signals(vmap: VectorMap) -> dict[str, str]:
-    """lane_id -> signal_id of the light that governs it, by the events stage's rule: the lanes of
-    ``traffic_light_lanes`` (the approaches), and the junction lanes (``is_intersection``) leaving an approach
-    lane, one level only, so an exit lane never inherits the light of the junction behind it."""
-    tll = vmap.traffic_light_lanes
-    approach: dict[str, str] = dict(zip(tll.column("lane_id").to_pylist(), tll.column("signal_id").to_pylist()))
-    out = dict(approach)
-    lanes = vmap.lanes
-    for lid, pred, inter in zip(lanes.column("lane_id").to_pylist(), lanes.column("predecessors").to_pylist(),
-                                lanes.column("is_intersection").to_pylist()):
-        if lid not in out and inter:
-            for q in pred:
-                if q in approach:
-                    out[lid] = approach[q]
-                    break
-    return out
-
-
 def signal_states_at(log: LogData, t_ns: int, tol_ns: int = LIGHT_TOLERANCE_NS) -> dict[str, str]:
     """signal_id -> state (go, yield, stop, unknown) of the observation nearest ``t_ns`` within ``tol_ns``."""
     tl = log.traffic_lights
