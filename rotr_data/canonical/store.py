@@ -19,7 +19,7 @@ from __future__ import annotations
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -41,6 +41,7 @@ from rotr_data.errors import InputError, SchemaError
 
 LOG_META_VERSION = 1
 MAP_META_VERSION = 1
+_MetaT = TypeVar("_MetaT", bound="_MetaJson")
 _SAFE_ID = re.compile(r"^[A-Za-z0-9._\-]+$")
 
 
@@ -58,8 +59,38 @@ class SourceFile:
     sha256: str
 
 
+class _MetaJson:
+    """``to_json`` / ``from_json`` of a metadata file (``_FILE``: log.json, map.json) of version ``_VERSION``."""
+
+    _FILE: ClassVar[str]
+    _VERSION: ClassVar[int]
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)  # type: ignore[call-overload]  # the subclasses are dataclasses
+
+    @classmethod
+    def from_json(cls: type[_MetaT], obj: dict[str, Any], *, source: str) -> _MetaT:
+        """A checked copy of the JSON object; a wrong type, version or field is a :class:`SchemaError`."""
+        if not isinstance(obj, dict):
+            raise SchemaError(f"{source}: {cls._FILE} must be a JSON object, got {type(obj).__name__}")
+        v = obj.get("schema_version")
+        if v != cls._VERSION:
+            raise SchemaError(f"{source}: {cls._FILE} schema_version {v!r}, expected {cls._VERSION}")
+        try:
+            obj = dict(obj)
+            obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
+            return cls(**cls._nested_from_json(obj))
+        except (TypeError, ValueError) as exc:
+            raise SchemaError(f"{source}: {cls._FILE} does not match schema: {exc}") from None
+
+    @classmethod
+    def _nested_from_json(cls, obj: dict[str, Any]) -> dict[str, Any]:
+        """``obj`` with its nested dataclasses other than ``sources`` built (in place)."""
+        return obj
+
+
 @dataclass
-class LogMeta:
+class LogMeta(_MetaJson):
     """Metadata of one canonical log (``log.json``).
 
     ``frame`` names the metric map frame shared by all positions of the log and by its map.
@@ -82,22 +113,8 @@ class LogMeta:
     notes: list[str] = field(default_factory=list)
     schema_version: int = LOG_META_VERSION
 
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, obj: dict[str, Any], *, source: str) -> LogMeta:
-        if not isinstance(obj, dict):
-            raise SchemaError(f"{source}: log.json must be a JSON object, got {type(obj).__name__}")
-        v = obj.get("schema_version")
-        if v != LOG_META_VERSION:
-            raise SchemaError(f"{source}: log.json schema_version {v!r}, expected {LOG_META_VERSION}")
-        try:
-            obj = dict(obj)
-            obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
-            return cls(**obj)
-        except (TypeError, ValueError) as exc:
-            raise SchemaError(f"{source}: log.json does not match schema: {exc}") from None
+    _FILE = "log.json"
+    _VERSION = LOG_META_VERSION
 
 
 @dataclass
@@ -119,7 +136,7 @@ class Projection:
 
 
 @dataclass
-class MapMeta:
+class MapMeta(_MetaJson):
     """Metadata of one canonical map (``map.json``)."""
 
     map_id: str
@@ -134,23 +151,13 @@ class MapMeta:
     """Counted, unambiguous repairs made while reading the source map."""
     schema_version: int = MAP_META_VERSION
 
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+    _FILE = "map.json"
+    _VERSION = MAP_META_VERSION
 
     @classmethod
-    def from_json(cls, obj: dict[str, Any], *, source: str) -> MapMeta:
-        if not isinstance(obj, dict):
-            raise SchemaError(f"{source}: map.json must be a JSON object, got {type(obj).__name__}")
-        v = obj.get("schema_version")
-        if v != MAP_META_VERSION:
-            raise SchemaError(f"{source}: map.json schema_version {v!r}, expected {MAP_META_VERSION}")
-        try:
-            obj = dict(obj)
-            obj["sources"] = [SourceFile(**s) for s in obj.get("sources", [])]
-            obj["projection"] = Projection(**obj.get("projection", {"kind": "none"}))
-            return cls(**obj)
-        except (TypeError, ValueError) as exc:
-            raise SchemaError(f"{source}: map.json does not match schema: {exc}") from None
+    def _nested_from_json(cls, obj: dict[str, Any]) -> dict[str, Any]:
+        obj["projection"] = Projection(**obj.get("projection", {"kind": "none"}))
+        return obj
 
 
 @dataclass
