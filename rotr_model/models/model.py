@@ -206,6 +206,17 @@ class RotrModel(nn.Module):
             lat = lat + self.ctx(_need_ctx(ctx)["feat"].to(lat.dtype))
         return lat
 
+    def _trunk(self, x: torch.Tensor, kin: torch.Tensor | None, ctx: dict[str, torch.Tensor] | None) -> tuple[
+            torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        """What training and test time share: x pooled by ``stem_pool``, the latent, the constant-velocity
+        means (``_cv``), the route polyline and its arc lengths (None without ``ctx``)."""
+        x = self.encoder.prepool(x)
+        lat = self._latent(x, kin, ctx)
+        cv = self._cv(kin, lat.dtype)
+        route = ctx["route_xy"] if ctx is not None else None
+        route_s = ctx.get("route_s") if ctx is not None else None
+        return x, lat, cv, route, route_s
+
     def _cv(self, kin: torch.Tensor | None, dtype: torch.dtype) -> torch.Tensor | None:
         """Constant-velocity means (B, F, 2) m for ``residual: cv`` (None otherwise)."""
         if self.cfg.residual != "cv":
@@ -239,11 +250,7 @@ class RotrModel(nn.Module):
         (B, 4): t0 velocity and acceleration in the raster frame (m/s, m/s²), for ``kinematics`` /
         ``residual`` models (``rotr_model.data.kinematics``); ``ctx``: ``rotr_model.context.context_inputs`` for
         ``context`` / ``residual: route`` / ``grid_prior`` models."""
-        x = self.encoder.prepool(x)
-        lat = self._latent(x, kin, ctx)
-        cv = self._cv(kin, lat.dtype)
-        route = ctx["route_xy"] if ctx is not None else None
-        route_s = ctx.get("route_s") if ctx is not None else None
+        x, lat, cv, route, route_s = self._trunk(x, kin, ctx)
         if self.cfg.head == "gaussian":
             return self._gauss(self.decoder(lat), cv, kin, route, route_s)
         if self.cfg.head == "grid":
@@ -287,11 +294,7 @@ class RotrModel(nn.Module):
                 ctx: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         """Gaussian / GMM: ``mu`` (B, K, F, 2) m, ``sigma`` (B, K, F, 2) m, ``rho`` (B, K, F), ``prob`` (B, K)
         (K = 1 or the k modes weighted by the prior). Grid: ``log_probs`` (B, F, G, G) (per-step log-softmax)."""
-        x = self.encoder.prepool(x)
-        lat = self._latent(x, kin, ctx)
-        cv = self._cv(kin, lat.dtype)
-        route = ctx["route_xy"] if ctx is not None else None
-        route_s = ctx.get("route_s") if ctx is not None else None
+        x, lat, cv, route, route_s = self._trunk(x, kin, ctx)
         if self.cfg.head == "grid":
             logits = self.grid(self.decoder(lat), self._road(x), self._prior_maps(kin, ctx)).float()
             b, f, g, _ = logits.shape
