@@ -295,26 +295,25 @@ def _add_stop_lines(
     """Stop lines across the lanes of stop signs and signals, at the lane point nearest to the sign."""
     cls, cl_off, halves = fs.cls, bd.cl_off, bd.halves
     index = {lid: k for k, lid in enumerate(fs.lane_keys)}
+
+    def add(line_id: str, regulatory_id: str, lane: str, pos: np.ndarray) -> None:
+        k = index[lane]
+        j, _d = nearest_index(cls[k], pos)
+        h = halves[cl_off[k] + j]
+        bldr.add_road_line(line_id, "stop", cross_line(cls[k], j, h, h), [lane], regulatory_id=regulatory_id)
+
     dangling = 0
     for sid, lane_list, pos in fs.stop_signs:
         for lid in lane_list:
             if lid not in index or not np.all(np.isfinite(pos[:2])):
                 dangling += 1
-                continue
-            k = index[lid]
-            j, _d = nearest_index(cls[k], pos)
-            h = halves[cl_off[k] + j]
-            bldr.add_road_line(f"stopsign_{sid}_{lid}", "stop", cross_line(cls[k], j, h, h), [lid],
-                               regulatory_id=f"stopsign_{sid}")
+            else:
+                add(f"stopsign_{sid}_{lid}", f"stopsign_{sid}", lid, pos)
     for lane, sp in sorted(stop_points.items()):
         if lane not in index:
             dangling += 1
-            continue
-        k = index[lane]
-        j, _d = nearest_index(cls[k], sp)
-        h = halves[cl_off[k] + j]
-        bldr.add_road_line(f"signal_{lane}", "stop", cross_line(cls[k], j, h, h), [lane],
-                           regulatory_id=f"signal_{lane}")
+        else:
+            add(f"signal_{lane}", f"signal_{lane}", lane, sp)
     if dangling:
         warnings.append(f"{dangling} stop-sign / signal lane ids point outside the map (no stop line)")
 
