@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -357,14 +358,21 @@ def _add_signals(
             bldr.add_traffic_light_lane(line_id, p, line_id)
 
 
-def _add_crosswalks(bldr: MapBuilder, fs: _Features, read_points: _PointReader, warnings: list[str]) -> None:
-    crosswalks = fs.crosswalks
-    cw_xyz, cw_off = read_points([m for _c, m, _i in crosswalks], [i for _c, _m, i in crosswalks], "polygon")
-    for (cid, _m, _i), a, b in zip(crosswalks, cw_off[:-1], cw_off[1:]):
-        poly = cw_xyz[a:b]
+def _polygons(
+    features: list[tuple[str, Any, int]], read_points: _PointReader, what: str, warnings: list[str]
+) -> Iterator[tuple[str, np.ndarray]]:
+    """(id, points (P, 3)) of each polygon feature, in order; one of fewer than 3 points is a warning instead."""
+    xyz, off = read_points([m for _f, m, _i in features], [i for _f, _m, i in features], "polygon")
+    for (fid, _m, _i), a, b in zip(features, off[:-1], off[1:]):
+        poly = xyz[a:b]
         if len(poly) < 3:
-            warnings.append(f"crosswalk {cid}: fewer than 3 points (skipped)")
+            warnings.append(f"{what} {fid}: fewer than 3 points (skipped)")
             continue
+        yield fid, poly
+
+
+def _add_crosswalks(bldr: MapBuilder, fs: _Features, read_points: _PointReader, warnings: list[str]) -> None:
+    for cid, poly in _polygons(fs.crosswalks, read_points, "crosswalk", warnings):
         p = Polygon(poly[:, :2])
         if not p.is_valid:
             p = largest_polygon(shapely.make_valid(p))
@@ -383,12 +391,7 @@ def _add_speed_bumps(
     # Centreline bounding boxes first: only lanes whose box meets the bump's are tested exactly.
     cl_lo = np.minimum.reduceat(cl_xyz[:, :2], cl_off[:-1], axis=0)
     cl_hi = np.maximum.reduceat(cl_xyz[:, :2], cl_off[:-1], axis=0)
-    bump_xyz, bump_off = read_points([m for _b, m, _i in bumps], [i for _b, _m, i in bumps], "polygon")
-    for (bid, _m, _i), a, b in zip(bumps, bump_off[:-1], bump_off[1:]):
-        poly = bump_xyz[a:b]
-        if len(poly) < 3:
-            warnings.append(f"speed bump {bid}: fewer than 3 points (skipped)")
-            continue
+    for bid, poly in _polygons(bumps, read_points, "speed bump", warnings):
         outline = np.vstack([poly[:, :2], poly[:1, :2]])
         area = Polygon(poly[:, :2]).buffer(0)
         x0, y0, x1, y1 = area.bounds if not area.is_empty else (np.nan,) * 4
