@@ -45,7 +45,6 @@ Map
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +54,7 @@ import pyarrow.parquet as pq
 
 from rotr_data.adapters.av2_map import city_frame, ingest_av2_map
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.protocol import Adapter, ingest_log_and_map
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, full_object, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, TrackCategory
 from rotr_data.canonical.io import sha256_file
@@ -324,9 +323,7 @@ __all__ = ["AV2M_CATEGORY", "AV2M_CLASS_MAP", "AV2M_EXTENT_M", "find_scenario_fi
 
 
 # ------------------------------------------------------------------------------------------ adapter
-def _ingest(req: IngestRequest) -> Iterator[Ingested]:
-    log, vmap = ingest_av2_motion(req.path, licence=req.licence, provenance=req.provenance)
-    yield Ingested(log=log, map=vmap)
+_ingest = ingest_log_and_map(ingest_av2_motion)
 
 
 def _expand(p: Path) -> list[Path]:

@@ -55,7 +55,6 @@ Map (:func:`rotr_data.adapters.av2_map.ingest_av2_map`, shared with ``av2_motion
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +63,7 @@ import pyarrow.feather as feather
 
 from rotr_data.adapters.av2_map import AV2_MARKING_MAP, ingest_av2_map, map_id_from_filename
 from rotr_data.adapters.kinematics import smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.protocol import Adapter, ingest_log_and_map
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag
 from rotr_data.canonical.io import sha256_file
@@ -285,9 +284,7 @@ __all__ = ["AV2_CLASS_MAP", "AV2_MARKING_MAP", "find_map_file", "ingest_av2_map"
 
 
 # ------------------------------------------------------------------------------------------ adapter
-def _ingest(req: IngestRequest) -> Iterator[Ingested]:
-    log, vmap = ingest_av2_sensor(req.path, licence=req.licence, provenance=req.provenance)
-    yield Ingested(log=log, map=vmap)
+_ingest = ingest_log_and_map(ingest_av2_sensor)
 
 
 def is_av2_log(p: Path) -> bool:

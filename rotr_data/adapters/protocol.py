@@ -90,6 +90,19 @@ class Ingested:
     """Set when the log is what a damaged input yielded (kept with ``--allow-partial``)."""
 
 
+def ingest_log_and_map(
+    ingest: Callable[..., tuple[LogData, VectorMap]],
+) -> Callable[[IngestRequest], Iterator[Ingested]]:
+    """The :attr:`Adapter.ingest` of a source whose every input is one log with its own map, read by
+    ``ingest(path, licence=..., provenance=...) -> (log, map)``."""
+
+    def run(req: IngestRequest) -> Iterator[Ingested]:
+        log, vmap = ingest(req.path, licence=req.licence, provenance=req.provenance)
+        yield Ingested(log=log, map=vmap)
+
+    return run
+
+
 def _named_inputs(path: Path) -> list[Path]:
     return [path]
 
