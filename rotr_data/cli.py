@@ -17,6 +17,7 @@ import click
 from rotr_data import __version__
 from rotr_data.adapters.registry import load_adapter, sources_markdown
 from rotr_data.cli_options import executor_options as _executor_options
+from rotr_data.cli_options import run_click
 from rotr_data.cli_paths import absolute_paths, recipe_path
 from rotr_data.config import SOURCE_TYPES, load_recipe
 from rotr_data.errors import PartialInputError, RotrError, os_error_line
@@ -406,11 +407,7 @@ def main(argv: list[str] | None = None) -> None:
     verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"
     CURRENT_STAGE["name"] = None
     try:
-        rv = cli.main(args=args, prog_name="rotr-data", standalone_mode=False)
-        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
-            sys.exit(rv)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
+        run_click(cli, args, "rotr-data")
     except (click.exceptions.Abort, KeyboardInterrupt):
         # click turns Ctrl-C inside a command into Abort.
         _echo_err(_interrupted_line())

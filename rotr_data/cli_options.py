@@ -1,8 +1,22 @@
-"""Click options shared by the ``rotr-data`` command modules (imported by each; imports none of them)."""
+"""Click options shared by the ``rotr-data`` command modules (imported by each; imports none of them), and the
+click runner of the ``rotr-data`` and ``rotr-model`` entry points."""
 
 from __future__ import annotations
 
+import sys
+
 import click
+
+
+def run_click(group: click.Group, args: list[str], prog_name: str) -> None:
+    """Run ``group`` outside click's standalone mode (so the entry point maps its errors to one line): an
+    exit code, raised or returned, leaves by ``sys.exit``; every other exception propagates."""
+    try:
+        rv = group.main(args=args, prog_name=prog_name, standalone_mode=False)
+        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
+            sys.exit(rv)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
 
 
 def executor_options(f):  # type: ignore[no-untyped-def]

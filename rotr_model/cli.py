@@ -15,6 +15,7 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
+from rotr_data.cli_options import run_click
 from rotr_data.cli_paths import absolute_paths
 from rotr_data.errors import RotrError, os_error_line
 from rotr_model import __version__
@@ -438,11 +439,7 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args
     try:
-        rv = cli.main(args=args, prog_name="rotr-model", standalone_mode=False)
-        if isinstance(rv, int) and rv:  # a ctx.exit(code) is returned, not raised, outside standalone mode
-            sys.exit(rv)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
+        run_click(cli, args, "rotr-model")
     except (click.exceptions.Abort, KeyboardInterrupt):
         click.echo(_interrupted_line(args), err=True)
         sys.exit(130)
