@@ -9,6 +9,7 @@ import json
 import re
 import shlex
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,26 +30,28 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-def _data(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    """``rotr-data ARGV`` through its console entry point: (exit status, stdout, stderr)."""
-    from rotr_data.cli import main
-
+def _run(main: Callable[[list[str]], None], argv: list[str],
+         capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """A console entry point ``main`` on ARGV: (exit status, stdout, stderr)."""
     with pytest.raises(SystemExit) as ei:
         main(argv)
         raise SystemExit(0)
     out = capsys.readouterr()
     return int(ei.value.code or 0), out.out, out.err
+
+
+def _data(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """``rotr-data ARGV`` through its console entry point: (exit status, stdout, stderr)."""
+    from rotr_data.cli import main
+
+    return _run(main, argv, capsys)
 
 
 def _model(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
     """``rotr-model ARGV`` through its console entry point: (exit status, stdout, stderr)."""
     from rotr_model.cli import main
 
-    with pytest.raises(SystemExit) as ei:
-        main(argv)
-        raise SystemExit(0)
-    out = capsys.readouterr()
-    return int(ei.value.code or 0), out.out, out.err
+    return _run(main, argv, capsys)
 
 
 def _lines(text: str) -> list[str]:

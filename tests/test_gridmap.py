@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -22,21 +25,28 @@ def _random_case(rng: np.random.Generator, t: int, g: int) -> tuple[np.ndarray, 
     return lp, rng.uniform(0, g - 1, 2), rng.uniform(-1.5, 1.5, 2)
 
 
-@pytest.mark.parametrize("backend", ["numpy", "torch"])
-@pytest.mark.parametrize(("t", "g"), [(1, 6), (2, 6), (3, 5), (4, 4)])
-def test_dp_equals_brute_force(backend: str, t: int, g: int) -> None:
-    rng = np.random.default_rng(t * 10 + g)
+def _check_against_brute_force(rng: np.random.Generator, t: int, g: int, solve: Callable[..., Any]) -> None:
+    """Six random cases: ``solve(lp, xi0, v0, lam, max_dev)`` -> (trajectory, score) finds the brute-force
+    optimum (or none where there is none), and the trajectory scores it."""
     for _ in range(6):
         lp, xi0, v0 = _random_case(rng, t, g)
         d = int(rng.integers(1, 3))
         lam = float(rng.uniform(0.05, 1.0))
-        traj, s = best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, backend=backend)
+        traj, s = solve(lp, xi0, v0, lam, d)
         _ref_traj, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
         if not np.isfinite(ref):
             assert not np.isfinite(s)
             continue
         assert s == pytest.approx(ref, rel=1e-9, abs=1e-9)
         assert trajectory_score(lp, traj, xi0, v0, lam=lam, max_dev=d) == pytest.approx(ref)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+@pytest.mark.parametrize(("t", "g"), [(1, 6), (2, 6), (3, 5), (4, 4)])
+def test_dp_equals_brute_force(backend: str, t: int, g: int) -> None:
+    _check_against_brute_force(np.random.default_rng(t * 10 + g), t, g,
+                               lambda lp, xi0, v0, lam, d: best_trajectory(lp, xi0, v0, lam=lam, max_dev=d,
+                                                                           backend=backend))
 
 
 def test_dp_infeasible_and_masked_cells() -> None:
@@ -109,18 +119,9 @@ def test_geometry_round_trip() -> None:
 @pytest.mark.parametrize(("t", "g"), [(1, 6), (2, 6), (3, 5), (4, 4)])
 def test_pruned_with_unbounded_beam_equals_brute_force(t: int, g: int) -> None:
     """Merging prefixes per DP state is exact; only the beam width prunes."""
-    rng = np.random.default_rng(100 + t * 10 + g)
-    for _ in range(6):
-        lp, xi0, v0 = _random_case(rng, t, g)
-        d = int(rng.integers(1, 3))
-        lam = float(rng.uniform(0.05, 1.0))
-        traj, s = pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=d, beam=10**6)
-        _, ref = brute_force_best(lp, xi0, v0, lam=lam, max_dev=d)
-        if not np.isfinite(ref):
-            assert not np.isfinite(s)
-            continue
-        assert s == pytest.approx(ref, rel=1e-9, abs=1e-9)
-        assert trajectory_score(lp, traj, xi0, v0, lam=lam, max_dev=d) == pytest.approx(ref)
+    _check_against_brute_force(np.random.default_rng(100 + t * 10 + g), t, g,
+                               lambda lp, xi0, v0, lam, d: pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=d,
+                                                                                  beam=10**6))
 
 
 def _peaked(rng: np.random.Generator, g: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

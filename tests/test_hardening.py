@@ -116,18 +116,13 @@ def test_outputs_are_readable_by_others_under_umask_022(tiny: Path, tmp_path: Pa
 def test_atomic_writer_follows_a_strict_umask(tmp_path: Path) -> None:
     from rotr_data.canonical.io import atomic_write_bytes
 
-    old = os.umask(0o077)
-    try:
-        atomic_write_bytes(tmp_path / "x.json", b"{}")
-    finally:
-        os.umask(old)
-    assert stat.S_IMODE((tmp_path / "x.json").stat().st_mode) == 0o600
-    old = os.umask(0o002)
-    try:
-        atomic_write_bytes(tmp_path / "y.json", b"{}")
-    finally:
-        os.umask(old)
-    assert stat.S_IMODE((tmp_path / "y.json").stat().st_mode) == 0o664
+    for name, umask, mode in (("x.json", 0o077, 0o600), ("y.json", 0o002, 0o664)):
+        old = os.umask(umask)
+        try:
+            atomic_write_bytes(tmp_path / name, b"{}")
+        finally:
+            os.umask(old)
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == mode
 
 
 # ------------------------------------------------------------------ case 8: schema mismatch names the column

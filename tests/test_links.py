@@ -112,16 +112,21 @@ def test_a_dangling_lock_link_creates_nothing(tiny: Path, tmp_path: Path) -> Non
 
 
 # ------------------------------------------------------------------ defect 2: links inside a dataset folder
-def test_rasterize_refuses_a_linked_journal_and_deletes_nothing_through_it(tiny: Path, tmp_path: Path) -> None:
-    d = _copy_dataset(tiny, tmp_path / "d")
-    v2 = tmp_path / "v2"
+def _rasterize_refuses_a_linked_journal(dataset: Path, named: Path, v2: Path) -> None:
+    """``.journal`` of ``dataset`` links to ``v2``: ``rotr-data rasterize NAMED`` (the dataset, or a link to it)
+    refuses it by the name given, and deletes and writes nothing there."""
     (v2 / "rasterize").mkdir(parents=True)
     (v2 / "rasterize" / "keep").write_text("keep")
-    (d / ".journal").symlink_to(v2)
-    res = rotr_data_cli("rasterize", str(d), "-q")
+    (dataset / ".journal").symlink_to(v2)
+    res = rotr_data_cli("rasterize", str(named), "-q")
     assert res.returncode == 2
-    _one_error_line(res.stderr, f"{d / '.journal'}: is a symlink")
+    _one_error_line(res.stderr, f"{named / '.journal'}: is a symlink")
     assert _tree(v2) == {"rasterize/keep": b"keep"}  # nothing deleted there, nothing written there
+
+
+def test_rasterize_refuses_a_linked_journal_and_deletes_nothing_through_it(tiny: Path, tmp_path: Path) -> None:
+    d = _copy_dataset(tiny, tmp_path / "d")
+    _rasterize_refuses_a_linked_journal(d, d, tmp_path / "v2")
 
 
 def test_build_refuses_a_linked_journal_before_generating_anything(tmp_path: Path) -> None:
@@ -185,14 +190,7 @@ def test_a_dataset_folder_that_is_itself_a_link_is_checked_inside_and_still_buil
     real = _copy_dataset(tiny, tmp_path / "real", shards=False)
     link = tmp_path / "link"
     link.symlink_to(real)
-    v2 = tmp_path / "v2"
-    (v2 / "rasterize").mkdir(parents=True)
-    (v2 / "rasterize" / "keep").write_text("keep")
-    (real / ".journal").symlink_to(v2)
-    res = rotr_data_cli("rasterize", str(link), "-q")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{link / '.journal'}: is a symlink")
-    assert _tree(v2) == {"rasterize/keep": b"keep"}
+    _rasterize_refuses_a_linked_journal(real, link, tmp_path / "v2")
     (real / ".journal").unlink()
     res = rotr_data_cli("rasterize", str(link), "-q")
     assert res.returncode == 0, res.stderr

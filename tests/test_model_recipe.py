@@ -146,16 +146,24 @@ def test_checkpoint_carries_scales_and_raster_config(dataset: Path, tmp_path: Pa
                     "raster config incompatible", "extent_m")
 
 
-def test_rotate90_is_exact() -> None:
-    g = 64
+def _augment_case(g: int, seed: int, masked: tuple[int, int]) -> tuple[
+        GridGeometry, np.random.Generator, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A (3, 5) future (one step ``masked`` off the grid) and an (3, 2, 20, 8, 8) raster with vx = 1 and a road
+    colour of 0.5 at pixel (2, 5): (geometry, the generator that drew it, xy, cells, raster)."""
     geo = GridGeometry(g, 50.0)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     xy = torch.as_tensor(rng.uniform(-20, 20, (3, 5, 2)), dtype=torch.float32)
     cell = torch.as_tensor(geo.xy_to_cell(xy.numpy()))
-    cell[0, 4] = -1
+    cell[masked] = -1
     x = torch.zeros(3, 2, 20, 8, 8)
     x[0, 1, 0, 2, 5] = 1.0  # vx = 1 at pixel (2, 5)
     x[0, 1, 17, 2, 5] = 0.5  # road colour follows the pixel
+    return geo, rng, xy, cell, x
+
+
+def test_rotate90_is_exact() -> None:
+    g = 64
+    geo, _rng, xy, cell, x = _augment_case(g, 0, (0, 4))
     kin = torch.tensor([[1.0, 0.0, 0.0, 2.0]] * 3)
     xr, tr, kr = rotate90(x, {"future_xy": xy, "future_cell": cell}, kin, 1, g)
     # a counter-clockwise quarter turn: pixel (r, c) -> (W - 1 - c, r), (x, y) -> (-y, x)
@@ -176,15 +184,8 @@ def test_mirror_is_exact_and_turns_right_hand_into_left_hand_traffic() -> None:
     from rotr_model.context import CONTEXT_FEATURES, LEAD_FEATURES
 
     g = 64
-    geo = GridGeometry(g, 50.0)
-    rng = np.random.default_rng(1)
-    xy = torch.as_tensor(rng.uniform(-20, 20, (3, 5, 2)), dtype=torch.float32)
-    cell = torch.as_tensor(geo.xy_to_cell(xy.numpy()))
-    cell[1, 2] = -1
-    x = torch.zeros(3, 2, 20, 8, 8)
-    x[0, 1, 0, 2, 5] = 1.0  # vx = 1 at pixel (2, 5)
+    geo, rng, xy, cell, x = _augment_case(g, 1, (1, 2))
     x[0, 1, 1, 2, 5] = 0.25  # vy
-    x[0, 1, 17, 2, 5] = 0.5  # road colour follows the pixel
     kin = torch.tensor([[1.0, 2.0, 3.0, 4.0]] * 3)
     feat = torch.as_tensor(rng.uniform(-1, 1, (3, CONTEXT_FEATURES)), dtype=torch.float32)
     route = torch.as_tensor(rng.uniform(-20, 20, (3, 41, 2)), dtype=torch.float32)
