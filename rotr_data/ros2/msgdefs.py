@@ -133,39 +133,27 @@ TRACKED_OBJECTS_SCHEMA = _tracked_objects("autoware_perception_msgs")
 LEGACY_TRACKED_OBJECTS_NAME = "autoware_auto_perception_msgs/msg/TrackedObjects"
 LEGACY_TRACKED_OBJECTS_SCHEMA = _tracked_objects("autoware_auto_perception_msgs")
 
-_TL_ELEMENT = """
-# constants for common use
-uint8 UNKNOWN = 0
+_TL_COLORS = ("RED", "AMBER", "GREEN", "WHITE")
+_TL_SHAPES = ("CIRCLE", "LEFT_ARROW", "RIGHT_ARROW", "UP_ARROW", "UP_LEFT_ARROW", "UP_RIGHT_ARROW", "DOWN_ARROW",
+              "DOWN_LEFT_ARROW", "DOWN_RIGHT_ARROW", "CROSS")
+_TL_STATUSES = ("SOLID_OFF", "SOLID_ON", "FLASHING")
+_TL_FIELDS = "uint8 color\nuint8 shape\nuint8 status\nfloat32 confidence\n"
 
-# constants for color
-uint8 RED = 1
-uint8 AMBER = 2
-uint8 GREEN = 3
-uint8 WHITE = 4
 
-# constants for shape
-uint8 CIRCLE = 1
-uint8 LEFT_ARROW = 2
-uint8 RIGHT_ARROW = 3
-uint8 UP_ARROW = 4
-uint8 UP_LEFT_ARROW = 5
-uint8 UP_RIGHT_ARROW = 6
-uint8 DOWN_ARROW = 7
-uint8 DOWN_LEFT_ARROW = 8
-uint8 DOWN_RIGHT_ARROW = 9
-uint8 CROSS = 10
+def _uint8_constants(heading: str, names: tuple[str, ...], first: int) -> str:
+    """``# constants for HEADING`` and one ``uint8 NAME = value`` line a name, numbered from ``first``."""
+    return "".join([f"# constants for {heading}\n", *(f"uint8 {n} = {first + i}\n" for i, n in enumerate(names))])
 
-# constants for status
-uint8 SOLID_OFF = 1
-uint8 SOLID_ON = 2
-uint8 FLASHING = 3
 
-# variables
-uint8 color
-uint8 shape
-uint8 status
-float32 confidence
-"""
+# The current layout numbers colour, shape and status each from 1, with a shared UNKNOWN = 0.
+_TL_ELEMENT = "\n".join([
+    "",
+    _uint8_constants("common use", ("UNKNOWN",), 0),
+    _uint8_constants("color", _TL_COLORS, 1),
+    _uint8_constants("shape", _TL_SHAPES, 1),
+    _uint8_constants("status", _TL_STATUSES, 1),
+    "# variables\n" + _TL_FIELDS,
+])
 
 TRAFFIC_LIGHT_GROUP_ARRAY_NAME = "autoware_perception_msgs/msg/TrafficLightGroupArray"
 TRAFFIC_LIGHT_GROUP_ARRAY_SCHEMA = _join(
@@ -180,38 +168,15 @@ TRAFFIC_LIGHT_GROUP_ARRAY_SCHEMA = _join(
     ],
 )
 
-_LEGACY_TL = """
-# constants for color
-uint8 RED = 1
-uint8 AMBER = 2
-uint8 GREEN = 3
-uint8 WHITE = 4
-
-# constants for shape
-uint8 CIRCLE = 5
-uint8 LEFT_ARROW = 6
-uint8 RIGHT_ARROW = 7
-uint8 UP_ARROW = 8
-uint8 UP_LEFT_ARROW = 9
-uint8 UP_RIGHT_ARROW = 10
-uint8 DOWN_ARROW = 11
-uint8 DOWN_LEFT_ARROW = 12
-uint8 DOWN_RIGHT_ARROW = 13
-uint8 CROSS = 14
-
-# constants for status
-uint8 SOLID_OFF = 15
-uint8 SOLID_ON = 16
-uint8 FLASHING = 17
-
-# constants for common use
-uint8 UNKNOWN = 18
-
-uint8 color
-uint8 shape
-uint8 status
-float32 confidence
-"""
+# The legacy layout numbers all of them in one space, UNKNOWN last.
+_LEGACY_TL = "\n".join([
+    "",
+    _uint8_constants("color", _TL_COLORS, 1),
+    _uint8_constants("shape", _TL_SHAPES, 1 + len(_TL_COLORS)),
+    _uint8_constants("status", _TL_STATUSES, 1 + len(_TL_COLORS) + len(_TL_SHAPES)),
+    _uint8_constants("common use", ("UNKNOWN",), 1 + len(_TL_COLORS) + len(_TL_SHAPES) + len(_TL_STATUSES)),
+    _TL_FIELDS,
+])
 
 LEGACY_TRAFFIC_SIGNAL_ARRAY_NAME = "autoware_auto_perception_msgs/msg/TrafficSignalArray"
 LEGACY_TRAFFIC_SIGNAL_ARRAY_SCHEMA = _join(
