@@ -1,6 +1,6 @@
 """Grid-map trajectory decoding (rotr_model.gridmap), one core: the pruned solver (default) against its previous
-implementation (the baseline, kept here) and the exact DP in the same run, on the grid maps of a trained model (or
-synthetic ones).
+implementation (the baseline: ``rotr_model/gridmap.py`` of commit ``PREVIOUS_REF``, taken from git history by
+bench/gitref.py) and the exact DP in the same run, on the grid maps of a trained model (or synthetic ones).
 
     python bench/bench_dp.py --data DIR --checkpoint RUN/best.pt [--events 100] [--n-best 5]
     python bench/bench_dp.py                       # synthetic peaked 64 x 64 x 5 maps, no model needed
@@ -15,128 +15,31 @@ exact one, and the share whose pruned output equals the previous implementation'
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 from typing import Any
 
+import gitref
 import numpy as np
 import smoke
 
+from rotr_model import gridmap as G
 
 # ------------------------------------------------------------------- the previous pruned decoder (the baseline)
-def previous_pruned_best_trajectory(
-    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, lam: float = 0.1, max_dev: int = 5, beam: int = 512,
-    backend: str = "numpy",
-) -> tuple[np.ndarray, float]:
-    """``rotr_model.gridmap.pruned_best_trajectory`` before the padded-window decoder (same arguments and
-    results): the baseline of this bench and the reference of tests/test_gridmap.py."""
-    if backend == "torch":
-        import torch
-
-        if isinstance(logp, torch.Tensor):
-            logp = logp.detach().float().cpu().numpy()
-    lp = np.asarray(logp)
-    if lp.dtype not in (np.float32, np.float64):
-        lp = lp.astype(np.float64)
-    t_steps, g, _ = lp.shape
-    xi0 = np.asarray(xi0, np.float64)
-    v0 = np.asarray(v0, np.float64)
-    d = int(max_dev)
-    flat = lp.reshape(t_steps, -1)
-    fail = (np.full((t_steps, 2), -1, np.int64), -math.inf)
-    # step 1: every cell within D of ξ0 + v0
-    c1 = xi0 + v0
-    rr = np.arange(max(0, math.ceil(c1[0] - d)), min(g - 1, math.floor(c1[0] + d)) + 1)
-    cc = np.arange(max(0, math.ceil(c1[1] - d)), min(g - 1, math.floor(c1[1] + d)) + 1)
-    if not len(rr) or not len(cc):
-        return fail
-    cur = np.stack(np.meshgrid(rr, cc, indexing="ij"), -1).reshape(-1, 2)
-    off = cur - c1
-    score = flat[0][cur[:, 0] * g + cur[:, 1]].astype(np.float64) - lam * (off * off).sum(1)
-    ok = np.isfinite(score)
-    cur, score = cur[ok], score[ok]
-    if not len(cur):
-        return fail
-    parents: list[np.ndarray] = []
-    cells = [cur]
-    ar, ac = (x.reshape(-1) for x in np.meshgrid(np.arange(-d, d + 1), np.arange(-d, d + 1), indexing="ij"))
-    lut = (lam * (ar * ar + ac * ac)).astype(np.float64)  # penalty per integer acceleration
-    prev_r = np.full(len(cur), xi0[0])
-    prev_c = np.full(len(cur), xi0[1])
-    cur_r, cur_c = cur[:, 0].astype(np.int64), cur[:, 1].astype(np.int64)
-    for t in range(1, t_steps):
-        pr, pc = 2.0 * cur_r - prev_r, 2.0 * cur_c - prev_c  # constant-velocity successor (continuous at t=1)
-        if t == 1:
-            # integer cells within D of a continuous point: floor + [-D, D+1], penalties computed directly
-            e = np.arange(-d, d + 2)
-            er, ec = (x.reshape(-1) for x in np.meshgrid(e, e, indexing="ij"))
-            nr = np.floor(pr).astype(np.int64)[:, None] + er[None]
-            nc = np.floor(pc).astype(np.int64)[:, None] + ec[None]
-            orr, occ = nr - pr[:, None], nc - pc[:, None]
-            pen = np.where(np.maximum(np.abs(orr), np.abs(occ)) <= d, lam * (orr * orr + occ * occ), np.inf)
-        else:
-            nr = pr.astype(np.int64)[:, None] + ar[None]
-            nc = pc.astype(np.int64)[:, None] + ac[None]
-            pen = lut[None]
-        inside = (nr >= 0) & (nr < g) & (nc >= 0) & (nc < g)
-        idx = np.where(inside, nr * g + nc, 0)
-        cand = np.where(inside, score[:, None] - pen + flat[t][idx], -math.inf).reshape(-1)
-        # the 2·beam best expansions, then one prefix per state (ξ_{t−1}, ξ_t): the best one
-        m = min(len(cand), 2 * beam)
-        top = np.argpartition(cand, len(cand) - m)[len(cand) - m:] if m < len(cand) else np.arange(len(cand))
-        top = top[np.argsort(-cand[top], kind="stable")]
-        top = top[np.isfinite(cand[top])]
-        if not len(top):
-            return fail
-        par = top // nr.shape[1]
-        nxt = idx.reshape(-1)[top]
-        key = (cur_r[par] * g + cur_c[par]) * (g * g) + nxt
-        _, first = np.unique(key, return_index=True)
-        sel = np.sort(first)[:beam]
-        top, par = top[sel], par[sel]
-        prev_r, prev_c = cur_r[par].astype(np.float64), cur_c[par].astype(np.float64)
-        cur_r, cur_c = nxt[sel] // g, nxt[sel] % g
-        score = cand[top]
-        parents.append(par)
-        cells.append(np.stack([cur_r, cur_c], -1))
-    k = int(np.argmax(score))
-    best = float(score[k])
-    traj = np.zeros((t_steps, 2), np.int64)
-    for t in range(t_steps - 1, -1, -1):
-        traj[t] = cells[t][k]
-        if t > 0:
-            k = int(parents[t - 1][k])
-    return traj, best
+PREVIOUS_REF = "75d337b1578aa18dd670f47cf0b752473bba3f64"
+"""The commit before the padded-window decoder: its ``rotr_model/gridmap.py`` is the baseline, taken from git
+history at run time (bench/gitref.py)."""
+_PREVIOUS = {"previous_pruned_best_trajectory": "pruned_best_trajectory",
+             "previous_n_best_trajectories": "n_best_trajectories"}
+"""Names of this module -> the functions of the previous ``rotr_model.gridmap`` they are (``n_best_trajectories``
+there decodes with ``method="pruned"`` by default, every pass from scratch): the baseline of this bench and the
+reference of tests/test_gridmap.py; looked up on first use, :class:`gitref.HistoryUnavailableError` without the history."""
 
 
-def previous_n_best_trajectories(
-    logp: Any, xi0: np.ndarray, v0: np.ndarray, *, n: int = 5, lam: float = 0.1, max_dev: int = 5,
-    radii: tuple[int | None, ...] | None = None, beam: int = 512,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``rotr_model.gridmap.n_best_trajectories(method="pruned")`` before the padded-window decoder: every pass
-    decodes the masked map from scratch."""
-    from rotr_model.gridmap import DEFAULT_MASK_RADII, _radii
-
-    lp = np.array(logp, dtype=np.float64 if np.asarray(logp).dtype not in (np.float32, np.float64) else None)
-    rad = _radii(DEFAULT_MASK_RADII if radii is None else radii, lp.shape[0])
-    trajs, scores = [], []
-    for _ in range(n):
-        traj, s = previous_pruned_best_trajectory(lp, xi0, v0, lam=lam, max_dev=max_dev, beam=beam)
-        if not math.isfinite(s):
-            break
-        trajs.append(traj)
-        scores.append(s)
-        for t, r in enumerate(rad):
-            if r is None:
-                continue
-            r0, c0 = int(traj[t, 0]), int(traj[t, 1])
-            lp[t, max(0, r0 - r): r0 + r + 1, max(0, c0 - r): c0 + r + 1] = -math.inf
-    if not trajs:
-        return np.zeros((0, lp.shape[0], 2), np.int64), np.zeros(0), np.zeros(0)
-    sc = np.array(scores, dtype=np.float64)
-    w = np.exp(sc - sc.max())
-    return np.stack(trajs), sc, w / w.sum()
+def __getattr__(name: str) -> Any:
+    if name in _PREVIOUS:
+        return getattr(gitref.load(PREVIOUS_REF, "rotr_model.gridmap"), _PREVIOUS[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ------------------------------------------------------------------------------------------------- inputs
@@ -189,6 +92,77 @@ def from_model(data: Path, checkpoint: Path, split: str, n: int, device: str) ->
     return out[:n]
 
 
+def _previous() -> Any:
+    """The previous ``rotr_model.gridmap`` module, or None (with a printed note) without the git history."""
+    try:
+        return gitref.load(PREVIOUS_REF, "rotr_model.gridmap")
+    except gitref.HistoryUnavailableError as exc:
+        print(f"note: the previous pruned decoder is left out: {exc}", flush=True)
+        return None
+
+
+def _same(x: tuple, y: tuple) -> bool:
+    """Trajectories equal, scores equal to float tolerance."""
+    return (len(x[0]) == len(y[0]) and np.array_equal(x[0], y[0])
+            and bool(np.allclose(x[1], y[1], rtol=1e-9, atol=1e-9, equal_nan=False) or np.array_equal(x[1], y[1])))
+
+
+def _run(cases: list, a: argparse.Namespace, prev: Any) -> dict[str, tuple[list, list, float, float]]:
+    """(1-best outputs, N-best outputs, 1-best seconds, N-best seconds) of each solver."""
+    one_fn = {"pruned": lambda lp, x, v: G.pruned_best_trajectory(lp, x, v, beam=a.beam), "exact": G.best_trajectory}
+    nb_fn = {"pruned": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam),
+             "exact": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, method="exact")}
+    if prev is not None:
+        one_fn["previous"] = lambda lp, x, v: prev.pruned_best_trajectory(lp, x, v, beam=a.beam)
+        nb_fn["previous"] = lambda lp, x, v: prev.n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam)
+    paired = ("pruned", "previous") if prev is not None else ("pruned",)
+    # the pruned decoder and its previous implementation interleaved event by event (alternating which goes
+    # first), so that both see the same machine load; one warm-up call of each first
+    for fn in (*one_fn.values(), *(nb_fn[m] for m in paired)):
+        fn(*cases[0])
+    out: dict[str, tuple[list, list]] = {m: ([], []) for m in paired}
+    secs = {(mth, kind): 0.0 for mth in out for kind in ("one", "nb")}
+    for i, case in enumerate(cases):
+        for mth in paired if i % 2 == 0 else paired[::-1]:
+            for kind, fns in (("one", one_fn), ("nb", nb_fn)):
+                t = time.perf_counter()
+                out[mth][kind == "nb"].append(fns[mth](*case))
+                secs[mth, kind] += time.perf_counter() - t
+    res = {mth: (one, nb, secs[mth, "one"], secs[mth, "nb"]) for mth, (one, nb) in out.items()}
+    t = time.perf_counter()
+    one = [one_fn["exact"](*case) for case in cases]
+    t1 = time.perf_counter() - t
+    t = time.perf_counter()
+    nb = [] if a.top1_only else [nb_fn["exact"](*case) for case in cases]
+    res["exact"] = (one, nb, t1, time.perf_counter() - t if nb else float("nan"))
+    return res
+
+
+def _report(res: dict[str, tuple[list, list, float, float]], n_cases: int, n_best: int) -> None:
+    for method in ("pruned", "previous", "exact"):
+        if method in res:
+            _, _, t1, tn = res[method]
+            print(f"{method:8s} 1-best {n_cases / t1:8.1f} events/s   {n_best}-best {n_cases / tn:8.1f} events/s",
+                  flush=True)
+    p1, pn, pt1, ptn = res["pruned"]
+    e1, en, et1, etn = res["exact"]
+    top1 = np.mean([np.array_equal(a_[0], b_[0]) for a_, b_ in zip(p1, e1)])
+    score = np.mean([np.isclose(a_[1], b_[1], rtol=1e-6, atol=1e-6) or a_[1] == b_[1] for a_, b_ in zip(p1, e1)])
+    full = (np.mean([len(a_[0]) == len(b_[0]) and np.array_equal(a_[0], b_[0]) for a_, b_ in zip(pn, en)])
+            if en else float("nan"))
+    if "previous" in res:
+        q1, qn, qt1, qtn = res["previous"]
+        print(f"speed-up over the previous pruned decoder: 1-best {qt1 / pt1:.2f}x, {n_best}-best {qtn / ptn:.2f}x")
+    print(f"speed-up over exact: 1-best {et1 / pt1:.1f}x, {n_best}-best {etn / ptn:.1f}x")
+    print(f"top-1 trajectory equal to exact: {top1:.1%} (score equal: {score:.1%}); whole {n_best}-best list "
+          f"equal: {full:.1%}")
+    if "previous" in res:
+        as_prev1 = np.mean([_same(x, y) for x, y in zip(p1, q1)])
+        as_prevn = np.mean([_same(x[:2], y[:2]) for x, y in zip(pn, qn)])
+        print(f"output equal to the previous pruned decoder: 1-best {as_prev1:.1%}, {n_best}-best list "
+              f"{as_prevn:.1%}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path)
@@ -206,63 +180,16 @@ def main() -> None:
     if a.smoke:
         # No checkpoint is trained for a smoke run: the synthetic path, small maps (the exact DP is the slow part).
         a.checkpoint, a.events, a.n_best, a.grid, a.beam = None, 2, 2, 32, 64
-    import torch
+    import torch  # local: torch is heavy
 
     torch.set_num_threads(1)
-    from rotr_model import gridmap as G
-
+    prev = _previous()
     cases = (from_model(a.data, a.checkpoint, a.split, a.events, a.device) if a.checkpoint
              else synthetic(a.events, grid=a.grid))
     src = "model " + str(a.checkpoint) if a.checkpoint else f"synthetic peaked {a.grid} x {a.grid} maps"
     print(f"{len(cases)} events ({src}), {a.n_best}-best, one core", flush=True)
-    one_fn = {"pruned": lambda lp, x, v: G.pruned_best_trajectory(lp, x, v, beam=a.beam),
-              "previous": lambda lp, x, v: previous_pruned_best_trajectory(lp, x, v, beam=a.beam),
-              "exact": G.best_trajectory}
-    nb_fn = {"pruned": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam),
-             "previous": lambda lp, x, v: previous_n_best_trajectories(lp, x, v, n=a.n_best, beam=a.beam),
-             "exact": lambda lp, x, v: G.n_best_trajectories(lp, x, v, n=a.n_best, method="exact")}
-    # the pruned decoder and its previous implementation interleaved event by event (alternating which goes
-    # first), so that both see the same machine load; one warm-up call of each first
-    for fn in (*one_fn.values(), nb_fn["pruned"], nb_fn["previous"]):
-        fn(*cases[0])
-    out: dict[str, tuple[list, list]] = {"pruned": ([], []), "previous": ([], [])}
-    secs = {(mth, kind): 0.0 for mth in out for kind in ("one", "nb")}
-    for i, case in enumerate(cases):
-        for mth in ("pruned", "previous") if i % 2 == 0 else ("previous", "pruned"):
-            for kind, fns in (("one", one_fn), ("nb", nb_fn)):
-                t = time.perf_counter()
-                out[mth][kind == "nb"].append(fns[mth](*case))
-                secs[mth, kind] += time.perf_counter() - t
-    res = {mth: (one, nb, secs[mth, "one"], secs[mth, "nb"]) for mth, (one, nb) in out.items()}
-    t = time.perf_counter()
-    one = [one_fn["exact"](*case) for case in cases]
-    t1 = time.perf_counter() - t
-    t = time.perf_counter()
-    nb = [] if a.top1_only else [nb_fn["exact"](*case) for case in cases]
-    res["exact"] = (one, nb, t1, time.perf_counter() - t if nb else float("nan"))
-    for method in ("pruned", "previous", "exact"):
-        _, _, t1, tn = res[method]
-        print(f"{method:8s} 1-best {len(cases) / t1:8.1f} events/s   {a.n_best}-best {len(cases) / tn:8.1f} events/s",
-              flush=True)
-    p1, pn, pt1, ptn = res["pruned"]
-    q1, qn, qt1, qtn = res["previous"]
-    e1, en, et1, etn = res["exact"]
+    _report(_run(cases, a, prev), len(cases), a.n_best)
 
-    def same(x: tuple, y: tuple) -> bool:  # trajectories equal, scores equal to float tolerance
-        return (len(x[0]) == len(y[0]) and np.array_equal(x[0], y[0])
-                and bool(np.allclose(x[1], y[1], rtol=1e-9, atol=1e-9, equal_nan=False) or np.array_equal(x[1], y[1])))
-
-    top1 = np.mean([np.array_equal(a_[0], b_[0]) for a_, b_ in zip(p1, e1)])
-    score = np.mean([np.isclose(a_[1], b_[1], rtol=1e-6, atol=1e-6) or a_[1] == b_[1] for a_, b_ in zip(p1, e1)])
-    full = (np.mean([len(a_[0]) == len(b_[0]) and np.array_equal(a_[0], b_[0]) for a_, b_ in zip(pn, en)])
-            if en else float("nan"))
-    as_prev1 = np.mean([same(x, y) for x, y in zip(p1, q1)])
-    as_prevn = np.mean([same(x[:2], y[:2]) for x, y in zip(pn, qn)])
-    print(f"speed-up over the previous pruned decoder: 1-best {qt1 / pt1:.2f}x, {a.n_best}-best {qtn / ptn:.2f}x")
-    print(f"speed-up over exact: 1-best {et1 / pt1:.1f}x, {a.n_best}-best {etn / ptn:.1f}x")
-    print(f"top-1 trajectory equal to exact: {top1:.1%} (score equal: {score:.1%}); whole {a.n_best}-best list "
-          f"equal: {full:.1%}")
-    print(f"output equal to the previous pruned decoder: 1-best {as_prev1:.1%}, {a.n_best}-best list {as_prevn:.1%}")
 
 if __name__ == "__main__":
     main()
