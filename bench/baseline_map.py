@@ -3,8 +3,8 @@ rewrite (per-object shapely loops), taken from git history at run time (commit :
 bench/gitref.py) rather than kept as a copy. tests/test_map_identity.py checks that both give the same canonical
 map tables, bit for bit, and bench/bench_map.py times both.
 
-``ingest_lanelet2`` is looked up on first use; without the git history it raises :class:`gitref.HistoryUnavailableError`
-(an ImportError with a one-line message).
+``ingest_lanelet2`` is looked up on first use; without the git history it raises
+:class:`gitref.HistoryUnavailableError` (an ImportError with a one-line message).
 
 Helper module, imported by bench/bench_map.py: not a script (no ``__main__``, no ``--smoke``); its code runs in
 ``python bench/bench_map.py --smoke``.

@@ -3,8 +3,8 @@ pointer-hash string encoding, taken from git history at run time (commit :data:`
 rather than kept as a copy. bench/bench_raster.py times it beside the current kernel in the same run, prints the
 ratio and checks that both give the same bytes; tests/test_raster_kernel.py checks the same bytes.
 
-``LogRasterizer`` is looked up on first use; without the git history it raises :class:`gitref.HistoryUnavailableError`
-(an ImportError with a one-line message).
+``LogRasterizer`` is looked up on first use; without the git history it raises
+:class:`gitref.HistoryUnavailableError` (an ImportError with a one-line message).
 
 Helper module, imported by bench/bench_raster.py: not a script (no ``__main__``, no ``--smoke``); its code runs
 in ``python bench/bench_raster.py --smoke``.

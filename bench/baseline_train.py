@@ -4,8 +4,8 @@
 ``densify_pooled`` (``rotr_model.data.densify_pooled``), both building contiguous (B, T, 20, H, W) float32
 tensors.
 
-Both are looked up on first use; without the git history they raise :class:`gitref.HistoryUnavailableError` (an
-ImportError with a one-line message).
+Both are looked up on first use; without the git history they raise :class:`gitref.HistoryUnavailableError`
+(an ImportError with a one-line message).
 
 Helper module, imported by bench/bench_model.py: not a script (no ``__main__``, no ``--smoke``); its code runs
 in ``python bench/bench_model.py --smoke``.

@@ -33,7 +33,8 @@ _PREVIOUS = {"previous_pruned_best_trajectory": "pruned_best_trajectory",
              "previous_n_best_trajectories": "n_best_trajectories"}
 """Names of this module -> the functions of the previous ``rotr_model.gridmap`` they are (``n_best_trajectories``
 there decodes with ``method="pruned"`` by default, every pass from scratch): the baseline of this bench and the
-reference of tests/test_gridmap.py; looked up on first use, :class:`gitref.HistoryUnavailableError` without the history."""
+reference of tests/test_gridmap.py; looked up on first use, :class:`gitref.HistoryUnavailableError` without
+the history."""
 
 
 def __getattr__(name: str) -> Any:

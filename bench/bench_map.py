@@ -1,8 +1,9 @@
 """Lanelet2 map ingest (``rotr_data.adapters.lanelet2_osm.ingest_lanelet2``: pre-scan, lanelet2 load and routing
 graph, lanes, topology, regulatory elements, derived intersections, drivable areas) against what lanelet2
 itself spends on the same file: ``lanelet2.io.load`` plus ``lanelet2.routing.RoutingGraph`` (Germany vehicle
-rules), in the same run; and against the former per-object ingest (``bench/baseline_map.py``), whose canonical
-tables are the same bytes (checked here, and in ``tests/test_map_identity.py``).
+rules), in the same run; and against the former per-object ingest (``bench/baseline_map.py`` takes it from git
+history at run time; without the history its column is left out with a note), whose canonical tables are the
+same bytes (checked here, and in ``tests/test_map_identity.py``).
 
 Maps: a generated sample-city network (``netgenerate`` + the SUMO -> Lanelet2 conversion; the default seed 1,
 50 iterations, up to 3 lanes gives 44 intersections), central Helsinki (the built-in OSM extract through the
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import baseline_map
+import gitref
 import smoke
 
 from rotr_data.adapters.lanelet2_osm import ingest_lanelet2
@@ -70,7 +72,16 @@ def _sample_city_map(spec: Any, work: Path) -> Path:
     return osm
 
 
-def measure(name: str, path: Path, repeat: int, work: Path, baseline: bool) -> dict[str, Any]:
+def _former_ingest() -> Callable[[Path], Any] | None:
+    """The per-object ingest of bench/baseline_map.py, or None (with a printed note) without the git history."""
+    try:
+        return baseline_map.ingest_lanelet2
+    except gitref.HistoryUnavailableError as exc:
+        print(f"note: the former per-object ingest is left out: {exc}", flush=True)
+        return None
+
+
+def measure(name: str, path: Path, repeat: int, work: Path, former: Callable[[Path], Any] | None) -> dict[str, Any]:
     scan = prescan(path)
     assert scan.mean_latlon is not None, path
     origin = (round(scan.mean_latlon[0], 3), round(scan.mean_latlon[1], 3))  # the ingest's default origin
@@ -79,8 +90,8 @@ def measure(name: str, path: Path, repeat: int, work: Path, baseline: bool) -> d
     row = dict(map=name, mb=path.stat().st_size / 1e6, lanes=vmap.lanes.num_rows,
                intersections=vmap.intersections.num_rows, ours_s=ours_s, ll2_s=ll2_s, base_s=float("nan"),
                same="-")
-    if baseline:
-        row["base_s"], ref = _best(lambda: baseline_map.ingest_lanelet2(path), repeat)
+    if former is not None:
+        row["base_s"], ref = _best(lambda: former(path), repeat)
         row["same"] = "yes" if _files(vmap, work / "new" / name) == _files(ref, work / "ref" / name) else "NO"
     return row
 
@@ -120,7 +131,8 @@ def main() -> int:
             maps.append(("Karlsruhe (shared)", karlsruhe))
         else:
             print(f"note: {karlsruhe} not found (set ROTR_SHARED_DATA); Karlsruhe left out", flush=True)
-        rows = [measure(name, path, args.repeat, work / "tables", not args.no_baseline) for name, path in maps]
+        former = None if args.no_baseline else _former_ingest()
+        rows = [measure(name, path, args.repeat, work / "tables", former) for name, path in maps]
 
     print(f"\n{'map':<30} {'MB':>5} {'lanes':>6} {'inters.':>7} {'ours s':>8} {'lanelet2 s':>10} {'ratio':>6} "
           f"{'former s':>9} {'speed-up':>8} {'same bytes':>10}")
@@ -129,7 +141,7 @@ def main() -> int:
               f"{r['ll2_s']:>10.3f} {r['ours_s'] / r['ll2_s']:>5.2f}x {r['base_s']:>9.3f} "
               f"{r['base_s'] / r['ours_s']:>7.2f}x {r['same']:>10}")
     print("\nours: rotr ingest_lanelet2; lanelet2: lanelet2.io.load + RoutingGraph on the same file; ratio = "
-          "ours / lanelet2; former: bench/baseline_map.py (per-object)")
+          f"ours / lanelet2; former: the per-object ingest of commit {baseline_map.REF[:12]} (bench/baseline_map.py)")
     return 1 if any(r["same"] == "NO" for r in rows) else 0
 
 

@@ -4,8 +4,9 @@ rasters, as the median ms per batch and events/s; CPU, and CUDA with and without
 
 Every row is timed on two paths, in alternating blocks of steps (same load), with their ratio: ``base``, the
 code as it was before the channels-last rewrite (contiguous NCHW input, ``Encoder.channels_last`` off, glibc's
-settled malloc thresholds; the dense input from bench/baseline_train.py), and ``new``, what training runs now
-(input laid out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``).
+settled malloc thresholds; the dense input from bench/baseline_train.py, which takes it from git history at run
+time: without the history the data path's ``base`` figures are left out with a note), and ``new``, what training
+runs now (input laid out channels-last, NHWC/NDHWC convolutions, ``rotr_model.train.reuse_large_allocations``).
 ``--paths new`` times one; ``--paths base,new,bf16`` adds ``bf16``: the new path under CPU bf16 autocast, a
 measurement of what bf16 would give on a CPU with bf16 instructions (other numerics; training does not use it).
 The first line gives the machine's load (``os.getloadavg``): the figures of a shared machine move with it, their
@@ -38,6 +39,7 @@ import time
 from typing import Any
 
 import baseline_train
+import gitref
 import smoke
 import torch
 
@@ -163,6 +165,17 @@ def bench_data(path: str, batch: int, n_batches: int, pool: int, paths: list[str
     return {"read+collate": n / t_read, **{f"densify {p}": n / spent[p] for p in paths}}
 
 
+def _base_input_available() -> bool:
+    """Whether bench/baseline_train.py can give the previous input path (it needs the git history); prints a note
+    when it cannot."""
+    try:
+        baseline_train.densify  # noqa: B018 - the lookup loads the previous code from git history
+    except gitref.HistoryUnavailableError as exc:
+        print(f"note: the data path's base figures are left out: {exc}", flush=True)
+        return False
+    return True
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", default=None, help="One size (kept for compatibility; see --sizes).")
@@ -195,6 +208,8 @@ def main() -> None:
     mods = [("", _models_module(None))] + ([("ref", _models_module(a.ref))] if a.ref else [])
     variants = [(tag, mod, p) for tag, mod in mods for p in (paths if not tag else ["base"])]
     data_paths = [p for p in paths if p != "bf16"]
+    if a.data and "base" in data_paths and not _base_input_available():
+        data_paths.remove("base")
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     print(f"batch={a.batch} threads={torch.get_num_threads()} torch {torch.__version__} cores={os.cpu_count()} "
           f"load={load[0]:.2f},{load[1]:.2f},{load[2]:.2f}"

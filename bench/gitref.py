@@ -11,8 +11,8 @@ back and the old ones stay reachable only through the returned module (and in ``
 ``_gitref_<commit>.<name>``). Imports the old code runs inside its functions resolve to the current packages.
 
 When the history is not there (a tarball without ``.git``, a shallow clone without the commit), :func:`load`
-and :func:`tree` raise :class:`HistoryUnavailableError`, whose message is one line; benches print it as a note and leave
-out the baseline rows.
+and :func:`tree` raise :class:`HistoryUnavailableError`, whose message is one line; benches print it as a note
+and leave out the baseline rows.
 
 Helper module, imported by the scripts of bench/ and by bench/baseline_*.py: not a script (no ``__main__``, no
 ``--smoke``); its code runs in the ``--smoke`` of bench/bench_raster.py, bench_map.py, bench_model.py,
@@ -57,7 +57,8 @@ def tree(ref: str, dest: Path, paths: tuple[str, ...] = ()) -> Path:
     try:
         arc = subprocess.run(["git", "-C", str(REPO), "archive", ref, *paths], capture_output=True)
     except OSError as exc:
-        raise HistoryUnavailableError(f"git history unavailable ({exc.strerror or exc}): commit {ref} not read") from None
+        why = exc.strerror or exc
+        raise HistoryUnavailableError(f"git history unavailable ({why}): commit {ref} not read") from None
     if arc.returncode != 0:
         why = (arc.stderr.decode(errors="replace").strip().splitlines() or ["git archive failed"])[-1]
         raise HistoryUnavailableError(f"{REPO}: commit {ref} not readable from git history ({why})")
