@@ -31,6 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import gitref
 import smoke
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,14 +43,12 @@ SKIP = {"run.json", ".rotr.lock"}
 
 
 def _baseline_tree(ref: str, dest: Path) -> Path | None:
-    """The tree of ``ref`` unpacked into ``dest`` (no worktree is registered); None when git cannot."""
-    dest.mkdir(parents=True, exist_ok=True)
+    """The tree of ``ref`` unpacked into ``dest`` (bench/gitref.py: no worktree is registered); None when git
+    cannot."""
     try:
-        arc = subprocess.run(["git", "-C", str(REPO), "archive", ref], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", str(dest)], input=arc.stdout, check=True)
-    except (OSError, subprocess.CalledProcessError):
+        return gitref.tree(ref, dest)
+    except gitref.HistoryUnavailableError:
         return None
-    return dest
 
 
 def _digests(folder: Path) -> dict[str, str]:
