@@ -12,10 +12,13 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
-from pydantic import BeforeValidator, Field, field_validator
+from pydantic import BeforeValidator, Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
 from rotr_data.configmodel import StrictConfig, seq_to_tuple
 from rotr_data.errors import ConfigError
+from rotr_data.raster.spec import RasterConfig
+from rotr_data.stages.events import EventsConfig
+from rotr_data.stages.split import SplitConfig
 
 RECIPE_VERSION = 1
 SOURCE_TYPES = ("autoware-mcap", "lanelet2", "av2-sensor", "av2-motion", "interaction", "lyft-l5",
@@ -53,9 +56,20 @@ class IngestConfig(StrictConfig):
     frame, so the same junction in two map versions is one place for the split."""
 
 
+STAGE_SECTIONS = ("events", "split", "rasterize")
+"""Recipe sections recorded in the manifest as written (defaults left out), validated by their stage's model."""
+
+
+def _section_mapping(value: Any, info: ValidationInfo) -> Any:
+    """A stage section is a mapping (or its config); anything else is refused as a plain mapping field is."""
+    if value is None or isinstance(value, (dict, StrictConfig)):
+        return value
+    raise ValueError("Input should be a valid dictionary")
+
+
 class Recipe(StrictConfig):
-    """A build recipe. The stage sections are kept as plain mappings (they are recorded in the manifest as
-    written) after validation by their own strict models."""
+    """A build recipe. Each stage section is its stage's strict config, validated once when the recipe is
+    loaded; the sections as written (:meth:`given`) are what the manifest records."""
 
     section: ClassVar[str] = ""
 
@@ -67,13 +81,16 @@ class Recipe(StrictConfig):
     sample_world: dict[str, Any] | None = None
     """SampleWorldConfig fields, for recipes that generate the sample world."""
     ingest: IngestConfig = IngestConfig()
-    events: dict[str, Any] = Field(default_factory=dict)
-    """EventsConfig fields (rotr_data.stages.events); defaults are the paper's."""
-    split: dict[str, Any] = Field(default_factory=dict)
-    """SplitConfig fields (rotr_data.stages.split); defaults are the paper's."""
-    rasterize: dict[str, Any] = Field(default_factory=dict)
-    """RasterConfig fields (rotr_data.raster.spec); defaults are the paper's."""
+    events: EventsConfig = EventsConfig()
+    """The events stage's config; defaults are the paper's."""
+    split: SplitConfig = SplitConfig()
+    """The split stage's config; defaults are the paper's."""
+    rasterize: RasterConfig = RasterConfig()
+    """The normalize and rasterize stages' raster config; defaults are the paper's."""
     recipe_version: Literal[1] = RECIPE_VERSION
+    _given: dict[str, dict[str, Any]] = PrivateAttr(default_factory=dict)
+
+    _sections_are_mappings = field_validator(*STAGE_SECTIONS, mode="before")(_section_mapping)
 
     @field_validator("source_type")
     @classmethod
@@ -81,6 +98,40 @@ class Recipe(StrictConfig):
         if v is not None and v not in SOURCE_TYPES:
             raise ValueError(f"must be one of {list(SOURCE_TYPES)}")
         return v
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _keep_given(cls, data: Any, handler: Any) -> Any:
+        recipe = handler(data)
+        given = {}
+        for sec in STAGE_SECTIONS:
+            v = data.get(sec) if isinstance(data, dict) else None
+            given[sec] = (v.model_dump(mode="json", exclude_unset=True) if isinstance(v, StrictConfig)
+                          else dict(v or {}))
+        object.__setattr__(recipe, "_given", given)
+        return recipe
+
+    def given(self, sec: str) -> dict[str, Any]:
+        """A stage section as the recipe wrote it (the fields it sets, values as given)."""
+        return dict(self._given.get(sec, {}))
+
+    def split_config(self, overrides: dict[str, Any] | None = None) -> SplitConfig:
+        """The split config, with command-line ``overrides`` (which win over the recipe) validated with it."""
+        if not overrides:
+            return self.split
+        return SplitConfig.from_dict({**self.given("split"), **overrides})
+
+    def raster_config(self, overrides: dict[str, Any] | None = None) -> RasterConfig:
+        """The raster config, with command-line ``overrides`` (which win over the recipe) validated with it."""
+        if not overrides:
+            return self.rasterize
+        return RasterConfig.from_dict({**self.given("rasterize"), **overrides})
+
+    def to_json(self) -> dict[str, Any]:
+        """The recipe as the manifest records it: the stage sections as written, the rest with defaults."""
+        out = super().to_json()
+        out.update({sec: self.given(sec) for sec in STAGE_SECTIONS})
+        return out
 
 
 def data_dir(name: str) -> Path:
@@ -125,20 +176,12 @@ def load_recipe(name_or_path: str | Path) -> Recipe:
 
 
 def recipe_from_dict(data: dict[str, Any], *, where: str = "recipe") -> Recipe:
-    """Validate a recipe mapping: the recipe's own fields, then each stage section by its strict model, so
-    that a bad recipe fails before any work starts. Errors name the file, the field and the value."""
+    """Validate a recipe mapping, each stage section by its strict model, so that a bad recipe fails before
+    any work starts. Errors name the file, the field and the value."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: a recipe must be a mapping, got {type(data).__name__}")
     version = data.get("recipe_version", RECIPE_VERSION)
     if version != RECIPE_VERSION or isinstance(version, bool):
         raise ConfigError(f"{where}: recipe_version {version!r} unsupported (expected {RECIPE_VERSION})")
-    data = {k: v for k, v in data.items() if not (k in ("events", "split", "rasterize") and v is None)}
-    recipe = Recipe.from_dict(data, where=where)
-    from rotr_data.raster.spec import RasterConfig
-    from rotr_data.stages.events import EventsConfig
-    from rotr_data.stages.split import SplitConfig
-
-    EventsConfig.from_dict(recipe.events, where=where)
-    SplitConfig.from_dict(recipe.split, where=where)
-    RasterConfig.from_dict(recipe.rasterize, where=where)
-    return recipe
+    data = {k: v for k, v in data.items() if not (k in STAGE_SECTIONS and v is None)}
+    return Recipe.from_dict(data, where=where)
