@@ -30,7 +30,17 @@ from rotr_data.errors import InputError
 from rotr_data.executor import Executor, LocalProcessExecutor, default_workers, make_executor
 from rotr_data.journal import JOURNAL_DIR
 from rotr_data.lock import output_lock
-from rotr_data.manifest import ALL_STAGES, MANIFEST_VERSION, STALE  # noqa: F401 (STALE re-exported)
+from rotr_data.manifest import (  # noqa: F401 (STALE re-exported)
+    ALL_STAGES,
+    MANIFEST_FILE,
+    MANIFEST_VERSION,
+    STALE,
+    Manifest,
+    has_manifest,
+    manifest_path,
+    new_manifest,
+    read_manifest,
+)
 from rotr_data.stages.base import StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
 from rotr_data.stages.registry import STAGES
@@ -72,6 +82,8 @@ class BuildResult:
     errors: list[str] = field(default_factory=list)
     published: dict[str, Any] | None = None
     """For an object-store ``--out``: the URI and what :func:`rotr_data.storage.publish` uploaded."""
+    record: Manifest | None = None
+    """The manifest, typed (``manifest`` is its JSON form)."""
 
 
 def _rel(path: Path, base: Path) -> str:
@@ -157,9 +169,9 @@ def build(opts: BuildOptions) -> BuildResult:
     with output_lock(opts.out_dir):
         # Fail before the (long) build on a link in place of one of the dataset folder's outputs; each stage
         # then checks the whole tree it writes (rotr_data.stages.runner.guard_stage).
-        safepath.check_paths(opts.out_dir, (JOURNAL_DIR, "raw", "manifest.json", "run.json",
+        safepath.check_paths(opts.out_dir, (JOURNAL_DIR, "raw", MANIFEST_FILE, "run.json",
                                             *(w for spec in STAGES.values() for w in spec.writes)))
-        if out_uri is not None and not (out_dir / "manifest.json").exists():
+        if out_uri is not None and not manifest_path(out_dir).exists():
             # Another machine (or a wiped cache) built this URI before: start from what it published.
             storage.pull(out_uri, out_dir, progress=not opts.quiet)
         _remove_stale_temporaries(opts.out_dir)
@@ -249,7 +261,7 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
             warnings.append(f"log {lg['log_id']}: partial input: {lg['partial_error']}")
 
     base = opts.out_dir
-    manifest = {
+    doc = {
         "manifest_version": MANIFEST_VERSION,
         "rotr_version": __version__,
         "recipe": opts.recipe.to_json(),
@@ -267,15 +279,13 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
              "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
             for d in detected
         ],
-        "stages": {"ingest": {"maps": ingest_out["maps"], "logs": ingest_out["logs"]}},
         "provenance": [
             {"licence": a, "provenance": b}
             for a, b in sorted({(x.get("licence", ""), x.get("provenance", ""))
                                 for x in ingest_out["maps"] + ingest_out["logs"]})
         ],
     }
-    manifest_path = opts.out_dir / "manifest.json"
-    cio.write_json(manifest_path, manifest)
+    mpath = new_manifest(opts.out_dir, doc, {"maps": ingest_out["maps"], "logs": ingest_out["logs"]})
     errors: list[str] = []
     has_logs = bool(ingest_out["logs"])
     for stage in ALL_STAGES[1:]:
@@ -292,7 +302,7 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
             reused[stage] = res["reused"]
         warnings += res.get("warnings", [])
         errors += res.get("errors", [])
-    manifest = cio.read_json(manifest_path)
+    manifest = read_manifest(opts.out_dir)
     run = {
         "started_unix_s": t_start,
         "wall_s": time.time() - t_start,
@@ -307,7 +317,7 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
         "errors": errors,
     }
     cio.write_json(opts.out_dir / "run.json", run)
-    return BuildResult(manifest_path, manifest, run, warnings, errors)
+    return BuildResult(mpath, manifest.to_json(), run, warnings, errors, record=manifest)
 
 
 def schema_versions() -> dict[str, int]:
@@ -324,16 +334,10 @@ def schema_versions() -> dict[str, int]:
 
 
 def _recipe_of(dataset_dir: Path) -> Recipe:
-    from rotr_data.config import recipe_from_dict
-
-    path = dataset_dir / "manifest.json"
-    if not path.exists():
+    if not has_manifest(dataset_dir):
         raise InputError(f"{dataset_dir}: no manifest.json; run `rotr-data build` or `rotr-data ingest` first")
-    rec = dict(cio.read_json(path)["recipe"])
-    ingest = rec.pop("ingest", {})
-    ingest.pop("topics", None)
-    return recipe_from_dict({**rec, "ingest": {k: v for k, v in ingest.items() if v is not None}},
-                            where=str(path))
+    recipe: Recipe = read_manifest(dataset_dir).recipe.recipe(where=str(manifest_path(dataset_dir)))
+    return recipe
 
 
 def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overrides: dict[str, Any] | None = None,

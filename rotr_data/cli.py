@@ -18,6 +18,7 @@ from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.cli_paths import absolute_paths, recipe_path
 from rotr_data.config import SOURCE_TYPES
 from rotr_data.errors import InputError, PartialInputError, RotrError
+from rotr_data.manifest import Stages
 
 EXIT_USER_ERROR = 2
 
@@ -66,22 +67,22 @@ def _common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untyped-def]
-    stages = result.manifest["stages"]
-    ing = stages["ingest"]
-    rows = sum(lg["row_counts"].get("tracks", 0) for lg in ing["logs"])
-    rejects = sum(sum(lg["reject_counts"].values()) for lg in ing["logs"])
+    stages = result.record.stages
+    ing = stages.ingest
+    rows = sum(lg.row_counts.get("tracks", 0) for lg in ing.logs)
+    rejects = sum(sum(lg.reject_counts.values()) for lg in ing.logs)
     click.echo(
-        f"ingested {len(ing['logs'])} log(s), {len(ing['maps'])} map(s), "
-        f"{sum(m['intersections'] for m in ing['maps'])} intersection(s), {rows:,} track rows, "
+        f"ingested {len(ing.logs)} log(s), {len(ing.maps)} map(s), "
+        f"{sum(m.intersections for m in ing.maps)} intersection(s), {rows:,} track rows, "
         f"{rejects:,} quarantined rows"
     )
-    if "split" in stages:
-        rep = stages["split"]["report"]
-        ev, it = rep["events"], rep["intersections"]
+    if stages.split is not None:
+        rep = stages.split.report
+        ev, it = rep.events, rep.intersections
         click.echo(f"events: train {ev['train']:,} / val {ev['val']:,} / test {ev['test']:,} "
-                   f"(test fraction {rep['test_fraction_achieved']:.3f}); intersections: train {it['train']} / "
-                   f"val {it['val']} / test {it['test']}; capped {rep['capped']:,}")
-    if "stats" in stages:
+                   f"(test fraction {rep.test_fraction_achieved:.3f}); intersections: train {it['train']} / "
+                   f"val {it['val']} / test {it['test']}; capped {rep.capped:,}")
+    if stages.has("stats"):
         _print_paper_table(result.manifest_path.parent, report_line=False)
     for w in result.warnings:
         _echo_err(f"warning: {w}")
@@ -95,17 +96,20 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
     _print_next_steps(result.manifest_path.parent, stages)
 
 
-def _print_next_steps(d: Path, stages: dict) -> None:  # type: ignore[type-arg]
-    """Where the outputs are and what to run next (the last lines of `build`)."""
+def _print_next_steps(d: Path, stages: Stages | dict) -> None:  # type: ignore[type-arg]
+    """Where the outputs are and what to run next (the last lines of `build`); ``stages``: the manifest's."""
     import shlex
 
     import pyarrow.parquet as pq
+
+    if isinstance(stages, dict):
+        stages = Stages.model_validate(stages)
 
     if (d / "README.md").exists():
         click.echo(f"dataset card: {d / 'README.md'}")
     if (d / "stats" / "report.html").exists():
         click.echo(f"report: {d / 'stats' / 'report.html'} (open in a browser; one self-contained file)")
-    shards = (stages.get("rasterize") or {}).get("shards") or {}
+    shards = (stages.rasterize.shards if stages.rasterize else None) or {}
     if shards:
         click.echo("shards: " + ", ".join(f"{d / 'shards' / s} ({len(v)} file(s), {sum(x['rows'] for x in v):,} events)"
                                           for s, v in sorted(shards.items())))

@@ -9,15 +9,14 @@ import click
 
 from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.cli_paths import absolute_paths
+from rotr_data.manifest import manifest_path, read_manifest
 
 
 def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
     """The recipe's ``rasterize:`` section (when the recipe has one) with command-line overrides."""
-    from rotr_data.canonical.io import read_json
     from rotr_data.raster.spec import RasterConfig
 
-    manifest = read_json(dataset_dir / "manifest.json")
-    base = dict((manifest.get("recipe") or {}).get("rasterize") or {})
+    base = dict(read_manifest(dataset_dir).recipe.rasterize or {})
     base.update({k: v for k, v in overrides.items() if v is not None})
     return RasterConfig.from_dict(base)
 
@@ -82,7 +81,6 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
       rotr-data rasterize data/sample
       rotr-data rasterize data/sample --align heading --grid-forward-offset-m 10 --shard-mb 16
     """
-    from rotr_data.canonical.io import read_json
     from rotr_data.executor import make_executor
     from rotr_data.lock import output_lock
     from rotr_data.stages.normalize import frame_mismatch, run_normalize
@@ -91,12 +89,12 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
     with output_lock(dataset_dir):
         cfg = _raster_config(dataset_dir, overrides)
         ex = make_executor(executor_kind, workers, ray_address, quiet)
-        norm = read_json(dataset_dir / "manifest.json").get("stages", {}).get("normalize")
+        norm = read_manifest(dataset_dir).stages.normalize
         # Scales computed in another raster frame (e.g. map-aligned, now --align heading) do not apply.
-        if not norm or frame_mismatch(norm.get("config", {}), cfg.to_json()):
+        if not norm or frame_mismatch(norm.config.to_json() if norm.config else {}, cfg.to_json()):
             run_normalize(dataset_dir, cfg, ex)
         entry = run_rasterize(dataset_dir, cfg, ex, quiet=quiet)
     for split, s in entry["splits"].items():
         n = len(entry["shards"].get(split, []))
         click.echo(f"{split}: {s['rows']} events in {n} shard(s), {s['disk_bytes_per_event'] / 1e3:.1f} KB/event")
-    click.echo(f"manifest: {dataset_dir / 'manifest.json'}")
+    click.echo(f"manifest: {manifest_path(dataset_dir)}")

@@ -38,6 +38,7 @@ import zstandard
 from rotr_data import __version__, safepath
 from rotr_data.canonical.io import atomic_write_bytes, publish_file, read_json
 from rotr_data.errors import InputError
+from rotr_data.manifest import Manifest, read_manifest
 from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, read_dataset_info
 
 COLUMNS_FILE = "rotr_shard.json"
@@ -281,7 +282,7 @@ def export_hf(dataset_dir: Path | str, out_dir: Path | str, *, splits: Sequence[
     for p in sorted((out / DATA_DIR).iterdir()):
         if p.name.endswith(".parquet") and f"{DATA_DIR}/{p.name}" not in keep:
             safepath.remove_file(p, out)
-    manifest = read_json(dataset_dir / "manifest.json")
+    manifest = read_manifest(dataset_dir)
     doc = {"rotr_version": __version__, "shard_schema_version": meta.get("version", SHARD_VERSION),
            "string_columns": list(STRING_COLUMNS), "columns": meta["columns"], "scales": info.scales.tolist(),
            "normalized_columns": {k: list(v) for k, v in NORMALIZED_COLUMNS.items()},
@@ -298,7 +299,7 @@ def _yaml_str(s: str) -> str:
     return json.dumps(s, ensure_ascii=False)  # a JSON string is a valid YAML scalar, quoted
 
 
-def card_header(manifest: dict[str, Any], rows: dict[str, int]) -> dict[str, Any]:
+def card_header(manifest: Manifest, rows: dict[str, int]) -> dict[str, Any]:
     """The card's YAML header as a dict (keys the Hub reads)."""
     from rotr_data.stages.card import _licences
 
@@ -314,7 +315,7 @@ def card_header(manifest: dict[str, Any], rows: dict[str, int]) -> dict[str, Any
         others = [r["licence"] for r in lic if hub_licence(r["licence"]) == "other"]
         head["license_name"] = re.sub(r"[^a-z0-9]+", "-", others[0].split("(")[0].lower()).strip("-") or "other"
         head["license_link"] = "README.md#sources-and-licences"
-    head["pretty_name"] = f"rotr {manifest.get('recipe', {}).get('name', 'dataset')}"
+    head["pretty_name"] = f"rotr {manifest.recipe.name or 'dataset'}"
     head["task_categories"] = list(TASK_CATEGORIES)
     head["tags"] = list(TAGS)
     head["size_categories"] = [size_category(sum(rows.values()))]
@@ -349,13 +350,13 @@ def _yaml(head: dict[str, Any]) -> list[str]:
     return lines
 
 
-def render_hf_card(manifest: dict[str, Any], doc: dict[str, Any], files: dict[str, list[str]]) -> str:
+def render_hf_card(manifest: Manifest, doc: dict[str, Any], files: dict[str, list[str]]) -> str:
     """The exported ``README.md``: the YAML header, what the rows hold, the one-line usage, licences, citation."""
     from rotr_data.stages.card import CITATION, _licences, _table
 
     rows = doc["splits"]
-    recipe = manifest.get("recipe", {}).get("name", "rotr")
-    ras = manifest.get("stages", {}).get("rasterize", {})
+    recipe = manifest.recipe.name or "rotr"
+    ras = manifest.stages.entry_json("rasterize") or {}
     t = ras.get("tensor", {})
     lines = ["---", *_yaml(card_header(manifest, rows)), "---", "",
              f"# `{recipe}`: a Rules-of-the-Road behaviour-prediction dataset", "",

@@ -33,6 +33,7 @@ from typing import Any
 from rotr_data import safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
+from rotr_data.manifest import IngestEntry, IngestRecord, Manifest
 
 JOURNAL_DIR = ".journal"
 
@@ -226,57 +227,42 @@ def files_unchanged(base: Path, files: Sequence[dict[str, Any]]) -> bool:
     return True
 
 
-def _ingested(manifest: dict[str, Any], log_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
+def _ingested(manifest: Manifest, log_id: str) -> tuple[IngestRecord | None, IngestRecord | None]:
     """The ingest entries of a log and of its map (a map ingested with its log, as for AV2, included)."""
-    ing = manifest.get("stages", {}).get("ingest", {})
-    logs = {x["log_id"]: x for x in ing.get("logs", [])}
-    maps = {x["map_id"]: x for x in ing.get("maps", [])}
-    for x in logs.values():
-        for m in x.get("maps") or []:
-            maps.setdefault(m["map_id"], m)
-    log = logs.get(log_id, {})
-    return log, maps.get(log.get("map_id"))  # type: ignore[arg-type]
+    ing = manifest.stages.ingest or IngestEntry()
+    log = {x.log_id: x for x in ing.logs}.get(log_id)
+    return log, (ing.all_maps().get(log.map_id) if log is not None and log.map_id is not None else None)
 
 
-def log_input_files(manifest: dict[str, Any], log_id: str) -> list[tuple[str, str]]:
+def _outputs(x: IngestRecord) -> list[tuple[str, str]]:
+    return [(f"canonical/{x.folder}/{f.path}", f.sha256) for f in x.outputs or [] if f.sha256]
+
+
+def log_input_files(manifest: Manifest, log_id: str) -> list[tuple[str, str]]:
     """The canonical files of a log and of its map as ingest recorded them: (path relative to DIR, sha256),
     what a per-log task downstream of ingest reads (see :func:`verify_inputs`)."""
     out: list[tuple[str, str]] = []
     for x in _ingested(manifest, log_id):
-        if not x or "folder" not in x:
-            continue
-        for f in x.get("outputs") or []:
-            if f.get("sha256"):
-                out.append((f"canonical/{x['folder']}/{f['path']}", f["sha256"]))
+        if x is not None and x.folder is not None:
+            out += _outputs(x)
     return out
 
 
-def map_input_files(manifest: dict[str, Any], map_ids: Sequence[str]) -> list[tuple[str, str]]:
+def map_input_files(manifest: Manifest, map_ids: Sequence[str]) -> list[tuple[str, str]]:
     """The canonical files of the maps ``map_ids`` as ingest recorded them: (path relative to DIR, sha256)
     (a map ingested with its log, as for AV2, included)."""
-    ing = manifest.get("stages", {}).get("ingest", {})
-    maps = {x["map_id"]: x for x in ing.get("maps", [])}
-    for x in ing.get("logs", []):
-        for m in x.get("maps") or []:
-            maps.setdefault(m["map_id"], m)
+    maps = (manifest.stages.ingest or IngestEntry()).all_maps()
     out: list[tuple[str, str]] = []
     for mid in sorted(set(map_ids)):
-        x = maps.get(mid) or {}
-        if "folder" not in x:
-            continue
-        out += [(f"canonical/{x['folder']}/{f['path']}", f["sha256"]) for f in x.get("outputs") or []
-                if f.get("sha256")]
+        x = maps.get(mid)
+        if x is not None and x.folder is not None:
+            out += _outputs(x)
     return out
 
 
-def log_inputs_digest(manifest: dict[str, Any], log_id: str) -> str:
+def log_inputs_digest(manifest: Manifest, log_id: str) -> str:
     """What a per-log task downstream of ingest reads, as recorded by ingest: the canonical log's output
     digests and its map's (a map ingested with its log, as for AV2, included)."""
-    ing = manifest.get("stages", {}).get("ingest", {})
-    logs = {x["log_id"]: x for x in ing.get("logs", [])}
-    maps = {x["map_id"]: x.get("outputs") for x in ing.get("maps", [])}
-    for x in logs.values():
-        for m in x.get("maps") or []:
-            maps.setdefault(m["map_id"], m.get("outputs"))
-    log = logs.get(log_id, {})
-    return cio.canonical_json([log.get("outputs"), maps.get(log.get("map_id"))]).decode()
+    log, mp = _ingested(manifest, log_id)
+    outputs = [None if x is None or x.outputs is None else [f.to_json() for f in x.outputs] for x in (log, mp)]
+    return cio.canonical_json(outputs).decode()

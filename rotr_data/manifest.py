@@ -315,6 +315,12 @@ def write_manifest(dataset_dir: Path, manifest: Manifest | dict[str, Any]) -> Pa
     return path
 
 
+def new_manifest(dataset_dir: Path, fields: dict[str, Any], ingest: dict[str, Any]) -> Path:
+    """Write the manifest of a fresh build: its top-level ``fields`` and the ingest entry (each later stage's
+    entry is added by :func:`update_manifest`). Returns the path."""
+    return write_manifest(dataset_dir, {**fields, "stages": {"ingest": ingest}})
+
+
 def _plain(obj: Any) -> Any:
     """The JSON form of ``obj`` as :func:`rotr_data.canonical.io.write_json` would write it (tuples as lists)."""
     return json.loads(cio.canonical_json(obj))

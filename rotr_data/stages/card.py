@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from rotr_data.canonical.io import read_json
+from rotr_data.manifest import IngestEntry, Manifest, read_manifest
 
 CARD_NAME = "README.md"
 
@@ -41,14 +42,14 @@ def licence_rank(licence: str) -> int:
     return 3
 
 
-def _licences(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+def _licences(manifest: Manifest) -> list[dict[str, Any]]:
     """Distinct (licence, provenance) of the maps and logs, with what carries each, most restrictive first."""
-    ing = manifest.get("stages", {}).get("ingest", {})
+    ing = manifest.stages.ingest or IngestEntry()
     rows: dict[tuple[str, str], dict[str, list[str]]] = {}
-    for kind, items in (("maps", ing.get("maps", [])), ("logs", ing.get("logs", []))):
+    for kind, items in (("maps", ing.maps), ("logs", ing.logs)):
         for x in items:
-            key = (str(x.get("licence", "")), str(x.get("provenance", "")))
-            rows.setdefault(key, {"maps": [], "logs": []})[kind].append(str(x.get("map_id") or x.get("log_id")))
+            key = (str(x.licence or ""), str(x.provenance or ""))
+            rows.setdefault(key, {"maps": [], "logs": []})[kind].append(str(x.map_id or x.log_id))
     out = [{"licence": k[0], "provenance": k[1], **v} for k, v in rows.items()]
     return sorted(out, key=lambda r: (licence_rank(r["licence"]), r["licence"], r["provenance"]))
 
@@ -61,15 +62,15 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 def render_card(dataset_dir: Path) -> str:
     """The card's Markdown text (see the module docstring)."""
     d = Path(dataset_dir)
-    manifest = read_json(d / "manifest.json")
-    stages = manifest.get("stages", {})
+    manifest = read_manifest(d)
+    stages = manifest.stages
     stats = read_json(d / "stats" / "stats.json") if (d / "stats" / "stats.json").exists() else {}
     split_rep = read_json(d / "splits" / "report.json") if (d / "splits" / "report.json").exists() else {}
-    recipe = manifest.get("recipe", {})
+    recipe = manifest.recipe.to_json()
     # Named by its recipe, not its folder: the card is the same wherever the dataset is built or moved.
     lines = [f"# `{recipe.get('name', 'rotr')}`: a Rules-of-the-Road behaviour-prediction dataset", ""]
     lines += [
-        f"Built by rotr {manifest.get('rotr_version', '')} with the recipe "
+        f"Built by rotr {manifest.rotr_version or ''} with the recipe "
         f"`{recipe.get('name', '?')}`. Each **event** is a 7.5 s window of a driving log around one target vehicle "
         "near an intersection: 2.5 s of history (the input) and 5 s of future (the label), as in \"Rules of the "
         "Road: Predicting Driving Behavior with a Convolutional Model of Semantic Interactions\" (Hong, Sapp, "
@@ -77,7 +78,7 @@ def render_card(dataset_dir: Path) -> str:
         "is tested on places it has never seen.",
         "",
     ]
-    ras = stages.get("rasterize")
+    ras = stages.entry_json("rasterize")
     if ras:
         t = ras.get("tensor", {})
         cfg = ras.get("config", {})
@@ -132,7 +133,7 @@ def render_card(dataset_dir: Path) -> str:
               "input's sha256 and every stage's outputs):", "", "```json"]
     cfg = {"recipe": recipe.get("name"), "licence": recipe.get("licence"),
            "sample_world": recipe.get("sample_world") or None,
-           "events": (stages.get("events") or {}).get("config", recipe.get("events")),
+           "events": (stages.entry_json("events") or {}).get("config", recipe.get("events")),
            "split": split_rep.get("config", recipe.get("split")),
            "rasterize": (ras or {}).get("config", recipe.get("rasterize"))}
     lines += [json.dumps({k: v for k, v in cfg.items() if v is not None}, indent=2, sort_keys=True), "```", ""]

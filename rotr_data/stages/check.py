@@ -124,12 +124,11 @@ def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: flo
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
     if window_s is None:
-        from rotr_data.canonical.io import read_json
+        from rotr_data.manifest import has_manifest, read_manifest
         from rotr_data.stages.events import EventsConfig
 
-        m = Path(dataset_dir) / "manifest.json"
-        cfg = (read_json(m).get("stages", {}).get("events") or {}).get("config") if m.exists() else None
-        ecfg = EventsConfig.from_dict(cfg, where=str(m)) if cfg else EventsConfig()
+        ev_entry = read_manifest(dataset_dir).stages.events if has_manifest(dataset_dir) else None
+        ecfg = (ev_entry.config if ev_entry else None) or EventsConfig()
         window_s = ecfg.history_s + ecfg.future_s
     from rotr_data.stages.split import same_place_groups
 

@@ -575,17 +575,17 @@ def run_events_task(task: EventsTask) -> dict[str, Any]:
 def plan_events(ctx: Any) -> Any:
     """One task per ingested log (the manifest's ingest stage, not the folder listing: a rebuild into an
     existing DIR may leave canonical folders of logs that are no longer inputs)."""
-    from rotr_data.canonical.io import read_json
     from rotr_data.canonical.store import list_logs
     from rotr_data.errors import InputError
     from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
+    from rotr_data.manifest import read_manifest  # local: rotr_data.manifest imports this module
     from rotr_data.stages.base import Plan, TaskBatch
 
     d = ctx.dataset_dir
-    cfg = EventsConfig.from_dict(ctx.recipe.events)
-    manifest = read_json(d / "manifest.json")
-    ingested = manifest.get("stages", {}).get("ingest", {}).get("logs")
-    log_ids = ([lg["log_id"] for lg in ingested] if ingested is not None
+    cfg = ctx.recipe.events
+    manifest = read_manifest(d)
+    ingested = manifest.stages.ingest.logs if manifest.stages.ingest else None
+    log_ids = ([lg.log_id for lg in ingested] if ingested is not None
                else [p.name for p in list_logs(d / "canonical")])
     if not log_ids:
         raise InputError(f"{d}: no canonical logs to mine events from")

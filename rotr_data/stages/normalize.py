@@ -117,7 +117,7 @@ def scales_from_hist(hist: np.ndarray, q: float = QUANTILE) -> np.ndarray:
 def raster_config_of(ctx: Any) -> RasterConfig:
     """The raster config a normalize or rasterize run uses: an explicit one (library callers) or the recipe's."""
     cfg = ctx.extra.get("raster_config")
-    return cfg if cfg is not None else RasterConfig.from_dict(ctx.recipe.rasterize)
+    return cfg if cfg is not None else ctx.recipe.rasterize
 
 
 def plan_normalize(ctx: Any) -> Any:
@@ -126,19 +126,20 @@ def plan_normalize(ctx: Any) -> Any:
     import hashlib
     import json
 
-    from rotr_data.canonical.io import read_json, read_table
+    from rotr_data.canonical.io import read_table
     from rotr_data.errors import InputError
     from rotr_data.journal import log_input_files, log_inputs_digest, task_key
+    from rotr_data.manifest import read_manifest
     from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
 
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)
-    manifest = read_json(dataset_dir / "manifest.json")
-    ev_stage = manifest.get("stages", {}).get("events")
-    if not ev_stage or "split" not in manifest.get("stages", {}):
+    manifest = read_manifest(dataset_dir)
+    ev_stage = manifest.stages.events
+    if not ev_stage or not manifest.stages.has("split"):
         raise InputError(f"{dataset_dir}: run the events and split stages before normalize")
-    ecfg = EventsConfig.from_dict(ev_stage["config"])
+    ecfg = ev_stage.config or EventsConfig()
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
     slices = log_slices(ev, pc.equal(ev.column("split"), "train"))
     tasks, keys = [], []

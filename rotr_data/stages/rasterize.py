@@ -164,20 +164,21 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
 
 def plan_rasterize(ctx: Any) -> Any:
     """One task per log with split events, keyed by the log's split events and its canonical inputs."""
-    from rotr_data.canonical.io import read_json, read_table
+    from rotr_data.canonical.io import read_table
     from rotr_data.errors import InputError
     from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
+    from rotr_data.manifest import read_manifest
     from rotr_data.stages.base import Plan, TaskBatch
     from rotr_data.stages.events import EVENTS
     from rotr_data.stages.normalize import raster_config_of
 
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)
-    manifest = read_json(dataset_dir / "manifest.json")
-    stages = manifest.get("stages", {})
-    if not stages.get("events") or "split" not in stages:
+    manifest = read_manifest(dataset_dir)
+    stages = manifest.stages
+    if not stages.events or not stages.has("split"):
         raise InputError(f"{dataset_dir}: run the events and split stages before rasterize")
-    ecfg = EventsConfig.from_dict(stages["events"]["config"])
+    ecfg = stages.events.config or EventsConfig()
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
     slices = log_slices(ev, pc.not_equal(ev.column("split"), ""))
     if not slices:
@@ -196,7 +197,7 @@ def plan_rasterize(ctx: Any) -> Any:
     batch = TaskBatch("rasterize", run_rasterize_task, tasks, keys, "rasterize",
                       valid=lambda r: isinstance(r, dict) and files_unchanged(dataset_dir, r.get("parts") or []),
                       inputs=[log_input_files(manifest, t.log_id) for t in tasks])
-    return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.get("normalize")})
+    return Plan([batch], {"config": cfg, "events_config": ecfg, "normalize": stages.entry_json("normalize")})
 
 
 def run_rasterize(dataset_dir: Path, cfg: RasterConfig, executor: Any, *, quiet: bool = False,
@@ -322,8 +323,7 @@ def reduce_rasterize(ctx: Any, plan: Any, task_results: list[list[Any]]) -> Any:
 
 def outside_grid_share(dataset_dir: Path) -> dict[str, dict[str, float | None]]:
     """For the stats stage: share of valid future steps outside the output grid, per split and horizon (s)."""
-    from rotr_data.canonical.io import read_json
+    from rotr_data.manifest import read_manifest
 
-    m = read_json(Path(dataset_dir) / "manifest.json")
-    ras = m.get("stages", {}).get("rasterize", {})
-    return {s: v["outside_grid"] for s, v in ras.get("splits", {}).items()}
+    ras = read_manifest(dataset_dir).stages.rasterize
+    return {s: v["outside_grid"] for s, v in (ras.splits if ras else {}).items()}

@@ -24,7 +24,7 @@ from rotr_data import safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
 from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
-from rotr_data.manifest import update_manifest, upstream
+from rotr_data.manifest import Manifest, read_manifest, update_manifest, upstream
 from rotr_data.stages.base import Plan, StageContext, StageOutcome
 from rotr_data.stages.registry import STAGES, resolve
 
@@ -44,17 +44,17 @@ def stage_running(stage: str) -> Iterator[None]:
     CURRENT_STAGE["name"] = prev
 
 
-def fingerprint(ctx: StageContext, stage: str, manifest: dict[str, Any]) -> str:
+def fingerprint(ctx: StageContext, stage: str, manifest: Manifest) -> str:
     """What decides a stage's outputs: rotr's version, its declared config, its upstream manifest entries."""
     from rotr_data import __version__
 
     spec = STAGES[stage]
-    config = {sec: plain_json(getattr(ctx.recipe, sec, None), "") for sec in spec.config}
+    recipe = ctx.recipe.to_json() if ctx.recipe is not None else {}
+    config = {sec: plain_json(recipe.get(sec), "") for sec in spec.config}
     if stage == "split":
         config["overrides"] = dict(sorted((ctx.split_overrides or {}).items()))
-    stages = manifest.get("stages", {})
     blob = {"version": __version__, "stage": stage, "config": config,
-            "upstream": {s: stages.get(s) for s in upstream(stage)}}
+            "upstream": {s: manifest.stages.entry_json(s) for s in upstream(stage)}}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -111,8 +111,7 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
         raise InputError(f"unknown stage {stage!r}; stages after ingest: {[s for s in STAGES if s != 'ingest']}")
     d = ctx.dataset_dir
     guard_stage(d, stage)
-    manifest = cio.read_json(d / "manifest.json")
-    fp = fingerprint(ctx, stage, manifest)
+    fp = fingerprint(ctx, stage, read_manifest(d))
     rec_path = _record_path(d, stage)
     if reuse and rec_path.exists():
         try:
@@ -126,11 +125,11 @@ def run_registered(ctx: StageContext, stage: str, *, reuse: bool) -> StageOutcom
                                 reused="stage")
     safepath.remove_file(rec_path, d)
     outcome = _execute(ctx, stage)
-    update_manifest(d, stage, outcome.entry)
+    recorded = update_manifest(d, stage, outcome.entry)
     if outcome.fatal:
         raise InputError(outcome.fatal)
     # Round-tripped as the manifest holds it, so a reused entry is byte-identical to a fresh one.
-    entry = cio.read_json(d / "manifest.json")["stages"][stage]
+    entry = recorded.stages.entry_json(stage)
     cio.write_json(rec_path, {"fingerprint": fp, "entry": entry, "warnings": outcome.warnings,
                               "errors": outcome.errors, "writes": _writes_digest(d, stage)})
     return outcome

@@ -16,33 +16,32 @@ def plan_split(ctx: Any) -> Any:
 
 def reduce_split(ctx: Any, plan: Any, results: list[list[Any]]) -> Any:
     """Cap, split, then the leakage check (which reads the events entry already in the manifest)."""
-    from rotr_data.canonical.io import read_json
     from rotr_data.errors import InputError
     from rotr_data.journal import log_input_files, map_input_files, verify_inputs_cached
+    from rotr_data.manifest import read_manifest
     from rotr_data.stages.base import StageOutcome
     from rotr_data.stages.check import check_dataset
-    from rotr_data.stages.events import EventsConfig
-    from rotr_data.stages.split import SplitConfig, run_split
+    from rotr_data.stages.split import run_split
 
     d = ctx.dataset_dir
-    ev = read_json(d / "manifest.json").get("stages", {}).get("events")
+    manifest = read_manifest(d)
+    ev = manifest.stages.events
     if not ev:
         raise InputError(f"{d}: run the events stage before the split stage")
-    cfg = SplitConfig.from_dict({**ctx.recipe.split, **(ctx.split_overrides or {})})
+    cfg = ctx.recipe.split_config(ctx.split_overrides)
     # The split reads the events tables and their maps (places, control types): bytes that changed since the
     # stage that wrote them are an error naming the file, not a split made from a damaged table.
-    manifest = read_json(d / "manifest.json")
     # The canonical tables the events came from are checked too: events mined from a table that has since
     # been damaged or replaced are stale, and a split of them would hide it.
-    log_ids = sorted({r["log_id"] for r in ev["logs"] if r.get("log_id")})
+    log_ids = sorted({r.log_id for r in ev.logs if r.log_id})
     verify_inputs_cached(d, "split", [
-        ([(r["path"], r["sha256"]) for r in ev["logs"] if r.get("path") and r.get("sha256")], "events"),
-        (map_input_files(manifest, [r["map_id"] for r in ev["logs"] if r.get("map_id")]), "ingest"),
+        ([(r.path, r.sha256) for r in ev.logs if r.path and r.sha256], "events"),
+        (map_input_files(manifest, [r.map_id for r in ev.logs if r.map_id]), "ingest"),
         ([f for lid in log_ids for f in log_input_files(manifest, lid)], "ingest"),
     ])
-    res = run_split(str(d), cfg, [r["path"] for r in ev["logs"]])
+    res = run_split(str(d), cfg, [r.path for r in ev.logs])
     entry = {k: v for k, v in res.items() if k != "warnings"}
-    ecfg = EventsConfig.from_dict(ctx.recipe.events)
+    ecfg = ctx.recipe.events
     rep = check_dataset(d, strict_logs=ctx.strict, window_s=ecfg.history_s + ecfg.future_s)
     if rep.errors:
         raise InputError(f"{d}: leakage check failed: {'; '.join(rep.errors)}")

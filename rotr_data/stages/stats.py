@@ -117,11 +117,12 @@ def _load(dataset_dir: Path) -> _Inputs:
     events = read_table(EVENTS, ev_path)
     canonical = dataset_dir / "canonical"
     sums, hours, frames = [], {}, {}
-    manifest_path = dataset_dir / "manifest.json"
-    manifest = read_json(manifest_path) if manifest_path.exists() else {}
-    stages = manifest.get("stages", {})
-    ingested = stages.get("ingest", {}).get("logs") if manifest else None
-    log_dirs = ([canonical / "logs" / lg["log_id"] for lg in ingested] if ingested is not None
+    from rotr_data.manifest import Manifest, has_manifest, read_manifest
+
+    manifest = read_manifest(dataset_dir) if has_manifest(dataset_dir) else None
+    stages = (manifest or Manifest()).stages
+    ingested = stages.ingest.logs if manifest and stages.ingest else None
+    log_dirs = ([canonical / "logs" / str(lg.log_id) for lg in ingested] if ingested is not None
                 else list_logs(canonical))
     for d in log_dirs:
         meta = read_log_meta(d)
@@ -140,11 +141,12 @@ def _load(dataset_dir: Path) -> _Inputs:
         split_config = rep.get("config", {})
         cap = split_config.get("cap")
         funnel = {**funnel, "capped": rep.get("capped", 0)}
-    n_maps = (len(stages["ingest"]["maps"]) if ingested is not None else len(list_maps(canonical)))
-    raster = stages.get("rasterize", {}).get("splits", {})
-    window_s = float((stages.get("events", {}).get("config") or {}).get("window_s", 7.5))
+    n_maps = len(stages.ingest.maps) if stages.ingest and ingested is not None else len(list_maps(canonical))
+    raster = stages.rasterize.splits if stages.rasterize else {}
+    ev_cfg = stages.events.config if stages.events else None
+    window_s = float(ev_cfg.window_s if ev_cfg else 7.5)
     return _Inputs(events, summaries, hours, frames, funnel, cap, n_maps, raster, window_s, split_config,
-                   str((manifest.get("recipe") or {}).get("name", "")))
+                   str(manifest.recipe.name or "") if manifest else "")
 
 
 def _codes(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -21,9 +21,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from rotr_data.canonical.containers import EgoPoses, Tracks
-from rotr_data.canonical.io import read_json
 from rotr_data.canonical.store import LogData, VectorMap, read_log, read_map
 from rotr_data.errors import InputError
+from rotr_data.manifest import has_manifest, read_manifest
 
 NS = 1_000_000_000
 TOLERANCE_NS = 50_000_000
@@ -115,9 +115,8 @@ def resolve_id(dataset_dir: Path, value: str, *, logs_too: bool = True) -> tuple
 def raster_settings(dataset_dir: Path) -> dict[str, Any]:
     """``align`` and ``extent_m`` of the dataset's raster (the manifest's recipe), with the paper's defaults."""
     out: dict[str, Any] = {"align": "map", "extent_m": 50.0, "size_px": 128}
-    p = Path(dataset_dir) / "manifest.json"
-    if p.exists():
-        rec = (read_json(p).get("recipe") or {}).get("rasterize") or {}
+    if has_manifest(dataset_dir):
+        rec = read_manifest(dataset_dir).recipe.rasterize or {}
         out.update({k: rec[k] for k in out if k in rec})
     return out
 

@@ -50,6 +50,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
 
 from rotr_data.errors import InputError
+from rotr_data.manifest import has_manifest, read_manifest
 from rotr_data.viz import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
@@ -411,10 +412,8 @@ def manifest_channel_names(dataset_dir: Path | None) -> list[str]:
                 return got
         return None
 
-    if dataset_dir is not None and (Path(dataset_dir) / "manifest.json").exists():
-        from rotr_data.canonical.io import read_json
-
-        got = find(read_json(Path(dataset_dir) / "manifest.json").get("stages", {}))
+    if dataset_dir is not None and has_manifest(dataset_dir):
+        got = find(read_manifest(dataset_dir).stages.to_json())
         if got:
             return got
     return [c.name for c in channel_table()]
@@ -536,7 +535,6 @@ def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
     :func:`decode_event_tensor`. Raises :class:`InputError` when the dataset was not rasterized or the
     event is in no shard.
     """
-    from rotr_data.canonical.io import read_json
     from rotr_data.viz import check_dataset, find_event
 
     d = check_dataset(dataset_dir)
@@ -544,8 +542,7 @@ def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
         from rotr_data.shards import Shard, ShardRef
     except ImportError:
         raise InputError(f"{d}: this rotr has no shard reader (rotr_data.shards)") from None
-    manifest = read_json(d / "manifest.json") if (d / "manifest.json").exists() else {}
-    ras = (manifest.get("stages") or {}).get("rasterize")
+    ras = read_manifest(d).stages.entry_json("rasterize") if has_manifest(d) else None
     if not ras or not ras.get("shards"):
         raise InputError(f"{d}: no shards (the rasterize stage was not run; "
                          f"`rotr-data rasterize {shlex.quote(str(d))}`)")
