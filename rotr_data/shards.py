@@ -35,6 +35,7 @@ from rotr_data import safepath
 from rotr_data.canonical.io import publish_file, schema_difference, with_filename
 from rotr_data.canonical.spec import FieldSpec, TableSpec
 from rotr_data.errors import InputError, SchemaError
+from rotr_data.manifest import MANIFEST_FILE, manifest_path, read_manifest
 
 SHARD_VERSION = 2
 READ_VERSIONS = (1, 2)
@@ -555,7 +556,7 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     :class:`InputError` naming the manifest)."""
     from rotr_data.storage import is_remote, join
 
-    where = join(str(dataset_dir), "manifest.json") if is_remote(dataset_dir) else Path(dataset_dir) / "manifest.json"
+    where = join(str(dataset_dir), MANIFEST_FILE) if is_remote(dataset_dir) else manifest_path(dataset_dir)
     try:
         info = _read_dataset_info(dataset_dir)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -576,32 +577,26 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
 
 
 def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
-    from rotr_data.canonical.io import read_json
-    from rotr_data.storage import is_remote, join, local_path, read_bytes
+    from rotr_data.storage import is_remote, join, local_path
 
     remote = is_remote(dataset_dir)
     if remote:
         uri = str(dataset_dir)
-        raw = read_bytes(join(uri, "manifest.json"))
-        try:
-            m = json.loads(raw)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{join(uri, 'manifest.json')}: not JSON: {exc}") from None
+        m = read_manifest(uri)
         d: Any = uri
 
         def at(rel: str) -> Any:
             return join(uri, rel)
     else:
         d = local_path(dataset_dir)
-        m = read_json(d / "manifest.json")
+        m = read_manifest(d)
 
         def at(rel: str) -> Any:
             return d / rel
-    stages = m.get("stages", {})
-    ras = stages.get("rasterize")
+    ras = m.stages.entry_json("rasterize")
     if not ras:
         raise InputError(f"{d}: manifest.json has no rasterize stage; run `rotr-data rasterize {shlex.quote(str(d))}`")
-    norm = stages.get("normalize")
+    norm = m.stages.entry_json("normalize")
     if not norm:
         raise InputError(f"{d}: manifest.json has no normalize stage; run `rotr-data normalize {shlex.quote(str(d))}`")
     t = ras["tensor"]

@@ -48,6 +48,7 @@ import pyarrow.fs as pafs
 from rotr_data import safepath
 from rotr_data.canonical.io import sha256_file, write_json
 from rotr_data.errors import InputError
+from rotr_data.manifest import MANIFEST_FILE
 
 REMOTE_SCHEMES = ("s3", "gs", "gcs")
 """URI schemes of object stores (staged)."""
@@ -245,7 +246,7 @@ def publish(folder: Path, uri: str, *, progress: bool = False) -> PublishResult:
 
     fs, prefix = open_fs(uri)
     files = _local_files(folder)
-    if "manifest.json" not in files:
+    if MANIFEST_FILE not in files:
         raise InputError(f"{folder}: no manifest.json to publish; the build did not finish")
     rec_path = folder / PUBLISH_RECORD
     try:
@@ -258,11 +259,11 @@ def publish(folder: Path, uri: str, *, progress: bool = False) -> PublishResult:
     uploaded = unchanged = nbytes = 0
     bar = progress_bar(total=len(files), desc=f"publish {_base(uri)}", disable=not progress, unit="file")
     # manifest.json last: until it is replaced, readers follow the previous one.
-    for rel in [f for f in files if f != "manifest.json"] + ["manifest.json"]:
+    for rel in [f for f in files if f != MANIFEST_FILE] + [MANIFEST_FILE]:
         p = folder / rel
         key = [p.stat().st_size, sha256_file(p)]
         r = remote.get(rel)
-        if last.get(rel) == key and r is not None and r.size == key[0] and rel != "manifest.json":
+        if last.get(rel) == key and r is not None and r.size == key[0] and rel != MANIFEST_FILE:
             unchanged += 1
         else:
             nbytes += _put(fs, p, f"{prefix}/{rel}", uri)
@@ -286,7 +287,7 @@ def pull(uri: str, folder: Path, *, progress: bool = False) -> int:
     machine); returns the number of objects copied, 0 when nothing is published there."""
     fs, prefix = open_fs(uri)
     objects, _ = _listing(fs, prefix, uri)
-    if "manifest.json" not in objects:
+    if MANIFEST_FILE not in objects:
         return 0
     from rotr_data.progress import progress_bar
 
