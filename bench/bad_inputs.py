@@ -35,6 +35,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rotr_data.manifest import read_manifest, replace_entry, write_manifest
+
 
 def _cli(name: str) -> list[str]:
     """The console script beside this interpreter (a venv's, even when it is not activated), else on PATH."""
@@ -239,8 +241,9 @@ class Bench:
         self.case("events.parquet with a renamed column", "2, the schema difference",
                   self.run([*RD, "check", str(D)]), code=2, pattern=r"^error: ds/events\.parquet: schema differs")
         shutil.copy(ok_ev, D / "events.parquet")
-        m = json.loads((D / "manifest.json").read_text())
-        rel = m["stages"]["rasterize"]["shards"]["train"][0]["path"]
+        m = read_manifest(D)
+        ras = m.stages.entry_json("rasterize")
+        rel = ras["shards"]["train"][0]["path"]
         sh = D / rel
         b = bytearray(sh.read_bytes())
         b[len(b) // 2] ^= 1
@@ -252,21 +255,21 @@ class Bench:
                   extra=lambda: self._digests_differ())
         shutil.copy(self.T / rel, sh)
         # The manifest's recorded digest wrong in its last hex digit only: the message must show the difference.
-        m3 = json.loads(json.dumps(m))
-        d0 = m3["stages"]["rasterize"]["shards"]["train"][0]["sha256"]
-        m3["stages"]["rasterize"]["shards"]["train"][0]["sha256"] = d0[:-1] + ("0" if d0[-1] != "0" else "1")
-        (D / "manifest.json").write_text(json.dumps(m3))
+        ras3 = json.loads(json.dumps(ras))
+        d0 = ras3["shards"]["train"][0]["sha256"]
+        ras3["shards"]["train"][0]["sha256"] = d0[:-1] + ("0" if d0[-1] != "0" else "1")
+        replace_entry(D, "rasterize", ras3)
         self.case("manifest sha256 of a shard wrong in its last digit", "2, the two digests shown differ",
                   self.run([*RM, "eval", str(D), "--baseline", "linear", "--split", "train",
                             "--out", str(self.fresh("e")), "--quiet"]),
                   code=2, pattern=r"checksum mismatch", extra=lambda: self._digests_differ())
-        m2 = json.loads(json.dumps(m))
-        m2["stages"]["normalize"]["config"]["align"] = "heading"
-        (D / "manifest.json").write_text(json.dumps(m2))
+        norm2 = m.stages.entry_json("normalize")
+        norm2["config"]["align"] = "heading"
+        replace_entry(D, "normalize", norm2)
         self.case("scales computed in another raster frame", "2, names both frames",
                   self.run([*RM, "eval", str(D), "--baseline", "linear", "--out", str(self.fresh("e")), "--quiet"]),
                   code=2, pattern=r"another raster frame")
-        (D / "manifest.json").write_text(json.dumps(m))
+        write_manifest(D, m)
 
     def _digests_differ(self) -> tuple[bool, str]:
         line = self.rows_last_line

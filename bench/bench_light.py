@@ -138,15 +138,16 @@ def from_render(dataset: Path, split: str, cfg_kw: dict, at_signal: bool = True)
     import pyarrow as pa
     import pyarrow.compute as pc
 
-    from rotr_data.canonical.io import read_json, read_table
+    from rotr_data.canonical.io import read_table
     from rotr_data.canonical.store import read_log, read_map
+    from rotr_data.manifest import read_manifest
     from rotr_data.raster.render import LogRasterizer
     from rotr_data.raster.spec import RasterConfig
-    from rotr_data.stages.events import EVENTS, EventsConfig
+    from rotr_data.stages.events import EVENTS
 
-    man = read_json(dataset / "manifest.json")["stages"]
-    ecfg = EventsConfig.from_dict(man["events"]["config"])
-    cfg = RasterConfig.from_dict({**man["rasterize"]["config"], **cfg_kw})  # strict model: re-validated
+    man = read_manifest(dataset).stages
+    ecfg = man.events.config
+    cfg = RasterConfig.from_dict({**man.rasterize.config.to_json(), **cfg_kw})  # strict model: re-validated
     keep = tl_events(dataset, at_signal)
     ev = read_table(EVENTS, dataset / "events.parquet")
     ev = ev.filter(pc.and_(pc.equal(ev.column("split"), split),

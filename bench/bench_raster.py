@@ -40,11 +40,10 @@ from baseline_raster import render_dense, write_dense_shard  # noqa: E402
 from baseline_render import LogRasterizer as PreviousLogRasterizer  # noqa: E402
 
 from rotr_data.canonical import read_log, read_map  # noqa: E402
-from rotr_data.canonical.io import read_json  # noqa: E402
 from rotr_data.executor import LocalProcessExecutor  # noqa: E402
+from rotr_data.manifest import read_manifest  # noqa: E402
 from rotr_data.raster.render import LogRasterizer  # noqa: E402
 from rotr_data.raster.spec import RasterConfig  # noqa: E402
-from rotr_data.stages.events import EventsConfig  # noqa: E402
 
 
 def main() -> None:
@@ -62,8 +61,7 @@ def main() -> None:
         a.baseline_events = min(a.baseline_events, 2)
         a.passes = 1
     res: dict[str, object] = {}
-    m = read_json(d / "manifest.json")
-    ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
+    ecfg = read_manifest(d).stages.events.config
     cfg = RasterConfig()
     ev = pq.read_table(d / "events.parquet")
     lid = ev.column("log_id")[0].as_py()

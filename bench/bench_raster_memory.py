@@ -29,7 +29,8 @@ import json, resource, sys, time
 from pathlib import Path
 import numpy as np, pyarrow as pa, pyarrow.compute as pc
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates
-from rotr_data.canonical.io import read_json, read_table
+from rotr_data.canonical.io import read_table
+from rotr_data.manifest import EventsEntry, read_manifest
 from rotr_data.canonical.store import LogData, read_log, read_map
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.spec import RasterConfig
@@ -66,7 +67,7 @@ for c in range(copies):
                    .set_column(ev.schema.get_field_index("event_id"), "event_id",
                                pc.binary_join_element_wise(ev.column("event_id"), pa.scalar(f"{c}"), "~")))
 events = pa.concat_tables(parts)
-ecfg = EventsConfig.from_dict((read_json(root / "manifest.json")["stages"]["events"] or {}).get("config") or {})
+ecfg = (read_manifest(root).stages.events or EventsEntry()).config or EventsConfig()
 rss_inputs = rss()
 t0 = time.perf_counter()
 ras = LogRasterizer(big, vmap, events, ecfg, RasterConfig())

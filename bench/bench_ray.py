@@ -193,9 +193,10 @@ def build(inputs: list[Path], out: Path, cwd: Path, extra: list[str]) -> float:
 
 
 def stage_tasks(out: Path) -> int:
-    man = json.loads((out / "manifest.json").read_text())
-    ing = man["stages"]["ingest"]
-    return len(ing["maps"]) + 4 * len(ing["logs"])
+    from rotr_data.manifest import read_manifest
+
+    ing = read_manifest(out).stages.ingest
+    return len(ing.maps) + 4 * len(ing.logs)
 
 
 def tree(root: Path) -> dict[str, bytes]:

@@ -34,12 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import smoke
 
 from rotr_data.canonical import read_log, read_map
-from rotr_data.canonical.io import read_json
+from rotr_data.manifest import read_manifest
 from rotr_data.raster import route as R
 from rotr_data.raster.render import LogRasterizer
 from rotr_data.raster.route import LogRoutePrior, route_inputs
-from rotr_data.raster.spec import RasterConfig
-from rotr_data.stages.events import EventsConfig
 from rotr_model import baselines as B
 from rotr_model import context as C
 from rotr_model.data import open_dataset, to_numpy
@@ -55,9 +53,9 @@ def main() -> None:
     d = smoke.dataset(a.data, a.smoke)
     if a.smoke:
         a.repeats = 1
-    m = read_json(d / "manifest.json")
-    ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
-    cfg = RasterConfig.from_dict(m["stages"]["rasterize"]["config"])
+    m = read_manifest(d)
+    ecfg = m.stages.events.config
+    cfg = m.stages.rasterize.config
     ev = pq.read_table(d / "events.parquet")
     ev = ev.filter(pc.not_equal(ev.column("split"), ""))
     logs = sorted(set(ev.column("log_id").to_pylist()))

@@ -40,6 +40,8 @@ from pathlib import Path
 import smoke
 import yaml
 
+from rotr_data.manifest import read_manifest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -137,9 +139,9 @@ def main() -> None:
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         largest = after.ru_maxrss * 1024  # max over all children so far (sizes run in increasing order)
         ds = args.out / f"h{h:g}"
-        m = json.loads((ds / "manifest.json").read_text())
-        n_logs = len(m["stages"]["ingest"]["logs"])
-        events = sum(m["stages"]["split"]["report"]["events"].values())
+        m = read_manifest(ds)
+        n_logs = len(m.stages.ingest.logs)
+        events = sum(m.stages.split.report.events.values())
         size_b = sum(p.stat().st_size for p in ds.rglob("*") if p.is_file() and "raw" not in p.parts)
         cpu_h = cpu / h
         base_cpu_h = base_cpu_h or cpu_h

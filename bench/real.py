@@ -50,6 +50,8 @@ from typing import Any
 
 import numpy as np
 
+from rotr_data.manifest import read_manifest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -73,8 +75,8 @@ BASELINES: tuple[tuple[str, str], ...] = (("linear", "Linear"), ("cv", "Constant
 # ------------------------------------------------------------------------------------------- pool
 def absent_inputs(pool: Path) -> list[str]:
     """The folders of ``INPUTS`` that no input of the pool's build came from (its manifest's ``inputs``)."""
-    man = json.loads((pool / "manifest.json").read_text())
-    parts = {p for i in man.get("inputs") or [] for p in Path(str(i.get("path", ""))).parts}
+    man = read_manifest(pool)
+    parts = {p for i in man.inputs for p in Path(str(i.path or "")).parts}
     return [n for n in INPUTS if n not in parts]
 
 
@@ -140,8 +142,7 @@ def _no_event_reason(log_id: str, entry: dict[str, Any] | None, errors: list[str
 def source_listing(pool: Path, event_logs: list[str], absent: list[str] = ()) -> list[dict[str, Any]]:
     """Every source family of the pool with its logs, events (evaluated, all splits) and, when it yields no
     event, the reason; plus the input folders absent from the shared data."""
-    man = json.loads((pool / "manifest.json").read_text())
-    ev = (man.get("stages") or {}).get("events") or {}
+    ev = read_manifest(pool).stages.entry_json("events") or {}
     errors = [str(e) for e in ev.get("errors") or []]
     entries = {str(e.get("log_id")): e for e in ev.get("logs") or []}
     fam = log_families(pool)

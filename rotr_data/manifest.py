@@ -321,6 +321,17 @@ def new_manifest(dataset_dir: Path, fields: dict[str, Any], ingest: dict[str, An
     return write_manifest(dataset_dir, {**fields, "stages": {"ingest": ingest}})
 
 
+def replace_entry(dataset_dir: Path, stage: str, entry: dict[str, Any]) -> Manifest:
+    """Write the manifest with ``stage``'s entry replaced and every other entry kept (tools that edit a built
+    manifest; a stage's own run records through :func:`update_manifest`)."""
+    path = manifest_path(dataset_dir)
+    doc = read_manifest(dataset_dir).to_json()
+    doc.setdefault("stages", {})[stage] = _plain(entry)
+    manifest = manifest_from_json(doc, where=str(path))
+    cio.write_json(path, manifest.to_json())
+    return manifest
+
+
 def _plain(obj: Any) -> Any:
     """The JSON form of ``obj`` as :func:`rotr_data.canonical.io.write_json` would write it (tuples as lists)."""
     return json.loads(cio.canonical_json(obj))
