@@ -35,7 +35,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rotr_data.manifest import read_manifest, replace_entry, write_manifest
+from rotr_data.manifest import MANIFEST_FILE, read_manifest, replace_entry, write_manifest
 
 
 def _cli(name: str) -> list[str]:
@@ -131,7 +131,7 @@ class Bench:
     def copy_dataset(self, name: str, *, shards: bool = True) -> Path:
         dst = self.W / name
         dst.mkdir(parents=True)
-        for f in ("manifest.json", "events.parquet"):
+        for f in (MANIFEST_FILE, "events.parquet"):
             shutil.copy(self.T / f, dst / f)
         for f in ("canonical", "splits", "events", "stats", ".journal") + (("shards",) if shards else ()):
             if (self.T / f).exists():

@@ -41,7 +41,7 @@ from baseline_render import LogRasterizer as PreviousLogRasterizer  # noqa: E402
 
 from rotr_data.canonical import read_log, read_map  # noqa: E402
 from rotr_data.executor import LocalProcessExecutor  # noqa: E402
-from rotr_data.manifest import read_manifest  # noqa: E402
+from rotr_data.manifest import MANIFEST_FILE, read_manifest  # noqa: E402
 from rotr_data.raster.render import LogRasterizer  # noqa: E402
 from rotr_data.raster.spec import RasterConfig  # noqa: E402
 
@@ -110,7 +110,7 @@ def main() -> None:
     # 2. end to end: canonical tables -> shard bytes on disk (the rasterize stage, inline, one process)
     tmp = Path(tempfile.mkdtemp(prefix="rotr_bench_"))
     try:
-        for name in ("manifest.json", "events.parquet"):
+        for name in (MANIFEST_FILE, "events.parquet"):
             shutil.copy(d / name, tmp / name)
         shutil.copytree(d / "canonical", tmp / "canonical")
         from rotr_data.stages.normalize import run_normalize

@@ -38,6 +38,7 @@ from pathlib import Path
 import perception_noise
 import smoke
 
+from rotr_data.manifest import has_manifest
 from rotr_data.realism import source_of
 from rotr_data.stages.behaviour import TARGETS, behaviour_figures, check_targets
 
@@ -161,7 +162,7 @@ def _real_build(given: Path | None) -> Path | None:
     """The real-sample build: ``given``, else built from ROTR_SHARED_DATA into a temporary folder (None, with a
     note, when there is no real sample)."""
     if given is not None:
-        if not (given / "manifest.json").is_file():
+        if not has_manifest(given):
             smoke.fail(f"{given}: not a built dataset (no manifest.json)")
         return given
     shared = smoke.shared_data(None)

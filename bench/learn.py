@@ -66,6 +66,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import smoke  # noqa: E402
 
+from rotr_data.manifest import has_manifest  # noqa: E402
+
 LEARN_RECIPE = ROOT / "pipelines" / "sample_city_learn.yaml"
 FALLBACK_RECIPE = ROOT / "pipelines" / "sample_world.yaml"
 ALL = ("target", "other", "dynamic", "road")
@@ -118,7 +120,7 @@ def default_recipe() -> Path:
 
 def build(out: Path, recipe: Path, hours: float | None) -> Path:
     data = out / "data"
-    if (data / "manifest.json").is_file() and (data / "shards").is_dir():
+    if has_manifest(data) and (data / "shards").is_dir():
         return data
     r = yaml.safe_load(recipe.read_text())
     if hours:

@@ -30,6 +30,7 @@ from typing import Any
 
 import smoke
 
+from rotr_data.manifest import has_manifest
 from rotr_data.realism import dataset_runs, noise_figures, sources_in
 
 REAL_SOURCES = ("av2-sensor", "av2-motion", "waymo-motion", "waymo-scenarionet", "nuscenes-mini-scenarionet",
@@ -82,7 +83,7 @@ def main() -> int:
         tmp = Path(tempfile.mkdtemp(prefix="rotr_real_"))
         atexit.register(shutil.rmtree, tmp, ignore_errors=True)
         real = build_real(shared, tmp / "real")
-    elif not (real / "manifest.json").is_file():
+    elif not has_manifest(real):
         smoke.fail(f"{real}: not a built dataset (no manifest.json)")
     sim = smoke.dataset(args.data, True if args.data is None else args.smoke)
     rf = figures_by_source(real)

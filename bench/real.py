@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from rotr_data.manifest import read_manifest
+from rotr_data.manifest import has_manifest, read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -82,7 +82,7 @@ def absent_inputs(pool: Path) -> list[str]:
 
 def build_pool(dest: Path, shared: Path, log: Any = print) -> tuple[Path, list[str]]:
     """The real pool in ``dest`` (reused when built) -> (its folder, the input folders it lacks)."""
-    if (dest / "manifest.json").is_file() and (dest / "shards").is_dir():
+    if has_manifest(dest) and (dest / "shards").is_dir():
         return dest, absent_inputs(dest)
     absent = [n for n in INPUTS if not (shared / n).is_dir()]
     present = [str(shared / n) for n in INPUTS if n not in absent]
@@ -489,7 +489,7 @@ def main() -> None:
             atexit.register(shutil.rmtree, a.out, ignore_errors=True)
     if a.out is None:
         ap.error("the following arguments are required: --out")
-    if a.pool is not None and not (a.pool / "manifest.json").is_file():
+    if a.pool is not None and not has_manifest(a.pool):
         smoke.fail(f"{a.pool}: not a built dataset (no manifest.json)")
     if a.runs is not None and not a.runs.is_dir():
         smoke.fail(f"{a.runs}: no such folder (--runs: a bench/learn.py output folder)")

@@ -26,6 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from rotr_data.manifest import has_manifest
+
 SMOKE_HELP = ("run in seconds: the same code path at tiny sizes, one repeat (its figures mean nothing; CI runs it, "
               "see tests/test_bench_smoke.py)")
 DATA_HELP = ("a built dataset (rotr-data build --out DIR); with --smoke, the tiny sample world (rotr-data build "
@@ -65,7 +67,7 @@ def dataset(given: Path | None, smoke: bool, what: str = "--data DIR") -> Path:
     """The dataset folder to use: ``given``; else in smoke mode the tiny world, built once into a temporary folder
     that is removed at exit. Outside smoke mode a missing dataset is the user's mistake (exit 2)."""
     if given is not None:
-        if not (given / "manifest.json").is_file():
+        if not has_manifest(given):
             fail(f"{given}: not a built dataset (no manifest.json)")
         return given
     if not smoke:
