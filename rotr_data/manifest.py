@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator
 
 from rotr_data.canonical import io as cio
 from rotr_data.configmodel import config_error
@@ -89,6 +89,18 @@ class ManifestModel(BaseModel):
         return self.model_dump(mode="json", exclude_unset=True)
 
 
+def _in_place(value: Any, handler: Any) -> Any:
+    """A stage config's own error (a :class:`ConfigError` naming its field) as a validation error of the
+    manifest field that holds it, so that the message names the whole path (``stages.events.config``)."""
+    try:
+        return handler(value)
+    except ConfigError as exc:
+        raise ValueError(str(exc)) from None
+
+
+InPlace = WrapValidator(_in_place)
+
+
 class FileRecord(ManifestModel):
     """A file a stage wrote: its path relative to DIR and sha256 (and rows, for tables)."""
 
@@ -148,7 +160,7 @@ class EventsLogRecord(ManifestModel):
 class EventsEntry(ManifestModel):
     """``stages.events``: the events config used and every log's events table."""
 
-    config: EventsConfig | None = None
+    config: Annotated[EventsConfig | None, InPlace] = None
     errors: list[Any] = Field(default_factory=list)
     funnel: FileRecord | None = None
     logs: list[EventsLogRecord] = Field(default_factory=list)
@@ -157,7 +169,7 @@ class EventsEntry(ManifestModel):
 class SplitReport(ManifestModel):
     """The split report (also ``splits/report.json``)."""
 
-    config: SplitConfig | None = None
+    config: Annotated[SplitConfig | None, InPlace] = None
     events: dict[str, int] = Field(default_factory=dict)
     intersections: dict[str, int] = Field(default_factory=dict)
     capped: int = 0
@@ -177,7 +189,7 @@ class SplitEntry(ManifestModel):
 class NormalizeEntry(ManifestModel):
     """``stages.normalize``: the train-split scales and the raster config they were computed in."""
 
-    config: RasterConfig | None = None
+    config: Annotated[RasterConfig | None, InPlace] = None
     scales: Any = None
     """14 divisors (checked by :func:`rotr_data.shards.read_dataset_info`)."""
     channels: list[str] | None = None
@@ -188,7 +200,7 @@ class RasterizeEntry(ManifestModel):
     """``stages.rasterize``: the raster config, the tensor layout, the shards and per-split figures. The
     layout, columns and shards are checked by their reader (:func:`rotr_data.shards.read_dataset_info`)."""
 
-    config: RasterConfig | None = None
+    config: Annotated[RasterConfig | None, InPlace] = None
     tensor: Any = None
     columns: Any = None
     channel_table: Any = None

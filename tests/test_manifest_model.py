@@ -64,28 +64,28 @@ def test_no_module_indexes_the_manifest_by_hand() -> None:
     assert found == [], "read the manifest through rotr_data.manifest:\n" + "\n".join(found)
 
 
-def test_a_built_manifest_round_trips_byte_for_byte(tiny: Path) -> None:
+def test_a_built_manifest_round_trips_byte_for_byte(tiny_world: Path) -> None:
     from rotr_data.canonical.io import canonical_json
     from rotr_data.manifest import read_manifest
     from rotr_data.raster.spec import RasterConfig
     from rotr_data.stages.events import EventsConfig
     from rotr_data.stages.split import SplitConfig
 
-    m = read_manifest(tiny)
-    assert canonical_json(m.to_json()) == (tiny / "manifest.json").read_bytes()
+    m = read_manifest(tiny_world)
+    assert canonical_json(m.to_json()) == (tiny_world / "manifest.json").read_bytes()
     assert isinstance(m.stages.events.config, EventsConfig)
     assert isinstance(m.stages.rasterize.config, RasterConfig)
     assert isinstance(m.stages.split.report.config, SplitConfig)
     assert m.stages.ingest.logs and all(lg.log_id for lg in m.stages.ingest.logs)
 
 
-def test_a_bad_manifest_names_the_file_and_the_field(tiny: Path, tmp_path: Path) -> None:
+def test_a_bad_manifest_names_the_file_and_the_field(tiny_world: Path, tmp_path: Path) -> None:
     from rotr_data.manifest import read_manifest
 
-    doc = json.loads((tiny / "manifest.json").read_text())
+    doc = json.loads((tiny_world / "manifest.json").read_text())
     doc["stages"]["events"]["config"]["radius_m"] = "far"
     (tmp_path / "manifest.json").write_text(json.dumps(doc))
-    with pytest.raises(InputError, match=r"manifest\.json: stages\.events\.config\.radius_m: .*'far'"):
+    with pytest.raises(InputError, match=r"manifest\.json: stages\.events\.config: events\.radius_m: .*'far'"):
         read_manifest(tmp_path)
     (tmp_path / "manifest.json").write_text("[]")
     with pytest.raises(InputError, match=r"manifest\.json: a manifest must be a JSON object"):
