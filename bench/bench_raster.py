@@ -42,9 +42,9 @@ import smoke  # noqa: E402
 from baseline_raster import render_dense, write_dense_shard  # noqa: E402
 
 from rotr_data.canonical import read_log, read_map  # noqa: E402
-from rotr_data.canonical.io import read_json  # noqa: E402
 from rotr_data.executor import LocalProcessExecutor  # noqa: E402
 from rotr_data.loaders import iter_batches  # noqa: E402
+from rotr_data.manifest import MANIFEST_FILE, read_manifest  # noqa: E402
 from rotr_data.mining.config import EventsConfig  # noqa: E402
 from rotr_data.raster.render import LogRasterizer  # noqa: E402
 from rotr_data.raster.spec import RasterConfig  # noqa: E402
@@ -67,8 +67,7 @@ def main() -> None:
         a.baseline_events = min(a.baseline_events, 2)
         a.passes = 1
     res: dict[str, object] = {}
-    m = read_json(d / "manifest.json")
-    ecfg = EventsConfig.from_dict(m["stages"]["events"]["config"])
+    ecfg = read_manifest(d).stages.events.config
     cfg = RasterConfig()
     ev = pq.read_table(d / "events.parquet")
     lid = ev.column("log_id")[0].as_py()
@@ -87,7 +86,7 @@ def main() -> None:
     # 2. end to end: canonical tables -> shard bytes on disk (the rasterize stage, inline, one process)
     tmp = Path(tempfile.mkdtemp(prefix="rotr_bench_"))
     try:
-        for name in ("manifest.json", "events.parquet"):
+        for name in (MANIFEST_FILE, "events.parquet"):
             shutil.copy(d / name, tmp / name)
         shutil.copytree(d / "canonical", tmp / "canonical")
         ex = LocalProcessExecutor(1, quiet=True)

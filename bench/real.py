@@ -50,6 +50,8 @@ from typing import Any
 
 import numpy as np
 
+from rotr_data.manifest import has_manifest, read_manifest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -73,14 +75,14 @@ BASELINES: tuple[tuple[str, str], ...] = (("linear", "Linear"), ("cv", "Constant
 # ------------------------------------------------------------------------------------------- pool
 def absent_inputs(pool: Path) -> list[str]:
     """The folders of ``INPUTS`` that no input of the pool's build came from (its manifest's ``inputs``)."""
-    man = json.loads((pool / "manifest.json").read_text())
-    parts = {p for i in man.get("inputs") or [] for p in Path(str(i.get("path", ""))).parts}
+    man = read_manifest(pool)
+    parts = {p for i in man.inputs for p in Path(str(i.path or "")).parts}
     return [n for n in INPUTS if n not in parts]
 
 
 def build_pool(dest: Path, shared: Path, log: Any = print) -> tuple[Path, list[str]]:
     """The real pool in ``dest`` (reused when built) -> (its folder, the input folders it lacks)."""
-    if (dest / "manifest.json").is_file() and (dest / "shards").is_dir():
+    if has_manifest(dest) and (dest / "shards").is_dir():
         return dest, absent_inputs(dest)
     absent = [n for n in INPUTS if not (shared / n).is_dir()]
     present = [str(shared / n) for n in INPUTS if n not in absent]
@@ -140,8 +142,7 @@ def _no_event_reason(log_id: str, entry: dict[str, Any] | None, errors: list[str
 def source_listing(pool: Path, event_logs: list[str], absent: list[str] = ()) -> list[dict[str, Any]]:
     """Every source family of the pool with its logs, events (evaluated, all splits) and, when it yields no
     event, the reason; plus the input folders absent from the shared data."""
-    man = json.loads((pool / "manifest.json").read_text())
-    ev = (man.get("stages") or {}).get("events") or {}
+    ev = read_manifest(pool).stages.entry_json("events") or {}
     errors = [str(e) for e in ev.get("errors") or []]
     entries = {str(e.get("log_id")): e for e in ev.get("logs") or []}
     fam = log_families(pool)
@@ -488,7 +489,7 @@ def main() -> None:
             atexit.register(shutil.rmtree, a.out, ignore_errors=True)
     if a.out is None:
         ap.error("the following arguments are required: --out")
-    if a.pool is not None and not (a.pool / "manifest.json").is_file():
+    if a.pool is not None and not has_manifest(a.pool):
         smoke.fail(f"{a.pool}: not a built dataset (no manifest.json)")
     if a.runs is not None and not a.runs.is_dir():
         smoke.fail(f"{a.runs}: no such folder (--runs: a bench/learn.py output folder)")

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pyarrow.compute as pc
 
-from rotr_data.canonical.io import read_json, read_table
+from rotr_data.canonical.io import read_table
 from rotr_data.canonical.store import read_log, read_map
 from rotr_data.columnar import log_slices, table_from_ipc, table_to_ipc
 from rotr_data.errors import InputError
@@ -112,19 +112,26 @@ def raster_config_of(ctx: StageContext) -> RasterConfig:
         return ctx.raster_config
     if ctx.recipe is None:
         raise InputError(f"{ctx.dataset_dir}: no raster config and no recipe to take it from")
-    return RasterConfig.from_dict(ctx.recipe.rasterize)
+    return ctx.recipe.rasterize
 
 
 def plan_normalize(ctx: StageContext) -> Plan:
     """One task per log with train events; each reads the log's train events, canonical log and map, whose
     digests key it in the journal."""
+
+    from rotr_data.canonical.io import read_table
+    from rotr_data.errors import InputError
+    from rotr_data.manifest import read_manifest
+    from rotr_data.mining.schema import EVENTS
+    from rotr_data.stages.base import Plan
+
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)
-    manifest = read_json(dataset_dir / "manifest.json")
-    ev_stage = manifest.get("stages", {}).get("events")
-    if not ev_stage or "split" not in manifest.get("stages", {}):
+    manifest = read_manifest(dataset_dir)
+    ev_stage = manifest.stages.events
+    if not ev_stage or not manifest.stages.has("split"):
         raise InputError(f"{dataset_dir}: run the events and split stages before normalize")
-    ecfg = EventsConfig.from_dict(ev_stage["config"])
+    ecfg = ev_stage.config or EventsConfig()
     ev = read_table(EVENTS, dataset_dir / "events.parquet")
     slices = log_slices(ev, pc.equal(ev.column("split"), "train"))
     tasks, keys = [], []
