@@ -13,15 +13,16 @@ The manifest is byte-identical for the same inputs and config, whatever the work
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from rotr_data import __version__, safepath
+from rotr_data import __version__, safepath, storage
 from rotr_data.canonical import io as cio
 from rotr_data.canonical.store import LOG_META_VERSION, MAP_META_VERSION
 from rotr_data.canonical.tables import ALL_TABLES
@@ -41,6 +42,9 @@ from rotr_data.manifest import (  # noqa: F401 (STALE re-exported)  # noqa: F401
     new_manifest,
     read_manifest,
 )
+from rotr_data.mining.schema import EVENTS
+from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
+from rotr_data.splitting.config import REGISTRY
 from rotr_data.stages.base import IngestInputs, StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
 from rotr_data.stages.registry import STAGES
@@ -96,7 +100,6 @@ def _rel(path: Path, base: Path) -> str:
 
 def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     """Generate the recipe's sample world into ``DIR/raw`` (reused when already complete and identical)."""
-    from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
@@ -137,9 +140,7 @@ def build(opts: BuildOptions) -> BuildResult:
     Inputs and the output may be URIs (``s3://``, ``gs://``, ``file://``): object-store inputs are fetched
     into staging folders, an object-store output is built in its staging folder and then published, manifest
     last (see :mod:`rotr_data.storage`)."""
-    from dataclasses import replace
 
-    from rotr_data import storage
 
     inputs: list[Path] = []
     labels = dict(opts.input_labels)
@@ -251,40 +252,8 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
     timings["ingest"] = time.perf_counter() - t0
     reused: dict[str, Any] = {"ingest": ingest_out["reused"]}
 
-    warnings: list[str] = []
-    for m in ingest_out["maps"]:
-        warnings += [f"map {m['map_id']}: {w}" for w in m["warnings"]]
-    for lg in ingest_out["logs"]:
-        if lg["reject_counts"]:
-            warnings.append(f"log {lg['log_id']}: quarantined rows {lg['reject_counts']}")
-        if lg["partial"]:
-            warnings.append(f"log {lg['log_id']}: partial input: {lg['partial_error']}")
-
-    base = opts.out_dir
-    doc = {
-        "manifest_version": MANIFEST_VERSION,
-        "rotr_version": __version__,
-        "recipe": opts.recipe.to_json(),
-        "options": {
-            "source_type": opts.source_type,
-            "map_override": (_input_label(opts.map_override, base, opts.input_labels) if opts.map_override
-                             else None),
-            "allow_partial": opts.allow_partial,
-            "licence_override": opts.licence,
-            "split_overrides": dict(sorted(opts.split_overrides.items())),
-        },
-        "schema_versions": schema_versions(),
-        "inputs": [
-            {"path": _input_label(d.path, base, opts.input_labels), "source_type": d.source_type,
-             "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
-            for d in detected
-        ],
-        "provenance": [
-            {"licence": a, "provenance": b}
-            for a, b in sorted({(x.get("licence", ""), x.get("provenance", ""))
-                                for x in ingest_out["maps"] + ingest_out["logs"]})
-        ],
-    }
+    warnings = _ingest_warnings(ingest_out)
+    doc = _manifest_doc(opts, detected, ingest_out)
     mpath = new_manifest(opts.out_dir, doc, {"maps": ingest_out["maps"], "logs": ingest_out["logs"]})
     errors: list[str] = []
     has_logs = bool(ingest_out["logs"])
@@ -320,9 +289,50 @@ def _build_with(opts: BuildOptions, executor: Executor, t_start: float) -> Build
     return BuildResult(mpath, manifest.to_json(), run, warnings, errors, record=manifest)
 
 
+def _ingest_warnings(ingest_out: dict[str, Any]) -> list[str]:
+    """The ingest stage's warnings: per map, and per log its quarantined rows and partial input."""
+    warnings: list[str] = []
+    for m in ingest_out["maps"]:
+        warnings += [f"map {m['map_id']}: {w}" for w in m["warnings"]]
+    for lg in ingest_out["logs"]:
+        if lg["reject_counts"]:
+            warnings.append(f"log {lg['log_id']}: quarantined rows {lg['reject_counts']}")
+        if lg["partial"]:
+            warnings.append(f"log {lg['log_id']}: partial input: {lg['partial_error']}")
+    return warnings
+
+
+def _manifest_doc(opts: BuildOptions, detected: list[Any], ingest_out: dict[str, Any]) -> dict[str, Any]:
+    """The manifest's build record before the stage entries: versions, recipe, options, inputs, provenance."""
+    base = opts.out_dir
+    doc = {
+        "manifest_version": MANIFEST_VERSION,
+        "rotr_version": __version__,
+        "recipe": opts.recipe.to_json(),
+        "options": {
+            "source_type": opts.source_type,
+            "map_override": (_input_label(opts.map_override, base, opts.input_labels) if opts.map_override
+                             else None),
+            "allow_partial": opts.allow_partial,
+            "licence_override": opts.licence,
+            "split_overrides": dict(sorted(opts.split_overrides.items())),
+        },
+        "schema_versions": schema_versions(),
+        "inputs": [
+            {"path": _input_label(d.path, base, opts.input_labels), "source_type": d.source_type,
+             "sha256": cio.sha256_file(d.path) if d.path.is_file() else _dir_digest(d.path)}
+            for d in detected
+        ],
+        "provenance": [
+            {"licence": a, "provenance": b}
+            for a, b in sorted({(x.get("licence", ""), x.get("provenance", ""))
+                                for x in ingest_out["maps"] + ingest_out["logs"]})
+        ],
+    }
+    return doc
+
+
 def schema_versions() -> dict[str, int]:
-    from rotr_data.mining.schema import EVENTS
-    from rotr_data.splitting.config import REGISTRY
 
     return {
         **{name: spec.version for name, spec in sorted(ALL_TABLES.items())},
@@ -359,7 +369,6 @@ def run_stage(dataset_dir: Path, stage: str, executor: Executor, *, split_overri
 
 def _dir_digest(folder: Path) -> str:
     """sha256 over (relative path, file sha256) of every file in a folder, sorted."""
-    import hashlib
 
     h = hashlib.sha256()
     for p in sorted(q for q in folder.rglob("*") if q.is_file()):

@@ -13,9 +13,13 @@ import traceback
 from pathlib import Path
 
 import click
+import pyarrow.parquet as pq
 
 from rotr_data import __version__
 from rotr_data.adapters.registry import load_adapter, sources_markdown
+from rotr_data.build import BuildOptions, run_stage
+from rotr_data.build import build as run_build
+from rotr_data.canonical.io import read_json
 from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.cli_options import run_click
 from rotr_data.cli_paths import absolute_paths, recipe_path
@@ -24,6 +28,11 @@ from rotr_data.errors import PartialInputError, RotrError, os_error_line
 from rotr_data.executor import make_executor
 from rotr_data.lock import output_lock
 from rotr_data.manifest import Stages
+from rotr_data.reporting.statistics import _paper_row
+from rotr_data.splitting.config import SplitConfig
+from rotr_data.splitting.leakage import check_dataset
+from rotr_data.stages.runner import CURRENT_STAGE
+from rotr_data.storage import is_uri
 
 EXIT_USER_ERROR = 2
 
@@ -104,7 +113,6 @@ def _print_build_summary(result, quiet: bool) -> None:  # type: ignore[no-untype
 def _print_next_steps(d: Path, stages: Stages | dict) -> None:  # type: ignore[type-arg]
     """Where the outputs are and what to run next (the last lines of `build`); ``stages``: the manifest's."""
 
-    import pyarrow.parquet as pq  # local: pyarrow is heavy
 
     if isinstance(stages, dict):
         stages = Stages.model_validate(stages)
@@ -135,8 +143,6 @@ def _print_next_steps(d: Path, stages: Stages | dict) -> None:  # type: ignore[t
 
 
 def _print_paper_table(dataset_dir: Path, *, report_line: bool = True) -> None:
-    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
-    from rotr_data.reporting.statistics import _paper_row  # local: pyarrow, shapely are heavy
 
     stats = read_json(dataset_dir / "stats" / "stats.json")
     cols, vals = _paper_row(stats["paper_table"])
@@ -170,7 +176,6 @@ def _split_overrides(opts: dict[str, object]) -> dict[str, object]:
     if opts.get("test_intersections"):
         out["test_intersections"] = [x.strip() for x in str(opts["test_intersections"]).split(",") if x.strip()]
     if out:
-        from rotr_data.splitting.config import SplitConfig  # local: pyarrow is heavy
 
         SplitConfig.from_dict(out)  # validate early, naming the field
     return out
@@ -208,9 +213,6 @@ def build(inputs: tuple[str, ...], out_dir: str, recipe: str | None, source_type
       rotr-data build raw/ --out data/fleet --executor ray --ray-address 10.0.0.5:6379
       rotr-data build s3://fleet-logs/2026-12/ --out s3://datasets/fleet-2026-12
     """
-    from rotr_data.build import BuildOptions  # local: pyarrow is heavy
-    from rotr_data.build import build as run_build
-    from rotr_data.storage import is_uri  # local: pyarrow is heavy
 
     rec = load_recipe(recipe or ("sample_world" if not inputs else "auto"))
 
@@ -259,8 +261,6 @@ def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int 
       rotr-data ingest scenarionet ../shared/data/nuscenes-mini-scenarionet --out data/nusc
       rotr-data ingest --list-sources   # every source type: detection rule, default licence, pip extra
     """
-    from rotr_data.build import BuildOptions  # local: pyarrow is heavy
-    from rotr_data.build import build as run_build
 
     rec = load_recipe(load_adapter(source_type).recipe)
     opts = BuildOptions(list(paths), out_dir, rec, source_type=source_type,  # type: ignore[arg-type]
@@ -272,7 +272,6 @@ def ingest(source_type: str, paths: tuple[str, ...], out_dir: str, workers: int 
 
 def _stage_command(stage: str, dataset_dir: Path, workers: int | None, quiet: bool, *, executor_kind: str = "local",
                    ray_address: str | None = None, **kw: object) -> None:
-    from rotr_data.build import run_stage  # local: pyarrow is heavy
 
     with output_lock(dataset_dir):
         ex = make_executor(executor_kind, workers, ray_address, quiet)
@@ -297,7 +296,6 @@ def events(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind: s
       rotr-data events data/sample
     """
     _stage_command("events", dataset_dir, workers, quiet, executor_kind=executor_kind, ray_address=ray_address)
-    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     total = read_json(dataset_dir / "events" / "funnel.json")["total"]
     click.echo("funnel: " + ", ".join(f"{k} {v:,}" for k, v in total.items()))
@@ -318,7 +316,6 @@ def split(dataset_dir: Path, strict_logs: bool, **split_opts: object) -> None:
       rotr-data split data/sample --test-intersections sample_town/1001,sample_town/1002
     """
     _stage_command("split", dataset_dir, 1, True, split_overrides=_split_overrides(split_opts), strict=strict_logs)
-    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     rep = read_json(dataset_dir / "splits" / "report.json")
     click.echo(f"events {rep['events']}, intersections {rep['intersections']}, "
@@ -338,7 +335,6 @@ def stats(dataset_dir: Path) -> None:
     """
     _stage_command("stats", dataset_dir, 1, True)
     _print_paper_table(dataset_dir)
-    from rotr_data.canonical.io import read_json  # local: pyarrow is heavy
 
     stats = read_json(dataset_dir / "stats" / "stats.json")
     checks = stats.get("behaviour", {}).get("checks", [])
@@ -365,7 +361,6 @@ def check(dataset_dir: Path, strict_logs: bool) -> None:
       rotr-data check data/sample
       rotr-data check data/sample --strict-logs
     """
-    from rotr_data.splitting.leakage import check_dataset  # local: pyarrow, shapely are heavy
 
     rep = check_dataset(dataset_dir, strict_logs=strict_logs)
     for k, v in rep.counts.items():
@@ -396,7 +391,6 @@ def _usage_line(exc: click.UsageError, prog: str) -> str:
 
 def _interrupted_line() -> str:
     """What Ctrl-C stopped: the stage the runner had started (journaled tasks survive, so a rerun resumes)."""
-    from rotr_data.stages.runner import CURRENT_STAGE  # local: pyarrow is heavy
 
     stage = CURRENT_STAGE["name"]
     if stage is None:
@@ -406,7 +400,6 @@ def _interrupted_line() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: maps user errors to one line and exit status 2 (Ctrl-C: 130)."""
-    from rotr_data.stages.runner import CURRENT_STAGE  # local: pyarrow is heavy
 
     args = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in args or "-v" in args or os.environ.get("ROTR_VERBOSE") == "1"

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import click
 
+from rotr_data.canonical.store import list_logs, list_maps, read_log, read_map
 from rotr_data.cli_paths import absolute_paths
 from rotr_data.errors import RotrError
+from rotr_data.schema_docs import check_schema_dir, schema_documents, write_schema_dir
 
 
 @click.command()
@@ -26,7 +28,6 @@ def schemas(write_dir: Path | None, check_dir: Path | None) -> None:
       rotr-data schemas --write schemas/
       rotr-data schemas --check schemas/
     """
-    from rotr_data.schema_docs import check_schema_dir, schema_documents, write_schema_dir  # local: pyarrow is heavy
 
 
     if write_dir is not None:
@@ -56,7 +57,6 @@ def validate(dataset_dir: Path) -> None:
     Examples:
       rotr-data validate data/sample
     """
-    from rotr_data.canonical.store import list_logs, list_maps, read_log, read_map  # local: pyarrow is heavy
 
     root = dataset_dir / "canonical"
     logs, maps = list_logs(root), list_maps(root)

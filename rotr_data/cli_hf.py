@@ -7,6 +7,8 @@ from pathlib import Path
 import click
 
 from rotr_data.cli_paths import absolute_paths
+from rotr_data.hf import CARD_USAGE
+from rotr_data.hf import export_hf as run_export
 
 
 @click.command("export-hf")
@@ -30,8 +32,6 @@ def export_hf(dataset_dir: Path, out_dir: Path, splits: tuple[str, ...], no_veri
       rotr-data export-hf data/sample hf/sample-test --split test
       python -c 'import datasets; print(datasets.load_dataset("hf/sample"))'
     """
-    from rotr_data.hf import CARD_USAGE
-    from rotr_data.hf import export_hf as run_export
 
     res = run_export(dataset_dir, out_dir, splits=splits or None, verify=not no_verify)
     rows = ", ".join(f"{s} {n:,}" for s, n in res["rows"].items())

@@ -9,12 +9,16 @@ import click
 
 from rotr_data.cli_options import executor_options as _executor_options
 from rotr_data.cli_paths import absolute_paths
+from rotr_data.executor import make_executor
+from rotr_data.lock import output_lock
 from rotr_data.manifest import manifest_path, read_manifest
+from rotr_data.raster.spec import RasterConfig, frame_mismatch
+from rotr_data.stages.normalize import run_normalize
+from rotr_data.stages.rasterize import run_rasterize
 
 
 def _raster_config(dataset_dir: Path, overrides: dict[str, Any]) -> Any:
     """The recipe's ``rasterize:`` section (when the recipe has one) with command-line overrides."""
-    from rotr_data.raster.spec import RasterConfig
 
     base = dict(read_manifest(dataset_dir).recipe.rasterize or {})
     base.update({k: v for k, v in overrides.items() if v is not None})
@@ -52,9 +56,6 @@ def normalize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
       rotr-data normalize data/sample --align heading -j 4
       rotr-data normalize data/sample --executor ray --ray-address auto
     """
-    from rotr_data.executor import make_executor
-    from rotr_data.lock import output_lock
-    from rotr_data.stages.normalize import run_normalize
 
     with output_lock(dataset_dir):
         entry = run_normalize(dataset_dir, _raster_config(dataset_dir, overrides),
@@ -81,11 +82,6 @@ def rasterize(dataset_dir: Path, workers: int | None, quiet: bool, executor_kind
       rotr-data rasterize data/sample
       rotr-data rasterize data/sample --align heading --grid-forward-offset-m 10 --shard-mb 16
     """
-    from rotr_data.executor import make_executor
-    from rotr_data.lock import output_lock
-    from rotr_data.raster.spec import frame_mismatch
-    from rotr_data.stages.normalize import run_normalize
-    from rotr_data.stages.rasterize import run_rasterize
 
     with output_lock(dataset_dir):
         cfg = _raster_config(dataset_dir, overrides)

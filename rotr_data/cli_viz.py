@@ -53,8 +53,8 @@ def show(dataset_dir: Path, event_id: str, out_path: Path | None, grid_path: Pat
       rotr-data show data/sample 9d208000f7e05bc3 --predictions preds.parquet --top-k 3
       rotr-data show data/sample 9d208000f7e05bc3 --align heading --no-grid
     """
-    from rotr_data.viz import load_event, raster_settings
-    from rotr_data.viz.show import (
+    from rotr_data.viz import load_event, raster_settings  # local: rotr_data.viz imports matplotlib (heavy)
+    from rotr_data.viz.show import (  # local: it imports matplotlib, which is heavy
         frame_labels,
         load_event_tensor,
         manifest_channel_names,
@@ -117,7 +117,7 @@ def export_mcap(dataset_dir: Path, id_value: str, out_path: Path, map_period_s: 
       rotr-data export-mcap data/sample 9d208000f7e05bc3 -o event.mcap
       rotr-data export-mcap data/sample sampleworld_s0_000 -o log.mcap
     """
-    from rotr_data.viz.foxglove import export_mcap as run_export
+    from rotr_data.viz.foxglove import export_mcap as run_export  # local: it imports matplotlib (heavy)
 
     info = run_export(dataset_dir, id_value, out_path, map_period_s=map_period_s)
     counts = ", ".join(f"{k} {v}" for k, v in info.messages.items())

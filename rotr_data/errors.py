@@ -3,7 +3,9 @@ line and exits 2, without a traceback (``--verbose`` shows it)."""
 
 from __future__ import annotations
 
+import errno as _errno
 import os
+import os as _os
 
 
 class RotrError(Exception):
@@ -57,8 +59,6 @@ def os_error_line(exc: OSError, *, resume: str = "the build resumes where it sto
     error that names its file (``FileNotFoundError``, ``PermissionError``...). None for one that names no file
     and no such cause: a bug, whose traceback the CLI shows. ``context`` (e.g. ``stage 'rasterize'``) stands
     in for the file where the error names none."""
-    import errno as _errno
-    import os as _os
 
     name = _errno.errorcode.get(exc.errno or -1, "")
     files = [str(f) for f in (exc.filename, exc.filename2) if f is not None]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import socket
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
@@ -136,7 +137,6 @@ def _run_in_driver_dir(fn: Callable[[Any], Any], cwd: str, task: Any) -> Any:
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Fail at once, with one line, on a HOST:PORT where nothing listens (Ray itself would retry for minutes)."""
-    import socket
 
     host, _, port = address.rpartition(":")
     if not host or not port.isdigit():
@@ -164,7 +164,7 @@ class RayExecutor:
 
     def __init__(self, workers: int | None = None, *, address: str | None = None, quiet: bool = False) -> None:
         try:
-            import ray
+            import ray  # local: Ray is optional
         except ImportError as exc:
             raise ConfigError("--executor ray needs the ray package: pip install 'rotr[ray]'") from exc
         self._ray = ray

@@ -39,6 +39,7 @@ from rotr_data import __version__, safepath
 from rotr_data.canonical.io import atomic_write_bytes, publish_file, read_json
 from rotr_data.errors import InputError
 from rotr_data.manifest import Manifest, read_manifest
+from rotr_data.reporting.card import CITATION, _licences, _table
 from rotr_data.shards import SHARD_VERSION, STRING_COLUMNS, Shard, read_dataset_info
 
 COLUMNS_FILE = "rotr_shard.json"
@@ -130,7 +131,7 @@ class Decoder:
 
 def _import_datasets() -> Any:
     try:
-        import datasets
+        import datasets  # local: datasets is optional
     except ImportError:
         raise InputError("the Hugging Face datasets package is not installed; pip install 'rotr[hf]'") from None
     return datasets
@@ -148,7 +149,7 @@ def to_hf(dataset_dir: Path | str, split: str = "train", *, normalize: bool = Fa
     other processes, as ``map(num_proc=…)`` does, pickles the table's bytes: a copy per worker.)
     """
     datasets = _import_datasets()
-    from datasets.table import InMemoryTable
+    from datasets.table import InMemoryTable  # local: datasets is optional
 
     info = read_dataset_info(dataset_dir)
     if split not in info.shards:
@@ -182,7 +183,7 @@ def decoder(source: Path | str, *, normalize: bool = False) -> Decoder:
             raise InputError(f"{path}: missing; {p} is not a folder written by `rotr-data export-hf`")
     else:
         try:
-            from huggingface_hub import hf_hub_download
+            from huggingface_hub import hf_hub_download  # local: huggingface_hub is optional
         except ImportError:
             raise InputError(f"{source}: not a folder, and huggingface_hub (to read a Hub repository) is not "
                              "installed; pip install 'rotr[hf]'") from None
@@ -301,7 +302,6 @@ def _yaml_str(s: str) -> str:
 
 def card_header(manifest: Manifest, rows: dict[str, int]) -> dict[str, Any]:
     """The card's YAML header as a dict (keys the Hub reads)."""
-    from rotr_data.reporting.card import _licences
 
     lic = _licences(manifest)
     ids: list[str] = []
@@ -352,7 +352,6 @@ def _yaml(head: dict[str, Any]) -> list[str]:
 
 def render_hf_card(manifest: Manifest, doc: dict[str, Any], files: dict[str, list[str]]) -> str:
     """The exported ``README.md``: the YAML header, what the rows hold, the one-line usage, licences, citation."""
-    from rotr_data.reporting.card import CITATION, _licences, _table
 
     rows = doc["splits"]
     recipe = manifest.recipe.name or "rotr"

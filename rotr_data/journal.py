@@ -30,7 +30,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from rotr_data import safepath
+from rotr_data import __version__, safepath
 from rotr_data.canonical import io as cio
 from rotr_data.errors import InputError
 from rotr_data.manifest import IngestEntry, IngestRecord, Manifest
@@ -72,7 +72,6 @@ def stat_digest(path: Path | str) -> str:
 
 def task_key(stage: str, task: Any, *, dataset_dir: Path, inputs: Sequence[str] = ()) -> str:
     """The journal key of ``task``: its fields, the digests of what it reads, and rotr's version."""
-    from rotr_data import __version__
 
     base = str(Path(dataset_dir).resolve())
     blob = json.dumps({"stage": stage, "version": __version__, "task": plain_json(task, base), "inputs": list(inputs)},

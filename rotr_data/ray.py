@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import ray
 from ray.data.block import BlockMetadata
 from ray.data.collate_fn import ArrowBatchCollateFn
@@ -27,6 +28,7 @@ from ray.data.datasource import Datasource, ReadTask
 from rotr_data.errors import InputError
 from rotr_data.loaders import ShardSet
 from rotr_data.shards import DatasetInfo, Shard, ShardRef, read_dataset_info, shard_schema
+from rotr_data.torch import _batch_to_torch
 
 __all__ = ["CompactCollateFn", "ShardDatasource", "iter_torch_batches", "read_shards"]
 
@@ -36,7 +38,6 @@ def _info(dataset: Path | str | DatasetInfo) -> DatasetInfo:
 
 
 def _read_shard(ref: ShardRef, columns: dict[str, dict[str, Any]], verify: bool) -> Iterator[Any]:
-    import pyarrow as pa
 
     sh = Shard(ref, columns, verify=verify)
     for b in range(len(sh.batches)):
@@ -106,7 +107,6 @@ class CompactCollateFn(ArrowBatchCollateFn):
                              info=info)
 
     def __call__(self, batch: Any) -> dict[str, Any]:
-        from rotr_data.torch import _batch_to_torch
 
         rows = self.rows.over_table(batch, where=f"Ray Data batch of {self.rows.info.dataset_dir}")
         return _batch_to_torch(rows.batch(np.arange(len(rows))))

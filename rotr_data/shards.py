@@ -49,10 +49,10 @@ from rotr_data.shardio.format import (  # noqa: F401  (the format's public names
     tensor_columns,
 )
 from rotr_data.shardio.writer import ShardWriter, encode_event, encode_route  # noqa: F401  (public names)
+from rotr_data.storage import COPY_BLOCK, CountingFile, is_remote, join, local_path, open_fs
 
 
 def _sha256_remote(uri: str) -> str:
-    from rotr_data.storage import COPY_BLOCK, open_fs
 
     fs, path = open_fs(uri)
     h = hashlib.sha256()
@@ -90,7 +90,6 @@ class Shard:
 
     def __init__(self, ref: ShardRef, columns: dict[str, dict[str, Any]] | None = None, *, verify: bool = True
                  ) -> None:
-        from rotr_data.storage import CountingFile, is_remote
 
         self.ref = ref
         p = ref.path
@@ -285,7 +284,6 @@ class DatasetInfo:
 def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
     """Read the rasterize and normalize entries of ``DIR/manifest.json`` (a malformed entry is an
     :class:`InputError` naming the manifest)."""
-    from rotr_data.storage import is_remote, join
 
     where = join(str(dataset_dir), MANIFEST_FILE) if is_remote(dataset_dir) else manifest_path(dataset_dir)
     try:
@@ -308,7 +306,6 @@ def read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
 
 
 def _read_dataset_info(dataset_dir: Path | str) -> DatasetInfo:
-    from rotr_data.storage import is_remote, join, local_path
 
     remote = is_remote(dataset_dir)
     if remote:

@@ -48,6 +48,7 @@ import pyarrow.fs as pafs
 from rotr_data import safepath
 from rotr_data.canonical.io import sha256_file, write_json
 from rotr_data.errors import InputError
+from rotr_data.progress import progress_bar
 
 MANIFEST_FILE = "manifest.json"
 """A dataset's build record (:mod:`rotr_data.manifest`); published last, so readers see whole builds."""
@@ -182,7 +183,6 @@ class FetchResult:
 
 def fetch(uri: str, *, progress: bool = False) -> FetchResult:
     """Copy the object or prefix ``uri`` into its staging folder (see the module docstring)."""
-    from rotr_data.progress import progress_bar
 
     fs, path = open_fs(uri)
     objects, single = _listing(fs, path, uri)
@@ -244,7 +244,6 @@ def publish(folder: Path, uri: str, *, progress: bool = False) -> PublishResult:
     """Publish the local dataset ``folder`` to ``uri``: data objects, then ``manifest.json``, then deletions of
     objects the new build no longer has (see the module docstring). Files unchanged since the last publish to
     the same URI (same size and sha256, object still present with that size) are not uploaded again."""
-    from rotr_data.progress import progress_bar
 
     fs, prefix = open_fs(uri)
     files = _local_files(folder)
@@ -291,7 +290,6 @@ def pull(uri: str, folder: Path, *, progress: bool = False) -> int:
     objects, _ = _listing(fs, prefix, uri)
     if MANIFEST_FILE not in objects:
         return 0
-    from rotr_data.progress import progress_bar
 
     bar = progress_bar(total=len(objects), desc=f"pull {_base(uri)}", disable=not progress, unit="obj")
     done: dict[str, list[Any]] = {}

@@ -58,6 +58,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rotr_data import safepath
 from rotr_model.errors import UserError
 
 TABLE = "predictions"
@@ -202,7 +203,6 @@ def build_table(event_ids: list[str], pred: np.ndarray, prob: np.ndarray, map_fr
 
 def write_predictions(path: str | Path, table: pa.Table, source: dict[str, Any]) -> Path:
     """Atomic write with the table name, version and source description in the metadata."""
-    from rotr_data import safepath
 
     path = Path(path)
     safepath.ensure_parent(path.with_name(path.name + ".tmp"))  # inside a locked run folder: never via a link

@@ -29,6 +29,16 @@ LANELETS = """
     <tag k='type' v='lanelet'/><tag k='subtype' v='road'/></relation>
 """
 
+REG_TRAFFIC_LIGHT = """
+  <node id='7' lat='0.00004' lon='0.0001'/><node id='8' lat='0.00005' lon='0.0001'/>
+  <way id='30'><nd ref='7'/><nd ref='8'/><tag k='type' v='traffic_light'/><tag k='subtype' v='red_yellow_green'/></way>
+  <way id='31'><nd ref='2'/><nd ref='5'/><tag k='type' v='stop_line'/></way>
+  <relation id='40'><member type='way' ref='30' role='refers'/><member type='way' ref='31' role='ref_line'/>
+    <member type='way' ref='555' role='refers'/>
+    <tag k='type' v='regulatory_element'/><tag k='subtype' v='traffic_light'/></relation>
+"""
+"""A traffic-light regulatory element (way 30, stop line 31) with a member that does not exist (way 555)."""
+
 
 def write(tmp_path: Path, *parts: str) -> Path:
     p = tmp_path / "m.osm"
@@ -69,14 +79,7 @@ def test_map_without_lanelets(tmp_path: Path) -> None:
 
 
 def test_regulatory_element_missing_member_is_dropped(tmp_path: Path) -> None:
-    reg = """
-  <node id='7' lat='0.00004' lon='0.0001'/><node id='8' lat='0.00005' lon='0.0001'/>
-  <way id='30'><nd ref='7'/><nd ref='8'/><tag k='type' v='traffic_light'/><tag k='subtype' v='red_yellow_green'/></way>
-  <way id='31'><nd ref='2'/><nd ref='5'/><tag k='type' v='stop_line'/></way>
-  <relation id='40'><member type='way' ref='30' role='refers'/><member type='way' ref='31' role='ref_line'/>
-    <member type='way' ref='555' role='refers'/>
-    <tag k='type' v='regulatory_element'/><tag k='subtype' v='traffic_light'/></relation>
-"""
+    reg = REG_TRAFFIC_LIGHT
     lan = LANELETS.replace("<tag k='type' v='lanelet'/><tag k='subtype' v='road'/></relation>",
                            "<member type='relation' ref='40' role='regulatory_element'/>"
                            "<tag k='type' v='lanelet'/><tag k='subtype' v='road'/></relation>", 1)

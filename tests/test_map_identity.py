@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_map
 from conftest import shared_data_dir
 from test_lanelet2_adapter import LOCAL_XY
-from test_map_errors import AREA_NODES, LANELETS, NODES, WAYS
+from test_map_errors import AREA_NODES, LANELETS, NODES, REG_TRAFFIC_LIGHT, WAYS
 
 KARLSRUHE = shared_data_dir() / "lanelet2" / "mapping_example.osm"
 
@@ -31,14 +31,7 @@ def _osm(*parts: str) -> str:
     return "<?xml version='1.0' encoding='UTF-8'?>\n<osm version='0.6'>" + "".join(parts) + "</osm>\n"
 
 
-_REG = """
-  <node id='7' lat='0.00004' lon='0.0001'/><node id='8' lat='0.00005' lon='0.0001'/>
-  <way id='30'><nd ref='7'/><nd ref='8'/><tag k='type' v='traffic_light'/><tag k='subtype' v='red_yellow_green'/></way>
-  <way id='31'><nd ref='2'/><nd ref='5'/><tag k='type' v='stop_line'/></way>
-  <relation id='40'><member type='way' ref='30' role='refers'/><member type='way' ref='31' role='ref_line'/>
-    <member type='way' ref='555' role='refers'/>
-    <tag k='type' v='regulatory_element'/><tag k='subtype' v='traffic_light'/></relation>
-"""
+_REG = REG_TRAFFIC_LIGHT
 _REG_LANELETS = LANELETS.replace(
     "<tag k='type' v='lanelet'/><tag k='subtype' v='road'/></relation>",
     "<member type='relation' ref='40' role='regulatory_element'/><tag k='type' v='lanelet'/>"

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import google_crc32c
 
+from rotr_data.canonical.io import atomic_write_bytes
 from rotr_data.errors import InputError
 
 _MASK_DELTA = 0xA282EAD8
@@ -135,7 +136,6 @@ def encode_record(data: bytes) -> bytes:
 
 def write_records(path: Path | str, payloads: Iterable[bytes]) -> None:
     """Write ``payloads`` as a TFRecord file (atomically: temporary file, then rename)."""
-    from rotr_data.canonical.io import atomic_write_bytes  # local: canonical.io loads pyarrow (heavy)
 
     atomic_write_bytes(Path(path), b"".join(encode_record(p) for p in payloads))
 

@@ -26,7 +26,8 @@ import pyarrow as pa
 from rotr_data.canonical.io import read_table
 from rotr_data.columnar import sorted_codes
 from rotr_data.errors import InputError
-from rotr_data.mining.config import NS
+from rotr_data.manifest import has_manifest, read_manifest
+from rotr_data.mining.config import NS, EventsConfig
 from rotr_data.mining.schema import EVENTS
 from rotr_data.splitting.places import same_place_groups
 
@@ -125,8 +126,6 @@ def check_dataset(dataset_dir: Path, *, strict_logs: bool = False, window_s: flo
     if not p.exists():
         raise InputError(f"{dataset_dir}: no events.parquet (run `rotr-data build` or `rotr-data split` first)")
     if window_s is None:
-        from rotr_data.manifest import has_manifest, read_manifest
-        from rotr_data.mining.config import EventsConfig
 
         ev_entry = read_manifest(dataset_dir).stages.events if has_manifest(dataset_dir) else None
         ecfg = (ev_entry.config if ev_entry else None) or EventsConfig()

@@ -58,7 +58,6 @@ def plan_events(ctx: StageContext) -> Plan:
     """One task per ingested log (the manifest's ingest stage, not the folder listing: a rebuild into an
     existing DIR may leave canonical folders of logs that are no longer inputs)."""
     from rotr_data.manifest import read_manifest  # local: rotr_data.manifest imports this module
-    from rotr_data.stages.base import Plan
 
     d = ctx.dataset_dir
     cfg = ctx.recipe.events

@@ -29,7 +29,7 @@ from rotr_data.columnar import log_slices, table_from_ipc, table_to_ipc
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor
 from rotr_data.journal import log_input_files, log_inputs_digest, task_key
-from rotr_data.manifest import update_manifest
+from rotr_data.manifest import read_manifest, update_manifest
 from rotr_data.mining.config import EventsConfig
 from rotr_data.mining.schema import EVENTS
 from rotr_data.raster.spec import STATE_FEATURES, RasterConfig
@@ -66,19 +66,27 @@ def _hist(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_normalize_task(task: NormalizeTask) -> dict[str, Any]:
-    """Pure stage function: the train events of one log -> histograms (as lists of ints)."""
+def log_rasterizer(task: Any, stage: str, split_mask: Any) -> tuple[Any, Any, Any, Path]:
+    """(rasterizer, events, map, map folder) of a normalize or rasterize task's log: its events from the task's
+    Arrow IPC (the plan's one read of ``events.parquet``), else read and filtered here by ``split_mask``
+    (a function of the ``split`` column)."""
     from rotr_data.raster.render import LogRasterizer  # local: it imports cv2, which is heavy
 
     root = Path(task.dataset_dir)
     if task.events_ipc:
-        ev = EVENTS.conform(table_from_ipc(task.events_ipc), source=f"normalize task {task.log_id}")
+        ev = EVENTS.conform(table_from_ipc(task.events_ipc), source=f"{stage} task {task.log_id}")
     else:
         ev = read_table(EVENTS, root / "events.parquet")
-        ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.equal(ev.column("split"), "train")))
+        ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), split_mask(ev.column("split"))))
     log = read_log(root / "canonical" / "logs" / task.log_id)
-    vmap = read_map(root / "canonical" / "maps" / log.meta.map_id)
-    ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
+    map_dir = root / "canonical" / "maps" / log.meta.map_id
+    vmap = read_map(map_dir)
+    return LogRasterizer(log, vmap, ev, task.events_config, task.config), ev, vmap, map_dir
+
+
+def run_normalize_task(task: NormalizeTask) -> dict[str, Any]:
+    """Pure stage function: the train events of one log -> histograms (as lists of ints)."""
+    ras, _, _, _ = log_rasterizer(task, "normalize", lambda split: pc.equal(split, "train"))
     tgt, oth = [], []
     for i in range(len(ras)):
         a, b = ras.entity_states(i)
@@ -119,11 +127,6 @@ def plan_normalize(ctx: StageContext) -> Plan:
     """One task per log with train events; each reads the log's train events, canonical log and map, whose
     digests key it in the journal."""
 
-    from rotr_data.canonical.io import read_table
-    from rotr_data.errors import InputError
-    from rotr_data.manifest import read_manifest
-    from rotr_data.mining.schema import EVENTS
-    from rotr_data.stages.base import Plan
 
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)

@@ -26,8 +26,7 @@ import zstandard
 
 from rotr_data import safepath
 from rotr_data.canonical.io import read_table
-from rotr_data.canonical.store import read_log, read_map
-from rotr_data.columnar import log_slices, table_from_ipc, table_to_ipc
+from rotr_data.columnar import log_slices, table_to_ipc
 from rotr_data.errors import InputError
 from rotr_data.executor import Executor
 from rotr_data.journal import files_unchanged, log_input_files, log_inputs_digest, task_key
@@ -64,7 +63,7 @@ from rotr_data.shards import (
     tensor_columns,
 )
 from rotr_data.stages.base import Plan, StageContext, StageOutcome, TaskBatch
-from rotr_data.stages.normalize import raster_config_of
+from rotr_data.stages.normalize import log_rasterizer, raster_config_of
 from rotr_data.stages.runner import guard_stage, run_tasks
 
 SPLITS = ("train", "val", "test")
@@ -115,18 +114,8 @@ class RasterizeTask:
 
 def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
     """Pure stage function: one log's events -> one part file; returns counts per split."""
-    from rotr_data.raster.render import LogRasterizer  # local: it imports cv2, which is heavy
-
     root = Path(task.dataset_dir)
-    if task.events_ipc:
-        ev = EVENTS.conform(table_from_ipc(task.events_ipc), source=f"rasterize task {task.log_id}")
-    else:
-        ev = read_table(EVENTS, root / "events.parquet")
-        ev = ev.filter(pc.and_(pc.equal(ev.column("log_id"), task.log_id), pc.not_equal(ev.column("split"), "")))
-    log = read_log(root / "canonical" / "logs" / task.log_id)
-    map_dir = root / "canonical" / "maps" / log.meta.map_id
-    vmap = read_map(map_dir)
-    ras = LogRasterizer(log, vmap, ev, task.events_config, task.config)
+    ras, ev, vmap, map_dir = log_rasterizer(task, "rasterize", lambda split: pc.not_equal(split, ""))
     meta = shard_meta(task.config, task.events_config)
     # Parts live beside the journal (rotr_data.journal) until the merge has written the shards, so that a
     # killed build keeps the logs it had rasterized.
@@ -173,10 +162,6 @@ def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
 
 def plan_rasterize(ctx: StageContext) -> Plan:
     """One task per log with split events, keyed by the log's split events and its canonical inputs."""
-    from rotr_data.canonical.io import read_table
-    from rotr_data.manifest import read_manifest
-    from rotr_data.mining.schema import EVENTS
-    from rotr_data.stages.base import Plan
 
     dataset_dir = Path(ctx.dataset_dir)
     cfg = raster_config_of(ctx)

@@ -44,6 +44,7 @@ matplotlib.use("Agg")  # headless and deterministic; must precede pyplot
 
 import matplotlib.pyplot as plt
 import numpy as np
+import zstandard
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Ellipse, Patch
@@ -51,15 +52,18 @@ from matplotlib.patches import Ellipse, Patch
 from rotr_data.errors import InputError
 from rotr_data.geometry.se2 import box_corners
 from rotr_data.manifest import has_manifest, read_manifest
-from rotr_data.raster.spec import dynamic_lut, road_lut
+from rotr_data.raster.spec import channel_table, dynamic_lut, road_lut
+from rotr_data.shards import Shard, ShardRef
 from rotr_data.viz import (
     EGO_LENGTH_M,
     EGO_WIDTH_M,
     NS,
     EventContext,
     agents_in_window,
+    check_dataset,
     crop_geometry,
     ego_at,
+    find_event,
     lane_lights,
     lane_polylines,
     map_geometry,
@@ -376,7 +380,6 @@ def manifest_channel_names(dataset_dir: Path | None) -> list[str]:
     The manifest is searched for a list of 20 objects with ``index`` and ``name`` (wherever the rasterize
     stage records it), so this does not depend on where exactly that table sits.
     """
-    from rotr_data.raster.spec import channel_table
 
     def find(obj: Any) -> list[str] | None:
         if isinstance(obj, list) and len(obj) == 20 and all(isinstance(o, dict) and "name" in o for o in obj):
@@ -428,13 +431,7 @@ def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
     :func:`decode_event_tensor`. Raises :class:`InputError` when the dataset was not rasterized or the
     event is in no shard.
     """
-    from rotr_data.viz import check_dataset, find_event
-
     d = check_dataset(dataset_dir)
-    try:
-        from rotr_data.shards import Shard, ShardRef
-    except ImportError:
-        raise InputError(f"{d}: this rotr has no shard reader (rotr_data.shards)") from None
     ras = read_manifest(d).stages.entry_json("rasterize") if has_manifest(d) else None
     if not ras or not ras.get("shards"):
         raise InputError(f"{d}: no shards (the rasterize stage was not run; "
@@ -455,7 +452,6 @@ def load_event_tensor(dataset_dir: Path, event_id: str) -> np.ndarray:
 
 
 def _decode_row(shard: Any, v: dict[str, Any], i: int) -> np.ndarray:
-    import zstandard
 
     cols = shard.columns
 
