@@ -42,3 +42,15 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from test_shards import tiny_raster
 
     return tiny_raster(tmp_path_factory)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):  # type: ignore[no-untyped-def]
+    """A test whose baseline comes from git history (bench/gitref.py) skips, naming why, where the history is
+    not there (a tarball without ``.git``, a shallow clone), as tests of the shared data skip without it."""
+    outcome = yield
+    rep = outcome.get_result()
+    exc = call.excinfo
+    if exc is not None and rep.failed and type(exc.value).__name__ == "HistoryUnavailableError":
+        rep.outcome = "skipped"
+        rep.longrepr = (str(item.path), item.location[1] or 0, f"Skipped: baseline not in git history: {exc.value}")
