@@ -43,7 +43,6 @@ from rotr_data.manifest import (  # noqa: F401 (STALE re-exported)  # noqa: F401
     read_manifest,
 )
 from rotr_data.mining.schema import EVENTS
-from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world
 from rotr_data.splitting.config import REGISTRY
 from rotr_data.stages.base import IngestInputs, StageContext
 from rotr_data.stages.ingest import RECIPE_FOR_SOURCE, SourceInput, detect_inputs  # noqa: F401 (re-exported)
@@ -100,6 +99,9 @@ def _rel(path: Path, base: Path) -> str:
 
 def generate_raw(opts: BuildOptions, executor: Executor) -> list[Path]:
     """Generate the recipe's sample world into ``DIR/raw`` (reused when already complete and identical)."""
+    # The sample world imports SUMO, whose import checks that its parts are of one release: that check
+    # (and SUMO's import time) belongs to the builds that generate a world, not to every command.
+    from rotr_data.sampleworld.generate import SampleWorldConfig, generate_sample_world  # local: SUMO (heavy)
 
     cfg = SampleWorldConfig.from_dict(opts.recipe.sample_world or {})
     raw = opts.out_dir / "raw"
