@@ -28,7 +28,6 @@ from ray.data.datasource import Datasource, ReadTask
 from rotr_data.errors import InputError
 from rotr_data.loaders import ShardSet
 from rotr_data.shards import DatasetInfo, Shard, ShardRef, read_dataset_info, shard_schema
-from rotr_data.torch import _batch_to_torch
 
 __all__ = ["CompactCollateFn", "ShardDatasource", "iter_torch_batches", "read_shards"]
 
@@ -107,6 +106,7 @@ class CompactCollateFn(ArrowBatchCollateFn):
                              info=info)
 
     def __call__(self, batch: Any) -> dict[str, Any]:
+        from rotr_data.torch import _batch_to_torch  # local: it imports torch, optional here
 
         rows = self.rows.over_table(batch, where=f"Ray Data batch of {self.rows.info.dataset_dir}")
         return _batch_to_torch(rows.batch(np.arange(len(rows))))
