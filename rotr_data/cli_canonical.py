@@ -1,6 +1,5 @@
-"""``rotr-data schemas`` and ``rotr-data validate``: the canonical tables' schemas and contents (added to the
-group by rotr_data.cli). Their imports of pyarrow are local: the CLI imports every command module, and
-importing it stays light."""
+"""``rotr-data schemas`` and ``rotr-data validate``: the canonical tables' schemas and contents (loaded by
+rotr_data.cli when one of them runs)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``rotr-data export-hf`` (added to the group by rotr_data.cli)."""
+"""``rotr-data export-hf`` (loaded by rotr_data.cli when it runs)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``rotr-data`` commands of the rasterize / normalize stages (added to the group by rotr_data.cli)."""
+"""``rotr-data`` commands of the rasterize / normalize stages (loaded by rotr_data.cli when it runs)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``rotr-data show`` and ``rotr-data export-mcap`` (added to the group by rotr_data.cli)."""
+"""``rotr-data show`` and ``rotr-data export-mcap`` (loaded by rotr_data.cli when it runs)."""
 
 from __future__ import annotations
 

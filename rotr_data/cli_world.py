@@ -1,4 +1,4 @@
-"""``rotr-data sample-world`` (added to the group by rotr_data.cli)."""
+"""``rotr-data sample-world`` (loaded by rotr_data.cli when it runs)."""
 
 from __future__ import annotations
 

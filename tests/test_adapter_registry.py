@@ -10,6 +10,7 @@ import itertools
 import sys
 from pathlib import Path
 
+import click
 import pytest
 
 from rotr_data.adapters import registry
@@ -61,7 +62,9 @@ def test_names_are_unique_and_are_the_source_types() -> None:
                             "waymo-motion", "scenarionet")  # the CLI's choices, in their order
     from rotr_data.cli import cli
 
-    choices = {p.name: p for p in cli.commands["ingest"].params}["source_type"].type.choices
+    ingest = cli.get_command(click.Context(cli), "ingest")
+    assert ingest is not None
+    choices = {p.name: p for p in ingest.params}["source_type"].type.choices
     assert tuple(choices) == SOURCE_TYPES
 
 

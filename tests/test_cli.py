@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import click
 import pytest
 
 from rotr_data.cli import cli
@@ -17,7 +18,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
 
 
 def test_every_command_has_help_with_examples() -> None:
-    names = ["", *sorted(cli.commands)]
+    names = ["", *cli.list_commands(click.Context(cli))]
     for name in names:
         res = run(*([name] if name else []), "--help")
         assert res.returncode == 0, (name, res.stderr)

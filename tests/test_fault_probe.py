@@ -384,7 +384,7 @@ def test_ctrl_c_in_training_says_resume(tiny: Path, tmp_path: Path, monkeypatch:
 
 # --------------------------------------------------------------- 9: next steps with spaces in paths
 def test_next_steps_are_shell_quoted(tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from rotr_data.cli import _print_next_steps
+    from rotr_data.cli_pipeline import _print_next_steps
 
     d = _copy(tiny, tmp_path / "my data")
     stages = json.loads((d / "manifest.json").read_text())["stages"]

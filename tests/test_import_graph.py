@@ -4,8 +4,11 @@ follows from the declared stage inputs, and the CLI adds its command modules ins
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
+import click
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,10 +146,30 @@ def test_staleness_follows_from_declared_inputs() -> None:
 
 
 def test_cli_has_every_command() -> None:
-    from rotr_data.cli import cli
+    from rotr_data.cli import COMMANDS, cli
 
     assert {"build", "ingest", "events", "split", "normalize", "rasterize", "stats", "check", "show",
-            "export-mcap", "sample-world", "schemas", "validate"} <= set(cli.commands)
+            "export-mcap", "sample-world", "schemas", "validate", "export-hf"} == set(COMMANDS)
+    ctx = click.Context(cli)
+    for name in cli.list_commands(ctx):
+        cmd = cli.get_command(ctx, name)
+        assert cmd is not None and cmd.name == name
+
+
+def test_cli_start_up_imports_only_the_command_it_runs() -> None:
+    """The root group imports a command's module when that command runs: ``--version`` and ``validate``
+    import nothing of the build's stack (the start-up every CLI call pays)."""
+    code = ("import sys\nfrom rotr_data.cli import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('rotr_data', 'pyarrow'))))\n")
+    for args, absent in ((["--version"], ["rotr_data.build", "rotr_data.cli_pipeline", "pyarrow"]),
+                         (["validate", "/no/such/dir"], ["rotr_data.build", "rotr_data.cli_pipeline"])):
+        res = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        loaded = set(ast.literal_eval(res.stdout.strip().splitlines()[-1]))
+        assert not loaded & set(absent), (args, loaded & set(absent))
+    res = subprocess.run([sys.executable, "-c", code, "build", "--help"], capture_output=True, text=True, timeout=60)
+    assert "rotr_data.cli_pipeline" in ast.literal_eval(res.stdout.strip().splitlines()[-1])
 
 
 # The floors of rotr_data, lowest first: a module imports only modules of its own floor or of the floors
@@ -164,7 +187,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("stages", ("rotr_data.stages",)),
     ("top", ("rotr_data.build", "rotr_data.hf", "rotr_data.schema_docs", "rotr_data.cli", "rotr_data.cli_hf",
              "rotr_data.cli_options", "rotr_data.cli_paths", "rotr_data.cli_raster", "rotr_data.cli_viz",
-             "rotr_data.cli_world", "rotr_data.cli_canonical",
+             "rotr_data.cli_world", "rotr_data.cli_canonical", "rotr_data.cli_pipeline",
              "rotr_data.__main__")),
 )
 

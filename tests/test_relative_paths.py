@@ -284,7 +284,10 @@ def _all_commands() -> list[tuple[str, click.Command]]:
     out: list[tuple[str, click.Command]] = []
 
     def walk(group: click.Group, prefix: str) -> None:
-        for name, cmd in sorted(group.commands.items()):
+        ctx = click.Context(group)
+        for name in group.list_commands(ctx):  # the lazy group imports each command's module here
+            cmd = group.get_command(ctx, name)
+            assert cmd is not None, name
             if isinstance(cmd, click.Group):
                 walk(cmd, f"{prefix} {name}")
             else:

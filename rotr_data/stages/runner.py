@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -26,24 +24,10 @@ from rotr_data.errors import InputError
 from rotr_data.journal import JOURNAL_DIR, journaled_map, plain_json, stat_digest
 from rotr_data.manifest import Manifest, read_manifest, update_manifest, upstream
 from rotr_data.stages.base import Plan, StageContext, StageOutcome
+from rotr_data.stages.current import stage_running
 from rotr_data.stages.registry import STAGES, resolve
 
 STAGE_JOURNAL = "stages"
-CURRENT_STAGE: dict[str, str | None] = {"name": None}
-"""The stage this process is running (:func:`stage_running`); still set after a stage stopped by an exception
-(Ctrl-C), so that the CLI can say which stage stopped."""
-
-
-@contextmanager
-def stage_running(stage: str) -> Iterator[None]:
-    """Mark ``stage`` as running in :data:`CURRENT_STAGE`; restored when it ends normally, left set when it
-    raises (what the CLI reports on Ctrl-C)."""
-    prev = CURRENT_STAGE["name"]
-    CURRENT_STAGE["name"] = stage
-    yield
-    CURRENT_STAGE["name"] = prev
-
-
 def fingerprint(ctx: StageContext, stage: str, manifest: Manifest) -> str:
     """What decides a stage's outputs: rotr's version, its declared config, its upstream manifest entries."""
     spec = STAGES[stage]
