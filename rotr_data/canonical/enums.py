@@ -9,7 +9,15 @@ from __future__ import annotations
 import enum
 
 
-class ObjectClass(str, enum.Enum):
+class ValueEnum(str, enum.Enum):
+    """A canonical enum: stored by its ``value`` string, which :meth:`names` lists in declaration order."""
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [c.value for c in cls]
+
+
+class ObjectClass(ValueEnum):
     """Canonical class of a tracked object."""
 
     VEHICLE = "vehicle"
@@ -25,10 +33,6 @@ class ObjectClass(str, enum.Enum):
     UNKNOWN = "unknown"
     """Anything else, or a class the source could not name."""
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
-
 
 VEHICLE_CLASSES: frozenset[str] = frozenset(
     {ObjectClass.VEHICLE.value, ObjectClass.BUS_TRUCK.value, ObjectClass.MOTORCYCLIST.value}
@@ -36,7 +40,7 @@ VEHICLE_CLASSES: frozenset[str] = frozenset(
 """Classes that count as vehicles for target selection (the paper predicts vehicles)."""
 
 
-class TrafficLightState(str, enum.Enum):
+class TrafficLightState(ValueEnum):
     """Permissibility of the lanes a traffic-light group controls."""
 
     GO = "go"
@@ -48,12 +52,8 @@ class TrafficLightState(str, enum.Enum):
     UNKNOWN = "unknown"
     """Not observed or not decodable."""
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class MarkingType(str, enum.Enum):
+class MarkingType(ValueEnum):
     """Painted type of a lane boundary."""
 
     SOLID = "solid"
@@ -68,12 +68,8 @@ class MarkingType(str, enum.Enum):
     """Physical road border (curbstone, road_border)."""
     UNKNOWN = "unknown"
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class TurnDirection(str, enum.Enum):
+class TurnDirection(ValueEnum):
     """Turn a lane makes through an intersection."""
 
     STRAIGHT = "straight"
@@ -83,12 +79,8 @@ class TurnDirection(str, enum.Enum):
     NONE = "none"
     """Not an intersection lane, or the source gives no turn."""
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class IntersectionControl(str, enum.Enum):
+class IntersectionControl(ValueEnum):
     """How right of way is regulated at an intersection."""
 
     SIGNALIZED = "signalized"
@@ -98,12 +90,8 @@ class IntersectionControl(str, enum.Enum):
     UNCONTROLLED = "uncontrolled"
     UNKNOWN = "unknown"
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class IntersectionDerivation(str, enum.Enum):
+class IntersectionDerivation(ValueEnum):
     """How an intersection polygon was obtained."""
 
     TAGGED = "tagged"
@@ -118,12 +106,8 @@ class IntersectionDerivation(str, enum.Enum):
     footprints (WOMD): signal-controlled lanes, lanes starting at a stop point, lanes whose centreline
     crosses another lane's centreline away from both ends. Added in intersections schema v2."""
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class TrackCategory(str, enum.Enum):
+class TrackCategory(ValueEnum):
     """Role of a track in a forecasting scenario, as the source assigns it (``track_categories`` table).
 
     AV2 Motion Forecasting ``object_category``: 0 -> fragment, 1 -> unscored, 2 -> scored, 3 -> focal.
@@ -138,12 +122,8 @@ class TrackCategory(str, enum.Enum):
     FRAGMENT = "fragment"
     """A short or partial track, context only."""
 
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
-
-class RejectReason(str, enum.Enum):
+class RejectReason(ValueEnum):
     """Why a row was quarantined into the ``rejects`` table."""
 
     NON_FINITE = "non_finite"
@@ -152,10 +132,6 @@ class RejectReason(str, enum.Enum):
     UNKNOWN_CLASS = "unknown_class_label"
     ZERO_SIZE = "zero_size_box"
     UNDECODABLE = "undecodable_message"
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [c.value for c in cls]
 
 
 class FieldFlag(enum.IntFlag):

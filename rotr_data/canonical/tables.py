@@ -33,6 +33,12 @@ I64 = pa.int64()
 STR = pa.string()
 
 
+LOG_ID = FieldSpec("log_id", STR, "", "Log identifier")
+"""The first column of every log table."""
+MAP_ID = FieldSpec("map_id", STR, "", "Map identifier")
+"""The first column of every map table."""
+
+
 def _cov(prefix: str, unit: str, what: str) -> list[FieldSpec]:
     return [
         FieldSpec(f"{prefix}_cov_{c}", F32, unit, f"{what} covariance entry {c} (map frame); NaN if unknown")
@@ -46,7 +52,7 @@ TRACKS = TableSpec(
     description="Perceived or annotated objects: one row per (timestamp, track). Excludes the ego.",
     sort_by=("timestamp_ns", "track_id"),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("timestamp_ns", I64, "ns", "Measurement time"),
         FieldSpec("track_id", STR, "", "Track id, stable within the log (UUID hex or source id)"),
         FieldSpec("object_class", STR, "", "Canonical class", allowed=tuple(ObjectClass.names())),
@@ -77,7 +83,7 @@ EGO = TableSpec(
     description="Ego vehicle poses in the map frame: one row per pose message.",
     sort_by=("timestamp_ns",),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("timestamp_ns", I64, "ns", "Pose time"),
         FieldSpec("x_m", F64, "m", "Ego reference point x, map frame", finite=True),
         FieldSpec("y_m", F64, "m", "Ego reference point y, map frame", finite=True),
@@ -98,7 +104,7 @@ TRAFFIC_LIGHTS = TableSpec(
     description="Observed traffic-light group states: one row per (timestamp, signal group).",
     sort_by=("timestamp_ns", "signal_id"),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("timestamp_ns", I64, "ns", "Observation time"),
         FieldSpec("signal_id", STR, "", "Signal / group id (Lanelet2: the traffic_light regulatory element id)"),
         FieldSpec("lane_ids", STRING_LIST, "", "Map lane ids this signal controls (from the map association)"),
@@ -113,7 +119,7 @@ REJECTS = TableSpec(
     description="Quarantined input rows with the reason. Nothing is dropped silently.",
     sort_by=(),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("table", STR, "", "Canonical table the row was meant for"),
         FieldSpec("reason", STR, "", "Why it was rejected", allowed=tuple(RejectReason.names())),
         FieldSpec("detail", STR, "", "Human-readable detail: offending column and value"),
@@ -130,7 +136,7 @@ TRACK_SUMMARY = TableSpec(
     description="Per-track summary written at ingest, so that statistics never re-read the tracks.",
     sort_by=("track_id",),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("track_id", STR, "", "Track id"),
         FieldSpec(
             "object_class", STR, "", "Most frequent canonical class of the track", allowed=tuple(ObjectClass.names())
@@ -152,7 +158,7 @@ TRACK_CATEGORIES = TableSpec(
     "observation, and the tracks table (written by every adapter) keeps its schema version.",
     sort_by=("track_id",),
     fields=(
-        FieldSpec("log_id", STR, "", "Log identifier"),
+        LOG_ID,
         FieldSpec("track_id", STR, "", "Track id, as in the tracks table (the ego has no row there)"),
         FieldSpec("category", STR, "", "Canonical role", allowed=tuple(TrackCategory.names())),
         FieldSpec("source_value", STR, "", "The role exactly as the source encodes it (AV2: object_category 0-3)"),
@@ -160,13 +166,24 @@ TRACK_CATEGORIES = TableSpec(
 )
 
 # ---------------------------------------------------------------------------------------------- map
+def _polygon_table(name: str, description: str, id_field: FieldSpec) -> TableSpec:
+    """A v1 map table of closed polygons, one row per ``id_field`` (its sort key)."""
+    return TableSpec(
+        name=name,
+        version=1,
+        description=description,
+        sort_by=(id_field.name,),
+        fields=(MAP_ID, id_field, FieldSpec("polygon", POLYLINE2, "m", "Polygon vertices (x, y), counter-clockwise")),
+    )
+
+
 LANES = TableSpec(
     name="lanes",
     version=1,
     description="Lanes (lanelets / lane segments) of one map. Polylines run in the driving direction.",
     sort_by=("lane_id",),
     fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
+        MAP_ID,
         FieldSpec("lane_id", STR, "", "Lane id, unique in the map (source id as string)"),
         FieldSpec("lane_type", STR, "", "vehicle, bike, bus, crosswalk, other"),
         FieldSpec("centerline", POLYLINE3, "m", "Centreline points (x, y, z), map frame"),
@@ -187,17 +204,8 @@ LANES = TableSpec(
     ),
 )
 
-CROSSWALKS = TableSpec(
-    name="crosswalks",
-    version=1,
-    description="Pedestrian crossings as closed polygons (first point not repeated).",
-    sort_by=("crosswalk_id",),
-    fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
-        FieldSpec("crosswalk_id", STR, "", "Crosswalk id"),
-        FieldSpec("polygon", POLYLINE2, "m", "Polygon vertices (x, y), counter-clockwise"),
-    ),
-)
+CROSSWALKS = _polygon_table("crosswalks", "Pedestrian crossings as closed polygons (first point not repeated).",
+                            FieldSpec("crosswalk_id", STR, "", "Crosswalk id"))
 
 ROAD_LINES = TableSpec(
     name="road_lines",
@@ -206,7 +214,7 @@ ROAD_LINES = TableSpec(
     migrations={1: lambda t: t},  # v1 -> v2 only widened the allowed kinds
     sort_by=("line_id",),
     fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
+        MAP_ID,
         FieldSpec("line_id", STR, "", "Line id"),
         FieldSpec("kind", STR, "", "stop, yield or speed_bump (closed outline)",
                   allowed=("stop", "yield", "speed_bump")),
@@ -218,17 +226,8 @@ ROAD_LINES = TableSpec(
     ),
 )
 
-DRIVABLE_AREAS = TableSpec(
-    name="drivable_areas",
-    version=1,
-    description="Drivable area polygons (first point not repeated).",
-    sort_by=("area_id",),
-    fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
-        FieldSpec("area_id", STR, "", "Area id"),
-        FieldSpec("polygon", POLYLINE2, "m", "Polygon vertices (x, y), counter-clockwise"),
-    ),
-)
+DRIVABLE_AREAS = _polygon_table("drivable_areas", "Drivable area polygons (first point not repeated).",
+                                FieldSpec("area_id", STR, "", "Area id"))
 
 INTERSECTIONS = TableSpec(
     name="intersections",
@@ -237,7 +236,7 @@ INTERSECTIONS = TableSpec(
     description="Intersections: one polygon and a stable id each, with the lanes inside.",
     sort_by=("intersection_id",),
     fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
+        MAP_ID,
         FieldSpec("intersection_id", STR, "", "Stable id within the map; global id is map_id/intersection_id"),
         FieldSpec("polygon", POLYLINE2, "m", "Outer polygon vertices (x, y), counter-clockwise"),
         FieldSpec("lane_ids", STRING_LIST, "", "Lanes inside the intersection"),
@@ -254,7 +253,7 @@ TRAFFIC_LIGHT_LANES = TableSpec(
     description="Association of traffic-light signals to the lanes they govern.",
     sort_by=("signal_id", "lane_id"),
     fields=(
-        FieldSpec("map_id", STR, "", "Map identifier"),
+        MAP_ID,
         FieldSpec("signal_id", STR, "", "Signal id (Lanelet2 traffic_light regulatory element id)"),
         FieldSpec("lane_id", STR, "", "Governed lane (typically the lane ending at the stop line)"),
         FieldSpec("stop_line_id", STR, "", "Stop line of this signal for that lane", nullable=True),
