@@ -14,6 +14,7 @@ Enumerations go through constant *names*: the ``label`` constants of the schema'
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TypeVar
 
 import numpy as np
 
@@ -25,8 +26,11 @@ from rotr_data.ros2.frames import (
     TL_COLORS,
     TL_SHAPES,
     TL_STATUSES,
+    ObjectArrays,
     ObjectsFrame,
+    OdometryArrays,
     OdometryFrame,
+    SignalArrays,
     TrafficSignalsFrame,
 )
 
@@ -49,8 +53,42 @@ def _cat_offsets(offs: list[np.ndarray]) -> np.ndarray:
     return _offsets(np.concatenate(counts) if counts else np.zeros(0, dtype=np.int64))
 
 
+def _stamps(frames: list[ObjectsFrame] | list[TrafficSignalsFrame] | list[OdometryFrame]) -> np.ndarray:
+    return np.array([f.stamp_ns for f in frames], dtype=np.int64)
+
+
+def _msg_offsets(frames: list[ObjectsFrame] | list[TrafficSignalsFrame]) -> np.ndarray:
+    return _offsets(np.array([len(f) for f in frames], dtype=np.int64))
+
+
+_B = TypeVar("_B", bound="_Batch")
+
+
+class _Batch:
+    """What every batch shares: ``N`` messages stamped ``stamp_ns`` (N,) int64, concatenated field by field."""
+
+    stamp_ns: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.stamp_ns)
+
+    @classmethod
+    def concat(cls: type[_B], parts: list[_B]) -> _B:
+        """``parts`` as one batch: str lists joined, ``*offsets`` re-based, arrays concatenated."""
+        kw: dict = {}
+        for f in fields(cls):  # every subclass is a dataclass
+            vals = [getattr(p, f.name) for p in parts]
+            if isinstance(vals[0], list):
+                kw[f.name] = [s for v in vals for s in v]
+            elif f.name.endswith("offsets"):
+                kw[f.name] = _cat_offsets(vals)
+            else:
+                kw[f.name] = np.concatenate(vals)
+        return cls(**kw)
+
+
 @dataclass
-class ObjectsBatch:
+class ObjectsBatch(ObjectArrays, _Batch):
     """``N`` ``TrackedObjects`` messages, ``K`` objects in total; fields as :class:`ObjectsFrame`.
 
     ``stamp_ns`` (N,) int64, ``frame_id`` list of N str, ``msg_offsets`` (N + 1,) int64; the remaining
@@ -61,29 +99,6 @@ class ObjectsBatch:
     stamp_ns: np.ndarray
     frame_id: list[str]
     msg_offsets: np.ndarray
-    uuid: np.ndarray
-    existence_prob: np.ndarray
-    class_offsets: np.ndarray
-    class_label: np.ndarray
-    class_prob: np.ndarray
-    position: np.ndarray
-    orientation: np.ndarray
-    pose_cov: np.ndarray
-    orientation_availability: np.ndarray
-    twist_linear: np.ndarray
-    twist_angular: np.ndarray
-    twist_cov: np.ndarray
-    accel_linear: np.ndarray
-    accel_angular: np.ndarray
-    accel_cov: np.ndarray
-    is_stationary: np.ndarray
-    shape_type: np.ndarray
-    footprint_offsets: np.ndarray
-    footprint: np.ndarray
-    dimensions: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.stamp_ns)
 
     _OBJ = (
         ("uuid", (16,), np.uint8), ("existence_prob", (), np.float32), ("position", (3,), np.float64),
@@ -106,9 +121,9 @@ class ObjectsBatch:
         kw["class_offsets"] = _cat_offsets([np.asarray(f.class_offsets) for f in frames])
         kw["footprint_offsets"] = _cat_offsets([np.asarray(f.footprint_offsets) for f in frames])
         return cls(
-            stamp_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
+            stamp_ns=_stamps(frames),
             frame_id=[f.frame_id for f in frames],
-            msg_offsets=_offsets(np.array([len(f) for f in frames], dtype=np.int64)),
+            msg_offsets=_msg_offsets(frames),
             **kw,
         )
 
@@ -126,41 +141,21 @@ class ObjectsBatch:
 
     @classmethod
     def concat(cls, parts: list[ObjectsBatch]) -> ObjectsBatch:
-        if len(parts) == 1:
-            return parts[0]
-        kw: dict = {}
-        for f in fields(cls):
-            vals = [getattr(p, f.name) for p in parts]
-            if f.name == "frame_id":
-                kw[f.name] = [s for v in vals for s in v]
-            elif f.name.endswith("offsets"):
-                kw[f.name] = _cat_offsets(vals)
-            else:
-                kw[f.name] = np.concatenate(vals)
-        return cls(**kw)
+        return parts[0] if len(parts) == 1 else super().concat(parts)
 
 
 @dataclass
-class SignalsBatch:
+class SignalsBatch(SignalArrays, _Batch):
     """``N`` traffic-signal messages, ``G`` groups, ``E`` elements; fields as :class:`TrafficSignalsFrame`."""
 
     stamp_ns: np.ndarray
     msg_offsets: np.ndarray
-    group_id: np.ndarray
-    element_offsets: np.ndarray
-    color: np.ndarray
-    shape: np.ndarray
-    status: np.ndarray
-    confidence: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.stamp_ns)
 
     @classmethod
     def from_frames(cls, frames: list[TrafficSignalsFrame]) -> SignalsBatch:
         return cls(
-            stamp_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
-            msg_offsets=_offsets(np.array([len(f) for f in frames], dtype=np.int64)),
+            stamp_ns=_stamps(frames),
+            msg_offsets=_msg_offsets(frames),
             group_id=_cat([np.asarray(f.group_id, dtype=np.int64) for f in frames], (), np.int64),
             element_offsets=_cat_offsets([np.asarray(f.element_offsets) for f in frames]),
             **{k: _cat([np.asarray(getattr(f, k), dtype=np.uint8) for f in frames], (), np.uint8)
@@ -168,31 +163,14 @@ class SignalsBatch:
             confidence=_cat([np.asarray(f.confidence, dtype=np.float32) for f in frames], (), np.float32),
         )
 
-    @classmethod
-    def concat(cls, parts: list[SignalsBatch]) -> SignalsBatch:
-        kw: dict = {}
-        for f in fields(cls):
-            vals = [getattr(p, f.name) for p in parts]
-            kw[f.name] = _cat_offsets(vals) if f.name.endswith("offsets") else np.concatenate(vals)
-        return cls(**kw)
-
 
 @dataclass
-class OdometryBatch:
+class OdometryBatch(OdometryArrays, _Batch):
     """``N`` odometry messages; arrays as :class:`OdometryFrame` with a leading (N,) axis."""
 
     stamp_ns: np.ndarray
     frame_id: list[str]
     child_frame_id: list[str]
-    position: np.ndarray
-    orientation: np.ndarray
-    pose_cov: np.ndarray
-    twist_linear: np.ndarray
-    twist_angular: np.ndarray
-    twist_cov: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.stamp_ns)
 
     @classmethod
     def from_frames(cls, frames: list[OdometryFrame]) -> OdometryBatch:
@@ -201,20 +179,12 @@ class OdometryBatch:
                         shape, np.float64)
 
         return cls(
-            stamp_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
+            stamp_ns=_stamps(frames),
             frame_id=[f.frame_id for f in frames], child_frame_id=[f.child_frame_id for f in frames],
             position=st("position", (3,)), orientation=st("orientation", (4,)), pose_cov=st("pose_cov", (6, 6)),
             twist_linear=st("twist_linear", (3,)), twist_angular=st("twist_angular", (3,)),
             twist_cov=st("twist_cov", (6, 6)),
         )
-
-    @classmethod
-    def concat(cls, parts: list[OdometryBatch]) -> OdometryBatch:
-        kw: dict = {}
-        for f in fields(cls):
-            vals = [getattr(p, f.name) for p in parts]
-            kw[f.name] = [s for v in vals for s in v] if isinstance(vals[0], list) else np.concatenate(vals)
-        return cls(**kw)
 
 
 # ------------------------------------------------------------------------------------ enum tables

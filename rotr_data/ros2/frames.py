@@ -12,8 +12,35 @@ from dataclasses import dataclass
 import numpy as np
 
 
+@dataclass(kw_only=True)
+class ObjectArrays:
+    """The per-object arrays of ``TrackedObjects``: one message's (:class:`ObjectsFrame`, which documents
+    them) or a batch's concatenation of them (:class:`rotr_data.ros2.autoware.ObjectsBatch`)."""
+
+    uuid: np.ndarray
+    existence_prob: np.ndarray
+    class_offsets: np.ndarray
+    class_label: np.ndarray
+    class_prob: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+    pose_cov: np.ndarray
+    orientation_availability: np.ndarray
+    twist_linear: np.ndarray
+    twist_angular: np.ndarray
+    twist_cov: np.ndarray
+    accel_linear: np.ndarray
+    accel_angular: np.ndarray
+    accel_cov: np.ndarray
+    is_stationary: np.ndarray
+    shape_type: np.ndarray
+    footprint_offsets: np.ndarray
+    footprint: np.ndarray
+    dimensions: np.ndarray
+
+
 @dataclass
-class ObjectsFrame:
+class ObjectsFrame(ObjectArrays):
     """One ``TrackedObjects`` message with ``K`` objects.
 
     Shapes and dtypes:
@@ -43,26 +70,6 @@ class ObjectsFrame:
 
     stamp_ns: int
     frame_id: str
-    uuid: np.ndarray
-    existence_prob: np.ndarray
-    class_offsets: np.ndarray
-    class_label: np.ndarray
-    class_prob: np.ndarray
-    position: np.ndarray
-    orientation: np.ndarray
-    pose_cov: np.ndarray
-    orientation_availability: np.ndarray
-    twist_linear: np.ndarray
-    twist_angular: np.ndarray
-    twist_cov: np.ndarray
-    accel_linear: np.ndarray
-    accel_angular: np.ndarray
-    accel_cov: np.ndarray
-    is_stationary: np.ndarray
-    shape_type: np.ndarray
-    footprint_offsets: np.ndarray
-    footprint: np.ndarray
-    dimensions: np.ndarray
 
     def __len__(self) -> int:
         return len(self.existence_prob)
@@ -72,8 +79,21 @@ AUTOWARE_LABELS: tuple[str, ...] = ("UNKNOWN", "CAR", "TRUCK", "BUS", "TRAILER",
 """Label names shared by both Autoware layouts; ``ObjectsFrame.class_label`` indexes this tuple."""
 
 
+@dataclass(kw_only=True)
+class SignalArrays:
+    """The per-group and per-element arrays of a traffic-signal message (:class:`TrafficSignalsFrame`, which
+    documents them) or a batch's concatenation of them (:class:`rotr_data.ros2.autoware.SignalsBatch`)."""
+
+    group_id: np.ndarray
+    element_offsets: np.ndarray
+    color: np.ndarray
+    shape: np.ndarray
+    status: np.ndarray
+    confidence: np.ndarray
+
+
 @dataclass
-class TrafficSignalsFrame:
+class TrafficSignalsFrame(SignalArrays):
     """One traffic-signal message with ``G`` groups and ``E`` elements (bulbs) in total.
 
     * ``group_id`` (G,) int64: Lanelet2 ``traffic_light`` regulatory-element id.
@@ -84,12 +104,6 @@ class TrafficSignalsFrame:
     """
 
     stamp_ns: int
-    group_id: np.ndarray
-    element_offsets: np.ndarray
-    color: np.ndarray
-    shape: np.ndarray
-    status: np.ndarray
-    confidence: np.ndarray
 
     def __len__(self) -> int:
         return len(self.group_id)
@@ -103,8 +117,21 @@ TL_SHAPES: tuple[str, ...] = (
 TL_STATUSES: tuple[str, ...] = ("UNKNOWN", "SOLID_OFF", "SOLID_ON", "FLASHING")
 
 
+@dataclass(kw_only=True)
+class OdometryArrays:
+    """The kinematic arrays of ``nav_msgs/Odometry``: one message's (:class:`OdometryFrame`, which documents
+    them) or a batch's, with a leading (N,) axis (:class:`rotr_data.ros2.autoware.OdometryBatch`)."""
+
+    position: np.ndarray
+    orientation: np.ndarray
+    pose_cov: np.ndarray
+    twist_linear: np.ndarray
+    twist_angular: np.ndarray
+    twist_cov: np.ndarray
+
+
 @dataclass
-class OdometryFrame:
+class OdometryFrame(OdometryArrays):
     """One ``nav_msgs/Odometry`` message (ego kinematic state).
 
     * ``position`` (3,) float64 m and ``orientation`` (4,) float64 (x, y, z, w), map <- base_link.
@@ -115,9 +142,3 @@ class OdometryFrame:
     stamp_ns: int
     frame_id: str
     child_frame_id: str
-    position: np.ndarray
-    orientation: np.ndarray
-    pose_cov: np.ndarray
-    twist_linear: np.ndarray
-    twist_angular: np.ndarray
-    twist_cov: np.ndarray
