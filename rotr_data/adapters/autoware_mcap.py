@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rotr_data.adapters.protocol import Adapter, AttachedMap, Ingested, IngestRequest
+from rotr_data.adapters.protocol import Adapter, AttachedMap, Ingested, IngestRequest, files_below
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, yaw_from_quaternion
 from rotr_data.canonical.enums import FieldFlag, ObjectClass, RejectReason, TrafficLightState
 from rotr_data.canonical.io import atomic_write_bytes, sha256_file
@@ -435,19 +435,10 @@ def _is_mcap(p: Path) -> bool:
     return p.is_file() and p.suffix == ".mcap"
 
 
-def _expand(p: Path) -> list[Path]:
-    if not p.is_dir():
-        return [p]
-    files = sorted(p.rglob("*.mcap"))
-    if not files:
-        raise InputError(f"{p}: no .mcap files found for source type autoware-mcap")
-    return files
-
-
 ADAPTER = Adapter(
     name="autoware-mcap", detect=_is_mcap,
     detect_rule="`*.mcap` (a ROS 2 bag; its map: the attached `.osm` or `--map`)",
     recipe="autoware_mcap", licence="unknown (set the licence of your logs here)", ingest=_ingest,
-    expand=_expand, find=lambda folder, entries: [q for q in entries if _is_mcap(q)],
+    expand=files_below("autoware-mcap", ".mcap", lambda p: sorted(p.rglob("*.mcap"))),
     takes_map=True, attached_map=_attached_map,
 )

@@ -54,7 +54,7 @@ import pyarrow.parquet as pq
 
 from rotr_data.adapters.av2_map import city_frame, ingest_av2_map
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, ingest_log_and_map
+from rotr_data.adapters.protocol import Adapter, detected_below, ingest_log_and_map
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, full_object, wrap_angle
 from rotr_data.canonical.enums import FieldFlag, TrackCategory
 from rotr_data.canonical.io import sha256_file
@@ -326,18 +326,10 @@ __all__ = ["AV2M_CATEGORY", "AV2M_CLASS_MAP", "AV2M_EXTENT_M", "find_scenario_fi
 _ingest = ingest_log_and_map(ingest_av2_motion)
 
 
-def _expand(p: Path) -> list[Path]:
-    """The scenario folders at or below ``p``."""
-    found = [q for q in [p, *sorted(p.rglob("*"))] if is_scenario_folder(q)] if p.is_dir() else []
-    if not found:
-        raise InputError(f"{p}: no av2-motion input found (a folder with scenario_*.parquet and "
-                         "log_map_archive_*.json)")
-    return found
-
-
 ADAPTER = Adapter(
     name="av2-motion", detect=is_scenario_folder,
     detect_rule="a folder with `scenario_*.parquet` and `log_map_archive_*.json`", recipe="av2_motion",
-    licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest, expand=_expand,
-    find=lambda folder, entries: [q for q in entries if is_scenario_folder(q)],
+    licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest,
+    expand=detected_below("av2-motion", "a folder with scenario_*.parquet and log_map_archive_*.json",
+                          is_scenario_folder),
 )

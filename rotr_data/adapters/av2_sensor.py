@@ -308,5 +308,5 @@ ADAPTER = Adapter(
     name="av2-sensor", detect=is_av2_log,
     detect_rule="a folder with `annotations.feather` and `city_SE3_egovehicle.feather` (its map: `map/*.json`)",
     recipe="av2_sensor", licence="CC BY-NC-SA 4.0 (Argoverse 2 terms of use; non-commercial)", ingest=_ingest,
-    expand=_expand, find=lambda folder, entries: [q for q in entries if is_av2_log(q)],
+    expand=_expand,
 )

@@ -179,10 +179,22 @@ class RowLocator:
         return RowLocator(self.prefix, self.rows[index])
 
 
+def grid_rows(
+    rows: np.ndarray, track: np.ndarray, step: np.ndarray, t_ns: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The states ``rows`` of a (track, step) grid of states in (track, time) order: each row's track and step
+    index, time (ns, ``t_ns`` per step), x and y (m), and the causal derivatives of those positions per track
+    (:func:`smoothed_derivatives`, ``k=3``)."""
+    tr_i, st_i = track[rows], step[rows]
+    ts = t_ns[st_i]
+    xs, ys = x[rows], y[rows]
+    return tr_i, st_i, ts, xs, ys, smoothed_derivatives(ts, np.stack([xs, ys], axis=1), tr_i, k=3)
+
+
 def shared_strings(codes: np.ndarray) -> np.ndarray:
     """Object array of ``str(code)`` with one Python string per distinct code (ids repeat on every row)."""
     uniq, inv = np.unique(codes, return_inverse=True)
     return uniq.astype(str).astype(object)[inv]
 
 
-__all__ = ["ACCELERATION_KEYS", "RowLocator", "shared_strings", "smoothed_derivatives"]
+__all__ = ["ACCELERATION_KEYS", "RowLocator", "grid_rows", "shared_strings", "smoothed_derivatives"]

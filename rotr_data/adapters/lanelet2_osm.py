@@ -76,7 +76,7 @@ from rotr_data.adapters.lanelet2_lanes import (
     topology,
 )
 from rotr_data.adapters.lanelet2_scan import Scan, prescan
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest, files_below
 from rotr_data.canonical.builder import MapBuilder
 from rotr_data.canonical.enums import IntersectionControl, IntersectionDerivation, TurnDirection
 from rotr_data.canonical.io import sha256_file
@@ -432,17 +432,8 @@ def _is_osm(p: Path) -> bool:
     return p.is_file() and p.suffix == ".osm"
 
 
-def _expand(p: Path) -> list[Path]:
-    if not p.is_dir():
-        return [p]
-    files = sorted(p.rglob("*.osm"))
-    if not files:
-        raise InputError(f"{p}: no .osm files found for source type lanelet2")
-    return files
-
-
 ADAPTER = Adapter(
     name="lanelet2", detect=_is_osm, detect_rule="`*.osm` (a Lanelet2 map)", recipe="lanelet2",
-    licence="unknown (set the licence of your map here)", ingest=_ingest, expand=_expand,
-    find=lambda folder, entries: [q for q in entries if _is_osm(q)], maps_only=True,
+    licence="unknown (set the licence of your map here)", ingest=_ingest,
+    expand=files_below("lanelet2", ".osm", lambda p: sorted(p.rglob("*.osm"))), maps_only=True,
 )

@@ -69,7 +69,7 @@ import pyarrow.compute as pc
 import pyproj
 
 from rotr_data.adapters.kinematics import ACCELERATION_KEYS, RowLocator, smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest, detected_below
 from rotr_data.canonical.containers import (
     EgoPoses,
     Tracks,
@@ -382,18 +382,11 @@ def _ingest(req: IngestRequest) -> Iterator[Ingested]:
         yield Ingested(log=lg)
 
 
-def _expand(p: Path) -> list[Path]:
-    found = [q for q in [p, *sorted(p.rglob("*"))] if is_lyft_zarr(q)] if p.is_dir() else []
-    if not found:
-        raise InputError(f"{p}: no lyft-l5 input found (an l5kit .zarr folder)")
-    return found
-
-
 ADAPTER = Adapter(
     name="lyft-l5", detect=is_lyft_zarr,
     detect_rule="an l5kit zarr v2 folder (scenes, frames, agents; `meta.json` beside it); no map unless `--map`",
     recipe="lyft_l5",
     licence="CC BY-NC-SA 4.0 (Lyft Level 5 Prediction dataset terms; confirm before use beyond internal testing)",
-    ingest=_ingest, extra="lyft", requires=("zarr",), expand=_expand,
-    find=lambda folder, entries: [q for q in entries if is_lyft_zarr(q)], many_logs=True, takes_map=True,
+    ingest=_ingest, extra="lyft", requires=("zarr",),
+    expand=detected_below("lyft-l5", "an l5kit .zarr folder", is_lyft_zarr), many_logs=True, takes_map=True,
 )

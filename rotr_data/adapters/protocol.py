@@ -107,8 +107,32 @@ def _named_inputs(path: Path) -> list[Path]:
     return [path]
 
 
-def _walk_none(folder: Path, entries: Sequence[Path]) -> list[Path]:
-    return []
+def files_below(source: str, pattern: str, below: Callable[[Path], list[Path]]) -> Callable[[Path], list[Path]]:
+    """The :attr:`Adapter.expand` of a source whose inputs are files: a path that is no folder is one input, a
+    folder holds the inputs ``below(folder)`` lists (none: an InputError naming ``pattern``)."""
+
+    def expand(p: Path) -> list[Path]:
+        if not p.is_dir():
+            return [p]
+        files = below(p)
+        if not files:
+            raise InputError(f"{p}: no {pattern} files found for source type {source}")
+        return files
+
+    return expand
+
+
+def detected_below(source: str, what: str, detect: Callable[[Path], bool]) -> Callable[[Path], list[Path]]:
+    """The :attr:`Adapter.expand` of a source whose inputs are folders: the folder named and those below it
+    that ``detect`` accepts (none: an InputError saying the input is ``what``)."""
+
+    def expand(p: Path) -> list[Path]:
+        found = [q for q in [p, *sorted(p.rglob("*"))] if detect(q)] if p.is_dir() else []
+        if not found:
+            raise InputError(f"{p}: no {source} input found ({what})")
+        return found
+
+    return expand
 
 
 @dataclass(frozen=True)
@@ -133,8 +157,9 @@ class Adapter:
     """The modules of that extra, imported before ingesting (a missing one names the extra)."""
     expand: Callable[[Path], list[Path]] = _named_inputs
     """The inputs at or below a path named with this SOURCE_TYPE; raises InputError when there are none."""
-    find: Callable[[Path, Sequence[Path]], list[Path]] = _walk_none
-    """The inputs of this source below a folder that no source claimed as a whole."""
+    find: Callable[[Path, Sequence[Path]], list[Path]] | None = None
+    """The inputs of this source below a folder that no source claimed as a whole (None: the entries that
+    ``detect`` accepts)."""
     many_logs: bool = False
     """One input may hold several logs (its task result lists them: ``{"kind": "logs", "logs": [...]}``)."""
     maps_only: bool = False
@@ -148,6 +173,11 @@ class Adapter:
     map_origin: tuple[float, float] | None = None
     """Lanelet2 maps of this source (its own and ``--map``) are read about this geodetic origin (deg)."""
 
+    def __post_init__(self) -> None:
+        if self.find is None:
+            detect = self.detect
+            object.__setattr__(self, "find", lambda folder, entries: [q for q in entries if detect(q)])
+
     def check_installed(self) -> None:
         """Raise :class:`MissingExtraError` when a module of this source's extra cannot be imported."""
         for module in self.requires:
@@ -157,4 +187,4 @@ class Adapter:
                 raise MissingExtraError(self.name, self.extra or "all") from None
 
 
-__all__ = ["Adapter", "AttachedMap", "IngestRequest", "Ingested", "MissingExtraError"]
+__all__ = ["Adapter", "AttachedMap", "IngestRequest", "Ingested", "MissingExtraError", "detected_below", "files_below"]

@@ -76,8 +76,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rotr_data.adapters.kinematics import smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.kinematics import grid_rows
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest, files_below
 from rotr_data.adapters.scenarionet_map import SN_MARKING, scenarionet_map
 from rotr_data.adapters.womd_names import WOMD_LIGHT_MAP
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
@@ -246,10 +246,7 @@ def _tracks_and_ego(
     e = np.flatnonzero(valid & is_sdc)
     ego = _ego_poses(flat, e, t_ns[step[e]], log_id)
     rows = np.flatnonzero(valid & ~is_sdc)
-    tr_i, st_i = ti[rows], step[rows]
-    ts = t_ns[st_i]
-    x, y = flat["x"][rows], flat["y"][rows]
-    d = smoothed_derivatives(ts, np.stack([x, y], axis=1), tr_i, k=3)
+    tr_i, st_i, ts, x, y, d = grid_rows(rows, ti, step, t_ns, flat["x"], flat["y"])
     n = len(rows)
     f32 = np.float32
     vel_flag = int(FieldFlag.VELOCITY)
@@ -415,20 +412,13 @@ def _pickles(p: Path, entries: Sequence[Path], *, any_pkl: bool) -> list[Path]:
     return sorted(set(out))
 
 
-def _expand(p: Path) -> list[Path]:
-    if not p.is_dir():
-        return [p]
-    files = _pickles(p, sorted(p.rglob("*")), any_pkl=True)
-    if not files:
-        raise InputError(f"{p}: no *.pkl files found for source type scenarionet")
-    return files
-
-
 ADAPTER = Adapter(
     name="scenarionet", detect=is_scenario_file,
     detect_rule="`sd_*.pkl`, or a folder with `dataset_summary.pkl` (nuScenes, WOMD, ... converted by ScenarioNet)",
     recipe="scenarionet",
     licence="per source dataset (nuScenes: CC BY-NC-SA 4.0 nuScenes Terms of Use; non-commercial)",
-    ingest=_ingest, expand=_expand, find=lambda folder, entries: _pickles(folder, entries, any_pkl=False),
+    ingest=_ingest,
+    expand=files_below("scenarionet", "*.pkl", lambda p: _pickles(p, sorted(p.rglob("*")), any_pkl=True)),
+    find=lambda folder, entries: _pickles(folder, entries, any_pkl=False),
     many_logs=True,
 )

@@ -81,8 +81,8 @@ from typing import Any
 
 import numpy as np
 
-from rotr_data.adapters.kinematics import smoothed_derivatives
-from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest
+from rotr_data.adapters.kinematics import grid_rows
+from rotr_data.adapters.protocol import Adapter, Ingested, IngestRequest, files_below
 from rotr_data.adapters.womd_map import FRAME, WOMD_LANE_TYPE, WOMD_LINE_MARKING, womd_map
 from rotr_data.adapters.womd_names import WOMD_LIGHT_MAP
 from rotr_data.canonical.containers import EgoPoses, Tracks, TrafficLightStates, wrap_angle
@@ -249,10 +249,7 @@ def _tracks_and_ego(
     )
 
     rows = np.flatnonzero(valid & (ti != sdc))  # already in (track, time) order
-    tr_i, st_i = ti[rows], step[rows]
-    ts = t_ns[st_i]
-    x, y = cols["center_x"][rows], cols["center_y"][rows]
-    d = smoothed_derivatives(ts, np.stack([x, y], axis=1), tr_i, k=3)
+    tr_i, st_i, ts, x, y, d = grid_rows(rows, ti, step, t_ns, cols["center_x"], cols["center_y"])
     n = len(rows)
     f32 = np.float32
     label = types[tr_i]
@@ -418,20 +415,12 @@ def _files(entries: Sequence[Path]) -> list[Path]:
     return [q for q in entries if q.is_file() and is_womd_tfrecord(q)]
 
 
-def _expand(p: Path) -> list[Path]:
-    if not p.is_dir():
-        return [p]
-    files = _files(sorted(p.rglob("*")))
-    if not files:
-        raise InputError(f"{p}: no *.tfrecord files found for source type waymo-motion")
-    return files
-
-
 ADAPTER = Adapter(
     # A file named as INPUT with .tfrecord anywhere in its name; in folders, the release names only.
     name="waymo-motion", detect=lambda p: p.is_file() and ".tfrecord" in p.name,
     detect_rule="`*.tfrecord`, `*.tfrecord-NNNNN-of-NNNNN` (WOMD scenario protos; a log and a map per scenario)",
     recipe="waymo_motion", licence="Waymo Open Dataset License for Non-Commercial Use", ingest=_ingest,
-    extra="waymo", requires=("google.protobuf", "google_crc32c"), expand=_expand,
+    extra="waymo", requires=("google.protobuf", "google_crc32c"),
+    expand=files_below("waymo-motion", "*.tfrecord", lambda p: _files(sorted(p.rglob("*")))),
     find=lambda folder, entries: _files(entries), many_logs=True,
 )
