@@ -37,6 +37,9 @@ import pyarrow.parquet as pq
 
 from rotr_data.manifest import MANIFEST_FILE, read_manifest, replace_entry, write_manifest
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import mcapbuild as mb
+
 
 def _cli(name: str) -> list[str]:
     """The console script beside this interpreter (a venv's, even when it is not activated), else on PATH."""
@@ -145,20 +148,11 @@ class Bench:
         mcap = sorted((self.T / "raw/logs").glob("*.mcap"))[0]
         data = mcap.read_bytes()
 
-        def recs(d: bytes):  # type: ignore[no-untyped-def]
-            o = 8
-            while o + 9 <= len(d):
-                op, ln = struct.unpack_from("<BQ", d, o)
-                yield o, op, ln
-                if op == 2:
-                    return
-                o += 9 + ln
-
         (W / "three.mcap").write_bytes(b"\x89MC")
         self.case("3-byte .mcap", "2, names the file: not an MCAP file",
                   self.run([*RD, "ingest", "autoware-mcap", "three.mcap", "-o", "o1", "-q"]),
                   code=2, pattern=r"^error: three\.mcap: not an MCAP file")
-        att0 = next(o for o, op, _ in recs(data) if op == 9)
+        att0 = next(o for o, op, _ in mb.records(data) if op == 9)
         (W / "cut.mcap").write_bytes(data[: att0 // 2])
         self.case("MCAP cut half-way through its messages", "2, byte offset and messages lost",
                   self.run([*RD, "ingest", "autoware-mcap", "cut.mcap", "-o", "o2", "-q"]),
@@ -172,29 +166,21 @@ class Bench:
                   code=0, pattern=r"^warning: .*cutmap\.mcap: damaged at byte offset \d+")
         # The attached map's bytes damaged in place (the record stays whole): its CRC no longer matches.
         dm = bytearray(data)
-        o, _, ln = next(r for r in recs(data) if r[1] == 9)
+        o, _, ln = next(r for r in mb.records(data) if r[1] == 9)
         dm[o + 9 + ln // 2] ^= 0x40
         (W / "attach.mcap").write_bytes(bytes(dm))
         self.case("MCAP whose attached map has one flipped bit", "2, names the attachment; no 'offset None'",
                   self.run([*RD, "ingest", "autoware-mcap", "attach.mcap", "-o", "o4b", "-q"]),
                   code=2, pattern=r"^error: attach\.mcap: (?!.*offset None).*attach")
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType
 
         from rotr_data.ros2.mcapio import scan_mcap
 
         sc = scan_mcap(data)
         for comp, name in ((CompressionType.NONE, "plain.mcap"), (CompressionType.LZ4, "lz4.mcap")):
-            with open(W / name, "wb") as fh:
-                w = Writer(fh, compression=comp, chunk_size=64 << 10)
-                w.start("ros2", "t")
-                ids = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in sc.schemas.values()}
-                cids = {c.id: w.register_channel(c.topic, c.message_encoding, ids[c.schema_id])
-                        for c in sc.channels.values()}
-                for c, t, d in sc.messages:
-                    w.add_message(cids[c], t, d, t)
-                w.finish()
+            mb.rewrite(W / name, sc, compression=comp, chunk_size=64 << 10, library="t")
         pl = bytearray((W / "plain.mcap").read_bytes())
-        o, _, ln = next(r for r in recs(bytes(pl)) if r[1] == 6)
+        o, _, ln = next(r for r in mb.records(bytes(pl)) if r[1] == 6)
         pl[o + 9 + ln - 10] ^= 0x40
         (W / "flip.mcap").write_bytes(bytes(pl))
         self.case("one flipped bit in an uncompressed chunk", "2, chunk CRC mismatch, messages lost",

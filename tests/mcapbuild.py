@@ -1,11 +1,16 @@
-"""Hand-built MCAP records for tests and fuzzers (the byte layout of the MCAP spec, no library)."""
+"""Hand-built MCAP records for tests and fuzzers (the byte layout of the MCAP spec, no library); a walk over a
+file's top-level records, to find the one to damage; and a scanned file written anew by the mcap package."""
 
 from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import zstandard
+from mcap.writer import Writer
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -81,3 +86,29 @@ def data_end() -> bytes:
 
 def footer() -> bytes:
     return rec(0x02, struct.pack("<QQI", 0, 0, 0))
+
+
+def records(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(byte offset, opcode, body length) of each top-level record of an MCAP file, up to its footer."""
+    o = len(MAGIC)
+    while o + 9 <= len(data):
+        op, ln = struct.unpack_from("<BQ", data, o)
+        yield o, op, ln
+        if op == 0x02:
+            return
+        o += 9 + ln
+
+
+def rewrite(path: Path, scan: Any, *, compression: Any, chunk_size: int, library: str) -> None:
+    """Write the schemas, channels and messages of ``scan`` (a :func:`rotr_data.ros2.mcapio.scan_mcap` result) to
+    ``path`` with the mcap package's writer: ``compression`` (an mcap ``CompressionType``) chunks of
+    ``chunk_size`` bytes, CRCs and a summary."""
+    with open(path, "wb") as fh:
+        wr = Writer(fh, chunk_size=chunk_size, compression=compression)
+        wr.start("ros2", library)
+        ids = {x.id: wr.register_schema(x.name, x.encoding, x.data) for x in scan.schemas.values()}
+        cids = {c.id: wr.register_channel(c.topic, c.message_encoding, ids[c.schema_id])
+                for c in scan.channels.values()}
+        for c, t, d in scan.messages:
+            wr.add_message(cids[c], t, d, t)
+        wr.finish()

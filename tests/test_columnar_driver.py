@@ -102,12 +102,7 @@ def _check_reference(
         if k:
             overlaps += k
             logs_affected += 1
-    rep.counts["train_heldout_overlapping_pairs"] = overlaps
-    rep.counts["logs_with_overlap"] = logs_affected
-    if overlaps:
-        msg = (f"{overlaps} (train, held-out) event pairs in {logs_affected} log(s) share a log and overlapping "
-               "time windows; use split group_by: log to avoid it")
-        (rep.errors if strict_logs else rep.warnings).append(msg)
+    rep.add_window_overlaps(overlaps, logs_affected, strict_logs=strict_logs)
     return rep
 
 

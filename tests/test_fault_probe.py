@@ -93,27 +93,33 @@ def test_split_warns_when_the_registry_holds_the_fraction_off_target(
 
 
 # --------------------------------------------------------------- 6: journaled tasks and damaged tables
+def _garble_first_track_table(d: Path, seed: int) -> Path:
+    """Overwrite the first canonical log's ``tracks.parquet`` with random bytes; returns its path."""
+    bad = sorted((d / "canonical" / "logs").iterdir())[0] / "tracks.parquet"
+    bad.write_bytes(np.random.default_rng(seed).bytes(3000))
+    return bad
+
+
+def _refused_as_changed(argv: list[str], bad: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``rotr-data ARGV`` exits 2 with one error line naming ``bad`` as differing from what was recorded."""
+    code, _, err = _data(argv, capsys)
+    line = _one_error(err)
+    assert code == 2 and str(bad) in line and "differ" in line, err
+
+
 def test_events_refuses_a_damaged_canonical_table(tiny: Path, tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     d = _copy(tiny, tmp_path / "d")
-    log = sorted((d / "canonical" / "logs").iterdir())[0]
-    bad = log / "tracks.parquet"
-    bad.write_bytes(np.random.default_rng(0).bytes(3000))
-    code, _, err = _data(["events", str(d)], capsys)
-    line = _one_error(err)
-    assert code == 2 and str(bad) in line and "differ" in line, err
+    bad = _garble_first_track_table(d, seed=0)
+    _refused_as_changed(["events", str(d)], bad, capsys)
 
 
 def test_split_refuses_events_mined_from_a_since_damaged_track_table(tiny: Path, tmp_path: Path,
                                                                       capsys: pytest.CaptureFixture[str]) -> None:
     d = _copy(tiny, tmp_path / "d")
     assert _data(["split", str(d)], capsys)[0] == 0  # records the verified inputs (the fast path below)
-    log = sorted((d / "canonical" / "logs").iterdir())[0]
-    bad = log / "tracks.parquet"
-    bad.write_bytes(np.random.default_rng(1).bytes(3000))
-    code, _, err = _data(["split", str(d)], capsys)
-    line = _one_error(err)
-    assert code == 2 and str(bad) in line and "differ" in line, err
+    bad = _garble_first_track_table(d, seed=1)
+    _refused_as_changed(["split", str(d)], bad, capsys)
 
 
 def test_split_refuses_a_damaged_map_table(tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -121,9 +127,7 @@ def test_split_refuses_a_damaged_map_table(tiny: Path, tmp_path: Path, capsys: p
     bad = sorted((d / "canonical" / "maps").iterdir())[0] / "intersections.parquet"
     t = pq.read_table(bad)
     pq.write_table(t.slice(0, max(t.num_rows - 1, 0)), bad)  # a valid Parquet file, other bytes
-    code, _, err = _data(["split", str(d)], capsys)
-    line = _one_error(err)
-    assert code == 2 and str(bad) in line and "differ" in line, err
+    _refused_as_changed(["split", str(d)], bad, capsys)
 
 
 def test_split_refuses_a_damaged_events_table(tiny: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mcapbuild as mb
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -208,31 +209,8 @@ def _mcap_file(tmp_path: Path, name: str = "x.mcap", *, n: int = 30, compression
             w.write_odometry(c)
     if compression is None:
         return p
-    from mcap.writer import Writer
-
-    scan = scan_mcap(p.read_bytes())
-    with open(p, "wb") as fh:
-        wr = Writer(fh, chunk_size=16 << 10, compression=compression)
-        wr.start("ros2", "test")
-        ids = {x.id: wr.register_schema(x.name, x.encoding, x.data) for x in scan.schemas.values()}
-        cids = {c.id: wr.register_channel(c.topic, c.message_encoding, ids[c.schema_id])
-                for c in scan.channels.values()}
-        for c, t, d in scan.messages:
-            wr.add_message(cids[c], t, d, t)
-        wr.finish()
+    mb.rewrite(p, scan_mcap(p.read_bytes()), compression=compression, chunk_size=16 << 10, library="test")
     return p
-
-
-def _records(data: bytes):
-    import struct
-
-    o = 8
-    while o + 9 <= len(data):
-        op, ln = struct.unpack_from("<BQ", data, o)
-        yield o, op, ln
-        if op == 0x02:
-            return
-        o += 9 + ln
 
 
 def test_healthy_file_scans_cleanly_with_statistics(tmp_path: Path) -> None:
@@ -255,7 +233,7 @@ def test_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path: Pa
 
     p = _mcap_file(tmp_path, compression=CompressionType.NONE)
     data = bytearray(p.read_bytes())
-    o, _op, ln = next(r for r in _records(bytes(data)) if r[1] == 0x06)
+    o, _op, ln = next(r for r in mb.records(bytes(data)) if r[1] == 0x06)
     data[o + 9 + ln - 10] ^= 0x40  # inside the last message of the first chunk
     scan = scan_mcap(bytes(data))
     assert scan.losses and "CRC mismatch" in scan.losses[0].reason and scan.losses[0].exact_lost > 0
@@ -271,8 +249,6 @@ def test_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path: Pa
 
 
 def test_damaged_zstd_chunk_is_a_named_error(tmp_path: Path) -> None:
-    import mcapbuild as mb
-
     from rotr_data.errors import PartialInputError
     from rotr_data.ros2.mcapio import scan_mcap
     from rotr_data.ros2.reader import read_autoware_mcap
@@ -336,7 +312,7 @@ def test_cut_file_reports_an_honest_lower_bound(tmp_path: Path) -> None:
 def test_allow_partial_warns_when_the_attached_map_was_cut_off(tiny: Path, tmp_path: Path) -> None:
     src = sorted((tiny / "raw" / "logs").glob("*.mcap"))[0]
     data = src.read_bytes()
-    att = next(o for o, op, _ in _records(data) if op == 0x09)
+    att = next(o for o, op, _ in mb.records(data) if op == 0x09)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: att + 2000])  # inside the attached map
     res = run_cli("ingest", "autoware-mcap", str(cut), "--allow-partial", "--out", str(tmp_path / "o"), "-q")
@@ -489,8 +465,6 @@ def test_unreadable_table_metadata_is_a_schema_error(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ crashes the fuzzers found (tests/test_fuzz.py)
 def test_mcap_schema_that_is_not_utf8_is_an_input_error(tmp_path: Path) -> None:
-    import mcapbuild as mb
-
     from rotr_data.ros2.reader import read_autoware_mcap
 
     data = (mb.MAGIC + mb.header() + mb.schema(1, "autoware_perception_msgs/msg/TrackedObjects", "ros2msg", b"\xf3x")

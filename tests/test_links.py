@@ -47,6 +47,20 @@ def _tree(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+def _moved_behind_a_link(d: Path, name: str, elsewhere: Path) -> dict[str, bytes]:
+    """Move folder ``d/name`` to ``elsewhere`` and leave a link to it in its place; returns the files there."""
+    (d / name).rename(elsewhere)
+    (d / name).symlink_to(elsewhere)
+    return _tree(elsewhere)
+
+
+def _refused_as_a_link(link: Path, *args: str) -> None:
+    """``rotr-data ARGS`` exits 2 with one error line saying ``link`` is a symlink."""
+    res = rotr_data_cli(*args)
+    assert res.returncode == 2
+    _one_error_line(res.stderr, f"{link}: is a symlink")
+
+
 # ------------------------------------------------------------------ the guard itself
 def test_guard_refuses_links_below_the_root_but_not_the_root_itself(tmp_path: Path) -> None:
     real = tmp_path / "real"
@@ -118,9 +132,7 @@ def _rasterize_refuses_a_linked_journal(dataset: Path, named: Path, v2: Path) ->
     (v2 / "rasterize").mkdir(parents=True)
     (v2 / "rasterize" / "keep").write_text("keep")
     (dataset / ".journal").symlink_to(v2)
-    res = rotr_data_cli("rasterize", str(named), "-q")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{named / '.journal'}: is a symlink")
+    _refused_as_a_link(named / ".journal", "rasterize", str(named), "-q")
     assert _tree(v2) == {"rasterize/keep": b"keep"}  # nothing deleted there, nothing written there
 
 
@@ -137,9 +149,7 @@ def test_build_refuses_a_linked_journal_before_generating_anything(tmp_path: Pat
     d = tmp_path / "d"
     d.mkdir()
     (d / ".journal").symlink_to(v2)
-    res = rotr_data_cli("build", "--recipe", "sample_world_tiny", "--out", str(d), "-q", "-j", "2")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{d / '.journal'}: is a symlink")
+    _refused_as_a_link(d / ".journal", "build", "--recipe", "sample_world_tiny", "--out", str(d), "-q", "-j", "2")
     assert (v2 / "rasterize" / "keep").exists()
     assert sorted(p.name for p in d.iterdir()) == [".journal", ".rotr.lock"]
 
@@ -147,13 +157,9 @@ def test_build_refuses_a_linked_journal_before_generating_anything(tmp_path: Pat
 def test_linked_shards_folder_is_refused_and_leaves_nothing_behind(tiny: Path, tmp_path: Path) -> None:
     d = _copy_dataset(tiny, tmp_path / "d")
     elsewhere = tmp_path / "elsewhere"
-    (d / "shards").rename(elsewhere)
-    (d / "shards").symlink_to(elsewhere)
-    before = _tree(elsewhere)
+    before = _moved_behind_a_link(d, "shards", elsewhere)
     listing = sorted(p.name for p in d.iterdir())
-    res = rotr_data_cli("rasterize", str(d), "-q")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{d / 'shards'}: is a symlink")
+    _refused_as_a_link(d / "shards", "rasterize", str(d), "-q")
     assert not (d / "shards.tmp").exists()
     assert sorted(p.name for p in d.iterdir()) == sorted({*listing, ".rotr.lock"})
     assert _tree(elsewhere) == before
@@ -162,12 +168,8 @@ def test_linked_shards_folder_is_refused_and_leaves_nothing_behind(tiny: Path, t
 def test_a_linked_events_folder_is_refused(tiny: Path, tmp_path: Path) -> None:
     d = _copy_dataset(tiny, tmp_path / "d")
     ev = tmp_path / "events-elsewhere"
-    (d / "events").rename(ev)
-    (d / "events").symlink_to(ev)
-    before = _tree(ev)
-    res = rotr_data_cli("events", str(d), "-q")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{d / 'events'}: is a symlink")
+    before = _moved_behind_a_link(d, "events", ev)
+    _refused_as_a_link(d / "events", "events", str(d), "-q")
     assert _tree(ev) == before
 
 
@@ -178,9 +180,7 @@ def test_a_linked_canonical_folder_is_refused(tiny: Path, tmp_path: Path) -> Non
     canon = tmp_path / "canonical-elsewhere"
     canon.mkdir()
     (out / "canonical").symlink_to(canon)
-    res = rotr_data_cli("ingest", "lanelet2", str(town_osm(tiny)), "--out", str(out), "-q", "-j", "1")
-    assert res.returncode == 2
-    _one_error_line(res.stderr, f"{out / 'canonical'}: is a symlink")
+    _refused_as_a_link(out / "canonical", "ingest", "lanelet2", str(town_osm(tiny)), "--out", str(out), "-q", "-j", "1")
     assert list(canon.iterdir()) == []
 
 

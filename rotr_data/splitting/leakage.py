@@ -42,6 +42,16 @@ class CheckReport:
     def ok(self) -> bool:
         return not self.errors
 
+    def add_window_overlaps(self, overlaps: int, logs_affected: int, *, strict_logs: bool) -> None:
+        """Record the (train, held-out) pairs of one log whose windows overlap: counts, and a warning (an error
+        with ``strict_logs``) when there are any."""
+        self.counts["train_heldout_overlapping_pairs"] = overlaps
+        self.counts["logs_with_overlap"] = logs_affected
+        if overlaps:
+            msg = (f"{overlaps} (train, held-out) event pairs in {logs_affected} log(s) share a log and overlapping "
+                   "time windows; use split group_by: log to avoid it")
+            (self.errors if strict_logs else self.warnings).append(msg)
+
 
 def check_events(
     events: pa.Table, *, window_ns: int, strict_logs: bool = False, same_place: list[list[str]] | None = None
@@ -110,12 +120,7 @@ def check_events(
         k = hi - lo
         overlaps = int(k.sum())
         logs_affected = len(np.unique(h_log[k > 0]))
-    rep.counts["train_heldout_overlapping_pairs"] = overlaps
-    rep.counts["logs_with_overlap"] = logs_affected
-    if overlaps:
-        msg = (f"{overlaps} (train, held-out) event pairs in {logs_affected} log(s) share a log and overlapping "
-               "time windows; use split group_by: log to avoid it")
-        (rep.errors if strict_logs else rep.warnings).append(msg)
+    rep.add_window_overlaps(overlaps, logs_affected, strict_logs=strict_logs)
     return rep
 
 

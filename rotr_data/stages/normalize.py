@@ -42,14 +42,22 @@ BINS = np.geomspace(1e-6, 1e6, int(np.log(1e12) / np.log(1.01)) + 1)
 
 
 @dataclass(frozen=True)
-class NormalizeTask:
+class LogEventsTask:
+    """A normalize or rasterize task: one log's events (its journal key digests the fields, not the class)."""
+
     dataset_dir: str
     log_id: str
     config: RasterConfig
     events_config: EventsConfig
     events_ipc: bytes = b""
-    """The log's train events (Arrow IPC, from the plan's one read of ``events.parquet``); empty: the task
-    reads the file itself. Not part of the journal key, which digests the same rows."""
+    """The log's events the stage reads (normalize: train; rasterize: every split) as Arrow IPC, from the
+    plan's one read of ``events.parquet``; empty: the task reads the file itself. Not part of the journal key,
+    which digests the same rows."""
+
+
+@dataclass(frozen=True)
+class NormalizeTask(LogEventsTask):
+    """One log's train events, counted into the normalize histograms."""
 
 
 def _hist(values: np.ndarray) -> np.ndarray:
@@ -66,7 +74,7 @@ def _hist(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def log_rasterizer(task: Any, stage: str, split_mask: Any) -> tuple[Any, Any, Any, Path]:
+def log_rasterizer(task: LogEventsTask, stage: str, split_mask: Any) -> tuple[Any, Any, Any, Path]:
     """(rasterizer, events, map, map folder) of a normalize or rasterize task's log: its events from the task's
     Arrow IPC (the plan's one read of ``events.parquet``), else read and filtered here by ``split_mask``
     (a function of the ``split`` column)."""

@@ -63,7 +63,7 @@ from rotr_data.shards import (
     tensor_columns,
 )
 from rotr_data.stages.base import Plan, StageContext, StageOutcome, TaskBatch
-from rotr_data.stages.normalize import log_rasterizer, raster_config_of
+from rotr_data.stages.normalize import LogEventsTask, log_rasterizer, raster_config_of
 from rotr_data.stages.runner import guard_stage, run_tasks
 
 SPLITS = ("train", "val", "test")
@@ -102,14 +102,8 @@ def palettes() -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class RasterizeTask:
-    dataset_dir: str
-    log_id: str
-    config: RasterConfig
-    events_config: EventsConfig
-    events_ipc: bytes = b""
-    """The log's split events (Arrow IPC, from the plan's one read of ``events.parquet``); empty: the task
-    reads the file itself. Not part of the journal key, which digests the same rows."""
+class RasterizeTask(LogEventsTask):
+    """One log's split events, rendered into one part file."""
 
 
 def run_rasterize_task(task: RasterizeTask) -> dict[str, Any]:
