@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.feather as feather
 import pyarrow.parquet as pq
 
 from rotr_data.manifest import MANIFEST_FILE, read_manifest, replace_entry, write_manifest
@@ -578,7 +579,7 @@ class Bench:
         else:
             self.not_run("WOMD TFRecord with one flipped bit (shared sample)", "2, a CRC mismatch",
                          f"{womd} is absent")
-        # An AV2 sensor log whose annotations feather is cut short (the shared sample's map, or an empty one).
+        # An AV2 sensor log whose annotations feather is cut short (the shared sample, or a made-up one-lane log).
         log = W / "av2" / "adcf7d18-0510-35b0-a2fa-b4cea13a6d76"
         src = shared / "av2-sensor" / log.name
         if src.exists():
@@ -586,10 +587,21 @@ class Bench:
             ann = log / "annotations.feather"
             ann.write_bytes(ann.read_bytes()[: ann.stat().st_size // 2])
         else:
+            # The map must pass (named as AV2 names it, one straight lane), so that the cut feather is what fails.
             (log / "map").mkdir(parents=True)
-            (log / "map" / f"log_map_archive_{log.name}.json").write_text("{}")
+            pts = [{"x": 0.0, "y": y, "z": 0.0} for y in (-1.75, 0.0, 1.75)]
+            lane = {"id": 1, "is_intersection": False, "lane_type": "VEHICLE", "successors": [], "predecessors": [],
+                    "left_lane_mark_type": "NONE", "right_lane_mark_type": "NONE", "left_neighbor_id": None,
+                    "right_neighbor_id": None, "centerline": [pts[1], {**pts[1], "x": 30.0}],
+                    "left_lane_boundary": [pts[2], {**pts[2], "x": 30.0}],
+                    "right_lane_boundary": [pts[0], {**pts[0], "x": 30.0}]}
+            (log / "map" / f"log_map_archive_{log.name}____PIT_city_0.json").write_text(json.dumps(
+                {"lane_segments": {"1": lane}, "drivable_areas": {}, "pedestrian_crossings": {}}))
             (log / "annotations.feather").write_bytes(b"ARROW1\0\0" + os.urandom(500))
-            (log / "city_SE3_egovehicle.feather").write_bytes(b"ARROW1\0\0" + os.urandom(500))
+            t_ns = pa.array([0, 100_000_000, 200_000_000], pa.int64())  # three poses at rest, so ingest gets this far
+            feather.write_feather(pa.table({"timestamp_ns": t_ns, **{k: [float(k == "qw")] * 3 for k in
+                                            ("qw", "qx", "qy", "qz", "tx_m", "ty_m", "tz_m")}}),
+                                  log / "city_SE3_egovehicle.feather")
         self.case("AV2 sensor log whose `annotations.feather` is cut in half", "2, names the file",
                   self.run([*RD, "ingest", "av2-sensor", str(log), "--out", str(self.fresh("av")), "-q"]),
                   code=2, pattern=r"^error: .*annotations\.feather")
