@@ -137,8 +137,9 @@ class MapTiles:
             self.tiles[key] = (img, x0, y1)
         return self.tiles[key]
 
-    def crop(self, x0: float, y0: float, heading: float) -> np.ndarray:
-        """Road palette indices uint8 (H, W) of the raster centred at map point (x0, y0), rotated by heading."""
+    def crop(self, x0: float, y0: float, heading: float, out: np.ndarray | None = None) -> np.ndarray:
+        """Road palette indices uint8 (H, W) of the raster centred at map point (x0, y0), rotated by heading;
+        written into ``out`` (a C-contiguous uint8 (H, W) array) when given."""
         tm = self.cfg.tile_m
         img, tx0, ty1 = self._tile(int(np.floor(x0 / tm)), int(np.floor(y0 / tm)))
         n = self.cfg.size_px
@@ -155,8 +156,11 @@ class MapTiles:
             if abs(tx - np.floor(tx) - 0.5) > 1e-3 and abs(ty - np.floor(ty) - 0.5) > 1e-3:
                 c0, r0 = int(np.floor(tx + 0.5)), int(np.floor(ty + 0.5))
                 if 0 <= c0 <= img.shape[1] - n and 0 <= r0 <= img.shape[0] - n:
-                    return img[r0:r0 + n, c0:c0 + n].copy()
-        return cv2.warpAffine(img, m, (n, n), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                    if out is None:
+                        return img[r0:r0 + n, c0:c0 + n].copy()
+                    out[...] = img[r0:r0 + n, c0:c0 + n]
+                    return out
+        return cv2.warpAffine(img, m, (n, n), dst=out, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 

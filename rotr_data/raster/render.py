@@ -37,7 +37,7 @@ from rotr_data.geometry.ragged import split_rows as _split
 from rotr_data.geometry.ragged import take_rows as _ragged
 from rotr_data.geometry.se2 import box_corners, map_from_raster_matrices, rotate_vec, to_raster
 from rotr_data.mining.config import NS, EventsConfig
-from rotr_data.mining.sampling import sample_states
+from rotr_data.mining.sampling import SampledStates, sample_states
 from rotr_data.raster.encode import _encode, _Encoded
 from rotr_data.raster.entities import EGO_TRACK_ID, _entity_columns, _other_states  # noqa: F401  (EGO_TRACK_ID: public name)
 from rotr_data.raster.geometry import grid_cell
@@ -93,6 +93,17 @@ _CHUNK_EVENTS = 256
 """Events whose numpy work :meth:`LogRasterizer.render` does in one pass (bounds the memory of a pass)."""
 
 
+def _code_time_order(codes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The order of rows by (code, time), ties in row order (``np.lexsort((t, codes))``). Rows come in time
+    order per track, so a stable sort by code alone (a radix sort on small codes) gives it; checked."""
+    if len(codes) and int(codes.max()) < 1 << 15:
+        order = np.argsort(codes.astype(np.int16), kind="stable")
+        c, ts = codes[order], t[order]
+        if bool(((ts[1:] >= ts[:-1]) | (c[1:] != c[:-1])).all()):
+            return order
+    return np.lexsort((t, codes))
+
+
 @dataclass
 class _Chunk:
     """Per-event values of a run of events (``lo`` onwards), computed together; see :meth:`LogRasterizer._chunk`.
@@ -145,11 +156,14 @@ class LogRasterizer:
         # depend on the code order: entities are addressed by code only within this log.
         enc = _encode(ids)
         self.track_ids = np.asarray(enc.names, dtype=object)
-        codes = enc.codes
-        order = np.lexsort((cols["t"], codes))
-        self.codes = codes[order]
-        self.cols = {k: v[order] for k, v in cols.items()}
-        self.cls_code = cls_code[order]
+        # The lookups (sample_states) need the rows sorted by (code, time): only the code, time and position
+        # columns are reordered; the sampled rows are mapped back to rows of the unsorted ``cols``, so the
+        # other columns are only read at the rows drawn.
+        self._order = _code_time_order(enc.codes, cols["t"])
+        self.codes = enc.codes[self._order]
+        self._sorted_t, self._sorted_x, self._sorted_y = (cols[k][self._order] for k in ("t", "x", "y"))
+        self.cols = cols
+        self.cls_code = cls_code
         self.code_of_track = {t: k for k, t in enumerate(self.track_ids)}
 
         ev = events
@@ -170,13 +184,12 @@ class LogRasterizer:
                              f"{self.ev_track[bad]!r}, which the canonical tracks do not contain")
         self.ev_code = ev_codes
         if len(ev_codes):
-            # The target's own history, sampled per event (the same lookup as the window's, for one track).
-            hs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
-                               self.ev_t0[:, None] + self.hist[None, :], ecfg)
-            self.th_row, self.th_x, self.th_y = hs.row.reshape(len(ev_codes), -1), hs.x, hs.y
-            fs = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], ev_codes,
-                               self.ev_t0[:, None] + self.fut[None, :], ecfg)
-            self.f_valid, self.f_x, self.f_y = fs.valid, fs.x, fs.y
+            # The target's own history and future, sampled per event in one lookup (the window's, for one
+            # track; every sample time is looked up on its own, so one call gives what two would).
+            nt = len(self.hist)
+            st = self._sample(ev_codes, self.ev_t0[:, None] + np.concatenate([self.hist, self.fut])[None, :], ecfg)
+            self.th_row, self.th_x, self.th_y = st.row[:, :nt], st.x[:, :nt], st.y[:, :nt]
+            self.f_valid, self.f_x, self.f_y = st.valid[:, nt:], st.x[:, nt:], st.y[:, nt:]
         self.tiles = tiles if tiles is not None else map_tiles(vmap, cfg)
         tl = log.traffic_lights
         sig_enc = _encode(tl.signal_id) if len(tl) else None  # shared by both uses below
@@ -195,8 +208,8 @@ class LogRasterizer:
         if len(self.codes) and n_u:
             tol = round(ecfg.tolerance_s * NS)
             first = np.flatnonzero(np.r_[True, self.codes[1:] != self.codes[:-1]])  # codes 0..K-1, in order
-            t_first = self.cols["t"][first]
-            t_last = self.cols["t"][np.r_[first[1:], len(self.codes)] - 1]
+            t_first = self._sorted_t[first]
+            t_last = self._sorted_t[np.r_[first[1:], len(self.codes)] - 1]
             lo_u = self.u_t0 + int(self.hist.min()) - tol
             hi_u = self.u_t0 + int(self.hist.max()) + tol
             u_start = np.searchsorted(hi_u, t_first, side="left")
@@ -205,15 +218,20 @@ class LogRasterizer:
             p_u = np.repeat(u_start, cnt) + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
             order = np.lexsort((p_code, p_u))
             p_code, p_u = p_code[order], p_u[order]
-            st = sample_states(self.codes, self.cols["t"], self.cols["x"], self.cols["y"], p_code,
-                               self.u_t0[p_u][:, None] + self.hist[None, :], ecfg)
-            self.p_code, self.p_row, self.p_x, self.p_y = p_code, st.row.reshape(-1, n_t), st.x, st.y
+            st = self._sample(p_code, self.u_t0[p_u][:, None] + self.hist[None, :], ecfg)
+            self.p_code, self.p_row, self.p_x, self.p_y = p_code, st.row, st.x, st.y
             self.w_off = np.searchsorted(p_u, np.arange(n_u + 1))
         else:
             self.p_code = np.zeros(0, dtype=np.int64)
             self.p_row = np.full((0, n_t), -1, dtype=np.int64)
             self.p_x = self.p_y = np.zeros((0, n_t))
             self.w_off = np.zeros(n_u + 1, dtype=np.int64)
+
+    def _sample(self, q_codes: np.ndarray, q_ns: np.ndarray, ecfg: EventsConfig) -> SampledStates:
+        """:func:`sample_states` of tracks ``q_codes`` at times ``q_ns`` (C, S), its rows those of ``cols``."""
+        st = sample_states(self.codes, self._sorted_t, self._sorted_x, self._sorted_y, q_codes, q_ns, ecfg)
+        st.row = np.where(st.row >= 0, self._order[st.row], -1)
+        return st
 
     def _light_states(self, tl: TrafficLightStates, sig_enc: _Encoded | None = None) -> None:
         """``self.light[u, s, t]``: light code (0 = unknown/none) of signal s at frame t of window u."""
@@ -400,39 +418,38 @@ class LogRasterizer:
         x0, y0, heading = ck.x0[e], ck.y0[e], ck.heading[e]
 
         # --- boxes: the target's with fillPoly, the others' with one fillConvexPoly each (a multi-polygon
-        # fillPoly fills overlaps even-odd, leaving holes where two boxes overlap; boxes are convex)
-        other = np.zeros((nt, n, n), dtype=np.uint8)
-        target = np.zeros((nt, n, n), dtype=np.uint8)
+        # fillPoly fills overlaps even-odd, leaving holes where two boxes overlap; boxes are convex). The
+        # others are drawn straight into the dynamic layers, the target's bit ORed on top.
+        layers = np.zeros((1 + nt, n, n), dtype=np.uint8)
+        other = layers[1:]
         pts, tt = ck.pts, ck.tt
-        for j in ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist():
-            cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
         a, b = ck.oth_off[e], ck.oth_off[e + 1]
         if b > a:
             oth = ck.oth[a:b]
             for p, v, t_ in zip(pts[oth], ck.oth_val[a:b].tolist(), tt[oth].tolist()):
                 cv2.fillConvexPoly(other[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
+        tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
+        if tgt:
+            target = np.zeros((nt, n, n), dtype=np.uint8)
+            for j in tgt:
+                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+            other |= target
 
         # --- traffic-light masks: per distinct light configuration of the window
-        lights = None
-        counts = ck.l_counts[e].copy()
         near = ck.l_sig[e]  # the signals near the event drawn at some frame
         if len(near):
-            lights = draw_light_masks(cfg, self.light[u][near], ck.l_geom[e], nt)
-
-        layers = np.empty((1 + nt, n, n), dtype=np.uint8)
-        layers[0] = self.tiles.crop(x0, y0, heading)
-        np.bitwise_or(other, target, out=layers[1:])
-        if lights is not None:
-            layers[1:] |= lights
+            other |= draw_light_masks(cfg, self.light[u][near], ck.l_geom[e], nt)
+        self.tiles.crop(x0, y0, heading, out=layers[0])
 
         # --- states and metadata: slices of the chunk's
         o0, o1 = ck.o_off[e], ck.o_off[e + 1]
+        # (views of the chunk's arrays: each event's rows are its own, contiguous, and never written again)
         return EventRaster(
-            layers=layers, target_state=ck.t_state[e].copy(), target_pix=ck.t_pix[e].copy(),
-            others_index=ck.o_index[o0:o1].copy(), others_state=ck.o_state[o0:o1].copy(),
-            future_xy=ck.future_xy[e].copy(), future_valid=ck.f_valid[e].copy(), future_cell=ck.f_cell[e].copy(),
-            history_xy=ck.history_xy[e].copy(), history_valid=ck.h_valid[e].copy(), t0_vel=ck.v0[e].copy(),
-            t0_acc=ck.a0[e].copy(), map_from_raster=ck.mfr[e].copy(), light_counts=counts,
+            layers=layers, target_state=ck.t_state[e], target_pix=ck.t_pix[e],
+            others_index=ck.o_index[o0:o1], others_state=ck.o_state[o0:o1],
+            future_xy=ck.future_xy[e], future_valid=ck.f_valid[e], future_cell=ck.f_cell[e],
+            history_xy=ck.history_xy[e], history_valid=ck.h_valid[e], t0_vel=ck.v0[e],
+            t0_acc=ck.a0[e], map_from_raster=ck.mfr[e], light_counts=ck.l_counts[e],
         )
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
