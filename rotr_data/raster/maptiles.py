@@ -5,6 +5,7 @@ log drawn on it (:func:`map_tiles`, :func:`signal_lanes`)."""
 from __future__ import annotations
 
 import weakref
+from itertools import pairwise
 
 import cv2
 import numpy as np
@@ -12,7 +13,6 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from rotr_data.canonical.store import VectorMap, polylines_to_numpy
-from rotr_data.geometry.polyline import lane_ring
 from rotr_data.geometry.ragged import split_rows as _split
 from rotr_data.geometry.ragged import take_rows as _ragged
 from rotr_data.raster.encode import _encode, _Encoded
@@ -25,11 +25,6 @@ _SOLID = {"solid", "double_solid", "solid_dashed", "dashed_solid"}
 
 def _fix(pts: np.ndarray) -> np.ndarray:
     return np.round(pts * (1 << SHIFT)).astype(np.int32)
-
-
-def _polys(col: pa.ChunkedArray, dim: int) -> list[np.ndarray]:
-    pts, off = polylines_to_numpy(col, dim)
-    return _split(pts[:, :2], off)
 
 
 
@@ -172,8 +167,10 @@ class _SignalMap:
         self.index = {lid: k for k, lid in enumerate(lanes.column("lane_id").to_pylist())}
         self.succ = lanes.column("successors").to_pylist()
         self.inter = lanes.column("is_intersection").to_pylist()
-        self.left, self.right = _polys(lanes.column("left_boundary"), 3), _polys(lanes.column("right_boundary"), 3)
-        self.centre = _polys(lanes.column("centerline"), 3)
+        # Boundaries and centrelines as ragged arrays (planar points, row offsets): only the junction lanes a
+        # signal governs are read (:meth:`SignalLanes._build`).
+        self.left, self.right, self.centre = (_planar(lanes.column(c)) for c in
+                                              ("left_boundary", "right_boundary", "centerline"))
         self.approach: dict[str, list[str]] = {}
         tll = vmap.traffic_light_lanes
         for sig, lid in zip(tll.column("signal_id").to_pylist(), tll.column("lane_id").to_pylist()):
@@ -213,13 +210,12 @@ class SignalLanes:
 
     def _build(self, base: _SignalMap, extra: tuple[tuple[str, tuple[str, ...]], ...]) -> None:
         approach = {**base.approach, **{sig: list(lids) for sig, lids in extra}}
-        index, succ, inter, left, right, centre = base.index, base.succ, base.inter, base.left, base.right, base.centre
+        index, succ, inter = base.index, base.succ, base.inter
+        (lp, lo_), (rp, ro), (cp, co) = base.left, base.right, base.centre
         self.signal_ids = sorted(approach)
-        self.polys: list[list[np.ndarray]] = []
-        self.centres: list[list[np.ndarray]] = []
-        self.lo = np.full((len(self.signal_ids), 2), np.inf)
-        self.hi = np.full((len(self.signal_ids), 2), -np.inf)
-        for si, sig in enumerate(self.signal_ids):
+        lanes: list[int] = []  # the junction lanes of every signal, signal after signal
+        first = [0]
+        for sig in self.signal_ids:
             junction: list[int] = []
             for lid in approach[sig]:
                 k = index.get(lid)
@@ -228,25 +224,63 @@ class SignalLanes:
                 if inter[k]:
                     junction.append(k)
                 junction += [index[s] for s in succ[k] if s in index and inter[index[s]]]
-            ks = [k for k in dict.fromkeys(junction) if len(left[k]) and len(right[k])]
-            polys = [lane_ring(left[k], right[k]) for k in ks]
-            self.polys.append(polys)
-            self.centres.append([centre[k] if len(centre[k]) > 1 else _mid_line(left[k], right[k]) for k in ks])
-            if polys:
-                allp = np.concatenate(polys)
-                self.lo[si], self.hi[si] = allp.min(0), allp.max(0)
-        self.flat_polys, self.flat_centres = _flatten(self.polys), _flatten(self.centres)
+            lanes += [k for k in dict.fromkeys(junction) if lo_[k + 1] > lo_[k] and ro[k + 1] > ro[k]]
+            first.append(len(lanes))
+        ks = np.asarray(lanes, dtype=np.int64)
+        g_first = np.asarray(first, dtype=np.int64)
+        # Polygons: each lane's ring, its left boundary then its right one reversed (lane_ring), all at once.
+        nl, nr = lo_[ks + 1] - lo_[ks], ro[ks + 1] - ro[ks]
+        p_off = np.zeros(len(ks) + 1, dtype=np.int64)
+        np.cumsum(nl + nr, out=p_off[1:])
+        pos = np.arange(int(p_off[-1]), dtype=np.int64) - np.repeat(p_off[:-1], nl + nr)
+        ra, rb = np.repeat(nl, nl + nr), np.repeat(ks, nl + nr)
+        idx = np.where(pos < ra, lo_[rb] + pos, len(lp) + ro[rb + 1] - 1 - (pos - ra))
+        p_pts = np.concatenate([lp, rp])[idx].astype(np.float64)
+        # Centrelines: the stored one where it has two points or more, else _mid_line of the boundaries.
+        nc = co[ks + 1] - co[ks]
+        mid = nc <= 1
+        km = ks[mid]
+        ends = 0.5 * (np.stack([lp[lo_[km]], lp[lo_[km + 1] - 1]], 1) + np.stack([rp[ro[km]], rp[ro[km + 1] - 1]], 1))
+        c_len = np.where(mid, 2, nc)
+        c_off = np.zeros(len(ks) + 1, dtype=np.int64)
+        np.cumsum(c_len, out=c_off[1:])
+        pos = np.arange(int(c_off[-1]), dtype=np.int64) - np.repeat(c_off[:-1], c_len)
+        m_row = np.cumsum(mid) - 1  # each lane's row in ``ends`` (where it has one)
+        idx = np.where(np.repeat(mid, c_len), len(cp) + 2 * np.repeat(m_row, c_len) + pos,
+                       np.repeat(co[ks], c_len) + pos)
+        c_pts = np.concatenate([cp, ends.reshape(-1, 2)])[idx].astype(np.float64)
+        self.flat_polys, self.flat_centres = (p_pts, p_off, g_first), (c_pts, c_off, g_first)
+        # Bounds of each signal's polygons (which contain the centrelines); none: inf / -inf.
+        self.lo = np.full((len(self.signal_ids), 2), np.inf)
+        self.hi = np.full((len(self.signal_ids), 2), -np.inf)
+        has = np.flatnonzero(g_first[1:] > g_first[:-1])
+        if len(has):
+            starts = p_off[g_first[has]]
+            self.lo[has] = np.minimum.reduceat(p_pts, starts, axis=0)
+            self.hi[has] = np.maximum.reduceat(p_pts, starts, axis=0)
+
+    @property
+    def polys(self) -> list[list[np.ndarray]]:
+        """Per signal, the polygons (N, 2) of its junction lane connections."""
+        return _unflatten(self.flat_polys)
+
+    @property
+    def centres(self) -> list[list[np.ndarray]]:
+        """Per signal, the centrelines (N, 2) of its junction lane connections."""
+        return _unflatten(self.flat_centres)
 
 
-def _flatten(geoms: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-signal lists of (N, 2) arrays as (points, offsets per array, first array of each signal)."""
-    flat = [g for gs in geoms for g in gs]
-    off = np.zeros(len(flat) + 1, dtype=np.int64)
-    np.cumsum([len(g) for g in flat], out=off[1:])
-    first = np.zeros(len(geoms) + 1, dtype=np.int64)
-    np.cumsum([len(gs) for gs in geoms], out=first[1:])
-    pts = np.concatenate(flat).astype(np.float64) if flat else np.zeros((0, 2))
-    return pts, off, first
+def _planar(col: pa.ChunkedArray) -> tuple[np.ndarray, np.ndarray]:
+    """A polyline column as a ragged array of planar points: (points (P, 2), offsets (N + 1,))."""
+    pts, off = polylines_to_numpy(col, 3)
+    return pts[:, :2], off
+
+
+def _unflatten(flat: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[list[np.ndarray]]:
+    """The per-signal lists of arrays of a (points, offsets, first array of each signal) triple."""
+    rows = _split(*flat[:2])
+    first = flat[2].tolist()
+    return [rows[a:b] for a, b in pairwise(first)]
 
 
 _MAP_MEMO: dict[int, tuple[weakref.ref[VectorMap], dict[object, object]]] = {}
@@ -302,8 +336,3 @@ def map_tiles(vmap: VectorMap, cfg: RasterConfig) -> MapTiles:
     if not isinstance(mt, MapTiles):
         mt = memo[key] = MapTiles(vmap, cfg)
     return mt
-
-
-def _mid_line(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """A centreline for a lane stored without one: the mean of the boundaries' first and last points."""
-    return 0.5 * (np.stack([left[0], left[-1]]) + np.stack([right[0], right[-1]]))
