@@ -71,7 +71,10 @@ def _group_pointers(ptr: np.ndarray, bits: int = 12) -> tuple[np.ndarray, np.nda
     rows of the other pointers of a slot (few: an id column holds few distinct objects) are grouped by sorting
     just those rows; when they are many, the grouping starts again with a table of 2^16 slots."""
     n = len(ptr)
-    slot = (((ptr >> np.uintp(4)).astype(np.uint64) * _FIB) >> np.uint64(64 - bits)).astype(np.intp)
+    h = (ptr >> np.uintp(4)).astype(np.uint64, copy=False)  # in place from here: one new array
+    h *= _FIB
+    h >>= np.uint64(64 - bits)
+    slot = h.view(np.intp)
     table = np.zeros(1 << bits, dtype=np.uintp)
     table[slot] = ptr
     used = np.flatnonzero(table)
@@ -86,9 +89,21 @@ def _group_pointers(ptr: np.ndarray, bits: int = 12) -> tuple[np.ndarray, np.nda
         _, inv = np.unique(ptr[miss], return_inverse=True)
         code[miss] = n_groups + inv.ravel()
         n_groups += int(inv.max()) + 1
+    return code, _first_rows(code, n_groups)
+
+
+def _first_rows(code: np.ndarray, n_groups: int) -> np.ndarray:
+    """The first row of each group 0..n_groups-1 of ``code`` (every group occurs). Found over growing prefixes
+    of the rows: a group seen in a prefix has its first row there, and an id column shows its few distinct
+    values early, so most rows are never visited."""
+    n = len(code)
     first = np.full(n_groups, n, dtype=np.int64)
-    np.minimum.at(first, code, np.arange(n, dtype=np.int64))
-    return code, first
+    lo, hi = 0, min(n, 4 * n_groups + 64)
+    while True:
+        np.minimum.at(first, code[lo:hi], np.arange(lo, hi, dtype=np.int64))
+        if hi == n or bool((first < n).all()):
+            return first
+        lo, hi = hi, min(n, 4 * hi)
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:
