@@ -18,20 +18,50 @@ def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     return np.nan_to_num(f, nan=0.0)
 
 
-def _entity_columns(log: LogData, cfg: RasterConfig) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+_KINEMATICS = ("vx", "vy", "ax", "ay")
+"""Columns read with NaN as 0."""
+_COVARIANCES = {"pos_f": "pos_cov", "vel_f": "vel_cov", "acc_f": "acc_cov"}
+"""Columns that are the Frobenius norm of a stored covariance (its ``_xx``, ``_xy``, ``_yy`` columns)."""
+
+
+class _Columns:
+    """The state columns of every entity row: ``t``, ``x``, ``y``, ``yaw``, ``len``, ``wid`` as stored, and
+    the derived ``vx``, ``vy``, ``ax``, ``ay`` (NaN as 0) and ``pos_f``, ``vel_f``, ``acc_f`` (Frobenius norms),
+    computed by :meth:`at` only at the rows read (the values are elementwise, so the same as over all rows)."""
+
+    def __init__(self, base: dict[str, np.ndarray]) -> None:
+        self.base = base
+        self._full: dict[str, np.ndarray] = {}
+
+    def at(self, key: str, rows: np.ndarray) -> np.ndarray:
+        """Column ``key`` at ``rows``."""
+        if key in _KINEMATICS:
+            return np.nan_to_num(self.base[key][rows].astype(np.float64))
+        cov = _COVARIANCES.get(key)
+        if cov is not None:
+            return _frobenius(*(self.base[f"{cov}_{c}"][rows] for c in ("xx", "xy", "yy")))
+        return self.base[key][rows]
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        """Column ``key`` over all rows."""
+        if key in self.base:
+            return self.base[key]
+        if key not in self._full:
+            self._full[key] = self.at(key, slice(None))  # type: ignore[arg-type]
+        return self._full[key]
+
+
+def _entity_columns(log: LogData, cfg: RasterConfig) -> tuple[np.ndarray, np.ndarray, _Columns]:
     """Track ids, class codes and state columns of every track row, then (``include_ego``) of every ego row as
-    the pseudo track :data:`EGO_TRACK_ID` with the configured ego extent; NaN kinematics as 0."""
+    the pseudo track :data:`EGO_TRACK_ID` with the configured ego extent (zero acceleration and covariances)."""
     tr = log.tracks
     ids = tr.track_id
     cls = tr.object_class
     cols = {
         "t": tr.timestamp_ns, "x": tr.x_m, "y": tr.y_m, "yaw": tr.yaw_rad,
-        "vx": np.nan_to_num(tr.vx_mps.astype(np.float64)), "vy": np.nan_to_num(tr.vy_mps.astype(np.float64)),
-        "ax": np.nan_to_num(tr.ax_mps2.astype(np.float64)), "ay": np.nan_to_num(tr.ay_mps2.astype(np.float64)),
+        "vx": tr.vx_mps, "vy": tr.vy_mps, "ax": tr.ax_mps2, "ay": tr.ay_mps2,
         "len": tr.length_m.astype(np.float64), "wid": tr.width_m.astype(np.float64),
-        "pos_f": _frobenius(tr.pos_cov_xx, tr.pos_cov_xy, tr.pos_cov_yy),
-        "vel_f": _frobenius(tr.vel_cov_xx, tr.vel_cov_xy, tr.vel_cov_yy),
-        "acc_f": _frobenius(tr.acc_cov_xx, tr.acc_cov_xy, tr.acc_cov_yy),
+        **{f"{cov}_{c}": getattr(tr, f"{cov}_{c}") for cov in _COVARIANCES.values() for c in ("xx", "xy", "yy")},
     }
     code_of = {c: k for k, c in enumerate(CLASS_CODES)}
     cls_code = _codes(cls, code_of, code_of["unknown"]).astype(np.uint8)
@@ -40,13 +70,11 @@ def _entity_columns(log: LogData, cfg: RasterConfig) -> tuple[np.ndarray, np.nda
         m = len(eg)
         ids = np.concatenate([ids, full_object(m, EGO_TRACK_ID)])  # one str object: see _encode
         cls_code = np.concatenate([cls_code, np.full(m, code_of["vehicle"], np.uint8)])
-        extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad,
-                 "vx": np.nan_to_num(eg.vx_mps.astype(np.float64)),
-                 "vy": np.nan_to_num(eg.vy_mps.astype(np.float64)),
+        extra = {"t": eg.timestamp_ns, "x": eg.x_m, "y": eg.y_m, "yaw": eg.yaw_rad, "vx": eg.vx_mps, "vy": eg.vy_mps,
                  "len": np.full(m, cfg.ego_length_m), "wid": np.full(m, cfg.ego_width_m)}
         for k in cols:
             cols[k] = np.concatenate([cols[k], extra.get(k, np.zeros(m))])
-    return ids, cls_code, cols
+    return ids, cls_code, _Columns(cols)
 
 
 def _other_states(oi: np.ndarray, ev: np.ndarray, flat: np.ndarray, state: np.ndarray, ne: int, per_event: int

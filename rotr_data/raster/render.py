@@ -281,9 +281,10 @@ class LogRasterizer:
         ev, ex, ey, kk, tt, rr = self._cull(u, x0, y0, ch, sh)
         c = self.cols
         ech, esh = ch[ev], sh[ev]
-        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ech, esh)
-        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ech, esh)
-        state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1).astype(np.float32)
+        vx, vy = rotate_vec(c.at("vx", rr), c.at("vy", rr), ech, esh)
+        ax, ay = rotate_vec(c.at("ax", rr), c.at("ay", rr), ech, esh)
+        cov = [c.at(k, rr) for k in ("pos_f", "vel_f", "acc_f")]
+        state = np.stack([vx, vy, ax, ay, *cov], -1).astype(np.float32)
         n, res, half = self.n, self.res, self.half
         col = np.floor((ex + half) / res).astype(np.int64)
         row = np.floor((half - ey) / res).astype(np.int64)
@@ -364,8 +365,8 @@ class LogRasterizer:
         future_xy = np.where(f_valid[..., None], np.stack([fxr, fyr], -1), 0.0).astype(np.float32)
         f_cell = grid_cell(future_xy.astype(np.float64), cfg.extent_m, cfg.grid_cells, cfg.grid_forward_offset_m,
                            valid=f_valid).astype(np.int32)
-        v0 = np.stack(rotate_vec(c["vx"][r0], c["vy"][r0], ch, sh), -1).astype(np.float32)
-        a0 = np.stack(rotate_vec(c["ax"][r0], c["ay"][r0], ch, sh), -1).astype(np.float32)
+        v0 = np.stack(rotate_vec(c.at("vx", r0), c.at("vy", r0), ch, sh), -1).astype(np.float32)
+        a0 = np.stack(rotate_vec(c.at("ax", r0), c.at("ay", r0), ch, sh), -1).astype(np.float32)
         return {"history_xy": history_xy, "h_valid": h_valid, "future_xy": future_xy, "f_valid": f_valid,
                 "f_cell": f_cell, "v0": v0, "a0": a0, "mfr": map_from_raster_matrices(x0, y0, ch, sh)}
 
@@ -473,8 +474,8 @@ class LogRasterizer:
         kk, _tt, rr, wx, wy, _hd = self._window(u)
         ex, ey = to_raster(wx, wy, x0, y0, ch, sh)
         inside = (np.abs(ex) < half) & (np.abs(ey) < half)
-        vx, vy = rotate_vec(c["vx"][rr], c["vy"][rr], ch, sh)
-        ax, ay = rotate_vec(c["ax"][rr], c["ay"][rr], ch, sh)
-        state = np.stack([vx, vy, ax, ay, c["pos_f"][rr], c["vel_f"][rr], c["acc_f"][rr]], -1)
+        vx, vy = rotate_vec(c.at("vx", rr), c.at("vy", rr), ch, sh)
+        ax, ay = rotate_vec(c.at("ax", rr), c.at("ay", rr), ch, sh)
+        state = np.stack([vx, vy, ax, ay, c.at("pos_f", rr), c.at("vel_f", rr), c.at("acc_f", rr)], -1)
         is_tgt = kk == k_tgt
         return state[is_tgt], state[~is_tgt & inside]
