@@ -4,6 +4,8 @@ painter's order of ``RasterConfig.light_order`` (:mod:`rotr_data.raster.spec`, "
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -95,6 +97,13 @@ def draw_light_masks(cfg: RasterConfig, codes: np.ndarray, geoms_px: list[list[n
     return lights
 
 
+@functools.lru_cache(maxsize=8)
+def _lookup_config(tolerance_s: float) -> EventsConfig:
+    """The nearest-observation lookup of :func:`light_states` (built once per tolerance: config objects are
+    validated on construction)."""
+    return EventsConfig(tolerance_s=tolerance_s, interpolate=False)
+
+
 def light_states(tl: TrafficLightStates, sig_ids: list[str], u_t0: np.ndarray, hist: np.ndarray, cfg: RasterConfig,
                  sig_enc: _Encoded | None = None) -> np.ndarray:
     """Light codes uint8 (U, S, T) (0 = unknown/none) of signal ``sig_ids[s]`` at frame t of window u (frame
@@ -104,7 +113,7 @@ def light_states(tl: TrafficLightStates, sig_ids: list[str], u_t0: np.ndarray, h
     light = np.zeros((u, len(sig_ids), t), dtype=np.uint8)
     if not len(tl) or not sig_ids or not u:
         return light
-    lcfg = EventsConfig(tolerance_s=max(cfg.light_tolerance_s, 1e-9), interpolate=False)
+    lcfg = _lookup_config(max(cfg.light_tolerance_s, 1e-9))
     tol = round(lcfg.tolerance_s * NS)  # sample_states's
     # Only observations within the tolerance of some frame time can be sampled (nearest within tolerance):
     # the others are dropped first, so the sort and the lookup see a few rows per frame, not the whole log.

@@ -124,8 +124,12 @@ class _Chunk:
     pts: np.ndarray
     tgt: np.ndarray
     tgt_off: list[int]
-    oth: np.ndarray
-    oth_val: np.ndarray
+    oth_pts: list[np.ndarray]
+    """The other entities' box corners (4, 2) fixed point, one per row of ``oth``."""
+    oth_val: list[int]
+    """Their drawn values (class code << DYN_OTHER_SHIFT)."""
+    oth_t: list[int]
+    """Their frames."""
     oth_off: list[int]
     t_state: np.ndarray
     t_pix: np.ndarray
@@ -311,7 +315,8 @@ class LogRasterizer:
             lo=lo, l_counts=l_counts, l_sig=l_sig, l_geom=l_geom, x0=x0.tolist(), y0=y0.tolist(),
             heading=heading.tolist(),
             e_off=e_off.tolist(), tt=tt, pts=pts, tgt=tgt, tgt_off=np.searchsorted(tgt, e_off).tolist(),
-            oth=oth, oth_val=oth_val, oth_off=np.searchsorted(oth, e_off).tolist(),
+            oth_pts=list(pts[oth]), oth_val=oth_val.tolist(), oth_t=tt[oth].tolist(),
+            oth_off=np.searchsorted(oth, e_off).tolist(),
             t_state=t_state, t_pix=t_pix, o_index=o_index, o_state=o_state, o_off=o_off.tolist(), **targets)
         self._chunk_k = k
         return self._chunk_v
@@ -423,12 +428,11 @@ class LogRasterizer:
         # others are drawn straight into the dynamic layers, the target's bit ORed on top.
         layers = np.zeros((1 + nt, n, n), dtype=np.uint8)
         other = layers[1:]
+        planes = list(other)
         pts, tt = ck.pts, ck.tt
         a, b = ck.oth_off[e], ck.oth_off[e + 1]
-        if b > a:
-            oth = ck.oth[a:b]
-            for p, v, t_ in zip(pts[oth], ck.oth_val[a:b].tolist(), tt[oth].tolist()):
-                cv2.fillConvexPoly(other[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
+        for p, v, t_ in zip(ck.oth_pts[a:b], ck.oth_val[a:b], ck.oth_t[a:b]):
+            cv2.fillConvexPoly(planes[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
         tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
         if tgt:
             target = np.zeros((nt, n, n), dtype=np.uint8)
