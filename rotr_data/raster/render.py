@@ -109,7 +109,8 @@ class _Chunk:
     """Per-event values of a run of events (``lo`` onwards), computed together; see :meth:`LogRasterizer._chunk`.
 
     Entity samples kept (culled) are rows of ``tt``/``pts``, event ``e``'s being ``e_off[e]:e_off[e + 1]``;
-    ``tgt``/``oth`` index the target's and the other entities' rows, ``tgt_off``/``oth_off`` their per-event runs.
+    ``tgt`` indexes the target's rows, ``oth_*`` list the other entities' (in the order of their rows);
+    ``tgt_off``/``oth_off`` give their per-event runs.
     """
 
     lo: int
@@ -125,7 +126,7 @@ class _Chunk:
     tgt: np.ndarray
     tgt_off: list[int]
     oth_pts: list[np.ndarray]
-    """The other entities' box corners (4, 2) fixed point, one per row of ``oth``."""
+    """The other entities' box corners (4, 2) fixed point, one per other entity sample."""
     oth_val: list[int]
     """Their drawn values (class code << DYN_OTHER_SHIFT)."""
     oth_t: list[int]
