@@ -84,7 +84,7 @@ out = {"hours": copies * period / 3600e9, "events": len(ras), "tracks": n_k, "wi
 if dense:
     q = np.repeat(ras.u_t0[:, None] + ras.hist[None, :], n_k, axis=0)
     qc = np.tile(np.arange(n_k), n_u)
-    st = sample_states(ras.codes, ras.cols["t"], ras.cols["x"], ras.cols["y"], qc, q, ecfg)
+    st = sample_states(ras.codes, ras._sorted_t, ras._sorted_x, ras._sorted_y, qc, q, ecfg)  # the sorted columns
     out["dense_rss_peak_mb"] = rss()
 print(json.dumps(out))
 """
