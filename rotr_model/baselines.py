@@ -50,6 +50,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from rotr_data.canonical import read_map
+from rotr_data.geometry.polyline import project_point
 
 # The lane machinery (numpy only) lives in the data package, where the rasterize stage computes the route prior
 # with it; its names stay available here.
@@ -61,12 +62,6 @@ from rotr_data.routing.lanes import (  # noqa: F401
     JOIN_TIME_S,
     LaneGraph,
     RulesRoute,
-    _interp_cum,
-    _path_cum,
-    _project,
-    _tangent,
-    _unit,
-    _wrap,
     driving_side,
     interp_path,
     join_length,
@@ -125,7 +120,7 @@ def halt_distance(path: np.ndarray, s0: float, stops: list[tuple[np.ndarray, boo
     for mid, is_tl in stops:
         if is_tl and tl_state != "stop":
             continue
-        sl, dist = _project(mid, path)
+        sl, dist = project_point(mid, path)
         if dist < 3.0 and sl - s0 >= 0.5:
             best = min(best, sl - s0)
     return best

@@ -12,6 +12,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+from rotr_data.geometry.polyline import tangent
+from rotr_data.geometry.se2 import wrap_pi
 from rotr_model import baselines as B
 from rotr_model import context as C
 
@@ -176,9 +178,9 @@ def test_singapore_lanes_match_moving_targets(nuscenes: Path) -> None:
             continue
         stats[city][1] += 1
         r = B.rules_route(g, p, float(np.arctan2(v[1], v[0])), 20.0, speed=speed)
-        t = B._tangent(r.lane_path, np.array([r.lane_s0]), 0.5)[0]
+        t = tangent(r.lane_path, np.array([r.lane_s0]), 0.5)[0]
         motion = fut[j] - p
-        if np.hypot(*motion) > 1.0 and abs(B._wrap(np.arctan2(motion[1], motion[0]) - np.arctan2(t[1], t[0]))) \
+        if np.hypot(*motion) > 1.0 and abs(wrap_pi(np.arctan2(motion[1], motion[0]) - np.arctan2(t[1], t[0]))) \
                 < np.radians(20):
             stats[city][2] += 1
         pred = B.rules_one(g, p, v, "", st)

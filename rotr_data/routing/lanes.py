@@ -28,7 +28,6 @@ from rotr_data.geometry.polyline import arc_lengths as _path_cum
 from rotr_data.geometry.polyline import interp_arc as _interp_cum
 from rotr_data.geometry.polyline import interp_path
 from rotr_data.geometry.polyline import project_point as _project
-from rotr_data.geometry.polyline import tangent as _tangent  # noqa: F401  (rotr_model.baselines imports it from here)
 from rotr_data.geometry.se2 import unit as _unit
 from rotr_data.geometry.se2 import wrap_pi as _wrap
 

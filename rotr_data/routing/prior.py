@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from rotr_data.geometry.polyline import project_points
+from rotr_data.geometry.se2 import unit, wrap_pi
 from rotr_data.raster.spec import DYN_TARGET_SHIFT, pixel_to_world
 from rotr_data.routing import lanes
 from rotr_data.shards import ROUTE_FEATURES, ROUTE_POINTS, ROUTE_STEP_M
@@ -289,11 +290,11 @@ def _frenet(paths: tuple[np.ndarray, ...], p: np.ndarray, s0: np.ndarray
     lcum, lp, lnum, ki = paths
     hm = _H_M
     q = _interp_rows(lcum, lp, lnum, ki, np.stack([s0 + hm, s0 - hm, s0], 1))
-    t0 = lanes._unit(q[:, 0] - q[:, 1])
+    t0 = unit(q[:, 0] - q[:, 1])
     s0 = s0 + _dot(p - q[:, 2], t0)
     q = _interp_rows(lcum, lp, lnum, ki, np.stack([s0 + hm, s0 - hm, s0], 1))
     c0 = q[:, 2]
-    t0 = lanes._unit(q[:, 0] - q[:, 1])
+    t0 = unit(q[:, 0] - q[:, 1])
     l0 = _dot(p - c0, np.stack([-t0[:, 1], t0[:, 0]], -1))
     return s0, c0, l0, np.arctan2(t0[:, 1], t0[:, 0])
 
@@ -302,7 +303,7 @@ def _join_lengths(hd: np.ndarray, psi: np.ndarray, speed: np.ndarray, l0: np.nda
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The clipped heading angle to the lane dpsi (rad), its slope tan(dpsi) and ``join_length``, elementwise."""
     lim = np.radians(lanes.JOIN_MAX_ANGLE_DEG)
-    dpsi = np.clip(lanes._wrap(hd - psi), -lim, lim)
+    dpsi = np.clip(wrap_pi(hd - psi), -lim, lim)
     slope = np.tan(dpsi)
     v = np.maximum(speed, 0.0)
     mabs = np.abs(slope)
@@ -348,9 +349,9 @@ def _join_points(paths: tuple[np.ndarray, ...], p: np.ndarray, s0: np.ndarray, c
     q = _interp_rows(lcum, lp, lnum, ki, np.concatenate(
         [blend_s + hm, blend_s - hm, mid_s + hm, mid_s - hm, blend_s, s0[:, None] + s[None, :]], 1))
     qb = [q[:, j * w_nb:(j + 1) * w_nb] for j in range(5)]
-    tan = lanes._unit(qb[0] - qb[1])
+    tan = unit(qb[0] - qb[1])
     nrm = np.stack([-tan[..., 1], tan[..., 0]], -1)
-    smooth = c0[:, None, :] + np.cumsum(lanes._unit(qb[2] - qb[3]) * ds[..., None], axis=1)
+    smooth = c0[:, None, :] + np.cumsum(unit(qb[2] - qb[3]) * ds[..., None], axis=1)
     centre = h00[..., None] * smooth + (1 - h00)[..., None] * qb[4]
     base = centre + (h00 * l0[:, None])[..., None] * nrm
     w = (h10 * join[:, None])[..., None] * nrm
