@@ -37,10 +37,16 @@ def _encode(values: np.ndarray) -> _Encoded:
     v = np.ascontiguousarray(np.asarray(values, dtype=object))
     if not len(v):
         return _Encoded(np.zeros(0, np.int64), [], np.zeros(0, np.int64))
-    # The pointers of the row objects, copied out of the array's own buffer (the array keeps them alive).
+    # The pointers of the row objects: a read-only view of the array's own buffer (``v`` keeps them alive and
+    # is not written while they are read).
     buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
-    ptr = np.frombuffer(buf, dtype=np.uintp).copy()
-    obj_code, obj_first = _group_pointers(ptr)
+    ptr = np.frombuffer(buf, dtype=np.uintp)
+    period = _period(ptr)
+    if period:  # rows repeating one run of objects (a signal table: every signal at every tick, in one order)
+        run_code, obj_first = _group_pointers(ptr[:period])
+        obj_code = np.tile(run_code, -(-len(ptr) // period))[:len(ptr)]
+    else:
+        obj_code, obj_first = _group_pointers(ptr)
     objs = v[obj_first]
     if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
         return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
@@ -57,6 +63,23 @@ def _encode(values: np.ndarray) -> _Encoded:
             first.append(int(obj_first[k]))
         lut[k] = c
     return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+
+
+def _period(ptr: np.ndarray, max_period: int = 4096) -> int:
+    """The period ``p`` of ``ptr`` when its rows repeat its first ``p`` rows exactly (``ptr[k] == ptr[k - p]``
+    for every row ``k >= p``, at least two repeats), else 0. A few sampled rows are compared first, so most
+    other inputs are told apart without a full pass."""
+    n = len(ptr)
+    hit = np.flatnonzero(ptr[1:min(n, max_period + 1)] == ptr[0])
+    if not len(hit):
+        return 0
+    p = int(hit[0]) + 1
+    if n < 2 * p:
+        return 0
+    probe = np.linspace(p, n - 1, 64).astype(np.intp)
+    if not bool((ptr[probe] == ptr[probe % p]).all()):
+        return 0
+    return p if bool((ptr[p:] == ptr[:-p]).all()) else 0
 
 
 _FIB = np.uint64(0x9E3779B97F4A7C15)
@@ -97,13 +120,19 @@ def _first_rows(code: np.ndarray, n_groups: int) -> np.ndarray:
     of the rows: a group seen in a prefix has its first row there, and an id column shows its few distinct
     values early, so most rows are never visited."""
     n = len(code)
-    first = np.full(n_groups, n, dtype=np.int64)
-    lo, hi = 0, min(n, 4 * n_groups + 64)
+    hi = min(n, 4 * n_groups + 64)
     while True:
-        np.minimum.at(first, code[lo:hi], np.arange(lo, hi, dtype=np.int64))
+        first = np.full(n_groups, n, dtype=np.int64)
+        # The prefix's rows written last to first: the first row of a group is the last write to its slot
+        # (checked below: a row may not come before its group's first row), so no ufunc.at.
+        first[code[hi - 1::-1]] = np.arange(hi - 1, -1, -1, dtype=np.int64)
         if hi == n or bool((first < n).all()):
-            return first
-        lo, hi = hi, min(n, 4 * hi)
+            break
+        hi = min(n, 4 * hi)
+    if not bool((first[code[:hi]] <= np.arange(hi)).all()):  # the writes did not land in order
+        first = np.full(n_groups, n, dtype=np.int64)
+        np.minimum.at(first, code[:hi], np.arange(hi, dtype=np.int64))
+    return first
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:

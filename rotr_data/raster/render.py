@@ -205,7 +205,6 @@ class LogRasterizer:
         self._all: tuple[np.ndarray, ...] | None = None
         self._chunk_k: int = -1
         self._chunk_v: _Chunk | None = None
-        self._scratch = np.zeros((self.n, self.n), dtype=np.uint8)  # see _draw_target
 
     def _sample_windows(self, ecfg: EventsConfig) -> None:
         """Sample every entity present in each window (unique t0) at its history frame times: ``p_code``,
@@ -431,12 +430,16 @@ class LogRasterizer:
         layers = np.zeros((1 + nt, n, n), dtype=np.uint8)
         other = layers[1:]
         planes = list(other)
+        pts, tt = ck.pts, ck.tt
         a, b = ck.oth_off[e], ck.oth_off[e + 1]
         for p, v, t_ in zip(ck.oth_pts[a:b], ck.oth_val[a:b], ck.oth_t[a:b]):
             cv2.fillConvexPoly(planes[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
-        t0_, t1_ = ck.tgt_off[e], ck.tgt_off[e + 1]
-        if t1_ > t0_:
-            self._draw_target(other, ck, t0_, t1_)
+        tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
+        if tgt:
+            target = np.zeros((nt, n, n), dtype=np.uint8)
+            for j in tgt:
+                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+            other |= target
 
         # --- traffic-light masks: per distinct light configuration of the window
         near = ck.l_sig[e]  # the signals near the event drawn at some frame
@@ -459,24 +462,6 @@ class LogRasterizer:
             history_xy=ck.history_xy[e], history_valid=ck.h_valid[e], t0_vel=ck.v0[e],
             t0_acc=ck.a0[e], map_from_raster=ck.mfr[e], light_counts=ck.l_counts[e],
         )
-
-    def _draw_target(self, other: np.ndarray, ck: _Chunk, a: int, b: int) -> None:
-        """OR the target's bit into the dynamic layers ``other``: its box of each frame (rows ``ck.tgt[a:b]``)
-        filled into a scratch plane and ORed over the rows the box can touch only (the scratch is cleared
-        there again, so it stays all zero between calls)."""
-        n = self.n
-        scratch = self._scratch
-        pts, tt = ck.pts, ck.tt
-        rows = ck.tgt[a:b]
-        y = pts[rows, :, 1]
-        # Fixed-point y to pixel rows, one row of margin either side (fillPoly touches rows within the box's).
-        r_lo = np.clip((y.min(axis=1) >> SHIFT) - 1, 0, n).tolist()
-        r_hi = np.clip((y.max(axis=1) >> SHIFT) + 2, 0, n).tolist()
-        for j, lo, hi in zip(rows.tolist(), r_lo, r_hi):
-            cv2.fillPoly(scratch, pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
-            if hi > lo:
-                other[tt[j], lo:hi] |= scratch[lo:hi]
-                scratch[lo:hi] = 0
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """State samples of event ``i`` for the normalize stage, without drawing.
