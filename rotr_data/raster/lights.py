@@ -127,6 +127,10 @@ def light_states(tl: TrafficLightStates, sig_ids: list[str], u_t0: np.ndarray, h
     # Only observations within the tolerance of some frame time can be sampled (nearest within tolerance):
     # the others are dropped first, so the sort and the lookup see a few rows per frame, not the whole log.
     times = tl.timestamp_ns
+    if sig_enc is not None:
+        grid = _grid_light_states(tl, sig_enc, sig_ids, u_t0, hist, tol)
+        if grid is not None:
+            return grid
     qt = np.unique(u_t0[:, None] + hist[None, :])
     in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
     if in_order:  # the rows within tolerance of each frame time: a run of rows each, in order
@@ -166,3 +170,41 @@ def light_states(tl: TrafficLightStates, sig_ids: list[str], u_t0: np.ndarray, h
     vals = np.zeros(st.valid.size, dtype=np.uint8)
     vals[hit] = _codes(tl.state[src[st.row.ravel()[hit]]], state_code, 0)
     return vals.reshape(u, ns, t)
+
+
+def _grid_light_states(tl: TrafficLightStates, enc: _Encoded, sig_ids: list[str], u_t0: np.ndarray,
+                       hist: np.ndarray, tol: int) -> np.ndarray | None:
+    """:func:`light_states` of a table that is a grid -- every tick lists the same ``P`` distinct signals in the
+    same order, at one time per tick, ticks strictly increasing -- or None for any other table. The nearest
+    observation of a signal is then its row at the nearest tick (the earlier of two equally near), so the
+    lookup is one search over the tick times instead of one per (signal, frame)."""
+    n_sig = len(enc.names)
+    n = len(tl)
+    if not n_sig or n % n_sig or None in enc.names:
+        return None
+    codes = enc.codes.reshape(-1, n_sig)
+    if not bool((codes == np.arange(n_sig)).all()):  # first-appearance codes: the first tick holds 0..P-1
+        return None
+    tm = tl.timestamp_ns.reshape(-1, n_sig)
+    ticks = tm[:, 0]
+    if not (bool((tm == ticks[:, None]).all()) and bool((ticks[1:] > ticks[:-1]).all())):
+        return None
+    index = {s: k for k, s in enumerate(sig_ids)}
+    col_sig = np.array([index.get(nm, -1) for nm in enc.names], dtype=np.int64)
+    cols = np.flatnonzero(col_sig >= 0)  # the grid's columns of the signals drawn
+    light = np.zeros((len(u_t0), len(sig_ids), len(hist)), dtype=np.uint8)
+    q = u_t0[:, None] + hist[None, :]
+    idx = np.searchsorted(ticks, q)
+    lo, hi = np.clip(idx - 1, 0, len(ticks) - 1), np.clip(idx, 0, len(ticks) - 1)
+    big = np.iinfo(np.int64).max
+    d_lo = np.where(idx > 0, np.abs(q - ticks[lo]), big)
+    d_hi = np.where(idx < len(ticks), np.abs(ticks[hi] - q), big)
+    tick = np.where(d_lo <= d_hi, lo, hi)
+    wu, wt = np.nonzero(np.minimum(d_lo, d_hi) <= tol)
+    if not len(wu) or not len(cols):
+        return light
+    rows = (tick[wu, wt][:, None] * n_sig + cols[None, :]).ravel()
+    state_code = {nm: k for k, nm in enumerate(LIGHT_CODES)}
+    vals = _codes(tl.state[rows], state_code, 0).astype(np.uint8).reshape(len(wu), len(cols))
+    light[wu[:, None], col_sig[cols][None, :], wt[:, None]] = vals
+    return light
