@@ -432,13 +432,14 @@ class LogRasterizer:
         planes = list(other)
         pts, tt = ck.pts, ck.tt
         a, b = ck.oth_off[e], ck.oth_off[e + 1]
+        fill, line8 = cv2.fillConvexPoly, cv2.LINE_8  # positional arguments: ~23 calls per event
         for p, v, t_ in zip(ck.oth_pts[a:b], ck.oth_val[a:b], ck.oth_t[a:b]):
-            cv2.fillConvexPoly(planes[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
+            fill(planes[t_], p, v, line8, SHIFT)
         tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
         if tgt:
             target = np.zeros((nt, n, n), dtype=np.uint8)
             for j in tgt:
-                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, line8, SHIFT)
             other |= target
 
         # --- traffic-light masks: per distinct light configuration of the window
