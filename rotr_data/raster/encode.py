@@ -120,19 +120,13 @@ def _first_rows(code: np.ndarray, n_groups: int) -> np.ndarray:
     of the rows: a group seen in a prefix has its first row there, and an id column shows its few distinct
     values early, so most rows are never visited."""
     n = len(code)
-    hi = min(n, 4 * n_groups + 64)
+    first = np.full(n_groups, n, dtype=np.int64)
+    lo, hi = 0, min(n, 4 * n_groups + 64)
     while True:
-        first = np.full(n_groups, n, dtype=np.int64)
-        # The prefix's rows written last to first: the first row of a group is the last write to its slot
-        # (checked below: a row may not come before its group's first row), so no ufunc.at.
-        first[code[hi - 1::-1]] = np.arange(hi - 1, -1, -1, dtype=np.int64)
+        np.minimum.at(first, code[lo:hi], np.arange(lo, hi, dtype=np.int64))
         if hi == n or bool((first < n).all()):
-            break
-        hi = min(n, 4 * hi)
-    if not bool((first[code[:hi]] <= np.arange(hi)).all()):  # the writes did not land in order
-        first = np.full(n_groups, n, dtype=np.int64)
-        np.minimum.at(first, code[:hi], np.arange(hi, dtype=np.int64))
-    return first
+            return first
+        lo, hi = hi, min(n, 4 * hi)
 
 
 def _codes(values: np.ndarray, table: dict[str, int], default: int, enc: _Encoded | None = None) -> np.ndarray:
