@@ -205,6 +205,7 @@ class LogRasterizer:
         self._all: tuple[np.ndarray, ...] | None = None
         self._chunk_k: int = -1
         self._chunk_v: _Chunk | None = None
+        self._target_buf: np.ndarray | None = None  # see _target_planes
 
     def _sample_windows(self, ecfg: EventsConfig) -> None:
         """Sample every entity present in each window (unique t0) at its history frame times: ``p_code``,
@@ -437,10 +438,11 @@ class LogRasterizer:
             fill(planes[t_], p, v, line8, SHIFT)
         tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
         if tgt:
-            target = np.zeros((nt, n, n), dtype=np.uint8)
+            target = self._target_planes(nt)
             for j in tgt:
                 cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, line8, SHIFT)
             other |= target
+            target.fill(0)  # all zero again for the next event
 
         # --- traffic-light masks: per distinct light configuration of the window
         near = ck.l_sig[e]  # the signals near the event drawn at some frame
@@ -463,6 +465,14 @@ class LogRasterizer:
             history_xy=ck.history_xy[e], history_valid=ck.h_valid[e], t0_vel=ck.v0[e],
             t0_acc=ck.a0[e], map_from_raster=ck.mfr[e], light_counts=ck.l_counts[e],
         )
+
+    def _target_planes(self, nt: int) -> np.ndarray:
+        """An all-zero uint8 (nt, H, W) scratch for the target's boxes, kept between events (:meth:`render`
+        clears it after use): a fresh array per event costs an allocation and its page faults."""
+        buf = self._target_buf
+        if buf is None or buf.shape[0] != nt:
+            buf = self._target_buf = np.zeros((nt, self.n, self.n), dtype=np.uint8)
+        return buf
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """State samples of event ``i`` for the normalize stage, without drawing.
