@@ -21,6 +21,8 @@ class _Encoded:
     """The distinct values, by code."""
     first: np.ndarray
     """int64 per code: the first row holding it."""
+    period: int = 0
+    """When non-zero, the rows repeat their first ``period`` rows (``codes[k] == codes[k - period]``)."""
 
     @property
     def has_null(self) -> bool:
@@ -42,11 +44,9 @@ def _encode(values: np.ndarray) -> _Encoded:
     buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
     ptr = np.frombuffer(buf, dtype=np.uintp)
     period = _period(ptr)
-    if period:  # rows repeating one run of objects (a signal table: every signal at every tick, in one order)
-        run_code, obj_first = _group_pointers(ptr[:period])
-        obj_code = np.tile(run_code, -(-len(ptr) // period))[:len(ptr)]
-    else:
-        obj_code, obj_first = _group_pointers(ptr)
+    # Rows repeating one run of objects (a signal table: every signal at every tick, in one order): the run is
+    # grouped, and its codes repeated once they are final.
+    obj_code, obj_first = _group_pointers(ptr[:period] if period else ptr)
     objs = v[obj_first]
     if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
         return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
@@ -62,7 +62,10 @@ def _encode(values: np.ndarray) -> _Encoded:
             names.append(name)
             first.append(int(obj_first[k]))
         lut[k] = c
-    return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+    codes = lut[obj_code]
+    if period:
+        codes = np.tile(codes, -(-len(ptr) // period))[:len(ptr)]
+    return _Encoded(codes, names, np.asarray(first, dtype=np.int64), period)
 
 
 def _period(ptr: np.ndarray, max_period: int = 4096) -> int:

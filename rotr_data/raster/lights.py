@@ -180,10 +180,8 @@ def _grid_light_states(tl: TrafficLightStates, enc: _Encoded, sig_ids: list[str]
     lookup is one search over the tick times instead of one per (signal, frame)."""
     n_sig = len(enc.names)
     n = len(tl)
-    if not n_sig or n % n_sig or None in enc.names:
-        return None
-    codes = enc.codes.reshape(-1, n_sig)
-    if not bool((codes == np.arange(n_sig)).all()):  # first-appearance codes: the first tick holds 0..P-1
+    # Rows repeating their first P rows, which hold P distinct names: codes 0..P-1 at every tick.
+    if not n_sig or enc.period != n_sig or n % n_sig or None in enc.names:
         return None
     tm = tl.timestamp_ns.reshape(-1, n_sig)
     ticks = tm[:, 0]
