@@ -90,3 +90,14 @@ def _other_states(oi: np.ndarray, ev: np.ndarray, flat: np.ndarray, state: np.nd
     o_index = fo[starts].astype(np.int32)
     o_state = np.add.reduceat(state[order].astype(np.float64), starts, axis=0).astype(np.float32)
     return o_index, o_state, np.searchsorted(eo[starts], np.arange(ne + 1))
+
+
+def _code_time_order(codes: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The order of rows by (code, time), ties in row order (``np.lexsort((t, codes))``). Rows come in time
+    order per track, so a stable sort by code alone (a radix sort on small codes) gives it; checked."""
+    if len(codes) and int(codes.max()) < 1 << 15:
+        order = np.argsort(codes.astype(np.int16), kind="stable")
+        c, ts = codes[order], t[order]
+        if bool(((ts[1:] >= ts[:-1]) | (c[1:] != c[:-1])).all()):
+            return order
+    return np.lexsort((t, codes))

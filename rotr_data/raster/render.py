@@ -39,7 +39,7 @@ from rotr_data.geometry.se2 import box_corners, map_from_raster_matrices, rotate
 from rotr_data.mining.config import NS, EventsConfig
 from rotr_data.mining.sampling import SampledStates, sample_states
 from rotr_data.raster.encode import _encode, _Encoded
-from rotr_data.raster.entities import EGO_TRACK_ID, _entity_columns, _other_states  # noqa: F401  (EGO_TRACK_ID: public name)
+from rotr_data.raster.entities import EGO_TRACK_ID, _code_time_order, _entity_columns, _other_states  # noqa: F401  (EGO_TRACK_ID: public name)
 from rotr_data.raster.geometry import grid_cell
 from rotr_data.raster.lights import draw_light_masks, light_states
 from rotr_data.raster.maptiles import SHIFT, MapTiles, SignalLanes, _fix, map_tiles, signal_lanes
@@ -91,17 +91,6 @@ class EventRaster:
 
 _CHUNK_EVENTS = 256
 """Events whose numpy work :meth:`LogRasterizer.render` does in one pass (bounds the memory of a pass)."""
-
-
-def _code_time_order(codes: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """The order of rows by (code, time), ties in row order (``np.lexsort((t, codes))``). Rows come in time
-    order per track, so a stable sort by code alone (a radix sort on small codes) gives it; checked."""
-    if len(codes) and int(codes.max()) < 1 << 15:
-        order = np.argsort(codes.astype(np.int16), kind="stable")
-        c, ts = codes[order], t[order]
-        if bool(((ts[1:] >= ts[:-1]) | (c[1:] != c[:-1])).all()):
-            return order
-    return np.lexsort((t, codes))
 
 
 @dataclass
