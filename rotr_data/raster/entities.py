@@ -13,9 +13,15 @@ from rotr_data.raster.spec import CLASS_CODES, RasterConfig
 EGO_TRACK_ID = "__ego__"
 
 
+def _nan_to_num(x: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(x)`` of a float64 array (NaN -> 0, +-inf -> +-max), checked with one ``isfinite`` first:
+    ``nan_to_num`` itself makes several passes even when every value is finite."""
+    return x if bool(np.isfinite(x).all()) else np.nan_to_num(x)
+
+
 def _frobenius(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     f = np.sqrt(xx.astype(np.float64) ** 2 + 2.0 * xy.astype(np.float64) ** 2 + yy.astype(np.float64) ** 2)
-    return np.nan_to_num(f, nan=0.0)
+    return _nan_to_num(f)
 
 
 _KINEMATICS = ("vx", "vy", "ax", "ay")
@@ -36,7 +42,7 @@ class _Columns:
     def at(self, key: str, rows: np.ndarray) -> np.ndarray:
         """Column ``key`` at ``rows``."""
         if key in _KINEMATICS:
-            return np.nan_to_num(self.base[key][rows].astype(np.float64))
+            return _nan_to_num(self.base[key][rows].astype(np.float64))
         cov = _COVARIANCES.get(key)
         if cov is not None:
             return _frobenius(*(self.base[f"{cov}_{c}"][rows] for c in ("xx", "xy", "yy")))
