@@ -45,65 +45,56 @@ def _clip_fixed(p: np.ndarray, length_px: float) -> np.ndarray:
     return np.round(clip_polyline(p.astype(np.float64), length_px * (1 << SHIFT))).astype(np.int32)
 
 
-def draw_light_masks(cfg: RasterConfig, codes: np.ndarray, geoms_px: list[list[np.ndarray]], nt: int
-                     ) -> tuple[np.ndarray, list[int]]:
-    """Light masks of the signals near an event: ``codes`` (S', T) their light codes per frame, ``geoms_px``
-    their connections' fixed-point pixel geometry. Frames with the same codes share one drawing: returns the
-    distinct masks uint8 (K, H, W) and the mask of each of the ``nt`` frames."""
-    n = cfg.size_px
-    plane_of: list[int] = []
+def draw_light_masks(cfg: RasterConfig, codes: np.ndarray, geoms_px: list[list[np.ndarray]], nt: int) -> np.ndarray:
+    """Light masks uint8 (nt, H, W) of the signals near an event: ``codes`` (S', T) their light codes per
+    frame, ``geoms_px`` their connections' fixed-point pixel geometry; frames with the same codes share one
+    drawing."""
+    n, res = cfg.size_px, cfg.resolution_m
+    lights = np.zeros((nt, n, n), dtype=np.uint8)
     cache: dict[bytes, int] = {}
-    first: list[int] = []  # the first frame of each distinct mask
-    for t in range(nt):
-        k = cache.setdefault(codes[:, t].tobytes(), len(cache))
-        if k == len(first):
-            first.append(t)
-        plane_of.append(k)
-    lights = np.zeros((len(first), n, n), dtype=np.uint8)
-    for k, t in enumerate(first):
-        _draw_frame(cfg, lights[k], codes[:, t], geoms_px)
-    return lights, plane_of
-
-
-def _draw_frame(cfg: RasterConfig, img: np.ndarray, codes_t: np.ndarray, geoms_px: list[list[np.ndarray]]) -> None:
-    """The light mask ``img`` (H, W) of one frame: ``codes_t`` (S',) the signals' light codes."""
-    res = cfg.resolution_m
     strip = cfg.light_mask == "strip"
     thick = max(1, round(cfg.light_strip_m / res))
     piece_px = (1 << SHIFT) * 1.0 / res  # 1 m pieces, in fixed-point pixels
-    if strip and cfg.light_order == "entry_on_top":
-        # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
-        # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
-        pieces = sorted(((a, j, q) for j, s in enumerate(codes_t) if s
-                         for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
-                        key=lambda x: (-x[0], x[1]))
-        for _, j, q in pieces:
-            cv2.polylines(img, [q], False, int(codes_t[j]), thickness=thick,
-                          lineType=cv2.LINE_8, shift=SHIFT)
-        return
-    for k in _LIGHT_ORDER[cfg.light_order]:
-        sel = [p for j, s in enumerate(codes_t) if s == k for p in geoms_px[j]]
-        if not sel:
+    for t in range(nt):
+        key = codes[:, t].tobytes()
+        if key in cache:
+            lights[t] = lights[cache[key]]
             continue
-        if strip:
-            # Centre strips: a connection's own state covers its own path; conflicting
-            # connections meet only where their centrelines cross (spec.py, "Light masks").
-            cv2.polylines(img, sel, False, k, thickness=thick, lineType=cv2.LINE_8,
-                          shift=SHIFT)
-        else:
-            # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
-            # leave even-odd holes where they do.
-            for p in sel:
-                cv2.fillPoly(img, [p], k, lineType=cv2.LINE_8, shift=SHIFT)
-    if strip and cfg.light_entry_m > 0:
-        # Entry stubs on top: the first metres after each stop line show that connection's
-        # own state, whatever crosses it later (spec.py, "Light masks").
+        cache[key] = t
+        if strip and cfg.light_order == "entry_on_top":
+            # Every connection in pieces, drawn farthest-from-entry first: where connections overlap,
+            # the one whose entry is nearer owns the pixel (spec.py, "Light masks").
+            pieces = sorted(((a, j, q) for j, s in enumerate(codes[:, t]) if s
+                             for p in geoms_px[j] for a, q in _pieces(p, piece_px)),
+                            key=lambda x: (-x[0], x[1]))
+            for _, j, q in pieces:
+                cv2.polylines(lights[t], [q], False, int(codes[j, t]), thickness=thick,
+                              lineType=cv2.LINE_8, shift=SHIFT)
+            continue
         for k in _LIGHT_ORDER[cfg.light_order]:
-            sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes_t)
-                   if s == k for p in geoms_px[j]]
-            if sel:
-                cv2.polylines(img, sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+            sel = [p for j, s in enumerate(codes[:, t]) if s == k for p in geoms_px[j]]
+            if not sel:
+                continue
+            if strip:
+                # Centre strips: a connection's own state covers its own path; conflicting
+                # connections meet only where their centrelines cross (spec.py, "Light masks").
+                cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
                               shift=SHIFT)
+            else:
+                # One polygon per call: junction lanes overlap, and a multi-polygon fillPoly would
+                # leave even-odd holes where they do.
+                for p in sel:
+                    cv2.fillPoly(lights[t], [p], k, lineType=cv2.LINE_8, shift=SHIFT)
+        if strip and cfg.light_entry_m > 0:
+            # Entry stubs on top: the first metres after each stop line show that connection's
+            # own state, whatever crosses it later (spec.py, "Light masks").
+            for k in _LIGHT_ORDER[cfg.light_order]:
+                sel = [_clip_fixed(p, cfg.light_entry_m / res) for j, s in enumerate(codes[:, t])
+                       if s == k for p in geoms_px[j]]
+                if sel:
+                    cv2.polylines(lights[t], sel, False, k, thickness=thick, lineType=cv2.LINE_8,
+                                  shift=SHIFT)
+    return lights
 
 
 @functools.lru_cache(maxsize=8)

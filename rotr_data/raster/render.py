@@ -436,12 +436,7 @@ class LogRasterizer:
         # --- traffic-light masks: per distinct light configuration of the window
         near = ck.l_sig[e]  # the signals near the event drawn at some frame
         if len(near):
-            planes, plane_of = draw_light_masks(cfg, self.light[u][near], ck.l_geom[e], nt)
-            if len(planes) == 1:
-                other |= planes[0]  # every frame the same lights: one plane ORed into all
-            else:
-                for t_, k_ in enumerate(plane_of):
-                    other[t_] |= planes[k_]
+            other |= draw_light_masks(cfg, self.light[u][near], ck.l_geom[e], nt)
         self.tiles.crop(x0, y0, heading, out=layers[0])
 
         # --- states and metadata: slices of the chunk's
