@@ -21,6 +21,8 @@ class _Encoded:
     """The distinct values, by code."""
     first: np.ndarray
     """int64 per code: the first row holding it."""
+    period: int = 0
+    """When non-zero, the rows repeat their first ``period`` rows (``codes[k] == codes[k - period]``)."""
 
     @property
     def has_null(self) -> bool:
@@ -37,10 +39,14 @@ def _encode(values: np.ndarray) -> _Encoded:
     v = np.ascontiguousarray(np.asarray(values, dtype=object))
     if not len(v):
         return _Encoded(np.zeros(0, np.int64), [], np.zeros(0, np.int64))
-    # The pointers of the row objects, copied out of the array's own buffer (the array keeps them alive).
+    # The pointers of the row objects: a read-only view of the array's own buffer (``v`` keeps them alive and
+    # is not written while they are read).
     buf = (ctypes.c_char * (v.size * v.itemsize)).from_address(v.ctypes.data)
-    ptr = np.frombuffer(buf, dtype=np.uintp).copy()
-    obj_code, obj_first = _group_pointers(ptr)
+    ptr = np.frombuffer(buf, dtype=np.uintp)
+    period = _period(ptr)
+    # Rows repeating one run of objects (a signal table: every signal at every tick, in one order): the run is
+    # grouped, and its codes repeated once they are final.
+    obj_code, obj_first = _group_pointers(ptr[:period] if period else ptr)
     objs = v[obj_first]
     if not all(o is None or type(o) is str for o in objs.tolist()):  # anything else: as pyarrow reads it
         return _encode(np.asarray(pa.array(v, pa.string()).to_pylist(), dtype=object))
@@ -56,7 +62,27 @@ def _encode(values: np.ndarray) -> _Encoded:
             names.append(name)
             first.append(int(obj_first[k]))
         lut[k] = c
-    return _Encoded(lut[obj_code], names, np.asarray(first, dtype=np.int64))
+    codes = lut[obj_code]
+    if period:
+        codes = np.tile(codes, -(-len(ptr) // period))[:len(ptr)]
+    return _Encoded(codes, names, np.asarray(first, dtype=np.int64), period)
+
+
+def _period(ptr: np.ndarray, max_period: int = 4096) -> int:
+    """The period ``p`` of ``ptr`` when its rows repeat its first ``p`` rows exactly (``ptr[k] == ptr[k - p]``
+    for every row ``k >= p``, at least two repeats), else 0. A few sampled rows are compared first, so most
+    other inputs are told apart without a full pass."""
+    n = len(ptr)
+    hit = np.flatnonzero(ptr[1:min(n, max_period + 1)] == ptr[0])
+    if not len(hit):
+        return 0
+    p = int(hit[0]) + 1
+    if n < 2 * p:
+        return 0
+    probe = np.linspace(p, n - 1, 64).astype(np.intp)
+    if not bool((ptr[probe] == ptr[probe % p]).all()):
+        return 0
+    return p if bool((ptr[p:] == ptr[:-p]).all()) else 0
 
 
 _FIB = np.uint64(0x9E3779B97F4A7C15)

@@ -39,7 +39,7 @@ from rotr_data.geometry.se2 import box_corners, map_from_raster_matrices, rotate
 from rotr_data.mining.config import NS, EventsConfig
 from rotr_data.mining.sampling import SampledStates, sample_states
 from rotr_data.raster.encode import _encode, _Encoded
-from rotr_data.raster.entities import EGO_TRACK_ID, _entity_columns, _other_states  # noqa: F401  (EGO_TRACK_ID: public name)
+from rotr_data.raster.entities import EGO_TRACK_ID, _code_time_order, _entity_columns, _other_states  # noqa: F401  (EGO_TRACK_ID: public name)
 from rotr_data.raster.geometry import grid_cell
 from rotr_data.raster.lights import draw_light_masks, light_states
 from rotr_data.raster.maptiles import SHIFT, MapTiles, SignalLanes, _fix, map_tiles, signal_lanes
@@ -91,17 +91,6 @@ class EventRaster:
 
 _CHUNK_EVENTS = 256
 """Events whose numpy work :meth:`LogRasterizer.render` does in one pass (bounds the memory of a pass)."""
-
-
-def _code_time_order(codes: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """The order of rows by (code, time), ties in row order (``np.lexsort((t, codes))``). Rows come in time
-    order per track, so a stable sort by code alone (a radix sort on small codes) gives it; checked."""
-    if len(codes) and int(codes.max()) < 1 << 15:
-        order = np.argsort(codes.astype(np.int16), kind="stable")
-        c, ts = codes[order], t[order]
-        if bool(((ts[1:] >= ts[:-1]) | (c[1:] != c[:-1])).all()):
-            return order
-    return np.lexsort((t, codes))
 
 
 @dataclass
@@ -205,6 +194,7 @@ class LogRasterizer:
         self._all: tuple[np.ndarray, ...] | None = None
         self._chunk_k: int = -1
         self._chunk_v: _Chunk | None = None
+        self._target_buf: np.ndarray | None = None  # see _target_planes
 
     def _sample_windows(self, ecfg: EventsConfig) -> None:
         """Sample every entity present in each window (unique t0) at its history frame times: ``p_code``,
@@ -432,14 +422,16 @@ class LogRasterizer:
         planes = list(other)
         pts, tt = ck.pts, ck.tt
         a, b = ck.oth_off[e], ck.oth_off[e + 1]
+        fill, line8 = cv2.fillConvexPoly, cv2.LINE_8  # positional arguments: ~23 calls per event
         for p, v, t_ in zip(ck.oth_pts[a:b], ck.oth_val[a:b], ck.oth_t[a:b]):
-            cv2.fillConvexPoly(planes[t_], p, v, lineType=cv2.LINE_8, shift=SHIFT)
+            fill(planes[t_], p, v, line8, SHIFT)
         tgt = ck.tgt[ck.tgt_off[e]:ck.tgt_off[e + 1]].tolist()
         if tgt:
-            target = np.zeros((nt, n, n), dtype=np.uint8)
+            target = self._target_planes(nt)
             for j in tgt:
-                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, lineType=cv2.LINE_8, shift=SHIFT)
+                cv2.fillPoly(target[tt[j]], pts[j:j + 1], 1 << DYN_TARGET_SHIFT, line8, SHIFT)
             other |= target
+            target.fill(0)  # all zero again for the next event
 
         # --- traffic-light masks: per distinct light configuration of the window
         near = ck.l_sig[e]  # the signals near the event drawn at some frame
@@ -457,6 +449,14 @@ class LogRasterizer:
             history_xy=ck.history_xy[e], history_valid=ck.h_valid[e], t0_vel=ck.v0[e],
             t0_acc=ck.a0[e], map_from_raster=ck.mfr[e], light_counts=ck.l_counts[e],
         )
+
+    def _target_planes(self, nt: int) -> np.ndarray:
+        """An all-zero uint8 (nt, H, W) scratch for the target's boxes, kept between events (:meth:`render`
+        clears it after use): a fresh array per event costs an allocation and its page faults."""
+        buf = self._target_buf
+        if buf is None or buf.shape[0] != nt:
+            buf = self._target_buf = np.zeros((nt, self.n, self.n), dtype=np.uint8)
+        return buf
 
     def entity_states(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """State samples of event ``i`` for the normalize stage, without drawing.
