@@ -4,6 +4,8 @@
   dictionary encoding (codes in first-appearance order), whether or not equal strings share one object;
 * an unrotated crop (a slice of the tile) equals the nearest-neighbour warp, offsets of about half a pixel
   included;
+* the light states of a signal grid (every tick the same signals in one order: one search over the ticks) equal
+  the general nearest-observation lookup's, and a table that is no grid takes the general lookup;
 * the current kernel's rasters equal, byte for byte, those of the previous kernel (bench/baseline_render.py, the
   code before the chunked render), on every event of the tiny world, map- and heading-aligned, and do not depend
   on how events are grouped into chunks.
@@ -20,10 +22,11 @@ import pyarrow as pa
 import pytest
 from test_shards import tiny_raster
 
-from rotr_data.raster import encode, render
+from rotr_data.canonical.containers import TrafficLightStates
+from rotr_data.raster import encode, lights, render
 from rotr_data.raster.encode import _encode, _group_pointers
 from rotr_data.raster.maptiles import MapTiles
-from rotr_data.raster.spec import RasterConfig
+from rotr_data.raster.spec import LIGHT_CODES, RasterConfig
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 
@@ -144,3 +147,54 @@ def test_kernel_equals_previous_kernel(tiny: Path, cfg: RasterConfig, monkeypatc
     _assert_same(new, _rasters(PreviousLogRasterizer, tiny, cfg))
     monkeypatch.setattr(render, "_CHUNK_EVENTS", 3)  # chunks end inside logs and windows
     _assert_same(new, _rasters(render.LogRasterizer, tiny, cfg))
+
+
+def _light_table(n_ticks: int, names: list[str], rng: np.random.Generator) -> TrafficLightStates:
+    p = len(names)
+    ticks = np.cumsum(rng.integers(50, 150, n_ticks) * 1_000_000).astype(np.int64)  # 0.05-0.15 s apart
+    sig = np.array(names, dtype=object)  # one object per name, as a decoded column has them
+    n = n_ticks * p
+    return TrafficLightStates(
+        log_id=np.full(n, "log", dtype=object), timestamp_ns=np.repeat(ticks, p), signal_id=np.tile(sig, n_ticks),
+        lane_ids=np.empty(n, dtype=object), state=rng.choice(np.array(list(LIGHT_CODES), dtype=object), n),
+        source_state=np.full(n, "", dtype=object))
+
+
+@pytest.mark.parametrize("tolerance_s", [0.02, 0.06, 0.5])
+def test_light_states_of_a_signal_grid_equal_the_general_lookup(tolerance_s: float) -> None:
+    """A table in which every tick lists the same signals in one order takes the one-search path
+    (``_grid_light_states``); its light codes equal the general nearest-observation lookup's, ties between two
+    equally near ticks, frames before the first and after the last tick, and signals without geometry
+    included."""
+    rng = np.random.default_rng(7)
+    tl = _light_table(400, ["s3", "s1", "s7", "s2"], rng)
+    cfg = RasterConfig(light_tolerance_s=tolerance_s)
+    t = tl.timestamp_ns
+    # Frame times: on ticks, halfway between two (ties), off the ends, and at random.
+    u_t0 = np.r_[t[::37], (t[0:-4:4][:50] + t[4::4][:50]) // 2, t[0] - 10**8, t[-1] + 3 * 10**7,
+                 rng.integers(t[0] - 10**9, t[-1] + 10**9, 60)].astype(np.int64)
+    hist = np.arange(-5, 1, dtype=np.int64) * 500_000_000
+    sig_ids = ["s1", "s2", "s9", "s3"]  # s7 has no geometry, s9 no observations
+    enc = _encode(tl.signal_id)
+    assert enc.period == 4
+    grid = lights._grid_light_states(tl, enc, sig_ids, u_t0, hist, round(tolerance_s * 1e9))
+    assert grid is not None
+    general = lights.light_states(tl, sig_ids, u_t0, hist, cfg)  # no encoding given: the general path
+    np.testing.assert_array_equal(grid, general)
+    np.testing.assert_array_equal(lights.light_states(tl, sig_ids, u_t0, hist, cfg, sig_enc=enc), general)
+    assert (general > 0).any() and (general == 0).any()
+
+
+def test_a_signal_table_that_is_no_grid_takes_the_general_lookup() -> None:
+    rng = np.random.default_rng(3)
+    tl = _light_table(50, ["a", "b", "c"], rng)
+    hist = np.arange(-5, 1, dtype=np.int64) * 500_000_000
+    u_t0 = tl.timestamp_ns[::7].copy()
+    tol = 60_000_000
+    gap = type(tl)(**{k: np.delete(getattr(tl, k), 4) for k in ("log_id", "timestamp_ns", "signal_id", "lane_ids",
+                                                                 "state", "source_state")})  # one row missing
+    assert lights._grid_light_states(gap, _encode(gap.signal_id), ["a", "b"], u_t0, hist, tol) is None
+    same_time = type(tl)(**{**{k: getattr(tl, k) for k in ("log_id", "signal_id", "lane_ids", "state",
+                                                            "source_state")},
+                            "timestamp_ns": tl.timestamp_ns + np.tile([0, 0, 1], 50)})  # one tick, two times
+    assert lights._grid_light_states(same_time, _encode(same_time.signal_id), ["a"], u_t0, hist, tol) is None
