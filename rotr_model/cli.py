@@ -253,10 +253,10 @@ def train(dataset_dir: Path, model: str, out: Path, resume: bool, overwrite: boo
                 if ctx.get_parameter_source(n) == ParameterSource.COMMANDLINE}
 
     def go() -> None:
+        source = open_dataset(dataset_dir)  # first: a bad folder is said before torch is imported
         from rotr_model.checkpoint import fine_tune_config, load_checkpoint  # local: it imports torch
         from rotr_model.train import train as run_train  # local: it imports torch
 
-        source = open_dataset(dataset_dir)
         mcfg, tcfg = _configs(source, model, **kw)
         if init is not None and not (resume and (out / "last.pt").is_file()):
             _, ck = load_checkpoint(init)
@@ -312,9 +312,9 @@ def eval_cmd(dataset_dir: Path, checkpoint: Path | None, baseline: str | None, p
     """
 
     def go() -> None:
+        source = open_dataset(dataset_dir)  # first: a bad folder is said before torch is imported
         from rotr_model.train import resolve_device  # local: it imports torch
 
-        source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
         method = baseline or (checkpoint.parent.name if checkpoint else "predictions")
         out_dir = out or ((checkpoint.parent / f"eval-{split}") if checkpoint else Path(f"eval-{method}").absolute())
@@ -373,10 +373,10 @@ def ablation(dataset_dir: Path, heads: str, split: str, top_k: int, boot: int, m
     """
 
     def go() -> None:
+        source = open_dataset(dataset_dir)  # first: a bad folder is said before torch is imported
         from rotr_model.train import resolve_device  # local: it imports torch
         from rotr_model.train import train as run_train  # local: it imports torch
 
-        source = open_dataset(dataset_dir)
         dev = str(resolve_device(device))
         results: list[dict[str, Any]] = []
         for head in [h.strip() for h in heads.split(",") if h.strip()]:
