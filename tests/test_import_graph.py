@@ -221,3 +221,14 @@ def test_the_layering_checker_finds_an_upward_import() -> None:
     assert _upward_imports(graph, floors) == [("p.a.x", "p.b")]
     with pytest.raises(AssertionError, match="on no floor"):
         _upward_imports({"q": set()}, floors)
+
+
+def test_rotr_model_names_a_bad_dataset_folder_before_importing_torch() -> None:
+    code = ("import sys\nfrom rotr_model.cli import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print('torch' in sys.modules)\n")
+    for cmd in (["train", "--model", "gaussian"], ["eval"], ["ablation"]):
+        res = subprocess.run([sys.executable, "-c", code, *cmd, "/no/such/dataset", "--out", "/tmp/unused"],
+                             capture_output=True, text=True, timeout=60)
+        assert "error: /no/such/dataset: no such dataset folder" in res.stderr, (cmd, res.stderr)
+        assert res.stdout.strip().splitlines()[-1] == "False", cmd
