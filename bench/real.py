@@ -462,6 +462,29 @@ def smoke_runs(out: Path, data: Path | None) -> Path:
     return runs
 
 
+def zero_acceleration_inputs() -> None:
+    """Make rotr_model.evaluate hand every checkpoint a zero t0 acceleration of the target: the kinematics input
+    and, when the model is given the target group (its channels first), raster channels 2-3 (ax, ay) of every
+    frame. A probe of how much a model's error comes from trusting the acceleration."""
+    import rotr_model.evaluate as ev
+
+    kin0, dense0 = ev.kinematics, ev.dense_input
+
+    def kinematics(batch: dict, device: Any) -> Any:
+        k = kin0(batch, device).clone()
+        k[:, 2:] = 0
+        return k
+
+    def dense_input(source: Any, batch: dict, cfg: Any, device: Any) -> Any:
+        x = dense0(source, batch, cfg, device)
+        if cfg.channels and cfg.channels[0] == "target":
+            x = x.clone()
+            x[:, :, 2:4] = 0
+        return x
+
+    ev.kinematics, ev.dense_input = kinematics, dense_input
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=None, help="results (and the pool build); required unless --smoke")
@@ -477,9 +500,14 @@ def main() -> None:
     ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     ap.add_argument("--boot", type=int, default=1000, help="bootstrap replicates (--smoke: 20)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--zero-acceleration", action="store_true",
+                    help="a probe: the checkpoints see the target's t0 acceleration as zero (the kinematics input "
+                         "and raster channels 2-3 of every frame); the baselines are unchanged")
     smoke.add_smoke(ap)
     a = ap.parse_args()
     shared = smoke.shared_data(a.shared)
+    if a.zero_acceleration:
+        zero_acceleration_inputs()
     if a.smoke:
         a.boot, a.device = 20, "cpu"
         if a.pool is None and not any((shared / n).is_dir() for n in INPUTS):
@@ -511,6 +539,9 @@ def main() -> None:
     doc, text = report(pool, runs, boot=a.boot, device=a.device, absent=absent, log=log,
                        splits=("test",) if a.smoke else None)
     doc["wall_s"] = round(time.perf_counter() - t0, 1)
+    doc["zero_acceleration"] = a.zero_acceleration
+    if a.zero_acceleration:
+        text = "**Probe (--zero-acceleration): the checkpoints saw the target's t0 acceleration as zero.**\n\n" + text
     write(a.out, doc, text)
     print("\n" + text, flush=True)
     for c in doc["checks"]:

@@ -101,3 +101,27 @@ def test_report_runs_on_the_pool(pool_dir: Path, tmp_path: Path) -> None:
     assert "| lyft | 1 | 0 |" in text and "per difficulty bin" in text
     assert set(doc["difficulty"]["bins"]) >= {"easy", "medium", "hard"}
     assert [r["name"] for r in doc["rows"]][:3] == ["Linear", "Constant velocity", "Rules (lane follower)"]
+
+
+def test_zero_acceleration_probe_zeroes_only_the_targets_acceleration(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--zero-acceleration``: the kinematics input keeps the velocity and loses the acceleration, and the
+    raster loses the target's ax/ay channels (2, 3) in every frame and nothing else."""
+    import torch
+
+    import rotr_model.evaluate as ev
+
+    monkeypatch.setattr(ev, "kinematics", ev.kinematics)  # restored after the test
+    monkeypatch.setattr(ev, "dense_input", lambda s, b, c, d: torch.ones(2, 6, 20, 4, 4))
+    real.zero_acceleration_inputs()
+    batch = {"t0_vel": np.array([[3.0, 1.0], [0.5, -2.0]], np.float32),
+             "t0_acc": np.array([[1.0, -0.5], [2.0, 0.25]], np.float32)}
+    kin = ev.kinematics(batch, "cpu")
+    assert kin[:, :2].tolist() == [[3.0, 1.0], [0.5, -2.0]] and not kin[:, 2:].any()
+
+    class Cfg:
+        channels = ("target", "other", "dynamic", "road")
+
+    x = ev.dense_input(None, batch, Cfg(), "cpu")
+    assert not x[:, :, 2:4].any() and bool((x[:, :, :2] == 1).all()) and bool((x[:, :, 4:] == 1).all())
+    Cfg.channels = ("other", "road")
+    assert bool((ev.dense_input(None, batch, Cfg(), "cpu") == 1).all())  # no target group: nothing to zero
